@@ -1,0 +1,31 @@
+# Two commands set up everything on a fresh machine:
+#   make demo   - the main job on the shipped default model
+#   make test   - the whole test suite
+PY_BOOT ?= $(shell command -v python3.12 2>/dev/null || ls /root/.pyenv/versions/3.12*/bin/python3.12 2>/dev/null | head -1 || command -v python3)
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test venv clean-venv lock
+
+$(STAMP): pyproject.toml requirements.lock $(shell find sim/native -name '*.rs' -o -name Cargo.toml 2>/dev/null)
+	test -x $(PY) || $(PY_BOOT) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -r requirements.lock
+	$(PY) -m pip install -q --no-deps -e .
+	if [ -f sim/native/Cargo.toml ]; then $(PY) -m pip install -q --no-deps --no-build-isolation ./sim/native; fi
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/pico demo
+
+test: $(STAMP)
+	$(PY) -m pytest
+
+lock:
+	$(PY) -m pip freeze --exclude-editable | grep -v '^pico' > requirements.lock
+
+clean-venv:
+	rm -rf $(VENV)
