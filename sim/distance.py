@@ -1,0 +1,45 @@
+"""Single-agent BFS distance maps (4-connected, ignoring other agents).
+
+The compiled core (sim/native, module `pico_native`) computes them when it is installed; this
+numpy version is the fallback and the reference the core is tested against.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+try:  # the compiled core is optional at import time (it is built by `make`)
+    import pico_native as _native
+except ImportError:  # pragma: no cover - exercised only on a machine without the core
+    _native = None
+
+
+def distance_maps_numpy(grid: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """(N, H, W) int32: BFS distance from each cell to goals[i]; -1 where unreachable."""
+    grid = np.asarray(grid, dtype=bool)
+    goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
+    n, (h, w) = len(goals), grid.shape
+    dist = np.full((n, h, w), -1, dtype=np.int32)
+    free = ~grid
+    frontier = np.zeros((n, h, w), dtype=bool)
+    frontier[np.arange(n), goals[:, 0], goals[:, 1]] = True
+    frontier &= free[None]
+    d = 0
+    while frontier.any():
+        dist[frontier] = d
+        grown = np.zeros_like(frontier)
+        grown[:, 1:, :] |= frontier[:, :-1, :]
+        grown[:, :-1, :] |= frontier[:, 1:, :]
+        grown[:, :, 1:] |= frontier[:, :, :-1]
+        grown[:, :, :-1] |= frontier[:, :, 1:]
+        frontier = grown & free[None] & (dist < 0)
+        d += 1
+    return dist
+
+
+def distance_maps(grid: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """(N, H, W) int32 BFS distances to each goal, -1 = unreachable (compiled core if present)."""
+    if _native is not None and hasattr(_native, "distance_maps"):
+        grid = np.ascontiguousarray(grid, dtype=bool)
+        goals = np.ascontiguousarray(goals, dtype=np.int64).reshape(-1, 2)
+        return np.asarray(_native.distance_maps(grid, goals), dtype=np.int32)
+    return distance_maps_numpy(grid, goals)

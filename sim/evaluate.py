@@ -1,0 +1,145 @@
+"""The batched evaluator behind `pico eval`: run a planner over a suite, aggregate per cell."""
+from __future__ import annotations
+
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from .env import BatchEnv
+from .instance import Instance
+from .metrics import aggregate
+from .planners import PathFollower, is_policy, make_planner
+
+_CELL = re.compile(r"(\d+)agents_density([0-9.]+)$")
+
+
+@dataclass(frozen=True, order=True)
+class Cell:
+    size: int
+    agents: int
+    density: float
+
+
+@dataclass
+class EvalConfig:
+    rules: str = "pico"
+    max_steps: int = 256
+    seed: int = 0
+    batch: int = 100  # episodes stepped together
+    options: dict = field(default_factory=dict)  # passed to the planner factory
+
+
+def cell_of(inst: Instance, path: Path | None = None) -> Cell:
+    """The suite cell from the pico-saved folder name, else from the instance itself."""
+    m = _CELL.search(path.parent.name) if path is not None else None
+    if m:
+        return Cell(max(inst.shape), int(m.group(1)), float(m.group(2)))
+    return Cell(max(inst.shape), inst.n_agents, round(inst.density, 2))
+
+
+def load_suite(roots, limit_per_cell: int | None = None) -> list[tuple[Cell, Instance]]:
+    """Every .map with a same-named .scen under the root folder(s) (any depth), or the given .map
+    files, sorted by cell then name."""
+    from .movingai import load_instance
+
+    roots = [Path(roots)] if isinstance(roots, (str, Path)) else [Path(r) for r in roots]
+    maps = sorted(m for r in roots for m in (r.rglob("*.map") if r.is_dir() else [r]))
+    if not maps:
+        raise FileNotFoundError(f"no .map files under {', '.join(map(str, roots))}")
+    out, seen = [], {}
+    for m in maps:
+        scen = m.with_suffix(".scen")
+        if not scen.exists():
+            continue
+        key = m.parent
+        if limit_per_cell is not None and seen.get(key, 0) >= limit_per_cell:
+            continue
+        seen[key] = seen.get(key, 0) + 1
+        inst = load_instance(m, scen)
+        out.append((cell_of(inst, m), inst))
+    out.sort(key=lambda ci: (ci[0], ci[1].name))
+    return out
+
+
+def run_batch(planner, instances: list[Instance], cfg: EvalConfig, rng: np.random.Generator,
+              plans=None) -> list[dict]:
+    """Run one BatchEnv of same-shaped episodes to the end; return the per-episode records."""
+    env = BatchEnv(instances, rules=cfg.rules, max_steps=cfg.max_steps)
+    extra = [{} for _ in instances]
+    if not is_policy(planner):
+        plans = plans if plans is not None else [planner.plan(i) for i in instances]
+        extra = [{"plan_status": p.status, "plan_time_s": round(p.time_s, 4)} for p in plans]
+        planner = PathFollower([p.paths if p.solved else None for p in plans])
+    planner.reset(env, rng)
+    while not env.done.all():
+        env.step(planner.act(env, rng))
+    recs = env.records()
+    for r, e in zip(recs, extra):
+        r.update(e)
+    return recs
+
+
+def evaluate(planner_name: str, suite: list[tuple[Cell, Instance]], cfg: EvalConfig,
+             progress: bool = True) -> dict:
+    """Returns {"planner", "rules", "cells": [{size, agents, density, episodes, CA..., records}]}."""
+    planner = make_planner(planner_name, cfg.options)
+    by_cell: dict[Cell, list[Instance]] = {}
+    for cell, inst in suite:
+        by_cell.setdefault(cell, []).append(inst)
+    cells, t0 = [], time.perf_counter()
+    bar = tqdm(total=len(suite), desc=f"eval {planner_name}", unit="ep", disable=not progress)
+    for cell, insts in sorted(by_cell.items()):
+        records = []
+        groups: dict[tuple, list[Instance]] = {}
+        for inst in insts:  # a cell may mix shapes when built from a free-form folder
+            groups.setdefault((inst.shape, inst.n_agents), []).append(inst)
+        for group in groups.values():
+            for k in range(0, len(group), cfg.batch):
+                chunk = group[k:k + cfg.batch]
+                # Seeded by cell and chunk, so a cell's result doesn't depend on the rest of the suite.
+                rng = np.random.default_rng([cfg.seed, cell.size, cell.agents,
+                                             int(round(cell.density * 1000)), k])
+                plans = planner.plan_many(chunk) if hasattr(planner, "plan_many") else None
+                records += run_batch(planner, chunk, cfg, rng, plans)
+                bar.update(len(chunk))
+        agg = aggregate(records)
+        cells.append({"size": cell.size, "agents": cell.agents, "density": cell.density, **agg,
+                      "records": records})
+    bar.close()
+    return {"planner": planner_name, "rules": cfg.rules, "max_steps": cfg.max_steps,
+            "seed": cfg.seed, "wall_s": round(time.perf_counter() - t0, 2), "cells": cells}
+
+
+TABLE_METRICS = ("CA", "CO", "SR", "MS", "CR", "TM")
+
+
+def format_table(results: list[dict], metrics=TABLE_METRICS) -> str:
+    """The paper's layout: one block per (size, agents), rows = planners, each metric over the
+    densities of that block."""
+    blocks: dict[tuple, dict[str, dict[float, dict]]] = {}
+    for res in results:
+        for c in res["cells"]:
+            blocks.setdefault((c["size"], c["agents"]), {}).setdefault(res["planner"], {})[c["density"]] = c
+    lines = []
+    for (size, agents), rows in sorted(blocks.items()):
+        dens = sorted({d for r in rows.values() for d in r})
+        dtxt = ", ".join(f"{d:g}" for d in dens)
+        lines.append(f"{size}x{size}, {agents} agents (densities {dtxt})")
+        width = 7 * len(dens)
+        head = f"{'planner':<16}" + "".join(f"|{m:^{width}}" for m in metrics)
+        lines += [head, "-" * len(head)]
+        for name, cells in rows.items():
+            row = f"{name:<16}"
+            for m in metrics:
+                row += "|" + "".join(f"{_fmt(cells[d][m]) if d in cells else '-':>7}" for d in dens)
+            lines.append(row)
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.0f}" if abs(v) >= 100 else f"{v:.2f}" if abs(v) < 10 else f"{v:.1f}"

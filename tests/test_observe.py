@@ -1,0 +1,60 @@
+"""The observation is a crop of the global state; exact values on a hand-made case."""
+import numpy as np
+from hypothesis import given, settings, strategies as st
+
+from sim.observe import AGENT_GOALS, AGENTS, OBSTACLES, OWN_GOAL, goal_vector, observe
+
+
+def test_exact_small_case():
+    grid = np.zeros((1, 5, 5), dtype=bool)
+    grid[0, 2, 2] = True
+    pos = np.array([[[0, 0], [0, 1], [4, 4]]])
+    goals = np.array([[[4, 0], [0, 0], [0, 4]]])
+    obs, gv = observe(grid, pos, goals, fov=3)
+    o = obs[0, 0]
+    assert o[AGENTS].tolist() == [[0, 0, 0], [0, 1, 1], [0, 0, 0]]
+    assert o[OWN_GOAL].sum() == 0  # (4, 0) is outside the 3x3 window
+    assert o[AGENT_GOALS].tolist() == [[0, 0, 0], [0, 1, 0], [0, 0, 0]]  # agent 1's goal is (0, 0)
+    assert o[OBSTACLES].tolist() == [[1, 1, 1], [1, 0, 0], [1, 0, 0]]
+    # agent 1 sees agent 0, whose goal (4, 0) projects onto its window's bottom-left corner
+    assert obs[0, 1, AGENT_GOALS].tolist() == [[0, 0, 0], [0, 0, 0], [1, 0, 0]]
+    assert obs[0, 1, OWN_GOAL].tolist() == [[0, 0, 0], [1, 0, 0], [0, 0, 0]]
+    # agent 2 at (4, 4) sees the obstacle at (2, 2)? no: 3x3 window covers rows/cols 3..5
+    assert obs[0, 2, OBSTACLES].tolist() == [[0, 0, 1], [0, 0, 1], [1, 1, 1]]
+    np.testing.assert_allclose(gv[0], [[0, 1, 4], [-1, 0, 1], [0, -1, 4]])
+
+
+def test_goal_vector_cap_and_zero():
+    v = goal_vector(np.array([[0, 0], [3, 3]]), np.array([[0, 100], [3, 3]]))
+    np.testing.assert_allclose(v, [[1, 0, 75], [0, 0, 0]])
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(3, 12), st.integers(1, 6), st.sampled_from([3, 5, 11]))
+def test_observation_is_a_crop_of_the_global_state(seed, size, n, fov):
+    rng = np.random.default_rng(seed)
+    grid = rng.random((size, size)) < 0.2
+    free = np.argwhere(~grid)
+    if len(free) < n:
+        return
+    pos = free[rng.choice(len(free), n, replace=False)]
+    goals = free[rng.choice(len(free), n, replace=False)]
+    obs, _ = observe(grid[None], pos[None], goals[None], fov=fov)
+    r = fov // 2
+    agents = np.zeros_like(grid)
+    agents[pos[:, 0], pos[:, 1]] = True
+    for i in range(n):
+        for a in range(fov):
+            for b in range(fov):
+                y, x = pos[i, 0] - r + a, pos[i, 1] - r + b
+                inside = 0 <= y < size and 0 <= x < size
+                assert obs[0, i, OBSTACLES, a, b] == (grid[y, x] if inside else 1)
+                assert obs[0, i, AGENTS, a, b] == (agents[y, x] if inside else 0)
+                assert obs[0, i, OWN_GOAL, a, b] == (inside and (goals[i] == (y, x)).all())
+        # other goals: exactly the clamped goals of the agents in view
+        want = np.zeros((fov, fov))
+        for j in range(n):
+            if j != i and (np.abs(pos[j] - pos[i]) <= r).all():
+                g = np.clip(goals[j] - pos[i], -r, r) + r
+                want[g[0], g[1]] = 1
+        assert (obs[0, i, AGENT_GOALS] == want).all()
