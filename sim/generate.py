@@ -1,0 +1,148 @@
+"""Seeded random instances of the PRIMAL/PICO family.
+
+A map is a square grid with i.i.d. Bernoulli(density) obstacles; starts are distinct free cells
+drawn uniformly; each goal is drawn uniformly from the free cells of its start's connected region
+that no earlier agent took as its goal (PRIMAL's mapf_gym does the same by rejection). A goal may
+equal its own start or another agent's start, as in PRIMAL and the pico-saved test set.
+Distinct goals always fit: a region holds at least as many cells as the starts inside it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.instance import Instance
+
+# A size distribution: ((side, probability), ...); a density distribution: ("triangular", low, mode, high).
+SizeSpec = int | tuple[tuple[int, float], ...]
+DensitySpec = float | tuple[str, float, float, float]
+
+
+@dataclass(frozen=True)
+class GenConfig:
+    """What to draw: `size` a side length or ((side, p), ...); `density` an obstacle probability
+    or ("triangular", low, mode, high); `n_agents` agents per instance."""
+
+    size: SizeSpec = 20
+    density: DensitySpec = 0.0
+    n_agents: int = 8
+
+    def __post_init__(self):
+        sides = self.sides
+        if any(s < 1 for s in sides):
+            raise ValueError(f"GenConfig: sides must be >= 1, got {sides}")
+        if not isinstance(self.size, int):
+            probs = np.array([p for _, p in self.size], dtype=float)
+            if (probs < 0).any() or abs(probs.sum() - 1.0) > 1e-6:
+                raise ValueError(f"GenConfig: size probabilities must be >= 0 and sum to 1, got {self.size}")
+        if isinstance(self.density, (int, float)):
+            if not 0.0 <= self.density < 1.0:
+                raise ValueError(f"GenConfig: density must be in [0, 1), got {self.density}")
+        else:
+            kind, low, mode, high = self.density
+            if kind != "triangular" or not (0.0 <= low <= mode <= high < 1.0) or low == high:
+                raise ValueError(
+                    f"GenConfig: density must be a float or ('triangular', low, mode, high) with "
+                    f"0 <= low <= mode <= high < 1 and low < high, got {self.density}"
+                )
+        if self.n_agents < 1:
+            raise ValueError(f"GenConfig: n_agents must be >= 1, got {self.n_agents}")
+        if self.n_agents > min(sides) ** 2:
+            raise ValueError(
+                f"GenConfig: {self.n_agents} agents cannot fit on a {min(sides)}x{min(sides)} map"
+            )
+
+    @property
+    def sides(self) -> tuple[int, ...]:
+        return (self.size,) if isinstance(self.size, int) else tuple(int(s) for s, _ in self.size)
+
+
+def _primal_family(low_side: int, high_side: int, high_density: float, n_agents: int) -> GenConfig:
+    # PRIMAL's _setWorld: side in {lo, (lo+hi)/2, hi} w.p. .5/.25/.25 and
+    # density ~ triangular(lo, .33 lo + .66 hi, hi) with lo = 0.
+    mid = (low_side + high_side) // 2
+    return GenConfig(
+        size=((low_side, 0.5), (mid, 0.25), (high_side, 0.25)),
+        density=("triangular", 0.0, round(0.66 * high_density, 6), high_density),
+        n_agents=n_agents,
+    )
+
+
+# PRIMAL's training distribution: sides 10/40/70, density triangular(0, .33, .5), 8 agents.
+PRIMAL_TRAIN = _primal_family(10, 70, 0.5, 8)
+# The official PICO code's: sides 10/15/20, density triangular(0, .198, .3), 8 agents.
+PICO_TRAIN = _primal_family(10, 20, 0.3, 8)
+PRESETS = {"primal": PRIMAL_TRAIN, "pico": PICO_TRAIN}
+
+
+def connected_regions(grid: np.ndarray) -> np.ndarray:
+    """(H, W) int32 label of each free cell's 4-connected region (0, 1, ...); -1 on obstacles."""
+    h, w = grid.shape
+    # An obstacle border saves the bounds checks: neighbours of flat cell c are c +- 1, c +- (w + 2).
+    free = np.pad(~np.asarray(grid, dtype=bool), 1).ravel().tolist()
+    stride = w + 2
+    labels = [-1] * len(free)
+    n = 0
+    for seed, ok in enumerate(free):
+        if not ok or labels[seed] >= 0:
+            continue
+        labels[seed] = n
+        stack = [seed]
+        while stack:
+            c = stack.pop()
+            for nb in (c - stride, c + stride, c - 1, c + 1):
+                if free[nb] and labels[nb] < 0:
+                    labels[nb] = n
+                    stack.append(nb)
+        n += 1
+    return np.array(labels, dtype=np.int32).reshape(h + 2, stride)[1:-1, 1:-1].copy()
+
+
+def _draw_side(cfg: GenConfig, rng: np.random.Generator) -> int:
+    if isinstance(cfg.size, int):
+        return cfg.size
+    probs = np.array([p for _, p in cfg.size], dtype=float)
+    return cfg.sides[int(rng.choice(len(probs), p=probs / probs.sum()))]
+
+
+def _draw_density(cfg: GenConfig, rng: np.random.Generator) -> float:
+    if isinstance(cfg.density, (int, float)):
+        return float(cfg.density)
+    _, low, mode, high = cfg.density
+    return float(rng.triangular(low, mode, high))
+
+
+def place_agents(grid: np.ndarray, n_agents: int, rng: np.random.Generator, name: str = "") -> Instance:
+    """Distinct random starts on the free cells of `grid`, goals as described in the module doc."""
+    h, w = grid.shape
+    free = np.flatnonzero(~grid.ravel())
+    if n_agents > len(free):
+        raise ValueError(
+            f"{name or 'generate'}: {n_agents} agents cannot fit on a {h}x{w} map with "
+            f"{len(free)} free cells (density {grid.mean():.3f})"
+        )
+    starts = rng.choice(free, size=n_agents, replace=False)
+    labels = connected_regions(grid).ravel()
+    # Cells of each region still free to be a goal; a taken goal is swap-removed.
+    open_cells = {int(lab): free[labels[free] == lab].tolist() for lab in np.unique(labels[starts])}
+    goals = np.empty(n_agents, dtype=np.int64)
+    for i, s in enumerate(starts):
+        cells = open_cells[int(labels[s])]
+        k = int(rng.integers(len(cells)))
+        goals[i] = cells[k]
+        cells[k] = cells[-1]
+        cells.pop()
+    to_rc = lambda flat: np.stack(np.divmod(flat, w), axis=1)
+    return Instance(grid, to_rc(starts), to_rc(goals), name=name)
+
+
+def generate(cfg: GenConfig, rng: np.random.Generator) -> Instance:
+    """One random instance drawn from `cfg`; the same rng state gives the same instance."""
+    side = _draw_side(cfg, rng)
+    density = _draw_density(cfg, rng)
+    grid = rng.random((side, side)) < density
+    name = f"gen-{side}x{side}-density{density:.3f}-{cfg.n_agents}agents"
+    inst = place_agents(grid, cfg.n_agents, rng, name=name)
+    inst.meta.update(size=side, density=density)
+    return inst
