@@ -1,0 +1,267 @@
+"""The per-tick messages of the PICO protocol, as std_msgs MultiArrays with an envelope label
+(pico_msgs_py.envelope). All vectors are float32, as the model computes them, so they round-trip
+exactly.
+
+  schema            ROS type                  envelope fields                     payload
+  pico.obs/1        std_msgs/Float32MultiArray agent episode tick row col          goal vector (3, in the
+                                                                                  data_offset prefix) +
+                                                                                  fov (channel, row, col)
+  pico.beacon/1     std_msgs/Float32MultiArray agent tick row col role            priority (1)
+  pico.cluster/1    std_msgs/Float32MultiArray agent head tick                    message (D)
+  pico.broadcast/1  std_msgs/Float32MultiArray agent tick to=<ids>                message (D)
+  pico.cmd/1        std_msgs/UInt8MultiArray   agent tick                         action (1)
+
+`agent` is always the sender. `tick` is the global sim tick (= /clock seconds), monotonic over
+episodes; `episode` counts episodes from 0 so an agent knows when to reset its memory.
+"""
+from __future__ import annotations
+
+import array
+from dataclasses import dataclass
+
+import numpy as np
+from std_msgs.msg import Float32MultiArray, UInt8MultiArray
+
+from .base import (ANY, Expect, Schema, check_agent, check_cell, check_int, check_sender,
+                   check_tick, float_array, layout, read_layout)
+from .envelope import format_label, parse_label, to_int, to_ints
+from .errors import MalformedError, RangeError, ShapeError
+
+N_CHANNELS = 4
+N_ACTIONS = 5
+ROLES = ("member", "head", "undefined")
+
+
+def _f32_data(*parts) -> array.array:
+    return array.array("f", np.concatenate([np.asarray(p, np.float32).ravel() for p in parts]).tobytes())
+
+
+def _f32_values(msg) -> np.ndarray:
+    return np.frombuffer(msg.data, dtype=np.float32) if len(msg.data) else np.zeros(0, np.float32)
+
+
+def _ints(schema: str, fields: dict, keys: tuple[str, ...]) -> dict[str, int]:
+    return {k: to_int(schema, k, fields[k]) for k in keys}
+
+
+@dataclass(frozen=True, eq=False)
+class Observation(Schema):
+    """One agent's view at a tick: fov (4, F, F) binary channels as sim.observe makes them, goal
+    vector [dx/|d|, dy/|d|, min(|d|, cap)], and its own cell (row, col) for its beacon."""
+
+    NAME, VERSION = "pico.obs", 1
+    KEYS = ("agent", "episode", "tick", "row", "col")
+    AXES = ("channel", "row", "col")
+
+    agent: int
+    episode: int
+    tick: int
+    row: int
+    col: int
+    fov: np.ndarray
+    goal_vec: np.ndarray
+
+    def __post_init__(self):
+        n = self.NAME
+        for k in self.KEYS:
+            object.__setattr__(self, k, check_int(n, k, getattr(self, k)))
+        fov = float_array(n, "fov", self.fov, (N_CHANNELS, None, None))
+        if fov.shape[1] != fov.shape[2] or fov.shape[1] % 2 != 1:
+            raise ShapeError(n, f"fov must be (4, F, F) with F odd, got {fov.shape}")
+        if not np.isin(fov, (0.0, 1.0)).all():
+            raise RangeError(n, "fov channels must be binary (0 or 1)")
+        g = float_array(n, "goal_vec", self.goal_vec, (3,))
+        if abs(g[0]) > 1.0 + 1e-6 or abs(g[1]) > 1.0 + 1e-6 or g[2] < 0:
+            raise RangeError(n, f"goal_vec {g.tolist()} is not [unit dx, unit dy, distance >= 0]")
+        object.__setattr__(self, "fov", fov)
+        object.__setattr__(self, "goal_vec", g)
+
+    def check(self, expect: Expect = ANY) -> "Observation":
+        check_sender(self.NAME, self.agent, expect)
+        check_tick(self.NAME, self.tick, expect)
+        check_cell(self.NAME, "cell", self.row, self.col, expect)
+        return self
+
+    def to_msg(self) -> Float32MultiArray:
+        f = self.fov.shape[1]
+        label = format_label(self.NAME, self.VERSION, {k: getattr(self, k) for k in self.KEYS})
+        return Float32MultiArray(
+            layout=layout(label, tuple(zip(self.AXES, (N_CHANNELS, f, f))), offset=3),
+            data=_f32_data(self.goal_vec, self.fov))
+
+    @classmethod
+    def from_msg(cls, msg, expect: Expect = ANY) -> "Observation":
+        label, sizes = read_layout(cls.NAME, msg, cls.AXES, offset=3)
+        fields = _ints(cls.NAME, parse_label(label, cls.NAME, cls.VERSION, cls.KEYS), cls.KEYS)
+        v = _f32_values(msg)
+        return cls(**fields, fov=v[3:].reshape(sizes), goal_vec=v[:3]).check(expect)
+
+
+@dataclass(frozen=True, eq=False)
+class Beacon(Schema):
+    """CBRP beacon an agent sends every tick: where it is, its predicted priority in [0, 1]
+    and its current CBRP role (one of ROLES)."""
+
+    NAME, VERSION = "pico.beacon", 1
+    KEYS = ("agent", "tick", "row", "col", "role")
+    AXES = ("priority",)
+
+    agent: int
+    tick: int
+    row: int
+    col: int
+    role: str
+    priority: float
+
+    def __post_init__(self):
+        n = self.NAME
+        for k in ("agent", "tick", "row", "col"):
+            object.__setattr__(self, k, check_int(n, k, getattr(self, k)))
+        if self.role not in ROLES:
+            raise RangeError(n, f"role {self.role!r} is not one of {ROLES}")
+        p = float(float_array(n, "priority", self.priority, ()))
+        if not 0.0 <= p <= 1.0:
+            raise RangeError(n, f"priority {p} outside [0, 1]")
+        object.__setattr__(self, "priority", p)
+
+    def check(self, expect: Expect = ANY) -> "Beacon":
+        check_sender(self.NAME, self.agent, expect)
+        check_tick(self.NAME, self.tick, expect)
+        check_cell(self.NAME, "cell", self.row, self.col, expect)
+        return self
+
+    def to_msg(self) -> Float32MultiArray:
+        label = format_label(self.NAME, self.VERSION, {k: getattr(self, k) for k in self.KEYS})
+        return Float32MultiArray(layout=layout(label, (("priority", 1),)),
+                                 data=_f32_data([self.priority]))
+
+    @classmethod
+    def from_msg(cls, msg, expect: Expect = ANY) -> "Beacon":
+        label, _ = read_layout(cls.NAME, msg, cls.AXES, offset=0)
+        if len(msg.layout.dim) == 2 and msg.layout.dim[1].size != 1:
+            raise ShapeError(cls.NAME, f"priority has size {msg.layout.dim[1].size}, expected 1")
+        raw = parse_label(label, cls.NAME, cls.VERSION, cls.KEYS)
+        ints = _ints(cls.NAME, raw, ("agent", "tick", "row", "col"))
+        return cls(**ints, role=raw["role"], priority=_f32_values(msg)[0]).check(expect)
+
+
+def _check_vector(schema: str, v, expect: Expect) -> None:
+    if expect.dim is not None and v.shape[0] != expect.dim:
+        raise ShapeError(schema, f"message has {v.shape[0]} values, expected {expect.dim}")
+
+
+@dataclass(frozen=True, eq=False)
+class ClusterMessage(Schema):
+    """Member -> head: the sender's message vector (its LSTM cell state), addressed to `head`
+    on the shared cluster topic; heads keep the ones addressed to them."""
+
+    NAME, VERSION = "pico.cluster", 1
+    KEYS = ("agent", "head", "tick")
+    AXES = ("message",)
+
+    agent: int
+    head: int
+    tick: int
+    vector: np.ndarray
+
+    def __post_init__(self):
+        for k in self.KEYS:
+            object.__setattr__(self, k, check_int(self.NAME, k, getattr(self, k)))
+        object.__setattr__(self, "vector", float_array(self.NAME, "vector", self.vector, (None,)))
+
+    def check(self, expect: Expect = ANY) -> "ClusterMessage":
+        check_sender(self.NAME, self.agent, expect)
+        check_agent(self.NAME, "head", self.head, expect)
+        check_tick(self.NAME, self.tick, expect)
+        _check_vector(self.NAME, self.vector, expect)
+        return self
+
+    def to_msg(self) -> Float32MultiArray:
+        label = format_label(self.NAME, self.VERSION, {k: getattr(self, k) for k in self.KEYS})
+        return Float32MultiArray(layout=layout(label, (("message", self.vector.shape[0]),)),
+                                 data=_f32_data(self.vector))
+
+    @classmethod
+    def from_msg(cls, msg, expect: Expect = ANY) -> "ClusterMessage":
+        label, _ = read_layout(cls.NAME, msg, cls.AXES, offset=0)
+        fields = _ints(cls.NAME, parse_label(label, cls.NAME, cls.VERSION, cls.KEYS), cls.KEYS)
+        return cls(**fields, vector=_f32_values(msg)).check(expect)
+
+
+@dataclass(frozen=True, eq=False)
+class Broadcast(Schema):
+    """Head -> members: the aggregated message vector, for the agents listed in `to`."""
+
+    NAME, VERSION = "pico.broadcast", 1
+    KEYS = ("agent", "tick", "to")
+    AXES = ("message",)
+
+    agent: int
+    tick: int
+    to: tuple
+    vector: np.ndarray
+
+    def __post_init__(self):
+        n = self.NAME
+        for k in ("agent", "tick"):
+            object.__setattr__(self, k, check_int(n, k, getattr(self, k)))
+        to = tuple(check_int(n, "to", a) for a in self.to)
+        if len(set(to)) != len(to):
+            raise MalformedError(n, f"repeated recipient in to={list(to)}")
+        object.__setattr__(self, "to", to)
+        object.__setattr__(self, "vector", float_array(n, "vector", self.vector, (None,)))
+
+    def check(self, expect: Expect = ANY) -> "Broadcast":
+        check_sender(self.NAME, self.agent, expect)
+        for a in self.to:
+            check_agent(self.NAME, "to", a, expect)
+        check_tick(self.NAME, self.tick, expect)
+        _check_vector(self.NAME, self.vector, expect)
+        return self
+
+    def to_msg(self) -> Float32MultiArray:
+        label = format_label(self.NAME, self.VERSION, {"agent": self.agent, "tick": self.tick, "to": self.to})
+        return Float32MultiArray(layout=layout(label, (("message", self.vector.shape[0]),)),
+                                 data=_f32_data(self.vector))
+
+    @classmethod
+    def from_msg(cls, msg, expect: Expect = ANY) -> "Broadcast":
+        label, _ = read_layout(cls.NAME, msg, cls.AXES, offset=0)
+        raw = parse_label(label, cls.NAME, cls.VERSION, cls.KEYS)
+        ints = _ints(cls.NAME, raw, ("agent", "tick"))
+        return cls(**ints, to=to_ints(cls.NAME, "to", raw["to"]), vector=_f32_values(msg)).check(expect)
+
+
+@dataclass(frozen=True, eq=False)
+class Command(Schema):
+    """Agent -> sim: the action (sim.actions: 0 stay, 1 east, 2 south, 3 west, 4 north) for a tick."""
+
+    NAME, VERSION = "pico.cmd", 1
+    KEYS = ("agent", "tick")
+    AXES = ("action",)
+
+    agent: int
+    tick: int
+    action: int
+
+    def __post_init__(self):
+        for k in self.KEYS:
+            object.__setattr__(self, k, check_int(self.NAME, k, getattr(self, k)))
+        object.__setattr__(self, "action", check_int(self.NAME, "action", self.action, 0, N_ACTIONS - 1))
+
+    def check(self, expect: Expect = ANY) -> "Command":
+        check_sender(self.NAME, self.agent, expect)
+        check_tick(self.NAME, self.tick, expect)
+        return self
+
+    def to_msg(self) -> UInt8MultiArray:
+        label = format_label(self.NAME, self.VERSION, {"agent": self.agent, "tick": self.tick})
+        return UInt8MultiArray(layout=layout(label, (("action", 1),)), data=[self.action])
+
+    @classmethod
+    def from_msg(cls, msg, expect: Expect = ANY) -> "Command":
+        label, sizes = read_layout(cls.NAME, msg, cls.AXES, offset=0)
+        if sizes != (1,):
+            raise ShapeError(cls.NAME, f"action has size {sizes[0]}, expected 1")
+        fields = _ints(cls.NAME, parse_label(label, cls.NAME, cls.VERSION, cls.KEYS), cls.KEYS)
+        return cls(**fields, action=int(msg.data[0])).check(expect)

@@ -1,0 +1,143 @@
+"""What every schema shares: the receiver's expectations, field checks, the MultiArray layout."""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+from std_msgs.msg import MultiArrayDimension, MultiArrayLayout
+
+from .errors import (MalformedError, NonFiniteError, RangeError, ShapeError, SpoofError,
+                     StaleTickError, UnknownAgentError)
+
+
+@dataclass(frozen=True)
+class Expect:
+    """What the receiver knows; None skips that check.
+
+    n_agents: ids must be in 0..n_agents-1.  tick: the current tick (anything else is stale).
+    agent: the sender this topic belongs to (another id is spoofed).  shape: the map's (H, W),
+    for positions.  dim: the message vector length.
+    """
+
+    n_agents: int | None = None
+    tick: int | None = None
+    agent: int | None = None
+    shape: tuple[int, int] | None = None
+    dim: int | None = None
+
+    def replace(self, **kw) -> "Expect":
+        return dataclasses.replace(self, **kw)
+
+
+ANY = Expect()
+
+
+class Schema:
+    """Mixin for the frozen schema dataclasses: NAME, VERSION, and equality that understands
+    numpy fields. Subclasses validate intrinsic properties in __post_init__ and contextual ones
+    in check(expect)."""
+
+    NAME = ""
+    VERSION = 0
+
+    def __eq__(self, other):
+        if type(other) is not type(self):
+            return NotImplemented
+        for f in dataclasses.fields(self):
+            a, b = getattr(self, f.name), getattr(other, f.name)
+            if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+                if not (np.shape(a) == np.shape(b) and np.array_equal(a, b)):
+                    return False
+            elif a != b:
+                return False
+        return True
+
+    __hash__ = None
+
+    def check(self, expect: Expect = ANY) -> "Schema":
+        return self
+
+
+def check_int(schema: str, key: str, v, low: int = 0, high: int | None = None) -> int:
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
+        raise MalformedError(schema, f"{key} must be an int, got {type(v).__name__}")
+    v = int(v)
+    if v < low or (high is not None and v > high):
+        raise RangeError(schema, f"{key}={v} outside {low}..{'' if high is None else high}")
+    return v
+
+
+def check_agent(schema: str, key: str, agent: int, expect: Expect) -> None:
+    if expect.n_agents is not None and not 0 <= agent < expect.n_agents:
+        raise UnknownAgentError(schema, f"{key}={agent} is not one of the {expect.n_agents} agents")
+
+
+def check_sender(schema: str, agent: int, expect: Expect) -> None:
+    check_agent(schema, "agent", agent, expect)
+    if expect.agent is not None and agent != expect.agent:
+        raise SpoofError(schema, f"agent={agent} on the topic of agent {expect.agent}")
+
+
+def check_tick(schema: str, tick: int, expect: Expect) -> None:
+    if expect.tick is not None and tick != expect.tick:
+        raise StaleTickError(schema, f"tick {tick}, current tick is {expect.tick}")
+
+
+def check_cell(schema: str, key: str, row: int, col: int, expect: Expect) -> None:
+    if expect.shape is not None:
+        h, w = expect.shape
+        if not (0 <= row < h and 0 <= col < w):
+            raise RangeError(schema, f"{key} ({row}, {col}) outside the {h}x{w} map")
+
+
+def float_array(schema: str, key: str, v, shape: tuple | None = None) -> np.ndarray:
+    """A read-only float32 copy of v, checked for shape (None entries: any) and finiteness."""
+    try:
+        a = np.array(v, dtype=np.float32)
+    except (TypeError, ValueError):
+        raise MalformedError(schema, f"{key} is not numeric") from None
+    if shape is not None and (a.ndim != len(shape) or any(
+            s is not None and s != n for s, n in zip(shape, a.shape))):
+        raise ShapeError(schema, f"{key} has shape {a.shape}, expected {shape}")
+    if not np.isfinite(a).all():
+        raise NonFiniteError(schema, f"{key} holds NaN or infinity")
+    a.flags.writeable = False
+    return a
+
+
+def layout(label: str, axes: tuple[tuple[str, int], ...], offset: int = 0) -> MultiArrayLayout:
+    """dim[0] = the envelope (size 1), then the payload axes; strides as ROS defines them
+    (stride[i] = product of sizes i..end)."""
+    sizes = [1] + [n for _, n in axes]
+    strides = np.cumprod(sizes[::-1])[::-1].tolist()
+    labels = [label] + [k for k, _ in axes]
+    dims = [MultiArrayDimension(label=lab, size=int(n), stride=int(s))
+            for lab, n, s in zip(labels, sizes, strides)]
+    return MultiArrayLayout(dim=dims, data_offset=int(offset))
+
+
+def read_layout(schema: str, msg, axes: tuple[str, ...], offset: int | None = None) -> tuple[str, tuple[int, ...]]:
+    """Check a MultiArray's layout against the axis names; return (envelope label, sizes).
+
+    `offset`: the exact data_offset required (None: any). The data length must equal
+    data_offset + product of the sizes.
+    """
+    dims = list(msg.layout.dim)
+    if len(dims) != len(axes) + 1:
+        raise MalformedError(schema, f"layout has {len(dims)} dims, expected {len(axes) + 1}")
+    if dims[0].size != 1:
+        raise ShapeError(schema, f"envelope dim has size {dims[0].size}, expected 1")
+    for d, name in zip(dims[1:], axes):
+        if d.label != name:
+            raise MalformedError(schema, f"layout axis {d.label!r}, expected {name!r}")
+    sizes = tuple(int(d.size) for d in dims[1:])
+    expect_strides = np.cumprod(([1] + list(sizes))[::-1])[::-1].tolist()
+    if [int(d.stride) for d in dims] != expect_strides:
+        raise MalformedError(schema, f"layout strides {[d.stride for d in dims]}, expected {expect_strides}")
+    off = int(msg.layout.data_offset)
+    if offset is not None and off != offset:
+        raise ShapeError(schema, f"data_offset {off}, expected {offset}")
+    if len(msg.data) != off + int(np.prod(sizes, dtype=np.int64)):
+        raise ShapeError(schema, f"{len(msg.data)} data values for layout {sizes} + offset {off}")
+    return dims[0].label, sizes

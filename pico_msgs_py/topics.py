@@ -1,0 +1,114 @@
+"""Every topic of the system, its type and its QoS, defined once.
+
+Layout (64 agents in mind, FACTS section 6): the sim talks to each agent on that agent's own
+topics under /agv_<id>; the agents talk to each other on three shared topics (beacons, cluster,
+broadcast) that each message's envelope addresses, so a process hosting many agents needs one
+subscription per shared topic instead of one per peer (64 x 63 subscriptions cost 525 MB and
+seconds of discovery). Shared topics have 64 writers, hence depth 128 (depth 10 lost 23 %).
+
+QoS (REP-2003): the map and goals are latched (reliable + transient_local, depth 1) so late
+joiners get them, and subscribers must ask for transient_local too. Poses are sensor-like (best
+effort). Observations are sensor-like in kind but drive the lockstep: a lost one is a lost
+command, so they are reliable. Commands, protocol messages, /diagnostics and markers are
+reliable, volatile.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import OccupancyGrid
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float32MultiArray, UInt8MultiArray
+from visualization_msgs.msg import MarkerArray
+
+
+def _qos(depth: int, reliable: bool = True, latched: bool = False) -> QoSProfile:
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+SHARED_DEPTH = 128
+
+LATCHED_QOS = _qos(1, latched=True)            # /map, /agv_<id>/goal
+SENSOR_QOS = _qos(5, reliable=False)           # /agv_<id>/pose
+OBS_QOS = _qos(10)                             # /agv_<id>/obs
+COMMAND_QOS = _qos(10)                         # /agv_<id>/cmd
+SHARED_QOS = _qos(SHARED_DEPTH)                # /pico/beacons, /pico/cluster, /pico/broadcast
+CLOCK_QOS = _qos(1)                            # /clock (rclpy's time source reads it best effort)
+DIAGNOSTICS_QOS = _qos(10)                     # /diagnostics
+MARKERS_QOS = _qos(10)                         # /pico/markers (RViz subscribes reliable)
+
+MAP = "/map"
+CLOCK = "/clock"
+DIAGNOSTICS = "/diagnostics"
+MARKERS = "/pico/markers"
+BEACONS = "/pico/beacons"
+CLUSTER = "/pico/cluster"
+BROADCAST = "/pico/broadcast"
+
+SIM_NODE = "pico_sim"
+
+
+def agent_namespace(agent: int) -> str:
+    return f"/agv_{int(agent)}"
+
+
+def obs_topic(agent: int) -> str:
+    return f"{agent_namespace(agent)}/obs"
+
+
+def pose_topic(agent: int) -> str:
+    return f"{agent_namespace(agent)}/pose"
+
+
+def goal_topic(agent: int) -> str:
+    return f"{agent_namespace(agent)}/goal"
+
+
+def cmd_topic(agent: int) -> str:
+    return f"{agent_namespace(agent)}/cmd"
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    """`name` may hold "<id>" for a per-agent topic. `schema` names the pico_msgs_py schema."""
+
+    name: str
+    msg_type: type
+    qos: QoSProfile
+    schema: str
+    publisher: str
+    subscribers: str
+
+    @property
+    def type_name(self) -> str:
+        """As the graph API and `ros2 topic list -t` spell it, e.g. std_msgs/msg/UInt8MultiArray."""
+        return f"{self.msg_type.__module__.split('.')[0]}/msg/{self.msg_type.__name__}"
+
+    def resolve(self, agent: int | None = None) -> str:
+        if "<id>" in self.name:
+            if agent is None:
+                raise ValueError(f"topic {self.name} needs an agent id")
+            return self.name.replace("<id>", str(int(agent)))
+        return self.name
+
+
+TOPICS = (
+    TopicSpec(MAP, OccupancyGrid, LATCHED_QOS, "pico.map/1", "sim", "agents, RViz"),
+    TopicSpec(CLOCK, Clock, CLOCK_QOS, "-", "sim", "nodes with use_sim_time"),
+    TopicSpec("/agv_<id>/obs", Float32MultiArray, OBS_QOS, "pico.obs/1", "sim", "agent <id>"),
+    TopicSpec("/agv_<id>/pose", PoseStamped, SENSOR_QOS, "pico.pose/1", "sim", "RViz, tools"),
+    TopicSpec("/agv_<id>/goal", PoseStamped, LATCHED_QOS, "pico.pose/1", "sim", "RViz, tools"),
+    TopicSpec("/agv_<id>/cmd", UInt8MultiArray, COMMAND_QOS, "pico.cmd/1", "agent <id>", "sim"),
+    TopicSpec(BEACONS, Float32MultiArray, SHARED_QOS, "pico.beacon/1", "agents", "agents, sim (markers)"),
+    TopicSpec(CLUSTER, Float32MultiArray, SHARED_QOS, "pico.cluster/1", "agents (members)", "agents (heads)"),
+    TopicSpec(BROADCAST, Float32MultiArray, SHARED_QOS, "pico.broadcast/1", "agents (heads)", "agents (members)"),
+    TopicSpec(DIAGNOSTICS, DiagnosticArray, DIAGNOSTICS_QOS, "pico.metrics/1", "sim, agents", "tools"),
+    TopicSpec(MARKERS, MarkerArray, MARKERS_QOS, "pico.markers/1", "sim", "RViz"),
+)
+TOPIC_BY_NAME = {t.name: t for t in TOPICS}

@@ -1,0 +1,84 @@
+"""ROS process environment defaults: keep DDS discovery on this host, in a domain of our own.
+
+Fast DDS multicasts discovery onto the network by default (FACTS section 6). Every PICO entry
+point calls `apply_ros_env()` before `rclpy.init()` so that, unless the user opts into a real
+multi-host fleet with `PICO_ROS_FLEET=1`, traffic stays on loopback
+(`ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`) and in a domain no other run on this machine uses.
+
+The domain: an explicit `domain_id`, else `ROS_DOMAIN_ID` already in the environment (so a parent
+such as `pico run` or the test harness puts its children in one domain), else one derived from
+the process id. To join nodes started from separate shells, export the same `ROS_DOMAIN_ID`.
+"""
+from __future__ import annotations
+
+import os
+
+FLEET_VAR = "PICO_ROS_FLEET"
+# Fast DDS on Linux maps domains 0..101 to ports without clashes; 0 is the ROS default that
+# other ROS users on the host are likely to be in, so we stay in 1..101.
+DOMAIN_MIN, DOMAIN_MAX = 1, 101
+
+
+class RosEnvError(ValueError):
+    """A ROS_DOMAIN_ID that is not an integer in range."""
+
+
+def fleet_mode(environ: dict | None = None) -> bool:
+    env = os.environ if environ is None else environ
+    return env.get(FLEET_VAR, "").strip().lower() in ("1", "true", "yes", "on")
+
+
+def domain_for_pid(pid: int | None = None) -> int:
+    """A domain id in DOMAIN_MIN..DOMAIN_MAX derived from a process id (default: ours)."""
+    pid = os.getpid() if pid is None else int(pid)
+    return DOMAIN_MIN + pid % (DOMAIN_MAX - DOMAIN_MIN + 1)
+
+
+def check_domain(domain_id) -> int:
+    try:
+        d = int(str(domain_id).strip())
+    except ValueError:
+        raise RosEnvError(f"ROS_DOMAIN_ID must be an integer, got {domain_id!r}") from None
+    if not 0 <= d <= 232:
+        raise RosEnvError(f"ROS_DOMAIN_ID must be in 0..232, got {d}")
+    return d
+
+
+def ros_env(domain_id: int | None = None, environ: dict | None = None) -> dict[str, str]:
+    """The variables a PICO ROS process needs, to merge into its environment.
+
+    In fleet mode (PICO_ROS_FLEET=1) nothing is imposed: the ROS defaults (or the user's own
+    settings) stay, except an explicit `domain_id`.
+    """
+    env = os.environ if environ is None else environ
+    if fleet_mode(env):
+        return {} if domain_id is None else {"ROS_DOMAIN_ID": str(check_domain(domain_id))}
+    if domain_id is None:
+        current = env.get("ROS_DOMAIN_ID", "").strip()
+        domain_id = check_domain(current) if current else domain_for_pid()
+    return {
+        "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+        "ROS_DOMAIN_ID": str(check_domain(domain_id)),
+        # Static peers would be contacted whatever the range says; a local run needs none.
+        "ROS_STATIC_PEERS": "",
+    }
+
+
+def apply_ros_env(domain_id: int | None = None) -> dict[str, str]:
+    """Set `ros_env(domain_id)` in os.environ (call before rclpy.init); returns what was set."""
+    values = ros_env(domain_id)
+    os.environ.update(values)
+    # ROS_LOCALHOST_ONLY is deprecated in Jazzy and, if set to 1, overrides the range; drop
+    # it so the range above is what applies.
+    if values and not fleet_mode():
+        os.environ.pop("ROS_LOCALHOST_ONLY", None)
+    return values
+
+
+def child_env(domain_id: int | None = None, base: dict | None = None) -> dict[str, str]:
+    """A full environment for a child ROS process: `base` (default os.environ) plus ros_env."""
+    env = dict(os.environ if base is None else base)
+    env.update(ros_env(domain_id, env))
+    if not fleet_mode(env):
+        env.pop("ROS_LOCALHOST_ONLY", None)
+    return env

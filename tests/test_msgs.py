@@ -1,0 +1,223 @@
+"""pico_msgs_py: every schema through a real, serialized rclpy message, and every rejection."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from rclpy.serialization import deserialize_message, serialize_message
+
+import pico_msgs_py as pm
+import std_msgs.msg as std_msgs
+from pico_msgs_py import topics
+from pico_msgs_py.markers import scene_markers
+
+FRAME = pm.GridFrame(height=4, width=5, resolution=0.5)
+
+
+def wire(msg):
+    """Serialize to CDR bytes and back, as DDS would carry it."""
+    return deserialize_message(serialize_message(msg), type(msg))
+
+
+def obs(**kw):
+    fov = np.zeros((4, 11, 11), np.float32)
+    fov[0, 5, 5] = fov[3, 0, :] = 1.0
+    args = dict(agent=3, episode=1, tick=12, row=4, col=5, fov=fov, goal_vec=[0.6, -0.8, 5.0])
+    args.update(kw)
+    return pm.Observation(**args)
+
+
+SAMPLES = [
+    obs(),
+    pm.Beacon(agent=3, tick=12, row=4, col=5, role="head", priority=0.73),
+    pm.ClusterMessage(agent=3, head=7, tick=12, vector=np.linspace(-1, 1, 32)),
+    pm.Broadcast(agent=7, tick=12, to=(3, 5, 9), vector=np.arange(32) / 7),
+    pm.Command(agent=3, tick=12, action=4),
+    pm.GridMap(np.array([[0, 1, 0, 0, 0], [0, 0, 0, 1, 1], [1, 0, 0, 0, 0], [0, 0, 0, 0, 1]], bool),
+               resolution=0.5, tick=40),
+    pm.Metrics("pico_sim", episode=2, tick=40, values={"CA": 3, "CR": 0.1, "instance": "a b.map"}),
+]
+
+
+@pytest.mark.parametrize("sample", SAMPLES, ids=lambda s: s.NAME)
+def test_round_trip_through_the_wire(sample):
+    back = type(sample).from_msg(wire(sample.to_msg()))
+    assert (back[0] if isinstance(back, list) else back) == sample
+
+
+def test_cell_pose_round_trip_and_metres():
+    msg = pm.CellPose(row=0, col=4, tick=9).to_msg(FRAME)
+    # Row 0 is the north (top) row: y = (4 - 0 - 0.5) * 0.5; col 4: x = 4.5 * 0.5.
+    assert (msg.pose.position.x, msg.pose.position.y, msg.header.frame_id) == (2.25, 1.75, "map")
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (9, 0)
+    assert pm.CellPose.from_msg(wire(msg), FRAME) == pm.CellPose(0, 4, 9)
+
+
+def test_observation_wire_layout_is_readable():
+    msg = obs().to_msg()
+    d = msg.layout.dim
+    assert d[0].label == "pico.obs/1 agent=3 episode=1 tick=12 row=4 col=5"
+    assert [(x.label, x.size, x.stride) for x in d[1:]] == [("channel", 4, 484), ("row", 11, 121), ("col", 11, 11)]
+    assert (d[0].size, d[0].stride, msg.layout.data_offset, len(msg.data)) == (1, 484, 3, 487)
+    assert list(msg.data[:3]) == pytest.approx([0.6, -0.8, 5.0])
+
+
+def test_map_rows_are_flipped_north_up():
+    gm = SAMPLES[5]
+    msg = gm.to_msg()
+    # OccupancyGrid row 0 is the southmost = grid row 3 = [0, 0, 0, 0, 1].
+    assert list(msg.data[:5]) == [0, 0, 0, 0, 100]
+    assert (msg.info.width, msg.info.height, msg.info.resolution) == (5, 4, 0.5)
+
+
+def test_command_and_beacon_labels():
+    assert SAMPLES[4].to_msg().layout.dim[0].label == "pico.cmd/1 agent=3 tick=12"
+    assert list(SAMPLES[4].to_msg().data) == [4]
+    assert SAMPLES[1].to_msg().layout.dim[0].label == "pico.beacon/1 agent=3 tick=12 row=4 col=5 role=head"
+
+
+@settings(max_examples=40, deadline=None)
+@given(agent=st.integers(0, 63), head=st.integers(0, 63), tick=st.integers(0, 2**31 - 1),
+       vec=st.lists(st.floats(-1e6, 1e6, width=32), min_size=0, max_size=64))
+def test_cluster_message_round_trip_property(agent, head, tick, vec):
+    m = pm.ClusterMessage(agent, head, tick, np.array(vec, np.float32))
+    assert pm.ClusterMessage.from_msg(wire(m.to_msg())) == m
+
+
+# --- rejections -----------------------------------------------------------------------------
+
+def relabel(msg, label):
+    msg.layout.dim[0].label = label
+    return msg
+
+
+E = pm.Expect(n_agents=8, tick=12, agent=3, shape=(10, 10), dim=32)
+
+
+CASES = [
+    # version mismatch, for each envelope schema
+    (pm.Observation, lambda: relabel(obs().to_msg(), "pico.obs/2 agent=3 episode=1 tick=12 row=4 col=5"), pm.ANY, pm.VersionError),
+    (pm.Beacon, lambda: relabel(SAMPLES[1].to_msg(), "pico.beacon/0 agent=3 tick=12 row=4 col=5 role=head"), pm.ANY, pm.VersionError),
+    (pm.ClusterMessage, lambda: relabel(SAMPLES[2].to_msg(), "pico.cluster/2 agent=3 head=7 tick=12"), pm.ANY, pm.VersionError),
+    (pm.Broadcast, lambda: relabel(SAMPLES[3].to_msg(), "pico.broadcast/9 agent=7 tick=12 to=3"), pm.ANY, pm.VersionError),
+    (pm.Command, lambda: relabel(SAMPLES[4].to_msg(), "pico.cmd/2 agent=3 tick=12"), pm.ANY, pm.VersionError),
+    # not this schema / malformed envelope or layout
+    (pm.Command, lambda: relabel(SAMPLES[4].to_msg(), "pico.beacon/1 agent=3 tick=12"), pm.ANY, pm.MalformedError),
+    (pm.Command, lambda: relabel(SAMPLES[4].to_msg(), "pico.cmd/1 agent=3"), pm.ANY, pm.MalformedError),
+    (pm.Command, lambda: relabel(SAMPLES[4].to_msg(), "pico.cmd/1 agent=3 tick=12 extra=1"), pm.ANY, pm.MalformedError),
+    (pm.Command, lambda: relabel(SAMPLES[4].to_msg(), "pico.cmd/1 agent=x tick=12"), pm.ANY, pm.MalformedError),
+    (pm.Command, lambda: relabel(SAMPLES[4].to_msg(), ""), pm.ANY, pm.MalformedError),
+    (pm.Command, lambda: std_msgs.UInt8MultiArray(data=[1]), pm.ANY, pm.MalformedError),
+    (pm.Command, lambda: with_data(SAMPLES[4].to_msg(), [1, 2]), pm.ANY, pm.ShapeError),
+    (pm.Command, lambda: with_data(SAMPLES[4].to_msg(), [5]), pm.ANY, pm.RangeError),
+    (pm.Beacon, lambda: relabel(SAMPLES[1].to_msg(), "pico.beacon/1 agent=3 tick=12 row=4 col=5 role=king"), pm.ANY, pm.RangeError),
+    (pm.Beacon, lambda: with_data(SAMPLES[1].to_msg(), [1.5]), pm.ANY, pm.RangeError),
+    (pm.Beacon, lambda: with_data(SAMPLES[1].to_msg(), [float("nan")]), pm.ANY, pm.NonFiniteError),
+    (pm.Observation, lambda: with_data(obs().to_msg(), [0.6, -0.8, 5.0] + [0.5] * 484), pm.ANY, pm.RangeError),
+    (pm.Observation, lambda: with_data(obs().to_msg(), [0.6, -0.8, float("inf")] + [0.0] * 484), pm.ANY, pm.NonFiniteError),
+    (pm.Observation, lambda: with_data(obs().to_msg(), [0.0] * 400), pm.ANY, pm.ShapeError),
+    (pm.ClusterMessage, lambda: with_data(SAMPLES[2].to_msg(), [float("nan")] * 32), pm.ANY, pm.NonFiniteError),
+    # checks against what the receiver knows
+    (pm.Command, lambda: pm.Command(9, 12, 1).to_msg(), E, pm.UnknownAgentError),
+    (pm.Command, lambda: pm.Command(2, 12, 1).to_msg(), E, pm.SpoofError),
+    (pm.Command, lambda: pm.Command(3, 11, 1).to_msg(), E, pm.StaleTickError),
+    (pm.ClusterMessage, lambda: pm.ClusterMessage(3, 8, 12, np.zeros(32)).to_msg(), E, pm.UnknownAgentError),
+    (pm.ClusterMessage, lambda: pm.ClusterMessage(3, 7, 12, np.zeros(31)).to_msg(), E, pm.ShapeError),
+    (pm.Broadcast, lambda: pm.Broadcast(3, 12, (1, 8), np.zeros(32)).to_msg(), E, pm.UnknownAgentError),
+    (pm.Broadcast, lambda: relabel(pm.Broadcast(3, 12, (1,), np.zeros(32)).to_msg(), "pico.broadcast/1 agent=3 tick=12 to=1,1"), pm.ANY, pm.MalformedError),
+    (pm.Beacon, lambda: pm.Beacon(3, 12, 10, 0, "member", 0.5).to_msg(), E, pm.RangeError),
+    (pm.Observation, lambda: obs(tick=13).to_msg(), E, pm.StaleTickError),
+    (pm.Observation, lambda: obs(agent=4).to_msg(), E, pm.SpoofError),
+    (pm.GridMap, lambda: with_frame(SAMPLES[5].to_msg(), "odom"), pm.ANY, pm.MalformedError),
+    (pm.GridMap, lambda: with_data(SAMPLES[5].to_msg(), [50] + [0] * 19), pm.ANY, pm.RangeError),
+    (pm.GridMap, lambda: with_data(SAMPLES[5].to_msg(), [0] * 19), pm.ANY, pm.ShapeError),
+    (pm.GridMap, lambda: SAMPLES[5].to_msg(), pm.Expect(shape=(5, 4)), pm.ShapeError),
+    (pm.Metrics, lambda: with_schema(SAMPLES[6].to_msg(), "pico.metrics/2"), pm.ANY, pm.VersionError),
+    (pm.Metrics, lambda: SAMPLES[6].to_msg(), pm.Expect(tick=41), pm.StaleTickError),
+]
+
+
+def with_data(msg, data):
+    msg.data = data
+    return msg
+
+
+def with_frame(msg, frame):
+    msg.header.frame_id = frame
+    return msg
+
+
+def with_schema(msg, schema):
+    msg.status[0].values[0].value = schema
+    return msg
+
+
+@pytest.mark.parametrize("schema,make,expect,error", CASES,
+                         ids=[f"{c[0].NAME}-{c[3].__name__}-{i}" for i, c in enumerate(CASES)])
+def test_rejections(schema, make, expect, error):
+    with pytest.raises(error) as ei:
+        schema.from_msg(wire(make()), expect)
+    assert isinstance(ei.value, pm.SchemaError) and ei.value.reason in pm.REASONS
+    assert schema.NAME in str(ei.value)
+
+
+@pytest.mark.parametrize("make,error", [
+    (lambda: with_frame(pm.CellPose(0, 0, 1).to_msg(FRAME), "odom"), pm.MalformedError),
+    (lambda: moved(0.3, 0.0), pm.RangeError),          # off the cell centre
+    (lambda: moved(0.0, 1.0), pm.RangeError),          # off the map (row -1)
+    (lambda: moved(float("nan"), 0.0), pm.NonFiniteError),
+])
+def test_cell_pose_rejections(make, error):
+    with pytest.raises(error):
+        pm.CellPose.from_msg(wire(make()), FRAME)
+
+
+def moved(dx, dy):
+    msg = pm.CellPose(0, 0, 1).to_msg(FRAME)
+    msg.pose.position.x += dx
+    msg.pose.position.y += dy
+    return msg
+
+
+def test_construction_validates_too():
+    with pytest.raises(pm.RangeError):
+        pm.Command(0, 0, 5)
+    with pytest.raises(pm.ShapeError):
+        obs(fov=np.zeros((4, 10, 10)))
+    with pytest.raises(pm.NonFiniteError):
+        pm.Metrics("pico_sim", 0, 0, {"CR": float("nan")})
+
+
+def test_topics_table():
+    names = [t.name for t in topics.TOPICS]
+    assert names == ["/map", "/clock", "/agv_<id>/obs", "/agv_<id>/pose", "/agv_<id>/goal",
+                     "/agv_<id>/cmd", "/pico/beacons", "/pico/cluster", "/pico/broadcast",
+                     "/diagnostics", "/pico/markers"]
+    assert topics.TOPIC_BY_NAME["/agv_<id>/cmd"].resolve(7) == topics.cmd_topic(7) == "/agv_7/cmd"
+    m = topics.TOPIC_BY_NAME["/map"]
+    assert (m.type_name, m.qos.depth, m.qos.durability.name, m.qos.reliability.name) == \
+        ("nav_msgs/msg/OccupancyGrid", 1, "TRANSIENT_LOCAL", "RELIABLE")
+    assert topics.SENSOR_QOS.reliability.name == "BEST_EFFORT"
+    assert topics.SHARED_QOS.depth >= 100
+
+
+def test_markers():
+    arr = scene_markers(FRAME, 3, [[0, 0], [3, 4]], [[1, 1], [0, 4]], roles={1: "head"})
+    kinds = [(m.ns, m.type, m.action) for m in arr.markers]
+    assert kinds[0][2] == 3  # DELETEALL first
+    assert [k[0] for k in kinds[1:5]] == ["pico.markers/1 agents", "pico.markers/1 goals",
+                                          "pico.markers/1 links", "pico.markers/1 clusters"]
+    agents = arr.markers[1]
+    assert [(p.x, p.y) for p in agents.points] == [(0.25, 1.75), (2.25, 0.25)]
+    assert len(arr.markers[4].points) == 8  # one head: a square of 4 segments
+    wire(arr)
+
+
+def test_no_torch_import():
+    code = "import sys, pico_msgs_py, pico_msgs_py.topics, pico_msgs_py.markers; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.stdout.strip() == "False", out.stderr
