@@ -6,7 +6,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test venv clean-venv lock
+.PHONY: demo test venv clean-venv lock pogema-venv bench-sim
 
 $(STAMP): pyproject.toml requirements.lock $(shell find sim/native -name '*.rs' -o -name Cargo.toml 2>/dev/null)
 	test -x $(PY) || $(PY_BOOT) -m venv $(VENV)
@@ -29,3 +29,13 @@ lock:
 
 clean-venv:
 	rm -rf $(VENV)
+
+# pogema pins numpy <= 1.26.4, so it lives in its own venv; only `pico bench sim` uses it.
+pogema-venv: .venv-pogema/.installed
+.venv-pogema/.installed:
+	$(PY_BOOT) -m venv .venv-pogema
+	.venv-pogema/bin/pip install -q pogema==1.4.0 numpy==1.26.4 pydantic==1.9.1 gymnasium==0.28.1
+	touch $@
+
+bench-sim: $(STAMP) pogema-venv
+	$(VENV)/bin/pico bench sim

@@ -13,6 +13,7 @@ is by construction a crop of the global state.
 from __future__ import annotations
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
 AGENTS, OWN_GOAL, AGENT_GOALS, OBSTACLES = range(4)
 N_CHANNELS = 4
@@ -20,12 +21,9 @@ GOAL_DIST_CAP = 75.0
 
 
 def _crop(padded: np.ndarray, pos: np.ndarray, fov: int) -> np.ndarray:
-    """padded (B, H+2r, W+2r); pos (B, N, 2) -> (B, N, fov, fov) windows centred on pos."""
-    ar = np.arange(fov)
-    rows = pos[..., 0, None] + ar  # (B, N, fov): padded index = row - r + r + k
-    cols = pos[..., 1, None] + ar
-    b = np.arange(pos.shape[0])[:, None, None, None]
-    return padded[b, rows[..., :, None], cols[..., None, :]]
+    """padded (B, H+2r, W+2r, C); pos (B, N, 2) -> (B, N, C, fov, fov) windows centred on pos."""
+    windows = sliding_window_view(padded, (fov, fov), axis=(1, 2))  # (B, H, W, C, fov, fov) view
+    return windows[np.arange(pos.shape[0])[:, None], pos[..., 0], pos[..., 1]]
 
 
 def goal_vector(pos: np.ndarray, goals: np.ndarray, cap: float = GOAL_DIST_CAP) -> np.ndarray:
@@ -44,26 +42,35 @@ def observe(grid, pos, goals, fov: int = 11, cap: float = GOAL_DIST_CAP):
     goals = np.asarray(goals, dtype=np.int64)
     bsz, n, _ = pos.shape
     h, w = grid.shape[1:]
-    r = fov // 2
-    obs = np.zeros((bsz, n, N_CHANNELS, fov, fov), dtype=np.float32)
+    r, cells = fov // 2, fov * fov
+    bi = np.arange(bsz)[:, None]
 
-    walls = np.pad(grid, ((0, 0), (r, r), (r, r)), constant_values=True)
-    obs[:, :, OBSTACLES] = _crop(walls, pos, fov)
+    # Agents and obstacles: one padded (B, H+2r, W+2r, 2) map, cropped once for both channels.
+    world = np.zeros((bsz, h + 2 * r, w + 2 * r, 2), dtype=bool)
+    world[..., 1] = True
+    world[:, r:r + h, r:r + w, 1] = grid
+    world[bi, pos[..., 0] + r, pos[..., 1] + r, 0] = True
+    # One spare element at the end takes the writes of pairs that are not visible (no branching).
+    buf = np.zeros(bsz * n * N_CHANNELS * cells + 1, dtype=np.float32)
+    obs = buf[:-1].reshape(bsz, n, N_CHANNELS, fov, fov)
+    obs[:, :, AGENTS::OBSTACLES - AGENTS] = _crop(world, pos, fov)
 
-    occ = np.zeros((bsz, h + 2 * r, w + 2 * r), dtype=bool)
-    occ[np.arange(bsz)[:, None], pos[..., 0] + r, pos[..., 1] + r] = True
-    obs[:, :, AGENTS] = _crop(occ, pos, fov)
-
+    base = (np.arange(bsz * n).reshape(bsz, n) * N_CHANNELS) * cells  # start of each agent's obs
     rel = goals - pos  # own goal
-    inside = (np.abs(rel) <= r).all(-1)
-    bi, ai = np.nonzero(inside)
-    obs[bi, ai, OWN_GOAL, rel[bi, ai, 0] + r, rel[bi, ai, 1] + r] = 1.0
+    inside = (np.abs(rel[..., 0]) <= r) & (np.abs(rel[..., 1]) <= r)
+    own = base + OWN_GOAL * cells + (rel[..., 0] + r) * fov + rel[..., 1] + r
+    buf[np.where(inside, own, buf.size - 1)] = 1.0
 
     # Other agents' goals: pairs (i sees j) with j inside i's window, goal clamped to the border.
-    seen = (np.abs(pos[:, None, :, :] - pos[:, :, None, :]) <= r).all(-1)  # (B, i, j)
-    seen &= ~np.eye(n, dtype=bool)[None]
-    bi, ii, jj = np.nonzero(seen)
-    g = np.clip(goals[bi, jj] - pos[bi, ii], -r, r) + r
-    obs[bi, ii, AGENT_GOALS, g[:, 0], g[:, 1]] = 1.0
+    # Per coordinate on contiguous int32 (B, N) arrays: broadcasting over a trailing axis of 2 is slow.
+    pr, pc, qr, qc = (np.ascontiguousarray(a, dtype=np.int32) for a in
+                      (pos[..., 0], pos[..., 1], goals[..., 0], goals[..., 1]))
+    seen = (np.abs(pr[:, None, :] - pr[:, :, None]) <= r) & (np.abs(pc[:, None, :] - pc[:, :, None]) <= r)
+    seen[:, np.arange(n), np.arange(n)] = False  # (B, i, j): i sees j
+    gr = np.clip(qr[:, None, :] - pr[:, :, None], -r, r) + r
+    gc = np.clip(qc[:, None, :] - pc[:, :, None], -r, r) + r
+    idx = base[..., None] + AGENT_GOALS * cells + gr * fov + gc
+    buf[np.where(seen, idx, buf.size - 1)] = 1.0
+    buf[-1] = 0.0
 
     return obs, goal_vector(pos, goals, cap)

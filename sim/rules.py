@@ -59,24 +59,20 @@ def step_pico(grid, pos, actions):
     tgt, ev = _targets(grid, pos, actions)
     bsz, n, _ = pos.shape
     h, w = grid.shape[1:]
-    occ = np.zeros((bsz, h * w), dtype=np.int32)
-    flat = pos[..., 0] * w + pos[..., 1]
-    np.add.at(occ, (np.repeat(np.arange(bsz), n), flat.ravel()), 1)
-    new = pos.copy()
     rows = np.arange(bsz)
-    for i in range(n):  # id order against the live grid
-        moving = ev[:, i] == Event.MOVED
-        if not moving.any():
-            continue
-        t = tgt[:, i, 0] * w + tgt[:, i, 1]
-        free = occ[rows, t] == 0
-        go = moving & free
-        ev[moving & ~free, i] = Event.AGENT
-        src = flat[:, i]
-        occ[rows[go], src[go]] -= 1
-        occ[rows[go], t[go]] += 1
-        new[go, i] = tgt[go, i]
-    return new, ev
+    src = pos[..., 0] * w + pos[..., 1]  # (B, N) flat cells
+    dst = tgt[..., 0] * w + tgt[..., 1]
+    occ = np.zeros((bsz, h * w), dtype=np.int32)
+    np.add.at(occ, (np.repeat(rows, n), src.ravel()), 1)
+    moving = (ev == Event.MOVED).astype(np.int32)
+    went = np.zeros((bsz, n), dtype=bool)
+    for i in range(n):  # id order against the live grid; few numpy calls per agent (hot loop)
+        go = moving[:, i] & (occ[rows, dst[:, i]] == 0)
+        occ[rows, src[:, i]] -= go
+        occ[rows, dst[:, i]] += go
+        went[:, i] = go
+    ev[(ev == Event.MOVED) & ~went] = Event.AGENT
+    return np.where(went[..., None], tgt, pos), ev
 
 
 def step_simultaneous(grid, pos, actions):
