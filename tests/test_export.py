@@ -71,3 +71,101 @@ def test_loader_errors(tmp_path):
         torch.jit.save(torch.jit.script(torch.nn.Linear(2, 2)), str(other))
     with pytest.raises(ValueError, match="not a PICO model file"):
         load_model(other)
+
+
+# ---- the policy pipeline on an exported (random-init) model -----------------------------------
+
+import numpy as np  # noqa: E402
+
+from models import cbrp  # noqa: E402
+from models.policy import AgentPolicy, PicoPolicy, PolicyConfig, make_planner, valid_actions  # noqa: E402
+from sim.env import BatchEnv  # noqa: E402
+from sim.instance import Instance  # noqa: E402
+
+
+def random_instance(seed, side=12, n=8, density=0.15):
+    rng = np.random.default_rng(seed)
+    grid = rng.random((side, side)) < density
+    free = np.argwhere(~grid)
+    cells = free[rng.permutation(len(free))[: 2 * n]]
+    return Instance(grid, cells[:n], cells[n:], name=f"rand{seed}")
+
+
+def rollout(model, cfg, seed, steps=12, batch=2):
+    env = BatchEnv([random_instance(seed + k) for k in range(batch)], max_steps=steps)
+    pol = PicoPolicy(model, cfg)
+    rng = np.random.default_rng(seed)
+    pol.reset(env, rng)
+    acts, roles = [], []
+    while not env.done.all():
+        a = pol.act(env, rng)
+        acts.append(a)
+        roles.append(pol.state.role.copy())
+        env.step(a)
+    return np.stack(acts), np.stack(roles), env.pos.copy()
+
+
+@pytest.mark.parametrize("priority", ["learned", "heuristic"])
+def test_policy_deterministic_by_seed(exported, priority):
+    model = load_model(exported[1])
+    cfg = PolicyConfig(priority=priority)
+    a1, r1, p1 = rollout(model, cfg, seed=5)
+    a2, r2, p2 = rollout(model, cfg, seed=5)
+    assert np.array_equal(a1, a2) and np.array_equal(r1, r2) and np.array_equal(p1, p2)
+    assert a1.shape == (12, 2, 8) and ((a1 >= 0) & (a1 < 5)).all()
+    assert (r1[-1] == cbrp.HEAD).any()  # an election happened
+
+
+def test_per_agent_pipeline_equals_batched(exported):
+    model = load_model(exported[1])
+    cfg = PolicyConfig(cbrp=cbrp.CBRPConfig(rounds_per_step=2), mask=True)
+    inst = random_instance(11, side=10, n=6)
+    env, env2 = BatchEnv([inst], max_steps=10), BatchEnv([inst], max_steps=10)
+    batched = PicoPolicy(model, cfg)
+    rng = np.random.default_rng(0)
+    batched.reset(env, rng)
+    agents = [AgentPolicy(model, i, cfg) for i in range(6)]
+    for i, a in enumerate(agents):
+        a.reset(inst.starts[i], inst.goals[i])
+    for _ in range(10):
+        want = batched.act(env, rng)[0]
+        obs, goal = env2.observe()
+        msgs = [a.encode(obs[0, i], goal[0, i], env2.pos[0, i], env2.goals[0, i])[1] for i, a in enumerate(agents)]
+        for _ in range(cfg.cbrp.rounds_per_step):
+            beacons = [a.beacon() for a in agents]  # roles at the start of the round
+            for a in agents:
+                a.elect(beacons)
+        inbox = [(i, tuple(env2.pos[0, i]), m) for i, m in enumerate(msgs)]
+        casts = [(a.agent_id, a.pos, a.broadcast(inbox)) for a in agents if a.is_head]
+        got = np.array([a.decide(casts) for a in agents])
+        assert [a.state.role for a in agents] == batched.state.role[0].tolist()
+        assert np.allclose([a._tick["received"] for a in agents], batched.last["received"][0], atol=1e-5)
+        assert np.array_equal(got, want)
+        env.step(want[None])
+        env2.step(got[None])
+
+
+def test_mask_keeps_actions_valid(exported):
+    model = load_model(exported[1])
+    env = BatchEnv([random_instance(21, side=8, n=10, density=0.3)], max_steps=15)
+    pol = make_planner({"model": str(exported[1]), "mask": True})
+    rng = np.random.default_rng(1)
+    pol.reset(env, rng)
+    while not env.done.all():
+        env.step(pol.act(env, rng))
+    # Masked moves never hit an obstacle or the border (two agents may still pick the same free cell).
+    assert env.counts["CO"][0] == 0 and env.counts["OOB"][0] == 0
+    assert env.counts["TM"][0] > 0
+
+
+def test_valid_actions_from_observation():
+    obs = np.zeros((4, 11, 11), np.float32)
+    obs[3, 5, 6] = 1  # obstacle east
+    obs[0, 6, 5] = 1  # agent south
+    obs[0, 5, 5] = 1  # itself
+    assert valid_actions(obs).tolist() == [True, False, False, True, True]
+
+
+def test_missing_model_is_a_clear_error(tmp_path):
+    with pytest.raises(FileNotFoundError, match="pico export"):
+        make_planner({"model": str(tmp_path / "none.pt")})

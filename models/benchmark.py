@@ -1,0 +1,99 @@
+"""`pico bench model`: inference time of the TorchScript model on one CPU thread.
+
+Targets (issue 4): encode + act for one agent p50 <= 1 ms (what a ROS agent node runs each
+tick); 64 agents batched p50 <= 5 ms (what the batched evaluator runs per episode and tick).
+Also printed: the whole batched tick for 64 agents (encode, CBRP election and routing, act).
+"""
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+TARGET_ONE_MS, TARGET_BATCH_MS = 1.0, 5.0
+
+
+def add_arguments(p):
+    p.add_argument("--model", default=None, help="model file (default: models/pico_default.pt; "
+                   "a random-init model of the default size if that does not exist)")
+    p.add_argument("--calls", type=int, default=1000, help="timed calls per measurement")
+    p.add_argument("--agents", type=int, default=64, help="agents in the batched measurement")
+    p.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def _time(fn, calls: int, warmup: int = 20) -> np.ndarray:
+    for _ in range(warmup):
+        fn()
+    out = np.empty(calls)
+    for i in range(calls):
+        t0 = time.perf_counter()
+        fn()
+        out[i] = time.perf_counter() - t0
+    return out * 1e3
+
+
+def _model(path, tmp: str):
+    from models.export import export, load_model
+    from models.policy import DEFAULT_MODEL
+
+    p = Path(path) if path else DEFAULT_MODEL
+    if p.is_file():
+        return load_model(p), str(p)
+    if path:
+        raise FileNotFoundError(f"model file not found: {p}")
+    import torch
+
+    from models.network import PicoNet
+    torch.manual_seed(0)
+    out = Path(tmp) / "random_init.pt"
+    export(PicoNet().eval(), out, {"data": "none (random init)"})
+    return load_model(out), f"random init, default NetConfig ({p.name} not found)"
+
+
+def run_benchmark(args) -> int:
+    import torch
+
+    from models import cbrp
+
+    torch.set_num_threads(args.threads)
+    rng = np.random.default_rng(args.seed)
+    with tempfile.TemporaryDirectory() as tmp:
+        model, label = _model(args.model, tmp)
+        m, hs, ms, f = model.module, model.hidden_size, model.message_size, model.config.fov
+
+        def inputs(k):
+            obs = torch.from_numpy((rng.random((k, 4, f, f)) < 0.2).astype(np.float32))
+            goal = torch.from_numpy(rng.normal(size=(k, 3)).astype(np.float32))
+            return obs, goal, torch.zeros(k, hs), torch.zeros(k, hs), torch.zeros(k, ms)
+
+        def step(obs, goal, h, c, rec):
+            feats, _, _, _, _ = m.encode(obs, goal, h, c)
+            return m.act(feats, rec)
+
+        n = args.agents
+        one, batch = inputs(1), inputs(n)
+        pos = rng.integers(0, 20, size=(1, n, 2))
+        state = cbrp.initial_state(1, n)
+
+        def tick():
+            nonlocal state
+            feats, prio, msg, _, _ = m.encode(*batch[:4])
+            state = cbrp.elect(state, prio.numpy().astype(np.float64)[None], pos)
+            rec = cbrp.route(state, msg.numpy()[None], pos)[0]
+            return m.act(feats, torch.from_numpy(rec))
+
+        with torch.inference_mode():
+            t1 = _time(lambda: step(*one), args.calls)
+            tb = _time(lambda: step(*batch), args.calls)
+            tt = _time(tick, args.calls)
+    print(f"model: {label}; {args.threads} thread(s); {args.calls} calls each")
+    rows = [(f"encode+act, 1 agent", t1, TARGET_ONE_MS), (f"encode+act, {n} agents batched", tb, TARGET_BATCH_MS),
+            (f"full tick (+CBRP), {n} agents", tt, None)]
+    for name, t, target in rows:
+        p50, p99 = np.percentile(t, 50), np.percentile(t, 99)
+        verdict = "" if target is None else f"  target p50 <= {target:g} ms: {'met' if p50 <= target else 'MISSED'}"
+        print(f"  {name:<34} p50 {p50:7.3f} ms  p99 {p99:7.3f} ms{verdict}")
+    return 0
