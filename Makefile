@@ -21,7 +21,7 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/pico demo
 
-test: $(STAMP)
+test: $(STAMP) pogema-venv
 	$(PY) -m pytest
 
 lock:
