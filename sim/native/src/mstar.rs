@@ -588,9 +588,14 @@ pub fn plan(prob: &Problem, starts: &[Cell], eps: f64, deadline: Instant, mem_ca
     } else {
         top.find_path(&mut ctx, prob, starts).map(|v| top.joint_path(v))
     };
+    if std::env::var_os("PICO_MSTAR_DEBUG").is_some() {
+        let now = Instant::now();
+        eprintln!("plan end: {:?} after deadline ({} top vertices, {} sub-planners)",
+            now.checked_duration_since(deadline), top.verts.len(), ctx.subplanners.len());
+    }
     let out = Outcome { result, expanded: ctx.expanded, peak_bytes: ctx.peak };
     // Freeing millions of vertices takes a while; do it off the caller's clock.
-    if top.verts.len() + ctx.subplanners.len() > 100_000 {
+    if ctx.peak > 32 << 20 {
         std::thread::spawn(move || drop((top, ctx)));
     }
     out
