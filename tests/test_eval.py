@@ -9,9 +9,10 @@ from pico_ros.cli import main
 from sim.evaluate import EvalConfig, evaluate, format_table, load_suite
 from sim.generate import GenConfig, generate
 from sim.movingai import save_instance
+from sim.paths import benchmarks_dir
 from sim.planners import GreedyPolicy, make_planner
 
-BENCH = Path(__file__).resolve().parents[2] / "shared" / "benchmarks" / "pico-saved" / "20x20"
+BENCH = benchmarks_dir() / "20x20"
 CELL_KEYS = {"size", "agents", "density", "episodes", "CA", "CO", "SR", "MS", "CR", "TM", "records"}
 
 

@@ -10,10 +10,11 @@ import pytest
 
 from sim.benchmarks.sim import _ours, _pogema
 from sim.evaluate import load_suite
+from sim.paths import benchmarks_dir
 
 ROOT = Path(__file__).resolve().parents[1]
 POGEMA = ROOT / ".venv-pogema" / "bin" / "python"
-BENCH = ROOT.parent / "shared" / "benchmarks" / "pico-saved" / "20x20"
+BENCH = benchmarks_dir() / "20x20"
 
 
 @pytest.mark.skipif(not POGEMA.exists(), reason="run `make pogema-venv` (make test does)")

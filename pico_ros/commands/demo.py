@@ -9,11 +9,12 @@ import importlib.util
 from pathlib import Path
 
 HELP = "the main job on the shipped default (what `make demo` runs)"
-BENCH = Path(__file__).resolve().parents[2].parent / "shared" / "benchmarks" / "pico-saved"
 
 
 def add_arguments(p):
-    p.add_argument("--suite", default=str(BENCH / "20x20"), help="benchmark folder")
+    from sim.paths import benchmarks_dir
+
+    p.add_argument("--suite", default=str(benchmarks_dir() / "20x20"), help="benchmark folder")
 
 
 def run(args) -> int:

@@ -16,9 +16,10 @@ import numpy as np
 
 from ..env import BatchEnv
 from ..evaluate import load_suite
+from ..paths import benchmarks_dir
 
 ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_SUITE = ROOT.parent / "shared" / "benchmarks" / "pico-saved" / "20x20" / "64agents_density0.1"
+DEFAULT_SUITE = benchmarks_dir() / "20x20" / "64agents_density0.1"
 
 
 def add_arguments(p):
