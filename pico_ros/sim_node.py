@@ -1,0 +1,407 @@
+"""`pico-sim`: the simulator as a ROS 2 node, a thin adapter around sim.env.BatchEnv (B = 1).
+
+Per episode it publishes the map and each agent's goal (latched); then per tick: /clock
+(tick t = t seconds of sim time), each agent's pose and observation, markers and /diagnostics;
+it collects each agent's command for that tick until all have come or `cmd_deadline_s` has
+passed (a missing command means stay, and is counted), and steps the env, so the step rules
+are sim's. Malformed, spoofed and stale commands are dropped and counted. After each episode
+the results file (if any) is rewritten with every finished episode's record: the fields of
+`pico eval`'s per-episode record, plus "episode", "paths" and a "ros" block of counters.
+
+Parameters (ROS parameters, so `--ros-args -p name:=value` or `--params-file file.yaml`):
+see SimConfig. Instances come from `map` + `scen` (MovingAI, the same instance every episode)
+or, without them, from sim.generate with `size`, `density`, `agents`, `seed` (episode k is the
+k-th draw of one seeded stream). Ticks are global and monotonic over episodes: episode k's
+first tick follows episode k-1's last.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pico_ros.env import apply_ros_env
+
+EXECUTORS = ("events", "single")
+
+
+class ConfigError(ValueError):
+    """A parameter value the sim node cannot run with."""
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    map: str = ""                # MovingAI .map; empty: generate instances
+    scen: str = ""               # MovingAI .scen for `map`
+    agents: int = 0              # agents to use (0: all of the scen; 8 when generating)
+    episodes: int = 1
+    seed: int = 0
+    size: int = 20               # generated map side
+    density: float = 0.0         # generated obstacle density
+    rules: str = "pico"          # sim.rules rule set
+    max_steps: int = 256
+    fov: int = 11
+    resolution: float = 1.0      # metres per cell
+    cmd_deadline_s: float = 1.0  # per tick, after the observations go out
+    start_timeout_s: float = 30.0  # wait this long for every agent to connect before tick 0
+    tick_period_s: float = 0.0   # minimum wall time per tick (0: as fast as the agents answer)
+    results: str = ""            # results JSON path (empty: none)
+    record_paths: bool = True    # include each agent's path in the records
+    markers: bool = True
+    executor: str = "events"     # "events" (EventsExecutor) or "single"
+
+    def __post_init__(self):
+        if bool(self.map) != bool(self.scen):
+            raise ConfigError("map and scen go together: give both or neither")
+        for name in ("episodes", "size", "max_steps", "fov"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.agents < 0:
+            raise ConfigError(f"agents must be >= 0, got {self.agents}")
+        if self.fov % 2 != 1:
+            raise ConfigError(f"fov must be odd, got {self.fov}")
+        for name in ("cmd_deadline_s", "start_timeout_s", "tick_period_s"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ConfigError(f"{name} must be finite and >= 0, got {v}")
+        if not (np.isfinite(self.resolution) and self.resolution > 0):
+            raise ConfigError(f"resolution must be > 0, got {self.resolution}")
+        if not 0.0 <= self.density < 1.0:
+            raise ConfigError(f"density must be in [0, 1), got {self.density}")
+        if self.executor not in EXECUTORS:
+            raise ConfigError(f"executor must be one of {EXECUTORS}, got {self.executor!r}")
+
+
+def coerce(cls, values: dict):
+    """A `cls` dataclass from loosely typed values (YAML may give 0 for a float); clear errors."""
+    out = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in values:
+            continue
+        v, t = values[f.name], type(f.default)
+        if t is bool:
+            if not isinstance(v, bool):
+                raise ConfigError(f"parameter {f.name} must be true or false, got {v!r}")
+        elif t is int:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or int(v) != v:
+                raise ConfigError(f"parameter {f.name} must be an integer, got {v!r}")
+            v = int(v)
+        elif t is float:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ConfigError(f"parameter {f.name} must be a number, got {v!r}")
+            v = float(v)
+        elif not isinstance(v, str):
+            raise ConfigError(f"parameter {f.name} must be a string, got {v!r}")
+        out[f.name] = v
+    return cls(**out)
+
+
+def load_instances(cfg: SimConfig):
+    """One Instance per episode."""
+    if cfg.map:
+        from sim.movingai import load_instance
+
+        inst = load_instance(cfg.map, cfg.scen, cfg.agents or None)
+        return [inst] * cfg.episodes
+    from sim.generate import GenConfig, generate
+
+    gen = GenConfig(size=cfg.size, density=cfg.density, n_agents=cfg.agents or 8)
+    rng = np.random.default_rng(cfg.seed)
+    return [generate(gen, rng) for _ in range(cfg.episodes)]
+
+
+def write_json(path: str, obj) -> None:
+    """Write-then-rename, so a reader (or a crash) never sees half a file."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1))
+    os.replace(tmp, p)
+
+
+def _percentile_ms(xs, q) -> float:
+    return round(float(np.percentile(xs, q)) * 1000, 3) if xs else 0.0
+
+
+class SimNode:
+    """Owns the rclpy node, its publishers and subscriptions, and the episode loop (run())."""
+
+    def __init__(self, context=None, overrides: dict | None = None):
+        import rclpy
+        from rclpy.node import Node
+        from rcl_interfaces.msg import ParameterDescriptor
+
+        from pico_msgs_py import topics
+
+        self._rclpy, self.topics = rclpy, topics
+        self.node = Node(topics.SIM_NODE, context=context,
+                         parameter_overrides=None, automatically_declare_parameters_from_overrides=False)
+        desc = ParameterDescriptor(dynamic_typing=True)
+        values = {}
+        for f in dataclasses.fields(SimConfig):
+            default = (overrides or {}).get(f.name, f.default)
+            values[f.name] = self.node.declare_parameter(f.name, default, desc).value
+        self.cfg = coerce(SimConfig, values)
+        self.log = self.node.get_logger()
+        self.instances = load_instances(self.cfg)
+        self.n = self.instances[0].n_agents
+        self.stop_requested = False
+        self.tick = 0
+        self.episode = 0
+        self.records: list[dict] = []
+        self._make_endpoints()
+        self.executor = self._make_executor(context)
+        self.executor.add_node(self.node)
+
+    # --- setup -----------------------------------------------------------------------------
+
+    def _make_executor(self, context):
+        if self.cfg.executor == "events":
+            from rclpy.experimental.events_executor import EventsExecutor
+
+            return EventsExecutor(context=context)
+        from rclpy.executors import SingleThreadedExecutor
+
+        return SingleThreadedExecutor(context=context)
+
+    def _make_endpoints(self):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseStamped
+        from nav_msgs.msg import OccupancyGrid
+        from rosgraph_msgs.msg import Clock
+        from std_msgs.msg import Float32MultiArray, UInt8MultiArray
+        from visualization_msgs.msg import MarkerArray
+
+        t, node = self.topics, self.node
+        self.pub_map = node.create_publisher(OccupancyGrid, t.MAP, t.LATCHED_QOS)
+        self.pub_clock = node.create_publisher(Clock, t.CLOCK, t.CLOCK_QOS)
+        self.pub_diag = node.create_publisher(DiagnosticArray, t.DIAGNOSTICS, t.DIAGNOSTICS_QOS)
+        self.pub_markers = node.create_publisher(MarkerArray, t.MARKERS, t.MARKERS_QOS)
+        self.pub_obs = [node.create_publisher(Float32MultiArray, t.obs_topic(i), t.OBS_QOS) for i in range(self.n)]
+        self.pub_pose = [node.create_publisher(PoseStamped, t.pose_topic(i), t.SENSOR_QOS) for i in range(self.n)]
+        self.pub_goal = [node.create_publisher(PoseStamped, t.goal_topic(i), t.LATCHED_QOS) for i in range(self.n)]
+        self.sub_cmd = [node.create_subscription(UInt8MultiArray, t.cmd_topic(i), self._command_cb(i), t.COMMAND_QOS)
+                        for i in range(self.n)]
+        self.sub_beacons = node.create_subscription(Float32MultiArray, t.BEACONS, self._on_beacon, t.SHARED_QOS)
+        self.pending = np.full(self.n, -1, dtype=np.int64)
+        self.collecting = False
+        self.dropped = Counter()        # command drops by reason, this episode
+        self.beacon_dropped = Counter()
+        self.roles: dict[int, str] = {}
+
+    # --- callbacks (never raise: a bad message is counted, not fatal) -------------------------
+
+    def _command_cb(self, agent: int):
+        from pico_msgs_py import Command, Expect, SchemaError
+
+        def cb(msg):
+            try:
+                cmd = Command.from_msg(msg, Expect(n_agents=self.n, tick=self.tick, agent=agent))
+            except SchemaError as e:
+                self.dropped[e.reason] += 1
+                self.log.debug(f"dropped command on {self.topics.cmd_topic(agent)}: {e}")
+                return
+            except Exception as e:  # noqa: BLE001 - whatever arrives, the sim keeps running
+                self.dropped["error"] += 1
+                self.log.warning(f"unreadable command on {self.topics.cmd_topic(agent)}: {e!r}")
+                return
+            if not self.collecting:
+                self.dropped["stale"] += 1
+            elif self.pending[agent] >= 0:
+                self.dropped["duplicate"] += 1
+            else:
+                self.pending[agent] = cmd.action
+        return cb
+
+    def _on_beacon(self, msg):
+        from pico_msgs_py import Beacon, Expect, SchemaError
+
+        try:
+            b = Beacon.from_msg(msg, Expect(n_agents=self.n))
+        except SchemaError as e:
+            self.beacon_dropped[e.reason] += 1
+            return
+        except Exception:  # noqa: BLE001
+            self.beacon_dropped["error"] += 1
+            return
+        self.roles[b.agent] = b.role
+
+    # --- the loop ------------------------------------------------------------------------------
+
+    def _spin(self, seconds: float) -> None:
+        """Process callbacks for up to `seconds` (returns early once all commands are in)."""
+        end = time.monotonic() + seconds
+        while not self.stop_requested:
+            left = end - time.monotonic()
+            if left <= 0 or (self.collecting and (self.pending >= 0).all()):
+                return
+            self.executor.spin_once(timeout_sec=min(left, 0.05))
+
+    def wait_for_agents(self) -> list[int]:
+        """Wait until every agent's obs and cmd topics are matched; return the ids still missing."""
+        end = time.monotonic() + self.cfg.start_timeout_s
+        while True:
+            missing = [i for i in range(self.n) if self.pub_obs[i].get_subscription_count() == 0
+                       or self.sub_cmd[i].get_publisher_count() == 0]
+            if not missing or time.monotonic() >= end or self.stop_requested:
+                return missing
+            self._spin(0.05)
+
+    def run(self) -> int:
+        """All episodes; 0 when done, 130 when stopped by a signal (results so far are written)."""
+        missing = self.wait_for_agents()
+        if missing:
+            self.log.warning(f"starting without agents {missing} (they stay until they connect)")
+        for k, inst in enumerate(self.instances):
+            if self.stop_requested:
+                break
+            self.episode = k
+            self.records.append(self._run_episode(inst))
+            self._write_results()
+            r = self.records[-1]
+            self.log.info(f"episode {k}: SR={r['SR']:.0f} MS={r['MS']} CA={r['CA']} CO={r['CO']} "
+                          f"missing={r['ros']['missing_commands']} dropped={sum(r['ros']['dropped_commands'].values())}")
+            self.tick += 1  # the next episode starts on a fresh tick
+        return 130 if self.stop_requested else 0
+
+    def _run_episode(self, inst) -> dict:
+        from sim.env import BatchEnv
+        from pico_msgs_py import CellPose, GridMap
+
+        cfg = self.cfg
+        env = BatchEnv([inst], rules=cfg.rules, max_steps=cfg.max_steps, fov=cfg.fov)
+        gmap = GridMap(inst.grid, cfg.resolution, self.tick)
+        self.frame = gmap.frame
+        self.pub_map.publish(gmap.to_msg())
+        for i, g in enumerate(inst.goals.tolist()):
+            self.pub_goal[i].publish(CellPose(g[0], g[1], self.tick).to_msg(self.frame))
+        self.dropped.clear()
+        self.roles.clear()
+        start_tick, missing_total, tick_wall = self.tick, 0, []
+        paths = [[p] for p in env.pos[0].tolist()]
+        t_ep = time.perf_counter()
+        while True:
+            t0 = time.monotonic()
+            self._publish_state(env)
+            if env.done[0] or self.stop_requested:
+                break
+            actions, missing = self._collect()
+            missing_total += missing
+            env.step(actions[None])
+            for path, p in zip(paths, env.pos[0].tolist()):
+                path.append(p)
+            tick_wall.append(time.monotonic() - t0)
+            self._publish_metrics(env, start_tick, missing_total, tick_wall[-1])
+            self.tick += 1
+            rest = cfg.tick_period_s - (time.monotonic() - t0)
+            if rest > 0:
+                self._spin(rest)
+        rec = env.records()[0]
+        rec.update(episode=self.episode, rules=cfg.rules, max_steps=cfg.max_steps, n_agents=self.n,
+                   complete=bool(env.done[0]))
+        if cfg.record_paths:
+            # MovingAI [x, y] = [col, row] from t = 0, as sim.validate.validate_paths reads them.
+            rec["paths"] = [[[c, r] for r, c in path] for path in paths]
+        rec["ros"] = {
+            "first_tick": start_tick, "last_tick": self.tick, "missing_commands": missing_total,
+            "dropped_commands": dict(sorted(self.dropped.items())),
+            "dropped_beacons": dict(sorted(self.beacon_dropped.items())),
+            "wall_s": round(time.perf_counter() - t_ep, 3),
+            "tick_p50_ms": _percentile_ms(tick_wall, 50), "tick_p99_ms": _percentile_ms(tick_wall, 99),
+        }
+        self._publish_metrics(env, start_tick, missing_total, 0.0, final=rec)
+        return rec
+
+    def _publish_state(self, env) -> None:
+        from pico_msgs_py import CellPose, Observation, clock_msg
+        from pico_msgs_py.markers import scene_markers
+
+        self.pub_clock.publish(clock_msg(self.tick))
+        pos = env.pos[0]
+        for i, (r, c) in enumerate(pos.tolist()):
+            self.pub_pose[i].publish(CellPose(r, c, self.tick).to_msg(self.frame))
+        if self.cfg.markers:
+            self.pub_markers.publish(scene_markers(self.frame, self.tick, pos, env.goals[0], self.roles, self.cfg.fov))
+        if env.done[0]:
+            return  # the final state is shown, not acted on
+        obs, goal_vec = env.observe()
+        self.pending[:] = -1
+        self.collecting = True
+        for i, (r, c) in enumerate(pos.tolist()):
+            o = Observation(i, self.episode, self.tick, r, c, obs[0, i], goal_vec[0, i])
+            self.pub_obs[i].publish(o.to_msg())
+
+    def _collect(self) -> tuple[np.ndarray, int]:
+        """The actions for the current tick: commands received before the deadline, else stay."""
+        self._spin(self.cfg.cmd_deadline_s)
+        self.collecting = False
+        got = self.pending >= 0
+        return np.where(got, self.pending, 0), int((~got).sum())
+
+    def _publish_metrics(self, env, start_tick: int, missing: int, tick_s: float, final: dict | None = None):
+        from pico_msgs_py import Metrics
+
+        values = {
+            "step": int(env.t), "on_goal": int(env.on_goal[0].sum()), "agents": self.n,
+            "CA": int(env.counts["CA"][0]), "CO": int(env.counts["CO"][0]), "TM": int(env.counts["TM"][0]),
+            "missing_commands": missing, "dropped_commands": int(sum(self.dropped.values())),
+            "tick_s": round(float(tick_s), 6),
+        }
+        message = f"episode {self.episode} step {env.t}"
+        if final is not None:
+            values.update({k: final[k] for k in ("SR", "MS", "CR", "SOC") if k in final})
+            values["done"] = 1
+            message = f"episode {self.episode} finished: SR={final['SR']:.0f} MS={final['MS']}"
+        m = Metrics("pico_sim", self.episode, self.tick, values, 0, message)
+        self.pub_diag.publish(m.to_msg())
+
+    def _write_results(self) -> None:
+        if self.cfg.results:
+            write_json(self.cfg.results, {"node": self.topics.SIM_NODE,
+                                          "config": dataclasses.asdict(self.cfg),
+                                          "episodes": self.records})
+
+    def destroy(self) -> None:
+        self.executor.remove_node(self.node)
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console entry `pico-sim [--ros-args -p name:=value ... --params-file f.yaml]`."""
+    apply_ros_env()
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    args = list(sys.argv if argv is None else argv)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    sim = None
+    try:
+        try:
+            sim = SimNode()
+        except (ConfigError, ValueError, OSError) as e:
+            print(f"pico-sim: {e}", file=sys.stderr)
+            return 2
+
+        def stop(signum, frame):
+            sim.stop_requested = True
+
+        signal.signal(signal.SIGINT, stop)
+        signal.signal(signal.SIGTERM, stop)
+        return sim.run()
+    finally:
+        if sim is not None:
+            sim.destroy()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

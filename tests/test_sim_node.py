@@ -1,0 +1,231 @@
+"""The sim node with real ROS: a tiny instance, a scripted fake agent in the test process."""
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from conftest_ros import python_node_argv, ros_context, ros_domain, ros_environ, ros_launch, ros_probe  # noqa: F401
+from pico_ros import env as ros_env_mod
+from pico_ros.sim_node import ConfigError, SimConfig, coerce
+
+# --- environment defaults -------------------------------------------------------------------
+
+
+def test_ros_env_defaults_to_localhost_and_a_domain_of_our_own():
+    assert ros_env_mod.domain_for_pid(0) == 1 and ros_env_mod.domain_for_pid(100) == 101
+    assert ros_env_mod.domain_for_pid(101) == 1
+    env = ros_env_mod.ros_env(environ={})
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert 1 <= int(env["ROS_DOMAIN_ID"]) <= 101
+    assert ros_env_mod.ros_env(7, environ={})["ROS_DOMAIN_ID"] == "7"
+    # A parent's domain is inherited, so children of `pico run` share one.
+    assert ros_env_mod.ros_env(environ={"ROS_DOMAIN_ID": "42"})["ROS_DOMAIN_ID"] == "42"
+
+
+def test_ros_env_fleet_mode_keeps_ros_defaults():
+    assert ros_env_mod.ros_env(environ={"PICO_ROS_FLEET": "1"}) == {}
+    assert ros_env_mod.ros_env(5, environ={"PICO_ROS_FLEET": "1"}) == {"ROS_DOMAIN_ID": "5"}
+
+
+def test_ros_env_rejects_a_bad_domain():
+    with pytest.raises(ros_env_mod.RosEnvError, match="integer"):
+        ros_env_mod.ros_env(environ={"ROS_DOMAIN_ID": "abc"})
+    with pytest.raises(ros_env_mod.RosEnvError, match="0..232"):
+        ros_env_mod.ros_env(300, environ={})
+
+
+def test_child_env_drops_localhost_only(ros_domain):
+    env = ros_env_mod.child_env(ros_domain, {"ROS_LOCALHOST_ONLY": "1", "PATH": "/bin"})
+    assert "ROS_LOCALHOST_ONLY" not in env and env["PATH"] == "/bin"
+    assert env["ROS_DOMAIN_ID"] == str(ros_domain)
+
+
+# --- configuration --------------------------------------------------------------------------
+
+
+def test_config_coercion_and_errors():
+    cfg = coerce(SimConfig, {"density": 0, "episodes": 3.0, "record_paths": False})
+    assert (cfg.density, cfg.episodes, cfg.record_paths) == (0.0, 3, False)
+    for bad, match in [({"episodes": 1.5}, "integer"), ({"density": "x"}, "number"),
+                       ({"map": "a.map"}, "map and scen"), ({"fov": 10}, "odd"),
+                       ({"executor": "multi"}, "executor"), ({"record_paths": 1}, "true or false")]:
+        with pytest.raises(ConfigError, match=match):
+            coerce(SimConfig, bad)
+
+
+# --- commands: bad ones are dropped and counted, in-process -----------------------------------
+
+
+def test_bad_commands_are_dropped_and_counted(ros_context):
+    from std_msgs.msg import UInt8MultiArray
+
+    from pico_msgs_py import Command
+    from pico_ros.sim_node import SimNode
+
+    sim = SimNode(context=ros_context, overrides={"agents": 2, "size": 5, "start_timeout_s": 0.0})
+    try:
+        sim.tick, sim.collecting = 3, True
+        cb0, cb1 = sim._command_cb(0), sim._command_cb(1)
+        cb0(Command(1, 3, 2).to_msg())                  # agent 1's id on agent 0's topic
+        cb0(Command(0, 2, 2).to_msg())                  # last tick's
+        cb0(UInt8MultiArray(data=[1]))                  # no envelope
+        cb0(Command(5, 3, 2).to_msg())                  # no such agent
+        bad_action = Command(0, 3, 2).to_msg()
+        bad_action.data = [9]
+        cb0(bad_action)
+        cb0(None)                                       # not even a message
+        cb0(Command(0, 3, 2).to_msg())                  # good
+        cb0(Command(0, 3, 4).to_msg())                  # second for the same tick
+        assert sim.pending.tolist() == [2, -1]
+        sim.collecting = False
+        cb1(Command(1, 3, 1).to_msg())                  # after the deadline
+        assert dict(sim.dropped) == {"spoofed": 1, "stale": 2, "malformed": 1, "unknown_agent": 1,
+                                     "range": 1, "error": 1, "duplicate": 1}
+        assert sim.pending.tolist() == [2, -1]
+    finally:
+        sim.destroy()
+
+
+# --- the node end to end ----------------------------------------------------------------------
+
+MAP = "type octile\nheight 4\nwidth 4\nmap\n....\n.@..\n....\n....\n"
+# Agent 0: (0,0) -> (0,3). Agent 1: (2,0) -> (2,3), detouring north into the obstacle once.
+SCEN = ("version 1\n"
+        "0\ttiny.map\t4\t4\t0\t0\t3\t0\t3\n"
+        "0\ttiny.map\t4\t4\t0\t2\t3\t2\t3\n")
+E, S, W, N, STAY = 1, 2, 3, 4, 0
+SCRIPT = {0: [E, E, E], 1: [N, E, STAY, S, E, E, E]}
+SKIP = (0, 1, 2)  # in episode 0 agent 1 sends nothing at step 2 (it would have stayed anyway)
+
+
+def expected_run():
+    from sim.env import BatchEnv
+    from sim.movingai import parse_map
+    from sim.instance import Instance
+
+    inst = Instance(parse_map(MAP), [[0, 0], [2, 0]], [[0, 3], [2, 3]])
+    env = BatchEnv([inst], max_steps=16)
+    paths = [[[0, 0]], [[0, 2]]]
+    while not env.done[0]:
+        acts = [SCRIPT[i][env.t] if env.t < len(SCRIPT[i]) else STAY for i in range(2)]
+        env.step(np.array([acts]))
+        for i, (r, c) in enumerate(env.pos[0].tolist()):
+            paths[i].append([c, r])
+    return env.records()[0], paths
+
+
+def test_sim_node_runs_episodes_with_a_scripted_agent(tmp_path, ros_probe, ros_launch):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import OccupancyGrid
+    from std_msgs.msg import Float32MultiArray, UInt8MultiArray
+    from visualization_msgs.msg import MarkerArray
+
+    import pico_msgs_py as pm
+    from pico_msgs_py import topics as t
+
+    (tmp_path / "tiny.map").write_text(MAP)
+    (tmp_path / "tiny.scen").write_text(SCEN)
+    params = tmp_path / "sim.yaml"
+    params.write_text("pico_sim:\n  ros__parameters:\n    episodes: 2\n    cmd_deadline_s: 1\n"
+                      "    max_steps: 16\n")
+    results = tmp_path / "out" / "results.json"
+
+    maps = ros_probe.subscribe(t.MAP, OccupancyGrid, t.LATCHED_QOS)
+    poses = ros_probe.subscribe(t.pose_topic(0), PoseStamped, t.SENSOR_QOS)
+    goals = ros_probe.subscribe(t.goal_topic(1), PoseStamped, t.LATCHED_QOS)
+    diags = ros_probe.subscribe(t.DIAGNOSTICS, DiagnosticArray, t.DIAGNOSTICS_QOS)
+    markers = ros_probe.subscribe(t.MARKERS, MarkerArray, t.MARKERS_QOS)
+    cmd_pubs = [ros_probe.publisher(t.cmd_topic(i), UInt8MultiArray, t.COMMAND_QOS) for i in range(2)]
+    first_tick: dict[int, int] = {}
+    seen = []
+
+    def agent(i):
+        def on_obs(msg):
+            o = pm.Observation.from_msg(msg, pm.Expect(agent=i, shape=(4, 4)))
+            first_tick.setdefault(o.episode, o.tick)
+            step = o.tick - first_tick[o.episode]
+            seen.append((o.episode, i, step, o.row, o.col))
+            if (o.episode, i, step) == SKIP:
+                return
+            if i == 0 and o.episode == 0 and step == 1:
+                # Junk first, on the same topic: each is dropped and counted, none stops the tick.
+                cmd_pubs[0].publish(pm.Command(1, o.tick, W).to_msg())      # spoofed
+                cmd_pubs[0].publish(pm.Command(0, o.tick - 1, W).to_msg())  # stale
+                cmd_pubs[0].publish(UInt8MultiArray(data=[3]))              # malformed
+            action = SCRIPT[i][step] if step < len(SCRIPT[i]) else STAY
+            cmd_pubs[i].publish(pm.Command(i, o.tick, action).to_msg())
+        return on_obs
+
+    for i in range(2):
+        ros_probe.node.create_subscription(Float32MultiArray, t.obs_topic(i), agent(i), t.OBS_QOS)
+
+    sim = ros_launch(python_node_argv("pico_ros.sim_node", "--params-file", str(params), params={
+        "map": str(tmp_path / "tiny.map"), "scen": str(tmp_path / "tiny.scen"),
+        "results": str(results), "start_timeout_s": 20.0}), "sim")
+    assert ros_probe.spin_until(lambda: sim.poll() is not None, timeout=60), "sim did not finish"
+    ros_probe.spin(0.2)
+    assert sim.poll() == 0, sim.log()
+
+    want, want_paths = expected_run()
+    assert (want["SR"], want["MS"], want["CO"], want["CA"], want["TM"]) == (100.0, 7, 1, 0, 9)
+    out = json.loads(results.read_text())
+    assert [e["episode"] for e in out["episodes"]] == [0, 1]
+    for ep in out["episodes"]:
+        for k, v in want.items():
+            if k != "instance":
+                assert ep[k] == v, k
+        assert ep["paths"] == want_paths and ep["complete"] is True
+    ros0, ros1 = out["episodes"][0]["ros"], out["episodes"][1]["ros"]
+    assert ros0["missing_commands"] == 1 and ros1["missing_commands"] == 0
+    assert ros0["dropped_commands"] == {"malformed": 1, "spoofed": 1, "stale": 1}
+    assert ros1["dropped_commands"] == {}
+    # Episode 1 starts on the tick after episode 0's final state.
+    assert (ros0["first_tick"], ros0["last_tick"], ros1["first_tick"]) == (0, 7, 8)
+    assert first_tick == {0: 0, 1: 8}
+    # Each agent saw one observation per step, ending on its path's second-to-last cell.
+    assert sorted(s for s in seen if s[:2] == (1, 1))[-1] == (1, 1, 6, 2, 2)
+
+    # Map and goal were latched; the pose of agent 0 ends on its goal.
+    assert maps and pm.GridMap.from_msg(maps[-1]).grid.tolist() == \
+        [[False] * 4, [False, True, False, False], [False] * 4, [False] * 4]
+    frame = pm.GridFrame(4, 4, 1.0)
+    assert pm.CellPose.from_msg(goals[-1], frame) == pm.CellPose(2, 3, 8)
+    assert pm.CellPose.from_msg(poses[-1], frame) == pm.CellPose(0, 3, 15)
+    final = [m for d in diags for m in pm.Metrics.from_msg(d) if m.values.get("done") == 1]
+    assert [(m.episode, m.values["SR"], m.values["MS"]) for m in final] == [(0, 100.0, 7), (1, 100.0, 7)]
+    assert markers and markers[-1].markers[1].ns == "pico.markers/1 agents"
+
+
+def test_topic_names_and_types_through_the_graph(tmp_path, ros_probe, ros_launch):
+    from pico_msgs_py import topics as t
+
+    sim = ros_launch(python_node_argv("pico_ros.sim_node", params={
+        "agents": 2, "size": 6, "start_timeout_s": 30.0}), "sim")
+    want = {spec.resolve(i) if "<id>" in spec.name else spec.name: spec.type_name
+            for spec in t.TOPICS for i in range(2)}
+    # The sim publishes or subscribes every topic except the agents' cluster and broadcast.
+    want = {k: v for k, v in want.items() if k not in (t.CLUSTER, t.BROADCAST)}
+    ok = ros_probe.spin_until(lambda: all(k in ros_probe.topic_types() for k in want), timeout=20)
+    types = ros_probe.topic_types()
+    assert ok, sorted(set(want) - set(types))
+    for name, type_name in want.items():
+        assert types[name] == [type_name], name
+    pubs = ros_probe.node.get_publishers_info_by_topic(t.MAP)
+    assert [(p.node_name, p.qos_profile.durability.name) for p in pubs] == [(t.SIM_NODE, "TRANSIENT_LOCAL")]
+    assert sim.poll() is None  # still waiting for its agents; teardown stops it by pid
+
+
+def test_bad_parameters_exit_with_a_message(ros_launch):
+    sim = ros_launch(python_node_argv("pico_ros.sim_node", params={"map": "nowhere.map"}), "sim")
+    assert sim.wait(30) == 2
+    assert "map and scen go together" in sim.log()
+
+
+def test_harness_children_run_local(ros_environ, ros_domain):
+    assert ros_environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert ros_environ["ROS_DOMAIN_ID"] == str(ros_domain) and 1 <= ros_domain <= 101
+    assert ros_domain == ros_env_mod.domain_for_pid(os.getpid())
