@@ -1,7 +1,9 @@
 # Two commands set up everything on a fresh machine:
 #   make demo   - the main job on the shipped default model
 #   make test   - the whole test suite
-PY_BOOT ?= $(shell command -v python3.12 2>/dev/null || ls /root/.pyenv/versions/3.12*/bin/python3.12 2>/dev/null | head -1 || command -v python3)
+# The first Python >= 3.11 that really runs (pyenv shims may exist without a version behind them).
+PY_BOOT ?= $(shell for p in python3.12 $$(ls -d /root/.pyenv/versions/3.12*/bin/python3.12 2>/dev/null) python3.13 python3.11 python3; do \
+	$$p -c 'import sys; assert sys.version_info >= (3, 11)' 2>/dev/null && { echo $$p; break; }; done)
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed

@@ -64,6 +64,7 @@ class BatchEnv:
         return (self.pos == self.goals).all(-1)
 
     def observe(self):
+        """(obs (B,N,4,f,f), goal_vec (B,N,3)) of the current state (sim.observe)."""
         return observe(self.grid, self.pos, self.goals, self.fov)
 
     def step(self, actions) -> np.ndarray:

@@ -50,27 +50,29 @@ def observe(grid, pos, goals, fov: int = 11, cap: float = GOAL_DIST_CAP):
     world[..., 1] = True
     world[:, r:r + h, r:r + w, 1] = grid
     world[bi, pos[..., 0] + r, pos[..., 1] + r, 0] = True
-    # One spare element at the end takes the writes of pairs that are not visible (no branching).
-    buf = np.zeros(bsz * n * N_CHANNELS * cells + 1, dtype=np.float32)
+    size = bsz * n * N_CHANNELS * cells
+    buf = np.zeros(size + 1, dtype=np.float32)  # + a spare element for writes that must not land
     obs = buf[:-1].reshape(bsz, n, N_CHANNELS, fov, fov)
     obs[:, :, AGENTS::OBSTACLES - AGENTS] = _crop(world, pos, fov)
 
     base = (np.arange(bsz * n).reshape(bsz, n) * N_CHANNELS) * cells  # start of each agent's obs
-    rel = goals - pos  # own goal
+    rel = goals - pos  # own goal; invisible ones write into the spare last element
     inside = (np.abs(rel[..., 0]) <= r) & (np.abs(rel[..., 1]) <= r)
     own = base + OWN_GOAL * cells + (rel[..., 0] + r) * fov + rel[..., 1] + r
-    buf[np.where(inside, own, buf.size - 1)] = 1.0
+    buf[np.where(inside, own, size)] = 1.0
+    buf[size] = 0.0
 
     # Other agents' goals: pairs (i sees j) with j inside i's window, goal clamped to the border.
-    # Per coordinate on contiguous int32 (B, N) arrays: broadcasting over a trailing axis of 2 is slow.
-    pr, pc, qr, qc = (np.ascontiguousarray(a, dtype=np.int32) for a in
-                      (pos[..., 0], pos[..., 1], goals[..., 0], goals[..., 1]))
+    # Per coordinate on contiguous int16 (B, N) arrays: broadcasting over a trailing axis of 2 is slow.
+    pr, pc = (np.ascontiguousarray(a, dtype=np.int16) for a in (pos[..., 0], pos[..., 1]))
     seen = (np.abs(pr[:, None, :] - pr[:, :, None]) <= r) & (np.abs(pc[:, None, :] - pc[:, :, None]) <= r)
     seen[:, np.arange(n), np.arange(n)] = False  # (B, i, j): i sees j
-    gr = np.clip(qr[:, None, :] - pr[:, :, None], -r, r) + r
-    gc = np.clip(qc[:, None, :] - pc[:, :, None], -r, r) + r
-    idx = base[..., None] + AGENT_GOALS * cells + gr * fov + gc
-    buf[np.where(seen, idx, buf.size - 1)] = 1.0
-    buf[-1] = 0.0
+    pair = np.flatnonzero(seen)
+    bi_, ij = np.divmod(pair, n * n)
+    i_, j_ = np.divmod(ij, n)
+    me, other = bi_ * n + i_, bi_ * n + j_
+    p2, g2 = pos.reshape(-1, 2), goals.reshape(-1, 2)
+    g = np.clip(g2[other] - p2[me], -r, r) + r
+    buf[me * (N_CHANNELS * cells) + AGENT_GOALS * cells + g[:, 0] * fov + g[:, 1]] = 1.0
 
     return obs, goal_vector(pos, goals, cap)
