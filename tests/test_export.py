@@ -169,3 +169,25 @@ def test_valid_actions_from_observation():
 def test_missing_model_is_a_clear_error(tmp_path):
     with pytest.raises(FileNotFoundError, match="pico export"):
         make_planner({"model": str(tmp_path / "none.pt")})
+
+
+def test_pico_export_command(tmp_path):
+    import argparse
+
+    from models.commands import export as cmd
+
+    torch.manual_seed(0)
+    net = PicoNet(CFG)
+    ckpt = tmp_path / "ck.pt"
+    torch.save({"config": CFG.to_dict(), "model": net.state_dict(), "card": {"seed": 9}}, ckpt)
+    p = argparse.ArgumentParser()
+    cmd.add_arguments(p)
+    out = tmp_path / "out" / "m.pt"
+    assert cmd.run(p.parse_args(["--checkpoint", str(ckpt), "--out", str(out)])) == 0
+    model = load_model(out)
+    assert model.card["seed"] == 9 and model.card["checkpoint"] == str(ckpt)
+    obs, goal, h = torch.zeros(2, 4, 11, 11), torch.zeros(2, 3), torch.zeros(2, 32)
+    with torch.no_grad():
+        assert torch.allclose(model.module.encode(obs, goal, h, h)[1], net.eval().encode(obs, goal, h, h)[1], atol=1e-6)
+    torch.save({"model": {}}, tmp_path / "bad.pt")
+    assert cmd.run(p.parse_args(["--checkpoint", str(tmp_path / "bad.pt"), "--out", str(out)])) == 1
