@@ -1,0 +1,11 @@
+"""Test-wide set-up. The whole pytest process and its children keep ROS discovery on this host,
+in a domain of their own (pico_ros.env), before anything can import rclpy."""
+import os
+
+from pico_ros.env import domain_for_pid
+
+os.environ.pop("PICO_ROS_FLEET", None)
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("ROS_DOMAIN_ID", str(domain_for_pid()))
+
+from conftest_ros import *  # noqa: E402,F401,F403  (ROS fixtures: ros_launch, ros_probe, ...)
