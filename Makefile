@@ -27,7 +27,7 @@ test: $(STAMP) pogema-venv
 	$(PY) -m pytest
 
 lock:
-	$(PY) -m pip freeze --exclude-editable | grep -v '^pico' > requirements.lock
+	$(PY) .ci/lock.py
 
 clean-venv:
 	rm -rf $(VENV)
