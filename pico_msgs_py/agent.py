@@ -68,7 +68,7 @@ class Observation(Schema):
         fov = float_array(n, "fov", self.fov, (N_CHANNELS, None, None))
         if fov.shape[1] != fov.shape[2] or fov.shape[1] % 2 != 1:
             raise ShapeError(n, f"fov must be (4, F, F) with F odd, got {fov.shape}")
-        if not np.isin(fov, (0.0, 1.0)).all():
+        if not ((fov == 0.0) | (fov == 1.0)).all():
             raise RangeError(n, "fov channels must be binary (0 or 1)")
         g = float_array(n, "goal_vec", self.goal_vec, (3,))
         if abs(g[0]) > 1.0 + 1e-6 or abs(g[1]) > 1.0 + 1e-6 or g[2] < 0:

@@ -140,7 +140,7 @@ class GridMap(Schema):
                 (o.orientation.x, o.orientation.y, o.orientation.z, o.orientation.w) != (0.0, 0.0, 0.0, 1.0):
             raise RangeError(cls.NAME, "map origin must be the identity pose at (0, 0, 0)")
         data = np.array(msg.data, dtype=np.int8)
-        bad = ~np.isin(data, (OBSTACLE, FREE))
+        bad = (data != OBSTACLE) & (data != FREE)
         if bad.any():
             raise RangeError(cls.NAME, f"cell value {int(data[bad][0])}, expected {FREE} or {OBSTACLE}")
         grid = (data.reshape(h, w) == OBSTACLE)[::-1]

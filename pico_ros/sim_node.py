@@ -270,7 +270,15 @@ class SimNode:
             self.log.info(f"episode {k}: SR={r['SR']:.0f} MS={r['MS']} CA={r['CA']} CO={r['CO']} "
                           f"missing={r['ros']['missing_commands']} dropped={sum(r['ros']['dropped_commands'].values())}")
             self.tick += 1  # the next episode starts on a fresh tick
+        self._drain()
         return 130 if self.stop_requested else 0
+
+    def _drain(self, timeout_s: float = 0.5) -> None:
+        """Give subscribers a moment to acknowledge the last metrics before the process exits
+        (acks follow the writer's heartbeat, so this may take the whole timeout)."""
+        from rclpy.duration import Duration
+
+        self.pub_diag.wait_for_all_acked(Duration(seconds=timeout_s))
 
     def _run_episode(self, inst) -> dict:
         from sim.env import BatchEnv
@@ -284,6 +292,7 @@ class SimNode:
         for i, g in enumerate(inst.goals.tolist()):
             self.pub_goal[i].publish(CellPose(g[0], g[1], self.tick).to_msg(self.frame))
         self.dropped.clear()
+        self.beacon_dropped.clear()
         self.roles.clear()
         start_tick, missing_total, tick_wall = self.tick, 0, []
         paths = [[p] for p in env.pos[0].tolist()]
@@ -294,6 +303,8 @@ class SimNode:
             if env.done[0] or self.stop_requested:
                 break
             actions, missing = self._collect()
+            if self.stop_requested:
+                break  # a half-collected tick is not stepped
             missing_total += missing
             env.step(actions[None])
             for path, p in zip(paths, env.pos[0].tolist()):
@@ -375,6 +386,14 @@ class SimNode:
         self.node.destroy_node()
 
 
+def usage() -> str:
+    lines = ["usage: pico-sim [--ros-args -p name:=value ... --params-file params.yaml]", "",
+             "parameters (node pico_sim):"]
+    for f in dataclasses.fields(SimConfig):
+        lines.append(f"  {f.name:<16} {type(f.default).__name__:<6} default {f.default!r}")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Console entry `pico-sim [--ros-args -p name:=value ... --params-file f.yaml]`."""
     apply_ros_env()
@@ -382,6 +401,11 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.signals import SignalHandlerOptions
 
     args = list(sys.argv if argv is None else argv)
+    from rclpy.utilities import remove_ros_args
+
+    if any(a in ("-h", "--help") for a in remove_ros_args(args)[1:]):
+        print(usage())
+        return 0
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     sim = None
     try:

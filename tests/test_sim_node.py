@@ -140,6 +140,7 @@ def test_sim_node_runs_episodes_with_a_scripted_agent(tmp_path, ros_probe, ros_l
     diags = ros_probe.subscribe(t.DIAGNOSTICS, DiagnosticArray, t.DIAGNOSTICS_QOS)
     markers = ros_probe.subscribe(t.MARKERS, MarkerArray, t.MARKERS_QOS)
     cmd_pubs = [ros_probe.publisher(t.cmd_topic(i), UInt8MultiArray, t.COMMAND_QOS) for i in range(2)]
+    beacon_pub = ros_probe.publisher(t.BEACONS, Float32MultiArray, t.SHARED_QOS)
     first_tick: dict[int, int] = {}
     seen = []
 
@@ -156,6 +157,8 @@ def test_sim_node_runs_episodes_with_a_scripted_agent(tmp_path, ros_probe, ros_l
                 cmd_pubs[0].publish(pm.Command(1, o.tick, W).to_msg())      # spoofed
                 cmd_pubs[0].publish(pm.Command(0, o.tick - 1, W).to_msg())  # stale
                 cmd_pubs[0].publish(UInt8MultiArray(data=[3]))              # malformed
+            role = "head" if i == 0 else "member"
+            beacon_pub.publish(pm.Beacon(i, o.tick, o.row, o.col, role, 0.5).to_msg())
             action = SCRIPT[i][step] if step < len(SCRIPT[i]) else STAY
             cmd_pubs[i].publish(pm.Command(i, o.tick, action).to_msg())
         return on_obs
@@ -194,10 +197,13 @@ def test_sim_node_runs_episodes_with_a_scripted_agent(tmp_path, ros_probe, ros_l
         [[False] * 4, [False, True, False, False], [False] * 4, [False] * 4]
     frame = pm.GridFrame(4, 4, 1.0)
     assert pm.CellPose.from_msg(goals[-1], frame) == pm.CellPose(2, 3, 8)
-    assert pm.CellPose.from_msg(poses[-1], frame) == pm.CellPose(0, 3, 15)
+    last = pm.CellPose.from_msg(poses[-1], frame)  # best effort: the very last one may be lost
+    assert (last.row, last.col) == (0, 3) and last.tick >= 11
     final = [m for d in diags for m in pm.Metrics.from_msg(d) if m.values.get("done") == 1]
     assert [(m.episode, m.values["SR"], m.values["MS"]) for m in final] == [(0, 100.0, 7), (1, 100.0, 7)]
     assert markers and markers[-1].markers[1].ns == "pico.markers/1 agents"
+    # Agent 0's beacons call it a head: its field of view is drawn as a cluster.
+    assert any(m.ns == "pico.markers/1 clusters" for a in markers for m in a.markers)
 
 
 def test_topic_names_and_types_through_the_graph(tmp_path, ros_probe, ros_launch):
@@ -214,9 +220,19 @@ def test_topic_names_and_types_through_the_graph(tmp_path, ros_probe, ros_launch
     assert ok, sorted(set(want) - set(types))
     for name, type_name in want.items():
         assert types[name] == [type_name], name
-    pubs = ros_probe.node.get_publishers_info_by_topic(t.MAP)
-    assert [(p.node_name, p.qos_profile.durability.name) for p in pubs] == [(t.SIM_NODE, "TRANSIENT_LOCAL")]
+    # Endpoints are discovered before the node names that own them: wait for both.
+    map_pubs = lambda: [(p.node_name, p.qos_profile.durability.name)
+                        for p in ros_probe.node.get_publishers_info_by_topic(t.MAP)]
+    ros_probe.spin_until(lambda: map_pubs() == [(t.SIM_NODE, "TRANSIENT_LOCAL")], timeout=10)
+    assert map_pubs() == [(t.SIM_NODE, "TRANSIENT_LOCAL")]
     assert sim.poll() is None  # still waiting for its agents; teardown stops it by pid
+
+
+def test_help_lists_the_parameters(capsys):
+    from pico_ros.sim_node import main
+
+    assert main(["pico-sim", "--help"]) == 0
+    assert "cmd_deadline_s   float  default 1.0" in capsys.readouterr().out
 
 
 def test_bad_parameters_exit_with_a_message(ros_launch):
@@ -229,3 +245,27 @@ def test_harness_children_run_local(ros_environ, ros_domain):
     assert ros_environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
     assert ros_environ["ROS_DOMAIN_ID"] == str(ros_domain) and 1 <= ros_domain <= 101
     assert ros_domain == ros_env_mod.domain_for_pid(os.getpid())
+
+
+def test_sigint_mid_episode_keeps_the_partial_result(tmp_path, ros_probe, ros_launch):
+    """No agent ever answers: every agent stays (counted); Ctrl-C writes what was run, exit 130."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    import pico_msgs_py as pm
+    from pico_msgs_py import topics as t
+
+    diags = ros_probe.subscribe(t.DIAGNOSTICS, DiagnosticArray, t.DIAGNOSTICS_QOS)
+    results = tmp_path / "r.json"
+    sim = ros_launch(python_node_argv("pico_ros.sim_node", params={
+        "agents": 3, "size": 8, "seed": 4, "cmd_deadline_s": 0.05, "start_timeout_s": 0.0,
+        "results": str(results)}), "sim")
+    assert ros_probe.spin_until(lambda: len(diags) >= 3, timeout=30), sim.log()
+    assert sim.stop() == 130
+    ep = json.loads(results.read_text())["episodes"]
+    assert len(ep) == 1 and ep[0]["complete"] is False
+    steps = ep[0]["steps"]
+    assert steps >= 3 and ep[0]["ros"]["missing_commands"] == 3 * steps
+    assert ep[0]["TM"] == 0 and ep[0]["SR"] == 0.0
+    assert all(len(p) == steps + 1 and p[0] == p[-1] for p in ep[0]["paths"])
+    live = [m.values for d in diags for m in pm.Metrics.from_msg(d)]
+    assert all(v["missing_commands"] == 3 * v["step"] for v in live)
