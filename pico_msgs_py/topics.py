@@ -112,3 +112,18 @@ TOPICS = (
     TopicSpec(MARKERS, MarkerArray, MARKERS_QOS, "pico.markers/1", "sim", "RViz"),
 )
 TOPIC_BY_NAME = {t.name: t for t in TOPICS}
+
+
+def _qos_words(q: QoSProfile) -> str:
+    rel = "reliable" if q.reliability == ReliabilityPolicy.RELIABLE else "best effort"
+    dur = ", transient_local" if q.durability == DurabilityPolicy.TRANSIENT_LOCAL else ""
+    return f"{rel}{dur}, depth {q.depth}"
+
+
+def topic_table() -> str:
+    """The topic table as Markdown (pico_msgs_py/README.md embeds it; a test keeps them equal)."""
+    rows = ["| topic | type | QoS | schema | publisher | subscribers |", "|---|---|---|---|---|---|"]
+    for t in TOPICS:
+        rows.append(f"| `{t.name}` | {t.type_name} | {_qos_words(t.qos)} | {t.schema} | "
+                    f"{t.publisher} | {t.subscribers} |")
+    return "\n".join(rows)

@@ -221,3 +221,10 @@ def test_no_torch_import():
     code = "import sys, pico_msgs_py, pico_msgs_py.topics, pico_msgs_py.markers; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.stdout.strip() == "False", out.stderr
+
+
+def test_readme_topic_table_is_the_code_s():
+    from pathlib import Path
+
+    readme = (Path(pm.__file__).parent / "README.md").read_text()
+    assert topics.topic_table() in readme
