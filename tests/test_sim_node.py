@@ -248,7 +248,8 @@ def test_harness_children_run_local(ros_environ, ros_domain):
 
 
 def test_sigint_mid_episode_keeps_the_partial_result(tmp_path, ros_probe, ros_launch):
-    """No agent ever answers: every agent stays (counted); Ctrl-C writes what was run, exit 130."""
+    """No agent ever answers: every agent stays (counted); Ctrl-C writes what was run, exit 130.
+    (With the SingleThreadedExecutor, so that option is exercised too.)"""
     from diagnostic_msgs.msg import DiagnosticArray
 
     import pico_msgs_py as pm
@@ -258,7 +259,7 @@ def test_sigint_mid_episode_keeps_the_partial_result(tmp_path, ros_probe, ros_la
     results = tmp_path / "r.json"
     sim = ros_launch(python_node_argv("pico_ros.sim_node", params={
         "agents": 3, "size": 8, "seed": 4, "cmd_deadline_s": 0.05, "start_timeout_s": 0.0,
-        "results": str(results)}), "sim")
+        "results": str(results), "executor": "single"}), "sim")
     assert ros_probe.spin_until(lambda: len(diags) >= 3, timeout=30), sim.log()
     assert sim.stop() == 130
     ep = json.loads(results.read_text())["episodes"]
