@@ -5,6 +5,10 @@ costs 1 except waiting on one's own goal; vertex and swap conflicts are forbidde
 into a cell vacated in the same step is allowed. The core releases the GIL, so `plan_many`
 plans several instances at once on threads. `make_planner` is the `odrmstar` plan-then-execute
 planner of `pico eval`.
+
+`sequential=True` adds one constraint so that a plan also runs unchanged when agents move one at
+a time in id order (sim.rules "pico"): no agent follows a higher-id agent into the cell that
+agent leaves in the same step (which also rules out swaps and rotations).
 """
 from __future__ import annotations
 
@@ -31,6 +35,7 @@ class ODrMStarConfig:
     eps: float = 2.0  # heuristic inflation: the plan costs at most eps x the optimum
     time_limit: float = 12.0  # seconds, wall clock
     memory_mb: float = 2048.0  # search memory cap (vertices, collision sets, open list)
+    sequential: bool = False  # True: plans executable under the "pico" id-order step rules
 
     def __post_init__(self):
         if not (self.eps >= 1.0 and np.isfinite(self.eps)):
@@ -62,13 +67,14 @@ def lower_bound(instance: Instance) -> int:
 
 
 def odrmstar(instance: Instance, eps: float = 2.0, time_limit: float = 12.0,
-             memory_mb: float = 2048.0) -> PlanResult:
+             memory_mb: float = 2048.0, sequential: bool = False) -> PlanResult:
     """Plan `instance`; status "solved" (paths (N, T+1, 2) int64 (row, col), every agent padded
     to the common makespan on its goal), "timeout", "out_of_memory" or "no_solution"."""
-    cfg = ODrMStarConfig(eps, time_limit, memory_mb)
+    cfg = ODrMStarConfig(eps, time_limit, memory_mb, sequential)
     t0 = time.perf_counter()
     status, paths, expanded, _peak = _core().odrmstar(
-        instance.grid, instance.starts, instance.goals, cfg.eps, cfg.time_limit, cfg.memory_mb)
+        instance.grid, instance.starts, instance.goals, cfg.eps, cfg.time_limit, cfg.memory_mb,
+        cfg.sequential)
     elapsed = time.perf_counter() - t0
     res = PlanResult(status=status, paths=None, time_s=elapsed, lower_bound=lower_bound(instance),
                      expanded=int(expanded))
@@ -80,14 +86,15 @@ def odrmstar(instance: Instance, eps: float = 2.0, time_limit: float = 12.0,
 
 
 def plan_many(instances: list[Instance], eps: float = 2.0, time_limit: float = 12.0,
-              memory_mb: float = 2048.0, workers: int = 2) -> list[PlanResult]:
+              memory_mb: float = 2048.0, workers: int = 2, sequential: bool = False) -> list[PlanResult]:
     """odrmstar on each instance, `workers` at a time on threads (the core releases the GIL);
     results in input order. Each plan gets the full `memory_mb`, so peak use is workers x that."""
-    ODrMStarConfig(eps, time_limit, memory_mb)  # fail before starting any thread
+    ODrMStarConfig(eps, time_limit, memory_mb, sequential)  # fail before starting any thread
+    one = lambda inst: odrmstar(inst, eps, time_limit, memory_mb, sequential)
     if workers <= 1 or len(instances) <= 1:
-        return [odrmstar(i, eps, time_limit, memory_mb) for i in instances]
+        return [one(i) for i in instances]
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(lambda i: odrmstar(i, eps, time_limit, memory_mb), instances))
+        return list(pool.map(one, instances))
 
 
 class ODrMStarPlanner:
@@ -97,18 +104,22 @@ class ODrMStarPlanner:
         self.cfg = cfg
 
     def plan(self, instance: Instance) -> PlanResult:
-        return odrmstar(instance, self.cfg.eps, self.cfg.time_limit, self.cfg.memory_mb)
+        c = self.cfg
+        return odrmstar(instance, c.eps, c.time_limit, c.memory_mb, c.sequential)
 
     def plan_many(self, instances: list[Instance], workers: int = 2) -> list[PlanResult]:
-        return plan_many(instances, self.cfg.eps, self.cfg.time_limit, self.cfg.memory_mb, workers)
+        c = self.cfg
+        return plan_many(instances, c.eps, c.time_limit, c.memory_mb, workers, c.sequential)
 
 
 def make_planner(options: dict | None = None) -> ODrMStarPlanner:
-    """Registry factory (sim.planners): options may hold eps, time_limit, memory_mb (None = default)."""
+    """Registry factory (sim.planners): options may hold eps, time_limit, memory_mb and
+    sequential (None = default)."""
     opts = {k: v for k, v in (options or {}).items() if v is not None}
     defaults = ODrMStarConfig()
     return ODrMStarPlanner(ODrMStarConfig(
         eps=float(opts.get("eps", defaults.eps)),
         time_limit=float(opts.get("time_limit", defaults.time_limit)),
         memory_mb=float(opts.get("memory_mb", defaults.memory_mb)),
+        sequential=bool(opts.get("sequential", defaults.sequential)),
     ))

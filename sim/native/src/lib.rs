@@ -59,13 +59,14 @@ fn distance_maps<'py>(
     Ok(arr.into_pyarray(py))
 }
 
-/// Plans collision-free joint paths with ODrM*.
+/// Plans collision-free joint paths with ODrM*. `sequential` adds the constraint that makes a
+/// plan executable when agents move one at a time in id order (see mstar::Problem).
 ///
 /// Returns (status, paths, expanded, peak_bytes): status is "solved", "timeout",
 /// "out_of_memory" or "no_solution"; paths is (N, T+1, 2) int64 (row, col) when solved, else
 /// None.
 #[pyfunction]
-#[pyo3(signature = (grid, starts, goals, eps=2.0, time_limit=12.0, memory_mb=2048.0))]
+#[pyo3(signature = (grid, starts, goals, eps=2.0, time_limit=12.0, memory_mb=2048.0, sequential=false))]
 fn odrmstar<'py>(
     py: Python<'py>,
     grid: PyReadonlyArray2<'py, bool>,
@@ -74,6 +75,7 @@ fn odrmstar<'py>(
     eps: f64,
     time_limit: f64,
     memory_mb: f64,
+    sequential: bool,
 ) -> PyResult<(String, Option<Bound<'py, PyArray3<i64>>>, u64, usize)> {
     if !(eps >= 1.0 && eps.is_finite()) {
         return Err(PyValueError::new_err(format!("eps must be a finite number >= 1, got {eps}")));
@@ -108,7 +110,7 @@ fn odrmstar<'py>(
     let outcome = py.detach(|| {
         let dist: Vec<Vec<i32>> = goals.iter().map(|&c| g.bfs(c as usize)).collect();
         let policy = dist.iter().map(|d| g.policy(d)).collect();
-        let prob = Problem { grid: &g, goals: goals.clone(), dist, policy };
+        let prob = Problem { grid: &g, sequential, goals: goals.clone(), dist, policy };
         let deadline = start_clock + Duration::from_secs_f64(time_limit);
         let out = mstar::plan(&prob, &starts, eps, deadline, (memory_mb * 1024.0 * 1024.0) as usize);
         if std::env::var_os("PICO_MSTAR_DEBUG").is_some() {

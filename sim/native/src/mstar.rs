@@ -33,6 +33,10 @@ pub enum Fail {
 /// map and individual policy (global agent ids).
 pub struct Problem<'a> {
     pub grid: &'a Grid,
+    /// false: PRIMAL's rules (any follow allowed). true: the plan must also run unchanged when
+    /// agents move one at a time in id order (sim.rules "pico"), so an agent may not follow a
+    /// higher-id agent into the cell it vacates in the same step (swaps and rotations included).
+    pub sequential: bool,
     pub goals: Vec<Cell>,
     pub dist: Vec<Vec<i32>>,
     pub policy: Vec<Vec<Cell>>,
@@ -355,7 +359,8 @@ impl Planner {
             for &to in prob.grid.neighbors(from) {
                 let mut hit = false;
                 for j in 0..k {
-                    if assigned[j] == to || (c[j] == to && assigned[j] == from) {
+                    let follow = if prob.sequential { assigned[j] == from } else { c[j] == to && assigned[j] == from };
+                    if assigned[j] == to || follow {
                         found.add(&ColSet::pair(nw, j, k), nw);
                         hit = true;
                     }
@@ -409,7 +414,7 @@ impl Planner {
                     step[a] = c;
                 }
             }
-            let col = collisions(ctx, &base[..n], &step, nw);
+            let col = collisions(ctx, &base[..n], &step, nw, prob.sequential);
             if !col.is_empty() {
                 found.add(&col, nw);
             } else {
@@ -530,8 +535,9 @@ impl Planner {
     }
 }
 
-/// Vertex and swap conflicts of the joint move c -> t, as a collision set (local ids).
-fn collisions(ctx: &mut Ctx, c: &[Cell], t: &[Cell], nw: usize) -> ColSet {
+/// Vertex and swap conflicts of the joint move c -> t, as a collision set (local ids); with
+/// `sequential`, also an agent following a higher-id agent (see Problem::sequential).
+fn collisions(ctx: &mut Ctx, c: &[Cell], t: &[Cell], nw: usize, sequential: bool) -> ColSet {
     ctx.stamp = ctx.stamp.wrapping_add(1);
     if ctx.stamp == 0 {
         ctx.occ_new.iter_mut().for_each(|x| *x = (0, 0));
@@ -552,7 +558,7 @@ fn collisions(ctx: &mut Ctx, c: &[Cell], t: &[Cell], nw: usize) -> ColSet {
         }
         let (st, j) = ctx.occ_old[ti as usize];
         let j = j as usize;
-        if st == s && j != i && t[j] == c[i] {
+        if st == s && j != i && (if sequential { i < j } else { t[j] == c[i] }) {
             col.add(&ColSet::pair(nw, j, i), nw);
         }
     }
