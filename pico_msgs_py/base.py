@@ -109,12 +109,19 @@ def float_array(schema: str, key: str, v, shape: tuple | None = None) -> np.ndar
 def layout(label: str, axes: tuple[tuple[str, int], ...], offset: int = 0) -> MultiArrayLayout:
     """dim[0] = the envelope (size 1), then the payload axes; strides as ROS defines them
     (stride[i] = product of sizes i..end)."""
-    sizes = [1] + [n for _, n in axes]
-    strides = np.cumprod(sizes[::-1])[::-1].tolist()
+    sizes = [1] + [int(n) for _, n in axes]
+    strides = _strides(sizes)
     labels = [label] + [k for k, _ in axes]
-    dims = [MultiArrayDimension(label=lab, size=int(n), stride=int(s))
-            for lab, n, s in zip(labels, sizes, strides)]
+    dims = [MultiArrayDimension(label=lab, size=n, stride=s) for lab, n, s in zip(labels, sizes, strides)]
     return MultiArrayLayout(dim=dims, data_offset=int(offset))
+
+
+def _strides(sizes: list[int]) -> list[int]:
+    out, acc = [], 1
+    for n in reversed(sizes):
+        acc *= n
+        out.append(acc)
+    return out[::-1]
 
 
 def read_layout(schema: str, msg, axes: tuple[str, ...], offset: int | None = None) -> tuple[str, tuple[int, ...]]:
@@ -132,12 +139,12 @@ def read_layout(schema: str, msg, axes: tuple[str, ...], offset: int | None = No
         if d.label != name:
             raise MalformedError(schema, f"layout axis {d.label!r}, expected {name!r}")
     sizes = tuple(int(d.size) for d in dims[1:])
-    expect_strides = np.cumprod(([1] + list(sizes))[::-1])[::-1].tolist()
+    expect_strides = _strides([1, *sizes])
     if [int(d.stride) for d in dims] != expect_strides:
         raise MalformedError(schema, f"layout strides {[d.stride for d in dims]}, expected {expect_strides}")
     off = int(msg.layout.data_offset)
     if offset is not None and off != offset:
         raise ShapeError(schema, f"data_offset {off}, expected {offset}")
-    if len(msg.data) != off + int(np.prod(sizes, dtype=np.int64)):
+    if len(msg.data) != off + expect_strides[0]:
         raise ShapeError(schema, f"{len(msg.data)} data values for layout {sizes} + offset {off}")
     return dims[0].label, sizes

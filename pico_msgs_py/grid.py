@@ -67,9 +67,11 @@ class GridFrame:
         if not (np.isfinite(self.resolution) and self.resolution > 0):
             raise ValueError(f"GridFrame: resolution {self.resolution} must be finite and > 0")
 
-    def cell_to_xy(self, row, col) -> tuple[float, float]:
-        r = self.resolution
-        return (float(col) + 0.5) * r, (self.height - float(row) - 0.5) * r
+    def cell_to_xy(self, row, col):
+        """Cell centre (x, y) in metres; floats for one cell, arrays for arrays of cells."""
+        x = (np.asarray(col, dtype=float) + 0.5) * self.resolution
+        y = (self.height - np.asarray(row, dtype=float) - 0.5) * self.resolution
+        return (float(x), float(y)) if x.ndim == 0 else (x, y)
 
     def xy_to_cell(self, x: float, y: float, schema: str = "pico.pose") -> tuple[int, int]:
         """The cell whose centre is (x, y); RangeError off-centre (more than 1 % of a cell) or off-map."""

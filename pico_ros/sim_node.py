@@ -28,7 +28,11 @@ from pathlib import Path
 
 import numpy as np
 
+from pico_msgs_py import (Beacon, CellPose, Command, Expect, GridMap, Metrics, Observation,
+                          SchemaError, clock_msg)
+from pico_msgs_py.markers import scene_markers
 from pico_ros.env import apply_ros_env
+from sim.env import BatchEnv
 
 EXECUTORS = ("events", "single")
 
@@ -200,8 +204,6 @@ class SimNode:
     # --- callbacks (never raise: a bad message is counted, not fatal) -------------------------
 
     def _command_cb(self, agent: int):
-        from pico_msgs_py import Command, Expect, SchemaError
-
         def cb(msg):
             try:
                 cmd = Command.from_msg(msg, Expect(n_agents=self.n, tick=self.tick, agent=agent))
@@ -222,8 +224,6 @@ class SimNode:
         return cb
 
     def _on_beacon(self, msg):
-        from pico_msgs_py import Beacon, Expect, SchemaError
-
         try:
             b = Beacon.from_msg(msg, Expect(n_agents=self.n))
         except SchemaError as e:
@@ -281,9 +281,6 @@ class SimNode:
         self.pub_diag.wait_for_all_acked(Duration(seconds=timeout_s))
 
     def _run_episode(self, inst) -> dict:
-        from sim.env import BatchEnv
-        from pico_msgs_py import CellPose, GridMap
-
         cfg = self.cfg
         env = BatchEnv([inst], rules=cfg.rules, max_steps=cfg.max_steps, fov=cfg.fov)
         gmap = GridMap(inst.grid, cfg.resolution, self.tick)
@@ -332,9 +329,6 @@ class SimNode:
         return rec
 
     def _publish_state(self, env) -> None:
-        from pico_msgs_py import CellPose, Observation, clock_msg
-        from pico_msgs_py.markers import scene_markers
-
         self.pub_clock.publish(clock_msg(self.tick))
         pos = env.pos[0]
         for i, (r, c) in enumerate(pos.tolist()):
@@ -358,8 +352,6 @@ class SimNode:
         return np.where(got, self.pending, 0), int((~got).sum())
 
     def _publish_metrics(self, env, start_tick: int, missing: int, tick_s: float, final: dict | None = None):
-        from pico_msgs_py import Metrics
-
         values = {
             "step": int(env.t), "on_goal": int(env.on_goal[0].sum()), "agents": self.n,
             "CA": int(env.counts["CA"][0]), "CO": int(env.counts["CO"][0]), "TM": int(env.counts["TM"][0]),

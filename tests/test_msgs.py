@@ -209,11 +209,15 @@ def test_markers():
     arr = scene_markers(FRAME, 3, [[0, 0], [3, 4]], [[1, 1], [0, 4]], roles={1: "head"})
     kinds = [(m.ns, m.type, m.action) for m in arr.markers]
     assert kinds[0][2] == 3  # DELETEALL first
-    assert [k[0] for k in kinds[1:5]] == ["pico.markers/1 agents", "pico.markers/1 goals",
-                                          "pico.markers/1 links", "pico.markers/1 clusters"]
+    assert [k[0] for k in kinds[1:]] == ["pico.markers/1 agents", "pico.markers/1 goals", "pico.markers/1 links",
+                                         "pico.markers/1 heads", "pico.markers/1 clusters"]
     agents = arr.markers[1]
     assert [(p.x, p.y) for p in agents.points] == [(0.25, 1.75), (2.25, 0.25)]
-    assert len(arr.markers[4].points) == 8  # one head: a square of 4 segments
+    assert [(p.x, p.y) for p in arr.markers[4].points] == [(2.25, 0.25)]  # agent 1 is the head
+    # Its 11-cell field of view: a square of 4 segments, 5.5 * 0.5 m either side of it.
+    assert [(p.x, p.y) for p in arr.markers[5].points[:2]] == [(-0.5, -2.5), (5.0, -2.5)]
+    assert len(arr.markers[5].points) == 8
+    assert len(scene_markers(FRAME, 3, [[0, 0]], [[1, 1]]).markers) == 4  # no roles: no clusters
     wire(arr)
 
 
