@@ -139,15 +139,13 @@ class SimNode:
     """Owns the rclpy node, its publishers and subscriptions, and the episode loop (run())."""
 
     def __init__(self, context=None, overrides: dict | None = None):
-        import rclpy
-        from rclpy.node import Node
         from rcl_interfaces.msg import ParameterDescriptor
+        from rclpy.node import Node
 
         from pico_msgs_py import topics
 
-        self._rclpy, self.topics = rclpy, topics
-        self.node = Node(topics.SIM_NODE, context=context,
-                         parameter_overrides=None, automatically_declare_parameters_from_overrides=False)
+        self.topics = topics
+        self.node = Node(topics.SIM_NODE, context=context)
         desc = ParameterDescriptor(dynamic_typing=True)
         values = {}
         for f in dataclasses.fields(SimConfig):
@@ -307,7 +305,7 @@ class SimNode:
             for path, p in zip(paths, env.pos[0].tolist()):
                 path.append(p)
             tick_wall.append(time.monotonic() - t0)
-            self._publish_metrics(env, start_tick, missing_total, tick_wall[-1])
+            self._publish_metrics(env, missing_total, tick_wall[-1])
             self.tick += 1
             rest = cfg.tick_period_s - (time.monotonic() - t0)
             if rest > 0:
@@ -325,7 +323,7 @@ class SimNode:
             "wall_s": round(time.perf_counter() - t_ep, 3),
             "tick_p50_ms": _percentile_ms(tick_wall, 50), "tick_p99_ms": _percentile_ms(tick_wall, 99),
         }
-        self._publish_metrics(env, start_tick, missing_total, 0.0, final=rec)
+        self._publish_metrics(env, missing_total, 0.0, final=rec)
         return rec
 
     def _publish_state(self, env) -> None:
@@ -351,7 +349,7 @@ class SimNode:
         got = self.pending >= 0
         return np.where(got, self.pending, 0), int((~got).sum())
 
-    def _publish_metrics(self, env, start_tick: int, missing: int, tick_s: float, final: dict | None = None):
+    def _publish_metrics(self, env, missing: int, tick_s: float, final: dict | None = None):
         values = {
             "step": int(env.t), "on_goal": int(env.on_goal[0].sum()), "agents": self.n,
             "CA": int(env.counts["CA"][0]), "CO": int(env.counts["CO"][0]), "TM": int(env.counts["TM"][0]),
