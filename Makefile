@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml requirements.lock $(shell find sim/native -name '*.rs' 
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -r requirements.lock
 	$(PY) -m pip install -q --no-deps -e .
-	if [ -f sim/native/Cargo.toml ]; then $(PY) -m pip install -q --no-deps --no-build-isolation ./sim/native; fi
+	if [ -f sim/native/Cargo.toml ]; then PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(PY) -m pip install -q --no-deps --no-build-isolation ./sim/native; fi
 	touch $(STAMP)
 
 venv: $(STAMP)
