@@ -1,0 +1,528 @@
+"""`pico-agent`: one AGV's PICO agent as a ROS 2 node, a thin adapter over models.policy.AgentPolicy.
+
+Each AGV is an rclpy node `pico_agent` in namespace /agv_<id>: it subscribes to its observation
+and goal (/agv_<id>/obs, /agv_<id>/goal) and publishes its command (/agv_<id>/cmd); beacons,
+cluster messages and broadcasts go over the three shared topics (/pico/beacons, /pico/cluster,
+/pico/broadcast; pico_msgs_py.topics says why shared). A process runs one or many agent nodes
+(pico_ros.agent_host); the process's `PeerRouter` (one subscription per shared topic) parses every
+peer message once, keeps it in a per-tick buffer and pokes the local agents.
+
+Protocol of tick t (deterministic: with every message on time, the result equals the batched
+PicoPolicy of `pico eval`, which tests/test_ros_equivalence.py checks end to end)
+-------------------------------------------------------------------------------------------
+0. obs(t) arrives -> AgentPolicy.encode. The observation's agent channel tells which cells of the
+   window hold another agent: exactly those agents are "in view" (the CBRP view is the FOV window),
+   so the agent knows how many beacons to wait for.
+1. Beacon rounds r = 0 .. R-1 (R = rounds_per_step): publish Beacon(tick t, role at the start of
+   round r, priority, own cell); wait for round r's beacon of every agent in view; run one
+   election round (AgentPolicy.elect). Round 0's beacons tell who (id) stands on which cell.
+2. Role round R: publish one more Beacon, carrying the role *after* the election (so everyone knows
+   which agents in view are heads), and the ClusterMessage (own message vector; `head` = own head,
+   itself when it is a head or has none). Wait for the round-R beacon of every agent in view and,
+   if a head, for every in-view agent's cluster message (CBRP as coded: a head averages all the
+   messages of its view, not only its members').
+3. Broadcast: a head publishes Broadcast(mean message, to = the agents in its view). Every agent
+   waits for the broadcast of each head in view, then AgentPolicy.decide(broadcasts, own included
+   when a head) -> Command(tick t, action) on /agv_<id>/cmd.
+Beacons of one sender reach a receiver in publication order (reliable QoS, one writer), so the
+n-th beacon of agent j for tick t is its round n. Inboxes are sorted by id, so the float sums are
+the same whatever order messages arrive in.
+
+Late and missing messages (each phase waits at most `phase_deadline_s`, then falls back; every
+fallback is counted and reported on /diagnostics):
+  round-r beacon missing   elect with the beacons that came (timeout_beacon); a cell whose agent
+                           stays silent in round 0 is marked silent and not waited for in later
+                           ticks while an agent stands there (a dead AGV stays put), until a beacon
+                           claims it again (rejoin)
+  role beacon missing      that agent is taken for a non-head (timeout_role)
+  cluster message missing  the head averages the messages that came (timeout_cluster)
+  broadcast missing        the mean of the broadcasts that came, or the own message if none
+                           (timeout_broadcast, own_message): as models.cbrp.receive_one does
+  next obs before the end  the unfinished tick is abandoned (abandoned)
+Dropped, never used (counted by reason): malformed / out-of-range / non-finite messages (the
+pico_msgs_py schema errors), stale ticks, duplicates, and spoofed ones: a message that claims an
+id this process hosts but was not sent by it, a beacon whose cell disagrees with the sender's
+round-0 cell of the same tick or claims a cell of the receiver's window where its observation
+shows no agent, or a broadcast from an agent that did not announce itself head. Without DDS
+security (not in these wheels, FACTS section 6) nothing can tell a forger that copies an agent's
+id *and* cell from that agent; the first message wins.
+
+Parameters (ROS parameters on the process's host node, `-p name:=value` or `--params-file`):
+the fields of AgentConfig, plus `id` (one agent) or `ids` (several) for the host.
+"""
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from collections import Counter, deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pico_msgs_py import Beacon, Broadcast, ClusterMessage, Command, Observation
+from sim.observe import AGENTS
+
+IDLE, BEACON, ROLE, CAST = "idle", "beacon", "role", "cast"
+PHASES = ("encode", "beacon", "role", "cast", "decide", "tick")  # latency report keys
+_ROLE_CODES = {"head": 1, "member": 0, "undefined": -1}  # models.cbrp's codes, by name
+_ROLE_NAMES = {v: k for k, v in _ROLE_CODES.items()}
+
+
+class AgentConfigError(ValueError):
+    """A parameter value an agent cannot run with."""
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """Per-agent settings (ROS parameters of the same names).
+
+    model: TorchScript file ("" = the shipped models/pico_default.pt).  n_agents: fleet size, for
+    id checks and the start-up discovery wait (0 = unknown).  priority/mask/fov/wait_steps/
+    rounds_per_step/tie_break: models.policy.PolicyConfig and models.cbrp.CBRPConfig.
+    phase_deadline_s: how long a protocol phase waits for peers before its fallback.
+    ready_timeout_s: how long to wait for the other agents' discovery before announcing readiness
+    (creating the command publisher, which the sim waits for); settle_s: extra wait after that,
+    so that the peers' side of the discovery has caught up too.
+    diagnostics_every: publish /diagnostics every that many ticks (0: never).
+    """
+
+    id: int = 0
+    model: str = ""
+    n_agents: int = 0
+    priority: str = "learned"
+    mask: bool = False
+    fov: int = 11
+    wait_steps: int = 2
+    rounds_per_step: int = 1
+    tie_break: str = "lower_id"
+    phase_deadline_s: float = 0.2
+    ready_timeout_s: float = 30.0
+    settle_s: float = 0.5
+    diagnostics_every: int = 16
+
+    def __post_init__(self):
+        if self.id < 0 or (self.n_agents and self.id >= self.n_agents):
+            raise AgentConfigError(f"id {self.id} is not one of the {self.n_agents or '?'} agents")
+        if self.n_agents < 0 or self.diagnostics_every < 0:
+            raise AgentConfigError("n_agents and diagnostics_every must be >= 0")
+        for name in ("phase_deadline_s", "ready_timeout_s", "settle_s"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise AgentConfigError(f"{name} must be finite and >= 0, got {v}")
+        try:
+            self.policy_config()
+        except ValueError as e:
+            raise AgentConfigError(str(e)) from None
+
+    def policy_config(self):
+        from models.cbrp import CBRPConfig
+        from models.policy import PolicyConfig
+
+        cb = CBRPConfig(fov=self.fov, wait_steps=self.wait_steps, rounds_per_step=self.rounds_per_step,
+                        tie_break=self.tie_break)
+        return PolicyConfig(cbrp=cb, mask=self.mask, priority=self.priority)
+
+
+def coerce_config(values: dict) -> AgentConfig:
+    """An AgentConfig from loosely typed parameter values (YAML may give 0 for 0.0)."""
+    from pico_ros.sim_node import ConfigError, coerce
+
+    try:
+        return coerce(AgentConfig, values)
+    except ConfigError as e:
+        raise AgentConfigError(str(e)) from None
+
+
+@dataclass
+class TickBuffer:
+    """The peer messages of one tick, parsed once per process and shared by its agents."""
+
+    beacons: dict = field(default_factory=dict)   # sender -> [Beacon of round 0, 1, ...]
+    cells: dict = field(default_factory=dict)     # (row, col) -> sender, from round-0 beacons
+    cluster: dict = field(default_factory=dict)   # sender -> ClusterMessage
+    casts: dict = field(default_factory=dict)     # sender -> Broadcast
+
+
+class AgentCore:
+    """The protocol of one agent (see the module docstring), without rclpy.
+
+    `bus` provides `buffer(tick) -> TickBuffer` and `send(agent_core, message)`; inputs come in
+    through on_goal / on_obs / on_peer and the clock through poll(now)."""
+
+    def __init__(self, cfg: AgentConfig, policy, bus, clock=time.monotonic):
+        self.cfg, self.policy, self.bus, self.clock = cfg, policy, bus, clock
+        self.id = cfg.id
+        self.rounds = cfg.rounds_per_step
+        self.tick, self.episode, self.phase = -1, -1, IDLE
+        self.goal: tuple[int, int] | None = None
+        self.silent: set = set()
+        self.counters: Counter = Counter()
+        self.latency = {k: deque(maxlen=1024) for k in PHASES}
+        self.last_action: int | None = None
+        self.role_name = "member"
+
+    # --- inputs -------------------------------------------------------------------------------
+
+    def on_goal(self, row: int, col: int) -> None:
+        self.goal = (int(row), int(col))
+
+    def on_obs(self, obs: Observation) -> None:
+        if obs.tick <= self.tick:
+            self.counters["stale"] += 1
+            return
+        if self.phase != IDLE:
+            self.counters["abandoned"] += 1
+        t0 = self.clock()
+        self.t_start = t0
+        pos = (obs.row, obs.col)
+        if obs.fov.shape[-1] != self.cfg.fov:
+            raise AgentConfigError(f"agent {self.id}: observation FOV {obs.fov.shape[-1]} != fov {self.cfg.fov}")
+        if obs.episode != self.episode:
+            self.policy.reset(pos, self.goal or pos)
+            self.episode, self.silent = obs.episode, set()
+        self.tick, self.obs, self.pos = obs.tick, obs, pos
+        _, self.message = self.policy.encode(np.array(obs.fov), np.array(obs.goal_vec), pos, self.goal or pos)
+        r = obs.fov.shape[-1] // 2
+        self.window = (pos[0] - r, pos[1] - r, pos[0] + r, pos[1] + r)
+        cells = {(int(i) + pos[0] - r, int(j) + pos[1] - r) for i, j in np.argwhere(obs.fov[AGENTS] > 0)}
+        cells.discard(pos)
+        self.occupied = cells
+        self.silent &= cells
+        self.peers: dict[int, tuple[int, int]] = {}
+        self.heads: list[int] = []
+        self.buf = self.bus.buffer(self.tick)
+        self.counters["ticks"] += 1
+        self._mark("encode", t0)
+        self._start_round(0)
+        self.advance()
+
+    def on_peer(self, kind: str, sender: int, msg) -> None:
+        """A message of the current tick from another agent was added to the buffer."""
+        if self.phase == IDLE:
+            if kind == "beacon":
+                self.silent.discard((msg.row, msg.col))  # a silent agent speaks again: wait for it next tick
+            return
+        if kind == "beacon":
+            if sender not in self.peers:
+                self._claim(sender, msg)
+            elif sender in self.waiting and self.phase in (BEACON, ROLE):
+                if len(self.buf.beacons[sender]) > self.round:
+                    self.waiting.discard(sender)
+        elif kind == "cluster" and self.phase == ROLE:
+            self.waiting_cluster.discard(sender)
+        elif kind == "cast" and self.phase == CAST:
+            self.waiting.discard(sender)
+        self.advance()
+
+    def poll(self, now: float) -> None:
+        """Apply the deadline of the current phase."""
+        if self.phase != IDLE and now >= self.deadline:
+            self._timeout()
+            self.advance()
+
+    # --- phases -------------------------------------------------------------------------------
+
+    def _claim(self, sender: int, b: Beacon) -> None:
+        """A round-0 beacon: is its cell one of the occupied cells we are waiting for?"""
+        cell = (b.row, b.col)
+        r0, c0, r1, c1 = self.window
+        if not (r0 <= cell[0] <= r1 and c0 <= cell[1] <= c1):
+            return  # out of view: not ours to hear
+        if cell not in self.occupied:
+            self.counters["spoofed"] += 1  # no agent stands there in our observation
+            return
+        self.peers[sender] = cell
+        self.silent.discard(cell)  # a silent agent speaks again (rejoined)
+        if self.phase == BEACON:
+            self.waiting_cells.discard(cell)
+            if self.round > 0 and len(self.buf.beacons[sender]) <= self.round:
+                self.waiting.add(sender)  # late joiner of this tick: wait for its current round too
+
+    def _start_round(self, r: int) -> None:
+        self.phase, self.round = BEACON, r
+        self.round_t0 = self.clock()
+        self.deadline = self.round_t0 + self.cfg.phase_deadline_s
+        self._send(self._beacon())
+        if r == 0:
+            self.waiting_cells = self.occupied - self.silent
+            for cell in list(self.occupied):
+                j = self.buf.cells.get(cell)
+                if j is not None:
+                    self._claim(j, self.buf.beacons[j][0])
+        self.waiting = {j for j in self.peers if len(self.buf.beacons[j]) <= r}
+
+    def _beacon(self) -> Beacon:
+        b = self.policy.beacon()
+        self.role_name = _ROLE_NAMES[int(b.role)]
+        return Beacon(self.id, self.tick, self.pos[0], self.pos[1], self.role_name, priority_to_wire(b.priority))
+
+    def advance(self) -> None:
+        """Move through every phase whose messages are all in."""
+        while self.phase != IDLE:
+            if self.phase == BEACON:
+                if self.waiting or (self.round == 0 and self.waiting_cells):
+                    return
+                self._elect()
+            elif self.phase == ROLE:
+                if self.waiting or self.waiting_cluster:
+                    return
+                self._start_cast()
+            elif self.phase == CAST:
+                if self.waiting:
+                    return
+                self._decide()
+
+    def _elect(self) -> None:
+        from models.cbrp import Beacon as CBRPBeacon
+
+        r = self.round
+        heard = [CBRPBeacon(j, priority_from_wire(self.buf.beacons[j][r].priority), self.peers[j],
+                            _ROLE_CODES[self.buf.beacons[j][r].role])
+                 for j in sorted(self.peers) if len(self.buf.beacons[j]) > r]
+        self.policy.elect(heard)
+        self._mark("beacon", self.round_t0)
+        if r + 1 < self.rounds:
+            self._start_round(r + 1)
+            return
+        self.phase, self.round = ROLE, self.rounds
+        self.round_t0 = self.clock()
+        self.deadline = self.round_t0 + self.cfg.phase_deadline_s
+        st = self.policy.state
+        self._send(self._beacon())
+        self._send(ClusterMessage(self.id, st.head if st.head >= 0 else self.id, self.tick,
+                                  np.asarray(self.message, np.float32)))
+        self.waiting = {j for j in self.peers if len(self.buf.beacons[j]) <= self.rounds}
+        self.waiting_cluster = {j for j in self.peers if j not in self.buf.cluster} if self.policy.is_head else set()
+
+    def _start_cast(self) -> None:
+        self._mark("role", self.round_t0)
+        self.phase = CAST
+        self.round_t0 = self.clock()
+        self.deadline = self.round_t0 + self.cfg.phase_deadline_s
+        R = self.rounds
+        self.heads = [j for j in sorted(self.peers)
+                      if len(self.buf.beacons[j]) > R and self.buf.beacons[j][R].role == "head"]
+        if self.policy.is_head:
+            inbox = [(j, self.peers[j], self.buf.cluster[j].vector) for j in sorted(self.peers) if j in self.buf.cluster]
+            self.own_cast = self.policy.broadcast(inbox)
+            to = tuple(sorted(set(self.peers) | {self.id}))
+            self._send(Broadcast(self.id, self.tick, to, self.own_cast))
+        self.waiting = {j for j in self.heads if j not in self.buf.casts}
+
+    def _decide(self) -> None:
+        self._mark("cast", self.round_t0)
+        t0 = self.clock()
+        casts = [(j, self.peers[j], self.buf.casts[j].vector) for j in self.heads if j in self.buf.casts]
+        if self.policy.is_head:
+            casts.append((self.id, self.pos, self.own_cast))
+            casts.sort(key=lambda c: c[0])
+        if self.heads and not casts:
+            self.counters["own_message"] += 1
+        self.last_action = self.policy.decide(casts)
+        self._send(Command(self.id, self.tick, self.last_action))
+        self.phase = IDLE
+        self._mark("decide", t0)
+        self._mark("tick", self.t_start)
+
+    def _timeout(self) -> None:
+        if self.phase == BEACON:
+            self.counters["timeout_beacon"] += 1
+            if self.round == 0:
+                self.silent |= self.waiting_cells
+                self.waiting_cells = set()
+            self.waiting = set()
+        elif self.phase == ROLE:
+            if self.waiting:
+                self.counters["timeout_role"] += 1
+            if self.waiting_cluster:
+                self.counters["timeout_cluster"] += 1
+            self.waiting, self.waiting_cluster = set(), set()
+        elif self.phase == CAST:
+            self.counters["timeout_broadcast"] += 1
+            self.waiting = set()
+
+    # --- helpers ------------------------------------------------------------------------------
+
+    def _send(self, msg) -> None:
+        self.bus.send(self, msg)
+
+    def _mark(self, phase: str, t0: float) -> None:
+        self.latency[phase].append(self.clock() - t0)
+
+    def latency_ms(self, q: float) -> dict:
+        return {k: round(float(np.percentile(v, q)) * 1000, 3) for k, v in self.latency.items() if v}
+
+    def report(self) -> dict:
+        """Counters and latency percentiles for /diagnostics and the stats file."""
+        out = {"role": self.role_name, **dict(sorted(self.counters.items()))}
+        for q in (50, 99):
+            out.update({f"{k}_p{q}_ms": v for k, v in self.latency_ms(q).items()})
+        return out
+
+
+MAX_BUFFERED_TICKS = 4   # ticks a process keeps (the current ones and a little ahead)
+
+
+def fingerprint(ros_msg) -> tuple:
+    """(envelope label, payload bytes): equal for a message and its copy coming back over DDS."""
+    dims = ros_msg.layout.dim
+    return (dims[0].label if len(dims) else "", bytes(ros_msg.data))
+
+
+class PeerBus:
+    """What the agents of one process share, without rclpy: the per-tick buffers of peer messages
+    (each parsed once), the drop counters, and direct delivery of the local agents' messages to
+    each other. `publish(agent_id, kind, ros_msg)` sends on the wire; `receive(kind, ros_msg)` is
+    the wire's input. Work is queued and run by `run()`, never re-entered, so a poke never lands
+    inside another agent's step."""
+
+    SCHEMAS = {"beacon": Beacon, "cluster": ClusterMessage, "cast": Broadcast}
+
+    def __init__(self, cfg: AgentConfig, message_size: int, publish):
+        from pico_msgs_py import Expect
+
+        self.n, self.rounds, self.publish = cfg.n_agents, cfg.rounds_per_step, publish
+        self.agents: dict[int, AgentCore] = {}
+        self.buffers: dict[int, TickBuffer] = {}
+        self.echo: dict[int, Counter] = {}  # tick -> fingerprints of our publications, awaiting their echo
+        self.dropped: Counter = Counter()
+        self.expect = {k: Expect(n_agents=self.n or None, dim=None if k == "beacon" else message_size)
+                       for k in self.SCHEMAS}
+        self._queue: deque = deque()
+        self._busy = False
+        self.on_command = None  # hook: called with (core) after each command
+
+    def buffer(self, tick: int) -> TickBuffer:
+        buf = self.buffers.get(tick)
+        if buf is None:
+            buf = self.buffers[tick] = TickBuffer()
+            for old in sorted(self.buffers)[:-MAX_BUFFERED_TICKS]:
+                del self.buffers[old]
+                self.echo.pop(old, None)
+        return buf
+
+    def send(self, core: AgentCore, msg) -> None:
+        kind = "cmd" if isinstance(msg, Command) else next(k for k, v in self.SCHEMAS.items() if isinstance(msg, v))
+        ros_msg = msg.to_msg()
+        if kind == "cmd":
+            self.publish(core.id, kind, ros_msg)
+            if self.on_command:
+                self.on_command(core)
+            return
+        self.echo.setdefault(msg.tick, Counter())[fingerprint(ros_msg)] += 1
+        self.publish(core.id, kind, ros_msg)
+        self._queue.append(lambda: self._store(kind, msg))
+
+    def run(self, work) -> None:
+        """Run `work` and everything it queues, one item at a time."""
+        self._queue.append(work)
+        if self._busy:
+            return
+        self._busy = True
+        try:
+            while self._queue:
+                self._queue.popleft()()
+        finally:
+            self._busy = False
+
+    def receive(self, kind: str, ros_msg) -> None:
+        """A message from the wire: our own echo is skipped, bad ones are dropped and counted."""
+        from pico_msgs_py import SchemaError
+
+        fp = fingerprint(ros_msg)
+        for box in self.echo.values():
+            if box.get(fp):
+                box[fp] -= 1  # our own message coming back; already delivered locally
+                return
+        try:
+            msg = self.SCHEMAS[kind].from_msg(ros_msg, self.expect[kind])
+        except SchemaError as e:
+            self.dropped[e.reason] += 1
+            return
+        except Exception:  # noqa: BLE001 - whatever arrives, the agents keep running
+            self.dropped["malformed"] += 1
+            return
+        if msg.agent in self.agents:
+            self.dropped["spoofed"] += 1  # claims an id this process hosts, but we did not send it
+            return
+        self.run(lambda: self._store(kind, msg))
+
+    def _store(self, kind: str, msg) -> None:
+        ticks = [a.tick for a in self.agents.values() if a.tick >= 0]
+        if ticks and not min(ticks) <= msg.tick < max(ticks) + MAX_BUFFERED_TICKS:
+            self.dropped["stale"] += 1  # older than every local agent's tick, or far ahead
+            return
+        buf, j = self.buffer(msg.tick), msg.agent
+        if kind == "beacon":
+            got = buf.beacons.get(j, [])
+            cell = (msg.row, msg.col)
+            if got and cell != (got[0].row, got[0].col):
+                self.dropped["spoofed"] += 1  # an agent does not move within a tick
+                return
+            if not got and buf.cells.get(cell, j) != j:
+                self.dropped["spoofed"] += 1  # another agent already claimed that cell
+                return
+            if len(got) > self.rounds:
+                self.dropped["duplicate"] += 1
+                return
+            buf.beacons.setdefault(j, got).append(msg)
+            buf.cells[cell] = j
+        else:
+            box = buf.cluster if kind == "cluster" else buf.casts
+            if j in box:
+                self.dropped["duplicate"] += 1
+                return
+            box[j] = msg
+        for a in self.agents.values():
+            if a.tick == msg.tick and a.id != j:
+                a.on_peer(kind, j, msg)
+
+    def poll(self, now: float) -> None:
+        self.run(lambda: [a.poll(now) for a in self.agents.values()])
+
+    def stats(self) -> dict:
+        return {"dropped": dict(sorted(self.dropped.items())),
+                "agents": {str(i): a.report() for i, a in sorted(self.agents.items())}}
+
+
+# --- the priority on the wire ---------------------------------------------------------------
+# pico.beacon/1 takes a priority in [0, 1], but the election ranks the raw priority (the learned
+# logit, or the heuristic's -mh_t/mh_0) and must see exactly the float32 every agent computed, or
+# near-equal values would merge and rank differently from `pico eval`. Until the schema takes any
+# finite value (requested: runs/requests-for-sim-node.md), an exact, order-preserving map of the
+# float32 values with |p| in [2^-31, 2^32] (smaller ones count as 0, larger are clipped) onto
+# float32 bit patterns in [0, 1] carries it.
+_LO = (127 - 31) << 23                 # bit pattern of 2^-31
+_SPAN = (127 + 32 << 23) - _LO         # patterns from 2^-31 up to 2^32
+_ZERO = _SPAN + 1                      # wire pattern of priority 0
+
+
+def priority_to_wire(p: float) -> float:
+    x = np.float32(p)
+    if not np.isfinite(x):
+        raise ValueError(f"priority {p} is not finite")
+    bits = int(np.abs(x).view(np.uint32))
+    s = 0 if bits < _LO else min(bits - _LO, _SPAN) + 1
+    w = _ZERO + (s if x > 0 else -s)
+    return float(np.uint32(w).view(np.float32))
+
+
+def priority_from_wire(w: float) -> float:
+    bits = int(np.float32(w).view(np.uint32))
+    s = bits - _ZERO
+    mag = 0 if s == 0 else _LO + abs(s) - 1
+    x = float(np.uint32(mag).view(np.float32)) if s else 0.0
+    return -x if s < 0 else x
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console entry `pico-agent --ros-args -p id:=3 [-p model:=FILE ...] [--params-file f.yaml]`:
+    one AGV in its own process (pico-agent-host runs several in one)."""
+    from pico_ros.agent_host import main as host_main
+
+    return host_main(argv, single=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,295 @@
+"""The agent protocol without ROS: AgentCore + PeerBus over an in-memory wire equal PicoPolicy;
+fallbacks, drops and config errors. (The same classes run inside the ROS nodes; the ROS tests are
+test_ros_*.py.)"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from models.cbrp import CBRPConfig
+from models.config import NetConfig
+from models.export import export, load_model
+from models.network import PicoNet
+from models.policy import AgentPolicy, PicoPolicy, PolicyConfig
+from pico_msgs_py import Beacon, Broadcast, ClusterMessage, Command, Observation
+from pico_ros.agent_node import (AgentConfig, AgentConfigError, AgentCore, PeerBus, coerce_config,
+                                 priority_from_wire, priority_to_wire)
+from sim.env import BatchEnv
+from sim.instance import Instance
+
+TINY = NetConfig(conv_channels=(8, 16), hidden=32, message=8, received_hidden=16)
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    torch.manual_seed(7)
+    path = tmp_path_factory.mktemp("model") / "tiny.pt"
+    export(PicoNet(TINY).eval(), path, {"seed": 7, "data": "none (random init)"})
+    return load_model(path)
+
+
+def random_instance(seed, side=10, n=6, density=0.15):
+    rng = np.random.default_rng(seed)
+    grid = rng.random((side, side)) < density
+    free = np.argwhere(~grid)
+    cells = free[rng.permutation(len(free))[: 2 * n]]
+    return Instance(grid, cells[:n], cells[n:], name=f"rand{seed}")
+
+
+class Clock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+class Wire:
+    """In-memory stand-in for DDS: every published message reaches every process, in order,
+    when deliver() runs; `hold` keeps one agent's messages back (a late or dead agent)."""
+
+    def __init__(self):
+        self.buses: list[PeerBus] = []
+        self.queue: list[tuple[str, object]] = []
+        self.commands: dict[int, Command] = {}
+        self.mute: set[int] = set()
+
+    def publisher(self):
+        def publish(agent_id, kind, ros_msg):
+            if agent_id in self.mute:
+                return
+            if kind == "cmd":
+                c = Command.from_msg(ros_msg)
+                self.commands[c.agent] = c
+            else:
+                self.queue.append((kind, ros_msg))
+        return publish
+
+    def deliver(self):
+        while self.queue:
+            kind, msg = self.queue.pop(0)
+            for bus in self.buses:
+                bus.receive(kind, msg)
+
+
+def make_fleet(model, cfg: AgentConfig, split, clock, policy_cfg=None):
+    """One PeerBus per process; split: list of id lists."""
+    wire = Wire()
+    cores = {}
+    for ids in split:
+        bus = PeerBus(cfg, model.message_size, wire.publisher())
+        wire.buses.append(bus)
+        for i in ids:
+            c = dataclasses.replace(cfg, id=i)
+            core = AgentCore(c, AgentPolicy(model, i, policy_cfg or c.policy_config()), bus, clock)
+            bus.agents[i] = core
+            cores[i] = core
+    return wire, cores
+
+
+def feed(env, cores, tick, episode=0, order=None):
+    obs, goal_vec = env.observe()
+    for i in order if order is not None else sorted(cores):
+        core = cores[i]
+        r, c = env.pos[0, i].tolist()
+        o = Observation(i, episode, tick, r, c, obs[0, i], goal_vec[0, i])
+        core.bus.run(lambda core=core, o=o: core.on_obs(o))
+
+
+def run_ros_like(model, inst, cfg, split, steps, order_seed=0):
+    clock = Clock()
+    wire, cores = make_fleet(model, cfg, split, clock)
+    env = BatchEnv([inst], max_steps=steps)
+    rng = np.random.default_rng(order_seed)
+    acts = []
+    for t in range(steps):
+        wire.commands.clear()
+        feed(env, cores, t, order=rng.permutation(sorted(cores)).tolist())
+        wire.deliver()
+        assert sorted(wire.commands) == sorted(cores), f"tick {t}: commands from {sorted(wire.commands)}"
+        a = np.array([wire.commands[i].action for i in range(inst.n_agents)])
+        acts.append(a)
+        env.step(a[None])
+    return np.stack(acts), cores, wire
+
+
+def batched(model, inst, pcfg, steps):
+    env = BatchEnv([inst], max_steps=steps)
+    pol = PicoPolicy(model, pcfg)
+    rng = np.random.default_rng(0)
+    pol.reset(env, rng)
+    acts, roles = [], []
+    for _ in range(steps):
+        a = pol.act(env, rng)[0]
+        acts.append(a)
+        roles.append(pol.state.role[0].copy())
+        env.step(a[None])
+    return np.stack(acts), np.stack(roles)
+
+
+@pytest.mark.parametrize("rounds,split", [(1, [[0, 1, 2, 3, 4, 5]]), (1, [[0, 2, 4], [1, 3, 5]]),
+                                          (2, [[0], [1, 2], [3, 4, 5]])])
+def test_protocol_equals_batched_policy(model, rounds, split):
+    inst = random_instance(3, side=9, n=6, density=0.1)
+    cfg = AgentConfig(n_agents=6, rounds_per_step=rounds)
+    want, roles = batched(model, inst, cfg.policy_config(), 14)
+    got, cores, _ = run_ros_like(model, inst, cfg, split, 14, order_seed=rounds)
+    assert np.array_equal(got, want)
+    assert (roles == 1).any() and (roles == 0).any()  # heads and members both happened
+    for c in cores.values():
+        assert c.counters["ticks"] == 14
+        assert not any(k.startswith("timeout") or k in ("own_message", "abandoned") for k in c.counters)
+    for bus in {id(c.bus): c.bus for c in cores.values()}.values():
+        assert not bus.dropped
+
+
+def test_priority_wire_is_exact_and_ordered():
+    xs = np.sort(np.random.default_rng(0).standard_normal(2000).astype(np.float32) * 20).tolist()
+    xs += [0.0, 2.0 ** -31, 1e6, -1e6]
+    xs.sort()
+    wire = [priority_to_wire(x) for x in xs]
+    assert wire == sorted(wire) and all(0.0 <= w <= 1.0 for w in wire)
+    assert [priority_from_wire(w) for w in wire] == xs
+    assert priority_from_wire(priority_to_wire(1e-40)) == 0.0  # below 2^-31: counted as 0
+    with pytest.raises(ValueError):
+        priority_to_wire(float("nan"))
+
+
+def _one_tick(model, inst, cfg, split, mute=(), clock=None):
+    clock = clock or Clock()
+    wire, cores = make_fleet(model, cfg, split, clock)
+    wire.mute = set(mute)
+    env = BatchEnv([inst], max_steps=5)
+    feed(env, {i: c for i, c in cores.items()}, 0)
+    wire.deliver()
+    return wire, cores, clock, env
+
+
+def line_instance(n=3):
+    """n agents in a row on an open 6x6 map, all in each other's view."""
+    grid = np.zeros((6, 6), bool)
+    starts = np.array([[0, k] for k in range(n)])
+    goals = np.array([[5, 5 - k] for k in range(n)])
+    return Instance(grid, starts, goals, name="line")
+
+
+def test_dead_agent_deadline_fallback_then_silence(model):
+    inst = line_instance(3)
+    cfg = AgentConfig(n_agents=3, phase_deadline_s=0.2)
+    wire, cores, clock, env = _one_tick(model, inst, cfg, [[0, 1], [2]], mute={2})
+    assert sorted(wire.commands) == []  # 0 and 1 wait for agent 2's beacon
+    clock.t = 0.25
+    for c in (cores[0], cores[1]):
+        c.bus.poll(clock.t)
+    wire.deliver()
+    assert sorted(wire.commands) == [0, 1]  # the fallback decided within the tick
+    assert cores[0].counters["timeout_beacon"] == 1 and cores[1].counters["timeout_beacon"] == 1
+    assert cores[0].silent == {(0, 2)}
+    # Next tick: agent 2 (silent, still standing there) is not waited for.
+    env.step(np.array([[0, 0, 0]]))
+    wire.commands.clear()
+    feed(env, {0: cores[0], 1: cores[1]}, 1)
+    wire.deliver()
+    assert sorted(wire.commands) == [0, 1]
+    assert cores[0].counters["timeout_beacon"] == 1
+    # It speaks again (restarted): heard again and waited for from then on.
+    wire.mute.clear()
+    env.step(np.array([[0, 0, 0]]))
+    wire.commands.clear()
+    feed(env, cores, 2)
+    wire.deliver()
+    assert sorted(wire.commands) == [0, 1, 2] and cores[0].silent == set()
+
+
+def test_head_dies_members_recover_within_the_tick(model):
+    inst = line_instance(3)
+    cfg = AgentConfig(n_agents=3, phase_deadline_s=0.2)
+    clock = Clock()
+    wire, cores = make_fleet(model, cfg, [[0], [1], [2]], clock)
+    env = BatchEnv([inst], max_steps=10)
+    feed(env, cores, 0)
+    wire.deliver()
+    feed_tick = 1
+    env.step(np.array([[wire.commands[i].action for i in range(3)]]))
+    head = next(i for i, c in cores.items() if c.policy.is_head)
+    wire.mute = {head}
+    wire.commands.clear()
+    alive = {i: c for i, c in cores.items() if i != head}
+    feed(env, alive, feed_tick)
+    wire.deliver()
+    clock.t += 0.25
+    for c in alive.values():
+        c.bus.poll(clock.t)
+    wire.deliver()
+    assert sorted(wire.commands) == sorted(alive)  # decided within the tick the head vanished
+    for c in alive.values():
+        assert c.counters["timeout_beacon"] == 1
+        assert c.policy.state.head != head
+
+
+def _bus_with_agent(model, n=3):
+    cfg = AgentConfig(n_agents=n)
+    wire, cores = make_fleet(model, cfg, [[0], [1, 2]], Clock())
+    return wire, cores
+
+
+def test_bad_messages_are_dropped_and_counted(model):
+    inst = line_instance(3)
+    cfg = AgentConfig(n_agents=3)
+    wire, cores, clock, env = _one_tick(model, inst, cfg, [[0], [1, 2]])
+    bus0, bus12 = cores[0].bus, cores[1].bus
+    assert sorted(wire.commands) == [0, 1, 2] and not bus0.dropped
+    # malformed: a beacon label on a cluster topic; a NaN message vector; unknown agent id
+    bus0.receive("cluster", Beacon(1, 1, 0, 1, "member", 0.5).to_msg())
+    bad = ClusterMessage(1, 1, 1, np.zeros(model.message_size, np.float32)).to_msg()
+    bad.data[0] = float("nan")
+    bus0.receive("cluster", bad)
+    bus0.receive("beacon", Beacon(7, 1, 0, 1, "member", 0.5).to_msg())
+    bus0.receive("cluster", ClusterMessage(1, 1, 1, np.zeros(3, np.float32)).to_msg())  # wrong size
+    assert bus0.dropped == {"malformed": 1, "nonfinite": 1, "unknown_agent": 1, "shape": 1}
+    # spoofed: an id this process hosts (agent 0) that it did not send
+    bus0.receive("beacon", Beacon(0, 1, 0, 0, "head", 0.9).to_msg())
+    assert bus0.dropped["spoofed"] == 1
+    # stale: tick 0 is over for every local agent once they are at tick 1
+    env.step(np.array([[0, 0, 0]]))
+    feed(env, cores, 1)
+    bus0.receive("cast", Broadcast(2, 0, (0, 1, 2), np.zeros(model.message_size, np.float32)).to_msg())
+    assert bus0.dropped["stale"] == 1
+    # a second beacon of agent 1 at another cell in the same tick, and another id on its cell
+    wire.deliver()
+    bus0.receive("beacon", Beacon(1, 1, 3, 3, "member", 0.5).to_msg())
+    bus0.receive("beacon", Beacon(2, 2, 0, 1, "member", 0.5).to_msg())  # fine: tick 2 buffered
+    bus0.receive("beacon", Beacon(1, 2, 0, 1, "member", 0.5).to_msg())  # cell (0, 1) claimed by 2
+    assert bus0.dropped["spoofed"] == 3
+    # a second cluster message of agent 1 in tick 1
+    assert sorted(wire.commands) == [0, 1, 2] and 1 in bus0.buffers[1].cluster
+    bus0.receive("cluster", ClusterMessage(1, 1, 1, np.ones(model.message_size, np.float32)).to_msg())
+    assert bus0.dropped["duplicate"] == 1
+    assert not any(k.startswith("timeout") for c in cores.values() for k in c.counters)
+
+
+def test_beacon_on_an_empty_cell_is_spoofed_for_the_agent(model):
+    inst = line_instance(2)
+    cfg = AgentConfig(n_agents=3, phase_deadline_s=0.2)
+    wire, cores = make_fleet(model, cfg, [[0]], Clock())
+    env = BatchEnv([inst], max_steps=5)
+    feed(env, cores, 0)  # agent 0 waits for the agent at (0, 1)
+    cores[0].bus.receive("beacon", Beacon(2, 0, 1, 1, "head", 0.7).to_msg())  # nobody stands on (1, 1)
+    assert cores[0].counters["spoofed"] == 1 and cores[0].peers == {}
+
+
+def test_config_errors():
+    with pytest.raises(AgentConfigError, match="id 5"):
+        AgentConfig(id=5, n_agents=3)
+    with pytest.raises(AgentConfigError, match="phase_deadline_s"):
+        AgentConfig(phase_deadline_s=-1.0)
+    with pytest.raises(AgentConfigError, match="priority"):
+        AgentConfig(priority="loud")
+    with pytest.raises(AgentConfigError, match="fov"):
+        AgentConfig(fov=4)
+    assert coerce_config({"phase_deadline_s": 1, "rounds_per_step": 2}).phase_deadline_s == 1.0
+    with pytest.raises(AgentConfigError, match="integer"):
+        coerce_config({"rounds_per_step": 1.5})
