@@ -114,9 +114,12 @@ class ODrMStarPlanner:
 
 def make_planner(options: dict | None = None) -> ODrMStarPlanner:
     """Registry factory (sim.planners): options may hold eps, time_limit, memory_mb and
-    sequential (None = default)."""
+    sequential (None = default). Without `sequential`, the evaluator's step rules decide: under
+    "pico" (id order) a PRIMAL plan that follows a higher-id agent cannot run as planned, so the
+    plan is made sequential; under "simultaneous" PRIMAL's rules are kept."""
     opts = {k: v for k, v in (options or {}).items() if v is not None}
     defaults = ODrMStarConfig()
+    opts.setdefault("sequential", opts.get("rules") == "pico")
     return ODrMStarPlanner(ODrMStarConfig(
         eps=float(opts.get("eps", defaults.eps)),
         time_limit=float(opts.get("time_limit", defaults.time_limit)),

@@ -306,7 +306,9 @@ def test_registered_eval_planner():
     inst = Instance(grid_of(["##.##", "....."]), [(1, 0), (1, 4)], [(1, 4), (1, 0)])
     res = planner.plan(inst)
     assert res.solved and primal_cost(inst, res.paths) == 11
-    assert make_planner({"sequential": True}).cfg.sequential
+    assert make_planner({"rules": "pico"}).cfg.sequential
+    assert not make_planner({"rules": "simultaneous"}).cfg.sequential
+    assert not make_planner({"rules": "pico", "sequential": False}).cfg.sequential
 
 
 def test_pico_plan_json_replays(tmp_path):

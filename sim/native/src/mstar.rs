@@ -598,6 +598,9 @@ pub fn plan(prob: &Problem, starts: &[Cell], eps: f64, deadline: Instant, mem_ca
         let now = Instant::now();
         eprintln!("plan end: {:?} after deadline ({} top vertices, {} sub-planners)",
             now.checked_duration_since(deadline), top.verts.len(), ctx.subplanners.len());
+        let mut sizes: Vec<(usize, usize)> = ctx.subplanners.iter().flatten().map(|p| (p.verts.len(), p.n)).collect();
+        sizes.sort();
+        eprintln!("largest sub-planners (vertices, agents): {:?}", &sizes[sizes.len().saturating_sub(8)..]);
     }
     let out = Outcome { result, expanded: ctx.expanded, peak_bytes: ctx.peak };
     // Freeing millions of vertices takes a while; do it off the caller's clock.
