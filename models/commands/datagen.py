@@ -1,0 +1,51 @@
+"""`pico datagen`: ODrM* imitation data as compressed shards (models.dataset)."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+HELP = "generate imitation-learning data from ODrM* (resumable shards)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", required=True, help="output folder (e.g. runs/data/mix); reruns resume")
+    p.add_argument("--episodes", type=int, default=1000)
+    p.add_argument("--preset", default="mix", choices=["mix", "primal", "pico"],
+                   help="instance distribution: mix (sides 10-30, 8-64 agents, density 0-0.35), "
+                        "or sim.generate's PRIMAL / PICO training presets (8 agents)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--shard-size", type=int, default=50, help="episodes per shard")
+    p.add_argument("--workers", type=int, default=2, help="worker processes")
+    p.add_argument("--time-limit", type=float, default=0.5, help="ODrM* seconds per plan")
+    p.add_argument("--sides", default=None, help="mix only: side:p,... e.g. 10:0.5,20:0.5")
+    p.add_argument("--agents", default=None, help="mix only: n:p,... e.g. 8:0.5,16:0.5")
+    p.add_argument("--quiet", action="store_true")
+
+
+def _table(text: str | None, what: str):
+    if text is None:
+        return None
+    try:
+        return tuple((int(k), float(v)) for k, v in (item.split(":") for item in text.split(",")))
+    except ValueError:
+        raise ValueError(f"--{what} must look like 10:0.5,20:0.5, got {text!r}") from None
+
+
+def run(args) -> int:
+    from models.dataset import DataGenConfig, SampleConfig, generate_dataset
+
+    try:
+        extra = {k: v for k, v in (("sides", _table(args.sides, "sides")),
+                                   ("agents", _table(args.agents, "agents"))) if v is not None}
+        sample = SampleConfig(preset=args.preset, time_limit=args.time_limit, **extra)
+        cfg = DataGenConfig(episodes=args.episodes, seed=args.seed, shard_size=args.shard_size,
+                            workers=args.workers, sample=sample)
+        if cfg.episodes < 1 or cfg.shard_size < 1:
+            raise ValueError("--episodes and --shard-size must be >= 1")
+        meta = generate_dataset(args.out, cfg, progress=not args.quiet)
+    except ValueError as e:
+        print(f"pico datagen: {e}", file=sys.stderr)
+        return 1
+    print(json.dumps({k: meta[k] for k in ("episodes", "new_samples", "wall_s")}))
+    return 0

@@ -1,0 +1,49 @@
+"""`pico train il`: behaviour cloning of ODrM* (models.train), then TorchScript export + card."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+HELP = "train the PICO network: `pico train il --data DIR --out runs/NAME [--minutes M] [--resume]`"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("mode", choices=["il"], help="il: imitation learning from ODrM* data (pico datagen)")
+    p.add_argument("--data", required=True, help="folder of shards written by `pico datagen`")
+    p.add_argument("--out", required=True, help="run folder: checkpoint.pt, log.jsonl, model.pt + card")
+    p.add_argument("--minutes", type=float, default=None, help="wall-clock budget (whole run, resumes included)")
+    p.add_argument("--iterations", type=int, default=None, help="optimizer steps budget")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    p.add_argument("--net", choices=["default", "tiny", "paper"], default="default", help="network sizes")
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--chunk", type=int, default=16, help="truncated-BPTT length (steps)")
+    p.add_argument("--agents-per-batch", type=int, default=128)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2, help="torch threads")
+    p.add_argument("--val-every", type=float, default=300.0, help="seconds between validations")
+    p.add_argument("--checkpoint-every", type=float, default=300.0, help="seconds between checkpoints")
+    p.add_argument("--export", default=None, help="model file to export at the end (default OUT/model.pt)")
+    p.add_argument("--quiet", action="store_true")
+
+
+def run(args) -> int:
+    from models.train import NETS, TrainConfig, export_checkpoint, train
+
+    if args.minutes is None and args.iterations is None:
+        args.minutes = 60.0
+    try:
+        cfg = TrainConfig(net=NETS[args.net], lr=args.lr, chunk=args.chunk,
+                          agents_per_batch=args.agents_per_batch, minutes=args.minutes,
+                          iterations=args.iterations, seed=args.seed, threads=args.threads,
+                          val_every_s=args.val_every, checkpoint_every_s=args.checkpoint_every)
+        card = train(args.data, args.out, cfg, resume=args.resume, progress=not args.quiet)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"pico train: {e}", file=sys.stderr)
+        return 1
+    model = Path(args.export or Path(args.out) / "model.pt")
+    cp = export_checkpoint(Path(args.out) / "checkpoint.pt", model)
+    print(json.dumps({"model": str(model), "card": str(cp), "steps": card["optimizer_steps"],
+                      "wall_s": card["train_wall_time_s"], "validation": card["validation"]}))
+    return 130 if card.get("interrupted") else 0

@@ -1,0 +1,405 @@
+"""Imitation learning (behaviour cloning of ODrM*) for PicoNet: `pico train il`.
+
+Loss per agent-step: CE(policy, expert action) + alpha * BCE(priority) + BCE(blocking) + BCE(on-goal)
+(alpha = 0.5, FACTS section 3), averaged over the valid steps of the batch.
+
+Messages during training flow through the CBRP topology (models.cbrp) elected from the priorities
+of a slow-moving EMA copy of the network (the paper's footnote): a topology built from the online
+network's own priorities would move with every update. The target runs ahead of the online network
+on the same chunk (no gradient), its priorities drive `cbrp.elect` step by step, and
+`cbrp.routing_weights` gives the (T,G,N,N) matrices PicoNet.forward routes the messages with.
+
+Batches: G episodes with the same agent count N (G*N ~ `agents_per_batch`), unrolled from the
+first step with truncated BPTT over chunks of `chunk` steps (the LSTM state and the CBRP roles are
+carried over, gradients are not); one optimizer step (Nadam) per chunk. Observations are computed
+from the stored positions with sim.observe.
+
+Long runs: `minutes` is a wall-clock budget over the whole run (resumes included), the learning
+rate decays with a cosine over it; checkpoints every `checkpoint_every_s` and on SIGINT/SIGTERM;
+`resume=True` continues from out/checkpoint.pt. A JSON-lines scalar log (out/log.jsonl) gets the
+training losses/accuracies and validation on held-out episodes.
+"""
+from __future__ import annotations
+
+import copy
+import json
+import math
+import signal
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from sim.observe import observe
+
+from . import cbrp
+from .cbrp import CBRPConfig
+from .config import NetConfig
+from .dataset import Episode, load_dir
+from .network import PicoNet
+
+NETS = {
+    "default": NetConfig(),
+    "tiny": NetConfig(conv_channels=(8, 8), goal_hidden=4, hidden=16, message=8, received_hidden=8),
+    "paper": NetConfig.paper(),
+}
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    net: NetConfig = field(default_factory=NetConfig)
+    cbrp: CBRPConfig = field(default_factory=CBRPConfig)
+    alpha: float = 0.5  # weight of the priority BCE
+    lr: float = 1e-3
+    lr_final: float = 0.05  # final lr as a fraction of lr (cosine decay over the budget)
+    chunk: int = 16  # truncated-BPTT length
+    agents_per_batch: int = 128  # G * N per batch
+    ema: float = 0.99  # target-network decay per optimizer step
+    grad_clip: float = 10.0
+    minutes: float | None = None  # wall-clock budget (None: only `iterations`)
+    iterations: int | None = None  # optimizer steps (None: only `minutes`)
+    val_fraction: float = 0.03
+    val_max_episodes: int = 48
+    val_every_s: float = 300.0
+    checkpoint_every_s: float = 300.0
+    log_every: int = 20  # optimizer steps between train log rows
+    seed: int = 0
+    threads: int = 2
+
+    def __post_init__(self):
+        if self.minutes is None and self.iterations is None:
+            raise ValueError("TrainConfig: give a budget, minutes and/or iterations")
+        if (self.minutes is not None and self.minutes <= 0) or (self.iterations is not None and self.iterations < 1):
+            raise ValueError("TrainConfig: minutes must be > 0 and iterations >= 1")
+        if self.chunk < 1 or self.agents_per_batch < 1 or not 0 <= self.ema < 1:
+            raise ValueError("TrainConfig: chunk >= 1, agents_per_batch >= 1, 0 <= ema < 1")
+
+
+# ---- batches -------------------------------------------------------------------------------------
+
+
+@dataclass
+class Batch:
+    """G same-N episodes padded to T steps: obs (T,G,N,4,f,f), goal_vec (T,G,N,3), pos (T,G,N,2),
+    action/priority/blocking/on_goal (T,G,N), mask (T,G,N) (1 on real steps)."""
+
+    obs: torch.Tensor
+    goal_vec: torch.Tensor
+    pos: np.ndarray
+    action: torch.Tensor
+    priority: torch.Tensor
+    blocking: torch.Tensor
+    on_goal: torch.Tensor
+    mask: torch.Tensor
+
+    @property
+    def steps(self) -> int:
+        return self.obs.shape[0]
+
+
+def make_batch(episodes: list[Episode], fov: int = 11) -> Batch:
+    t = max(e.length for e in episodes)
+    n = episodes[0].n_agents
+    if any(e.n_agents != n for e in episodes):
+        raise ValueError("make_batch: episodes of one batch must have the same agent count")
+    cols = {k: [] for k in ("obs", "gv", "pos", "action", "priority", "blocking", "on_goal", "mask")}
+    for e in episodes:
+        L = e.length
+        pad = np.minimum(np.arange(t), L - 1)  # padded steps repeat the last real one (masked out)
+        pos = e.pos[:-1].astype(np.int64)[pad]
+        goals = np.broadcast_to(e.goals.astype(np.int64), (t, n, 2))
+        o, gv = observe(np.broadcast_to(e.grid, (t,) + e.grid.shape), pos, goals, fov)
+        cols["obs"].append(o)
+        cols["gv"].append(gv)
+        cols["pos"].append(pos)
+        for k in ("action", "priority", "blocking", "on_goal"):
+            cols[k].append(getattr(e, k)[pad])
+        cols["mask"].append(np.broadcast_to((np.arange(t) < L)[:, None], (t, n)))
+    st = lambda k, dt: torch.from_numpy(np.ascontiguousarray(np.stack(cols[k], 1), dtype=dt))
+    return Batch(st("obs", np.float32), st("gv", np.float32), np.stack(cols["pos"], 1),
+                 st("action", np.int64), st("priority", np.float32), st("blocking", np.float32),
+                 st("on_goal", np.float32), st("mask", np.float32))
+
+
+class Batcher:
+    """Random batches: an agent count is picked with probability proportional to its agent-steps,
+    then G = max(1, agents_per_batch // N) of its episodes at random."""
+
+    def __init__(self, episodes: list[Episode], agents_per_batch: int, rng: np.random.Generator):
+        self.groups: dict[int, list[Episode]] = {}
+        for e in episodes:
+            self.groups.setdefault(e.n_agents, []).append(e)
+        self.keys = sorted(self.groups)
+        w = np.array([sum(e.length * e.n_agents for e in self.groups[k]) for k in self.keys], float)
+        self.p = w / w.sum()
+        self.agents_per_batch = agents_per_batch
+        self.rng = rng
+
+    def sample(self) -> list[Episode]:
+        n = self.keys[int(self.rng.choice(len(self.keys), p=self.p))]
+        eps = self.groups[n]
+        g = min(len(eps), max(1, self.agents_per_batch // n))
+        return [eps[i] for i in self.rng.choice(len(eps), size=g, replace=False)]
+
+
+def split_episodes(episodes: list[Episode], cfg: TrainConfig) -> tuple[list[Episode], list[Episode]]:
+    """Held-out validation episodes: every k-th one (deterministic, independent of the seed)."""
+    n_val = min(cfg.val_max_episodes, int(len(episodes) * cfg.val_fraction))
+    if n_val == 0 or len(episodes) < 2:
+        return episodes, []
+    k = len(episodes) // n_val
+    val_idx = set(range(0, k * n_val, k))
+    return ([e for i, e in enumerate(episodes) if i not in val_idx],
+            [e for i, e in enumerate(episodes) if i in val_idx])
+
+
+# ---- one batch -------------------------------------------------------------------------------------
+
+
+def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    return (x * mask).sum() / mask.sum().clamp_min(1.0)
+
+
+def chunk_losses(out: dict, b: Batch, sl: slice, alpha: float) -> tuple[torch.Tensor, dict]:
+    m = b.mask[sl]
+    ce = F.cross_entropy(out["policy"].flatten(0, 2), b.action[sl].flatten(), reduction="none").view_as(m)
+    bce = lambda key: F.binary_cross_entropy_with_logits(out[key], getattr(b, key)[sl], reduction="none")
+    terms = {"ce": _masked_mean(ce, m), "priority_bce": _masked_mean(bce("priority"), m),
+             "blocking_bce": _masked_mean(bce("blocking"), m), "on_goal_bce": _masked_mean(bce("on_goal"), m)}
+    loss = terms["ce"] + alpha * terms["priority_bce"] + terms["blocking_bce"] + terms["on_goal_bce"]
+    with torch.no_grad():
+        acc = {"acc_action": _masked_mean((out["policy"].argmax(-1) == b.action[sl]).float(), m)}
+        for key in ("priority", "blocking", "on_goal"):
+            acc[f"acc_{key}"] = _masked_mean(((out[key] > 0).float() == getattr(b, key)[sl]).float(), m)
+    return loss, {"loss": loss.detach(), **{k: v.detach() for k, v in terms.items()}, **acc}
+
+
+def run_batch(net: PicoNet, target: PicoNet, b: Batch, cfg: TrainConfig, optim=None, on_step=None) -> dict:
+    """Unroll `b` chunk by chunk; with `optim`, one optimizer step per chunk (then `on_step()`).
+    Returns the mask-weighted means of the chunk metrics."""
+    t, g, n = b.obs.shape[:3]
+    hs = net.cfg.hidden
+    h = c = torch.zeros(g, n, hs)
+    th = tc = torch.zeros(g, n, target.cfg.hidden)
+    state = cbrp.initial_state(g, n, cfg.cbrp)
+    totals, weight = {}, 0.0
+    for s in range(0, t, cfg.chunk):
+        sl = slice(s, min(t, s + cfg.chunk))
+        with torch.no_grad():
+            tout = target(b.obs[sl], b.goal_vec[sl], None, th, tc)
+            th, tc = tout["h"], tout["c"]
+            prio = tout["priority"].double().numpy()
+        routing = np.empty((sl.stop - s, g, n, n))
+        for i in range(sl.stop - s):
+            state = cbrp.elect(state, prio[i], b.pos[s + i], cfg.cbrp)
+            routing[i] = cbrp.routing_weights(state, b.pos[s + i], cfg.cbrp)
+        routing = torch.from_numpy(routing).float()
+        with torch.set_grad_enabled(optim is not None):
+            out = net(b.obs[sl], b.goal_vec[sl], routing, h, c)
+            loss, metrics = chunk_losses(out, b, sl, cfg.alpha)
+        if optim is not None:
+            optim.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip)
+            optim.step()
+            if on_step is not None:
+                on_step()
+        h, c = out["h"].detach(), out["c"].detach()
+        w = float(b.mask[sl].sum())
+        weight += w
+        for k, v in metrics.items():
+            totals[k] = totals.get(k, 0.0) + float(v) * w
+    return {k: v / max(weight, 1.0) for k, v in totals.items()} | {"agent_steps": weight}
+
+
+@torch.no_grad()
+def ema_update(target: PicoNet, net: PicoNet, decay: float) -> None:
+    for pt, p in zip(target.parameters(), net.parameters()):
+        pt.lerp_(p, 1.0 - decay)
+
+
+def validate(net: PicoNet, target: PicoNet, val: list[Episode], cfg: TrainConfig) -> dict:
+    """Metrics on the held-out episodes, agent-step weighted (routing from the target, as in training)."""
+    if not val:
+        return {}
+    groups: dict[int, list[Episode]] = {}
+    for e in val:
+        groups.setdefault(e.n_agents, []).append(e)
+    totals, weight = {}, 0.0
+    net.eval()
+    for n, eps in sorted(groups.items()):
+        g = max(1, cfg.agents_per_batch // n)
+        for k in range(0, len(eps), g):
+            m = run_batch(net, target, make_batch(eps[k:k + g], cfg.net.fov), cfg)
+            w = m.pop("agent_steps")
+            weight += w
+            for key, v in m.items():
+                totals[key] = totals.get(key, 0.0) + v * w
+    net.train()
+    return {k: v / weight for k, v in totals.items()}
+
+
+# ---- the loop ---------------------------------------------------------------------------------------
+
+
+class _Stop:
+    """SIGINT/SIGTERM set a flag; the loop checkpoints and exports at the next optimizer step."""
+
+    def __init__(self):
+        self.flag = False
+        self.old = {}
+
+    def __enter__(self):
+        for s in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self.old[s] = signal.signal(s, self._handle)
+            except ValueError:  # not the main thread
+                pass
+        return self
+
+    def _handle(self, *_):
+        self.flag = True
+
+    def __exit__(self, *exc):
+        for s, h in self.old.items():
+            signal.signal(s, h)
+
+
+def _lr(cfg: TrainConfig, progress: float) -> float:
+    p = min(max(progress, 0.0), 1.0)
+    return cfg.lr * (cfg.lr_final + (1 - cfg.lr_final) * 0.5 * (1 + math.cos(math.pi * p)))
+
+
+def _json_default(o):
+    if isinstance(o, (np.integer, np.floating)):
+        return o.item()
+    if isinstance(o, tuple):
+        return list(o)
+    raise TypeError(type(o))
+
+
+def train(data_dir, out, cfg: TrainConfig, resume: bool = False, progress: bool = True,
+          episodes: list[Episode] | None = None) -> dict:
+    """Train into `out` (checkpoint.pt, log.jsonl); returns the final summary (also in the
+    checkpoint's card). `episodes` overrides loading `data_dir` (tests)."""
+    from tqdm import tqdm
+
+    torch.set_num_threads(cfg.threads)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out / "checkpoint.pt"
+    episodes = episodes if episodes is not None else load_dir(data_dir)
+    train_eps, val_eps = split_episodes(episodes, cfg)
+    rng = np.random.default_rng(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    net = PicoNet(cfg.net)
+    target = copy.deepcopy(net).requires_grad_(False)
+    optim = torch.optim.NAdam(net.parameters(), lr=cfg.lr)
+    step, elapsed, samples = 0, 0.0, 0.0
+    if resume:
+        if not ckpt_path.is_file():
+            raise FileNotFoundError(f"--resume: no checkpoint at {ckpt_path}")
+        ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        if NetConfig.from_dict(ck["config"]) != cfg.net:
+            raise ValueError(f"{ckpt_path} was trained with another network config")
+        net.load_state_dict(ck["model"])
+        target.load_state_dict(ck["target"])
+        optim.load_state_dict(ck["optim"])
+        step, elapsed, samples = ck["step"], ck["elapsed_s"], ck["samples"]
+        rng.bit_generator.state = ck["rng"]
+    batcher = Batcher(train_eps, cfg.agents_per_batch, rng)
+    data_info = {"path": str(data_dir), "episodes": len(episodes), "train_episodes": len(train_eps),
+                 "val_episodes": len(val_eps),
+                 "agent_steps": int(sum(e.length * e.n_agents for e in train_eps))}
+    meta = Path(data_dir) / "datagen.json" if data_dir else None
+    if meta is not None and meta.is_file():
+        data_info["datagen"] = json.loads(meta.read_text())
+
+    def progress_frac():
+        fr = 0.0
+        if cfg.minutes is not None:
+            fr = max(fr, elapsed / (cfg.minutes * 60))
+        if cfg.iterations is not None:
+            fr = max(fr, step / cfg.iterations)
+        return fr
+
+    last_val: dict = {}
+
+    def save():
+        card = {"seed": cfg.seed, "data": data_info, "train": asdict(cfg) | {"net": cfg.net.to_dict()},
+                "train_wall_time_s": round(elapsed, 1), "optimizer_steps": step,
+                "agent_steps_seen": int(samples), "validation": last_val}
+        ck = {"config": cfg.net.to_dict(), "model": net.state_dict(), "target": target.state_dict(),
+              "optim": optim.state_dict(), "step": step, "elapsed_s": elapsed, "samples": samples,
+              "rng": rng.bit_generator.state, "card": json.loads(json.dumps(card, default=_json_default))}
+        tmp = ckpt_path.with_suffix(".tmp")
+        torch.save(ck, tmp)
+        tmp.replace(ckpt_path)
+        return ck["card"]
+
+    log = open(out / "log.jsonl", "a")
+
+    def write(row):
+        log.write(json.dumps(row, default=_json_default) + "\n")
+        log.flush()
+
+    def on_step():
+        nonlocal step
+        step += 1
+        ema_update(target, net, cfg.ema)
+        for gr in optim.param_groups:
+            gr["lr"] = _lr(cfg, progress_frac())
+
+    bar = tqdm(total=100, unit="%", desc="train il", disable=not progress,
+               bar_format="{l_bar}{bar}| {n:.0f}/{total}% [{elapsed}<{remaining}{postfix}]")
+    t_start = time.perf_counter() - elapsed
+    last_ckpt = last_valt = time.perf_counter()
+    running: dict = {}
+    last_log = -cfg.log_every
+    with _Stop() as stop:
+        while progress_frac() < 1.0 and not stop.flag:
+            b = make_batch(batcher.sample(), cfg.net.fov)
+            m = run_batch(net, target, b, cfg, optim, on_step)
+            elapsed = time.perf_counter() - t_start
+            samples += m["agent_steps"]
+            for k, v in m.items():
+                running[k] = 0.95 * running.get(k, v) + 0.05 * v if k != "agent_steps" else v
+            if step - last_log >= cfg.log_every:
+                last_log = step
+                write({"split": "train", "step": step, "elapsed_s": round(elapsed, 1), "samples": int(samples),
+                       "lr": optim.param_groups[0]["lr"], "n_agents": b.obs.shape[2],
+                       **{k: round(v, 5) for k, v in m.items()}})
+            now = time.perf_counter()
+            if now - last_valt >= cfg.val_every_s:
+                last_val = {"step": step, **validate(net, target, val_eps, cfg)}
+                write({"split": "val", "elapsed_s": round(elapsed, 1), **last_val})
+                last_valt = time.perf_counter()
+            if now - last_ckpt >= cfg.checkpoint_every_s:
+                save()
+                last_ckpt = time.perf_counter()
+            bar.n = min(100.0, 100 * progress_frac())
+            bar.set_postfix(loss=f"{running['loss']:.3f}", acc=f"{running['acc_action']:.3f}",
+                            sps=f"{samples / max(elapsed, 1e-9):.0f}")
+            bar.refresh()
+    bar.close()
+    last_val = {"step": step, **validate(net, target, val_eps, cfg)}
+    write({"split": "val", "elapsed_s": round(elapsed, 1), **last_val})
+    card = save()
+    log.close()
+    card["interrupted"] = stop.flag
+    return card
+
+
+def export_checkpoint(ckpt_path, model_path, extra: dict | None = None) -> Path:
+    """Export the online network of a training checkpoint as TorchScript + card (models.export)."""
+    from .export import export
+
+    ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+    net = PicoNet(NetConfig.from_dict(ck["config"]))
+    net.load_state_dict(ck["model"])
+    card = dict(ck.get("card") or {})
+    card.update(extra or {})
+    return export(net.eval(), model_path, card)

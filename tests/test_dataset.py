@@ -1,0 +1,80 @@
+"""Imitation data: labels with exact values, expert rollouts under the pico rules, shards."""
+import numpy as np
+import pytest
+
+from models.dataset import (DataGenConfig, SampleConfig, expert_episode, generate_dataset,
+                            label_episode, load_dir, sample_instance)
+from models.labels import blocking_labels, on_goal_labels, priority_labels
+from sim.distance import distance_maps
+from sim.rules import step
+
+SMALL = SampleConfig(sides=((10, 1.0),), agents=((3, 0.5), (6, 0.5)), max_density=0.2)
+
+
+def test_priority_labels_exact():
+    grid = np.zeros((3, 4), bool)
+    grid[1, 1] = True
+    goals = np.array([[0, 3], [2, 0]])
+    dist = distance_maps(grid, goals)
+    # agent 0 at (0,0): east is on a shortest path, south is not; agent 1 stays off / on its goal.
+    pos = np.array([[[0, 0], [2, 1]], [[0, 0], [2, 0]], [[0, 0], [2, 0]]])
+    act = np.array([[1, 0], [2, 0], [0, 3]])
+    got = priority_labels(dist, pos, act, goals)
+    np.testing.assert_array_equal(got, [[1, 0], [0, 1], [0, 0]])
+
+
+def test_blocking_labels_corridor():
+    # A 1-wide corridor: agent 0 sits on its goal in the middle, agent 1 must get past it.
+    grid = np.ones((3, 7), bool)
+    grid[1, :] = False
+    goals = np.array([[1, 3], [1, 6]])
+    pos = np.array([[[1, 3], [1, 1]], [[1, 2], [1, 1]]])  # t=1: agent 0 is off its goal
+    got = blocking_labels(grid, pos, goals)
+    np.testing.assert_array_equal(got, [[1, 0], [0, 0]])
+    # With a detour of 2 steps (< 10) around the goal there is no blocking.
+    grid2 = np.zeros((3, 7), bool)
+    np.testing.assert_array_equal(blocking_labels(grid2, pos, goals), [[0, 0], [0, 0]])
+    np.testing.assert_array_equal(on_goal_labels(pos, goals), [[1, 0], [0, 0]])
+
+
+def test_expert_episode_replays_under_pico_rules():
+    e = expert_episode(SMALL, np.random.default_rng([7, 0]))
+    t, n = e.action.shape
+    assert e.pos.shape == (t + 1, n, 2) and e.success
+    pos = e.pos[0].astype(np.int64)[None]
+    for k in range(t):  # the stored actions reproduce the stored positions, without any collision
+        pos, ev = step(e.grid[None], pos, e.action[k][None].astype(np.int64), "pico")
+        assert (ev[0] <= 1).all()
+        np.testing.assert_array_equal(pos[0], e.pos[k + 1])
+    assert (e.pos[-1] == e.goals).all()
+    again = label_episode(e.grid, e.goals, e.pos, e.action)
+    np.testing.assert_array_equal(again.priority, e.priority)
+
+
+def test_sample_instance_mix_caps_agents():
+    cfg = SampleConfig(sides=((4, 1.0),), agents=((64, 1.0),), max_density=0.0)
+    inst = sample_instance(cfg, np.random.default_rng(0))
+    assert inst.n_agents == 4  # 16 free cells / 4 per agent
+
+
+def test_datagen_shards_resume_and_determinism(tmp_path):
+    cfg = DataGenConfig(episodes=3, seed=5, shard_size=2, workers=1, sample=SMALL)
+    meta = generate_dataset(tmp_path / "a", cfg, progress=False)
+    assert sorted(p.name for p in (tmp_path / "a").glob("shard_*.npz")) == ["shard_00000.npz", "shard_00001.npz"]
+    eps = load_dir(tmp_path / "a")
+    assert len(eps) == 3 and meta["new_samples"] == sum(e.length * e.n_agents for e in eps)
+    (tmp_path / "a" / "shard_00001.npz").unlink()  # resume writes only the missing shard
+    again = generate_dataset(tmp_path / "a", cfg, progress=False)
+    assert again["new_samples"] == eps[2].length * eps[2].n_agents
+    other = load_dir(tmp_path / "a")
+    for x, y in zip(eps, other):
+        np.testing.assert_array_equal(x.pos, y.pos)
+        np.testing.assert_array_equal(x.blocking, y.blocking)
+    with pytest.raises(ValueError, match="another config"):
+        generate_dataset(tmp_path / "a", DataGenConfig(episodes=3, seed=6, shard_size=2, workers=1,
+                                                       sample=SMALL), progress=False)
+
+
+def test_load_dir_empty(tmp_path):
+    with pytest.raises(FileNotFoundError, match="pico datagen"):
+        load_dir(tmp_path)
