@@ -1,0 +1,79 @@
+"""Training smoke tests on tiny budgets: runs, overfits, resumes, exports, evaluates."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from models.dataset import DataGenConfig, SampleConfig, expert_episode, generate_dataset
+from models.train import NETS, TrainConfig, export_checkpoint, make_batch, train
+
+SMALL = SampleConfig(sides=((10, 1.0),), agents=((4, 1.0),), max_density=0.1)
+
+
+def tiny(**kw):
+    base = dict(net=NETS["tiny"], agents_per_batch=8, chunk=8, val_every_s=1e9, checkpoint_every_s=1e9,
+                log_every=1, threads=1, val_fraction=0.0)
+    return TrainConfig(**(base | kw))
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("data")
+    generate_dataset(root, DataGenConfig(episodes=3, seed=1, shard_size=3, workers=1, sample=SMALL), progress=False)
+    return root
+
+
+def rows(run, split="train"):
+    return [r for r in map(json.loads, (run / "log.jsonl").read_text().splitlines()) if r["split"] == split]
+
+
+def test_make_batch_pads_and_masks():
+    eps = [expert_episode(SMALL, np.random.default_rng([3, i])) for i in range(2)]
+    b = make_batch(eps)
+    t = max(e.length for e in eps)
+    assert b.obs.shape == (t, 2, 4, 4, 11, 11)
+    assert b.mask.sum().item() == sum(e.length * 4 for e in eps)
+    assert torch.equal(b.action[: eps[0].length, 0], torch.from_numpy(eps[0].action.astype(np.int64)))
+
+
+def test_twenty_iterations_then_resume(data, tmp_path):
+    run = tmp_path / "run"
+    card = train(data, run, tiny(iterations=20), progress=False)
+    assert card["optimizer_steps"] >= 20 and (run / "checkpoint.pt").is_file()
+    first = rows(run)
+    assert all(np.isfinite(r["loss"]) for r in first)
+    card = train(data, run, tiny(iterations=30), resume=True, progress=False)
+    assert card["optimizer_steps"] >= 30
+    assert rows(run)[len(first)]["step"] > first[-1]["step"]  # resumed, not restarted
+    with pytest.raises(ValueError, match="another network config"):
+        train(data, run, tiny(iterations=40, net=NETS["default"]), resume=True, progress=False)
+
+
+def test_loss_goes_down_on_tiny_overfit_set(tmp_path):
+    eps = [expert_episode(SMALL, np.random.default_rng([4, 0]))]
+    train(None, tmp_path, tiny(iterations=60, lr=1e-2, ema=0.5), progress=False, episodes=eps)
+    r = rows(tmp_path)
+    assert np.mean([x["loss"] for x in r[-5:]]) < 0.6 * np.mean([x["loss"] for x in r[:3]])
+
+
+def test_export_loads_and_pico_eval_runs(data, tmp_path):
+    from models.export import load_model
+    from pico_ros.cli import main
+    from sim.generate import GenConfig, generate
+    from sim.movingai import save_instance
+
+    train(data, tmp_path / "run", tiny(iterations=4), progress=False)
+    model = tmp_path / "m.pt"
+    export_checkpoint(tmp_path / "run" / "checkpoint.pt", model)
+    loaded = load_model(model)
+    assert loaded.config == NETS["tiny"] and loaded.card["optimizer_steps"] >= 4
+    suite = tmp_path / "suite" / "4agents_density0"
+    rng = np.random.default_rng(0)
+    for k in range(2):
+        save_instance(generate(GenConfig(10, 0.0, 4), rng), suite, f"i{k}")
+    out = tmp_path / "eval.json"
+    assert main(["eval", "--planner", "pico", "--model", str(model), "--suite", str(suite.parent),
+                 "--quiet", "--max-steps", "16", "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert res["cells"][0]["episodes"] == 2
