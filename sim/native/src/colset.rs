@@ -1,10 +1,14 @@
 //! Collision sets for rM*: a set of disjoint groups of agents (planner-local ids), each group a
-//! bitset of `nw` 64-bit words. All groups of one set live in one flat Vec so an empty set
-//! costs no allocation and a copy costs one.
+//! bitset of `nw` 64-bit words. All groups of one set live in one flat small vector: up to two
+//! words inline (two groups of a planner with <= 64 agents) cost no allocation.
+
+use smallvec::{smallvec, SmallVec};
+
+pub type Words = SmallVec<[u64; 2]>;
 
 #[derive(Clone, Default, Debug, PartialEq, Eq)]
 pub struct ColSet {
-    words: Vec<u64>,
+    words: Words,
 }
 
 impl ColSet {
@@ -20,13 +24,18 @@ impl ColSet {
         self.words.len() / nw
     }
 
+    /// Heap bytes held (0 while inline).
     pub fn bytes(&self) -> usize {
-        self.words.capacity() * 8
+        if self.words.spilled() {
+            self.words.capacity() * 8
+        } else {
+            0
+        }
     }
 
     /// The set holding the one group {a, b}.
     pub fn pair(nw: usize, a: usize, b: usize) -> ColSet {
-        let mut words = vec![0u64; nw];
+        let mut words: Words = smallvec![0u64; nw];
         words[a / 64] |= 1 << (a % 64);
         words[b / 64] |= 1 << (b % 64);
         ColSet { words }
@@ -40,8 +49,15 @@ impl ColSet {
     /// Adds the groups of `other` to `self`, merging overlapping groups so they stay disjoint.
     /// Returns true if `self` changed.
     pub fn add(&mut self, other: &ColSet, nw: usize) -> bool {
+        if other.is_empty() {
+            return false;
+        }
+        if self.is_empty() {
+            self.words.extend_from_slice(&other.words);
+            return true;
+        }
         let mut changed = false;
-        let mut merged = vec![0u64; nw];
+        let mut merged: SmallVec<[u64; 4]> = smallvec![0u64; nw];
         for g in other.groups(nw) {
             merged.copy_from_slice(g);
             loop {
@@ -83,10 +99,13 @@ impl ColSet {
     /// kept when every group of `col` they touch lies inside them; the remaining `col` groups are
     /// used as they are.
     pub fn to_expand(col: &ColSet, gen: &ColSet, nw: usize) -> ColSet {
+        if gen.is_empty() || col == gen {
+            return col.clone();
+        }
         let mut out = ColSet::default();
-        let mut used = vec![false; col.n_groups(nw)];
+        let mut used: SmallVec<[bool; 16]> = smallvec![false; col.n_groups(nw)];
         for g in gen.groups(nw) {
-            let mut inside = Vec::new();
+            let mut inside: SmallVec<[usize; 16]> = SmallVec::new();
             let mut valid = true;
             for (i, c) in col.groups(nw).enumerate() {
                 if used[i] {
@@ -129,8 +148,8 @@ pub fn count(a: &[u64]) -> usize {
 }
 
 /// The member ids of one group, ascending.
-pub fn members(g: &[u64]) -> Vec<usize> {
-    let mut out = Vec::new();
+pub fn members(g: &[u64]) -> SmallVec<[usize; 16]> {
+    let mut out = SmallVec::new();
     for (wi, &w) in g.iter().enumerate() {
         let mut w = w;
         while w != 0 {

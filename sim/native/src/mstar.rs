@@ -17,10 +17,15 @@ use std::cmp::Ordering;
 use std::collections::{BinaryHeap, HashMap};
 use std::time::Instant;
 
+use smallvec::SmallVec;
+
 use crate::colset::{members, ColSet};
 use crate::grid::{Cell, Grid};
 
 const NONE: u32 = u32::MAX;
+
+/// Joint coordinates on the stack (up to 64 agents plus their assigned moves).
+type Coord = SmallVec<[Cell; 128]>;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Fail {
@@ -89,7 +94,7 @@ struct Vertex {
     back_ptr: u32,
     forward: u32, // successor on a known path to the goal (the goal points at itself)
     chain: u32,   // next vertex with the same key hash
-    back_prop: Vec<u32>,
+    back_prop: SmallVec<[u32; 4]>, // every explored predecessor
     col_set: ColSet,
     gen_set: ColSet,
 }
@@ -213,7 +218,7 @@ impl Planner {
                 back_ptr: NONE,
                 forward: NONE,
                 chain,
-                back_prop: Vec::new(),
+                back_prop: SmallVec::new(),
                 col_set: ColSet::default(),
                 gen_set: ColSet::default(),
             });
@@ -328,7 +333,7 @@ impl Planner {
 
     /// The next joint step of this planner's agents from standard coordinate `init`, along a
     /// path to their goals (searched now unless already known).
-    fn get_step(&mut self, ctx: &mut Ctx, prob: &Problem, init: &[Cell], out: &mut Vec<Cell>) -> Result<(), Fail> {
+    fn get_step(&mut self, ctx: &mut Ctx, prob: &Problem, init: &[Cell], out: &mut Coord) -> Result<(), Fail> {
         let v = self.vertex(ctx, prob, init)?;
         if self.verts[v as usize].forward == NONE {
             self.find_path(ctx, prob, init)?;
@@ -350,12 +355,12 @@ impl Planner {
             gen = vx.col_set.clone();
         }
         let mut found = ColSet::default(); // collisions met at the successors
-        let base: Vec<Cell> = self.key(v).to_vec();
+        let base: Coord = SmallVec::from_slice(self.key(v));
         if k > 0 || gen.is_full(nw, n) {
             // operator decomposition: agent k takes each of its moves in turn
             let (c, assigned) = (&base[..n], &base[n..]);
             let from = c[k];
-            let mut succ: Vec<Cell> = Vec::with_capacity(n + k + 1);
+            let mut succ = Coord::new();
             for &to in prob.grid.neighbors(from) {
                 let mut hit = false;
                 for j in 0..k {
@@ -381,19 +386,19 @@ impl Planner {
             }
         } else {
             // one successor: policy moves, and the next step of each group's sub-planner
-            let mut step: Vec<Cell> = (0..n).map(|a| prob.policy[self.ids[a]][base[a] as usize]).collect();
-            let mut sub_init = Vec::new();
-            let mut sub_step = Vec::new();
+            let mut step: Coord = (0..n).map(|a| prob.policy[self.ids[a]][base[a] as usize]).collect();
+            let mut sub_init = Coord::new();
+            let mut sub_step = Coord::new();
             for g in gen.groups(nw) {
                 let local = members(g);
-                let global: Vec<u32> = local.iter().map(|&a| self.ids[a] as u32).collect();
-                let pid = match ctx.index.get(&global) {
+                let global: SmallVec<[u32; 16]> = local.iter().map(|&a| self.ids[a] as u32).collect();
+                let pid = match ctx.index.get(&global[..]) {
                     Some(&p) => p,
                     None => {
                         let p = Planner::new(global.iter().map(|&a| a as usize).collect(), prob);
                         ctx.charge(std::mem::size_of::<Planner>() + 64)?;
                         ctx.subplanners.push(Some(Box::new(p)));
-                        ctx.index.insert(global, ctx.subplanners.len() - 1);
+                        ctx.index.insert(global.to_vec(), ctx.subplanners.len() - 1);
                         ctx.subplanners.len() - 1
                     }
                 };
@@ -443,15 +448,13 @@ impl Planner {
         let new_cost = self.verts[v as usize].cost + cost;
         let parent_col = if key.len() > self.n { Some(self.verts[v as usize].col_set.clone()) } else { None };
         let sx = &mut self.verts[s as usize];
+        // a successor's known collisions reach v now, not only when it collides again
+        found.add(&sx.col_set, nw);
         if !sx.back_prop.contains(&v) {
-            let before = sx.back_prop.capacity();
+            let before = if sx.back_prop.spilled() { sx.back_prop.capacity() } else { 0 };
             sx.back_prop.push(v);
-            let grown = (sx.back_prop.capacity() - before) * 4;
-            // a successor's known collisions reach v now, not only when it collides again
-            found.add(&sx.col_set, nw);
-            ctx.charge(grown)?;
-        } else {
-            found.add(&sx.col_set, nw);
+            let after = if sx.back_prop.spilled() { sx.back_prop.capacity() } else { 0 };
+            ctx.charge((after - before) * 4)?;
         }
         let sx = &mut self.verts[s as usize];
         if sx.closed || new_cost >= sx.cost {
