@@ -1,0 +1,255 @@
+"""`pico run`: the main job. Starts the sim node and the agents as ROS 2 processes, runs the
+episodes, prints the metrics table, writes the results JSON (the fields of `pico eval`) and an
+animated GIF, and shuts everything down, Ctrl-C included.
+
+Every child runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and one ROS_DOMAIN_ID of the run's
+own (pico_ros.env; PICO_ROS_FLEET=1 keeps the ROS defaults). Children get their own session, so a
+terminal's Ctrl-C reaches only this process, which then stops them in order by pid: SIGINT to the
+sim (it writes the episodes so far), then to the agents, then SIGKILL to any still alive after
+the grace period.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HELP = "the main job: the sim node and PICO agents as ROS 2 processes (table, JSON, GIF)"
+DEFAULT_CELL = "20x20/16agents_density0.1"
+DEFAULT_INSTANCE = "id00"
+GRACE_S = 10.0
+
+
+def add_arguments(p):
+    p.add_argument("--map", default=None, help="MovingAI .map (default: a 20x20 pico-saved instance, 16 agents)")
+    p.add_argument("--scen", default=None, help="MovingAI .scen for --map (default: the .map's name with .scen)")
+    p.add_argument("--agents", type=int, default=0, help="agents to use (0: all of the scen)")
+    p.add_argument("--episodes", type=int, default=1)
+    p.add_argument("--procs", type=int, default=2, help="agent processes (agents split evenly)")
+    p.add_argument("--agents-per-proc", type=int, default=0, help="agents per process (overrides --procs)")
+    p.add_argument("--model", default=None, help="TorchScript model (default: models/pico_default.pt)")
+    p.add_argument("--json", default="results/run.json", help="results JSON ('' for none)")
+    p.add_argument("--gif", default="results/run.gif", help="animated GIF of the last episode ('' for none)")
+    p.add_argument("--max-steps", type=int, default=256)
+    p.add_argument("--rounds-per-step", type=int, default=1, help="CBRP election rounds per tick")
+    p.add_argument("--mask", action="store_true", help="valid-action masking")
+    p.add_argument("--cmd-deadline", type=float, default=1.0, help="sim: seconds to wait for the commands of a tick")
+    p.add_argument("--phase-deadline", type=float, default=0.2, help="agents: seconds a protocol phase waits for peers")
+    p.add_argument("--timeout", type=float, default=0.0, help="stop the run after this many seconds (0: none)")
+    p.add_argument("--logs", default="", help="folder for the children's logs and stats (default: a temp folder)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def split_ids(n: int, procs: int, per_proc: int = 0) -> list[list[int]]:
+    """Agent ids 0..n-1 in contiguous groups: `per_proc` each, else `procs` groups as even as possible."""
+    if n < 1:
+        raise ValueError(f"need at least one agent, got {n}")
+    if per_proc < 0 or procs < 0:
+        raise ValueError("--procs and --agents-per-proc must be >= 0")
+    if per_proc:
+        procs = math.ceil(n / per_proc)
+    procs = max(1, min(procs or 1, n))
+    bounds = [round(k * n / procs) for k in range(procs + 1)]
+    return [list(range(a, b)) for a, b in zip(bounds, bounds[1:])]
+
+
+def _ros_list(ids) -> str:
+    return "[" + ",".join(str(i) for i in ids) + "]"
+
+
+def _default_paths(args):
+    from sim.paths import benchmarks_dir
+
+    if args.map is None:
+        m = benchmarks_dir() / DEFAULT_CELL / f"{DEFAULT_INSTANCE}.map"
+        return m, m.with_suffix(".scen")
+    m = Path(args.map)
+    return m, Path(args.scen) if args.scen else m.with_suffix(".scen")
+
+
+class Children:
+    """The run's child processes; stop() ends them by pid (SIGINT, wait, SIGKILL)."""
+
+    def __init__(self, env: dict, log_dir: Path):
+        self.env, self.log_dir = env, log_dir
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def start(self, name: str, argv: list[str]) -> subprocess.Popen:
+        log = open(self.log_dir / f"{name}.log", "wb")
+        p = subprocess.Popen(argv, env=self.env, stdout=log, stderr=subprocess.STDOUT,
+                             stdin=subprocess.DEVNULL, start_new_session=True)
+        log.close()
+        self.procs[name] = p
+        return p
+
+    def stop(self, names=None, grace_s: float = GRACE_S) -> None:
+        procs = [self.procs[n] for n in (names or list(self.procs))]
+        for p in procs:
+            if p.poll() is None:
+                try:
+                    os.kill(p.pid, signal.SIGINT)
+                except ProcessLookupError:
+                    pass
+        end = time.monotonic() + grace_s
+        for p in procs:
+            try:
+                p.wait(max(0.0, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                try:
+                    os.kill(p.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                p.wait()
+
+    def log_tail(self, name: str, lines: int = 15) -> str:
+        path = self.log_dir / f"{name}.log"
+        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:]) if path.exists() else ""
+
+
+def results_json(sim_out: dict, inst, map_path: Path, agent_stats: list[dict], wall_s: float) -> dict:
+    """`pico eval`'s layout: planner, rules, max_steps, seed, wall_s, cells[{size, agents, density,
+    episodes, metrics..., records}], plus the ROS counters."""
+    from sim.evaluate import cell_of
+    from sim.metrics import aggregate
+
+    cfg, records = sim_out["config"], sim_out["episodes"]
+    cell = cell_of(inst, map_path)
+    drops, agents = {}, {}
+    for s in agent_stats:
+        for k, v in s.get("dropped", {}).items():
+            drops[k] = drops.get(k, 0) + v
+        agents.update(s.get("agents", {}))
+    fallbacks = {}
+    for rep in agents.values():
+        for k, v in rep.items():
+            if k.startswith("timeout") or k in ("own_message", "abandoned", "spoofed", "stale"):
+                fallbacks[k] = fallbacks.get(k, 0) + v
+    return {
+        "planner": "pico-ros", "rules": cfg["rules"], "max_steps": cfg["max_steps"], "seed": cfg["seed"],
+        "wall_s": round(wall_s, 2),
+        "cells": [{"size": cell.size, "agents": cell.agents, "density": cell.density, **aggregate(records),
+                   "records": records}],
+        "ros": {"agent_processes": len(agent_stats), "dropped_peer_messages": dict(sorted(drops.items())),
+                "agent_fallbacks": dict(sorted(fallbacks.items())),
+                "agents": dict(sorted(agents.items(), key=lambda kv: int(kv[0])))},
+    }
+
+
+def run(args) -> int:
+    from pico_ros.env import child_env
+    from sim.movingai import load_instance
+
+    map_path, scen_path = _default_paths(args)
+    for p in (map_path, scen_path):
+        if not p.is_file():
+            raise SystemExit(f"pico run: {p} not found")
+    inst = load_instance(map_path, scen_path, args.agents or None)
+    if args.episodes < 1:
+        raise SystemExit("pico run: --episodes must be >= 1")
+    groups = split_ids(inst.n_agents, args.procs, args.agents_per_proc)
+    model = args.model or str(Path(__file__).resolve().parents[2] / "models" / "pico_default.pt")
+    if not Path(model).is_file():
+        raise SystemExit(f"pico run: model {model} not found (train one, or `pico export --random-init`)")
+    log_dir = Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-run-"))
+    log_dir.mkdir(parents=True, exist_ok=True)
+    env = child_env()
+    kids = Children(env, log_dir)
+    say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
+    say(f"pico run: {inst.n_agents} agents in {len(groups)} process(es) on {map_path.name}, "
+        f"{args.episodes} episode(s), ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', 'default')}, logs in {log_dir}")
+
+    stop = {"sig": None}
+
+    def on_signal(signum, frame):
+        stop["sig"] = signum
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    py = sys.executable
+    sim_json = log_dir / "sim.json"
+    t0 = time.perf_counter()
+    agent_names = []
+    try:
+        for k, ids in enumerate(groups):
+            name = f"agents{k}"
+            agent_names.append(name)
+            kids.start(name, [py, "-m", "pico_ros.agent_host", "--ros-args",
+                              "-p", f"ids:={_ros_list(ids)}", "-p", f"n_agents:={inst.n_agents}",
+                              "-p", f"model:={model}", "-p", f"stats_file:={log_dir / (name + '.json')}",
+                              "-p", f"rounds_per_step:={args.rounds_per_step}",
+                              "-p", f"mask:={'true' if args.mask else 'false'}",
+                              "-p", f"phase_deadline_s:={float(args.phase_deadline)}"])
+        sim = kids.start("sim", [py, "-m", "pico_ros.sim_node", "--ros-args",
+                                 "-p", f"map:={map_path}", "-p", f"scen:={scen_path}",
+                                 "-p", f"agents:={inst.n_agents}", "-p", f"episodes:={args.episodes}",
+                                 "-p", f"max_steps:={args.max_steps}", "-p", f"results:={sim_json}",
+                                 "-p", f"cmd_deadline_s:={float(args.cmd_deadline)}",
+                                 "-p", "start_timeout_s:=120.0"])
+        done = 0
+        while sim.poll() is None and stop["sig"] is None:
+            if args.timeout and time.perf_counter() - t0 > args.timeout:
+                say(f"pico run: --timeout {args.timeout} s reached, stopping")
+                stop["sig"] = signal.SIGTERM
+                break
+            dead = [n for n in agent_names if kids.procs[n].poll() is not None]
+            if dead:
+                say(f"pico run: agent process {dead[0]} exited ({kids.procs[dead[0]].returncode}):\n"
+                    f"{kids.log_tail(dead[0])}")
+                agent_names = [n for n in agent_names if n not in dead]
+            if sim_json.exists():
+                try:
+                    n_done = len(json.loads(sim_json.read_text())["episodes"])
+                except (json.JSONDecodeError, KeyError):
+                    n_done = done
+                if n_done > done:
+                    done = n_done
+                    say(f"pico run: episode {done}/{args.episodes} done")
+            time.sleep(0.2)
+        if stop["sig"] is not None:
+            say("pico run: stopping (signal)")
+    finally:
+        kids.stop(["sim"])            # the sim first: it writes the episodes finished so far
+        kids.stop()                   # then the agents: they write their stats on SIGINT
+        for s, h in old.items():
+            signal.signal(s, h)
+    wall = time.perf_counter() - t0
+
+    if not sim_json.exists():
+        print(f"pico run: the sim wrote no results (exit {sim.returncode}); its log:\n{kids.log_tail('sim', 30)}",
+              file=sys.stderr)
+        return 1
+    sim_out = json.loads(sim_json.read_text())
+    if not sim_out["episodes"]:
+        print("pico run: no episode finished", file=sys.stderr)
+        return 1 if stop["sig"] is None else 130
+    stats = []
+    for k in range(len(groups)):
+        f = log_dir / f"agents{k}.json"
+        if f.exists():
+            stats.append(json.loads(f.read_text()))
+    res = results_json(sim_out, inst, map_path, stats, wall)
+    from sim.evaluate import format_table
+
+    print(format_table([res]))
+    r = res["ros"]
+    print(f"ROS: missing commands {sum(e['ros']['missing_commands'] for e in sim_out['episodes'])}, "
+          f"dropped peer messages {sum(r['dropped_peer_messages'].values())}, "
+          f"agent fallbacks {r['agent_fallbacks'] or 'none'}, wall {wall:.1f} s")
+    if args.json:
+        out = Path(args.json)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(res, indent=1))
+        print(f"results written to {out}")
+    if args.gif:
+        from pico_ros.gif import render_episode
+
+        last = sim_out["episodes"][-1]
+        g = render_episode(inst.grid, last["paths"], inst.goals, args.gif,
+                           title=f"{map_path.stem} ep{last['episode']}")
+        print(f"animation written to {g}")
+    return 130 if stop["sig"] is not None else 0
