@@ -99,8 +99,10 @@ class Observation(Schema):
 
 @dataclass(frozen=True, eq=False)
 class Beacon(Schema):
-    """CBRP beacon an agent sends every tick: where it is, its predicted priority in [0, 1]
-    and its current CBRP role (one of ROLES)."""
+    """CBRP beacon an agent sends every tick: where it is, its CBRP election priority (higher
+    leads: the learned priority logit or the heuristic -mh_t/mh_0; any finite float32, sent
+    unchanged so that every peer ranks with exactly the value its sender computed) and its
+    current CBRP role (one of ROLES)."""
 
     NAME, VERSION = "pico.beacon", 1
     KEYS = ("agent", "tick", "row", "col", "role")
@@ -119,10 +121,7 @@ class Beacon(Schema):
             object.__setattr__(self, k, check_int(n, k, getattr(self, k)))
         if self.role not in ROLES:
             raise RangeError(n, f"role {self.role!r} is not one of {ROLES}")
-        p = float(float_array(n, "priority", self.priority, ()))
-        if not 0.0 <= p <= 1.0:
-            raise RangeError(n, f"priority {p} outside [0, 1]")
-        object.__setattr__(self, "priority", p)
+        object.__setattr__(self, "priority", float(float_array(n, "priority", self.priority, ())))
 
     def check(self, expect: Expect = ANY) -> "Beacon":
         check_sender(self.NAME, self.agent, expect)

@@ -115,7 +115,7 @@ CASES = [
     (pm.Command, lambda: with_data(SAMPLES[4].to_msg(), [1, 2]), pm.ANY, pm.ShapeError),
     (pm.Command, lambda: with_data(SAMPLES[4].to_msg(), [5]), pm.ANY, pm.RangeError),
     (pm.Beacon, lambda: relabel(SAMPLES[1].to_msg(), "pico.beacon/1 agent=3 tick=12 row=4 col=5 role=king"), pm.ANY, pm.RangeError),
-    (pm.Beacon, lambda: with_data(SAMPLES[1].to_msg(), [1.5]), pm.ANY, pm.RangeError),
+    (pm.Beacon, lambda: with_data(SAMPLES[1].to_msg(), [float("inf")]), pm.ANY, pm.NonFiniteError),
     (pm.Beacon, lambda: with_data(SAMPLES[1].to_msg(), [float("nan")]), pm.ANY, pm.NonFiniteError),
     (pm.Observation, lambda: with_data(obs().to_msg(), [0.6, -0.8, 5.0] + [0.5] * 484), pm.ANY, pm.RangeError),
     (pm.Observation, lambda: with_data(obs().to_msg(), [0.6, -0.8, float("inf")] + [0.0] * 484), pm.ANY, pm.NonFiniteError),
