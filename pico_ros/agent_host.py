@@ -227,6 +227,19 @@ def _ids(values: dict, single: bool) -> list[int]:
     return [int(i) for i in ids]
 
 
+def warm_up(model, fov: int, runs: int = 3) -> None:
+    """Run the model a few times on zeros: TorchScript optimises a method on its first calls,
+    which made an agent's first tick take ~0.4 s and miss its peers' deadlines."""
+    import torch
+
+    hs, ms = model.hidden_size, model.message_size
+    with torch.inference_mode():
+        for _ in range(runs):
+            feats, *_ = model.module.encode(torch.zeros(1, 4, fov, fov), torch.zeros(1, 3),
+                                            torch.zeros(1, hs), torch.zeros(1, hs))
+            model.module.act(feats, torch.zeros(1, ms))
+
+
 class AgentHost:
     """The host node, its router and agent nodes, and the loop."""
 
@@ -249,6 +262,7 @@ class AgentHost:
         if not os.path.isfile(path):
             raise FileNotFoundError(f"PICO model {path} not found: pass -p model:=FILE (`pico export` writes one)")
         self.model = load_model(path)  # loaded once, shared by every agent here
+        warm_up(self.model, base.fov)
         self.router = PeerRouter(self.node, base, self.model.message_size)
         self.agents = []
         for i in self.ids:

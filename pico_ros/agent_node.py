@@ -96,7 +96,7 @@ class AgentConfig:
     wait_steps: int = 2
     rounds_per_step: int = 1
     tie_break: str = "lower_id"
-    phase_deadline_s: float = 0.2
+    phase_deadline_s: float = 0.3
     ready_timeout_s: float = 30.0
     settle_s: float = 0.5
     diagnostics_every: int = 16

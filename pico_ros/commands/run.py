@@ -40,7 +40,7 @@ def add_arguments(p):
     p.add_argument("--rounds-per-step", type=int, default=1, help="CBRP election rounds per tick")
     p.add_argument("--mask", action="store_true", help="valid-action masking")
     p.add_argument("--cmd-deadline", type=float, default=1.0, help="sim: seconds to wait for the commands of a tick")
-    p.add_argument("--phase-deadline", type=float, default=0.2, help="agents: seconds a protocol phase waits for peers")
+    p.add_argument("--phase-deadline", type=float, default=0.3, help="agents: seconds a protocol phase waits for peers")
     p.add_argument("--timeout", type=float, default=0.0, help="stop the run after this many seconds (0: none)")
     p.add_argument("--logs", default="", help="folder for the children's logs and stats (default: a temp folder)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")

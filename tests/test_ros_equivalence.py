@@ -1,0 +1,92 @@
+"""The key test: a full 8-agent episode through the real ROS nodes (`pico run`: the sim node and
+two agent processes) follows the same trajectory, step for step, as the batched PicoPolicy that
+`pico eval` runs, on the same pico-saved instance. Uses a randomly initialised exported model, so
+it does not depend on training; masking makes the agents move (1500+ moves, several CBRP heads).
+Deadlines are generous so that a busy CI machine cannot trigger a fallback (which the test would
+report: it asserts that none happened)."""
+from __future__ import annotations
+
+import json
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from conftest_ros import ros_domain, ros_environ, ros_launch  # noqa: F401
+from models.config import NetConfig
+from models.export import export, load_model
+from models.network import PicoNet
+from models.policy import PicoPolicy, PolicyConfig
+from sim.env import BatchEnv
+from sim.evaluate import EvalConfig, run_batch
+from sim.movingai import load_instance
+from sim.paths import benchmarks_dir
+from sim.planners import make_planner
+
+CELL = "20x20/8agents_density0.2"
+
+
+@pytest.fixture(scope="module")
+def model_file(tmp_path_factory):
+    torch.manual_seed(7)
+    path = tmp_path_factory.mktemp("model") / "tiny.pt"
+    export(PicoNet(NetConfig(conv_channels=(8, 16), hidden=32, message=8, received_hidden=16)).eval(), path,
+           {"seed": 7, "data": "none (random init)"})
+    return path
+
+
+def batched_paths(model_file, inst, mask=True):
+    env = BatchEnv([inst], max_steps=256)
+    pol = PicoPolicy(load_model(model_file), PolicyConfig(mask=mask))
+    rng = np.random.default_rng(0)
+    pol.reset(env, rng)
+    paths, heads = [[p] for p in env.pos[0].tolist()], set()
+    while not env.done.all():
+        env.step(pol.act(env, rng))
+        heads |= set(np.flatnonzero(pol.state.role[0] == 1).tolist())
+        for p, q in zip(paths, env.pos[0].tolist()):
+            p.append(q)
+    return [[[c, r] for r, c in p] for p in paths], env.records()[0], heads
+
+
+def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path):
+    m = benchmarks_dir() / CELL / "id00.map"
+    if not m.exists():
+        pytest.skip(f"benchmark instance {m} not available")
+    inst = load_instance(m, m.with_suffix(".scen"))
+    assert inst.n_agents == 8
+    out, gif = tmp_path / "run.json", tmp_path / "run.gif"
+    run = ros_launch([sys.executable, "-m", "pico_ros.cli", "run", "--map", str(m), "--model", str(model_file),
+                      "--procs", "2", "--mask", "--json", str(out), "--gif", str(gif), "--logs", str(tmp_path / "logs"),
+                      "--timeout", "150", "--phase-deadline", "3", "--cmd-deadline", "10"], "pico_run")
+    assert run.wait(180) == 0, run.log()
+
+    res = json.loads(out.read_text())
+    assert res["planner"] == "pico-ros" and res["ros"]["agent_processes"] == 2
+    cell = res["cells"][0]
+    assert (cell["size"], cell["agents"], cell["density"], cell["episodes"]) == (20, 8, 0.2, 1)
+    rec = cell["records"][0]
+    want_paths, want_rec, heads = batched_paths(model_file, inst)
+    assert len(rec["paths"]) == 8 and len(rec["paths"][0]) == 257
+    for t in range(257):  # step for step, with the first differing step in the message
+        got_t = [p[t] for p in rec["paths"]]
+        want_t = [p[t] for p in want_paths]
+        assert got_t == want_t, f"step {t}: ROS {got_t} != batched {want_t}"
+    for k in ("CA", "CO", "OOB", "SR", "MS", "TM", "moves", "SOC"):
+        assert rec[k] == want_rec[k], k
+    assert rec["moves"] > 1000 and len(heads) >= 2  # a real trajectory, with clusters
+    # The same records as `pico eval`'s own path (sim.evaluate.run_batch with the pico planner).
+    ev = run_batch(make_planner("pico", {"model": str(model_file), "mask": True}), [inst], EvalConfig(),
+                   np.random.default_rng(0))[0]
+    assert {k: rec[k] for k in ("CA", "CO", "SR", "MS", "TM")} == {k: ev[k] for k in ("CA", "CO", "SR", "MS", "TM")}
+    # Nothing was late, lost or dropped: the equality is not luck with fallbacks.
+    assert rec["ros"]["missing_commands"] == 0 and not rec["ros"]["dropped_commands"]
+    assert res["ros"]["agent_fallbacks"] == {} and res["ros"]["dropped_peer_messages"] == {}
+    assert sorted(res["ros"]["agents"]) == [str(i) for i in range(8)]
+    assert all(a["ticks"] == 256 for a in res["ros"]["agents"].values())
+
+    from PIL import Image
+
+    with Image.open(gif) as im:
+        assert im.n_frames == 257 and im.size == (320, 320)
