@@ -209,12 +209,25 @@ class DataGenConfig:
     shard_size: int = 50
     workers: int = 2
     sample: SampleConfig = field(default_factory=SampleConfig)
+    policy: str | None = None  # a model file: DAgger episodes (models.dagger) instead of plain ones
+    max_policy_steps: int = 128
 
 
 def _make_shard(args) -> tuple[int, int, float]:
-    path, first, count, seed, sample = args
+    path, first, count, seed, sample, policy, max_policy_steps = args
     t0 = time.perf_counter()
-    eps = [expert_episode(sample, np.random.default_rng([seed, i])) for i in range(first, first + count)]
+    if policy is None:
+        eps = [expert_episode(sample, np.random.default_rng([seed, i])) for i in range(first, first + count)]
+    else:
+        import torch
+
+        from .dagger import dagger_episode
+        from .policy import PicoPolicy
+
+        torch.set_num_threads(1)  # one per worker process
+        pol = PicoPolicy(policy)
+        eps = [dagger_episode(pol, sample, np.random.default_rng([seed, i]), max_policy_steps)
+               for i in range(first, first + count)]
     save_shard(path, eps)
     return count, sum(e.length * e.n_agents for e in eps), time.perf_counter() - t0
 
@@ -227,7 +240,8 @@ def generate_dataset(out, cfg: DataGenConfig, progress: bool = True) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     meta_path = out / "datagen.json"
-    meta = {"seed": cfg.seed, "shard_size": cfg.shard_size, "sample": asdict(cfg.sample)}
+    meta = {"seed": cfg.seed, "shard_size": cfg.shard_size, "sample": asdict(cfg.sample),
+            "policy": cfg.policy, "max_policy_steps": cfg.max_policy_steps}
     if meta_path.is_file():
         old = json.loads(meta_path.read_text())
         if {k: old.get(k) for k in meta} != json.loads(json.dumps(meta)):
@@ -236,7 +250,8 @@ def generate_dataset(out, cfg: DataGenConfig, progress: bool = True) -> dict:
     for k, first in enumerate(range(0, cfg.episodes, cfg.shard_size)):
         path = out / f"shard_{k:05d}.npz"
         if not path.is_file():
-            jobs.append((path, first, min(cfg.shard_size, cfg.episodes - first), cfg.seed, cfg.sample))
+            jobs.append((path, first, min(cfg.shard_size, cfg.episodes - first), cfg.seed, cfg.sample,
+                         cfg.policy, cfg.max_policy_steps))
     done_eps = cfg.episodes - sum(j[2] for j in jobs)
     bar = tqdm(total=cfg.episodes, initial=done_eps, unit="ep", desc="datagen", disable=not progress)
     samples, t0 = 0, time.perf_counter()

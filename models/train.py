@@ -282,16 +282,19 @@ def _json_default(o):
 
 
 def train(data_dir, out, cfg: TrainConfig, resume: bool = False, progress: bool = True,
-          episodes: list[Episode] | None = None) -> dict:
+          episodes: list[Episode] | None = None, init=None) -> dict:
     """Train into `out` (checkpoint.pt, log.jsonl); returns the final summary (also in the
-    checkpoint's card). `episodes` overrides loading `data_dir` (tests)."""
+    checkpoint's card). `data_dir`: a folder of shards or a list of them; `episodes` overrides
+    loading (tests). `init`: a checkpoint whose weights start a new run (e.g. after DAgger)."""
     from tqdm import tqdm
 
     torch.set_num_threads(cfg.threads)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / "checkpoint.pt"
-    episodes = episodes if episodes is not None else load_dir(data_dir)
+    dirs = [] if data_dir is None else [data_dir] if isinstance(data_dir, (str, Path)) else list(data_dir)
+    if episodes is None:
+        episodes = [e for d in dirs for e in load_dir(d)]
     train_eps, val_eps = split_episodes(episodes, cfg)
     rng = np.random.default_rng(cfg.seed)
     torch.manual_seed(cfg.seed)
@@ -299,6 +302,12 @@ def train(data_dir, out, cfg: TrainConfig, resume: bool = False, progress: bool 
     target = copy.deepcopy(net).requires_grad_(False)
     optim = torch.optim.NAdam(net.parameters(), lr=cfg.lr)
     step, elapsed, samples = 0, 0.0, 0.0
+    if init is not None and not resume:
+        ck = torch.load(init, map_location="cpu", weights_only=False)
+        if NetConfig.from_dict(ck["config"]) != cfg.net:
+            raise ValueError(f"--init {init} was trained with another network config")
+        net.load_state_dict(ck["model"])
+        target.load_state_dict(ck.get("target", ck["model"]))
     if resume:
         if not ckpt_path.is_file():
             raise FileNotFoundError(f"--resume: no checkpoint at {ckpt_path}")
@@ -311,12 +320,14 @@ def train(data_dir, out, cfg: TrainConfig, resume: bool = False, progress: bool 
         step, elapsed, samples = ck["step"], ck["elapsed_s"], ck["samples"]
         rng.bit_generator.state = ck["rng"]
     batcher = Batcher(train_eps, cfg.agents_per_batch, rng)
-    data_info = {"path": str(data_dir), "episodes": len(episodes), "train_episodes": len(train_eps),
+    data_info = {"paths": [str(d) for d in dirs], "episodes": len(episodes), "train_episodes": len(train_eps),
                  "val_episodes": len(val_eps),
-                 "agent_steps": int(sum(e.length * e.n_agents for e in train_eps))}
-    meta = Path(data_dir) / "datagen.json" if data_dir else None
-    if meta is not None and meta.is_file():
-        data_info["datagen"] = json.loads(meta.read_text())
+                 "agent_steps": int(sum(e.length * e.n_agents for e in train_eps)),
+                 "init": str(init) if init else None, "datagen": {}}
+    for d in dirs:
+        meta = Path(d) / "datagen.json"
+        if meta.is_file():
+            data_info["datagen"][str(d)] = json.loads(meta.read_text())
 
     def progress_frac():
         fr = 0.0

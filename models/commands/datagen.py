@@ -20,6 +20,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--time-limit", type=float, default=0.5, help="ODrM* seconds per plan")
     p.add_argument("--sides", default=None, help="mix only: side:p,... e.g. 10:0.5,20:0.5")
     p.add_argument("--agents", default=None, help="mix only: n:p,... e.g. 8:0.5,16:0.5")
+    p.add_argument("--policy", default=None, metavar="MODEL",
+                   help="DAgger: expert-label the states this model's policy visits (models.dagger)")
+    p.add_argument("--max-policy-steps", type=int, default=128, help="DAgger: policy steps before the expert takes over")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -33,6 +36,9 @@ def _table(text: str | None, what: str):
 
 
 def run(args) -> int:
+    import os
+
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # see models.commands.train
     from models.dataset import DataGenConfig, SampleConfig, generate_dataset
 
     try:
@@ -40,7 +46,8 @@ def run(args) -> int:
                                    ("agents", _table(args.agents, "agents"))) if v is not None}
         sample = SampleConfig(preset=args.preset, time_limit=args.time_limit, **extra)
         cfg = DataGenConfig(episodes=args.episodes, seed=args.seed, shard_size=args.shard_size,
-                            workers=args.workers, sample=sample)
+                            workers=args.workers, sample=sample, policy=args.policy,
+                            max_policy_steps=args.max_policy_steps)
         if cfg.episodes < 1 or cfg.shard_size < 1:
             raise ValueError("--episodes and --shard-size must be >= 1")
         meta = generate_dataset(args.out, cfg, progress=not args.quiet)

@@ -11,7 +11,8 @@ HELP = "train the PICO network: `pico train il --data DIR --out runs/NAME [--min
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("mode", choices=["il"], help="il: imitation learning from ODrM* data (pico datagen)")
-    p.add_argument("--data", required=True, help="folder of shards written by `pico datagen`")
+    p.add_argument("--data", required=True, nargs="+", help="folder(s) of shards (`pico datagen`, with or without --policy)")
+    p.add_argument("--init", default=None, help="start from this checkpoint's weights (new optimizer and schedule)")
     p.add_argument("--out", required=True, help="run folder: checkpoint.pt, log.jsonl, model.pt + card")
     p.add_argument("--minutes", type=float, default=None, help="wall-clock budget (whole run, resumes included)")
     p.add_argument("--iterations", type=int, default=None, help="optimizer steps budget")
@@ -29,6 +30,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
+    import os
+
+    # Before torch loads OpenMP: spinning worker threads collapse throughput ~5x on a shared
+    # 2-core machine (measured 345 vs 1681 agent-steps/s with 2 threads under load 6).
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from models.train import NETS, TrainConfig, export_checkpoint, train
 
     if args.minutes is None and args.iterations is None:
@@ -38,7 +44,7 @@ def run(args) -> int:
                           agents_per_batch=args.agents_per_batch, minutes=args.minutes,
                           iterations=args.iterations, seed=args.seed, threads=args.threads,
                           val_every_s=args.val_every, checkpoint_every_s=args.checkpoint_every)
-        card = train(args.data, args.out, cfg, resume=args.resume, progress=not args.quiet)
+        card = train(args.data, args.out, cfg, resume=args.resume, progress=not args.quiet, init=args.init)
     except (ValueError, FileNotFoundError) as e:
         print(f"pico train: {e}", file=sys.stderr)
         return 1
