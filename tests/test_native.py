@@ -59,8 +59,12 @@ def test_distance_maps_bad_input():
         distance_maps(grid, np.array([[3, 0]]))
     with pytest.raises(ValueError, match="shape"):
         pico_native.distance_maps(grid, np.zeros((2, 3), dtype=np.int64))
-    with pytest.raises(TypeError):
-        pico_native.distance_maps(grid.astype(np.float32), np.zeros((1, 2), dtype=np.int64))
+    with pytest.raises(ValueError, match="2-D"):
+        pico_native.distance_maps(np.zeros(4, dtype=bool), np.zeros((1, 2), dtype=np.int64))
+    # any array-like converts as numpy does (truthy = obstacle); the result is a writable array
+    d = pico_native.distance_maps([[0, 1], [0, 0]], [[0, 0]])
+    assert d.dtype == np.int32 and d.flags.writeable
+    np.testing.assert_array_equal(d[0], [[0, -1], [1, 2]])
 
 
 def test_raw_odrmstar_result():

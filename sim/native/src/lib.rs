@@ -3,6 +3,8 @@
 //! `distance_maps(grid, goals)` and `odrmstar(grid, starts, goals, eps, time_limit, memory_mb)`;
 //! both release the GIL while they compute, so Python threads run them in parallel.
 //! Cells are (row, col) int64 on the Python side; grids are bool, True = obstacle.
+//! Arrays cross the boundary through the buffer protocol (numpy converts them), which keeps
+//! the build free of the numpy and ndarray crates.
 
 mod colset;
 mod grid;
@@ -10,27 +12,48 @@ mod mstar;
 
 use std::time::{Duration, Instant};
 
-use numpy::ndarray::{Array3, ArrayView2};
-use numpy::{IntoPyArray, PyArray3, PyReadonlyArray2};
+use pyo3::buffer::{Element, PyBuffer};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
+use pyo3::types::{PyByteArray, PyTuple};
 
 use grid::{Cell, Grid};
 use mstar::{Fail, Problem};
 
-fn to_grid(grid: ArrayView2<bool>) -> PyResult<Grid> {
-    let (h, w) = grid.dim();
-    let blocked: Vec<bool> = grid.iter().copied().collect();
-    Grid::new(h, w, &blocked).map_err(PyValueError::new_err)
+/// A C-contiguous copy of `obj` converted to `dtype` (numpy.ascontiguousarray), and its shape.
+fn array<T: Element + Copy>(obj: &Bound<'_, PyAny>, dtype: &str) -> PyResult<(Vec<T>, Vec<usize>)> {
+    let py = obj.py();
+    let arr = py.import("numpy")?.call_method1("ascontiguousarray", (obj, dtype))?;
+    let buf = PyBuffer::<T>::get(&arr)?;
+    Ok((buf.to_vec(py)?, buf.shape().to_vec()))
 }
 
-/// (N, 2) (row, col) cells -> cell ids, checking bounds and obstacles.
-fn to_cells(g: &Grid, cells: ArrayView2<i64>, what: &str, free: bool) -> PyResult<Vec<Cell>> {
-    if cells.ncols() != 2 {
-        return Err(PyValueError::new_err(format!("{what} must have shape (N, 2), got {:?}", cells.dim())));
+/// A new writable numpy array of `dtype` and `shape` holding `bytes` (native byte order).
+fn numpy_array<'py>(py: Python<'py>, bytes: &[u8], dtype: &str, shape: &[usize]) -> PyResult<Bound<'py, PyAny>> {
+    let flat = py.import("numpy")?.call_method1("frombuffer", (PyByteArray::new(py, bytes), dtype))?;
+    flat.call_method1("reshape", (PyTuple::new(py, shape)?,))
+}
+
+fn to_grid(obj: &Bound<'_, PyAny>) -> PyResult<Grid> {
+    // truthy = obstacle, as numpy casts to bool; then viewed as bytes for the buffer protocol
+    let py = obj.py();
+    let as_bool = py.import("numpy")?.call_method1("ascontiguousarray", (obj, "bool"))?;
+    let (cells, shape) = array::<u8>(&as_bool.call_method1("view", ("uint8",))?, "uint8")?;
+    if shape.len() != 2 {
+        return Err(PyValueError::new_err(format!("grid must be 2-D, got shape {shape:?}")));
     }
-    let mut out = Vec::with_capacity(cells.nrows());
-    for (i, rc) in cells.rows().into_iter().enumerate() {
+    let blocked: Vec<bool> = cells.iter().map(|&x| x != 0).collect();
+    Grid::new(shape[0], shape[1], &blocked).map_err(PyValueError::new_err)
+}
+
+/// (N, 2) (row, col) cells -> cell ids, checking bounds and (with `free`) obstacles.
+fn to_cells(g: &Grid, obj: &Bound<'_, PyAny>, what: &str, free: bool) -> PyResult<Vec<Cell>> {
+    let (flat, shape) = array::<i64>(obj, "int64")?;
+    if shape.len() != 2 || shape[1] != 2 {
+        return Err(PyValueError::new_err(format!("{what} must have shape (N, 2), got {shape:?}")));
+    }
+    let mut out = Vec::with_capacity(shape[0]);
+    for (i, rc) in flat.chunks_exact(2).enumerate() {
         let (r, c) = (rc[0], rc[1]);
         if r < 0 || c < 0 || r >= g.h as i64 || c >= g.w as i64 {
             return Err(PyValueError::new_err(format!("{what}[{i}] = ({r}, {c}) is outside the {}x{} grid", g.h, g.w)));
@@ -48,15 +71,15 @@ fn to_cells(g: &Grid, cells: ArrayView2<i64>, what: &str, free: bool) -> PyResul
 #[pyfunction]
 fn distance_maps<'py>(
     py: Python<'py>,
-    grid: PyReadonlyArray2<'py, bool>,
-    goals: PyReadonlyArray2<'py, i64>,
-) -> PyResult<Bound<'py, PyArray3<i32>>> {
-    let g = to_grid(grid.as_array())?;
-    let goals = to_cells(&g, goals.as_array(), "goals", false)?;
-    let (h, w) = (g.h, g.w);
-    let flat: Vec<i32> = py.detach(|| goals.iter().flat_map(|&c| g.bfs(c as usize)).collect());
-    let arr = Array3::from_shape_vec((goals.len(), h, w), flat).expect("N*H*W values");
-    Ok(arr.into_pyarray(py))
+    grid: &Bound<'py, PyAny>,
+    goals: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let g = to_grid(grid)?;
+    let goals = to_cells(&g, goals, "goals", false)?;
+    let bytes: Vec<u8> = py.detach(|| {
+        goals.iter().flat_map(|&c| g.bfs(c as usize)).flat_map(|d| d.to_ne_bytes()).collect()
+    });
+    numpy_array(py, &bytes, "int32", &[goals.len(), g.h, g.w])
 }
 
 /// Plans collision-free joint paths with ODrM*. `sequential` adds the constraint that makes a
@@ -69,14 +92,14 @@ fn distance_maps<'py>(
 #[pyo3(signature = (grid, starts, goals, eps=2.0, time_limit=12.0, memory_mb=2048.0, sequential=false))]
 fn odrmstar<'py>(
     py: Python<'py>,
-    grid: PyReadonlyArray2<'py, bool>,
-    starts: PyReadonlyArray2<'py, i64>,
-    goals: PyReadonlyArray2<'py, i64>,
+    grid: &Bound<'py, PyAny>,
+    starts: &Bound<'py, PyAny>,
+    goals: &Bound<'py, PyAny>,
     eps: f64,
     time_limit: f64,
     memory_mb: f64,
     sequential: bool,
-) -> PyResult<(String, Option<Bound<'py, PyArray3<i64>>>, u64, usize)> {
+) -> PyResult<(String, Option<Bound<'py, PyAny>>, u64, usize)> {
     if !(eps >= 1.0 && eps.is_finite()) {
         return Err(PyValueError::new_err(format!("eps must be a finite number >= 1, got {eps}")));
     }
@@ -87,9 +110,9 @@ fn odrmstar<'py>(
         return Err(PyValueError::new_err(format!("memory_mb must be positive, got {memory_mb}")));
     }
     let start_clock = Instant::now();
-    let g = to_grid(grid.as_array())?;
-    let starts = to_cells(&g, starts.as_array(), "starts", true)?;
-    let goals = to_cells(&g, goals.as_array(), "goals", true)?;
+    let g = to_grid(grid)?;
+    let starts = to_cells(&g, starts, "starts", true)?;
+    let goals = to_cells(&g, goals, "goals", true)?;
     if starts.len() != goals.len() {
         return Err(PyValueError::new_err(format!("{} starts but {} goals", starts.len(), goals.len())));
     }
@@ -128,8 +151,8 @@ fn odrmstar<'py>(
                     flat[(a * t + s) * 2 + 1] = (c as usize % w) as i64;
                 }
             }
-            let arr = Array3::from_shape_vec((n, t, 2), flat).expect("N*T*2 values");
-            ("solved", Some(arr.into_pyarray(py)))
+            let bytes: Vec<u8> = flat.iter().flat_map(|x| x.to_ne_bytes()).collect();
+            ("solved", Some(numpy_array(py, &bytes, "int64", &[n, t, 2])?))
         }
         Err(Fail::Timeout) => ("timeout", None),
         Err(Fail::OutOfMemory) => ("out_of_memory", None),
