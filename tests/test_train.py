@@ -77,3 +77,16 @@ def test_export_loads_and_pico_eval_runs(data, tmp_path):
                  "--quiet", "--max-steps", "16", "--json", str(out)]) == 0
     res = json.loads(out.read_text())
     assert res["cells"][0]["episodes"] == 2
+
+
+def test_dagger_episodes_start_where_the_policy_went(data, tmp_path):
+    from models.dagger import dagger_episode
+    from models.policy import PicoPolicy
+
+    train(data, tmp_path / "run", tiny(iterations=2), progress=False)
+    model = tmp_path / "m.pt"
+    export_checkpoint(tmp_path / "run" / "checkpoint.pt", model)
+    e = dagger_episode(PicoPolicy(str(model)), SMALL, np.random.default_rng(0), max_policy_steps=8)
+    assert e.success and (e.pos[-1] == e.goals).all() and e.pos.shape[1] == 4
+    again = dagger_episode(PicoPolicy(str(model)), SMALL, np.random.default_rng(0), max_policy_steps=8)
+    np.testing.assert_array_equal(again.pos, e.pos)  # deterministic by seed
