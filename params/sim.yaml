@@ -1,0 +1,23 @@
+# Parameters of the sim node (pico_ros.sim_node.SimConfig), for
+#   pico-sim --ros-args --params-file params/sim.yaml [-p name:=value ...]
+# `-p name:=value` on the command line wins over this file.
+/pico_sim:
+  ros__parameters:
+    map: ""                   # MovingAI .map; "" = generate instances from size/density/agents/seed
+    scen: ""                  # MovingAI .scen for map
+    agents: 16                # agents to use (0: all of the scen)
+    episodes: 1
+    seed: 0                   # seed of the instance generator
+    size: 20                  # generated map side
+    density: 0.1              # generated obstacle density
+    rules: pico               # step rules: pico (one at a time, id order) | simultaneous
+    max_steps: 256
+    fov: 11
+    resolution: 1.0           # metres per cell (map frame)
+    cmd_deadline_s: 1.0       # per tick: wait this long for the agents' commands (missing = stay)
+    start_timeout_s: 60.0     # wait this long for every agent before tick 0
+    tick_period_s: 0.0        # minimum wall time per tick (0: as fast as the agents answer)
+    results: ""               # results JSON path ("" = none)
+    record_paths: true
+    markers: true
+    executor: events          # events (EventsExecutor) | single
