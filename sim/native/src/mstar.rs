@@ -157,6 +157,19 @@ impl std::hash::BuildHasher for BuildIdentity {
     }
 }
 
+/// Bytes per slot of the vertex table: u64 key, u32 value, control byte, load-factor slack.
+const TABLE_SLOT_BYTES: usize = 16;
+
+/// Makes room for `extra` more items, doubling as Vec does, and charges the new capacity first.
+fn reserve<T>(v: &mut Vec<T>, extra: usize, ctx: &mut Ctx) -> Result<(), Fail> {
+    if v.len() + extra > v.capacity() {
+        let new_cap = (v.capacity() * 2).max(v.len() + extra).max(64);
+        ctx.charge((new_cap - v.capacity()) * std::mem::size_of::<T>())?;
+        v.reserve_exact(new_cap - v.len());
+    }
+    Ok(())
+}
+
 fn hash_key(key: &[Cell]) -> u64 {
     let mut h: u64 = 0x9E37_79B9_7F4A_7C15 ^ key.len() as u64;
     for &c in key {
@@ -194,7 +207,15 @@ impl Planner {
             v = self.verts[v as usize].chain;
         }
         if v == NONE {
-            ctx.charge(std::mem::size_of::<Vertex>() + 2 * key.len() + 24)?;
+            // Charge the arrays' growth before they grow: doubling a big array is where the
+            // memory goes, and the cap must stop it before the allocation, not after.
+            reserve(&mut self.verts, 1, ctx)?;
+            reserve(&mut self.keys, key.len(), ctx)?;
+            if self.table.len() == self.table.capacity() {
+                let slots = self.table.capacity().max(16);
+                ctx.charge(slots * TABLE_SLOT_BYTES)?;
+                self.table.reserve(slots);
+            }
             v = self.verts.len() as u32;
             let k = key.len() - self.n;
             let mut h = 0.0;
