@@ -1,0 +1,214 @@
+"""Faults with real processes: four AGVs, each in its own `pico-agent` process, on a 6x6 map (all
+in each other's view, so there is one CBRP head). One scenario, run once for the module:
+  1. a test process injects malformed, spoofed and stale messages;
+  2. the head's process is killed (SIGKILL) mid-episode;
+  3. after a few ticks it is started again.
+The tests below each check one consequence. Timings: the sim waits 0.5 s for a tick's commands,
+the agents 0.15 s per protocol phase."""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from collections import defaultdict
+
+import numpy as np
+import pytest
+import torch
+
+from conftest_ros import RosProbe, RosProcess, _local_env, python_node_argv, ros_domain, ros_environ  # noqa: F401
+from models.config import NetConfig
+from models.export import export
+from models.network import PicoNet
+from pico_msgs_py import Beacon, ClusterMessage, Metrics, SchemaError, topics
+from sim.instance import Instance
+from sim.movingai import save_instance
+
+N = 4
+
+
+def _instance():
+    grid = np.zeros((6, 6), bool)
+    starts = np.array([[0, 0], [0, 5], [5, 0], [5, 5]])
+    goals = np.array([[5, 3], [3, 0], [0, 2], [2, 5]])
+    return Instance(grid, starts, goals, name="faults6")
+
+
+@pytest.fixture(scope="module")
+def context(ros_domain):
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+
+    keys = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", "ROS_STATIC_PEERS", "ROS_LOCALHOST_ONLY")
+    saved = {k: os.environ.get(k) for k in keys}
+    os.environ.update({k: v for k, v in _local_env(ros_domain).items() if k in keys})
+    os.environ.pop("ROS_LOCALHOST_ONLY", None)
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=ros_domain, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        yield ctx
+    finally:
+        rclpy.try_shutdown(context=ctx)
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+@pytest.fixture(scope="module")
+def scenario(context, ros_environ, tmp_path_factory):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import Float32MultiArray, MultiArrayDimension
+
+    tmp = tmp_path_factory.mktemp("faults")
+    torch.manual_seed(7)
+    model = tmp / "tiny.pt"
+    export(PicoNet(NetConfig(conv_channels=(8, 16), hidden=32, message=8, received_hidden=16)).eval(), model, {})
+    map_path, scen_path = save_instance(_instance(), tmp, "faults6")
+    results = tmp / "sim.json"
+
+    def agent(i, tag=""):
+        argv = python_node_argv("pico_ros.agent_node", params={
+            "id": i, "n_agents": N, "model": str(model), "phase_deadline_s": 0.15, "diagnostics_every": 2,
+            "stats_file": str(tmp / f"agent{i}{tag}.json")})
+        return RosProcess(argv, f"agent{i}{tag}", ros_environ, tmp)
+
+    procs = {i: agent(i) for i in range(N)}
+    extra = []
+    sim = RosProcess(python_node_argv("pico_ros.sim_node", params={
+        "map": str(map_path), "scen": str(scen_path), "max_steps": 400, "cmd_deadline_s": 0.5,
+        "tick_period_s": 0.1, "results": str(results)}), "sim", ros_environ, tmp)
+    probe = RosProbe(context, "pico_faults_probe")
+    out = {"tmp": tmp}
+    try:
+        clock = probe.subscribe(topics.CLOCK, Clock, topics.CLOCK_QOS)
+        raw_beacons = probe.subscribe(topics.BEACONS, Float32MultiArray, topics.SHARED_QOS)
+        diags = probe.subscribe(topics.DIAGNOSTICS, DiagnosticArray, topics.DIAGNOSTICS_QOS)
+        tick = lambda: clock[-1].clock.sec if clock else -1  # noqa: E731
+
+        parsed = {"n": 0, "roles": defaultdict(list)}
+
+        def roles():
+            """(agent, tick) -> roles of its beacons in order (the last one: after the election)."""
+            for m in raw_beacons[parsed["n"]:]:
+                try:
+                    b = Beacon.from_msg(m)
+                except SchemaError:
+                    continue  # our own garbage
+                if b.tick > 2:  # ticks 1 and 2: our own spoofs
+                    parsed["roles"][(b.agent, b.tick)].append(b.role)
+            parsed["n"] = len(raw_beacons)
+            return parsed["roles"]
+
+        assert probe.spin_until(lambda: tick() >= 6, 120), "the sim never got going"
+        t = tick() - 1
+        heads = [i for i in range(N) if roles()[(i, t)][-1:] == ["head"]]
+        assert len(heads) == 1, f"one head expected at tick {t}: {dict(roles())}"
+        head = heads[0]
+        others = [i for i in range(N) if i != head]
+        out.update(head=head, others=others)
+
+        # 1. bad messages: each reaches every agent process
+        pub_b = probe.publisher(topics.BEACONS, Float32MultiArray, topics.SHARED_QOS)
+        pub_c = probe.publisher(topics.CLUSTER, Float32MultiArray, topics.SHARED_QOS)
+        a, b = others[0], others[1]
+        pub_obs = probe.publisher(topics.obs_topic(a), Float32MultiArray, topics.OBS_QOS)
+        probe.spin(0.5)  # let the new publishers match
+        garbage = Float32MultiArray(data=[1.0, 2.0])
+        garbage.layout.dim = [MultiArrayDimension(label="nonsense", size=1, stride=2)]
+        pub_b.publish(garbage)                                                  # malformed
+        nan = ClusterMessage(a, a, tick(), np.zeros(8, np.float32)).to_msg()
+        nan.data[3] = float("nan")
+        pub_c.publish(nan)                                                      # nonfinite
+        pub_b.publish(Beacon(a, 1, 0, 0, "head", 0.5).to_msg())                 # spoofs a, stale tick
+        pub_b.publish(Beacon(b, 2, 0, 0, "head", 0.5).to_msg())                 # spoofs b, stale tick
+        pub_obs.publish(garbage)                                                # malformed observation
+        out["bad_at"] = tick()
+        assert probe.spin_until(lambda: tick() >= out["bad_at"] + 3, 30)
+
+        # 2. kill the head
+        procs[head].proc.kill()
+        procs[head].proc.wait(10)
+        out["killed_at"] = tick()
+        assert probe.spin_until(lambda: tick() >= out["killed_at"] + 6, 60), "the sim stopped after the kill"
+
+        # 3. restart it
+        out["restarted_at"] = tick()
+        extra.append(agent(head, "_restarted"))
+        back = lambda: any(b_ == head and t_ > out["restarted_at"] for b_, t_ in roles())  # noqa: E731
+        assert probe.spin_until(back, 60), "the restarted agent never spoke"
+        out["rejoined_at"] = min(t_ for b_, t_ in roles() if b_ == head and t_ > out["restarted_at"])
+        assert probe.spin_until(lambda: tick() >= out["rejoined_at"] + 6, 60)
+        out["roles"] = dict(roles())
+        out["sim_metrics"] = {m.tick: m.values for msg in diags for m in Metrics.from_msg(msg)
+                              if m.source == "pico_sim"}
+        out["agent_metrics"] = [m for msg in diags for m in Metrics.from_msg(msg) if m.source != "pico_sim"]
+    finally:
+        sim.stop()
+        for p in list(procs.values()) + extra:
+            p.stop()
+        probe.destroy()
+    out["result"] = json.loads(results.read_text())["episodes"][0]
+    out["stats"] = {i: json.loads((tmp / f"agent{i}.json").read_text()) for i in out.get("others", [])}
+    out["stats_restarted"] = json.loads((tmp / f"agent{out['head']}_restarted.json").read_text())
+    return out
+
+
+def _missing_per_tick(sc):
+    m = sc["sim_metrics"]
+    ticks = sorted(m)
+    return {t: m[t]["missing_commands"] - m[p]["missing_commands"] for p, t in zip(ticks, ticks[1:])}
+
+
+def test_sim_keeps_running_when_an_agent_process_is_killed(scenario):
+    rec = scenario["result"]
+    assert rec["ros"]["last_tick"] >= scenario["rejoined_at"] + 6  # it ran on, well past the kill
+    missing = _missing_per_tick(scenario)
+    dead = range(scenario["killed_at"] + 2, scenario["restarted_at"] + 1)
+    assert all(missing[t] == 1 for t in dead)  # exactly the dead agent, counted every tick
+    assert rec["ros"]["missing_commands"] >= len(dead)
+    # Nothing was missing before the kill, the bad messages notwithstanding.
+    assert all(missing[t] == 0 for t in missing if t < scenario["killed_at"])
+
+
+def test_members_of_a_dead_head_recover_within_a_tick(scenario):
+    head, others, k = scenario["head"], scenario["others"], scenario["killed_at"]
+    missing = _missing_per_tick(scenario)
+    assert max(missing.values()) == 1  # the survivors answered every tick, the first one included
+    for i in others:
+        rep = scenario["stats"][i]["agents"][str(i)]
+        waits = sum(v for key, v in rep.items() if key.startswith("timeout"))
+        assert 1 <= waits <= 2, rep  # one tick of waiting for the dead head, then never again
+    roles = scenario["roles"]
+    new_heads = [(t, i) for (i, t), r in roles.items() if i in others and r[-1] == "head" and t > k]
+    assert new_heads and min(t for t, _ in new_heads) <= k + 4  # a survivor leads (CBRP wait_steps = 2)
+
+
+def test_restarted_agent_rejoins(scenario):
+    head, r = scenario["head"], scenario["rejoined_at"]
+    missing = _missing_per_tick(scenario)
+    late = [t for t in missing if t > r + 2]
+    assert late and all(missing[t] == 0 for t in late)  # its commands come again
+    rep = scenario["stats_restarted"]["agents"][str(head)]
+    assert rep["ticks"] >= 5
+    ticks = {t for (i, t) in scenario["roles"] if i == head and t > r}
+    assert len(ticks) >= 5  # its beacons are heard every tick
+
+
+def test_malformed_spoofed_and_stale_messages_are_dropped_and_counted(scenario):
+    a, b = scenario["others"][0], scenario["others"][1]
+    for i in scenario["others"]:
+        dropped = scenario["stats"][i]["dropped"]
+        want = {"malformed": 1, "nonfinite": 1}
+        want["spoofed"] = 1 if i in (a, b) else 0      # the beacon claiming its own id
+        want["stale"] = 1 if i in (a, b) else 2        # the other one: an old tick
+        got = {k: dropped.get(k, 0) for k in want}
+        assert got == want, (i, dropped)
+    assert scenario["stats"][a]["agents"][str(a)]["obs_malformed"] == 1
+    # ... and reported on /diagnostics by each agent process
+    reports = [m for m in scenario["agent_metrics"] if m.source.startswith("pico_agent_host_")]
+    assert any(m.values.get("dropped_malformed") == 1 and m.values.get("dropped_nonfinite") == 1 for m in reports)
