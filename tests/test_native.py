@@ -75,7 +75,7 @@ def test_raw_odrmstar_result():
     # agent 1 leads, agent 0 follows into the cell it vacates
     np.testing.assert_array_equal(paths, [[[0, 0], [0, 1], [0, 2]], [[0, 1], [0, 2], [0, 3]]])
     status, paths, _, _ = pico_native.odrmstar(
-        grid, np.array([[0, 0], [0, 1]]), np.array([[0, 2], [0, 3]]), 1.0, 1.0, 64.0, True)
+        grid, np.array([[0, 0], [0, 1]]), np.array([[0, 2], [0, 3]]), 1.0, 1.0, 64.0, "id_order")
     # with the id-order rule agent 0 may not follow agent 1 in the same step: it waits once
     assert status == "solved"
     np.testing.assert_array_equal(paths[0], [[0, 0], [0, 0], [0, 1], [0, 2]])

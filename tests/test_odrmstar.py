@@ -18,7 +18,8 @@ from hypothesis import strategies as st
 from sim.actions import action_between
 from sim.generate import place_agents
 from sim.instance import Instance
-from sim.odrmstar import ODrMStarConfig, lower_bound, make_planner, odrmstar, plan_many
+from sim.odrmstar import (ODrMStarConfig, lower_bound, make_planner, odrmstar, plan_many,
+                          sequentialize)
 from sim.rules import step
 from sim.validate import validate_paths
 
@@ -43,10 +44,24 @@ def _bfs(grid, goal):
     return d
 
 
-def joint_astar(inst: Instance, sequential: bool = False) -> int | None:
+def has_rotation(s, t) -> bool:
+    """Three or more agents each moving into the cell the next one leaves, in a cycle."""
+    occ = {p: i for i, p in enumerate(s)}
+    for i in range(len(s)):
+        cycle, k = [i], i
+        while t[k] != s[k] and t[k] in occ and occ[t[k]] not in cycle:
+            k = occ[t[k]]
+            cycle.append(k)
+        if t[k] != s[k] and occ.get(t[k]) == i and len(cycle) >= 3:
+            return True
+    return False
+
+
+def joint_astar(inst: Instance, conflicts: str = "primal") -> int | None:
     """Optimal PRIMAL cost by A* over the full joint space (every agent moves at every step):
     1 per agent and step, 0 for staying on one's own goal; no vertex or swap conflict; with
-    `sequential`, no agent follows a higher-id agent into the cell it leaves."""
+    "no_rotation" no rotation of 3+ agents, with "id_order" no agent follows a higher-id agent
+    into the cell it leaves."""
     grid = inst.grid
     starts = tuple(map(tuple, inst.starts.tolist()))
     goals = tuple(map(tuple, inst.goals.tolist()))
@@ -70,8 +85,10 @@ def joint_astar(inst: Instance, sequential: bool = False) -> int | None:
         for t in itertools.product(*(nbrs[p] for p in s)):
             if len(set(t)) < n:
                 continue
-            if any(t[i] == s[j] and (t[j] == s[i] or (sequential and t[i] != s[i]))
+            if any(t[i] == s[j] and (t[j] == s[i] or (conflicts == "id_order" and t[i] != s[i]))
                    for i in range(n) for j in range(i + 1, n)):
+                continue
+            if conflicts == "no_rotation" and has_rotation(s, t):
                 continue
             cost = g + sum(0 if t[i] == s[i] == goals[i] else 1 for i in range(n))
             if cost < best.get(t, 1 << 60):
@@ -87,18 +104,33 @@ def primal_cost(inst: Instance, paths: np.ndarray) -> int:
     return int((~(stay & on_goal)).sum())
 
 
-def check_plan(inst: Instance, res, sequential: bool = False) -> None:
-    """Valid joint paths (sim.validate), one common length, and with `sequential` the plan runs
-    unchanged under the id-order `pico` step rules."""
+def check_plan(inst: Instance, res, conflicts: str = "primal") -> None:
+    """Valid joint paths (sim.validate) of one common length. "id_order" plans run unchanged
+    under the id-order `pico` step rules, "no_rotation" plans once sequentialized."""
     joint = validate_paths(inst, res.paths)
     assert joint.shape == res.paths.shape == (inst.n_agents, res.makespan + 1, 2)
-    if sequential:
-        pos = inst.starts[None].copy()
-        for t in range(res.paths.shape[1] - 1):
-            acts = np.array([[action_between(res.paths[a, t], res.paths[a, t + 1])
-                              for a in range(inst.n_agents)]])
-            pos, _ = step(inst.grid[None], pos, acts, rules="pico")
-            np.testing.assert_array_equal(pos[0], res.paths[:, t + 1])
+    if conflicts == "id_order":
+        assert_runs_under_pico(inst, res.paths)
+    if conflicts != "primal":
+        seq = sequentialize(inst, res.paths)  # the same cells in the same order per agent
+        validate_paths(inst, seq)
+        assert_runs_under_pico(inst, seq)
+        for a in range(inst.n_agents):
+            np.testing.assert_array_equal(_visits(seq[a]), _visits(res.paths[a]))
+
+
+def _visits(path: np.ndarray) -> np.ndarray:
+    """The cells of a path with repeats (waits) dropped."""
+    keep = np.r_[True, (path[1:] != path[:-1]).any(-1)]
+    return path[keep]
+
+
+def assert_runs_under_pico(inst: Instance, paths: np.ndarray) -> None:
+    pos = inst.starts[None].copy()
+    for t in range(paths.shape[1] - 1):
+        acts = np.array([[action_between(paths[a, t], paths[a, t + 1]) for a in range(inst.n_agents)]])
+        pos, _ = step(inst.grid[None], pos, acts, rules="pico")
+        np.testing.assert_array_equal(pos[0], paths[:, t + 1])
 
 
 def grid_of(rows: list[str]) -> np.ndarray:
@@ -107,34 +139,51 @@ def grid_of(rows: list[str]) -> np.ndarray:
 
 # ------------------------------------------------------------------ exact optima
 
-# (name, rows, starts, goals, optimum with PRIMAL rules, optimum with sequential)
+# (name, rows, starts, goals, optimum for conflicts primal / no_rotation / id_order)
 CASES = [
     # two agents swap ends of a corridor with one niche: one ducks in (8 moves + 3)
-    ("niche", ["##.##", "....."], [(1, 0), (1, 4)], [(1, 4), (1, 0)], 11, 12),
+    ("niche", ["##.##", "....."], [(1, 0), (1, 4)], [(1, 4), (1, 0)], (11, 11, 12)),
     # B sits on its goal in a corridor: it steps into the niche and back (2), A walks by (2)
-    ("goal_in_corridor", ["#.#", "..."], [(1, 0), (1, 1)], [(1, 2), (1, 1)], 4, 6),
+    ("goal_in_corridor", ["#.#", "..."], [(1, 0), (1, 1)], [(1, 2), (1, 1)], (4, 4, 6)),
     # three agents through a plus-shaped crossing
-    ("crossing", ["#.#", "...", "#.#"], [(1, 0), (0, 1), (1, 2)], [(1, 2), (2, 1), (1, 0)], 11, 13),
+    ("crossing", ["#.#", "...", "#.#"], [(1, 0), (0, 1), (1, 2)], [(1, 2), (2, 1), (1, 0)], (11, 11, 13)),
+    # a follow chain into the free cell of a 2x2: one step each, unless followers wait their turn
+    ("chain", ["..", ".."], [(0, 0), (0, 1), (1, 1)], [(0, 1), (1, 1), (1, 0)], (3, 3, 6)),
+    # four agents turn a 2x2 block by one cell: a rotation, or a detour through the free column
+    ("rotate", ["...", "..."], [(0, 0), (0, 1), (1, 1), (1, 0)], [(0, 1), (1, 1), (1, 0), (0, 0)], (4, 6, 11)),
     # a 1x2 swap is impossible
-    ("swap_1x2", [".."], [(0, 0), (0, 1)], [(0, 1), (0, 0)], None, None),
+    ("swap_1x2", [".."], [(0, 0), (0, 1)], [(0, 1), (0, 0)], (None, None, None)),
     # three agents across an empty 6x6: no interaction needed beyond sharing the space
-    ("open6", ["......"] * 6, [(0, 0), (0, 5), (5, 0)], [(5, 5), (5, 0), (0, 5)], 30, 30),
+    ("open6", ["......"] * 6, [(0, 0), (0, 5), (5, 0)], [(5, 5), (5, 0), (0, 5)], (30, 30, 30)),
 ]
 
 
-@pytest.mark.parametrize("name,rows,starts,goals,opt,opt_seq", CASES, ids=[c[0] for c in CASES])
-def test_eps1_equals_joint_astar_optimum(name, rows, starts, goals, opt, opt_seq):
+@pytest.mark.parametrize("name,rows,starts,goals,opts", CASES, ids=[c[0] for c in CASES])
+def test_eps1_equals_joint_astar_optimum(name, rows, starts, goals, opts):
     inst = Instance(grid_of(rows), starts, goals, name=name)
-    for sequential, want in ((False, opt), (True, opt_seq)):
-        if name != "open6":  # the oracle is slow there; its value is fixed above
-            assert joint_astar(inst, sequential) == want
-        res = odrmstar(inst, eps=1.0, time_limit=5.0, sequential=sequential)
+    for conflicts, want in zip(("primal", "no_rotation", "id_order"), opts):
+        if name != "open6":  # the oracle is slow there; its values are fixed above
+            assert joint_astar(inst, conflicts) == want
+        res = odrmstar(inst, eps=1.0, time_limit=5.0, conflicts=conflicts)
         if want is None:
             assert res.status == "no_solution" and res.paths is None
             continue
         assert res.status == "solved"
-        check_plan(inst, res, sequential)
+        check_plan(inst, res, conflicts)
         assert primal_cost(inst, res.paths) == want
+
+
+def test_sequentialize_orders_follows_and_rejects_rotations():
+    # agent 0 follows agent 1 (higher id): under the pico rules it moves one step later
+    inst = Instance(grid_of(["...."]), [(0, 0), (0, 1)], [(0, 2), (0, 3)])
+    plan = np.array([[(0, 0), (0, 1), (0, 2)], [(0, 1), (0, 2), (0, 3)]])
+    np.testing.assert_array_equal(sequentialize(inst, plan), [[(0, 0), (0, 0), (0, 1), (0, 2)],
+                                                              [(0, 1), (0, 2), (0, 3), (0, 3)]])
+    # with the ids the other way round the leader moves first and nothing changes
+    inst2 = Instance(inst.grid, [(0, 1), (0, 0)], [(0, 3), (0, 2)])
+    np.testing.assert_array_equal(sequentialize(inst2, plan[::-1]), plan[::-1])
+    rot = Instance(grid_of(["..", ".."]), [(0, 0), (0, 1), (1, 1), (1, 0)], [(0, 1), (1, 1), (1, 0), (0, 0)])
+    assert sequentialize(rot, np.stack([rot.starts, rot.goals], axis=1)) is None
 
 
 def test_goal_in_corridor_figures():
@@ -199,8 +248,9 @@ def test_against_pymapf_cbs():
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**32 - 1), side=st.integers(2, 8), density=st.sampled_from([0.0, 0.15, 0.3]),
-       n=st.integers(1, 8), eps=st.sampled_from([1.0, 1.5, 2.0, 4.0]), sequential=st.booleans())
-def test_every_plan_is_conflict_free_and_ends_on_goals(seed, side, density, n, eps, sequential):
+       n=st.integers(1, 8), eps=st.sampled_from([1.0, 1.5, 2.0, 4.0]),
+       conflicts=st.sampled_from(["primal", "no_rotation", "id_order"]))
+def test_every_plan_is_conflict_free_and_ends_on_goals(seed, side, density, n, eps, conflicts):
     rng = np.random.default_rng(seed)
     grid = rng.random((side, side)) < density
     # at most a third of the free cells: crowded tiny maps need an exhaustive joint search
@@ -208,11 +258,11 @@ def test_every_plan_is_conflict_free_and_ends_on_goals(seed, side, density, n, e
     if n == 0:
         return
     inst = place_agents(grid, n, rng)
-    res = odrmstar(inst, eps=eps, time_limit=1.0, sequential=sequential)
+    res = odrmstar(inst, eps=eps, time_limit=1.0, conflicts=conflicts)
     assert res.status in ("solved", "timeout", "no_solution")
     assert res.lower_bound == lower_bound(inst) >= 0
     if res.solved:
-        check_plan(inst, res, sequential)
+        check_plan(inst, res, conflicts)
         assert res.sum_of_costs >= res.lower_bound
     else:
         assert res.paths is None
@@ -301,14 +351,19 @@ def test_unreachable_goal_is_no_solution():
 def test_registered_eval_planner():
     from sim.planners import make_planner as registry_make
 
-    planner = registry_make("odrmstar", {"eps": 1.0, "time_limit": 3.0, "model": None})
-    assert planner.cfg == ODrMStarConfig(eps=1.0, time_limit=3.0)
+    planner = registry_make("odrmstar", {"eps": 1.0, "time_limit": 3.0, "model": None,
+                                         "rules": "simultaneous"})
+    assert planner.cfg == ODrMStarConfig(eps=1.0, time_limit=3.0) and not planner.sequential
     inst = Instance(grid_of(["##.##", "....."]), [(1, 0), (1, 4)], [(1, 4), (1, 0)])
     res = planner.plan(inst)
     assert res.solved and primal_cost(inst, res.paths) == 11
-    assert make_planner({"rules": "pico"}).cfg.sequential
-    assert not make_planner({"rules": "simultaneous"}).cfg.sequential
-    assert not make_planner({"rules": "pico", "sequential": False}).cfg.sequential
+    p = make_planner({})  # the evaluator's rules default to pico
+    assert p.sequential and p.cfg.conflicts == "no_rotation"
+    # under pico the plan comes back sequentialized: it runs move for move
+    inst = Instance(grid_of(["...."]), [(0, 0), (0, 1)], [(0, 2), (0, 3)])
+    res = make_planner({"rules": "pico", "eps": 1.0}).plan(inst)
+    assert_runs_under_pico(inst, res.paths)
+    assert (res.makespan, res.sum_of_costs) == (3, 5)
 
 
 def test_pico_plan_json_replays(tmp_path):

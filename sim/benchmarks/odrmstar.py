@@ -28,7 +28,8 @@ def add_arguments(p):
     p.add_argument("--time-limit", type=float, default=12.0)
     p.add_argument("--memory-mb", type=float, default=2048.0, help="cap per plan")
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--sequential", action="store_true", help="plans executable under the 'pico' rules")
+    p.add_argument("--conflicts", default="primal", choices=["primal", "no_rotation", "id_order"],
+                   help="which joint moves are conflicts (sim.odrmstar)")
     p.add_argument("--datagen", type=int, default=50, help="instances per map size in the data-generation case (0: skip)")
     p.add_argument("--seed", type=int, default=0, help="seed of the data-generation instances")
     p.add_argument("--json", default=None, help="write the per-cell figures here")
@@ -61,13 +62,13 @@ def run_benchmark(args) -> int:
     from sim.odrmstar import plan_many
 
     kw = dict(eps=args.eps, time_limit=args.time_limit, memory_mb=args.memory_mb,
-              workers=args.workers, sequential=args.sequential)
+              workers=args.workers, conflicts=args.conflicts)
     suite = Path(args.suite)
     print(f"ODrM* eps={args.eps} time_limit={args.time_limit}s memory={args.memory_mb:.0f}MB "
-          f"workers={args.workers} sequential={args.sequential} per_cell={args.per_cell}")
+          f"workers={args.workers} conflicts={args.conflicts} per_cell={args.per_cell}")
     print(HEADER, flush=True)
     out = {"config": {k: getattr(args, k) for k in ("eps", "time_limit", "memory_mb", "workers",
-                                                     "sequential", "per_cell", "seed")},
+                                                     "conflicts", "per_cell", "seed")},
            "cells": [], "datagen": []}
     t_start = time.perf_counter()
     for n in args.agents:

@@ -14,8 +14,11 @@ def add_arguments(p):
     p.add_argument("--eps", type=float, default=2.0, help="heuristic inflation (1 = optimal)")
     p.add_argument("--time-limit", type=float, default=12.0, help="seconds")
     p.add_argument("--memory-mb", type=float, default=2048.0, help="search memory cap")
-    p.add_argument("--sequential", action="store_true",
-                   help="plans that also run under the id-order 'pico' step rules (no follow of a higher id)")
+    p.add_argument("--conflicts", default="primal", choices=["primal", "no_rotation", "id_order"],
+                   help="primal: vertex+swap (PRIMAL); no_rotation: also 3+ rotations; "
+                        "id_order: also following a higher id (each step runs as is under 'pico')")
+    p.add_argument("--sequentialize", action="store_true",
+                   help="output the plan as it runs under the id-order 'pico' rules (see sim.odrmstar)")
     p.add_argument("--json", default=None, help="write the result with `paths` ([x, y] per step) here")
 
 
@@ -39,10 +42,19 @@ def run(args) -> int:
     inst = load_instance(args.map, args.scen, args.agents)
     try:
         res = odrmstar(inst, eps=args.eps, time_limit=args.time_limit, memory_mb=args.memory_mb,
-                       sequential=args.sequential)
+                       conflicts=args.conflicts)
     except ValueError as e:
         print(f"pico plan: {e}", file=sys.stderr)
         return 2
+    if args.sequentialize and res.solved:
+        from sim.odrmstar import set_paths, sequentialize
+
+        seq = sequentialize(inst, res.paths)
+        if seq is None:
+            print("pico plan: the plan has a rotation, which the 'pico' rules never execute; "
+                  "use --conflicts no_rotation", file=sys.stderr)
+            return 1
+        set_paths(inst, res, seq)
     print(f"status {res.status}  time {res.time_s:.3f} s  makespan {res.makespan}  "
           f"sum of costs {res.sum_of_costs}  lower bound {res.lower_bound}  expanded {res.expanded}")
     if args.json:

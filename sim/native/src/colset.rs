@@ -41,6 +41,11 @@ impl ColSet {
         ColSet { words }
     }
 
+    /// The set holding one group given as bitset words.
+    pub fn group(g: &[u64]) -> ColSet {
+        ColSet { words: SmallVec::from_slice(g) }
+    }
+
     /// True when the set is the single group of all `n` agents (plain OD over everyone).
     pub fn is_full(&self, nw: usize, n: usize) -> bool {
         self.n_groups(nw) == 1 && count(&self.words) == n

@@ -18,7 +18,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyByteArray, PyTuple};
 
 use grid::{Cell, Grid};
-use mstar::{Fail, Problem};
+use mstar::{Conflicts, Fail, Problem};
 
 /// A C-contiguous copy of `obj` converted to `dtype` (numpy.ascontiguousarray), and its shape.
 fn array<T: Element + Copy>(obj: &Bound<'_, PyAny>, dtype: &str) -> PyResult<(Vec<T>, Vec<usize>)> {
@@ -82,14 +82,15 @@ fn distance_maps<'py>(
     numpy_array(py, &bytes, "int32", &[goals.len(), g.h, g.w])
 }
 
-/// Plans collision-free joint paths with ODrM*. `sequential` adds the constraint that makes a
-/// plan executable when agents move one at a time in id order (see mstar::Problem).
+/// Plans collision-free joint paths with ODrM*. `conflicts` is "primal" (vertex and swap
+/// conflicts), "no_rotation" (also rotations of 3+ agents) or "id_order" (also following a
+/// higher-id agent: each step runs as planned under the id-order rules); see mstar::Conflicts.
 ///
 /// Returns (status, paths, expanded, peak_bytes): status is "solved", "timeout",
 /// "out_of_memory" or "no_solution"; paths is (N, T+1, 2) int64 (row, col) when solved, else
 /// None.
 #[pyfunction]
-#[pyo3(signature = (grid, starts, goals, eps=2.0, time_limit=12.0, memory_mb=2048.0, sequential=false))]
+#[pyo3(signature = (grid, starts, goals, eps=2.0, time_limit=12.0, memory_mb=2048.0, conflicts="primal"))]
 fn odrmstar<'py>(
     py: Python<'py>,
     grid: &Bound<'py, PyAny>,
@@ -98,7 +99,7 @@ fn odrmstar<'py>(
     eps: f64,
     time_limit: f64,
     memory_mb: f64,
-    sequential: bool,
+    conflicts: &str,
 ) -> PyResult<(String, Option<Bound<'py, PyAny>>, u64, usize)> {
     if !(eps >= 1.0 && eps.is_finite()) {
         return Err(PyValueError::new_err(format!("eps must be a finite number >= 1, got {eps}")));
@@ -110,6 +111,16 @@ fn odrmstar<'py>(
         return Err(PyValueError::new_err(format!("memory_mb must be positive, got {memory_mb}")));
     }
     let start_clock = Instant::now();
+    let conflicts = match conflicts {
+        "primal" => Conflicts::Primal,
+        "no_rotation" => Conflicts::NoRotation,
+        "id_order" => Conflicts::IdOrder,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "conflicts must be 'primal', 'no_rotation' or 'id_order', got {other:?}"
+            )))
+        }
+    };
     let g = to_grid(grid)?;
     let starts = to_cells(&g, starts, "starts", true)?;
     let goals = to_cells(&g, goals, "goals", true)?;
@@ -133,7 +144,7 @@ fn odrmstar<'py>(
     let outcome = py.detach(|| {
         let dist: Vec<Vec<i32>> = goals.iter().map(|&c| g.bfs(c as usize)).collect();
         let policy = dist.iter().map(|d| g.policy(d)).collect();
-        let prob = Problem { grid: &g, sequential, goals: goals.clone(), dist, policy };
+        let prob = Problem { grid: &g, conflicts, goals: goals.clone(), dist, policy };
         let deadline = start_clock + Duration::from_secs_f64(time_limit);
         let out = mstar::plan(&prob, &starts, eps, deadline, (memory_mb * 1024.0 * 1024.0) as usize);
         if std::env::var_os("PICO_MSTAR_DEBUG").is_some() {

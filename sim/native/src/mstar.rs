@@ -36,12 +36,22 @@ pub enum Fail {
 
 /// What every planner of one query shares read-only: the grid and each agent's goal, distance
 /// map and individual policy (global agent ids).
+/// Which joint moves are conflicts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Conflicts {
+    /// PRIMAL's: vertex and swap conflicts; any follow and any rotation are allowed.
+    Primal,
+    /// Also rotations of three or more agents, so a plan runs under the id-order rules once
+    /// each step is split into sub-steps (follows resolve head first; a rotation never does).
+    NoRotation,
+    /// Also following a higher-id agent into the cell it leaves: each step of the plan runs
+    /// unchanged when agents move one at a time in id order (sim.rules "pico").
+    IdOrder,
+}
+
 pub struct Problem<'a> {
     pub grid: &'a Grid,
-    /// false: PRIMAL's rules (any follow allowed). true: the plan must also run unchanged when
-    /// agents move one at a time in id order (sim.rules "pico"), so an agent may not follow a
-    /// higher-id agent into the cell it vacates in the same step (swaps and rotations included).
-    pub sequential: bool,
+    pub conflicts: Conflicts,
     pub goals: Vec<Cell>,
     pub dist: Vec<Vec<i32>>,
     pub policy: Vec<Vec<Cell>>,
@@ -385,7 +395,11 @@ impl Planner {
             for &to in prob.grid.neighbors(from) {
                 let mut hit = false;
                 for j in 0..k {
-                    let follow = if prob.sequential { assigned[j] == from } else { c[j] == to && assigned[j] == from };
+                    let follow = if prob.conflicts == Conflicts::IdOrder {
+                        assigned[j] == from
+                    } else {
+                        c[j] == to && assigned[j] == from
+                    };
                     if assigned[j] == to || follow {
                         found.add(&ColSet::pair(nw, j, k), nw);
                         hit = true;
@@ -401,6 +415,13 @@ impl Planner {
                 } else {
                     succ.extend_from_slice(assigned);
                     succ.push(to);
+                    if prob.conflicts == Conflicts::NoRotation {
+                        let rot = rotations(ctx, c, &succ, nw);
+                        if !rot.is_empty() {
+                            found.add(&rot, nw);
+                            continue;
+                        }
+                    }
                 }
                 let cost = if from == to && to == self.goal[k] { 0.0 } else { 1.0 };
                 self.visit(ctx, prob, open, v, &succ, cost, &gen, &mut found)?;
@@ -440,7 +461,10 @@ impl Planner {
                     step[a] = c;
                 }
             }
-            let col = collisions(ctx, &base[..n], &step, nw, prob.sequential);
+            let mut col = collisions(ctx, &base[..n], &step, nw, prob.conflicts == Conflicts::IdOrder);
+            if col.is_empty() && prob.conflicts == Conflicts::NoRotation {
+                col = rotations(ctx, &base[..n], &step, nw);
+            }
             if !col.is_empty() {
                 found.add(&col, nw);
             } else {
@@ -560,15 +584,9 @@ impl Planner {
 }
 
 /// Vertex and swap conflicts of the joint move c -> t, as a collision set (local ids); with
-/// `sequential`, also an agent following a higher-id agent (see Problem::sequential).
-fn collisions(ctx: &mut Ctx, c: &[Cell], t: &[Cell], nw: usize, sequential: bool) -> ColSet {
-    ctx.stamp = ctx.stamp.wrapping_add(1);
-    if ctx.stamp == 0 {
-        ctx.occ_new.iter_mut().for_each(|x| *x = (0, 0));
-        ctx.occ_old.iter_mut().for_each(|x| *x = (0, 0));
-        ctx.stamp = 1;
-    }
-    let s = ctx.stamp;
+/// `id_order`, also an agent following a higher-id agent (Conflicts::IdOrder).
+fn collisions(ctx: &mut Ctx, c: &[Cell], t: &[Cell], nw: usize, id_order: bool) -> ColSet {
+    let s = next_stamp(ctx);
     let mut col = ColSet::default();
     for (i, &ci) in c.iter().enumerate() {
         ctx.occ_old[ci as usize] = (s, i as u32);
@@ -582,11 +600,66 @@ fn collisions(ctx: &mut Ctx, c: &[Cell], t: &[Cell], nw: usize, sequential: bool
         }
         let (st, j) = ctx.occ_old[ti as usize];
         let j = j as usize;
-        if st == s && j != i && (if sequential { i < j } else { t[j] == c[i] }) {
+        if st == s && j != i && (if id_order { i < j } else { t[j] == c[i] }) {
             col.add(&ColSet::pair(nw, j, i), nw);
         }
     }
     col
+}
+
+/// Rotations of three or more agents in the joint move c -> t (each moving into the cell the
+/// next one leaves), as a collision set holding each cycle as one group.
+fn rotations(ctx: &mut Ctx, c: &[Cell], t: &[Cell], nw: usize) -> ColSet {
+    let s = next_stamp(ctx);
+    for (i, &ci) in c.iter().enumerate() {
+        ctx.occ_old[ci as usize] = (s, i as u32);
+    }
+    // the agent whose cell agent i moves into, if i moves and that cell was occupied
+    let leader = |ctx: &Ctx, i: usize| -> Option<usize> {
+        let (st, j) = ctx.occ_old[t[i] as usize];
+        (t[i] != c[i] && st == s).then_some(j as usize)
+    };
+    let mut col = ColSet::default();
+    let mut state: SmallVec<[u8; 128]> = smallvec::smallvec![0u8; c.len()]; // 0 new, 1 on this walk, 2 done
+    let mut walk: SmallVec<[usize; 64]> = SmallVec::new();
+    for i in 0..c.len() {
+        walk.clear();
+        let mut cur = Some(i);
+        while let Some(a) = cur {
+            if state[a] != 0 {
+                break;
+            }
+            state[a] = 1;
+            walk.push(a);
+            cur = leader(ctx, a);
+        }
+        if let Some(a) = cur {
+            if state[a] == 1 {
+                let at = walk.iter().position(|&x| x == a).expect("a is on this walk");
+                if walk.len() - at >= 3 {
+                    let mut g: SmallVec<[u64; 4]> = smallvec::smallvec![0u64; nw];
+                    for &x in &walk[at..] {
+                        g[x / 64] |= 1 << (x % 64);
+                    }
+                    col.add(&ColSet::group(&g), nw);
+                }
+            }
+        }
+        for &x in &walk {
+            state[x] = 2;
+        }
+    }
+    col
+}
+
+fn next_stamp(ctx: &mut Ctx) -> u32 {
+    ctx.stamp = ctx.stamp.wrapping_add(1);
+    if ctx.stamp == 0 {
+        ctx.occ_new.iter_mut().for_each(|x| *x = (0, 0));
+        ctx.occ_old.iter_mut().for_each(|x| *x = (0, 0));
+        ctx.stamp = 1;
+    }
+    ctx.stamp
 }
 
 pub struct Outcome {
