@@ -15,12 +15,14 @@ of the process; each agent node declares them too, so they can be inspected per 
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import signal
 import sys
 import time
-from pico_ros.agent_node import AgentConfig, AgentConfigError, AgentCore, PeerBus, coerce_config
+
+
+from pico_ros.agent_node import (AgentConfig, AgentConfigError, AgentCore, BatchingModule, PeerBus,
+                                 coerce_config)
 from pico_ros.env import apply_ros_env
 
 POLL_PERIOD_S = 0.01     # deadline timer
@@ -81,7 +83,7 @@ class AgentNode:
             return
         if obs.episode != core.episode:
             self._read_goal()
-        self.router.run(lambda: core.on_obs(obs))
+        self.router.observation(core, obs)
 
     def _read_goal(self) -> None:
         from pico_msgs_py import CellPose, SchemaError
@@ -110,14 +112,14 @@ class PeerRouter(PeerBus):
     """The process's PeerBus on the wire: one subscription per shared topic, the deadline timer,
     /map (the goals' frame), the start-up readiness check and /diagnostics."""
 
-    def __init__(self, node, cfg: AgentConfig, message_size: int):
+    def __init__(self, node, cfg: AgentConfig, message_size: int, batcher: BatchingModule | None = None):
         from diagnostic_msgs.msg import DiagnosticArray
         from nav_msgs.msg import OccupancyGrid
         from std_msgs.msg import Float32MultiArray
 
         from pico_msgs_py import topics as t
 
-        super().__init__(cfg, message_size, self._publish)
+        super().__init__(cfg, message_size, self._publish, batcher)
         self.node, self.cfg = node, cfg
         self.nodes: dict[int, AgentNode] = {}
         self.frame = None
@@ -126,6 +128,7 @@ class PeerRouter(PeerBus):
         self.t_discovered: float | None = None
         self._last_diag_tick = -1
         self.on_command = self._maybe_report
+
         self.subs = [node.create_subscription(Float32MultiArray, topic, lambda m, k=kind: self.receive(k, m),
                                               t.SHARED_QOS)
                      for kind, topic in (("beacon", t.BEACONS), ("cluster", t.CLUSTER), ("cast", t.BROADCAST))]
@@ -261,9 +264,10 @@ class AgentHost:
         path = base.model or str(DEFAULT_MODEL)
         if not os.path.isfile(path):
             raise FileNotFoundError(f"PICO model {path} not found: pass -p model:=FILE (`pico export` writes one)")
-        self.model = load_model(path)  # loaded once, shared by every agent here
-        warm_up(self.model, base.fov)
-        self.router = PeerRouter(self.node, base, self.model.message_size)
+        loaded = load_model(path)  # loaded once, shared by every agent here
+        warm_up(loaded, base.fov)
+        self.model = dataclasses.replace(loaded, module=BatchingModule(loaded.module))
+        self.router = PeerRouter(self.node, base, self.model.message_size, self.model.module)
         self.agents = []
         for i in self.ids:
             cfg = dataclasses.replace(base, id=i)

@@ -15,7 +15,7 @@ from models.export import export, load_model
 from models.network import PicoNet
 from models.policy import AgentPolicy, PicoPolicy, PolicyConfig
 from pico_msgs_py import Beacon, Broadcast, ClusterMessage, Command, Observation
-from pico_ros.agent_node import (AgentConfig, AgentConfigError, AgentCore, PeerBus, coerce_config,
+from pico_ros.agent_node import (AgentConfig, AgentConfigError, AgentCore, BatchingModule, PeerBus, coerce_config,
                                  priority_from_wire, priority_to_wire)
 from sim.env import BatchEnv
 from sim.instance import Instance
@@ -75,16 +75,20 @@ class Wire:
                 bus.receive(kind, msg)
 
 
-def make_fleet(model, cfg: AgentConfig, split, clock, policy_cfg=None):
-    """One PeerBus per process; split: list of id lists."""
+def make_fleet(model, cfg: AgentConfig, split, clock, policy_cfg=None, batch=False):
+    """One PeerBus per process; split: list of id lists. batch: encode each process's agents in
+    one forward pass, as the agent host does."""
     wire = Wire()
     cores = {}
     for ids in split:
-        bus = PeerBus(cfg, model.message_size, wire.publisher())
+        batcher = BatchingModule(model.module) if batch else None
+        m = dataclasses.replace(model, module=batcher) if batch else model
+        bus = PeerBus(cfg, model.message_size, wire.publisher(), batcher)
+        bus.clock = clock
         wire.buses.append(bus)
         for i in ids:
             c = dataclasses.replace(cfg, id=i)
-            core = AgentCore(c, AgentPolicy(model, i, policy_cfg or c.policy_config()), bus, clock)
+            core = AgentCore(c, AgentPolicy(m, i, policy_cfg or c.policy_config()), bus, clock)
             bus.agents[i] = core
             cores[i] = core
     return wire, cores
@@ -95,13 +99,15 @@ def feed(env, cores, tick, episode=0, order=None):
     for i in order if order is not None else sorted(cores):
         core = cores[i]
         r, c = env.pos[0, i].tolist()
-        o = Observation(i, episode, tick, r, c, obs[0, i], goal_vec[0, i])
-        core.bus.run(lambda core=core, o=o: core.on_obs(o))
+        core.bus.observation(core, Observation(i, episode, tick, r, c, obs[0, i], goal_vec[0, i]))
+    for bus in {id(c.bus): c.bus for c in cores.values()}.values():
+        if bus.pending_obs:  # some of its agents were not fed (dead ones): the gather deadline
+            bus.flush_obs()
 
 
-def run_ros_like(model, inst, cfg, split, steps, order_seed=0):
+def run_ros_like(model, inst, cfg, split, steps, order_seed=0, batch=False):
     clock = Clock()
-    wire, cores = make_fleet(model, cfg, split, clock)
+    wire, cores = make_fleet(model, cfg, split, clock, batch=batch)
     env = BatchEnv([inst], max_steps=steps)
     rng = np.random.default_rng(order_seed)
     acts = []
@@ -130,13 +136,13 @@ def batched(model, inst, pcfg, steps):
     return np.stack(acts), np.stack(roles)
 
 
-@pytest.mark.parametrize("rounds,split", [(1, [[0, 1, 2, 3, 4, 5]]), (1, [[0, 2, 4], [1, 3, 5]]),
-                                          (2, [[0], [1, 2], [3, 4, 5]])])
-def test_protocol_equals_batched_policy(model, rounds, split):
+@pytest.mark.parametrize("rounds,split,batch", [(1, [[0, 1, 2, 3, 4, 5]], False), (1, [[0, 2, 4], [1, 3, 5]], True),
+                                                (2, [[0], [1, 2], [3, 4, 5]], True)])
+def test_protocol_equals_batched_policy(model, rounds, split, batch):
     inst = random_instance(3, side=9, n=6, density=0.1)
     cfg = AgentConfig(n_agents=6, rounds_per_step=rounds)
     want, roles = batched(model, inst, cfg.policy_config(), 14)
-    got, cores, _ = run_ros_like(model, inst, cfg, split, 14, order_seed=rounds)
+    got, cores, _ = run_ros_like(model, inst, cfg, split, 14, order_seed=rounds, batch=batch)
     assert np.array_equal(got, want)
     assert (roles == 1).any() and (roles == 0).any()  # heads and members both happened
     for c in cores.values():
@@ -144,6 +150,29 @@ def test_protocol_equals_batched_policy(model, rounds, split):
         assert not any(k.startswith("timeout") or k in ("own_message", "abandoned") for k in c.counters)
     for bus in {id(c.bus): c.bus for c in cores.values()}.values():
         assert not bus.dropped
+        if batch and len(bus.agents) > 1:
+            assert bus.batcher.batched == 13 * len(bus.agents)  # every tick but the first (a reset)
+
+
+def test_batching_module_returns_each_agents_own_row(model):
+    bm = BatchingModule(model.module)
+    g = torch.Generator().manual_seed(1)
+    obs = [(torch.rand(1, 4, 11, 11, generator=g) < 0.3).float() for _ in range(3)]
+    gv = [torch.rand(1, 3, generator=g) for _ in range(3)]
+    hs = [torch.rand(1, 32, generator=g) for _ in range(3)]
+    cs = [torch.rand(1, 32, generator=g) for _ in range(3)]
+    bm.prefetch([(o[0].numpy(), v[0].numpy(), h, c) for o, v, h, c in zip(obs, gv, hs, cs)])
+    with torch.inference_mode():
+        for k in (2, 0, 1):
+            got = bm.encode(obs[k], gv[k], hs[k], cs[k])
+            want = model.module.encode(obs[k], gv[k], hs[k], cs[k])
+            assert all(torch.allclose(a, b, atol=1e-5) for a, b in zip(got, want))
+        assert not bm._rows
+        # Inputs that differ from the prefetched ones are computed directly, not served stale.
+        bm.prefetch([(obs[0][0].numpy(), gv[0][0].numpy(), hs[0], cs[0])])
+        got = bm.encode(obs[1], gv[1], hs[0], cs[0])
+        want = model.module.encode(obs[1], gv[1], hs[0], cs[0])
+        assert all(torch.equal(a, b) for a, b in zip(got, want))
 
 
 def test_priority_wire_is_exact_and_ordered():
