@@ -701,7 +701,7 @@ pub fn plan(prob: &Problem, starts: &[Cell], eps: f64, deadline: Instant, mem_ca
     }
     let out = Outcome { result, expanded: ctx.expanded, peak_bytes: ctx.peak };
     // Freeing millions of vertices takes a while; do it off the caller's clock.
-    if ctx.peak > 32 << 20 {
+    if ctx.peak > 1 << 20 {
         std::thread::spawn(move || drop((top, ctx)));
     }
     out
