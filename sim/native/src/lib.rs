@@ -146,11 +146,7 @@ fn odrmstar<'py>(
         let policy = dist.iter().map(|d| g.policy(d)).collect();
         let prob = Problem { grid: &g, conflicts, goals: goals.clone(), dist, policy };
         let deadline = start_clock + Duration::from_secs_f64(time_limit);
-        let out = mstar::plan(&prob, &starts, eps, deadline, (memory_mb * 1024.0 * 1024.0) as usize);
-        if std::env::var_os("PICO_MSTAR_DEBUG").is_some() {
-            eprintln!("native end: {:?} after deadline", Instant::now().checked_duration_since(deadline));
-        }
-        out
+        mstar::plan(&prob, &starts, eps, deadline, (memory_mb * 1024.0 * 1024.0) as usize)
     });
     let (status, paths) = match outcome.result {
         Ok(joint) => {

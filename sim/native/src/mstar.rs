@@ -691,6 +691,7 @@ pub fn plan(prob: &Problem, starts: &[Cell], eps: f64, deadline: Instant, mem_ca
     } else {
         top.find_path(&mut ctx, prob, starts).map(|v| top.joint_path(v))
     };
+    // PICO_MSTAR_DEBUG=1: how late the search stopped and where its vertices went (tuning aid)
     if std::env::var_os("PICO_MSTAR_DEBUG").is_some() {
         let now = Instant::now();
         eprintln!("plan end: {:?} after deadline ({} top vertices, {} sub-planners)",
