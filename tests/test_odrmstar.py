@@ -381,3 +381,22 @@ def test_pico_plan_json_replays(tmp_path):
     rep = replay(inst, data["paths"], rules="simultaneous")
     assert rep["valid"] and rep["executed"]["SR"] == 100.0
     assert rep["plan"]["sum_of_costs"] == data["sum_of_costs"]
+
+
+@pytest.mark.skipif(not PICO_SAVED.is_dir(), reason="pico-saved benchmarks not present")
+def test_bench_smoke(capsys, tmp_path):
+    import argparse
+
+    from sim.benchmarks.odrmstar import add_arguments, run_benchmark
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    out = tmp_path / "bench.json"
+    args = p.parse_args(["--agents", "8", "--densities", "0", "0.3", "--per-cell", "2",
+                         "--datagen", "2", "--json", str(out)])
+    assert run_benchmark(args) == 0
+    text = capsys.readouterr().out
+    assert "8 agents d=0.3" in text and "datagen 70x70" in text
+    data = json.loads(out.read_text())
+    assert [(c["agents"], c["density"], c["n"], c["solved"]) for c in data["cells"]] == [(8, 0.0, 2, 2), (8, 0.3, 2, 2)]
+    assert [(d["side"], d["n"]) for d in data["datagen"]] == [(40, 2), (70, 2)]
