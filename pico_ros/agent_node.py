@@ -142,6 +142,22 @@ class TickBuffer:
     cells: dict = field(default_factory=dict)     # (row, col) -> sender, from round-0 beacons
     cluster: dict = field(default_factory=dict)   # sender -> ClusterMessage
     casts: dict = field(default_factory=dict)     # sender -> Broadcast
+    priorities: dict = field(default_factory=dict)  # sender -> [decoded priority of each beacon]
+    local: list = field(default_factory=list)     # the local agents that have started this tick
+    _cells: np.ndarray | None = None              # their cells, (len(local), 2)
+
+    def join(self, core) -> None:
+        self.local.append(core)
+        self._cells = None
+
+    def seeing(self, cell, radius: int) -> list:
+        """The local agents of this tick whose window holds `cell`."""
+        if not self.local:
+            return []
+        if self._cells is None:
+            self._cells = np.array([a.pos for a in self.local], np.int64)
+        near = (np.abs(self._cells - np.asarray(cell)) <= radius).all(1)
+        return [self.local[k] for k in np.flatnonzero(near)]
 
 
 class AgentCore:
@@ -194,6 +210,7 @@ class AgentCore:
         self.peers: dict[int, tuple[int, int]] = {}
         self.heads: list[int] = []
         self.buf = self.bus.buffer(self.tick)
+        self.buf.join(self)
         self.counters["ticks"] += 1
         self._mark("encode", t0)
         self._start_round(0)
@@ -279,7 +296,7 @@ class AgentCore:
         from models.cbrp import Beacon as CBRPBeacon
 
         r = self.round
-        heard = [CBRPBeacon(j, priority_from_wire(self.buf.beacons[j][r].priority), self.peers[j],
+        heard = [CBRPBeacon(j, self.buf.priorities[j][r], self.peers[j],
                             _ROLE_CODES[self.buf.beacons[j][r].role])
                  for j in sorted(self.peers) if len(self.buf.beacons[j]) > r]
         self.policy.elect(heard)
@@ -475,6 +492,7 @@ class PeerBus:
                 self.dropped["duplicate"] += 1
                 return
             buf.beacons.setdefault(j, got).append(msg)
+            buf.priorities.setdefault(j, []).append(priority_from_wire(msg.priority))
             buf.cells[cell] = j
         else:
             box = buf.cluster if kind == "cluster" else buf.casts
@@ -486,10 +504,8 @@ class PeerBus:
             if not first:
                 return  # nobody here knows j yet: its beacon brings it into view, and the buffer has this
             cell = (first[0].row, first[0].col)
-        # Poke only the local agents of that tick that can see the sender.
-        r, (row, col) = self.radius, cell
-        for a in self.agents.values():
-            if a.tick == msg.tick and a.id != j and abs(a.pos[0] - row) <= r and abs(a.pos[1] - col) <= r:
+        for a in buf.seeing(cell, self.radius):  # only the local agents of that tick that see the sender
+            if a.id != j and a.tick == msg.tick:
                 a.on_peer(kind, j, msg)
 
     def observation(self, core: AgentCore, obs) -> None:

@@ -18,12 +18,14 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 HELP = "the main job: the sim node and PICO agents as ROS 2 processes (table, JSON, GIF)"
 DEFAULT_CELL = "20x20/16agents_density0.1"
 DEFAULT_INSTANCE = "id00"
 GRACE_S = 10.0
+POLL_S = 0.2
 
 
 def add_arguments(p):
@@ -141,8 +143,120 @@ def results_json(sim_out: dict, inst, map_path: Path, agent_stats: list[dict], w
     }
 
 
+@dataclass
+class Job:
+    """One run of the sim node and the agent processes."""
+
+    map_path: Path
+    scen_path: Path
+    n_agents: int
+    groups: list          # agent ids per process
+    model: str
+    log_dir: Path
+    episodes: int = 1
+    max_steps: int = 256
+    rounds_per_step: int = 1
+    mask: bool = False
+    cmd_deadline: float = 1.0
+    phase_deadline: float = 0.3
+    timeout: float = 0.0  # stop after this many seconds (0: none)
+    start_timeout: float = 120.0
+
+
+@dataclass
+class JobResult:
+    sim_out: dict | None  # the sim's results JSON (config, episodes)
+    stats: list           # each agent process's stats file
+    wall_s: float
+    signal: int | None    # the signal that stopped the run, if any
+    sim_rc: int | None
+
+
+def agent_argv(job: Job, k: int, ids) -> list[str]:
+    return [sys.executable, "-m", "pico_ros.agent_host", "--ros-args",
+            "-p", f"ids:={_ros_list(ids)}", "-p", f"n_agents:={job.n_agents}", "-p", f"model:={job.model}",
+            "-p", f"stats_file:={job.log_dir / f'agents{k}.json'}", "-p", f"rounds_per_step:={job.rounds_per_step}",
+            "-p", f"mask:={'true' if job.mask else 'false'}", "-p", f"phase_deadline_s:={float(job.phase_deadline)}"]
+
+
+def sim_argv(job: Job) -> list[str]:
+    return [sys.executable, "-m", "pico_ros.sim_node", "--ros-args",
+            "-p", f"map:={job.map_path}", "-p", f"scen:={job.scen_path}", "-p", f"agents:={job.n_agents}",
+            "-p", f"episodes:={job.episodes}", "-p", f"max_steps:={job.max_steps}",
+            "-p", f"results:={job.log_dir / 'sim.json'}", "-p", f"cmd_deadline_s:={float(job.cmd_deadline)}",
+            "-p", f"start_timeout_s:={float(job.start_timeout)}"]
+
+
+def run_job(job: Job, env: dict, say=print, on_poll=None) -> JobResult:
+    """Start the agents, then the sim; wait for the sim to finish (or a signal, or the timeout);
+    stop everything by pid. on_poll(children) runs every POLL_S meanwhile (the benchmark samples
+    CPU and memory there)."""
+    job.log_dir.mkdir(parents=True, exist_ok=True)
+    kids = Children(env, job.log_dir)
+    stop = {"sig": None}
+
+    def on_signal(signum, frame):
+        stop["sig"] = signum
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    sim_json = job.log_dir / "sim.json"
+    t0 = time.perf_counter()
+    sim = None
+    try:
+        names = []
+        for k, ids in enumerate(job.groups):
+            names.append(f"agents{k}")
+            kids.start(names[-1], agent_argv(job, k, ids))
+        sim = kids.start("sim", sim_argv(job))
+        done = 0
+        while sim.poll() is None and stop["sig"] is None:
+            if job.timeout and time.perf_counter() - t0 > job.timeout:
+                say(f"pico run: timeout of {job.timeout} s reached, stopping")
+                stop["sig"] = signal.SIGTERM
+                break
+            for n in [n for n in names if kids.procs[n].poll() is not None]:
+                say(f"pico run: agent process {n} exited ({kids.procs[n].returncode}):\n{kids.log_tail(n)}")
+                names.remove(n)
+            if on_poll is not None:
+                on_poll(kids)
+            done = _report_progress(sim_json, done, job.episodes, say)
+            time.sleep(POLL_S)
+        if stop["sig"] is not None:
+            say("pico run: stopping (signal)")
+    finally:
+        kids.stop(["sim"])  # the sim first: it writes the episodes finished so far
+        kids.stop()         # then the agents: they write their stats on SIGINT
+        for s, h in old.items():
+            signal.signal(s, h)
+    wall = time.perf_counter() - t0
+    sim_out = json.loads(sim_json.read_text()) if sim_json.exists() else None
+    stats = [json.loads(f.read_text()) for f in (job.log_dir / f"agents{k}.json" for k in range(len(job.groups)))
+             if f.exists()]
+    if sim_out is None:
+        say(f"pico run: the sim wrote no results (exit {sim.returncode if sim else None}); its log:\n"
+            f"{kids.log_tail('sim', 30)}")
+    return JobResult(sim_out, stats, wall, stop["sig"], sim.returncode if sim else None)
+
+
+def _report_progress(sim_json: Path, done: int, total: int, say) -> int:
+    if sim_json.exists():
+        try:
+            n = len(json.loads(sim_json.read_text())["episodes"])
+        except (json.JSONDecodeError, KeyError, OSError):
+            return done
+        if n > done:
+            say(f"pico run: episode {n}/{total} done")
+            return n
+    return done
+
+
+def default_model() -> str:
+    return str(Path(__file__).resolve().parents[2] / "models" / "pico_default.pt")
+
+
 def run(args) -> int:
     from pico_ros.env import child_env
+    from sim.evaluate import format_table
     from sim.movingai import load_instance
 
     map_path, scen_path = _default_paths(args)
@@ -152,94 +266,31 @@ def run(args) -> int:
     inst = load_instance(map_path, scen_path, args.agents or None)
     if args.episodes < 1:
         raise SystemExit("pico run: --episodes must be >= 1")
-    groups = split_ids(inst.n_agents, args.procs, args.agents_per_proc)
-    model = args.model or str(Path(__file__).resolve().parents[2] / "models" / "pico_default.pt")
+    model = args.model or default_model()
     if not Path(model).is_file():
         raise SystemExit(f"pico run: model {model} not found (train one, or `pico export --random-init`)")
-    log_dir = Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-run-"))
-    log_dir.mkdir(parents=True, exist_ok=True)
+    job = Job(map_path, scen_path, inst.n_agents, split_ids(inst.n_agents, args.procs, args.agents_per_proc),
+              model, Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-run-")),
+              episodes=args.episodes, max_steps=args.max_steps, rounds_per_step=args.rounds_per_step,
+              mask=args.mask, cmd_deadline=args.cmd_deadline, phase_deadline=args.phase_deadline,
+              timeout=args.timeout)
     env = child_env()
-    kids = Children(env, log_dir)
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
-    say(f"pico run: {inst.n_agents} agents in {len(groups)} process(es) on {map_path.name}, "
-        f"{args.episodes} episode(s), ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', 'default')}, logs in {log_dir}")
-
-    stop = {"sig": None}
-
-    def on_signal(signum, frame):
-        stop["sig"] = signum
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    py = sys.executable
-    sim_json = log_dir / "sim.json"
-    t0 = time.perf_counter()
-    agent_names = []
-    try:
-        for k, ids in enumerate(groups):
-            name = f"agents{k}"
-            agent_names.append(name)
-            kids.start(name, [py, "-m", "pico_ros.agent_host", "--ros-args",
-                              "-p", f"ids:={_ros_list(ids)}", "-p", f"n_agents:={inst.n_agents}",
-                              "-p", f"model:={model}", "-p", f"stats_file:={log_dir / (name + '.json')}",
-                              "-p", f"rounds_per_step:={args.rounds_per_step}",
-                              "-p", f"mask:={'true' if args.mask else 'false'}",
-                              "-p", f"phase_deadline_s:={float(args.phase_deadline)}"])
-        sim = kids.start("sim", [py, "-m", "pico_ros.sim_node", "--ros-args",
-                                 "-p", f"map:={map_path}", "-p", f"scen:={scen_path}",
-                                 "-p", f"agents:={inst.n_agents}", "-p", f"episodes:={args.episodes}",
-                                 "-p", f"max_steps:={args.max_steps}", "-p", f"results:={sim_json}",
-                                 "-p", f"cmd_deadline_s:={float(args.cmd_deadline)}",
-                                 "-p", "start_timeout_s:=120.0"])
-        done = 0
-        while sim.poll() is None and stop["sig"] is None:
-            if args.timeout and time.perf_counter() - t0 > args.timeout:
-                say(f"pico run: --timeout {args.timeout} s reached, stopping")
-                stop["sig"] = signal.SIGTERM
-                break
-            dead = [n for n in agent_names if kids.procs[n].poll() is not None]
-            if dead:
-                say(f"pico run: agent process {dead[0]} exited ({kids.procs[dead[0]].returncode}):\n"
-                    f"{kids.log_tail(dead[0])}")
-                agent_names = [n for n in agent_names if n not in dead]
-            if sim_json.exists():
-                try:
-                    n_done = len(json.loads(sim_json.read_text())["episodes"])
-                except (json.JSONDecodeError, KeyError):
-                    n_done = done
-                if n_done > done:
-                    done = n_done
-                    say(f"pico run: episode {done}/{args.episodes} done")
-            time.sleep(0.2)
-        if stop["sig"] is not None:
-            say("pico run: stopping (signal)")
-    finally:
-        kids.stop(["sim"])            # the sim first: it writes the episodes finished so far
-        kids.stop()                   # then the agents: they write their stats on SIGINT
-        for s, h in old.items():
-            signal.signal(s, h)
-    wall = time.perf_counter() - t0
-
-    if not sim_json.exists():
-        print(f"pico run: the sim wrote no results (exit {sim.returncode}); its log:\n{kids.log_tail('sim', 30)}",
-              file=sys.stderr)
-        return 1
-    sim_out = json.loads(sim_json.read_text())
-    if not sim_out["episodes"]:
+    say(f"pico run: {inst.n_agents} agents in {len(job.groups)} process(es) on {map_path.name}, "
+        f"{args.episodes} episode(s), ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', 'default')}, logs in {job.log_dir}")
+    r = run_job(job, env, say)
+    interrupted = 130 if r.signal is not None else 0
+    if r.sim_out is None:
+        return interrupted or 1
+    if not r.sim_out["episodes"]:
         print("pico run: no episode finished", file=sys.stderr)
-        return 1 if stop["sig"] is None else 130
-    stats = []
-    for k in range(len(groups)):
-        f = log_dir / f"agents{k}.json"
-        if f.exists():
-            stats.append(json.loads(f.read_text()))
-    res = results_json(sim_out, inst, map_path, stats, wall)
-    from sim.evaluate import format_table
-
+        return interrupted or 1
+    res = results_json(r.sim_out, inst, map_path, r.stats, r.wall_s)
     print(format_table([res]))
-    r = res["ros"]
-    print(f"ROS: missing commands {sum(e['ros']['missing_commands'] for e in sim_out['episodes'])}, "
-          f"dropped peer messages {sum(r['dropped_peer_messages'].values())}, "
-          f"agent fallbacks {r['agent_fallbacks'] or 'none'}, wall {wall:.1f} s")
+    ros = res["ros"]
+    print(f"ROS: missing commands {sum(e['ros']['missing_commands'] for e in r.sim_out['episodes'])}, "
+          f"dropped peer messages {sum(ros['dropped_peer_messages'].values())}, "
+          f"agent fallbacks {ros['agent_fallbacks'] or 'none'}, wall {r.wall_s:.1f} s")
     if args.json:
         out = Path(args.json)
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -248,8 +299,8 @@ def run(args) -> int:
     if args.gif:
         from pico_ros.gif import render_episode
 
-        last = sim_out["episodes"][-1]
+        last = r.sim_out["episodes"][-1]
         g = render_episode(inst.grid, last["paths"], inst.goals, args.gif,
                            title=f"{map_path.stem} ep{last['episode']}")
         print(f"animation written to {g}")
-    return 130 if stop["sig"] is not None else 0
+    return interrupted

@@ -1,0 +1,222 @@
+"""ROS runtime speed: 64 agents on 20x20, one agent process vs 8 processes x 8 agents.
+
+`pico bench ros` runs the real sim node and agent processes (pico_ros.commands.run.run_job) for
+one episode per layout and prints: ticks per second (sim), the sim's tick wall time, each agent's
+tick latency (observation received -> command sent) and its phases (encode, beacon round(s), role
+round, broadcast, decide) as p50 / p99 over all agents and ticks, CPU (core-seconds per tick and
+cores busy, during the episode) and peak resident memory, for the agent processes and the sim.
+Targets: >= 10 ticks/s with 64 agents in one process on 2 cores; agent tick latency p99 <= 50 ms.
+The machine's load average is printed with the figures: on a shared 2-core machine other jobs
+slow both the ticks and the latencies.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+PHASES = ("tick", "encode", "beacon", "role", "cast", "decide")
+DEFAULT_MAP = "20x20/64agents_density0.1/id00.map"
+TARGET_TICKS_PER_S, TARGET_P99_MS = 10.0, 50.0
+
+
+def add_arguments(p):
+    p.add_argument("--map", default=None, help=f"MovingAI map (default: pico-saved {DEFAULT_MAP})")
+    p.add_argument("--agents", type=int, default=64)
+    p.add_argument("--steps", type=int, default=100, help="ticks per layout (one episode)")
+    p.add_argument("--layouts", default="1x64,8x8", help="PROCSxAGENTS, comma-separated")
+    p.add_argument("--model", default=None, help="model file (default: the shipped one, else a random-init "
+                                                 "model of the default size)")
+    p.add_argument("--json", default=None, help="write the figures here")
+
+
+def _model(path: str | None, tmp: Path) -> tuple[str, str]:
+    from pico_ros.commands.run import default_model
+
+    if path:
+        return path, path
+    if Path(default_model()).is_file():
+        return default_model(), "models/pico_default.pt"
+    import torch
+
+    from models.config import NetConfig
+    from models.export import export
+    from models.network import PicoNet
+
+    torch.manual_seed(0)
+    out = tmp / "random_default_size.pt"
+    export(PicoNet(NetConfig()).eval(), out, {"data": "none (random init, for timing)"})
+    return str(out), "random-init NetConfig() (no shipped model yet)"
+
+
+class Sampler:
+    """CPU times and peak RSS of the children, sampled; `mark()` notes the CPU at the episode's
+    start (the first /clock tick) so start-up work is not counted."""
+
+    def __init__(self):
+        import psutil
+
+        self.psutil = psutil
+        self.procs: dict[str, object] = {}
+        self.cpu: dict[str, float] = {}
+        self.cpu_start: dict[str, float] = {}
+        self.rss: dict[str, int] = {}
+        self.started = False
+
+    def __call__(self, kids) -> None:
+        for name, p in kids.procs.items():
+            if p.poll() is not None:
+                continue
+            try:
+                proc = self.procs.setdefault(name, self.psutil.Process(p.pid))
+                t = proc.cpu_times()
+                self.cpu[name] = t.user + t.system
+                self.rss[name] = max(self.rss.get(name, 0), proc.memory_info().rss)
+            except self.psutil.Error:
+                continue
+
+    def mark(self) -> None:
+        self.cpu_start = dict(self.cpu)
+        self.started = True
+
+    def episode_cpu(self, names) -> float:
+        return sum(self.cpu.get(n, 0.0) - self.cpu_start.get(n, 0.0) for n in names)
+
+
+def _clock_watch():
+    """An rclpy node in the run's domain that notes the first and last /clock tick."""
+    import rclpy
+    from rclpy.experimental.events_executor import EventsExecutor
+    from rclpy.node import Node
+    from rosgraph_msgs.msg import Clock
+
+    from pico_msgs_py import topics
+
+    rclpy.init()
+    node = Node("pico_bench_clock")
+    seen = {"first": None, "last": None, "n": 0}
+
+    def cb(msg):
+        now = time.monotonic()
+        seen["first"] = seen["first"] or now
+        seen["last"], seen["n"] = now, seen["n"] + 1
+
+    node.create_subscription(Clock, topics.CLOCK, cb, topics.CLOCK_QOS)
+    ex = EventsExecutor()
+    ex.add_node(node)
+    return node, ex, seen
+
+
+def run_layout(procs: int, per_proc: int, map_path: Path, n_agents: int, steps: int, model: str, tmp: Path,
+               watch) -> dict:
+    from pico_ros.commands.run import Job, run_job, split_ids
+    from pico_ros.env import child_env
+
+    node, ex, seen = watch
+    seen.update(first=None, last=None, n=0)
+    groups = split_ids(n_agents, procs, per_proc)
+    job = Job(map_path, map_path.with_suffix(".scen"), n_agents, groups, model,
+              tmp / f"{procs}x{per_proc}", max_steps=steps, cmd_deadline=5.0, phase_deadline=2.0,
+              timeout=600.0)
+    sampler = Sampler()
+
+    def on_poll(kids):
+        ex.spin_once(timeout_sec=0.0)
+        if seen["first"] is None or seen["n"] < steps:
+            sampler(kids)  # the last sample falls at the end of the episode
+        if seen["first"] is not None and not sampler.started:
+            sampler.mark()
+
+    res = run_job(job, child_env(), say=lambda *a: None, on_poll=on_poll)
+    if res.sim_out is None or not res.sim_out["episodes"]:
+        raise RuntimeError(f"layout {procs}x{per_proc}: the run produced no episode (logs in {job.log_dir})")
+    rec = res.sim_out["episodes"][0]
+    lat = {k: [] for k in PHASES}
+    fallbacks = 0
+    for st in res.stats:
+        for per_agent in st["latency_s"].values():
+            for k in PHASES:
+                lat[k] += per_agent.get(k, [])
+        for rep in st["agents"].values():
+            fallbacks += sum(v for k, v in rep.items() if k.startswith("timeout"))
+    ticks = rec["steps"]
+    agents = [f"agents{k}" for k in range(len(groups))]
+    ep_wall = rec["ros"]["wall_s"]
+    cpu_agents, cpu_sim = sampler.episode_cpu(agents), sampler.episode_cpu(["sim"])
+    q = lambda xs, p: round(float(np.percentile(xs, p)) * 1000, 2) if xs else None  # noqa: E731
+    return {
+        "layout": f"{len(groups)} proc x {max(len(g) for g in groups)} agents", "procs": len(groups),
+        "agents": n_agents, "ticks": ticks, "episode_wall_s": ep_wall,
+        "ticks_per_s": round(ticks / ep_wall, 2) if ep_wall else None,
+        "sim_tick_ms": {"p50": rec["ros"]["tick_p50_ms"], "p99": rec["ros"]["tick_p99_ms"]},
+        "agent_ms": {k: {"p50": q(v, 50), "p99": q(v, 99)} for k, v in lat.items()},
+        "cpu_s_per_tick": {"agents": round(cpu_agents / ticks, 4), "sim": round(cpu_sim / ticks, 4)},
+        "cores_busy": {"agents": round(cpu_agents / ep_wall, 2), "sim": round(cpu_sim / ep_wall, 2)},
+        "rss_mb": {"agents": round(sum(sampler.rss.get(a, 0) for a in agents) / 2**20, 1),
+                   "sim": round(sampler.rss.get("sim", 0) / 2**20, 1)},
+        "missing_commands": rec["ros"]["missing_commands"], "agent_fallbacks": fallbacks,
+    }
+
+
+def format_rows(rows: list[dict]) -> str:
+    head = (f"{'layout':<22}{'ticks/s':>8}{'sim tick p50/p99':>18}{'agent tick p50/p99':>20}"
+            + "".join(f"{k + ' p50/p99':>18}" for k in PHASES[1:])
+            + f"{'CPU s/tick ag/sim':>19}{'cores ag/sim':>14}{'RSS MB ag/sim':>16}")
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        a = r["agent_ms"]
+        pair = lambda d: f"{d['p50']}/{d['p99']}"  # noqa: E731
+        lines.append(f"{r['layout']:<22}{r['ticks_per_s']:>8}{pair(r['sim_tick_ms']):>18}{pair(a['tick']):>20}"
+                     + "".join(f"{pair(a[k]):>18}" for k in PHASES[1:])
+                     + f"{r['cpu_s_per_tick']['agents']:>10}/{r['cpu_s_per_tick']['sim']:<8}"
+                     + f"{r['cores_busy']['agents']:>8}/{r['cores_busy']['sim']:<5}"
+                     + f"{r['rss_mb']['agents']:>10}/{r['rss_mb']['sim']:<6}")
+    return "\n".join(lines)
+
+
+def run_benchmark(args) -> int:
+    from pico_ros.env import apply_ros_env
+    from sim.paths import benchmarks_dir
+
+    apply_ros_env()  # the children inherit this domain, and the clock watcher is in it too
+    map_path = Path(args.map) if args.map else benchmarks_dir() / DEFAULT_MAP
+    layouts = []
+    for item in args.layouts.split(","):
+        p, _, a = item.strip().partition("x")
+        if not (p.isdigit() and a.isdigit()) or int(p) * int(a) < args.agents:
+            raise SystemExit(f"pico bench ros: layout {item!r} must be PROCSxAGENTS covering {args.agents} agents")
+        layouts.append((int(p), int(a)))
+    tmp = Path(tempfile.mkdtemp(prefix="pico-bench-ros-"))
+    model, model_name = _model(args.model, tmp)
+    load0 = os.getloadavg()[0]
+    print(f"pico bench ros: {args.agents} agents on {map_path.name}, {args.steps} ticks per layout, model "
+          f"{model_name}, {os.cpu_count()} CPUs, load average {load0:.2f}")
+    watch = _clock_watch()
+    rows = []
+    try:
+        for procs, per in layouts:
+            rows.append(run_layout(procs, per, map_path, args.agents, args.steps, model, tmp, watch))
+            print(f"  {rows[-1]['layout']}: {rows[-1]['ticks_per_s']} ticks/s", flush=True)
+    finally:
+        import rclpy
+
+        node, ex, _ = watch
+        ex.remove_node(node)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    print(format_rows(rows))
+    one = next((r for r in rows if r["procs"] == 1), None)
+    if one:
+        print(f"targets (1 process, {args.agents} agents): ticks/s {one['ticks_per_s']} (>= {TARGET_TICKS_PER_S}), "
+              f"agent tick p99 {one['agent_ms']['tick']['p99']} ms (<= {TARGET_P99_MS}); "
+              f"load average now {os.getloadavg()[0]:.2f}")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({"model": model_name, "map": str(map_path), "cpus": os.cpu_count(),
+                                               "load_average": load0, "layouts": rows}, indent=1))
+        print(f"figures written to {args.json}")
+    return 0
