@@ -104,8 +104,16 @@ def scenario(context, ros_environ, tmp_path_factory):
             parsed["n"] = len(raw_beacons)
             return parsed["roles"]
 
-        assert probe.spin_until(lambda: tick() >= 6, 120), "the sim never got going"
-        t = tick() - 1
+        def complete_tick():
+            """The latest tick >= 6 for which we heard every agent's post-election beacon (the
+            probe may discover some agents' writers later than the sim starts)."""
+            r = roles()
+            done = [t for t in range(6, tick() + 1) if all(len(r.get((i, t), ())) == 2 for i in range(N))]
+            return done[-1] if done else None
+
+        assert probe.spin_until(lambda: complete_tick() is not None, 120), \
+            f"the sim never got going (tick {tick()}, beacons {dict(roles())})"
+        t = complete_tick()
         heads = [i for i in range(N) if roles()[(i, t)][-1:] == ["head"]]
         assert len(heads) == 1, f"one head expected at tick {t}: {dict(roles())}"
         head = heads[0]
