@@ -47,6 +47,10 @@ shows no agent, or a broadcast from an agent that did not announce itself head. 
 security (not in these wheels, FACTS section 6) nothing can tell a forger that copies an agent's
 id *and* cell from that agent; the first message wins.
 
+Equal to `pico eval` for priority=learned (the float32 logit travels exactly). With
+priority=heuristic the ROS agents use tie key 0 (exact ties go to the lower id) and the float32 of
+-mh_t/mh_0, so exact ties can be broken differently from the batched policy's random keys.
+
 Parameters (ROS parameters on the process's host node, `-p name:=value` or `--params-file`):
 the fields of AgentConfig, plus `id` (one agent) or `ids` (several) for the host.
 """
@@ -60,13 +64,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from models.cbrp import ROLE_NAMES
 from pico_msgs_py import Beacon, Broadcast, ClusterMessage, Command, Observation
 from sim.observe import AGENTS
 
 IDLE, BEACON, ROLE, CAST = "idle", "beacon", "role", "cast"
 PHASES = ("encode", "beacon", "role", "cast", "decide", "tick")  # latency report keys
-_ROLE_CODES = {"head": 1, "member": 0, "undefined": -1}  # models.cbrp's codes, by name
-_ROLE_NAMES = {v: k for k, v in _ROLE_CODES.items()}
+_ROLE_CODES = {name: code for code, name in ROLE_NAMES.items()}  # "head" -> cbrp.HEAD, ...
 
 
 class AgentConfigError(ValueError):
@@ -191,11 +195,12 @@ class AgentCore:
             return
         if self.phase != IDLE:
             self.counters["abandoned"] += 1
+        if obs.fov.shape[-1] != self.cfg.fov:
+            self.counters["obs_fov_mismatch"] += 1  # the sim and this agent disagree on the FOV
+            return
         t0 = self.clock() if t_received is None else t_received
         self.t_start = t0
         pos = (obs.row, obs.col)
-        if obs.fov.shape[-1] != self.cfg.fov:
-            raise AgentConfigError(f"agent {self.id}: observation FOV {obs.fov.shape[-1]} != fov {self.cfg.fov}")
         if obs.episode != self.episode:
             self.policy.reset(pos, self.goal or pos)
             self.episode, self.silent = obs.episode, set()
@@ -273,7 +278,7 @@ class AgentCore:
 
     def _beacon(self) -> Beacon:
         b = self.policy.beacon()
-        self.role_name = _ROLE_NAMES[int(b.role)]
+        self.role_name = ROLE_NAMES[int(b.role)]
         return Beacon(self.id, self.tick, self.pos[0], self.pos[1], self.role_name, priority_to_wire(b.priority))
 
     def advance(self) -> None:
