@@ -70,6 +70,7 @@ from sim.observe import AGENTS
 
 IDLE, BEACON, ROLE, CAST = "idle", "beacon", "role", "cast"
 PHASES = ("encode", "beacon", "role", "cast", "decide", "tick")  # latency report keys
+LATENCY_WINDOW = 512  # ticks of latencies kept per agent
 _ROLE_CODES = {name: code for code, name in ROLE_NAMES.items()}  # "head" -> cbrp.HEAD, ...
 
 
@@ -167,7 +168,8 @@ class TickBuffer:
 class AgentCore:
     """The protocol of one agent (see the module docstring), without rclpy.
 
-    `bus` provides `buffer(tick) -> TickBuffer` and `send(agent_core, message)`; inputs come in
+    `bus` provides `buffer(tick) -> TickBuffer`, `send(agent_core, message)` and `dirty` (ids of
+    agents to `advance()` once it has delivered its pending messages); inputs come in
     through on_goal / on_obs / on_peer and the clock through poll(now)."""
 
     def __init__(self, cfg: AgentConfig, policy, bus, clock=time.monotonic):
@@ -178,7 +180,7 @@ class AgentCore:
         self.goal: tuple[int, int] | None = None
         self.silent: set = set()
         self.counters: Counter = Counter()
-        self.latency = {k: deque(maxlen=1024) for k in PHASES}
+        self.latency = {k: deque(maxlen=LATENCY_WINDOW) for k in PHASES}
         self.last_action: int | None = None
         self.role_name = "member"
 
@@ -237,7 +239,7 @@ class AgentCore:
             self.waiting_cluster.discard(sender)
         elif kind == "cast" and self.phase == CAST:
             self.waiting.discard(sender)
-        self.advance()
+        self.bus.dirty.add(self.id)  # advanced once the bus has delivered what it has
 
     def poll(self, now: float) -> None:
         """Apply the deadline of the current phase."""
@@ -374,14 +376,15 @@ class AgentCore:
     def _mark(self, phase: str, t0: float) -> None:
         self.latency[phase].append(self.clock() - t0)
 
-    def latency_ms(self, q: float) -> dict:
-        return {k: round(float(np.percentile(v, q)) * 1000, 3) for k, v in self.latency.items() if v}
-
     def report(self) -> dict:
-        """Counters and latency percentiles for /diagnostics and the stats file."""
+        """Counters, and latency p50 / p99 over the last LATENCY_WINDOW ticks, for /diagnostics
+        and the stats file."""
         out = {"role": self.role_name, **dict(sorted(self.counters.items()))}
-        for q in (50, 99):
-            out.update({f"{k}_p{q}_ms": v for k, v in self.latency_ms(q).items()})
+        for k, v in self.latency.items():
+            if v:
+                xs = np.sort(np.fromiter(v, float, len(v)))
+                for q in (50, 99):  # nearest rank
+                    out[f"{k}_p{q}_ms"] = round(float(xs[min(len(xs) - 1, int(q / 100 * len(xs)))]) * 1000, 3)
         return out
 
 
@@ -416,6 +419,7 @@ class PeerBus:
         self.expect = {k: Expect(n_agents=self.n or None, dim=None if k == "beacon" else message_size)
                        for k in self.SCHEMAS}
         self._queue: deque = deque()
+        self.dirty: set[int] = set()  # agents with news to act on
         self._busy = False
         self.clock = time.monotonic
         self.on_command = None  # hook: called with (core) after each command
@@ -445,14 +449,19 @@ class PeerBus:
         self._queue.append(lambda: self._store(kind, msg))
 
     def run(self, work) -> None:
-        """Run `work` and everything it queues, one item at a time."""
+        """Run `work` and everything it queues, one item at a time; then advance the agents that
+        got messages (in id order), once each rather than once per message, until all is quiet."""
         self._queue.append(work)
         if self._busy:
             return
         self._busy = True
         try:
-            while self._queue:
-                self._queue.popleft()()
+            while self._queue or self.dirty:
+                while self._queue:
+                    self._queue.popleft()()
+                for i in sorted(self.dirty):
+                    self.dirty.discard(i)
+                    self.agents[i].advance()
         finally:
             self._busy = False
 
