@@ -322,3 +322,15 @@ def test_config_errors():
     assert coerce_config({"phase_deadline_s": 1, "rounds_per_step": 2}).phase_deadline_s == 1.0
     with pytest.raises(AgentConfigError, match="integer"):
         coerce_config({"rounds_per_step": 1.5})
+
+
+def test_split_ids_for_pico_run():
+    from pico_ros.commands.run import split_ids
+
+    assert split_ids(16, 2) == [list(range(8)), list(range(8, 16))]
+    assert split_ids(8, 3) == [[0, 1, 2], [3, 4], [5, 6, 7]]
+    assert split_ids(8, 0, 3) == [[0, 1, 2], [3, 4, 5], [6, 7]]
+    assert split_ids(64, 1, 64) == [list(range(64))]
+    assert split_ids(3, 8) == [[0], [1], [2]]  # never an empty process
+    with pytest.raises(ValueError):
+        split_ids(0, 2)

@@ -11,7 +11,6 @@ the grace period.
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import subprocess
@@ -55,7 +54,7 @@ def split_ids(n: int, procs: int, per_proc: int = 0) -> list[list[int]]:
     if per_proc < 0 or procs < 0:
         raise ValueError("--procs and --agents-per-proc must be >= 0")
     if per_proc:
-        procs = math.ceil(n / per_proc)
+        return [list(range(k, min(k + per_proc, n))) for k in range(0, n, per_proc)]
     procs = max(1, min(procs or 1, n))
     bounds = [round(k * n / procs) for k in range(procs + 1)]
     return [list(range(a, b)) for a, b in zip(bounds, bounds[1:])]
