@@ -20,7 +20,6 @@ import signal
 import sys
 import time
 
-
 from pico_ros.agent_node import (AgentConfig, AgentConfigError, AgentCore, BatchingModule, PeerBus,
                                  coerce_config)
 from pico_ros.env import apply_ros_env
@@ -311,18 +310,22 @@ def main(argv: list[str] | None = None, single: bool = False) -> int:
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     host = None
     prog = "pico-agent" if single else "pico-agent-host"
+    stopped = []
+
+    def stop(signum, frame):  # installed first: a stop during the model's loading is clean too
+        stopped.append(signum)
+        if host is not None:
+            host.stop_requested = True
+
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
     try:
         try:
             host = AgentHost(single=single)
         except (AgentConfigError, ValueError, OSError) as e:
             print(f"{prog}: {e}", file=sys.stderr)
             return 2
-
-        def stop(signum, frame):
-            host.stop_requested = True
-
-        signal.signal(signal.SIGINT, stop)
-        signal.signal(signal.SIGTERM, stop)
+        host.stop_requested = bool(stopped)
         host.spin()
         return 0
     finally:
