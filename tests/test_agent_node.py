@@ -334,3 +334,18 @@ def test_split_ids_for_pico_run():
     assert split_ids(3, 8) == [[0], [1], [2]]  # never an empty process
     with pytest.raises(ValueError):
         split_ids(0, 2)
+
+
+def test_broadcast_from_a_non_head_is_spoofed(model):
+    inst = line_instance(3)
+    cfg = AgentConfig(n_agents=3)
+    wire, cores, clock, env = _one_tick(model, inst, cfg, [[0], [1, 2]])
+    env.step(np.array([[wire.commands[i].action for i in range(3)]]))
+    member = next(i for i in (1, 2) if not cores[i].policy.is_head)
+    wire.commands.clear()
+    feed(env, cores, 1)
+    cores[0].bus.receive("cast", Broadcast(member, 1, (0, 1, 2), np.ones(model.message_size, np.float32)).to_msg())
+    wire.deliver()
+    assert sorted(wire.commands) == [0, 1, 2]
+    assert not cores[member].policy.is_head  # still a member at tick 1, so its "broadcast" is forged
+    assert cores[0].counters["spoofed"] == 1
