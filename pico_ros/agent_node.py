@@ -346,9 +346,10 @@ class AgentCore:
         if self.heads and not casts:
             self.counters["own_message"] += 1
         R = self.rounds
-        self.counters["spoofed"] += sum(  # a broadcast from a peer that announced another role
-            1 for j in self.buf.casts if j in self.peers and j not in self.heads
-            and len(self.buf.beacons[j]) > R and self.buf.beacons[j][R].role != "head")
+        forged = sum(1 for j in self.buf.casts if j in self.peers and j not in self.heads
+                     and len(self.buf.beacons[j]) > R and self.buf.beacons[j][R].role != "head")
+        if forged:  # broadcasts from peers that announced another role
+            self.counters["spoofed"] += forged
         self.last_action = self.policy.decide(casts)
         self._send(Command(self.id, self.tick, self.last_action))
         self.phase = IDLE

@@ -129,7 +129,7 @@ def results_json(sim_out: dict, inst, map_path: Path, agent_stats: list[dict], w
     fallbacks = {}
     for rep in agents.values():
         for k, v in rep.items():
-            if k.startswith("timeout") or k in ("own_message", "abandoned", "spoofed", "stale"):
+            if (k.startswith("timeout") or k in ("own_message", "abandoned", "spoofed", "stale")) and v:
                 fallbacks[k] = fallbacks.get(k, 0) + v
     return {
         "planner": "pico-ros", "rules": cfg["rules"], "max_steps": cfg["max_steps"], "seed": cfg["seed"],
