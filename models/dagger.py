@@ -1,20 +1,38 @@
 """DAgger: expert labels on the states the learned policy itself visits.
 
-For each episode: draw an instance from the training mixture, run the current policy (greedy,
-unmasked, as in the evaluation) under the pico rules for a random number of steps (uniform in
-1..`max_policy_steps`, stopping early when it succeeds), and take the state it reached (collisions,
-detours, deadlocks included) as the start of a new expert episode: ODrM* plans from there and the
-rollout is labelled as in models.dataset. The LSTM restarts from zero at that state, as it does at
-the start of every training episode. Episode i uses default_rng([seed, i]) alone.
+One episode: draw an instance from the training mixture and run the current policy on it (greedy,
+unmasked, pico rules, as in the evaluation) for a random number of steps (uniform in
+1..`max_policy_steps`). Every state it visits is labelled with the expert's action from that state
+(ODrM* replans from there; its first joint move, with the moves the pico rules would block set to
+stay, as in models.dataset). Then the expert takes over from the last state and its rollout
+finishes the episode. The stored episode is the policy's prefix followed by the expert's
+continuation, so training unrolls the LSTM through the policy's own history (stuck agents, bumps,
+long episodes) and learns the expert's way out. Episode i uses default_rng([seed, i]) alone.
 """
 from __future__ import annotations
 
 import numpy as np
 
+from sim.actions import DELTAS
 from sim.env import BatchEnv
 from sim.instance import Instance
+from sim.odrmstar import odrmstar
+from sim.rules import Event, step
 
 from .dataset import Episode, SampleConfig, expert_rollout, label_episode, sample_instance
+
+_ACTION_OF = {tuple(d): i for i, d in enumerate(DELTAS.tolist())}
+
+
+def expert_action(grid: np.ndarray, pos: np.ndarray, goals: np.ndarray, cfg: SampleConfig) -> np.ndarray | None:
+    """(N,) the expert's next joint action from `pos` under the pico rules, None if ODrM* fails."""
+    plan = odrmstar(Instance(grid, pos, goals), cfg.eps, cfg.time_limit)
+    if not plan.solved:
+        return None
+    nxt = plan.paths[:, min(1, plan.paths.shape[1] - 1)]
+    act = np.array([_ACTION_OF[tuple(d)] for d in (nxt - pos).tolist()], dtype=np.int64)
+    _, ev = step(grid[None], pos[None].astype(np.int64), act[None], "pico")
+    return np.where(ev[0] == Event.AGENT, 0, act)
 
 
 def dagger_episode(policy, cfg: SampleConfig, rng: np.random.Generator, max_policy_steps: int = 128,
@@ -24,16 +42,23 @@ def dagger_episode(policy, cfg: SampleConfig, rng: np.random.Generator, max_poli
         inst = sample_instance(cfg, rng)
         env = BatchEnv([inst], rules="pico", max_steps=cfg.max_steps)
         policy.reset(env, rng)
+        pos, acts = [env.pos[0].copy()], []
         for _ in range(int(rng.integers(1, max_policy_steps + 1))):
             if env.done[0]:
                 break
+            a = expert_action(inst.grid, env.pos[0], inst.goals, cfg)
+            if a is None:
+                break
+            acts.append(a)
             env.step(policy.act(env, rng))
-        if env.done[0] and env.success[0]:
-            continue  # the policy already solves it: nothing to correct
-        start = Instance(inst.grid, env.pos[0].copy(), inst.goals, name=inst.name + f"-dagger-t{env.t}")
-        out = expert_rollout(start, cfg, rng)
-        if out is None or len(out[1]) == 0 or not out[2]:
+            pos.append(env.pos[0].copy())
+        if not env.success[0]:  # the expert finishes the episode from where the policy left it
+            out = expert_rollout(Instance(inst.grid, env.pos[0].copy(), inst.goals), cfg, rng)
+            if out is None or not out[2]:
+                continue
+            pos = pos[:-1] + list(out[0])
+            acts = acts + list(out[1])
+        if not acts:
             continue
-        pos, acts, ok, replans = out
-        return label_episode(inst.grid, inst.goals, pos, acts, ok, replans)
+        return label_episode(inst.grid, inst.goals, np.stack(pos), np.stack(acts), True, 0)
     raise RuntimeError(f"no DAgger episode in {max_tries} tries")
