@@ -147,7 +147,6 @@ class TickBuffer:
     cells: dict = field(default_factory=dict)     # (row, col) -> sender, from round-0 beacons
     cluster: dict = field(default_factory=dict)   # sender -> ClusterMessage
     casts: dict = field(default_factory=dict)     # sender -> Broadcast
-    priorities: dict = field(default_factory=dict)  # sender -> [decoded priority of each beacon]
     local: list = field(default_factory=list)     # the local agents that have started this tick
     _cells: np.ndarray | None = None              # their cells, (len(local), 2)
 
@@ -281,7 +280,7 @@ class AgentCore:
     def _beacon(self) -> Beacon:
         b = self.policy.beacon()
         self.role_name = ROLE_NAMES[int(b.role)]
-        return Beacon(self.id, self.tick, self.pos[0], self.pos[1], self.role_name, priority_to_wire(b.priority))
+        return Beacon(self.id, self.tick, self.pos[0], self.pos[1], self.role_name, b.priority)
 
     def advance(self) -> None:
         """Move through every phase whose messages are all in."""
@@ -303,7 +302,7 @@ class AgentCore:
         from models.cbrp import Beacon as CBRPBeacon
 
         r = self.round
-        heard = [CBRPBeacon(j, self.buf.priorities[j][r], self.peers[j],
+        heard = [CBRPBeacon(j, self.buf.beacons[j][r].priority, self.peers[j],
                             _ROLE_CODES[self.buf.beacons[j][r].role])
                  for j in sorted(self.peers) if len(self.buf.beacons[j]) > r]
         self.policy.elect(heard)
@@ -511,7 +510,6 @@ class PeerBus:
                 self.dropped["duplicate"] += 1
                 return
             buf.beacons.setdefault(j, got).append(msg)
-            buf.priorities.setdefault(j, []).append(priority_from_wire(msg.priority))
             buf.cells[cell] = j
         else:
             box = buf.cluster if kind == "cluster" else buf.casts
@@ -613,36 +611,6 @@ class BatchingModule:
 
     def aggregate(self, messages):
         return self.module.aggregate(messages)
-
-
-# --- the priority on the wire ---------------------------------------------------------------
-# pico.beacon/1 takes a priority in [0, 1], but the election ranks the raw priority (the learned
-# logit, or the heuristic's -mh_t/mh_0) and must see exactly the float32 every agent computed, or
-# near-equal values would merge and rank differently from `pico eval`. Until the schema takes any
-# finite value (requested: runs/requests-for-sim-node.md), an exact, order-preserving map of the
-# float32 values with |p| in [2^-31, 2^32] (smaller ones count as 0, larger are clipped) onto
-# float32 bit patterns in [0, 1] carries it.
-_LO = (127 - 31) << 23                 # bit pattern of 2^-31
-_SPAN = (127 + 32 << 23) - _LO         # patterns from 2^-31 up to 2^32
-_ZERO = _SPAN + 1                      # wire pattern of priority 0
-
-
-def priority_to_wire(p: float) -> float:
-    x = np.float32(p)
-    if not np.isfinite(x):
-        raise ValueError(f"priority {p} is not finite")
-    bits = int(np.abs(x).view(np.uint32))
-    s = 0 if bits < _LO else min(bits - _LO, _SPAN) + 1
-    w = _ZERO + (s if x > 0 else -s)
-    return float(np.uint32(w).view(np.float32))
-
-
-def priority_from_wire(w: float) -> float:
-    bits = int(np.float32(w).view(np.uint32))
-    s = bits - _ZERO
-    mag = 0 if s == 0 else _LO + abs(s) - 1
-    x = float(np.uint32(mag).view(np.float32)) if s else 0.0
-    return -x if s < 0 else x
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,8 +15,7 @@ from models.export import export, load_model
 from models.network import PicoNet
 from models.policy import AgentPolicy, PicoPolicy, PolicyConfig
 from pico_msgs_py import Beacon, Broadcast, ClusterMessage, Command, Observation
-from pico_ros.agent_node import (AgentConfig, AgentConfigError, AgentCore, BatchingModule, PeerBus, coerce_config,
-                                 priority_from_wire, priority_to_wire)
+from pico_ros.agent_node import AgentConfig, AgentConfigError, AgentCore, BatchingModule, PeerBus, coerce_config
 from sim.env import BatchEnv
 from sim.instance import Instance
 
@@ -175,16 +174,12 @@ def test_batching_module_returns_each_agents_own_row(model):
         assert all(torch.equal(a, b) for a, b in zip(got, want))
 
 
-def test_priority_wire_is_exact_and_ordered():
-    xs = np.sort(np.random.default_rng(0).standard_normal(2000).astype(np.float32) * 20).tolist()
-    xs += [0.0, 2.0 ** -31, 1e6, -1e6]
-    xs.sort()
-    wire = [priority_to_wire(x) for x in xs]
-    assert wire == sorted(wire) and all(0.0 <= w <= 1.0 for w in wire)
-    assert [priority_from_wire(w) for w in wire] == xs
-    assert priority_from_wire(priority_to_wire(1e-40)) == 0.0  # below 2^-31: counted as 0
-    with pytest.raises(ValueError):
-        priority_to_wire(float("nan"))
+def test_beacon_priority_travels_unchanged():
+    # The election ranks the raw float32 priority (a logit, or the heuristic's score <= 0).
+    xs = np.random.default_rng(0).standard_normal(200).astype(np.float32) * 20
+    for x in xs.tolist() + [0.0, -0.0, 1e-40, 3e38, -3e38]:
+        b = Beacon(1, 2, 3, 4, "head", x)
+        assert Beacon.from_msg(b.to_msg()).priority == np.float32(x)
 
 
 def _one_tick(model, inst, cfg, split, mute=(), clock=None):
