@@ -63,16 +63,16 @@ def observe(grid, pos, goals, fov: int = 11, cap: float = GOAL_DIST_CAP):
     buf[size] = 0.0
 
     # Other agents' goals: pairs (i sees j) with j inside i's window, goal clamped to the border.
-    # Per coordinate on contiguous int16 (B, N) arrays: broadcasting over a trailing axis of 2 is slow.
-    pr, pc = (np.ascontiguousarray(a, dtype=np.int16) for a in (pos[..., 0], pos[..., 1]))
-    seen = (np.abs(pr[:, None, :] - pr[:, :, None]) <= r) & (np.abs(pc[:, None, :] - pc[:, :, None]) <= r)
+    # Flat int32 (B*N,) coordinates: broadcasting over a trailing axis of 2 is slow.
+    pr, pc, qr, qc = (np.ascontiguousarray(a, dtype=np.int32).reshape(-1) for a in
+                      (pos[..., 0], pos[..., 1], goals[..., 0], goals[..., 1]))
+    r2, c2 = pr.reshape(bsz, n), pc.reshape(bsz, n)
+    seen = (np.abs(r2[:, None, :] - r2[:, :, None]) <= r) & (np.abs(c2[:, None, :] - c2[:, :, None]) <= r)
     seen[:, np.arange(n), np.arange(n)] = False  # (B, i, j): i sees j
-    pair = np.flatnonzero(seen)
-    bi_, ij = np.divmod(pair, n * n)
-    i_, j_ = np.divmod(ij, n)
-    me, other = bi_ * n + i_, bi_ * n + j_
-    p2, g2 = pos.reshape(-1, 2), goals.reshape(-1, 2)
-    g = np.clip(g2[other] - p2[me], -r, r) + r
-    buf[me * (N_CHANNELS * cells) + AGENT_GOALS * cells + g[:, 0] * fov + g[:, 1]] = 1.0
+    me, j = np.divmod(np.flatnonzero(seen), n)  # me = b * n + i
+    other = me - me % n + j
+    gr = np.clip(qr[other] - pr[me], -r, r) + r
+    gc = np.clip(qc[other] - pc[me], -r, r) + r
+    buf[me * (N_CHANNELS * cells) + (AGENT_GOALS * cells) + gr * fov + gc] = 1.0
 
     return obs, goal_vector(pos, goals, cap)
