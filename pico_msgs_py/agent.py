@@ -7,7 +7,9 @@ exactly.
                                                                                   data_offset prefix) +
                                                                                   fov (channel, row, col)
   pico.beacon/1     std_msgs/Float32MultiArray agent tick row col role            priority (1)
-  pico.cluster/1    std_msgs/Float32MultiArray agent head tick                    message (D)
+  pico.cluster/1    std_msgs/Float32MultiArray agent head tick                    message (D); head:
+                                                                                  own id = head, -1 =
+                                                                                  undefined, else member
   pico.broadcast/1  std_msgs/Float32MultiArray agent tick to=<ids>                message (D)
   pico.cmd/1        std_msgs/UInt8MultiArray   agent tick                         action (1)
 
@@ -151,8 +153,9 @@ def _check_vector(schema: str, v, expect: Expect) -> None:
 
 @dataclass(frozen=True, eq=False)
 class ClusterMessage(Schema):
-    """Member -> head: the sender's message vector (its LSTM cell state), addressed to `head`
-    on the shared cluster topic; heads keep the ones addressed to them."""
+    """After the election, every agent's message vector (its LSTM cell state) and its new CBRP
+    role in `head`: the sender's own id when it is a head, its head's id when a member, -1 when
+    undefined (no head in view). Heads average the ones of the agents in their view."""
 
     NAME, VERSION = "pico.cluster", 1
     KEYS = ("agent", "head", "tick")
@@ -165,12 +168,19 @@ class ClusterMessage(Schema):
 
     def __post_init__(self):
         for k in self.KEYS:
-            object.__setattr__(self, k, check_int(self.NAME, k, getattr(self, k)))
+            low = -1 if k == "head" else 0  # head -1: undefined
+            object.__setattr__(self, k, check_int(self.NAME, k, getattr(self, k), low))
         object.__setattr__(self, "vector", float_array(self.NAME, "vector", self.vector, (None,)))
+
+    @property
+    def role(self) -> str:
+        """The sender's role after the election (one of ROLES)."""
+        return "head" if self.head == self.agent else "undefined" if self.head < 0 else "member"
 
     def check(self, expect: Expect = ANY) -> "ClusterMessage":
         check_sender(self.NAME, self.agent, expect)
-        check_agent(self.NAME, "head", self.head, expect)
+        if self.head >= 0:
+            check_agent(self.NAME, "head", self.head, expect)
         check_tick(self.NAME, self.tick, expect)
         _check_vector(self.NAME, self.vector, expect)
         return self

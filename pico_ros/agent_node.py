@@ -16,11 +16,10 @@ PicoPolicy of `pico eval`, which tests/test_ros_equivalence.py checks end to end
 1. Beacon rounds r = 0 .. R-1 (R = rounds_per_step): publish Beacon(tick t, role at the start of
    round r, priority, own cell); wait for round r's beacon of every agent in view; run one
    election round (AgentPolicy.elect). Round 0's beacons tell who (id) stands on which cell.
-2. Role round R: publish one more Beacon, carrying the role *after* the election (so everyone knows
-   which agents in view are heads), and the ClusterMessage (own message vector; `head` = own head,
-   itself when it is a head or has none). Wait for the round-R beacon of every agent in view and,
-   if a head, for every in-view agent's cluster message (CBRP as coded: a head averages all the
-   messages of its view, not only its members').
+2. Role round: publish the ClusterMessage (own message vector, and the role *after* the
+   election in `head`: own id = head, the head's id = member, -1 = undefined), so everyone knows
+   which agents in view are heads. Wait for the cluster message of every agent in view (CBRP as
+   coded: a head averages all the messages of its view, not only its members').
 3. Broadcast: a head publishes Broadcast(mean message, to = the agents in its view). Every agent
    waits for the broadcast of each head in view, then AgentPolicy.decide(broadcasts, own included
    when a head) -> Command(tick t, action) on /agv_<id>/cmd.
@@ -34,8 +33,8 @@ fallback is counted and reported on /diagnostics):
                            stays silent in round 0 is marked silent and not waited for in later
                            ticks while an agent stands there (a dead AGV stays put), until a beacon
                            claims it again (rejoin)
-  role beacon missing      that agent is taken for a non-head (timeout_role)
-  cluster message missing  the head averages the messages that came (timeout_cluster)
+  cluster message missing  that agent is taken for a non-head, and heads average the messages
+                           that came (timeout_role)
   broadcast missing        the mean of the broadcasts that came, or the own message if none
                            (timeout_broadcast, own_message): as models.cbrp.receive_one does
   next obs before the end  the unfinished tick is abandoned (abandoned)
@@ -143,7 +142,7 @@ def coerce_config(values: dict) -> AgentConfig:
 class TickBuffer:
     """The peer messages of one tick, parsed once per process and shared by its agents."""
 
-    beacons: dict = field(default_factory=dict)   # sender -> [Beacon of round 0, 1, ...]
+    beacons: dict = field(default_factory=dict)   # sender -> [Beacon of round 0, 1, ..., R-1]
     cells: dict = field(default_factory=dict)     # (row, col) -> sender, from round-0 beacons
     cluster: dict = field(default_factory=dict)   # sender -> ClusterMessage
     casts: dict = field(default_factory=dict)     # sender -> Broadcast
@@ -231,11 +230,11 @@ class AgentCore:
         if kind == "beacon":
             if sender not in self.peers:
                 self._claim(sender, msg)
-            elif sender in self.waiting and self.phase in (BEACON, ROLE):
+            elif sender in self.waiting and self.phase == BEACON:
                 if len(self.buf.beacons[sender]) > self.round:
                     self.waiting.discard(sender)
         elif kind == "cluster" and self.phase == ROLE:
-            self.waiting_cluster.discard(sender)
+            self.waiting.discard(sender)
         elif kind == "cast" and self.phase == CAST:
             self.waiting.discard(sender)
         self.bus.dirty.add(self.id)  # advanced once the bus has delivered what it has
@@ -290,7 +289,7 @@ class AgentCore:
                     return
                 self._elect()
             elif self.phase == ROLE:
-                if self.waiting or self.waiting_cluster:
+                if self.waiting:
                     return
                 self._start_cast()
             elif self.phase == CAST:
@@ -314,20 +313,17 @@ class AgentCore:
         self.round_t0 = self.clock()
         self.deadline = self.round_t0 + self.cfg.phase_deadline_s
         st = self.policy.state
-        self._send(self._beacon())
-        self._send(ClusterMessage(self.id, st.head if st.head >= 0 else self.id, self.tick,
-                                  np.asarray(self.message, np.float32)))
-        self.waiting = {j for j in self.peers if len(self.buf.beacons[j]) <= self.rounds}
-        self.waiting_cluster = {j for j in self.peers if j not in self.buf.cluster} if self.policy.is_head else set()
+        self.role_name = ROLE_NAMES[int(st.role)]
+        self._send(ClusterMessage(self.id, st.head, self.tick, np.asarray(self.message, np.float32)))
+        self.waiting = {j for j in self.peers if j not in self.buf.cluster}
 
     def _start_cast(self) -> None:
         self._mark("role", self.round_t0)
         self.phase = CAST
         self.round_t0 = self.clock()
         self.deadline = self.round_t0 + self.cfg.phase_deadline_s
-        R = self.rounds
-        self.heads = [j for j in sorted(self.peers)
-                      if len(self.buf.beacons[j]) > R and self.buf.beacons[j][R].role == "head"]
+        cl = self.buf.cluster
+        self.heads = [j for j in sorted(self.peers) if j in cl and cl[j].head == j]
         if self.policy.is_head:
             inbox = [(j, self.peers[j], self.buf.cluster[j].vector) for j in sorted(self.peers) if j in self.buf.cluster]
             self.own_cast = self.policy.broadcast(inbox)
@@ -344,9 +340,9 @@ class AgentCore:
             casts.sort(key=lambda c: c[0])
         if self.heads and not casts:
             self.counters["own_message"] += 1
-        R = self.rounds
+        cl = self.buf.cluster
         forged = sum(1 for j in self.buf.casts if j in self.peers and j not in self.heads
-                     and len(self.buf.beacons[j]) > R and self.buf.beacons[j][R].role != "head")
+                     and j in cl and cl[j].head != j)
         if forged:  # broadcasts from peers that announced another role
             self.counters["spoofed"] += forged
         self.last_action = self.policy.decide(casts)
@@ -363,11 +359,8 @@ class AgentCore:
                 self.waiting_cells = set()
             self.waiting = set()
         elif self.phase == ROLE:
-            if self.waiting:
-                self.counters["timeout_role"] += 1
-            if self.waiting_cluster:
-                self.counters["timeout_cluster"] += 1
-            self.waiting, self.waiting_cluster = set(), set()
+            self.counters["timeout_role"] += 1
+            self.waiting = set()
         elif self.phase == CAST:
             self.counters["timeout_broadcast"] += 1
             self.waiting = set()
@@ -506,7 +499,7 @@ class PeerBus:
             if not got and buf.cells.get(cell, j) != j:
                 self.dropped["spoofed"] += 1  # another agent already claimed that cell
                 return
-            if len(got) > self.rounds:
+            if len(got) >= self.rounds:
                 self.dropped["duplicate"] += 1
                 return
             buf.beacons.setdefault(j, got).append(msg)

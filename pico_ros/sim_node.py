@@ -192,7 +192,9 @@ class SimNode:
         self.pub_goal = [node.create_publisher(PoseStamped, t.goal_topic(i), t.LATCHED_QOS) for i in range(self.n)]
         self.sub_cmd = [node.create_subscription(UInt8MultiArray, t.cmd_topic(i), self._command_cb(i), t.COMMAND_QOS)
                         for i in range(self.n)]
-        self.sub_beacons = node.create_subscription(Float32MultiArray, t.BEACONS, self._on_beacon, t.SHARED_QOS)
+        # The beacons only colour the markers: without them, the sim does not parse ~2 per agent per tick.
+        self.sub_beacons = (node.create_subscription(Float32MultiArray, t.BEACONS, self._on_beacon, t.SHARED_QOS)
+                            if self.cfg.markers else None)
         self.pending = np.full(self.n, -1, dtype=np.int64)
         self.collecting = False
         self.dropped = Counter()        # command drops by reason, this episode

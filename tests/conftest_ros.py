@@ -11,12 +11,14 @@ Fixtures:
   ros_domain     session domain id (1..101)
   ros_environ    environment dict for child ROS processes
   ros_context    an initialised in-process rclpy Context (shut down afterwards)
+  ros_context_module  the same, one per test module (for a scenario shared by several tests)
   ros_probe      a RosProbe node in that context: subscribe, publish, spin_until, graph queries
   ros_launch     factory: ros_launch(argv, name) -> RosProcess, a started child process
 """
 from __future__ import annotations
 
 import atexit
+import contextlib
 import os
 import signal
 import subprocess
@@ -28,13 +30,14 @@ import pytest
 
 from pico_ros.env import child_env, domain_for_pid
 
-__all__ = ["RosProbe", "RosProcess", "ros_domain", "ros_environ", "ros_context", "ros_probe",
-           "ros_launch", "python_node_argv"]
+__all__ = ["RosProbe", "RosProcess", "ros_domain", "ros_environ", "ros_context", "ros_context_module",
+           "ros_probe", "ros_launch", "python_node_argv", "local_env"]
 
 _LIVE: dict[int, subprocess.Popen] = {}
 
 
-def _local_env(domain: int, base: dict | None = None) -> dict[str, str]:
+def local_env(domain: int, base: dict | None = None) -> dict[str, str]:
+    """`base` (default: this process's environment) for a child ROS process in `domain`, on loopback."""
     env = dict(os.environ if base is None else base)
     env.pop("PICO_ROS_FLEET", None)
     env = child_env(domain, env)
@@ -167,11 +170,11 @@ def ros_domain() -> int:
 
 @pytest.fixture(scope="session")
 def ros_environ(ros_domain) -> dict[str, str]:
-    return _local_env(ros_domain)
+    return local_env(ros_domain)
 
 
-@pytest.fixture
-def ros_context(ros_domain):
+@contextlib.contextmanager
+def _context(domain: int):
     import rclpy
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
@@ -179,10 +182,10 @@ def ros_context(ros_domain):
     # rcl reads the discovery range from this process's environment when the context starts.
     saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID",
                                             "ROS_STATIC_PEERS", "ROS_LOCALHOST_ONLY")}
-    os.environ.update({k: v for k, v in _local_env(ros_domain).items() if k in saved})
+    os.environ.update({k: v for k, v in local_env(domain).items() if k in saved})
     os.environ.pop("ROS_LOCALHOST_ONLY", None)
     ctx = Context()
-    rclpy.init(context=ctx, domain_id=ros_domain, signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
     try:
         yield ctx
     finally:
@@ -192,6 +195,18 @@ def ros_context(ros_domain):
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+@pytest.fixture
+def ros_context(ros_domain):
+    with _context(ros_domain) as ctx:
+        yield ctx
+
+
+@pytest.fixture(scope="module")
+def ros_context_module(ros_domain):
+    with _context(ros_domain) as ctx:
+        yield ctx
 
 
 @pytest.fixture
@@ -209,7 +224,7 @@ def ros_launch(ros_environ, tmp_path):
     started: list[RosProcess] = []
 
     def launch(argv: list[str], name: str, env: dict | None = None) -> RosProcess:
-        p = RosProcess(argv, name, ros_environ if env is None else _local_env(int(ros_environ["ROS_DOMAIN_ID"]), env),
+        p = RosProcess(argv, name, ros_environ if env is None else local_env(int(ros_environ["ROS_DOMAIN_ID"]), env),
                        tmp_path)
         started.append(p)
         return p

@@ -81,11 +81,17 @@ def test_command_and_beacon_labels():
 
 
 @settings(max_examples=40, deadline=None)
-@given(agent=st.integers(0, 63), head=st.integers(0, 63), tick=st.integers(0, 2**31 - 1),
+@given(agent=st.integers(0, 63), head=st.integers(-1, 63), tick=st.integers(0, 2**31 - 1),
        vec=st.lists(st.floats(-1e6, 1e6, width=32), min_size=0, max_size=64))
 def test_cluster_message_round_trip_property(agent, head, tick, vec):
     m = pm.ClusterMessage(agent, head, tick, np.array(vec, np.float32))
     assert pm.ClusterMessage.from_msg(wire(m.to_msg())) == m
+
+
+def test_cluster_message_head_tells_the_role():
+    v = np.zeros(4, np.float32)
+    assert [pm.ClusterMessage(3, h, 12, v).role for h in (3, 7, -1)] == ["head", "member", "undefined"]
+    assert pm.ClusterMessage.from_msg(pm.ClusterMessage(3, -1, 12, v).to_msg(), pm.Expect(n_agents=8)).head == -1
 
 
 # --- rejections -----------------------------------------------------------------------------
@@ -126,6 +132,7 @@ CASES = [
     (pm.Command, lambda: pm.Command(2, 12, 1).to_msg(), E, pm.SpoofError),
     (pm.Command, lambda: pm.Command(3, 11, 1).to_msg(), E, pm.StaleTickError),
     (pm.ClusterMessage, lambda: pm.ClusterMessage(3, 8, 12, np.zeros(32)).to_msg(), E, pm.UnknownAgentError),
+    (pm.ClusterMessage, lambda: relabel(SAMPLES[2].to_msg(), "pico.cluster/1 agent=3 head=-2 tick=12"), pm.ANY, pm.RangeError),
     (pm.ClusterMessage, lambda: pm.ClusterMessage(3, 7, 12, np.zeros(31)).to_msg(), E, pm.ShapeError),
     (pm.Broadcast, lambda: pm.Broadcast(3, 12, (1, 8), np.zeros(32)).to_msg(), E, pm.UnknownAgentError),
     (pm.Broadcast, lambda: relabel(pm.Broadcast(3, 12, (1,), np.zeros(32)).to_msg(), "pico.broadcast/1 agent=3 tick=12 to=1,1"), pm.ANY, pm.MalformedError),

@@ -8,7 +8,6 @@ the agents 0.2 s per protocol phase (two phases can time out in the tick a head 
 from __future__ import annotations
 
 import json
-import os
 import sys
 import time
 from collections import defaultdict
@@ -17,7 +16,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest_ros import RosProbe, RosProcess, _local_env, python_node_argv, ros_domain, ros_environ  # noqa: F401
+from conftest_ros import RosProbe, RosProcess, python_node_argv
 from models.config import NetConfig
 from models.export import export
 from models.network import PicoNet
@@ -36,30 +35,7 @@ def _instance():
 
 
 @pytest.fixture(scope="module")
-def context(ros_domain):
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.signals import SignalHandlerOptions
-
-    keys = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", "ROS_STATIC_PEERS", "ROS_LOCALHOST_ONLY")
-    saved = {k: os.environ.get(k) for k in keys}
-    os.environ.update({k: v for k, v in _local_env(ros_domain).items() if k in keys})
-    os.environ.pop("ROS_LOCALHOST_ONLY", None)
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=ros_domain, signal_handler_options=SignalHandlerOptions.NO)
-    try:
-        yield ctx
-    finally:
-        rclpy.try_shutdown(context=ctx)
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
-@pytest.fixture(scope="module")
-def scenario(context, ros_environ, tmp_path_factory):
+def scenario(ros_context_module, ros_environ, tmp_path_factory):
     from diagnostic_msgs.msg import DiagnosticArray
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import Float32MultiArray, MultiArrayDimension
@@ -82,37 +58,36 @@ def scenario(context, ros_environ, tmp_path_factory):
     sim = RosProcess(python_node_argv("pico_ros.sim_node", params={
         "map": str(map_path), "scen": str(scen_path), "max_steps": 400, "cmd_deadline_s": 0.8,
         "tick_period_s": 0.1, "results": str(results)}), "sim", ros_environ, tmp)
-    probe = RosProbe(context, "pico_faults_probe")
+    probe = RosProbe(ros_context_module, "pico_faults_probe")
     out = {"tmp": tmp}
     try:
         clock = probe.subscribe(topics.CLOCK, Clock, topics.CLOCK_QOS)
-        raw_beacons = probe.subscribe(topics.BEACONS, Float32MultiArray, topics.SHARED_QOS)
+        raw_cluster = probe.subscribe(topics.CLUSTER, Float32MultiArray, topics.SHARED_QOS)
         diags = probe.subscribe(topics.DIAGNOSTICS, DiagnosticArray, topics.DIAGNOSTICS_QOS)
         tick = lambda: clock[-1].clock.sec if clock else -1  # noqa: E731
 
         parsed = {"n": 0, "roles": defaultdict(list)}
 
         def roles():
-            """(agent, tick) -> roles of its beacons in order (the last one: after the election)."""
-            for m in raw_beacons[parsed["n"]:]:
+            """(agent, tick) -> [its role after the election], from its cluster message."""
+            for m in raw_cluster[parsed["n"]:]:
                 try:
-                    b = Beacon.from_msg(m)
+                    c = ClusterMessage.from_msg(m)
                 except SchemaError:
                     continue  # our own garbage
-                if b.tick > 2:  # ticks 1 and 2: our own spoofs
-                    parsed["roles"][(b.agent, b.tick)].append(b.role)
-            parsed["n"] = len(raw_beacons)
+                parsed["roles"][(c.agent, c.tick)].append(c.role)
+            parsed["n"] = len(raw_cluster)
             return parsed["roles"]
 
         def complete_tick():
-            """The latest tick >= 6 for which we heard every agent's post-election beacon (the
-            probe may discover some agents' writers later than the sim starts)."""
+            """The latest tick >= 6 for which we heard every agent's cluster message (the probe
+            may discover some agents' writers later than the sim starts)."""
             r = roles()
-            done = [t for t in range(6, tick() + 1) if all(len(r.get((i, t), ())) == 2 for i in range(N))]
+            done = [t for t in range(6, tick() + 1) if all(len(r.get((i, t), ())) == 1 for i in range(N))]
             return done[-1] if done else None
 
         assert probe.spin_until(lambda: complete_tick() is not None, 120), \
-            f"the sim never got going (tick {tick()}, beacons {dict(roles())})"
+            f"the sim never got going (tick {tick()}, roles {dict(roles())})"
         t = complete_tick()
         heads = [i for i in range(N) if roles()[(i, t)][-1:] == ["head"]]
         assert len(heads) == 1, f"one head expected at tick {t}: {dict(roles())}"
