@@ -19,11 +19,13 @@ episodes; `episode` counts episodes from 0 so an agent knows when to reset its m
 from __future__ import annotations
 
 import array
+import struct
 from dataclasses import dataclass
 
 import numpy as np
 from std_msgs.msg import Float32MultiArray, UInt8MultiArray
 
+from . import cdr
 from .base import (ANY, Expect, Schema, check_agent, check_cell, check_int, check_sender,
                    check_tick, float_array, layout, read_layout)
 from .envelope import format_label, parse_label, to_int, to_ints
@@ -40,6 +42,18 @@ def _f32_data(*parts) -> array.array:
 
 def _f32_values(msg) -> np.ndarray:
     return np.frombuffer(msg.data, dtype=np.float32) if len(msg.data) else np.zeros(0, np.float32)
+
+
+_F32 = struct.Struct("<f")
+
+
+def observation_bytes(agent: int, episode: int, tick: int, row: int, col: int, fov: int, values) -> bytes:
+    """A serialized pico.obs/1 message from trusted values (the sim's own observation, not
+    re-validated): `values` = goal vector (3) + the (4, fov, fov) window flattened, float32."""
+    label = format_label(Observation.NAME, Observation.VERSION,
+                         {"agent": agent, "episode": episode, "tick": tick, "row": row, "col": col})
+    return cdr.float32_multiarray(cdr.layout(label, tuple(zip(Observation.AXES, (N_CHANNELS, fov, fov))), offset=3),
+                                  np.asarray(values, "<f4").tobytes())
 
 
 def _ints(schema: str, fields: dict, keys: tuple[str, ...]) -> dict[str, int]:
@@ -91,6 +105,11 @@ class Observation(Schema):
             layout=layout(label, tuple(zip(self.AXES, (N_CHANNELS, f, f))), offset=3),
             data=_f32_data(self.goal_vec, self.fov))
 
+    def to_bytes(self) -> bytes:
+        """to_msg(), serialized (pico_msgs_py.cdr)."""
+        return observation_bytes(self.agent, self.episode, self.tick, self.row, self.col, self.fov.shape[1],
+                                 np.concatenate([self.goal_vec, self.fov.ravel()]))
+
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "Observation":
         label, sizes = read_layout(cls.NAME, msg, cls.AXES, offset=3)
@@ -135,6 +154,10 @@ class Beacon(Schema):
         label = format_label(self.NAME, self.VERSION, {k: getattr(self, k) for k in self.KEYS})
         return Float32MultiArray(layout=layout(label, (("priority", 1),)),
                                  data=_f32_data([self.priority]))
+
+    def to_bytes(self) -> bytes:
+        label = format_label(self.NAME, self.VERSION, {k: getattr(self, k) for k in self.KEYS})
+        return cdr.float32_multiarray(cdr.layout(label, (("priority", 1),)), _F32.pack(self.priority))
 
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "Beacon":
@@ -190,6 +213,11 @@ class ClusterMessage(Schema):
         return Float32MultiArray(layout=layout(label, (("message", self.vector.shape[0]),)),
                                  data=_f32_data(self.vector))
 
+    def to_bytes(self) -> bytes:
+        label = format_label(self.NAME, self.VERSION, {k: getattr(self, k) for k in self.KEYS})
+        return cdr.float32_multiarray(cdr.layout(label, (("message", self.vector.shape[0]),)),
+                                      self.vector.astype("<f4").tobytes())
+
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "ClusterMessage":
         label, _ = read_layout(cls.NAME, msg, cls.AXES, offset=0)
@@ -233,6 +261,11 @@ class Broadcast(Schema):
         return Float32MultiArray(layout=layout(label, (("message", self.vector.shape[0]),)),
                                  data=_f32_data(self.vector))
 
+    def to_bytes(self) -> bytes:
+        label = format_label(self.NAME, self.VERSION, {"agent": self.agent, "tick": self.tick, "to": self.to})
+        return cdr.float32_multiarray(cdr.layout(label, (("message", self.vector.shape[0]),)),
+                                      self.vector.astype("<f4").tobytes())
+
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "Broadcast":
         label, _ = read_layout(cls.NAME, msg, cls.AXES, offset=0)
@@ -266,6 +299,10 @@ class Command(Schema):
     def to_msg(self) -> UInt8MultiArray:
         label = format_label(self.NAME, self.VERSION, {"agent": self.agent, "tick": self.tick})
         return UInt8MultiArray(layout=layout(label, (("action", 1),)), data=[self.action])
+
+    def to_bytes(self) -> bytes:
+        label = format_label(self.NAME, self.VERSION, {"agent": self.agent, "tick": self.tick})
+        return cdr.uint8_multiarray(cdr.layout(label, (("action", 1),)), bytes((self.action,)))
 
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "Command":

@@ -97,6 +97,7 @@ class AgentNode:
         self.core.on_goal(g.row, g.col)
 
     def publish(self, kind: str, msg) -> bool:
+        """msg: a message, or its serialized bytes."""
         if kind == "cmd":
             if self.pub_cmd is None:
                 self.core.counters["cmd_not_ready"] += 1
@@ -128,8 +129,9 @@ class PeerRouter(PeerBus):
         self._last_diag_tick = -1
         self.on_command = self._maybe_report
 
+        # raw: the bytes as sent, so our own echo is told apart without deserializing it
         self.subs = [node.create_subscription(Float32MultiArray, topic, lambda m, k=kind: self.receive(k, m),
-                                              t.SHARED_QOS)
+                                              t.SHARED_QOS, raw=True)
                      for kind, topic in (("beacon", t.BEACONS), ("cluster", t.CLUSTER), ("cast", t.BROADCAST))]
         node.create_subscription(OccupancyGrid, t.MAP, self._on_map, t.LATCHED_QOS)
         self.pub_diag = node.create_publisher(DiagnosticArray, t.DIAGNOSTICS, t.DIAGNOSTICS_QOS)

@@ -147,20 +147,21 @@ class TickBuffer:
     cluster: dict = field(default_factory=dict)   # sender -> ClusterMessage
     casts: dict = field(default_factory=dict)     # sender -> Broadcast
     local: list = field(default_factory=list)     # the local agents that have started this tick
-    _cells: np.ndarray | None = None              # their cells, (len(local), 2)
+    _seeing: dict = field(default_factory=dict)   # cell -> seeing(cell), while `local` is unchanged
 
     def join(self, core) -> None:
         self.local.append(core)
-        self._cells = None
+        self._seeing.clear()
 
     def seeing(self, cell, radius: int) -> list:
-        """The local agents of this tick whose window holds `cell`."""
-        if not self.local:
-            return []
-        if self._cells is None:
-            self._cells = np.array([a.pos for a in self.local], np.int64)
-        near = (np.abs(self._cells - np.asarray(cell)) <= radius).all(1)
-        return [self.local[k] for k in np.flatnonzero(near)]
+        """The local agents of this tick whose window holds `cell` (a sender's beacon, cluster
+        message and broadcast ask for the same cell)."""
+        got = self._seeing.get(cell)
+        if got is None:
+            r, c = cell
+            got = self._seeing[cell] = [a for a in self.local
+                                        if abs(a.pos[0] - r) <= radius and abs(a.pos[1] - c) <= radius]
+        return got
 
 
 class AgentCore:
@@ -389,20 +390,16 @@ MAX_BUFFERED_TICKS = 4   # ticks a process keeps (the current ones and a little 
 OBS_GATHER_S = 0.005     # wait at most this long for the rest of a tick's observations
 
 
-def fingerprint(ros_msg) -> tuple:
-    """(envelope label, payload bytes): equal for a message and its copy coming back over DDS."""
-    dims = ros_msg.layout.dim
-    return (dims[0].label if len(dims) else "", bytes(ros_msg.data))
-
-
 class PeerBus:
     """What the agents of one process share, without rclpy: the per-tick buffers of peer messages
     (each parsed once), the drop counters, and direct delivery of the local agents' messages to
     each other. `publish(agent_id, kind, ros_msg)` sends on the wire; `receive(kind, ros_msg)` is
-    the wire's input. Work is queued and run by `run()`, never re-entered, so a poke never lands
+    the wire's input; both carry serialized messages (bytes: pico_msgs_py.cdr), so our own
+    messages coming back are recognised without parsing them. Work is queued and run by `run()`, never re-entered, so a poke never lands
     inside another agent's step."""
 
     SCHEMAS = {"beacon": Beacon, "cluster": ClusterMessage, "cast": Broadcast}
+    KINDS = {Beacon: "beacon", ClusterMessage: "cluster", Broadcast: "cast", Command: "cmd"}
 
     def __init__(self, cfg: AgentConfig, message_size: int, publish, batcher: "BatchingModule | None" = None):
         from pico_msgs_py import Expect
@@ -434,15 +431,15 @@ class PeerBus:
         return buf
 
     def send(self, core: AgentCore, msg) -> None:
-        kind = "cmd" if isinstance(msg, Command) else next(k for k, v in self.SCHEMAS.items() if isinstance(msg, v))
-        ros_msg = msg.to_msg()
+        kind = self.KINDS[type(msg)]
+        raw = msg.to_bytes()
         if kind == "cmd":
-            self.publish(core.id, kind, ros_msg)
+            self.publish(core.id, kind, raw)
             if self.on_command:
                 self.on_command(core)
             return
-        self.echo.setdefault(msg.tick, Counter())[fingerprint(ros_msg)] += 1
-        self.publish(core.id, kind, ros_msg)
+        self.echo.setdefault(msg.tick, Counter())[raw] += 1
+        self.publish(core.id, kind, raw)
         self._queue.append(lambda: self._store(kind, msg))
 
     def run(self, work) -> None:
@@ -462,17 +459,22 @@ class PeerBus:
         finally:
             self._busy = False
 
-    def receive(self, kind: str, ros_msg) -> None:
-        """A message from the wire: our own echo is skipped, bad ones are dropped and counted."""
+    def receive(self, kind: str, raw) -> None:
+        """A message from the wire (serialized bytes, or a Float32MultiArray): our own echo is
+        skipped, bad ones are dropped and counted."""
+        from rclpy.serialization import deserialize_message, serialize_message
+        from std_msgs.msg import Float32MultiArray
+
         from pico_msgs_py import SchemaError
 
-        fp = fingerprint(ros_msg)
+        if not isinstance(raw, bytes):
+            raw = serialize_message(raw)
         for box in self.echo.values():
-            if box.get(fp):
-                box[fp] -= 1  # our own message coming back; already delivered locally
+            if box.get(raw):
+                box[raw] -= 1  # our own message coming back; already delivered locally
                 return
         try:
-            msg = self.SCHEMAS[kind].from_msg(ros_msg, self.expect[kind])
+            msg = self.SCHEMAS[kind].from_msg(deserialize_message(raw, Float32MultiArray), self.expect[kind])
         except SchemaError as e:
             self.dropped[e.reason] += 1
             return

@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pico_msgs_py import (Beacon, CellPose, Command, Expect, GridMap, Metrics, Observation,
-                          SchemaError, clock_msg)
+from pico_msgs_py import Beacon, CellPose, Command, Expect, GridMap, Metrics, SchemaError, clock_msg
+from pico_msgs_py.agent import observation_bytes
 from pico_msgs_py.markers import scene_markers
 from pico_ros.env import apply_ros_env
 from sim.env import BatchEnv
@@ -340,9 +340,11 @@ class SimNode:
         obs, goal_vec = env.observe()
         self.pending[:] = -1
         self.collecting = True
+        # Serialized in one go from the env's arrays (valid by construction, so not re-checked
+        # field by field as Observation() would): the sim sends n x 487 floats every tick.
+        values = np.concatenate([goal_vec[0], obs[0].reshape(self.n, -1)], axis=1).astype("<f4")
         for i, (r, c) in enumerate(pos.tolist()):
-            o = Observation(i, self.episode, self.tick, r, c, obs[0, i], goal_vec[0, i])
-            self.pub_obs[i].publish(o.to_msg())
+            self.pub_obs[i].publish(observation_bytes(i, self.episode, self.tick, r, c, self.cfg.fov, values[i]))
 
     def _collect(self) -> tuple[np.ndarray, int]:
         """The actions for the current tick: commands received before the deadline, else stay."""

@@ -8,6 +8,8 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from rclpy.serialization import deserialize_message
+from std_msgs.msg import UInt8MultiArray
 
 from models.cbrp import CBRPConfig
 from models.config import NetConfig
@@ -61,7 +63,7 @@ class Wire:
             if agent_id in self.mute:
                 return
             if kind == "cmd":
-                c = Command.from_msg(ros_msg)
+                c = Command.from_msg(deserialize_message(ros_msg, UInt8MultiArray))
                 self.commands[c.agent] = c
             else:
                 self.queue.append((kind, ros_msg))

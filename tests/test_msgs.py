@@ -94,6 +94,19 @@ def test_cluster_message_head_tells_the_role():
     assert pm.ClusterMessage.from_msg(pm.ClusterMessage(3, -1, 12, v).to_msg(), pm.Expect(n_agents=8)).head == -1
 
 
+@pytest.mark.parametrize("m", SAMPLES[:5], ids=lambda m: m.NAME)
+def test_to_bytes_is_the_serialized_message(m):
+    msg = m.to_msg()
+    assert deserialize_message(m.to_bytes(), type(msg)) == msg
+    assert type(m).from_msg(deserialize_message(m.to_bytes(), type(msg))) == m
+
+
+def test_observation_bytes_from_the_sims_arrays():
+    o = obs()
+    values = np.concatenate([o.goal_vec, o.fov.ravel()])
+    assert pm.agent.observation_bytes(3, 1, 12, 4, 5, 11, values) == o.to_bytes()
+
+
 # --- rejections -----------------------------------------------------------------------------
 
 def relabel(msg, label):
