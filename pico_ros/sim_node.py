@@ -1,7 +1,7 @@
 """`pico-sim`: the simulator as a ROS 2 node, a thin adapter around sim.env.BatchEnv (B = 1).
 
 Per episode it publishes the map and each agent's goal (latched); then per tick: /clock
-(tick t = t seconds of sim time), each agent's pose and observation, markers and /diagnostics;
+(tick t = t seconds of sim time), each agent's observation and pose, markers and /diagnostics;
 it collects each agent's command for that tick until all have come or `cmd_deadline_s` has
 passed (a missing command means stay, and is counted), and steps the env, so the step rules
 are sim's. Malformed, spoofed and stale commands are dropped and counted. After each episode
@@ -329,22 +329,23 @@ class SimNode:
         return rec
 
     def _publish_state(self, env) -> None:
+        """/clock, then the observations (so the agents start at once: the poses and markers are
+        built while they work), then poses and markers."""
         self.pub_clock.publish(clock_msg(self.tick))
         pos = env.pos[0]
+        if not env.done[0]:  # the final state is shown, not acted on
+            obs, goal_vec = env.observe()
+            self.pending[:] = -1
+            self.collecting = True
+            # Serialized in one go from the env's arrays (valid by construction, so not re-checked
+            # field by field as Observation() would): the sim sends n x 487 floats every tick.
+            values = np.concatenate([goal_vec[0], obs[0].reshape(self.n, -1)], axis=1).astype("<f4")
+            for i, (r, c) in enumerate(pos.tolist()):
+                self.pub_obs[i].publish(observation_bytes(i, self.episode, self.tick, r, c, self.cfg.fov, values[i]))
         for i, (r, c) in enumerate(pos.tolist()):
             self.pub_pose[i].publish(CellPose(r, c, self.tick).to_msg(self.frame))
         if self.cfg.markers:
             self.pub_markers.publish(scene_markers(self.frame, self.tick, pos, env.goals[0], self.roles, self.cfg.fov))
-        if env.done[0]:
-            return  # the final state is shown, not acted on
-        obs, goal_vec = env.observe()
-        self.pending[:] = -1
-        self.collecting = True
-        # Serialized in one go from the env's arrays (valid by construction, so not re-checked
-        # field by field as Observation() would): the sim sends n x 487 floats every tick.
-        values = np.concatenate([goal_vec[0], obs[0].reshape(self.n, -1)], axis=1).astype("<f4")
-        for i, (r, c) in enumerate(pos.tolist()):
-            self.pub_obs[i].publish(observation_bytes(i, self.episode, self.tick, r, c, self.cfg.fov, values[i]))
 
     def _collect(self) -> tuple[np.ndarray, int]:
         """The actions for the current tick: commands received before the deadline, else stay."""
