@@ -40,6 +40,7 @@ from .cbrp import CBRPConfig
 from .config import NetConfig
 from .dataset import Episode, load_dir
 from .network import PicoNet
+from .policy import valid_actions
 
 NETS = {
     "default": NetConfig(),
@@ -53,6 +54,10 @@ class TrainConfig:
     net: NetConfig = field(default_factory=NetConfig)
     cbrp: CBRPConfig = field(default_factory=CBRPConfig)
     alpha: float = 0.5  # weight of the priority BCE
+    # Weight of PRIMAL's valid-action loss: BCE(sigmoid(policy logits), valid moves). The expert
+    # never tries an invalid move, so cloning alone leaves the argmax free to bump into walls and
+    # agents forever in states the expert never reached; this term teaches what is invalid.
+    valid_coef: float = 0.0
     lr: float = 1e-3
     lr_final: float = 0.05  # final lr as a fraction of lr (cosine decay over the budget)
     chunk: int = 16  # truncated-BPTT length
@@ -163,13 +168,19 @@ def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return (x * mask).sum() / mask.sum().clamp_min(1.0)
 
 
-def chunk_losses(out: dict, b: Batch, sl: slice, alpha: float) -> tuple[torch.Tensor, dict]:
+def chunk_losses(out: dict, b: Batch, sl: slice, alpha: float, valid_coef: float = 0.0
+                 ) -> tuple[torch.Tensor, dict]:
     m = b.mask[sl]
     ce = F.cross_entropy(out["policy"].flatten(0, 2), b.action[sl].flatten(), reduction="none").view_as(m)
     bce = lambda key: F.binary_cross_entropy_with_logits(out[key], getattr(b, key)[sl], reduction="none")
     terms = {"ce": _masked_mean(ce, m), "priority_bce": _masked_mean(bce("priority"), m),
              "blocking_bce": _masked_mean(bce("blocking"), m), "on_goal_bce": _masked_mean(bce("on_goal"), m)}
     loss = terms["ce"] + alpha * terms["priority_bce"] + terms["blocking_bce"] + terms["on_goal_bce"]
+    if valid_coef:
+        valid = torch.from_numpy(valid_actions(b.obs[sl].numpy())).float()  # (T, G, N, 5)
+        vb = F.binary_cross_entropy_with_logits(out["policy"], valid, reduction="none").mean(-1)
+        terms["valid_bce"] = _masked_mean(vb, m)
+        loss = loss + valid_coef * terms["valid_bce"]
     with torch.no_grad():
         acc = {"acc_action": _masked_mean((out["policy"].argmax(-1) == b.action[sl]).float(), m)}
         for key in ("priority", "blocking", "on_goal"):
@@ -199,7 +210,7 @@ def run_batch(net: PicoNet, target: PicoNet, b: Batch, cfg: TrainConfig, optim=N
         routing = torch.from_numpy(routing).float()
         with torch.set_grad_enabled(optim is not None):
             out = net(b.obs[sl], b.goal_vec[sl], routing, h, c)
-            loss, metrics = chunk_losses(out, b, sl, cfg.alpha)
+            loss, metrics = chunk_losses(out, b, sl, cfg.alpha, cfg.valid_coef)
         if optim is not None:
             optim.zero_grad(set_to_none=True)
             loss.backward()

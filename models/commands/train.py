@@ -20,6 +20,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--net", choices=["default", "tiny", "paper"], default="default", help="network sizes")
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--chunk", type=int, default=16, help="truncated-BPTT length (steps)")
+    p.add_argument("--valid-coef", type=float, default=0.0,
+                   help="weight of PRIMAL's valid-action loss (0.5 in PRIMAL's RL loss)")
     p.add_argument("--agents-per-batch", type=int, default=128)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2, help="torch threads")
@@ -40,7 +42,7 @@ def run(args) -> int:
     if args.minutes is None and args.iterations is None:
         args.minutes = 60.0
     try:
-        cfg = TrainConfig(net=NETS[args.net], lr=args.lr, chunk=args.chunk,
+        cfg = TrainConfig(net=NETS[args.net], lr=args.lr, chunk=args.chunk, valid_coef=args.valid_coef,
                           agents_per_batch=args.agents_per_batch, minutes=args.minutes,
                           iterations=args.iterations, seed=args.seed, threads=args.threads,
                           val_every_s=args.val_every, checkpoint_every_s=args.checkpoint_every)
