@@ -8,6 +8,14 @@ cores busy, during the episode) and peak resident memory, for the agent processe
 Targets: >= 10 ticks/s with 64 agents in one process on 2 cores; agent tick latency p99 <= 50 ms.
 The machine's load average is printed with the figures: on a shared 2-core machine other jobs
 slow both the ticks and the latencies.
+
+Reading the agent latency of the one-process layout: its 64 agents share one Python thread, and
+every agent's beacon round waits for the beacons of the agents in its view, so the whole process
+works through the tick as one burst: each agent's latency (its observation's receipt to its
+command) is close to the burst's length, i.e. the process's CPU per tick divided by the share
+of a core it gets, not its own few hundred microseconds of work. The per-phase columns show
+where the burst goes (encode includes waiting for the rest of the observations and the batched
+forward pass).
 """
 from __future__ import annotations
 
