@@ -38,7 +38,7 @@ def _marker(header: Header, ns: str, mid: int, kind: int, scale: float) -> Marke
 
 def scene_markers(frame: GridFrame, tick: int, pos, goals, roles: dict | None = None,
                   fov: int = 11) -> MarkerArray:
-    """pos, goals (N, 2) cells; roles: agent id -> CBRP role name (from the beacons), optional."""
+    """pos, goals (N, 2) cells; roles: agent id -> CBRP role name (from the cluster messages), optional."""
     pos, goals, roles = np.asarray(pos), np.asarray(goals), roles or {}
     res, header = frame.resolution, Header(stamp=tick_time(tick), frame_id=FRAME)
     xy = lambda cells: np.stack(frame.cell_to_xy(cells[:, 0], cells[:, 1]), -1).tolist() if len(cells) else []

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pico_msgs_py import Beacon, CellPose, Command, Expect, GridMap, Metrics, SchemaError, clock_msg
+from pico_msgs_py import CellPose, ClusterMessage, Command, Expect, GridMap, Metrics, SchemaError, clock_msg
 from pico_msgs_py.agent import observation_bytes
 from pico_msgs_py.markers import scene_markers
 from pico_ros.env import apply_ros_env
@@ -192,13 +192,14 @@ class SimNode:
         self.pub_goal = [node.create_publisher(PoseStamped, t.goal_topic(i), t.LATCHED_QOS) for i in range(self.n)]
         self.sub_cmd = [node.create_subscription(UInt8MultiArray, t.cmd_topic(i), self._command_cb(i), t.COMMAND_QOS)
                         for i in range(self.n)]
-        # The beacons only colour the markers: without them, the sim does not parse ~2 per agent per tick.
-        self.sub_beacons = (node.create_subscription(Float32MultiArray, t.BEACONS, self._on_beacon, t.SHARED_QOS)
+        # The agents' roles only colour the markers: they come from the cluster messages (each
+        # agent's role after the election), parsed only when markers are on (one per agent per tick).
+        self.sub_cluster = (node.create_subscription(Float32MultiArray, t.CLUSTER, self._on_cluster, t.SHARED_QOS)
                             if self.cfg.markers else None)
         self.pending = np.full(self.n, -1, dtype=np.int64)
         self.collecting = False
         self.dropped = Counter()        # command drops by reason, this episode
-        self.beacon_dropped = Counter()
+        self.cluster_dropped = Counter()
         self.roles: dict[int, str] = {}
 
     # --- callbacks (never raise: a bad message is counted, not fatal) -------------------------
@@ -223,16 +224,16 @@ class SimNode:
                 self.pending[agent] = cmd.action
         return cb
 
-    def _on_beacon(self, msg):
+    def _on_cluster(self, msg):
         try:
-            b = Beacon.from_msg(msg, Expect(n_agents=self.n))
+            c = ClusterMessage.from_msg(msg, Expect(n_agents=self.n))
         except SchemaError as e:
-            self.beacon_dropped[e.reason] += 1
+            self.cluster_dropped[e.reason] += 1
             return
         except Exception:  # noqa: BLE001
-            self.beacon_dropped["error"] += 1
+            self.cluster_dropped["error"] += 1
             return
-        self.roles[b.agent] = b.role
+        self.roles[c.agent] = c.role
 
     # --- the loop ------------------------------------------------------------------------------
 
@@ -289,7 +290,7 @@ class SimNode:
         for i, g in enumerate(inst.goals.tolist()):
             self.pub_goal[i].publish(CellPose(g[0], g[1], self.tick).to_msg(self.frame))
         self.dropped.clear()
-        self.beacon_dropped.clear()
+        self.cluster_dropped.clear()
         self.roles.clear()
         start_tick, missing_total, tick_wall = self.tick, 0, []
         paths = [[p] for p in env.pos[0].tolist()]
@@ -321,7 +322,7 @@ class SimNode:
         rec["ros"] = {
             "first_tick": start_tick, "last_tick": self.tick, "missing_commands": missing_total,
             "dropped_commands": dict(sorted(self.dropped.items())),
-            "dropped_beacons": dict(sorted(self.beacon_dropped.items())),
+            "dropped_cluster_messages": dict(sorted(self.cluster_dropped.items())),
             "wall_s": round(time.perf_counter() - t_ep, 3),
             "tick_p50_ms": _percentile_ms(tick_wall, 50), "tick_p99_ms": _percentile_ms(tick_wall, 99),
         }

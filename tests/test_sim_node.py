@@ -140,7 +140,7 @@ def test_sim_node_runs_episodes_with_a_scripted_agent(tmp_path, ros_probe, ros_l
     diags = ros_probe.subscribe(t.DIAGNOSTICS, DiagnosticArray, t.DIAGNOSTICS_QOS)
     markers = ros_probe.subscribe(t.MARKERS, MarkerArray, t.MARKERS_QOS)
     cmd_pubs = [ros_probe.publisher(t.cmd_topic(i), UInt8MultiArray, t.COMMAND_QOS) for i in range(2)]
-    beacon_pub = ros_probe.publisher(t.BEACONS, Float32MultiArray, t.SHARED_QOS)
+    cluster_pub = ros_probe.publisher(t.CLUSTER, Float32MultiArray, t.SHARED_QOS)
     first_tick: dict[int, int] = {}
     seen = []
 
@@ -157,8 +157,8 @@ def test_sim_node_runs_episodes_with_a_scripted_agent(tmp_path, ros_probe, ros_l
                 cmd_pubs[0].publish(pm.Command(1, o.tick, W).to_msg())      # spoofed
                 cmd_pubs[0].publish(pm.Command(0, o.tick - 1, W).to_msg())  # stale
                 cmd_pubs[0].publish(UInt8MultiArray(data=[3]))              # malformed
-            role = "head" if i == 0 else "member"
-            beacon_pub.publish(pm.Beacon(i, o.tick, o.row, o.col, role, 0.5).to_msg())
+            head = 0  # agent 0 leads, agent 1 is its member
+            cluster_pub.publish(pm.ClusterMessage(i, head, o.tick, np.zeros(4, np.float32)).to_msg())
             action = SCRIPT[i][step] if step < len(SCRIPT[i]) else STAY
             cmd_pubs[i].publish(pm.Command(i, o.tick, action).to_msg())
         return on_obs
@@ -202,7 +202,7 @@ def test_sim_node_runs_episodes_with_a_scripted_agent(tmp_path, ros_probe, ros_l
     final = [m for d in diags for m in pm.Metrics.from_msg(d) if m.values.get("done") == 1]
     assert [(m.episode, m.values["SR"], m.values["MS"]) for m in final] == [(0, 100.0, 7), (1, 100.0, 7)]
     assert markers and markers[-1].markers[1].ns == "pico.markers/1 agents"
-    # Agent 0's beacons call it a head: its field of view is drawn as a cluster.
+    # Agent 0's cluster messages call it a head: its field of view is drawn as a cluster.
     assert any(m.ns == "pico.markers/1 clusters" for a in markers for m in a.markers)
 
 
@@ -213,8 +213,8 @@ def test_topic_names_and_types_through_the_graph(tmp_path, ros_probe, ros_launch
         "agents": 2, "size": 6, "start_timeout_s": 30.0}), "sim")
     want = {spec.resolve(i) if "<id>" in spec.name else spec.name: spec.type_name
             for spec in t.TOPICS for i in range(2)}
-    # The sim publishes or subscribes every topic except the agents' cluster and broadcast.
-    want = {k: v for k, v in want.items() if k not in (t.CLUSTER, t.BROADCAST)}
+    # The sim publishes or subscribes every topic except the agents' beacons and broadcast.
+    want = {k: v for k, v in want.items() if k not in (t.BEACONS, t.BROADCAST)}
     ok = ros_probe.spin_until(lambda: all(k in ros_probe.topic_types() for k in want), timeout=20)
     types = ros_probe.topic_types()
     assert ok, sorted(set(want) - set(types))
