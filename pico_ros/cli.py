@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import importlib.util
+import os
 import sys
 
 # command -> module. Keep sorted by the order a user meets them.
@@ -35,6 +36,9 @@ def _available() -> dict[str, str]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # OpenMP threads that spin while waiting make torch ~5x slower on a busy 2-core machine
+    # (measured); must be set before torch loads.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     argv = list(sys.argv[1:] if argv is None else argv)
     cmds = _available()
     if not argv or argv[0] in ("-h", "--help") or argv[0] not in cmds:
