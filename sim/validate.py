@@ -85,7 +85,7 @@ def validate_paths(instance: Instance, paths) -> np.ndarray:
     joint = pad_paths(plist)
     for t in range(joint.shape[1]):
         cells = joint[:, t, 0] * w + joint[:, t, 1]
-        uniq, first, counts = np.unique(cells, return_index=True, return_counts=True)
+        uniq, counts = np.unique(cells, return_counts=True)
         if (counts > 1).any():
             c = uniq[counts > 1][0]
             a, b = np.nonzero(cells == c)[0][:2]

@@ -67,11 +67,18 @@ def test_greedy_takes_shortest_steps_and_avoids_agents():
     from sim.env import BatchEnv
     from sim.instance import Instance
 
-    inst = Instance(np.zeros((1, 5), bool), [[0, 0], [0, 1]], [[0, 4], [0, 1]])
-    env = BatchEnv([inst])
+    rng = np.random.default_rng(0)
+    # agent 0 is blocked east by agent 1 (on its goal): it stays, since every other move is longer
+    blocked = BatchEnv([Instance(np.zeros((1, 5), bool), [[0, 0], [0, 1]], [[0, 4], [0, 1]])])
+    # free moves: agent 0 steps south onto its goal; agent 1 (obstacle north of it) goes east
+    grid = np.zeros((2, 3), bool)
+    grid[0, 1] = True
+    free = BatchEnv([Instance(grid, [[0, 0], [1, 1]], [[1, 0], [0, 2]])])
     g = GreedyPolicy()
-    g.reset(env, np.random.default_rng(0))
-    assert g.act(env, np.random.default_rng(0)).tolist() == [[0, 0]]  # blocked: stays; on goal: stays
+    g.reset(blocked, rng)
+    assert g.act(blocked, rng).tolist() == [[0, 0]]
+    g.reset(free, rng)
+    assert g.act(free, rng).tolist() == [[2, 1]]
 
 
 def test_unknown_planner():

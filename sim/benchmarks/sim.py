@@ -46,7 +46,7 @@ def _pogema(python, instances, actions, fov=11):
         "maps": ["\n".join("".join("#" if c else "." for c in row) for row in i.grid) for i in instances],
         "starts": [i.starts.tolist() for i in instances],
         "goals": [i.goals.tolist() for i in instances],
-        "actions": np.transpose(actions, (0, 1, 2)).tolist(),
+        "actions": actions.tolist(),
         "obs_radius": fov // 2,
     }
     out = subprocess.run([python, str(Path(__file__).with_name("pogema_worker.py"))],
