@@ -47,6 +47,7 @@ nothing outranks and that sees no head leads at once) and make it synchronous.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from typing import Iterable, NamedTuple, Sequence
 
@@ -239,18 +240,19 @@ def elect_one(me: AgentState, my_priority: float, my_pos, beacons: Iterable[Beac
     """One election round for one agent; `beacons` may hold any agents (those out of view and the
     agent's own beacon are ignored). Returns the agent's new state (role, wait, head)."""
     pi, i = float(my_priority), int(me.agent_id)
-    if not np.isfinite(pi):
+    if not math.isfinite(pi):
         raise ValueError(f"CBRP: agent {i} priority is not finite: {my_priority}")
     outranked = False
     best = None  # (priority, id) of the best head in view
-    for b in beacons:
+    r0, c0, radius = int(my_pos[0]), int(my_pos[1]), cfg.radius
+    for b in beacons:  # (the ROS agents call this for every agent, every tick: kept lean)
         j = int(b.agent_id)
-        if j == i or not _sees(my_pos, b.position, cfg):
+        if j == i or max(abs(int(b.position[0]) - r0), abs(int(b.position[1]) - c0)) > radius:
             continue
         pj = float(b.priority)
-        if not np.isfinite(pj):
+        if not math.isfinite(pj):
             raise ValueError(f"CBRP: beacon of agent {j} has a non-finite priority {b.priority}")
-        outranked |= _outranks(pj, j, pi, i, cfg)
+        outranked = outranked or _outranks(pj, j, pi, i, cfg)
         if b.role == HEAD and (best is None or pj > best[0] or (pj == best[0] and j < best[1])):
             best = (pj, j)
     role, wait = me.role, me.wait

@@ -158,12 +158,20 @@ class AgentPolicy:
         self.pos = tuple(int(v) for v in start)
         self._tick = None
 
-    def encode(self, obs: np.ndarray, goal_vec: np.ndarray, pos, goal) -> tuple[float, np.ndarray]:
-        """obs (4,f,f), goal_vec (3,) of this agent at `pos` -> (priority, message (M,))."""
-        with torch.inference_mode():
-            feats, prio, msg, self.h, self.c = self.model.module.encode(
-                torch.from_numpy(np.asarray(obs, np.float32)[None]),
-                torch.from_numpy(np.asarray(goal_vec, np.float32)[None]), self.h, self.c)
+    def memory(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The LSTM state (h, c) the next encode starts from."""
+        return self.h, self.c
+
+    def encode(self, obs: np.ndarray, goal_vec: np.ndarray, pos, goal, encoded=None) -> tuple[float, np.ndarray]:
+        """obs (4,f,f), goal_vec (3,) of this agent at `pos` -> (priority, message (M,)).
+        encoded: the module's encode outputs for exactly these inputs and memory(), computed in a
+        batch with other agents (pico_ros.agent_node.BatchingModule); None computes them here."""
+        if encoded is None:
+            with torch.inference_mode():
+                encoded = self.model.module.encode(torch.from_numpy(np.array(obs, np.float32)[None]),
+                                                   torch.from_numpy(np.array(goal_vec, np.float32)[None]),
+                                                   self.h, self.c)
+        feats, prio, msg, self.h, self.c = encoded
         self.pos = tuple(int(v) for v in pos)
         if self.cfg.priority == "learned":
             p = float(prio[0])
@@ -190,13 +198,28 @@ class AgentPolicy:
             raise RuntimeError(f"agent {self.agent_id} is not a head; only heads broadcast")
         return cbrp.broadcast_one(self.agent_id, self.pos, self._tick["message"], inbox, self.cfg.cbrp)
 
+    def receive(self, broadcasts: Iterable[tuple[int, Sequence[int], np.ndarray]]) -> np.ndarray:
+        """The message the policy head gets from the broadcasts heard (a head includes its own)."""
+        self._tick["received"] = cbrp.receive_one(self.agent_id, self.pos, self._tick["message"], broadcasts,
+                                                  self.cfg.cbrp)
+        return self._tick["received"]
+
+    def act_inputs(self) -> tuple[torch.Tensor, np.ndarray]:
+        """(features (1, H), received (M,)) of this tick, for a host that batches act()."""
+        return self._tick["features"], self._tick["received"]
+
+    def choose(self, logits: torch.Tensor) -> int:
+        """The action from this tick's act() logits (1, A): greedy, masked if configured."""
+        self._tick["logits"] = logits[0].numpy()
+        return int(_greedy(logits, self._tick["obs"][None], self.cfg.mask)[0])
+
     def decide(self, broadcasts: Iterable[tuple[int, Sequence[int], np.ndarray]]) -> int:
-        """The action from the broadcasts heard (a head includes its own)."""
-        received = cbrp.receive_one(self.agent_id, self.pos, self._tick["message"], broadcasts, self.cfg.cbrp)
+        """receive + act + choose: the action from the broadcasts heard (a head includes its own).
+        A host running many agents can instead batch act() over them (pico_ros.agent_node)."""
+        received = self.receive(broadcasts)
         with torch.inference_mode():
             logits = self.model.module.act(self._tick["features"], torch.from_numpy(received[None]))
-        self._tick["received"], self._tick["logits"] = received, logits[0].numpy()
-        return int(_greedy(logits, self._tick["obs"][None], self.cfg.mask)[0])
+        return self.choose(logits)
 
 
 # ---- planner registry (sim.planners) --------------------------------------------------------

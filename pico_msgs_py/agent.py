@@ -19,6 +19,7 @@ episodes; `episode` counts episodes from 0 so an agent knows when to reset its m
 from __future__ import annotations
 
 import array
+import math
 import struct
 from dataclasses import dataclass
 
@@ -29,7 +30,7 @@ from . import cdr
 from .base import (ANY, Expect, Schema, check_agent, check_cell, check_int, check_sender,
                    check_tick, float_array, layout, read_layout)
 from .envelope import format_label, parse_label, to_int, to_ints
-from .errors import MalformedError, RangeError, ShapeError
+from .errors import MalformedError, NonFiniteError, RangeError, ShapeError
 
 N_CHANNELS = 4
 N_ACTIONS = 5
@@ -142,7 +143,13 @@ class Beacon(Schema):
             object.__setattr__(self, k, check_int(n, k, getattr(self, k)))
         if self.role not in ROLES:
             raise RangeError(n, f"role {self.role!r} is not one of {ROLES}")
-        object.__setattr__(self, "priority", float(float_array(n, "priority", self.priority, ())))
+        try:
+            p = float(np.float32(self.priority))  # what travels: a float32
+        except (TypeError, ValueError):
+            raise MalformedError(n, "priority is not numeric") from None
+        if not math.isfinite(p):
+            raise NonFiniteError(n, "priority is NaN or infinity")
+        object.__setattr__(self, "priority", p)
 
     def check(self, expect: Expect = ANY) -> "Beacon":
         check_sender(self.NAME, self.agent, expect)

@@ -67,7 +67,7 @@ from models.cbrp import ROLE_NAMES
 from pico_msgs_py import Beacon, Broadcast, ClusterMessage, Command, Observation
 from sim.observe import AGENTS
 
-IDLE, BEACON, ROLE, CAST = "idle", "beacon", "role", "cast"
+IDLE, BEACON, ROLE, CAST, DECIDE = "idle", "beacon", "role", "cast", "decide"
 PHASES = ("encode", "beacon", "role", "cast", "decide", "tick")  # latency report keys
 LATENCY_WINDOW = 512  # ticks of latencies kept per agent
 _ROLE_CODES = {name: code for code, name in ROLE_NAMES.items()}  # "head" -> cbrp.HEAD, ...
@@ -188,9 +188,10 @@ class AgentCore:
     def on_goal(self, row: int, col: int) -> None:
         self.goal = (int(row), int(col))
 
-    def on_obs(self, obs: Observation, t_received: float | None = None) -> None:
+    def on_obs(self, obs: Observation, t_received: float | None = None, encoded=None) -> None:
         """A new tick. t_received: when the observation arrived (latencies count from there, so a
-        batched encode's wait is included)."""
+        batched encode's wait is included). encoded: this agent's row of a batched encode of
+        the same inputs (PeerBus._start_tick), used unless the agent starts a new episode."""
         if obs.tick <= self.tick:
             self.counters["stale"] += 1
             return
@@ -205,11 +206,14 @@ class AgentCore:
         if obs.episode != self.episode:
             self.policy.reset(pos, self.goal or pos)
             self.episode, self.silent = obs.episode, set()
+            encoded = None  # computed from the old episode's memory
         self.tick, self.obs, self.pos = obs.tick, obs, pos
-        _, self.message = self.policy.encode(np.array(obs.fov), np.array(obs.goal_vec), pos, self.goal or pos)
+        _, self.message = self.policy.encode(obs.fov, obs.goal_vec, pos, self.goal or pos, encoded)
         r = obs.fov.shape[-1] // 2
         self.window = (pos[0] - r, pos[1] - r, pos[0] + r, pos[1] + r)
-        cells = {(int(i) + pos[0] - r, int(j) + pos[1] - r) for i, j in np.argwhere(obs.fov[AGENTS] > 0)}
+        rows, cols = np.nonzero(obs.fov[AGENTS])
+        r0, c0 = pos[0] - r, pos[1] - r
+        cells = set(zip((rows + r0).tolist(), (cols + c0).tolist()))
         cells.discard(pos)
         self.occupied = cells
         self.silent &= cells
@@ -242,7 +246,7 @@ class AgentCore:
 
     def poll(self, now: float) -> None:
         """Apply the deadline of the current phase."""
-        if self.phase != IDLE and now >= self.deadline:
+        if self.phase not in (IDLE, DECIDE) and now >= self.deadline:
             self._timeout()
             self.advance()
 
@@ -297,6 +301,8 @@ class AgentCore:
                 if self.waiting:
                     return
                 self._decide()
+            else:  # DECIDE: the bus calls finish()
+                return
 
     def _elect(self) -> None:
         from models.cbrp import Beacon as CBRPBeacon
@@ -346,10 +352,16 @@ class AgentCore:
                      and j in cl and cl[j].head != j)
         if forged:  # broadcasts from peers that announced another role
             self.counters["spoofed"] += forged
-        self.last_action = self.policy.decide(casts)
+        self.policy.receive(casts)
+        self.phase, self.t_decide = DECIDE, t0
+        self.bus.request_act(self)  # the bus runs act (batched over the agents ready) -> finish()
+
+    def finish(self, logits) -> None:
+        """act()'s logits (1, A) for this tick: choose the action and send the command."""
+        self.last_action = self.policy.choose(logits)
         self._send(Command(self.id, self.tick, self.last_action))
         self.phase = IDLE
-        self._mark("decide", t0)
+        self._mark("decide", self.t_decide)
         self._mark("tick", self.t_start)
 
     def _timeout(self) -> None:
@@ -419,6 +431,7 @@ class PeerBus:
         self.on_command = None  # hook: called with (core) after each command
         self.batcher = batcher
         self.pending_obs: dict[int, tuple] = {}  # agent id -> (observation, arrival), waiting for the batch
+        self.pending_act: list[AgentCore] = []    # agents whose act() runs once the bus is quiet
         self.t_first_obs = 0.0
 
     def buffer(self, tick: int) -> TickBuffer:
@@ -450,14 +463,38 @@ class PeerBus:
             return
         self._busy = True
         try:
-            while self._queue or self.dirty:
+            while self._queue or self.dirty or self.pending_act:
                 while self._queue:
                     self._queue.popleft()()
                 for i in sorted(self.dirty):
                     self.dirty.discard(i)
                     self.agents[i].advance()
+                if not (self._queue or self.dirty):
+                    self._act()
         finally:
             self._busy = False
+
+    def request_act(self, core: AgentCore) -> None:
+        self.pending_act.append(core)
+
+    def _act(self) -> None:
+        """act() for every agent that has its received message, in one forward pass when a batcher
+        is there; each agent then sends its command (in id order)."""
+        ready = sorted(self.pending_act, key=lambda a: a.id)
+        self.pending_act = []
+        if not ready:
+            return
+        items = [a.policy.act_inputs() for a in ready]
+        if self.batcher is not None and len(ready) > 1:
+            rows = self.batcher.act_many(items)
+        else:
+            import torch
+
+            with torch.inference_mode():
+                rows = [a.policy.model.module.act(f, torch.from_numpy(r[None])) for a, (f, r) in zip(ready, items)]
+        for a, logits in zip(ready, rows):
+            if a.phase == DECIDE:
+                a.finish(logits)
 
     def receive(self, kind: str, raw) -> None:
         """A message from the wire (serialized bytes, or a Float32MultiArray): our own echo is
@@ -537,19 +574,16 @@ class PeerBus:
     def _start_tick(self, pending: dict) -> None:
         """Encode the gathered observations in one batch (agents starting an episode reset their
         memory first, so they encode alone), then let each agent run, in id order."""
+        rows = {}
         if self.batcher is not None and len(pending) > 1:
-            items = []
-            for i, (obs, _) in pending.items():
-                a = self.agents[i]
-                if obs.episode == a.episode and obs.tick > a.tick:
-                    items.append((np.asarray(obs.fov), np.asarray(obs.goal_vec), a.policy.h, a.policy.c))
-            self.batcher.prefetch(items)
-        try:
-            for i in sorted(pending):
-                self.agents[i].on_obs(*pending[i])
-        finally:
-            if self.batcher is not None:
-                self.batcher.clear()
+            batch = [i for i, (obs, _) in pending.items()
+                     if obs.episode == self.agents[i].episode and obs.tick > self.agents[i].tick]
+            if batch:
+                out = self.batcher.encode_many([(pending[i][0].fov, pending[i][0].goal_vec) + self.agents[i].policy.memory()
+                                                for i in batch])
+                rows = dict(zip(batch, out))
+        for i in sorted(pending):
+            self.agents[i].on_obs(*pending[i], encoded=rows.get(i))
 
     def poll(self, now: float) -> None:
         if self.pending_obs and now - self.t_first_obs >= OBS_GATHER_S:
@@ -562,43 +596,38 @@ class PeerBus:
 
 
 class BatchingModule:
-    """The loaded TorchScript module, able to run `encode` for several agents in one forward pass.
-
-    `prefetch(items)` encodes (obs, goal_vec, h, c) of many agents at once and keeps each row;
-    the AgentPolicy of each agent then calls `encode` as usual and gets its row back (matched by
-    its LSTM state tensor and its inputs), so the policy code runs unchanged and only the matrix
-    work is shared: 64 agents cost ~10 ms instead of ~80 ms on this CPU. Anything not
-    prefetched is computed directly."""
+    """The loaded TorchScript module, also able to run `encode` and `act` for several agents in
+    one forward pass (64 agents: ~4 ms instead of ~40 ms on this CPU); the agents' policy code
+    then takes its own row (AgentPolicy.encode(..., encoded=row), AgentPolicy.choose)."""
 
     def __init__(self, module):
         self.module = module
-        self._rows: dict[int, tuple] = {}
-        self.batched = 0  # encodes served from a batch (the rest ran alone)
+        self.batched = 0  # encodes computed in a batch
 
-    def prefetch(self, items) -> None:
+    def encode_many(self, items) -> list[tuple]:
+        """items: (obs (4, F, F), goal_vec (3,), h (1, H), c (1, H)) per agent -> per agent the
+        (features, priority, message, h, c) rows (each with a batch dimension of 1)."""
         import torch
 
-        if not items:
-            return
         obs = torch.from_numpy(np.stack([o for o, _, _, _ in items]).astype(np.float32))
         gv = torch.from_numpy(np.stack([g for _, g, _, _ in items]).astype(np.float32))
-        h = torch.cat([x for _, _, x, _ in items])
-        c = torch.cat([x for _, _, _, x in items])
         with torch.inference_mode():
-            out = self.module.encode(obs, gv, h, c)
-        for k, (_, _, hk, _) in enumerate(items):
-            self._rows[id(hk)] = (hk, obs[k:k + 1], gv[k:k + 1]) + tuple(t[k:k + 1] for t in out)
+            out = self.module.encode(obs, gv, torch.cat([h for _, _, h, _ in items]),
+                                     torch.cat([c for _, _, _, c in items]))
+        self.batched += len(items)
+        return [tuple(t[k:k + 1] for t in out) for k in range(len(items))]
 
-    def clear(self) -> None:
-        self._rows.clear()
-
-    def encode(self, obs, goal_vec, h, c):
+    def act_many(self, items) -> list:
+        """act() of several agents in one forward pass: items (features (1, H), received (M,))
+        -> each agent's logits (1, A)."""
         import torch
 
-        row = self._rows.pop(id(h), None)
-        if row is not None and row[0] is h and torch.equal(row[1], obs) and torch.equal(row[2], goal_vec):
-            self.batched += 1
-            return row[3:]
+        with torch.inference_mode():
+            out = self.module.act(torch.cat([f for f, _ in items]),
+                                  torch.from_numpy(np.stack([r for _, r in items]).astype(np.float32)))
+        return [out[k:k + 1] for k in range(len(items))]
+
+    def encode(self, obs, goal_vec, h, c):
         return self.module.encode(obs, goal_vec, h, c)
 
     def act(self, features, received):

@@ -162,19 +162,17 @@ def test_batching_module_returns_each_agents_own_row(model):
     gv = [torch.rand(1, 3, generator=g) for _ in range(3)]
     hs = [torch.rand(1, 32, generator=g) for _ in range(3)]
     cs = [torch.rand(1, 32, generator=g) for _ in range(3)]
-    bm.prefetch([(o[0].numpy(), v[0].numpy(), h, c) for o, v, h, c in zip(obs, gv, hs, cs)])
+    rows = bm.encode_many([(o[0].numpy(), v[0].numpy(), h, c) for o, v, h, c in zip(obs, gv, hs, cs)])
+    assert bm.batched == 3
     with torch.inference_mode():
         for k in (2, 0, 1):
-            got = bm.encode(obs[k], gv[k], hs[k], cs[k])
             want = model.module.encode(obs[k], gv[k], hs[k], cs[k])
-            assert all(torch.allclose(a, b, atol=1e-5) for a, b in zip(got, want))
-        assert not bm._rows
-        # Inputs that differ from the prefetched ones are computed directly, not served stale.
-        bm.prefetch([(obs[0][0].numpy(), gv[0][0].numpy(), hs[0], cs[0])])
-        got = bm.encode(obs[1], gv[1], hs[0], cs[0])
-        want = model.module.encode(obs[1], gv[1], hs[0], cs[0])
-        assert all(torch.equal(a, b) for a, b in zip(got, want))
-
+            assert all(a.shape == b.shape and torch.allclose(a, b, atol=1e-5) for a, b in zip(rows[k], want))
+        received = [torch.rand(model.message_size, generator=g).numpy() for _ in range(3)]
+        logits = bm.act_many([(rows[k][0], received[k]) for k in range(3)])
+        for k in range(3):
+            want = model.module.act(rows[k][0], torch.from_numpy(received[k][None]))
+            assert logits[k].shape == (1, 5) and torch.allclose(logits[k], want, atol=1e-5)
 
 def test_beacon_priority_travels_unchanged():
     # The election ranks the raw float32 priority (a logit, or the heuristic's score <= 0).
