@@ -229,12 +229,6 @@ def _sees(a, b, cfg: CBRPConfig) -> bool:
     return max(abs(int(a[0]) - int(b[0])), abs(int(a[1]) - int(b[1]))) <= cfg.radius
 
 
-def _outranks(pj: float, j: int, pi: float, i: int, cfg: CBRPConfig) -> bool:
-    if cfg.tie_break == "lower_id":
-        return pj > pi or (pj == pi and j < i)
-    return pj > pi
-
-
 def elect_one(me: AgentState, my_priority: float, my_pos, beacons: Iterable[Beacon],
               cfg: CBRPConfig = CBRPConfig()) -> AgentState:
     """One election round for one agent; `beacons` may hold any agents (those out of view and the
@@ -245,6 +239,7 @@ def elect_one(me: AgentState, my_priority: float, my_pos, beacons: Iterable[Beac
     outranked = False
     best = None  # (priority, id) of the best head in view
     r0, c0, radius = int(my_pos[0]), int(my_pos[1]), cfg.radius
+    lower_id = cfg.tie_break == "lower_id"
     for b in beacons:  # (the ROS agents call this for every agent, every tick: kept lean)
         j = int(b.agent_id)
         if j == i or max(abs(int(b.position[0]) - r0), abs(int(b.position[1]) - c0)) > radius:
@@ -252,7 +247,7 @@ def elect_one(me: AgentState, my_priority: float, my_pos, beacons: Iterable[Beac
         pj = float(b.priority)
         if not math.isfinite(pj):
             raise ValueError(f"CBRP: beacon of agent {j} has a non-finite priority {b.priority}")
-        outranked = outranked or _outranks(pj, j, pi, i, cfg)
+        outranked = outranked or pj > pi or (lower_id and pj == pi and j < i)
         if b.role == HEAD and (best is None or pj > best[0] or (pj == best[0] and j < best[1])):
             best = (pj, j)
     role, wait = me.role, me.wait

@@ -64,6 +64,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from models.cbrp import ROLE_NAMES
+from models.cbrp import Beacon as CBRPBeacon
 from pico_msgs_py import Beacon, Broadcast, ClusterMessage, Command, Observation
 from sim.observe import AGENTS
 
@@ -143,6 +144,7 @@ class TickBuffer:
     """The peer messages of one tick, parsed once per process and shared by its agents."""
 
     beacons: dict = field(default_factory=dict)   # sender -> [Beacon of round 0, 1, ..., R-1]
+    heard: dict = field(default_factory=dict)     # sender -> the same as models.cbrp.Beacon (made once)
     cells: dict = field(default_factory=dict)     # (row, col) -> sender, from round-0 beacons
     cluster: dict = field(default_factory=dict)   # sender -> ClusterMessage
     casts: dict = field(default_factory=dict)     # sender -> Broadcast
@@ -305,12 +307,8 @@ class AgentCore:
                 return
 
     def _elect(self) -> None:
-        from models.cbrp import Beacon as CBRPBeacon
-
-        r = self.round
-        heard = [CBRPBeacon(j, self.buf.beacons[j][r].priority, self.peers[j],
-                            _ROLE_CODES[self.buf.beacons[j][r].role])
-                 for j in sorted(self.peers) if len(self.buf.beacons[j]) > r]
+        r, got = self.round, self.buf.heard
+        heard = [got[j][r] for j in sorted(self.peers) if len(got[j]) > r]  # peers[j] is the beacon's cell
         self.policy.elect(heard)
         self._mark("beacon", self.round_t0)
         if r + 1 < self.rounds:
@@ -542,6 +540,7 @@ class PeerBus:
                 self.dropped["duplicate"] += 1
                 return
             buf.beacons.setdefault(j, got).append(msg)
+            buf.heard.setdefault(j, []).append(CBRPBeacon(j, msg.priority, cell, _ROLE_CODES[msg.role]))
             buf.cells[cell] = j
         else:
             box = buf.cluster if kind == "cluster" else buf.casts
