@@ -12,6 +12,9 @@ from __future__ import annotations
 
 import functools
 import struct
+from dataclasses import dataclass
+
+import numpy as np
 
 HEADER = b"\x00\x01\x00\x00"  # CDR little endian, no options
 _U32 = struct.Struct("<I")
@@ -52,3 +55,66 @@ def float32_multiarray(layout_bytes: bytes, data: bytes) -> bytes:
 
 def uint8_multiarray(layout_bytes: bytes, data: bytes) -> bytes:
     return HEADER + layout_bytes + _U32.pack(len(data)) + data
+
+
+# --- reading -----------------------------------------------------------------------------------
+
+
+class CDRError(ValueError):
+    """Bytes that are not a well-formed serialized MultiArray."""
+
+
+@dataclass(frozen=True)
+class Dim:
+    label: str
+    size: int
+    stride: int
+
+
+@dataclass(frozen=True)
+class Layout:
+    dim: tuple
+    data_offset: int
+
+
+@dataclass(frozen=True)
+class MultiArray:
+    """A serialized MultiArray read without building a rosidl message: the same fields the
+    schemas' from_msg read (layout.dim[i].label / size / stride, layout.data_offset, data),
+    with `data` a read-only numpy view of the payload."""
+
+    layout: Layout
+    data: np.ndarray
+
+
+def read_multiarray(raw: bytes, dtype: str = "<f4") -> MultiArray:
+    """Parse a serialized Float32MultiArray (dtype "<f4") or UInt8MultiArray ("u1"); raises
+    CDRError on anything malformed (truncated, a bad string, trailing bytes)."""
+    try:
+        if raw[:4] != HEADER:
+            raise CDRError("not little-endian plain CDR")
+        at, base = 4, 4
+        (n_dims,) = _U32.unpack_from(raw, at)
+        at += 4
+        if n_dims > 16:
+            raise CDRError(f"{n_dims} dims")
+        dims = []
+        for _ in range(n_dims):
+            (n,) = _U32.unpack_from(raw, at)
+            at += 4
+            if n == 0 or at + n > len(raw) or raw[at + n - 1] != 0:
+                raise CDRError("bad dim label")
+            label = raw[at:at + n - 1].decode()
+            at += n + (-(at + n - base) % 4)
+            size, stride = struct.unpack_from("<II", raw, at)
+            at += 8
+            dims.append(Dim(label, size, stride))
+        offset, count = struct.unpack_from("<II", raw, at)
+        at += 8
+        item = np.dtype(dtype).itemsize
+        if len(raw) != at + count * item:
+            raise CDRError(f"{len(raw) - at} payload bytes for {count} values")
+        data = np.frombuffer(raw, dtype=dtype, count=count, offset=at)
+    except (struct.error, UnicodeDecodeError, IndexError, TypeError) as e:
+        raise CDRError(str(e)) from None
+    return MultiArray(Layout(tuple(dims), offset), data)

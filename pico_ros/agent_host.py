@@ -54,7 +54,8 @@ class AgentNode:
         }
         self.pub_cmd = None  # created once the peers are discovered (the sim waits for it)
         self.goal_msg = None
-        self.node.create_subscription(Float32MultiArray, t.obs_topic(cfg.id), self._on_obs, t.OBS_QOS)
+        # raw: read with pico_msgs_py.cdr, ~30 us faster than a rosidl message (64 a tick)
+        self.node.create_subscription(Float32MultiArray, t.obs_topic(cfg.id), self._on_obs, t.OBS_QOS, raw=True)
         self.node.create_subscription(PoseStamped, t.goal_topic(cfg.id), self._on_goal, t.LATCHED_QOS)
 
     def make_ready(self) -> None:
@@ -68,14 +69,18 @@ class AgentNode:
     def _on_goal(self, msg) -> None:
         self.goal_msg = msg
 
-    def _on_obs(self, msg) -> None:
+    def _on_obs(self, raw: bytes) -> None:
         from pico_msgs_py import Expect, Observation, SchemaError
+        from pico_msgs_py.cdr import CDRError, read_multiarray
 
         core = self.core
         try:
-            obs = Observation.from_msg(msg, Expect(agent=self.cfg.id, n_agents=self.cfg.n_agents or None))
+            obs = Observation.from_msg(read_multiarray(raw), Expect(agent=self.cfg.id, n_agents=self.cfg.n_agents or None))
         except SchemaError as e:
             core.counters[f"obs_{e.reason}"] += 1
+            return
+        except CDRError:
+            core.counters["obs_malformed"] += 1
             return
         except Exception:  # noqa: BLE001 - a bad message never stops the agent
             core.counters["obs_error"] += 1

@@ -101,6 +101,39 @@ def test_to_bytes_is_the_serialized_message(m):
     assert type(m).from_msg(deserialize_message(m.to_bytes(), type(msg))) == m
 
 
+@pytest.mark.parametrize("m", SAMPLES[:5], ids=lambda m: m.NAME)
+def test_read_multiarray_equals_rclpy_deserialization(m):
+    from pico_msgs_py.cdr import read_multiarray
+
+    msg = m.to_msg()
+    got = read_multiarray(m.to_bytes(), "u1" if isinstance(msg, std_msgs.UInt8MultiArray) else "<f4")
+    assert [(d.label, d.size, d.stride) for d in got.layout.dim] == \
+        [(d.label, d.size, d.stride) for d in msg.layout.dim]
+    assert got.layout.data_offset == msg.layout.data_offset
+    assert np.array_equal(got.data, np.asarray(msg.data))
+    assert type(m).from_msg(got) == m
+
+
+@settings(max_examples=200, deadline=None)
+@given(cut=st.integers(0, 2100), junk=st.binary(max_size=8))
+def test_read_multiarray_rejects_damaged_bytes_cleanly(cut, junk):
+    from pico_msgs_py.cdr import CDRError, read_multiarray
+
+    raw = obs().to_bytes()
+    damaged = raw[:cut] + junk
+    if damaged == raw:
+        return
+    try:
+        read_multiarray(damaged)
+    except CDRError:
+        return  # the only error it may raise
+    # it parsed (a well-formed array again): the schema accepts it or rejects it, nothing else
+    try:
+        pm.Observation.from_msg(read_multiarray(damaged))
+    except pm.SchemaError:
+        pass
+
+
 def test_observation_bytes_from_the_sims_arrays():
     o = obs()
     values = np.concatenate([o.goal_vec, o.fov.ravel()])
