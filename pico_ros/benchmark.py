@@ -40,6 +40,10 @@ def add_arguments(p):
     p.add_argument("--model", default=None, help="model file (default: the shipped one, else a random-init "
                                                  "model of the default size)")
     p.add_argument("--json", default=None, help="write the figures here")
+    p.add_argument("--protocol", action="store_true",
+                   help="only the agents' protocol and model, in-process, without DDS: CPU ms per tick of "
+                        "one process hosting all agents (parsing observations, encode, CBRP, messages "
+                        "built and serialized, act; publishing is a no-op)")
 
 
 def _model(path: str | None, tmp: Path) -> tuple[str, str]:
@@ -186,10 +190,77 @@ def format_rows(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str) -> dict:
+    """CPU time per tick of the agent protocol of one process hosting all agents, without DDS:
+    the same AgentCore / PeerBus / BatchingModule as the agent host, observations parsed from the
+    sim's bytes, peers' messages delivered locally (as they are when all agents share a process),
+    publishing a no-op. The episode is the sim's, driven by the agents' commands."""
+    import dataclasses
+
+    import torch
+
+    from models.export import load_model
+    from models.policy import AgentPolicy
+    from pico_msgs_py import Expect, Observation
+    from pico_msgs_py.agent import observation_bytes
+    from pico_msgs_py.cdr import read_multiarray
+    from pico_ros.agent_host import warm_up
+    from pico_ros.agent_node import AgentConfig, AgentCore, BatchingModule, PeerBus
+    from sim.env import BatchEnv
+    from sim.movingai import load_instance
+
+    torch.set_num_threads(1)  # as the agent host
+    inst = load_instance(map_path, map_path.with_suffix(".scen"), n_agents)
+    loaded = load_model(model)
+    warm_up(loaded, 11)
+    batcher = BatchingModule(loaded.module)
+    m = dataclasses.replace(loaded, module=batcher)
+    cfg = AgentConfig(n_agents=inst.n_agents)
+    sent = {"n": 0}
+
+    def publish(agent_id, kind, raw):
+        sent["n"] += 1
+
+    bus = PeerBus(cfg, m.message_size, publish, batcher)
+    for i in range(inst.n_agents):
+        c = dataclasses.replace(cfg, id=i)
+        bus.agents[i] = AgentCore(c, AgentPolicy(m, i, c.policy_config()), bus)
+        bus.agents[i].on_goal(*inst.goals[i])
+    env = BatchEnv([inst], max_steps=steps + 1)
+    cpu = []
+    for t in range(steps):
+        obs, gv = env.observe()
+        raw = [observation_bytes(i, 0, t, *env.pos[0, i].tolist(), obs.shape[-1],
+                                 np.concatenate([gv[0, i], obs[0, i].ravel()])) for i in range(inst.n_agents)]
+        t0 = time.process_time()
+        for i in range(inst.n_agents):
+            o = Observation.from_msg(read_multiarray(raw[i]), Expect(agent=i, n_agents=inst.n_agents))
+            bus.observation(bus.agents[i], o)
+        cpu.append(time.process_time() - t0)
+        env.step(np.array([[bus.agents[i].last_action for i in range(inst.n_agents)]]))
+    xs = np.array(cpu[1:]) * 1000  # the first tick resets every agent's memory (encoded one by one)
+    return {"agents": inst.n_agents, "ticks": len(xs), "cpu_ms_per_tick": {
+        "p50": round(float(np.median(xs)), 2), "mean": round(float(xs.mean()), 2),
+        "p99": round(float(np.percentile(xs, 99)), 2)}, "messages_per_tick": round(sent["n"] / steps, 1)}
+
+
 def run_benchmark(args) -> int:
     from pico_ros.env import apply_ros_env
     from sim.paths import benchmarks_dir
 
+    if args.protocol:
+        map_path = Path(args.map) if args.map else benchmarks_dir() / DEFAULT_MAP
+        tmp = Path(tempfile.mkdtemp(prefix="pico-bench-ros-"))
+        model, model_name = _model(args.model, tmp)
+        r = protocol_cpu(map_path, args.agents, args.steps, model)
+        c = r["cpu_ms_per_tick"]
+        print(f"pico bench ros --protocol: {r['agents']} agents in one process on {map_path.name}, model "
+              f"{model_name}, {r['ticks']} ticks, load average {os.getloadavg()[0]:.2f}\n"
+              f"  protocol CPU per tick: p50 {c['p50']} ms, mean {c['mean']} ms, p99 {c['p99']} ms; "
+              f"{r['messages_per_tick']} messages sent per tick (publishing not timed)")
+        if args.json:
+            Path(args.json).write_text(json.dumps(r, indent=1))
+        return 0
     apply_ros_env()  # the children inherit this domain, and the clock watcher is in it too
     map_path = Path(args.map) if args.map else benchmarks_dir() / DEFAULT_MAP
     layouts = []

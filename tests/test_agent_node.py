@@ -344,3 +344,19 @@ def test_broadcast_from_a_non_head_is_spoofed(model):
     assert sorted(wire.commands) == [0, 1, 2]
     assert not cores[member].policy.is_head  # still a member at tick 1, so its "broadcast" is forged
     assert cores[0].counters["spoofed"] == 1
+
+
+def test_bench_ros_protocol_smoke(tmp_path):
+    """`pico bench ros --protocol` runs the agents' protocol in-process and reports CPU per tick."""
+    from pico_ros.benchmark import protocol_cpu
+    from sim.paths import benchmarks_dir
+
+    torch.manual_seed(3)
+    path = tmp_path / "tiny.pt"
+    export(PicoNet(TINY).eval(), path, {"seed": 3, "data": "none (random init)"})
+    map_path = benchmarks_dir() / "20x20/8agents_density0.1/id00.map"
+    r = protocol_cpu(map_path, 8, 6, str(path))
+    assert r["agents"] == 8 and r["ticks"] == 5
+    assert 0 < r["cpu_ms_per_tick"]["p50"] <= r["cpu_ms_per_tick"]["p99"]
+    # every tick: 8 beacons, 8 cluster messages, one broadcast per head (>= 1), 8 commands
+    assert r["messages_per_tick"] >= 25
