@@ -3,8 +3,8 @@
 One episode: draw an instance from the training mixture and run the current policy on it (greedy,
 unmasked, pico rules, as in the evaluation) for a random number of steps (uniform in
 1..`max_policy_steps`). Every state it visits is labelled with the expert's action from that state
-(ODrM* replans from there; its first joint move, with the moves the pico rules would block set to
-stay, as in models.dataset). Then the expert takes over from the last state and its rollout
+(ODrM* replans from there; its first joint move, labelled as in models.dataset: the planned
+moves, or their effects with SampleConfig.labels "effect"). Then the expert takes over from the last state and its rollout
 finishes the episode. The stored episode is the policy's prefix followed by the expert's
 continuation, so training unrolls the LSTM through the policy's own history (stuck agents, bumps,
 long episodes) and learns the expert's way out. Episode i uses default_rng([seed, i]) alone.
@@ -25,12 +25,15 @@ _ACTION_OF = {tuple(d): i for i, d in enumerate(DELTAS.tolist())}
 
 
 def expert_action(grid: np.ndarray, pos: np.ndarray, goals: np.ndarray, cfg: SampleConfig) -> np.ndarray | None:
-    """(N,) the expert's next joint action from `pos` under the pico rules, None if ODrM* fails."""
-    plan = odrmstar(Instance(grid, pos, goals), cfg.eps, cfg.time_limit)
+    """(N,) the expert's next joint action from `pos` (its planned moves, or with cfg.labels
+    "effect" the moves the pico rules would block set to stay), None if ODrM* fails."""
+    plan = odrmstar(Instance(grid, pos, goals), cfg.eps, cfg.time_limit, conflicts=cfg.conflicts)
     if not plan.solved:
         return None
     nxt = plan.paths[:, min(1, plan.paths.shape[1] - 1)]
     act = np.array([_ACTION_OF[tuple(d)] for d in (nxt - pos).tolist()], dtype=np.int64)
+    if cfg.labels == "intent":
+        return act
     _, ev = step(grid[None], pos[None].astype(np.int64), act[None], "pico")
     return np.where(ev[0] == Event.AGENT, 0, act)
 

@@ -56,6 +56,11 @@ class SampleConfig:
     time_limit: float = 0.5  # s per plan; unsolved instances are redrawn
     max_steps: int = 256
     max_replans: int = 100  # a rollout that needs more is given up (and the instance redrawn)
+    # "intent": the label is the expert's planned move, also when the pico rules block it this step
+    # (a follow of a higher-id agent: the agent cannot see ids, so labelling that case "stay" taught
+    # whole crowds to wait forever); "effect": a blocked move is labelled stay (what it did).
+    labels: str = "intent"
+    conflicts: str = "no_rotation"  # ODrM* conflict rules (sim.odrmstar); rotations never run under pico
 
     def __post_init__(self):
         if self.preset not in ("mix", *PRESETS):
@@ -64,6 +69,8 @@ class SampleConfig:
             p = np.array([q for _, q in table], float)
             if len(p) == 0 or (p < 0).any() or abs(p.sum() - 1) > 1e-6:
                 raise ValueError(f"SampleConfig.{name}: probabilities must be >= 0 and sum to 1, got {table}")
+        if self.labels not in ("intent", "effect"):
+            raise ValueError(f"SampleConfig.labels must be 'intent' or 'effect', got {self.labels!r}")
         if not 0 <= self.max_density < 1:
             raise ValueError(f"SampleConfig.max_density must be in [0, 1), got {self.max_density}")
 
@@ -124,9 +131,10 @@ def label_episode(grid, goals, pos, actions, success=True, replans=0) -> Episode
 
 
 def expert_rollout(inst: Instance, cfg: SampleConfig, rng: np.random.Generator, plan=None):
-    """Execute ODrM*'s plan of `inst` under the pico rules, replanning after a blocked move.
+    """Execute ODrM*'s plan of `inst` under the pico rules, replanning after a blocked move; the
+    labels are the planned moves or their effects (cfg.labels).
     Returns (pos (T+1,N,2), actions (T,N), success, replans), or None when ODrM* fails at t=0."""
-    plan = plan if plan is not None else odrmstar(inst, cfg.eps, cfg.time_limit)
+    plan = plan if plan is not None else odrmstar(inst, cfg.eps, cfg.time_limit, conflicts=cfg.conflicts)
     if not plan.solved:
         return None
     env = BatchEnv([inst], rules="pico", max_steps=cfg.max_steps)
@@ -137,14 +145,15 @@ def expert_rollout(inst: Instance, cfg: SampleConfig, rng: np.random.Generator, 
         a = follower.act(env, rng)
         ev = env.step(a)
         blocked = ev[0] == Event.AGENT
-        acts.append(np.where(blocked, 0, a[0]))  # a blocked move had the effect of a stay
+        acts.append(np.where(blocked, 0, a[0]) if cfg.labels == "effect" else a[0].copy())
         pos.append(env.pos[0].copy())
         if blocked.any() and not env.done[0]:
             # Nobody moved (e.g. a rotation, which the pico rules never allow): the same plan would
             # come back, so replan with the agents in a random order, which changes ODrM*'s ties.
             stuck = (pos[-1] == pos[-2]).all()
             order = rng.permutation(inst.n_agents) if stuck else np.arange(inst.n_agents)
-            re = odrmstar(Instance(inst.grid, env.pos[0][order], inst.goals[order]), cfg.eps, cfg.time_limit)
+            re = odrmstar(Instance(inst.grid, env.pos[0][order], inst.goals[order]), cfg.eps, cfg.time_limit,
+                          conflicts=cfg.conflicts)
             if re.solved:  # else keep following the old plan (PathFollower waits it out)
                 replans += 1
                 follower = PathFollower([re.paths[np.argsort(order)]])

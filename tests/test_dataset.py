@@ -78,3 +78,29 @@ def test_datagen_shards_resume_and_determinism(tmp_path):
 def test_load_dir_empty(tmp_path):
     with pytest.raises(FileNotFoundError, match="pico datagen"):
         load_dir(tmp_path)
+
+
+@pytest.mark.parametrize("labels,want", [("intent", [1, 1]), ("effect", [0, 1])])
+def test_blocked_follow_is_labelled_by_intent_or_effect(labels, want):
+    """Agent 0 follows agent 1 along a corridor: under the id-order pico rules agent 0 moves first
+    and is blocked by agent 1, which has not moved yet. "intent" labels the planned move (east),
+    "effect" labels what it did (stay); the positions replay exactly under the pico rules either way."""
+    from models.dataset import expert_rollout
+    from sim.instance import Instance
+
+    grid = np.ones((3, 5), bool)
+    grid[1, :] = False
+    inst = Instance(grid, np.array([[1, 0], [1, 1]]), np.array([[1, 2], [1, 3]]))
+    cfg = SampleConfig(labels=labels, conflicts="no_rotation")
+    pos, acts, ok, _ = expert_rollout(inst, cfg, np.random.default_rng(0))
+    assert ok
+    np.testing.assert_array_equal(acts[0], want)
+    np.testing.assert_array_equal(pos[1], [[1, 0], [1, 2]])  # agent 0 stayed, agent 1 moved
+    for t in range(len(acts)):
+        nxt, _ = step(grid[None], pos[t][None].astype(np.int64), acts[t][None].astype(np.int64), "pico")
+        np.testing.assert_array_equal(nxt[0], pos[t + 1])
+
+
+def test_sample_config_rejects_unknown_labels():
+    with pytest.raises(ValueError, match="labels"):
+        SampleConfig(labels="guess")

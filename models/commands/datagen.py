@@ -23,6 +23,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", default=None, metavar="MODEL",
                    help="DAgger: expert-label the states this model's policy visits (models.dagger)")
     p.add_argument("--max-policy-steps", type=int, default=128, help="DAgger: policy steps before the expert takes over")
+    p.add_argument("--labels", choices=["intent", "effect"], default="intent",
+                   help="intent: the expert's planned move, also when the pico rules block it this step; "
+                        "effect: a blocked move is labelled stay (the data of models up to ftv)")
+    p.add_argument("--conflicts", choices=["no_rotation", "primal", "id_order"], default="no_rotation",
+                   help="ODrM*'s conflict rules for the expert (sim.odrmstar)")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -44,7 +49,8 @@ def run(args) -> int:
     try:
         extra = {k: v for k, v in (("sides", _table(args.sides, "sides")),
                                    ("agents", _table(args.agents, "agents"))) if v is not None}
-        sample = SampleConfig(preset=args.preset, time_limit=args.time_limit, **extra)
+        sample = SampleConfig(preset=args.preset, time_limit=args.time_limit, labels=args.labels,
+                              conflicts=args.conflicts, **extra)
         cfg = DataGenConfig(episodes=args.episodes, seed=args.seed, shard_size=args.shard_size,
                             workers=args.workers, sample=sample, policy=args.policy,
                             max_policy_steps=args.max_policy_steps)
