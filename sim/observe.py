@@ -9,11 +9,20 @@ Channels of the (fov x fov) window centred on the agent:
 Goal vector: [dx/|d|, dy/|d|, min(|d|, cap)] with dx the column offset and dy the row offset to
 the goal ([0, 0, 0] on the goal). The crops are slices of a padded global map, so the observation
 is by construction a crop of the global state.
+
+The compiled core (sim/native, `pico_native.observe_into`) fills the channels when it is
+installed (~4x faster at 100 x 64 agents); `observe_numpy` is the fallback and the reference the
+core is tested against (tests/test_observe.py).
 """
 from __future__ import annotations
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
+
+try:  # the compiled core is optional at import time (it is built by `make`)
+    import pico_native as _native
+except ImportError:  # pragma: no cover - exercised only on a machine without the core
+    _native = None
 
 AGENTS, OWN_GOAL, AGENT_GOALS, OBSTACLES = range(4)
 N_CHANNELS = 4
@@ -35,6 +44,20 @@ def goal_vector(pos: np.ndarray, goals: np.ndarray, cap: float = GOAL_DIST_CAP) 
 
 def observe(grid, pos, goals, fov: int = 11, cap: float = GOAL_DIST_CAP):
     """grid (B,H,W) bool, pos/goals (B,N,2) -> obs (B,N,4,fov,fov) float32, goal_vec (B,N,3)."""
+    if fov % 2 != 1 or fov < 1:
+        raise ValueError(f"fov must be odd and positive, got {fov}")
+    if _native is None or not hasattr(_native, "observe_into"):
+        return observe_numpy(grid, pos, goals, fov, cap)
+    grid = np.ascontiguousarray(grid, dtype=bool)
+    pos = np.ascontiguousarray(pos, dtype=np.int64)
+    goals = np.ascontiguousarray(goals, dtype=np.int64)
+    obs = np.zeros(pos.shape[:2] + (N_CHANNELS, fov, fov), dtype=np.float32)
+    _native.observe_into(grid, pos, goals, fov, obs)
+    return obs, goal_vector(pos, goals, cap)
+
+
+def observe_numpy(grid, pos, goals, fov: int = 11, cap: float = GOAL_DIST_CAP):
+    """observe() in numpy: the reference of the compiled core, and its fallback."""
     if fov % 2 != 1 or fov < 1:
         raise ValueError(f"fov must be odd and positive, got {fov}")
     grid = np.asarray(grid, dtype=bool)

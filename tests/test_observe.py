@@ -58,3 +58,43 @@ def test_observation_is_a_crop_of_the_global_state(seed, size, n, fov):
                 g = np.clip(goals[j] - pos[i], -r, r) + r
                 want[g[0], g[1]] = 1
         assert (obs[0, i, AGENT_GOALS] == want).all()
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10**6), b=st.integers(1, 4), h=st.integers(1, 14), w=st.integers(1, 14),
+       n=st.integers(1, 12), fov=st.sampled_from([1, 3, 5, 11]), density=st.floats(0, 0.6))
+def test_compiled_core_equals_the_numpy_reference(seed, b, h, w, n, fov, density):
+    """pico_native.observe_into (what observe() runs) == observe_numpy, on any grids, crowds at the
+    map's edges, goals anywhere (also outside the window and on other agents' cells)."""
+    import pytest
+
+    from sim import observe as ob
+
+    if ob._native is None:
+        pytest.skip("compiled core not built")
+    rng = np.random.default_rng(seed)
+    n = min(n, h * w)
+    grid = rng.random((b, h, w)) < density
+    pos = np.stack([np.stack(np.unravel_index(rng.choice(h * w, n, replace=False), (h, w)), -1) for _ in range(b)])
+    goals = np.stack([rng.integers(0, h, (n,)), rng.integers(0, w, (n,))], -1)[None].repeat(b, 0)
+    got, gv = ob.observe(grid, pos, goals, fov)
+    want, wv = ob.observe_numpy(grid, pos, goals, fov)
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(gv, wv)
+
+
+def test_compiled_core_rejects_bad_shapes_and_cells():
+    import pytest
+
+    from sim import observe as ob
+
+    if ob._native is None:
+        pytest.skip("compiled core not built")
+    grid = np.zeros((1, 4, 4), bool)
+    out = np.zeros((1, 1, 4, 3, 3), np.float32)
+    with pytest.raises(ValueError, match="outside"):
+        ob._native.observe_into(grid, np.array([[[4, 0]]]), np.array([[[0, 0]]]), 3, out)
+    with pytest.raises(ValueError, match="writable C-contiguous"):
+        ob._native.observe_into(grid, np.array([[[1, 1]]]), np.array([[[0, 0]]]), 5, out)
+    with pytest.raises(ValueError, match="expected"):
+        ob._native.observe_into(grid[0], np.array([[1, 1]]), np.array([[0, 0]]), 3, out)

@@ -1,7 +1,8 @@
 //! pico_native: the compiled core of PICO-ROS (Python module built with PyO3 and maturin).
 //!
-//! `distance_maps(grid, goals)` and `odrmstar(grid, starts, goals, eps, time_limit, memory_mb)`;
-//! both release the GIL while they compute, so Python threads run them in parallel.
+//! `distance_maps(grid, goals)`, `odrmstar(grid, starts, goals, eps, time_limit, memory_mb)` and
+//! `observe_into(grid, pos, goals, fov, out)`; they release the GIL while they compute, so
+//! Python threads run them in parallel.
 //! Cells are (row, col) int64 on the Python side; grids are bool, True = obstacle.
 //! Arrays cross the boundary through the buffer protocol (numpy converts them), which keeps
 //! the build free of the numpy and ndarray crates.
@@ -9,6 +10,7 @@
 mod colset;
 mod grid;
 mod mstar;
+mod observe;
 
 use std::time::{Duration, Instant};
 
@@ -168,9 +170,56 @@ fn odrmstar<'py>(
     Ok((status.to_string(), paths, outcome.expanded, outcome.peak_bytes))
 }
 
+/// PICO's observation channels of a batch (sim/observe.py): grid (B, H, W) bool, pos / goals
+/// (B, N, 2) int64 cells inside the grid, `out` a C-contiguous, writable, zero-filled float32
+/// array of shape (B, N, 4, fov, fov), written in place (only its ones).
+#[pyfunction]
+fn observe_into<'py>(
+    py: Python<'py>,
+    grid: &Bound<'py, PyAny>,
+    pos: &Bound<'py, PyAny>,
+    goals: &Bound<'py, PyAny>,
+    fov: usize,
+    out: &Bound<'py, PyAny>,
+) -> PyResult<()> {
+    let as_bool = py.import("numpy")?.call_method1("ascontiguousarray", (grid, "bool"))?;
+    let (g, gshape) = array::<u8>(&as_bool.call_method1("view", ("uint8",))?, "uint8")?;
+    let (p, pshape) = array::<i64>(pos, "int64")?;
+    let (q, qshape) = array::<i64>(goals, "int64")?;
+    if gshape.len() != 3 || pshape.len() != 3 || pshape[2] != 2 || qshape != pshape || pshape[0] != gshape[0] {
+        return Err(PyValueError::new_err(format!(
+            "observe: grid (B, H, W) and pos / goals (B, N, 2) expected, got {gshape:?}, {pshape:?}, {qshape:?}")));
+    }
+    if fov % 2 != 1 {
+        return Err(PyValueError::new_err(format!("observe: fov must be odd, got {fov}")));
+    }
+    let (b, h, w, n) = (gshape[0], gshape[1], gshape[2], pshape[1]);
+    for (k, rc) in p.chunks_exact(2).chain(q.chunks_exact(2)).enumerate() {
+        if rc[0] < 0 || rc[1] < 0 || rc[0] >= h as i64 || rc[1] >= w as i64 {
+            return Err(PyValueError::new_err(format!("observe: cell {k} ({}, {}) outside the {h}x{w} grid", rc[0], rc[1])));
+        }
+    }
+    let buf = PyBuffer::<f32>::get(out)?;
+    let want = [b, n, 4, fov, fov];
+    if buf.readonly() || !buf.is_c_contiguous() || buf.shape() != want {
+        return Err(PyValueError::new_err(format!(
+            "observe: out must be a writable C-contiguous float32 array of shape {want:?}")));
+    }
+    let (ptr, len) = (buf.buf_ptr() as usize, buf.item_count());
+    py.detach(move || {
+        // SAFETY: `out` is a live, writable, C-contiguous float32 buffer of `len` items (checked
+        // above) that the caller holds for the duration of this call.
+        let o = unsafe { std::slice::from_raw_parts_mut(ptr as *mut f32, len) };
+        observe::fill(&g, &p, &q, b, h, w, n, fov, o);
+    });
+    buf.release(py);
+    Ok(())
+}
+
 #[pymodule]
 fn pico_native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(distance_maps, m)?)?;
     m.add_function(wrap_pyfunction!(odrmstar, m)?)?;
+    m.add_function(wrap_pyfunction!(observe_into, m)?)?;
     Ok(())
 }
