@@ -21,8 +21,10 @@ PicoPolicy of `pico eval`, which tests/test_ros_equivalence.py checks end to end
    which agents in view are heads. Wait for the cluster message of every agent in view (CBRP as
    coded: a head averages all the messages of its view, not only its members').
 3. Broadcast: a head publishes Broadcast(mean message, to = the agents in its view). Every agent
-   waits for the broadcast of each head in view, then AgentPolicy.decide(broadcasts, own included
-   when a head) -> Command(tick t, action) on /agv_<id>/cmd.
+   waits for the broadcast of each head in view, then AgentPolicy.receive(broadcasts, own included
+   when a head); the process runs act() for all its agents that are that far in one batch once it
+   has nothing else to do (PeerBus._act), and each agent chooses -> Command(tick t, action) on
+   /agv_<id>/cmd.
 Beacons of one sender reach a receiver in publication order (reliable QoS, one writer), so the
 n-th beacon of agent j for tick t is its round n. Inboxes are sorted by id, so the float sums are
 the same whatever order messages arrive in.
