@@ -56,11 +56,12 @@ class SampleConfig:
     time_limit: float = 0.5  # s per plan; unsolved instances are redrawn
     max_steps: int = 256
     max_replans: int = 100  # a rollout that needs more is given up (and the instance redrawn)
-    # "intent": the label is the expert's planned move, also when the pico rules block it this step
-    # (a follow of a higher-id agent: the agent cannot see ids, so labelling that case "stay" taught
-    # whole crowds to wait forever); "effect": a blocked move is labelled stay (what it did).
-    labels: str = "intent"
-    conflicts: str = "no_rotation"  # ODrM* conflict rules (sim.odrmstar); rotations never run under pico
+    # "effect": a move the pico rules block this step (a follow of a higher-id agent) is labelled
+    # stay, what it did; "intent": the expert's planned move. Agents cannot see ids, so either label
+    # is noisy for follows: "effect" makes crowds wait, "intent" makes agents push into occupied
+    # cells (tried in this session: worse, see models/README.md), so "effect" is the default.
+    labels: str = "effect"
+    conflicts: str = "primal"  # ODrM* conflict rules (sim.odrmstar) for the expert
 
     def __post_init__(self):
         if self.preset not in ("mix", *PRESETS):

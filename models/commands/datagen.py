@@ -23,10 +23,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", default=None, metavar="MODEL",
                    help="DAgger: expert-label the states this model's policy visits (models.dagger)")
     p.add_argument("--max-policy-steps", type=int, default=128, help="DAgger: policy steps before the expert takes over")
-    p.add_argument("--labels", choices=["intent", "effect"], default="intent",
-                   help="intent: the expert's planned move, also when the pico rules block it this step; "
-                        "effect: a blocked move is labelled stay (the data of models up to ftv)")
-    p.add_argument("--conflicts", choices=["no_rotation", "primal", "id_order"], default="no_rotation",
+    p.add_argument("--labels", choices=["effect", "intent"], default="effect",
+                   help="effect: a move the pico rules block this step is labelled stay (what it did); "
+                        "intent: the expert's planned move (models.dataset.SampleConfig)")
+    p.add_argument("--conflicts", choices=["primal", "no_rotation", "id_order"], default="primal",
                    help="ODrM*'s conflict rules for the expert (sim.odrmstar)")
     p.add_argument("--quiet", action="store_true")
 
