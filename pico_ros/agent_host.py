@@ -20,11 +20,12 @@ import signal
 import sys
 import time
 
-from pico_ros.agent_node import (AgentConfig, AgentConfigError, AgentCore, BatchingModule, PeerBus,
+from pico_ros.agent_node import (IDLE, AgentConfig, AgentConfigError, AgentCore, BatchingModule, PeerBus,
                                  coerce_config)
 from pico_ros.env import apply_ros_env
 
 POLL_PERIOD_S = 0.01     # deadline timer
+DIAG_MAX_DELAY_S = 1.0   # a due /diagnostics report waits at most this long for the agents to be idle
 
 
 class AgentNode:
@@ -132,6 +133,7 @@ class PeerRouter(PeerBus):
         self.t_created = time.monotonic()
         self.t_discovered: float | None = None
         self._last_diag_tick = -1
+        self._diag_due: tuple[int, float] | None = None  # (tick, since): a report to publish between ticks
         self.on_command = self._maybe_report
 
         # raw: the bytes as sent, so our own echo is told apart without deserializing it
@@ -160,7 +162,13 @@ class PeerRouter(PeerBus):
     def _on_timer(self) -> None:
         if not self.ready:
             self._check_ready()
-        self.poll(time.monotonic())
+        now = time.monotonic()
+        self.poll(now)
+        if self._diag_due is not None:
+            idle = not self.pending_obs and all(a.phase == IDLE for a in self.agents.values())
+            if idle or now - self._diag_due[1] > DIAG_MAX_DELAY_S:
+                self.publish_diagnostics(self._diag_due[0])
+                self._diag_due = None
 
     def _check_ready(self) -> None:
         """Ready once the shared publishers of all n_agents agents are discovered (any number when
@@ -181,10 +189,12 @@ class PeerRouter(PeerBus):
             self.ready = True
 
     def _maybe_report(self, core: AgentCore) -> None:
+        """Due every diagnostics_every ticks; published by the timer once the process is between
+        ticks (building 64 agents' reports takes milliseconds that the tick's commands should not wait)."""
         every, tick = self.cfg.diagnostics_every, core.tick
         if every and tick // every > self._last_diag_tick // every:
             self._last_diag_tick = tick
-            self.publish_diagnostics(tick)
+            self._diag_due = (tick, time.monotonic())
 
     def publish_diagnostics(self, tick: int) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
