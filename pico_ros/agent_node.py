@@ -207,9 +207,7 @@ class AgentCore:
         t0 = self.clock() if t_received is None else t_received
         self.t_start = t0
         pos = (obs.row, obs.col)
-        if obs.episode != self.episode:
-            self.policy.reset(pos, self.goal or pos)
-            self.episode, self.silent = obs.episode, set()
+        if self.begin_episode(obs):
             encoded = None  # computed from the old episode's memory
         self.tick, self.obs, self.pos = obs.tick, obs, pos
         _, self.message = self.policy.encode(obs.fov, obs.goal_vec, pos, self.goal or pos, encoded)
@@ -229,6 +227,15 @@ class AgentCore:
         self._mark("encode", t0)
         self._start_round(0)
         self.advance()
+
+    def begin_episode(self, obs: Observation) -> bool:
+        """Reset the memory if `obs` starts a new episode (True then)."""
+        if obs.episode == self.episode:
+            return False
+        pos = (obs.row, obs.col)
+        self.policy.reset(pos, self.goal or pos)
+        self.episode, self.silent = obs.episode, set()
+        return True
 
     def on_peer(self, kind: str, sender: int, msg) -> None:
         """A message of the current tick from another agent was added to the buffer."""
@@ -574,11 +581,15 @@ class PeerBus:
 
     def _start_tick(self, pending: dict) -> None:
         """Encode the gathered observations in one batch (agents starting an episode reset their
-        memory first, so they encode alone), then let each agent run, in id order."""
+        memory first), then let each agent run, in id order."""
         rows = {}
         if self.batcher is not None and len(pending) > 1:
+            for i, (obs, _) in pending.items():
+                if obs.tick > self.agents[i].tick:
+                    self.agents[i].begin_episode(obs)
             batch = [i for i, (obs, _) in pending.items()
-                     if obs.episode == self.agents[i].episode and obs.tick > self.agents[i].tick]
+                     if obs.episode == self.agents[i].episode and obs.tick > self.agents[i].tick
+                     and obs.fov.shape[-1] == self.agents[i].cfg.fov]
             if batch:
                 out = self.batcher.encode_many([(pending[i][0].fov, pending[i][0].goal_vec) + self.agents[i].policy.memory()
                                                 for i in batch])

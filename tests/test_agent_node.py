@@ -152,7 +152,7 @@ def test_protocol_equals_batched_policy(model, rounds, split, batch):
     for bus in {id(c.bus): c.bus for c in cores.values()}.values():
         assert not bus.dropped
         if batch and len(bus.agents) > 1:
-            assert bus.batcher.batched == 13 * len(bus.agents)  # every tick but the first (a reset)
+            assert bus.batcher.batched == 14 * len(bus.agents)  # every tick, the first (a reset) too
 
 
 def test_batching_module_returns_each_agents_own_row(model):
