@@ -341,8 +341,12 @@ class SimNode:
             # Serialized in one go from the env's arrays (valid by construction, so not re-checked
             # field by field as Observation() would): the sim sends n x 487 floats every tick.
             values = np.concatenate([goal_vec[0], obs[0].reshape(self.n, -1)], axis=1).astype("<f4")
-            for i, (r, c) in enumerate(pos.tolist()):
-                self.pub_obs[i].publish(observation_bytes(i, self.episode, self.tick, r, c, self.cfg.fov, values[i]))
+            # all built first, then sent back to back: an agent's latency counts from its own
+            # observation's arrival, and its process starts the tick once all of them are in
+            msgs = [observation_bytes(i, self.episode, self.tick, r, c, self.cfg.fov, values[i])
+                    for i, (r, c) in enumerate(pos.tolist())]
+            for pub, msg in zip(self.pub_obs, msgs):
+                pub.publish(msg)
         for i, (r, c) in enumerate(pos.tolist()):
             self.pub_pose[i].publish(CellPose(r, c, self.tick).to_msg(self.frame))
         if self.cfg.markers:
