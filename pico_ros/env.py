@@ -19,6 +19,13 @@ FLEET_VAR = "PICO_ROS_FLEET"
 DOMAIN_MIN, DOMAIN_MAX = 1, 101
 
 
+# Dropped from a local (non-fleet) process's environment: ROS_LOCALHOST_ONLY is deprecated in Jazzy
+# and, if set to 1, overrides the range; a Fast DDS XML profile file replaces the participant
+# settings the range is applied to (a session's experiment with one sent a multicast packet at
+# the network), so a local run uses none.
+DROPPED_LOCAL = ("ROS_LOCALHOST_ONLY", "FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE")
+
+
 class RosEnvError(ValueError):
     """A ROS_DOMAIN_ID that is not an integer in range."""
 
@@ -68,10 +75,9 @@ def apply_ros_env(domain_id: int | None = None) -> dict[str, str]:
     """Set `ros_env(domain_id)` in os.environ (call before rclpy.init); returns what was set."""
     values = ros_env(domain_id)
     os.environ.update(values)
-    # ROS_LOCALHOST_ONLY is deprecated in Jazzy and, if set to 1, overrides the range; drop
-    # it so the range above is what applies.
-    if values and not fleet_mode():
-        os.environ.pop("ROS_LOCALHOST_ONLY", None)
+    if not fleet_mode():
+        for k in DROPPED_LOCAL:
+            os.environ.pop(k, None)
     return values
 
 
@@ -80,5 +86,6 @@ def child_env(domain_id: int | None = None, base: dict | None = None) -> dict[st
     env = dict(os.environ if base is None else base)
     env.update(ros_env(domain_id, env))
     if not fleet_mode(env):
-        env.pop("ROS_LOCALHOST_ONLY", None)
+        for k in DROPPED_LOCAL:
+            env.pop(k, None)
     return env

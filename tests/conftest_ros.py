@@ -180,10 +180,13 @@ def _context(domain: int):
     from rclpy.signals import SignalHandlerOptions
 
     # rcl reads the discovery range from this process's environment when the context starts.
+    from pico_ros.env import DROPPED_LOCAL
+
     saved = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID",
-                                            "ROS_STATIC_PEERS", "ROS_LOCALHOST_ONLY")}
+                                            "ROS_STATIC_PEERS", *DROPPED_LOCAL)}
     os.environ.update({k: v for k, v in local_env(domain).items() if k in saved})
-    os.environ.pop("ROS_LOCALHOST_ONLY", None)
+    for k in DROPPED_LOCAL:
+        os.environ.pop(k, None)
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
     try:

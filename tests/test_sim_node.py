@@ -37,10 +37,16 @@ def test_ros_env_rejects_a_bad_domain():
         ros_env_mod.ros_env(300, environ={})
 
 
-def test_child_env_drops_localhost_only(ros_domain):
-    env = ros_env_mod.child_env(ros_domain, {"ROS_LOCALHOST_ONLY": "1", "PATH": "/bin"})
-    assert "ROS_LOCALHOST_ONLY" not in env and env["PATH"] == "/bin"
+def test_child_env_drops_localhost_only_and_dds_profiles(ros_domain):
+    env = ros_env_mod.child_env(ros_domain, {"ROS_LOCALHOST_ONLY": "1", "PATH": "/bin",
+                                             "FASTDDS_DEFAULT_PROFILES_FILE": "/tmp/p.xml",
+                                             "FASTRTPS_DEFAULT_PROFILES_FILE": "/tmp/p.xml"})
+    assert not set(ros_env_mod.DROPPED_LOCAL) & set(env) and env["PATH"] == "/bin"
     assert env["ROS_DOMAIN_ID"] == str(ros_domain)
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    # a real fleet keeps its profile
+    fleet = ros_env_mod.child_env(None, {"PICO_ROS_FLEET": "1", "FASTDDS_DEFAULT_PROFILES_FILE": "/tmp/p.xml"})
+    assert fleet["FASTDDS_DEFAULT_PROFILES_FILE"] == "/tmp/p.xml"
 
 
 # --- configuration --------------------------------------------------------------------------
