@@ -36,11 +36,15 @@ fn numpy_array<'py>(py: Python<'py>, bytes: &[u8], dtype: &str, shape: &[usize])
     flat.call_method1("reshape", (PyTuple::new(py, shape)?,))
 }
 
+/// A grid (any shape) as bytes, 1 = obstacle: truthy = obstacle, as numpy casts to bool, then
+/// viewed as bytes for the buffer protocol.
+fn grid_bytes(obj: &Bound<'_, PyAny>) -> PyResult<(Vec<u8>, Vec<usize>)> {
+    let as_bool = obj.py().import("numpy")?.call_method1("ascontiguousarray", (obj, "bool"))?;
+    array::<u8>(&as_bool.call_method1("view", ("uint8",))?, "uint8")
+}
+
 fn to_grid(obj: &Bound<'_, PyAny>) -> PyResult<Grid> {
-    // truthy = obstacle, as numpy casts to bool; then viewed as bytes for the buffer protocol
-    let py = obj.py();
-    let as_bool = py.import("numpy")?.call_method1("ascontiguousarray", (obj, "bool"))?;
-    let (cells, shape) = array::<u8>(&as_bool.call_method1("view", ("uint8",))?, "uint8")?;
+    let (cells, shape) = grid_bytes(obj)?;
     if shape.len() != 2 {
         return Err(PyValueError::new_err(format!("grid must be 2-D, got shape {shape:?}")));
     }
@@ -182,8 +186,7 @@ fn observe_into<'py>(
     fov: usize,
     out: &Bound<'py, PyAny>,
 ) -> PyResult<()> {
-    let as_bool = py.import("numpy")?.call_method1("ascontiguousarray", (grid, "bool"))?;
-    let (g, gshape) = array::<u8>(&as_bool.call_method1("view", ("uint8",))?, "uint8")?;
+    let (g, gshape) = grid_bytes(grid)?;
     let (p, pshape) = array::<i64>(pos, "int64")?;
     let (q, qshape) = array::<i64>(goals, "int64")?;
     if gshape.len() != 3 || pshape.len() != 3 || pshape[2] != 2 || qshape != pshape || pshape[0] != gshape[0] {
