@@ -1,4 +1,6 @@
-"""`pico train il`: behaviour cloning of ODrM* (models.train), then TorchScript export + card."""
+"""`pico train il`: behaviour cloning of ODrM* (models.train); `pico train rl`: the RL stage
+(models.rl, actor-critic on PRIMAL's rewards, from an imitation checkpoint). Both end with a
+TorchScript export + card."""
 from __future__ import annotations
 
 import argparse
@@ -6,23 +8,28 @@ import json
 import sys
 from pathlib import Path
 
-HELP = "train the PICO network: `pico train il --data DIR --out runs/NAME [--minutes M] [--resume]`"
+HELP = ("train the PICO network: `pico train il --data DIR --out runs/NAME [--minutes M] [--resume]`, "
+        "then `pico train rl --init runs/NAME/checkpoint.pt --out runs/RL [--data DIR]`")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("mode", choices=["il"], help="il: imitation learning from ODrM* data (pico datagen)")
-    p.add_argument("--data", required=True, nargs="+", help="folder(s) of shards (`pico datagen`, with or without --policy)")
+    p.add_argument("mode", choices=["il", "rl"], help="il: imitation learning from ODrM* data (pico datagen); "
+                   "rl: actor-critic on PRIMAL's rewards (models.rl), with imitation batches from --data")
+    p.add_argument("--data", nargs="+", default=[], help="folder(s) of shards (`pico datagen`, with or without "
+                   "--policy); required for il, optional for rl")
     p.add_argument("--init", default=None, help="start from this checkpoint's weights (new optimizer and schedule)")
     p.add_argument("--out", required=True, help="run folder: checkpoint.pt, log.jsonl, model.pt + card")
     p.add_argument("--minutes", type=float, default=None, help="wall-clock budget (whole run, resumes included)")
     p.add_argument("--iterations", type=int, default=None, help="optimizer steps budget")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     p.add_argument("--net", choices=["default", "tiny", "paper"], default="default", help="network sizes")
-    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--lr", type=float, default=None, help="learning rate (default il 1e-3, rl 1e-4)")
     p.add_argument("--chunk", type=int, default=16, help="truncated-BPTT length (steps)")
     p.add_argument("--valid-coef", type=float, default=0.0,
                    help="weight of PRIMAL's valid-action loss (0.5 in PRIMAL's RL loss)")
     p.add_argument("--agents-per-batch", type=int, default=128)
+    p.add_argument("--il-prob", type=float, default=0.5, help="rl: chance of one imitation batch after each RL batch")
+    p.add_argument("--rollout", type=int, default=32, help="rl: steps per update (n-step returns)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     p.add_argument("--val-every", type=float, default=300.0, help="seconds between validations")
@@ -41,6 +48,12 @@ def run(args) -> int:
 
     if args.minutes is None and args.iterations is None:
         args.minutes = 60.0
+    if args.mode == "rl":
+        return _run_rl(args, NETS, export_checkpoint)
+    if not args.data:
+        print("pico train il: --data is required", file=sys.stderr)
+        return 2
+    args.lr = 1e-3 if args.lr is None else args.lr
     try:
         cfg = TrainConfig(net=NETS[args.net], lr=args.lr, chunk=args.chunk, valid_coef=args.valid_coef,
                           agents_per_batch=args.agents_per_batch, minutes=args.minutes,
@@ -54,4 +67,24 @@ def run(args) -> int:
     cp = export_checkpoint(Path(args.out) / "checkpoint.pt", model)
     print(json.dumps({"model": str(model), "card": str(cp), "steps": card["optimizer_steps"],
                       "wall_s": card["train_wall_time_s"], "validation": card["validation"]}))
+    return 130 if card.get("interrupted") else 0
+
+
+def _run_rl(args, nets, export_checkpoint) -> int:
+    from models.rl import RLConfig, train_rl
+
+    try:
+        cfg = RLConfig(lr=1e-4 if args.lr is None else args.lr, valid_coef=args.valid_coef or 0.5,
+                       agents_per_batch=args.agents_per_batch, rollout=args.rollout, il_prob=args.il_prob,
+                       minutes=args.minutes, iterations=args.iterations, seed=args.seed, threads=args.threads,
+                       checkpoint_every_s=args.checkpoint_every)
+        card = train_rl(args.out, cfg, init=args.init, data_dirs=args.data, resume=args.resume,
+                        progress=not args.quiet, net_cfg=nets[args.net])
+    except (ValueError, FileNotFoundError) as e:
+        print(f"pico train rl: {e}", file=sys.stderr)
+        return 1
+    model = Path(args.export or Path(args.out) / "model.pt")
+    cp = export_checkpoint(Path(args.out) / "checkpoint.pt", model)
+    print(json.dumps({"model": str(model), "card": str(cp), "rl_updates": card["optimizer_steps"],
+                      "rl_batches": card["rl_batches"], "wall_s": card["train_wall_time_s"]}))
     return 130 if card.get("interrupted") else 0
