@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from sim.actions import DELTAS
-from sim.observe import AGENTS, OBSTACLES
+from sim.observe import AGENTS, OBSTACLES, observe
 
 from . import cbrp
 from .cbrp import Beacon, CBRPConfig
@@ -89,7 +89,8 @@ class PicoPolicy:
     """The pipeline for a BatchEnv: `reset(env, rng)`, then `act(env, rng) -> (B, N)` per tick.
 
     `model` is a LoadedModel or a path (None: models/pico_default.pt). After each act, `state`
-    holds the CBRP state and `last` the tick's priorities, messages, received messages and logits."""
+    holds the CBRP state and `last` the tick's priorities, messages, received messages and logits
+    (of the episodes in `last["rows"]`, None: all)."""
 
     def __init__(self, model=None, cfg: PolicyConfig = PolicyConfig()):
         self.model = _resolve(model)
@@ -107,28 +108,53 @@ class PicoPolicy:
         self.tie_key = rng.random((b, n)) if self.cfg.priority == "heuristic" else np.zeros((b, n))
 
     def act(self, env, rng: np.random.Generator) -> np.ndarray:
-        obs, goal_vec = env.observe()
-        return self.step(obs, goal_vec, env.pos, env.goals)
+        """(B, N) actions for the env's state. Finished episodes are not computed (the env
+        ignores their actions; they get 0); every episode's own pipeline is independent of the others."""
+        live = np.flatnonzero(~env.done)
+        if len(live) == env.batch:
+            obs, goal_vec = env.observe()
+            return self.step(obs, goal_vec, env.pos, env.goals)
+        actions = np.zeros((env.batch, env.n_agents), dtype=np.int64)
+        if len(live):
+            obs, goal_vec = observe(env.grid[live], env.pos[live], env.goals[live], env.fov)
+            actions[live] = self.step(obs, goal_vec, env.pos[live], env.goals[live], rows=live)
+        return actions
 
-    def step(self, obs: np.ndarray, goal_vec: np.ndarray, pos: np.ndarray, goals: np.ndarray) -> np.ndarray:
-        """The tick from observations: obs (B,N,4,f,f), goal_vec (B,N,3), pos/goals (B,N,2)."""
+    def step(self, obs: np.ndarray, goal_vec: np.ndarray, pos: np.ndarray, goals: np.ndarray,
+             rows: np.ndarray | None = None) -> np.ndarray:
+        """The tick from observations: obs (B,N,4,f,f), goal_vec (B,N,3), pos/goals (B,N,2).
+        rows: which episodes of the batch these are (None: all of them, in order)."""
         if self.state is None:
             raise RuntimeError("PicoPolicy.step before reset")
         b, n = pos.shape[:2]
+        full = rows is None
+        hs = self.model.hidden_size
+        h = self.h if full else self.h.view(-1, n, hs)[rows].reshape(b * n, hs)
+        c = self.c if full else self.c.view(-1, n, hs)[rows].reshape(b * n, hs)
+        state = self.state if full else cbrp.CBRPState(self.state.role[rows], self.state.wait[rows],
+                                                       self.state.head[rows])
         m = self.model.module
         with torch.inference_mode():
-            feats, prio, msg, self.h, self.c = m.encode(
+            feats, prio, msg, h, c = m.encode(
                 torch.from_numpy(obs.reshape((b * n,) + obs.shape[2:])),
-                torch.from_numpy(goal_vec.reshape(b * n, 3)), self.h, self.c)
+                torch.from_numpy(goal_vec.reshape(b * n, 3)), h, c)
             if self.cfg.priority == "learned":
                 p = prio.numpy().astype(np.float64).reshape(b, n)
             else:
-                p = heuristic_priority(manhattan(pos, goals), self.mh0, self.tie_key)
-            self.state = cbrp.elect(self.state, p, pos, self.cfg.cbrp)
+                mh0, key = (self.mh0, self.tie_key) if full else (self.mh0[rows], self.tie_key[rows])
+                p = heuristic_priority(manhattan(pos, goals), mh0, key)
+            state = cbrp.elect(state, p, pos, self.cfg.cbrp)
             messages = msg.numpy().reshape(b, n, -1)
-            received = cbrp.route(self.state, messages, pos, self.cfg.cbrp)
+            received = cbrp.route(state, messages, pos, self.cfg.cbrp)
             logits = m.act(feats, torch.from_numpy(received.reshape(b * n, -1)))
-        self.last = {"priority": p, "message": messages, "received": received,
+            if full:
+                self.h, self.c, self.state = h, c, state
+            else:  # (inside inference mode: self.h may be an inference tensor)
+                self.h.view(-1, n, hs)[rows] = h.view(b, n, hs)
+                self.c.view(-1, n, hs)[rows] = c.view(b, n, hs)
+                for k in ("role", "wait", "head"):
+                    getattr(self.state, k)[rows] = getattr(state, k)
+        self.last = {"rows": rows, "priority": p, "message": messages, "received": received,
                      "logits": logits.numpy().reshape(b, n, -1)}
         return _greedy(logits, obs, self.cfg.mask).reshape(b, n)
 

@@ -62,7 +62,7 @@ class RLConfig:
     rollout: int = 32  # steps per update (n-step returns, truncated BPTT)
     max_steps: int = 256
     gamma: float = 0.95
-    lr: float = 1e-4
+    lr: float = 3e-5
     lr_final: float = 0.05  # cosine decay over the budget, as in models.train
     value_coef: float = 0.5
     entropy_coef: float = 0.01
@@ -70,6 +70,10 @@ class RLConfig:
     blocking_coef: float = 0.5
     on_goal_coef: float = 1.0  # as in the imitation loss
     critic_warmup: int = 100  # updates with the policy term off
+    # The value head learns on detached features: the cloned trunk was never shaped for values, and
+    # value-loss gradients through it wrecked the cloned policy within ~60 updates (run rl1: agents on
+    # goal at the end of training episodes fell from ~95 % to ~10 % before the policy term was on).
+    critic_detach: bool = True
     normalize_advantages: bool = True  # per update: zero mean, unit std over the live agent-steps
     il_prob: float = 0.5  # probability of one imitation batch after each RL batch (needs data)
     il_chunk: int = 16
@@ -220,6 +224,8 @@ def discounted_returns(reward: np.ndarray, ended: np.ndarray, bootstrap: np.ndar
 
 def segment_loss(net: PicoNet, seg: Segment, cfg: RLConfig, policy_on: bool = True) -> tuple[torch.Tensor, dict]:
     out = net(seg.obs, seg.goal_vec, seg.routing, seg.h0, seg.c0)
+    if cfg.critic_detach:
+        out["value"] = net.heads(out["features"].detach())[2]
     m = torch.from_numpy(seg.alive).float()
     mean = lambda x: (x * m).sum() / m.sum().clamp_min(1.0)
     valid = torch.from_numpy(seg.valid)

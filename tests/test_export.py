@@ -145,6 +145,29 @@ def test_per_agent_pipeline_equals_batched(exported):
         env2.step(got[None])
 
 
+def test_finished_episodes_are_skipped_without_changing_the_others(exported):
+    model = load_model(exported[1])
+    live = random_instance(31)
+    done = Instance(live.grid, live.goals, live.goals, name="solved")  # on its goals at reset
+    pol = PicoPolicy(model)
+
+    def play(instances):
+        env = BatchEnv(instances, max_steps=12)
+        rng = np.random.default_rng(3)
+        pol.reset(env, rng)
+        acts = []
+        while not env.done.all():
+            acts.append(pol.act(env, rng))
+            env.step(acts[-1])
+        return np.stack(acts), env.pos
+
+    alone, pos_alone = play([live])
+    both, pos_both = play([done, live, live])
+    assert (both[:, 0] == 0).all() and pol.last["rows"].tolist() == [1, 2]
+    assert np.array_equal(both[:, 1], alone[:, 0]) and np.array_equal(both[:, 2], alone[:, 0])
+    assert np.array_equal(pos_both[1], pos_alone[0])
+
+
 def test_mask_keeps_actions_valid(exported):
     model = load_model(exported[1])
     env = BatchEnv([random_instance(21, side=8, n=10, density=0.3)], max_steps=15)

@@ -23,7 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--iterations", type=int, default=None, help="optimizer steps budget")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     p.add_argument("--net", choices=["default", "tiny", "paper"], default="default", help="network sizes")
-    p.add_argument("--lr", type=float, default=None, help="learning rate (default il 1e-3, rl 1e-4)")
+    p.add_argument("--lr", type=float, default=None, help="learning rate (default il 1e-3, rl 3e-5)")
     p.add_argument("--chunk", type=int, default=16, help="truncated-BPTT length (steps)")
     p.add_argument("--valid-coef", type=float, default=0.0,
                    help="weight of PRIMAL's valid-action loss (0.5 in PRIMAL's RL loss)")
@@ -74,7 +74,7 @@ def _run_rl(args, nets, export_checkpoint) -> int:
     from models.rl import RLConfig, train_rl
 
     try:
-        cfg = RLConfig(lr=1e-4 if args.lr is None else args.lr, valid_coef=args.valid_coef or 0.5,
+        cfg = RLConfig(lr=3e-5 if args.lr is None else args.lr, valid_coef=args.valid_coef or 0.5,
                        agents_per_batch=args.agents_per_batch, rollout=args.rollout, il_prob=args.il_prob,
                        minutes=args.minutes, iterations=args.iterations, seed=args.seed, threads=args.threads,
                        checkpoint_every_s=args.checkpoint_every)
