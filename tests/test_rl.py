@@ -125,3 +125,14 @@ def test_train_rl_runs_resumes_and_exports(data, tmp_path):
     from models.export import load_model
     export_checkpoint(tmp_path / "rl2" / "checkpoint.pt", tmp_path / "m.pt")
     assert load_model(tmp_path / "m.pt").card["stage"] == "rl"
+
+
+def test_pico_train_rl_command(data, tmp_path):
+    from models.export import load_model
+    from pico_ros.cli import main
+
+    out = tmp_path / "cli"
+    assert main(["train", "rl", "--out", str(out), "--net", "tiny", "--iterations", "2", "--agents-per-batch", "16",
+                 "--rollout", "4", "--il-prob", "1", "--data", str(data), "--quiet", "--threads", "1"]) == 0
+    assert load_model(out / "model.pt").card["optimizer_steps"] == 2
+    assert main(["train", "il", "--out", str(tmp_path / "x"), "--quiet"]) == 2  # il needs --data
