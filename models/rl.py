@@ -74,6 +74,9 @@ class RLConfig:
     # value-loss gradients through it wrecked the cloned policy within ~60 updates (run rl1: agents on
     # goal at the end of training episodes fell from ~95 % to ~10 % before the policy term was on).
     critic_detach: bool = True
+    # Sample only the valid actions (PRIMAL), or all five, so that bumps happen and cost `collision`
+    # as they do in the unmasked evaluation.
+    sample_valid_only: bool = True
     normalize_advantages: bool = True  # per update: zero mean, unit std over the live agent-steps
     il_prob: float = 0.5  # probability of one imitation batch after each RL batch (needs data)
     il_chunk: int = 16
@@ -131,8 +134,8 @@ def sample_actions(logits: torch.Tensor, valid: np.ndarray, rng: np.random.Gener
 @dataclass
 class Segment:
     """Up to `rollout` steps of one BatchEnv: obs (T,G,N,4,f,f), goal_vec (T,G,N,3), routing
-    (T,G,N,N), action / reward / alive / blocking / on_goal (T,G,N), valid (T,G,N,5), the LSTM
-    state it started from h0/c0 (G,N,H), the bootstrap value (G,N) and whether each step ended
+    (T,G,N,N), action / reward / alive / blocking / on_goal (T,G,N), valid (T,G,N,5) the valid
+    actions and support (T,G,N,5) those the sampling could pick, the LSTM state it started from h0/c0 (G,N,H), the bootstrap value (G,N) and whether each step ended
     its episode (T,G)."""
 
     obs: torch.Tensor
@@ -143,6 +146,7 @@ class Segment:
     alive: np.ndarray
     ended: np.ndarray
     valid: np.ndarray
+    support: np.ndarray
     blocking: np.ndarray
     on_goal: np.ndarray
     h0: torch.Tensor
@@ -172,7 +176,7 @@ class Runner:
         g, n = env.batch, env.n_agents
         h0, c0 = self.h, self.c
         cols = {k: [] for k in ("obs", "gv", "routing", "action", "reward", "alive", "ended", "valid",
-                                "blocking", "on_goal")}
+                                "support", "blocking", "on_goal")}
         h, c = h0.reshape(g * n, -1), c0.reshape(g * n, -1)
         for _ in range(cfg.rollout):
             if env.done.all():
@@ -185,7 +189,8 @@ class Runner:
             received = torch.matmul(torch.from_numpy(w).float(), msg.reshape(g, n, -1)).reshape(g * n, -1)
             logits = net.act(feats, received).reshape(g, n, -1)
             valid = valid_actions(obs)
-            action = sample_actions(logits, valid, rng)
+            support = valid if cfg.sample_valid_only else np.ones_like(valid)
+            action = sample_actions(logits, support, rng)
             alive = ~env.done
             blocked_before, on_goal_before = self.blocked > 0, env.on_goal
             ev = env.step(action)
@@ -194,7 +199,7 @@ class Runner:
             self.returns += r
             for k, v in (("obs", obs), ("gv", gv), ("routing", w), ("action", action), ("reward", r),
                          ("alive", np.broadcast_to(alive[:, None], (g, n))), ("ended", alive & env.done),
-                         ("valid", valid), ("blocking", blocked_before), ("on_goal", on_goal_before)):
+                         ("valid", valid), ("support", support), ("blocking", blocked_before), ("on_goal", on_goal_before)):
                 cols[k].append(v)
         self.h, self.c = h.reshape(g, n, -1), c.reshape(g, n, -1)
         # Bootstrap from the value of the state after the segment, for the episodes still running.
@@ -208,7 +213,7 @@ class Runner:
         return Segment(torch.from_numpy(st("obs", np.float32)), torch.from_numpy(st("gv", np.float32)),
                        torch.from_numpy(st("routing", np.float32)), torch.from_numpy(st("action", np.int64)),
                        st("reward", np.float64), st("alive", np.float64), st("ended", bool), st("valid", bool),
-                       st("blocking", np.float32), st("on_goal", np.float32), h0, c0, boot)
+                       st("support", bool), st("blocking", np.float32), st("on_goal", np.float32), h0, c0, boot)
 
 
 def discounted_returns(reward: np.ndarray, ended: np.ndarray, bootstrap: np.ndarray, gamma: float) -> np.ndarray:
@@ -228,11 +233,11 @@ def segment_loss(net: PicoNet, seg: Segment, cfg: RLConfig, policy_on: bool = Tr
         out["value"] = net.heads(out["features"].detach())[2]
     m = torch.from_numpy(seg.alive).float()
     mean = lambda x: (x * m).sum() / m.sum().clamp_min(1.0)
-    valid = torch.from_numpy(seg.valid)
-    logp = torch.log_softmax(out["policy"].masked_fill(~valid, float("-inf")), -1)
+    valid, support = torch.from_numpy(seg.valid), torch.from_numpy(seg.support)
+    logp = torch.log_softmax(out["policy"].masked_fill(~support, float("-inf")), -1)
     logp_a = logp.gather(-1, seg.action.unsqueeze(-1)).squeeze(-1)
-    # Invalid actions have logp = -inf and probability 0: their terms are 0 (and so are their gradients).
-    entropy = -(logp.exp() * logp.masked_fill(~valid, 0.0)).sum(-1)
+    # Actions outside the support have logp = -inf and probability 0: their terms are 0 (and so are their gradients).
+    entropy = -(logp.exp() * logp.masked_fill(~support, 0.0)).sum(-1)
     ret = torch.from_numpy(discounted_returns(seg.reward, seg.ended, seg.bootstrap, cfg.gamma)).float()
     adv = (ret - out["value"]).detach()
     if cfg.normalize_advantages:

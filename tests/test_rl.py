@@ -102,6 +102,19 @@ def test_loss_is_finite_and_policy_gradient_raises_good_actions():
     assert l_off.item() == 0.0
 
 
+def test_sampling_all_actions_bumps_and_pays_for_it():
+    cfg = tiny(sample_valid_only=False, sample=SampleConfig(sides=((6, 1.0),), agents=((8, 1.0),), max_density=0.3))
+    runner, net, rng = _runner(cfg=cfg)
+    segs = [runner.segment(net, rng) for _ in range(3)]
+    picked_invalid = any((~s.valid[np.arange(len(s.action))[:, None, None], np.arange(s.action.shape[1])[None, :, None],
+                                    np.arange(s.action.shape[2]), s.action.numpy()]).any() for s in segs)
+    assert picked_invalid and all(s.support.all() for s in segs)
+    assert min(s.reward.min() for s in segs) <= -2.0  # a bump costs the collision reward
+    loss, m = segment_loss(net, segs[0], cfg)
+    loss.backward()
+    assert np.isfinite(m["loss"])
+
+
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
     root = tmp_path_factory.mktemp("rldata")

@@ -30,6 +30,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--agents-per-batch", type=int, default=128)
     p.add_argument("--il-prob", type=float, default=0.5, help="rl: chance of one imitation batch after each RL batch")
     p.add_argument("--rollout", type=int, default=32, help="rl: steps per update (n-step returns)")
+    p.add_argument("--sample-all", action="store_true",
+                   help="rl: sample from all five actions (bumps cost -2), not only the valid ones")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     p.add_argument("--val-every", type=float, default=300.0, help="seconds between validations")
@@ -76,6 +78,7 @@ def _run_rl(args, nets, export_checkpoint) -> int:
     try:
         cfg = RLConfig(lr=3e-5 if args.lr is None else args.lr, valid_coef=args.valid_coef or 0.5,
                        agents_per_batch=args.agents_per_batch, rollout=args.rollout, il_prob=args.il_prob,
+                       sample_valid_only=not args.sample_all,
                        minutes=args.minutes, iterations=args.iterations, seed=args.seed, threads=args.threads,
                        checkpoint_every_s=args.checkpoint_every)
         card = train_rl(args.out, cfg, init=args.init, data_dirs=args.data, resume=args.resume,
