@@ -296,6 +296,8 @@ def train_rl(out, cfg: RLConfig, init=None, data_dirs=(), resume: bool = False, 
         batches = ck.get("rl_batches", 0)
         rng.bit_generator.state = ck["rng"]
     episodes = [e for d in data_dirs for e in load_dir(d)]
+    datagen = {str(d): json.loads((Path(d) / "datagen.json").read_text())
+               for d in data_dirs if (Path(d) / "datagen.json").is_file()}
     il_cfg = cfg.il_config(net.cfg)
     batcher = Batcher(episodes, cfg.agents_per_batch, rng) if episodes and cfg.il_prob > 0 else None
     il_steps = ck.get("il_steps", 0) if resume else 0
@@ -315,7 +317,7 @@ def train_rl(out, cfg: RLConfig, init=None, data_dirs=(), resume: bool = False, 
 
     def save():
         card = {"seed": cfg.seed, "stage": "rl", "init": str(init) if init else None,
-                "data": {"paths": [str(d) for d in data_dirs], "episodes": len(episodes)},
+                "data": {"paths": [str(d) for d in data_dirs], "episodes": len(episodes), "datagen": datagen},
                 "rl": json.loads(json.dumps(asdict(cfg), default=_json_default)),
                 "train_wall_time_s": round(elapsed, 1), "optimizer_steps": step, "rl_batches": batches,
                 "il_optimizer_steps": il_steps, "agent_steps_seen": int(samples)}

@@ -84,3 +84,12 @@ def test_greedy_takes_shortest_steps_and_avoids_agents():
 def test_unknown_planner():
     with pytest.raises(ValueError, match="unknown planner"):
         make_planner("nope")
+
+
+def test_pico_eval_bad_input_is_one_clear_line(tmp_path, capsys):
+    from pico_ros.cli import main
+
+    assert main(["eval", "--planner", "pico", "--model", str(tmp_path / "none.pt"), "--suite", str(tmp_path),
+                 "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("pico eval: ") and "Traceback" not in err

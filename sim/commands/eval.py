@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 HELP = "evaluate a planner on a MovingAI suite (paper table, JSON per cell and episode)"
@@ -30,12 +31,16 @@ def add_arguments(p):
 def run(args) -> int:
     from sim.evaluate import EvalConfig, evaluate, format_table, load_suite
 
-    suite = load_suite(args.suite, args.per_cell)
     opts = {"model": args.model, "mask": args.mask, "eps": args.eps, "time_limit": args.time_limit,
             "rules": args.rules}
-    cfg = EvalConfig(rules=args.rules, max_steps=args.max_steps, seed=args.seed, batch=args.batch,
-                     options=opts)
-    results = [evaluate(name, suite, cfg, progress=not args.quiet) for name in args.planner]
+    try:  # a missing model or suite, a malformed map: one clear line, no traceback
+        suite = load_suite(args.suite, args.per_cell)
+        cfg = EvalConfig(rules=args.rules, max_steps=args.max_steps, seed=args.seed, batch=args.batch,
+                         options=opts)
+        results = [evaluate(name, suite, cfg, progress=not args.quiet) for name in args.planner]
+    except (FileNotFoundError, ValueError) as e:
+        print(f"pico eval: {e}", file=sys.stderr)
+        return 1
     print(format_table(results))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
