@@ -1,0 +1,41 @@
+"""Golden test of the shipped model: `pico eval` on the default model reproduces, episode by
+episode, the records of the evaluation its card reports (first 10 episodes of two cells).
+
+When models/pico_default.pt is replaced, regenerate tests/data/default_model_records.json from the
+new card's evaluation JSON (the same `pico eval` command, --json)."""
+import json
+from pathlib import Path
+
+import pytest
+
+from models.export import load_model
+from models.policy import DEFAULT_MODEL
+
+ROOT = Path(__file__).resolve().parents[1]
+SUITE = ROOT.parent / "shared" / "benchmarks" / "pico-saved" / "20x20"
+GOLDEN = json.loads((ROOT / "tests" / "data" / "default_model_records.json").read_text())
+
+
+@pytest.mark.skipif(not SUITE.is_dir(), reason="benchmark suite not present")
+def test_default_model_reproduces_its_card_records(tmp_path):
+    from pico_ros.cli import main
+
+    cells = sorted(GOLDEN["cells"])
+    out = tmp_path / "eval.json"
+    assert main(["eval", "--planner", "pico", "--suite", *[str(SUITE / c) for c in cells], "--per-cell", "10",
+                 "--quiet", "--json", str(out)]) == 0
+    got = {f"{c['agents']}agents_density{c['density']:g}": c["records"] for c in json.loads(out.read_text())["cells"]}
+    for cell in cells:
+        want = GOLDEN["cells"][cell]
+        have = [{k: r[k] for k in want[0]} for r in got[cell]]
+        for w, h in zip(want, have):
+            assert Path(h["instance"]).name == Path(w["instance"]).name
+            assert {k: h[k] for k in w if k != "instance"} == {k: w[k] for k in w if k != "instance"}, cell
+
+
+def test_card_matches_the_golden_source():
+    """The golden episodes and the card come from the same evaluation (regenerate both together)."""
+    card = load_model(DEFAULT_MODEL).card
+    assert card["eval"]["per_cell"] == 100 and card["eval"]["rules"] == "pico"
+    cells = {f"{c['agents']}agents_density{c['density']:g}": c["SR"] for c in card["eval"]["cells"]}
+    assert {k: cells[k] for k in GOLDEN["card_SR"]} == GOLDEN["card_SR"]
