@@ -3,6 +3,9 @@
 Targets (issue 4): encode + act for one agent p50 <= 1 ms (what a ROS agent node runs each
 tick); 64 agents batched p50 <= 5 ms (what the batched evaluator runs per episode and tick).
 Also printed: the whole batched tick for 64 agents (encode, CBRP election and routing, act).
+`--eval K`: the batched evaluator's wall time on the first K episodes of the 8- and 16-agent,
+obstacle-free 20x20 benchmark cells, stepping the finished episodes through the network as well
+(as before) against skipping them (PicoPolicy.act), with the identical outcomes checked.
 """
 from __future__ import annotations
 
@@ -22,6 +25,8 @@ def add_arguments(p):
     p.add_argument("--agents", type=int, default=64, help="agents in the batched measurement")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--eval", type=int, default=0, metavar="K",
+                   help="also time the evaluator on K episodes per cell, finished episodes stepped vs skipped")
 
 
 def _time(fn, calls: int, warmup: int = 20) -> np.ndarray:
@@ -96,4 +101,40 @@ def run_benchmark(args) -> int:
         p50, p99 = np.percentile(t, 50), np.percentile(t, 99)
         verdict = "" if target is None else f"  target p50 <= {target:g} ms: {'met' if p50 <= target else 'MISSED'}"
         print(f"  {name:<34} p50 {p50:7.3f} ms  p99 {p99:7.3f} ms{verdict}")
+    if args.eval:
+        with tempfile.TemporaryDirectory() as tmp:
+            eval_skip(_model(args.model, tmp)[0], args.eval)
     return 0
+
+
+def eval_skip(model, episodes: int) -> list[dict]:
+    """Wall time of whole evaluation batches, finished episodes stepped vs skipped (same results)."""
+    from models.policy import PicoPolicy
+    from sim.env import BatchEnv
+    from sim.evaluate import load_suite
+    from sim.paths import benchmarks_dir
+
+    rows = []
+    for cell in ("8agents_density0", "16agents_density0"):
+        insts = [i for _, i in load_suite([benchmarks_dir() / "20x20" / cell], episodes)]
+        out = {}
+        for skip in (False, True):
+            env = BatchEnv(insts, "pico", 256)
+            pol = PicoPolicy(model)
+            rng = np.random.default_rng(0)
+            pol.reset(env, rng)
+            t0 = time.perf_counter()
+            while not env.done.all():
+                if skip:
+                    a = pol.act(env, rng)
+                else:
+                    obs, gv = env.observe()
+                    a = pol.step(obs, gv, env.pos, env.goals)
+                env.step(a)
+            out[skip] = (time.perf_counter() - t0, env.records())
+        same = out[False][1] == out[True][1]
+        rows.append({"cell": cell, "episodes": len(insts), "stepped_s": out[False][0], "skipped_s": out[True][0],
+                     "same_results": same})
+        print(f"  eval {cell} x {len(insts)}: finished stepped {out[False][0]:6.2f} s, skipped "
+              f"{out[True][0]:6.2f} s ({out[False][0] / out[True][0]:.1f}x), same results: {same}")
+    return rows

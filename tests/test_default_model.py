@@ -39,3 +39,13 @@ def test_card_matches_the_golden_source():
     assert card["eval"]["per_cell"] == 100 and card["eval"]["rules"] == "pico"
     cells = {f"{c['agents']}agents_density{c['density']:g}": c["SR"] for c in card["eval"]["cells"]}
     assert {k: cells[k] for k in GOLDEN["card_SR"]} == GOLDEN["card_SR"]
+
+
+@pytest.mark.skipif(not SUITE.is_dir(), reason="benchmark suite not present")
+def test_bench_model_eval_smoke():
+    """`pico bench model --eval K`: skipping finished episodes leaves the results unchanged."""
+    from models.benchmark import eval_skip
+
+    rows = eval_skip(load_model(DEFAULT_MODEL), 3)
+    assert [r["cell"] for r in rows] == ["8agents_density0", "16agents_density0"]
+    assert all(r["same_results"] and r["stepped_s"] > 0 and r["skipped_s"] > 0 for r in rows)
