@@ -46,7 +46,8 @@ from .config import NetConfig
 from .dataset import SampleConfig, load_dir, sample_instance
 from .network import PicoNet
 from .policy import valid_actions
-from .train import Batcher, TrainConfig, _json_default, _lr, _Stop, ema_update, make_batch, run_batch
+from .train import (Batcher, TrainConfig, _json_default, _lr, _Stop, budget_fraction, check_budget, ema_update,
+                    make_batch, run_batch)
 
 # The 20x20-heavy mixture of the later DAgger rounds: the test family's size, many agents.
 RL_SAMPLE = SampleConfig(sides=((20, 0.7), (15, 0.1), (25, 0.1), (30, 0.1)),
@@ -90,10 +91,7 @@ class RLConfig:
     checkpoint_every_s: float = 300.0
 
     def __post_init__(self):
-        if self.minutes is None and self.iterations is None:
-            raise ValueError("RLConfig: give a budget, minutes and/or iterations")
-        if (self.minutes is not None and self.minutes <= 0) or (self.iterations is not None and self.iterations < 1):
-            raise ValueError("RLConfig: minutes must be > 0 and iterations >= 1")
+        check_budget("RLConfig", self.minutes, self.iterations)
         if self.rollout < 1 or self.agents_per_batch < 1 or not 0 < self.gamma <= 1 or not 0 <= self.il_prob <= 1:
             raise ValueError("RLConfig: rollout >= 1, agents_per_batch >= 1, 0 < gamma <= 1, 0 <= il_prob <= 1")
 
@@ -308,12 +306,7 @@ def train_rl(out, cfg: RLConfig, init=None, data_dirs=(), resume: bool = False, 
         ema_update(target, net, cfg.ema)
 
     def frac():
-        f = 0.0
-        if cfg.minutes is not None:
-            f = max(f, elapsed / (cfg.minutes * 60))
-        if cfg.iterations is not None:
-            f = max(f, step / cfg.iterations)
-        return f
+        return budget_fraction(cfg, elapsed, step)
 
     def save():
         card = {"seed": cfg.seed, "stage": "rl", "init": str(init) if init else None,

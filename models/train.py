@@ -75,12 +75,26 @@ class TrainConfig:
     threads: int = 2
 
     def __post_init__(self):
-        if self.minutes is None and self.iterations is None:
-            raise ValueError("TrainConfig: give a budget, minutes and/or iterations")
-        if (self.minutes is not None and self.minutes <= 0) or (self.iterations is not None and self.iterations < 1):
-            raise ValueError("TrainConfig: minutes must be > 0 and iterations >= 1")
+        check_budget("TrainConfig", self.minutes, self.iterations)
         if self.chunk < 1 or self.agents_per_batch < 1 or not 0 <= self.ema < 1:
             raise ValueError("TrainConfig: chunk >= 1, agents_per_batch >= 1, 0 <= ema < 1")
+
+
+def check_budget(name: str, minutes: float | None, iterations: int | None) -> None:
+    if minutes is None and iterations is None:
+        raise ValueError(f"{name}: give a budget, minutes and/or iterations")
+    if (minutes is not None and minutes <= 0) or (iterations is not None and iterations < 1):
+        raise ValueError(f"{name}: minutes must be > 0 and iterations >= 1")
+
+
+def budget_fraction(cfg, elapsed_s: float, steps: int) -> float:
+    """How much of cfg's budget (cfg.minutes of wall clock and/or cfg.iterations steps) is spent."""
+    fr = 0.0
+    if cfg.minutes is not None:
+        fr = max(fr, elapsed_s / (cfg.minutes * 60))
+    if cfg.iterations is not None:
+        fr = max(fr, steps / cfg.iterations)
+    return fr
 
 
 # ---- batches -------------------------------------------------------------------------------------
@@ -341,12 +355,7 @@ def train(data_dir, out, cfg: TrainConfig, resume: bool = False, progress: bool 
             data_info["datagen"][str(d)] = json.loads(meta.read_text())
 
     def progress_frac():
-        fr = 0.0
-        if cfg.minutes is not None:
-            fr = max(fr, elapsed / (cfg.minutes * 60))
-        if cfg.iterations is not None:
-            fr = max(fr, step / cfg.iterations)
-        return fr
+        return budget_fraction(cfg, elapsed, step)
 
     last_val: dict = {}
 

@@ -25,8 +25,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--net", choices=["default", "tiny", "paper"], default="default", help="network sizes")
     p.add_argument("--lr", type=float, default=None, help="learning rate (default il 1e-3, rl 3e-5)")
     p.add_argument("--chunk", type=int, default=16, help="truncated-BPTT length (steps)")
-    p.add_argument("--valid-coef", type=float, default=0.0,
-                   help="weight of PRIMAL's valid-action loss (0.5 in PRIMAL's RL loss)")
+    p.add_argument("--valid-coef", type=float, default=None,
+                   help="weight of PRIMAL's valid-action loss (default il 0, rl 0.5 as in PRIMAL's RL loss)")
     p.add_argument("--agents-per-batch", type=int, default=128)
     p.add_argument("--il-prob", type=float, default=0.5, help="rl: chance of one imitation batch after each RL batch")
     p.add_argument("--rollout", type=int, default=32, help="rl: steps per update (n-step returns)")
@@ -57,7 +57,7 @@ def run(args) -> int:
         return 2
     args.lr = 1e-3 if args.lr is None else args.lr
     try:
-        cfg = TrainConfig(net=NETS[args.net], lr=args.lr, chunk=args.chunk, valid_coef=args.valid_coef,
+        cfg = TrainConfig(net=NETS[args.net], lr=args.lr, chunk=args.chunk, valid_coef=args.valid_coef or 0.0,
                           agents_per_batch=args.agents_per_batch, minutes=args.minutes,
                           iterations=args.iterations, seed=args.seed, threads=args.threads,
                           val_every_s=args.val_every, checkpoint_every_s=args.checkpoint_every)
@@ -65,10 +65,15 @@ def run(args) -> int:
     except (ValueError, FileNotFoundError) as e:
         print(f"pico train: {e}", file=sys.stderr)
         return 1
+    return _export(args, card, export_checkpoint, validation=card["validation"])
+
+
+def _export(args, card, export_checkpoint, **extra) -> int:
+    """Export OUT/checkpoint.pt (TorchScript + card), print a JSON summary line, return the exit code."""
     model = Path(args.export or Path(args.out) / "model.pt")
     cp = export_checkpoint(Path(args.out) / "checkpoint.pt", model)
     print(json.dumps({"model": str(model), "card": str(cp), "steps": card["optimizer_steps"],
-                      "wall_s": card["train_wall_time_s"], "validation": card["validation"]}))
+                      "wall_s": card["train_wall_time_s"], **extra}))
     return 130 if card.get("interrupted") else 0
 
 
@@ -76,7 +81,7 @@ def _run_rl(args, nets, export_checkpoint) -> int:
     from models.rl import RLConfig, train_rl
 
     try:
-        cfg = RLConfig(lr=3e-5 if args.lr is None else args.lr, valid_coef=args.valid_coef or 0.5,
+        cfg = RLConfig(lr=3e-5 if args.lr is None else args.lr, valid_coef=0.5 if args.valid_coef is None else args.valid_coef,
                        agents_per_batch=args.agents_per_batch, rollout=args.rollout, il_prob=args.il_prob,
                        sample_valid_only=not args.sample_all,
                        minutes=args.minutes, iterations=args.iterations, seed=args.seed, threads=args.threads,
@@ -86,8 +91,4 @@ def _run_rl(args, nets, export_checkpoint) -> int:
     except (ValueError, FileNotFoundError) as e:
         print(f"pico train rl: {e}", file=sys.stderr)
         return 1
-    model = Path(args.export or Path(args.out) / "model.pt")
-    cp = export_checkpoint(Path(args.out) / "checkpoint.pt", model)
-    print(json.dumps({"model": str(model), "card": str(cp), "rl_updates": card["optimizer_steps"],
-                      "rl_batches": card["rl_batches"], "wall_s": card["train_wall_time_s"]}))
-    return 130 if card.get("interrupted") else 0
+    return _export(args, card, export_checkpoint, rl_batches=card["rl_batches"])
