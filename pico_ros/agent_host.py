@@ -22,7 +22,7 @@ import time
 
 from pico_ros.agent_node import (IDLE, AgentConfig, AgentConfigError, AgentCore, BatchingModule, PeerBus,
                                  coerce_config)
-from pico_ros.env import apply_ros_env
+from pico_ros.env import init_ros
 
 POLL_PERIOD_S = 0.01     # deadline timer
 DIAG_MAX_DELAY_S = 1.0   # a due /diagnostics report waits at most this long for the agents to be idle
@@ -319,12 +319,11 @@ class AgentHost:
 
 def main(argv: list[str] | None = None, single: bool = False) -> int:
     """Console entry `pico-agent-host --ros-args -p ids:=[...] ...`."""
-    apply_ros_env()
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
     args = list(sys.argv if argv is None else argv)
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    init_ros(args=args, signal_handler_options=SignalHandlerOptions.NO)
     host = None
     prog = "pico-agent" if single else "pico-agent-host"
     stopped = []

@@ -101,14 +101,14 @@ class Sampler:
 
 def _clock_watch():
     """An rclpy node in the run's domain that notes the first and last /clock tick."""
-    import rclpy
     from rclpy.experimental.events_executor import EventsExecutor
     from rclpy.node import Node
     from rosgraph_msgs.msg import Clock
 
     from pico_msgs_py import topics
+    from pico_ros.env import init_ros
 
-    rclpy.init()
+    init_ros()  # the run's domain (set by run_benchmark), localhost discovery
     node = Node("pico_bench_clock")
     seen = {"first": None, "last": None, "n": 0}
 

@@ -1,7 +1,8 @@
 """ROS process environment defaults: keep DDS discovery on this host, in a domain of our own.
 
-Fast DDS multicasts discovery onto the network by default (FACTS section 6). Every PICO entry
-point calls `apply_ros_env()` before `rclpy.init()` so that, unless the user opts into a real
+Fast DDS multicasts discovery onto the network by default (FACTS section 6). Every PICO process
+initialises rclpy through `init_ros()` (apply_ros_env, then rclpy.init; a test checks that nothing
+else in the project calls rclpy.init) so that, unless the user opts into a real
 multi-host fleet with `PICO_ROS_FLEET=1`, traffic stays on loopback
 (`ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`) and in a domain no other run on this machine uses.
 
@@ -23,7 +24,10 @@ DOMAIN_MIN, DOMAIN_MAX = 1, 101
 # and, if set to 1, overrides the range; a Fast DDS XML profile file replaces the participant
 # settings the range is applied to (a session's experiment with one sent a multicast packet at
 # the network), so a local run uses none.
-DROPPED_LOCAL = ("ROS_LOCALHOST_ONLY", "FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE")
+# Also the Fast DDS variables that replace its transports or discovery (a discovery server is
+# contacted off-host whatever the range says; an environment file can set any of these).
+DROPPED_LOCAL = ("ROS_LOCALHOST_ONLY", "FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE",
+                 "ROS_DISCOVERY_SERVER", "FASTDDS_BUILTIN_TRANSPORTS", "FASTDDS_ENVIRONMENT_FILE")
 
 
 class RosEnvError(ValueError):
@@ -89,3 +93,11 @@ def child_env(domain_id: int | None = None, base: dict | None = None) -> dict[st
         for k in DROPPED_LOCAL:
             env.pop(k, None)
     return env
+
+
+def init_ros(args=None, context=None, domain_id: int | None = None, **kwargs):
+    """The one way PICO code starts rclpy: apply_ros_env(domain_id), then rclpy.init(...)."""
+    apply_ros_env(domain_id)
+    import rclpy
+
+    rclpy.init(args=args, context=context, **kwargs)

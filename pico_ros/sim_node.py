@@ -31,7 +31,7 @@ import numpy as np
 from pico_msgs_py import CellPose, ClusterMessage, Command, Expect, GridMap, Metrics, SchemaError, clock_msg
 from pico_msgs_py.agent import observation_bytes
 from pico_msgs_py.markers import scene_markers
-from pico_ros.env import apply_ros_env
+from pico_ros.env import init_ros
 from sim.env import BatchEnv
 
 EXECUTORS = ("events", "single")
@@ -396,7 +396,6 @@ def usage() -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Console entry `pico-sim [--ros-args -p name:=value ... --params-file f.yaml]`."""
-    apply_ros_env()
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
@@ -406,7 +405,7 @@ def main(argv: list[str] | None = None) -> int:
     if any(a in ("-h", "--help") for a in remove_ros_args(args)[1:]):
         print(usage())
         return 0
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    init_ros(args=args, signal_handler_options=SignalHandlerOptions.NO)
     sim = None
     try:
         try:

@@ -2,9 +2,11 @@
 in a domain of their own (pico_ros.env), before anything can import rclpy."""
 import os
 
-from pico_ros.env import domain_for_pid
+from pico_ros.env import DROPPED_LOCAL, domain_for_pid
 
 os.environ.pop("PICO_ROS_FLEET", None)
+for _k in DROPPED_LOCAL:
+    os.environ.pop(_k, None)
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("ROS_DOMAIN_ID", str(domain_for_pid()))
 

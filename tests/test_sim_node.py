@@ -276,3 +276,31 @@ def test_sigint_mid_episode_keeps_the_partial_result(tmp_path, ros_probe, ros_la
     assert all(len(p) == steps + 1 and p[0] == p[-1] for p in ep[0]["paths"])
     live = [m.values for d in diags for m in pm.Metrics.from_msg(d)]
     assert all(v["missing_commands"] == 3 * v["step"] for v in live)
+
+
+def test_only_init_ros_starts_rclpy():
+    """Every project process gets the local discovery defaults: rclpy.init is called in one place
+    (pico_ros.env.init_ros) and in the test harness, which sets the same variables itself."""
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    calls = sorted(str(p.relative_to(root)) for d in ("pico_ros", "pico_msgs_py", "sim", "models", "tests")
+                   for p in (root / d).rglob("*.py") if re.search(r"\brclpy\.init\(", p.read_text()))
+    assert calls == ["pico_ros/env.py", "tests/conftest_ros.py"]
+
+
+def test_init_ros_applies_the_local_defaults(monkeypatch):
+    import rclpy
+
+    seen = {}
+    monkeypatch.setattr(rclpy, "init", lambda **kw: seen.update(dict(os.environ), kw=kw))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
+    for k in ("ROS_DOMAIN_ID", "ROS_STATIC_PEERS"):  # so that monkeypatch restores what init_ros sets
+        monkeypatch.setenv(k, os.environ.get(k, ""))
+    for k in ("ROS_DISCOVERY_SERVER", "FASTDDS_BUILTIN_TRANSPORTS", "ROS_LOCALHOST_ONLY"):
+        monkeypatch.setenv(k, "x")
+    ros_env_mod.init_ros(args=["a"], domain_id=7)
+    assert seen["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and seen["ROS_DOMAIN_ID"] == "7"
+    assert not {"ROS_DISCOVERY_SERVER", "FASTDDS_BUILTIN_TRANSPORTS", "ROS_LOCALHOST_ONLY"} & set(seen)
+    assert seen["kw"]["args"] == ["a"]
