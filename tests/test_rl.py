@@ -73,7 +73,7 @@ def test_segment_shapes_masks_and_determinism():
     torch.testing.assert_close(seg.routing.sum(-1), torch.ones(t, g, n))
     # Play to the end: after an episode ends its steps are masked and carry no reward.
     while not runner.env.done.all():
-        last = runner.segment(net, rng)
+        runner.segment(net, rng)
     assert runner.env.t == 24 or runner.env.success.all()
     again, net2, rng2 = _runner()
     assert torch.equal(again.segment(net2, rng2).action, seg.action)
