@@ -58,6 +58,11 @@ class TrainConfig:
     # never tries an invalid move, so cloning alone leaves the argmax free to bump into walls and
     # agents forever in states the expert never reached; this term teaches what is invalid.
     valid_coef: float = 0.0
+    # Weight of the action CE on "stuck" agent-steps: off the goal and not moved for the last
+    # `stuck_after` steps. The greedy policy's failures are agents that stop short of their goal
+    # for good while the expert's label there says move (models/README.md); 1 = plain cloning.
+    stuck_weight: float = 1.0
+    stuck_after: int = 10
     lr: float = 1e-3
     lr_final: float = 0.05  # final lr as a fraction of lr (cosine decay over the budget)
     chunk: int = 16  # truncated-BPTT length
@@ -78,6 +83,8 @@ class TrainConfig:
         check_budget("TrainConfig", self.minutes, self.iterations)
         if self.chunk < 1 or self.agents_per_batch < 1 or not 0 <= self.ema < 1:
             raise ValueError("TrainConfig: chunk >= 1, agents_per_batch >= 1, 0 <= ema < 1")
+        if not self.stuck_weight >= 0 or self.stuck_after < 1:
+            raise ValueError("TrainConfig: stuck_weight >= 0, stuck_after >= 1")
 
 
 def check_budget(name: str, minutes: float | None, iterations: int | None) -> None:
@@ -103,7 +110,8 @@ def budget_fraction(cfg, elapsed_s: float, steps: int) -> float:
 @dataclass
 class Batch:
     """G same-N episodes padded to T steps: obs (T,G,N,4,f,f), goal_vec (T,G,N,3), pos (T,G,N,2),
-    action/priority/blocking/on_goal (T,G,N), mask (T,G,N) (1 on real steps)."""
+    action/priority/blocking/on_goal (T,G,N), mask (T,G,N) (1 on real steps), stuck (T,G,N)
+    (1 where the agent is off its goal and has not moved for `stuck_after` steps)."""
 
     obs: torch.Tensor
     goal_vec: torch.Tensor
@@ -113,18 +121,27 @@ class Batch:
     blocking: torch.Tensor
     on_goal: torch.Tensor
     mask: torch.Tensor
+    stuck: torch.Tensor
 
     @property
     def steps(self) -> int:
         return self.obs.shape[0]
 
 
-def make_batch(episodes: list[Episode], fov: int = 11) -> Batch:
+def still_steps(pos: np.ndarray) -> np.ndarray:
+    """pos (T,N,2) -> (T,N): for how many steps before t each agent has stayed where it is at t."""
+    out = np.zeros(pos.shape[:2], dtype=np.int64)
+    for t in range(1, len(pos)):
+        out[t] = np.where((pos[t] == pos[t - 1]).all(-1), out[t - 1] + 1, 0)
+    return out
+
+
+def make_batch(episodes: list[Episode], fov: int = 11, stuck_after: int = 10) -> Batch:
     t = max(e.length for e in episodes)
     n = episodes[0].n_agents
     if any(e.n_agents != n for e in episodes):
         raise ValueError("make_batch: episodes of one batch must have the same agent count")
-    cols = {k: [] for k in ("obs", "gv", "pos", "action", "priority", "blocking", "on_goal", "mask")}
+    cols = {k: [] for k in ("obs", "gv", "pos", "action", "priority", "blocking", "on_goal", "mask", "stuck")}
     for e in episodes:
         L = e.length
         pad = np.minimum(np.arange(t), L - 1)  # padded steps repeat the last real one (masked out)
@@ -137,10 +154,11 @@ def make_batch(episodes: list[Episode], fov: int = 11) -> Batch:
         for k in ("action", "priority", "blocking", "on_goal"):
             cols[k].append(getattr(e, k)[pad])
         cols["mask"].append(np.broadcast_to((np.arange(t) < L)[:, None], (t, n)))
+        cols["stuck"].append(((still_steps(e.pos[:-1]) >= stuck_after) & ~e.on_goal.astype(bool))[pad])
     st = lambda k, dt: torch.from_numpy(np.ascontiguousarray(np.stack(cols[k], 1), dtype=dt))
     return Batch(st("obs", np.float32), st("gv", np.float32), np.stack(cols["pos"], 1),
                  st("action", np.int64), st("priority", np.float32), st("blocking", np.float32),
-                 st("on_goal", np.float32), st("mask", np.float32))
+                 st("on_goal", np.float32), st("mask", np.float32), st("stuck", np.float32))
 
 
 class Batcher:
@@ -182,12 +200,14 @@ def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return (x * mask).sum() / mask.sum().clamp_min(1.0)
 
 
-def chunk_losses(out: dict, b: Batch, sl: slice, alpha: float, valid_coef: float = 0.0
-                 ) -> tuple[torch.Tensor, dict]:
+def chunk_losses(out: dict, b: Batch, sl: slice, alpha: float, valid_coef: float = 0.0,
+                 stuck_weight: float = 1.0) -> tuple[torch.Tensor, dict]:
     m = b.mask[sl]
+    stuck = b.stuck[sl] * m
     ce = F.cross_entropy(out["policy"].flatten(0, 2), b.action[sl].flatten(), reduction="none").view_as(m)
     bce = lambda key: F.binary_cross_entropy_with_logits(out[key], getattr(b, key)[sl], reduction="none")
-    terms = {"ce": _masked_mean(ce, m), "priority_bce": _masked_mean(bce("priority"), m),
+    ce_w = m + (stuck_weight - 1.0) * stuck  # a weighted mean: the weight shifts the balance only
+    terms = {"ce": (ce * ce_w).sum() / ce_w.sum().clamp_min(1e-9), "priority_bce": _masked_mean(bce("priority"), m),
              "blocking_bce": _masked_mean(bce("blocking"), m), "on_goal_bce": _masked_mean(bce("on_goal"), m)}
     loss = terms["ce"] + alpha * terms["priority_bce"] + terms["blocking_bce"] + terms["on_goal_bce"]
     if valid_coef:
@@ -196,7 +216,11 @@ def chunk_losses(out: dict, b: Batch, sl: slice, alpha: float, valid_coef: float
         terms["valid_bce"] = _masked_mean(vb, m)
         loss = loss + valid_coef * terms["valid_bce"]
     with torch.no_grad():
-        acc = {"acc_action": _masked_mean((out["policy"].argmax(-1) == b.action[sl]).float(), m)}
+        hit = (out["policy"].argmax(-1) == b.action[sl]).float()
+        # stuck_* are means over all real steps, so they add up over chunks and batches like the
+        # rest; _with_stuck_accuracy divides them at the end
+        acc = {"acc_action": _masked_mean(hit, m), "stuck_hits": _masked_mean(hit * b.stuck[sl], m),
+               "stuck_fraction": _masked_mean(b.stuck[sl], m)}
         for key in ("priority", "blocking", "on_goal"):
             acc[f"acc_{key}"] = _masked_mean(((out[key] > 0).float() == getattr(b, key)[sl]).float(), m)
     return loss, {"loss": loss.detach(), **{k: v.detach() for k, v in terms.items()}, **acc}
@@ -224,7 +248,7 @@ def run_batch(net: PicoNet, target: PicoNet, b: Batch, cfg: TrainConfig, optim=N
         routing = torch.from_numpy(routing).float()
         with torch.set_grad_enabled(optim is not None):
             out = net(b.obs[sl], b.goal_vec[sl], routing, h, c)
-            loss, metrics = chunk_losses(out, b, sl, cfg.alpha, cfg.valid_coef)
+            loss, metrics = chunk_losses(out, b, sl, cfg.alpha, cfg.valid_coef, cfg.stuck_weight)
         if optim is not None:
             optim.zero_grad(set_to_none=True)
             loss.backward()
@@ -237,7 +261,15 @@ def run_batch(net: PicoNet, target: PicoNet, b: Batch, cfg: TrainConfig, optim=N
         weight += w
         for k, v in metrics.items():
             totals[k] = totals.get(k, 0.0) + float(v) * w
-    return {k: v / max(weight, 1.0) for k, v in totals.items()} | {"agent_steps": weight}
+    return _with_stuck_accuracy({k: v / max(weight, 1.0) for k, v in totals.items()}) | {"agent_steps": weight}
+
+
+def _with_stuck_accuracy(m: dict) -> dict:
+    """Adds acc_action_stuck, the action accuracy on stuck agent-steps (NaN when there were none)."""
+    m = dict(m)
+    f = m.get("stuck_fraction", 0.0)
+    m["acc_action_stuck"] = m.get("stuck_hits", 0.0) / f if f > 0 else float("nan")
+    return m
 
 
 @torch.no_grad()
@@ -258,13 +290,14 @@ def validate(net: PicoNet, target: PicoNet, val: list[Episode], cfg: TrainConfig
     for n, eps in sorted(groups.items()):
         g = max(1, cfg.agents_per_batch // n)
         for k in range(0, len(eps), g):
-            m = run_batch(net, target, make_batch(eps[k:k + g], cfg.net.fov), cfg)
+            m = run_batch(net, target, make_batch(eps[k:k + g], cfg.net.fov, cfg.stuck_after), cfg)
             w = m.pop("agent_steps")
             weight += w
             for key, v in m.items():
-                totals[key] = totals.get(key, 0.0) + v * w
+                if key != "acc_action_stuck":
+                    totals[key] = totals.get(key, 0.0) + v * w
     net.train()
-    return {k: v / weight for k, v in totals.items()}
+    return _with_stuck_accuracy({k: v / weight for k, v in totals.items()})
 
 
 # ---- the loop ---------------------------------------------------------------------------------------
@@ -392,7 +425,7 @@ def train(data_dir, out, cfg: TrainConfig, resume: bool = False, progress: bool 
     last_log = -cfg.log_every
     with _Stop() as stop:
         while progress_frac() < 1.0 and not stop.flag:
-            b = make_batch(batcher.sample(), cfg.net.fov)
+            b = make_batch(batcher.sample(), cfg.net.fov, cfg.stuck_after)
             m = run_batch(net, target, b, cfg, optim, on_step)
             elapsed = time.perf_counter() - t_start
             samples += m["agent_steps"]

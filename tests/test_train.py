@@ -90,3 +90,45 @@ def test_dagger_episodes_start_where_the_policy_went(data, tmp_path):
     assert e.success and (e.pos[-1] == e.goals).all() and e.pos.shape[1] == 4
     again = dagger_episode(PicoPolicy(str(model)), SMALL, np.random.default_rng(0), max_policy_steps=8)
     np.testing.assert_array_equal(again.pos, e.pos)  # deterministic by seed
+
+
+def test_still_steps_counts_consecutive_stays():
+    from models.train import still_steps
+
+    # agent 0: moves, stays 3 steps, moves; agent 1 never moves
+    p0 = [(0, 0), (0, 1), (0, 1), (0, 1), (0, 1), (1, 1)]
+    pos = np.array([[a, (5, 5)] for a in p0])
+    assert still_steps(pos).tolist() == [[0, 0], [0, 1], [1, 2], [2, 3], [3, 4], [0, 5]]
+
+
+def test_make_batch_flags_stuck_steps_off_the_goal_only():
+    from models.dataset import Episode
+
+    # one corridor row: agent 0 waits 3 steps off its goal, then moves; agent 1 waits on its goal
+    grid = np.zeros((1, 6), bool)
+    pos = np.array([[(0, 0), (0, 5)]] * 4 + [[(0, 1), (0, 5)]])  # T+1 = 5
+    e = Episode(grid, np.array([(0, 3), (0, 5)]), pos, np.array([[0, 0]] * 3 + [[1, 0]]),
+                np.zeros((4, 2), np.uint8), np.zeros((4, 2), np.uint8))
+    b = make_batch([e], fov=3, stuck_after=2)
+    assert b.stuck[:, 0].tolist() == [[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [1.0, 0.0]]
+
+
+def test_stuck_weight_reweights_the_action_loss_exactly():
+    from models.train import chunk_losses
+
+    eps = [expert_episode(SMALL, np.random.default_rng([3, 0]))]
+    b = make_batch(eps, stuck_after=1)
+    t, g, n = b.mask.shape
+    b.stuck = torch.zeros_like(b.mask)
+    b.stuck[0, 0, 0] = 1.0
+    rng = np.random.default_rng(0)
+    out = {k: torch.from_numpy(rng.normal(size=(t, g, n) + ((5,) if k == "policy" else ())).astype(np.float32))
+           for k in ("policy", "priority", "blocking", "on_goal")}
+    ce = torch.nn.functional.cross_entropy(out["policy"].flatten(0, 2), b.action.flatten(), reduction="none")
+    w = torch.ones(t * g * n)
+    w[0] = 5.0
+    _, plain = chunk_losses(out, b, slice(0, t), 0.5)
+    _, weighted = chunk_losses(out, b, slice(0, t), 0.5, stuck_weight=5.0)
+    assert torch.isclose(plain["ce"], ce.mean())
+    assert torch.isclose(weighted["ce"], (ce * w).sum() / w.sum())
+    assert torch.isclose(weighted["stuck_fraction"], torch.tensor(1.0 / (t * g * n)))

@@ -15,7 +15,7 @@ def _batch():
     obs, gv = observe(grid, pos, goals, fov=3)
     t = lambda a, dt=torch.float32: torch.as_tensor(np.asarray(a)[None], dtype=dt)  # add T
     ones = torch.ones(1, 1, 2)
-    return Batch(t(obs), t(gv), pos[None], t([[2, 0]], torch.int64), ones, ones * 0, ones * 0, ones)
+    return Batch(t(obs), t(gv), pos[None], t([[2, 0]], torch.int64), ones, ones * 0, ones * 0, ones, ones * 0)
 
 
 def test_valid_loss_off_by_default_and_exact_when_on():

@@ -27,6 +27,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--chunk", type=int, default=16, help="truncated-BPTT length (steps)")
     p.add_argument("--valid-coef", type=float, default=None,
                    help="weight of PRIMAL's valid-action loss (default il 0, rl 0.5 as in PRIMAL's RL loss)")
+    p.add_argument("--stuck-weight", type=float, default=1.0,
+                   help="il: weight of the action loss on agent-steps off the goal that have not moved for "
+                        "--stuck-after steps (1: plain cloning)")
+    p.add_argument("--stuck-after", type=int, default=10, help="il: steps without moving that count as stuck")
     p.add_argument("--agents-per-batch", type=int, default=128)
     p.add_argument("--il-prob", type=float, default=0.5, help="rl: chance of one imitation batch after each RL batch")
     p.add_argument("--rollout", type=int, default=32, help="rl: steps per update (n-step returns)")
@@ -58,7 +62,7 @@ def run(args) -> int:
     args.lr = 1e-3 if args.lr is None else args.lr
     try:
         cfg = TrainConfig(net=NETS[args.net], lr=args.lr, chunk=args.chunk, valid_coef=args.valid_coef or 0.0,
-                          agents_per_batch=args.agents_per_batch, minutes=args.minutes,
+                          stuck_weight=args.stuck_weight, stuck_after=args.stuck_after, agents_per_batch=args.agents_per_batch, minutes=args.minutes,
                           iterations=args.iterations, seed=args.seed, threads=args.threads,
                           val_every_s=args.val_every, checkpoint_every_s=args.checkpoint_every)
         card = train(args.data, args.out, cfg, resume=args.resume, progress=not args.quiet, init=args.init)
