@@ -7,7 +7,9 @@ Each tick, for every agent:
   4. CBRP routing: heads broadcast the mean message of their view, every agent averages what it
      received (its own message if nothing came);
   5. act(features, received) -> 5 logits -> greedy argmax, optionally masked to the valid actions
-     (not into an obstacle, out of the map or onto another agent, read from the observation).
+     (not into an obstacle, out of the map or onto another agent, read from the observation);
+     optionally (`unstick` K > 0) an agent off its goal that has not moved for K ticks takes its
+     best valid move instead of staying (then its count starts again).
 
 `PicoPolicy` runs this for a whole BatchEnv; `AgentPolicy` is the same steps for one agent, split
 where a decentralised agent has to talk (beacons, broadcasts). A test shows both give the same
@@ -42,10 +44,17 @@ class PolicyConfig:
     cbrp: CBRPConfig = field(default_factory=CBRPConfig)
     mask: bool = False  # valid-action masking (off in the paper's test harness)
     priority: str = "learned"  # or "heuristic"
+    # Deadlock breaking, off in the paper's harness: an agent off its goal that has not moved for
+    # `unstick` ticks takes its highest-scoring valid move other than staying (0 = off). The
+    # greedy policy's failures are agents that stop short of their goals for good
+    # (models/README.md); the rule uses only the agent's own position history and observation.
+    unstick: int = 0
 
     def __post_init__(self):
         if self.priority not in PRIORITIES:
             raise ValueError(f"PolicyConfig.priority must be one of {PRIORITIES}, got {self.priority!r}")
+        if not isinstance(self.unstick, (int, np.integer)) or isinstance(self.unstick, bool) or self.unstick < 0:
+            raise ValueError(f"PolicyConfig.unstick must be an int >= 0, got {self.unstick!r}")
 
 
 def valid_actions(obs: np.ndarray) -> np.ndarray:
@@ -68,11 +77,32 @@ def heuristic_priority(mh_t, mh_0, tie_key) -> np.ndarray:
     return -np.asarray(mh_t, np.float64) / np.maximum(mh_0, 1) + _TIE_EPS * np.asarray(tie_key, np.float64)
 
 
-def _greedy(logits: torch.Tensor, obs: np.ndarray, mask: bool) -> np.ndarray:
-    if mask:
+def choose_actions(logits: torch.Tensor, obs: np.ndarray, mask: bool, stuck: np.ndarray | None = None) -> np.ndarray:
+    """logits (K, 5), obs (K, 4, f, f) -> (K,) actions: the argmax (over the valid actions if
+    `mask`); agents flagged in `stuck` (K,) take their best valid move other than staying, and
+    stay if they have none."""
+    lg = logits
+    if mask or (stuck is not None and stuck.any()):
         valid = torch.from_numpy(valid_actions(obs).reshape(logits.shape))
-        logits = logits.masked_fill(~valid, float("-inf"))
-    return logits.argmax(-1).numpy().astype(np.int64)
+    if mask:
+        lg = lg.masked_fill(~valid, float("-inf"))
+    act = lg.argmax(-1).numpy().astype(np.int64)
+    if stuck is not None and stuck.any():
+        moves = valid.clone()
+        moves[:, 0] = False
+        forced = logits.masked_fill(~moves, float("-inf")).argmax(-1).numpy()
+        act = np.where(stuck & moves.any(-1).numpy(), forced, act)
+    return act
+
+
+def stuck_agents(still, prev_pos, pos, goals, after: int) -> tuple[np.ndarray, np.ndarray]:
+    """PolicyConfig.unstick's test, for any batch shape: the counts of ticks without moving
+    updated with this tick's positions -> (stuck: off the goal and not moved for `after` ticks,
+    the new counts, restarted for the stuck agents)."""
+    pos = np.asarray(pos)
+    still = np.where((pos == prev_pos).all(-1), np.asarray(still) + 1, 0)
+    stuck = (still >= after) & (pos != np.asarray(goals)).any(-1)
+    return stuck, np.where(stuck, 0, still)
 
 
 def _resolve(model) -> LoadedModel:
@@ -106,6 +136,9 @@ class PicoPolicy:
         self.state = cbrp.initial_state(b, n, self.cfg.cbrp)
         self.mh0 = manhattan(env.pos, env.goals)
         self.tie_key = rng.random((b, n)) if self.cfg.priority == "heuristic" else np.zeros((b, n))
+        # PolicyConfig.unstick: ticks without moving; the first tick compares the start with itself
+        self.still = np.full((b, n), -1, dtype=np.int64)
+        self.prev_pos = np.array(env.pos, dtype=np.int64)
 
     def act(self, env, rng: np.random.Generator) -> np.ndarray:
         """(B, N) actions for the env's state. Finished episodes are not computed (the env
@@ -147,6 +180,8 @@ class PicoPolicy:
             messages = msg.numpy().reshape(b, n, -1)
             received = cbrp.route(state, messages, pos, self.cfg.cbrp)
             logits = m.act(feats, torch.from_numpy(received.reshape(b * n, -1)))
+        stuck = self._stuck(pos, goals, slice(None) if full else rows) if self.cfg.unstick else None
+        with torch.inference_mode():
             if full:
                 self.h, self.c, self.state = h, c, state
             else:  # (inside inference mode: self.h may be an inference tensor)
@@ -154,9 +189,16 @@ class PicoPolicy:
                 self.c.view(-1, n, hs)[rows] = c.view(b, n, hs)
                 for k in ("role", "wait", "head"):
                     getattr(self.state, k)[rows] = getattr(state, k)
-        self.last = {"rows": rows, "priority": p, "message": messages, "received": received,
+        self.last = {"rows": rows, "stuck": stuck, "priority": p, "message": messages, "received": received,
                      "logits": logits.numpy().reshape(b, n, -1)}
-        return _greedy(logits, obs, self.cfg.mask).reshape(b, n)
+        return choose_actions(logits, obs.reshape((b * n,) + obs.shape[2:]), self.cfg.mask,
+                              None if stuck is None else stuck.ravel()).reshape(b, n)
+
+
+    def _stuck(self, pos, goals, rows) -> np.ndarray:
+        stuck, self.still[rows] = stuck_agents(self.still[rows], self.prev_pos[rows], pos, goals, self.cfg.unstick)
+        self.prev_pos[rows] = pos
+        return stuck
 
 
 class AgentPolicy:
@@ -182,6 +224,7 @@ class AgentPolicy:
         self.mh0 = int(manhattan(start, goal))
         self.tie_key = float(tie_key)
         self.pos = tuple(int(v) for v in start)
+        self.still, self.prev_pos = -1, np.array(self.pos)  # PolicyConfig.unstick (as in PicoPolicy)
         self._tick = None
 
     def memory(self) -> tuple[torch.Tensor, torch.Tensor]:
@@ -199,11 +242,16 @@ class AgentPolicy:
                                                    self.h, self.c)
         feats, prio, msg, self.h, self.c = encoded
         self.pos = tuple(int(v) for v in pos)
+        stuck = False
+        if self.cfg.unstick:
+            stuck, self.still = stuck_agents(self.still, self.prev_pos, self.pos, goal, self.cfg.unstick)
+            self.prev_pos = np.array(self.pos)
         if self.cfg.priority == "learned":
             p = float(prio[0])
         else:
             p = float(heuristic_priority(manhattan(pos, goal), self.mh0, self.tie_key))
-        self._tick = {"obs": obs, "features": feats, "priority": p, "message": msg[0].numpy()}
+        self._tick = {"obs": obs, "features": feats, "priority": p, "message": msg[0].numpy(),
+                      "stuck": bool(stuck)}
         return p, self._tick["message"]
 
     @property
@@ -234,10 +282,16 @@ class AgentPolicy:
         """(features (1, H), received (M,)) of this tick, for a host that batches act()."""
         return self._tick["features"], self._tick["received"]
 
+    @property
+    def stuck(self) -> bool:
+        """Whether this tick's action is a forced move (PolicyConfig.unstick)."""
+        return self._tick["stuck"]
+
     def choose(self, logits: torch.Tensor) -> int:
-        """The action from this tick's act() logits (1, A): greedy, masked if configured."""
+        """The action from this tick's act() logits (1, A): greedy, masked if configured, a forced
+        move if the agent is stuck (PolicyConfig.unstick)."""
         self._tick["logits"] = logits[0].numpy()
-        return int(_greedy(logits, self._tick["obs"][None], self.cfg.mask)[0])
+        return int(choose_actions(logits, self._tick["obs"][None], self.cfg.mask, np.array([self._tick["stuck"]]))[0])
 
     def decide(self, broadcasts: Iterable[tuple[int, Sequence[int], np.ndarray]]) -> int:
         """receive + act + choose: the action from the broadcasts heard (a head includes its own).
@@ -251,16 +305,20 @@ class AgentPolicy:
 # ---- planner registry (sim.planners) --------------------------------------------------------
 
 
+def _config(o: dict, priority: str) -> PolicyConfig:
+    return PolicyConfig(mask=bool(o.get("mask", False)), unstick=int(o.get("unstick") or 0), priority=priority)
+
+
 def make_planner(options: dict | None = None) -> PicoPolicy:
-    """`pico eval --planner pico [--model FILE] [--mask]`."""
+    """`pico eval --planner pico [--model FILE] [--mask] [--unstick K]`."""
     o = dict(options or {})
-    return PicoPolicy(o.get("model"), PolicyConfig(mask=bool(o.get("mask", False))))
+    return PicoPolicy(o.get("model"), _config(o, "learned"))
 
 
 def make_heuristic_planner(options: dict | None = None) -> PicoPolicy:
     """`pico eval --planner pico-heuristic`: the paper's ablation, p = -mh_t / mh_0."""
     o = dict(options or {})
-    return PicoPolicy(o.get("model"), PolicyConfig(mask=bool(o.get("mask", False)), priority="heuristic"))
+    return PicoPolicy(o.get("model"), _config(o, "heuristic"))
 
 
 def register() -> None:

@@ -10,6 +10,7 @@
     model: ""                 # TorchScript model; "" = models/pico_default.pt
     priority: learned         # learned (the network's priority) | heuristic (-mh_t / mh_0)
     mask: false               # valid-action masking
+    unstick: 0                # off the goal and not moved for K ticks: take the best valid move (0: off)
     fov: 11                   # CBRP view = the observation window (odd)
     wait_steps: 2             # rounds an undefined agent waits for a head before it leads
     rounds_per_step: 1        # CBRP election rounds per tick

@@ -85,8 +85,8 @@ class AgentConfig:
     """Per-agent settings (ROS parameters of the same names).
 
     model: TorchScript file ("" = the shipped models/pico_default.pt).  n_agents: fleet size, for
-    id checks and the start-up discovery wait (0 = unknown).  priority/mask/fov/wait_steps/
-    rounds_per_step/tie_break: models.policy.PolicyConfig and models.cbrp.CBRPConfig.
+    id checks and the start-up discovery wait (0 = unknown).  priority/mask/unstick/fov/
+    wait_steps/rounds_per_step/tie_break: models.policy.PolicyConfig and models.cbrp.CBRPConfig.
     phase_deadline_s: how long a protocol phase waits for peers before its fallback.
     ready_timeout_s: how long to wait for the other agents' discovery before announcing readiness
     (creating the command publisher, which the sim waits for); settle_s: extra wait after that,
@@ -99,6 +99,7 @@ class AgentConfig:
     n_agents: int = 0
     priority: str = "learned"
     mask: bool = False
+    unstick: int = 0
     fov: int = 11
     wait_steps: int = 2
     rounds_per_step: int = 1
@@ -128,7 +129,7 @@ class AgentConfig:
 
         cb = CBRPConfig(fov=self.fov, wait_steps=self.wait_steps, rounds_per_step=self.rounds_per_step,
                         tie_break=self.tie_break)
-        return PolicyConfig(cbrp=cb, mask=self.mask, priority=self.priority)
+        return PolicyConfig(cbrp=cb, mask=self.mask, unstick=self.unstick, priority=self.priority)
 
 
 def coerce_config(values: dict) -> AgentConfig:

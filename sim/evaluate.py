@@ -111,7 +111,8 @@ def evaluate(planner_name: str, suite: list[tuple[Cell, Instance]], cfg: EvalCon
                       "records": records})
     bar.close()
     return {"planner": planner_name, "rules": cfg.rules, "max_steps": cfg.max_steps,
-            "seed": cfg.seed, "wall_s": round(time.perf_counter() - t0, 2), "cells": cells}
+            "seed": cfg.seed, "options": {k: v for k, v in cfg.options.items() if isinstance(v, (str, int, float, bool))},
+            "wall_s": round(time.perf_counter() - t0, 2), "cells": cells}
 
 
 TABLE_METRICS = ("CA", "CO", "SR", "MS", "CR", "TM")

@@ -116,9 +116,11 @@ def test_policy_deterministic_by_seed(exported, priority):
     assert (r1[-1] == cbrp.HEAD).any()  # an election happened
 
 
-def test_per_agent_pipeline_equals_batched(exported):
+@pytest.mark.parametrize("cfg", [PolicyConfig(cbrp=cbrp.CBRPConfig(rounds_per_step=2), mask=True),
+                                 PolicyConfig(unstick=1)], ids=["mask", "unstick"])
+def test_per_agent_pipeline_equals_batched(exported, cfg):
     model = load_model(exported[1])
-    cfg = PolicyConfig(cbrp=cbrp.CBRPConfig(rounds_per_step=2), mask=True)
+    forced = 0
     inst = random_instance(11, side=10, n=6)
     env, env2 = BatchEnv([inst], max_steps=10), BatchEnv([inst], max_steps=10)
     batched = PicoPolicy(model, cfg)
@@ -141,15 +143,19 @@ def test_per_agent_pipeline_equals_batched(exported):
         assert [a.state.role for a in agents] == batched.state.role[0].tolist()
         assert np.allclose([a._tick["received"] for a in agents], batched.last["received"][0], atol=1e-5)
         assert np.array_equal(got, want)
+        assert [a.stuck for a in agents] == (batched.last["stuck"][0].tolist() if cfg.unstick else [False] * 6)
+        forced += sum(a.stuck for a in agents)
         env.step(want[None])
         env2.step(got[None])
+    assert forced > 0 or not cfg.unstick  # the rule did fire
 
 
-def test_finished_episodes_are_skipped_without_changing_the_others(exported):
+@pytest.mark.parametrize("unstick", [0, 1])
+def test_finished_episodes_are_skipped_without_changing_the_others(exported, unstick):
     model = load_model(exported[1])
     live = random_instance(31)
     done = Instance(live.grid, live.goals, live.goals, name="solved")  # on its goals at reset
-    pol = PicoPolicy(model)
+    pol = PicoPolicy(model, PolicyConfig(unstick=unstick))
 
     def play(instances):
         env = BatchEnv(instances, max_steps=12)
@@ -179,6 +185,32 @@ def test_mask_keeps_actions_valid(exported):
     # Masked moves never hit an obstacle or the border (two agents may still pick the same free cell).
     assert env.counts["CO"][0] == 0 and env.counts["OOB"][0] == 0
     assert env.counts["TM"][0] > 0
+
+
+def test_unstick_forces_the_best_valid_move_after_k_still_ticks():
+    from models.policy import choose_actions, stuck_agents
+
+    # counts: agent 0 stays put (3rd still tick), agent 1 moved, agent 2 still but on its goal
+    prev = np.array([[1, 1], [2, 2], [4, 4]])
+    pos = np.array([[1, 1], [2, 3], [4, 4]])
+    goals = np.array([[0, 0], [0, 0], [4, 4]])
+    stuck, still = stuck_agents(np.array([1, 5, 7]), prev, pos, goals, after=2)
+    assert stuck.tolist() == [True, False, False] and still.tolist() == [0, 0, 8]
+    stuck, still = stuck_agents(np.array([-1, -1, -1]), pos, pos, goals, after=1)  # first tick: 0
+    assert stuck.tolist() == [False, False, False] and still.tolist() == [0, 0, 0]
+    # logits prefer stay, then east (an obstacle), then south: a stuck agent goes south
+    obs = np.zeros((2, 4, 11, 11), np.float32)
+    obs[:, 3, 5, 6] = 1  # obstacle east of both
+    logits = torch.tensor([[5.0, 4.0, 3.0, 1.0, 0.0]] * 2)
+    assert choose_actions(logits, obs, False, np.array([True, False])).tolist() == [2, 0]
+    assert choose_actions(logits, obs, True, None).tolist() == [0, 0]
+    walled = np.ones((1, 4, 11, 11), np.float32)  # no valid move at all: it stays
+    assert choose_actions(logits[:1], walled, False, np.array([True])).tolist() == [0]
+
+
+def test_unstick_is_checked():
+    with pytest.raises(ValueError, match="unstick"):
+        PolicyConfig(unstick=-1)
 
 
 def test_valid_actions_from_observation():

@@ -36,21 +36,23 @@ def model_file(tmp_path_factory):
     return path
 
 
-def batched_paths(model_file, inst, mask=True):
+def batched_paths(model_file, inst, mask=True, unstick=0):
     env = BatchEnv([inst], max_steps=256)
-    pol = PicoPolicy(load_model(model_file), PolicyConfig(mask=mask))
+    pol = PicoPolicy(load_model(model_file), PolicyConfig(mask=mask, unstick=unstick))
     rng = np.random.default_rng(0)
     pol.reset(env, rng)
-    paths, heads = [[p] for p in env.pos[0].tolist()], set()
+    paths, heads, forced = [[p] for p in env.pos[0].tolist()], set(), 0
     while not env.done.all():
         env.step(pol.act(env, rng))
         heads |= set(np.flatnonzero(pol.state.role[0] == 1).tolist())
+        forced += 0 if pol.last["stuck"] is None else int(pol.last["stuck"].sum())
         for p, q in zip(paths, env.pos[0].tolist()):
             p.append(q)
-    return [[[c, r] for r, c in p] for p in paths], env.records()[0], heads
+    return [[[c, r] for r, c in p] for p in paths], env.records()[0], heads, forced
 
 
-def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path):
+@pytest.mark.parametrize("unstick", [0, 4])
+def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path, unstick):
     m = benchmarks_dir() / CELL / "id00.map"
     if not m.exists():
         pytest.skip(f"benchmark instance {m} not available")
@@ -58,7 +60,7 @@ def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path):
     assert inst.n_agents == 8
     out, gif = tmp_path / "run.json", tmp_path / "run.gif"
     run = ros_launch([sys.executable, "-m", "pico_ros.cli", "run", "--map", str(m), "--model", str(model_file),
-                      "--procs", "2", "--mask", "--json", str(out), "--gif", str(gif), "--logs", str(tmp_path / "logs"),
+                      "--procs", "2", "--mask", "--unstick", str(unstick), "--json", str(out), "--gif", str(gif), "--logs", str(tmp_path / "logs"),
                       "--timeout", "150", "--phase-deadline", "3", "--cmd-deadline", "10"], "pico_run")
     assert run.wait(180) == 0, run.log()
 
@@ -67,7 +69,8 @@ def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path):
     cell = res["cells"][0]
     assert (cell["size"], cell["agents"], cell["density"], cell["episodes"]) == (20, 8, 0.2, 1)
     rec = cell["records"][0]
-    want_paths, want_rec, heads = batched_paths(model_file, inst)
+    want_paths, want_rec, heads, forced = batched_paths(model_file, inst, unstick=unstick)
+    assert (forced > 0) == (unstick > 0)  # with --unstick the rule fired, on both sides alike
     assert len(rec["paths"]) == 8 and len(rec["paths"][0]) == 257
     for t in range(257):  # step for step, with the first differing step in the message
         got_t = [p[t] for p in rec["paths"]]
@@ -77,7 +80,7 @@ def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path):
         assert rec[k] == want_rec[k], k
     assert rec["moves"] > 1000 and len(heads) >= 2  # a real trajectory, with clusters
     # The same records as `pico eval`'s own path (sim.evaluate.run_batch with the pico planner).
-    ev = run_batch(make_planner("pico", {"model": str(model_file), "mask": True}), [inst], EvalConfig(),
+    ev = run_batch(make_planner("pico", {"model": str(model_file), "mask": True, "unstick": unstick}), [inst], EvalConfig(),
                    np.random.default_rng(0))[0]
     assert {k: rec[k] for k in ("CA", "CO", "SR", "MS", "TM")} == {k: ev[k] for k in ("CA", "CO", "SR", "MS", "TM")}
     # Nothing was late, lost or dropped: the equality is not luck with fallbacks.

@@ -40,6 +40,8 @@ def add_arguments(p):
     p.add_argument("--max-steps", type=int, default=256)
     p.add_argument("--rounds-per-step", type=int, default=1, help="CBRP election rounds per tick")
     p.add_argument("--mask", action="store_true", help="valid-action masking")
+    p.add_argument("--unstick", type=int, default=0, metavar="K",
+                   help="an agent off its goal that has not moved for K ticks takes its best valid move (0: off)")
     p.add_argument("--cmd-deadline", type=float, default=1.0, help="sim: seconds to wait for the commands of a tick")
     p.add_argument("--phase-deadline", type=float, default=0.3, help="agents: seconds a protocol phase waits for peers")
     p.add_argument("--timeout", type=float, default=0.0, help="stop the run after this many seconds (0: none)")
@@ -156,6 +158,7 @@ class Job:
     max_steps: int = 256
     rounds_per_step: int = 1
     mask: bool = False
+    unstick: int = 0
     cmd_deadline: float = 1.0
     phase_deadline: float = 0.3
     timeout: float = 0.0  # stop after this many seconds (0: none)
@@ -175,7 +178,8 @@ def agent_argv(job: Job, k: int, ids) -> list[str]:
     return [sys.executable, "-m", "pico_ros.agent_host", "--ros-args",
             "-p", f"ids:={_ros_list(ids)}", "-p", f"n_agents:={job.n_agents}", "-p", f"model:={job.model}",
             "-p", f"stats_file:={job.log_dir / f'agents{k}.json'}", "-p", f"rounds_per_step:={job.rounds_per_step}",
-            "-p", f"mask:={'true' if job.mask else 'false'}", "-p", f"phase_deadline_s:={float(job.phase_deadline)}"]
+            "-p", f"mask:={'true' if job.mask else 'false'}", "-p", f"unstick:={int(job.unstick)}",
+            "-p", f"phase_deadline_s:={float(job.phase_deadline)}"]
 
 
 def sim_argv(job: Job) -> list[str]:
@@ -271,7 +275,7 @@ def run(args) -> int:
     job = Job(map_path, scen_path, inst.n_agents, split_ids(inst.n_agents, args.procs, args.agents_per_proc),
               model, Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-run-")),
               episodes=args.episodes, max_steps=args.max_steps, rounds_per_step=args.rounds_per_step,
-              mask=args.mask, cmd_deadline=args.cmd_deadline, phase_deadline=args.phase_deadline,
+              mask=args.mask, unstick=args.unstick, cmd_deadline=args.cmd_deadline, phase_deadline=args.phase_deadline,
               timeout=args.timeout)
     env = child_env()
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))

@@ -22,6 +22,9 @@ def add_arguments(p):
     p.add_argument("--batch", type=int, default=100, help="episodes stepped together")
     p.add_argument("--model", default=None, help="model file for --planner pico (default: shipped)")
     p.add_argument("--mask", action="store_true", help="valid-action masking for learned planners")
+    p.add_argument("--unstick", type=int, default=0, metavar="K",
+                   help="learned planners: an agent off its goal that has not moved for K ticks takes its best "
+                        "valid move (0: off, the paper's harness)")
     p.add_argument("--eps", type=float, default=2.0, help="ODrM* inflation")
     p.add_argument("--time-limit", type=float, default=12.0, help="ODrM* time limit per instance (s)")
     p.add_argument("--json", default=None, help="write results here")
@@ -31,7 +34,7 @@ def add_arguments(p):
 def run(args) -> int:
     from sim.evaluate import EvalConfig, evaluate, format_table, load_suite
 
-    opts = {"model": args.model, "mask": args.mask, "eps": args.eps, "time_limit": args.time_limit,
+    opts = {"model": args.model, "mask": args.mask, "unstick": args.unstick, "eps": args.eps, "time_limit": args.time_limit,
             "rules": args.rules}
     try:  # a missing model or suite, a malformed map: one clear line, no traceback
         suite = load_suite(args.suite, args.per_cell)
