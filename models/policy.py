@@ -221,11 +221,17 @@ class AgentPolicy:
         hs = self.model.hidden_size
         self.h, self.c = torch.zeros(1, hs), torch.zeros(1, hs)
         self.state = cbrp.AgentState(self.agent_id, role=self.cfg.cbrp.initial_role)
+        self.start = tuple(int(v) for v in start)
         self.mh0 = int(manhattan(start, goal))
         self.tie_key = float(tie_key)
         self.pos = tuple(int(v) for v in start)
         self.still, self.prev_pos = -1, np.array(self.pos)  # PolicyConfig.unstick (as in PicoPolicy)
         self._tick = None
+
+    def set_goal(self, goal) -> None:
+        """The episode's goal, when it was not known at reset (only the heuristic priority's
+        mh_0 depends on it; encode takes the goal every tick)."""
+        self.mh0 = int(manhattan(self.start, goal))
 
     def memory(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The LSTM state (h, c) the next encode starts from."""

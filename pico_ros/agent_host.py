@@ -54,7 +54,7 @@ class AgentNode:
             "cast": self.node.create_publisher(Float32MultiArray, t.BROADCAST, t.SHARED_QOS),
         }
         self.pub_cmd = None  # created once the peers are discovered (the sim waits for it)
-        self.goal_msg = None
+        self.goal_msg, self.goal_fresh = None, False
         # raw: read with pico_msgs_py.cdr, ~30 us faster than a rosidl message (64 a tick)
         self.node.create_subscription(Float32MultiArray, t.obs_topic(cfg.id), self._on_obs, t.OBS_QOS, raw=True)
         self.node.create_subscription(PoseStamped, t.goal_topic(cfg.id), self._on_goal, t.LATCHED_QOS)
@@ -68,7 +68,7 @@ class AgentNode:
             self.pub_cmd = self.node.create_publisher(UInt8MultiArray, t.cmd_topic(self.cfg.id), t.COMMAND_QOS)
 
     def _on_goal(self, msg) -> None:
-        self.goal_msg = msg
+        self.goal_msg, self.goal_fresh = msg, True
 
     def _on_obs(self, raw: bytes) -> None:
         from pico_msgs_py import Expect, Observation, SchemaError
@@ -86,7 +86,7 @@ class AgentNode:
         except Exception:  # noqa: BLE001 - a bad message never stops the agent
             core.counters["obs_error"] += 1
             return
-        if obs.episode != core.episode:
+        if self.goal_fresh or obs.episode != core.episode:
             self._read_goal()
         self.router.observation(core, obs)
 
@@ -94,13 +94,14 @@ class AgentNode:
         from pico_msgs_py import CellPose, SchemaError
 
         if self.goal_msg is None or self.router.frame is None:
-            return
+            return  # (still fresh: read again with the next observation)
+        self.goal_fresh = False
         try:
             g = CellPose.from_msg(self.goal_msg, self.router.frame)
         except SchemaError as e:
             self.core.counters[f"goal_{e.reason}"] += 1
             return
-        self.core.on_goal(g.row, g.col)
+        self.core.on_goal(g.row, g.col, g.tick)
 
     def publish(self, kind: str, msg) -> bool:
         """msg: a message, or its serialized bytes."""

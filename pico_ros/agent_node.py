@@ -181,7 +181,8 @@ class AgentCore:
         self.id = cfg.id
         self.rounds = cfg.rounds_per_step
         self.tick, self.episode, self.phase = -1, -1, IDLE
-        self.goal: tuple[int, int] | None = None
+        self._goal: tuple[tuple[int, int], int | None] | None = None  # (cell, tick stamped)
+        self.episode_floor = -1  # the last tick seen before the current episode
         self.silent: set = set()
         self.counters: Counter = Counter()
         self.latency = {k: deque(maxlen=LATENCY_WINDOW) for k in PHASES}
@@ -190,8 +191,21 @@ class AgentCore:
 
     # --- inputs -------------------------------------------------------------------------------
 
-    def on_goal(self, row: int, col: int) -> None:
-        self.goal = (int(row), int(col))
+    def on_goal(self, row: int, col: int, tick: int | None = None) -> None:
+        """The agent's goal; `tick`: its stamp (the sim stamps it with its episode's first tick).
+        A goal may come after the episode's first observations (separate topics): it then
+        applies from the next tick on."""
+        self._goal = ((int(row), int(col)), None if tick is None else int(tick))
+        if self.goal is not None and self.episode >= 0 and (tick is None or tick <= self.tick):
+            self.policy.set_goal(self.goal)  # late for the running episode (not the next one's)
+
+    @property
+    def goal(self) -> tuple[int, int] | None:
+        """The current episode's goal, None until it has arrived (one stamped at or before the
+        previous episode's last tick belongs to that episode)."""
+        if self._goal is None or (self._goal[1] is not None and self._goal[1] <= self.episode_floor):
+            return None
+        return self._goal[0]
 
     def on_obs(self, obs: Observation, t_received: float | None = None, encoded=None) -> None:
         """A new tick. t_received: when the observation arrived (latencies count from there, so a
@@ -234,6 +248,8 @@ class AgentCore:
         if obs.episode == self.episode:
             return False
         pos = (obs.row, obs.col)
+        if self.episode >= 0:
+            self.episode_floor = self.tick
         self.policy.reset(pos, self.goal or pos)
         self.episode, self.silent = obs.episode, set()
         return True
@@ -367,6 +383,8 @@ class AgentCore:
     def finish(self, logits) -> None:
         """act()'s logits (1, A) for this tick: choose the action and send the command."""
         self.last_action = self.policy.choose(logits)
+        if self.policy.stuck:
+            self.counters["unstick_moves"] += 1  # a forced move (AgentConfig.unstick)
         self._send(Command(self.id, self.tick, self.last_action))
         self.phase = IDLE
         self._mark("decide", self.t_decide)

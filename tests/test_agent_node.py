@@ -106,13 +106,17 @@ def feed(env, cores, tick, episode=0, order=None):
             bus.flush_obs()
 
 
-def run_ros_like(model, inst, cfg, split, steps, order_seed=0, batch=False):
+def run_ros_like(model, inst, cfg, split, steps, order_seed=0, batch=False, goals_at=None):
+    """goals_at: the tick before whose observations the goals (stamped 0) arrive (None: never)."""
     clock = Clock()
     wire, cores = make_fleet(model, cfg, split, clock, batch=batch)
     env = BatchEnv([inst], max_steps=steps)
     rng = np.random.default_rng(order_seed)
     acts = []
     for t in range(steps):
+        if t == goals_at:
+            for i, core in cores.items():
+                core.on_goal(*inst.goals[i], tick=0)
         wire.commands.clear()
         feed(env, cores, t, order=rng.permutation(sorted(cores)).tolist())
         wire.deliver()
@@ -153,6 +157,30 @@ def test_protocol_equals_batched_policy(model, rounds, split, batch):
         assert not bus.dropped
         if batch and len(bus.agents) > 1:
             assert bus.batcher.batched == 14 * len(bus.agents)  # every tick, the first (a reset) too
+
+
+def test_unstick_with_goals_that_arrive_after_the_first_observations(model):
+    inst = random_instance(5, side=9, n=6, density=0.1)
+    cfg = AgentConfig(n_agents=6, unstick=2)
+    want, _ = batched(model, inst, cfg.policy_config(), 14)
+    got, cores, _ = run_ros_like(model, inst, cfg, [[0, 1, 2], [3, 4, 5]], 14, batch=True, goals_at=1)
+    assert np.array_equal(got, want)
+    assert sum(c.counters["unstick_moves"] for c in cores.values()) > 0  # the rule fired
+    assert cores[0].goal == tuple(inst.goals[0])
+
+
+def test_a_goal_stamped_before_the_episode_is_not_its_goal(model):
+    clock = Clock()
+    _, cores = make_fleet(model, AgentConfig(n_agents=2), [[0, 1]], clock)
+    core = cores[0]
+    env = BatchEnv([random_instance(6, side=6, n=2, density=0.0)], max_steps=8)
+    core.on_goal(1, 1, tick=0)
+    feed(env, cores, 0, episode=0)
+    assert core.goal == (1, 1)
+    feed(env, cores, 5, episode=1)  # a new episode starts at tick 5; its goal has not come yet
+    assert core.goal is None and core.episode_floor == 0
+    core.on_goal(2, 2, tick=5)
+    assert core.goal == (2, 2) and core.policy.mh0 == abs(env.pos[0, 0] - 2).sum()
 
 
 def test_batching_module_returns_each_agents_own_row(model):

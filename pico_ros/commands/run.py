@@ -140,6 +140,7 @@ def results_json(sim_out: dict, inst, map_path: Path, agent_stats: list[dict], w
                    "records": records}],
         "ros": {"agent_processes": len(agent_stats), "dropped_peer_messages": dict(sorted(drops.items())),
                 "agent_fallbacks": dict(sorted(fallbacks.items())),
+                "unstick_moves": sum(rep.get("unstick_moves", 0) for rep in agents.values()),
                 "agents": dict(sorted(agents.items(), key=lambda kv: int(kv[0])))},
     }
 
