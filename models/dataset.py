@@ -221,10 +221,11 @@ class DataGenConfig:
     sample: SampleConfig = field(default_factory=SampleConfig)
     policy: str | None = None  # a model file: DAgger episodes (models.dagger) instead of plain ones
     max_policy_steps: int = 128
+    policy_unstick: int = 0  # DAgger: the policy runs with PolicyConfig.unstick = this
 
 
 def _make_shard(args) -> tuple[int, int, float]:
-    path, first, count, seed, sample, policy, max_policy_steps = args
+    path, first, count, seed, sample, policy, max_policy_steps, unstick = args
     t0 = time.perf_counter()
     if policy is None:
         eps = [expert_episode(sample, np.random.default_rng([seed, i])) for i in range(first, first + count)]
@@ -232,10 +233,10 @@ def _make_shard(args) -> tuple[int, int, float]:
         import torch
 
         from .dagger import dagger_episode
-        from .policy import PicoPolicy
+        from .policy import PicoPolicy, PolicyConfig
 
         torch.set_num_threads(1)  # one per worker process
-        pol = PicoPolicy(policy)
+        pol = PicoPolicy(policy, PolicyConfig(unstick=unstick))
         eps = [dagger_episode(pol, sample, np.random.default_rng([seed, i]), max_policy_steps)
                for i in range(first, first + count)]
     save_shard(path, eps)
@@ -252,16 +253,19 @@ def generate_dataset(out, cfg: DataGenConfig, progress: bool = True) -> dict:
     meta_path = out / "datagen.json"
     meta = {"seed": cfg.seed, "shard_size": cfg.shard_size, "sample": asdict(cfg.sample),
             "policy": cfg.policy, "max_policy_steps": cfg.max_policy_steps}
+    if cfg.policy_unstick:  # (only when set, so folders written before it resume)
+        meta["policy_unstick"] = cfg.policy_unstick
     if meta_path.is_file():
         old = json.loads(meta_path.read_text())
-        if {k: old.get(k) for k in meta} != json.loads(json.dumps(meta)):
+        if ({k: old.get(k) for k in meta} != json.loads(json.dumps(meta))
+                or old.get("policy_unstick", 0) != cfg.policy_unstick):
             raise ValueError(f"{out} holds data of another config ({meta_path}); use a new --out")
     jobs = []
     for k, first in enumerate(range(0, cfg.episodes, cfg.shard_size)):
         path = out / f"shard_{k:05d}.npz"
         if not path.is_file():
             jobs.append((path, first, min(cfg.shard_size, cfg.episodes - first), cfg.seed, cfg.sample,
-                         cfg.policy, cfg.max_policy_steps))
+                         cfg.policy, cfg.max_policy_steps, cfg.policy_unstick))
     done_eps = cfg.episodes - sum(j[2] for j in jobs)
     bar = tqdm(total=cfg.episodes, initial=done_eps, unit="ep", desc="datagen", disable=not progress)
     samples, t0 = 0, time.perf_counter()

@@ -90,6 +90,15 @@ def test_dagger_episodes_start_where_the_policy_went(data, tmp_path):
     assert e.success and (e.pos[-1] == e.goals).all() and e.pos.shape[1] == 4
     again = dagger_episode(PicoPolicy(str(model)), SMALL, np.random.default_rng(0), max_policy_steps=8)
     np.testing.assert_array_equal(again.pos, e.pos)  # deterministic by seed
+    # datagen with the policy running --unstick: recorded in the folder's meta, resumable
+    out = tmp_path / "dag"
+    cfg = DataGenConfig(episodes=2, seed=2, shard_size=1, workers=1, sample=SMALL, policy=str(model),
+                        max_policy_steps=6, policy_unstick=1)
+    meta = generate_dataset(out, cfg, progress=False)
+    assert meta["policy_unstick"] == 1 and len(list(out.glob("shard_*.npz"))) == 2
+    assert generate_dataset(out, cfg, progress=False)["new_samples"] == 0
+    with pytest.raises(ValueError, match="another config"):
+        generate_dataset(out, DataGenConfig(**{**cfg.__dict__, "policy_unstick": 0}), progress=False)
 
 
 def test_still_steps_counts_consecutive_stays():

@@ -23,6 +23,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", default=None, metavar="MODEL",
                    help="DAgger: expert-label the states this model's policy visits (models.dagger)")
     p.add_argument("--max-policy-steps", type=int, default=128, help="DAgger: policy steps before the expert takes over")
+    p.add_argument("--policy-unstick", type=int, default=0, metavar="K",
+                   help="DAgger: run the policy with --unstick K (models.policy.PolicyConfig.unstick)")
     p.add_argument("--labels", choices=["effect", "intent"], default="effect",
                    help="effect: a move the pico rules block this step is labelled stay (what it did); "
                         "intent: the expert's planned move (models.dataset.SampleConfig)")
@@ -53,7 +55,7 @@ def run(args) -> int:
                               conflicts=args.conflicts, **extra)
         cfg = DataGenConfig(episodes=args.episodes, seed=args.seed, shard_size=args.shard_size,
                             workers=args.workers, sample=sample, policy=args.policy,
-                            max_policy_steps=args.max_policy_steps)
+                            max_policy_steps=args.max_policy_steps, policy_unstick=args.policy_unstick)
         if cfg.episodes < 1 or cfg.shard_size < 1:
             raise ValueError("--episodes and --shard-size must be >= 1")
         meta = generate_dataset(args.out, cfg, progress=not args.quiet)
