@@ -166,6 +166,7 @@ class PicoPolicy:
         c = self.c if full else self.c.view(-1, n, hs)[rows].reshape(b * n, hs)
         state = self.state if full else cbrp.CBRPState(self.state.role[rows], self.state.wait[rows],
                                                        self.state.head[rows])
+        stuck = self._stuck(pos, goals, slice(None) if full else rows) if self.cfg.unstick else None
         m = self.model.module
         with torch.inference_mode():
             feats, prio, msg, h, c = m.encode(
@@ -180,8 +181,6 @@ class PicoPolicy:
             messages = msg.numpy().reshape(b, n, -1)
             received = cbrp.route(state, messages, pos, self.cfg.cbrp)
             logits = m.act(feats, torch.from_numpy(received.reshape(b * n, -1)))
-        stuck = self._stuck(pos, goals, slice(None) if full else rows) if self.cfg.unstick else None
-        with torch.inference_mode():
             if full:
                 self.h, self.c, self.state = h, c, state
             else:  # (inside inference mode: self.h may be an inference tensor)
@@ -194,8 +193,8 @@ class PicoPolicy:
         return choose_actions(logits, obs.reshape((b * n,) + obs.shape[2:]), self.cfg.mask,
                               None if stuck is None else stuck.ravel()).reshape(b, n)
 
-
     def _stuck(self, pos, goals, rows) -> np.ndarray:
+        """PolicyConfig.unstick: which agents of these episodes take a forced move this tick."""
         stuck, self.still[rows] = stuck_agents(self.still[rows], self.prev_pos[rows], pos, goals, self.cfg.unstick)
         self.prev_pos[rows] = pos
         return stuck
