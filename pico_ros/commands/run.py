@@ -294,7 +294,8 @@ def run(args) -> int:
     ros = res["ros"]
     print(f"ROS: missing commands {sum(e['ros']['missing_commands'] for e in r.sim_out['episodes'])}, "
           f"dropped peer messages {sum(ros['dropped_peer_messages'].values())}, "
-          f"agent fallbacks {ros['agent_fallbacks'] or 'none'}, wall {r.wall_s:.1f} s")
+          f"agent fallbacks {ros['agent_fallbacks'] or 'none'}, "
+          + (f"unstick moves {ros['unstick_moves']}, " if args.unstick else "") + f"wall {r.wall_s:.1f} s")
     if args.json:
         out = Path(args.json)
         out.parent.mkdir(parents=True, exist_ok=True)
