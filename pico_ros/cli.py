@@ -18,6 +18,7 @@ COMMANDS = {
     "gen": "sim.commands.gen",
     "eval": "sim.commands.eval",
     "replay": "sim.commands.replay",
+    "plot": "sim.commands.plot",
     "plan": "sim.commands.plan",
     "bench": "pico_ros.commands.bench",
     "datagen": "models.commands.datagen",

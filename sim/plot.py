@@ -1,0 +1,98 @@
+"""Plots of `pico eval` results against the paper, and of training logs (`pico plot`).
+
+Eval inputs are `pico eval --json` files or model cards (their `eval` / `eval_unstick` blocks):
+one panel per (map size, agent count), the metric over obstacle density, one line per input, the
+paper's PICO dashed where it published the metric. Training logs are JSON lines (`log.jsonl` of
+`pico train`): the chosen keys over wall-clock minutes, train and validation rows apart.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .paper import PAPER
+
+
+def load_cells(path, block: str | None = None) -> list[dict]:
+    """The per-cell results of an eval JSON, or of a card's `block` (default `eval`)."""
+    data = json.loads(Path(path).read_text())
+    if "cells" in data and block is None:
+        cells = data["cells"]
+    else:
+        b = data.get(block or "eval")
+        if not isinstance(b, dict) or "cells" not in b:
+            raise ValueError(f"{path}: no per-cell results (no 'cells'{f' in {block!r}' if block else ''})")
+        cells = b["cells"]
+    for c in cells:
+        if not {"size", "agents", "density"} <= set(c):
+            raise ValueError(f"{path}: a cell without size / agents / density")
+    return cells
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only, no display
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_eval(series: list[tuple[str, list[dict]]], out, metric: str = "SR", paper: bool = True) -> Path:
+    """series: (label, cells) pairs -> a PNG with one panel per (size, agents)."""
+    plt = _pyplot()
+    panels = sorted({(c["size"], c["agents"]) for _, cells in series for c in cells})
+    if not panels:
+        raise ValueError("nothing to plot: no cells")
+    cols = min(4, len(panels))
+    rows = -(-len(panels) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.8 * rows), squeeze=False, sharey=metric == "SR")
+    for ax, (size, agents) in zip(axes.flat, panels):
+        for label, cells in series:
+            pts = sorted((c["density"], c[metric]) for c in cells if (c["size"], c["agents"]) == (size, agents))
+            if pts:
+                ax.plot(*zip(*pts), marker="o", label=label)
+        ref = PAPER.get(metric, {}).get(agents) if paper and size == 20 else None
+        if ref is not None:
+            from .paper import DENSITIES
+
+            ax.plot(DENSITIES, ref, "k--", marker="x", label="paper PICO")
+        ax.set_title(f"{size}x{size}, {agents} agents")
+        ax.set_xlabel("obstacle density")
+        ax.set_ylabel(metric)
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(panels):]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def plot_log(path, out, keys: list[str]) -> Path:
+    """Training curves: `keys` of a JSON-lines log over elapsed minutes, one panel per key."""
+    plt = _pyplot()
+    rows = [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
+    rows = [r for r in rows if "elapsed_s" in r]
+    if not rows:
+        raise ValueError(f"{path}: no log rows with elapsed_s")
+    fig, axes = plt.subplots(1, len(keys), figsize=(3.4 * len(keys), 2.8), squeeze=False)
+    for ax, key in zip(axes.flat, keys):
+        for split in sorted({r.get("split", "train") for r in rows}):
+            pts = [(r["elapsed_s"] / 60, r[key]) for r in rows if r.get("split", "train") == split
+                   and isinstance(r.get(key), (int, float))]
+            if pts:
+                ax.plot(*zip(*pts), marker="o" if split != "train" else None, label=split)
+        ax.set_title(key)
+        ax.set_xlabel("minutes")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
