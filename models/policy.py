@@ -95,12 +95,17 @@ def choose_actions(logits: torch.Tensor, obs: np.ndarray, mask: bool, stuck: np.
     return act
 
 
+def still_update(still, prev_pos, pos) -> np.ndarray:
+    """Counts of ticks without moving, one tick on: +1 where the agent is where it was, else 0."""
+    return np.where((np.asarray(pos) == prev_pos).all(-1), np.asarray(still) + 1, 0)
+
+
 def stuck_agents(still, prev_pos, pos, goals, after: int) -> tuple[np.ndarray, np.ndarray]:
     """PolicyConfig.unstick's test, for any batch shape: the counts of ticks without moving
     updated with this tick's positions -> (stuck: off the goal and not moved for `after` ticks,
     the new counts, restarted for the stuck agents)."""
     pos = np.asarray(pos)
-    still = np.where((pos == prev_pos).all(-1), np.asarray(still) + 1, 0)
+    still = still_update(still, prev_pos, pos)
     stuck = (still >= after) & (pos != np.asarray(goals)).any(-1)
     return stuck, np.where(stuck, 0, still)
 

@@ -40,7 +40,7 @@ from .cbrp import CBRPConfig
 from .config import NetConfig
 from .dataset import Episode, load_dir
 from .network import PicoNet
-from .policy import valid_actions
+from .policy import still_update, valid_actions
 
 NETS = {
     "default": NetConfig(),
@@ -132,7 +132,7 @@ def still_steps(pos: np.ndarray) -> np.ndarray:
     """pos (T,N,2) -> (T,N): for how many steps before t each agent has stayed where it is at t."""
     out = np.zeros(pos.shape[:2], dtype=np.int64)
     for t in range(1, len(pos)):
-        out[t] = np.where((pos[t] == pos[t - 1]).all(-1), out[t - 1] + 1, 0)
+        out[t] = still_update(out[t - 1], pos[t - 1], pos[t])
     return out
 
 

@@ -38,6 +38,15 @@ def _pyplot():
     return plt
 
 
+def _save(plt, fig, out) -> Path:
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
 def plot_eval(series: list[tuple[str, list[dict]]], out, metric: str = "SR", paper: bool = True) -> Path:
     """series: (label, cells) pairs -> a PNG with one panel per (size, agents)."""
     plt = _pyplot()
@@ -64,12 +73,7 @@ def plot_eval(series: list[tuple[str, list[dict]]], out, metric: str = "SR", pap
     for ax in list(axes.flat)[len(panels):]:
         ax.axis("off")
     axes.flat[0].legend(fontsize=7)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, out)
 
 
 def plot_log(path, out, keys: list[str]) -> Path:
@@ -90,9 +94,4 @@ def plot_log(path, out, keys: list[str]) -> Path:
         ax.set_xlabel("minutes")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(plt, fig, out)
