@@ -304,3 +304,24 @@ def test_init_ros_applies_the_local_defaults(monkeypatch):
     assert seen["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and seen["ROS_DOMAIN_ID"] == "7"
     assert not {"ROS_DISCOVERY_SERVER", "FASTDDS_BUILTIN_TRANSPORTS", "ROS_LOCALHOST_ONLY"} & set(seen)
     assert seen["kw"]["args"] == ["a"]
+
+
+@pytest.mark.parametrize("fleet", [False, True])
+def test_importing_pico_ros_applies_the_local_defaults(fleet):
+    """A process that imports PICO's ROS package and then initialises rclpy itself (a tool, a
+    user's script) still keeps discovery on this host, unless it is a fleet."""
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("ROS_", "PICO_ROS"))}
+    env |= {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "ROS_LOCALHOST_ONLY": "0"}
+    if fleet:
+        env["PICO_ROS_FLEET"] = "1"
+    code = ("import os, pico_ros; e = os.environ; "
+            "print(e.get('ROS_AUTOMATIC_DISCOVERY_RANGE'), e.get('ROS_DOMAIN_ID'), e.get('ROS_LOCALHOST_ONLY'))")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60)
+    rng, domain, localhost_only = out.stdout.split()
+    if fleet:
+        assert (rng, domain, localhost_only) == ("SUBNET", "None", "0")
+    else:
+        assert rng == "LOCALHOST" and 1 <= int(domain) <= 101 and localhost_only == "None"
