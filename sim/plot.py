@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .paper import PAPER
+from .paper import DENSITIES, PAPER
 
 
 def load_cells(path, block: str | None = None) -> list[dict]:
@@ -63,8 +63,6 @@ def plot_eval(series: list[tuple[str, list[dict]]], out, metric: str = "SR", pap
                 ax.plot(*zip(*pts), marker="o", label=label)
         ref = PAPER.get(metric, {}).get(agents) if paper and size == 20 else None
         if ref is not None:
-            from .paper import DENSITIES
-
             ax.plot(DENSITIES, ref, "k--", marker="x", label="paper PICO")
         ax.set_title(f"{size}x{size}, {agents} agents")
         ax.set_xlabel("obstacle density")
