@@ -9,7 +9,9 @@ Each tick, for every agent:
   5. act(features, received) -> 5 logits -> greedy argmax, optionally masked to the valid actions
      (not into an obstacle, out of the map or onto another agent, read from the observation);
      optionally (`unstick` K > 0) an agent off its goal that has not moved for K ticks takes its
-     best valid move instead of staying (then its count starts again).
+     best valid move instead of staying (then its count starts again);
+  6. optionally (`shield`) the joint action is chosen from all agents' logits by the collision
+     shield (sim.pibt: PIBT, ranking moves by logit minus beta * the distance to go).
 
 `PicoPolicy` runs this for a whole BatchEnv; `AgentPolicy` is the same steps for one agent, split
 where a decentralised agent has to talk (beacons, broadcasts). A test shows both give the same
@@ -29,6 +31,7 @@ import torch
 
 from sim.actions import DELTAS
 from sim.observe import AGENTS, OBSTACLES, observe
+from sim.pibt import Shield, ShieldConfig
 
 from . import cbrp
 from .cbrp import Beacon, CBRPConfig
@@ -49,12 +52,18 @@ class PolicyConfig:
     # greedy policy's failures are agents that stop short of their goals for good
     # (models/README.md); the rule uses only the agent's own position history and observation.
     unstick: int = 0
+    # Collision shield, off in the paper's harness (None): the joint action is chosen by PIBT over
+    # every agent's ranked moves (sim.pibt), so no move bumps; it needs the whole joint action, so
+    # in ROS it runs where the commands meet (the sim node), not in the agents.
+    shield: ShieldConfig | None = None
 
     def __post_init__(self):
         if self.priority not in PRIORITIES:
             raise ValueError(f"PolicyConfig.priority must be one of {PRIORITIES}, got {self.priority!r}")
         if not isinstance(self.unstick, (int, np.integer)) or isinstance(self.unstick, bool) or self.unstick < 0:
             raise ValueError(f"PolicyConfig.unstick must be an int >= 0, got {self.unstick!r}")
+        if self.shield is not None and not isinstance(self.shield, ShieldConfig):
+            raise ValueError(f"PolicyConfig.shield must be a sim.pibt.ShieldConfig or None, got {self.shield!r}")
 
 
 def valid_actions(obs: np.ndarray) -> np.ndarray:
@@ -144,6 +153,10 @@ class PicoPolicy:
         # PolicyConfig.unstick: ticks without moving; the first tick compares the start with itself
         self.still = np.full((b, n), -1, dtype=np.int64)
         self.prev_pos = np.array(env.pos, dtype=np.int64)
+        self.shield = None
+        if self.cfg.shield is not None:
+            self.shield = Shield(self.cfg.shield)
+            self.shield.reset(env.grid, env.goals)
 
     def act(self, env, rng: np.random.Generator) -> np.ndarray:
         """(B, N) actions for the env's state. Finished episodes are not computed (the env
@@ -151,12 +164,20 @@ class PicoPolicy:
         live = np.flatnonzero(~env.done)
         if len(live) == env.batch:
             obs, goal_vec = env.observe()
-            return self.step(obs, goal_vec, env.pos, env.goals)
+            return self._shielded(self.step(obs, goal_vec, env.pos, env.goals), env.pos, None)
         actions = np.zeros((env.batch, env.n_agents), dtype=np.int64)
         if len(live):
             obs, goal_vec = observe(env.grid[live], env.pos[live], env.goals[live], env.fov)
-            actions[live] = self.step(obs, goal_vec, env.pos[live], env.goals[live], rows=live)
+            greedy = self.step(obs, goal_vec, env.pos[live], env.goals[live], rows=live)
+            actions[live] = self._shielded(greedy, env.pos[live], live)
         return actions
+
+    def _shielded(self, greedy: np.ndarray, pos: np.ndarray, rows) -> np.ndarray:
+        """PolicyConfig.shield: the joint action from this tick's logits (else the greedy one)."""
+        if self.shield is None:
+            return greedy
+        last = self.last
+        return self.shield.actions(pos, last["logits"], last["priority"], last["stuck"], rows)
 
     def step(self, obs: np.ndarray, goal_vec: np.ndarray, pos: np.ndarray, goals: np.ndarray,
              rows: np.ndarray | None = None) -> np.ndarray:
@@ -316,11 +337,13 @@ class AgentPolicy:
 
 
 def _config(o: dict, priority: str) -> PolicyConfig:
-    return PolicyConfig(mask=bool(o.get("mask", False)), unstick=int(o.get("unstick") or 0), priority=priority)
+    beta = o.get("shield")
+    return PolicyConfig(mask=bool(o.get("mask", False)), unstick=int(o.get("unstick") or 0), priority=priority,
+                        shield=None if beta is None else ShieldConfig(beta=float(beta)))
 
 
 def make_planner(options: dict | None = None) -> PicoPolicy:
-    """`pico eval --planner pico [--model FILE] [--mask] [--unstick K]`."""
+    """`pico eval --planner pico [--model FILE] [--mask] [--unstick K] [--shield BETA]`."""
     o = dict(options or {})
     return PicoPolicy(o.get("model"), _config(o, "learned"))
 

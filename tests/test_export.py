@@ -78,7 +78,9 @@ def test_loader_errors(tmp_path):
 import numpy as np  # noqa: E402
 
 from models import cbrp  # noqa: E402
-from models.policy import AgentPolicy, PicoPolicy, PolicyConfig, make_planner, valid_actions  # noqa: E402
+from models.policy import (AgentPolicy, PicoPolicy, PolicyConfig, make_heuristic_planner, make_planner,  # noqa: E402
+                           valid_actions)
+from sim.pibt import ShieldConfig  # noqa: E402
 from sim.env import BatchEnv  # noqa: E402
 from sim.instance import Instance  # noqa: E402
 
@@ -150,12 +152,13 @@ def test_per_agent_pipeline_equals_batched(exported, cfg):
     assert forced > 0 or not cfg.unstick  # the rule did fire
 
 
-@pytest.mark.parametrize("unstick", [0, 1])
-def test_finished_episodes_are_skipped_without_changing_the_others(exported, unstick):
+@pytest.mark.parametrize("cfg", [PolicyConfig(), PolicyConfig(unstick=1), PolicyConfig(unstick=1, shield=ShieldConfig())],
+                         ids=["greedy", "unstick", "shield"])
+def test_finished_episodes_are_skipped_without_changing_the_others(exported, cfg):
     model = load_model(exported[1])
     live = random_instance(31)
     done = Instance(live.grid, live.goals, live.goals, name="solved")  # on its goals at reset
-    pol = PicoPolicy(model, PolicyConfig(unstick=unstick))
+    pol = PicoPolicy(model, cfg)
 
     def play(instances):
         env = BatchEnv(instances, max_steps=12)
@@ -246,3 +249,21 @@ def test_pico_export_command(tmp_path):
         assert torch.allclose(model.module.encode(obs, goal, h, h)[1], net.eval().encode(obs, goal, h, h)[1], atol=1e-6)
     torch.save({"model": {}}, tmp_path / "bad.pt")
     assert cmd.run(p.parse_args(["--checkpoint", str(tmp_path / "bad.pt"), "--out", str(out)])) == 1
+
+
+@pytest.mark.parametrize("priority", ["learned", "heuristic"])
+def test_shield_makes_the_joint_action_collision_free(exported, priority):
+    """PolicyConfig.shield: the same pipeline, the joint action chosen by sim.pibt; no bumps."""
+    insts = [random_instance(s, side=8, n=12, density=0.2) for s in (41, 42, 43)]
+    env = BatchEnv(insts, max_steps=40)
+    planner = make_planner if priority == "learned" else make_heuristic_planner
+    pol = planner({"model": str(exported[1]), "shield": 1.0, "unstick": 3})
+    assert pol.cfg.shield == ShieldConfig(beta=1.0)
+    rng = np.random.default_rng(2)
+    pol.reset(env, rng)
+    while not env.done.all():
+        env.step(pol.act(env, rng))
+    assert env.counts["CA"].sum() == 0 and env.counts["CO"].sum() == 0 and env.counts["OOB"].sum() == 0
+    assert env.counts["TM"].sum() > 0
+    with pytest.raises(ValueError, match="shield"):
+        PolicyConfig(shield=1.0)

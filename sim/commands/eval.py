@@ -25,6 +25,9 @@ def add_arguments(p):
     p.add_argument("--unstick", type=int, default=0, metavar="K",
                    help="learned planners: an agent off its goal that has not moved for K ticks takes its best "
                         "valid move (0: off, the paper's harness)")
+    p.add_argument("--shield", type=float, nargs="?", const=1.0, default=None, metavar="BETA",
+                   help="learned planners: choose the joint action with the PIBT collision shield (sim/pibt.py), "
+                        "moves ranked by logit - BETA * distance to go (BETA default 1; off: the paper's harness)")
     p.add_argument("--eps", type=float, default=2.0, help="ODrM* inflation")
     p.add_argument("--time-limit", type=float, default=12.0, help="ODrM* time limit per instance (s)")
     p.add_argument("--json", default=None, help="write results here")
@@ -34,7 +37,7 @@ def add_arguments(p):
 def run(args) -> int:
     from sim.evaluate import EvalConfig, evaluate, format_table, load_suite
 
-    opts = {"model": args.model, "mask": args.mask, "unstick": args.unstick, "eps": args.eps, "time_limit": args.time_limit,
+    opts = {"model": args.model, "mask": args.mask, "unstick": args.unstick, "shield": args.shield, "eps": args.eps, "time_limit": args.time_limit,
             "rules": args.rules}
     try:  # a missing model or suite, a malformed map: one clear line, no traceback
         suite = load_suite(args.suite, args.per_cell)

@@ -1,0 +1,166 @@
+"""A collision shield for learned policies: PIBT over each agent's ranked moves (CS-PIBT).
+
+The greedy PICO policy fails in two ways (models/README.md): agents bump into each other (the
+paper's CA) and agents stop short of their goals for good, each waiting for another to move. A
+shield keeps the policy's preferences but chooses the joint action with Priority Inheritance with
+Backtracking (Okumura et al. 2019), as Veerapaneni et al. (ICAPS 2024, "Improving learnt local
+MAPF policies with heuristic search") do for learned policies:
+
+- Agents decide in priority order. Each takes its best-scoring move whose cell is free for the
+  next step; if that cell holds an agent that has not decided yet, the holder inherits the
+  priority and must move out of the way (recursively); if it cannot, the asker takes its next
+  choice (backtracking). An agent that finds nothing stays.
+- Priority: PIBT's age (ticks since the agent last stood on its goal), so an agent that has been
+  away longest leads and every agent eventually gets through; ties go to the learned priority, then
+  to the lower id.
+- Scores: the policy's logits minus `beta` times the BFS distance to the goal of the cell each
+  move leads to (the cost-to-go bias of the ICAPS paper: the policy sees only its 11x11 window,
+  the distance knows the map). `beta = 0` uses the policy alone.
+
+Made for the `pico` step rules (sim/rules.py: agents move one at a time in id order, a move into
+a cell still occupied fails). An agent may take a cell that another agent leaves in the same step
+only if that agent has the lower id (it moves first). Asking a higher-id agent to leave is still
+allowed, but the asker then waits this step and the cell is kept empty. Hence every move of the
+shielded joint action goes through under `pico`: no agent collisions, no swaps, no rotations
+(a rotation would need every agent to follow a lower id), and `test_pibt.py` checks it.
+
+Pure numpy / Python; the one implementation used by batched evaluation and the ROS sim node.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .actions import DELTAS
+from .distance import distance_maps
+
+UNREACHABLE = 1e6  # the distance score of a cell no path leads from (never chosen over a real one)
+FREE, KEPT_EMPTY = None, -1
+
+
+@dataclass(frozen=True)
+class ShieldConfig:
+    beta: float = 1.0       # weight of the BFS distance against the policy's logits
+    max_depth: int = 512    # longest push chain (deeper asks fail, so the recursion stays bounded)
+
+    def __post_init__(self):
+        if not np.isfinite(self.beta) or self.beta < 0:
+            raise ValueError(f"ShieldConfig.beta must be finite and >= 0, got {self.beta!r}")
+        if int(self.max_depth) < 1:
+            raise ValueError(f"ShieldConfig.max_depth must be >= 1, got {self.max_depth!r}")
+
+
+def pibt_one(grid: np.ndarray, pos: np.ndarray, scores: np.ndarray, order: np.ndarray,
+             max_depth: int = 512) -> np.ndarray:
+    """One episode: grid (H,W) bool, pos (N,2), scores (N,5) (higher = preferred; -inf = never),
+    order (N,) agent ids, highest priority first -> (N,) actions that `pico` runs collision-free."""
+    h, w = grid.shape
+    pos = [(int(r), int(c)) for r, c in np.asarray(pos)]
+    holder = {cell: a for a, cell in enumerate(pos)}
+    ranked = np.argsort(-np.asarray(scores, np.float64), axis=1, kind="stable")
+    allowed = np.isfinite(scores) | (np.asarray(scores) > 0)
+    act: list = [None] * len(pos)
+    taken: dict = {}  # cell -> the agent that will stand there next step (KEPT_EMPTY: nobody)
+
+    def stay(a):
+        act[a] = 0
+        taken[pos[a]] = a
+
+    def decide(a, asker, depth) -> bool:
+        """a picks a cell; with `asker` set, a must leave its cell. False: a could not move."""
+        for k in ranked[a]:
+            if not allowed[a, k]:
+                continue
+            v = (pos[a][0] + int(DELTAS[k][0]), pos[a][1] + int(DELTAS[k][1]))
+            if not (0 <= v[0] < h and 0 <= v[1] < w) or grid[v] or v in taken:
+                continue
+            if k == 0:  # staying: only when nobody asked a to leave (then its cell is taken)
+                stay(a)
+                return True
+            if asker is not None and v == pos[asker]:
+                continue  # a swap
+            b = holder.get(v)
+            if b is None or act[b] is not None:  # free, or its holder already decided to leave
+                if b is not None and b > a:
+                    continue  # b moves after a in id order: v is still occupied when a moves
+                taken[v], act[a] = a, int(k)
+                return True
+            if depth >= max_depth:
+                continue
+            if b < a:  # b moves first: a follows it into v
+                taken[v], act[a] = a, int(k)
+                if decide(b, a, depth + 1):
+                    return True
+                taken[v], act[a] = b, None  # b stays in v after all
+            elif asker is None:  # b moves after a: b leaves v, a waits a step, v stays empty
+                taken[v] = KEPT_EMPTY
+                stay(a)
+                if decide(b, a, depth + 1):
+                    return True
+                del taken[pos[a]]
+                taken[v], act[a] = b, None
+        if asker is None:
+            stay(a)
+        else:
+            act[a] = 0  # cannot leave: stays in the cell its asker wanted (taken[] set by it)
+        return False
+
+    for a in order:
+        a = int(a)
+        if act[a] is None:
+            decide(a, None, 0)
+    return np.asarray([0 if x is None else x for x in act], dtype=np.int64)
+
+
+def priority_order(age: np.ndarray, learned: np.ndarray) -> np.ndarray:
+    """(N,) ages and learned priorities -> agent ids, highest age first, then highest learned
+    priority, then the lower id."""
+    ids = np.arange(len(age))
+    return np.lexsort((ids, -np.asarray(learned, np.float64), -np.asarray(age)))
+
+
+def next_cell_distance(dist: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """dist (N,H,W) BFS maps (-1 unreachable), pos (N,2) -> (N,5) distance from the cell each
+    action leads to (UNREACHABLE off the map, in an obstacle, or with no path)."""
+    n, h, w = dist.shape
+    tgt = np.asarray(pos)[:, None, :] + DELTAS[None]
+    inside = (tgt[..., 0] >= 0) & (tgt[..., 0] < h) & (tgt[..., 1] >= 0) & (tgt[..., 1] < w)
+    r, c = np.clip(tgt[..., 0], 0, h - 1), np.clip(tgt[..., 1], 0, w - 1)
+    d = dist[np.arange(n)[:, None], r, c].astype(np.float64)
+    return np.where(inside & (d >= 0), d, UNREACHABLE)
+
+
+class Shield:
+    """The shield for a batch of episodes: `reset(grids, goals)` once per episode, then
+    `actions(pos, logits, learned, stuck, rows)` per tick. It keeps the PIBT ages and the distance
+    maps; stuck agents (PolicyConfig.unstick) rank staying last."""
+
+    def __init__(self, cfg: ShieldConfig = ShieldConfig()):
+        self.cfg = cfg
+
+    def reset(self, grids: np.ndarray, goals: np.ndarray) -> None:
+        self.grids = np.asarray(grids, dtype=bool)
+        self.goals = np.asarray(goals, dtype=np.int64)
+        self.dist = [distance_maps(g, gl) for g, gl in zip(self.grids, self.goals)]
+        self.age = np.zeros(self.goals.shape[:2], dtype=np.int64)
+
+    def scores(self, row: int, pos, logits, stuck=None) -> np.ndarray:
+        s = np.asarray(logits, np.float64) - self.cfg.beta * next_cell_distance(self.dist[row], pos)
+        if stuck is not None:
+            s[np.asarray(stuck, bool), 0] = -np.inf
+        return s
+
+    def actions(self, pos, logits, learned, stuck=None, rows=None) -> np.ndarray:
+        """pos (K,N,2), logits (K,N,5), learned priorities (K,N), stuck (K,N) or None, rows: the
+        episodes these are (None: all) -> (K,N) actions. Ages count this tick's positions."""
+        rows = np.arange(len(self.goals)) if rows is None else np.asarray(rows)
+        pos = np.asarray(pos, dtype=np.int64)
+        on_goal = (pos == self.goals[rows]).all(-1)
+        self.age[rows] = np.where(on_goal, 0, self.age[rows] + 1)
+        out = np.zeros(pos.shape[:2], dtype=np.int64)
+        for j, e in enumerate(rows):
+            s = self.scores(e, pos[j], logits[j], None if stuck is None else stuck[j])
+            order = priority_order(self.age[e], learned[j])
+            out[j] = pibt_one(self.grids[e], pos[j], s, order, self.cfg.max_depth)
+        return out
