@@ -324,6 +324,11 @@ class AgentPolicy:
         self._tick["logits"] = logits[0].numpy()
         return int(choose_actions(logits, self._tick["obs"][None], self.cfg.mask, np.array([self._tick["stuck"]]))[0])
 
+    def shield_inputs(self) -> tuple[np.ndarray, float, bool]:
+        """After choose(): what the collision shield takes from this agent for the tick (its row of
+        PicoPolicy.last's logits, priority and stuck flags): (logits (A,), priority, stuck)."""
+        return self._tick["logits"], self._tick["priority"], self._tick["stuck"]
+
     def decide(self, broadcasts: Iterable[tuple[int, Sequence[int], np.ndarray]]) -> int:
         """receive + act + choose: the action from the broadcasts heard (a head includes its own).
         A host running many agents can instead batch act() over them (pico_ros.agent_node)."""

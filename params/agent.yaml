@@ -19,3 +19,4 @@
     ready_timeout_s: 30.0     # wait this long for the other agents' discovery at start-up
     settle_s: 0.5             # then this much longer, before announcing readiness
     diagnostics_every: 16     # ticks between /diagnostics reports (0: never)
+    shield: false             # send intents (logits, priority) instead of commands, for a sim with shield: true

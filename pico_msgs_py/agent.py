@@ -12,6 +12,10 @@ exactly.
                                                                                   undefined, else member
   pico.broadcast/1  std_msgs/Float32MultiArray agent tick to=<ids>                message (D)
   pico.cmd/1        std_msgs/UInt8MultiArray   agent tick                         action (1)
+  pico.intent/1     std_msgs/Float32MultiArray agent tick                         logits (5), priority,
+                                                                                  stuck (0/1); sent
+                                                                                  instead of pico.cmd
+                                                                                  when the sim shields
 
 `agent` is always the sender. `tick` is the global sim tick (= /clock seconds), monotonic over
 episodes; `episode` counts episodes from 0 so an agent knows when to reset its memory.
@@ -318,3 +322,57 @@ class Command(Schema):
             raise ShapeError(cls.NAME, f"action has size {sizes[0]}, expected 1")
         fields = _ints(cls.NAME, parse_label(label, cls.NAME, cls.VERSION, cls.KEYS), cls.KEYS)
         return cls(**fields, action=int(msg.data[0])).check(expect)
+
+
+@dataclass(frozen=True, eq=False)
+class Intent(Schema):
+    """Agent -> sim, in place of a Command when the sim runs the collision shield (sim/pibt.py):
+    the agent's act() logits for the tick (5, in action order), its priority, and whether its
+    unstick rule fires (1) or not (0). The sim chooses the joint action from every agent's."""
+
+    NAME, VERSION = "pico.intent", 1
+    KEYS = ("agent", "tick")
+    AXES = ("intent",)
+    SIZE = N_ACTIONS + 2
+
+    agent: int
+    tick: int
+    logits: np.ndarray
+    priority: float
+    stuck: bool
+
+    def __post_init__(self):
+        for k in self.KEYS:
+            object.__setattr__(self, k, check_int(self.NAME, k, getattr(self, k)))
+        object.__setattr__(self, "logits", float_array(self.NAME, "logits", self.logits, (N_ACTIONS,)))
+        p = float_array(self.NAME, "priority", self.priority, ())
+        object.__setattr__(self, "priority", float(p))
+        stuck = float(float_array(self.NAME, "stuck", self.stuck, ()))
+        if stuck not in (0.0, 1.0):
+            raise RangeError(self.NAME, f"stuck must be 0 or 1, got {stuck!r}")
+        object.__setattr__(self, "stuck", stuck == 1.0)
+
+    def check(self, expect: Expect = ANY) -> "Intent":
+        check_sender(self.NAME, self.agent, expect)
+        check_tick(self.NAME, self.tick, expect)
+        return self
+
+    def _values(self) -> np.ndarray:
+        return np.concatenate([self.logits, [self.priority, float(self.stuck)]]).astype("<f4")
+
+    def to_msg(self) -> Float32MultiArray:
+        label = format_label(self.NAME, self.VERSION, {"agent": self.agent, "tick": self.tick})
+        return Float32MultiArray(layout=layout(label, (("intent", self.SIZE),)), data=_f32_data(self._values()))
+
+    def to_bytes(self) -> bytes:
+        label = format_label(self.NAME, self.VERSION, {"agent": self.agent, "tick": self.tick})
+        return cdr.float32_multiarray(cdr.layout(label, (("intent", self.SIZE),)), self._values().tobytes())
+
+    @classmethod
+    def from_msg(cls, msg, expect: Expect = ANY) -> "Intent":
+        label, sizes = read_layout(cls.NAME, msg, cls.AXES, offset=0)
+        v = _f32_values(msg)
+        if sizes != (cls.SIZE,) or len(v) != cls.SIZE:
+            raise ShapeError(cls.NAME, f"intent has {len(v)} values, expected {cls.SIZE}")
+        fields = _ints(cls.NAME, parse_label(label, cls.NAME, cls.VERSION, cls.KEYS), cls.KEYS)
+        return cls(**fields, logits=v[:N_ACTIONS], priority=v[N_ACTIONS], stuck=float(v[N_ACTIONS + 1])).check(expect)

@@ -37,7 +37,7 @@ SHARED_DEPTH = 128
 LATCHED_QOS = _qos(1, latched=True)            # /map, /agv_<id>/goal
 SENSOR_QOS = _qos(5, reliable=False)           # /agv_<id>/pose
 OBS_QOS = _qos(10)                             # /agv_<id>/obs
-COMMAND_QOS = _qos(10)                         # /agv_<id>/cmd
+COMMAND_QOS = _qos(10)                         # /agv_<id>/cmd, /agv_<id>/intent
 SHARED_QOS = _qos(SHARED_DEPTH)                # /pico/beacons, /pico/cluster, /pico/broadcast
 CLOCK_QOS = _qos(1)                            # /clock (rclpy's time source reads it best effort)
 DIAGNOSTICS_QOS = _qos(10)                     # /diagnostics
@@ -74,6 +74,10 @@ def cmd_topic(agent: int) -> str:
     return f"{agent_namespace(agent)}/cmd"
 
 
+def intent_topic(agent: int) -> str:
+    return f"{agent_namespace(agent)}/intent"
+
+
 @dataclass(frozen=True)
 class TopicSpec:
     """`name` may hold "<id>" for a per-agent topic. `schema` names the pico_msgs_py schema."""
@@ -84,6 +88,7 @@ class TopicSpec:
     schema: str
     publisher: str
     subscribers: str
+    only_when: str = ""  # the mode the topic exists in ("": always)
 
     @property
     def type_name(self) -> str:
@@ -104,7 +109,8 @@ TOPICS = (
     TopicSpec("/agv_<id>/obs", Float32MultiArray, OBS_QOS, "pico.obs/1", "sim", "agent <id>"),
     TopicSpec("/agv_<id>/pose", PoseStamped, SENSOR_QOS, "pico.pose/1", "sim", "RViz, tools"),
     TopicSpec("/agv_<id>/goal", PoseStamped, LATCHED_QOS, "pico.pose/1", "sim", "RViz, tools"),
-    TopicSpec("/agv_<id>/cmd", UInt8MultiArray, COMMAND_QOS, "pico.cmd/1", "agent <id>", "sim"),
+    TopicSpec("/agv_<id>/cmd", UInt8MultiArray, COMMAND_QOS, "pico.cmd/1", "agent <id>", "sim", "shield off"),
+    TopicSpec("/agv_<id>/intent", Float32MultiArray, COMMAND_QOS, "pico.intent/1", "agent <id>", "sim", "shield on"),
     TopicSpec(BEACONS, Float32MultiArray, SHARED_QOS, "pico.beacon/1", "agents", "agents"),
     TopicSpec(CLUSTER, Float32MultiArray, SHARED_QOS, "pico.cluster/1", "agents", "agents, sim (markers)"),
     TopicSpec(BROADCAST, Float32MultiArray, SHARED_QOS, "pico.broadcast/1", "agents (heads)", "agents (members)"),
@@ -124,6 +130,7 @@ def topic_table() -> str:
     """The topic table as Markdown (pico_msgs_py/README.md embeds it; a test keeps them equal)."""
     rows = ["| topic | type | QoS | schema | publisher | subscribers |", "|---|---|---|---|---|---|"]
     for t in TOPICS:
-        rows.append(f"| `{t.name}` | {t.type_name} | {_qos_words(t.qos)} | {t.schema} | "
+        when = f" ({t.only_when})" if t.only_when else ""
+        rows.append(f"| `{t.name}`{when} | {t.type_name} | {_qos_words(t.qos)} | {t.schema} | "
                     f"{t.publisher} | {t.subscribers} |")
     return "\n".join(rows)

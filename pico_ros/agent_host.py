@@ -60,12 +60,15 @@ class AgentNode:
         self.node.create_subscription(PoseStamped, t.goal_topic(cfg.id), self._on_goal, t.LATCHED_QOS)
 
     def make_ready(self) -> None:
-        from std_msgs.msg import UInt8MultiArray
+        from std_msgs.msg import Float32MultiArray, UInt8MultiArray
 
         from pico_msgs_py import topics as t
 
-        if self.pub_cmd is None:
-            self.pub_cmd = self.node.create_publisher(UInt8MultiArray, t.cmd_topic(self.cfg.id), t.COMMAND_QOS)
+        if self.pub_cmd is None:  # with the shield on, the agent's intents take the commands' place
+            if self.cfg.shield:
+                self.pub_cmd = self.node.create_publisher(Float32MultiArray, t.intent_topic(self.cfg.id), t.COMMAND_QOS)
+            else:
+                self.pub_cmd = self.node.create_publisher(UInt8MultiArray, t.cmd_topic(self.cfg.id), t.COMMAND_QOS)
 
     def _on_goal(self, msg) -> None:
         self.goal_msg, self.goal_fresh = msg, True

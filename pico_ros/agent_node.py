@@ -24,7 +24,9 @@ PicoPolicy of `pico eval`, which tests/test_ros_equivalence.py checks end to end
    waits for the broadcast of each head in view, then AgentPolicy.receive(broadcasts, own included
    when a head); the process runs act() for all its agents that are that far in one batch once it
    has nothing else to do (PeerBus._act), and each agent chooses -> Command(tick t, action) on
-   /agv_<id>/cmd.
+   /agv_<id>/cmd. With `shield` on the agent sends Intent(tick t, logits, priority, stuck) on
+   /agv_<id>/intent instead, and the sim chooses the joint action (sim/pibt.py), since the shield
+   needs every agent's ranked moves at once.
 Beacons of one sender reach a receiver in publication order (reliable QoS, one writer), so the
 n-th beacon of agent j for tick t is its round n. Inboxes are sorted by id, so the float sums are
 the same whatever order messages arrive in.
@@ -67,7 +69,7 @@ import numpy as np
 
 from models.cbrp import ROLE_NAMES
 from models.cbrp import Beacon as CBRPBeacon
-from pico_msgs_py import Beacon, Broadcast, ClusterMessage, Command, Observation
+from pico_msgs_py import Beacon, Broadcast, ClusterMessage, Command, Intent, Observation
 from sim.observe import AGENTS
 
 IDLE, BEACON, ROLE, CAST, DECIDE = "idle", "beacon", "role", "cast", "decide"
@@ -92,6 +94,8 @@ class AgentConfig:
     (creating the command publisher, which the sim waits for); settle_s: extra wait after that,
     so that the peers' side of the discovery has caught up too.
     diagnostics_every: publish /diagnostics every that many ticks (0: never).
+    shield: send the tick's Intent (logits, priority, stuck) instead of a Command, for a sim that
+    runs the collision shield (the sim's `shield` parameter; both must agree).
     """
 
     id: int = 0
@@ -108,6 +112,7 @@ class AgentConfig:
     ready_timeout_s: float = 30.0
     settle_s: float = 0.5
     diagnostics_every: int = 16
+    shield: bool = False
 
     def __post_init__(self):
         if self.id < 0 or (self.n_agents and self.id >= self.n_agents):
@@ -385,7 +390,11 @@ class AgentCore:
         self.last_action = self.policy.choose(logits)
         if self.policy.stuck:
             self.counters["unstick_moves"] += 1  # a forced move (AgentConfig.unstick)
-        self._send(Command(self.id, self.tick, self.last_action))
+        if self.cfg.shield:  # the sim picks the joint action from every agent's intent
+            logits, priority, stuck = self.policy.shield_inputs()
+            self._send(Intent(self.id, self.tick, logits, priority, stuck))
+        else:
+            self._send(Command(self.id, self.tick, self.last_action))
         self.phase = IDLE
         self._mark("decide", self.t_decide)
         self._mark("tick", self.t_start)
@@ -437,7 +446,7 @@ class PeerBus:
     inside another agent's step."""
 
     SCHEMAS = {"beacon": Beacon, "cluster": ClusterMessage, "cast": Broadcast}
-    KINDS = {Beacon: "beacon", ClusterMessage: "cluster", Broadcast: "cast", Command: "cmd"}
+    KINDS = {Beacon: "beacon", ClusterMessage: "cluster", Broadcast: "cast", Command: "cmd", Intent: "cmd"}
 
     def __init__(self, cfg: AgentConfig, message_size: int, publish, batcher: "BatchingModule | None" = None):
         from pico_msgs_py import Expect

@@ -4,7 +4,9 @@ Per episode it publishes the map and each agent's goal (latched); then per tick:
 (tick t = t seconds of sim time), each agent's observation and pose, markers and /diagnostics;
 it collects each agent's command for that tick until all have come or `cmd_deadline_s` has
 passed (a missing command means stay, and is counted), and steps the env, so the step rules
-are sim's. Malformed, spoofed and stale commands are dropped and counted. After each episode
+are sim's. With `shield` on, the agents send their intents (logits, priority, stuck) instead of
+commands and the sim chooses the joint action with the collision shield (sim/pibt.py, the same
+code as `pico eval --shield`); a missing intent means stay, as a missing command does. Malformed, spoofed and stale commands are dropped and counted. After each episode
 the results file (if any) is rewritten with every finished episode's record: the fields of
 `pico eval`'s per-episode record, plus "episode", "paths" and a "ros" block of counters.
 
@@ -28,11 +30,12 @@ from pathlib import Path
 
 import numpy as np
 
-from pico_msgs_py import CellPose, ClusterMessage, Command, Expect, GridMap, Metrics, SchemaError, clock_msg
+from pico_msgs_py import CellPose, ClusterMessage, Command, Expect, GridMap, Intent, Metrics, SchemaError, clock_msg
 from pico_msgs_py.agent import observation_bytes
 from pico_msgs_py.markers import scene_markers
 from pico_ros.env import init_ros
 from sim.env import BatchEnv
+from sim.pibt import Shield, ShieldConfig
 
 EXECUTORS = ("events", "single")
 
@@ -61,6 +64,8 @@ class SimConfig:
     record_paths: bool = True    # include each agent's path in the records
     markers: bool = True
     executor: str = "events"     # "events" (EventsExecutor) or "single"
+    shield: bool = False         # choose the joint action from the agents' intents (sim/pibt.py)
+    shield_beta: float = 1.0     # the shield's distance weight (ShieldConfig.beta)
 
     def __post_init__(self):
         if bool(self.map) != bool(self.scen):
@@ -82,6 +87,13 @@ class SimConfig:
             raise ConfigError(f"density must be in [0, 1), got {self.density}")
         if self.executor not in EXECUTORS:
             raise ConfigError(f"executor must be one of {EXECUTORS}, got {self.executor!r}")
+        try:
+            self.shield_config()
+        except ValueError as e:
+            raise ConfigError(f"shield_beta: {e}") from None
+
+    def shield_config(self) -> ShieldConfig:
+        return ShieldConfig(beta=self.shield_beta)
 
 
 def coerce(cls, values: dict):
@@ -190,13 +202,19 @@ class SimNode:
         self.pub_obs = [node.create_publisher(Float32MultiArray, t.obs_topic(i), t.OBS_QOS) for i in range(self.n)]
         self.pub_pose = [node.create_publisher(PoseStamped, t.pose_topic(i), t.SENSOR_QOS) for i in range(self.n)]
         self.pub_goal = [node.create_publisher(PoseStamped, t.goal_topic(i), t.LATCHED_QOS) for i in range(self.n)]
-        self.sub_cmd = [node.create_subscription(UInt8MultiArray, t.cmd_topic(i), self._command_cb(i), t.COMMAND_QOS)
-                        for i in range(self.n)]
+        # The agents' answers: commands, or with the shield on their intents (the sim then chooses)
+        if self.cfg.shield:
+            self.sub_cmd = [node.create_subscription(Float32MultiArray, t.intent_topic(i), self._command_cb(i, Intent),
+                                                     t.COMMAND_QOS) for i in range(self.n)]
+        else:
+            self.sub_cmd = [node.create_subscription(UInt8MultiArray, t.cmd_topic(i), self._command_cb(i, Command),
+                                                     t.COMMAND_QOS) for i in range(self.n)]
         # The agents' roles only colour the markers: they come from the cluster messages (each
         # agent's role after the election), parsed only when markers are on (one per agent per tick).
         self.sub_cluster = (node.create_subscription(Float32MultiArray, t.CLUSTER, self._on_cluster, t.SHARED_QOS)
                             if self.cfg.markers else None)
         self.pending = np.full(self.n, -1, dtype=np.int64)
+        self.intents: list[Intent | None] = [None] * self.n
         self.collecting = False
         self.dropped = Counter()        # command drops by reason, this episode
         self.cluster_dropped = Counter()
@@ -204,10 +222,10 @@ class SimNode:
 
     # --- callbacks (never raise: a bad message is counted, not fatal) -------------------------
 
-    def _command_cb(self, agent: int):
+    def _command_cb(self, agent: int, schema=Command):
         def cb(msg):
             try:
-                cmd = Command.from_msg(msg, Expect(n_agents=self.n, tick=self.tick, agent=agent))
+                cmd = schema.from_msg(msg, Expect(n_agents=self.n, tick=self.tick, agent=agent))
             except SchemaError as e:
                 self.dropped[e.reason] += 1
                 self.log.debug(f"dropped command on {self.topics.cmd_topic(agent)}: {e}")
@@ -220,6 +238,9 @@ class SimNode:
                 self.dropped["stale"] += 1
             elif self.pending[agent] >= 0:
                 self.dropped["duplicate"] += 1
+            elif schema is Intent:
+                self.intents[agent] = cmd
+                self.pending[agent] = 0  # (in; the shield chooses the action)
             else:
                 self.pending[agent] = cmd.action
         return cb
@@ -292,6 +313,9 @@ class SimNode:
         self.dropped.clear()
         self.cluster_dropped.clear()
         self.roles.clear()
+        if cfg.shield:
+            self.shield = Shield(cfg.shield_config())
+            self.shield.reset(inst.grid[None], inst.goals[None])
         start_tick, missing_total, tick_wall = self.tick, 0, []
         paths = [[p] for p in env.pos[0].tolist()]
         t_ep = time.perf_counter()
@@ -300,7 +324,7 @@ class SimNode:
             self._publish_state(env)
             if env.done[0] or self.stop_requested:
                 break
-            actions, missing = self._collect()
+            actions, missing = self._collect(env)
             if self.stop_requested:
                 break  # a half-collected tick is not stepped
             missing_total += missing
@@ -352,12 +376,23 @@ class SimNode:
         if self.cfg.markers:
             self.pub_markers.publish(scene_markers(self.frame, self.tick, pos, env.goals[0], self.roles, self.cfg.fov))
 
-    def _collect(self) -> tuple[np.ndarray, int]:
-        """The actions for the current tick: commands received before the deadline, else stay."""
+    def _collect(self, env) -> tuple[np.ndarray, int]:
+        """The actions for the current tick: commands received before the deadline, else stay
+        (with the shield: its joint action from the intents received; a missing one stays put)."""
         self._spin(self.cfg.cmd_deadline_s)
         self.collecting = False
         got = self.pending >= 0
-        return np.where(got, self.pending, 0), int((~got).sum())
+        if not self.cfg.shield:
+            return np.where(got, self.pending, 0), int((~got).sum())
+        logits = np.full((self.n, 5), -np.inf)
+        logits[:, 0] = 0.0  # a silent agent can only stay (it is not asked to make way)
+        priority, stuck = np.zeros(self.n), np.zeros(self.n, dtype=bool)
+        for i in np.flatnonzero(got):
+            it = self.intents[i]
+            logits[i], priority[i], stuck[i] = it.logits, it.priority, it.stuck
+        self.intents = [None] * self.n
+        actions = self.shield.actions(env.pos, logits[None], priority[None], stuck[None])[0]
+        return actions, int((~got).sum())
 
     def _publish_metrics(self, env, missing: int, tick_s: float, final: dict | None = None):
         values = {

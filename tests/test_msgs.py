@@ -40,6 +40,7 @@ SAMPLES = [
     pm.GridMap(np.array([[0, 1, 0, 0, 0], [0, 0, 0, 1, 1], [1, 0, 0, 0, 0], [0, 0, 0, 0, 1]], bool),
                resolution=0.5, tick=40),
     pm.Metrics("pico_sim", episode=2, tick=40, values={"CA": 3, "CR": 0.1, "instance": "a b.map"}),
+    pm.Intent(agent=3, tick=12, logits=[2.5, -1.0, 0.25, 3.0, -7.5], priority=-0.375, stuck=True),
 ]
 
 
@@ -94,14 +95,14 @@ def test_cluster_message_head_tells_the_role():
     assert pm.ClusterMessage.from_msg(pm.ClusterMessage(3, -1, 12, v).to_msg(), pm.Expect(n_agents=8)).head == -1
 
 
-@pytest.mark.parametrize("m", SAMPLES[:5], ids=lambda m: m.NAME)
+@pytest.mark.parametrize("m", SAMPLES[:5] + SAMPLES[7:], ids=lambda m: m.NAME)
 def test_to_bytes_is_the_serialized_message(m):
     msg = m.to_msg()
     assert deserialize_message(m.to_bytes(), type(msg)) == msg
     assert type(m).from_msg(deserialize_message(m.to_bytes(), type(msg))) == m
 
 
-@pytest.mark.parametrize("m", SAMPLES[:5], ids=lambda m: m.NAME)
+@pytest.mark.parametrize("m", SAMPLES[:5] + SAMPLES[7:], ids=lambda m: m.NAME)
 def test_read_multiarray_equals_rclpy_deserialization(m):
     from pico_msgs_py.cdr import read_multiarray
 
@@ -191,6 +192,12 @@ CASES = [
     (pm.GridMap, lambda: SAMPLES[5].to_msg(), pm.Expect(shape=(5, 4)), pm.ShapeError),
     (pm.Metrics, lambda: with_schema(SAMPLES[6].to_msg(), "pico.metrics/2"), pm.ANY, pm.VersionError),
     (pm.Metrics, lambda: SAMPLES[6].to_msg(), pm.Expect(tick=41), pm.StaleTickError),
+    (pm.Intent, lambda: relabel(SAMPLES[7].to_msg(), "pico.intent/2 agent=3 tick=12"), pm.ANY, pm.VersionError),
+    (pm.Intent, lambda: with_data(SAMPLES[7].to_msg(), [0.0] * 6 + [float("nan")]), pm.ANY, pm.NonFiniteError),
+    (pm.Intent, lambda: with_data(SAMPLES[7].to_msg(), [0.0] * 6 + [0.5]), pm.ANY, pm.RangeError),
+    (pm.Intent, lambda: with_data(SAMPLES[7].to_msg(), [0.0] * 6), pm.ANY, pm.ShapeError),
+    (pm.Intent, lambda: pm.Intent(2, 12, np.zeros(5), 0.0, False).to_msg(), E, pm.SpoofError),
+    (pm.Intent, lambda: pm.Intent(3, 11, np.zeros(5), 0.0, False).to_msg(), E, pm.StaleTickError),
 ]
 
 
@@ -248,9 +255,11 @@ def test_construction_validates_too():
 def test_topics_table():
     names = [t.name for t in topics.TOPICS]
     assert names == ["/map", "/clock", "/agv_<id>/obs", "/agv_<id>/pose", "/agv_<id>/goal",
-                     "/agv_<id>/cmd", "/pico/beacons", "/pico/cluster", "/pico/broadcast",
+                     "/agv_<id>/cmd", "/agv_<id>/intent", "/pico/beacons", "/pico/cluster", "/pico/broadcast",
                      "/diagnostics", "/pico/markers"]
     assert topics.TOPIC_BY_NAME["/agv_<id>/cmd"].resolve(7) == topics.cmd_topic(7) == "/agv_7/cmd"
+    assert topics.TOPIC_BY_NAME["/agv_<id>/intent"].resolve(7) == topics.intent_topic(7) == "/agv_7/intent"
+    assert [t.only_when for t in topics.TOPICS if t.only_when] == ["shield off", "shield on"]
     m = topics.TOPIC_BY_NAME["/map"]
     assert (m.type_name, m.qos.depth, m.qos.durability.name, m.qos.reliability.name) == \
         ("nav_msgs/msg/OccupancyGrid", 1, "TRANSIENT_LOCAL", "RELIABLE")

@@ -22,6 +22,7 @@ from sim.env import BatchEnv
 from sim.evaluate import EvalConfig, run_batch
 from sim.movingai import load_instance
 from sim.paths import benchmarks_dir
+from sim.pibt import ShieldConfig
 from sim.planners import make_planner
 
 CELL = "20x20/8agents_density0.2"
@@ -36,9 +37,10 @@ def model_file(tmp_path_factory):
     return path
 
 
-def batched_paths(model_file, inst, mask=True, unstick=0):
+def batched_paths(model_file, inst, mask=True, unstick=0, shield=None):
     env = BatchEnv([inst], max_steps=256)
-    pol = PicoPolicy(load_model(model_file), PolicyConfig(mask=mask, unstick=unstick))
+    cfg = PolicyConfig(mask=mask, unstick=unstick, shield=None if shield is None else ShieldConfig(beta=shield))
+    pol = PicoPolicy(load_model(model_file), cfg)
     rng = np.random.default_rng(0)
     pol.reset(env, rng)
     paths, heads, forced = [[p] for p in env.pos[0].tolist()], set(), 0
@@ -51,8 +53,8 @@ def batched_paths(model_file, inst, mask=True, unstick=0):
     return [[[c, r] for r, c in p] for p in paths], env.records()[0], heads, forced
 
 
-@pytest.mark.parametrize("unstick", [0, 4])
-def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path, unstick):
+@pytest.mark.parametrize("unstick,shield", [(0, None), (4, None), (4, 0.05)], ids=["greedy", "unstick", "shield"])
+def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path, unstick, shield):
     m = benchmarks_dir() / CELL / "id00.map"
     if not m.exists():
         pytest.skip(f"benchmark instance {m} not available")
@@ -61,7 +63,8 @@ def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path, unstick
     out, gif = tmp_path / "run.json", tmp_path / "run.gif"
     run = ros_launch([sys.executable, "-m", "pico_ros.cli", "run", "--map", str(m), "--model", str(model_file),
                       "--procs", "2", "--mask", "--unstick", str(unstick), "--json", str(out), "--gif", str(gif), "--logs", str(tmp_path / "logs"),
-                      "--timeout", "150", "--phase-deadline", "3", "--cmd-deadline", "10"], "pico_run")
+                      "--timeout", "150", "--phase-deadline", "3", "--cmd-deadline", "10"]
+                     + ([] if shield is None else ["--shield", str(shield)]), "pico_run")
     assert run.wait(180) == 0, run.log()
 
     res = json.loads(out.read_text())
@@ -69,18 +72,23 @@ def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path, unstick
     cell = res["cells"][0]
     assert (cell["size"], cell["agents"], cell["density"], cell["episodes"]) == (20, 8, 0.2, 1)
     rec = cell["records"][0]
-    want_paths, want_rec, heads, forced = batched_paths(model_file, inst, unstick=unstick)
-    assert (forced > 0) == (unstick > 0)  # with --unstick the rule fired, on both sides alike
-    assert len(rec["paths"]) == 8 and len(rec["paths"][0]) == 257
-    for t in range(257):  # step for step, with the first differing step in the message
+    want_paths, want_rec, heads, forced = batched_paths(model_file, inst, unstick=unstick, shield=shield)
+    if shield is None:
+        assert (forced > 0) == (unstick > 0)  # with --unstick the rule fired, on both sides alike
+    steps = len(want_paths[0])  # 257 unless the episode was solved
+    assert len(rec["paths"]) == 8 and len(rec["paths"][0]) == steps
+    for t in range(steps):  # step for step, with the first differing step in the message
         got_t = [p[t] for p in rec["paths"]]
         want_t = [p[t] for p in want_paths]
         assert got_t == want_t, f"step {t}: ROS {got_t} != batched {want_t}"
     for k in ("CA", "CO", "OOB", "SR", "MS", "TM", "moves", "SOC"):
         assert rec[k] == want_rec[k], k
-    assert rec["moves"] > 1000 and len(heads) >= 2  # a real trajectory, with clusters
+    assert rec["moves"] > (1000 if shield is None else 100) and len(heads) >= 2  # a real trajectory, with clusters
+    if shield is not None:
+        assert rec["CA"] == 0 and want_rec["CA"] == 0  # the shield's joint actions never bump
     # The same records as `pico eval`'s own path (sim.evaluate.run_batch with the pico planner).
-    ev = run_batch(make_planner("pico", {"model": str(model_file), "mask": True, "unstick": unstick}), [inst], EvalConfig(),
+    opts = {"model": str(model_file), "mask": True, "unstick": unstick, "shield": shield}
+    ev = run_batch(make_planner("pico", opts), [inst], EvalConfig(),
                    np.random.default_rng(0))[0]
     assert {k: rec[k] for k in ("CA", "CO", "SR", "MS", "TM")} == {k: ev[k] for k in ("CA", "CO", "SR", "MS", "TM")}
     # Nothing was late, lost or dropped: the equality is not luck with fallbacks.
@@ -88,9 +96,9 @@ def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path, unstick
     assert res["ros"]["agent_fallbacks"] == {} and res["ros"]["dropped_peer_messages"] == {}
     assert res["ros"]["unstick_moves"] == forced
     assert sorted(res["ros"]["agents"]) == [str(i) for i in range(8)]
-    assert all(a["ticks"] == 256 for a in res["ros"]["agents"].values())
+    assert all(a["ticks"] == steps - 1 for a in res["ros"]["agents"].values())
 
     from PIL import Image
 
     with Image.open(gif) as im:
-        assert im.n_frames == 257 and im.size == (320, 320)
+        assert im.n_frames == steps and im.size == (320, 320)

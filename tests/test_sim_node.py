@@ -95,6 +95,46 @@ def test_bad_commands_are_dropped_and_counted(ros_context):
         sim.destroy()
 
 
+def test_shield_mode_takes_intents_and_chooses_the_joint_action(ros_context):
+    from pico_msgs_py import Command, Intent
+    from pico_ros.sim_node import SimNode
+    from sim.env import BatchEnv
+    from sim.pibt import Shield
+
+    sim = SimNode(context=ros_context, overrides={"agents": 2, "size": 5, "start_timeout_s": 0.0,
+                                                  "cmd_deadline_s": 0.0, "shield": True, "shield_beta": 0.5})
+    try:
+        assert [s.topic_name for s in sim.sub_cmd] == ["/agv_0/intent", "/agv_1/intent"]
+        inst = sim.instances[0]
+        env = BatchEnv([inst], max_steps=8)
+        sim.shield = Shield(sim.cfg.shield_config())
+        sim.shield.reset(inst.grid[None], inst.goals[None])
+        sim.tick, sim.collecting = 3, True
+        cb0 = sim._command_cb(0, Intent)
+        logits = np.array([0.0, 5.0, 4.0, 3.0, 2.0])
+        cb0(Command(0, 3, 2).to_msg())                          # a command: not an intent
+        nan = Intent(0, 3, logits, 0.5, False).to_msg()
+        nan.data = [float("nan")] * 7
+        cb0(nan)
+        cb0(Intent(1, 3, logits, 0.5, False).to_msg())          # agent 1's on agent 0's topic
+        cb0(Intent(0, 3, logits, 0.5, False).to_msg())          # good; agent 1 sends nothing
+        assert dict(sim.dropped) == {"malformed": 1, "nonfinite": 1, "spoofed": 1}
+        actions, missing = sim._collect(env)
+        assert missing == 1 and actions[1] == 0                  # a silent agent stays
+        ref = Shield(sim.cfg.shield_config())
+        ref.reset(inst.grid[None], inst.goals[None])
+        silent = np.array([0.0, -np.inf, -np.inf, -np.inf, -np.inf])
+        want = ref.actions(env.pos, np.stack([logits, silent])[None], np.array([[0.5, 0.0]]),
+                           np.zeros((1, 2), bool))[0]
+        assert actions.tolist() == want.tolist()
+        assert sim.intents == [None, None]                      # cleared for the next tick
+    finally:
+        sim.destroy()
+
+    with pytest.raises(ConfigError, match="shield_beta"):
+        coerce(SimConfig, {"shield_beta": -1.0})
+
+
 # --- the node end to end ----------------------------------------------------------------------
 
 MAP = "type octile\nheight 4\nwidth 4\nmap\n....\n.@..\n....\n....\n"
@@ -218,7 +258,7 @@ def test_topic_names_and_types_through_the_graph(tmp_path, ros_probe, ros_launch
     sim = ros_launch(python_node_argv("pico_ros.sim_node", params={
         "agents": 2, "size": 6, "start_timeout_s": 30.0}), "sim")
     want = {spec.resolve(i) if "<id>" in spec.name else spec.name: spec.type_name
-            for spec in t.TOPICS for i in range(2)}
+            for spec in t.TOPICS for i in range(2) if spec.only_when != "shield on"}
     # The sim publishes or subscribes every topic except the agents' beacons and broadcast.
     want = {k: v for k, v in want.items() if k not in (t.BEACONS, t.BROADCAST)}
     ok = ros_probe.spin_until(lambda: all(k in ros_probe.topic_types() for k in want), timeout=20)

@@ -42,6 +42,9 @@ def add_arguments(p):
     p.add_argument("--mask", action="store_true", help="valid-action masking")
     p.add_argument("--unstick", type=int, default=0, metavar="K",
                    help="an agent off its goal that has not moved for K ticks takes its best valid move (0: off)")
+    p.add_argument("--shield", type=float, nargs="?", const=1.0, default=None, metavar="BETA",
+                   help="the sim chooses the joint action with the PIBT collision shield from the agents' intents "
+                        "(sim/pibt.py; BETA: distance weight, default 1)")
     p.add_argument("--cmd-deadline", type=float, default=1.0, help="sim: seconds to wait for the commands of a tick")
     p.add_argument("--phase-deadline", type=float, default=0.3, help="agents: seconds a protocol phase waits for peers")
     p.add_argument("--timeout", type=float, default=0.0, help="stop the run after this many seconds (0: none)")
@@ -160,6 +163,7 @@ class Job:
     rounds_per_step: int = 1
     mask: bool = False
     unstick: int = 0
+    shield: float | None = None  # the shield's beta (None: off)
     cmd_deadline: float = 1.0
     phase_deadline: float = 0.3
     timeout: float = 0.0  # stop after this many seconds (0: none)
@@ -180,7 +184,8 @@ def agent_argv(job: Job, k: int, ids) -> list[str]:
             "-p", f"ids:={_ros_list(ids)}", "-p", f"n_agents:={job.n_agents}", "-p", f"model:={job.model}",
             "-p", f"stats_file:={job.log_dir / f'agents{k}.json'}", "-p", f"rounds_per_step:={job.rounds_per_step}",
             "-p", f"mask:={'true' if job.mask else 'false'}", "-p", f"unstick:={int(job.unstick)}",
-            "-p", f"phase_deadline_s:={float(job.phase_deadline)}"]
+            "-p", f"phase_deadline_s:={float(job.phase_deadline)}",
+            "-p", f"shield:={'false' if job.shield is None else 'true'}"]
 
 
 def sim_argv(job: Job) -> list[str]:
@@ -188,7 +193,8 @@ def sim_argv(job: Job) -> list[str]:
             "-p", f"map:={job.map_path}", "-p", f"scen:={job.scen_path}", "-p", f"agents:={job.n_agents}",
             "-p", f"episodes:={job.episodes}", "-p", f"max_steps:={job.max_steps}",
             "-p", f"results:={job.log_dir / 'sim.json'}", "-p", f"cmd_deadline_s:={float(job.cmd_deadline)}",
-            "-p", f"start_timeout_s:={float(job.start_timeout)}"]
+            "-p", f"start_timeout_s:={float(job.start_timeout)}"] + (
+        [] if job.shield is None else ["-p", "shield:=true", "-p", f"shield_beta:={float(job.shield)}"])
 
 
 def run_job(job: Job, env: dict, say=print, on_poll=None) -> JobResult:
@@ -276,7 +282,7 @@ def run(args) -> int:
     job = Job(map_path, scen_path, inst.n_agents, split_ids(inst.n_agents, args.procs, args.agents_per_proc),
               model, Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-run-")),
               episodes=args.episodes, max_steps=args.max_steps, rounds_per_step=args.rounds_per_step,
-              mask=args.mask, unstick=args.unstick, cmd_deadline=args.cmd_deadline, phase_deadline=args.phase_deadline,
+              mask=args.mask, unstick=args.unstick, shield=args.shield, cmd_deadline=args.cmd_deadline, phase_deadline=args.phase_deadline,
               timeout=args.timeout)
     env = child_env()
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
