@@ -2,7 +2,8 @@
 
 Targets (issue 4): encode + act for one agent p50 <= 1 ms (what a ROS agent node runs each
 tick); 64 agents batched p50 <= 5 ms (what the batched evaluator runs per episode and tick).
-Also printed: the whole batched tick for 64 agents (encode, CBRP election and routing, act).
+Also printed: the whole batched tick for 64 agents (encode, CBRP election and routing, act), and
+the collision shield's joint action for them (sim/pibt.py, on a 20x20 map with 10 % obstacles).
 `--eval K`: the batched evaluator's wall time on the first K episodes of the 8- and 16-agent,
 obstacle-free 20x20 benchmark cells, stepping the finished episodes through the network as well
 (as before) against skipping them (PicoPolicy.act), with the identical outcomes checked.
@@ -94,9 +95,10 @@ def run_benchmark(args) -> int:
             t1 = _time(lambda: step(*one), args.calls)
             tb = _time(lambda: step(*batch), args.calls)
             tt = _time(tick, args.calls)
+        ts = _time(_shield_tick(n, rng), args.calls)
     print(f"model: {label}; {args.threads} thread(s); {args.calls} calls each")
     rows = [(f"encode+act, 1 agent", t1, TARGET_ONE_MS), (f"encode+act, {n} agents batched", tb, TARGET_BATCH_MS),
-            (f"full tick (+CBRP), {n} agents", tt, None)]
+            (f"full tick (+CBRP), {n} agents", tt, None), (f"collision shield, {n} agents", ts, None)]
     for name, t, target in rows:
         p50, p99 = np.percentile(t, 50), np.percentile(t, 99)
         verdict = "" if target is None else f"  target p50 <= {target:g} ms: {'met' if p50 <= target else 'MISSED'}"
@@ -105,6 +107,20 @@ def run_benchmark(args) -> int:
         with tempfile.TemporaryDirectory() as tmp:
             eval_skip(_model(args.model, tmp)[0], args.eval)
     return 0
+
+
+def _shield_tick(n: int, rng: np.random.Generator):
+    """A call that runs the shield once for n agents on a fixed 20x20 scene with random logits."""
+    from sim.pibt import Shield
+
+    grid = rng.random((20, 20)) < 0.1
+    free = np.argwhere(~grid)
+    cells = free[rng.permutation(len(free))[: 2 * n]]
+    pos, goals = cells[None, :n], cells[None, n:]
+    shield = Shield()
+    shield.reset(grid[None], goals)
+    logits, prio = rng.normal(size=(1, n, 5)), rng.random((1, n))
+    return lambda: shield.actions(pos, logits, prio)
 
 
 def eval_skip(model, episodes: int) -> list[dict]:

@@ -132,3 +132,15 @@ def test_shield_config_is_checked():
     for bad in (dict(beta=-1.0), dict(beta=float("nan")), dict(max_depth=0)):
         with pytest.raises(ValueError, match="ShieldConfig"):
             ShieldConfig(**bad)
+
+
+def test_bench_model_prints_the_shield_timing(capsys):
+    import argparse
+
+    from models.benchmark import add_arguments, run_benchmark
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    assert run_benchmark(p.parse_args(["--calls", "3", "--agents", "16"])) == 0
+    out = capsys.readouterr().out
+    assert "collision shield, 16 agents" in out and "p50" in out
