@@ -164,3 +164,23 @@ class Shield:
             order = priority_order(self.age[e], learned[j])
             out[j] = pibt_one(self.grids[e], pos[j], s, order, self.cfg.max_depth)
         return out
+
+
+class PibtPolicy:
+    """`pico eval --planner pibt`: the shield with no learned policy (all logits 0, ties to the
+    lower id), i.e. plain PIBT on BFS distances under the `pico` rules. The baseline that says
+    what the learned logits add to `--shield`."""
+
+    def __init__(self, options: dict | None = None):
+        self.shield = Shield(ShieldConfig(beta=1.0))
+
+    def reset(self, env, rng):
+        self.shield.reset(env.grid, env.goals)
+
+    def act(self, env, rng):
+        live = np.flatnonzero(~env.done)
+        out = np.zeros((env.batch, env.n_agents), dtype=np.int64)
+        if len(live):
+            zeros = np.zeros((len(live), env.n_agents))
+            out[live] = self.shield.actions(env.pos[live], np.zeros(zeros.shape + (5,)), zeros, rows=live)
+        return out

@@ -38,6 +38,7 @@ class PlanResult:
 _REGISTRY: dict[str, Callable | str] = {
     "random": "sim.planners:RandomPolicy",
     "greedy": "sim.planners:GreedyPolicy",
+    "pibt": "sim.pibt:PibtPolicy",
     "odrmstar": "sim.odrmstar:make_planner",
     "pico": "models.policy:make_planner",
     "pico-heuristic": "models.policy:make_heuristic_planner",

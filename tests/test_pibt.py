@@ -144,3 +144,22 @@ def test_bench_model_prints_the_shield_timing(capsys):
     assert run_benchmark(p.parse_args(["--calls", "3", "--agents", "16"])) == 0
     out = capsys.readouterr().out
     assert "collision shield, 16 agents" in out and "p50" in out
+
+
+def test_pibt_planner_swaps_two_agents_without_collisions():
+    """The no-network baseline: two agents head-on in a 2-wide passage must pass each other."""
+    from sim.env import BatchEnv
+    from sim.instance import Instance
+    from sim.planners import make_planner
+
+    grid = np.zeros((2, 4), dtype=bool)
+    inst = Instance(grid, np.array([(0, 0), (0, 3)]), np.array([(0, 3), (0, 0)]), name="swap")
+    env = BatchEnv([inst, inst], max_steps=20)
+    pol = make_planner("pibt")
+    rng = np.random.default_rng(0)
+    pol.reset(env, rng)
+    while not env.done.all():
+        env.step(pol.act(env, rng))
+    assert env.success.all() and env.counts["CA"].sum() == 0
+    # 5 steps would be optimal; PIBT waits where the pico order forbids following a higher id
+    assert env.records()[0]["MS"] == env.records()[1]["MS"] == 8

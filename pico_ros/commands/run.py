@@ -301,7 +301,8 @@ def run(args) -> int:
     print(f"ROS: missing commands {sum(e['ros']['missing_commands'] for e in r.sim_out['episodes'])}, "
           f"dropped peer messages {sum(ros['dropped_peer_messages'].values())}, "
           f"agent fallbacks {ros['agent_fallbacks'] or 'none'}, "
-          + (f"unstick moves {ros['unstick_moves']}, " if args.unstick else "") + f"wall {r.wall_s:.1f} s")
+          + (f"unstick moves {ros['unstick_moves']}, " if args.unstick else "")
+          + (f"shield on (beta {args.shield:g}), " if args.shield is not None else "") + f"wall {r.wall_s:.1f} s")
     if args.json:
         out = Path(args.json)
         out.parent.mkdir(parents=True, exist_ok=True)
