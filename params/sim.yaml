@@ -22,4 +22,4 @@
     markers: true
     executor: events          # events (EventsExecutor) | single
     shield: false             # choose the joint action from the agents' intents (sim/pibt.py); agents need shield: true
-    shield_beta: 1.0          # the shield's weight of the distance to go against the policy's logits
+    shield_beta: 3.0          # the shield's weight of the distance to go against the policy's logits

@@ -65,7 +65,7 @@ class SimConfig:
     markers: bool = True
     executor: str = "events"     # "events" (EventsExecutor) or "single"
     shield: bool = False         # choose the joint action from the agents' intents (sim/pibt.py)
-    shield_beta: float = 1.0     # the shield's distance weight (ShieldConfig.beta)
+    shield_beta: float = ShieldConfig().beta  # the shield's distance weight
 
     def __post_init__(self):
         if bool(self.map) != bool(self.scen):

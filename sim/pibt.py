@@ -41,7 +41,9 @@ FREE, KEPT_EMPTY = None, -1
 
 @dataclass(frozen=True)
 class ShieldConfig:
-    beta: float = 1.0       # weight of the BFS distance against the policy's logits
+    # weight of the BFS distance against the policy's logits; 3 was best on the validation suite
+    # (models/README.md: 0.5 / 1 / 2 / 3 / 4 / 8 gave 912 / 1056 / 1180 / 1216 / 1204 / 1200)
+    beta: float = 3.0
     max_depth: int = 512    # longest push chain (deeper asks fail, so the recursion stays bounded)
 
     def __post_init__(self):
@@ -172,7 +174,7 @@ class PibtPolicy:
     what the learned logits add to `--shield`."""
 
     def __init__(self, options: dict | None = None):
-        self.shield = Shield(ShieldConfig(beta=1.0))
+        self.shield = Shield(ShieldConfig())
 
     def reset(self, env, rng):
         self.shield.reset(env.grid, env.goals)

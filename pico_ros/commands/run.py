@@ -28,6 +28,8 @@ POLL_S = 0.2
 
 
 def add_arguments(p):
+    from sim.pibt import ShieldConfig
+
     p.add_argument("--map", default=None, help="MovingAI .map (default: a 20x20 pico-saved instance, 16 agents)")
     p.add_argument("--scen", default=None, help="MovingAI .scen for --map (default: the .map's name with .scen)")
     p.add_argument("--agents", type=int, default=0, help="agents to use (0: all of the scen)")
@@ -42,9 +44,9 @@ def add_arguments(p):
     p.add_argument("--mask", action="store_true", help="valid-action masking")
     p.add_argument("--unstick", type=int, default=0, metavar="K",
                    help="an agent off its goal that has not moved for K ticks takes its best valid move (0: off)")
-    p.add_argument("--shield", type=float, nargs="?", const=1.0, default=None, metavar="BETA",
+    p.add_argument("--shield", type=float, nargs="?", const=ShieldConfig().beta, default=None, metavar="BETA",
                    help="the sim chooses the joint action with the PIBT collision shield from the agents' intents "
-                        "(sim/pibt.py; BETA: distance weight, default 1)")
+                        f"(sim/pibt.py; BETA: distance weight, default {ShieldConfig().beta:g})")
     p.add_argument("--cmd-deadline", type=float, default=1.0, help="sim: seconds to wait for the commands of a tick")
     p.add_argument("--phase-deadline", type=float, default=0.3, help="agents: seconds a protocol phase waits for peers")
     p.add_argument("--timeout", type=float, default=0.0, help="stop the run after this many seconds (0: none)")

@@ -9,6 +9,7 @@ HELP = "evaluate a planner on a MovingAI suite (paper table, JSON per cell and e
 
 
 def add_arguments(p):
+    from sim.pibt import ShieldConfig
     from sim.planners import planner_names
 
     p.add_argument("--planner", action="append", required=True, choices=planner_names(),
@@ -25,9 +26,10 @@ def add_arguments(p):
     p.add_argument("--unstick", type=int, default=0, metavar="K",
                    help="learned planners: an agent off its goal that has not moved for K ticks takes its best "
                         "valid move (0: off, the paper's harness)")
-    p.add_argument("--shield", type=float, nargs="?", const=1.0, default=None, metavar="BETA",
+    p.add_argument("--shield", type=float, nargs="?", const=ShieldConfig().beta, default=None, metavar="BETA",
                    help="learned planners: choose the joint action with the PIBT collision shield (sim/pibt.py), "
-                        "moves ranked by logit - BETA * distance to go (BETA default 1; off: the paper's harness)")
+                        f"moves ranked by logit - BETA * distance to go (BETA default {ShieldConfig().beta:g}; "
+                        "off: the paper's harness)")
     p.add_argument("--eps", type=float, default=2.0, help="ODrM* inflation")
     p.add_argument("--time-limit", type=float, default=12.0, help="ODrM* time limit per instance (s)")
     p.add_argument("--json", default=None, help="write results here")
