@@ -3,7 +3,8 @@
 Targets (issue 4): encode + act for one agent p50 <= 1 ms (what a ROS agent node runs each
 tick); 64 agents batched p50 <= 5 ms (what the batched evaluator runs per episode and tick).
 Also printed: the whole batched tick for 64 agents (encode, CBRP election and routing, act), and
-the collision shield's joint action for them (sim/pibt.py, on a 20x20 map with 10 % obstacles).
+the collision shield's joint action for them (sim/pibt.py, on a 20x20 map with 10 % obstacles,
+larger for more than 90 agents).
 `--eval K`: the batched evaluator's wall time on the first K episodes of the 8- and 16-agent,
 obstacle-free 20x20 benchmark cells, stepping the finished episodes through the network as well
 (as before) against skipping them (PicoPolicy.act), with the identical outcomes checked.
@@ -110,10 +111,12 @@ def run_benchmark(args) -> int:
 
 
 def _shield_tick(n: int, rng: np.random.Generator):
-    """A call that runs the shield once for n agents on a fixed 20x20 scene with random logits."""
+    """A call that runs the shield once for n agents with random logits on a fixed square map with
+    10 % obstacles: 20x20, or larger so that the agents fill at most a quarter of it."""
     from sim.pibt import Shield
 
-    grid = rng.random((20, 20)) < 0.1
+    side = max(20, int(np.ceil(np.sqrt(4 * n / 0.9))))
+    grid = rng.random((side, side)) < 0.1
     free = np.argwhere(~grid)
     cells = free[rng.permutation(len(free))[: 2 * n]]
     pos, goals = cells[None, :n], cells[None, n:]
