@@ -95,6 +95,7 @@ def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path, unstick
     assert rec["ros"]["missing_commands"] == 0 and not rec["ros"]["dropped_commands"]
     assert res["ros"]["agent_fallbacks"] == {} and res["ros"]["dropped_peer_messages"] == {}
     assert res["ros"]["unstick_moves"] == forced
+    assert res["ros"]["shield_beta"] == shield
     assert sorted(res["ros"]["agents"]) == [str(i) for i in range(8)]
     assert all(a["ticks"] == steps - 1 for a in res["ros"]["agents"].values())
 

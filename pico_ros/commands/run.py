@@ -146,6 +146,7 @@ def results_json(sim_out: dict, inst, map_path: Path, agent_stats: list[dict], w
         "ros": {"agent_processes": len(agent_stats), "dropped_peer_messages": dict(sorted(drops.items())),
                 "agent_fallbacks": dict(sorted(fallbacks.items())),
                 "unstick_moves": sum(rep.get("unstick_moves", 0) for rep in agents.values()),
+                "shield_beta": cfg.get("shield_beta") if cfg.get("shield") else None,  # None: no shield
                 "agents": dict(sorted(agents.items(), key=lambda kv: int(kv[0])))},
     }
 
