@@ -25,6 +25,9 @@ shielded joint action goes through under `pico`: no agent collisions, no swaps, 
 (a rotation would need every agent to follow a lower id), and `test_pibt.py` checks it.
 
 Pure numpy / Python; the one implementation used by batched evaluation and the ROS sim node.
+Cost: one BFS distance map per agent and episode (N x H x W int32: 64 agents on 20x20 is 100 KB,
+1,000 agents on 200x200 160 MB), and per tick a Python pass over the agents (`pico bench model`
+prints it: about 0.6 ms for 64 agents).
 """
 from __future__ import annotations
 
