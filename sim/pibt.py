@@ -39,7 +39,7 @@ from .actions import DELTAS
 from .distance import distance_maps
 
 UNREACHABLE = 1e6  # the distance score of a cell no path leads from (never chosen over a real one)
-FREE, KEPT_EMPTY = None, -1
+KEPT_EMPTY = -1  # in `taken`: a cell left empty this step (its holder leaves, its asker waits)
 
 
 @dataclass(frozen=True)
@@ -64,7 +64,7 @@ def pibt_one(grid: np.ndarray, pos: np.ndarray, scores: np.ndarray, order: np.nd
     pos = [(int(r), int(c)) for r, c in np.asarray(pos)]
     holder = {cell: a for a, cell in enumerate(pos)}
     ranked = np.argsort(-np.asarray(scores, np.float64), axis=1, kind="stable")
-    allowed = np.isfinite(scores) | (np.asarray(scores) > 0)
+    allowed = np.asarray(scores) > -np.inf  # -inf: never (staying stays the last resort)
     act: list = [None] * len(pos)
     taken: dict = {}  # cell -> the agent that will stand there next step (KEPT_EMPTY: nobody)
 
