@@ -6,7 +6,8 @@ it collects each agent's command for that tick until all have come or `cmd_deadl
 passed (a missing command means stay, and is counted), and steps the env, so the step rules
 are sim's. With `shield` on, the agents send their intents (logits, priority, stuck) instead of
 commands and the sim chooses the joint action with the collision shield (sim/pibt.py, the same
-code as `pico eval --shield`); a missing intent means stay, as a missing command does. Malformed, spoofed and stale commands are dropped and counted. After each episode
+code as `pico eval --shield`); a missing intent means stay, as a missing command does.
+Malformed, spoofed and stale commands (and intents) are dropped and counted. After each episode
 the results file (if any) is rewritten with every finished episode's record: the fields of
 `pico eval`'s per-episode record, plus "episode", "paths" and a "ros" block of counters.
 
@@ -223,16 +224,18 @@ class SimNode:
     # --- callbacks (never raise: a bad message is counted, not fatal) -------------------------
 
     def _command_cb(self, agent: int, schema=Command):
+        topic = (self.topics.intent_topic if schema is Intent else self.topics.cmd_topic)(agent)
+
         def cb(msg):
             try:
                 cmd = schema.from_msg(msg, Expect(n_agents=self.n, tick=self.tick, agent=agent))
             except SchemaError as e:
                 self.dropped[e.reason] += 1
-                self.log.debug(f"dropped command on {self.topics.cmd_topic(agent)}: {e}")
+                self.log.debug(f"dropped message on {topic}: {e}")
                 return
             except Exception as e:  # noqa: BLE001 - whatever arrives, the sim keeps running
                 self.dropped["error"] += 1
-                self.log.warning(f"unreadable command on {self.topics.cmd_topic(agent)}: {e!r}")
+                self.log.warning(f"unreadable message on {topic}: {e!r}")
                 return
             if not self.collecting:
                 self.dropped["stale"] += 1
