@@ -65,3 +65,19 @@ def dagger_episode(policy, cfg: SampleConfig, rng: np.random.Generator, max_poli
             continue
         return label_episode(inst.grid, inst.goals, np.stack(pos), np.stack(acts), True, 0)
     raise RuntimeError(f"no DAgger episode in {max_tries} tries")
+
+
+def shielded_episode(policy, cfg: SampleConfig, rng: np.random.Generator) -> Episode:
+    """Self-distillation data (`pico datagen --policy M --policy-shield BETA`): `policy` (a
+    PicoPolicy with PolicyConfig.shield set) runs a whole episode from the training mixture, and
+    every state is labelled with the shield's joint action, the one it executed. No expert: the
+    greedy network learns what the shield made of its own logits (waiting, making way)."""
+    inst = sample_instance(cfg, rng)
+    env = BatchEnv([inst], rules="pico", max_steps=cfg.max_steps)
+    policy.reset(env, rng)
+    pos, acts = [env.pos[0].copy()], []
+    while not env.done[0]:
+        acts.append(policy.act(env, rng)[0])
+        env.step(acts[-1][None])
+        pos.append(env.pos[0].copy())
+    return label_episode(inst.grid, inst.goals, np.stack(pos), np.stack(acts), bool(env.success[0]), 0)

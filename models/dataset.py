@@ -222,23 +222,30 @@ class DataGenConfig:
     policy: str | None = None  # a model file: DAgger episodes (models.dagger) instead of plain ones
     max_policy_steps: int = 128
     policy_unstick: int = 0  # DAgger: the policy runs with PolicyConfig.unstick = this
+    policy_shield: float | None = None  # with `policy`: shielded self-play episodes (models.dagger.shielded_episode)
 
 
 def _make_shard(args) -> tuple[int, int, float]:
-    path, first, count, seed, sample, policy, max_policy_steps, unstick = args
+    path, first, count, seed, sample, policy, max_policy_steps, unstick, shield = args
     t0 = time.perf_counter()
     if policy is None:
         eps = [expert_episode(sample, np.random.default_rng([seed, i])) for i in range(first, first + count)]
     else:
         import torch
 
-        from .dagger import dagger_episode
+        from sim.pibt import ShieldConfig
+
+        from .dagger import dagger_episode, shielded_episode
         from .policy import PicoPolicy, PolicyConfig
 
         torch.set_num_threads(1)  # one per worker process
-        pol = PicoPolicy(policy, PolicyConfig(unstick=unstick))
-        eps = [dagger_episode(pol, sample, np.random.default_rng([seed, i]), max_policy_steps)
-               for i in range(first, first + count)]
+        if shield is None:
+            pol = PicoPolicy(policy, PolicyConfig(unstick=unstick))
+            eps = [dagger_episode(pol, sample, np.random.default_rng([seed, i]), max_policy_steps)
+                   for i in range(first, first + count)]
+        else:
+            pol = PicoPolicy(policy, PolicyConfig(unstick=unstick, shield=ShieldConfig(beta=shield)))
+            eps = [shielded_episode(pol, sample, np.random.default_rng([seed, i])) for i in range(first, first + count)]
     save_shard(path, eps)
     return count, sum(e.length * e.n_agents for e in eps), time.perf_counter() - t0
 
@@ -255,17 +262,20 @@ def generate_dataset(out, cfg: DataGenConfig, progress: bool = True) -> dict:
             "policy": cfg.policy, "max_policy_steps": cfg.max_policy_steps}
     if cfg.policy_unstick:  # (only when set, so folders written before it resume)
         meta["policy_unstick"] = cfg.policy_unstick
+    if cfg.policy_shield is not None:
+        meta["policy_shield"] = cfg.policy_shield
     if meta_path.is_file():
         old = json.loads(meta_path.read_text())
         if ({k: old.get(k) for k in meta} != json.loads(json.dumps(meta))
-                or old.get("policy_unstick", 0) != cfg.policy_unstick):
+                or old.get("policy_unstick", 0) != cfg.policy_unstick
+                or old.get("policy_shield") != cfg.policy_shield):
             raise ValueError(f"{out} holds data of another config ({meta_path}); use a new --out")
     jobs = []
     for k, first in enumerate(range(0, cfg.episodes, cfg.shard_size)):
         path = out / f"shard_{k:05d}.npz"
         if not path.is_file():
             jobs.append((path, first, min(cfg.shard_size, cfg.episodes - first), cfg.seed, cfg.sample,
-                         cfg.policy, cfg.max_policy_steps, cfg.policy_unstick))
+                         cfg.policy, cfg.max_policy_steps, cfg.policy_unstick, cfg.policy_shield))
     done_eps = cfg.episodes - sum(j[2] for j in jobs)
     bar = tqdm(total=cfg.episodes, initial=done_eps, unit="ep", desc="datagen", disable=not progress)
     samples, t0 = 0, time.perf_counter()

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from models.dataset import DataGenConfig, SampleConfig, expert_episode, generate_dataset
+from models.dataset import DataGenConfig, SampleConfig, expert_episode, generate_dataset, load_dir
+from sim.rules import step
 from models.train import NETS, TrainConfig, export_checkpoint, make_batch, train
 
 SMALL = SampleConfig(sides=((10, 1.0),), agents=((4, 1.0),), max_density=0.1)
@@ -99,6 +100,33 @@ def test_dagger_episodes_start_where_the_policy_went(data, tmp_path):
     assert generate_dataset(out, cfg, progress=False)["new_samples"] == 0
     with pytest.raises(ValueError, match="another config"):
         generate_dataset(out, DataGenConfig(**{**cfg.__dict__, "policy_unstick": 0}), progress=False)
+
+
+def test_shielded_self_play_episodes(data, tmp_path):
+    """`pico datagen --policy M --policy-shield BETA`: whole episodes of the shielded policy,
+    labelled with the actions it executed, which replay without a collision."""
+    from models.dagger import shielded_episode
+    from models.policy import PicoPolicy, PolicyConfig
+    from sim.pibt import ShieldConfig
+
+    train(data, tmp_path / "run", tiny(iterations=2), progress=False)
+    model = tmp_path / "m.pt"
+    export_checkpoint(tmp_path / "run" / "checkpoint.pt", model)
+    pol = PicoPolicy(str(model), PolicyConfig(unstick=2, shield=ShieldConfig(beta=3.0)))
+    e = shielded_episode(pol, SMALL, np.random.default_rng(1))
+    pos = e.pos[0].astype(np.int64)[None]
+    for k in range(e.length):  # the labels are the executed joint actions: no bump, same positions
+        pos, ev = step(e.grid[None], pos, e.action[k][None].astype(np.int64), "pico")
+        assert (ev[0] <= 1).all()
+        np.testing.assert_array_equal(pos[0], e.pos[k + 1])
+    assert e.success == bool((e.pos[-1] == e.goals).all())
+    out = tmp_path / "self"
+    cfg = DataGenConfig(episodes=2, seed=2, shard_size=1, workers=1, sample=SMALL, policy=str(model),
+                        policy_unstick=2, policy_shield=3.0)
+    meta = generate_dataset(out, cfg, progress=False)
+    assert meta["policy_shield"] == 3.0 and len(load_dir(out)) == 2
+    with pytest.raises(ValueError, match="another config"):
+        generate_dataset(out, DataGenConfig(**{**cfg.__dict__, "policy_shield": None}), progress=False)
 
 
 def test_still_steps_counts_consecutive_stays():

@@ -25,6 +25,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-policy-steps", type=int, default=128, help="DAgger: policy steps before the expert takes over")
     p.add_argument("--policy-unstick", type=int, default=0, metavar="K",
                    help="DAgger: run the policy with --unstick K (models.policy.PolicyConfig.unstick)")
+    p.add_argument("--policy-shield", type=float, default=None, metavar="BETA",
+                   help="with --policy: no expert; the policy runs whole episodes with the collision shield "
+                        "(--shield BETA) and each state is labelled with the shield's action (self-distillation)")
     p.add_argument("--labels", choices=["effect", "intent"], default="effect",
                    help="effect: a move the pico rules block this step is labelled stay (what it did); "
                         "intent: the expert's planned move (models.dataset.SampleConfig)")
@@ -55,9 +58,12 @@ def run(args) -> int:
                               conflicts=args.conflicts, **extra)
         cfg = DataGenConfig(episodes=args.episodes, seed=args.seed, shard_size=args.shard_size,
                             workers=args.workers, sample=sample, policy=args.policy,
-                            max_policy_steps=args.max_policy_steps, policy_unstick=args.policy_unstick)
+                            max_policy_steps=args.max_policy_steps, policy_unstick=args.policy_unstick,
+                            policy_shield=args.policy_shield)
         if cfg.episodes < 1 or cfg.shard_size < 1:
             raise ValueError("--episodes and --shard-size must be >= 1")
+        if cfg.policy_shield is not None and not cfg.policy:
+            raise ValueError("--policy-shield needs --policy MODEL")
         meta = generate_dataset(args.out, cfg, progress=not args.quiet)
     except ValueError as e:
         print(f"pico datagen: {e}", file=sys.stderr)
