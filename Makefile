@@ -18,12 +18,18 @@ $(STAMP): pyproject.toml requirements.lock $(shell find sim/native -name '*.rs' 
 	if [ -f sim/native/Cargo.toml ]; then PATH="$(CURDIR)/$(VENV)/bin:$$PATH" $(PY) -m pip install -q --no-deps --no-build-isolation ./sim/native; fi
 	touch $(STAMP)
 
-venv: $(STAMP)
+# Every Python process of the venv starts with the local ROS discovery defaults (pico_ros/env.py).
+SITE_HOOK := $(VENV)/.site-hook
+$(SITE_HOOK): $(STAMP) pico_ros/env.py
+	$(PY) -c "from pico_ros.env import install_site_hook; print(install_site_hook())"
+	touch $(SITE_HOOK)
 
-demo: $(STAMP)
+venv: $(STAMP) $(SITE_HOOK)
+
+demo: $(STAMP) $(SITE_HOOK)
 	$(VENV)/bin/pico demo
 
-test: $(STAMP) pogema-venv
+test: $(STAMP) $(SITE_HOOK) pogema-venv
 	$(PY) -m pytest
 
 lock:
@@ -39,5 +45,5 @@ pogema-venv: .venv-pogema/.installed
 	.venv-pogema/bin/pip install -q pogema==1.4.0 numpy==1.26.4 pydantic==1.9.1 gymnasium==0.28.1
 	touch $@
 
-bench-sim: $(STAMP) pogema-venv
+bench-sim: $(STAMP) $(SITE_HOOK) pogema-venv
 	$(VENV)/bin/pico bench sim

@@ -6,6 +6,11 @@ else in the project calls rclpy.init) so that, unless the user opts into a real
 multi-host fleet with `PICO_ROS_FLEET=1`, traffic stays on loopback
 (`ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`) and in a domain no other run on this machine uses.
 
+The project's virtual environment applies the same defaults to *every* Python process it starts,
+whether or not it imports PICO (a plain rclpy script, a tool): `make` writes SITE_HOOK into its
+site-packages (install_site_hook), a .pth line that imports pico_ros, whose import applies
+them. PICO_ROS_FLEET=1 switches all of it off.
+
 The domain: an explicit `domain_id`, else `ROS_DOMAIN_ID` already in the environment (so a parent
 such as `pico run` or the test harness puts its children in one domain), else one derived from
 the process id. To join nodes started from separate shells, export the same `ROS_DOMAIN_ID`.
@@ -101,3 +106,16 @@ def init_ros(args=None, context=None, domain_id: int | None = None, **kwargs):
     import rclpy
 
     rclpy.init(args=args, context=context, **kwargs)
+
+
+SITE_HOOK = "pico_ros_local.pth"  # processed at interpreter start-up, after the editable install's finder
+
+
+def install_site_hook(site_dir: str | None = None) -> str:
+    """Write SITE_HOOK into `site_dir` (default: this interpreter's site-packages); returns its path."""
+    import sysconfig
+    from pathlib import Path
+
+    path = Path(site_dir or sysconfig.get_paths()["purelib"]) / SITE_HOOK
+    path.write_text("# PICO-ROS: keep ROS discovery on this host in every process (pico_ros.env)\nimport pico_ros\n")
+    return str(path)

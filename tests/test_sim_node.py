@@ -365,3 +365,24 @@ def test_importing_pico_ros_applies_the_local_defaults(fleet):
         assert (rng, domain, localhost_only) == ("SUBNET", "None", "0")
     else:
         assert rng == "LOCALHOST" and 1 <= int(domain) <= 101 and localhost_only == "None"
+
+
+def test_every_python_process_of_the_venv_starts_local():
+    """The venv's site hook (pico_ros.env.SITE_HOOK, written by make): a process that never imports
+    PICO (a plain rclpy script) starts with the local discovery defaults, unless it is a fleet."""
+    import subprocess
+    import sys
+    import sysconfig
+    from pathlib import Path
+
+    hook = Path(sysconfig.get_paths()["purelib"]) / ros_env_mod.SITE_HOOK
+    if not hook.is_file():
+        pytest.skip(f"{hook} not installed (make writes it into the project's venv)")
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("ROS_", "PICO_ROS"))}
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "SUBNET"
+    code = "import os; print(os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE'), os.environ.get('ROS_DOMAIN_ID'))"
+    for fleet, want in ((False, "LOCALHOST"), (True, "SUBNET")):
+        run_env = env | ({"PICO_ROS_FLEET": "1"} if fleet else {})
+        rng, domain = subprocess.run([sys.executable, "-c", code], env=run_env, capture_output=True, text=True,
+                                     timeout=60).stdout.split()
+        assert rng == want and (fleet or 1 <= int(domain) <= 101)
