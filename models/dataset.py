@@ -225,6 +225,9 @@ class DataGenConfig:
     policy_shield: float | None = None  # with `policy`: shielded self-play episodes (models.dagger.shielded_episode)
 
 
+OPTIONAL_META = {"policy_unstick": 0, "policy_shield": None}  # DataGenConfig fields and their defaults
+
+
 def _make_shard(args) -> tuple[int, int, float]:
     path, first, count, seed, sample, policy, max_policy_steps, unstick, shield = args
     t0 = time.perf_counter()
@@ -260,15 +263,11 @@ def generate_dataset(out, cfg: DataGenConfig, progress: bool = True) -> dict:
     meta_path = out / "datagen.json"
     meta = {"seed": cfg.seed, "shard_size": cfg.shard_size, "sample": asdict(cfg.sample),
             "policy": cfg.policy, "max_policy_steps": cfg.max_policy_steps}
-    if cfg.policy_unstick:  # (only when set, so folders written before it resume)
-        meta["policy_unstick"] = cfg.policy_unstick
-    if cfg.policy_shield is not None:
-        meta["policy_shield"] = cfg.policy_shield
+    # written only when set, so that folders from before these options existed still resume
+    meta |= {k: getattr(cfg, k) for k, default in OPTIONAL_META.items() if getattr(cfg, k) != default}
     if meta_path.is_file():
-        old = json.loads(meta_path.read_text())
-        if ({k: old.get(k) for k in meta} != json.loads(json.dumps(meta))
-                or old.get("policy_unstick", 0) != cfg.policy_unstick
-                or old.get("policy_shield") != cfg.policy_shield):
+        old, new = json.loads(meta_path.read_text()), json.loads(json.dumps(meta))
+        if any(old.get(k, OPTIONAL_META.get(k)) != new.get(k, OPTIONAL_META.get(k)) for k in set(new) | set(OPTIONAL_META)):
             raise ValueError(f"{out} holds data of another config ({meta_path}); use a new --out")
     jobs = []
     for k, first in enumerate(range(0, cfg.episodes, cfg.shard_size)):

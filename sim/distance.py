@@ -7,6 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from .actions import DELTAS
+
+UNREACHABLE = 1e6  # next_cell_distance of a cell no path leads from (never chosen over a real one)
+
 try:  # the compiled core is optional at import time (it is built by `make`)
     import pico_native as _native
 except ImportError:  # pragma: no cover - exercised only on a machine without the core
@@ -43,3 +47,15 @@ def distance_maps(grid: np.ndarray, goals: np.ndarray) -> np.ndarray:
         goals = np.ascontiguousarray(goals, dtype=np.int64).reshape(-1, 2)
         return np.asarray(_native.distance_maps(grid, goals), dtype=np.int32)
     return distance_maps_numpy(grid, goals)
+
+
+def next_cell_distance(dist: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """dist (..., N, H, W) BFS maps (-1 unreachable), pos (..., N, 2) -> (..., N, 5): the distance
+    from the cell each action leads to (UNREACHABLE off the map, in an obstacle, or with no path)."""
+    h, w = dist.shape[-2:]
+    flat = dist.reshape(-1, h, w)
+    tgt = np.asarray(pos).reshape(-1, 2)[:, None, :] + DELTAS[None]
+    inside = (tgt[..., 0] >= 0) & (tgt[..., 0] < h) & (tgt[..., 1] >= 0) & (tgt[..., 1] < w)
+    r, c = np.clip(tgt[..., 0], 0, h - 1), np.clip(tgt[..., 1], 0, w - 1)
+    d = flat[np.arange(len(flat))[:, None], r, c].astype(np.float64)
+    return np.where(inside & (d >= 0), d, UNREACHABLE).reshape(dist.shape[:-2] + (len(DELTAS),))

@@ -36,9 +36,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .actions import DELTAS
-from .distance import distance_maps
+from .distance import distance_maps, next_cell_distance
 
-UNREACHABLE = 1e6  # the distance score of a cell no path leads from (never chosen over a real one)
 KEPT_EMPTY = -1  # in `taken`: a cell left empty this step (its holder leaves, its asker waits)
 
 
@@ -125,17 +124,6 @@ def priority_order(age: np.ndarray, learned: np.ndarray) -> np.ndarray:
     return np.lexsort((ids, -np.asarray(learned, np.float64), -np.asarray(age)))
 
 
-def next_cell_distance(dist: np.ndarray, pos: np.ndarray) -> np.ndarray:
-    """dist (N,H,W) BFS maps (-1 unreachable), pos (N,2) -> (N,5) distance from the cell each
-    action leads to (UNREACHABLE off the map, in an obstacle, or with no path)."""
-    n, h, w = dist.shape
-    tgt = np.asarray(pos)[:, None, :] + DELTAS[None]
-    inside = (tgt[..., 0] >= 0) & (tgt[..., 0] < h) & (tgt[..., 1] >= 0) & (tgt[..., 1] < w)
-    r, c = np.clip(tgt[..., 0], 0, h - 1), np.clip(tgt[..., 1], 0, w - 1)
-    d = dist[np.arange(n)[:, None], r, c].astype(np.float64)
-    return np.where(inside & (d >= 0), d, UNREACHABLE)
-
-
 class Shield:
     """The shield for a batch of episodes: `reset(grids, goals)` once per episode, then
     `actions(pos, logits, learned, stuck, rows)` per tick. It keeps the PIBT ages and the distance
@@ -186,6 +174,6 @@ class PibtPolicy:
         live = np.flatnonzero(~env.done)
         out = np.zeros((env.batch, env.n_agents), dtype=np.int64)
         if len(live):
-            zeros = np.zeros((len(live), env.n_agents))
-            out[live] = self.shield.actions(env.pos[live], np.zeros(zeros.shape + (5,)), zeros, rows=live)
+            flat = np.zeros((len(live), env.n_agents, len(DELTAS)))  # no preference: distance alone
+            out[live] = self.shield.actions(env.pos[live], flat, flat[..., 0], rows=live)
         return out

@@ -17,7 +17,7 @@ from typing import Callable
 import numpy as np
 
 from .actions import DELTAS
-from .distance import distance_maps
+from .distance import UNREACHABLE, distance_maps, next_cell_distance
 
 
 @dataclass
@@ -95,19 +95,16 @@ class GreedyPolicy:
         self.dist = np.stack([distance_maps(g, gl) for g, gl in zip(env.grid, env.goals)])
 
     def act(self, env, rng):
-        b, n = env.batch, env.n_agents
+        b = env.batch
         h, w = env.grid.shape[1:]
         tgt = env.pos[:, :, None, :] + DELTAS[None, None]  # (B, N, 5, 2)
-        inside = (tgt[..., 0] >= 0) & (tgt[..., 0] < h) & (tgt[..., 1] >= 0) & (tgt[..., 1] < w)
         r, c = np.clip(tgt[..., 0], 0, h - 1), np.clip(tgt[..., 1], 0, w - 1)
-        bi = np.arange(b)[:, None, None]
-        ai = np.arange(n)[None, :, None]
         occ = np.zeros((b, h, w), dtype=bool)
         occ[np.arange(b)[:, None], env.pos[..., 0], env.pos[..., 1]] = True
-        valid = inside & ~env.grid[bi, r, c] & ~occ[bi, r, c]
-        valid[..., 0] = True
-        d = self.dist[bi, ai, r, c].astype(np.float64)
-        d = np.where(valid & (d >= 0), d, np.inf)
+        free = ~occ[np.arange(b)[:, None, None], r, c]  # (off the map / obstacles: UNREACHABLE below)
+        free[..., 0] = True
+        d = next_cell_distance(self.dist, env.pos)
+        d = np.where(free & (d < UNREACHABLE), d, np.inf)
         d += rng.random(d.shape) * 0.5  # random tie-break; distances differ by whole steps
         return np.argmin(d, axis=-1)
 

@@ -5,7 +5,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from sim.actions import EAST, NORTH, SOUTH, STAY, WEST
-from sim.pibt import UNREACHABLE, Shield, ShieldConfig, next_cell_distance, pibt_one, priority_order
+from sim.distance import UNREACHABLE, next_cell_distance
+from sim.pibt import Shield, ShieldConfig, pibt_one, priority_order
 from sim.rules import Event, step
 
 NEG = -np.inf
@@ -77,6 +78,9 @@ def test_next_cell_distance():
     d = next_cell_distance(dist, np.array([(0, 1)]))
     # stay, east, south, west, north from (0, 1) with the goal at (0, 2)
     assert d[0].tolist() == [1, 0, 2, 2, UNREACHABLE]
+    # batched over episodes: (B, N, H, W) maps, (B, N, 2) positions
+    both = next_cell_distance(np.stack([dist, dist]), np.array([[(0, 1)], [(0, 0)]]))
+    assert both.shape == (2, 1, 5) and both[1, 0].tolist() == [2, 1, UNREACHABLE, UNREACHABLE, UNREACHABLE]
 
 
 @st.composite

@@ -62,7 +62,8 @@ def run(args) -> int:
     args.lr = 1e-3 if args.lr is None else args.lr
     try:
         cfg = TrainConfig(net=NETS[args.net], lr=args.lr, chunk=args.chunk, valid_coef=args.valid_coef or 0.0,
-                          stuck_weight=args.stuck_weight, stuck_after=args.stuck_after, agents_per_batch=args.agents_per_batch, minutes=args.minutes,
+                          stuck_weight=args.stuck_weight, stuck_after=args.stuck_after,
+                          agents_per_batch=args.agents_per_batch, minutes=args.minutes,
                           iterations=args.iterations, seed=args.seed, threads=args.threads,
                           val_every_s=args.val_every, checkpoint_every_s=args.checkpoint_every)
         card = train(args.data, args.out, cfg, resume=args.resume, progress=not args.quiet, init=args.init)
