@@ -10,7 +10,13 @@ Each tick, for every agent:
      (not into an obstacle, out of the map or onto another agent, read from the observation);
      optionally (`unstick` K > 0) an agent off its goal that has not moved for K ticks takes its
      best valid move instead of staying (then its count starts again);
-  6. optionally (`shield`) the joint action is chosen from all agents' logits by the collision
+  6. optionally (`coordinate`) one more exchange among the agents in view: every agent announces
+     the move it chose and its priority, and a move that would not surely go through under the
+     `pico` rules becomes "stay" (sim.coordinate; decentralised, no move collides); with
+     `yield_after` K an agent on its goal steps aside when a neighbour has waited K ticks off its
+     goal, and `goal_bias` ranks the moves by logit minus beta * the distance to go (from the
+     agent's own distance map of the known map);
+  7. or (`shield`) the joint action is chosen from all agents' logits by the collision
      shield (sim.pibt: PIBT, ranking moves by logit minus beta * the distance to go).
 
 `PicoPolicy` runs this for a whole BatchEnv; `AgentPolicy` is the same steps for one agent, split
@@ -29,7 +35,9 @@ from typing import Iterable, Sequence
 import numpy as np
 import torch
 
+from sim import coordinate
 from sim.actions import DELTAS
+from sim.distance import distance_maps, next_cell_distance
 from sim.observe import AGENTS, OBSTACLES, observe
 from sim.pibt import Shield, ShieldConfig
 
@@ -56,6 +64,17 @@ class PolicyConfig:
     # every agent's ranked moves (sim.pibt), so no move bumps; it needs the whole joint action, so
     # in ROS it runs where the commands meet (the sim node), not in the agents.
     shield: ShieldConfig | None = None
+    # Local coordination (sim.coordinate), off in the paper's harness: one round of move claims
+    # among the agents in view, ranked by the PICO priority; a move that would not surely go
+    # becomes "stay", so no move collides. Decentralised: in ROS the agents exchange the claims.
+    coordinate: bool = False
+    # An agent on its goal takes its best valid move other than staying when a 4-neighbour has
+    # not moved for `yield_after` ticks while off its own goal (0 = off); the neighbours' waiting
+    # ticks travel in the beacons.
+    yield_after: int = 0
+    # Moves ranked by logit - goal_bias * the BFS distance to go of the cell they lead to, from
+    # the agent's own distance map of the (known, static) map (0 = off: the paper's observation).
+    goal_bias: float = 0.0
 
     def __post_init__(self):
         if self.priority not in PRIORITIES:
@@ -64,6 +83,19 @@ class PolicyConfig:
             raise ValueError(f"PolicyConfig.unstick must be an int >= 0, got {self.unstick!r}")
         if self.shield is not None and not isinstance(self.shield, ShieldConfig):
             raise ValueError(f"PolicyConfig.shield must be a sim.pibt.ShieldConfig or None, got {self.shield!r}")
+        if not isinstance(self.yield_after, (int, np.integer)) or isinstance(self.yield_after, bool) \
+                or self.yield_after < 0:
+            raise ValueError(f"PolicyConfig.yield_after must be an int >= 0, got {self.yield_after!r}")
+        if not (np.isfinite(self.goal_bias) and self.goal_bias >= 0):
+            raise ValueError(f"PolicyConfig.goal_bias must be a finite float >= 0, got {self.goal_bias!r}")
+        if self.shield is not None and (self.coordinate or self.goal_bias or self.yield_after):
+            raise ValueError("PolicyConfig: the shield chooses the joint action itself; coordinate, "
+                             "yield_after and goal_bias are for the decentralised policy")
+
+    @property
+    def tracks_still(self) -> bool:
+        """Whether the ticks without moving are counted (unstick and yield_after use them)."""
+        return bool(self.unstick or self.yield_after)
 
 
 def valid_actions(obs: np.ndarray) -> np.ndarray:
@@ -88,8 +120,8 @@ def heuristic_priority(mh_t, mh_0, tie_key) -> np.ndarray:
 
 def choose_actions(logits: torch.Tensor, obs: np.ndarray, mask: bool, stuck: np.ndarray | None = None) -> np.ndarray:
     """logits (K, 5), obs (K, 4, f, f) -> (K,) actions: the argmax (over the valid actions if
-    `mask`); agents flagged in `stuck` (K,) take their best valid move other than staying, and
-    stay if they have none."""
+    `mask`); agents flagged in `stuck` (K,) (stuck or yielding) take their best valid move other
+    than staying, and stay if they have none."""
     lg = logits
     if mask or (stuck is not None and stuck.any()):
         valid = torch.from_numpy(valid_actions(obs).reshape(logits.shape))
@@ -109,14 +141,25 @@ def still_update(still, prev_pos, pos) -> np.ndarray:
     return np.where((np.asarray(pos) == prev_pos).all(-1), np.asarray(still) + 1, 0)
 
 
-def stuck_agents(still, prev_pos, pos, goals, after: int) -> tuple[np.ndarray, np.ndarray]:
-    """PolicyConfig.unstick's test, for any batch shape: the counts of ticks without moving
-    updated with this tick's positions -> (stuck: off the goal and not moved for `after` ticks,
-    the new counts, restarted for the stuck agents)."""
+def stuck_agents(still, prev_pos, pos, goals, after: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ticks-without-moving counts, for any batch shape, updated with this tick's positions ->
+    (stuck: off the goal and not moved for `after` ticks (PolicyConfig.unstick; none if after is
+    0), the new counts, restarted for the stuck agents, and the waiting ticks the agents announce
+    (PolicyConfig.yield_after: the counts before the restart, 0 on the goal))."""
     pos = np.asarray(pos)
     still = still_update(still, prev_pos, pos)
-    stuck = (still >= after) & (pos != np.asarray(goals)).any(-1)
-    return stuck, np.where(stuck, 0, still)
+    on_goal = (pos == np.asarray(goals)).all(-1)
+    stuck = (still >= after) & ~on_goal if after else np.zeros(still.shape, dtype=bool)
+    return stuck, np.where(stuck, 0, still), coordinate.waiting(still, on_goal)
+
+
+def drop_blocked(actions: np.ndarray, obs: np.ndarray) -> np.ndarray:
+    """(K,) actions -> the moves into an obstacle or off the map (read from the observations
+    (K, 4, f, f)) replaced by staying: what an agent claims (sim.coordinate)."""
+    f = obs.shape[-1] // 2
+    act = np.asarray(actions, dtype=np.int64)
+    blocked = obs[np.arange(len(act)), OBSTACLES, f + DELTAS[act, 0], f + DELTAS[act, 1]] > 0
+    return np.where(blocked, 0, act)
 
 
 def _resolve(model) -> LoadedModel:
@@ -153,6 +196,10 @@ class PicoPolicy:
         # PolicyConfig.unstick: ticks without moving; the first tick compares the start with itself
         self.still = np.full((b, n), -1, dtype=np.int64)
         self.prev_pos = np.array(env.pos, dtype=np.int64)
+        self.grid = np.asarray(env.grid, dtype=bool)
+        # PolicyConfig.goal_bias: each agent's own distance map (B, N, H, W)
+        self.dist = (np.stack([distance_maps(g, gl) for g, gl in zip(env.grid, env.goals)])
+                     if self.cfg.goal_bias else None)
         self.shield = None
         if self.cfg.shield is not None:
             self.shield = Shield(self.cfg.shield)
@@ -192,7 +239,7 @@ class PicoPolicy:
         c = self.c if full else self.c.view(-1, n, hs)[rows].reshape(b * n, hs)
         state = self.state if full else cbrp.CBRPState(self.state.role[rows], self.state.wait[rows],
                                                        self.state.head[rows])
-        stuck = self._stuck(pos, goals, slice(None) if full else rows) if self.cfg.unstick else None
+        stuck, wait = self._stuck(pos, goals, slice(None) if full else rows) if self.cfg.tracks_still else (None, None)
         m = self.model.module
         with torch.inference_mode():
             feats, prio, msg, h, c = m.encode(
@@ -216,14 +263,27 @@ class PicoPolicy:
                     getattr(self.state, k)[rows] = getattr(state, k)
         self.last = {"rows": rows, "stuck": stuck, "priority": p, "message": messages, "received": received,
                      "logits": logits.numpy().reshape(b, n, -1)}
-        return choose_actions(logits, obs.reshape((b * n,) + obs.shape[2:]), self.cfg.mask,
-                              None if stuck is None else stuck.ravel()).reshape(b, n)
+        scores = logits
+        if self.cfg.goal_bias:
+            dist = self.dist if full else self.dist[rows]
+            scores = logits - torch.from_numpy(self.cfg.goal_bias * next_cell_distance(dist, pos).reshape(b * n, -1))
+        forced = stuck
+        if self.cfg.yield_after:
+            forced = stuck | coordinate.yielders(pos, (pos == goals).all(-1), wait, self.cfg.yield_after)
+        flat_obs = obs.reshape((b * n,) + obs.shape[2:])
+        act = choose_actions(scores, flat_obs, self.cfg.mask, None if forced is None else forced.ravel())
+        if not self.cfg.coordinate:
+            return act.reshape(b, n)
+        claims = drop_blocked(act, flat_obs).reshape(b, n)
+        return coordinate.resolve(self.grid if full else self.grid[rows], pos, claims, p)
 
-    def _stuck(self, pos, goals, rows) -> np.ndarray:
-        """PolicyConfig.unstick: which agents of these episodes take a forced move this tick."""
-        stuck, self.still[rows] = stuck_agents(self.still[rows], self.prev_pos[rows], pos, goals, self.cfg.unstick)
+    def _stuck(self, pos, goals, rows) -> tuple[np.ndarray, np.ndarray]:
+        """PolicyConfig.unstick / yield_after: which agents of these episodes take a forced move
+        this tick, and the waiting ticks they announce."""
+        stuck, self.still[rows], wait = stuck_agents(self.still[rows], self.prev_pos[rows], pos, goals,
+                                                     self.cfg.unstick)
         self.prev_pos[rows] = pos
-        return stuck
+        return stuck, wait
 
 
 class AgentPolicy:
@@ -252,6 +312,13 @@ class AgentPolicy:
         self.pos = tuple(int(v) for v in start)
         self.still, self.prev_pos = -1, np.array(self.pos)  # PolicyConfig.unstick (as in PicoPolicy)
         self._tick = None
+        self.goal = tuple(int(v) for v in goal)
+        self.dist = None  # PolicyConfig.goal_bias: this agent's distance map, from set_map
+
+    def set_map(self, grid) -> None:
+        """The static map (H, W) bool, for PolicyConfig.goal_bias (the agent's own distance map to
+        its goal; call after the goal is known)."""
+        self.dist = distance_maps(np.asarray(grid, dtype=bool), np.array([self.goal]))[0]
 
     def set_goal(self, goal) -> None:
         """The episode's goal, when it was not known at reset (only the heuristic priority's
@@ -273,16 +340,16 @@ class AgentPolicy:
                                                    self.h, self.c)
         feats, prio, msg, self.h, self.c = encoded
         self.pos = tuple(int(v) for v in pos)
-        stuck = False
-        if self.cfg.unstick:
-            stuck, self.still = stuck_agents(self.still, self.prev_pos, self.pos, goal, self.cfg.unstick)
+        stuck, wait = False, 0
+        if self.cfg.tracks_still:
+            stuck, self.still, wait = stuck_agents(self.still, self.prev_pos, self.pos, goal, self.cfg.unstick)
             self.prev_pos = np.array(self.pos)
         if self.cfg.priority == "learned":
             p = float(prio[0])
         else:
             p = float(heuristic_priority(manhattan(pos, goal), self.mh0, self.tie_key))
         self._tick = {"obs": obs, "features": feats, "priority": p, "message": msg[0].numpy(),
-                      "stuck": bool(stuck)}
+                      "stuck": bool(stuck), "waiting": int(wait), "on_goal": tuple(self.pos) == tuple(goal)}
         return p, self._tick["message"]
 
     @property
@@ -318,24 +385,53 @@ class AgentPolicy:
         """Whether this tick's action is a forced move (PolicyConfig.unstick)."""
         return self._tick["stuck"]
 
-    def choose(self, logits: torch.Tensor) -> int:
-        """The action from this tick's act() logits (1, A): greedy, masked if configured, a forced
-        move if the agent is stuck (PolicyConfig.unstick)."""
+    @property
+    def waiting(self) -> int:
+        """Ticks this agent has not moved while off its goal (0 on it), announced in its beacons
+        for the neighbours' PolicyConfig.yield_after."""
+        return self._tick["waiting"]
+
+    def choose(self, logits: torch.Tensor, neighbours: Iterable[tuple[int, int, int]] = ()) -> int:
+        """The action from this tick's act() logits (1, A): greedy (minus goal_bias * the distance
+        to go), masked if configured, a forced move if the agent is stuck (unstick) or yields to a
+        neighbour (yield_after; neighbours: (row, col, waiting) of the agents heard). With
+        `coordinate` this is the claim; settle() gives the action taken."""
         self._tick["logits"] = logits[0].numpy()
-        return int(choose_actions(logits, self._tick["obs"][None], self.cfg.mask, np.array([self._tick["stuck"]]))[0])
+        scores = logits
+        if self.cfg.goal_bias:
+            if self.dist is None:
+                raise RuntimeError(f"agent {self.agent_id}: goal_bias needs the map (set_map) first")
+            scores = logits - torch.from_numpy(self.cfg.goal_bias * next_cell_distance(self.dist[None], np.array([self.pos])))
+        forced = self._tick["stuck"]
+        if self.cfg.yield_after:
+            forced = forced or coordinate.yields_one(self.pos, self._tick["on_goal"], neighbours, self.cfg.yield_after)
+        act = choose_actions(scores, self._tick["obs"][None], self.cfg.mask, np.array([forced]))
+        self._tick["claim"] = int(drop_blocked(act, self._tick["obs"][None])[0])
+        return int(act[0])
+
+    def claim(self) -> tuple[int, int, int, int, float]:
+        """After choose(), with `coordinate`: what this agent announces, (id, row, col, action,
+        priority), its move into an obstacle or off the map already dropped."""
+        return (self.agent_id, self.pos[0], self.pos[1], self._tick["claim"], self._tick["priority"])
+
+    def settle(self, claims: Iterable[tuple[int, int, int, int, float]]) -> int:
+        """The action taken, from the claims heard (own included; sim.coordinate.resolve_one)."""
+        return coordinate.resolve_one(self.agent_id, claims)
 
     def shield_inputs(self) -> tuple[np.ndarray, float, bool]:
         """After choose(): what the collision shield takes from this agent for the tick (its row of
         PicoPolicy.last's logits, priority and stuck flags): (logits (A,), priority, stuck)."""
         return self._tick["logits"], self._tick["priority"], self._tick["stuck"]
 
-    def decide(self, broadcasts: Iterable[tuple[int, Sequence[int], np.ndarray]]) -> int:
-        """receive + act + choose: the action from the broadcasts heard (a head includes its own).
+    def decide(self, broadcasts: Iterable[tuple[int, Sequence[int], np.ndarray]],
+               neighbours: Iterable[tuple[int, int, int]] = ()) -> int:
+        """receive + act + choose: the action (with `coordinate`, the claim) from the broadcasts
+        heard (a head includes its own) and the neighbours' (row, col, waiting) for yield_after.
         A host running many agents can instead batch act() over them (pico_ros.agent_node)."""
         received = self.receive(broadcasts)
         with torch.inference_mode():
             logits = self.model.module.act(self._tick["features"], torch.from_numpy(received[None]))
-        return self.choose(logits)
+        return self.choose(logits, neighbours)
 
 
 # ---- planner registry (sim.planners) --------------------------------------------------------
@@ -344,11 +440,14 @@ class AgentPolicy:
 def _config(o: dict, priority: str) -> PolicyConfig:
     beta = o.get("shield")
     return PolicyConfig(mask=bool(o.get("mask", False)), unstick=int(o.get("unstick") or 0), priority=priority,
-                        shield=None if beta is None else ShieldConfig(beta=float(beta)))
+                        shield=None if beta is None else ShieldConfig(beta=float(beta)),
+                        coordinate=bool(o.get("coordinate", False)), yield_after=int(o.get("yield_after") or 0),
+                        goal_bias=float(o.get("goal_bias") or 0.0))
 
 
 def make_planner(options: dict | None = None) -> PicoPolicy:
-    """`pico eval --planner pico [--model FILE] [--mask] [--unstick K] [--shield BETA]`."""
+    """`pico eval --planner pico [--model FILE] [--mask] [--unstick K] [--shield BETA]
+    [--coordinate] [--yield K] [--goal-bias BETA]`."""
     o = dict(options or {})
     return PicoPolicy(o.get("model"), _config(o, "learned"))
 

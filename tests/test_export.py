@@ -118,8 +118,11 @@ def test_policy_deterministic_by_seed(exported, priority):
     assert (r1[-1] == cbrp.HEAD).any()  # an election happened
 
 
+COORDINATED = PolicyConfig(unstick=3, yield_after=1, coordinate=True, goal_bias=1.0)
+
+
 @pytest.mark.parametrize("cfg", [PolicyConfig(cbrp=cbrp.CBRPConfig(rounds_per_step=2), mask=True),
-                                 PolicyConfig(unstick=1)], ids=["mask", "unstick"])
+                                 PolicyConfig(unstick=1), COORDINATED], ids=["mask", "unstick", "coordinate"])
 def test_per_agent_pipeline_equals_batched(exported, cfg):
     model = load_model(exported[1])
     forced = 0
@@ -131,6 +134,8 @@ def test_per_agent_pipeline_equals_batched(exported, cfg):
     agents = [AgentPolicy(model, i, cfg) for i in range(6)]
     for i, a in enumerate(agents):
         a.reset(inst.starts[i], inst.goals[i])
+        a.set_map(inst.grid)
+    settled = 0
     for _ in range(10):
         want = batched.act(env, rng)[0]
         obs, goal = env2.observe()
@@ -141,7 +146,14 @@ def test_per_agent_pipeline_equals_batched(exported, cfg):
                 a.elect(beacons)
         inbox = [(i, tuple(env2.pos[0, i]), m) for i, m in enumerate(msgs)]
         casts = [(a.agent_id, a.pos, a.broadcast(inbox)) for a in agents if a.is_head]
-        got = np.array([a.decide(casts) for a in agents])
+        neighbours = [(a.pos[0], a.pos[1], a.waiting) for a in agents]  # from the round-0 beacons
+        got = np.array([a.decide(casts, neighbours) for a in agents])
+        if cfg.coordinate:  # each agent settles on the claims of the agents in its view
+            claims = [a.claim() for a in agents]
+            chosen = got
+            got = np.array([a.settle([c for c in claims if max(abs(c[1] - a.pos[0]), abs(c[2] - a.pos[1])) <= 5])
+                            for a in agents])
+            settled += int((chosen != got).sum())
         assert [a.state.role for a in agents] == batched.state.role[0].tolist()
         assert np.allclose([a._tick["received"] for a in agents], batched.last["received"][0], atol=1e-5)
         assert np.array_equal(got, want)
@@ -150,6 +162,7 @@ def test_per_agent_pipeline_equals_batched(exported, cfg):
         env.step(want[None])
         env2.step(got[None])
     assert forced > 0 or not cfg.unstick  # the rule did fire
+    assert settled > 0 or not cfg.coordinate  # some claim was turned into a stay
 
 
 @pytest.mark.parametrize("cfg", [PolicyConfig(), PolicyConfig(unstick=1), PolicyConfig(unstick=1, shield=ShieldConfig())],
@@ -197,10 +210,13 @@ def test_unstick_forces_the_best_valid_move_after_k_still_ticks():
     prev = np.array([[1, 1], [2, 2], [4, 4]])
     pos = np.array([[1, 1], [2, 3], [4, 4]])
     goals = np.array([[0, 0], [0, 0], [4, 4]])
-    stuck, still = stuck_agents(np.array([1, 5, 7]), prev, pos, goals, after=2)
+    stuck, still, wait = stuck_agents(np.array([1, 5, 7]), prev, pos, goals, after=2)
     assert stuck.tolist() == [True, False, False] and still.tolist() == [0, 0, 8]
-    stuck, still = stuck_agents(np.array([-1, -1, -1]), pos, pos, goals, after=1)  # first tick: 0
+    assert wait.tolist() == [2, 0, 0]  # waiting (yield_after): before the restart, 0 on the goal
+    stuck, still, wait = stuck_agents(np.array([-1, -1, -1]), pos, pos, goals, after=1)  # first tick: 0
     assert stuck.tolist() == [False, False, False] and still.tolist() == [0, 0, 0]
+    stuck, still, wait = stuck_agents(np.array([1, 5, 7]), prev, pos, goals, after=0)  # unstick off
+    assert stuck.tolist() == [False, False, False] and still.tolist() == [2, 0, 8] and wait.tolist() == [2, 0, 0]
     # logits prefer stay, then east (an obstacle), then south: a stuck agent goes south
     obs = np.zeros((2, 4, 11, 11), np.float32)
     obs[:, 3, 5, 6] = 1  # obstacle east of both

@@ -30,6 +30,16 @@ def add_arguments(p):
                    help="learned planners: choose the joint action with the PIBT collision shield (sim/pibt.py), "
                         f"moves ranked by logit - BETA * distance to go (BETA default {ShieldConfig().beta:g}; "
                         "off: the paper's harness)")
+    p.add_argument("--coordinate", action="store_true",
+                   help="learned planners: one more exchange among the agents in view; a move that would not "
+                        "surely go under the pico rules becomes stay (sim/coordinate.py; decentralised, off: "
+                        "the paper's harness)")
+    p.add_argument("--yield", dest="yield_after", type=int, default=0, metavar="K",
+                   help="learned planners: an agent on its goal steps aside when a neighbour has waited K ticks "
+                        "off its goal (0: off)")
+    p.add_argument("--goal-bias", type=float, default=0.0, metavar="BETA",
+                   help="learned planners: rank moves by logit - BETA * the distance to go from the agent's own "
+                        "distance map of the known map (0: off, the paper's observation)")
     p.add_argument("--eps", type=float, default=2.0, help="ODrM* inflation")
     p.add_argument("--time-limit", type=float, default=12.0, help="ODrM* time limit per instance (s)")
     p.add_argument("--json", default=None, help="write results here")
@@ -39,8 +49,9 @@ def add_arguments(p):
 def run(args) -> int:
     from sim.evaluate import EvalConfig, evaluate, format_table, load_suite
 
-    opts = {"model": args.model, "mask": args.mask, "unstick": args.unstick, "shield": args.shield, "eps": args.eps, "time_limit": args.time_limit,
-            "rules": args.rules}
+    opts = {"model": args.model, "mask": args.mask, "unstick": args.unstick, "shield": args.shield,
+            "coordinate": args.coordinate, "yield_after": args.yield_after, "goal_bias": args.goal_bias,
+            "eps": args.eps, "time_limit": args.time_limit, "rules": args.rules}
     try:  # a missing model or suite, a malformed map: one clear line, no traceback
         suite = load_suite(args.suite, args.per_cell)
         cfg = EvalConfig(rules=args.rules, max_steps=args.max_steps, seed=args.seed, batch=args.batch,

@@ -1,0 +1,122 @@
+"""Local coordination: one round of move claims among the agents in view, decentralised.
+
+Each agent announces the move it chose (after dropping a move into an obstacle or off the map,
+which it sees itself) and its precedence (the learned PICO priority: higher goes first, then the
+lower id). A move then goes ahead only if it is sure to go through under the `pico` rules
+(sim.rules.step_pico: agents step in id order against the live grid):
+
+  * into a cell that is empty now: if the mover has the highest precedence of all who claim it;
+  * into the cell of agent j: if it wins that claim too, j has a lower id (j steps first) and j's
+    own move goes ahead, followed down chains of at most `depth` agents;
+  * every other move becomes "stay".
+
+So no move collides, and no two agents swap. Everything one agent needs lies within Manhattan
+distance depth + 2 of it (its target, that cell's claimants, the agent it follows and so on down
+the chain), so with depth <= 3 the claims of the agents inside its 11x11 field of view are enough
+and the per-agent form (`resolve_one`) equals the batched one (`resolve`); tests check both.
+
+`waiting` and `yielders` are the deadlock rule that goes with it: an agent on its goal steps
+aside when a neighbour next to it has waited off its own goal for `after` ticks.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from sim.actions import DELTAS
+
+MAX_DEPTH = 3  # chains beyond this would need claims from outside the field of view
+
+
+def _claims(here: np.ndarray, there: np.ndarray, moving: np.ndarray, ids: np.ndarray,
+            precedence: np.ndarray, cells: int, depth: int) -> np.ndarray:
+    """The rule on flat cell indices. here/there (B,N) cells, moving (B,N) bool, ids (B,N) int
+    (the id order of the pico rules), precedence (B,N) float -> (B,N) bool: the moves that go."""
+    b, n = here.shape
+    rows = np.arange(b)[:, None]
+    # one rank per agent: higher precedence first, then the lower id
+    order = np.lexsort((-ids, precedence), axis=-1)
+    rank = np.empty_like(order)
+    np.put_along_axis(rank, order, np.broadcast_to(np.arange(n), (b, n)), axis=1)
+    best = np.full((b, cells), -1, dtype=np.int64)
+    np.maximum.at(best, (np.repeat(np.arange(b), n), np.where(moving, there, 0).ravel()),
+                  np.where(moving, rank, -1).ravel())
+    wins = moving & (best[rows, there] == rank)
+    occupant = np.full((b, cells), -1, dtype=np.int64)
+    occupant[rows, here] = np.arange(n)
+    occ = np.where(moving, occupant[rows, there], -1)
+    goes = wins & (occ < 0)
+    follows = wins & (occ >= 0)
+    j = np.where(follows, occ, 0)
+    follows &= np.take_along_axis(ids, j, 1) < ids
+    for _ in range(depth):  # one more link of each chain per pass
+        goes = goes | (follows & np.take_along_axis(goes, j, 1))
+    return goes
+
+
+def resolve(grid: np.ndarray, pos: np.ndarray, actions: np.ndarray, precedence: np.ndarray,
+            depth: int = MAX_DEPTH) -> np.ndarray:
+    """Batched: grid (B,H,W) bool, pos (B,N,2), actions (B,N), precedence (B,N) -> (B,N) actions,
+    the moves that would not surely go replaced by 0 (stay). Agent ids are the indices."""
+    if not 0 <= depth <= MAX_DEPTH:
+        raise ValueError(f"coordination depth must be in 0..{MAX_DEPTH}, got {depth}")
+    grid = np.asarray(grid, dtype=bool)
+    pos = np.asarray(pos, dtype=np.int64)
+    act = np.asarray(actions, dtype=np.int64)
+    b, n = act.shape
+    h, w = grid.shape[1:]
+    tgt = pos + DELTAS[act]
+    inside = (tgt[..., 0] >= 0) & (tgt[..., 0] < h) & (tgt[..., 1] >= 0) & (tgt[..., 1] < w)
+    r, c = np.clip(tgt[..., 0], 0, h - 1), np.clip(tgt[..., 1], 0, w - 1)
+    moving = (act != 0) & inside & ~grid[np.arange(b)[:, None], r, c]
+    ids = np.broadcast_to(np.arange(n), (b, n))
+    goes = _claims(pos[..., 0] * w + pos[..., 1], r * w + c, moving, ids,
+                   np.asarray(precedence, np.float64), h * w, depth)
+    return np.where(goes, act, 0)
+
+
+def resolve_one(me: int, claims, depth: int = MAX_DEPTH) -> int:
+    """Per agent: `claims` = (id, row, col, action, precedence) of every agent heard this tick,
+    its own included, actions already free of obstacles (each agent drops its own) -> the action
+    agent `me` takes. Equal to `resolve` when the claims of every agent within Manhattan distance
+    depth + 2 of `me` are there."""
+    if not 0 <= depth <= MAX_DEPTH:
+        raise ValueError(f"coordination depth must be in 0..{MAX_DEPTH}, got {depth}")
+    claims = sorted(claims, key=lambda x: x[0])
+    ids = np.array([x[0] for x in claims], dtype=np.int64)
+    if len(set(ids.tolist())) != len(ids):
+        raise ValueError("resolve_one: more than one claim for an agent id")
+    k = np.flatnonzero(ids == me)
+    if len(k) != 1:
+        raise ValueError(f"resolve_one: no claim of agent {me} itself")
+    act = np.array([x[3] for x in claims], dtype=np.int64)
+    pos = np.array([(x[1], x[2]) for x in claims], dtype=np.int64).reshape(-1, 2)
+    tgt = pos + DELTAS[act]
+    # a local box around all cells involved, one cell of margin
+    lo = np.minimum(pos.min(0), tgt.min(0)) - 1
+    size = np.maximum(pos.max(0), tgt.max(0)) + 2 - lo
+    here, there = pos - lo, tgt - lo
+    w = int(size[1])
+    goes = _claims((here[:, 0] * w + here[:, 1])[None], (there[:, 0] * w + there[:, 1])[None],
+                   (act != 0)[None], ids[None], np.array([x[4] for x in claims], np.float64)[None],
+                   int(size[0]) * w, depth)
+    return int(act[k[0]]) if goes[0, k[0]] else 0
+
+
+def waiting(still: np.ndarray, on_goal: np.ndarray) -> np.ndarray:
+    """What an agent announces for the deadlock rule: ticks it has not moved while off its goal
+    (0 on the goal)."""
+    return np.where(on_goal, 0, still)
+
+
+def yielders(pos: np.ndarray, on_goal: np.ndarray, wait: np.ndarray, after: int) -> np.ndarray:
+    """Batched: pos (B,N,2), on_goal (B,N), wait (B,N) from `waiting` -> (B,N) bool: the agents
+    on their goal with a 4-neighbour that has waited `after` ticks or more."""
+    d = np.abs(pos[:, :, None, :] - pos[:, None, :, :]).sum(-1)
+    blocked = (np.asarray(wait) >= after)[:, None, :]
+    return np.asarray(on_goal) & ((d == 1) & blocked).any(-1)
+
+
+def yields_one(pos, on_goal: bool, neighbours, after: int) -> bool:
+    """Per agent: neighbours = (row, col, waiting) of the agents heard -> whether it steps aside."""
+    return bool(on_goal) and any(abs(r - pos[0]) + abs(c - pos[1]) == 1 and wt >= after
+                                 for r, c, wt in neighbours)

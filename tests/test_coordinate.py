@@ -1,0 +1,152 @@
+"""Local coordination (sim/coordinate.py): exact claims, follows and chains; no collision under
+the `pico` rules for any input; the per-agent form equals the batched one on the claims of the
+agents in view; the yield rule; PicoPolicy with it on is collision-free."""
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from sim.actions import DELTAS, EAST, NORTH, SOUTH, STAY, WEST
+from sim.coordinate import MAX_DEPTH, resolve, resolve_one, waiting, yielders, yields_one
+from sim.rules import Event, step
+from tests.test_export import exported, random_instance  # noqa: F401  (the exported-model fixture)
+
+
+def one(grid, pos, actions, prec, depth=MAX_DEPTH):
+    return resolve(np.asarray(grid, bool)[None], np.array(pos)[None], np.array(actions)[None],
+                   np.array(prec, float)[None], depth)[0].tolist()
+
+
+OPEN = np.zeros((3, 4), dtype=bool)
+
+
+def test_the_higher_priority_wins_an_empty_cell_then_the_lower_id():
+    pos = [(0, 0), (0, 2)]  # both want (0, 1)
+    assert one(OPEN, pos, [EAST, WEST], [0.1, 0.9]) == [STAY, WEST]
+    assert one(OPEN, pos, [EAST, WEST], [0.9, 0.1]) == [EAST, STAY]
+    assert one(OPEN, pos, [EAST, WEST], [0.5, 0.5]) == [EAST, STAY]  # tie: the lower id
+
+
+def test_following_goes_only_behind_a_lower_id_that_surely_leaves():
+    # 0 at (0,1) moves east into an empty cell; 1 at (0,0) follows it: 0 steps first, so it goes
+    assert one(OPEN, [(0, 1), (0, 0)], [EAST, EAST], [0, 0]) == [EAST, EAST]
+    # the same train with the ids the other way round: 1 would find 0 still there
+    assert one(OPEN, [(0, 0), (0, 1)], [EAST, EAST], [0, 0]) == [STAY, EAST]
+    # the leader loses its own cell to a higher priority: the follower stays too
+    pos = [(0, 1), (0, 0), (0, 3)]
+    assert one(OPEN, pos, [EAST, EAST, WEST], [0, 0, 1]) == [STAY, STAY, WEST]
+    # the leader stays: no follow
+    assert one(OPEN, [(0, 1), (0, 0)], [STAY, EAST], [0, 0]) == [STAY, STAY]
+
+
+def test_no_swaps_and_no_rotations():
+    assert one(OPEN, [(0, 0), (0, 1)], [EAST, WEST], [0, 0]) == [STAY, STAY]
+    square = [(0, 0), (0, 1), (1, 1), (1, 0)]  # a cycle of four, each into the next one's cell
+    assert one(OPEN, square, [EAST, SOUTH, WEST, NORTH], [0, 0, 0, 0]) == [STAY] * 4
+
+
+def test_chains_are_followed_down_to_the_depth():
+    # a train 3 -> 2 -> 1 -> 0 -> empty cell, ids decreasing towards the head
+    pos = [(0, 3), (0, 2), (0, 1), (0, 0)]
+    acts = [SOUTH, EAST, EAST, EAST]
+    assert one(OPEN, pos, acts, [0] * 4, depth=3) == acts
+    assert one(OPEN, pos, acts, [0] * 4, depth=2) == [SOUTH, EAST, EAST, STAY]
+    assert one(OPEN, pos, acts, [0] * 4, depth=0) == [SOUTH, STAY, STAY, STAY]
+    with pytest.raises(ValueError, match="depth"):
+        one(OPEN, pos, acts, [0] * 4, depth=MAX_DEPTH + 1)
+
+
+def test_moves_into_obstacles_and_off_the_map_become_stay():
+    grid = OPEN.copy()
+    grid[1, 1] = True
+    assert one(grid, [(0, 1), (0, 0)], [SOUTH, NORTH], [0, 0]) == [STAY, STAY]
+
+
+@st.composite
+def scenes(draw):
+    h, w = draw(st.integers(2, 7)), draw(st.integers(2, 7))
+    grid = np.array(draw(st.lists(st.booleans(), min_size=h * w, max_size=h * w)), bool).reshape(h, w)
+    free = np.argwhere(~grid)
+    if len(free) == 0:
+        grid[0, 0] = False
+        free = np.argwhere(~grid)
+    n = draw(st.integers(1, len(free)))
+    pick = draw(st.permutations(range(len(free))))[:n]
+    acts = draw(st.lists(st.integers(0, 4), min_size=n, max_size=n))
+    prec = draw(st.lists(st.sampled_from([0.0, 0.5, 1.0, 2.0]), min_size=n, max_size=n))  # ties too
+    return grid, free[pick], np.array(acts), np.array(prec)
+
+
+@settings(max_examples=300, deadline=None)
+@given(scenes(), st.integers(0, MAX_DEPTH))
+def test_every_resolved_move_goes_under_pico_and_only_moves_are_dropped(scene, depth):
+    grid, pos, acts, prec = scene
+    out = np.array(one(grid, pos, acts, prec, depth))
+    assert ((out == acts) | (out == STAY)).all()
+    _, ev = step(grid[None], pos[None], out[None], "pico")
+    assert (ev[0][out != STAY] == Event.MOVED).all()
+
+
+@settings(max_examples=150, deadline=None)
+@given(scenes(), st.integers(0, MAX_DEPTH))
+def test_per_agent_form_equals_batched_on_the_claims_in_view(scene, depth):
+    grid, pos, acts, prec = scene
+    want = one(grid, pos, acts, prec, depth)
+    tgt = pos + DELTAS[acts]
+    h, w = grid.shape
+    inside = (tgt >= 0).all(1) & (tgt[:, 0] < h) & (tgt[:, 1] < w)
+    free = inside.copy()
+    free[inside] = ~grid[tgt[inside, 0], tgt[inside, 1]]
+    claimed = np.where(free, acts, STAY)  # each agent drops its own blocked move
+    claims = [(i, *pos[i], claimed[i], prec[i]) for i in range(len(pos))]
+    for i in range(len(pos)):
+        view = [c for c in claims if max(abs(c[1] - pos[i][0]), abs(c[2] - pos[i][1])) <= 5]
+        assert resolve_one(i, view, depth) == want[i]
+
+
+def test_resolve_one_checks_its_claims():
+    with pytest.raises(ValueError, match="itself"):
+        resolve_one(3, [(0, 0, 0, EAST, 0.0)])
+    with pytest.raises(ValueError, match="more than one"):
+        resolve_one(0, [(0, 0, 0, EAST, 0.0), (0, 1, 1, STAY, 0.0)])
+
+
+def test_yield_rule():
+    pos = np.array([[(0, 0), (0, 1), (2, 2)]])
+    on_goal = np.array([[True, False, True]])
+    wait = waiting(np.array([[4, 3, 9]]), on_goal)
+    assert wait.tolist() == [[0, 3, 0]]
+    assert yielders(pos, on_goal, wait, after=3).tolist() == [[True, False, False]]
+    assert yielders(pos, on_goal, wait, after=4).tolist() == [[False, False, False]]
+    assert yields_one((0, 0), True, [(0, 1, 3), (2, 2, 0)], after=3)
+    assert not yields_one((0, 0), False, [(0, 1, 3)], after=3)
+    assert not yields_one((0, 0), True, [(1, 1, 9)], after=3)  # diagonal: not a 4-neighbour
+
+
+def test_coordinated_policy_never_collides(exported):
+    from models.export import load_model
+    from models.policy import PicoPolicy, PolicyConfig
+    from sim.env import BatchEnv
+
+    model = load_model(exported[1])
+    for cfg in (PolicyConfig(coordinate=True), PolicyConfig(coordinate=True, unstick=3, yield_after=2, goal_bias=1.0),
+                PolicyConfig(coordinate=True, priority="heuristic")):
+        env = BatchEnv([random_instance(40 + k, side=8, n=12) for k in range(3)], max_steps=30)
+        pol = PicoPolicy(model, cfg)
+        rng = np.random.default_rng(1)
+        pol.reset(env, rng)
+        while not env.done.all():
+            env.step(pol.act(env, rng))
+        assert env.counts["CA"].sum() == 0 and env.counts["CO"].sum() == 0 and env.counts["OOB"].sum() == 0
+        assert env.counts["moves"].sum() > 0
+
+
+def test_policy_config_checks_the_coordination_fields():
+    from models.policy import PolicyConfig
+    from sim.pibt import ShieldConfig
+
+    with pytest.raises(ValueError, match="yield_after"):
+        PolicyConfig(yield_after=-1)
+    with pytest.raises(ValueError, match="goal_bias"):
+        PolicyConfig(goal_bias=float("nan"))
+    with pytest.raises(ValueError, match="shield"):
+        PolicyConfig(shield=ShieldConfig(), coordinate=True)
