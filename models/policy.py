@@ -300,6 +300,7 @@ class AgentPolicy:
         self.model = _resolve(model)
         self.cfg = cfg
         self.agent_id = int(agent_id)
+        self.grid = None  # the static map (set_map), for goal_bias
 
     def reset(self, start, goal, tie_key: float = 0.0):
         """start/goal (row, col); tie_key: the agent's random key for heuristic-priority ties."""
@@ -313,17 +314,19 @@ class AgentPolicy:
         self.still, self.prev_pos = -1, np.array(self.pos)  # PolicyConfig.unstick (as in PicoPolicy)
         self._tick = None
         self.goal = tuple(int(v) for v in goal)
-        self.dist = None  # PolicyConfig.goal_bias: this agent's distance map, from set_map
+        self.dist = None  # PolicyConfig.goal_bias: this agent's distance map, made when first needed
 
     def set_map(self, grid) -> None:
-        """The static map (H, W) bool, for PolicyConfig.goal_bias (the agent's own distance map to
-        its goal; call after the goal is known)."""
-        self.dist = distance_maps(np.asarray(grid, dtype=bool), np.array([self.goal]))[0]
+        """The static map (H, W) bool or None, for PolicyConfig.goal_bias (kept over episodes)."""
+        self.grid = None if grid is None else np.asarray(grid, dtype=bool)
+        self.dist = None
 
     def set_goal(self, goal) -> None:
-        """The episode's goal, when it was not known at reset (only the heuristic priority's
-        mh_0 depends on it; encode takes the goal every tick)."""
+        """The episode's goal, when it was not known at reset (the heuristic priority's mh_0 and
+        goal_bias's distance map depend on it; encode takes the goal every tick)."""
         self.mh0 = int(manhattan(self.start, goal))
+        self.goal = tuple(int(v) for v in goal)
+        self.dist = None
 
     def memory(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The LSTM state (h, c) the next encode starts from."""
@@ -386,6 +389,11 @@ class AgentPolicy:
         return self._tick["stuck"]
 
     @property
+    def no_map(self) -> bool:
+        """Whether this tick's choice needed the map for goal_bias and had none (chosen without)."""
+        return self._tick.get("no_map", False)
+
+    @property
     def waiting(self) -> int:
         """Ticks this agent has not moved while off its goal (0 on it), announced in its beacons
         for the neighbours' PolicyConfig.yield_after."""
@@ -398,9 +406,10 @@ class AgentPolicy:
         `coordinate` this is the claim; settle() gives the action taken."""
         self._tick["logits"] = logits[0].numpy()
         scores = logits
-        if self.cfg.goal_bias:
+        self._tick["no_map"] = bool(self.cfg.goal_bias) and self.grid is None
+        if self.cfg.goal_bias and self.grid is not None:  # (without a map yet: no bias, flagged)
             if self.dist is None:
-                raise RuntimeError(f"agent {self.agent_id}: goal_bias needs the map (set_map) first")
+                self.dist = distance_maps(self.grid, np.array([self.goal]))[0]
             scores = logits - torch.from_numpy(self.cfg.goal_bias * next_cell_distance(self.dist[None], np.array([self.pos])))
         forced = self._tick["stuck"]
         if self.cfg.yield_after:

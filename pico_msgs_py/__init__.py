@@ -5,17 +5,17 @@ validates and raises a `SchemaError` subclass whose `reason` a node counts befor
 message. See pico_msgs_py.agent (protocol messages), .grid (map, poses, clock), .metrics
 (/diagnostics), .markers (RViz) and .topics (names and QoS). No torch here.
 """
-from .agent import ROLES, Beacon, Broadcast, ClusterMessage, Command, Intent, Observation
+from .agent import ROLES, Beacon, Broadcast, Claim, ClusterMessage, Command, Intent, Observation
 from .base import ANY, Expect
 from .errors import (REASONS, MalformedError, NonFiniteError, RangeError, SchemaError,
                      ShapeError, SpoofError, StaleTickError, UnknownAgentError, VersionError)
 from .grid import CellPose, GridFrame, GridMap, clock_msg, tick_time
 from .metrics import Metrics
 
-SCHEMAS = (Observation, Beacon, ClusterMessage, Broadcast, Command, Intent, GridMap, CellPose, Metrics)
+SCHEMAS = (Observation, Beacon, ClusterMessage, Broadcast, Command, Intent, Claim, GridMap, CellPose, Metrics)
 
 __all__ = [
-    "ANY", "Beacon", "Broadcast", "CellPose", "ClusterMessage", "Command", "Expect", "GridFrame",
+    "ANY", "Beacon", "Broadcast", "CellPose", "Claim", "ClusterMessage", "Command", "Expect", "GridFrame",
     "GridMap", "Intent", "MalformedError", "Metrics", "NonFiniteError", "Observation", "REASONS", "ROLES",
     "RangeError", "SCHEMAS", "SchemaError", "ShapeError", "SpoofError", "StaleTickError",
     "UnknownAgentError", "VersionError", "clock_msg", "tick_time",

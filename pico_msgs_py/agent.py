@@ -6,7 +6,7 @@ exactly.
   pico.obs/1        std_msgs/Float32MultiArray agent episode tick row col          goal vector (3, in the
                                                                                   data_offset prefix) +
                                                                                   fov (channel, row, col)
-  pico.beacon/1     std_msgs/Float32MultiArray agent tick row col role            priority (1)
+  pico.beacon/2     std_msgs/Float32MultiArray agent tick row col role waiting    priority (1)
   pico.cluster/1    std_msgs/Float32MultiArray agent head tick                    message (D); head:
                                                                                   own id = head, -1 =
                                                                                   undefined, else member
@@ -16,6 +16,9 @@ exactly.
                                                                                   stuck (0/1); sent
                                                                                   instead of pico.cmd
                                                                                   when the sim shields
+  pico.claim/1      std_msgs/Float32MultiArray agent tick row col action          priority (1); the move
+                                                                                  chosen, before local
+                                                                                  coordination settles it
 
 `agent` is always the sender. `tick` is the global sim tick (= /clock seconds), monotonic over
 episodes; `episode` counts episodes from 0 so an agent knows when to reset its memory.
@@ -128,10 +131,11 @@ class Beacon(Schema):
     """CBRP beacon an agent sends every tick: where it is, its CBRP election priority (higher
     leads: the learned priority logit or the heuristic -mh_t/mh_0; any finite float32, sent
     unchanged so that every peer ranks with exactly the value its sender computed) and its
-    current CBRP role (one of ROLES)."""
+    current CBRP role (one of ROLES); `waiting`: the ticks it has not moved while off its goal (0 on
+    it), for the neighbours' yield rule (models.policy.PolicyConfig.yield_after)."""
 
-    NAME, VERSION = "pico.beacon", 1
-    KEYS = ("agent", "tick", "row", "col", "role")
+    NAME, VERSION = "pico.beacon", 2
+    KEYS = ("agent", "tick", "row", "col", "role", "waiting")
     AXES = ("priority",)
 
     agent: int
@@ -140,11 +144,14 @@ class Beacon(Schema):
     col: int
     role: str
     priority: float
+    waiting: int = 0
 
     def __post_init__(self):
         n = self.NAME
-        for k in ("agent", "tick", "row", "col"):
+        for k in ("agent", "tick", "row", "col", "waiting"):
             object.__setattr__(self, k, check_int(n, k, getattr(self, k)))
+        if self.waiting < 0:
+            raise RangeError(n, f"waiting must be >= 0, got {self.waiting}")
         if self.role not in ROLES:
             raise RangeError(n, f"role {self.role!r} is not one of {ROLES}")
         try:
@@ -176,7 +183,7 @@ class Beacon(Schema):
         if len(msg.layout.dim) == 2 and msg.layout.dim[1].size != 1:
             raise ShapeError(cls.NAME, f"priority has size {msg.layout.dim[1].size}, expected 1")
         raw = parse_label(label, cls.NAME, cls.VERSION, cls.KEYS)
-        ints = _ints(cls.NAME, raw, ("agent", "tick", "row", "col"))
+        ints = _ints(cls.NAME, raw, ("agent", "tick", "row", "col", "waiting"))
         return cls(**ints, role=raw["role"], priority=_f32_values(msg)[0]).check(expect)
 
 
@@ -376,3 +383,58 @@ class Intent(Schema):
             raise ShapeError(cls.NAME, f"intent has {len(v)} values, expected {cls.SIZE}")
         fields = _ints(cls.NAME, parse_label(label, cls.NAME, cls.VERSION, cls.KEYS), cls.KEYS)
         return cls(**fields, logits=v[:N_ACTIONS], priority=v[N_ACTIONS], stuck=float(v[N_ACTIONS + 1])).check(expect)
+
+
+@dataclass(frozen=True)
+class Claim(Schema):
+    """Agent -> the agents in view, with local coordination on (sim/coordinate.py): the move it
+    chose this tick (its move into an obstacle or off the map already dropped) and its priority,
+    which ranks the claims on a contested cell. Every agent settles its own move from the claims of
+    the agents in its view."""
+
+    NAME, VERSION = "pico.claim", 1
+    KEYS = ("agent", "tick", "row", "col", "action")
+    AXES = ("priority",)
+
+    agent: int
+    tick: int
+    row: int
+    col: int
+    action: int
+    priority: float
+
+    def __post_init__(self):
+        n = self.NAME
+        for k in self.KEYS:
+            object.__setattr__(self, k, check_int(n, k, getattr(self, k)))
+        if not 0 <= self.action < N_ACTIONS:
+            raise RangeError(n, f"action {self.action} is not in 0..{N_ACTIONS - 1}")
+        object.__setattr__(self, "priority", float(float_array(n, "priority", self.priority, ())))
+
+    def check(self, expect: Expect = ANY) -> "Claim":
+        check_sender(self.NAME, self.agent, expect)
+        check_tick(self.NAME, self.tick, expect)
+        check_cell(self.NAME, "cell", self.row, self.col, expect)
+        return self
+
+    def _label(self) -> str:
+        return format_label(self.NAME, self.VERSION, {k: getattr(self, k) for k in self.KEYS})
+
+    def to_msg(self) -> Float32MultiArray:
+        return Float32MultiArray(layout=layout(self._label(), (("priority", 1),)), data=_f32_data([self.priority]))
+
+    def to_bytes(self) -> bytes:
+        return cdr.float32_multiarray(cdr.layout(self._label(), (("priority", 1),)), _F32.pack(self.priority))
+
+    @classmethod
+    def from_msg(cls, msg, expect: Expect = ANY) -> "Claim":
+        label, sizes = read_layout(cls.NAME, msg, cls.AXES, offset=0)
+        v = _f32_values(msg)
+        if sizes != (1,) or len(v) != 1:
+            raise ShapeError(cls.NAME, f"priority has {len(v)} values, expected 1")
+        fields = _ints(cls.NAME, parse_label(label, cls.NAME, cls.VERSION, cls.KEYS), cls.KEYS)
+        return cls(**fields, priority=v[0]).check(expect)
+
+    def as_tuple(self) -> tuple[int, int, int, int, float]:
+        """The form sim.coordinate.resolve_one takes: (id, row, col, action, priority)."""
+        return (self.agent, self.row, self.col, self.action, self.priority)

@@ -1,8 +1,8 @@
 """Every topic of the system, its type and its QoS, defined once.
 
 Layout (64 agents in mind, FACTS section 6): the sim talks to each agent on that agent's own
-topics under /agv_<id>; the agents talk to each other on three shared topics (beacons, cluster,
-broadcast) that each message's envelope addresses, so a process hosting many agents needs one
+topics under /agv_<id>; the agents talk to each other on shared topics (beacons, cluster,
+broadcast, and claims with local coordination on) that each message's envelope addresses, so a process hosting many agents needs one
 subscription per shared topic instead of one per peer (64 x 63 subscriptions cost 525 MB and
 seconds of discovery). Shared topics have 64 writers, hence depth 128 (depth 10 lost 23 %).
 
@@ -38,7 +38,7 @@ LATCHED_QOS = _qos(1, latched=True)            # /map, /agv_<id>/goal
 SENSOR_QOS = _qos(5, reliable=False)           # /agv_<id>/pose
 OBS_QOS = _qos(10)                             # /agv_<id>/obs
 COMMAND_QOS = _qos(10)                         # /agv_<id>/cmd, /agv_<id>/intent
-SHARED_QOS = _qos(SHARED_DEPTH)                # /pico/beacons, /pico/cluster, /pico/broadcast
+SHARED_QOS = _qos(SHARED_DEPTH)                # /pico/beacons, /pico/cluster, /pico/broadcast, /pico/claims
 CLOCK_QOS = _qos(1)                            # /clock (rclpy's time source reads it best effort)
 DIAGNOSTICS_QOS = _qos(10)                     # /diagnostics
 MARKERS_QOS = _qos(10)                         # /pico/markers (RViz subscribes reliable)
@@ -50,6 +50,7 @@ MARKERS = "/pico/markers"
 BEACONS = "/pico/beacons"
 CLUSTER = "/pico/cluster"
 BROADCAST = "/pico/broadcast"
+CLAIMS = "/pico/claims"
 
 SIM_NODE = "pico_sim"
 
@@ -111,9 +112,10 @@ TOPICS = (
     TopicSpec("/agv_<id>/goal", PoseStamped, LATCHED_QOS, "pico.pose/1", "sim", "RViz, tools"),
     TopicSpec("/agv_<id>/cmd", UInt8MultiArray, COMMAND_QOS, "pico.cmd/1", "agent <id>", "sim", "shield off"),
     TopicSpec("/agv_<id>/intent", Float32MultiArray, COMMAND_QOS, "pico.intent/1", "agent <id>", "sim", "shield on"),
-    TopicSpec(BEACONS, Float32MultiArray, SHARED_QOS, "pico.beacon/1", "agents", "agents"),
+    TopicSpec(BEACONS, Float32MultiArray, SHARED_QOS, "pico.beacon/2", "agents", "agents"),
     TopicSpec(CLUSTER, Float32MultiArray, SHARED_QOS, "pico.cluster/1", "agents", "agents, sim (markers)"),
     TopicSpec(BROADCAST, Float32MultiArray, SHARED_QOS, "pico.broadcast/1", "agents (heads)", "agents (members)"),
+    TopicSpec(CLAIMS, Float32MultiArray, SHARED_QOS, "pico.claim/1", "agents", "agents", "coordinate on"),
     TopicSpec(DIAGNOSTICS, DiagnosticArray, DIAGNOSTICS_QOS, "pico.metrics/1", "sim, agents", "tools"),
     TopicSpec(MARKERS, MarkerArray, MARKERS_QOS, "pico.markers/1", "sim", "RViz"),
 )

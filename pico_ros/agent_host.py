@@ -53,6 +53,8 @@ class AgentNode:
             "cluster": self.node.create_publisher(Float32MultiArray, t.CLUSTER, t.SHARED_QOS),
             "cast": self.node.create_publisher(Float32MultiArray, t.BROADCAST, t.SHARED_QOS),
         }
+        if cfg.coordinate:
+            self.pub["claim"] = self.node.create_publisher(Float32MultiArray, t.CLAIMS, t.SHARED_QOS)
         self.pub_cmd = None  # created once the peers are discovered (the sim waits for it)
         self.goal_msg, self.goal_fresh = None, False
         # raw: read with pico_msgs_py.cdr, ~30 us faster than a rosidl message (64 a tick)
@@ -141,9 +143,12 @@ class PeerRouter(PeerBus):
         self.on_command = self._maybe_report
 
         # raw: the bytes as sent, so our own echo is told apart without deserializing it
+        shared = [("beacon", t.BEACONS), ("cluster", t.CLUSTER), ("cast", t.BROADCAST)]
+        if cfg.coordinate:
+            shared.append(("claim", t.CLAIMS))
         self.subs = [node.create_subscription(Float32MultiArray, topic, lambda m, k=kind: self.receive(k, m),
                                               t.SHARED_QOS, raw=True)
-                     for kind, topic in (("beacon", t.BEACONS), ("cluster", t.CLUSTER), ("cast", t.BROADCAST))]
+                     for kind, topic in shared]
         node.create_subscription(OccupancyGrid, t.MAP, self._on_map, t.LATCHED_QOS)
         self.pub_diag = node.create_publisher(DiagnosticArray, t.DIAGNOSTICS, t.DIAGNOSTICS_QOS)
         self.timer = node.create_timer(POLL_PERIOD_S, self._on_timer)
@@ -152,6 +157,7 @@ class PeerRouter(PeerBus):
         self.nodes[agent.cfg.id] = agent
         self.agents[agent.cfg.id] = agent.core
 
+
     def _publish(self, agent_id: int, kind: str, ros_msg) -> None:
         self.nodes[agent_id].publish(kind, ros_msg)
 
@@ -159,9 +165,12 @@ class PeerRouter(PeerBus):
         from pico_msgs_py import GridMap, SchemaError
 
         try:
-            self.frame = GridMap.from_msg(msg).frame
+            gm = GridMap.from_msg(msg)
         except SchemaError as e:
             self.dropped[f"map_{e.reason}"] += 1
+            return
+        self.frame = gm.frame
+        self.add_map(gm.tick, gm.grid)
 
     def _on_timer(self) -> None:
         if not self.ready:

@@ -27,6 +27,11 @@ PicoPolicy of `pico eval`, which tests/test_ros_equivalence.py checks end to end
    /agv_<id>/cmd. With `shield` on the agent sends Intent(tick t, logits, priority, stuck) on
    /agv_<id>/intent instead, and the sim chooses the joint action (sim/pibt.py), since the shield
    needs every agent's ranked moves at once.
+4. Claims (only with `coordinate` on, sim/coordinate.py): the chosen move goes out as a Claim
+   (tick t, cell, action, priority) on /pico/claims instead of a command; the agent waits for the
+   claim of every agent in view, settles its move (AgentPolicy.settle: a move that would not surely
+   go under the pico rules becomes stay) and sends that as its Command. The yield rule
+   (`yield_after`) reads the neighbours' waiting ticks from their round-0 beacons.
 Beacons of one sender reach a receiver in publication order (reliable QoS, one writer), so the
 n-th beacon of agent j for tick t is its round n. Inboxes are sorted by id, so the float sums are
 the same whatever order messages arrive in.
@@ -41,6 +46,8 @@ fallback is counted and reported on /diagnostics):
                            that came (timeout_role)
   broadcast missing        the mean of the broadcasts that came, or the own message if none
                            (timeout_broadcast, own_message): as models.cbrp.receive_one does
+  claim missing            that agent is taken to stay where its beacon put it (timeout_claim); an
+                           agent in view that sent no beacon stands where it stands
   next obs before the end  the unfinished tick is abandoned (abandoned)
 Dropped, never used (counted by reason): malformed / out-of-range / non-finite messages (the
 pico_msgs_py schema errors), stale ticks, duplicates, and spoofed ones: a message that claims an
@@ -69,11 +76,11 @@ import numpy as np
 
 from models.cbrp import ROLE_NAMES
 from models.cbrp import Beacon as CBRPBeacon
-from pico_msgs_py import Beacon, Broadcast, ClusterMessage, Command, Intent, Observation
+from pico_msgs_py import Beacon, Broadcast, Claim, ClusterMessage, Command, Intent, Observation
 from sim.observe import AGENTS
 
-IDLE, BEACON, ROLE, CAST, DECIDE = "idle", "beacon", "role", "cast", "decide"
-PHASES = ("encode", "beacon", "role", "cast", "decide", "tick")  # latency report keys
+IDLE, BEACON, ROLE, CAST, DECIDE, CLAIM = "idle", "beacon", "role", "cast", "decide", "claim"
+PHASES = ("encode", "beacon", "role", "cast", "decide", "claim", "tick")  # latency report keys
 LATENCY_WINDOW = 512  # ticks of latencies kept per agent
 _ROLE_CODES = {name: code for code, name in ROLE_NAMES.items()}  # "head" -> cbrp.HEAD, ...
 
@@ -96,6 +103,8 @@ class AgentConfig:
     diagnostics_every: publish /diagnostics every that many ticks (0: never).
     shield: send the tick's Intent (logits, priority, stuck) instead of a Command, for a sim that
     runs the collision shield (the sim's `shield` parameter; both must agree).
+    coordinate / yield_after / goal_bias: models.policy.PolicyConfig's local coordination (claims
+    on /pico/claims), yield rule and distance bias (from /map); decentralised, any sim.
     """
 
     id: int = 0
@@ -113,6 +122,9 @@ class AgentConfig:
     settle_s: float = 0.5
     diagnostics_every: int = 16
     shield: bool = False
+    coordinate: bool = False
+    yield_after: int = 0
+    goal_bias: float = 0.0
 
     def __post_init__(self):
         if self.id < 0 or (self.n_agents and self.id >= self.n_agents):
@@ -131,10 +143,13 @@ class AgentConfig:
     def policy_config(self):
         from models.cbrp import CBRPConfig
         from models.policy import PolicyConfig
+        from sim.pibt import ShieldConfig
 
         cb = CBRPConfig(fov=self.fov, wait_steps=self.wait_steps, rounds_per_step=self.rounds_per_step,
                         tie_break=self.tie_break)
-        return PolicyConfig(cbrp=cb, mask=self.mask, unstick=self.unstick, priority=self.priority)
+        return PolicyConfig(cbrp=cb, mask=self.mask, unstick=self.unstick, priority=self.priority,
+                            coordinate=self.coordinate, yield_after=self.yield_after, goal_bias=self.goal_bias,
+                            shield=ShieldConfig() if self.shield else None)
 
 
 def coerce_config(values: dict) -> AgentConfig:
@@ -156,6 +171,7 @@ class TickBuffer:
     cells: dict = field(default_factory=dict)     # (row, col) -> sender, from round-0 beacons
     cluster: dict = field(default_factory=dict)   # sender -> ClusterMessage
     casts: dict = field(default_factory=dict)     # sender -> Broadcast
+    claims: dict = field(default_factory=dict)    # sender -> Claim
     local: list = field(default_factory=list)     # the local agents that have started this tick
     _seeing: dict = field(default_factory=dict)   # cell -> seeing(cell), while `local` is unchanged
 
@@ -275,11 +291,13 @@ class AgentCore:
             self.waiting.discard(sender)
         elif kind == "cast" and self.phase == CAST:
             self.waiting.discard(sender)
+        elif kind == "claim" and self.phase == CLAIM:
+            self.waiting.discard(sender)
         self.bus.dirty.add(self.id)  # advanced once the bus has delivered what it has
 
     def poll(self, now: float) -> None:
         """Apply the deadline of the current phase."""
-        if self.phase not in (IDLE, DECIDE) and now >= self.deadline:
+        if self.phase not in (IDLE, DECIDE) and now >= self.deadline:  # (CLAIM has one too)
             self._timeout()
             self.advance()
 
@@ -317,7 +335,8 @@ class AgentCore:
     def _beacon(self) -> Beacon:
         b = self.policy.beacon()
         self.role_name = ROLE_NAMES[int(b.role)]
-        return Beacon(self.id, self.tick, self.pos[0], self.pos[1], self.role_name, b.priority)
+        return Beacon(self.id, self.tick, self.pos[0], self.pos[1], self.role_name, b.priority,
+                      self.policy.waiting)
 
     def advance(self) -> None:
         """Move through every phase whose messages are all in."""
@@ -334,6 +353,10 @@ class AgentCore:
                 if self.waiting:
                     return
                 self._decide()
+            elif self.phase == CLAIM:
+                if self.waiting:
+                    return
+                self._settle()
             else:  # DECIDE: the bus calls finish()
                 return
 
@@ -386,17 +409,60 @@ class AgentCore:
         self.bus.request_act(self)  # the bus runs act (batched over the agents ready) -> finish()
 
     def finish(self, logits) -> None:
-        """act()'s logits (1, A) for this tick: choose the action and send the command."""
-        self.last_action = self.policy.choose(logits)
+        """act()'s logits (1, A) for this tick: choose the action and send the command (with
+        `coordinate`: the claim, and the command once the claims in view are in)."""
+        if self.cfg.goal_bias:  # the map of this tick's episode (maps are stamped with its first tick)
+            grid = self.bus.map_at(self.tick, self.episode_floor)
+            if grid is not self.policy.grid:
+                self.policy.set_map(grid)
+        self.last_action = self.policy.choose(logits, self._neighbours())
         if self.policy.stuck:
             self.counters["unstick_moves"] += 1  # a forced move (AgentConfig.unstick)
+        if self.policy.no_map:
+            self.counters["no_map"] += 1  # goal_bias without /map yet: chosen without the bias
         if self.cfg.shield:  # the sim picks the joint action from every agent's intent
             logits, priority, stuck = self.policy.shield_inputs()
             self._send(Intent(self.id, self.tick, logits, priority, stuck))
+        elif self.cfg.coordinate:
+            self._mark("decide", self.t_decide)
+            me, row, col, action, priority = self.policy.claim()
+            self.own_claim = Claim(me, self.tick, row, col, action, priority)
+            self._send(self.own_claim)
+            self.phase, self.round_t0 = CLAIM, self.clock()
+            self.deadline = self.round_t0 + self.cfg.phase_deadline_s
+            self.waiting = {j for j in self.peers if j not in self.buf.claims}
+            self.bus.dirty.add(self.id)
+            return
         else:
             self._send(Command(self.id, self.tick, self.last_action))
         self.phase = IDLE
         self._mark("decide", self.t_decide)
+        self._mark("tick", self.t_start)
+
+    def _neighbours(self) -> list[tuple[int, int, int]]:
+        """(row, col, waiting) of the agents in view, from their round-0 beacons (yield_after)."""
+        return [(b.row, b.col, b.waiting) for b in (self.buf.beacons[j][0] for j in sorted(self.peers))]
+
+    def _settle(self) -> None:
+        """All claims in view are in (or the deadline passed): settle the move, send the command."""
+        claims = [self.own_claim.as_tuple()]
+        for j in sorted(self.peers):
+            c = self.buf.claims.get(j)
+            if c is not None and (c.row, c.col) == self.peers[j]:
+                claims.append(c.as_tuple())
+                continue
+            if c is not None:
+                self.counters["spoofed"] += 1  # a claim from another cell than the sender's beacon
+            claims.append((j, *self.peers[j], 0, self.buf.beacons[j][0].priority))  # it stays put
+        taken = {self.pos} | set(self.peers.values())
+        for k, cell in enumerate(sorted(self.occupied - taken)):  # in view but silent: it stands there
+            claims.append((-1 - k, *cell, 0, 0.0))
+        self.last_action = self.policy.settle(claims)
+        if self.last_action != self.own_claim.action:
+            self.counters["claims_dropped"] += 1  # the move would not surely go: stayed
+        self._send(Command(self.id, self.tick, self.last_action))
+        self.phase = IDLE
+        self._mark("claim", self.round_t0)
         self._mark("tick", self.t_start)
 
     def _timeout(self) -> None:
@@ -411,6 +477,9 @@ class AgentCore:
             self.waiting = set()
         elif self.phase == CAST:
             self.counters["timeout_broadcast"] += 1
+            self.waiting = set()
+        elif self.phase == CLAIM:
+            self.counters["timeout_claim"] += 1
             self.waiting = set()
 
     # --- helpers ------------------------------------------------------------------------------
@@ -445,8 +514,9 @@ class PeerBus:
     messages coming back are recognised without parsing them. Work is queued and run by `run()`, never re-entered, so a poke never lands
     inside another agent's step."""
 
-    SCHEMAS = {"beacon": Beacon, "cluster": ClusterMessage, "cast": Broadcast}
-    KINDS = {Beacon: "beacon", ClusterMessage: "cluster", Broadcast: "cast", Command: "cmd", Intent: "cmd"}
+    SCHEMAS = {"beacon": Beacon, "cluster": ClusterMessage, "cast": Broadcast, "claim": Claim}
+    KINDS = {Beacon: "beacon", ClusterMessage: "cluster", Broadcast: "cast", Claim: "claim", Command: "cmd",
+             Intent: "cmd"}
 
     def __init__(self, cfg: AgentConfig, message_size: int, publish, batcher: "BatchingModule | None" = None):
         from pico_msgs_py import Expect
@@ -455,6 +525,7 @@ class PeerBus:
         self.radius = cfg.fov // 2
         self.agents: dict[int, AgentCore] = {}
         self.buffers: dict[int, TickBuffer] = {}
+        self.maps: dict[int, np.ndarray] = {}  # tick published -> obstacle grid (goal_bias)
         self.echo: dict[int, Counter] = {}  # tick -> fingerprints of our publications, awaiting their echo
         self.dropped: Counter = Counter()
         self.expect = {k: Expect(n_agents=self.n or None, dim=None if k == "beacon" else message_size)
@@ -468,6 +539,18 @@ class PeerBus:
         self.pending_obs: dict[int, tuple] = {}  # agent id -> (observation, arrival), waiting for the batch
         self.pending_act: list[AgentCore] = []    # agents whose act() runs once the bus is quiet
         self.t_first_obs = 0.0
+
+    def add_map(self, tick: int, grid) -> None:
+        """A map (H, W) bool published at `tick` (an episode's first); the newest few are kept."""
+        self.maps[int(tick)] = grid
+        for old in sorted(self.maps)[:-MAX_BUFFERED_TICKS]:
+            del self.maps[old]
+
+    def map_at(self, tick: int, floor: int = -1):
+        """The map in force at `tick` of an episode that began after tick `floor`: the newest
+        published in (floor, tick] (None: this episode's map has not come yet)."""
+        got = [t for t in self.maps if floor < t <= tick]
+        return self.maps[max(got)] if got else None
 
     def buffer(self, tick: int) -> TickBuffer:
         buf = self.buffers.get(tick)
@@ -580,7 +663,7 @@ class PeerBus:
             buf.heard.setdefault(j, []).append(CBRPBeacon(j, msg.priority, cell, _ROLE_CODES[msg.role]))
             buf.cells[cell] = j
         else:
-            box = buf.cluster if kind == "cluster" else buf.casts
+            box = {"cluster": buf.cluster, "cast": buf.casts, "claim": buf.claims}[kind]
             if j in box:
                 self.dropped["duplicate"] += 1
                 return

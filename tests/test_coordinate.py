@@ -150,3 +150,27 @@ def test_policy_config_checks_the_coordination_fields():
         PolicyConfig(goal_bias=float("nan"))
     with pytest.raises(ValueError, match="shield"):
         PolicyConfig(shield=ShieldConfig(), coordinate=True)
+
+
+def test_a_late_goal_gives_the_agent_the_distance_map_of_that_goal(exported):
+    import torch
+
+    from models.export import load_model
+    from models.policy import AgentPolicy, PolicyConfig
+    from sim.distance import distance_maps
+    from sim.observe import observe
+
+    inst = random_instance(5, side=8, n=2)
+    a = AgentPolicy(load_model(exported[1]), 0, PolicyConfig(goal_bias=1.0))
+    start, goal = tuple(inst.starts[0]), tuple(inst.goals[0])
+    a.reset(start, start)  # the goal has not come yet (ROS: separate topics)
+    a.set_map(inst.grid)
+    a.set_goal(goal)
+    obs, gv = observe(inst.grid[None], inst.starts[None], inst.goals[None], 11)
+    a.encode(obs[0, 0], gv[0, 0], start, goal)
+    a.choose(torch.zeros(1, 5))
+    assert a.goal == goal and np.array_equal(a.dist, distance_maps(inst.grid, np.array([goal]))[0])
+    assert not a.no_map
+    a.set_map(None)
+    a.choose(torch.zeros(1, 5))
+    assert a.no_map  # no map: chosen without the bias, flagged for the agent's counters

@@ -33,7 +33,7 @@ def obs(**kw):
 
 SAMPLES = [
     obs(),
-    pm.Beacon(agent=3, tick=12, row=4, col=5, role="head", priority=0.73),
+    pm.Beacon(agent=3, tick=12, row=4, col=5, role="head", priority=0.73, waiting=6),
     pm.ClusterMessage(agent=3, head=7, tick=12, vector=np.linspace(-1, 1, 32)),
     pm.Broadcast(agent=7, tick=12, to=(3, 5, 9), vector=np.arange(32) / 7),
     pm.Command(agent=3, tick=12, action=4),
@@ -41,6 +41,7 @@ SAMPLES = [
                resolution=0.5, tick=40),
     pm.Metrics("pico_sim", episode=2, tick=40, values={"CA": 3, "CR": 0.1, "instance": "a b.map"}),
     pm.Intent(agent=3, tick=12, logits=[2.5, -1.0, 0.25, 3.0, -7.5], priority=-0.375, stuck=True),
+    pm.Claim(agent=3, tick=12, row=4, col=5, action=2, priority=-1.625),
 ]
 
 
@@ -78,7 +79,9 @@ def test_map_rows_are_flipped_north_up():
 def test_command_and_beacon_labels():
     assert SAMPLES[4].to_msg().layout.dim[0].label == "pico.cmd/1 agent=3 tick=12"
     assert list(SAMPLES[4].to_msg().data) == [4]
-    assert SAMPLES[1].to_msg().layout.dim[0].label == "pico.beacon/1 agent=3 tick=12 row=4 col=5 role=head"
+    assert SAMPLES[1].to_msg().layout.dim[0].label == "pico.beacon/2 agent=3 tick=12 row=4 col=5 role=head waiting=6"
+    assert SAMPLES[8].to_msg().layout.dim[0].label == "pico.claim/1 agent=3 tick=12 row=4 col=5 action=2"
+    assert SAMPLES[8].as_tuple() == (3, 4, 5, 2, -1.625)
 
 
 @settings(max_examples=40, deadline=None)
@@ -167,7 +170,7 @@ CASES = [
     (pm.Command, lambda: std_msgs.UInt8MultiArray(data=[1]), pm.ANY, pm.MalformedError),
     (pm.Command, lambda: with_data(SAMPLES[4].to_msg(), [1, 2]), pm.ANY, pm.ShapeError),
     (pm.Command, lambda: with_data(SAMPLES[4].to_msg(), [5]), pm.ANY, pm.RangeError),
-    (pm.Beacon, lambda: relabel(SAMPLES[1].to_msg(), "pico.beacon/1 agent=3 tick=12 row=4 col=5 role=king"), pm.ANY, pm.RangeError),
+    (pm.Beacon, lambda: relabel(SAMPLES[1].to_msg(), "pico.beacon/2 agent=3 tick=12 row=4 col=5 role=king waiting=0"), pm.ANY, pm.RangeError),
     (pm.Beacon, lambda: with_data(SAMPLES[1].to_msg(), [float("inf")]), pm.ANY, pm.NonFiniteError),
     (pm.Beacon, lambda: with_data(SAMPLES[1].to_msg(), [float("nan")]), pm.ANY, pm.NonFiniteError),
     (pm.Observation, lambda: with_data(obs().to_msg(), [0.6, -0.8, 5.0] + [0.5] * 484), pm.ANY, pm.RangeError),
@@ -198,6 +201,14 @@ CASES = [
     (pm.Intent, lambda: with_data(SAMPLES[7].to_msg(), [0.0] * 6), pm.ANY, pm.ShapeError),
     (pm.Intent, lambda: pm.Intent(2, 12, np.zeros(5), 0.0, False).to_msg(), E, pm.SpoofError),
     (pm.Intent, lambda: pm.Intent(3, 11, np.zeros(5), 0.0, False).to_msg(), E, pm.StaleTickError),
+    (pm.Beacon, lambda: relabel(SAMPLES[1].to_msg(), "pico.beacon/2 agent=3 tick=12 row=4 col=5 role=head waiting=-1"), pm.ANY, pm.RangeError),
+    (pm.Beacon, lambda: relabel(SAMPLES[1].to_msg(), "pico.beacon/1 agent=3 tick=12 row=4 col=5 role=head"), pm.ANY, pm.VersionError),
+    (pm.Claim, lambda: relabel(SAMPLES[8].to_msg(), "pico.claim/1 agent=3 tick=12 row=4 col=5 action=5"), pm.ANY, pm.RangeError),
+    (pm.Claim, lambda: with_data(SAMPLES[8].to_msg(), [float("nan")]), pm.ANY, pm.NonFiniteError),
+    (pm.Claim, lambda: with_data(SAMPLES[8].to_msg(), [0.0, 1.0]), pm.ANY, pm.ShapeError),
+    (pm.Claim, lambda: pm.Claim(2, 12, 4, 5, 1, 0.0).to_msg(), E, pm.SpoofError),
+    (pm.Claim, lambda: pm.Claim(3, 11, 4, 5, 1, 0.0).to_msg(), E, pm.StaleTickError),
+    (pm.Claim, lambda: pm.Claim(3, 12, 10, 0, 1, 0.0).to_msg(), E, pm.RangeError),
 ]
 
 
@@ -256,10 +267,10 @@ def test_topics_table():
     names = [t.name for t in topics.TOPICS]
     assert names == ["/map", "/clock", "/agv_<id>/obs", "/agv_<id>/pose", "/agv_<id>/goal",
                      "/agv_<id>/cmd", "/agv_<id>/intent", "/pico/beacons", "/pico/cluster", "/pico/broadcast",
-                     "/diagnostics", "/pico/markers"]
+                     "/pico/claims", "/diagnostics", "/pico/markers"]
     assert topics.TOPIC_BY_NAME["/agv_<id>/cmd"].resolve(7) == topics.cmd_topic(7) == "/agv_7/cmd"
     assert topics.TOPIC_BY_NAME["/agv_<id>/intent"].resolve(7) == topics.intent_topic(7) == "/agv_7/intent"
-    assert [t.only_when for t in topics.TOPICS if t.only_when] == ["shield off", "shield on"]
+    assert [t.only_when for t in topics.TOPICS if t.only_when] == ["shield off", "shield on", "coordinate on"]
     m = topics.TOPIC_BY_NAME["/map"]
     assert (m.type_name, m.qos.depth, m.qos.durability.name, m.qos.reliability.name) == \
         ("nav_msgs/msg/OccupancyGrid", 1, "TRANSIENT_LOCAL", "RELIABLE")

@@ -37,9 +37,13 @@ def model_file(tmp_path_factory):
     return path
 
 
-def batched_paths(model_file, inst, mask=True, unstick=0, shield=None):
+COORDINATED = {"coordinate": True, "yield_after": 1, "goal_bias": 0.05}  # a small bias: the random model still wanders
+
+
+def batched_paths(model_file, inst, mask=True, unstick=0, shield=None, local=None):
     env = BatchEnv([inst], max_steps=256)
-    cfg = PolicyConfig(mask=mask, unstick=unstick, shield=None if shield is None else ShieldConfig(beta=shield))
+    cfg = PolicyConfig(mask=mask, unstick=unstick, shield=None if shield is None else ShieldConfig(beta=shield),
+                       **(local or {}))
     pol = PicoPolicy(load_model(model_file), cfg)
     rng = np.random.default_rng(0)
     pol.reset(env, rng)
@@ -53,8 +57,9 @@ def batched_paths(model_file, inst, mask=True, unstick=0, shield=None):
     return [[[c, r] for r, c in p] for p in paths], env.records()[0], heads, forced
 
 
-@pytest.mark.parametrize("unstick,shield", [(0, None), (4, None), (4, 0.05)], ids=["greedy", "unstick", "shield"])
-def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path, unstick, shield):
+@pytest.mark.parametrize("unstick,shield,local", [(0, None, None), (4, None, None), (4, 0.05, None), (2, None, COORDINATED)],
+                         ids=["greedy", "unstick", "shield", "coordinate"])
+def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path, unstick, shield, local):
     m = benchmarks_dir() / CELL / "id00.map"
     if not m.exists():
         pytest.skip(f"benchmark instance {m} not available")
@@ -64,7 +69,9 @@ def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path, unstick
     run = ros_launch([sys.executable, "-m", "pico_ros.cli", "run", "--map", str(m), "--model", str(model_file),
                       "--procs", "2", "--mask", "--unstick", str(unstick), "--json", str(out), "--gif", str(gif), "--logs", str(tmp_path / "logs"),
                       "--timeout", "150", "--phase-deadline", "3", "--cmd-deadline", "10"]
-                     + ([] if shield is None else ["--shield", str(shield)]), "pico_run")
+                     + ([] if shield is None else ["--shield", str(shield)])
+                     + ([] if local is None else ["--coordinate", "--yield", str(local["yield_after"]),
+                                                  "--goal-bias", str(local["goal_bias"])]), "pico_run")
     assert run.wait(180) == 0, run.log()
 
     res = json.loads(out.read_text())
@@ -72,8 +79,8 @@ def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path, unstick
     cell = res["cells"][0]
     assert (cell["size"], cell["agents"], cell["density"], cell["episodes"]) == (20, 8, 0.2, 1)
     rec = cell["records"][0]
-    want_paths, want_rec, heads, forced = batched_paths(model_file, inst, unstick=unstick, shield=shield)
-    if shield is None:
+    want_paths, want_rec, heads, forced = batched_paths(model_file, inst, unstick=unstick, shield=shield, local=local)
+    if shield is None and local is None:
         assert (forced > 0) == (unstick > 0)  # with --unstick the rule fired, on both sides alike
     steps = len(want_paths[0])  # 257 unless the episode was solved
     assert len(rec["paths"]) == 8 and len(rec["paths"][0]) == steps
@@ -83,11 +90,13 @@ def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path, unstick
         assert got_t == want_t, f"step {t}: ROS {got_t} != batched {want_t}"
     for k in ("CA", "CO", "OOB", "SR", "MS", "TM", "moves", "SOC"):
         assert rec[k] == want_rec[k], k
-    assert rec["moves"] > (1000 if shield is None else 100) and len(heads) >= 2  # a real trajectory, with clusters
-    if shield is not None:
-        assert rec["CA"] == 0 and want_rec["CA"] == 0  # the shield's joint actions never bump
+    assert rec["moves"] > (1000 if shield is None and local is None else 100) and len(heads) >= 2  # a real trajectory, with clusters
+    if shield is not None or local is not None:
+        assert rec["CA"] == 0 and want_rec["CA"] == 0  # the shield's joint actions / settled claims never bump
+    if local is not None:
+        assert res["ros"]["claims_dropped"] > 0  # the claims did turn moves into stays
     # The same records as `pico eval`'s own path (sim.evaluate.run_batch with the pico planner).
-    opts = {"model": str(model_file), "mask": True, "unstick": unstick, "shield": shield}
+    opts = {"model": str(model_file), "mask": True, "unstick": unstick, "shield": shield, **(local or {})}
     ev = run_batch(make_planner("pico", opts), [inst], EvalConfig(),
                    np.random.default_rng(0))[0]
     assert {k: rec[k] for k in ("CA", "CO", "SR", "MS", "TM")} == {k: ev[k] for k in ("CA", "CO", "SR", "MS", "TM")}

@@ -47,6 +47,13 @@ def add_arguments(p):
     p.add_argument("--shield", type=float, nargs="?", const=ShieldConfig().beta, default=None, metavar="BETA",
                    help="the sim chooses the joint action with the PIBT collision shield from the agents' intents "
                         f"(sim/pibt.py; BETA: distance weight, default {ShieldConfig().beta:g})")
+    p.add_argument("--coordinate", action="store_true",
+                   help="agents settle their moves from the claims of the agents in view on /pico/claims "
+                        "(sim/coordinate.py: decentralised, no move collides)")
+    p.add_argument("--yield", dest="yield_after", type=int, default=0, metavar="K",
+                   help="an agent on its goal steps aside when a neighbour has waited K ticks off its goal (0: off)")
+    p.add_argument("--goal-bias", type=float, default=0.0, metavar="BETA",
+                   help="agents rank moves by logit - BETA * their distance to go on /map (0: off)")
     p.add_argument("--cmd-deadline", type=float, default=1.0, help="sim: seconds to wait for the commands of a tick")
     p.add_argument("--phase-deadline", type=float, default=0.3, help="agents: seconds a protocol phase waits for peers")
     p.add_argument("--timeout", type=float, default=0.0, help="stop the run after this many seconds (0: none)")
@@ -136,7 +143,7 @@ def results_json(sim_out: dict, inst, map_path: Path, agent_stats: list[dict], w
     fallbacks = {}
     for rep in agents.values():
         for k, v in rep.items():
-            if (k.startswith("timeout") or k in ("own_message", "abandoned", "spoofed", "stale")) and v:
+            if (k.startswith("timeout") or k in ("own_message", "abandoned", "spoofed", "stale", "no_map")) and v:
                 fallbacks[k] = fallbacks.get(k, 0) + v
     return {
         "planner": "pico-ros", "rules": cfg["rules"], "max_steps": cfg["max_steps"], "seed": cfg["seed"],
@@ -147,6 +154,7 @@ def results_json(sim_out: dict, inst, map_path: Path, agent_stats: list[dict], w
                 "agent_fallbacks": dict(sorted(fallbacks.items())),
                 "unstick_moves": sum(rep.get("unstick_moves", 0) for rep in agents.values()),
                 "shield_beta": cfg.get("shield_beta") if cfg.get("shield") else None,  # None: no shield
+                "claims_dropped": sum(rep.get("claims_dropped", 0) for rep in agents.values()),
                 "agents": dict(sorted(agents.items(), key=lambda kv: int(kv[0])))},
     }
 
@@ -167,6 +175,9 @@ class Job:
     mask: bool = False
     unstick: int = 0
     shield: float | None = None  # the shield's beta (None: off)
+    coordinate: bool = False
+    yield_after: int = 0
+    goal_bias: float = 0.0
     cmd_deadline: float = 1.0
     phase_deadline: float = 0.3
     timeout: float = 0.0  # stop after this many seconds (0: none)
@@ -188,7 +199,9 @@ def agent_argv(job: Job, k: int, ids) -> list[str]:
             "-p", f"stats_file:={job.log_dir / f'agents{k}.json'}", "-p", f"rounds_per_step:={job.rounds_per_step}",
             "-p", f"mask:={'true' if job.mask else 'false'}", "-p", f"unstick:={int(job.unstick)}",
             "-p", f"phase_deadline_s:={float(job.phase_deadline)}",
-            "-p", f"shield:={'false' if job.shield is None else 'true'}"]
+            "-p", f"shield:={'false' if job.shield is None else 'true'}",
+            "-p", f"coordinate:={'true' if job.coordinate else 'false'}", "-p", f"yield_after:={int(job.yield_after)}",
+            "-p", f"goal_bias:={float(job.goal_bias)}"]
 
 
 def sim_argv(job: Job) -> list[str]:
@@ -285,8 +298,9 @@ def run(args) -> int:
     job = Job(map_path, scen_path, inst.n_agents, split_ids(inst.n_agents, args.procs, args.agents_per_proc),
               model, Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-run-")),
               episodes=args.episodes, max_steps=args.max_steps, rounds_per_step=args.rounds_per_step,
-              mask=args.mask, unstick=args.unstick, shield=args.shield, cmd_deadline=args.cmd_deadline, phase_deadline=args.phase_deadline,
-              timeout=args.timeout)
+              mask=args.mask, unstick=args.unstick, shield=args.shield, coordinate=args.coordinate,
+              yield_after=args.yield_after, goal_bias=args.goal_bias, cmd_deadline=args.cmd_deadline,
+              phase_deadline=args.phase_deadline, timeout=args.timeout)
     env = child_env()
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
     say(f"pico run: {inst.n_agents} agents in {len(job.groups)} process(es) on {map_path.name}, "
@@ -305,7 +319,8 @@ def run(args) -> int:
           f"dropped peer messages {sum(ros['dropped_peer_messages'].values())}, "
           f"agent fallbacks {ros['agent_fallbacks'] or 'none'}, "
           + (f"unstick moves {ros['unstick_moves']}, " if args.unstick else "")
-          + (f"shield on (beta {args.shield:g}), " if args.shield is not None else "") + f"wall {r.wall_s:.1f} s")
+          + (f"shield on (beta {args.shield:g}), " if args.shield is not None else "")
+          + (f"claims dropped {ros.get('claims_dropped', 0)}, " if args.coordinate else "") + f"wall {r.wall_s:.1f} s")
     if args.json:
         out = Path(args.json)
         out.parent.mkdir(parents=True, exist_ok=True)
