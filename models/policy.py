@@ -75,6 +75,9 @@ class PolicyConfig:
     # Moves ranked by logit - goal_bias * the BFS distance to go of the cell they lead to, from
     # the agent's own distance map of the (known, static) map (0 = off: the paper's observation).
     goal_bias: float = 0.0
+    # With coordinate: an agent that stayed while an agent of higher priority claimed its cell
+    # takes its best valid move other than staying at the next tick (steps out of the way).
+    make_way: bool = False
 
     def __post_init__(self):
         if self.priority not in PRIORITIES:
@@ -88,6 +91,8 @@ class PolicyConfig:
             raise ValueError(f"PolicyConfig.yield_after must be an int >= 0, got {self.yield_after!r}")
         if not (np.isfinite(self.goal_bias) and self.goal_bias >= 0):
             raise ValueError(f"PolicyConfig.goal_bias must be a finite float >= 0, got {self.goal_bias!r}")
+        if self.make_way and not self.coordinate:
+            raise ValueError("PolicyConfig.make_way needs coordinate (it reads the claims)")
         if self.shield is not None and (self.coordinate or self.goal_bias or self.yield_after):
             raise ValueError("PolicyConfig: the shield chooses the joint action itself; coordinate, "
                              "yield_after and goal_bias are for the decentralised policy")
@@ -197,6 +202,7 @@ class PicoPolicy:
         self.still = np.full((b, n), -1, dtype=np.int64)
         self.prev_pos = np.array(env.pos, dtype=np.int64)
         self.grid = np.asarray(env.grid, dtype=bool)
+        self.asked = np.zeros((b, n), dtype=bool)  # PolicyConfig.make_way, from the last tick's claims
         # PolicyConfig.goal_bias: each agent's own distance map (B, N, H, W)
         self.dist = (np.stack([distance_maps(g, gl) for g, gl in zip(env.grid, env.goals)])
                      if self.cfg.goal_bias else None)
@@ -270,12 +276,18 @@ class PicoPolicy:
         forced = stuck
         if self.cfg.yield_after:
             forced = stuck | coordinate.yielders(pos, (pos == goals).all(-1), wait, self.cfg.yield_after)
+        if self.cfg.make_way:
+            asked = self.asked if full else self.asked[rows]
+            forced = asked if forced is None else forced | asked
         flat_obs = obs.reshape((b * n,) + obs.shape[2:])
         act = choose_actions(scores, flat_obs, self.cfg.mask, None if forced is None else forced.ravel())
         if not self.cfg.coordinate:
             return act.reshape(b, n)
         claims = drop_blocked(act, flat_obs).reshape(b, n)
-        return coordinate.resolve(self.grid if full else self.grid[rows], pos, claims, p)
+        settled = coordinate.resolve(self.grid if full else self.grid[rows], pos, claims, p)
+        if self.cfg.make_way:
+            self.asked[slice(None) if full else rows] = coordinate.asked(pos, claims, settled, p)
+        return settled
 
     def _stuck(self, pos, goals, rows) -> tuple[np.ndarray, np.ndarray]:
         """PolicyConfig.unstick / yield_after: which agents of these episodes take a forced move
@@ -315,6 +327,7 @@ class AgentPolicy:
         self._tick = None
         self.goal = tuple(int(v) for v in goal)
         self.dist = None  # PolicyConfig.goal_bias: this agent's distance map, made when first needed
+        self.asked = False  # PolicyConfig.make_way, from the last tick's claims
 
     def set_map(self, grid) -> None:
         """The static map (H, W) bool or None, for PolicyConfig.goal_bias (kept over episodes)."""
@@ -352,7 +365,7 @@ class AgentPolicy:
         else:
             p = float(heuristic_priority(manhattan(pos, goal), self.mh0, self.tie_key))
         self._tick = {"obs": obs, "features": feats, "priority": p, "message": msg[0].numpy(),
-                      "stuck": bool(stuck), "waiting": int(wait), "on_goal": tuple(self.pos) == tuple(goal)}
+                      "stuck": bool(stuck), "waiting": int(wait)}
         return p, self._tick["message"]
 
     @property
@@ -413,7 +426,9 @@ class AgentPolicy:
             scores = logits - torch.from_numpy(self.cfg.goal_bias * next_cell_distance(self.dist[None], np.array([self.pos])))
         forced = self._tick["stuck"]
         if self.cfg.yield_after:
-            forced = forced or coordinate.yields_one(self.pos, self._tick["on_goal"], neighbours, self.cfg.yield_after)
+            forced = forced or coordinate.yields_one(self.pos, self.pos == self.goal, neighbours, self.cfg.yield_after)
+        if self.cfg.make_way:
+            forced = forced or self.asked
         act = choose_actions(scores, self._tick["obs"][None], self.cfg.mask, np.array([forced]))
         self._tick["claim"] = int(drop_blocked(act, self._tick["obs"][None])[0])
         return int(act[0])
@@ -425,7 +440,11 @@ class AgentPolicy:
 
     def settle(self, claims: Iterable[tuple[int, int, int, int, float]]) -> int:
         """The action taken, from the claims heard (own included; sim.coordinate.resolve_one)."""
-        return coordinate.resolve_one(self.agent_id, claims)
+        claims = list(claims)
+        action = coordinate.resolve_one(self.agent_id, claims)
+        if self.cfg.make_way:
+            self.asked = coordinate.asked_one(self.agent_id, claims, action)
+        return action
 
     def shield_inputs(self) -> tuple[np.ndarray, float, bool]:
         """After choose(): what the collision shield takes from this agent for the tick (its row of
@@ -451,7 +470,7 @@ def _config(o: dict, priority: str) -> PolicyConfig:
     return PolicyConfig(mask=bool(o.get("mask", False)), unstick=int(o.get("unstick") or 0), priority=priority,
                         shield=None if beta is None else ShieldConfig(beta=float(beta)),
                         coordinate=bool(o.get("coordinate", False)), yield_after=int(o.get("yield_after") or 0),
-                        goal_bias=float(o.get("goal_bias") or 0.0))
+                        goal_bias=float(o.get("goal_bias") or 0.0), make_way=bool(o.get("make_way", False)))
 
 
 def make_planner(options: dict | None = None) -> PicoPolicy:

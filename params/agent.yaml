@@ -20,3 +20,7 @@
     settle_s: 0.5             # then this much longer, before announcing readiness
     diagnostics_every: 16     # ticks between /diagnostics reports (0: never)
     shield: false             # send intents (logits, priority) instead of commands, for a sim with shield: true
+    coordinate: false         # settle moves from the claims of the agents in view (/pico/claims): no collisions
+    yield_after: 0            # on the goal: step aside for a neighbour waiting K ticks off its goal (0: off)
+    goal_bias: 0.0            # rank moves by logit - BETA * own distance to go on /map (0: off)
+    make_way: false           # with coordinate: stayed while a higher priority claimed my cell -> step aside

@@ -171,6 +171,9 @@ class PeerRouter(PeerBus):
             return
         self.frame = gm.frame
         self.add_map(gm.tick, gm.grid)
+        for a in self.nodes.values():  # goals that came before the map's frame: read them now
+            if a.goal_fresh:
+                a._read_goal()
 
     def _on_timer(self) -> None:
         if not self.ready:

@@ -27,16 +27,22 @@ from sim.actions import DELTAS
 MAX_DEPTH = 3  # chains beyond this would need claims from outside the field of view
 
 
+def _rank(ids: np.ndarray, precedence: np.ndarray) -> np.ndarray:
+    """(B,N) -> one rank per agent, larger first: higher precedence, then the lower id."""
+    b, n = ids.shape
+    order = np.lexsort((-ids, precedence), axis=-1)
+    rank = np.empty_like(order)
+    np.put_along_axis(rank, order, np.broadcast_to(np.arange(n), (b, n)), axis=1)
+    return rank
+
+
 def _claims(here: np.ndarray, there: np.ndarray, moving: np.ndarray, ids: np.ndarray,
             precedence: np.ndarray, cells: int, depth: int) -> np.ndarray:
     """The rule on flat cell indices. here/there (B,N) cells, moving (B,N) bool, ids (B,N) int
     (the id order of the pico rules), precedence (B,N) float -> (B,N) bool: the moves that go."""
     b, n = here.shape
     rows = np.arange(b)[:, None]
-    # one rank per agent: higher precedence first, then the lower id
-    order = np.lexsort((-ids, precedence), axis=-1)
-    rank = np.empty_like(order)
-    np.put_along_axis(rank, order, np.broadcast_to(np.arange(n), (b, n)), axis=1)
+    rank = _rank(ids, precedence)
     best = np.full((b, cells), -1, dtype=np.int64)
     np.maximum.at(best, (np.repeat(np.arange(b), n), np.where(moving, there, 0).ravel()),
                   np.where(moving, rank, -1).ravel())
@@ -100,6 +106,30 @@ def resolve_one(me: int, claims, depth: int = MAX_DEPTH) -> int:
                    (act != 0)[None], ids[None], np.array([x[4] for x in claims], np.float64)[None],
                    int(size[0]) * w, depth)
     return int(act[k[0]]) if goes[0, k[0]] else 0
+
+
+def asked(pos: np.ndarray, claimed: np.ndarray, settled: np.ndarray, precedence: np.ndarray) -> np.ndarray:
+    """Batched: pos (B,N,2), the claimed and settled actions (B,N), precedence (B,N) -> (B,N) bool:
+    the agents that stay this tick while an agent of higher precedence claimed their cell (the
+    make-way rule: they step aside at the next tick)."""
+    pos = np.asarray(pos, dtype=np.int64)
+    b, n = settled.shape
+    ids = np.broadcast_to(np.arange(n), (b, n))
+    rank = _rank(ids, np.asarray(precedence, np.float64))
+    tgt = pos + DELTAS[np.asarray(claimed, np.int64)]
+    wants = (np.asarray(claimed) != 0)[:, :, None] & (tgt[:, :, None, :] == pos[:, None, :, :]).all(-1)  # [b, j, i]
+    higher = rank[:, :, None] > rank[:, None, :]
+    return (np.asarray(settled) == 0) & (wants & higher).any(1)
+
+
+def asked_one(me: int, claims, settled: int) -> bool:
+    """Per agent, from the claims heard (as resolve_one takes them) and its own settled action."""
+    if settled != 0:
+        return False
+    ranks = {c[0]: (c[4], -c[0]) for c in claims}
+    mine = next(c for c in claims if c[0] == me)
+    return any(c[3] != 0 and (c[1] + DELTAS[c[3]][0], c[2] + DELTAS[c[3]][1]) == (mine[1], mine[2])
+               and ranks[c[0]] > ranks[me] for c in claims if c[0] != me)
 
 
 def waiting(still: np.ndarray, on_goal: np.ndarray) -> np.ndarray:

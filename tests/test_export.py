@@ -118,7 +118,7 @@ def test_policy_deterministic_by_seed(exported, priority):
     assert (r1[-1] == cbrp.HEAD).any()  # an election happened
 
 
-COORDINATED = PolicyConfig(unstick=3, yield_after=1, coordinate=True, goal_bias=1.0)
+COORDINATED = PolicyConfig(unstick=3, yield_after=1, coordinate=True, goal_bias=1.0, make_way=True)
 
 
 @pytest.mark.parametrize("cfg", [PolicyConfig(cbrp=cbrp.CBRPConfig(rounds_per_step=2), mask=True),
@@ -154,6 +154,8 @@ def test_per_agent_pipeline_equals_batched(exported, cfg):
             got = np.array([a.settle([c for c in claims if max(abs(c[1] - a.pos[0]), abs(c[2] - a.pos[1])) <= 5])
                             for a in agents])
             settled += int((chosen != got).sum())
+            assert [a.asked for a in agents] == batched.asked[0].tolist()  # make_way's flags for the next tick
+            forced += sum(a.asked for a in agents)
         assert [a.state.role for a in agents] == batched.state.role[0].tolist()
         assert np.allclose([a._tick["received"] for a in agents], batched.last["received"][0], atol=1e-5)
         assert np.array_equal(got, want)
@@ -161,7 +163,7 @@ def test_per_agent_pipeline_equals_batched(exported, cfg):
         forced += sum(a.stuck for a in agents)
         env.step(want[None])
         env2.step(got[None])
-    assert forced > 0 or not cfg.unstick  # the rule did fire
+    assert forced > 0 or not cfg.unstick  # the rule (unstick, or make_way) did fire
     assert settled > 0 or not cfg.coordinate  # some claim was turned into a stay
 
 

@@ -54,6 +54,9 @@ def add_arguments(p):
                    help="an agent on its goal steps aside when a neighbour has waited K ticks off its goal (0: off)")
     p.add_argument("--goal-bias", type=float, default=0.0, metavar="BETA",
                    help="agents rank moves by logit - BETA * their distance to go on /map (0: off)")
+    p.add_argument("--make-way", action="store_true",
+                   help="with --coordinate: an agent that stayed while a higher-priority agent claimed its cell "
+                        "steps aside at the next tick")
     p.add_argument("--cmd-deadline", type=float, default=1.0, help="sim: seconds to wait for the commands of a tick")
     p.add_argument("--phase-deadline", type=float, default=0.3, help="agents: seconds a protocol phase waits for peers")
     p.add_argument("--timeout", type=float, default=0.0, help="stop the run after this many seconds (0: none)")
@@ -178,6 +181,7 @@ class Job:
     coordinate: bool = False
     yield_after: int = 0
     goal_bias: float = 0.0
+    make_way: bool = False
     cmd_deadline: float = 1.0
     phase_deadline: float = 0.3
     timeout: float = 0.0  # stop after this many seconds (0: none)
@@ -201,7 +205,7 @@ def agent_argv(job: Job, k: int, ids) -> list[str]:
             "-p", f"phase_deadline_s:={float(job.phase_deadline)}",
             "-p", f"shield:={'false' if job.shield is None else 'true'}",
             "-p", f"coordinate:={'true' if job.coordinate else 'false'}", "-p", f"yield_after:={int(job.yield_after)}",
-            "-p", f"goal_bias:={float(job.goal_bias)}"]
+            "-p", f"goal_bias:={float(job.goal_bias)}", "-p", f"make_way:={'true' if job.make_way else 'false'}"]
 
 
 def sim_argv(job: Job) -> list[str]:
@@ -299,7 +303,7 @@ def run(args) -> int:
               model, Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-run-")),
               episodes=args.episodes, max_steps=args.max_steps, rounds_per_step=args.rounds_per_step,
               mask=args.mask, unstick=args.unstick, shield=args.shield, coordinate=args.coordinate,
-              yield_after=args.yield_after, goal_bias=args.goal_bias, cmd_deadline=args.cmd_deadline,
+              yield_after=args.yield_after, goal_bias=args.goal_bias, make_way=args.make_way, cmd_deadline=args.cmd_deadline,
               phase_deadline=args.phase_deadline, timeout=args.timeout)
     env = child_env()
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))

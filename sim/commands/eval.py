@@ -40,6 +40,9 @@ def add_arguments(p):
     p.add_argument("--goal-bias", type=float, default=0.0, metavar="BETA",
                    help="learned planners: rank moves by logit - BETA * the distance to go from the agent's own "
                         "distance map of the known map (0: off, the paper's observation)")
+    p.add_argument("--make-way", action="store_true",
+                   help="learned planners, with --coordinate: an agent that stayed while a higher-priority agent "
+                        "claimed its cell steps aside at the next tick")
     p.add_argument("--eps", type=float, default=2.0, help="ODrM* inflation")
     p.add_argument("--time-limit", type=float, default=12.0, help="ODrM* time limit per instance (s)")
     p.add_argument("--json", default=None, help="write results here")
@@ -50,7 +53,7 @@ def run(args) -> int:
     from sim.evaluate import EvalConfig, evaluate, format_table, load_suite
 
     opts = {"model": args.model, "mask": args.mask, "unstick": args.unstick, "shield": args.shield,
-            "coordinate": args.coordinate, "yield_after": args.yield_after, "goal_bias": args.goal_bias,
+            "coordinate": args.coordinate, "yield_after": args.yield_after, "goal_bias": args.goal_bias, "make_way": args.make_way,
             "eps": args.eps, "time_limit": args.time_limit, "rules": args.rules}
     try:  # a missing model or suite, a malformed map: one clear line, no traceback
         suite = load_suite(args.suite, args.per_cell)
