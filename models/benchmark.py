@@ -4,7 +4,9 @@ Targets (issue 4): encode + act for one agent p50 <= 1 ms (what a ROS agent node
 tick); 64 agents batched p50 <= 5 ms (what the batched evaluator runs per episode and tick).
 Also printed: the whole batched tick for 64 agents (encode, CBRP election and routing, act), and
 the collision shield's joint action for them (sim/pibt.py, on a 20x20 map with 10 % obstacles,
-larger for more than 90 agents).
+larger for more than 90 agents), and local coordination (sim/coordinate.py): one agent settling its
+move from the claims of the agents in its view, as a ROS agent does each tick, and the batched
+resolution for all of them.
 `--eval K`: the batched evaluator's wall time on the first K episodes of the 8- and 16-agent,
 obstacle-free 20x20 benchmark cells, stepping the finished episodes through the network as well
 (as before) against skipping them (PicoPolicy.act), with the identical outcomes checked.
@@ -97,13 +99,16 @@ def run_benchmark(args) -> int:
             tb = _time(lambda: step(*batch), args.calls)
             tt = _time(tick, args.calls)
         ts = _time(_shield_tick(n, rng), args.calls)
+        one_claim, all_claims = _coordinate_calls(n, rng)
+        tc1, tcb = _time(one_claim, args.calls), _time(all_claims, args.calls)
     print(f"model: {label}; {args.threads} thread(s); {args.calls} calls each")
     rows = [(f"encode+act, 1 agent", t1, TARGET_ONE_MS), (f"encode+act, {n} agents batched", tb, TARGET_BATCH_MS),
-            (f"full tick (+CBRP), {n} agents", tt, None), (f"collision shield, {n} agents", ts, None)]
+            (f"full tick (+CBRP), {n} agents", tt, None), (f"collision shield, {n} agents", ts, None),
+            ("settle from the claims in view, 1 agent", tc1, None), (f"coordination batched, {n} agents", tcb, None)]
     for name, t, target in rows:
         p50, p99 = np.percentile(t, 50), np.percentile(t, 99)
         verdict = "" if target is None else f"  target p50 <= {target:g} ms: {'met' if p50 <= target else 'MISSED'}"
-        print(f"  {name:<34} p50 {p50:7.3f} ms  p99 {p99:7.3f} ms{verdict}")
+        print(f"  {name:<40} p50 {p50:7.3f} ms  p99 {p99:7.3f} ms{verdict}")
     if args.eval:
         with tempfile.TemporaryDirectory() as tmp:
             eval_skip(_model(args.model, tmp)[0], args.eval)
@@ -124,6 +129,22 @@ def _shield_tick(n: int, rng: np.random.Generator):
     shield.reset(grid[None], goals)
     logits, prio = rng.normal(size=(1, n, 5)), rng.random((1, n))
     return lambda: shield.actions(pos, logits, prio)
+
+
+def _coordinate_calls(n: int, rng: np.random.Generator):
+    """Two calls on the shield's map and agents with random moves and priorities: one agent (the
+    most crowded view) settling from the claims in its 11x11 view, and the batched resolution."""
+    from sim.coordinate import resolve, resolve_one
+
+    side = max(20, int(np.ceil(np.sqrt(4 * n / 0.9))))
+    grid = rng.random((side, side)) < 0.1
+    free = np.argwhere(~grid)
+    pos = free[rng.permutation(len(free))[:n]][None]
+    acts, prio = rng.integers(0, 5, size=(1, n)), rng.random((1, n))
+    view = [np.abs(pos[0] - p).max(-1) <= 5 for p in pos[0]]
+    me = int(np.argmax([v.sum() for v in view]))
+    claims = [(j, *pos[0, j], int(acts[0, j]), float(prio[0, j])) for j in np.flatnonzero(view[me])]
+    return (lambda: resolve_one(me, claims)), (lambda: resolve(grid[None], pos, acts, prio))
 
 
 def eval_skip(model, episodes: int) -> list[dict]:

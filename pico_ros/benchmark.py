@@ -40,6 +40,9 @@ def add_arguments(p):
     p.add_argument("--model", default=None, help="model file (default: the shipped one, else a random-init "
                                                  "model of the default size)")
     p.add_argument("--json", default=None, help="write the figures here")
+    p.add_argument("--coordinate", action="store_true",
+                   help="the agents run local coordination as recommended (--coordinate --unstick 10 --yield 5 "
+                        "--goal-bias 1 --make-way): one more message round per tick")
     p.add_argument("--protocol", action="store_true",
                    help="only the agents' protocol and model, in-process, without DDS: CPU ms per tick of "
                         "one process hosting all agents (parsing observations, encode, CBRP, messages "
@@ -123,8 +126,11 @@ def _clock_watch():
     return node, ex, seen
 
 
+COORDINATED = {"coordinate": True, "unstick": 10, "yield_after": 5, "goal_bias": 1.0, "make_way": True}
+
+
 def run_layout(procs: int, per_proc: int, map_path: Path, n_agents: int, steps: int, model: str, tmp: Path,
-               watch) -> dict:
+               watch, local: dict | None = None) -> dict:
     from pico_ros.commands.run import Job, run_job, split_ids
     from pico_ros.env import child_env
 
@@ -133,7 +139,7 @@ def run_layout(procs: int, per_proc: int, map_path: Path, n_agents: int, steps: 
     groups = split_ids(n_agents, procs, per_proc)
     job = Job(map_path, map_path.with_suffix(".scen"), n_agents, groups, model,
               tmp / f"{procs}x{per_proc}", max_steps=steps, cmd_deadline=5.0, phase_deadline=2.0,
-              timeout=600.0)
+              timeout=600.0, **(local or {}))
     sampler = Sampler()
 
     def on_poll(kids):
@@ -273,12 +279,14 @@ def run_benchmark(args) -> int:
     model, model_name = _model(args.model, tmp)
     load0 = os.getloadavg()[0]
     print(f"pico bench ros: {args.agents} agents on {map_path.name}, {args.steps} ticks per layout, model "
-          f"{model_name}, {os.cpu_count()} CPUs, load average {load0:.2f}")
+          f"{model_name}, {os.cpu_count()} CPUs, load average {load0:.2f}"
+          + (", local coordination on (claims round)" if args.coordinate else ""))
     watch = _clock_watch()
     rows = []
     try:
         for procs, per in layouts:
-            rows.append(run_layout(procs, per, map_path, args.agents, args.steps, model, tmp, watch))
+            rows.append(run_layout(procs, per, map_path, args.agents, args.steps, model, tmp, watch,
+                                   COORDINATED if args.coordinate else None))
             print(f"  {rows[-1]['layout']}: {rows[-1]['ticks_per_s']} ticks/s", flush=True)
     finally:
         import rclpy

@@ -1,6 +1,6 @@
 """Plots of `pico eval` results against the paper, and of training logs (`pico plot`).
 
-Eval inputs are `pico eval --json` files or model cards (their `eval`, `eval_unstick`, `eval_shield` blocks):
+Eval inputs are `pico eval --json` files or model cards (their `eval`, `eval_unstick`, `eval_shield`, `eval_coordinate` blocks):
 one panel per (map size, agent count), the metric over obstacle density, one line per input, the
 paper's PICO dashed where it published the metric. Training logs are JSON lines (`log.jsonl` of
 `pico train`): the chosen keys over wall-clock minutes, train and validation rows apart.

@@ -57,10 +57,11 @@ class Wire:
         self.queue: list[tuple[str, object]] = []
         self.commands: dict[int, Command] = {}
         self.mute: set[int] = set()
+        self.block: set[tuple[int, str]] = set()  # (agent, kind) never sent: one message kind lost
 
     def publisher(self):
         def publish(agent_id, kind, ros_msg):
-            if agent_id in self.mute:
+            if agent_id in self.mute or (agent_id, kind) in self.block:
                 return
             if kind == "cmd":
                 c = Command.from_msg(deserialize_message(ros_msg, UInt8MultiArray))
@@ -110,6 +111,8 @@ def run_ros_like(model, inst, cfg, split, steps, order_seed=0, batch=False, goal
     """goals_at: the tick before whose observations the goals (stamped 0) arrive (None: never)."""
     clock = Clock()
     wire, cores = make_fleet(model, cfg, split, clock, batch=batch)
+    for bus in wire.buses:
+        bus.add_map(0, inst.grid)  # as /map, stamped with the episode's first tick
     env = BatchEnv([inst], max_steps=steps)
     rng = np.random.default_rng(order_seed)
     acts = []
@@ -157,6 +160,37 @@ def test_protocol_equals_batched_policy(model, rounds, split, batch):
         assert not bus.dropped
         if batch and len(bus.agents) > 1:
             assert bus.batcher.batched == 14 * len(bus.agents)  # every tick, the first (a reset) too
+
+
+@pytest.mark.parametrize("split", [[[0, 1, 2, 3, 4, 5]], [[0, 2, 4], [1, 3, 5]]])
+def test_local_coordination_equals_batched_policy(model, split):
+    inst = random_instance(8, side=7, n=6, density=0.1)
+    cfg = AgentConfig(n_agents=6, coordinate=True, unstick=3, yield_after=1, goal_bias=1.0, make_way=True)
+    want, _ = batched(model, inst, cfg.policy_config(), 16)
+    got, cores, _ = run_ros_like(model, inst, cfg, split, 16, batch=len(split) > 1, goals_at=0)
+    assert np.array_equal(got, want)
+    total = sum((c.counters for c in cores.values()), start=__import__("collections").Counter())
+    assert total["claims_dropped"] > 0 and total["ticks"] == 6 * 16
+    assert not any(k.startswith("timeout") or k in ("spoofed", "no_map", "abandoned") for k in total)
+
+
+def test_a_lost_claim_times_out_and_its_agent_is_taken_to_stay(model):
+    inst = line_instance(3)
+    cfg = AgentConfig(n_agents=3, phase_deadline_s=0.2, coordinate=True)
+    clock = Clock()
+    wire, cores = make_fleet(model, cfg, [[0, 1], [2]], clock)
+    wire.block = {(2, "claim")}
+    env = BatchEnv([inst], max_steps=5)
+    feed(env, cores, 0)
+    wire.deliver()
+    assert sorted(wire.commands) == [2]  # 0 and 1 wait for agent 2's claim
+    assert cores[0].phase == "claim" and cores[1].phase == "claim"
+    clock.t = 0.25
+    cores[0].bus.poll(clock.t)
+    wire.deliver()
+    assert sorted(wire.commands) == [0, 1, 2]
+    assert cores[0].counters["timeout_claim"] == 1 and cores[1].counters["timeout_claim"] == 1
+    assert cores[2].counters["timeout_claim"] == 0
 
 
 def test_unstick_with_goals_that_arrive_after_the_first_observations(model):

@@ -148,6 +148,7 @@ def test_bench_model_prints_the_shield_timing(capsys):
     assert run_benchmark(p.parse_args(["--calls", "3", "--agents", "16"])) == 0
     out = capsys.readouterr().out
     assert "collision shield, 16 agents" in out and "p50" in out
+    assert "settle from the claims in view, 1 agent" in out and "coordination batched, 16 agents" in out
 
 
 def test_pibt_planner_swaps_two_agents_without_collisions():
