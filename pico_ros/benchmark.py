@@ -41,8 +41,8 @@ def add_arguments(p):
                                                  "model of the default size)")
     p.add_argument("--json", default=None, help="write the figures here")
     p.add_argument("--coordinate", action="store_true",
-                   help="the agents run local coordination as recommended (--coordinate --unstick 10 --yield 5 "
-                        "--goal-bias 1 --make-way): one more message round per tick")
+                   help="the agents run the recommended local coordination (pico_ros.commands.run.COORDINATED, "
+                        "as `pico demo`): one more message round per tick")
     p.add_argument("--protocol", action="store_true",
                    help="only the agents' protocol and model, in-process, without DDS: CPU ms per tick of "
                         "one process hosting all agents (parsing observations, encode, CBRP, messages "
@@ -124,9 +124,6 @@ def _clock_watch():
     ex = EventsExecutor()
     ex.add_node(node)
     return node, ex, seen
-
-
-COORDINATED = {"coordinate": True, "unstick": 10, "yield_after": 5, "goal_bias": 1.0, "make_way": True}
 
 
 def run_layout(procs: int, per_proc: int, map_path: Path, n_agents: int, steps: int, model: str, tmp: Path,
@@ -251,6 +248,7 @@ def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str) -> dict:
 
 
 def run_benchmark(args) -> int:
+    from pico_ros.commands.run import COORDINATED
     from pico_ros.env import apply_ros_env
     from sim.paths import benchmarks_dir
 
@@ -286,7 +284,7 @@ def run_benchmark(args) -> int:
     try:
         for procs, per in layouts:
             rows.append(run_layout(procs, per, map_path, args.agents, args.steps, model, tmp, watch,
-                                   COORDINATED if args.coordinate else None))
+                                   COORDINATED if args.coordinate else None))  # (pico_ros.commands.run)
             print(f"  {rows[-1]['layout']}: {rows[-1]['ticks_per_s']} ticks/s", flush=True)
     finally:
         import rclpy

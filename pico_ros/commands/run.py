@@ -64,6 +64,18 @@ def add_arguments(p):
     p.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
+# The recommended decentralised setting, chosen on the validation suite (models/README.md):
+# `pico demo` and `pico bench ros --coordinate` run it; Job fields.
+COORDINATED = {"coordinate": True, "unstick": 10, "yield_after": 5, "goal_bias": 2.0, "make_way": True}
+
+
+def coordinated_flags() -> list[str]:
+    """COORDINATED as `pico run` flags."""
+    c = COORDINATED
+    return ["--coordinate", "--unstick", str(c["unstick"]), "--yield", str(c["yield_after"]),
+            "--goal-bias", f"{c['goal_bias']:g}"] + (["--make-way"] if c["make_way"] else [])
+
+
 def split_ids(n: int, procs: int, per_proc: int = 0) -> list[list[int]]:
     """Agent ids 0..n-1 in contiguous groups: `per_proc` each, else `procs` groups as even as possible."""
     if n < 1:
