@@ -101,10 +101,12 @@ def run_benchmark(args) -> int:
         ts = _time(_shield_tick(n, rng), args.calls)
         one_claim, all_claims = _coordinate_calls(n, rng)
         tc1, tcb = _time(one_claim, args.calls), _time(all_claims, args.calls)
+        tl1 = _time(_learn_call(rng), args.calls)
     print(f"model: {label}; {args.threads} thread(s); {args.calls} calls each")
     rows = [(f"encode+act, 1 agent", t1, TARGET_ONE_MS), (f"encode+act, {n} agents batched", tb, TARGET_BATCH_MS),
             (f"full tick (+CBRP), {n} agents", tt, None), (f"collision shield, {n} agents", ts, None),
-            ("settle from the claims in view, 1 agent", tc1, None), (f"coordination batched, {n} agents", tcb, None)]
+            ("settle from the claims in view, 1 agent", tc1, None), (f"coordination batched, {n} agents", tcb, None),
+            ("learn_distance (LRTA* update), 1 agent", tl1, None)]
     for name, t, target in rows:
         p50, p99 = np.percentile(t, 50), np.percentile(t, 99)
         verdict = "" if target is None else f"  target p50 <= {target:g} ms: {'met' if p50 <= target else 'MISSED'}"
@@ -145,6 +147,18 @@ def _coordinate_calls(n: int, rng: np.random.Generator):
     me = int(np.argmax([v.sum() for v in view]))
     claims = [(j, *pos[0, j], int(acts[0, j]), float(prio[0, j])) for j in np.flatnonzero(view[me])]
     return (lambda: resolve_one(me, claims)), (lambda: resolve(grid[None], pos, acts, prio))
+
+
+def _learn_call(rng: np.random.Generator):
+    """One agent's learn_distance on its own distance map of a 20x20 map with 10 % obstacles."""
+    from sim.distance import distance_maps, learn_distance
+
+    grid = rng.random((20, 20)) < 0.1
+    free = np.argwhere(~grid)
+    pos, goal = free[rng.permutation(len(free))[:2]]
+    dist = distance_maps(grid, goal[None])[None]
+    moves = rng.random((1, 1, 5)) < 0.5
+    return lambda: learn_distance(dist, pos[None, None], moves, np.array([[False]]))
 
 
 def eval_skip(model, episodes: int) -> list[dict]:

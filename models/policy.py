@@ -15,7 +15,8 @@ Each tick, for every agent:
      `pico` rules becomes "stay" (sim.coordinate; decentralised, no move collides); with
      `yield_after` K an agent on its goal steps aside when a neighbour has waited K ticks off its
      goal, and `goal_bias` ranks the moves by logit minus beta * the distance to go (from the
-     agent's own distance map of the known map);
+     agent's own distance map of the known map, which `learn_distance` raises where the agent
+     gets stuck: LRTA*'s update, sim.distance.learn_distance);
   7. or (`shield`) the joint action is chosen from all agents' logits by the collision
      shield (sim.pibt: PIBT, ranking moves by logit minus beta * the distance to go).
 
@@ -37,7 +38,7 @@ import torch
 
 from sim import coordinate
 from sim.actions import DELTAS
-from sim.distance import distance_maps, next_cell_distance
+from sim.distance import distance_maps, learn_distance, next_cell_distance
 from sim.observe import AGENTS, OBSTACLES, observe
 from sim.pibt import Shield, ShieldConfig
 
@@ -78,6 +79,9 @@ class PolicyConfig:
     # With coordinate: an agent that stayed while an agent of higher priority claimed its cell
     # takes its best valid move other than staying at the next tick (steps out of the way).
     make_way: bool = False
+    # With goal_bias: each tick the agent raises the distance of its own cell to 1 + the least
+    # distance among its free neighbours (LRTA*'s update), so loops around blocked cells unwind.
+    learn_distance: bool = False
 
     def __post_init__(self):
         if self.priority not in PRIORITIES:
@@ -93,6 +97,8 @@ class PolicyConfig:
             raise ValueError(f"PolicyConfig.goal_bias must be a finite float >= 0, got {self.goal_bias!r}")
         if self.make_way and not self.coordinate:
             raise ValueError("PolicyConfig.make_way needs coordinate (it reads the claims)")
+        if self.learn_distance and not self.goal_bias:
+            raise ValueError("PolicyConfig.learn_distance needs goal_bias (it learns the distances the bias reads)")
         if self.shield is not None and (self.coordinate or self.goal_bias or self.yield_after):
             raise ValueError("PolicyConfig: the shield chooses the joint action itself; coordinate, "
                              "yield_after and goal_bias are for the decentralised policy")
@@ -272,6 +278,10 @@ class PicoPolicy:
         scores = logits
         if self.cfg.goal_bias:
             dist = self.dist if full else self.dist[rows]
+            if self.cfg.learn_distance:  # (a copy for a subset of rows: written back)
+                learn_distance(dist, pos, valid_actions(obs), (pos == goals).all(-1))
+                if not full:
+                    self.dist[rows] = dist
             scores = logits - torch.from_numpy(self.cfg.goal_bias * next_cell_distance(dist, pos).reshape(b * n, -1))
         forced = stuck
         if self.cfg.yield_after:
@@ -423,6 +433,9 @@ class AgentPolicy:
         if self.cfg.goal_bias and self.grid is not None:  # (without a map yet: no bias, flagged)
             if self.dist is None:
                 self.dist = distance_maps(self.grid, np.array([self.goal]))[0]
+            if self.cfg.learn_distance:
+                learn_distance(self.dist[None], np.array([self.pos]), valid_actions(self._tick["obs"])[None],
+                               np.array([self.pos == self.goal]))
             scores = logits - torch.from_numpy(self.cfg.goal_bias * next_cell_distance(self.dist[None], np.array([self.pos])))
         forced = self._tick["stuck"]
         if self.cfg.yield_after:
@@ -470,7 +483,8 @@ def _config(o: dict, priority: str) -> PolicyConfig:
     return PolicyConfig(mask=bool(o.get("mask", False)), unstick=int(o.get("unstick") or 0), priority=priority,
                         shield=None if beta is None else ShieldConfig(beta=float(beta)),
                         coordinate=bool(o.get("coordinate", False)), yield_after=int(o.get("yield_after") or 0),
-                        goal_bias=float(o.get("goal_bias") or 0.0), make_way=bool(o.get("make_way", False)))
+                        goal_bias=float(o.get("goal_bias") or 0.0), make_way=bool(o.get("make_way", False)),
+                        learn_distance=bool(o.get("learn_distance", False)))
 
 
 def make_planner(options: dict | None = None) -> PicoPolicy:

@@ -24,3 +24,4 @@
     yield_after: 0            # on the goal: step aside for a neighbour waiting K ticks off its goal (0: off)
     goal_bias: 0.0            # rank moves by logit - BETA * own distance to go on /map (0: off)
     make_way: false           # with coordinate: stayed while a higher priority claimed my cell -> step aside
+    learn_distance: false     # with goal_bias: raise my cell's distance where I get stuck (LRTA*)

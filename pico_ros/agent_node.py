@@ -103,9 +103,9 @@ class AgentConfig:
     diagnostics_every: publish /diagnostics every that many ticks (0: never).
     shield: send the tick's Intent (logits, priority, stuck) instead of a Command, for a sim that
     runs the collision shield (the sim's `shield` parameter; both must agree).
-    coordinate / yield_after / goal_bias / make_way: models.policy.PolicyConfig's local coordination
-    (claims on /pico/claims), yield rule, distance bias (from /map) and make-way rule; decentralised,
-    any sim.
+    coordinate / yield_after / goal_bias / make_way / learn_distance: models.policy.PolicyConfig's
+    local coordination (claims on /pico/claims), yield rule, distance bias (from /map), make-way
+    rule and LRTA* distance learning; decentralised, any sim.
     """
 
     id: int = 0
@@ -127,6 +127,7 @@ class AgentConfig:
     yield_after: int = 0
     goal_bias: float = 0.0
     make_way: bool = False
+    learn_distance: bool = False
 
     def __post_init__(self):
         if self.id < 0 or (self.n_agents and self.id >= self.n_agents):
@@ -151,7 +152,7 @@ class AgentConfig:
                         tie_break=self.tie_break)
         return PolicyConfig(cbrp=cb, mask=self.mask, unstick=self.unstick, priority=self.priority,
                             coordinate=self.coordinate, yield_after=self.yield_after, goal_bias=self.goal_bias,
-                            make_way=self.make_way,
+                            make_way=self.make_way, learn_distance=self.learn_distance,
                             shield=ShieldConfig() if self.shield else None)
 
 

@@ -165,7 +165,8 @@ def test_protocol_equals_batched_policy(model, rounds, split, batch):
 @pytest.mark.parametrize("split", [[[0, 1, 2, 3, 4, 5]], [[0, 2, 4], [1, 3, 5]]])
 def test_local_coordination_equals_batched_policy(model, split):
     inst = random_instance(8, side=7, n=6, density=0.1)
-    cfg = AgentConfig(n_agents=6, coordinate=True, unstick=3, yield_after=1, goal_bias=1.0, make_way=True)
+    cfg = AgentConfig(n_agents=6, coordinate=True, unstick=3, yield_after=1, goal_bias=1.0, make_way=True,
+                      learn_distance=True)
     want, _ = batched(model, inst, cfg.policy_config(), 16)
     got, cores, _ = run_ros_like(model, inst, cfg, split, 16, batch=len(split) > 1, goals_at=0)
     assert np.array_equal(got, want)

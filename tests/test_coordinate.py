@@ -174,3 +174,53 @@ def test_a_late_goal_gives_the_agent_the_distance_map_of_that_goal(exported):
     a.set_map(None)
     a.choose(torch.zeros(1, 5))
     assert a.no_map  # no map: chosen without the bias, flagged for the agent's counters
+
+
+# ---- learn_distance (sim.distance.learn_distance: LRTA*'s update of the agent's own map) ----
+
+from sim.distance import distance_maps, learn_distance  # noqa: E402
+
+FREE = np.ones(5, dtype=bool)
+
+
+def test_learn_distance_raises_a_cell_whose_way_on_is_blocked():
+    grid = np.zeros((3, 3), dtype=bool)
+    dist = distance_maps(grid, np.array([(0, 2)]))  # (1, 3, 3): (0,0) is 2 away
+    learn_distance(dist, np.array([(0, 0)]), FREE[None], np.array([False]))
+    assert dist[0, 0, 0] == 2  # the way on (east, 1) is free: nothing to learn
+    free = FREE.copy()
+    free[EAST] = False  # an agent stands east: the best free neighbour is south, 3 away
+    learn_distance(dist, np.array([(0, 0)]), free[None], np.array([False]))
+    assert dist[0].tolist() == [[4, 1, 0], [3, 2, 1], [4, 3, 2]]  # only the agent's cell rose
+    learn_distance(dist, np.array([(0, 1)]), np.zeros((1, 5), bool), np.array([False]))
+    assert dist[0, 0, 1] == 1  # no free neighbour: unchanged
+    on_goal = distance_maps(grid, np.array([(0, 2)]))
+    learn_distance(on_goal, np.array([(0, 2)]), np.array([[True, False, True, True, True]]), np.array([True]))
+    assert on_goal[0, 0, 2] == 0  # the goal stays 0
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(1, 5), ticks=st.integers(1, 8))
+def test_learned_distances_only_rise_and_only_where_agents_stand(seed, n, ticks):
+    rng = np.random.default_rng(seed)
+    grid = rng.random((6, 6)) < 0.2
+    free_cells = np.argwhere(~grid)
+    goals = free_cells[rng.choice(len(free_cells), n)]
+    dist = distance_maps(grid, goals).astype(np.int64)
+    before = dist.copy()
+    stood = np.zeros_like(dist, dtype=bool)
+    for _ in range(ticks):
+        pos = free_cells[rng.choice(len(free_cells), n)]
+        on_goal = (pos == goals).all(-1)
+        learn_distance(dist, pos, rng.random((n, 5)) < 0.6, on_goal)
+        stood[np.arange(n), pos[:, 0], pos[:, 1]] |= ~on_goal
+    assert (dist >= before).all() and (dist[~stood] == before[~stood]).all()
+    assert (dist[np.arange(n), goals[:, 0], goals[:, 1]] == 0).all()
+
+
+def test_policy_config_learn_distance_needs_goal_bias():
+    from models.policy import PolicyConfig
+
+    with pytest.raises(ValueError, match="learn_distance needs goal_bias"):
+        PolicyConfig(learn_distance=True)
+    assert PolicyConfig(goal_bias=1.0, learn_distance=True).learn_distance

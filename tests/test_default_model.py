@@ -49,3 +49,26 @@ def test_bench_model_eval_smoke():
     rows = eval_skip(load_model(DEFAULT_MODEL), 3)
     assert [r["cell"] for r in rows] == ["8agents_density0", "16agents_density0"]
     assert all(r["same_results"] and r["stepped_s"] > 0 and r["skipped_s"] > 0 for r in rows)
+
+
+@pytest.mark.skipif(not SUITE.is_dir(), reason="benchmark suite not present")
+def test_learn_distance_unwinds_a_livelock_of_the_shipped_model():
+    """32agents_density0/id31: with the coordinated setting but without learn_distance, two agents
+    next to a goal loop every 9 ticks until the step limit (models/README.md); with it, solved."""
+    import numpy as np
+
+    from models.policy import PicoPolicy, PolicyConfig
+    from sim.env import BatchEnv
+    from sim.movingai import load_instance
+
+    inst = load_instance(SUITE / "32agents_density0" / "id31.map", SUITE / "32agents_density0" / "id31.scen")
+    solved = {}
+    for learn in (False, True):
+        cfg = PolicyConfig(coordinate=True, unstick=10, yield_after=5, goal_bias=2.0, make_way=True,
+                           learn_distance=learn)
+        env, pol, rng = BatchEnv([inst], max_steps=256), PicoPolicy(None, cfg), np.random.default_rng(0)
+        pol.reset(env, rng)
+        while not env.done.all():
+            env.step(pol.act(env, rng))
+        solved[learn] = bool((env.pos == env.goals).all())
+    assert solved == {False: False, True: True}

@@ -80,6 +80,7 @@ import numpy as np  # noqa: E402
 from models import cbrp  # noqa: E402
 from models.policy import (AgentPolicy, PicoPolicy, PolicyConfig, make_heuristic_planner, make_planner,  # noqa: E402
                            valid_actions)
+from sim.distance import distance_maps  # noqa: E402
 from sim.pibt import ShieldConfig  # noqa: E402
 from sim.env import BatchEnv  # noqa: E402
 from sim.instance import Instance  # noqa: E402
@@ -118,7 +119,7 @@ def test_policy_deterministic_by_seed(exported, priority):
     assert (r1[-1] == cbrp.HEAD).any()  # an election happened
 
 
-COORDINATED = PolicyConfig(unstick=3, yield_after=1, coordinate=True, goal_bias=1.0, make_way=True)
+COORDINATED = PolicyConfig(unstick=3, yield_after=1, coordinate=True, goal_bias=1.0, make_way=True, learn_distance=True)
 
 
 @pytest.mark.parametrize("cfg", [PolicyConfig(cbrp=cbrp.CBRPConfig(rounds_per_step=2), mask=True),
@@ -163,12 +164,17 @@ def test_per_agent_pipeline_equals_batched(exported, cfg):
         forced += sum(a.stuck for a in agents)
         env.step(want[None])
         env2.step(got[None])
+        if cfg.learn_distance:  # each agent's learned distances equal its row of the batched maps
+            assert all(np.array_equal(a.dist, batched.dist[0, i]) for i, a in enumerate(agents))
     assert forced > 0 or not cfg.unstick  # the rule (unstick, or make_way) did fire
     assert settled > 0 or not cfg.coordinate  # some claim was turned into a stay
+    if cfg.learn_distance:  # and some distance was learned
+        assert (batched.dist[0] > distance_maps(inst.grid, inst.goals)).any()
 
 
-@pytest.mark.parametrize("cfg", [PolicyConfig(), PolicyConfig(unstick=1), PolicyConfig(unstick=1, shield=ShieldConfig())],
-                         ids=["greedy", "unstick", "shield"])
+@pytest.mark.parametrize("cfg", [PolicyConfig(), PolicyConfig(unstick=1), PolicyConfig(unstick=1, shield=ShieldConfig()),
+                                 PolicyConfig(unstick=1, coordinate=True, goal_bias=1.0, learn_distance=True)],
+                         ids=["greedy", "unstick", "shield", "learn_distance"])
 def test_finished_episodes_are_skipped_without_changing_the_others(exported, cfg):
     model = load_model(exported[1])
     live = random_instance(31)

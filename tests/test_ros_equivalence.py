@@ -37,7 +37,7 @@ def model_file(tmp_path_factory):
     return path
 
 
-COORDINATED = {"coordinate": True, "yield_after": 1, "goal_bias": 0.05, "make_way": True}  # a small bias: the random model still wanders
+COORDINATED = {"coordinate": True, "yield_after": 1, "goal_bias": 0.05, "make_way": True, "learn_distance": True}  # a small bias: the random model still wanders
 
 
 def batched_paths(model_file, inst, mask=True, unstick=0, shield=None, local=None):
@@ -71,7 +71,8 @@ def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path, unstick
                       "--timeout", "150", "--phase-deadline", "3", "--cmd-deadline", "10"]
                      + ([] if shield is None else ["--shield", str(shield)])
                      + ([] if local is None else ["--coordinate", "--yield", str(local["yield_after"]),
-                                                  "--goal-bias", str(local["goal_bias"]), "--make-way"]), "pico_run")
+                                                  "--goal-bias", str(local["goal_bias"]), "--make-way",
+                                                  "--learn-distance"]), "pico_run")
     assert run.wait(180) == 0, run.log()
 
     res = json.loads(out.read_text())

@@ -57,6 +57,9 @@ def add_arguments(p):
     p.add_argument("--make-way", action="store_true",
                    help="with --coordinate: an agent that stayed while a higher-priority agent claimed its cell "
                         "steps aside at the next tick")
+    p.add_argument("--learn-distance", action="store_true",
+                   help="with --goal-bias: each agent raises the distance of its cell where it gets stuck (LRTA*), "
+                        "so loops around blocked cells unwind")
     p.add_argument("--cmd-deadline", type=float, default=1.0, help="sim: seconds to wait for the commands of a tick")
     p.add_argument("--phase-deadline", type=float, default=0.3, help="agents: seconds a protocol phase waits for peers")
     p.add_argument("--timeout", type=float, default=0.0, help="stop the run after this many seconds (0: none)")
@@ -66,14 +69,16 @@ def add_arguments(p):
 
 # The recommended decentralised setting, chosen on the validation suite (models/README.md):
 # `pico demo` and `pico bench ros --coordinate` run it; Job fields.
-COORDINATED = {"coordinate": True, "unstick": 10, "yield_after": 5, "goal_bias": 2.0, "make_way": True}
+COORDINATED = {"coordinate": True, "unstick": 10, "yield_after": 5, "goal_bias": 3.0, "make_way": True,
+               "learn_distance": True}
 
 
 def coordinated_flags() -> list[str]:
     """COORDINATED as `pico run` flags."""
     c = COORDINATED
     return ["--coordinate", "--unstick", str(c["unstick"]), "--yield", str(c["yield_after"]),
-            "--goal-bias", f"{c['goal_bias']:g}"] + (["--make-way"] if c["make_way"] else [])
+            "--goal-bias", f"{c['goal_bias']:g}"] + (["--make-way"] if c["make_way"] else []) \
+        + (["--learn-distance"] if c["learn_distance"] else [])
 
 
 def split_ids(n: int, procs: int, per_proc: int = 0) -> list[list[int]]:
@@ -194,6 +199,7 @@ class Job:
     yield_after: int = 0
     goal_bias: float = 0.0
     make_way: bool = False
+    learn_distance: bool = False
     cmd_deadline: float = 1.0
     phase_deadline: float = 0.3
     timeout: float = 0.0  # stop after this many seconds (0: none)
@@ -217,7 +223,8 @@ def agent_argv(job: Job, k: int, ids) -> list[str]:
             "-p", f"phase_deadline_s:={float(job.phase_deadline)}",
             "-p", f"shield:={'false' if job.shield is None else 'true'}",
             "-p", f"coordinate:={'true' if job.coordinate else 'false'}", "-p", f"yield_after:={int(job.yield_after)}",
-            "-p", f"goal_bias:={float(job.goal_bias)}", "-p", f"make_way:={'true' if job.make_way else 'false'}"]
+            "-p", f"goal_bias:={float(job.goal_bias)}", "-p", f"make_way:={'true' if job.make_way else 'false'}",
+            "-p", f"learn_distance:={'true' if job.learn_distance else 'false'}"]
 
 
 def sim_argv(job: Job) -> list[str]:
@@ -315,7 +322,8 @@ def run(args) -> int:
               model, Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-run-")),
               episodes=args.episodes, max_steps=args.max_steps, rounds_per_step=args.rounds_per_step,
               mask=args.mask, unstick=args.unstick, shield=args.shield, coordinate=args.coordinate,
-              yield_after=args.yield_after, goal_bias=args.goal_bias, make_way=args.make_way, cmd_deadline=args.cmd_deadline,
+              yield_after=args.yield_after, goal_bias=args.goal_bias, make_way=args.make_way,
+              learn_distance=args.learn_distance, cmd_deadline=args.cmd_deadline,
               phase_deadline=args.phase_deadline, timeout=args.timeout)
     env = child_env()
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
