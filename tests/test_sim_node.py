@@ -259,8 +259,8 @@ def test_topic_names_and_types_through_the_graph(tmp_path, ros_probe, ros_launch
         "agents": 2, "size": 6, "start_timeout_s": 30.0}), "sim")
     want = {spec.resolve(i) if "<id>" in spec.name else spec.name: spec.type_name
             for spec in t.TOPICS for i in range(2) if spec.only_when != "shield on"}
-    # The sim publishes or subscribes every topic except the agents' beacons and broadcast.
-    want = {k: v for k, v in want.items() if k not in (t.BEACONS, t.BROADCAST)}
+    # The sim publishes or subscribes every topic except the agents' beacons, broadcast and claims.
+    want = {k: v for k, v in want.items() if k not in (t.BEACONS, t.BROADCAST, t.CLAIMS)}
     ok = ros_probe.spin_until(lambda: all(k in ros_probe.topic_types() for k in want), timeout=20)
     types = ros_probe.topic_types()
     assert ok, sorted(set(want) - set(types))
