@@ -193,11 +193,12 @@ def format_rows(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str) -> dict:
+def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, local: dict | None = None) -> dict:
     """CPU time per tick of the agent protocol of one process hosting all agents, without DDS:
     the same AgentCore / PeerBus / BatchingModule as the agent host, observations parsed from the
     sim's bytes, peers' messages delivered locally (as they are when all agents share a process),
-    publishing a no-op. The episode is the sim's, driven by the agents' commands."""
+    publishing a no-op. The episode is the sim's, driven by the agents' commands. local: AgentConfig
+    fields of the local coordination (COORDINATED), claims delivered locally too."""
     import dataclasses
 
     import torch
@@ -218,13 +219,14 @@ def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str) -> dict:
     warm_up(loaded, 11)
     batcher = BatchingModule(loaded.module)
     m = dataclasses.replace(loaded, module=batcher)
-    cfg = AgentConfig(n_agents=inst.n_agents)
+    cfg = AgentConfig(n_agents=inst.n_agents, **(local or {}))
     sent = {"n": 0}
 
     def publish(agent_id, kind, raw):
         sent["n"] += 1
 
     bus = PeerBus(cfg, m.message_size, publish, batcher)
+    bus.add_map(0, np.asarray(inst.grid, dtype=bool))  # /map of the episode (goal_bias)
     for i in range(inst.n_agents):
         c = dataclasses.replace(cfg, id=i)
         bus.agents[i] = AgentCore(c, AgentPolicy(m, i, c.policy_config()), bus)
@@ -256,7 +258,7 @@ def run_benchmark(args) -> int:
         map_path = Path(args.map) if args.map else benchmarks_dir() / DEFAULT_MAP
         tmp = Path(tempfile.mkdtemp(prefix="pico-bench-ros-"))
         model, model_name = _model(args.model, tmp)
-        r = protocol_cpu(map_path, args.agents, args.steps, model)
+        r = protocol_cpu(map_path, args.agents, args.steps, model, COORDINATED if args.coordinate else None)
         c = r["cpu_ms_per_tick"]
         print(f"pico bench ros --protocol: {r['agents']} agents in one process on {map_path.name}, model "
               f"{model_name}, {r['ticks']} ticks, load average {os.getloadavg()[0]:.2f}\n"
