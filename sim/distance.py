@@ -61,14 +61,15 @@ def next_cell_distance(dist: np.ndarray, pos: np.ndarray) -> np.ndarray:
     return np.where(inside & (d >= 0), d, UNREACHABLE).reshape(dist.shape[:-2] + (len(DELTAS),))
 
 
-def learn_distance(dist: np.ndarray, pos: np.ndarray, free: np.ndarray, on_goal: np.ndarray,
-                   only: np.ndarray | None = None) -> None:
+def learn_distance(dist: np.ndarray, pos: np.ndarray, free: np.ndarray, on_goal: np.ndarray) -> None:
     """LRTA*'s update of an agent's own distance map, in place: dist (..., N, H, W), pos (..., N, 2),
     free (..., N, 5) the moves whose target is free now (no obstacle, no agent), on_goal (..., N).
     The distance of the agent's cell is raised to 1 + the least distance among its free
     neighbours, so a cell that agents keep blocking looks farther each time until the agent goes
     round (the classic real-time search fix for loops; distances only rise, the goal stays 0).
-    `only` (..., N) bool limits the update to some agents (None: all off their goal)."""
+    Agents on their goal are left alone."""
+    if not dist.flags.c_contiguous:  # (a reshape would copy, and the update would be lost)
+        raise ValueError("learn_distance: dist must be C-contiguous (it is updated in place)")
     h, w = dist.shape[-2:]
     flat = dist.reshape(-1, h, w)
     p = np.asarray(pos, dtype=np.int64).reshape(-1, 2)
@@ -77,10 +78,7 @@ def learn_distance(dist: np.ndarray, pos: np.ndarray, free: np.ndarray, on_goal:
     ok[:, 0] = False
     ok &= nd < UNREACHABLE
     best = np.where(ok, nd, np.inf).min(-1)
-    upd = ok.any(-1) & ~np.asarray(on_goal, dtype=bool).reshape(-1)
-    if only is not None:
-        upd &= np.asarray(only, dtype=bool).reshape(-1)
-    k = np.flatnonzero(upd)
+    k = np.flatnonzero(ok.any(-1) & ~np.asarray(on_goal, dtype=bool).reshape(-1))
     if len(k):
         cur = flat[k, p[k, 0], p[k, 1]]
         flat[k, p[k, 0], p[k, 1]] = np.maximum(cur, (best[k] + 1).astype(flat.dtype))
