@@ -37,7 +37,9 @@ def model_file(tmp_path_factory):
     return path
 
 
-COORDINATED = {"coordinate": True, "yield_after": 1, "goal_bias": 0.05, "make_way": True, "learn_distance": True}  # a small bias: the random model still wanders
+# A small bias: the random model still wanders for the whole 256 steps; learn_distance changes the
+# trajectory from step 12 on, so an agent that ignored it would show here.
+COORDINATED = {"coordinate": True, "yield_after": 1, "goal_bias": 0.1, "make_way": True, "learn_distance": True}
 
 
 def batched_paths(model_file, inst, mask=True, unstick=0, shield=None, local=None):
