@@ -72,3 +72,27 @@ def test_learn_distance_unwinds_a_livelock_of_the_shipped_model():
             env.step(pol.act(env, rng))
         solved[learn] = bool((env.pos == env.goals).all())
     assert solved == {False: False, True: True}
+
+
+COORDINATED_GOLDEN = json.loads((ROOT / "tests" / "data" / "coordinated_records.json").read_text())
+
+
+@pytest.mark.skipif(not SUITE.is_dir(), reason="benchmark suite not present")
+def test_recommended_coordinated_setting_reproduces_its_card_records(tmp_path):
+    """The decentralised setting `pico demo` runs (COORDINATED) gives, episode by episode, the
+    records of the card's eval_coordinate, and the card's command is that setting."""
+    from pico_ros.cli import main
+    from pico_ros.commands.run import coordinated_flags
+
+    flags = coordinated_flags()
+    card = load_model(DEFAULT_MODEL).card["eval_coordinate"]
+    assert card["command"].endswith("--per-cell 100 " + " ".join(flags))
+    cells = sorted(COORDINATED_GOLDEN["cells"])
+    out = tmp_path / "eval.json"
+    assert main(["eval", "--planner", "pico", "--suite", *[str(SUITE / c) for c in cells], "--per-cell", "10",
+                 *flags, "--quiet", "--json", str(out)]) == 0
+    got = {f"{c['agents']}agents_density{c['density']:g}": c["records"] for c in json.loads(out.read_text())["cells"]}
+    for cell in cells:
+        want = COORDINATED_GOLDEN["cells"][cell]
+        name = lambda r: {**r, "instance": Path(r["instance"]).name}  # noqa: E731  (paths differ by cwd)
+        assert [name({k: r[k] for k in want[0]}) for r in got[cell]] == [name(w) for w in want], cell
