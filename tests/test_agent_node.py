@@ -4,6 +4,7 @@ test_ros_*.py.)"""
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -392,6 +393,37 @@ def test_split_ids_for_pico_run():
     assert split_ids(3, 8) == [[0], [1], [2]]  # never an empty process
     with pytest.raises(ValueError):
         split_ids(0, 2)
+
+
+def _job(tmp_path, **kw):
+    from pico_ros.commands.run import Job
+
+    return Job(Path("m.map"), Path("m.scen"), 4, [[0, 1], [2, 3]], "model.pt", tmp_path, **kw)
+
+
+def test_pico_run_gives_the_agents_every_setting_once_and_checks_them_first(tmp_path):
+    from pico_ros.commands.run import agent_argv, check_agent_params
+
+    job = _job(tmp_path, coordinate=True, goal_bias=3.0, make_way=True, learn_distance=True, unstick=10)
+    argv = agent_argv(job, 1, [2, 3])
+    params = dict(a.split(":=", 1) for a in argv[argv.index("--ros-args") + 1:] if a != "-p")
+    assert params["ids"] == "[2,3]" and params["stats_file"] == str(tmp_path / "agents1.json")
+    assert (params["goal_bias"], params["learn_distance"], params["unstick"], params["shield"]) == \
+        ("3.0", "true", "10", "false")
+    assert argv.count("-p") == len(params)  # each once
+    assert set(params) - {"ids", "stats_file"} <= {f.name for f in dataclasses.fields(AgentConfig)}
+    check_agent_params(job)
+    with pytest.raises(AgentConfigError, match="learn_distance needs goal_bias"):
+        check_agent_params(_job(tmp_path, learn_distance=True))
+    with pytest.raises(AgentConfigError, match="make_way needs coordinate"):
+        check_agent_params(_job(tmp_path, make_way=True))
+
+
+def test_pico_run_refuses_a_bad_agent_setting_before_starting_anything(capsys):
+    from pico_ros.cli import main
+
+    with pytest.raises(SystemExit, match="pico run: PolicyConfig.make_way needs coordinate"):
+        main(["run", "--make-way", "--quiet"])
 
 
 def test_broadcast_from_a_non_head_is_spoofed(model):

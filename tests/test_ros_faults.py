@@ -197,3 +197,22 @@ def test_malformed_spoofed_and_stale_messages_are_dropped_and_counted(scenario):
     # ... and reported on /diagnostics by each agent process
     reports = [m for m in scenario["agent_metrics"] if m.source.startswith("pico_agent_host_")]
     assert any(m.values.get("dropped_malformed") == 1 and m.values.get("dropped_nonfinite") == 1 for m in reports)
+
+
+def test_pico_run_stops_when_every_agent_process_exits(tmp_path, ros_environ):
+    """Agents that cannot start (here: a model file that is not one) leave nobody to command the
+    fleet: `pico run` stops the sim at once (it writes what it has) instead of running out the
+    episode on missing commands."""
+    from pico_ros.commands.run import Job, run_job, split_ids
+
+    inst = Instance(np.zeros((5, 5), bool), np.array([[0, 0], [4, 4]]), np.array([[4, 0], [0, 4]]), name="two")
+    m, scen = save_instance(inst, tmp_path, "two")
+    bad = tmp_path / "bad.pt"
+    bad.write_text("not a model")
+    job = Job(m, scen, 2, split_ids(2, 2), str(bad), tmp_path / "logs", max_steps=200,
+              cmd_deadline=1.0, timeout=150)
+    said = []
+    r = run_job(job, dict(ros_environ), said.append)
+    assert sum("exited" in s and "agents" in s for s in said) == 2, said
+    assert "pico run: every agent process exited, stopping" in said, said
+    assert r.signal is None and not any("timeout" in s for s in said)

@@ -215,16 +215,30 @@ class JobResult:
     sim_rc: int | None
 
 
+def agent_params(job: Job) -> dict:
+    """The AgentConfig fields the job sets in every agent process (the ROS parameters they get)."""
+    return {"n_agents": job.n_agents, "model": str(job.model), "rounds_per_step": int(job.rounds_per_step),
+            "mask": bool(job.mask), "unstick": int(job.unstick), "phase_deadline_s": float(job.phase_deadline),
+            "shield": job.shield is not None, "coordinate": bool(job.coordinate),
+            "yield_after": int(job.yield_after), "goal_bias": float(job.goal_bias), "make_way": bool(job.make_way),
+            "learn_distance": bool(job.learn_distance)}
+
+
+def check_agent_params(job: Job) -> None:
+    """The agents' configuration, checked before anything starts (AgentConfigError: one clear line)."""
+    from pico_ros.agent_node import AgentConfig
+
+    AgentConfig(**agent_params(job))
+
+
+def _ros_value(v) -> str:
+    return ("true" if v else "false") if isinstance(v, bool) else str(v)
+
+
 def agent_argv(job: Job, k: int, ids) -> list[str]:
+    params = {"ids": _ros_list(ids), "stats_file": job.log_dir / f"agents{k}.json", **agent_params(job)}
     return [sys.executable, "-m", "pico_ros.agent_host", "--ros-args",
-            "-p", f"ids:={_ros_list(ids)}", "-p", f"n_agents:={job.n_agents}", "-p", f"model:={job.model}",
-            "-p", f"stats_file:={job.log_dir / f'agents{k}.json'}", "-p", f"rounds_per_step:={job.rounds_per_step}",
-            "-p", f"mask:={'true' if job.mask else 'false'}", "-p", f"unstick:={int(job.unstick)}",
-            "-p", f"phase_deadline_s:={float(job.phase_deadline)}",
-            "-p", f"shield:={'false' if job.shield is None else 'true'}",
-            "-p", f"coordinate:={'true' if job.coordinate else 'false'}", "-p", f"yield_after:={int(job.yield_after)}",
-            "-p", f"goal_bias:={float(job.goal_bias)}", "-p", f"make_way:={'true' if job.make_way else 'false'}",
-            "-p", f"learn_distance:={'true' if job.learn_distance else 'false'}"]
+            *[a for name, v in params.items() for a in ("-p", f"{name}:={_ros_value(v)}")]]
 
 
 def sim_argv(job: Job) -> list[str]:
@@ -266,6 +280,9 @@ def run_job(job: Job, env: dict, say=print, on_poll=None) -> JobResult:
             for n in [n for n in names if kids.procs[n].poll() is not None]:
                 say(f"pico run: agent process {n} exited ({kids.procs[n].returncode}):\n{kids.log_tail(n)}")
                 names.remove(n)
+            if not names:  # no agent left to command anyone: stop (the sim writes what it has)
+                say("pico run: every agent process exited, stopping")
+                break
             if on_poll is not None:
                 on_poll(kids)
             done = _report_progress(sim_json, done, job.episodes, say)
@@ -304,6 +321,7 @@ def default_model() -> str:
 
 
 def run(args) -> int:
+    from pico_ros.agent_node import AgentConfigError
     from pico_ros.env import child_env
     from sim.evaluate import format_table
     from sim.movingai import load_instance
@@ -325,6 +343,10 @@ def run(args) -> int:
               yield_after=args.yield_after, goal_bias=args.goal_bias, make_way=args.make_way,
               learn_distance=args.learn_distance, cmd_deadline=args.cmd_deadline,
               phase_deadline=args.phase_deadline, timeout=args.timeout)
+    try:
+        check_agent_params(job)
+    except AgentConfigError as e:
+        raise SystemExit(f"pico run: {e}") from None
     env = child_env()
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
     say(f"pico run: {inst.n_agents} agents in {len(job.groups)} process(es) on {map_path.name}, "
