@@ -278,11 +278,13 @@ class PicoPolicy:
         scores = logits
         if self.cfg.goal_bias:
             dist = self.dist if full else self.dist[rows]
-            if self.cfg.learn_distance:  # (a copy for a subset of rows: written back)
-                learn_distance(dist, pos, valid_actions(obs), (pos == goals).all(-1))
-                if not full:
+            if self.cfg.learn_distance:
+                nd = learn_distance(dist, pos, valid_actions(obs), (pos == goals).all(-1))
+                if not full:  # (a copy for a subset of rows: written back)
                     self.dist[rows] = dist
-            scores = logits - torch.from_numpy(self.cfg.goal_bias * next_cell_distance(dist, pos).reshape(b * n, -1))
+            else:
+                nd = next_cell_distance(dist, pos)
+            scores = logits - torch.from_numpy(self.cfg.goal_bias * nd.reshape(b * n, -1))
         forced = stuck
         if self.cfg.yield_after:
             forced = stuck | coordinate.yielders(pos, (pos == goals).all(-1), wait, self.cfg.yield_after)
@@ -433,10 +435,13 @@ class AgentPolicy:
         if self.cfg.goal_bias and self.grid is not None:  # (without a map yet: no bias, flagged)
             if self.dist is None:
                 self.dist = distance_maps(self.grid, np.array([self.goal]))[0]
+            pos = np.array([self.pos])
             if self.cfg.learn_distance:
-                learn_distance(self.dist[None], np.array([self.pos]), valid_actions(self._tick["obs"])[None],
-                               np.array([self.pos == self.goal]))
-            scores = logits - torch.from_numpy(self.cfg.goal_bias * next_cell_distance(self.dist[None], np.array([self.pos])))
+                nd = learn_distance(self.dist[None], pos, valid_actions(self._tick["obs"])[None],
+                                    np.array([self.pos == self.goal]))
+            else:
+                nd = next_cell_distance(self.dist[None], pos)
+            scores = logits - torch.from_numpy(self.cfg.goal_bias * nd)
         forced = self._tick["stuck"]
         if self.cfg.yield_after:
             forced = forced or coordinate.yields_one(self.pos, self.pos == self.goal, neighbours, self.cfg.yield_after)

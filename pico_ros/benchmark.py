@@ -286,7 +286,7 @@ def run_benchmark(args) -> int:
     try:
         for procs, per in layouts:
             rows.append(run_layout(procs, per, map_path, args.agents, args.steps, model, tmp, watch,
-                                   COORDINATED if args.coordinate else None))  # (pico_ros.commands.run)
+                                   COORDINATED if args.coordinate else None))
             print(f"  {rows[-1]['layout']}: {rows[-1]['ticks_per_s']} ticks/s", flush=True)
     finally:
         import rclpy

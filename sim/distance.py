@@ -61,19 +61,20 @@ def next_cell_distance(dist: np.ndarray, pos: np.ndarray) -> np.ndarray:
     return np.where(inside & (d >= 0), d, UNREACHABLE).reshape(dist.shape[:-2] + (len(DELTAS),))
 
 
-def learn_distance(dist: np.ndarray, pos: np.ndarray, free: np.ndarray, on_goal: np.ndarray) -> None:
+def learn_distance(dist: np.ndarray, pos: np.ndarray, free: np.ndarray, on_goal: np.ndarray) -> np.ndarray:
     """LRTA*'s update of an agent's own distance map, in place: dist (..., N, H, W), pos (..., N, 2),
     free (..., N, 5) the moves whose target is free now (no obstacle, no agent), on_goal (..., N).
     The distance of the agent's cell is raised to 1 + the least distance among its free
     neighbours, so a cell that agents keep blocking looks farther each time until the agent goes
     round (the classic real-time search fix for loops; distances only rise, the goal stays 0).
-    Agents on their goal are left alone."""
+    Agents on their goal are left alone. Returns next_cell_distance(dist, pos) after the update
+    (what the goal bias ranks by, without a second lookup)."""
     if not dist.flags.c_contiguous:  # (a reshape would copy, and the update would be lost)
         raise ValueError("learn_distance: dist must be C-contiguous (it is updated in place)")
     h, w = dist.shape[-2:]
     flat = dist.reshape(-1, h, w)
     p = np.asarray(pos, dtype=np.int64).reshape(-1, 2)
-    nd = next_cell_distance(flat.reshape(dist.shape), pos).reshape(-1, len(DELTAS))
+    nd = next_cell_distance(dist, pos).reshape(-1, len(DELTAS))
     ok = np.asarray(free, dtype=bool).reshape(-1, len(DELTAS)).copy()
     ok[:, 0] = False
     ok &= nd < UNREACHABLE
@@ -82,3 +83,5 @@ def learn_distance(dist: np.ndarray, pos: np.ndarray, free: np.ndarray, on_goal:
     if len(k):
         cur = flat[k, p[k, 0], p[k, 1]]
         flat[k, p[k, 0], p[k, 1]] = np.maximum(cur, (best[k] + 1).astype(flat.dtype))
+        nd[k, 0] = flat[k, p[k, 0], p[k, 1]]  # staying leads to the agent's own, raised cell
+    return nd.reshape(dist.shape[:-2] + (len(DELTAS),))

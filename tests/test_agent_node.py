@@ -419,7 +419,7 @@ def test_pico_run_gives_the_agents_every_setting_once_and_checks_them_first(tmp_
         check_agent_params(_job(tmp_path, make_way=True))
 
 
-def test_pico_run_refuses_a_bad_agent_setting_before_starting_anything(capsys):
+def test_pico_run_refuses_a_bad_agent_setting_before_starting_anything():
     from pico_ros.cli import main
 
     with pytest.raises(SystemExit, match="pico run: PolicyConfig.make_way needs coordinate"):

@@ -178,7 +178,7 @@ def test_a_late_goal_gives_the_agent_the_distance_map_of_that_goal(exported):
 
 # ---- learn_distance (sim.distance.learn_distance: LRTA*'s update of the agent's own map) ----
 
-from sim.distance import distance_maps, learn_distance  # noqa: E402
+from sim.distance import UNREACHABLE, distance_maps, learn_distance  # noqa: E402
 
 FREE = np.ones(5, dtype=bool)
 
@@ -190,8 +190,9 @@ def test_learn_distance_raises_a_cell_whose_way_on_is_blocked():
     assert dist[0, 0, 0] == 2  # the way on (east, 1) is free: nothing to learn
     free = FREE.copy()
     free[EAST] = False  # an agent stands east: the best free neighbour is south, 3 away
-    learn_distance(dist, np.array([(0, 0)]), free[None], np.array([False]))
+    nd = learn_distance(dist, np.array([(0, 0)]), free[None], np.array([False]))
     assert dist[0].tolist() == [[4, 1, 0], [3, 2, 1], [4, 3, 2]]  # only the agent's cell rose
+    assert nd[0].tolist() == [4, 1, 3, UNREACHABLE, UNREACHABLE]  # what each move leads to, after it
     learn_distance(dist, np.array([(0, 1)]), np.zeros((1, 5), bool), np.array([False]))
     assert dist[0, 0, 1] == 1  # no free neighbour: unchanged
     on_goal = distance_maps(grid, np.array([(0, 2)]))
