@@ -48,6 +48,9 @@ fallback is counted and reported on /diagnostics):
                            (timeout_broadcast, own_message): as models.cbrp.receive_one does
   claim missing            that agent is taken to stay where its beacon put it (timeout_claim); an
                            agent in view that sent no beacon stands where it stands
+  /map missing             with goal_bias, the choice waits for the episode's map (it travels on its
+                           own topic and may come after the first observation), then is made
+                           without the bias (timeout_map, no_map)
   next obs before the end  the unfinished tick is abandoned (abandoned)
 Dropped, never used (counted by reason): malformed / out-of-range / non-finite messages (the
 pico_msgs_py schema errors), stale ticks, duplicates, and spoofed ones: a message that claims an
@@ -79,7 +82,7 @@ from models.cbrp import Beacon as CBRPBeacon
 from pico_msgs_py import Beacon, Broadcast, Claim, ClusterMessage, Command, Intent, Observation
 from sim.observe import AGENTS
 
-IDLE, BEACON, ROLE, CAST, DECIDE, CLAIM = "idle", "beacon", "role", "cast", "decide", "claim"
+IDLE, BEACON, ROLE, CAST, DECIDE, MAP, CLAIM = "idle", "beacon", "role", "cast", "decide", "map", "claim"
 PHASES = ("encode", "beacon", "role", "cast", "decide", "claim", "tick")  # latency report keys
 LATENCY_WINDOW = 512  # ticks of latencies kept per agent
 _ROLE_CODES = {name: code for code, name in ROLE_NAMES.items()}  # "head" -> cbrp.HEAD, ...
@@ -357,6 +360,10 @@ class AgentCore:
                 if self.waiting:
                     return
                 self._decide()
+            elif self.phase == MAP:
+                if self._map() is None:
+                    return
+                self._choose(self.held_logits)
             elif self.phase == CLAIM:
                 if self.waiting:
                     return
@@ -414,9 +421,21 @@ class AgentCore:
 
     def finish(self, logits) -> None:
         """act()'s logits (1, A) for this tick: choose the action and send the command (with
-        `coordinate`: the claim, and the command once the claims in view are in)."""
-        if self.cfg.goal_bias:  # the map of this tick's episode (maps are stamped with its first tick)
-            grid = self.bus.map_at(self.tick, self.episode_floor)
+        `coordinate`: the claim, and the command once the claims in view are in). With
+        goal_bias the choice waits for this episode's map first (phase MAP)."""
+        if self.cfg.goal_bias and self._map() is None:
+            self.phase, self.held_logits = MAP, logits
+            self.deadline = self.clock() + self.cfg.phase_deadline_s
+            return
+        self._choose(logits)
+
+    def _map(self):
+        """The map of this tick's episode (maps are stamped with its first tick), None if not in."""
+        return self.bus.map_at(self.tick, self.episode_floor)
+
+    def _choose(self, logits) -> None:
+        if self.cfg.goal_bias:
+            grid = self._map()
             if grid is not self.policy.grid:
                 self.policy.set_map(grid)
         self.last_action = self.policy.choose(logits, self._neighbours())
@@ -482,6 +501,9 @@ class AgentCore:
         elif self.phase == CAST:
             self.counters["timeout_broadcast"] += 1
             self.waiting = set()
+        elif self.phase == MAP:
+            self.counters["timeout_map"] += 1
+            self._choose(self.held_logits)  # without the bias (counted no_map)
         elif self.phase == CLAIM:
             self.counters["timeout_claim"] += 1
             self.waiting = set()
@@ -549,6 +571,8 @@ class PeerBus:
         self.maps[int(tick)] = grid
         for old in sorted(self.maps)[:-MAX_BUFFERED_TICKS]:
             del self.maps[old]
+        self.dirty.update(i for i, a in self.agents.items() if a.phase == MAP)  # they were waiting for it
+        self.run(lambda: None)
 
     def map_at(self, tick: int, floor: int = -1):
         """The map in force at `tick` of an episode that began after tick `floor`: the newest
