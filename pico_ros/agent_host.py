@@ -74,6 +74,7 @@ class AgentNode:
 
     def _on_goal(self, msg) -> None:
         self.goal_msg, self.goal_fresh = msg, True
+        self._read_goal()  # now, if the map's frame is known (else when the map or next observation comes)
 
     def _on_obs(self, raw: bytes) -> None:
         from pico_msgs_py import Expect, Observation, SchemaError

@@ -48,9 +48,9 @@ fallback is counted and reported on /diagnostics):
                            (timeout_broadcast, own_message): as models.cbrp.receive_one does
   claim missing            that agent is taken to stay where its beacon put it (timeout_claim); an
                            agent in view that sent no beacon stands where it stands
-  /map missing             with goal_bias, the choice waits for the episode's map (it travels on its
-                           own topic and may come after the first observation), then is made
-                           without the bias (timeout_map, no_map)
+  map or goal missing      with goal_bias, the choice waits for the episode's map and goal (they
+                           travel on their own topics and may come after the first observation),
+                           then is made with what is there (timeout_inputs; no_map without a map)
   next obs before the end  the unfinished tick is abandoned (abandoned)
 Dropped, never used (counted by reason): malformed / out-of-range / non-finite messages (the
 pico_msgs_py schema errors), stale ticks, duplicates, and spoofed ones: a message that claims an
@@ -82,7 +82,7 @@ from models.cbrp import Beacon as CBRPBeacon
 from pico_msgs_py import Beacon, Broadcast, Claim, ClusterMessage, Command, Intent, Observation
 from sim.observe import AGENTS
 
-IDLE, BEACON, ROLE, CAST, DECIDE, MAP, CLAIM = "idle", "beacon", "role", "cast", "decide", "map", "claim"
+IDLE, BEACON, ROLE, CAST, DECIDE, INPUTS, CLAIM = "idle", "beacon", "role", "cast", "decide", "inputs", "claim"
 PHASES = ("encode", "beacon", "role", "cast", "decide", "claim", "tick")  # latency report keys
 LATENCY_WINDOW = 512  # ticks of latencies kept per agent
 _ROLE_CODES = {name: code for code, name in ROLE_NAMES.items()}  # "head" -> cbrp.HEAD, ...
@@ -226,6 +226,8 @@ class AgentCore:
         self._goal = ((int(row), int(col)), None if tick is None else int(tick))
         if self.goal is not None and self.episode >= 0 and (tick is None or tick <= self.tick):
             self.policy.set_goal(self.goal)  # late for the running episode (not the next one's)
+        if self.phase == INPUTS:
+            self.bus.wake_waiting()
 
     @property
     def goal(self) -> tuple[int, int] | None:
@@ -360,8 +362,8 @@ class AgentCore:
                 if self.waiting:
                     return
                 self._decide()
-            elif self.phase == MAP:
-                if self._map() is None:
+            elif self.phase == INPUTS:
+                if not self._inputs_in():
                     return
                 self._choose(self.held_logits)
             elif self.phase == CLAIM:
@@ -422,9 +424,9 @@ class AgentCore:
     def finish(self, logits) -> None:
         """act()'s logits (1, A) for this tick: choose the action and send the command (with
         `coordinate`: the claim, and the command once the claims in view are in). With
-        goal_bias the choice waits for this episode's map first (phase MAP)."""
-        if self.cfg.goal_bias and self._map() is None:
-            self.phase, self.held_logits = MAP, logits
+        goal_bias the choice waits for this episode's map and goal first (phase INPUTS)."""
+        if self.cfg.goal_bias and not self._inputs_in():
+            self.phase, self.held_logits = INPUTS, logits
             self.deadline = self.clock() + self.cfg.phase_deadline_s
             return
         self._choose(logits)
@@ -432,6 +434,10 @@ class AgentCore:
     def _map(self):
         """The map of this tick's episode (maps are stamped with its first tick), None if not in."""
         return self.bus.map_at(self.tick, self.episode_floor)
+
+    def _inputs_in(self) -> bool:
+        """The episode's map and goal are both in (what goal_bias's distance map is made of)."""
+        return self._map() is not None and self.goal is not None
 
     def _choose(self, logits) -> None:
         if self.cfg.goal_bias:
@@ -501,9 +507,9 @@ class AgentCore:
         elif self.phase == CAST:
             self.counters["timeout_broadcast"] += 1
             self.waiting = set()
-        elif self.phase == MAP:
-            self.counters["timeout_map"] += 1
-            self._choose(self.held_logits)  # without the bias (counted no_map)
+        elif self.phase == INPUTS:
+            self.counters["timeout_inputs"] += 1
+            self._choose(self.held_logits)  # with what is there (no map: no bias, counted no_map)
         elif self.phase == CLAIM:
             self.counters["timeout_claim"] += 1
             self.waiting = set()
@@ -571,7 +577,11 @@ class PeerBus:
         self.maps[int(tick)] = grid
         for old in sorted(self.maps)[:-MAX_BUFFERED_TICKS]:
             del self.maps[old]
-        self.dirty.update(i for i, a in self.agents.items() if a.phase == MAP)  # they were waiting for it
+        self.wake_waiting()
+
+    def wake_waiting(self) -> None:
+        """An episode input (map, goal) came: advance the agents waiting for theirs."""
+        self.dirty.update(i for i, a in self.agents.items() if a.phase == INPUTS)
         self.run(lambda: None)
 
     def map_at(self, tick: int, floor: int = -1):

@@ -176,34 +176,41 @@ def test_local_coordination_equals_batched_policy(model, split):
     assert not any(k.startswith("timeout") or k in ("spoofed", "no_map", "abandoned") for k in total)
 
 
-@pytest.mark.parametrize("arrives", [True, False])
-def test_with_goal_bias_the_choice_waits_for_the_episodes_map(model, arrives):
-    """/map travels on its own topic and may come after the first observations (a race a CI run
-    showed): the agents wait for it, then choose as the batched policy; if it never comes they
-    choose without the bias at the phase deadline (counted)."""
+@pytest.mark.parametrize("late", ["map", "goal", "never"])
+def test_with_goal_bias_the_choice_waits_for_the_episodes_map_and_goal(model, late):
+    """/map and the goals travel on their own topics and may come after the first observations (a
+    race CI runs showed): the agents wait for them, then choose as the batched policy; if the map
+    never comes they choose without the bias at the phase deadline (counted)."""
     inst = line_instance(3)
     cfg = AgentConfig(n_agents=3, phase_deadline_s=0.2, goal_bias=1.0)
     clock = Clock()
     wire, cores = make_fleet(model, cfg, [[0, 1], [2]], clock)
-    for i, core in cores.items():
-        core.on_goal(*inst.goals[i], tick=0)
+
+    def goals():
+        for i, core in cores.items():
+            core.on_goal(*inst.goals[i], tick=0)
+
+    def maps():
+        for bus in wire.buses:
+            bus.add_map(0, inst.grid)
+
+    (maps if late == "goal" else goals)()  # the other input is there from the start
     env = BatchEnv([inst], max_steps=5)
     feed(env, cores, 0)
     wire.deliver()
-    assert wire.commands == {} and all(c.phase == "map" for c in cores.values())
-    if arrives:
-        for bus in wire.buses:
-            bus.add_map(0, inst.grid)
-        want, _ = batched(model, inst, cfg.policy_config(), 1)
-    else:
+    assert wire.commands == {} and all(c.phase == "inputs" for c in cores.values())
+    if late == "never":
         clock.t = 0.25
         for bus in wire.buses:
             bus.poll(clock.t)
         want, _ = batched(model, inst, dataclasses.replace(cfg, goal_bias=0.0).policy_config(), 1)
+    else:
+        (maps if late == "map" else goals)()
+        want, _ = batched(model, inst, cfg.policy_config(), 1)
     wire.deliver()
     assert [wire.commands[i].action for i in range(3)] == want[0].tolist()
     total = sum((c.counters for c in cores.values()), start=__import__("collections").Counter())
-    assert (total["timeout_map"], total["no_map"]) == ((0, 0) if arrives else (3, 3))
+    assert (total["timeout_inputs"], total["no_map"]) == ((3, 3) if late == "never" else (0, 0))
 
 
 def test_a_lost_claim_times_out_and_its_agent_is_taken_to_stay(model):
