@@ -9,9 +9,10 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from .delays import DelayConfig
 from .env import BatchEnv
 from .instance import Instance
-from .metrics import aggregate
+from .metrics import SAFETY_FIELDS, aggregate
 from .planners import PathFollower, is_policy, make_planner
 
 _CELL = re.compile(r"(\d+)agents_density([0-9.]+)$")
@@ -31,6 +32,12 @@ class EvalConfig:
     seed: int = 0
     batch: int = 100  # episodes stepped together
     options: dict = field(default_factory=dict)  # passed to the planner factory
+    delay: DelayConfig = field(default_factory=DelayConfig)  # late moves (sim.delays); off by default
+    safe: bool | None = None  # agents enter only cells they hold (sim.safety); None: on with delays
+
+    @property
+    def safe_execution(self) -> bool:
+        return self.delay.on if self.safe is None else bool(self.safe)
 
 
 def cell_of(inst: Instance, path: Path | None = None) -> Cell:
@@ -68,12 +75,16 @@ def load_suite(roots, limit_per_cell: int | None = None) -> list[tuple[Cell, Ins
 def run_batch(planner, instances: list[Instance], cfg: EvalConfig, rng: np.random.Generator,
               plans=None) -> list[dict]:
     """Run one BatchEnv of same-shaped episodes to the end; return the per-episode records."""
-    env = BatchEnv(instances, rules=cfg.rules, max_steps=cfg.max_steps)
+    env = BatchEnv(instances, rules=cfg.rules, max_steps=cfg.max_steps, delays=cfg.delay,
+                   delay_rngs=delay_rngs(rng, len(instances)), trace=True)
     extra = [{} for _ in instances]
     if not is_policy(planner):
         plans = plans if plans is not None else [planner.plan(i) for i in instances]
         extra = [{"plan_status": p.status, "plan_time_s": round(p.time_s, 4)} for p in plans]
         planner = PathFollower([p.paths if p.solved else None for p in plans])
+    if cfg.safe_execution:
+        from .safety import SafeExecution
+        planner = SafeExecution(planner)
     planner.reset(env, rng)
     while not env.done.all():
         env.step(planner.act(env, rng))
@@ -81,6 +92,12 @@ def run_batch(planner, instances: list[Instance], cfg: EvalConfig, rng: np.rando
     for r, e in zip(recs, extra):
         r.update(e)
     return recs
+
+
+def delay_rngs(rng: np.random.Generator, n: int) -> list[np.random.Generator]:
+    """One Generator per episode of a chunk for its stall schedule (sim.delays), spawned from the
+    chunk's Generator (which keeps its own stream: the planner sees the same numbers)."""
+    return rng.spawn(n)
 
 
 def evaluate(planner_name: str, suite: list[tuple[Cell, Instance]], cfg: EvalConfig,
@@ -111,16 +128,21 @@ def evaluate(planner_name: str, suite: list[tuple[Cell, Instance]], cfg: EvalCon
                       "records": records})
     bar.close()
     return {"planner": planner_name, "rules": cfg.rules, "max_steps": cfg.max_steps,
-            "seed": cfg.seed, "options": {k: v for k, v in cfg.options.items() if isinstance(v, (str, int, float, bool))},
+            "seed": cfg.seed, "delay_prob": cfg.delay.prob, "delay_max": cfg.delay.max_extra,
+            "safe_execution": cfg.safe_execution, "options": {k: v for k, v in cfg.options.items() if isinstance(v, (str, int, float, bool))},
             "wall_s": round(time.perf_counter() - t0, 2), "cells": cells}
 
 
 TABLE_METRICS = ("CA", "CO", "SR", "MS", "CR", "TM")
 
 
-def format_table(results: list[dict], metrics=TABLE_METRICS) -> str:
+def format_table(results: list[dict], metrics=None) -> str:
     """The paper's layout: one block per (size, agents), rows = planners, each metric over the
-    densities of that block."""
+    densities of that block; by default TABLE_METRICS, then the physical safety metrics
+    (sim.metrics.SAFETY_FIELDS) where the results have them."""
+    if metrics is None:
+        have = {m for res in results for c in res["cells"] for m in SAFETY_FIELDS if m in c}
+        metrics = TABLE_METRICS + tuple(m for m in SAFETY_FIELDS if m in have)
     blocks: dict[tuple, dict[str, dict[float, dict]]] = {}
     for res in results:
         for c in res["cells"]:
@@ -136,7 +158,7 @@ def format_table(results: list[dict], metrics=TABLE_METRICS) -> str:
         for name, cells in rows.items():
             row = f"{name:<16}"
             for m in metrics:
-                row += "|" + "".join(f"{_fmt(cells[d][m]) if d in cells else '-':>7}" for d in dens)
+                row += "|" + "".join(f"{_fmt(cells[d][m]) if m in cells.get(d, {}) else '-':>7}" for d in dens)
             lines.append(row)
         lines.append("")
     return "\n".join(lines)

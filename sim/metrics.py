@@ -8,12 +8,15 @@ CR  CA / MS
 TM  attempted non-stay actions (failed ones included, as the official code counts)
 moves  executed moves;  SOC  sum of costs: per agent the step after which it stayed on its goal
        for good (MS for an agent not on its goal at the end)
+VC SW NM  vertex conflicts, swaps and near-misses of the executed trajectory (sim.occupancy),
+       in the records of an env that keeps its trajectory; averaged like the others where present
 """
 from __future__ import annotations
 
 import numpy as np
 
 FIELDS = ("CA", "CO", "OOB", "SR", "MS", "CR", "TM", "moves", "SOC")
+SAFETY_FIELDS = ("VC", "SW", "NM")
 
 
 def episode_record(ca, co, oob, success, makespan, tm, moves, soc, **extra) -> dict:
@@ -31,4 +34,7 @@ def aggregate(records: list[dict]) -> dict:
     out = {"episodes": len(records)}
     for f in FIELDS:
         out[f] = float(np.mean([r[f] for r in records])) if records else float("nan")
+    for f in SAFETY_FIELDS:
+        if records and all(f in r for r in records):
+            out[f] = float(np.mean([r[f] for r in records]))
     return out

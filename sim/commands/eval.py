@@ -1,6 +1,7 @@
 """`pico eval`: run a planner over every instance of a suite and print the paper's table."""
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
@@ -46,6 +47,13 @@ def add_arguments(p):
     p.add_argument("--learn-distance", action="store_true",
                    help="learned planners, with --goal-bias: each agent raises the distance of its cell to 1 + "
                         "the least distance among its free neighbours (LRTA*), so loops around blocked cells unwind")
+    p.add_argument("--delay-prob", type=float, default=0.0, metavar="P",
+                   help="a move starts late with probability P per agent and tick (sim/delays.py; the League of "
+                        "Robot Runners 2026 uses 0.02; 0: off, lock-step)")
+    p.add_argument("--delay-max", type=int, default=5, metavar="K", help="a late move waits 1..K ticks (default 5)")
+    p.add_argument("--safe", action=argparse.BooleanOptionalAction, default=None,
+                   help="agents enter only cells they hold: won the claim and the previous occupant has left "
+                        "(sim/safety.py; default: on with --delay-prob, off without)")
     p.add_argument("--eps", type=float, default=2.0, help="ODrM* inflation")
     p.add_argument("--time-limit", type=float, default=12.0, help="ODrM* time limit per instance (s)")
     p.add_argument("--json", default=None, help="write results here")
@@ -53,6 +61,7 @@ def add_arguments(p):
 
 
 def run(args) -> int:
+    from sim.delays import DelayConfig
     from sim.evaluate import EvalConfig, evaluate, format_table, load_suite
 
     opts = {"model": args.model, "mask": args.mask, "unstick": args.unstick, "shield": args.shield,
@@ -62,7 +71,7 @@ def run(args) -> int:
     try:  # a missing model or suite, a malformed map: one clear line, no traceback
         suite = load_suite(args.suite, args.per_cell)
         cfg = EvalConfig(rules=args.rules, max_steps=args.max_steps, seed=args.seed, batch=args.batch,
-                         options=opts)
+                         options=opts, delay=DelayConfig(args.delay_prob, args.delay_max), safe=args.safe)
         results = [evaluate(name, suite, cfg, progress=not args.quiet) for name in args.planner]
     except (FileNotFoundError, ValueError) as e:
         print(f"pico eval: {e}", file=sys.stderr)
