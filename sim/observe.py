@@ -99,3 +99,15 @@ def observe_numpy(grid, pos, goals, fov: int = 11, cap: float = GOAL_DIST_CAP):
     buf[me * (N_CHANNELS * cells) + (AGENT_GOALS * cells) + gr * fov + gc] = 1.0
 
     return obs, goal_vector(pos, goals, cap)
+
+
+def observe_one(grid, pos, goal, neighbours=(), fov: int = 11, cap: float = GOAL_DIST_CAP):
+    """One agent's observation from what it knows itself: the static map (H,W), its own cell and
+    goal, and the (cell, goal) of the neighbours it heard -> (obs (4,fov,fov), goal_vec (3,)).
+    Equal to its row of `observe` on the whole fleet when `neighbours` holds every other agent
+    inside its window (agents outside it leave no trace; tests/test_observe.py checks it)."""
+    cells = [tuple(pos)] + [tuple(c) for c, _ in neighbours]
+    goals = [tuple(goal)] + [tuple(g) for _, g in neighbours]
+    obs, vec = observe(np.asarray(grid, dtype=bool)[None], np.array(cells, np.int64).reshape(1, -1, 2),
+                       np.array(goals, np.int64).reshape(1, -1, 2), fov, cap)
+    return obs[0, 0], vec[0, 0]

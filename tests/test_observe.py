@@ -98,3 +98,29 @@ def test_compiled_core_rejects_bad_shapes_and_cells():
         ob._native.observe_into(grid, np.array([[[1, 1]]]), np.array([[[0, 0]]]), 5, out)
     with pytest.raises(ValueError, match="expected"):
         ob._native.observe_into(grid[0], np.array([[1, 1]]), np.array([[0, 0]]), 3, out)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 10**6), st.integers(3, 20), st.integers(1, 30), st.sampled_from([3, 5, 11]))
+def test_one_agent_observes_from_what_its_neighbours_told_it(seed, size, n, fov):
+    """observe_one, from the agent's own cell and goal and the (cell, goal) of the agents inside
+    its window only, equals its row of the fleet-wide observe; agents outside change nothing."""
+    from sim.observe import observe_one
+
+    rng = np.random.default_rng(seed)
+    grid = rng.random((size, size)) < 0.2
+    free = np.argwhere(~grid)
+    n = min(n, len(free))
+    if n == 0:
+        return
+    pos = free[rng.permutation(len(free))[:n]]
+    goals = free[rng.integers(0, len(free), n)]
+    obs, vec = observe(grid[None], pos[None], goals[None], fov)
+    r = fov // 2
+    for i in range(n):
+        near = [(pos[j], goals[j]) for j in range(n) if j != i and (np.abs(pos[j] - pos[i]) <= r).all()]
+        o, v = observe_one(grid, pos[i], goals[i], near, fov)
+        assert np.array_equal(o, obs[0, i]) and np.array_equal(v, vec[0, i])
+        if len(near) < n - 1:  # everyone, far ones included: the same
+            o2, _ = observe_one(grid, pos[i], goals[i], [(pos[j], goals[j]) for j in range(n) if j != i], fov)
+            assert np.array_equal(o2, obs[0, i])
