@@ -221,13 +221,15 @@ class PicoPolicy:
         """(B, N) actions for the env's state. Finished episodes are not computed (the env
         ignores their actions; they get 0); every episode's own pipeline is independent of the others."""
         live = np.flatnonzero(~env.done)
+        busy = getattr(env, "busy", None)  # agents in a late move (sim.delays) claim to stay
         if len(live) == env.batch:
             obs, goal_vec = env.observe()
-            return self._shielded(self.step(obs, goal_vec, env.pos, env.goals), env.pos, None)
+            return self._shielded(self.step(obs, goal_vec, env.pos, env.goals, busy=busy), env.pos, None)
         actions = np.zeros((env.batch, env.n_agents), dtype=np.int64)
         if len(live):
             obs, goal_vec = observe(env.grid[live], env.pos[live], env.goals[live], env.fov)
-            greedy = self.step(obs, goal_vec, env.pos[live], env.goals[live], rows=live)
+            greedy = self.step(obs, goal_vec, env.pos[live], env.goals[live], rows=live,
+                               busy=None if busy is None else busy[live])
             actions[live] = self._shielded(greedy, env.pos[live], live)
         return actions
 
@@ -239,9 +241,10 @@ class PicoPolicy:
         return self.shield.actions(pos, last["logits"], last["priority"], last["stuck"], rows)
 
     def step(self, obs: np.ndarray, goal_vec: np.ndarray, pos: np.ndarray, goals: np.ndarray,
-             rows: np.ndarray | None = None) -> np.ndarray:
+             rows: np.ndarray | None = None, busy: np.ndarray | None = None) -> np.ndarray:
         """The tick from observations: obs (B,N,4,f,f), goal_vec (B,N,3), pos/goals (B,N,2).
-        rows: which episodes of the batch these are (None: all of them, in order)."""
+        rows: which episodes of the batch these are (None: all of them, in order). busy (B,N):
+        agents in a late move (sim.delays), which claim to stay (with `coordinate`)."""
         if self.state is None:
             raise RuntimeError("PicoPolicy.step before reset")
         b, n = pos.shape[:2]
@@ -296,6 +299,8 @@ class PicoPolicy:
         if not self.cfg.coordinate:
             return act.reshape(b, n)
         claims = drop_blocked(act, flat_obs).reshape(b, n)
+        if busy is not None:
+            claims = np.where(busy, 0, claims)
         settled = coordinate.resolve(self.grid if full else self.grid[rows], pos, claims, p)
         if self.cfg.make_way:
             self.asked[slice(None) if full else rows] = coordinate.asked(pos, claims, settled, p)
