@@ -236,18 +236,19 @@ def _make_shard(args) -> tuple[int, int, float]:
     else:
         import torch
 
-        from sim.pibt import ShieldConfig
+        from sim.settings import Settings
 
         from .dagger import dagger_episode, shielded_episode
         from .policy import PicoPolicy, PolicyConfig
 
         torch.set_num_threads(1)  # one per worker process
         if shield is None:
-            pol = PicoPolicy(policy, PolicyConfig(unstick=unstick))
+            pol = PicoPolicy(policy, PolicyConfig(settings=Settings(unstick=unstick)))
             eps = [dagger_episode(pol, sample, np.random.default_rng([seed, i]), max_policy_steps)
                    for i in range(first, first + count)]
         else:
-            pol = PicoPolicy(policy, PolicyConfig(unstick=unstick, shield=ShieldConfig(beta=shield)))
+            pol = PicoPolicy(policy, PolicyConfig(settings=Settings(unstick=unstick, shield=True,
+                                                                 shield_beta=shield)))
             eps = [shielded_episode(pol, sample, np.random.default_rng([seed, i])) for i in range(first, first + count)]
     save_shard(path, eps)
     return count, sum(e.length * e.n_agents for e in eps), time.perf_counter() - t0

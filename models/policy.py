@@ -40,7 +40,8 @@ from sim import coordinate
 from sim.actions import DELTAS
 from sim.distance import distance_maps, learn_distance, next_cell_distance
 from sim.observe import AGENTS, OBSTACLES, observe
-from sim.pibt import Shield, ShieldConfig
+from sim.pibt import Shield
+from sim.settings import Settings, from_mapping
 
 from . import cbrp
 from .cbrp import Beacon, CBRPConfig
@@ -54,59 +55,16 @@ _TIE_EPS = 1e-9  # far below the smallest gap between distinct -mh_t/mh_0 values
 @dataclass(frozen=True)
 class PolicyConfig:
     cbrp: CBRPConfig = field(default_factory=CBRPConfig)
-    mask: bool = False  # valid-action masking (off in the paper's test harness)
     priority: str = "learned"  # or "heuristic"
-    # Deadlock breaking, off in the paper's harness: an agent off its goal that has not moved for
-    # `unstick` ticks takes its highest-scoring valid move other than staying (0 = off). The
-    # greedy policy's failures are agents that stop short of their goals for good
-    # (models/README.md); the rule uses only the agent's own position history and observation.
-    unstick: int = 0
-    # Collision shield, off in the paper's harness (None): the joint action is chosen by PIBT over
-    # every agent's ranked moves (sim.pibt), so no move bumps; it needs the whole joint action, so
-    # in ROS it runs where the commands meet (the sim node), not in the agents.
-    shield: ShieldConfig | None = None
-    # Local coordination (sim.coordinate), off in the paper's harness: one round of move claims
-    # among the agents in view, ranked by the PICO priority; a move that would not surely go
-    # becomes "stay", so no move collides. Decentralised: in ROS the agents exchange the claims.
-    coordinate: bool = False
-    # An agent on its goal takes its best valid move other than staying when a 4-neighbour has
-    # not moved for `yield_after` ticks while off its own goal (0 = off); the neighbours' waiting
-    # ticks travel in the beacons.
-    yield_after: int = 0
-    # Moves ranked by logit - goal_bias * the BFS distance to go of the cell they lead to, from
-    # the agent's own distance map of the (known, static) map (0 = off: the paper's observation).
-    goal_bias: float = 0.0
-    # With coordinate: an agent that stayed while an agent of higher priority claimed its cell
-    # takes its best valid move other than staying at the next tick (steps out of the way).
-    make_way: bool = False
-    # With goal_bias: each tick the agent raises the distance of its own cell to 1 + the least
-    # distance among its free neighbours (LRTA*'s update), so loops around blocked cells unwind.
-    learn_distance: bool = False
+    # How each agent picks its move (masking, unstick, shield, coordination and its rules): one
+    # home for them all, with the named presets and the flags derived from it (sim.settings).
+    settings: Settings = field(default_factory=Settings)
 
     def __post_init__(self):
         if self.priority not in PRIORITIES:
             raise ValueError(f"PolicyConfig.priority must be one of {PRIORITIES}, got {self.priority!r}")
-        if not isinstance(self.unstick, (int, np.integer)) or isinstance(self.unstick, bool) or self.unstick < 0:
-            raise ValueError(f"PolicyConfig.unstick must be an int >= 0, got {self.unstick!r}")
-        if self.shield is not None and not isinstance(self.shield, ShieldConfig):
-            raise ValueError(f"PolicyConfig.shield must be a sim.pibt.ShieldConfig or None, got {self.shield!r}")
-        if not isinstance(self.yield_after, (int, np.integer)) or isinstance(self.yield_after, bool) \
-                or self.yield_after < 0:
-            raise ValueError(f"PolicyConfig.yield_after must be an int >= 0, got {self.yield_after!r}")
-        if not (np.isfinite(self.goal_bias) and self.goal_bias >= 0):
-            raise ValueError(f"PolicyConfig.goal_bias must be a finite float >= 0, got {self.goal_bias!r}")
-        if self.make_way and not self.coordinate:
-            raise ValueError("PolicyConfig.make_way needs coordinate (it reads the claims)")
-        if self.learn_distance and not self.goal_bias:
-            raise ValueError("PolicyConfig.learn_distance needs goal_bias (it learns the distances the bias reads)")
-        if self.shield is not None and (self.coordinate or self.goal_bias or self.yield_after):
-            raise ValueError("PolicyConfig: the shield chooses the joint action itself; coordinate, "
-                             "yield_after and goal_bias are for the decentralised policy")
-
-    @property
-    def tracks_still(self) -> bool:
-        """Whether the ticks without moving are counted (unstick and yield_after use them)."""
-        return bool(self.unstick or self.yield_after)
+        if not isinstance(self.settings, Settings):
+            raise ValueError(f"PolicyConfig.settings must be a sim.settings.Settings, got {self.settings!r}")
 
 
 def valid_actions(obs: np.ndarray) -> np.ndarray:
@@ -154,9 +112,9 @@ def still_update(still, prev_pos, pos) -> np.ndarray:
 
 def stuck_agents(still, prev_pos, pos, goals, after: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The ticks-without-moving counts, for any batch shape, updated with this tick's positions ->
-    (stuck: off the goal and not moved for `after` ticks (PolicyConfig.unstick; none if after is
+    (stuck: off the goal and not moved for `after` ticks (Settings.unstick; none if after is
     0), the new counts, restarted for the stuck agents, and the waiting ticks the agents announce
-    (PolicyConfig.yield_after: the counts before the restart, 0 on the goal))."""
+    (Settings.yield_after: the counts before the restart, 0 on the goal))."""
     pos = np.asarray(pos)
     still = still_update(still, prev_pos, pos)
     on_goal = (pos == np.asarray(goals)).all(-1)
@@ -204,17 +162,17 @@ class PicoPolicy:
         self.state = cbrp.initial_state(b, n, self.cfg.cbrp)
         self.mh0 = manhattan(env.pos, env.goals)
         self.tie_key = rng.random((b, n)) if self.cfg.priority == "heuristic" else np.zeros((b, n))
-        # PolicyConfig.unstick: ticks without moving; the first tick compares the start with itself
+        # Settings.unstick: ticks without moving; the first tick compares the start with itself
         self.still = np.full((b, n), -1, dtype=np.int64)
         self.prev_pos = np.array(env.pos, dtype=np.int64)
         self.grid = np.asarray(env.grid, dtype=bool)
-        self.asked = np.zeros((b, n), dtype=bool)  # PolicyConfig.make_way, from the last tick's claims
-        # PolicyConfig.goal_bias: each agent's own distance map (B, N, H, W)
+        self.asked = np.zeros((b, n), dtype=bool)  # Settings.make_way, from the last tick's claims
+        # Settings.goal_bias: each agent's own distance map (B, N, H, W)
         self.dist = (np.stack([distance_maps(g, gl) for g, gl in zip(env.grid, env.goals)])
-                     if self.cfg.goal_bias else None)
+                     if self.cfg.settings.goal_bias else None)
         self.shield = None
-        if self.cfg.shield is not None:
-            self.shield = Shield(self.cfg.shield)
+        if self.cfg.settings.shield:
+            self.shield = Shield(self.cfg.settings.shield_config())
             self.shield.reset(env.grid, env.goals)
 
     def act(self, env, rng: np.random.Generator) -> np.ndarray:
@@ -232,7 +190,7 @@ class PicoPolicy:
         return actions
 
     def _shielded(self, greedy: np.ndarray, pos: np.ndarray, rows) -> np.ndarray:
-        """PolicyConfig.shield: the joint action from this tick's logits (else the greedy one)."""
+        """Settings.shield: the joint action from this tick's logits (else the greedy one)."""
         if self.shield is None:
             return greedy
         last = self.last
@@ -251,7 +209,7 @@ class PicoPolicy:
         c = self.c if full else self.c.view(-1, n, hs)[rows].reshape(b * n, hs)
         state = self.state if full else cbrp.CBRPState(self.state.role[rows], self.state.wait[rows],
                                                        self.state.head[rows])
-        stuck, wait = self._stuck(pos, goals, slice(None) if full else rows) if self.cfg.tracks_still else (None, None)
+        stuck, wait = self._stuck(pos, goals, slice(None) if full else rows) if self.cfg.settings.tracks_still else (None, None)
         m = self.model.module
         with torch.inference_mode():
             feats, prio, msg, h, c = m.encode(
@@ -276,36 +234,36 @@ class PicoPolicy:
         self.last = {"rows": rows, "stuck": stuck, "priority": p, "message": messages, "received": received,
                      "logits": logits.numpy().reshape(b, n, -1)}
         scores = logits
-        if self.cfg.goal_bias:
+        if self.cfg.settings.goal_bias:
             dist = self.dist if full else self.dist[rows]
-            if self.cfg.learn_distance:
+            if self.cfg.settings.learn_distance:
                 nd = learn_distance(dist, pos, valid_actions(obs), (pos == goals).all(-1))
                 if not full:  # (a copy for a subset of rows: written back)
                     self.dist[rows] = dist
             else:
                 nd = next_cell_distance(dist, pos)
-            scores = logits - torch.from_numpy(self.cfg.goal_bias * nd.reshape(b * n, -1))
+            scores = logits - torch.from_numpy(self.cfg.settings.goal_bias * nd.reshape(b * n, -1))
         forced = stuck
-        if self.cfg.yield_after:
-            forced = stuck | coordinate.yielders(pos, (pos == goals).all(-1), wait, self.cfg.yield_after)
-        if self.cfg.make_way:
+        if self.cfg.settings.yield_after:
+            forced = stuck | coordinate.yielders(pos, (pos == goals).all(-1), wait, self.cfg.settings.yield_after)
+        if self.cfg.settings.make_way:
             asked = self.asked if full else self.asked[rows]
             forced = asked if forced is None else forced | asked
         flat_obs = obs.reshape((b * n,) + obs.shape[2:])
-        act = choose_actions(scores, flat_obs, self.cfg.mask, None if forced is None else forced.ravel())
-        if not self.cfg.coordinate:
+        act = choose_actions(scores, flat_obs, self.cfg.settings.mask, None if forced is None else forced.ravel())
+        if not self.cfg.settings.coordinate:
             return act.reshape(b, n)
         claims = drop_blocked(act, flat_obs).reshape(b, n)
         settled = coordinate.resolve(self.grid if full else self.grid[rows], pos, claims, p)
-        if self.cfg.make_way:
+        if self.cfg.settings.make_way:
             self.asked[slice(None) if full else rows] = coordinate.asked(pos, claims, settled, p)
         return settled
 
     def _stuck(self, pos, goals, rows) -> tuple[np.ndarray, np.ndarray]:
-        """PolicyConfig.unstick / yield_after: which agents of these episodes take a forced move
+        """Settings.unstick / yield_after: which agents of these episodes take a forced move
         this tick, and the waiting ticks they announce."""
         stuck, self.still[rows], wait = stuck_agents(self.still[rows], self.prev_pos[rows], pos, goals,
-                                                     self.cfg.unstick)
+                                                     self.cfg.settings.unstick)
         self.prev_pos[rows] = pos
         return stuck, wait
 
@@ -335,14 +293,14 @@ class AgentPolicy:
         self.mh0 = int(manhattan(start, goal))
         self.tie_key = float(tie_key)
         self.pos = tuple(int(v) for v in start)
-        self.still, self.prev_pos = -1, np.array(self.pos)  # PolicyConfig.unstick (as in PicoPolicy)
+        self.still, self.prev_pos = -1, np.array(self.pos)  # Settings.unstick (as in PicoPolicy)
         self._tick = None
         self.goal = tuple(int(v) for v in goal)
-        self.dist = None  # PolicyConfig.goal_bias: this agent's distance map, made when first needed
-        self.asked = False  # PolicyConfig.make_way, from the last tick's claims
+        self.dist = None  # Settings.goal_bias: this agent's distance map, made when first needed
+        self.asked = False  # Settings.make_way, from the last tick's claims
 
     def set_map(self, grid) -> None:
-        """The static map (H, W) bool or None, for PolicyConfig.goal_bias (kept over episodes)."""
+        """The static map (H, W) bool or None, for Settings.goal_bias (kept over episodes)."""
         self.grid = None if grid is None else np.asarray(grid, dtype=bool)
         self.dist = None
 
@@ -369,8 +327,8 @@ class AgentPolicy:
         feats, prio, msg, self.h, self.c = encoded
         self.pos = tuple(int(v) for v in pos)
         stuck, wait = False, 0
-        if self.cfg.tracks_still:
-            stuck, self.still, wait = stuck_agents(self.still, self.prev_pos, self.pos, goal, self.cfg.unstick)
+        if self.cfg.settings.tracks_still:
+            stuck, self.still, wait = stuck_agents(self.still, self.prev_pos, self.pos, goal, self.cfg.settings.unstick)
             self.prev_pos = np.array(self.pos)
         if self.cfg.priority == "learned":
             p = float(prio[0])
@@ -410,7 +368,7 @@ class AgentPolicy:
 
     @property
     def stuck(self) -> bool:
-        """Whether this tick's action is a forced move (PolicyConfig.unstick)."""
+        """Whether this tick's action is a forced move (Settings.unstick)."""
         return self._tick["stuck"]
 
     @property
@@ -421,7 +379,7 @@ class AgentPolicy:
     @property
     def waiting(self) -> int:
         """Ticks this agent has not moved while off its goal (0 on it), announced in its beacons
-        for the neighbours' PolicyConfig.yield_after."""
+        for the neighbours' Settings.yield_after."""
         return self._tick["waiting"]
 
     def choose(self, logits: torch.Tensor, neighbours: Iterable[tuple[int, int, int]] = ()) -> int:
@@ -431,23 +389,23 @@ class AgentPolicy:
         `coordinate` this is the claim; settle() gives the action taken."""
         self._tick["logits"] = logits[0].numpy()
         scores = logits
-        self._tick["no_map"] = bool(self.cfg.goal_bias) and self.grid is None
-        if self.cfg.goal_bias and self.grid is not None:  # (without a map yet: no bias, flagged)
+        self._tick["no_map"] = bool(self.cfg.settings.goal_bias) and self.grid is None
+        if self.cfg.settings.goal_bias and self.grid is not None:  # (without a map yet: no bias, flagged)
             if self.dist is None:
                 self.dist = distance_maps(self.grid, np.array([self.goal]))[0]
             pos = np.array([self.pos])
-            if self.cfg.learn_distance:
+            if self.cfg.settings.learn_distance:
                 nd = learn_distance(self.dist[None], pos, valid_actions(self._tick["obs"])[None],
                                     np.array([self.pos == self.goal]))
             else:
                 nd = next_cell_distance(self.dist[None], pos)
-            scores = logits - torch.from_numpy(self.cfg.goal_bias * nd)
+            scores = logits - torch.from_numpy(self.cfg.settings.goal_bias * nd)
         forced = self._tick["stuck"]
-        if self.cfg.yield_after:
-            forced = forced or coordinate.yields_one(self.pos, self.pos == self.goal, neighbours, self.cfg.yield_after)
-        if self.cfg.make_way:
+        if self.cfg.settings.yield_after:
+            forced = forced or coordinate.yields_one(self.pos, self.pos == self.goal, neighbours, self.cfg.settings.yield_after)
+        if self.cfg.settings.make_way:
             forced = forced or self.asked
-        act = choose_actions(scores, self._tick["obs"][None], self.cfg.mask, np.array([forced]))
+        act = choose_actions(scores, self._tick["obs"][None], self.cfg.settings.mask, np.array([forced]))
         self._tick["claim"] = int(drop_blocked(act, self._tick["obs"][None])[0])
         return int(act[0])
 
@@ -460,7 +418,7 @@ class AgentPolicy:
         """The action taken, from the claims heard (own included; sim.coordinate.resolve_one)."""
         claims = list(claims)
         action = coordinate.resolve_one(self.agent_id, claims)
-        if self.cfg.make_way:
+        if self.cfg.settings.make_way:
             self.asked = coordinate.asked_one(self.agent_id, claims, action)
         return action
 
@@ -480,34 +438,17 @@ class AgentPolicy:
         return self.choose(logits, neighbours)
 
 
-# ---- planner registry (sim.planners) --------------------------------------------------------
-
-
-def _config(o: dict, priority: str) -> PolicyConfig:
-    beta = o.get("shield")
-    return PolicyConfig(mask=bool(o.get("mask", False)), unstick=int(o.get("unstick") or 0), priority=priority,
-                        shield=None if beta is None else ShieldConfig(beta=float(beta)),
-                        coordinate=bool(o.get("coordinate", False)), yield_after=int(o.get("yield_after") or 0),
-                        goal_bias=float(o.get("goal_bias") or 0.0), make_way=bool(o.get("make_way", False)),
-                        learn_distance=bool(o.get("learn_distance", False)))
+# ---- planners for `pico eval` (registered in sim.planners by models.planners) ------------------
 
 
 def make_planner(options: dict | None = None) -> PicoPolicy:
-    """`pico eval --planner pico [--model FILE] [--mask] [--unstick K] [--shield BETA]
-    [--coordinate] [--yield K] [--goal-bias BETA]`."""
+    """`pico eval --planner pico [--model FILE] [--preset NAME] [single settings]`: options holds
+    `model`, `preset` (default paper) and any sim.settings.Settings field."""
     o = dict(options or {})
-    return PicoPolicy(o.get("model"), _config(o, "learned"))
+    return PicoPolicy(o.get("model"), PolicyConfig(priority="learned", settings=from_mapping(o)[0]))
 
 
 def make_heuristic_planner(options: dict | None = None) -> PicoPolicy:
     """`pico eval --planner pico-heuristic`: the paper's ablation, p = -mh_t / mh_0."""
     o = dict(options or {})
-    return PicoPolicy(o.get("model"), _config(o, "heuristic"))
-
-
-def register() -> None:
-    """Register both planners in sim's registry (sim.planners already names them lazily)."""
-    from sim.planners import register_planner
-
-    register_planner("pico", make_planner)
-    register_planner("pico-heuristic", make_heuristic_planner)
+    return PicoPolicy(o.get("model"), PolicyConfig(priority="heuristic", settings=from_mapping(o)[0]))

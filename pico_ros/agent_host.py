@@ -20,8 +20,8 @@ import signal
 import sys
 import time
 
-from pico_ros.agent_node import (IDLE, AgentConfig, AgentConfigError, AgentCore, BatchingModule, PeerBus,
-                                 coerce_config)
+from pico_ros.agent_node import IDLE, AgentCore, BatchingModule, PeerBus
+from pico_ros.params import AGENT_PARAMETERS, AgentConfig, AgentConfigError, agent_config, agent_parameters
 from pico_ros.env import init_ros
 
 POLL_PERIOD_S = 0.01     # deadline timer
@@ -41,19 +41,20 @@ class AgentNode:
         from pico_msgs_py import topics as t
 
         self.cfg, self.router = cfg, router
-        overrides = [Parameter(f.name, value=getattr(cfg, f.name)) for f in dataclasses.fields(cfg)]
+        declared = agent_parameters(cfg)
+        overrides = [Parameter(k, value=v) for k, v in declared.items()]
         self.node = Node("pico_agent", namespace=t.agent_namespace(cfg.id), context=context,
                          parameter_overrides=overrides)
         desc = ParameterDescriptor(dynamic_typing=True, read_only=True)
-        for f in dataclasses.fields(cfg):
-            self.node.declare_parameter(f.name, getattr(cfg, f.name), desc)
+        for k, v in declared.items():
+            self.node.declare_parameter(k, v, desc)
         self.core = AgentCore(cfg, policy, router)
         self.pub = {
             "beacon": self.node.create_publisher(Float32MultiArray, t.BEACONS, t.SHARED_QOS),
             "cluster": self.node.create_publisher(Float32MultiArray, t.CLUSTER, t.SHARED_QOS),
             "cast": self.node.create_publisher(Float32MultiArray, t.BROADCAST, t.SHARED_QOS),
         }
-        if cfg.coordinate:
+        if cfg.settings.coordinate:
             self.pub["claim"] = self.node.create_publisher(Float32MultiArray, t.CLAIMS, t.SHARED_QOS)
         self.pub_cmd = None  # created once the peers are discovered (the sim waits for it)
         self.goal_msg, self.goal_fresh = None, False
@@ -67,7 +68,7 @@ class AgentNode:
         from pico_msgs_py import topics as t
 
         if self.pub_cmd is None:  # with the shield on, the agent's intents take the commands' place
-            if self.cfg.shield:
+            if self.cfg.settings.shield:
                 self.pub_cmd = self.node.create_publisher(Float32MultiArray, t.intent_topic(self.cfg.id), t.COMMAND_QOS)
             else:
                 self.pub_cmd = self.node.create_publisher(UInt8MultiArray, t.cmd_topic(self.cfg.id), t.COMMAND_QOS)
@@ -145,7 +146,7 @@ class PeerRouter(PeerBus):
 
         # raw: the bytes as sent, so our own echo is told apart without deserializing it
         shared = [("beacon", t.BEACONS), ("cluster", t.CLUSTER), ("cast", t.BROADCAST)]
-        if cfg.coordinate:
+        if cfg.settings.coordinate:
             shared.append(("claim", t.CLAIMS))
         self.subs = [node.create_subscription(Float32MultiArray, topic, lambda m, k=kind: self.receive(k, m),
                                               t.SHARED_QOS, raw=True)
@@ -287,12 +288,12 @@ class AgentHost:
         from models.policy import DEFAULT_MODEL, AgentPolicy
 
         self.node = Node(f"pico_agent_host_{os.getpid()}", context=context)
-        names = [f.name for f in dataclasses.fields(AgentConfig)] + ["ids", "stats_file"]
+        names = list(AGENT_PARAMETERS) + ["ids", "stats_file"]
         values = _param_values(self.node, names)
         self.ids = _ids(values, single)
         self.stats_file = str(values.pop("stats_file", ""))
         values.pop("ids", None)
-        base = coerce_config({**values, "id": self.ids[0]})
+        base = agent_config({**values, "id": self.ids[0]})
         torch.set_num_threads(1)  # many agent processes share few cores
         path = base.model or str(DEFAULT_MODEL)
         if not os.path.isfile(path):

@@ -79,6 +79,7 @@ import numpy as np
 
 from models.cbrp import ROLE_NAMES
 from models.cbrp import Beacon as CBRPBeacon
+from pico_ros.params import AgentConfig
 from pico_msgs_py import Beacon, Broadcast, Claim, ClusterMessage, Command, Intent, Observation
 from sim.observe import AGENTS
 
@@ -86,87 +87,6 @@ IDLE, BEACON, ROLE, CAST, DECIDE, INPUTS, CLAIM = "idle", "beacon", "role", "cas
 PHASES = ("encode", "beacon", "role", "cast", "decide", "claim", "tick")  # latency report keys
 LATENCY_WINDOW = 512  # ticks of latencies kept per agent
 _ROLE_CODES = {name: code for code, name in ROLE_NAMES.items()}  # "head" -> cbrp.HEAD, ...
-
-
-class AgentConfigError(ValueError):
-    """A parameter value an agent cannot run with."""
-
-
-@dataclass(frozen=True)
-class AgentConfig:
-    """Per-agent settings (ROS parameters of the same names).
-
-    model: TorchScript file ("" = the shipped models/pico_default.pt).  n_agents: fleet size, for
-    id checks and the start-up discovery wait (0 = unknown).  priority/mask/unstick/fov/
-    wait_steps/rounds_per_step/tie_break: models.policy.PolicyConfig and models.cbrp.CBRPConfig.
-    phase_deadline_s: how long a protocol phase waits for peers before its fallback.
-    ready_timeout_s: how long to wait for the other agents' discovery before announcing readiness
-    (creating the command publisher, which the sim waits for); settle_s: extra wait after that,
-    so that the peers' side of the discovery has caught up too.
-    diagnostics_every: publish /diagnostics every that many ticks (0: never).
-    shield: send the tick's Intent (logits, priority, stuck) instead of a Command, for a sim that
-    runs the collision shield (the sim's `shield` parameter; both must agree).
-    coordinate / yield_after / goal_bias / make_way / learn_distance: models.policy.PolicyConfig's
-    local coordination (claims on /pico/claims), yield rule, distance bias (from /map), make-way
-    rule and LRTA* distance learning; decentralised, any sim.
-    """
-
-    id: int = 0
-    model: str = ""
-    n_agents: int = 0
-    priority: str = "learned"
-    mask: bool = False
-    unstick: int = 0
-    fov: int = 11
-    wait_steps: int = 2
-    rounds_per_step: int = 1
-    tie_break: str = "lower_id"
-    phase_deadline_s: float = 0.3
-    ready_timeout_s: float = 30.0
-    settle_s: float = 0.5
-    diagnostics_every: int = 16
-    shield: bool = False
-    coordinate: bool = False
-    yield_after: int = 0
-    goal_bias: float = 0.0
-    make_way: bool = False
-    learn_distance: bool = False
-
-    def __post_init__(self):
-        if self.id < 0 or (self.n_agents and self.id >= self.n_agents):
-            raise AgentConfigError(f"id {self.id} is not one of the {self.n_agents or '?'} agents")
-        if self.n_agents < 0 or self.diagnostics_every < 0:
-            raise AgentConfigError("n_agents and diagnostics_every must be >= 0")
-        for name in ("phase_deadline_s", "ready_timeout_s", "settle_s"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v >= 0):
-                raise AgentConfigError(f"{name} must be finite and >= 0, got {v}")
-        try:
-            self.policy_config()
-        except ValueError as e:
-            raise AgentConfigError(str(e)) from None
-
-    def policy_config(self):
-        from models.cbrp import CBRPConfig
-        from models.policy import PolicyConfig
-        from sim.pibt import ShieldConfig
-
-        cb = CBRPConfig(fov=self.fov, wait_steps=self.wait_steps, rounds_per_step=self.rounds_per_step,
-                        tie_break=self.tie_break)
-        return PolicyConfig(cbrp=cb, mask=self.mask, unstick=self.unstick, priority=self.priority,
-                            coordinate=self.coordinate, yield_after=self.yield_after, goal_bias=self.goal_bias,
-                            make_way=self.make_way, learn_distance=self.learn_distance,
-                            shield=ShieldConfig() if self.shield else None)
-
-
-def coerce_config(values: dict) -> AgentConfig:
-    """An AgentConfig from loosely typed parameter values (YAML may give 0 for 0.0)."""
-    from pico_ros.sim_node import ConfigError, coerce
-
-    try:
-        return coerce(AgentConfig, values)
-    except ConfigError as e:
-        raise AgentConfigError(str(e)) from None
 
 
 @dataclass
@@ -425,7 +345,7 @@ class AgentCore:
         """act()'s logits (1, A) for this tick: choose the action and send the command (with
         `coordinate`: the claim, and the command once the claims in view are in). With
         goal_bias the choice waits for this episode's map and goal first (phase INPUTS)."""
-        if self.cfg.goal_bias and not self._inputs_in():
+        if self.cfg.settings.goal_bias and not self._inputs_in():
             self.phase, self.held_logits = INPUTS, logits
             self.deadline = self.clock() + self.cfg.phase_deadline_s
             return
@@ -440,7 +360,7 @@ class AgentCore:
         return self._map() is not None and self.goal is not None
 
     def _choose(self, logits) -> None:
-        if self.cfg.goal_bias:
+        if self.cfg.settings.goal_bias:
             grid = self._map()
             if grid is not self.policy.grid:
                 self.policy.set_map(grid)
@@ -449,10 +369,10 @@ class AgentCore:
             self.counters["unstick_moves"] += 1  # a forced move (AgentConfig.unstick)
         if self.policy.no_map:
             self.counters["no_map"] += 1  # goal_bias without /map yet: chosen without the bias
-        if self.cfg.shield:  # the sim picks the joint action from every agent's intent
+        if self.cfg.settings.shield:  # the sim picks the joint action from every agent's intent
             logits, priority, stuck = self.policy.shield_inputs()
             self._send(Intent(self.id, self.tick, logits, priority, stuck))
-        elif self.cfg.coordinate:
+        elif self.cfg.settings.coordinate:
             self._mark("decide", self.t_decide)
             me, row, col, action, priority = self.policy.claim()
             self.own_claim = Claim(me, self.tick, row, col, action, priority)

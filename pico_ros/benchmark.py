@@ -33,6 +33,8 @@ TARGET_TICKS_PER_S, TARGET_P99_MS = 10.0, 50.0
 
 
 def add_arguments(p):
+    from sim import settings
+
     p.add_argument("--map", default=None, help=f"MovingAI map (default: pico-saved {DEFAULT_MAP})")
     p.add_argument("--agents", type=int, default=64)
     p.add_argument("--steps", type=int, default=100, help="ticks per layout (one episode)")
@@ -40,9 +42,8 @@ def add_arguments(p):
     p.add_argument("--model", default=None, help="model file (default: the shipped one, else a random-init "
                                                  "model of the default size)")
     p.add_argument("--json", default=None, help="write the figures here")
-    p.add_argument("--coordinate", action="store_true",
-                   help="the agents run the recommended local coordination (pico_ros.commands.run.COORDINATED, "
-                        "as `pico demo`): one more message round per tick")
+    # the agents' settings; default paper, the figures' baseline (--preset fleet: one claims round more per tick)
+    settings.add_arguments(p, default_preset="paper")
     p.add_argument("--protocol", action="store_true",
                    help="only the agents' protocol and model, in-process, without DDS: CPU ms per tick of "
                         "one process hosting all agents (parsing observations, encode, CBRP, messages "
@@ -127,16 +128,18 @@ def _clock_watch():
 
 
 def run_layout(procs: int, per_proc: int, map_path: Path, n_agents: int, steps: int, model: str, tmp: Path,
-               watch, local: dict | None = None) -> dict:
+               watch, chosen=None, preset: str = "paper") -> dict:
+    """One layout's run; chosen: the agents' sim.settings.Settings (None: the preset's)."""
     from pico_ros.commands.run import Job, run_job, split_ids
     from pico_ros.env import child_env
+    from sim import settings
 
     node, ex, seen = watch
     seen.update(first=None, last=None, n=0)
     groups = split_ids(n_agents, procs, per_proc)
     job = Job(map_path, map_path.with_suffix(".scen"), n_agents, groups, model,
               tmp / f"{procs}x{per_proc}", max_steps=steps, cmd_deadline=5.0, phase_deadline=2.0,
-              timeout=600.0, **(local or {}))
+              timeout=600.0, preset=preset, settings=chosen or settings.preset(preset))
     sampler = Sampler()
 
     def on_poll(kids):
@@ -193,12 +196,12 @@ def format_rows(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, local: dict | None = None) -> dict:
+def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, chosen=None) -> dict:
     """CPU time per tick of the agent protocol of one process hosting all agents, without DDS:
     the same AgentCore / PeerBus / BatchingModule as the agent host, observations parsed from the
     sim's bytes, peers' messages delivered locally (as they are when all agents share a process),
-    publishing a no-op. The episode is the sim's, driven by the agents' commands. local: AgentConfig
-    fields of the local coordination (COORDINATED), claims delivered locally too."""
+    publishing a no-op. The episode is the sim's, driven by the agents' commands. chosen: the agents'
+    sim.settings.Settings (None: the paper's); with coordinate the claims are delivered locally too."""
     import dataclasses
 
     import torch
@@ -209,7 +212,9 @@ def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, local: d
     from pico_msgs_py.agent import observation_bytes
     from pico_msgs_py.cdr import read_multiarray
     from pico_ros.agent_host import warm_up
-    from pico_ros.agent_node import AgentConfig, AgentCore, BatchingModule, PeerBus
+    from pico_ros.agent_node import AgentCore, BatchingModule, PeerBus
+    from pico_ros.params import AgentConfig
+    from sim.settings import Settings
     from sim.env import BatchEnv
     from sim.movingai import load_instance
 
@@ -219,7 +224,7 @@ def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, local: d
     warm_up(loaded, 11)
     batcher = BatchingModule(loaded.module)
     m = dataclasses.replace(loaded, module=batcher)
-    cfg = AgentConfig(n_agents=inst.n_agents, **(local or {}))
+    cfg = AgentConfig(n_agents=inst.n_agents, settings=chosen or Settings())
     sent = {"n": 0}
 
     def publish(agent_id, kind, raw):
@@ -250,22 +255,27 @@ def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, local: d
 
 
 def run_benchmark(args) -> int:
-    from pico_ros.commands.run import COORDINATED
     from pico_ros.env import apply_ros_env
+    from sim import settings
     from sim.paths import benchmarks_dir
 
+    try:
+        chosen, preset, overrides = settings.from_args(args)
+    except ValueError as e:
+        raise SystemExit(f"pico bench ros: {e}") from None
+    print(f"pico bench ros: {settings.describe(preset, overrides)}")
     if args.protocol:
         map_path = Path(args.map) if args.map else benchmarks_dir() / DEFAULT_MAP
         tmp = Path(tempfile.mkdtemp(prefix="pico-bench-ros-"))
         model, model_name = _model(args.model, tmp)
-        r = protocol_cpu(map_path, args.agents, args.steps, model, COORDINATED if args.coordinate else None)
+        r = protocol_cpu(map_path, args.agents, args.steps, model, chosen)
         c = r["cpu_ms_per_tick"]
         print(f"pico bench ros --protocol: {r['agents']} agents in one process on {map_path.name}, model "
               f"{model_name}, {r['ticks']} ticks, load average {os.getloadavg()[0]:.2f}\n"
               f"  protocol CPU per tick: p50 {c['p50']} ms, mean {c['mean']} ms, p99 {c['p99']} ms; "
               f"{r['messages_per_tick']} messages sent per tick (publishing not timed)")
         if args.json:
-            Path(args.json).write_text(json.dumps(r, indent=1))
+            Path(args.json).write_text(json.dumps({**r, "preset": preset, "overrides": overrides}, indent=1))
         return 0
     apply_ros_env()  # the children inherit this domain, and the clock watcher is in it too
     map_path = Path(args.map) if args.map else benchmarks_dir() / DEFAULT_MAP
@@ -280,13 +290,13 @@ def run_benchmark(args) -> int:
     load0 = os.getloadavg()[0]
     print(f"pico bench ros: {args.agents} agents on {map_path.name}, {args.steps} ticks per layout, model "
           f"{model_name}, {os.cpu_count()} CPUs, load average {load0:.2f}"
-          + (", local coordination on (claims round)" if args.coordinate else ""))
+          + (", local coordination on (claims round)" if chosen.coordinate else ""))
     watch = _clock_watch()
     rows = []
     try:
         for procs, per in layouts:
             rows.append(run_layout(procs, per, map_path, args.agents, args.steps, model, tmp, watch,
-                                   COORDINATED if args.coordinate else None))
+                                   chosen, preset))
             print(f"  {rows[-1]['layout']}: {rows[-1]['ticks_per_s']} ticks/s", flush=True)
     finally:
         import rclpy
@@ -304,6 +314,7 @@ def run_benchmark(args) -> int:
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps({"model": model_name, "map": str(map_path), "cpus": os.cpu_count(),
-                                               "load_average": load0, "layouts": rows}, indent=1))
+                                               "load_average": load0, "preset": preset,
+                                               "overrides": overrides, "layouts": rows}, indent=1))
         print(f"figures written to {args.json}")
     return 0

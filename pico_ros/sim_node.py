@@ -35,13 +35,15 @@ from pico_msgs_py import CellPose, ClusterMessage, Command, Expect, GridMap, Int
 from pico_msgs_py.agent import observation_bytes
 from pico_msgs_py.markers import scene_markers
 from pico_ros.env import init_ros
+from pico_ros.params import ParamError, coerce
 from sim.env import BatchEnv
 from sim.pibt import Shield, ShieldConfig
+from sim.settings import Settings
 
 EXECUTORS = ("events", "single")
 
 
-class ConfigError(ValueError):
+class ConfigError(ParamError):
     """A parameter value the sim node cannot run with."""
 
 
@@ -65,8 +67,10 @@ class SimConfig:
     record_paths: bool = True    # include each agent's path in the records
     markers: bool = True
     executor: str = "events"     # "events" (EventsExecutor) or "single"
-    shield: bool = False         # choose the joint action from the agents' intents (sim/pibt.py)
-    shield_beta: float = ShieldConfig().beta  # the shield's distance weight
+    # The agents' setting of the same name (sim.settings.Settings, the same default): choose the
+    # joint action from the agents' intents (sim/pibt.py), moves ranked with the distance weight.
+    shield: bool = Settings().shield
+    shield_beta: float = Settings().shield_beta
 
     def __post_init__(self):
         if bool(self.map) != bool(self.scen):
@@ -95,30 +99,6 @@ class SimConfig:
 
     def shield_config(self) -> ShieldConfig:
         return ShieldConfig(beta=self.shield_beta)
-
-
-def coerce(cls, values: dict):
-    """A `cls` dataclass from loosely typed values (YAML may give 0 for a float); clear errors."""
-    out = {}
-    for f in dataclasses.fields(cls):
-        if f.name not in values:
-            continue
-        v, t = values[f.name], type(f.default)
-        if t is bool:
-            if not isinstance(v, bool):
-                raise ConfigError(f"parameter {f.name} must be true or false, got {v!r}")
-        elif t is int:
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or int(v) != v:
-                raise ConfigError(f"parameter {f.name} must be an integer, got {v!r}")
-            v = int(v)
-        elif t is float:
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise ConfigError(f"parameter {f.name} must be a number, got {v!r}")
-            v = float(v)
-        elif not isinstance(v, str):
-            raise ConfigError(f"parameter {f.name} must be a string, got {v!r}")
-        out[f.name] = v
-    return cls(**out)
 
 
 def load_instances(cfg: SimConfig):
@@ -164,7 +144,7 @@ class SimNode:
         for f in dataclasses.fields(SimConfig):
             default = (overrides or {}).get(f.name, f.default)
             values[f.name] = self.node.declare_parameter(f.name, default, desc).value
-        self.cfg = coerce(SimConfig, values)
+        self.cfg = coerce(SimConfig, values, ConfigError)
         self.log = self.node.get_logger()
         self.instances = load_instances(self.cfg)
         self.n = self.instances[0].n_agents

@@ -18,9 +18,11 @@ from models.export import export, load_model
 from models.network import PicoNet
 from models.policy import AgentPolicy, PicoPolicy, PolicyConfig
 from pico_msgs_py import Beacon, Broadcast, ClusterMessage, Command, Observation
-from pico_ros.agent_node import AgentConfig, AgentConfigError, AgentCore, BatchingModule, PeerBus, coerce_config
+from pico_ros.agent_node import AgentCore, BatchingModule, PeerBus
+from pico_ros.params import AGENT_PARAMETERS, AgentConfig, AgentConfigError, agent_config
 from sim.env import BatchEnv
 from sim.instance import Instance
+from sim.settings import Settings
 
 TINY = NetConfig(conv_channels=(8, 16), hidden=32, message=8, received_hidden=16)
 
@@ -166,8 +168,7 @@ def test_protocol_equals_batched_policy(model, rounds, split, batch):
 @pytest.mark.parametrize("split", [[[0, 1, 2, 3, 4, 5]], [[0, 2, 4], [1, 3, 5]]])
 def test_local_coordination_equals_batched_policy(model, split):
     inst = random_instance(8, side=7, n=6, density=0.1)
-    cfg = AgentConfig(n_agents=6, coordinate=True, unstick=3, yield_after=1, goal_bias=1.0, make_way=True,
-                      learn_distance=True)
+    cfg = AgentConfig(n_agents=6, settings=Settings(coordinate=True, unstick=3, yield_after=1, goal_bias=1.0, make_way=True, learn_distance=True))
     want, _ = batched(model, inst, cfg.policy_config(), 16)
     got, cores, _ = run_ros_like(model, inst, cfg, split, 16, batch=len(split) > 1, goals_at=0)
     assert np.array_equal(got, want)
@@ -182,7 +183,7 @@ def test_with_goal_bias_the_choice_waits_for_the_episodes_map_and_goal(model, la
     race CI runs showed): the agents wait for them, then choose as the batched policy; if the map
     never comes they choose without the bias at the phase deadline (counted)."""
     inst = line_instance(3)
-    cfg = AgentConfig(n_agents=3, phase_deadline_s=0.2, goal_bias=1.0)
+    cfg = AgentConfig(n_agents=3, phase_deadline_s=0.2, settings=Settings(goal_bias=1.0))
     clock = Clock()
     wire, cores = make_fleet(model, cfg, [[0, 1], [2]], clock)
 
@@ -203,7 +204,7 @@ def test_with_goal_bias_the_choice_waits_for_the_episodes_map_and_goal(model, la
         clock.t = 0.25
         for bus in wire.buses:
             bus.poll(clock.t)
-        want, _ = batched(model, inst, dataclasses.replace(cfg, goal_bias=0.0).policy_config(), 1)
+        want, _ = batched(model, inst, dataclasses.replace(cfg, settings=Settings()).policy_config(), 1)
     else:
         (maps if late == "map" else goals)()
         want, _ = batched(model, inst, cfg.policy_config(), 1)
@@ -215,7 +216,7 @@ def test_with_goal_bias_the_choice_waits_for_the_episodes_map_and_goal(model, la
 
 def test_a_lost_claim_times_out_and_its_agent_is_taken_to_stay(model):
     inst = line_instance(3)
-    cfg = AgentConfig(n_agents=3, phase_deadline_s=0.2, coordinate=True)
+    cfg = AgentConfig(n_agents=3, phase_deadline_s=0.2, settings=Settings(coordinate=True))
     clock = Clock()
     wire, cores = make_fleet(model, cfg, [[0, 1], [2]], clock)
     wire.block = {(2, "claim")}
@@ -234,7 +235,7 @@ def test_a_lost_claim_times_out_and_its_agent_is_taken_to_stay(model):
 
 def test_unstick_with_goals_that_arrive_after_the_first_observations(model):
     inst = random_instance(5, side=9, n=6, density=0.1)
-    cfg = AgentConfig(n_agents=6, unstick=2)
+    cfg = AgentConfig(n_agents=6, settings=Settings(unstick=2))
     want, _ = batched(model, inst, cfg.policy_config(), 14)
     got, cores, _ = run_ros_like(model, inst, cfg, [[0, 1, 2], [3, 4, 5]], 14, batch=True, goals_at=1)
     assert np.array_equal(got, want)
@@ -415,9 +416,20 @@ def test_config_errors():
         AgentConfig(priority="loud")
     with pytest.raises(AgentConfigError, match="fov"):
         AgentConfig(fov=4)
-    assert coerce_config({"phase_deadline_s": 1, "rounds_per_step": 2}).phase_deadline_s == 1.0
+    assert agent_config({"phase_deadline_s": 1, "rounds_per_step": 2}).phase_deadline_s == 1.0
     with pytest.raises(AgentConfigError, match="integer"):
-        coerce_config({"rounds_per_step": 1.5})
+        agent_config({"rounds_per_step": 1.5})
+    # the settings: a preset, single settings over it, one clear line for a bad one
+    cfg = agent_config({"preset": "fleet", "goal_bias": 2, "n_agents": 4})
+    assert cfg.settings == dataclasses.replace(Settings(coordinate=True, unstick=10, yield_after=5, goal_bias=3.0,
+                                                        make_way=True, learn_distance=True), goal_bias=2.0)
+    assert cfg.preset == "fleet" and agent_config({}).settings == Settings()
+    with pytest.raises(AgentConfigError, match="unknown preset 'fast'"):
+        agent_config({"preset": "fast"})
+    with pytest.raises(AgentConfigError, match="shield must be true or false"):
+        agent_config({"shield": 1.0})
+    with pytest.raises(AgentConfigError, match="make_way needs coordinate"):
+        agent_config({"preset": "fleet", "coordinate": False})
 
 
 def test_split_ids_for_pico_run():
@@ -439,28 +451,27 @@ def _job(tmp_path, **kw):
 
 
 def test_pico_run_gives_the_agents_every_setting_once_and_checks_them_first(tmp_path):
-    from pico_ros.commands.run import agent_argv, check_agent_params
+    from pico_ros.commands.run import agent_argv
 
-    job = _job(tmp_path, coordinate=True, goal_bias=3.0, make_way=True, learn_distance=True, unstick=10)
+    job = _job(tmp_path, preset="fleet",
+               settings=Settings(coordinate=True, goal_bias=3.0, make_way=True, learn_distance=True, unstick=10))
     argv = agent_argv(job, 1, [2, 3])
     params = dict(a.split(":=", 1) for a in argv[argv.index("--ros-args") + 1:] if a != "-p")
     assert params["ids"] == "[2,3]" and params["stats_file"] == str(tmp_path / "agents1.json")
     assert (params["goal_bias"], params["learn_distance"], params["unstick"], params["shield"]) == \
         ("3.0", "true", "10", "false")
     assert argv.count("-p") == len(params)  # each once
-    assert set(params) - {"ids", "stats_file"} <= {f.name for f in dataclasses.fields(AgentConfig)}
-    check_agent_params(job)
-    with pytest.raises(AgentConfigError, match="learn_distance needs goal_bias"):
-        check_agent_params(_job(tmp_path, learn_distance=True))
-    with pytest.raises(AgentConfigError, match="make_way needs coordinate"):
-        check_agent_params(_job(tmp_path, make_way=True))
+    assert set(params) - {"ids", "stats_file"} == set(AGENT_PARAMETERS) - {"id"}
+    assert (params["preset"], params["yield_after"]) == ("fleet", "0")  # every setting goes, overrides included
+    with pytest.raises(ValueError, match="learn_distance needs goal_bias"):
+        Settings(learn_distance=True)
 
 
 def test_pico_run_refuses_a_bad_agent_setting_before_starting_anything():
     from pico_ros.cli import main
 
-    with pytest.raises(SystemExit, match="pico run: PolicyConfig.make_way needs coordinate"):
-        main(["run", "--make-way", "--quiet"])
+    with pytest.raises(SystemExit, match="pico run: make_way needs coordinate"):
+        main(["run", "--no-coordinate", "--quiet"])  # the default preset, fleet, with one setting off
 
 
 def test_broadcast_from_a_non_head_is_spoofed(model):

@@ -8,6 +8,7 @@ from hypothesis import given, settings, strategies as st
 from sim.actions import DELTAS, EAST, NORTH, SOUTH, STAY, WEST
 from sim.coordinate import MAX_DEPTH, resolve, resolve_one, waiting, yielders, yields_one
 from sim.rules import Event, step
+from sim.settings import Settings
 from tests.test_export import exported, random_instance  # noqa: F401  (the exported-model fixture)
 
 
@@ -128,8 +129,8 @@ def test_coordinated_policy_never_collides(exported):
     from sim.env import BatchEnv
 
     model = load_model(exported[1])
-    for cfg in (PolicyConfig(coordinate=True), PolicyConfig(coordinate=True, unstick=3, yield_after=2, goal_bias=1.0),
-                PolicyConfig(coordinate=True, priority="heuristic")):
+    for cfg in (PolicyConfig(settings=Settings(coordinate=True)), PolicyConfig(settings=Settings(coordinate=True, unstick=3, yield_after=2, goal_bias=1.0)),
+                PolicyConfig(priority="heuristic", settings=Settings(coordinate=True))):
         env = BatchEnv([random_instance(40 + k, side=8, n=12) for k in range(3)], max_steps=30)
         pol = PicoPolicy(model, cfg)
         rng = np.random.default_rng(1)
@@ -142,14 +143,13 @@ def test_coordinated_policy_never_collides(exported):
 
 def test_policy_config_checks_the_coordination_fields():
     from models.policy import PolicyConfig
-    from sim.pibt import ShieldConfig
 
     with pytest.raises(ValueError, match="yield_after"):
-        PolicyConfig(yield_after=-1)
+        PolicyConfig(settings=Settings(yield_after=-1))
     with pytest.raises(ValueError, match="goal_bias"):
-        PolicyConfig(goal_bias=float("nan"))
+        PolicyConfig(settings=Settings(goal_bias=float("nan")))
     with pytest.raises(ValueError, match="shield"):
-        PolicyConfig(shield=ShieldConfig(), coordinate=True)
+        PolicyConfig(settings=Settings(shield=True, coordinate=True))
 
 
 def test_a_late_goal_gives_the_agent_the_distance_map_of_that_goal(exported):
@@ -161,7 +161,7 @@ def test_a_late_goal_gives_the_agent_the_distance_map_of_that_goal(exported):
     from sim.observe import observe
 
     inst = random_instance(5, side=8, n=2)
-    a = AgentPolicy(load_model(exported[1]), 0, PolicyConfig(goal_bias=1.0))
+    a = AgentPolicy(load_model(exported[1]), 0, PolicyConfig(settings=Settings(goal_bias=1.0)))
     start, goal = tuple(inst.starts[0]), tuple(inst.goals[0])
     a.reset(start, start)  # the goal has not come yet (ROS: separate topics)
     a.set_map(inst.grid)
@@ -223,5 +223,5 @@ def test_policy_config_learn_distance_needs_goal_bias():
     from models.policy import PolicyConfig
 
     with pytest.raises(ValueError, match="learn_distance needs goal_bias"):
-        PolicyConfig(learn_distance=True)
-    assert PolicyConfig(goal_bias=1.0, learn_distance=True).learn_distance
+        PolicyConfig(settings=Settings(learn_distance=True))
+    assert PolicyConfig(settings=Settings(goal_bias=1.0, learn_distance=True)).settings.learn_distance

@@ -10,9 +10,10 @@ import pytest
 
 from models.export import load_model
 from models.policy import DEFAULT_MODEL
+from sim.paths import benchmarks_dir
 
 ROOT = Path(__file__).resolve().parents[1]
-SUITE = ROOT.parent / "shared" / "benchmarks" / "pico-saved" / "20x20"
+SUITE = benchmarks_dir() / "20x20"  # (beside the checkout, else /work/shared: sim.paths)
 GOLDEN = json.loads((ROOT / "tests" / "data" / "default_model_records.json").read_text())
 
 
@@ -22,8 +23,8 @@ def test_default_model_reproduces_its_card_records(tmp_path):
 
     cells = sorted(GOLDEN["cells"])
     out = tmp_path / "eval.json"
-    assert main(["eval", "--planner", "pico", "--suite", *[str(SUITE / c) for c in cells], "--per-cell", "10",
-                 "--quiet", "--json", str(out)]) == 0
+    assert main(["eval", "--planner", "pico", "--preset", "paper", "--suite", *[str(SUITE / c) for c in cells],
+                 "--per-cell", "10", "--quiet", "--json", str(out)]) == 0
     got = {f"{c['agents']}agents_density{c['density']:g}": c["records"] for c in json.loads(out.read_text())["cells"]}
     for cell in cells:
         want = GOLDEN["cells"][cell]
@@ -59,13 +60,14 @@ def test_learn_distance_unwinds_a_livelock_of_the_shipped_model():
 
     from models.policy import PicoPolicy, PolicyConfig
     from sim.env import BatchEnv
+    from sim.settings import Settings
     from sim.movingai import load_instance
 
     inst = load_instance(SUITE / "32agents_density0" / "id31.map", SUITE / "32agents_density0" / "id31.scen")
     solved = {}
     for learn in (False, True):
-        cfg = PolicyConfig(coordinate=True, unstick=10, yield_after=5, goal_bias=2.0, make_way=True,
-                           learn_distance=learn)
+        cfg = PolicyConfig(settings=Settings(coordinate=True, unstick=10, yield_after=5, goal_bias=2.0,
+                                             make_way=True, learn_distance=learn))
         env, pol, rng = BatchEnv([inst], max_steps=256), PicoPolicy(None, cfg), np.random.default_rng(0)
         pol.reset(env, rng)
         while not env.done.all():
@@ -79,19 +81,26 @@ COORDINATED_GOLDEN = json.loads((ROOT / "tests" / "data" / "coordinated_records.
 
 @pytest.mark.skipif(not SUITE.is_dir(), reason="benchmark suite not present")
 def test_recommended_coordinated_setting_reproduces_its_card_records(tmp_path):
-    """The decentralised setting `pico demo` runs (COORDINATED) gives, episode by episode, the
-    records of the card's eval_coordinate, and the card's command is that setting."""
-    from pico_ros.cli import main
-    from pico_ros.commands.run import coordinated_flags
+    """The default of `pico eval` (and `pico run`, `pico demo`), the fleet preset, gives episode by
+    episode the records of the card's eval_coordinate, and the card's command (written when the
+    default was the paper's harness) is that preset."""
+    import argparse
 
-    flags = coordinated_flags()
+    from pico_ros.cli import main
+    from sim import settings
+
     card = load_model(DEFAULT_MODEL).card["eval_coordinate"]
-    assert card["command"].endswith("--per-cell 100 " + " ".join(flags))
+    flags = card["command"].split("--per-cell 100 ")[1].split()
+    p = argparse.ArgumentParser()
+    settings.add_arguments(p, default_preset="paper")
+    assert settings.from_args(p.parse_args(flags))[0] == settings.PRESETS["fleet"]
     cells = sorted(COORDINATED_GOLDEN["cells"])
     out = tmp_path / "eval.json"
     assert main(["eval", "--planner", "pico", "--suite", *[str(SUITE / c) for c in cells], "--per-cell", "10",
-                 *flags, "--quiet", "--json", str(out)]) == 0
-    got = {f"{c['agents']}agents_density{c['density']:g}": c["records"] for c in json.loads(out.read_text())["cells"]}
+                 "--quiet", "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert (res["preset"], res["overrides"]) == ("fleet", {})
+    got = {f"{c['agents']}agents_density{c['density']:g}": c["records"] for c in res["cells"]}
     for cell in cells:
         want = COORDINATED_GOLDEN["cells"][cell]
         name = lambda r: {**r, "instance": Path(r["instance"]).name}  # noqa: E731  (paths differ by cwd)

@@ -82,6 +82,7 @@ from models.policy import (AgentPolicy, PicoPolicy, PolicyConfig, make_heuristic
                            valid_actions)
 from sim.distance import distance_maps  # noqa: E402
 from sim.pibt import ShieldConfig  # noqa: E402
+from sim.settings import Settings  # noqa: E402
 from sim.env import BatchEnv  # noqa: E402
 from sim.instance import Instance  # noqa: E402
 
@@ -119,11 +120,11 @@ def test_policy_deterministic_by_seed(exported, priority):
     assert (r1[-1] == cbrp.HEAD).any()  # an election happened
 
 
-COORDINATED = PolicyConfig(unstick=3, yield_after=1, coordinate=True, goal_bias=1.0, make_way=True, learn_distance=True)
+COORDINATED = PolicyConfig(settings=Settings(unstick=3, yield_after=1, coordinate=True, goal_bias=1.0, make_way=True, learn_distance=True))
 
 
-@pytest.mark.parametrize("cfg", [PolicyConfig(cbrp=cbrp.CBRPConfig(rounds_per_step=2), mask=True),
-                                 PolicyConfig(unstick=1), COORDINATED], ids=["mask", "unstick", "coordinate"])
+@pytest.mark.parametrize("cfg", [PolicyConfig(cbrp=cbrp.CBRPConfig(rounds_per_step=2), settings=Settings(mask=True)),
+                                 PolicyConfig(settings=Settings(unstick=1)), COORDINATED], ids=["mask", "unstick", "coordinate"])
 def test_per_agent_pipeline_equals_batched(exported, cfg):
     model = load_model(exported[1])
     forced = 0
@@ -149,7 +150,7 @@ def test_per_agent_pipeline_equals_batched(exported, cfg):
         casts = [(a.agent_id, a.pos, a.broadcast(inbox)) for a in agents if a.is_head]
         neighbours = [(a.pos[0], a.pos[1], a.waiting) for a in agents]  # from the round-0 beacons
         got = np.array([a.decide(casts, neighbours) for a in agents])
-        if cfg.coordinate:  # each agent settles on the claims of the agents in its view
+        if cfg.settings.coordinate:  # each agent settles on the claims of the agents in its view
             claims = [a.claim() for a in agents]
             chosen = got
             got = np.array([a.settle([c for c in claims if max(abs(c[1] - a.pos[0]), abs(c[2] - a.pos[1])) <= 5])
@@ -160,20 +161,20 @@ def test_per_agent_pipeline_equals_batched(exported, cfg):
         assert [a.state.role for a in agents] == batched.state.role[0].tolist()
         assert np.allclose([a._tick["received"] for a in agents], batched.last["received"][0], atol=1e-5)
         assert np.array_equal(got, want)
-        assert [a.stuck for a in agents] == (batched.last["stuck"][0].tolist() if cfg.unstick else [False] * 6)
+        assert [a.stuck for a in agents] == (batched.last["stuck"][0].tolist() if cfg.settings.unstick else [False] * 6)
         forced += sum(a.stuck for a in agents)
         env.step(want[None])
         env2.step(got[None])
-        if cfg.learn_distance:  # each agent's learned distances equal its row of the batched maps
+        if cfg.settings.learn_distance:  # each agent's learned distances equal its row of the batched maps
             assert all(np.array_equal(a.dist, batched.dist[0, i]) for i, a in enumerate(agents))
-    assert forced > 0 or not cfg.unstick  # the rule (unstick, or make_way) did fire
-    assert settled > 0 or not cfg.coordinate  # some claim was turned into a stay
-    if cfg.learn_distance:  # and some distance was learned
+    assert forced > 0 or not cfg.settings.unstick  # the rule (unstick, or make_way) did fire
+    assert settled > 0 or not cfg.settings.coordinate  # some claim was turned into a stay
+    if cfg.settings.learn_distance:  # and some distance was learned
         assert (batched.dist[0] > distance_maps(inst.grid, inst.goals)).any()
 
 
-@pytest.mark.parametrize("cfg", [PolicyConfig(), PolicyConfig(unstick=1), PolicyConfig(unstick=1, shield=ShieldConfig()),
-                                 PolicyConfig(unstick=1, coordinate=True, goal_bias=1.0, learn_distance=True)],
+@pytest.mark.parametrize("cfg", [PolicyConfig(), PolicyConfig(settings=Settings(unstick=1)), PolicyConfig(settings=Settings(unstick=1, shield=True)),
+                                 PolicyConfig(settings=Settings(unstick=1, coordinate=True, goal_bias=1.0, learn_distance=True))],
                          ids=["greedy", "unstick", "shield", "learn_distance"])
 def test_finished_episodes_are_skipped_without_changing_the_others(exported, cfg):
     model = load_model(exported[1])
@@ -237,7 +238,7 @@ def test_unstick_forces_the_best_valid_move_after_k_still_ticks():
 
 def test_unstick_is_checked():
     with pytest.raises(ValueError, match="unstick"):
-        PolicyConfig(unstick=-1)
+        PolicyConfig(settings=Settings(unstick=-1))
 
 
 def test_valid_actions_from_observation():
@@ -281,8 +282,8 @@ def test_shield_makes_the_joint_action_collision_free(exported, priority):
     insts = [random_instance(s, side=8, n=12, density=0.2) for s in (41, 42, 43)]
     env = BatchEnv(insts, max_steps=40)
     planner = make_planner if priority == "learned" else make_heuristic_planner
-    pol = planner({"model": str(exported[1]), "shield": 1.0, "unstick": 3})
-    assert pol.cfg.shield == ShieldConfig(beta=1.0)
+    pol = planner({"model": str(exported[1]), "preset": "paper", "shield": True, "shield_beta": 1.0, "unstick": 3})
+    assert pol.cfg.settings.shield_config() == ShieldConfig(beta=1.0)
     rng = np.random.default_rng(2)
     pol.reset(env, rng)
     while not env.done.all():
@@ -290,4 +291,4 @@ def test_shield_makes_the_joint_action_collision_free(exported, priority):
     assert env.counts["CA"].sum() == 0 and env.counts["CO"].sum() == 0 and env.counts["OOB"].sum() == 0
     assert env.counts["TM"].sum() > 0
     with pytest.raises(ValueError, match="shield"):
-        PolicyConfig(shield=1.0)
+        PolicyConfig(settings=Settings(shield=1.0))  # one type: true or false

@@ -22,7 +22,7 @@ from sim.env import BatchEnv
 from sim.evaluate import EvalConfig, run_batch
 from sim.movingai import load_instance
 from sim.paths import benchmarks_dir
-from sim.pibt import ShieldConfig
+from sim.settings import Settings
 from sim.planners import make_planner
 
 CELL = "20x20/8agents_density0.2"
@@ -42,10 +42,13 @@ def model_file(tmp_path_factory):
 COORDINATED = {"coordinate": True, "yield_after": 1, "goal_bias": 0.1, "make_way": True, "learn_distance": True}
 
 
+def shield_settings(beta) -> dict:
+    return {} if beta is None else {"shield": True, "shield_beta": beta}
+
+
 def batched_paths(model_file, inst, mask=True, unstick=0, shield=None, local=None):
     env = BatchEnv([inst], max_steps=256)
-    cfg = PolicyConfig(mask=mask, unstick=unstick, shield=None if shield is None else ShieldConfig(beta=shield),
-                       **(local or {}))
+    cfg = PolicyConfig(settings=Settings(mask=mask, unstick=unstick, **shield_settings(shield), **(local or {})))
     pol = PicoPolicy(load_model(model_file), cfg)
     rng = np.random.default_rng(0)
     pol.reset(env, rng)
@@ -68,10 +71,10 @@ def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path, unstick
     inst = load_instance(m, m.with_suffix(".scen"))
     assert inst.n_agents == 8
     out, gif = tmp_path / "run.json", tmp_path / "run.gif"
-    run = ros_launch([sys.executable, "-m", "pico_ros.cli", "run", "--map", str(m), "--model", str(model_file),
-                      "--procs", "2", "--mask", "--unstick", str(unstick), "--json", str(out), "--gif", str(gif), "--logs", str(tmp_path / "logs"),
+    run = ros_launch([sys.executable, "-m", "pico_ros.cli", "run", "--preset", "paper", "--map", str(m),
+                      "--model", str(model_file), "--procs", "2", "--mask", "--unstick", str(unstick), "--json", str(out), "--gif", str(gif), "--logs", str(tmp_path / "logs"),
                       "--timeout", "150", "--phase-deadline", "3", "--cmd-deadline", "10"]
-                     + ([] if shield is None else ["--shield", str(shield)])
+                     + ([] if shield is None else ["--shield", "--shield-beta", str(shield)])
                      + ([] if local is None else ["--coordinate", "--yield", str(local["yield_after"]),
                                                   "--goal-bias", str(local["goal_bias"]), "--make-way",
                                                   "--learn-distance"]), "pico_run")
@@ -99,7 +102,7 @@ def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path, unstick
     if local is not None:
         assert res["ros"]["claims_dropped"] > 0  # the claims did turn moves into stays
     # The same records as `pico eval`'s own path (sim.evaluate.run_batch with the pico planner).
-    opts = {"model": str(model_file), "mask": True, "unstick": unstick, "shield": shield, **(local or {})}
+    opts = {"model": str(model_file), "mask": True, "unstick": unstick, **shield_settings(shield), **(local or {})}
     ev = run_batch(make_planner("pico", opts), [inst], EvalConfig(),
                    np.random.default_rng(0))[0]
     assert {k: rec[k] for k in ("CA", "CO", "SR", "MS", "TM")} == {k: ev[k] for k in ("CA", "CO", "SR", "MS", "TM")}

@@ -9,7 +9,8 @@ import pytest
 
 from conftest_ros import python_node_argv, ros_context, ros_domain, ros_environ, ros_launch, ros_probe  # noqa: F401
 from pico_ros import env as ros_env_mod
-from pico_ros.sim_node import ConfigError, SimConfig, coerce
+from pico_ros.params import coerce
+from pico_ros.sim_node import ConfigError, SimConfig
 
 # --- environment defaults -------------------------------------------------------------------
 
@@ -59,7 +60,7 @@ def test_config_coercion_and_errors():
                        ({"map": "a.map"}, "map and scen"), ({"fov": 10}, "odd"),
                        ({"executor": "multi"}, "executor"), ({"record_paths": 1}, "true or false")]:
         with pytest.raises(ConfigError, match=match):
-            coerce(SimConfig, bad)
+            coerce(SimConfig, bad, ConfigError)
 
 
 # --- commands: bad ones are dropped and counted, in-process -----------------------------------
@@ -132,7 +133,7 @@ def test_shield_mode_takes_intents_and_chooses_the_joint_action(ros_context):
         sim.destroy()
 
     with pytest.raises(ConfigError, match="shield_beta"):
-        coerce(SimConfig, {"shield_beta": -1.0})
+        coerce(SimConfig, {"shield_beta": -1.0}, ConfigError)
 
 
 # --- the node end to end ----------------------------------------------------------------------

@@ -107,12 +107,12 @@ def test_shielded_self_play_episodes(data, tmp_path):
     labelled with the actions it executed, which replay without a collision."""
     from models.dagger import shielded_episode
     from models.policy import PicoPolicy, PolicyConfig
-    from sim.pibt import ShieldConfig
+    from sim.settings import Settings
 
     train(data, tmp_path / "run", tiny(iterations=2), progress=False)
     model = tmp_path / "m.pt"
     export_checkpoint(tmp_path / "run" / "checkpoint.pt", model)
-    pol = PicoPolicy(str(model), PolicyConfig(unstick=2, shield=ShieldConfig(beta=3.0)))
+    pol = PicoPolicy(str(model), PolicyConfig(settings=Settings(unstick=2, shield=True, shield_beta=3.0)))
     e = shielded_episode(pol, SMALL, np.random.default_rng(1))
     pos = e.pos[0].astype(np.int64)[None]
     for k in range(e.length):  # the labels are the executed joint actions: no bump, same positions

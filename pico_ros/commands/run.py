@@ -17,8 +17,10 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+
+from sim.settings import Settings
 
 HELP = "the main job: the sim node and PICO agents as ROS 2 processes (table, JSON, GIF)"
 DEFAULT_CELL = "20x20/16agents_density0.1"
@@ -28,7 +30,7 @@ POLL_S = 0.2
 
 
 def add_arguments(p):
-    from sim.pibt import ShieldConfig
+    from sim import settings
 
     p.add_argument("--map", default=None, help="MovingAI .map (default: a 20x20 pico-saved instance, 16 agents)")
     p.add_argument("--scen", default=None, help="MovingAI .scen for --map (default: the .map's name with .scen)")
@@ -41,44 +43,12 @@ def add_arguments(p):
     p.add_argument("--gif", default="results/run.gif", help="animated GIF of the last episode ('' for none)")
     p.add_argument("--max-steps", type=int, default=256)
     p.add_argument("--rounds-per-step", type=int, default=1, help="CBRP election rounds per tick")
-    p.add_argument("--mask", action="store_true", help="valid-action masking")
-    p.add_argument("--unstick", type=int, default=0, metavar="K",
-                   help="an agent off its goal that has not moved for K ticks takes its best valid move (0: off)")
-    p.add_argument("--shield", type=float, nargs="?", const=ShieldConfig().beta, default=None, metavar="BETA",
-                   help="the sim chooses the joint action with the PIBT collision shield from the agents' intents "
-                        f"(sim/pibt.py; BETA: distance weight, default {ShieldConfig().beta:g})")
-    p.add_argument("--coordinate", action="store_true",
-                   help="agents settle their moves from the claims of the agents in view on /pico/claims "
-                        "(sim/coordinate.py: decentralised, no move collides)")
-    p.add_argument("--yield", dest="yield_after", type=int, default=0, metavar="K",
-                   help="an agent on its goal steps aside when a neighbour has waited K ticks off its goal (0: off)")
-    p.add_argument("--goal-bias", type=float, default=0.0, metavar="BETA",
-                   help="agents rank moves by logit - BETA * their distance to go on /map (0: off)")
-    p.add_argument("--make-way", action="store_true",
-                   help="with --coordinate: an agent that stayed while a higher-priority agent claimed its cell "
-                        "steps aside at the next tick")
-    p.add_argument("--learn-distance", action="store_true",
-                   help="with --goal-bias: each agent raises the distance of its cell where it gets stuck (LRTA*), "
-                        "so loops around blocked cells unwind")
+    settings.add_arguments(p)  # --preset NAME (default fleet) and the single settings that override it
     p.add_argument("--cmd-deadline", type=float, default=1.0, help="sim: seconds to wait for the commands of a tick")
     p.add_argument("--phase-deadline", type=float, default=0.3, help="agents: seconds a protocol phase waits for peers")
     p.add_argument("--timeout", type=float, default=0.0, help="stop the run after this many seconds (0: none)")
     p.add_argument("--logs", default="", help="folder for the children's logs and stats (default: a temp folder)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
-
-
-# The recommended decentralised setting, chosen on the validation suite (models/README.md):
-# `pico demo` and `pico bench ros --coordinate` run it; Job fields.
-COORDINATED = {"coordinate": True, "unstick": 10, "yield_after": 5, "goal_bias": 3.0, "make_way": True,
-               "learn_distance": True}
-
-
-def coordinated_flags() -> list[str]:
-    """COORDINATED as `pico run` flags."""
-    c = COORDINATED
-    return ["--coordinate", "--unstick", str(c["unstick"]), "--yield", str(c["yield_after"]),
-            "--goal-bias", f"{c['goal_bias']:g}"] + (["--make-way"] if c["make_way"] else []) \
-        + (["--learn-distance"] if c["learn_distance"] else [])
 
 
 def split_ids(n: int, procs: int, per_proc: int = 0) -> list[list[int]]:
@@ -192,14 +162,8 @@ class Job:
     episodes: int = 1
     max_steps: int = 256
     rounds_per_step: int = 1
-    mask: bool = False
-    unstick: int = 0
-    shield: float | None = None  # the shield's beta (None: off)
-    coordinate: bool = False
-    yield_after: int = 0
-    goal_bias: float = 0.0
-    make_way: bool = False
-    learn_distance: bool = False
+    settings: Settings = field(default_factory=Settings)  # the agents' decision settings
+    preset: str = "paper"  # the name they started from (passed on to the agents, reported)
     cmd_deadline: float = 1.0
     phase_deadline: float = 0.3
     timeout: float = 0.0  # stop after this many seconds (0: none)
@@ -215,20 +179,21 @@ class JobResult:
     sim_rc: int | None
 
 
+def agent_config(job: Job):
+    """The AgentConfig the job's agent processes run with (AgentConfigError: one clear line)."""
+    from pico_ros.params import AgentConfig
+
+    return AgentConfig(n_agents=job.n_agents, model=str(job.model), rounds_per_step=int(job.rounds_per_step),
+                       phase_deadline_s=float(job.phase_deadline), preset=job.preset, settings=job.settings)
+
+
 def agent_params(job: Job) -> dict:
-    """The AgentConfig fields the job sets in every agent process (the ROS parameters they get)."""
-    return {"n_agents": job.n_agents, "model": str(job.model), "rounds_per_step": int(job.rounds_per_step),
-            "mask": bool(job.mask), "unstick": int(job.unstick), "phase_deadline_s": float(job.phase_deadline),
-            "shield": job.shield is not None, "coordinate": bool(job.coordinate),
-            "yield_after": int(job.yield_after), "goal_bias": float(job.goal_bias), "make_way": bool(job.make_way),
-            "learn_distance": bool(job.learn_distance)}
+    """The ROS parameters every agent process of the job gets (all of AgentConfig's but the id)."""
+    from pico_ros.params import agent_parameters
 
-
-def check_agent_params(job: Job) -> None:
-    """The agents' configuration, checked before anything starts (AgentConfigError: one clear line)."""
-    from pico_ros.agent_node import AgentConfig
-
-    AgentConfig(**agent_params(job))
+    params = agent_parameters(agent_config(job))
+    del params["id"]
+    return params
 
 
 def _ros_value(v) -> str:
@@ -247,7 +212,7 @@ def sim_argv(job: Job) -> list[str]:
             "-p", f"episodes:={job.episodes}", "-p", f"max_steps:={job.max_steps}",
             "-p", f"results:={job.log_dir / 'sim.json'}", "-p", f"cmd_deadline_s:={float(job.cmd_deadline)}",
             "-p", f"start_timeout_s:={float(job.start_timeout)}"] + (
-        [] if job.shield is None else ["-p", "shield:=true", "-p", f"shield_beta:={float(job.shield)}"])
+        ["-p", "shield:=true", "-p", f"shield_beta:={float(job.settings.shield_beta)}"] if job.settings.shield else [])
 
 
 def run_job(job: Job, env: dict, say=print, on_poll=None) -> JobResult:
@@ -321,8 +286,9 @@ def default_model() -> str:
 
 
 def run(args) -> int:
-    from pico_ros.agent_node import AgentConfigError
     from pico_ros.env import child_env
+    from pico_ros.params import AgentConfigError
+    from sim import settings
     from sim.evaluate import format_table
     from sim.movingai import load_instance
 
@@ -336,19 +302,19 @@ def run(args) -> int:
     model = args.model or default_model()
     if not Path(model).is_file():
         raise SystemExit(f"pico run: model {model} not found (train one, or `pico export --random-init`)")
-    job = Job(map_path, scen_path, inst.n_agents, split_ids(inst.n_agents, args.procs, args.agents_per_proc),
-              model, Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-run-")),
-              episodes=args.episodes, max_steps=args.max_steps, rounds_per_step=args.rounds_per_step,
-              mask=args.mask, unstick=args.unstick, shield=args.shield, coordinate=args.coordinate,
-              yield_after=args.yield_after, goal_bias=args.goal_bias, make_way=args.make_way,
-              learn_distance=args.learn_distance, cmd_deadline=args.cmd_deadline,
-              phase_deadline=args.phase_deadline, timeout=args.timeout)
-    try:
-        check_agent_params(job)
-    except AgentConfigError as e:
+    try:  # the agents' settings, checked before anything starts
+        chosen, preset, overrides = settings.from_args(args)
+        job = Job(map_path, scen_path, inst.n_agents, split_ids(inst.n_agents, args.procs, args.agents_per_proc),
+                  model, Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-run-")),
+                  episodes=args.episodes, max_steps=args.max_steps, rounds_per_step=args.rounds_per_step,
+                  settings=chosen, preset=preset, cmd_deadline=args.cmd_deadline,
+                  phase_deadline=args.phase_deadline, timeout=args.timeout)
+        agent_config(job)
+    except (AgentConfigError, ValueError) as e:
         raise SystemExit(f"pico run: {e}") from None
     env = child_env()
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
+    print(f"pico run: {settings.describe(preset, overrides)}", flush=True)
     say(f"pico run: {inst.n_agents} agents in {len(job.groups)} process(es) on {map_path.name}, "
         f"{args.episodes} episode(s), ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', 'default')}, logs in {job.log_dir}")
     r = run_job(job, env, say)
@@ -358,15 +324,15 @@ def run(args) -> int:
     if not r.sim_out["episodes"]:
         print("pico run: no episode finished", file=sys.stderr)
         return interrupted or 1
-    res = results_json(r.sim_out, inst, map_path, r.stats, r.wall_s)
+    res = {**results_json(r.sim_out, inst, map_path, r.stats, r.wall_s), "preset": preset, "overrides": overrides}
     print(format_table([res]))
     ros = res["ros"]
     print(f"ROS: missing commands {sum(e['ros']['missing_commands'] for e in r.sim_out['episodes'])}, "
           f"dropped peer messages {sum(ros['dropped_peer_messages'].values())}, "
           f"agent fallbacks {ros['agent_fallbacks'] or 'none'}, "
-          + (f"unstick moves {ros['unstick_moves']}, " if args.unstick else "")
-          + (f"shield on (beta {args.shield:g}), " if args.shield is not None else "")
-          + (f"claims dropped {ros.get('claims_dropped', 0)}, " if args.coordinate else "") + f"wall {r.wall_s:.1f} s")
+          + (f"unstick moves {ros['unstick_moves']}, " if chosen.unstick else "")
+          + (f"shield on (beta {chosen.shield_beta:g}), " if chosen.shield else "")
+          + (f"claims dropped {ros.get('claims_dropped', 0)}, " if chosen.coordinate else "") + f"wall {r.wall_s:.1f} s")
     if args.json:
         out = Path(args.json)
         out.parent.mkdir(parents=True, exist_ok=True)

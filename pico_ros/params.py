@@ -1,0 +1,128 @@
+"""ROS parameters of the PICO processes and their coercion, in one place.
+
+`coerce` turns loosely typed parameter values (a params file may give 0 for 0.0) into a config
+dataclass with one clear error line; the sim node (SimConfig) and the agent processes
+(AgentConfig) both use it. An agent's parameters are AgentConfig's own fields, `preset` and one
+per field of the decision settings (sim.settings.Settings, the same names as their YAML keys):
+`preset` picks named settings, a single setting overrides its field (`-p goal_bias:=2.0`).
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sim import settings as st
+from sim.settings import Settings
+
+
+class ParamError(ValueError):
+    """A parameter value a node cannot run with."""
+
+
+class AgentConfigError(ParamError):
+    """A parameter value an agent cannot run with."""
+
+
+def coerce(cls, values: dict, error: type[ParamError] = ParamError):
+    """A `cls` dataclass from loosely typed values (YAML may give 0 for a float); keys that are not
+    fields of `cls` are ignored; clear errors (raised as `error`)."""
+    out = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in values or not isinstance(f.default, (bool, int, float, str)):
+            continue
+        v, t = values[f.name], type(f.default)
+        if t is bool:
+            if not isinstance(v, bool):
+                raise error(f"parameter {f.name} must be true or false, got {v!r}")
+        elif t is int:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or int(v) != v:
+                raise error(f"parameter {f.name} must be an integer, got {v!r}")
+            v = int(v)
+        elif t is float:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise error(f"parameter {f.name} must be a number, got {v!r}")
+            v = float(v)
+        elif not isinstance(v, str):
+            raise error(f"parameter {f.name} must be a string, got {v!r}")
+        out[f.name] = v
+    return cls(**out)
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """Per-agent settings (ROS parameters of the same names, see the module docstring).
+
+    model: TorchScript file ("" = the shipped models/pico_default.pt).  n_agents: fleet size, for
+    id checks and the start-up discovery wait (0 = unknown).  priority/fov/wait_steps/
+    rounds_per_step/tie_break: models.policy.PolicyConfig and models.cbrp.CBRPConfig.
+    phase_deadline_s: how long a protocol phase waits for peers before its fallback.
+    ready_timeout_s: how long to wait for the other agents' discovery before announcing readiness
+    (creating the command publisher, which the sim waits for); settle_s: extra wait after that,
+    so that the peers' side of the discovery has caught up too.
+    diagnostics_every: publish /diagnostics every that many ticks (0: never).
+    preset / settings: the decision settings (sim.settings): with `shield` the agent sends the
+    tick's Intent (logits, priority, stuck) instead of a Command, for a sim with `shield` on;
+    `coordinate` and its rules exchange claims on /pico/claims (decentralised, any sim).
+    """
+
+    id: int = 0
+    model: str = ""
+    n_agents: int = 0
+    priority: str = "learned"
+    fov: int = 11
+    wait_steps: int = 2
+    rounds_per_step: int = 1
+    tie_break: str = "lower_id"
+    phase_deadline_s: float = 0.3
+    ready_timeout_s: float = 30.0
+    settle_s: float = 0.5
+    diagnostics_every: int = 16
+    preset: str = "paper"  # the name the settings started from (reported; `settings` is what runs)
+    settings: Settings = field(default_factory=Settings)
+
+    def __post_init__(self):
+        if self.id < 0 or (self.n_agents and self.id >= self.n_agents):
+            raise AgentConfigError(f"id {self.id} is not one of the {self.n_agents or '?'} agents")
+        if self.n_agents < 0 or self.diagnostics_every < 0:
+            raise AgentConfigError("n_agents and diagnostics_every must be >= 0")
+        for name in ("phase_deadline_s", "ready_timeout_s", "settle_s"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise AgentConfigError(f"{name} must be finite and >= 0, got {v}")
+        if self.preset not in st.PRESETS:
+            raise AgentConfigError(f"unknown preset {self.preset!r}; choose from {', '.join(st.PRESETS)}")
+        try:
+            self.policy_config()
+        except ValueError as e:
+            raise AgentConfigError(str(e)) from None
+
+    def policy_config(self):
+        from models.cbrp import CBRPConfig
+        from models.policy import PolicyConfig
+
+        cb = CBRPConfig(fov=self.fov, wait_steps=self.wait_steps, rounds_per_step=self.rounds_per_step,
+                        tie_break=self.tie_break)
+        return PolicyConfig(cbrp=cb, priority=self.priority, settings=self.settings)
+
+
+AGENT_FIELDS = tuple(f.name for f in dataclasses.fields(AgentConfig) if f.name != "settings")
+AGENT_PARAMETERS = AGENT_FIELDS + st.NAMES  # every parameter an agent takes (`preset` among them)
+
+
+def agent_config(values: dict) -> AgentConfig:
+    """An AgentConfig from flat parameter values: its own fields, `preset` (default paper) and
+    any single settings, which override the preset's."""
+    try:
+        s, name, _ = st.from_mapping(values)
+        return dataclasses.replace(coerce(AgentConfig, values, AgentConfigError), preset=name, settings=s)
+    except AgentConfigError:
+        raise
+    except ValueError as e:
+        raise AgentConfigError(str(e)) from None
+
+
+def agent_parameters(cfg: AgentConfig) -> dict:
+    """The flat parameter values of `cfg` (what each AGV node declares, what `pico run` passes)."""
+    return {**{k: getattr(cfg, k) for k in AGENT_FIELDS}, **st.as_mapping(cfg.settings)}

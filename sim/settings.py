@@ -1,0 +1,202 @@
+"""The agents' decision settings, written once: `Settings`, its named `PRESETS`, and everything
+derived from its fields (the CLI flags of `pico eval` / `pico run` / `pico bench`, the agent nodes'
+ROS parameters and the keys of params/agent.yaml, the options of the learned planners).
+
+To add a setting: add a field to `Settings` with `setting(help=...)` metadata (and its check to
+`__post_init__`); its flag, ROS parameter and YAML key follow from the field. Presets name whole
+settings; a flag or parameter given alongside a preset overrides that one field.
+
+It lives in `sim` (no torch, no rclpy) because `pico eval`'s command is in sim and sim imports
+neither models nor pico_ros; models.policy.PolicyConfig and pico_ros.params.AgentConfig nest it.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .pibt import ShieldConfig
+
+
+class SettingsError(ValueError):
+    """A settings value or preset name that cannot be used (one clear line)."""
+
+
+def setting(default, help: str, flag: str | None = None, metavar: str | None = None):
+    """A Settings field: its default, the help line of its flag (and ROS parameter), and the flag
+    when it is not --<name with dashes>."""
+    return field(default=default, metadata={"help": help, "flag": flag, "metavar": metavar})
+
+
+_KIND_NAMES = {bool: "true or false", int: "an integer", float: "a number"}
+
+
+def _is(v, kind) -> bool:
+    if kind is bool:
+        return isinstance(v, (bool, np.bool_))
+    if kind is int:
+        return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+    return isinstance(v, (float, np.floating))
+
+
+@dataclass(frozen=True)
+class Settings:
+    """How each agent picks its move. The defaults are the paper's harness (greedy argmax, no
+    coordination): PRESETS["paper"]."""
+
+    mask: bool = setting(False, "valid-action masking (off in the paper's harness)")
+    # The greedy policy's failures are agents that stop short of their goals for good
+    # (models/README.md); the rule uses only the agent's own position history and observation.
+    unstick: int = setting(0, "an agent off its goal that has not moved for K ticks takes its best valid move "
+                              "(0: off)", metavar="K")
+    # PIBT over every agent's ranked moves (sim.pibt), so no move bumps; it needs the whole joint
+    # action, so in ROS it runs where the commands meet (the sim node), not in the agents.
+    shield: bool = setting(False, "choose the joint action with the PIBT collision shield (sim/pibt.py) from "
+                                  "every agent's logits; in ROS the sim does, from the agents' intents")
+    shield_beta: float = setting(ShieldConfig().beta, "the shield's distance weight: moves ranked by logit - BETA "
+                                                      "* distance to go", metavar="BETA")
+    # One round of move claims among the agents in view, ranked by the PICO priority; a move that
+    # would not surely go becomes "stay". Decentralised: in ROS the agents exchange the claims.
+    coordinate: bool = setting(False, "one more exchange among the agents in view: a move that would not surely "
+                                      "go under the pico rules becomes stay (sim/coordinate.py; no move collides)")
+    # The neighbours' waiting ticks travel in the beacons.
+    yield_after: int = setting(0, "an agent on its goal steps aside when a 4-neighbour has waited K ticks off "
+                                  "its goal (0: off)", flag="--yield", metavar="K")
+    # From the agent's own BFS distance map of the (known, static) map; 0 = the paper's observation.
+    goal_bias: float = setting(0.0, "rank moves by logit - BETA * the distance to go from the agent's own distance "
+                                    "map of the known map (0: off)", metavar="BETA")
+    make_way: bool = setting(False, "with coordinate: an agent that stayed while a higher-priority agent claimed "
+                                    "its cell takes its best other valid move at the next tick")
+    # LRTA*'s update (sim.distance.learn_distance).
+    learn_distance: bool = setting(False, "with goal_bias: each agent raises the distance of its cell to 1 + the "
+                                          "least among its free neighbours, so loops around blocked cells unwind")
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v, kind = getattr(self, f.name), type(f.default)
+            if kind is float and isinstance(v, (int, np.integer)) and not isinstance(v, bool):
+                object.__setattr__(self, f.name, float(v))
+            elif not _is(v, kind):
+                raise SettingsError(f"{f.name} must be {_KIND_NAMES[kind]}, got {v!r}")
+        for name in ("unstick", "yield_after"):
+            if getattr(self, name) < 0:
+                raise SettingsError(f"{name} must be an int >= 0, got {getattr(self, name)!r}")
+        if not (np.isfinite(self.goal_bias) and self.goal_bias >= 0):
+            raise SettingsError(f"goal_bias must be a finite float >= 0, got {self.goal_bias!r}")
+        try:
+            ShieldConfig(beta=self.shield_beta)
+        except ValueError as e:
+            raise SettingsError(f"shield_beta: {e}") from None
+        if self.make_way and not self.coordinate:
+            raise SettingsError("make_way needs coordinate (it reads the claims)")
+        if self.learn_distance and not self.goal_bias:
+            raise SettingsError("learn_distance needs goal_bias (it learns the distances the bias reads)")
+        if self.shield and (self.coordinate or self.goal_bias or self.yield_after):
+            raise SettingsError("the shield chooses the joint action itself; coordinate, yield_after and "
+                                "goal_bias are for the decentralised policy (use --preset paper --shield)")
+
+    @property
+    def tracks_still(self) -> bool:
+        """Whether the ticks without moving are counted (unstick and yield_after use them)."""
+        return bool(self.unstick or self.yield_after)
+
+    def shield_config(self) -> ShieldConfig | None:
+        """The collision shield's configuration, None when it is off."""
+        return ShieldConfig(beta=self.shield_beta) if self.shield else None
+
+
+PRESETS = {
+    # The paper's test harness: greedy argmax of the logits, nothing else.
+    "paper": Settings(),
+    # The recommended decentralised setting, chosen on the validation suite (models/README.md):
+    # local coordination with its rules; collision-free without a central node.
+    "fleet": Settings(coordinate=True, unstick=10, yield_after=5, goal_bias=3.0, make_way=True,
+                      learn_distance=True),
+}
+DEFAULT_PRESET = "fleet"  # of `pico eval`, `pico run` and `pico bench`
+NAMES = tuple(f.name for f in dataclasses.fields(Settings))
+
+
+def preset(name: str) -> Settings:
+    if name not in PRESETS:
+        raise SettingsError(f"unknown preset {name!r}; choose from {', '.join(PRESETS)}")
+    return PRESETS[name]
+
+
+def resolve(preset_name: str, overrides: dict) -> Settings:
+    """The preset with single fields replaced (loosely typed values: YAML may give 3 for 3.0)."""
+    unknown = set(overrides) - set(NAMES)
+    if unknown:
+        raise SettingsError(f"unknown setting(s) {sorted(unknown)}; known: {', '.join(NAMES)}")
+    return dataclasses.replace(preset(preset_name), **overrides)
+
+
+def from_mapping(values: dict, default_preset: str = "paper") -> tuple[Settings, str, dict]:
+    """From a flat mapping that may hold `preset` and any Settings field (ROS parameters, a params
+    file, a planner's options; other keys are ignored) -> (settings, preset name, overrides)."""
+    name = values.get("preset") or default_preset
+    if not isinstance(name, str):
+        raise SettingsError(f"preset must be a name, got {name!r}")
+    overrides = {k: values[k] for k in NAMES if k in values and values[k] is not None}
+    return resolve(name, overrides), name, overrides
+
+
+def as_mapping(s: Settings) -> dict:
+    """The settings as flat name -> value (ROS parameters, JSON)."""
+    return {k: getattr(s, k) for k in NAMES}
+
+
+def changed(s: Settings, preset_name: str) -> dict:
+    """The fields of `s` that differ from the preset's: its overrides, as a JSON-able dict."""
+    base = preset(preset_name)
+    return {k: getattr(s, k) for k in NAMES if getattr(s, k) != getattr(base, k)}
+
+
+# --- command-line flags ------------------------------------------------------------------------
+
+
+def flag_of(name: str) -> str:
+    f = {f.name: f for f in dataclasses.fields(Settings)}[name]
+    return f.metadata.get("flag") or "--" + name.replace("_", "-")
+
+
+def add_arguments(p: argparse.ArgumentParser, default_preset: str = DEFAULT_PRESET) -> None:
+    """`--preset NAME` and one flag per Settings field (absent unless given: it then overrides
+    the preset's value). Booleans get --x / --no-x."""
+    g = p.add_argument_group("agent settings", "a preset, and single settings that override it")
+    g.add_argument("--preset", default=default_preset, choices=list(PRESETS),
+                   help=f"named settings (default {default_preset}; paper: the paper's harness; fleet: the "
+                        "recommended decentralised setting, local coordination and its rules)")
+    for f in dataclasses.fields(Settings):
+        kind, helptext = type(f.default), f.metadata["help"]
+        if kind is bool:
+            g.add_argument(flag_of(f.name), dest=f.name, action=argparse.BooleanOptionalAction,
+                           default=argparse.SUPPRESS, help=helptext)
+        else:
+            g.add_argument(flag_of(f.name), dest=f.name, type=kind, default=argparse.SUPPRESS,
+                           metavar=f.metadata.get("metavar"), help=f"{helptext} (preset's value unless given)")
+
+
+def from_args(args: argparse.Namespace) -> tuple[Settings, str, dict]:
+    """(settings, preset name, overrides) from parsed add_arguments flags."""
+    overrides = {k: getattr(args, k) for k in NAMES if hasattr(args, k)}
+    return resolve(args.preset, overrides), args.preset, overrides
+
+
+def to_flags(preset_name: str, overrides: dict | None = None) -> list[str]:
+    """The command-line flags that give this preset and overrides (for commands that start others)."""
+    out = ["--preset", preset_name]
+    for k, v in (overrides or {}).items():
+        if isinstance(v, bool):
+            out.append(flag_of(k) if v else "--no-" + flag_of(k)[2:])
+        else:
+            out += [flag_of(k), f"{v:g}" if isinstance(v, float) else str(v)]
+    return out
+
+
+def describe(preset_name: str, overrides: dict) -> str:
+    """One line for a command's output: `settings: preset fleet, overrides goal_bias=2`."""
+    more = ", ".join(f"{k}={v}" for k, v in overrides.items())
+    return f"settings: preset {preset_name}" + (f", overrides {more}" if more else ", no overrides")

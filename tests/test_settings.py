@@ -1,0 +1,138 @@
+"""The agents' decision settings are written once (sim/settings.py): flags, ROS parameters, YAML
+keys and planner options all derive from the fields of Settings; presets; overrides."""
+import argparse
+import dataclasses
+import json
+import re
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings as hsettings, strategies as st
+
+from sim import settings
+from sim.settings import PRESETS, Settings, SettingsError
+
+ROOT = Path(__file__).resolve().parents[1]
+FIELDS = dataclasses.fields(Settings)
+
+
+def parser(default="fleet"):
+    p = argparse.ArgumentParser()
+    settings.add_arguments(p, default_preset=default)
+    return p
+
+
+def test_one_flag_per_field_and_the_presets():
+    p = parser()
+    flags = {a.dest: a.option_strings for a in p._actions if a.dest in settings.NAMES}
+    assert set(flags) == set(settings.NAMES) == {f.name for f in FIELDS}
+    assert flags["yield_after"] == ["--yield", "--no-yield"] or flags["yield_after"] == ["--yield"]
+    assert flags["goal_bias"] == ["--goal-bias"] and flags["make_way"] == ["--make-way", "--no-make-way"]
+    assert PRESETS["paper"] == Settings()  # the paper's harness: greedy, nothing else
+    assert PRESETS["fleet"] == Settings(coordinate=True, unstick=10, yield_after=5, goal_bias=3.0, make_way=True,
+                                        learn_distance=True)
+    assert settings.DEFAULT_PRESET == "fleet"
+
+
+def test_flags_override_the_preset_and_are_reported():
+    s, name, over = settings.from_args(parser().parse_args(["--goal-bias", "2", "--no-learn-distance"]))
+    assert name == "fleet" and over == {"goal_bias": 2.0, "learn_distance": False}
+    assert s == dataclasses.replace(PRESETS["fleet"], goal_bias=2.0, learn_distance=False)
+    assert settings.describe(name, over) == "settings: preset fleet, overrides goal_bias=2.0, learn_distance=False"
+    s, name, over = settings.from_args(parser().parse_args(["--preset", "paper", "--shield", "--shield-beta", "1"]))
+    assert (s.shield_config().beta, name, over) == (1.0, "paper", {"shield": True, "shield_beta": 1.0})
+    assert settings.from_args(parser().parse_args([]))[1:] == ("fleet", {})
+    with pytest.raises(SettingsError, match="make_way needs coordinate"):
+        settings.from_args(parser().parse_args(["--no-coordinate"]))
+    with pytest.raises(SystemExit):
+        parser().parse_args(["--preset", "fast"])
+
+
+@given(st.sampled_from(list(PRESETS)), st.integers(0, 20), st.booleans(), st.floats(0, 9, allow_nan=False))
+@hsettings(max_examples=60, deadline=None)
+def test_to_flags_parses_back_to_the_same_settings(name, unstick, mask, beta):
+    over = {"unstick": unstick, "mask": mask, "shield_beta": round(beta, 3)}
+    want = settings.resolve(name, over)
+    got, got_name, got_over = settings.from_args(parser("paper").parse_args(settings.to_flags(name, over)))
+    assert (got, got_name, got_over) == (want, name, over)
+    assert settings.changed(want, name) == {k: v for k, v in over.items() if getattr(PRESETS[name], k) != v}
+
+
+def test_mapping_values_are_checked_with_one_clear_line():
+    s, name, over = settings.from_mapping({"preset": "fleet", "goal_bias": 2, "model": "x.pt"})
+    assert s.goal_bias == 2.0 and isinstance(s.goal_bias, float) and over == {"goal_bias": 2}
+    assert settings.from_mapping({})[0] == PRESETS["paper"]  # library default: the paper's harness
+    for bad, msg in [({"shield": 3.0}, "shield must be true or false"), ({"unstick": 1.5}, "unstick must be an integer"),
+                     ({"unstick": -1}, "unstick must be an int >= 0"), ({"preset": "x"}, "unknown preset 'x'"),
+                     ({"goal_bias": float("nan")}, "goal_bias must be a finite")]:
+        with pytest.raises(SettingsError, match=msg):
+            settings.from_mapping(bad)
+
+
+def test_ros_parameters_and_the_params_file_derive_from_the_fields():
+    from pico_ros.params import AGENT_PARAMETERS, agent_config, agent_parameters
+
+    assert set(settings.NAMES) <= set(AGENT_PARAMETERS) and "preset" in AGENT_PARAMETERS
+    cfg = agent_config({"preset": "fleet", "unstick": 4})
+    params = agent_parameters(cfg)
+    assert params["preset"] == "fleet" and params["unstick"] == 4 and params["coordinate"] is True
+    assert agent_config(params) == cfg  # the parameters an AGV node declares give back its config
+    yaml_keys = re.findall(r"^    (\w+):", (ROOT / "params" / "agent.yaml").read_text(), re.M)
+    assert set(yaml_keys) <= set(AGENT_PARAMETERS) and "preset" in yaml_keys
+    assert not set(yaml_keys) & set(settings.NAMES)  # the file names a preset, not a copy of its values
+
+
+def _sources():
+    for pkg in ("sim", "models", "pico_ros", "pico_msgs_py"):
+        for p in sorted((ROOT / pkg).rglob("*.py")):
+            if p != ROOT / "sim" / "settings.py":
+                yield p
+
+
+def _copy_patterns():
+    """A hand-written add_argument of a setting's flag; a setting's name given a literal value
+    (`goal_bias=3.0`, `"unstick": 10`, `mask: bool = False`; True alone is a legitimate choice)."""
+    flags = [settings.flag_of(n) for n in settings.NAMES]
+    flag_re = re.compile(r"""add_argument\(\s*["'](%s)["']""" % "|".join(map(re.escape, flags)))
+    value_re = re.compile(r"""\b["']?(%s)["']?\s*(:\s*[\w|. ]+=|[:=])\s*(False|-?\d[\d.]*)\b"""
+                          % "|".join(settings.NAMES))
+    return flag_re, value_re
+
+
+def test_no_stray_copy_of_the_settings():
+    """A hand-written flag of a setting, or a literal value of one (a second default, a preset
+    written out again), anywhere but sim/settings.py fails here."""
+    flag_re, value_re = _copy_patterns()
+    bad = []
+    for p in _sources():
+        for n, line in enumerate(p.read_text().splitlines(), 1):
+            code = line.split("#")[0]
+            if flag_re.search(code) or value_re.search(code):
+                bad.append(f"{p.relative_to(ROOT)}:{n}: {line.strip()}")
+    assert not bad, "settings written again outside sim/settings.py:\n" + "\n".join(bad)
+
+
+def test_the_stray_copy_check_can_fail():
+    flag_re, value_re = _copy_patterns()
+    assert flag_re.search('p.add_argument("--goal-bias", type=float, default=0.0)')
+    assert value_re.search('COORDINATED = {"coordinate": True, "goal_bias": 3.0}') and not value_re.search("shield=True")
+    assert value_re.search("    goal_bias: float = 0.0")
+    assert not value_re.search("Settings(unstick=unstick)")
+
+
+def test_eval_records_the_preset_and_overrides(tmp_path, capsys):
+    from pico_ros.cli import main
+    from sim.generate import GenConfig, generate
+    from sim.movingai import save_instance
+    import numpy as np
+
+    suite = tmp_path / "s" / "2agents_density0"
+    save_instance(generate(GenConfig(6, 0.0, 2), np.random.default_rng(0)), suite, "i0")
+    out = tmp_path / "r.json"
+    assert main(["eval", "--planner", "greedy", "--suite", str(suite.parent), "--goal-bias", "2", "--quiet",
+                 "--json", str(out)]) == 0
+    assert "settings: preset fleet, overrides goal_bias=2.0" in capsys.readouterr().out
+    res = json.loads(out.read_text())
+    assert (res["preset"], res["overrides"]) == ("fleet", {"goal_bias": 2.0})
+    assert main(["eval", "--planner", "greedy", "--suite", str(suite.parent), "--no-coordinate", "--quiet"]) == 1
+    assert "pico eval: make_way needs coordinate" in capsys.readouterr().err
