@@ -14,17 +14,14 @@ How an expert episode is made (`expert_episode`):
      current positions, so the rest of the episode is again a collision-free expert plan.
 Labels: models.labels.
 
-Shards: `shard_{k:05d}.npz` holds episodes [k*E, (k+1)*E); episode i is drawn from
+Shards (written by models.datagen): `shard_{k:05d}.npz` holds episodes [k*E, (k+1)*E); episode i is drawn from
 default_rng([seed, i]) alone, so the data does not depend on the number of workers or on where a
 run was resumed. Existing shards are skipped (written to a temp file, then renamed).
 """
 from __future__ import annotations
 
-import json
 import os
-import time
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -210,89 +207,3 @@ def load_dir(root) -> list[Episode]:
     if not files:
         raise FileNotFoundError(f"no shard_*.npz under {root}: run `pico datagen --out {root}` first")
     return [e for f in files for e in load_shard(f)]
-
-
-@dataclass(frozen=True)
-class DataGenConfig:
-    episodes: int = 1000
-    seed: int = 0
-    shard_size: int = 50
-    workers: int = 2
-    sample: SampleConfig = field(default_factory=SampleConfig)
-    policy: str | None = None  # a model file: DAgger episodes (models.dagger) instead of plain ones
-    max_policy_steps: int = 128
-    policy_unstick: int = 0  # DAgger: the policy runs with PolicyConfig.unstick = this
-    policy_shield: float | None = None  # with `policy`: shielded self-play episodes (models.dagger.shielded_episode)
-
-
-OPTIONAL_META = {"policy_unstick": 0, "policy_shield": None}  # DataGenConfig fields and their defaults
-
-
-def _make_shard(args) -> tuple[int, int, float]:
-    path, first, count, seed, sample, policy, max_policy_steps, unstick, shield = args
-    t0 = time.perf_counter()
-    if policy is None:
-        eps = [expert_episode(sample, np.random.default_rng([seed, i])) for i in range(first, first + count)]
-    else:
-        import torch
-
-        from sim.settings import Settings
-
-        from .dagger import dagger_episode, shielded_episode
-        from .policy import PicoPolicy, PolicyConfig
-
-        torch.set_num_threads(1)  # one per worker process
-        if shield is None:
-            pol = PicoPolicy(policy, PolicyConfig(settings=Settings(unstick=unstick)))
-            eps = [dagger_episode(pol, sample, np.random.default_rng([seed, i]), max_policy_steps)
-                   for i in range(first, first + count)]
-        else:
-            pol = PicoPolicy(policy, PolicyConfig(settings=Settings(unstick=unstick, shield=True,
-                                                                 shield_beta=shield)))
-            eps = [shielded_episode(pol, sample, np.random.default_rng([seed, i])) for i in range(first, first + count)]
-    save_shard(path, eps)
-    return count, sum(e.length * e.n_agents for e in eps), time.perf_counter() - t0
-
-
-def generate_dataset(out, cfg: DataGenConfig, progress: bool = True) -> dict:
-    """Write the shards of `cfg` under `out` (skipping existing ones); returns a summary dict
-    (also written to out/datagen.json)."""
-    from tqdm import tqdm
-
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    meta_path = out / "datagen.json"
-    meta = {"seed": cfg.seed, "shard_size": cfg.shard_size, "sample": asdict(cfg.sample),
-            "policy": cfg.policy, "max_policy_steps": cfg.max_policy_steps}
-    # written only when set, so that folders from before these options existed still resume
-    meta |= {k: getattr(cfg, k) for k, default in OPTIONAL_META.items() if getattr(cfg, k) != default}
-    if meta_path.is_file():
-        old, new = json.loads(meta_path.read_text()), json.loads(json.dumps(meta))
-        if any(old.get(k, OPTIONAL_META.get(k)) != new.get(k, OPTIONAL_META.get(k)) for k in set(new) | set(OPTIONAL_META)):
-            raise ValueError(f"{out} holds data of another config ({meta_path}); use a new --out")
-    jobs = []
-    for k, first in enumerate(range(0, cfg.episodes, cfg.shard_size)):
-        path = out / f"shard_{k:05d}.npz"
-        if not path.is_file():
-            jobs.append((path, first, min(cfg.shard_size, cfg.episodes - first), cfg.seed, cfg.sample,
-                         cfg.policy, cfg.max_policy_steps, cfg.policy_unstick, cfg.policy_shield))
-    done_eps = cfg.episodes - sum(j[2] for j in jobs)
-    bar = tqdm(total=cfg.episodes, initial=done_eps, unit="ep", desc="datagen", disable=not progress)
-    samples, t0 = 0, time.perf_counter()
-    if cfg.workers <= 1 or len(jobs) <= 1:
-        results = map(_make_shard, jobs)
-    else:
-        pool = ProcessPoolExecutor(max_workers=cfg.workers)
-        results = pool.map(_make_shard, jobs)
-    try:
-        for count, s, _ in results:
-            samples += s
-            bar.update(count)
-            bar.set_postfix(samples=samples)
-    finally:
-        if cfg.workers > 1 and len(jobs) > 1:
-            pool.shutdown(cancel_futures=True)
-        bar.close()
-    meta.update(episodes=cfg.episodes, new_samples=samples, wall_s=round(time.perf_counter() - t0, 1))
-    meta_path.write_text(json.dumps(meta, indent=1) + "\n")
-    return meta

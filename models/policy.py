@@ -318,7 +318,7 @@ class AgentPolicy:
     def encode(self, obs: np.ndarray, goal_vec: np.ndarray, pos, goal, encoded=None) -> tuple[float, np.ndarray]:
         """obs (4,f,f), goal_vec (3,) of this agent at `pos` -> (priority, message (M,)).
         encoded: the module's encode outputs for exactly these inputs and memory(), computed in a
-        batch with other agents (pico_ros.agent_node.BatchingModule); None computes them here."""
+        batch with other agents (pico_ros.batching.BatchingModule); None computes them here."""
         if encoded is None:
             with torch.inference_mode():
                 encoded = self.model.module.encode(torch.from_numpy(np.array(obs, np.float32)[None]),
@@ -431,14 +431,14 @@ class AgentPolicy:
                neighbours: Iterable[tuple[int, int, int]] = ()) -> int:
         """receive + act + choose: the action (with `coordinate`, the claim) from the broadcasts
         heard (a head includes its own) and the neighbours' (row, col, waiting) for yield_after.
-        A host running many agents can instead batch act() over them (pico_ros.agent_node)."""
+        A host running many agents can instead batch act() over them (pico_ros.agent_protocol.PeerBus)."""
         received = self.receive(broadcasts)
         with torch.inference_mode():
             logits = self.model.module.act(self._tick["features"], torch.from_numpy(received[None]))
         return self.choose(logits, neighbours)
 
 
-# ---- planners for `pico eval` (registered in sim.planners by models.planners) ------------------
+# ---- planners for `pico eval` (registered in sim.registry by models.planners) -------------------
 
 
 def make_planner(options: dict | None = None) -> PicoPolicy:

@@ -1,730 +1,104 @@
-"""`pico-agent`: one AGV's PICO agent as a ROS 2 node, a thin adapter over models.policy.AgentPolicy.
-
-Each AGV is an rclpy node `pico_agent` in namespace /agv_<id>: it subscribes to its observation
-and goal (/agv_<id>/obs, /agv_<id>/goal) and publishes its command (/agv_<id>/cmd); beacons,
-cluster messages and broadcasts go over the three shared topics (/pico/beacons, /pico/cluster,
-/pico/broadcast; pico_msgs_py.topics says why shared). A process runs one or many agent nodes
-(pico_ros.agent_host); the process's `PeerRouter` (one subscription per shared topic) parses every
-peer message once, keeps it in a per-tick buffer and pokes the local agents.
-
-Protocol of tick t (deterministic: with every message on time, the result equals the batched
-PicoPolicy of `pico eval`, which tests/test_ros_equivalence.py checks end to end)
--------------------------------------------------------------------------------------------
-0. obs(t) arrives -> AgentPolicy.encode. The observation's agent channel tells which cells of the
-   window hold another agent: exactly those agents are "in view" (the CBRP view is the FOV window),
-   so the agent knows how many beacons to wait for.
-1. Beacon rounds r = 0 .. R-1 (R = rounds_per_step): publish Beacon(tick t, role at the start of
-   round r, priority, own cell); wait for round r's beacon of every agent in view; run one
-   election round (AgentPolicy.elect). Round 0's beacons tell who (id) stands on which cell.
-2. Role round: publish the ClusterMessage (own message vector, and the role *after* the
-   election in `head`: own id = head, the head's id = member, -1 = undefined), so everyone knows
-   which agents in view are heads. Wait for the cluster message of every agent in view (CBRP as
-   coded: a head averages all the messages of its view, not only its members').
-3. Broadcast: a head publishes Broadcast(mean message, to = the agents in its view). Every agent
-   waits for the broadcast of each head in view, then AgentPolicy.receive(broadcasts, own included
-   when a head); the process runs act() for all its agents that are that far in one batch once it
-   has nothing else to do (PeerBus._act), and each agent chooses -> Command(tick t, action) on
-   /agv_<id>/cmd. With `shield` on the agent sends Intent(tick t, logits, priority, stuck) on
-   /agv_<id>/intent instead, and the sim chooses the joint action (sim/pibt.py), since the shield
-   needs every agent's ranked moves at once.
-4. Claims (only with `coordinate` on, sim/coordinate.py): the chosen move goes out as a Claim
-   (tick t, cell, action, priority) on /pico/claims instead of a command; the agent waits for the
-   claim of every agent in view, settles its move (AgentPolicy.settle: a move that would not surely
-   go under the pico rules becomes stay) and sends that as its Command. The yield rule
-   (`yield_after`) reads the neighbours' waiting ticks from their round-0 beacons.
-Beacons of one sender reach a receiver in publication order (reliable QoS, one writer), so the
-n-th beacon of agent j for tick t is its round n. Inboxes are sorted by id, so the float sums are
-the same whatever order messages arrive in.
-
-Late and missing messages (each phase waits at most `phase_deadline_s`, then falls back; every
-fallback is counted and reported on /diagnostics):
-  round-r beacon missing   elect with the beacons that came (timeout_beacon); a cell whose agent
-                           stays silent in round 0 is marked silent and not waited for in later
-                           ticks while an agent stands there (a dead AGV stays put), until a beacon
-                           claims it again (rejoin)
-  cluster message missing  that agent is taken for a non-head, and heads average the messages
-                           that came (timeout_role)
-  broadcast missing        the mean of the broadcasts that came, or the own message if none
-                           (timeout_broadcast, own_message): as models.cbrp.receive_one does
-  claim missing            that agent is taken to stay where its beacon put it (timeout_claim); an
-                           agent in view that sent no beacon stands where it stands
-  map or goal missing      with goal_bias, the choice waits for the episode's map and goal (they
-                           travel on their own topics and may come after the first observation),
-                           then is made with what is there (timeout_inputs; no_map without a map)
-  next obs before the end  the unfinished tick is abandoned (abandoned)
-Dropped, never used (counted by reason): malformed / out-of-range / non-finite messages (the
-pico_msgs_py schema errors), stale ticks, duplicates, and spoofed ones: a message that claims an
-id this process hosts but was not sent by it, a beacon whose cell disagrees with the sender's
-round-0 cell of the same tick or claims a cell of the receiver's window where its observation
-shows no agent, or a broadcast from an agent that did not announce itself head. Without DDS
-security (not in these wheels, FACTS section 6) nothing can tell a forger that copies an agent's
-id *and* cell from that agent; the first message wins.
-
-Equal to `pico eval` for priority=learned (the float32 logit travels exactly). With
-priority=heuristic the ROS agents use tie key 0 (exact ties go to the lower id) and the float32 of
--mh_t/mh_0, so exact ties can be broken differently from the batched policy's random keys.
-
-Parameters (ROS parameters on the process's host node, `-p name:=value` or `--params-file`):
-the fields of AgentConfig, plus `id` (one agent) or `ids` (several) for the host.
+"""One AGV's PICO agent as an rclpy node (`/agv_<id>/pico_agent`): its own topics (observation
+and goal in, beacons, cluster messages, broadcasts, claims and its command out) around the
+agent's protocol (pico_ros.agent_protocol.AgentCore). The process's shared subscriptions are
+pico_ros.peer_router's; the process (one or many agents, `pico-agent` / `pico-agent-host`) is
+pico_ros.agent_host.
 """
 from __future__ import annotations
 
-import dataclasses
-import sys
-import time
-from collections import Counter, deque
-from dataclasses import dataclass, field
-
-import numpy as np
-
-from models.cbrp import ROLE_NAMES
-from models.cbrp import Beacon as CBRPBeacon
-from pico_ros.params import AgentConfig
-from pico_msgs_py import Beacon, Broadcast, Claim, ClusterMessage, Command, Intent, Observation
-from sim.observe import AGENTS
-
-IDLE, BEACON, ROLE, CAST, DECIDE, INPUTS, CLAIM = "idle", "beacon", "role", "cast", "decide", "inputs", "claim"
-PHASES = ("encode", "beacon", "role", "cast", "decide", "claim", "tick")  # latency report keys
-LATENCY_WINDOW = 512  # ticks of latencies kept per agent
-_ROLE_CODES = {name: code for code, name in ROLE_NAMES.items()}  # "head" -> cbrp.HEAD, ...
+from pico_ros.agent_protocol import AgentCore
+from pico_ros.params import AgentConfig, agent_parameters
 
 
-@dataclass
-class TickBuffer:
-    """The peer messages of one tick, parsed once per process and shared by its agents."""
+class AgentNode:
+    """The rclpy side of one AGV: namespace /agv_<id>, its topics, its AgentCore."""
 
-    beacons: dict = field(default_factory=dict)   # sender -> [Beacon of round 0, 1, ..., R-1]
-    heard: dict = field(default_factory=dict)     # sender -> the same as models.cbrp.Beacon (made once)
-    cells: dict = field(default_factory=dict)     # (row, col) -> sender, from round-0 beacons
-    cluster: dict = field(default_factory=dict)   # sender -> ClusterMessage
-    casts: dict = field(default_factory=dict)     # sender -> Broadcast
-    claims: dict = field(default_factory=dict)    # sender -> Claim
-    local: list = field(default_factory=list)     # the local agents that have started this tick
-    _seeing: dict = field(default_factory=dict)   # cell -> seeing(cell), while `local` is unchanged
-
-    def join(self, core) -> None:
-        self.local.append(core)
-        self._seeing.clear()
-
-    def seeing(self, cell, radius: int) -> list:
-        """The local agents of this tick whose window holds `cell` (a sender's beacon, cluster
-        message and broadcast ask for the same cell)."""
-        got = self._seeing.get(cell)
-        if got is None:
-            r, c = cell
-            got = self._seeing[cell] = [a for a in self.local
-                                        if abs(a.pos[0] - r) <= radius and abs(a.pos[1] - c) <= radius]
-        return got
-
-
-class AgentCore:
-    """The protocol of one agent (see the module docstring), without rclpy.
-
-    `bus` provides `buffer(tick) -> TickBuffer`, `send(agent_core, message)` and `dirty` (ids of
-    agents to `advance()` once it has delivered its pending messages); inputs come in
-    through on_goal / on_obs / on_peer and the clock through poll(now)."""
-
-    def __init__(self, cfg: AgentConfig, policy, bus, clock=time.monotonic):
-        self.cfg, self.policy, self.bus, self.clock = cfg, policy, bus, clock
-        self.id = cfg.id
-        self.rounds = cfg.rounds_per_step
-        self.tick, self.episode, self.phase = -1, -1, IDLE
-        self._goal: tuple[tuple[int, int], int | None] | None = None  # (cell, tick stamped)
-        self.episode_floor = -1  # the last tick seen before the current episode
-        self.silent: set = set()
-        self.counters: Counter = Counter()
-        self.latency = {k: deque(maxlen=LATENCY_WINDOW) for k in PHASES}
-        self.last_action: int | None = None
-        self.role_name = "member"
-
-    # --- inputs -------------------------------------------------------------------------------
-
-    def on_goal(self, row: int, col: int, tick: int | None = None) -> None:
-        """The agent's goal; `tick`: its stamp (the sim stamps it with its episode's first tick).
-        A goal may come after the episode's first observations (separate topics): it then
-        applies from the next tick on."""
-        self._goal = ((int(row), int(col)), None if tick is None else int(tick))
-        if self.goal is not None and self.episode >= 0 and (tick is None or tick <= self.tick):
-            self.policy.set_goal(self.goal)  # late for the running episode (not the next one's)
-        if self.phase == INPUTS:
-            self.bus.wake_waiting()
-
-    @property
-    def goal(self) -> tuple[int, int] | None:
-        """The current episode's goal, None until it has arrived (one stamped at or before the
-        previous episode's last tick belongs to that episode)."""
-        if self._goal is None or (self._goal[1] is not None and self._goal[1] <= self.episode_floor):
-            return None
-        return self._goal[0]
-
-    def on_obs(self, obs: Observation, t_received: float | None = None, encoded=None) -> None:
-        """A new tick. t_received: when the observation arrived (latencies count from there, so a
-        batched encode's wait is included). encoded: this agent's row of a batched encode of
-        the same inputs (PeerBus._start_tick), used unless the agent starts a new episode."""
-        if obs.tick <= self.tick:
-            self.counters["stale"] += 1
-            return
-        if self.phase != IDLE:
-            self.counters["abandoned"] += 1
-        if obs.fov.shape[-1] != self.cfg.fov:
-            self.counters["obs_fov_mismatch"] += 1  # the sim and this agent disagree on the FOV
-            return
-        t0 = self.clock() if t_received is None else t_received
-        self.t_start = t0
-        pos = (obs.row, obs.col)
-        if self.begin_episode(obs):
-            encoded = None  # computed from the old episode's memory
-        self.tick, self.obs, self.pos = obs.tick, obs, pos
-        _, self.message = self.policy.encode(obs.fov, obs.goal_vec, pos, self.goal or pos, encoded)
-        r = obs.fov.shape[-1] // 2
-        self.window = (pos[0] - r, pos[1] - r, pos[0] + r, pos[1] + r)
-        rows, cols = np.nonzero(obs.fov[AGENTS])
-        r0, c0 = pos[0] - r, pos[1] - r
-        cells = set(zip((rows + r0).tolist(), (cols + c0).tolist()))
-        cells.discard(pos)
-        self.occupied = cells
-        self.silent &= cells
-        self.peers: dict[int, tuple[int, int]] = {}
-        self.heads: list[int] = []
-        self.buf = self.bus.buffer(self.tick)
-        self.buf.join(self)
-        self.counters["ticks"] += 1
-        self._mark("encode", t0)
-        self._start_round(0)
-        self.advance()
-
-    def begin_episode(self, obs: Observation) -> bool:
-        """Reset the memory if `obs` starts a new episode (True then)."""
-        if obs.episode == self.episode:
-            return False
-        pos = (obs.row, obs.col)
-        if self.episode >= 0:
-            self.episode_floor = self.tick
-        self.policy.reset(pos, self.goal or pos)
-        self.episode, self.silent = obs.episode, set()
-        return True
-
-    def on_peer(self, kind: str, sender: int, msg) -> None:
-        """A message of the current tick from another agent was added to the buffer."""
-        if self.phase == IDLE:
-            if kind == "beacon":
-                self.silent.discard((msg.row, msg.col))  # a silent agent speaks again: wait for it next tick
-            return
-        if kind == "beacon":
-            if sender not in self.peers:
-                self._claim(sender, msg)
-            elif sender in self.waiting and self.phase == BEACON:
-                if len(self.buf.beacons[sender]) > self.round:
-                    self.waiting.discard(sender)
-        elif kind == "cluster" and self.phase == ROLE:
-            self.waiting.discard(sender)
-        elif kind == "cast" and self.phase == CAST:
-            self.waiting.discard(sender)
-        elif kind == "claim" and self.phase == CLAIM:
-            self.waiting.discard(sender)
-        self.bus.dirty.add(self.id)  # advanced once the bus has delivered what it has
-
-    def poll(self, now: float) -> None:
-        """Apply the deadline of the current phase."""
-        if self.phase not in (IDLE, DECIDE) and now >= self.deadline:  # (CLAIM has one too)
-            self._timeout()
-            self.advance()
-
-    # --- phases -------------------------------------------------------------------------------
-
-    def _claim(self, sender: int, b: Beacon) -> None:
-        """A round-0 beacon: is its cell one of the occupied cells we are waiting for?"""
-        cell = (b.row, b.col)
-        r0, c0, r1, c1 = self.window
-        if not (r0 <= cell[0] <= r1 and c0 <= cell[1] <= c1):
-            return  # out of view: not ours to hear
-        if cell not in self.occupied:
-            self.counters["spoofed"] += 1  # no agent stands there in our observation
-            return
-        self.peers[sender] = cell
-        self.silent.discard(cell)  # a silent agent speaks again (rejoined)
-        if self.phase == BEACON:
-            self.waiting_cells.discard(cell)
-            if self.round > 0 and len(self.buf.beacons[sender]) <= self.round:
-                self.waiting.add(sender)  # late joiner of this tick: wait for its current round too
-
-    def _start_round(self, r: int) -> None:
-        self.phase, self.round = BEACON, r
-        self.round_t0 = self.clock()
-        self.deadline = self.round_t0 + self.cfg.phase_deadline_s
-        self._send(self._beacon())
-        if r == 0:
-            self.waiting_cells = self.occupied - self.silent
-            for cell in list(self.occupied):
-                j = self.buf.cells.get(cell)
-                if j is not None:
-                    self._claim(j, self.buf.beacons[j][0])
-        self.waiting = {j for j in self.peers if len(self.buf.beacons[j]) <= r}
-
-    def _beacon(self) -> Beacon:
-        b = self.policy.beacon()
-        self.role_name = ROLE_NAMES[int(b.role)]
-        return Beacon(self.id, self.tick, self.pos[0], self.pos[1], self.role_name, b.priority,
-                      self.policy.waiting)
-
-    def advance(self) -> None:
-        """Move through every phase whose messages are all in."""
-        while self.phase != IDLE:
-            if self.phase == BEACON:
-                if self.waiting or (self.round == 0 and self.waiting_cells):
-                    return
-                self._elect()
-            elif self.phase == ROLE:
-                if self.waiting:
-                    return
-                self._start_cast()
-            elif self.phase == CAST:
-                if self.waiting:
-                    return
-                self._decide()
-            elif self.phase == INPUTS:
-                if not self._inputs_in():
-                    return
-                self._choose(self.held_logits)
-            elif self.phase == CLAIM:
-                if self.waiting:
-                    return
-                self._settle()
-            else:  # DECIDE: the bus calls finish()
-                return
-
-    def _elect(self) -> None:
-        r, got = self.round, self.buf.heard
-        heard = [got[j][r] for j in sorted(self.peers) if len(got[j]) > r]  # peers[j] is the beacon's cell
-        self.policy.elect(heard)
-        self._mark("beacon", self.round_t0)
-        if r + 1 < self.rounds:
-            self._start_round(r + 1)
-            return
-        self.phase, self.round = ROLE, self.rounds
-        self.round_t0 = self.clock()
-        self.deadline = self.round_t0 + self.cfg.phase_deadline_s
-        st = self.policy.state
-        self.role_name = ROLE_NAMES[int(st.role)]
-        self._send(ClusterMessage(self.id, st.head, self.tick, np.asarray(self.message, np.float32)))
-        self.waiting = {j for j in self.peers if j not in self.buf.cluster}
-
-    def _start_cast(self) -> None:
-        self._mark("role", self.round_t0)
-        self.phase = CAST
-        self.round_t0 = self.clock()
-        self.deadline = self.round_t0 + self.cfg.phase_deadline_s
-        cl = self.buf.cluster
-        self.heads = [j for j in sorted(self.peers) if j in cl and cl[j].head == j]
-        if self.policy.is_head:
-            inbox = [(j, self.peers[j], self.buf.cluster[j].vector) for j in sorted(self.peers) if j in self.buf.cluster]
-            self.own_cast = self.policy.broadcast(inbox)
-            to = tuple(sorted(set(self.peers) | {self.id}))
-            self._send(Broadcast(self.id, self.tick, to, self.own_cast))
-        self.waiting = {j for j in self.heads if j not in self.buf.casts}
-
-    def _decide(self) -> None:
-        self._mark("cast", self.round_t0)
-        t0 = self.clock()
-        casts = [(j, self.peers[j], self.buf.casts[j].vector) for j in self.heads if j in self.buf.casts]
-        if self.policy.is_head:
-            casts.append((self.id, self.pos, self.own_cast))
-            casts.sort(key=lambda c: c[0])
-        if self.heads and not casts:
-            self.counters["own_message"] += 1
-        cl = self.buf.cluster
-        forged = sum(1 for j in self.buf.casts if j in self.peers and j not in self.heads
-                     and j in cl and cl[j].head != j)
-        if forged:  # broadcasts from peers that announced another role
-            self.counters["spoofed"] += forged
-        self.policy.receive(casts)
-        self.phase, self.t_decide = DECIDE, t0
-        self.bus.request_act(self)  # the bus runs act (batched over the agents ready) -> finish()
-
-    def finish(self, logits) -> None:
-        """act()'s logits (1, A) for this tick: choose the action and send the command (with
-        `coordinate`: the claim, and the command once the claims in view are in). With
-        goal_bias the choice waits for this episode's map and goal first (phase INPUTS)."""
-        if self.cfg.settings.goal_bias and not self._inputs_in():
-            self.phase, self.held_logits = INPUTS, logits
-            self.deadline = self.clock() + self.cfg.phase_deadline_s
-            return
-        self._choose(logits)
-
-    def _map(self):
-        """The map of this tick's episode (maps are stamped with its first tick), None if not in."""
-        return self.bus.map_at(self.tick, self.episode_floor)
-
-    def _inputs_in(self) -> bool:
-        """The episode's map and goal are both in (what goal_bias's distance map is made of)."""
-        return self._map() is not None and self.goal is not None
-
-    def _choose(self, logits) -> None:
-        if self.cfg.settings.goal_bias:
-            grid = self._map()
-            if grid is not self.policy.grid:
-                self.policy.set_map(grid)
-        self.last_action = self.policy.choose(logits, self._neighbours())
-        if self.policy.stuck:
-            self.counters["unstick_moves"] += 1  # a forced move (AgentConfig.unstick)
-        if self.policy.no_map:
-            self.counters["no_map"] += 1  # goal_bias without /map yet: chosen without the bias
-        if self.cfg.settings.shield:  # the sim picks the joint action from every agent's intent
-            logits, priority, stuck = self.policy.shield_inputs()
-            self._send(Intent(self.id, self.tick, logits, priority, stuck))
-        elif self.cfg.settings.coordinate:
-            self._mark("decide", self.t_decide)
-            me, row, col, action, priority = self.policy.claim()
-            self.own_claim = Claim(me, self.tick, row, col, action, priority)
-            self._send(self.own_claim)
-            self.phase, self.round_t0 = CLAIM, self.clock()
-            self.deadline = self.round_t0 + self.cfg.phase_deadline_s
-            self.waiting = {j for j in self.peers if j not in self.buf.claims}
-            self.bus.dirty.add(self.id)
-            return
-        else:
-            self._send(Command(self.id, self.tick, self.last_action))
-        self.phase = IDLE
-        self._mark("decide", self.t_decide)
-        self._mark("tick", self.t_start)
-
-    def _neighbours(self) -> list[tuple[int, int, int]]:
-        """(row, col, waiting) of the agents in view, from their round-0 beacons (yield_after)."""
-        return [(b.row, b.col, b.waiting) for b in (self.buf.beacons[j][0] for j in sorted(self.peers))]
-
-    def _settle(self) -> None:
-        """All claims in view are in (or the deadline passed): settle the move, send the command."""
-        claims = [self.own_claim.as_tuple()]
-        for j in sorted(self.peers):
-            c = self.buf.claims.get(j)
-            if c is not None and (c.row, c.col) == self.peers[j]:
-                claims.append(c.as_tuple())
-                continue
-            if c is not None:
-                self.counters["spoofed"] += 1  # a claim from another cell than the sender's beacon
-            claims.append((j, *self.peers[j], 0, self.buf.beacons[j][0].priority))  # it stays put
-        taken = {self.pos} | set(self.peers.values())
-        for k, cell in enumerate(sorted(self.occupied - taken)):  # in view but silent: it stands there
-            claims.append((-1 - k, *cell, 0, 0.0))
-        self.last_action = self.policy.settle(claims)
-        if self.last_action != self.own_claim.action:
-            self.counters["claims_dropped"] += 1  # the move would not surely go: stayed
-        self._send(Command(self.id, self.tick, self.last_action))
-        self.phase = IDLE
-        self._mark("claim", self.round_t0)
-        self._mark("tick", self.t_start)
-
-    def _timeout(self) -> None:
-        if self.phase == BEACON:
-            self.counters["timeout_beacon"] += 1
-            if self.round == 0:
-                self.silent |= self.waiting_cells
-                self.waiting_cells = set()
-            self.waiting = set()
-        elif self.phase == ROLE:
-            self.counters["timeout_role"] += 1
-            self.waiting = set()
-        elif self.phase == CAST:
-            self.counters["timeout_broadcast"] += 1
-            self.waiting = set()
-        elif self.phase == INPUTS:
-            self.counters["timeout_inputs"] += 1
-            self._choose(self.held_logits)  # with what is there (no map: no bias, counted no_map)
-        elif self.phase == CLAIM:
-            self.counters["timeout_claim"] += 1
-            self.waiting = set()
-
-    # --- helpers ------------------------------------------------------------------------------
-
-    def _send(self, msg) -> None:
-        self.bus.send(self, msg)
-
-    def _mark(self, phase: str, t0: float) -> None:
-        self.latency[phase].append(self.clock() - t0)
-
-    def report(self) -> dict:
-        """Counters, and latency p50 / p99 over the last LATENCY_WINDOW ticks, for /diagnostics
-        and the stats file."""
-        out = {"role": self.role_name, **dict(sorted(self.counters.items()))}
-        for k, v in self.latency.items():
-            if v:
-                xs = np.sort(np.fromiter(v, float, len(v)))
-                for q in (50, 99):  # nearest rank
-                    out[f"{k}_p{q}_ms"] = round(float(xs[min(len(xs) - 1, int(q / 100 * len(xs)))]) * 1000, 3)
-        return out
-
-
-MAX_BUFFERED_TICKS = 4   # ticks a process keeps (the current ones and a little ahead)
-OBS_GATHER_S = 0.005     # wait at most this long for the rest of a tick's observations
-
-
-class PeerBus:
-    """What the agents of one process share, without rclpy: the per-tick buffers of peer messages
-    (each parsed once), the drop counters, and direct delivery of the local agents' messages to
-    each other. `publish(agent_id, kind, ros_msg)` sends on the wire; `receive(kind, ros_msg)` is
-    the wire's input; both carry serialized messages (bytes: pico_msgs_py.cdr), so our own
-    messages coming back are recognised without parsing them. Work is queued and run by `run()`, never re-entered, so a poke never lands
-    inside another agent's step."""
-
-    SCHEMAS = {"beacon": Beacon, "cluster": ClusterMessage, "cast": Broadcast, "claim": Claim}
-    KINDS = {Beacon: "beacon", ClusterMessage: "cluster", Broadcast: "cast", Claim: "claim", Command: "cmd",
-             Intent: "cmd"}
-
-    def __init__(self, cfg: AgentConfig, message_size: int, publish, batcher: "BatchingModule | None" = None):
-        from pico_msgs_py import Expect
-
-        self.n, self.rounds, self.publish = cfg.n_agents, cfg.rounds_per_step, publish
-        self.radius = cfg.fov // 2
-        self.agents: dict[int, AgentCore] = {}
-        self.buffers: dict[int, TickBuffer] = {}
-        self.maps: dict[int, np.ndarray] = {}  # tick published -> obstacle grid (goal_bias)
-        self.echo: dict[int, Counter] = {}  # tick -> fingerprints of our publications, awaiting their echo
-        self.dropped: Counter = Counter()
-        self.expect = {k: Expect(n_agents=self.n or None, dim=None if k == "beacon" else message_size)
-                       for k in self.SCHEMAS}
-        self._queue: deque = deque()
-        self.dirty: set[int] = set()  # agents with news to act on
-        self._busy = False
-        self.clock = time.monotonic
-        self.on_command = None  # hook: called with (core) after each command
-        self.batcher = batcher
-        self.pending_obs: dict[int, tuple] = {}  # agent id -> (observation, arrival), waiting for the batch
-        self.pending_act: list[AgentCore] = []    # agents whose act() runs once the bus is quiet
-        self.t_first_obs = 0.0
-
-    def add_map(self, tick: int, grid) -> None:
-        """A map (H, W) bool published at `tick` (an episode's first); the newest few are kept."""
-        self.maps[int(tick)] = grid
-        for old in sorted(self.maps)[:-MAX_BUFFERED_TICKS]:
-            del self.maps[old]
-        self.wake_waiting()
-
-    def wake_waiting(self) -> None:
-        """An episode input (map, goal) came: advance the agents waiting for theirs."""
-        self.dirty.update(i for i, a in self.agents.items() if a.phase == INPUTS)
-        self.run(lambda: None)
-
-    def map_at(self, tick: int, floor: int = -1):
-        """The map in force at `tick` of an episode that began after tick `floor`: the newest
-        published in (floor, tick] (None: this episode's map has not come yet)."""
-        got = [t for t in self.maps if floor < t <= tick]
-        return self.maps[max(got)] if got else None
-
-    def buffer(self, tick: int) -> TickBuffer:
-        buf = self.buffers.get(tick)
-        if buf is None:
-            buf = self.buffers[tick] = TickBuffer()
-            for old in sorted(self.buffers)[:-MAX_BUFFERED_TICKS]:
-                del self.buffers[old]
-                self.echo.pop(old, None)
-        return buf
-
-    def send(self, core: AgentCore, msg) -> None:
-        kind = self.KINDS[type(msg)]
-        raw = msg.to_bytes()
-        if kind == "cmd":
-            self.publish(core.id, kind, raw)
-            if self.on_command:
-                self.on_command(core)
-            return
-        self.echo.setdefault(msg.tick, Counter())[raw] += 1
-        self.publish(core.id, kind, raw)
-        self._queue.append(lambda: self._store(kind, msg))
-
-    def run(self, work) -> None:
-        """Run `work` and everything it queues, one item at a time; then advance the agents that
-        got messages (in id order), once each rather than once per message, until all is quiet."""
-        self._queue.append(work)
-        if self._busy:
-            return
-        self._busy = True
-        try:
-            while self._queue or self.dirty or self.pending_act:
-                while self._queue:
-                    self._queue.popleft()()
-                for i in sorted(self.dirty):
-                    self.dirty.discard(i)
-                    self.agents[i].advance()
-                if not (self._queue or self.dirty):
-                    self._act()
-        finally:
-            self._busy = False
-
-    def request_act(self, core: AgentCore) -> None:
-        self.pending_act.append(core)
-
-    def _act(self) -> None:
-        """act() for every agent that has its received message, in one forward pass when a batcher
-        is there; each agent then sends its command (in id order)."""
-        ready = sorted(self.pending_act, key=lambda a: a.id)
-        self.pending_act = []
-        if not ready:
-            return
-        items = [a.policy.act_inputs() for a in ready]
-        if self.batcher is not None and len(ready) > 1:
-            rows = self.batcher.act_many(items)
-        else:
-            import torch
-
-            with torch.inference_mode():
-                rows = [a.policy.model.module.act(f, torch.from_numpy(r[None])) for a, (f, r) in zip(ready, items)]
-        for a, logits in zip(ready, rows):
-            if a.phase == DECIDE:
-                a.finish(logits)
-
-    def receive(self, kind: str, raw) -> None:
-        """A message from the wire (serialized bytes, or a Float32MultiArray): our own echo is
-        skipped, bad ones are dropped and counted."""
-        from rclpy.serialization import deserialize_message, serialize_message
+    def __init__(self, cfg: AgentConfig, policy, router, context=None):
+        from rcl_interfaces.msg import ParameterDescriptor
+        from rclpy.node import Node
+        from rclpy.parameter import Parameter
         from std_msgs.msg import Float32MultiArray
+        from geometry_msgs.msg import PoseStamped
 
-        from pico_msgs_py import SchemaError
+        from pico_msgs_py import topics as t
 
-        if not isinstance(raw, bytes):
-            raw = serialize_message(raw)
-        for box in self.echo.values():
-            if box.get(raw):
-                box[raw] -= 1  # our own message coming back; already delivered locally
-                return
+        self.cfg, self.router = cfg, router
+        declared = agent_parameters(cfg)
+        overrides = [Parameter(k, value=v) for k, v in declared.items()]
+        self.node = Node("pico_agent", namespace=t.agent_namespace(cfg.id), context=context,
+                         parameter_overrides=overrides)
+        desc = ParameterDescriptor(dynamic_typing=True, read_only=True)
+        for k, v in declared.items():
+            self.node.declare_parameter(k, v, desc)
+        self.core = AgentCore(cfg, policy, router)
+        self.pub = {
+            "beacon": self.node.create_publisher(Float32MultiArray, t.BEACONS, t.SHARED_QOS),
+            "cluster": self.node.create_publisher(Float32MultiArray, t.CLUSTER, t.SHARED_QOS),
+            "cast": self.node.create_publisher(Float32MultiArray, t.BROADCAST, t.SHARED_QOS),
+        }
+        if cfg.settings.coordinate:
+            self.pub["claim"] = self.node.create_publisher(Float32MultiArray, t.CLAIMS, t.SHARED_QOS)
+        self.pub_cmd = None  # created once the peers are discovered (the sim waits for it)
+        self.goal_msg, self.goal_fresh = None, False
+        # raw: read with pico_msgs_py.cdr, ~30 us faster than a rosidl message (64 a tick)
+        self.node.create_subscription(Float32MultiArray, t.obs_topic(cfg.id), self._on_obs, t.OBS_QOS, raw=True)
+        self.node.create_subscription(PoseStamped, t.goal_topic(cfg.id), self._on_goal, t.LATCHED_QOS)
+
+    def make_ready(self) -> None:
+        from std_msgs.msg import Float32MultiArray, UInt8MultiArray
+
+        from pico_msgs_py import topics as t
+
+        if self.pub_cmd is None:  # with the shield on, the agent's intents take the commands' place
+            if self.cfg.settings.shield:
+                self.pub_cmd = self.node.create_publisher(Float32MultiArray, t.intent_topic(self.cfg.id), t.COMMAND_QOS)
+            else:
+                self.pub_cmd = self.node.create_publisher(UInt8MultiArray, t.cmd_topic(self.cfg.id), t.COMMAND_QOS)
+
+    def _on_goal(self, msg) -> None:
+        self.goal_msg, self.goal_fresh = msg, True
+        self._read_goal()  # now, if the map's frame is known (else when the map or next observation comes)
+
+    def _on_obs(self, raw: bytes) -> None:
+        from pico_msgs_py import Expect, Observation, SchemaError
+        from pico_msgs_py.cdr import CDRError, read_multiarray
+
+        core = self.core
         try:
-            msg = self.SCHEMAS[kind].from_msg(deserialize_message(raw, Float32MultiArray), self.expect[kind])
+            obs = Observation.from_msg(read_multiarray(raw), Expect(agent=self.cfg.id, n_agents=self.cfg.n_agents or None))
         except SchemaError as e:
-            self.dropped[e.reason] += 1
+            core.counters[f"obs_{e.reason}"] += 1
             return
-        except Exception:  # noqa: BLE001 - whatever arrives, the agents keep running
-            self.dropped["malformed"] += 1
+        except CDRError:
+            core.counters["obs_malformed"] += 1
             return
-        if msg.agent in self.agents:
-            self.dropped["spoofed"] += 1  # claims an id this process hosts, but we did not send it
+        except Exception:  # noqa: BLE001 - a bad message never stops the agent
+            core.counters["obs_error"] += 1
             return
-        self.run(lambda: self._store(kind, msg))
+        if self.goal_fresh or obs.episode != core.episode:
+            self._read_goal()
+        self.router.observation(core, obs)
 
-    def _store(self, kind: str, msg) -> None:
-        ticks = [a.tick for a in self.agents.values() if a.tick >= 0]
-        if ticks and not min(ticks) <= msg.tick < max(ticks) + MAX_BUFFERED_TICKS:
-            self.dropped["stale"] += 1  # older than every local agent's tick, or far ahead
+    def _read_goal(self) -> None:
+        from pico_msgs_py import CellPose, SchemaError
+
+        if self.goal_msg is None or self.router.frame is None:
+            return  # (still fresh: read again with the next observation)
+        self.goal_fresh = False
+        try:
+            g = CellPose.from_msg(self.goal_msg, self.router.frame)
+        except SchemaError as e:
+            self.core.counters[f"goal_{e.reason}"] += 1
             return
-        buf, j = self.buffer(msg.tick), msg.agent
-        if kind == "beacon":
-            got = buf.beacons.get(j, [])
-            cell = (msg.row, msg.col)
-            if got and cell != (got[0].row, got[0].col):
-                self.dropped["spoofed"] += 1  # an agent does not move within a tick
-                return
-            if not got and buf.cells.get(cell, j) != j:
-                self.dropped["spoofed"] += 1  # another agent already claimed that cell
-                return
-            if len(got) >= self.rounds:
-                self.dropped["duplicate"] += 1
-                return
-            buf.beacons.setdefault(j, got).append(msg)
-            buf.heard.setdefault(j, []).append(CBRPBeacon(j, msg.priority, cell, _ROLE_CODES[msg.role]))
-            buf.cells[cell] = j
+        self.core.on_goal(g.row, g.col, g.tick)
+
+    def publish(self, kind: str, msg) -> bool:
+        """msg: a message, or its serialized bytes."""
+        if kind == "cmd":
+            if self.pub_cmd is None:
+                self.core.counters["cmd_not_ready"] += 1
+                return False
+            self.pub_cmd.publish(msg)
         else:
-            box = {"cluster": buf.cluster, "cast": buf.casts, "claim": buf.claims}[kind]
-            if j in box:
-                self.dropped["duplicate"] += 1
-                return
-            box[j] = msg
-            first = buf.beacons.get(j)
-            if not first:
-                return  # nobody here knows j yet: its beacon brings it into view, and the buffer has this
-            cell = (first[0].row, first[0].col)
-        for a in buf.seeing(cell, self.radius):  # only the local agents of that tick that see the sender
-            if a.id != j and a.tick == msg.tick:
-                a.on_peer(kind, j, msg)
-
-    def observation(self, core: AgentCore, obs) -> None:
-        """Observations of one tick come in a burst: gather the local agents' ones and encode them
-        in one batch once all are in (or OBS_GATHER_S after the first)."""
-        now = self.clock()
-        if not self.pending_obs:
-            self.t_first_obs = now
-        self.pending_obs[core.id] = (obs, now)
-        if len(self.pending_obs) == len(self.agents):
-            self.flush_obs()
-
-    def flush_obs(self) -> None:
-        pending, self.pending_obs = self.pending_obs, {}
-        self.run(lambda: self._start_tick(pending))
-
-    def _start_tick(self, pending: dict) -> None:
-        """Encode the gathered observations in one batch (agents starting an episode reset their
-        memory first), then let each agent run, in id order."""
-        rows = {}
-        if self.batcher is not None and len(pending) > 1:
-            for i, (obs, _) in pending.items():
-                if obs.tick > self.agents[i].tick:
-                    self.agents[i].begin_episode(obs)
-            batch = [i for i, (obs, _) in pending.items()
-                     if obs.episode == self.agents[i].episode and obs.tick > self.agents[i].tick
-                     and obs.fov.shape[-1] == self.agents[i].cfg.fov]
-            if batch:
-                out = self.batcher.encode_many([(pending[i][0].fov, pending[i][0].goal_vec) + self.agents[i].policy.memory()
-                                                for i in batch])
-                rows = dict(zip(batch, out))
-        for i in sorted(pending):
-            self.agents[i].on_obs(*pending[i], encoded=rows.get(i))
-
-    def poll(self, now: float) -> None:
-        if self.pending_obs and now - self.t_first_obs >= OBS_GATHER_S:
-            self.flush_obs()
-        self.run(lambda: [a.poll(now) for a in self.agents.values()])
-
-    def stats(self) -> dict:
-        return {"dropped": dict(sorted(self.dropped.items())),
-                "agents": {str(i): a.report() for i, a in sorted(self.agents.items())}}
-
-
-class BatchingModule:
-    """The loaded TorchScript module, also able to run `encode` and `act` for several agents in
-    one forward pass (64 agents: ~4 ms instead of ~40 ms on this CPU); the agents' policy code
-    then takes its own row (AgentPolicy.encode(..., encoded=row), AgentPolicy.choose)."""
-
-    def __init__(self, module):
-        self.module = module
-        self.batched = 0  # encodes computed in a batch
-
-    def encode_many(self, items) -> list[tuple]:
-        """items: (obs (4, F, F), goal_vec (3,), h (1, H), c (1, H)) per agent -> per agent the
-        (features, priority, message, h, c) rows (each with a batch dimension of 1)."""
-        import torch
-
-        obs = torch.from_numpy(np.stack([o for o, _, _, _ in items]).astype(np.float32))
-        gv = torch.from_numpy(np.stack([g for _, g, _, _ in items]).astype(np.float32))
-        with torch.inference_mode():
-            out = self.module.encode(obs, gv, torch.cat([h for _, _, h, _ in items]),
-                                     torch.cat([c for _, _, _, c in items]))
-        self.batched += len(items)
-        return [tuple(t[k:k + 1] for t in out) for k in range(len(items))]
-
-    def act_many(self, items) -> list:
-        """act() of several agents in one forward pass: items (features (1, H), received (M,))
-        -> each agent's logits (1, A)."""
-        import torch
-
-        with torch.inference_mode():
-            out = self.module.act(torch.cat([f for f, _ in items]),
-                                  torch.from_numpy(np.stack([r for _, r in items]).astype(np.float32)))
-        return [out[k:k + 1] for k in range(len(items))]
-
-    def encode(self, obs, goal_vec, h, c):
-        return self.module.encode(obs, goal_vec, h, c)
-
-    def act(self, features, received):
-        return self.module.act(features, received)
-
-    def aggregate(self, messages):
-        return self.module.aggregate(messages)
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Console entry `pico-agent --ros-args -p id:=3 [-p model:=FILE ...] [--params-file f.yaml]`:
-    one AGV in its own process (pico-agent-host runs several in one)."""
-    from pico_ros.agent_host import main as host_main
-
-    return host_main(argv, single=True)
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+            self.pub[kind].publish(msg)
+        return True

@@ -211,8 +211,8 @@ def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, chosen=N
     from pico_msgs_py import Expect, Observation
     from pico_msgs_py.agent import observation_bytes
     from pico_msgs_py.cdr import read_multiarray
-    from pico_ros.agent_host import warm_up
-    from pico_ros.agent_node import AgentCore, BatchingModule, PeerBus
+    from pico_ros.agent_protocol import AgentCore, PeerBus
+    from pico_ros.batching import BatchingModule, warm_up
     from pico_ros.params import AgentConfig
     from sim.settings import Settings
     from sim.env import BatchEnv

@@ -20,14 +20,11 @@ first tick follows episode k-1's last.
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
 import signal
 import sys
 import time
 from collections import Counter
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -35,6 +32,7 @@ from pico_msgs_py import CellPose, ClusterMessage, Command, Expect, GridMap, Int
 from pico_msgs_py.agent import observation_bytes
 from pico_msgs_py.markers import scene_markers
 from pico_ros.env import init_ros
+from pico_ros.files import write_json
 from pico_ros.params import ParamError, coerce
 from sim.env import BatchEnv
 from sim.pibt import Shield, ShieldConfig
@@ -113,15 +111,6 @@ def load_instances(cfg: SimConfig):
     gen = GenConfig(size=cfg.size, density=cfg.density, n_agents=cfg.agents or 8)
     rng = np.random.default_rng(cfg.seed)
     return [generate(gen, rng) for _ in range(cfg.episodes)]
-
-
-def write_json(path: str, obj) -> None:
-    """Write-then-rename, so a reader (or a crash) never sees half a file."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1))
-    os.replace(tmp, p)
 
 
 def _percentile_ms(xs, q) -> float:

@@ -12,7 +12,8 @@ from tqdm import tqdm
 from .env import BatchEnv
 from .instance import Instance
 from .metrics import aggregate
-from .planners import PathFollower, is_policy, make_planner
+from .planners import PathFollower, is_policy
+from .registry import make_planner
 
 _CELL = re.compile(r"(\d+)agents_density([0-9.]+)$")
 

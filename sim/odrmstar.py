@@ -179,7 +179,7 @@ class ODrMStarPlanner:
 
 
 def make_planner(options: dict | None = None) -> ODrMStarPlanner:
-    """Registry factory (sim.planners): options may hold eps, time_limit, memory_mb, conflicts
+    """Registry factory (sim.registry): options may hold eps, time_limit, memory_mb, conflicts
     and rules (None = default). Under the "pico" rules (the default) plans default to
     conflicts="no_rotation" and are sequentialized; under "simultaneous" PRIMAL's rules hold."""
     opts = {k: v for k, v in (options or {}).items() if v is not None}

@@ -1,18 +1,17 @@
-"""Planners for `pico eval`: a registry of names -> factories, plus the two built-in baselines.
+"""Planners for `pico eval`: the two kinds, the two built-in baselines and the path executor
+(the registry of names -> factories is sim.registry).
 
 Two kinds of planner:
 - a **policy**: `reset(env, rng)` then `act(env, rng) -> (B, N) actions` once per step, from the
   BatchEnv state (decentralized planners observe through `env.observe()`);
 - a **plan-then-execute** planner: `plan(instance) -> PlanResult`; the evaluator executes the
   joint paths with `PathFollower` under the step rules (no plan = failed episode).
-Factories take the evaluator's options dict (keys such as `model`, `eps`, `time_limit`, `mask`)
-and may be given as "module:function" strings so that heavy planners import lazily.
+Factories take the evaluator's options dict (keys such as `model`, `eps`, `time_limit`, and the
+agents' settings: sim.settings).
 """
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -33,34 +32,6 @@ class PlanResult:
     @property
     def solved(self) -> bool:
         return self.status == "solved" and self.paths is not None
-
-
-_REGISTRY: dict[str, Callable | str] = {
-    "random": "sim.planners:RandomPolicy",
-    "greedy": "sim.planners:GreedyPolicy",
-    "pibt": "sim.pibt:PibtPolicy",
-    "odrmstar": "sim.odrmstar:make_planner",
-    "pico": "models.policy:make_planner",
-    "pico-heuristic": "models.policy:make_heuristic_planner",
-}
-
-
-def register_planner(name: str, factory: Callable | str) -> None:
-    _REGISTRY[name] = factory
-
-
-def planner_names() -> list[str]:
-    return list(_REGISTRY)
-
-
-def make_planner(name: str, options: dict | None = None):
-    if name not in _REGISTRY:
-        raise ValueError(f"unknown planner {name!r}; choose from {planner_names()}")
-    factory = _REGISTRY[name]
-    if isinstance(factory, str):
-        mod, fn = factory.split(":")
-        factory = getattr(importlib.import_module(mod), fn)
-    return factory(dict(options or {}))
 
 
 def is_policy(planner) -> bool:

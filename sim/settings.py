@@ -170,13 +170,15 @@ def add_arguments(p: argparse.ArgumentParser, default_preset: str = DEFAULT_PRES
                    help=f"named settings (default {default_preset}; paper: the paper's harness; fleet: the "
                         "recommended decentralised setting, local coordination and its rules)")
     for f in dataclasses.fields(Settings):
-        kind, helptext = type(f.default), f.metadata["help"]
+        kind = type(f.default)
+        values = ", ".join(f"{name} {getattr(p, f.name)}" for name, p in PRESETS.items())
+        helptext = f"{f.metadata['help']} [{values}]"
         if kind is bool:
             g.add_argument(flag_of(f.name), dest=f.name, action=argparse.BooleanOptionalAction,
                            default=argparse.SUPPRESS, help=helptext)
         else:
             g.add_argument(flag_of(f.name), dest=f.name, type=kind, default=argparse.SUPPRESS,
-                           metavar=f.metadata.get("metavar"), help=f"{helptext} (preset's value unless given)")
+                           metavar=f.metadata.get("metavar"), help=helptext)
 
 
 def from_args(args: argparse.Namespace) -> tuple[Settings, str, dict]:

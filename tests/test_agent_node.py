@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from rclpy.serialization import deserialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import UInt8MultiArray
 
 from models.cbrp import CBRPConfig
@@ -18,7 +18,8 @@ from models.export import export, load_model
 from models.network import PicoNet
 from models.policy import AgentPolicy, PicoPolicy, PolicyConfig
 from pico_msgs_py import Beacon, Broadcast, ClusterMessage, Command, Observation
-from pico_ros.agent_node import AgentCore, BatchingModule, PeerBus
+from pico_ros.agent_protocol import AgentCore, PeerBus
+from pico_ros.batching import BatchingModule
 from pico_ros.params import AGENT_PARAMETERS, AgentConfig, AgentConfigError, agent_config
 from sim.env import BatchEnv
 from sim.instance import Instance
@@ -369,30 +370,30 @@ def test_bad_messages_are_dropped_and_counted(model):
     bus0, bus12 = cores[0].bus, cores[1].bus
     assert sorted(wire.commands) == [0, 1, 2] and not bus0.dropped
     # malformed: a beacon label on a cluster topic; a NaN message vector; unknown agent id
-    bus0.receive("cluster", Beacon(1, 1, 0, 1, "member", 0.5).to_msg())
+    bus0.receive("cluster", Beacon(1, 1, 0, 1, "member", 0.5).to_bytes())
     bad = ClusterMessage(1, 1, 1, np.zeros(model.message_size, np.float32)).to_msg()
     bad.data[0] = float("nan")
-    bus0.receive("cluster", bad)
-    bus0.receive("beacon", Beacon(7, 1, 0, 1, "member", 0.5).to_msg())
-    bus0.receive("cluster", ClusterMessage(1, 1, 1, np.zeros(3, np.float32)).to_msg())  # wrong size
+    bus0.receive("cluster", serialize_message(bad))
+    bus0.receive("beacon", Beacon(7, 1, 0, 1, "member", 0.5).to_bytes())
+    bus0.receive("cluster", ClusterMessage(1, 1, 1, np.zeros(3, np.float32)).to_bytes())  # wrong size
     assert bus0.dropped == {"malformed": 1, "nonfinite": 1, "unknown_agent": 1, "shape": 1}
     # spoofed: an id this process hosts (agent 0) that it did not send
-    bus0.receive("beacon", Beacon(0, 1, 0, 0, "head", 0.9).to_msg())
+    bus0.receive("beacon", Beacon(0, 1, 0, 0, "head", 0.9).to_bytes())
     assert bus0.dropped["spoofed"] == 1
     # stale: tick 0 is over for every local agent once they are at tick 1
     env.step(np.array([[0, 0, 0]]))
     feed(env, cores, 1)
-    bus0.receive("cast", Broadcast(2, 0, (0, 1, 2), np.zeros(model.message_size, np.float32)).to_msg())
+    bus0.receive("cast", Broadcast(2, 0, (0, 1, 2), np.zeros(model.message_size, np.float32)).to_bytes())
     assert bus0.dropped["stale"] == 1
     # a second beacon of agent 1 at another cell in the same tick, and another id on its cell
     wire.deliver()
-    bus0.receive("beacon", Beacon(1, 1, 3, 3, "member", 0.5).to_msg())
-    bus0.receive("beacon", Beacon(2, 2, 0, 1, "member", 0.5).to_msg())  # fine: tick 2 buffered
-    bus0.receive("beacon", Beacon(1, 2, 0, 1, "member", 0.5).to_msg())  # cell (0, 1) claimed by 2
+    bus0.receive("beacon", Beacon(1, 1, 3, 3, "member", 0.5).to_bytes())
+    bus0.receive("beacon", Beacon(2, 2, 0, 1, "member", 0.5).to_bytes())  # fine: tick 2 buffered
+    bus0.receive("beacon", Beacon(1, 2, 0, 1, "member", 0.5).to_bytes())  # cell (0, 1) claimed by 2
     assert bus0.dropped["spoofed"] == 3
     # a second cluster message of agent 1 in tick 1
     assert sorted(wire.commands) == [0, 1, 2] and 1 in bus0.buffers[1].cluster
-    bus0.receive("cluster", ClusterMessage(1, 1, 1, np.ones(model.message_size, np.float32)).to_msg())
+    bus0.receive("cluster", ClusterMessage(1, 1, 1, np.ones(model.message_size, np.float32)).to_bytes())
     assert bus0.dropped["duplicate"] == 1
     assert not any(k.startswith("timeout") for c in cores.values() for k in c.counters)
 
@@ -403,7 +404,7 @@ def test_beacon_on_an_empty_cell_is_spoofed_for_the_agent(model):
     wire, cores = make_fleet(model, cfg, [[0]], Clock())
     env = BatchEnv([inst], max_steps=5)
     feed(env, cores, 0)  # agent 0 waits for the agent at (0, 1)
-    cores[0].bus.receive("beacon", Beacon(2, 0, 1, 1, "head", 0.7).to_msg())  # nobody stands on (1, 1)
+    cores[0].bus.receive("beacon", Beacon(2, 0, 1, 1, "head", 0.7).to_bytes())  # nobody stands on (1, 1)
     assert cores[0].counters["spoofed"] == 1 and cores[0].peers == {}
 
 
@@ -482,7 +483,7 @@ def test_broadcast_from_a_non_head_is_spoofed(model):
     member = next(i for i in (1, 2) if not cores[i].policy.is_head)
     wire.commands.clear()
     feed(env, cores, 1)
-    cores[0].bus.receive("cast", Broadcast(member, 1, (0, 1, 2), np.ones(model.message_size, np.float32)).to_msg())
+    cores[0].bus.receive("cast", Broadcast(member, 1, (0, 1, 2), np.ones(model.message_size, np.float32)).to_bytes())
     wire.deliver()
     assert sorted(wire.commands) == [0, 1, 2]
     assert not cores[member].policy.is_head  # still a member at tick 1, so its "broadcast" is forged

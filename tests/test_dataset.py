@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from models.dataset import (DataGenConfig, SampleConfig, expert_episode, generate_dataset,
-                            label_episode, load_dir, sample_instance)
+from models.datagen import DataGenConfig, generate_dataset
+from models.dataset import SampleConfig, expert_episode, label_episode, load_dir, sample_instance
 from models.labels import blocking_labels, on_goal_labels, priority_labels
 from sim.distance import distance_maps
 from sim.rules import step

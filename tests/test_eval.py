@@ -10,7 +10,8 @@ from sim.evaluate import EvalConfig, evaluate, format_table, load_suite
 from sim.generate import GenConfig, generate
 from sim.movingai import save_instance
 from sim.paths import benchmarks_dir
-from sim.planners import GreedyPolicy, make_planner
+from sim.planners import GreedyPolicy
+from sim.registry import make_planner
 
 BENCH = benchmarks_dir() / "20x20"
 CELL_KEYS = {"size", "agents", "density", "episodes", "CA", "CO", "SR", "MS", "CR", "TM", "records"}

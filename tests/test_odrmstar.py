@@ -349,7 +349,7 @@ def test_unreachable_goal_is_no_solution():
 # ------------------------------------------------------------------ eval planner and CLI
 
 def test_registered_eval_planner():
-    from sim.planners import make_planner as registry_make
+    from sim.registry import make_planner as registry_make
 
     planner = registry_make("odrmstar", {"eps": 1.0, "time_limit": 3.0, "model": None,
                                          "rules": "simultaneous"})

@@ -155,7 +155,7 @@ def test_pibt_planner_swaps_two_agents_without_collisions():
     """The no-network baseline: two agents head-on in a 2-wide passage must pass each other."""
     from sim.env import BatchEnv
     from sim.instance import Instance
-    from sim.planners import make_planner
+    from sim.registry import make_planner
 
     grid = np.zeros((2, 4), dtype=bool)
     inst = Instance(grid, np.array([(0, 0), (0, 3)]), np.array([(0, 3), (0, 0)]), name="swap")

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from models.dataset import DataGenConfig, SampleConfig, generate_dataset
+from models.datagen import DataGenConfig, generate_dataset
+from models.dataset import SampleConfig
 from models.network import PicoNet
 from models.rl import RLConfig, Runner, discounted_returns, sample_actions, sample_batch, segment_loss, train_rl
 from models.train import NETS, export_checkpoint

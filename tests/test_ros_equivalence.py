@@ -17,13 +17,12 @@ from conftest_ros import ros_domain, ros_environ, ros_launch  # noqa: F401
 from models.config import NetConfig
 from models.export import export, load_model
 from models.network import PicoNet
-from models.policy import PicoPolicy, PolicyConfig
+from models.policy import PicoPolicy, PolicyConfig, make_planner
 from sim.env import BatchEnv
 from sim.evaluate import EvalConfig, run_batch
 from sim.movingai import load_instance
 from sim.paths import benchmarks_dir
 from sim.settings import Settings
-from sim.planners import make_planner
 
 CELL = "20x20/8agents_density0.2"
 
@@ -103,7 +102,7 @@ def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path, unstick
         assert res["ros"]["claims_dropped"] > 0  # the claims did turn moves into stays
     # The same records as `pico eval`'s own path (sim.evaluate.run_batch with the pico planner).
     opts = {"model": str(model_file), "mask": True, "unstick": unstick, **shield_settings(shield), **(local or {})}
-    ev = run_batch(make_planner("pico", opts), [inst], EvalConfig(),
+    ev = run_batch(make_planner(opts), [inst], EvalConfig(),
                    np.random.default_rng(0))[0]
     assert {k: rec[k] for k in ("CA", "CO", "SR", "MS", "TM")} == {k: ev[k] for k in ("CA", "CO", "SR", "MS", "TM")}
     # Nothing was late, lost or dropped: the equality is not luck with fallbacks.

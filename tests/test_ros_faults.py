@@ -48,7 +48,7 @@ def scenario(ros_context_module, ros_environ, tmp_path_factory):
     results = tmp / "sim.json"
 
     def agent(i, tag=""):
-        argv = python_node_argv("pico_ros.agent_node", params={
+        argv = python_node_argv("pico_ros.agent_host", params={
             "id": i, "n_agents": N, "model": str(model), "phase_deadline_s": 0.2, "diagnostics_every": 2,
             "stats_file": str(tmp / f"agent{i}{tag}.json")})
         return RosProcess(argv, f"agent{i}{tag}", ros_environ, tmp)

@@ -44,7 +44,7 @@ def test_topic_names_types_nodes_and_diagnostics(ros_launch, ros_probe, model_fi
     # preset paper over the file's fleet: a run without local coordination (no claims topic)
     common = {"n_agents": N, "model": str(model_file), "diagnostics_every": 2, "preset": "paper"}
     ros_launch(with_params_file("pico_ros.agent_host", agent_yaml, ids="[0,1]", **common), "host01")
-    ros_launch(with_params_file("pico_ros.agent_node", agent_yaml, id=2, **common), "agent2")
+    ros_launch(with_params_file("pico_ros.agent_host", agent_yaml, id=2, **common), "agent2")
     ros_launch(with_params_file("pico_ros.sim_node", sim_yaml, agents=N, size=8, max_steps=200,
                                 tick_period_s=0.1), "sim")
     clock = ros_probe.subscribe(topics.CLOCK, Clock, topics.CLOCK_QOS)

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from models.dataset import DataGenConfig, SampleConfig, expert_episode, generate_dataset, load_dir
+from models.datagen import DataGenConfig, generate_dataset
+from models.dataset import SampleConfig, expert_episode, load_dir
 from sim.rules import step
 from models.train import NETS, TrainConfig, export_checkpoint, make_batch, train
 

@@ -49,7 +49,8 @@ def run(args) -> int:
     import os
 
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # see models.commands.train
-    from models.dataset import DataGenConfig, SampleConfig, generate_dataset
+    from models.datagen import DataGenConfig, generate_dataset
+    from models.dataset import SampleConfig
 
     try:
         extra = {k: v for k, v in (("sides", _table(args.sides, "sides")),

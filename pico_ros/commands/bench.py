@@ -1,27 +1,27 @@
 """`pico bench <target>`: the benchmarks that back every speed claim; each prints its figures."""
 from __future__ import annotations
 
-import importlib
+import models.benchmark
+import pico_ros.benchmark
+import sim.benchmarks.odrmstar
+import sim.benchmarks.sim
 
 HELP = "benchmarks: sim | odrmstar | model | ros"
+# target -> its module: `add_arguments(parser)`, `run_benchmark(args)` (light to import: heavy
+# imports wait for the run)
 TARGETS = {
-    "sim": "sim.benchmarks.sim",
-    "odrmstar": "sim.benchmarks.odrmstar",
-    "model": "models.benchmark",
-    "ros": "pico_ros.benchmark",
+    "sim": sim.benchmarks.sim,
+    "odrmstar": sim.benchmarks.odrmstar,
+    "model": models.benchmark,
+    "ros": pico_ros.benchmark,
 }
 
 
 def add_arguments(p):
     sub = p.add_subparsers(dest="target", required=True)
-    for name, mod in TARGETS.items():
-        try:
-            m = importlib.import_module(mod)
-        except ImportError as e:  # a part not built yet on this checkout
-            sub.add_parser(name, help=f"(unavailable: {e})")
-            continue
+    for name, m in TARGETS.items():
         m.add_arguments(sub.add_parser(name, help=(m.__doc__ or "").strip().splitlines()[0]))
 
 
 def run(args) -> int:
-    return int(importlib.import_module(TARGETS[args.target]).run_benchmark(args) or 0)
+    return int(TARGETS[args.target].run_benchmark(args) or 0)

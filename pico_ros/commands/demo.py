@@ -12,6 +12,10 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from pico_ros.cli import main
+    import argparse
 
-    return main(["run", "--preset", "fleet"])
+    from pico_ros.commands import run as run_command
+
+    p = argparse.ArgumentParser(prog="pico run")
+    run_command.add_arguments(p)
+    return run_command.run(p.parse_args(["--preset", "fleet"]))

@@ -10,7 +10,7 @@ HELP = "evaluate a planner on a MovingAI suite (paper table, JSON per cell and e
 
 def add_arguments(p):
     from sim import settings
-    from sim.planners import planner_names
+    from sim.registry import planner_names
 
     p.add_argument("--planner", action="append", required=True, choices=planner_names(),
                    help="planner to run (repeat for several rows)")
