@@ -150,3 +150,11 @@ def test_no_module_named_in_a_string():
     assert not bad, "module names in strings:\n" + "\n".join(bad)
     assert names_module("models.policy:make_planner") and names_module("pico_ros.sim_node")
     assert not names_module("sim.json") and not names_module("sim.settings.Settings holds them")
+
+
+def test_the_agent_protocol_runs_without_rclpy():
+    """The protocol (and its config) is plain Python; only the node adapters import rclpy."""
+    loaded = _loaded_after_import(["pico_ros.agent_protocol", "pico_ros.params", "pico_ros.batching"])
+    assert "rclpy" not in loaded
+    src = (ROOT / "pico_ros" / "agent_protocol.py").read_text()
+    assert "import rclpy" not in src and "from rclpy" not in src
