@@ -115,7 +115,7 @@ PRESETS = {
     "fleet": Settings(coordinate=True, unstick=10, yield_after=5, goal_bias=3.0, make_way=True,
                       learn_distance=True),
 }
-DEFAULT_PRESET = "fleet"  # of `pico eval`, `pico run` and `pico bench`
+DEFAULT_PRESET = "fleet"  # of `pico eval` and `pico run` (`pico bench ros` keeps paper, its figures' baseline)
 NAMES = tuple(f.name for f in dataclasses.fields(Settings))
 
 
@@ -148,12 +148,6 @@ def as_mapping(s: Settings) -> dict:
     return {k: getattr(s, k) for k in NAMES}
 
 
-def changed(s: Settings, preset_name: str) -> dict:
-    """The fields of `s` that differ from the preset's: its overrides, as a JSON-able dict."""
-    base = preset(preset_name)
-    return {k: getattr(s, k) for k in NAMES if getattr(s, k) != getattr(base, k)}
-
-
 # --- command-line flags ------------------------------------------------------------------------
 
 
@@ -171,7 +165,7 @@ def add_arguments(p: argparse.ArgumentParser, default_preset: str = DEFAULT_PRES
                         "recommended decentralised setting, local coordination and its rules)")
     for f in dataclasses.fields(Settings):
         kind = type(f.default)
-        values = ", ".join(f"{name} {getattr(p, f.name)}" for name, p in PRESETS.items())
+        values = ", ".join(f"{name} {getattr(s, f.name)}" for name, s in PRESETS.items())
         helptext = f"{f.metadata['help']} [{values}]"
         if kind is bool:
             g.add_argument(flag_of(f.name), dest=f.name, action=argparse.BooleanOptionalAction,
@@ -185,17 +179,6 @@ def from_args(args: argparse.Namespace) -> tuple[Settings, str, dict]:
     """(settings, preset name, overrides) from parsed add_arguments flags."""
     overrides = {k: getattr(args, k) for k in NAMES if hasattr(args, k)}
     return resolve(args.preset, overrides), args.preset, overrides
-
-
-def to_flags(preset_name: str, overrides: dict | None = None) -> list[str]:
-    """The command-line flags that give this preset and overrides (for commands that start others)."""
-    out = ["--preset", preset_name]
-    for k, v in (overrides or {}).items():
-        if isinstance(v, bool):
-            out.append(flag_of(k) if v else "--no-" + flag_of(k)[2:])
-        else:
-            out += [flag_of(k), f"{v:g}" if isinstance(v, float) else str(v)]
-    return out
 
 
 def describe(preset_name: str, overrides: dict) -> str:

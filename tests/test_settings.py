@@ -50,12 +50,13 @@ def test_flags_override_the_preset_and_are_reported():
 
 @given(st.sampled_from(list(PRESETS)), st.integers(0, 20), st.booleans(), st.floats(0, 9, allow_nan=False))
 @hsettings(max_examples=60, deadline=None)
-def test_to_flags_parses_back_to_the_same_settings(name, unstick, mask, beta):
+def test_any_override_of_any_preset_comes_back_from_its_flags(name, unstick, mask, beta):
     over = {"unstick": unstick, "mask": mask, "shield_beta": round(beta, 3)}
-    want = settings.resolve(name, over)
-    got, got_name, got_over = settings.from_args(parser("paper").parse_args(settings.to_flags(name, over)))
-    assert (got, got_name, got_over) == (want, name, over)
-    assert settings.changed(want, name) == {k: v for k, v in over.items() if getattr(PRESETS[name], k) != v}
+    argv = ["--preset", name, "--unstick", str(unstick), "--mask" if mask else "--no-mask",
+            settings.flag_of("shield_beta"), repr(over["shield_beta"])]
+    got, got_name, got_over = settings.from_args(parser("paper").parse_args(argv))
+    assert (got, got_name, got_over) == (settings.resolve(name, over), name, over)
+    assert got == dataclasses.replace(PRESETS[name], **over)
 
 
 def test_mapping_values_are_checked_with_one_clear_line():
