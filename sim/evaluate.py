@@ -13,7 +13,8 @@ from .delays import DelayConfig
 from .env import BatchEnv
 from .instance import Instance
 from .metrics import SAFETY_FIELDS, aggregate
-from .planners import PathFollower, is_policy, make_planner
+from .planners import PathFollower, is_policy
+from .registry import make_planner
 
 _CELL = re.compile(r"(\d+)agents_density([0-9.]+)$")
 

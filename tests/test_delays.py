@@ -240,8 +240,9 @@ def test_without_the_rule_delays_make_conflicts():
 
 def test_the_fleet_setting_is_safe_under_delays():
     from models.policy import PicoPolicy, PolicyConfig
+    from sim.settings import PRESETS
 
-    cfg = PolicyConfig(coordinate=True, unstick=10, yield_after=5, goal_bias=3.0, make_way=True, learn_distance=True)
+    cfg = PolicyConfig(settings=PRESETS["fleet"])
     insts = [random_instance(70 + k, side=10, n=12, density=0.15) for k in range(4)]
     rng = np.random.default_rng(2)
     env = BatchEnv(insts, max_steps=60, delays=DelayConfig(0.2, 5), delay_rngs=rng.spawn(4), trace=True)
