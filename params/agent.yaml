@@ -21,4 +21,6 @@
     ready_timeout_s: 30.0     # wait this long for the other agents' discovery at start-up
     settle_s: 0.5             # then this much longer, before announcing readiness
     diagnostics_every: 16     # ticks between /diagnostics reports (0: never)
+    loss: 0.0                 # each peer message this agent sends is lost with this probability (tests)
+    loss_seed: 0              # seeds the losses: default_rng([loss_seed, id])
     preset: fleet             # named decision settings: paper | fleet

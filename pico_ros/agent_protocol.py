@@ -494,6 +494,13 @@ class PeerBus:
         self.pending_obs: dict[int, tuple] = {}  # agent id -> (observation, arrival), waiting for the batch
         self.pending_act: list[AgentCore] = []    # agents whose act() runs once the bus is quiet
         self.t_first_obs = 0.0
+        self.loss, self.loss_seed, self._loss_rngs = cfg.loss, cfg.loss_seed, {}
+
+    def _loss_rng(self, core: AgentCore) -> np.random.Generator:
+        """Each agent's own stream of losses (AgentConfig.loss), seeded by loss_seed and its id."""
+        if core.id not in self._loss_rngs:
+            self._loss_rngs[core.id] = np.random.default_rng([self.loss_seed, core.id])
+        return self._loss_rngs[core.id]
 
     def add_map(self, tick: int, grid) -> None:
         """A map (H, W) bool published at `tick` (an episode's first); the newest few are kept."""
@@ -529,6 +536,9 @@ class PeerBus:
             self.publish(core.id, kind, raw)
             if self.on_command:
                 self.on_command(core)
+            return
+        if self.loss and self._loss_rng(core).random() < self.loss:
+            core.counters["lost"] += 1  # AgentConfig.loss: this peer message never reaches anyone
             return
         self.echo.setdefault(msg.tick, Counter())[raw] += 1
         self.publish(core.id, kind, raw)

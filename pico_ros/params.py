@@ -62,6 +62,9 @@ class AgentConfig:
     (creating the command publisher, which the sim waits for); settle_s: extra wait after that,
     so that the peers' side of the discovery has caught up too.
     diagnostics_every: publish /diagnostics every that many ticks (0: never).
+    loss / loss_seed: each peer message the agent sends (beacon, cluster message, broadcast,
+    claim) is lost with probability `loss`, drawn from default_rng([loss_seed, id]): a lossy
+    network for robustness tests (0: none).
     preset / settings: the decision settings (sim.settings): with `shield` the agent sends the
     tick's Intent (logits, priority, stuck) instead of a Command, for a sim with `shield` on;
     `coordinate` and its rules exchange claims on /pico/claims (decentralised, any sim).
@@ -79,6 +82,8 @@ class AgentConfig:
     ready_timeout_s: float = 30.0
     settle_s: float = 0.5
     diagnostics_every: int = 16
+    loss: float = 0.0
+    loss_seed: int = 0
     preset: str = "paper"  # the name the settings started from (reported; `settings` is what runs)
     settings: Settings = field(default_factory=Settings)
 
@@ -87,6 +92,8 @@ class AgentConfig:
             raise AgentConfigError(f"id {self.id} is not one of the {self.n_agents or '?'} agents")
         if self.n_agents < 0 or self.diagnostics_every < 0:
             raise AgentConfigError("n_agents and diagnostics_every must be >= 0")
+        if not (np.isfinite(self.loss) and 0.0 <= self.loss <= 1.0):
+            raise AgentConfigError(f"loss must be in [0, 1], got {self.loss}")
         for name in ("phase_deadline_s", "ready_timeout_s", "settle_s"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):

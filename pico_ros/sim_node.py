@@ -9,7 +9,11 @@ commands and the sim chooses the joint action with the collision shield (sim/pib
 code as `pico eval --shield`); a missing intent means stay, as a missing command does.
 Malformed, spoofed and stale commands (and intents) are dropped and counted. After each episode
 the results file (if any) is rewritten with every finished episode's record: the fields of
-`pico eval`'s per-episode record, plus "episode", "paths" and a "ros" block of counters.
+`pico eval`'s per-episode record, plus "episode", "paths" and a "ros" block of counters. The
+records hold the physical safety metrics (VC, SW, NM) and each agent's cell `occupancy`
+(sim/occupancy.py), its times in seconds of sim time. `delay_prob` / `delay_max` make moves start
+late as `pico eval --delay-prob` does (sim/delays.py; a late agent's commands are ignored until it
+has arrived; episode k's stalls are drawn from default_rng([seed, DELAY_STREAM, k])).
 
 Parameters (ROS parameters, so `--ros-args -p name:=value` or `--params-file file.yaml`):
 see SimConfig. Instances come from `map` + `scen` (MovingAI, the same instance every episode)
@@ -34,11 +38,13 @@ from pico_msgs_py.markers import scene_markers
 from pico_ros.env import init_ros
 from pico_ros.files import write_json
 from pico_ros.params import ParamError, coerce
+from sim.delays import DelayConfig
 from sim.env import BatchEnv
 from sim.pibt import Shield, ShieldConfig
 from sim.settings import Settings
 
 EXECUTORS = ("events", "single")
+DELAY_STREAM = 7  # seeds episode k's stall schedule as default_rng([seed, DELAY_STREAM, k])
 
 
 class ConfigError(ParamError):
@@ -69,6 +75,8 @@ class SimConfig:
     # joint action from the agents' intents (sim/pibt.py), moves ranked with the distance weight.
     shield: bool = Settings().shield
     shield_beta: float = Settings().shield_beta
+    delay_prob: float = 0.0      # a move starts late with this probability per agent and tick (sim/delays.py)
+    delay_max: int = 5           # by 1..delay_max ticks
 
     def __post_init__(self):
         if bool(self.map) != bool(self.scen):
@@ -94,6 +102,13 @@ class SimConfig:
             self.shield_config()
         except ValueError as e:
             raise ConfigError(f"shield_beta: {e}") from None
+        try:
+            self.delay_config()
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
+
+    def delay_config(self) -> DelayConfig:
+        return DelayConfig(self.delay_prob, self.delay_max)
 
     def shield_config(self) -> ShieldConfig:
         return ShieldConfig(beta=self.shield_beta)
@@ -276,7 +291,9 @@ class SimNode:
 
     def _run_episode(self, inst) -> dict:
         cfg = self.cfg
-        env = BatchEnv([inst], rules=cfg.rules, max_steps=cfg.max_steps, fov=cfg.fov)
+        # The episode's own stall stream (sim.delays), and the trajectory for the safety metrics.
+        env = BatchEnv([inst], rules=cfg.rules, max_steps=cfg.max_steps, fov=cfg.fov, delays=cfg.delay_config(),
+                       delay_rngs=[np.random.default_rng([cfg.seed, DELAY_STREAM, self.episode])], trace=True)
         gmap = GridMap(inst.grid, cfg.resolution, self.tick)
         self.frame = gmap.frame
         self.pub_map.publish(gmap.to_msg())
@@ -310,6 +327,9 @@ class SimNode:
             if rest > 0:
                 self._spin(rest)
         rec = env.records()[0]
+        # occupancy in seconds of sim time (/clock: tick t = t s), not ticks of the episode
+        rec["occupancy"] = [[[x, y, t0 + start_tick, t1 + start_tick] for x, y, t0, t1 in held]
+                            for held in rec["occupancy"]]
         rec.update(episode=self.episode, rules=cfg.rules, max_steps=cfg.max_steps, n_agents=self.n,
                    complete=bool(env.done[0]))
         if cfg.record_paths:

@@ -46,6 +46,12 @@ def add_arguments(p):
     settings.add_arguments(p)  # --preset NAME (default fleet) and the single settings that override it
     p.add_argument("--cmd-deadline", type=float, default=1.0, help="sim: seconds to wait for the commands of a tick")
     p.add_argument("--phase-deadline", type=float, default=0.3, help="agents: seconds a protocol phase waits for peers")
+    p.add_argument("--delay-prob", type=float, default=0.0, metavar="P",
+                   help="sim: a move starts late with probability P per agent and tick, as in pico eval (sim/delays.py)")
+    p.add_argument("--delay-max", type=int, default=5, metavar="K", help="sim: a late move waits 1..K ticks (default 5)")
+    p.add_argument("--loss", type=float, default=0.0, metavar="P",
+                   help="agents: each peer message (beacon, cluster message, broadcast, claim) is lost with "
+                        "probability P, seeded per agent (0: none)")
     p.add_argument("--timeout", type=float, default=0.0, help="stop the run after this many seconds (0: none)")
     p.add_argument("--logs", default="", help="folder for the children's logs and stats (default: a temp folder)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -145,6 +151,8 @@ def results_json(sim_out: dict, inst, map_path: Path, agent_stats: list[dict], w
                 "unstick_moves": sum(rep.get("unstick_moves", 0) for rep in agents.values()),
                 "shield_beta": cfg.get("shield_beta") if cfg.get("shield") else None,  # None: no shield
                 "claims_dropped": sum(rep.get("claims_dropped", 0) for rep in agents.values()),
+                "lost_peer_messages": sum(rep.get("lost", 0) for rep in agents.values()),  # --loss
+                "delay_prob": cfg.get("delay_prob", 0.0), "delay_max": cfg.get("delay_max", 5),
                 "agents": dict(sorted(agents.items(), key=lambda kv: int(kv[0])))},
     }
 
@@ -168,6 +176,9 @@ class Job:
     phase_deadline: float = 0.3
     timeout: float = 0.0  # stop after this many seconds (0: none)
     start_timeout: float = 120.0
+    delay_prob: float = 0.0  # the sim's late moves (sim/delays.py)
+    delay_max: int = 5
+    loss: float = 0.0  # each peer message lost with this probability (AgentConfig.loss)
 
 
 @dataclass
@@ -184,7 +195,8 @@ def agent_config(job: Job):
     from pico_ros.params import AgentConfig
 
     return AgentConfig(n_agents=job.n_agents, model=str(job.model), rounds_per_step=int(job.rounds_per_step),
-                       phase_deadline_s=float(job.phase_deadline), preset=job.preset, settings=job.settings)
+                       phase_deadline_s=float(job.phase_deadline), preset=job.preset, settings=job.settings,
+                       loss=float(job.loss))
 
 
 def agent_params(job: Job) -> dict:
@@ -211,7 +223,8 @@ def sim_argv(job: Job) -> list[str]:
             "-p", f"map:={job.map_path}", "-p", f"scen:={job.scen_path}", "-p", f"agents:={job.n_agents}",
             "-p", f"episodes:={job.episodes}", "-p", f"max_steps:={job.max_steps}",
             "-p", f"results:={job.log_dir / 'sim.json'}", "-p", f"cmd_deadline_s:={float(job.cmd_deadline)}",
-            "-p", f"start_timeout_s:={float(job.start_timeout)}"] + (
+            "-p", f"start_timeout_s:={float(job.start_timeout)}",
+            "-p", f"delay_prob:={float(job.delay_prob)}", "-p", f"delay_max:={int(job.delay_max)}"] + (
         ["-p", "shield:=true", "-p", f"shield_beta:={float(job.settings.shield_beta)}"] if job.settings.shield else [])
 
 
@@ -289,6 +302,7 @@ def run(args) -> int:
     from pico_ros.env import child_env
     from pico_ros.params import AgentConfigError
     from sim import settings
+    from sim.delays import DelayConfig
     from sim.evaluate import format_table
     from sim.movingai import load_instance
 
@@ -308,8 +322,10 @@ def run(args) -> int:
                   model, Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-run-")),
                   episodes=args.episodes, max_steps=args.max_steps, rounds_per_step=args.rounds_per_step,
                   settings=chosen, preset=preset, cmd_deadline=args.cmd_deadline,
-                  phase_deadline=args.phase_deadline, timeout=args.timeout)
+                  phase_deadline=args.phase_deadline, timeout=args.timeout,
+                  delay_prob=args.delay_prob, delay_max=args.delay_max, loss=args.loss)
         agent_config(job)
+        DelayConfig(args.delay_prob, args.delay_max)
     except (AgentConfigError, ValueError) as e:
         raise SystemExit(f"pico run: {e}") from None
     env = child_env()
