@@ -23,5 +23,6 @@
     executor: events          # events (EventsExecutor) | single
     shield: false             # choose the joint action from the agents' intents (sim/pibt.py); agents need shield: true
     shield_beta: 3.0          # the shield's weight of the distance to go against the policy's logits
+    publish_obs: false        # also send each agent the sim's observation (/agv_<id>/obs, debug; the agents observe themselves)
     delay_prob: 0.0           # a move starts late with this probability per agent and tick (sim/delays.py; LoRR 2026: 0.02)
     delay_max: 5              # a late move waits 1..delay_max ticks

@@ -11,12 +11,14 @@ from .errors import (REASONS, MalformedError, NonFiniteError, RangeError, Schema
                      ShapeError, SpoofError, StaleTickError, UnknownAgentError, VersionError)
 from .grid import CellPose, GridFrame, GridMap, clock_msg, tick_time
 from .metrics import Metrics
+from .state import State, TickPose
 
-SCHEMAS = (Observation, Beacon, ClusterMessage, Broadcast, Command, Intent, Claim, GridMap, CellPose, Metrics)
+SCHEMAS = (Observation, Beacon, ClusterMessage, Broadcast, Command, Intent, Claim, GridMap, CellPose, Metrics,
+           TickPose, State)
 
 __all__ = [
     "ANY", "Beacon", "Broadcast", "CellPose", "Claim", "ClusterMessage", "Command", "Expect", "GridFrame",
     "GridMap", "Intent", "MalformedError", "Metrics", "NonFiniteError", "Observation", "REASONS", "ROLES",
-    "RangeError", "SCHEMAS", "SchemaError", "ShapeError", "SpoofError", "StaleTickError",
+    "RangeError", "SCHEMAS", "SchemaError", "ShapeError", "SpoofError", "StaleTickError", "State", "TickPose",
     "UnknownAgentError", "VersionError", "clock_msg", "tick_time",
 ]

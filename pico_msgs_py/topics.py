@@ -8,8 +8,9 @@ seconds of discovery). Shared topics have 64 writers, hence depth 128 (depth 10 
 
 QoS (REP-2003): the map and goals are latched (reliable + transient_local, depth 1) so late
 joiners get them, and subscribers must ask for transient_local too. Poses are sensor-like (best
-effort). Observations are sensor-like in kind but drive the lockstep: a lost one is a lost
-command, so they are reliable. Commands, protocol messages, /diagnostics and markers are
+effort). The tick messages (and the debug observations) drive the lockstep: a lost one is a lost
+command, so they are reliable. The agents build their observations themselves from /map, their
+tick's cell, their goal and their neighbours' states (/pico/states). Commands, protocol messages, /diagnostics and markers are
 reliable, volatile.
 """
 from __future__ import annotations
@@ -36,9 +37,9 @@ SHARED_DEPTH = 128
 
 LATCHED_QOS = _qos(1, latched=True)            # /map, /agv_<id>/goal
 SENSOR_QOS = _qos(5, reliable=False)           # /agv_<id>/pose
-OBS_QOS = _qos(10)                             # /agv_<id>/obs
+OBS_QOS = _qos(10)                             # /agv_<id>/obs (debug), /agv_<id>/tick
 COMMAND_QOS = _qos(10)                         # /agv_<id>/cmd, /agv_<id>/intent
-SHARED_QOS = _qos(SHARED_DEPTH)                # /pico/beacons, /pico/cluster, /pico/broadcast, /pico/claims
+SHARED_QOS = _qos(SHARED_DEPTH)                # /pico/states, /pico/beacons, /pico/cluster, /pico/broadcast, /pico/claims
 CLOCK_QOS = _qos(1)                            # /clock (rclpy's time source reads it best effort)
 DIAGNOSTICS_QOS = _qos(10)                     # /diagnostics
 MARKERS_QOS = _qos(10)                         # /pico/markers (RViz subscribes reliable)
@@ -48,6 +49,7 @@ CLOCK = "/clock"
 DIAGNOSTICS = "/diagnostics"
 MARKERS = "/pico/markers"
 BEACONS = "/pico/beacons"
+STATES = "/pico/states"
 CLUSTER = "/pico/cluster"
 BROADCAST = "/pico/broadcast"
 CLAIMS = "/pico/claims"
@@ -61,6 +63,10 @@ def agent_namespace(agent: int) -> str:
 
 def obs_topic(agent: int) -> str:
     return f"{agent_namespace(agent)}/obs"
+
+
+def tick_topic(agent: int) -> str:
+    return f"{agent_namespace(agent)}/tick"
 
 
 def pose_topic(agent: int) -> str:
@@ -107,11 +113,13 @@ class TopicSpec:
 TOPICS = (
     TopicSpec(MAP, OccupancyGrid, LATCHED_QOS, "pico.map/1", "sim", "agents, RViz"),
     TopicSpec(CLOCK, Clock, CLOCK_QOS, "-", "sim", "nodes with use_sim_time"),
-    TopicSpec("/agv_<id>/obs", Float32MultiArray, OBS_QOS, "pico.obs/1", "sim", "agent <id>"),
+    TopicSpec("/agv_<id>/tick", Float32MultiArray, OBS_QOS, "pico.tick/1", "sim", "agent <id>"),
+    TopicSpec("/agv_<id>/obs", Float32MultiArray, OBS_QOS, "pico.obs/1", "sim", "tools (debug)", "publish_obs on"),
     TopicSpec("/agv_<id>/pose", PoseStamped, SENSOR_QOS, "pico.pose/1", "sim", "RViz, tools"),
     TopicSpec("/agv_<id>/goal", PoseStamped, LATCHED_QOS, "pico.pose/1", "sim", "RViz, tools"),
     TopicSpec("/agv_<id>/cmd", UInt8MultiArray, COMMAND_QOS, "pico.cmd/1", "agent <id>", "sim", "shield off"),
     TopicSpec("/agv_<id>/intent", Float32MultiArray, COMMAND_QOS, "pico.intent/1", "agent <id>", "sim", "shield on"),
+    TopicSpec(STATES, Float32MultiArray, SHARED_QOS, "pico.state/1", "agents", "agents"),
     TopicSpec(BEACONS, Float32MultiArray, SHARED_QOS, "pico.beacon/2", "agents", "agents"),
     TopicSpec(CLUSTER, Float32MultiArray, SHARED_QOS, "pico.cluster/1", "agents", "agents, sim (markers)"),
     TopicSpec(BROADCAST, Float32MultiArray, SHARED_QOS, "pico.broadcast/1", "agents (heads)", "agents (members)"),

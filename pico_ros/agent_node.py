@@ -1,5 +1,5 @@
-"""One AGV's PICO agent as an rclpy node (`/agv_<id>/pico_agent`): its own topics (observation
-and goal in, beacons, cluster messages, broadcasts, claims and its command out) around the
+"""One AGV's PICO agent as an rclpy node (`/agv_<id>/pico_agent`): its own topics (the tick's
+cell and its goal in, its state, beacons, cluster messages, broadcasts, claims and its command out) around the
 agent's protocol (pico_ros.agent_protocol.AgentCore). The process's shared subscriptions are
 pico_ros.peer_router's; the process (one or many agents, `pico-agent` / `pico-agent-host`) is
 pico_ros.agent_host.
@@ -32,6 +32,7 @@ class AgentNode:
             self.node.declare_parameter(k, v, desc)
         self.core = AgentCore(cfg, policy, router)
         self.pub = {
+            "state": self.node.create_publisher(Float32MultiArray, t.STATES, t.SHARED_QOS),
             "beacon": self.node.create_publisher(Float32MultiArray, t.BEACONS, t.SHARED_QOS),
             "cluster": self.node.create_publisher(Float32MultiArray, t.CLUSTER, t.SHARED_QOS),
             "cast": self.node.create_publisher(Float32MultiArray, t.BROADCAST, t.SHARED_QOS),
@@ -41,7 +42,9 @@ class AgentNode:
         self.pub_cmd = None  # created once the peers are discovered (the sim waits for it)
         self.goal_msg, self.goal_fresh = None, False
         # raw: read with pico_msgs_py.cdr, ~30 us faster than a rosidl message (64 a tick)
-        self.node.create_subscription(Float32MultiArray, t.obs_topic(cfg.id), self._on_obs, t.OBS_QOS, raw=True)
+        # The tick's cell (pico.tick/1): the agent observes itself, from /map, its goal and the
+        # neighbours' states (AgentCore.on_tick).
+        self.node.create_subscription(Float32MultiArray, t.tick_topic(cfg.id), self._on_tick, t.OBS_QOS, raw=True)
         self.node.create_subscription(PoseStamped, t.goal_topic(cfg.id), self._on_goal, t.LATCHED_QOS)
 
     def make_ready(self) -> None:
@@ -59,7 +62,28 @@ class AgentNode:
         self.goal_msg, self.goal_fresh = msg, True
         self._read_goal()  # now, if the map's frame is known (else when the map or next observation comes)
 
+    def _on_tick(self, raw: bytes) -> None:
+        from pico_msgs_py import Expect, SchemaError, TickPose
+        from pico_msgs_py.cdr import CDRError, read_multiarray
+
+        core = self.core
+        try:
+            tp = TickPose.from_msg(read_multiarray(raw), Expect(agent=self.cfg.id, n_agents=self.cfg.n_agents or None))
+        except SchemaError as e:
+            core.counters[f"tick_{e.reason}"] += 1
+            return
+        except CDRError:
+            core.counters["tick_malformed"] += 1
+            return
+        except Exception:  # noqa: BLE001 - a bad message never stops the agent
+            core.counters["tick_error"] += 1
+            return
+        if self.goal_fresh or tp.episode != core.episode:
+            self._read_goal()
+        self.router.tick(core, tp)
+
     def _on_obs(self, raw: bytes) -> None:
+        """An observation made by the sim (its debug topic, `publish_obs`), for an agent fed that way."""
         from pico_msgs_py import Expect, Observation, SchemaError
         from pico_msgs_py.cdr import CDRError, read_multiarray
 

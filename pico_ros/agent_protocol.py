@@ -82,13 +82,15 @@ import numpy as np
 
 from models.cbrp import ROLE_NAMES
 from models.cbrp import Beacon as CBRPBeacon
-from pico_msgs_py import Beacon, Broadcast, Claim, ClusterMessage, Command, Expect, Intent, Observation, SchemaError
+from pico_msgs_py import (Beacon, Broadcast, Claim, ClusterMessage, Command, Expect, Intent, Observation, SchemaError,
+                          State)
 from pico_msgs_py.cdr import CDRError, read_multiarray
 from pico_ros.params import AgentConfig
-from sim.observe import AGENTS
+from sim.observe import AGENTS, observe_one
 
 IDLE, BEACON, ROLE, CAST, DECIDE, INPUTS, CLAIM = "idle", "beacon", "role", "cast", "decide", "inputs", "claim"
-PHASES = ("encode", "beacon", "role", "cast", "decide", "claim", "tick")  # latency report keys
+STATE = "state"  # perception: waiting for the neighbours' states (and the map and goal) of the tick
+PHASES = ("state", "encode", "beacon", "role", "cast", "decide", "claim", "tick")  # latency report keys
 LATENCY_WINDOW = 512  # ticks of latencies kept per agent
 _ROLE_CODES = {name: code for code, name in ROLE_NAMES.items()}  # "head" -> cbrp.HEAD, ...
 
@@ -103,6 +105,7 @@ class TickBuffer:
     cluster: dict = field(default_factory=dict)   # sender -> ClusterMessage
     casts: dict = field(default_factory=dict)     # sender -> Broadcast
     claims: dict = field(default_factory=dict)    # sender -> Claim
+    states: dict = field(default_factory=dict)    # sender -> State (its cell and goal)
     local: list = field(default_factory=list)     # the local agents that have started this tick
     _seeing: dict = field(default_factory=dict)   # cell -> seeing(cell), while `local` is unchanged
 
@@ -140,6 +143,9 @@ class AgentCore:
         self.latency = {k: deque(maxlen=LATENCY_WINDOW) for k in PHASES}
         self.last_action: int | None = None
         self.role_name = "member"
+        self.state_tick = -1  # perception (on_tick): the tick whose states are being gathered
+        self.known: dict = {}  # agent -> (cell, goal, tick heard), this episode's states
+        self.late = False
 
     # --- inputs -------------------------------------------------------------------------------
 
@@ -148,9 +154,9 @@ class AgentCore:
         A goal may come after the episode's first observations (separate topics): it then
         applies from the next tick on."""
         self._goal = ((int(row), int(col)), None if tick is None else int(tick))
-        if self.goal is not None and self.episode >= 0 and (tick is None or tick <= self.tick):
+        if self.goal is not None and self.episode >= 0 and (tick is None or tick <= max(self.tick, self.state_tick)):
             self.policy.set_goal(self.goal)  # late for the running episode (not the next one's)
-        if self.phase == INPUTS:
+        if self.phase in (INPUTS, STATE):
             self.bus.wake_waiting()
 
     @property
@@ -196,6 +202,77 @@ class AgentCore:
         self._mark("encode", t0)
         self._start_round(0)
         self.advance()
+
+    # --- perception: the default tick start (the sim sends only the AGV's cell) ---------------
+
+    def on_tick(self, tp, t_received: float | None = None) -> None:
+        """A new tick from the sim's TickPose (agent, episode, tick, row, col): announce this
+        agent's State (cell and goal), wait for the states of the neighbours that can be in view
+        (those within one move of the window at the last tick; everyone at an episode's first
+        tick) and for the episode's map and goal, then build the observation
+        (sim.observe.observe_one) and go on as on_obs does."""
+        if tp.tick <= max(self.tick, self.state_tick):
+            self.counters["stale"] += 1
+            return
+        if self.phase != IDLE:
+            self.counters["abandoned"] += 1
+        self.t_start = self.clock() if t_received is None else t_received
+        if self.begin_episode(tp):
+            self.known = {}
+        self.state_tick, self.pos = tp.tick, (tp.row, tp.col)
+        self.phase, self.round_t0 = STATE, self.clock()
+        self.deadline, self.late = self.round_t0 + self.cfg.phase_deadline_s, False
+        self.state_sent = False
+        self.buf = self.bus.buffer(tp.tick)
+        reach = self.cfg.fov // 2 + 1
+        if self.known:
+            self.waiting = {j for j, (cell, _, t) in self.known.items() if t == tp.tick - 1
+                            and max(abs(cell[0] - self.pos[0]), abs(cell[1] - self.pos[1])) <= reach}
+        else:
+            self.waiting = set(range(self.bus.n)) - {self.id}
+        self.waiting -= set(self.buf.states)
+        self.advance()
+
+    def heard_state(self, st) -> None:
+        """A neighbour's State: its newest cell and goal of this episode."""
+        if st.agent != self.id and st.episode == self.episode and st.tick > self.known.get(st.agent, (0, 0, -1))[2]:
+            self.known[st.agent] = ((st.row, st.col), (st.goal_row, st.goal_col), st.tick)
+
+    def _send_state(self) -> None:
+        goal = self.goal if self.goal is not None else self.pos  # (late without a goal: its cell)
+        self._send(State(self.id, self.episode, self.state_tick, self.pos[0], self.pos[1], goal[0], goal[1]))
+        self.state_sent = True
+
+    def _perceived(self) -> bool:
+        """STATE: send the state once the goal is in; ready once the neighbours' states, the map
+        and the goal are in (or the deadline has passed)."""
+        if not self.state_sent and (self.goal is not None or self.late):
+            self._send_state()
+        inputs = self.goal is not None and self.bus.map_at(self.state_tick, self.episode_floor) is not None
+        return self.late or (not self.waiting and inputs)
+
+    def _perceive(self) -> None:
+        """Observe from the map, this agent's cell and goal and what the neighbours told it."""
+        tick, buf = self.state_tick, self.buf
+        grid = self.bus.map_at(tick, self.episode_floor)
+        if grid is None:  # no map yet, even after the deadline: nothing to observe, no command
+            self.counters["no_map_obs"] += 1
+            self.phase = IDLE
+            return
+        for st in buf.states.values():  # (those that came before this episode began here)
+            self.heard_state(st)
+        r = self.cfg.fov // 2
+        near = []
+        for j, (cell, goal, t) in sorted(self.known.items()):
+            if max(abs(cell[0] - self.pos[0]), abs(cell[1] - self.pos[1])) <= r:
+                if t != tick:
+                    self.counters["stale_state"] += 1  # not heard this tick: shown where it was last
+                near.append((cell, goal))
+        goal = self.goal if self.goal is not None else self.pos
+        fov, vec = observe_one(grid, self.pos, goal, near, self.cfg.fov)
+        self._mark("state", self.round_t0)
+        self.phase = IDLE
+        self.on_obs(Observation(self.id, self.episode, tick, self.pos[0], self.pos[1], fov, vec), self.t_start)
 
     def begin_episode(self, obs: Observation) -> bool:
         """Reset the memory if `obs` starts a new episode (True then)."""
@@ -274,7 +351,11 @@ class AgentCore:
     def advance(self) -> None:
         """Move through every phase whose messages are all in."""
         while self.phase != IDLE:
-            if self.phase == BEACON:
+            if self.phase == STATE:
+                if not self._perceived():
+                    return
+                self._perceive()
+            elif self.phase == BEACON:
                 if self.waiting or (self.round == 0 and self.waiting_cells):
                     return
                 self._elect()
@@ -419,7 +500,10 @@ class AgentCore:
         self._mark("tick", self.t_start)
 
     def _timeout(self) -> None:
-        if self.phase == BEACON:
+        if self.phase == STATE:
+            self.counters["timeout_state"] += 1  # observe with the states that came
+            self.waiting, self.late = set(), True
+        elif self.phase == BEACON:
             self.counters["timeout_beacon"] += 1
             if self.round == 0:
                 self.silent |= self.waiting_cells
@@ -471,9 +555,9 @@ class PeerBus:
     re-entered, so a poke never lands inside another agent's step. `batcher`: a
     pico_ros.batching.BatchingModule, to encode and act for the process's agents in one pass."""
 
-    SCHEMAS = {"beacon": Beacon, "cluster": ClusterMessage, "cast": Broadcast, "claim": Claim}
-    KINDS = {Beacon: "beacon", ClusterMessage: "cluster", Broadcast: "cast", Claim: "claim", Command: "cmd",
-             Intent: "cmd"}
+    SCHEMAS = {"state": State, "beacon": Beacon, "cluster": ClusterMessage, "cast": Broadcast, "claim": Claim}
+    KINDS = {State: "state", Beacon: "beacon", ClusterMessage: "cluster", Broadcast: "cast", Claim: "claim",
+             Command: "cmd", Intent: "cmd"}
 
     def __init__(self, cfg: AgentConfig, message_size: int, publish, batcher=None):
         self.n, self.rounds, self.publish = cfg.n_agents, cfg.rounds_per_step, publish
@@ -511,7 +595,7 @@ class PeerBus:
 
     def wake_waiting(self) -> None:
         """An episode input (map, goal) came: advance the agents waiting for theirs."""
-        self.dirty.update(i for i, a in self.agents.items() if a.phase == INPUTS)
+        self.dirty.update(i for i, a in self.agents.items() if a.phase in (INPUTS, STATE))
         self.run(lambda: None)
 
     def map_at(self, tick: int, floor: int = -1):
@@ -614,6 +698,17 @@ class PeerBus:
             self.dropped["stale"] += 1  # older than every local agent's tick, or far ahead
             return
         buf, j = self.buffer(msg.tick), msg.agent
+        if kind == "state":
+            if j in buf.states:
+                self.dropped["duplicate"] += 1
+                return
+            buf.states[j] = msg
+            for a in self.agents.values():
+                a.heard_state(msg)  # where j is: whom to wait for next tick
+                if a.phase == STATE and a.state_tick == msg.tick and j in a.waiting:
+                    a.waiting.discard(j)  # an agent gathering this tick's states
+                    self.dirty.add(a.id)
+            return
         if kind == "beacon":
             got = buf.beacons.get(j, [])
             cell = (msg.row, msg.col)
@@ -642,6 +737,11 @@ class PeerBus:
         for a in buf.seeing(cell, self.radius):  # only the local agents of that tick that see the sender
             if a.id != j and a.tick == msg.tick:
                 a.on_peer(kind, j, msg)
+
+    def tick(self, core: AgentCore, tp) -> None:
+        """The sim's TickPose for one local agent: its tick starts (perception, AgentCore.on_tick)."""
+        now = self.clock()
+        self.run(lambda: core.on_tick(tp, now))
 
     def observation(self, core: AgentCore, obs) -> None:
         """Observations of one tick come in a burst: gather the local agents' ones and encode them

@@ -37,7 +37,7 @@ class PeerRouter(PeerBus):
         self.on_command = self._maybe_report
 
         # raw: the bytes as sent, so our own echo is told apart without deserializing it
-        shared = [("beacon", t.BEACONS), ("cluster", t.CLUSTER), ("cast", t.BROADCAST)]
+        shared = [("state", t.STATES), ("beacon", t.BEACONS), ("cluster", t.CLUSTER), ("cast", t.BROADCAST)]
         if cfg.settings.coordinate:
             shared.append(("claim", t.CLAIMS))
         self.subs = [node.create_subscription(Float32MultiArray, topic, lambda m, k=kind: self.receive(k, m),

@@ -1,7 +1,9 @@
 """`pico-sim`: the simulator as a ROS 2 node, a thin adapter around sim.env.BatchEnv (B = 1).
 
 Per episode it publishes the map and each agent's goal (latched); then per tick: /clock
-(tick t = t seconds of sim time), each agent's observation and pose, markers and /diagnostics;
+(tick t = t seconds of sim time), each agent's tick (pico.tick/1: its cell; the agents build
+their observations themselves, sim.observe.observe_one; the sim's own only with `publish_obs`, a
+debug topic) and pose, markers and /diagnostics;
 it collects each agent's command for that tick until all have come or `cmd_deadline_s` has
 passed (a missing command means stay, and is counted), and steps the env, so the step rules
 are sim's. With `shield` on, the agents send their intents (logits, priority, stuck) instead of
@@ -32,7 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pico_msgs_py import CellPose, ClusterMessage, Command, Expect, GridMap, Intent, Metrics, SchemaError, clock_msg
+from pico_msgs_py import (CellPose, ClusterMessage, Command, Expect, GridMap, Intent, Metrics, SchemaError, TickPose,
+                          clock_msg)
 from pico_msgs_py.agent import observation_bytes
 from pico_msgs_py.markers import scene_markers
 from pico_ros.env import init_ros
@@ -75,6 +78,7 @@ class SimConfig:
     # joint action from the agents' intents (sim/pibt.py), moves ranked with the distance weight.
     shield: bool = Settings().shield
     shield_beta: float = Settings().shield_beta
+    publish_obs: bool = False    # also send each agent the observation made here (/agv_<id>/obs, debug)
     delay_prob: float = 0.0      # a move starts late with this probability per agent and tick (sim/delays.py)
     delay_max: int = 5           # by 1..delay_max ticks
 
@@ -184,7 +188,11 @@ class SimNode:
         self.pub_clock = node.create_publisher(Clock, t.CLOCK, t.CLOCK_QOS)
         self.pub_diag = node.create_publisher(DiagnosticArray, t.DIAGNOSTICS, t.DIAGNOSTICS_QOS)
         self.pub_markers = node.create_publisher(MarkerArray, t.MARKERS, t.MARKERS_QOS)
-        self.pub_obs = [node.create_publisher(Float32MultiArray, t.obs_topic(i), t.OBS_QOS) for i in range(self.n)]
+        # each agent's tick (its cell: the agents observe for themselves); the sim's own
+        # observations only on request (publish_obs, a debug topic)
+        self.pub_tick = [node.create_publisher(Float32MultiArray, t.tick_topic(i), t.OBS_QOS) for i in range(self.n)]
+        self.pub_obs = ([node.create_publisher(Float32MultiArray, t.obs_topic(i), t.OBS_QOS) for i in range(self.n)]
+                        if self.cfg.publish_obs else [])
         self.pub_pose = [node.create_publisher(PoseStamped, t.pose_topic(i), t.SENSOR_QOS) for i in range(self.n)]
         self.pub_goal = [node.create_publisher(PoseStamped, t.goal_topic(i), t.LATCHED_QOS) for i in range(self.n)]
         # The agents' answers: commands, or with the shield on their intents (the sim then chooses)
@@ -255,11 +263,12 @@ class SimNode:
             self.executor.spin_once(timeout_sec=min(left, 0.05))
 
     def wait_for_agents(self) -> list[int]:
-        """Wait until every agent's obs and cmd topics are matched; return the ids still missing."""
+        """Wait until every agent's tick and cmd topics are matched; return the ids still missing."""
         end = time.monotonic() + self.cfg.start_timeout_s
         while True:
-            missing = [i for i in range(self.n) if self.pub_obs[i].get_subscription_count() == 0
-                       or self.sub_cmd[i].get_publisher_count() == 0]
+            missing = [i for i in range(self.n) if self.sub_cmd[i].get_publisher_count() == 0
+                       or (self.pub_tick[i].get_subscription_count() == 0
+                           and not (self.pub_obs and self.pub_obs[i].get_subscription_count()))]
             if not missing or time.monotonic() >= end or self.stop_requested:
                 return missing
             self._spin(0.05)
@@ -346,14 +355,18 @@ class SimNode:
         return rec
 
     def _publish_state(self, env) -> None:
-        """/clock, then the observations (so the agents start at once: the poses and markers are
+        """/clock, then each agent's tick (so the agents start at once: the poses and markers are
         built while they work), then poses and markers."""
         self.pub_clock.publish(clock_msg(self.tick))
         pos = env.pos[0]
         if not env.done[0]:  # the final state is shown, not acted on
-            obs, goal_vec = env.observe()
             self.pending[:] = -1
             self.collecting = True
+            ticks = [TickPose(i, self.episode, self.tick, r, c).to_bytes() for i, (r, c) in enumerate(pos.tolist())]
+            for pub, msg in zip(self.pub_tick, ticks):
+                pub.publish(msg)
+        if not env.done[0] and self.pub_obs:
+            obs, goal_vec = env.observe()
             # Serialized in one go from the env's arrays (valid by construction, so not re-checked
             # field by field as Observation() would): the sim sends n x 487 floats every tick.
             values = np.concatenate([goal_vec[0], obs[0].reshape(self.n, -1)], axis=1).astype("<f4")

@@ -42,6 +42,8 @@ SAMPLES = [
     pm.Metrics("pico_sim", episode=2, tick=40, values={"CA": 3, "CR": 0.1, "instance": "a b.map"}),
     pm.Intent(agent=3, tick=12, logits=[2.5, -1.0, 0.25, 3.0, -7.5], priority=-0.375, stuck=True),
     pm.Claim(agent=3, tick=12, row=4, col=5, action=2, priority=-1.625),
+    pm.TickPose(agent=3, episode=1, tick=12, row=4, col=5),
+    pm.State(agent=3, episode=1, tick=12, row=4, col=5, goal_row=0, goal_col=9),
 ]
 
 
@@ -265,12 +267,13 @@ def test_construction_validates_too():
 
 def test_topics_table():
     names = [t.name for t in topics.TOPICS]
-    assert names == ["/map", "/clock", "/agv_<id>/obs", "/agv_<id>/pose", "/agv_<id>/goal",
-                     "/agv_<id>/cmd", "/agv_<id>/intent", "/pico/beacons", "/pico/cluster", "/pico/broadcast",
-                     "/pico/claims", "/diagnostics", "/pico/markers"]
+    assert names == ["/map", "/clock", "/agv_<id>/tick", "/agv_<id>/obs", "/agv_<id>/pose", "/agv_<id>/goal",
+                     "/agv_<id>/cmd", "/agv_<id>/intent", "/pico/states", "/pico/beacons", "/pico/cluster",
+                     "/pico/broadcast", "/pico/claims", "/diagnostics", "/pico/markers"]
     assert topics.TOPIC_BY_NAME["/agv_<id>/cmd"].resolve(7) == topics.cmd_topic(7) == "/agv_7/cmd"
     assert topics.TOPIC_BY_NAME["/agv_<id>/intent"].resolve(7) == topics.intent_topic(7) == "/agv_7/intent"
-    assert [t.only_when for t in topics.TOPICS if t.only_when] == ["shield off", "shield on", "coordinate on"]
+    assert [t.only_when for t in topics.TOPICS if t.only_when] == ["publish_obs on", "shield off", "shield on",
+                                                                   "coordinate on"]
     m = topics.TOPIC_BY_NAME["/map"]
     assert (m.type_name, m.qos.depth, m.qos.durability.name, m.qos.reliability.name) == \
         ("nav_msgs/msg/OccupancyGrid", 1, "TRANSIENT_LOCAL", "RELIABLE")

@@ -99,7 +99,7 @@ def scenario(ros_context_module, ros_environ, tmp_path_factory):
         pub_b = probe.publisher(topics.BEACONS, Float32MultiArray, topics.SHARED_QOS)
         pub_c = probe.publisher(topics.CLUSTER, Float32MultiArray, topics.SHARED_QOS)
         a, b = others[0], others[1]
-        pub_obs = probe.publisher(topics.obs_topic(a), Float32MultiArray, topics.OBS_QOS)
+        pub_tick = probe.publisher(topics.tick_topic(a), Float32MultiArray, topics.OBS_QOS)
         probe.spin(0.5)  # let the new publishers match
         garbage = Float32MultiArray(data=[1.0, 2.0])
         garbage.layout.dim = [MultiArrayDimension(label="nonsense", size=1, stride=2)]
@@ -109,7 +109,7 @@ def scenario(ros_context_module, ros_environ, tmp_path_factory):
         pub_c.publish(nan)                                                      # nonfinite
         pub_b.publish(Beacon(a, 1, 0, 0, "head", 0.5).to_msg())                 # spoofs a, stale tick
         pub_b.publish(Beacon(b, 2, 0, 0, "head", 0.5).to_msg())                 # spoofs b, stale tick
-        pub_obs.publish(garbage)                                                # malformed observation
+        pub_tick.publish(garbage)                                               # malformed tick
         out["bad_at"] = tick()
         assert probe.spin_until(lambda: tick() >= out["bad_at"] + 3, 30)
 
@@ -193,7 +193,7 @@ def test_malformed_spoofed_and_stale_messages_are_dropped_and_counted(scenario):
         want["stale"] = 1 if i in (a, b) else 2        # the other one: an old tick
         got = {k: dropped.get(k, 0) for k in want}
         assert got == want, (i, dropped)
-    assert scenario["stats"][a]["agents"][str(a)]["obs_malformed"] == 1
+    assert scenario["stats"][a]["agents"][str(a)]["tick_malformed"] == 1
     # ... and reported on /diagnostics by each agent process
     reports = [m for m in scenario["agent_metrics"] if m.source.startswith("pico_agent_host_")]
     assert any(m.values.get("dropped_malformed") == 1 and m.values.get("dropped_nonfinite") == 1 for m in reports)

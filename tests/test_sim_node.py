@@ -178,7 +178,7 @@ def test_sim_node_runs_episodes_with_a_scripted_agent(tmp_path, ros_probe, ros_l
     (tmp_path / "tiny.scen").write_text(SCEN)
     params = tmp_path / "sim.yaml"
     params.write_text("pico_sim:\n  ros__parameters:\n    episodes: 2\n    cmd_deadline_s: 1\n"
-                      "    max_steps: 16\n")
+                      "    max_steps: 16\n    publish_obs: true\n")  # this scripted agent reads the sim's observations
     results = tmp_path / "out" / "results.json"
 
     maps = ros_probe.subscribe(t.MAP, OccupancyGrid, t.LATCHED_QOS)

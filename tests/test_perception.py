@@ -1,0 +1,99 @@
+"""Perception in the agent (the default tick start): the sim sends each agent only its cell
+(pico.tick/1); every agent announces its cell and goal (pico.state/1) and builds its own
+observation (sim.observe.observe_one) from /map, its goal and its neighbours' states. Over the
+in-memory wire of test_agent_node, the trajectory equals the batched PicoPolicy of `pico eval`."""
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from pico_msgs_py import TickPose
+from pico_ros.params import AgentConfig
+from sim.env import BatchEnv
+from sim.settings import PRESETS, Settings
+from tests.test_agent_node import Clock, batched, make_fleet, model, random_instance  # noqa: F401 (fixture)
+
+
+def run_perceiving(model, inst, cfg, split, steps, order_seed=0, batch=False, goals_late=False):
+    clock = Clock()
+    wire, cores = make_fleet(model, cfg, split, clock, batch=batch)
+    for bus in wire.buses:
+        bus.add_map(0, inst.grid)
+    if not goals_late:
+        for i, core in cores.items():
+            core.on_goal(*inst.goals[i], tick=0)
+    env = BatchEnv([inst], max_steps=steps)
+    rng = np.random.default_rng(order_seed)
+    acts = []
+    for t in range(steps):
+        wire.commands.clear()
+        for i in rng.permutation(sorted(cores)).tolist():
+            r, c = env.pos[0, i].tolist()
+            cores[i].bus.tick(cores[i], TickPose(i, 0, t, r, c))
+            wire.deliver()
+        if goals_late and t == 0:
+            for i, core in cores.items():  # after the first tick's states went out
+                core.on_goal(*inst.goals[i], tick=0)
+            wire.deliver()
+        wire.deliver()
+        assert sorted(wire.commands) == sorted(cores), f"tick {t}: commands from {sorted(wire.commands)}"
+        a = np.array([wire.commands[i].action for i in range(inst.n_agents)])
+        acts.append(a)
+        env.step(a[None])
+    return np.stack(acts), cores, wire
+
+
+@pytest.mark.parametrize("settings,split,batch", [
+    (Settings(), [[0, 1, 2, 3, 4, 5, 6, 7]], False),
+    (Settings(), [[0, 2, 4, 6], [1, 3, 5, 7]], True),
+    (PRESETS["fleet"], [[0, 1, 2], [3, 4, 5, 6, 7]], True),
+])
+def test_perceiving_agents_equal_the_batched_policy(model, settings, split, batch):
+    inst = random_instance(11, side=14, n=8, density=0.15)  # a 14x14 map: agents come in and out of view
+    cfg = AgentConfig(n_agents=8, settings=settings)
+    want, _ = batched(model, inst, cfg.policy_config(), 20)
+    got, cores, _ = run_perceiving(model, inst, cfg, split, 20, order_seed=3, batch=batch)
+    assert np.array_equal(got, want)
+    total = sum((c.counters for c in cores.values()), start=Counter())
+    assert total["ticks"] == 8 * 20
+    assert not any(k.startswith("timeout") or k in ("spoofed", "no_map", "abandoned", "stale_state") for k in total), total
+    assert max(len(c.known) for c in cores.values()) == 7  # everyone heard everyone's state
+    # who waited for whom: at least once an agent went ahead without a far agent's state
+    assert any(len(c.buf.states) for c in cores.values())
+
+
+def test_goal_that_comes_after_the_tick_starts_is_waited_for(model):
+    inst = random_instance(4, side=8, n=4, density=0.1)
+    cfg = AgentConfig(n_agents=4, settings=PRESETS["fleet"])
+    want, _ = batched(model, inst, cfg.policy_config(), 8)
+    got, cores, _ = run_perceiving(model, inst, cfg, [[0, 1], [2, 3]], 8, goals_late=True)
+    assert np.array_equal(got, want)
+
+
+def test_a_silent_neighbour_is_shown_where_it_was_last_heard(model):
+    inst = random_instance(5, side=6, n=3, density=0.0)
+    cfg = AgentConfig(n_agents=3, phase_deadline_s=0.2)
+    clock = Clock()
+    wire, cores = make_fleet(model, cfg, [[0, 1], [2]], clock)
+    for bus in wire.buses:
+        bus.add_map(0, inst.grid)
+    for i, core in cores.items():
+        core.on_goal(*inst.goals[i], tick=0)
+    for t in range(2):
+        if t == 1:
+            wire.mute = {2}  # agent 2 falls silent
+        wire.commands.clear()
+        for i in range(3):
+            cores[i].bus.tick(cores[i], TickPose(i, 0, t, *inst.starts[i]))
+        wire.deliver()
+        if t == 1:
+            assert sorted(wire.commands) == [] and cores[0].phase == "state"
+            clock.t += 0.25
+            for bus in wire.buses:
+                bus.poll(clock.t)
+            wire.deliver()
+    assert cores[0].counters["timeout_state"] == 1 and cores[0].counters["stale_state"] == 1
+    r, c = inst.starts[2] - inst.starts[0] + 5
+    assert cores[0].obs.fov[0, r, c] == 1.0  # agent 2 in 0's view at its last cell
