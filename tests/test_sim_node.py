@@ -259,9 +259,10 @@ def test_topic_names_and_types_through_the_graph(tmp_path, ros_probe, ros_launch
     sim = ros_launch(python_node_argv("pico_ros.sim_node", params={
         "agents": 2, "size": 6, "start_timeout_s": 30.0}), "sim")
     want = {spec.resolve(i) if "<id>" in spec.name else spec.name: spec.type_name
-            for spec in t.TOPICS for i in range(2) if spec.only_when != "shield on"}
-    # The sim publishes or subscribes every topic except the agents' beacons, broadcast and claims.
-    want = {k: v for k, v in want.items() if k not in (t.BEACONS, t.BROADCAST, t.CLAIMS)}
+            for spec in t.TOPICS for i in range(2) if spec.only_when not in ("shield on", "publish_obs on")}
+    # The sim publishes or subscribes every topic except the agents' states, beacons, broadcast and
+    # claims (and, by default, no observations: the agents make their own).
+    want = {k: v for k, v in want.items() if k not in (t.STATES, t.BEACONS, t.BROADCAST, t.CLAIMS)}
     ok = ros_probe.spin_until(lambda: all(k in ros_probe.topic_types() for k in want), timeout=20)
     types = ros_probe.topic_types()
     assert ok, sorted(set(want) - set(types))
@@ -272,6 +273,7 @@ def test_topic_names_and_types_through_the_graph(tmp_path, ros_probe, ros_launch
                         for p in ros_probe.node.get_publishers_info_by_topic(t.MAP)]
     ros_probe.spin_until(lambda: map_pubs() == [(t.SIM_NODE, "TRANSIENT_LOCAL")], timeout=10)
     assert map_pubs() == [(t.SIM_NODE, "TRANSIENT_LOCAL")]
+    assert not any(k.endswith("/obs") for k in ros_probe.topic_types())  # no observation publisher
     assert sim.poll() is None  # still waiting for its agents; teardown stops it by pid
 
 
