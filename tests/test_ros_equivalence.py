@@ -117,3 +117,36 @@ def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path, unstick
 
     with Image.open(gif) as im:
         assert im.n_frames == steps and im.size == (320, 320)
+
+
+@pytest.mark.parametrize("cell", ["20x20/16agents_density0.1", "20x20/64agents_density0.1"], ids=["16", "64"])
+def test_default_pico_run_equals_pico_eval_with_the_shipped_model(ros_launch, tmp_path, cell):
+    """Plain `pico run` (the default preset, fleet, and the shipped model; every agent builds its
+    own observation from what it hears) follows `pico eval`'s trajectory step for step, and no
+    observation travels."""
+    m = benchmarks_dir() / cell / "id00.map"
+    if not m.exists():
+        pytest.skip(f"benchmark instance {m} not available")
+    inst = load_instance(m, m.with_suffix(".scen"))
+    out = tmp_path / "run.json"
+    run = ros_launch([sys.executable, "-m", "pico_ros.cli", "run", "--map", str(m), "--procs", "2", "--json", str(out),
+                      "--gif", "", "--logs", str(tmp_path / "logs"), "--timeout", "400", "--phase-deadline", "5",
+                      "--cmd-deadline", "20"], "pico_run")
+    assert run.wait(420) == 0, run.log()
+    res = json.loads(out.read_text())
+    assert res["preset"] == "fleet" and res["overrides"] == {}
+    rec = res["cells"][0]["records"][0]
+    env = BatchEnv([inst], max_steps=256, trace=True)
+    pol = make_planner({"preset": "fleet"})
+    rng = np.random.default_rng(0)
+    pol.reset(env, rng)
+    while not env.done.all():
+        env.step(pol.act(env, rng))
+    want = [[[c, r] for r, c in (p[0, i].tolist() for p in env.trace)] for i in range(inst.n_agents)]
+    for t in range(len(want[0])):
+        got_t, want_t = [p[t] for p in rec["paths"]], [p[t] for p in want]
+        assert got_t == want_t, f"step {t}: ROS {got_t} != batched {want_t}"
+    ev = env.records()[0]
+    assert {k: rec[k] for k in ("CA", "CO", "SR", "MS", "TM", "VC", "SW")} == \
+        {k: ev[k] for k in ("CA", "CO", "SR", "MS", "TM", "VC", "SW")}
+    assert res["ros"]["agent_fallbacks"] == {} and rec["ros"]["missing_commands"] == 0
