@@ -272,7 +272,8 @@ class AgentCore:
         fov, vec = observe_one(grid, self.pos, goal, near, self.cfg.fov)
         self._mark("state", self.round_t0)
         self.phase = IDLE
-        self.on_obs(Observation(self.id, self.episode, tick, self.pos[0], self.pos[1], fov, vec), self.t_start)
+        # encoded in one batch with the process's other agents (PeerBus.observation), as the sim's were
+        self.bus.observation(self, Observation(self.id, self.episode, tick, self.pos[0], self.pos[1], fov, vec))
 
     def begin_episode(self, obs: Observation) -> bool:
         """Reset the memory if `obs` starts a new episode (True then)."""

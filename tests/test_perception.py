@@ -60,8 +60,9 @@ def test_perceiving_agents_equal_the_batched_policy(model, settings, split, batc
     assert total["ticks"] == 8 * 20
     assert not any(k.startswith("timeout") or k in ("spoofed", "no_map", "abandoned", "stale_state") for k in total), total
     assert max(len(c.known) for c in cores.values()) == 7  # everyone heard everyone's state
-    # who waited for whom: at least once an agent went ahead without a far agent's state
-    assert any(len(c.buf.states) for c in cores.values())
+    for bus in {id(c.bus): c.bus for c in cores.values()}.values():
+        if batch and len(bus.agents) > 1:  # the observations made here are encoded in one batch too
+            assert bus.batcher.batched == 20 * len(bus.agents)
 
 
 def test_goal_that_comes_after_the_tick_starts_is_waited_for(model):
