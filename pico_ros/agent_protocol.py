@@ -50,8 +50,10 @@ fallback is counted and reported on /diagnostics):
                            that came (timeout_role)
   broadcast missing        the mean of the broadcasts that came, or the own message if none
                            (timeout_broadcast, own_message): as models.cbrp.receive_one does
-  claim missing            that agent is taken to stay where its beacon put it (timeout_claim); an
-                           agent in view that sent no beacon stands where it stands
+  claim missing            that agent is taken to stand where its beacon put it (timeout_claim), and
+                           an agent in view that sent no beacon where it stands; and since a
+                           missing message is never permission, a move into a cell next to such
+                           a silent agent becomes stay too (held_for_silent, sim.safety)
   map or goal missing      with goal_bias, the choice waits for the episode's map and goal (they
                            travel on their own topics and may come after the first observation),
                            then is made with what is there (timeout_inputs; no_map without a map)
@@ -86,7 +88,9 @@ from pico_msgs_py import (Beacon, Broadcast, Claim, ClusterMessage, Command, Exp
                           State)
 from pico_msgs_py.cdr import CDRError, read_multiarray
 from pico_ros.params import AgentConfig
+from sim.actions import DELTAS
 from sim.observe import AGENTS, observe_one
+from sim.safety import silent_could_enter
 
 IDLE, BEACON, ROLE, CAST, DECIDE, INPUTS, CLAIM = "idle", "beacon", "role", "cast", "decide", "inputs", "claim"
 STATE = "state"  # perception: waiting for the neighbours' states (and the map and goal) of the tick
@@ -480,7 +484,7 @@ class AgentCore:
 
     def _settle(self) -> None:
         """All claims in view are in (or the deadline passed): settle the move, send the command."""
-        claims = [self.own_claim.as_tuple()]
+        claims, silent = [self.own_claim.as_tuple()], []
         for j in sorted(self.peers):
             c = self.buf.claims.get(j)
             if c is not None and (c.row, c.col) == self.peers[j]:
@@ -488,11 +492,19 @@ class AgentCore:
                 continue
             if c is not None:
                 self.counters["spoofed"] += 1  # a claim from another cell than the sender's beacon
-            claims.append((j, *self.peers[j], 0, self.buf.beacons[j][0].priority))  # it stays put
+            claims.append((j, *self.peers[j], 0, self.buf.beacons[j][0].priority))  # it stands there...
+            silent.append((j, self.peers[j], 1))  # ... or is on its way to any cell next to it
         taken = {self.pos} | set(self.peers.values())
-        for k, cell in enumerate(sorted(self.occupied - taken)):  # in view but silent: it stands there
+        for k, cell in enumerate(sorted(self.occupied - taken)):  # in view but silent: the same
             claims.append((-1 - k, *cell, 0, 0.0))
+            silent.append((-1 - k, cell, 1))
         self.last_action = self.policy.settle(claims)
+        if silent and self.last_action and self._map() is not None:
+            me = self.own_claim
+            target = (me.row + int(DELTAS[self.last_action][0]), me.col + int(DELTAS[self.last_action][1]))
+            if silent_could_enter(self._map(), target, silent):  # a missing claim is never permission
+                self.last_action = 0
+                self.counters["held_for_silent"] += 1
         if self.last_action != self.own_claim.action:
             self.counters["claims_dropped"] += 1  # the move would not surely go: stayed
         self._send(Command(self.id, self.tick, self.last_action))

@@ -93,6 +93,14 @@ def hold(grid, pos, actions, busy, dest, silent=None, precedence=None) -> np.nda
     return np.where(moving & (taken | ~wins), 0, act)
 
 
+def silent_could_enter(grid, target, silent) -> bool:
+    """Whether any silent agent, (id, (row, col), radius) at its last known cell, could be on
+    `target` (within radius moves over free cells): a missing message is never permission."""
+    t = (int(target[0]), int(target[1]))
+    return any(abs(at[0] - t[0]) + abs(at[1] - t[1]) <= radius and t in reach(grid, at, int(radius))
+               for _, at, radius in silent)
+
+
 def hold_one(me: int, grid, claims, busy=(), silent=()) -> int:
     """Per agent: grid (H,W) the static map; claims = (id, row, col, action, precedence) of the idle
     agents heard this tick, its own included; busy = (id, (row, col), (dest_row, dest_col)) of the
@@ -112,10 +120,7 @@ def hold_one(me: int, grid, claims, busy=(), silent=()) -> int:
     taken = {(int(c[1]), int(c[2])) for c in claims if c[0] != me}
     for _, at, to in busy:
         taken |= {tuple(int(v) for v in at), tuple(int(v) for v in to)}
-    for _, at, radius in silent:
-        if abs(at[0] - tr) + abs(at[1] - tc) <= radius:
-            taken |= reach(grid, at, int(radius))
-    if target in taken:
+    if target in taken or silent_could_enter(grid, target, silent):
         return 0
     for j, r, c, a, p in claims:
         if j != me and a and (r + int(DELTAS[a][0]), c + int(DELTAS[a][1])) == target \

@@ -62,3 +62,18 @@ def test_loss_is_checked():
         with pytest.raises(AgentConfigError, match="loss"):
             AgentConfig(loss=bad)
     assert agent_config({"loss": 0, "loss_seed": 3}).loss == 0.0
+
+
+def test_a_move_next_to_a_silent_neighbour_is_held(model):
+    """A missing claim is never permission: a move into a cell that a neighbour whose claim did
+    not come could have entered becomes stay (held_for_silent)."""
+    from sim.safety import silent_could_enter
+
+    assert silent_could_enter(np.zeros((3, 3), bool), (1, 2), [(2, (0, 2), 1)])
+    assert not silent_could_enter(np.zeros((3, 3), bool), (1, 0), [(2, (0, 2), 1)])
+    walled = np.zeros((3, 3), bool)
+    walled[0, 1] = True
+    assert not silent_could_enter(walled, (0, 1), [(2, (0, 2), 1)])  # not through an obstacle
+    cfg = AgentConfig(n_agents=3, phase_deadline_s=0.2, loss=0.3, preset="fleet", settings=PRESETS["fleet"])
+    _, counters = lossy_run(model, cfg, steps=10)
+    assert sum(c.get("held_for_silent", 0) for c in counters.values()) > 0
