@@ -22,5 +22,6 @@
     settle_s: 0.5             # then this much longer, before announcing readiness
     diagnostics_every: 16     # ticks between /diagnostics reports (0: never)
     loss: 0.0                 # each peer message this agent sends is lost with this probability (tests)
+    safe: false               # enter a cell only when holding it (sim/safety.py; pico run: on with delays)
     loss_seed: 0              # seeds the losses: default_rng([loss_seed, id])
     preset: fleet             # named decision settings: paper | fleet

@@ -2,13 +2,16 @@
 an envelope label, as pico_msgs_py.agent):
 
   schema          ROS type                    envelope fields                          payload
-  pico.tick/1     std_msgs/Float32MultiArray  agent episode tick row col               none
+  pico.tick/1     std_msgs/Float32MultiArray  agent episode tick row col busy          none
+                                              dest_row dest_col
   pico.state/1    std_msgs/Float32MultiArray  agent episode tick row col goal_row      none
-                                              goal_col
+                                              goal_col busy dest_row dest_col
 
 pico.tick/1 (sim -> agent <id>, /agv_<id>/tick): tick t of episode e has begun and the AGV stands
-on (row, col). pico.state/1 (agent -> agents, /pico/states): the sender's cell and goal at tick t,
-what its neighbours build their observations from (sim.observe.observe_one).
+on (row, col); busy = 1 while it is in a late move to (dest_row, dest_col) (sim.delays: it takes
+no command then; else dest = its cell). pico.state/1 (agent -> agents, /pico/states): the
+sender's cell and goal at tick t, what its neighbours build their observations from
+(sim.observe.observe_one), and whether it is busy driving to dest (sim.safety: that cell is taken).
 """
 from __future__ import annotations
 
@@ -58,13 +61,28 @@ class TickPose(_LabelOnly):
     """Sim -> agent: tick `tick` of episode `episode` has begun, the AGV stands on (row, col)."""
 
     NAME, VERSION = "pico.tick", 1
-    KEYS = ("agent", "episode", "tick", "row", "col")
+    KEYS = ("agent", "episode", "tick", "row", "col", "busy", "dest_row", "dest_col")
 
     agent: int
     episode: int
     tick: int
     row: int
     col: int
+    busy: int = 0
+    dest_row: int = -1  # -1: its own cell
+    dest_col: int = -1
+
+    def __post_init__(self):
+        if self.dest_row < 0 or self.dest_col < 0:
+            object.__setattr__(self, "dest_row", self.row)
+            object.__setattr__(self, "dest_col", self.col)
+        super().__post_init__()
+        _check_busy(self)
+
+    def check(self, expect: Expect = ANY) -> "TickPose":
+        super().check(expect)
+        check_cell(self.NAME, "dest", self.dest_row, self.dest_col, expect)
+        return self
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,7 +90,7 @@ class State(_LabelOnly):
     """Agent -> agents: its cell and goal at a tick (what the others' observations show of it)."""
 
     NAME, VERSION = "pico.state", 1
-    KEYS = ("agent", "episode", "tick", "row", "col", "goal_row", "goal_col")
+    KEYS = ("agent", "episode", "tick", "row", "col", "goal_row", "goal_col", "busy", "dest_row", "dest_col")
 
     agent: int
     episode: int
@@ -81,8 +99,31 @@ class State(_LabelOnly):
     col: int
     goal_row: int
     goal_col: int
+    busy: int = 0
+    dest_row: int = -1  # -1: its own cell
+    dest_col: int = -1
+
+    def __post_init__(self):
+        if self.dest_row < 0 or self.dest_col < 0:
+            object.__setattr__(self, "dest_row", self.row)
+            object.__setattr__(self, "dest_col", self.col)
+        super().__post_init__()
+        _check_busy(self)
 
     def check(self, expect: Expect = ANY) -> "State":
         super().check(expect)
         check_cell(self.NAME, "goal", self.goal_row, self.goal_col, expect)
+        check_cell(self.NAME, "dest", self.dest_row, self.dest_col, expect)
         return self
+
+
+def _check_busy(m) -> None:
+    """busy is 0 or 1; a busy AGV drives to a 4-neighbour of its cell, an idle one's dest is its cell."""
+    from .errors import RangeError
+
+    if m.busy not in (0, 1):
+        raise RangeError(m.NAME, f"busy must be 0 or 1, got {m.busy}")
+    step = abs(m.dest_row - m.row) + abs(m.dest_col - m.col)
+    if step != (1 if m.busy else 0):
+        raise RangeError(m.NAME, f"dest ({m.dest_row}, {m.dest_col}) is not {'next to' if m.busy else 'at'} "
+                                 f"the cell ({m.row}, {m.col})")

@@ -90,7 +90,7 @@ from pico_msgs_py.cdr import CDRError, read_multiarray
 from pico_ros.params import AgentConfig
 from sim.actions import DELTAS
 from sim.observe import AGENTS, observe_one
-from sim.safety import silent_could_enter
+from sim.safety import hold_one, silent_could_enter
 
 IDLE, BEACON, ROLE, CAST, DECIDE, INPUTS, CLAIM = "idle", "beacon", "role", "cast", "decide", "inputs", "claim"
 STATE = "state"  # perception: waiting for the neighbours' states (and the map and goal) of the tick
@@ -148,6 +148,7 @@ class AgentCore:
         self.last_action: int | None = None
         self.role_name = "member"
         self.state_tick = -1  # perception (on_tick): the tick whose states are being gathered
+        self.busy_dest = None  # the destination of this AGV's late move (TickPose.busy)
         self.known: dict = {}  # agent -> (cell, goal, tick heard), this episode's states
         self.late = False
 
@@ -224,6 +225,7 @@ class AgentCore:
         if self.begin_episode(tp):
             self.known = {}
         self.state_tick, self.pos = tp.tick, (tp.row, tp.col)
+        self.busy_dest = (tp.dest_row, tp.dest_col) if tp.busy else None  # in a late move: no command taken
         self.phase, self.round_t0 = STATE, self.clock()
         self.deadline, self.late = self.round_t0 + self.cfg.phase_deadline_s, False
         self.state_sent = False
@@ -244,7 +246,9 @@ class AgentCore:
 
     def _send_state(self) -> None:
         goal = self.goal if self.goal is not None else self.pos  # (late without a goal: its cell)
-        self._send(State(self.id, self.episode, self.state_tick, self.pos[0], self.pos[1], goal[0], goal[1]))
+        dest = self.busy_dest or self.pos
+        self._send(State(self.id, self.episode, self.state_tick, self.pos[0], self.pos[1], goal[0], goal[1],
+                         int(self.busy_dest is not None), dest[0], dest[1]))
         self.state_sent = True
 
     def _perceived(self) -> bool:
@@ -465,6 +469,8 @@ class AgentCore:
         elif self.cfg.settings.coordinate:
             self._mark("decide", self.t_decide)
             me, row, col, action, priority = self.policy.claim()
+            if self.busy_dest is not None:
+                action = 0  # in a late move (sim.delays): it claims to stay, as in pico eval
             self.own_claim = Claim(me, self.tick, row, col, action, priority)
             self._send(self.own_claim)
             self.phase, self.round_t0 = CLAIM, self.clock()
@@ -477,6 +483,15 @@ class AgentCore:
         self.phase = IDLE
         self._mark("decide", self.t_decide)
         self._mark("tick", self.t_start)
+
+    def _busy_in_view(self) -> list:
+        """(id, cell, destination) of the agents in view that are in a late move, from their states."""
+        out = []
+        for j in sorted(self.peers):
+            st = self.buf.states.get(j)
+            if st is not None and st.busy:
+                out.append((j, (st.row, st.col), (st.dest_row, st.dest_col)))
+        return out
 
     def _neighbours(self) -> list[tuple[int, int, int]]:
         """(row, col, waiting) of the agents in view, from their round-0 beacons (yield_after)."""
@@ -499,6 +514,14 @@ class AgentCore:
             claims.append((-1 - k, *cell, 0, 0.0))
             silent.append((-1 - k, cell, 1))
         self.last_action = self.policy.settle(claims)
+        if self.cfg.safe and self.last_action and self._map() is not None:
+            mine = (self.id, *self.pos, self.last_action, self.own_claim.priority)
+            others = [c for c in claims if c[0] != self.id]
+            busy = [(j, st_cell, dest) for j, st_cell, dest in self._busy_in_view()]
+            held = hold_one(self.id, self._map(), [mine] + others, busy, silent)
+            if held != self.last_action:
+                self.last_action = held
+                self.counters["held"] += 1  # AgentConfig.safe: the cell was not held
         if silent and self.last_action and self._map() is not None:
             me = self.own_claim
             target = (me.row + int(DELTAS[self.last_action][0]), me.col + int(DELTAS[self.last_action][1]))

@@ -65,6 +65,9 @@ class AgentConfig:
     loss / loss_seed: each peer message the agent sends (beacon, cluster message, broadcast,
     claim) is lost with probability `loss`, drawn from default_rng([loss_seed, id]): a lossy
     network for robustness tests (0: none).
+    safe: enter a cell only when holding it (sim.safety.hold_one on the settled move: no
+    following, not into a late neighbour's destination nor where a silent one could be); what
+    `pico eval` does with delays; needs coordinate (the claims). `pico run` turns it on with delays.
     preset / settings: the decision settings (sim.settings): with `shield` the agent sends the
     tick's Intent (logits, priority, stuck) instead of a Command, for a sim with `shield` on;
     `coordinate` and its rules exchange claims on /pico/claims (decentralised, any sim).
@@ -84,6 +87,7 @@ class AgentConfig:
     diagnostics_every: int = 16
     loss: float = 0.0
     loss_seed: int = 0
+    safe: bool = False
     preset: str = "paper"  # the name the settings started from (reported; `settings` is what runs)
     settings: Settings = field(default_factory=Settings)
 
@@ -98,6 +102,8 @@ class AgentConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise AgentConfigError(f"{name} must be finite and >= 0, got {v}")
+        if self.safe and not self.settings.coordinate:
+            raise AgentConfigError("safe needs coordinate (it reads the claims)")
         if self.preset not in st.PRESETS:
             raise AgentConfigError(f"unknown preset {self.preset!r}; choose from {', '.join(st.PRESETS)}")
         try:

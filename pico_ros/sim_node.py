@@ -362,7 +362,9 @@ class SimNode:
         if not env.done[0]:  # the final state is shown, not acted on
             self.pending[:] = -1
             self.collecting = True
-            ticks = [TickPose(i, self.episode, self.tick, r, c).to_bytes() for i, (r, c) in enumerate(pos.tolist())]
+            busy, dest = env.busy[0].tolist(), env.dest[0].tolist()  # late moves (sim.delays)
+            ticks = [TickPose(i, self.episode, self.tick, r, c, int(busy[i]), *dest[i]).to_bytes()
+                     for i, (r, c) in enumerate(pos.tolist())]
             for pub, msg in zip(self.pub_tick, ticks):
                 pub.publish(msg)
         if not env.done[0] and self.pub_obs:

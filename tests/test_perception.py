@@ -16,7 +16,7 @@ from sim.settings import PRESETS, Settings
 from tests.test_agent_node import Clock, batched, make_fleet, model, random_instance  # noqa: F401 (fixture)
 
 
-def run_perceiving(model, inst, cfg, split, steps, order_seed=0, batch=False, goals_late=False):
+def run_perceiving(model, inst, cfg, split, steps, order_seed=0, batch=False, goals_late=False, delays=None):
     clock = Clock()
     wire, cores = make_fleet(model, cfg, split, clock, batch=batch)
     for bus in wire.buses:
@@ -24,14 +24,14 @@ def run_perceiving(model, inst, cfg, split, steps, order_seed=0, batch=False, go
     if not goals_late:
         for i, core in cores.items():
             core.on_goal(*inst.goals[i], tick=0)
-    env = BatchEnv([inst], max_steps=steps)
+    env = BatchEnv([inst], max_steps=steps, delays=delays, delay_rngs=[np.random.default_rng(9)], trace=True)
     rng = np.random.default_rng(order_seed)
     acts = []
     for t in range(steps):
         wire.commands.clear()
         for i in rng.permutation(sorted(cores)).tolist():
             r, c = env.pos[0, i].tolist()
-            cores[i].bus.tick(cores[i], TickPose(i, 0, t, r, c))
+            cores[i].bus.tick(cores[i], TickPose(i, 0, t, r, c, int(env.busy[0, i]), *env.dest[0, i].tolist()))
             wire.deliver()
         if goals_late and t == 0:
             for i, core in cores.items():  # after the first tick's states went out
@@ -42,7 +42,7 @@ def run_perceiving(model, inst, cfg, split, steps, order_seed=0, batch=False, go
         a = np.array([wire.commands[i].action for i in range(inst.n_agents)])
         acts.append(a)
         env.step(a[None])
-    return np.stack(acts), cores, wire
+    return np.stack(acts), cores, env
 
 
 @pytest.mark.parametrize("settings,split,batch", [
@@ -98,3 +98,30 @@ def test_a_silent_neighbour_is_shown_where_it_was_last_heard(model):
     assert cores[0].counters["timeout_state"] == 1 and cores[0].counters["stale_state"] == 1
     r, c = inst.starts[2] - inst.starts[0] + 5
     assert cores[0].obs.fov[0, r, c] == 1.0  # agent 2 in 0's view at its last cell
+
+
+def test_perceiving_agents_under_delays_hold_their_cells_as_pico_eval_does(model):
+    """With late moves (sim.delays) and AgentConfig.safe, the agents (told by the sim which AGVs are
+    busy, and by each other's states) take the same actions as `pico eval`'s safe execution
+    (sim.safety.hold over the fleet) on the same stall schedule: no conflict of any kind."""
+    from models.policy import PicoPolicy
+    from sim.delays import DelayConfig
+    from sim.safety import SafeExecution
+
+    inst = random_instance(12, side=9, n=8, density=0.1)
+    cfg = AgentConfig(n_agents=8, settings=PRESETS["fleet"], safe=True)
+    delays = DelayConfig(0.2, 3)
+    env = BatchEnv([inst], max_steps=30, delays=delays, delay_rngs=[np.random.default_rng(9)], trace=True)
+    pol, rng = SafeExecution(PicoPolicy(model, cfg.policy_config())), np.random.default_rng(0)
+    pol.reset(env, rng)
+    late = 0
+    for _ in range(30):
+        late += int(env.busy.sum())
+        env.step(pol.act(env, rng))
+    assert late > 0  # moves did start late
+    _, cores, renv = run_perceiving(model, inst, cfg, [[0, 1, 2, 3], [4, 5, 6, 7]], 30, batch=True, delays=delays)
+    rec = renv.records()[0]
+    assert (rec["VC"], rec["SW"], rec["NM"]) == (0, 0, 0)
+    assert [p.tolist() for p in renv.trace] == [p.tolist() for p in env.trace]  # the same trajectory
+    total = sum((c.counters for c in cores.values()), start=Counter())
+    assert total["held"] > 0  # the rule did hold moves back

@@ -10,6 +10,7 @@ the grace period.
 """
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import signal
@@ -49,6 +50,9 @@ def add_arguments(p):
     p.add_argument("--delay-prob", type=float, default=0.0, metavar="P",
                    help="sim: a move starts late with probability P per agent and tick, as in pico eval (sim/delays.py)")
     p.add_argument("--delay-max", type=int, default=5, metavar="K", help="sim: a late move waits 1..K ticks (default 5)")
+    p.add_argument("--safe", action=argparse.BooleanOptionalAction, default=None,
+                   help="agents: enter a cell only when holding it, as pico eval --safe (sim/safety.py; needs "
+                        "--coordinate, as the default preset has; default: on with --delay-prob, off without)")
     p.add_argument("--loss", type=float, default=0.0, metavar="P",
                    help="agents: each peer message (beacon, cluster message, broadcast, claim) is lost with "
                         "probability P, seeded per agent (0: none)")
@@ -152,6 +156,7 @@ def results_json(sim_out: dict, inst, map_path: Path, agent_stats: list[dict], w
                 "shield_beta": cfg.get("shield_beta") if cfg.get("shield") else None,  # None: no shield
                 "claims_dropped": sum(rep.get("claims_dropped", 0) for rep in agents.values()),
                 "lost_peer_messages": sum(rep.get("lost", 0) for rep in agents.values()),  # --loss
+                "held_moves": sum(rep.get("held", 0) + rep.get("held_for_silent", 0) for rep in agents.values()),
                 "delay_prob": cfg.get("delay_prob", 0.0), "delay_max": cfg.get("delay_max", 5),
                 "agents": dict(sorted(agents.items(), key=lambda kv: int(kv[0])))},
     }
@@ -179,6 +184,7 @@ class Job:
     delay_prob: float = 0.0  # the sim's late moves (sim/delays.py)
     delay_max: int = 5
     loss: float = 0.0  # each peer message lost with this probability (AgentConfig.loss)
+    safe: bool = False  # the agents enter only cells they hold (AgentConfig.safe)
 
 
 @dataclass
@@ -196,7 +202,7 @@ def agent_config(job: Job):
 
     return AgentConfig(n_agents=job.n_agents, model=str(job.model), rounds_per_step=int(job.rounds_per_step),
                        phase_deadline_s=float(job.phase_deadline), preset=job.preset, settings=job.settings,
-                       loss=float(job.loss))
+                       loss=float(job.loss), safe=bool(job.safe))
 
 
 def agent_params(job: Job) -> dict:
@@ -323,7 +329,8 @@ def run(args) -> int:
                   episodes=args.episodes, max_steps=args.max_steps, rounds_per_step=args.rounds_per_step,
                   settings=chosen, preset=preset, cmd_deadline=args.cmd_deadline,
                   phase_deadline=args.phase_deadline, timeout=args.timeout,
-                  delay_prob=args.delay_prob, delay_max=args.delay_max, loss=args.loss)
+                  delay_prob=args.delay_prob, delay_max=args.delay_max, loss=args.loss,
+                  safe=args.delay_prob > 0 if args.safe is None else args.safe)
         agent_config(job)
         DelayConfig(args.delay_prob, args.delay_max)
     except (AgentConfigError, ValueError) as e:
