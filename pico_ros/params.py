@@ -129,7 +129,11 @@ def agent_config(values: dict) -> AgentConfig:
     any single settings, which override the preset's."""
     try:
         s, name, _ = st.from_mapping(values)
-        return dataclasses.replace(coerce(AgentConfig, values, AgentConfigError), preset=name, settings=s)
+        safe = values.get("safe", False)  # checked with the settings it goes with (it needs coordinate)
+        if not isinstance(safe, bool):
+            raise AgentConfigError(f"parameter safe must be true or false, got {safe!r}")
+        cfg = coerce(AgentConfig, {k: v for k, v in values.items() if k != "safe"}, AgentConfigError)
+        return dataclasses.replace(cfg, preset=name, settings=s, safe=safe)
     except AgentConfigError:
         raise
     except ValueError as e:

@@ -36,4 +36,7 @@ def test_pico_run_with_delays_and_loss(ros_launch, tmp_path):
         assert held[0][:3] == [*path[0], first] and held[-1][3] == last  # sim seconds, first to last tick
         assert [iv[:2] for iv in held] == [p for k, p in enumerate(path) if k == 0 or p != path[k - 1]]
     assert bool(overlaps(rec["occupancy"])) == bool(rec["VC"] + rec["SW"] + rec["NM"])
+    # safe execution is on with delays: the agents enter only cells they hold
+    assert (rec["VC"], rec["SW"], rec["NM"]) == (0, 0, 0) and overlaps(rec["occupancy"]) == []
+    assert res["ros"]["held_moves"] > 0
     assert "VC" in run.log() and "SW" in run.log()  # the table shows them
