@@ -14,7 +14,13 @@ local agents.
 Protocol of tick t (deterministic: with every message on time, the result equals the batched
 PicoPolicy of `pico eval`, which tests/test_ros_equivalence.py checks end to end)
 -------------------------------------------------------------------------------------------
-0. obs(t) arrives -> AgentPolicy.encode. The observation's agent channel tells which cells of the
+0. Perception (the default; docs/perception.md): the sim's TickPose(t) (pico.tick/1: the AGV's
+   cell, and whether it is in a late move) arrives -> the agent sends its State (cell, goal,
+   busy) on /pico/states, waits for the states of the agents that can be in its view (those heard
+   at t-1 within one move of its window; everyone at an episode's first tick) and the episode's
+   map and goal, and builds its observation with sim.observe.observe_one. (An observation made
+   elsewhere, on_obs, enters here directly: the in-memory tests and the sim's debug topic.)
+   obs(t) -> AgentPolicy.encode. The observation's agent channel tells which cells of the
    window hold another agent: exactly those agents are "in view" (the CBRP view is the FOV window),
    so the agent knows how many beacons to wait for.
 1. Beacon rounds r = 0 .. R-1 (R = rounds_per_step): publish Beacon(tick t, role at the start of
@@ -35,13 +41,18 @@ PicoPolicy of `pico eval`, which tests/test_ros_equivalence.py checks end to end
    (tick t, cell, action, priority) on /pico/claims instead of a command; the agent waits for the
    claim of every agent in view, settles its move (AgentPolicy.settle: a move that would not surely
    go under the pico rules becomes stay) and sends that as its Command. The yield rule
-   (`yield_after`) reads the neighbours' waiting ticks from their round-0 beacons.
+   (`yield_after`) reads the neighbours' waiting ticks from their round-0 beacons. With `safe`
+   (AgentConfig; on with the sim's delays) the settled move goes only into a cell the agent holds
+   (sim.safety.hold_one: no following, not a busy neighbour's destination, not where a silent one
+   could be); an agent in a late move claims to stay.
 Beacons of one sender reach a receiver in publication order (reliable QoS, one writer), so the
 n-th beacon of agent j for tick t is its round n. Inboxes are sorted by id, so the float sums are
 the same whatever order messages arrive in.
 
 Late and missing messages (each phase waits at most `phase_deadline_s`, then falls back; every
 fallback is counted and reported on /diagnostics):
+  state missing            observe with the states that came (timeout_state); an agent not heard
+                           this tick is shown at its last known cell (stale_state)
   round-r beacon missing   elect with the beacons that came (timeout_beacon); a cell whose agent
                            stays silent in round 0 is marked silent and not waited for in later
                            ticks while an agent stands there (a dead AGV stays put), until a beacon
