@@ -82,27 +82,6 @@ class AgentNode:
             self._read_goal()
         self.router.tick(core, tp)
 
-    def _on_obs(self, raw: bytes) -> None:
-        """An observation made by the sim (its debug topic, `publish_obs`), for an agent fed that way."""
-        from pico_msgs_py import Expect, Observation, SchemaError
-        from pico_msgs_py.cdr import CDRError, read_multiarray
-
-        core = self.core
-        try:
-            obs = Observation.from_msg(read_multiarray(raw), Expect(agent=self.cfg.id, n_agents=self.cfg.n_agents or None))
-        except SchemaError as e:
-            core.counters[f"obs_{e.reason}"] += 1
-            return
-        except CDRError:
-            core.counters["obs_malformed"] += 1
-            return
-        except Exception:  # noqa: BLE001 - a bad message never stops the agent
-            core.counters["obs_error"] += 1
-            return
-        if self.goal_fresh or obs.episode != core.episode:
-            self._read_goal()
-        self.router.observation(core, obs)
-
     def _read_goal(self) -> None:
         from pico_msgs_py import CellPose, SchemaError
 
