@@ -23,3 +23,4 @@
     executor: events          # events (EventsExecutor) | single
     shield: false             # choose the joint action from the agents' intents (sim/pibt.py); agents need shield: true
     shield_beta: 3.0          # the shield's weight of the distance to go against the policy's logits
+    recorders: 0              # bag recorders (pico run --bag): wait for their subscriptions before tick 0

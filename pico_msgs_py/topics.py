@@ -136,3 +136,14 @@ def topic_table() -> str:
         rows.append(f"| `{t.name}`{when} | {t.type_name} | {_qos_words(t.qos)} | {t.schema} | "
                     f"{t.publisher} | {t.subscribers} |")
     return "\n".join(rows)
+
+
+def run_topics(n_agents: int, *, shield: bool, coordinate: bool) -> list[tuple[str, TopicSpec]]:
+    """Every topic of a run with `n_agents` agents in that mode, resolved: (name, spec), in TOPICS' order."""
+    mode = {"shield off": not shield, "shield on": shield, "coordinate on": coordinate}
+    out = []
+    for spec in TOPICS:
+        if spec.only_when and not mode[spec.only_when]:
+            continue
+        out += [(spec.resolve(i), spec) for i in range(n_agents)] if "<id>" in spec.name else [(spec.name, spec)]
+    return out

@@ -16,12 +16,12 @@ import models.commands.export
 import models.commands.train
 import pico_ros.commands.bench
 import pico_ros.commands.demo
+import pico_ros.commands.replay
 import pico_ros.commands.run
 import sim.commands.eval
 import sim.commands.gen
 import sim.commands.plan
 import sim.commands.plot
-import sim.commands.replay
 from models.planners import register as register_learned_planners
 
 # command -> module, in the order a user meets them.
@@ -29,7 +29,7 @@ COMMANDS = {
     "demo": pico_ros.commands.demo,
     "gen": sim.commands.gen,
     "eval": sim.commands.eval,
-    "replay": sim.commands.replay,
+    "replay": pico_ros.commands.replay,
     "plot": sim.commands.plot,
     "plan": sim.commands.plan,
     "bench": pico_ros.commands.bench,

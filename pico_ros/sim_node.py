@@ -69,10 +69,15 @@ class SimConfig:
     # joint action from the agents' intents (sim/pibt.py), moves ranked with the distance weight.
     shield: bool = Settings().shield
     shield_beta: float = Settings().shield_beta
+    # Bag recorders in the run (pico run --bag): before tick 0 the sim also waits until each has
+    # subscribed to every topic it publishes, so a bag holds the whole run from tick 0.
+    recorders: int = 0
 
     def __post_init__(self):
         if bool(self.map) != bool(self.scen):
             raise ConfigError("map and scen go together: give both or neither")
+        if self.recorders < 0:
+            raise ConfigError(f"recorders must be >= 0, got {self.recorders}")
         for name in ("episodes", "size", "max_steps", "fov"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -240,12 +245,18 @@ class SimNode:
             self.executor.spin_once(timeout_sec=min(left, 0.05))
 
     def wait_for_agents(self) -> list[int]:
-        """Wait until every agent's obs and cmd topics are matched; return the ids still missing."""
+        """Wait until every agent's obs and cmd topics are matched (and the recorders, if any, have
+        subscribed to all the sim's topics); return the ids still missing."""
         end = time.monotonic() + self.cfg.start_timeout_s
+        rec = self.cfg.recorders
+        others = [self.pub_clock, self.pub_diag, self.pub_markers, *self.pub_pose, *self.pub_goal]
         while True:
-            missing = [i for i in range(self.n) if self.pub_obs[i].get_subscription_count() == 0
+            missing = [i for i in range(self.n) if self.pub_obs[i].get_subscription_count() < 1 + rec
                        or self.sub_cmd[i].get_publisher_count() == 0]
-            if not missing or time.monotonic() >= end or self.stop_requested:
+            recorded = all(p.get_subscription_count() >= rec for p in others)
+            if (not missing and recorded) or time.monotonic() >= end or self.stop_requested:
+                if not recorded:
+                    self.log.warning("starting before the bag recorder subscribed to every topic")
                 return missing
             self._spin(0.05)
 
@@ -375,7 +386,8 @@ class SimNode:
         }
         message = f"episode {self.episode} step {env.t}"
         if final is not None:
-            values.update({k: final[k] for k in ("SR", "MS", "CR", "SOC") if k in final})
+            # every field of the episode's record (sim.metrics.FIELDS): `pico replay --bag` reads them
+            values.update({k: final[k] for k in ("SR", "MS", "CR", "SOC", "OOB", "moves") if k in final})
             values["done"] = 1
             message = f"episode {self.episode} finished: SR={final['SR']:.0f} MS={final['MS']}"
         m = Metrics("pico_sim", self.episode, self.tick, values, 0, message)

@@ -7,6 +7,10 @@ own (pico_ros.env; PICO_ROS_FLEET=1 keeps the ROS defaults). Children get their 
 terminal's Ctrl-C reaches only this process, which then stops them in order by pid: SIGINT to the
 sim (it writes the episodes so far), then to the agents, then SIGKILL to any still alive after
 the grace period.
+
+With `--bag DIR` a recorder node (pico_ros.recorder) starts first and stops last: it subscribes
+to every topic of the run, the sim waits for it before tick 0, and DIR becomes a rosbag2 bag in
+MCAP of the whole run (`pico replay --bag DIR` prints the run's table from it).
 """
 from __future__ import annotations
 
@@ -47,6 +51,8 @@ def add_arguments(p):
     p.add_argument("--cmd-deadline", type=float, default=1.0, help="sim: seconds to wait for the commands of a tick")
     p.add_argument("--phase-deadline", type=float, default=0.3, help="agents: seconds a protocol phase waits for peers")
     p.add_argument("--timeout", type=float, default=0.0, help="stop the run after this many seconds (0: none)")
+    p.add_argument("--bag", default="", help="record every topic of the run into this new folder: a rosbag2 "
+                                            "bag in MCAP (ros2 bag info/play, Foxglove; pico replay --bag)")
     p.add_argument("--logs", default="", help="folder for the children's logs and stats (default: a temp folder)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
 
@@ -168,6 +174,8 @@ class Job:
     phase_deadline: float = 0.3
     timeout: float = 0.0  # stop after this many seconds (0: none)
     start_timeout: float = 120.0
+    bag: str = ""          # record the run into this rosbag2 folder (pico_ros.recorder); "": none
+    bag_data: dict = field(default_factory=dict)  # the bag's custom_data
 
 
 @dataclass
@@ -211,12 +219,43 @@ def sim_argv(job: Job) -> list[str]:
             "-p", f"map:={job.map_path}", "-p", f"scen:={job.scen_path}", "-p", f"agents:={job.n_agents}",
             "-p", f"episodes:={job.episodes}", "-p", f"max_steps:={job.max_steps}",
             "-p", f"results:={job.log_dir / 'sim.json'}", "-p", f"cmd_deadline_s:={float(job.cmd_deadline)}",
-            "-p", f"start_timeout_s:={float(job.start_timeout)}"] + (
+            "-p", f"start_timeout_s:={float(job.start_timeout)}", "-p", f"recorders:={1 if job.bag else 0}"] + (
         ["-p", "shield:=true", "-p", f"shield_beta:={float(job.settings.shield_beta)}"] if job.settings.shield else [])
 
 
+def recorder_argv(job: Job) -> list[str]:
+    from pico_msgs_py.topics import run_topics
+
+    run = run_topics(job.n_agents, shield=job.settings.shield, coordinate=job.settings.coordinate)
+    names = [n for n, _ in run]
+    # the agents' publishers it must have matched before the sim starts: one per own topic, all on a shared one
+    pubs = [f"{n}={1 if '<id>' in spec.name else job.n_agents}" for n, spec in run if spec.publisher.startswith("agent")]
+    custom = [f"{k}={v}" for k, v in job.bag_data.items()]
+    return [sys.executable, "-m", "pico_ros.recorder", "--ros-args", "-p", f"bag:={job.bag}",
+            "-p", f"ready_file:={job.log_dir / 'recorder.ready'}", "-p", f"topics:={_str_list(names)}",
+            "-p", f"publishers:={_str_list(pubs)}"] + (
+        ["-p", f"custom_data:={_str_list(custom)}"] if custom else [])
+
+
+def _str_list(xs) -> str:
+    return "[" + ",".join("'" + str(x).replace("'", "''") + "'" for x in xs) + "]"  # a YAML list of strings
+
+
+def _recorder_ready(job: Job, kids: "Children", stop: dict, say) -> bool:
+    """Wait until the bag recorder has matched the agents' publishers (then nothing of tick 0 is lost)."""
+    ready, rec = job.log_dir / "recorder.ready", kids.procs["recorder"]
+    end = time.monotonic() + job.start_timeout
+    while not ready.exists():
+        agents_gone = all(p.poll() is not None for n, p in kids.procs.items() if n.startswith("agents"))
+        if rec.poll() is not None or agents_gone or time.monotonic() > end or stop["sig"] is not None:
+            say(f"pico run: the bag recorder is not ready (exit {rec.poll()}); its log:\n{kids.log_tail('recorder')}")
+            return False
+        time.sleep(0.05)
+    return True
+
+
 def run_job(job: Job, env: dict, say=print, on_poll=None) -> JobResult:
-    """Start the agents, then the sim; wait for the sim to finish (or a signal, or the timeout);
+    """Start the recorder (with a bag), the agents, then the sim; wait for the sim to finish (or a signal, or the timeout);
     stop everything by pid. on_poll(children) runs every POLL_S meanwhile (the benchmark samples
     CPU and memory there)."""
     job.log_dir.mkdir(parents=True, exist_ok=True)
@@ -231,10 +270,14 @@ def run_job(job: Job, env: dict, say=print, on_poll=None) -> JobResult:
     t0 = time.perf_counter()
     sim = None
     try:
+        if job.bag:  # first, so that it has subscribed before anyone publishes
+            kids.start("recorder", recorder_argv(job))
         names = []
         for k, ids in enumerate(job.groups):
             names.append(f"agents{k}")
             kids.start(names[-1], agent_argv(job, k, ids))
+        if job.bag and not _recorder_ready(job, kids, stop, say):
+            raise _NoRecorder
         sim = kids.start("sim", sim_argv(job))
         done = 0
         while sim.poll() is None and stop["sig"] is None:
@@ -254,9 +297,16 @@ def run_job(job: Job, env: dict, say=print, on_poll=None) -> JobResult:
             time.sleep(POLL_S)
         if stop["sig"] is not None:
             say("pico run: stopping (signal)")
+    except _NoRecorder:
+        pass
     finally:
-        kids.stop(["sim"])  # the sim first: it writes the episodes finished so far
-        kids.stop()         # then the agents: they write their stats on SIGINT
+        agents = [n for n in kids.procs if n.startswith("agents")]
+        if "sim" in kids.procs:
+            kids.stop(["sim"])  # the sim first: it writes the episodes finished so far
+        if agents:
+            kids.stop(agents)   # then the agents: they write their stats on SIGINT
+        if "recorder" in kids.procs:
+            kids.stop(["recorder"])  # last: it has had every message; it writes the bag's metadata
         for s, h in old.items():
             signal.signal(s, h)
     wall = time.perf_counter() - t0
@@ -267,6 +317,10 @@ def run_job(job: Job, env: dict, say=print, on_poll=None) -> JobResult:
         say(f"pico run: the sim wrote no results (exit {sim.returncode if sim else None}); its log:\n"
             f"{kids.log_tail('sim', 30)}")
     return JobResult(sim_out, stats, wall, stop["sig"], sim.returncode if sim else None)
+
+
+class _NoRecorder(Exception):
+    """--bag was asked for and the recorder never got ready: the sim is not started."""
 
 
 def _report_progress(sim_json: Path, done: int, total: int, say) -> int:
@@ -299,6 +353,8 @@ def run(args) -> int:
     inst = load_instance(map_path, scen_path, args.agents or None)
     if args.episodes < 1:
         raise SystemExit("pico run: --episodes must be >= 1")
+    if args.bag and Path(args.bag).exists():
+        raise SystemExit(f"pico run: --bag {args.bag} exists; give a new folder")
     model = args.model or default_model()
     if not Path(model).is_file():
         raise SystemExit(f"pico run: model {model} not found (train one, or `pico export --random-init`)")
@@ -308,10 +364,17 @@ def run(args) -> int:
                   model, Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-run-")),
                   episodes=args.episodes, max_steps=args.max_steps, rounds_per_step=args.rounds_per_step,
                   settings=chosen, preset=preset, cmd_deadline=args.cmd_deadline,
-                  phase_deadline=args.phase_deadline, timeout=args.timeout)
+                  phase_deadline=args.phase_deadline, timeout=args.timeout, bag=args.bag)
         agent_config(job)
     except (AgentConfigError, ValueError) as e:
         raise SystemExit(f"pico run: {e}") from None
+    if job.bag:
+        from sim.evaluate import cell_of
+
+        cell = cell_of(inst, map_path)
+        job.bag_data = {"pico.size": cell.size, "pico.agents": cell.agents, "pico.density": cell.density,
+                        "pico.instance": f"{map_path.parent.name}/{map_path.name}", "pico.preset": preset,
+                        "pico.overrides": json.dumps(overrides, sort_keys=True)}
     env = child_env()
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
     print(f"pico run: {settings.describe(preset, overrides)}", flush=True)
@@ -338,6 +401,12 @@ def run(args) -> int:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(res, indent=1))
         print(f"results written to {out}")
+    if args.bag:
+        if (Path(args.bag) / "metadata.yaml").is_file():
+            print(f"bag written to {args.bag} (pico replay --bag {args.bag}; ros2 bag info {args.bag})")
+        else:
+            print(f"pico run: the bag recorder wrote no metadata.yaml; its log:\n{Children(env, job.log_dir).log_tail('recorder')}",
+                  file=sys.stderr)
     if args.gif:
         from pico_ros.gif import render_episode
 

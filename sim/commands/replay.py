@@ -7,10 +7,10 @@ import sys
 HELP = "validate a solution (paths JSON) against a map+scen and print its metrics as JSON"
 
 
-def add_arguments(p):
-    p.add_argument("--map", required=True)
-    p.add_argument("--scen", required=True)
-    p.add_argument("--paths", required=True, help="JSON with `paths`: per agent a list of [x, y]")
+def add_arguments(p, required: bool = True):
+    p.add_argument("--map", required=required)
+    p.add_argument("--scen", required=required)
+    p.add_argument("--paths", required=required, help="JSON with `paths`: per agent a list of [x, y]")
     p.add_argument("--agents", type=int, default=None, help="use the first N agents of the scen")
     p.add_argument("--rules", default="pico", choices=["pico", "simultaneous"])
     p.add_argument("--max-steps", type=int, default=256)
