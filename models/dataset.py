@@ -56,7 +56,7 @@ class SampleConfig:
     # "effect": a move the pico rules block this step (a follow of a higher-id agent) is labelled
     # stay, what it did; "intent": the expert's planned move. Agents cannot see ids, so either label
     # is noisy for follows: "effect" makes crowds wait, "intent" makes agents push into occupied
-    # cells (tried in this session: worse, see models/README.md), so "effect" is the default.
+    # cells (tried in this session: worse, see docs/training.md), so "effect" is the default.
     labels: str = "effect"
     conflicts: str = "primal"  # ODrM* conflict rules (sim.odrmstar) for the expert
 

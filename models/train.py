@@ -60,7 +60,7 @@ class TrainConfig:
     valid_coef: float = 0.0
     # Weight of the action CE on "stuck" agent-steps: off the goal and not moved for the last
     # `stuck_after` steps. The greedy policy's failures are agents that stop short of their goal
-    # for good while the expert's label there says move (models/README.md); 1 = plain cloning.
+    # for good while the expert's label there says move (docs/training.md); 1 = plain cloning.
     stuck_weight: float = 1.0
     stuck_after: int = 10
     lr: float = 1e-3

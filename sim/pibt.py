@@ -1,6 +1,6 @@
 """A collision shield for learned policies: PIBT over each agent's ranked moves (CS-PIBT).
 
-The greedy PICO policy fails in two ways (models/README.md): agents bump into each other (the
+The greedy PICO policy fails in two ways (docs/training.md): agents bump into each other (the
 paper's CA) and agents stop short of their goals for good, each waiting for another to move. A
 shield keeps the policy's preferences but chooses the joint action with Priority Inheritance with
 Backtracking (Okumura et al. 2019), as Veerapaneni et al. (ICAPS 2024, "Improving learnt local
@@ -44,7 +44,7 @@ KEPT_EMPTY = -1  # in `taken`: a cell left empty this step (its holder leaves, i
 @dataclass(frozen=True)
 class ShieldConfig:
     # weight of the BFS distance against the policy's logits; 3 was best on the validation suite
-    # (models/README.md: 0.5 / 1 / 2 / 3 / 4 / 8 gave 912 / 1056 / 1180 / 1216 / 1204 / 1200)
+    # (docs/training.md: 0.5 / 1 / 2 / 3 / 4 / 8 gave 912 / 1056 / 1180 / 1216 / 1204 / 1200)
     beta: float = 3.0
     max_depth: int = 512    # longest push chain (deeper asks fail, so the recursion stays bounded)
 

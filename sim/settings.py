@@ -48,7 +48,7 @@ class Settings:
 
     mask: bool = setting(False, "valid-action masking (off in the paper's harness)")
     # The greedy policy's failures are agents that stop short of their goals for good
-    # (models/README.md); the rule uses only the agent's own position history and observation.
+    # (docs/training.md); the rule uses only the agent's own position history and observation.
     unstick: int = setting(0, "an agent off its goal that has not moved for K ticks takes its best valid move "
                               "(0: off)", metavar="K")
     # PIBT over every agent's ranked moves (sim.pibt), so no move bumps; it needs the whole joint
@@ -110,7 +110,7 @@ class Settings:
 PRESETS = {
     # The paper's test harness: greedy argmax of the logits, nothing else.
     "paper": Settings(),
-    # The recommended decentralised setting, chosen on the validation suite (models/README.md):
+    # The recommended decentralised setting, chosen on the validation suite (docs/training.md):
     # local coordination with its rules; collision-free without a central node.
     "fleet": Settings(coordinate=True, unstick=10, yield_after=5, goal_bias=3.0, make_way=True,
                       learn_distance=True),

@@ -55,7 +55,7 @@ def test_bench_model_eval_smoke():
 @pytest.mark.skipif(not SUITE.is_dir(), reason="benchmark suite not present")
 def test_learn_distance_unwinds_a_livelock_of_the_shipped_model():
     """32agents_density0/id31: with the coordinated setting but without learn_distance, two agents
-    next to a goal loop every 9 ticks until the step limit (models/README.md); with it, solved."""
+    next to a goal loop every 9 ticks until the step limit (docs/training.md); with it, solved."""
     import numpy as np
 
     from models.policy import PicoPolicy, PolicyConfig
