@@ -43,7 +43,8 @@ def results_table() -> str:
     block = json.loads(CARD.read_text())[RESULTS_BLOCK]
     cells = {(c["agents"], c["density"]): c for c in block["cells"]}
     head = " | ".join(f"d={d:g}" for d in DENSITIES)
-    rows = [f"| agents | SR {head} | paper's PICO SR | MS (d=0 / .1 / .2 / .3) |", "|---|" + "---|" * len(DENSITIES) + "---|---|"]
+    rows = [f"| agents | SR {head} | paper's PICO SR | MS (d=0 / .1 / .2 / .3) |",
+            "|---|" + "---|" * len(DENSITIES) + "---|---|"]
     for n in sorted(PAPER_SR):
         sr = " | ".join(f"{cells[(n, d)]['SR']:g}" for d in DENSITIES)
         ms = " / ".join(f"{cells[(n, d)]['MS']:.0f}" for d in DENSITIES)

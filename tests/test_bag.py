@@ -85,7 +85,8 @@ def recorded(tmp_path_factory, ros_environ):
     map_path, _ = save_instance(inst, tmp, "bag6")
     bag, out = tmp / "run_bag", tmp / "run.json"
     cmd = [sys.executable, "-m", "pico_ros.cli", "run", "--map", str(map_path), "--episodes", str(EPISODES),
-           "--max-steps", "12", "--model", str(model), "--bag", str(bag), "--json", str(out), "--gif", "",
+           "--max-steps", "12", "--model", str(model), "--preset", "fleet", "--bag", str(bag), "--json", str(out),
+           "--gif", "",
            "--cmd-deadline", "10", "--timeout", "240", "--logs", str(tmp / "logs")]
     p = subprocess.run(cmd, env=dict(ros_environ), capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert p.returncode == 0, p.stdout + p.stderr

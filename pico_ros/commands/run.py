@@ -405,8 +405,8 @@ def run(args) -> int:
         if (Path(args.bag) / "metadata.yaml").is_file():
             print(f"bag written to {args.bag} (pico replay --bag {args.bag}; ros2 bag info {args.bag})")
         else:
-            print(f"pico run: the bag recorder wrote no metadata.yaml; its log:\n{Children(env, job.log_dir).log_tail('recorder')}",
-                  file=sys.stderr)
+            log = Children(env, job.log_dir).log_tail("recorder")
+            print(f"pico run: the bag recorder wrote no metadata.yaml; its log:\n{log}", file=sys.stderr)
     if args.gif:
         from pico_ros.gif import render_episode
 
