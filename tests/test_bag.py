@@ -189,3 +189,18 @@ def test_the_rviz_config_is_the_generated_one_and_shows_the_runs_topics():
     assert set(shown) == {"/map", "/pico/markers"} | {f"/agv_{i}/{k}" for i in range(AGENTS) for k in ("pose", "goal")}
     assert shown["/map"]["Durability Policy"] == "Transient Local"  # else a late RViz never gets the map
     assert shown["/agv_0/pose"]["Reliability Policy"] == "Best Effort"  # as the sim publishes them
+
+
+def test_bag_type_hashes_are_those_of_the_installed_types(recorded, ros_probe):
+    """`ros2 bag play` and Foxglove match a topic's type by its RIHS01 hash: the bag's (from the
+    rosbags type store) must be the one rclpy's own publishers announce."""
+    meta = yaml.safe_load((recorded["bag"] / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    in_bag = {t["topic_metadata"]["type"]: t["topic_metadata"]["type_description_hash"]
+              for t in meta["topics_with_message_count"]}
+    for k, spec in enumerate({s.type_name: s for s in topics.TOPICS}.values()):
+        name = f"/hash_probe_{k}"
+        ros_probe.node.create_publisher(spec.msg_type, name, spec.qos)
+        (info,) = ros_probe.node.get_publishers_info_by_topic(name)
+        if spec.type_name in in_bag:
+            assert in_bag[spec.type_name] == "RIHS01_" + bytes(info.topic_type_hash.value).hex(), spec.type_name
+    assert len(in_bag) >= 7
