@@ -26,3 +26,4 @@
     publish_obs: false        # also send each agent the sim's observation (/agv_<id>/obs, debug; the agents observe themselves)
     delay_prob: 0.0           # a move starts late with this probability per agent and tick (sim/delays.py; LoRR 2026: 0.02)
     delay_max: 5              # a late move waits 1..delay_max ticks
+    recorders: 0              # bag recorders (pico run --bag): wait for their subscriptions before tick 0

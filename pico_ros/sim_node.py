@@ -81,10 +81,15 @@ class SimConfig:
     publish_obs: bool = False    # also send each agent the observation made here (/agv_<id>/obs, debug)
     delay_prob: float = 0.0      # a move starts late with this probability per agent and tick (sim/delays.py)
     delay_max: int = 5           # by 1..delay_max ticks
+    # Bag recorders in the run (pico run --bag): before tick 0 the sim also waits until each has
+    # subscribed to every topic it publishes, so a bag holds the whole run from tick 0.
+    recorders: int = 0
 
     def __post_init__(self):
         if bool(self.map) != bool(self.scen):
             raise ConfigError("map and scen go together: give both or neither")
+        if self.recorders < 0:
+            raise ConfigError(f"recorders must be >= 0, got {self.recorders}")
         for name in ("episodes", "size", "max_steps", "fov"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -263,13 +268,20 @@ class SimNode:
             self.executor.spin_once(timeout_sec=min(left, 0.05))
 
     def wait_for_agents(self) -> list[int]:
-        """Wait until every agent's tick and cmd topics are matched; return the ids still missing."""
+        """Wait until every agent's tick and cmd topics are matched (and the recorders, if any, have
+        subscribed to all the sim's topics); return the ids still missing."""
         end = time.monotonic() + self.cfg.start_timeout_s
+        rec = self.cfg.recorders
+        others = [self.pub_clock, self.pub_diag, self.pub_markers, *self.pub_pose, *self.pub_goal]
         while True:
+            # (an agent fed with the sim's own observations, publish_obs, counts as connected too)
             missing = [i for i in range(self.n) if self.sub_cmd[i].get_publisher_count() == 0
-                       or (self.pub_tick[i].get_subscription_count() == 0
-                           and not (self.pub_obs and self.pub_obs[i].get_subscription_count()))]
-            if not missing or time.monotonic() >= end or self.stop_requested:
+                       or (self.pub_tick[i].get_subscription_count() < 1 + rec
+                           and not (self.pub_obs and self.pub_obs[i].get_subscription_count() >= 1 + rec))]
+            recorded = all(p.get_subscription_count() >= rec for p in others)
+            if (not missing and recorded) or time.monotonic() >= end or self.stop_requested:
+                if not recorded:
+                    self.log.warning("starting before the bag recorder subscribed to every topic")
                 return missing
             self._spin(0.05)
 
@@ -410,7 +422,8 @@ class SimNode:
         }
         message = f"episode {self.episode} step {env.t}"
         if final is not None:
-            values.update({k: final[k] for k in ("SR", "MS", "CR", "SOC") if k in final})
+            # every field of the episode's record (sim.metrics.FIELDS): `pico replay --bag` reads them
+            values.update({k: final[k] for k in ("SR", "MS", "CR", "SOC", "OOB", "moves") if k in final})
             values["done"] = 1
             message = f"episode {self.episode} finished: SR={final['SR']:.0f} MS={final['MS']}"
         m = Metrics("pico_sim", self.episode, self.tick, values, 0, message)
