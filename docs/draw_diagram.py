@@ -27,10 +27,10 @@ def _when(name: str) -> str:
 
 # (from, to, topics): every topic of t.TOPICS appears once at least.
 EDGES = [
-    ("sim", "agents", [t.MAP, t.CLOCK, "/agv_<id>/obs", "/agv_<id>/goal"]),
+    ("sim", "agents", [t.MAP, t.CLOCK, "/agv_<id>/tick", "/agv_<id>/goal"]),
     ("agents", "sim", ["/agv_<id>/cmd", "/agv_<id>/intent", t.CLUSTER + " (roles, for the markers)"]),
-    ("agents", "agents", [t.BEACONS, t.CLUSTER, t.BROADCAST, t.CLAIMS]),
-    ("sim", "tools", ["/agv_<id>/pose", "/agv_<id>/goal", t.MAP, t.MARKERS, t.DIAGNOSTICS]),
+    ("agents", "agents", [t.STATES, t.BEACONS, t.CLUSTER, t.BROADCAST, t.CLAIMS]),
+    ("sim", "tools", ["/agv_<id>/pose", "/agv_<id>/goal", t.MAP, t.MARKERS, t.DIAGNOSTICS, "/agv_<id>/obs"]),
     ("agents", "tools", [t.DIAGNOSTICS]),
     ("bus", "recorder", ["every topic of the run"]),
 ]
@@ -66,9 +66,9 @@ def draw(out: Path) -> Path:
     ax.text(6.5, 7.35, "pico run: one ROS 2 domain on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST)",
             ha="center", fontsize=12, weight="bold")
     _box(ax, 0.3, 3.2, 3.2, 2.6, "sim process", "pico_ros.sim_node\nnode /pico_sim\n\nmap, step rules,\n"
-         "observations,\nmetrics, shield", "#dbe9f6")
+         "late moves,\nmetrics, shield", "#dbe9f6")
     _box(ax, 8.6, 3.2, 4.1, 2.6, "agent processes (--procs)", "pico_ros.agent_host\nnodes /agv_<id>/pico_agent\n"
-         "one model per process\n\nencode, CBRP election,\nmessages, decide", "#e2f0d9")
+         "one model per process\n\nobserve, encode, CBRP,\nmessages, decide", "#e2f0d9")
     _box(ax, 0.3, 0.3, 3.9, 1.9, "tools", "RViz (params/pico.rviz)\nros2 topic / bag, Foxglove\n"
          "rclpy graph API", "#fbe5d6")
     _box(ax, 8.6, 0.3, 4.1, 1.9, "recorder (pico run --bag)", "pico_ros.recorder\nnode /pico_recorder\n"

@@ -520,9 +520,13 @@ class AgentCore:
                 self.counters["spoofed"] += 1  # a claim from another cell than the sender's beacon
             claims.append((j, *self.peers[j], 0, self.buf.beacons[j][0].priority))  # it stands there...
             silent.append((j, self.peers[j], 1))  # ... or is on its way to any cell next to it
-        for j in sorted(self.peers):  # a state that did not come: it may be in a late move anywhere next to it
-            if j not in self.buf.states and self.buf.claims.get(j) is not None:
-                silent.append((j, self.peers[j], 1))
+        if self.state_tick == self.tick:  # this tick was perceived here (on_tick), from the states
+            for j in sorted(self.peers):  # a state that did not come: it may be in a late move next to it
+                if j not in self.buf.states and self.buf.claims.get(j) is not None:
+                    silent.append((j, self.peers[j], 1))
+            for j, (cell, _, t) in sorted(self.known.items()):  # shown where last heard: it may be anywhere
+                if t < self.tick and j not in self.peers:       # it could have gone since, one move more
+                    silent.append((j, cell, self.tick - t + 1))
         taken = {self.pos} | set(self.peers.values())
         for k, cell in enumerate(sorted(self.occupied - taken)):  # in view but silent: the same
             claims.append((-1 - k, *cell, 0, 0.0))
