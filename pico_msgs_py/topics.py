@@ -146,9 +146,9 @@ def topic_table() -> str:
     return "\n".join(rows)
 
 
-def run_topics(n_agents: int, *, shield: bool, coordinate: bool) -> list[tuple[str, TopicSpec]]:
+def run_topics(n_agents: int, *, shield: bool, coordinate: bool, publish_obs: bool = False) -> list[tuple[str, TopicSpec]]:
     """Every topic of a run with `n_agents` agents in that mode, resolved: (name, spec), in TOPICS' order."""
-    mode = {"shield off": not shield, "shield on": shield, "coordinate on": coordinate}
+    mode = {"shield off": not shield, "shield on": shield, "coordinate on": coordinate, "publish_obs on": publish_obs}
     out = []
     for spec in TOPICS:
         if spec.only_when and not mode[spec.only_when]:

@@ -24,9 +24,11 @@ N, EPISODES = 3, 2
 
 def test_run_topics_follow_the_mode():
     names = [n for n, _ in topics.run_topics(2, shield=False, coordinate=False)]
-    assert names == ["/map", "/clock", "/agv_0/obs", "/agv_1/obs", "/agv_0/pose", "/agv_1/pose", "/agv_0/goal",
-                     "/agv_1/goal", "/agv_0/cmd", "/agv_1/cmd", "/pico/beacons", "/pico/cluster", "/pico/broadcast",
-                     "/diagnostics", "/pico/markers"]
+    assert names == ["/map", "/clock", "/agv_0/tick", "/agv_1/tick", "/agv_0/pose", "/agv_1/pose", "/agv_0/goal",
+                     "/agv_1/goal", "/agv_0/cmd", "/agv_1/cmd", "/pico/states", "/pico/beacons", "/pico/cluster",
+                     "/pico/broadcast", "/diagnostics", "/pico/markers"]
+    assert {n for n, _ in topics.run_topics(2, shield=False, coordinate=False, publish_obs=True)} - set(names) == \
+        {"/agv_0/obs", "/agv_1/obs"}
     shielded = {n for n, _ in topics.run_topics(2, shield=True, coordinate=False)}
     assert shielded - set(names) == {"/agv_0/intent", "/agv_1/intent"} and "/agv_0/cmd" not in shielded
     assert {n for n, _ in topics.run_topics(2, shield=False, coordinate=True)} - set(names) == {"/pico/claims"}
@@ -118,9 +120,9 @@ def test_bag_metadata_lists_every_topic_of_the_run_with_its_count(recorded):
     want = {"/map": EPISODES, "/clock": sum(ticks) + EPISODES, "/pico/markers": sum(ticks) + EPISODES}
     for i in range(N):
         want |= {f"/agv_{i}/goal": EPISODES, f"/agv_{i}/pose": sum(ticks) + EPISODES,
-                 f"/agv_{i}/obs": sum(ticks), f"/agv_{i}/cmd": sum(ticks)}
+                 f"/agv_{i}/tick": sum(ticks), f"/agv_{i}/cmd": sum(ticks)}
     assert {n: count[n] for n in want} == want
-    assert min(count[n] for n in ("/pico/beacons", "/pico/cluster", "/pico/claims")) >= N * sum(ticks)
+    assert min(count[n] for n in ("/pico/states", "/pico/beacons", "/pico/cluster", "/pico/claims")) >= N * sum(ticks)
     assert meta["message_count"] == sum(count.values())
     (offered,) = listed["/map"]["topic_metadata"]["offered_qos_profiles"]  # the sim's latched map
     assert (offered["reliability"], offered["durability"]) == ("reliable", "transient_local")
