@@ -524,9 +524,9 @@ class AgentCore:
             for j in sorted(self.peers):  # a state that did not come: it may be in a late move next to it
                 if j not in self.buf.states and self.buf.claims.get(j) is not None:
                     silent.append((j, self.peers[j], 1))
-            for j, (cell, _, t) in sorted(self.known.items()):  # shown where last heard: it may be anywhere
-                if t < self.tick and j not in self.peers:       # it could have gone since, one move more
-                    silent.append((j, cell, self.tick - t + 1))
+            for j, (cell, _, t) in sorted(self.known.items()):  # heard of but not a peer this tick (its
+                if j not in self.peers:                         # state came late or is old): anywhere it
+                    silent.append((j, cell, self.tick - t + 1))  # could have gone since, one move more
         taken = {self.pos} | set(self.peers.values())
         for k, cell in enumerate(sorted(self.occupied - taken)):  # in view but silent: the same
             claims.append((-1 - k, *cell, 0, 0.0))
