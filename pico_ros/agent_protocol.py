@@ -211,6 +211,7 @@ class AgentCore:
         self.occupied = cells
         self.silent &= cells
         self.peers: dict[int, tuple[int, int]] = {}
+        self.unseen: set = set()  # cells of beacons from agents our observation does not show
         self.heads: list[int] = []
         self.buf = self.bus.buffer(self.tick)
         self.buf.join(self)
@@ -341,6 +342,7 @@ class AgentCore:
             return  # out of view: not ours to hear
         if cell not in self.occupied:
             self.counters["spoofed"] += 1  # no agent stands there in our observation
+            self.unseen.add(cell)  # not a peer; but a missing state is never permission (safe)
             return
         self.peers[sender] = cell
         self.silent.discard(cell)  # a silent agent speaks again (rejoined)
@@ -524,6 +526,8 @@ class AgentCore:
             for j in sorted(self.peers):  # a state that did not come: it may be in a late move next to it
                 if j not in self.buf.states and self.buf.claims.get(j) is not None:
                     silent.append((j, self.peers[j], 1))
+            for k, cell in enumerate(sorted(self.unseen)):  # a beacon from a cell our observation shows empty
+                silent.append((-1000 - k, cell, 1))
             for j, (cell, _, t) in sorted(self.known.items()):  # heard of but not a peer this tick (its
                 if j not in self.peers:                         # state came late or is old): anywhere it
                     silent.append((j, cell, self.tick - t + 1))  # could have gone since, one move more
