@@ -1,6 +1,7 @@
 //! pico_native: the compiled core of PICO-ROS (Python module built with PyO3 and maturin).
 //!
-//! `distance_maps(grid, goals)`, `odrmstar(grid, starts, goals, eps, time_limit, memory_mb)` and
+//! `distance_maps(grid, goals)`, `odrmstar(grid, starts, goals, eps, time_limit, memory_mb)`,
+//! `lacam(grid, starts, goals, time_limit, seed, conflicts, memory_mb, anytime)` and
 //! `observe_into(grid, pos, goals, fov, out)`; they release the GIL while they compute, so
 //! Python threads run them in parallel.
 //! Cells are (row, col) int64 on the Python side; grids are bool, True = obstacle.
@@ -9,6 +10,7 @@
 
 mod colset;
 mod grid;
+mod lacam;
 mod mstar;
 mod observe;
 
@@ -117,19 +119,31 @@ fn odrmstar<'py>(
         return Err(PyValueError::new_err(format!("memory_mb must be positive, got {memory_mb}")));
     }
     let start_clock = Instant::now();
-    let conflicts = match conflicts {
-        "primal" => Conflicts::Primal,
-        "no_rotation" => Conflicts::NoRotation,
-        "id_order" => Conflicts::IdOrder,
-        other => {
-            return Err(PyValueError::new_err(format!(
-                "conflicts must be 'primal', 'no_rotation' or 'id_order', got {other:?}"
-            )))
-        }
-    };
+    let conflicts = parse_conflicts(conflicts)?;
     let g = to_grid(grid)?;
-    let starts = to_cells(&g, starts, "starts", true)?;
-    let goals = to_cells(&g, goals, "goals", true)?;
+    let (starts, goals) = to_agents(&g, starts, goals)?;
+    let w = g.w;
+    let n = starts.len();
+    let outcome = py.detach(|| {
+        let dist: Vec<Vec<i32>> = goals.iter().map(|&c| g.bfs(c as usize)).collect();
+        let policy = dist.iter().map(|d| g.policy(d)).collect();
+        let prob = Problem { grid: &g, conflicts, goals: goals.clone(), dist, policy };
+        let deadline = start_clock + Duration::from_secs_f64(time_limit);
+        mstar::plan(&prob, &starts, eps, deadline, (memory_mb * 1024.0 * 1024.0) as usize)
+    });
+    let (status, paths) = match outcome.result {
+        Ok(joint) => ("solved", Some(joint_paths(py, &joint, n, w)?)),
+        Err(Fail::Timeout) => ("timeout", None),
+        Err(Fail::OutOfMemory) => ("out_of_memory", None),
+        Err(Fail::NoSolution) => ("no_solution", None),
+    };
+    Ok((status.to_string(), paths, outcome.expanded, outcome.peak_bytes))
+}
+
+/// Starts and goals: (N, 2) free cells each, as many starts as goals, no cell shared.
+fn to_agents(g: &Grid, starts: &Bound<'_, PyAny>, goals: &Bound<'_, PyAny>) -> PyResult<(Vec<Cell>, Vec<Cell>)> {
+    let starts = to_cells(g, starts, "starts", true)?;
+    let goals = to_cells(g, goals, "goals", true)?;
     if starts.len() != goals.len() {
         return Err(PyValueError::new_err(format!("{} starts but {} goals", starts.len(), goals.len())));
     }
@@ -145,33 +159,87 @@ fn odrmstar<'py>(
             }
         }
     }
-    let w = g.w;
-    let n = starts.len();
+    Ok((starts, goals))
+}
+
+/// One configuration per step -> (N, T+1, 2) int64 (row, col) numpy array.
+fn joint_paths<'py>(py: Python<'py>, joint: &[Vec<Cell>], n: usize, w: usize) -> PyResult<Bound<'py, PyAny>> {
+    let t = joint.len();
+    let mut flat = vec![0i64; n * t * 2];
+    for (s, coord) in joint.iter().enumerate() {
+        for (a, &c) in coord.iter().enumerate() {
+            flat[(a * t + s) * 2] = (c as usize / w) as i64;
+            flat[(a * t + s) * 2 + 1] = (c as usize % w) as i64;
+        }
+    }
+    let bytes: Vec<u8> = flat.iter().flat_map(|x| x.to_ne_bytes()).collect();
+    numpy_array(py, &bytes, "int64", &[n, t, 2])
+}
+
+fn parse_conflicts(conflicts: &str) -> PyResult<Conflicts> {
+    match conflicts {
+        "primal" => Ok(Conflicts::Primal),
+        "no_rotation" => Ok(Conflicts::NoRotation),
+        "id_order" => Ok(Conflicts::IdOrder),
+        other => Err(PyValueError::new_err(format!(
+            "conflicts must be 'primal', 'no_rotation' or 'id_order', got {other:?}"
+        ))),
+    }
+}
+
+/// Plans collision-free joint paths with LaCAM* (PIBT as its configuration generator; see
+/// lacam.rs). `conflicts` as for odrmstar; "id_order" plans run step for step under the
+/// id-order "pico" rules. Deterministic for a given `seed` unless the time limit cuts it.
+/// With `anytime` the search refines the first plan until `time_limit` (LaCAM*).
+///
+/// Returns (status, paths, nodes, peak_bytes): status is "solved", "timeout",
+/// "out_of_memory" or "no_solution" (proved: every reachable configuration was tried);
+/// paths is (N, T+1, 2) int64 (row, col) when solved, else None; nodes counts the distinct
+/// configurations reached.
+#[pyfunction]
+#[pyo3(signature = (grid, starts, goals, time_limit=10.0, seed=0, conflicts="id_order", memory_mb=2048.0, anytime=false))]
+#[pyo3(name = "lacam")]
+#[allow(clippy::too_many_arguments)]
+fn py_lacam<'py>(
+    py: Python<'py>,
+    grid: &Bound<'py, PyAny>,
+    starts: &Bound<'py, PyAny>,
+    goals: &Bound<'py, PyAny>,
+    time_limit: f64,
+    seed: u64,
+    conflicts: &str,
+    memory_mb: f64,
+    anytime: bool,
+) -> PyResult<(String, Option<Bound<'py, PyAny>>, u64, usize)> {
+    if !(time_limit > 0.0 && time_limit.is_finite()) {
+        return Err(PyValueError::new_err(format!("time_limit must be positive, got {time_limit}")));
+    }
+    if !(memory_mb > 0.0 && memory_mb.is_finite()) {
+        return Err(PyValueError::new_err(format!("memory_mb must be positive, got {memory_mb}")));
+    }
+    let start_clock = Instant::now();
+    let conflicts = parse_conflicts(conflicts)?;
+    let g = to_grid(grid)?;
+    let (starts, goals) = to_agents(&g, starts, goals)?;
+    let (n, w) = (starts.len(), g.w);
     let outcome = py.detach(|| {
         let dist: Vec<Vec<i32>> = goals.iter().map(|&c| g.bfs(c as usize)).collect();
-        let policy = dist.iter().map(|d| g.policy(d)).collect();
-        let prob = Problem { grid: &g, conflicts, goals: goals.clone(), dist, policy };
-        let deadline = start_clock + Duration::from_secs_f64(time_limit);
-        mstar::plan(&prob, &starts, eps, deadline, (memory_mb * 1024.0 * 1024.0) as usize)
+        let opt = lacam::Options {
+            conflicts,
+            seed,
+            deadline: start_clock + Duration::from_secs_f64(time_limit),
+            mem_cap: (memory_mb * 1024.0 * 1024.0) as usize,
+            anytime,
+        };
+        lacam::plan(&g, &starts, &goals, &dist, &opt)
     });
     let (status, paths) = match outcome.result {
-        Ok(joint) => {
-            let t = joint.len();
-            let mut flat = vec![0i64; n * t * 2];
-            for (s, coord) in joint.iter().enumerate() {
-                for (a, &c) in coord.iter().enumerate() {
-                    flat[(a * t + s) * 2] = (c as usize / w) as i64;
-                    flat[(a * t + s) * 2 + 1] = (c as usize % w) as i64;
-                }
-            }
-            let bytes: Vec<u8> = flat.iter().flat_map(|x| x.to_ne_bytes()).collect();
-            ("solved", Some(numpy_array(py, &bytes, "int64", &[n, t, 2])?))
-        }
+        Ok(joint) => ("solved", Some(joint_paths(py, &joint, n, w)?)),
         Err(Fail::Timeout) => ("timeout", None),
         Err(Fail::OutOfMemory) => ("out_of_memory", None),
         Err(Fail::NoSolution) => ("no_solution", None),
     };
-    Ok((status.to_string(), paths, outcome.expanded, outcome.peak_bytes))
+    Ok((status.to_string(), paths, outcome.nodes, outcome.peak_bytes))
 }
 
 /// PICO's observation channels of a batch (sim/observe.py): grid (B, H, W) bool, pos / goals
@@ -223,6 +291,7 @@ fn observe_into<'py>(
 fn pico_native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(distance_maps, m)?)?;
     m.add_function(wrap_pyfunction!(odrmstar, m)?)?;
+    m.add_function(wrap_pyfunction!(py_lacam, m)?)?;
     m.add_function(wrap_pyfunction!(observe_into, m)?)?;
     Ok(())
 }
