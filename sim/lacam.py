@@ -30,8 +30,9 @@ same input: same plan (unless the time limit cut the search).
 - "no_rotation": follows of any agent allowed but no rotation of three or more; `sequentialize`
   (sim.odrmstar) turns such a plan into one that runs under "pico";
 - "primal": vertex and swap conflicts only (runs under the "simultaneous" rules).
-`make_planner` is the `lacam` plan-then-execute planner of `pico eval` (under "pico" rules:
-"id_order" plans; under "simultaneous": "primal").
+`make_planner` is the `lacam` plan-then-execute planner of `pico eval`: under the "pico" rules
+it plans "no_rotation" and sequentializes (PIBT pushes freely, so it solves far more dense
+instances than with "id_order"); under "simultaneous", "primal".
 """
 from __future__ import annotations
 
@@ -136,15 +137,15 @@ class LaCAMPlanner:
 
 def make_planner(options: dict | None = None) -> LaCAMPlanner:
     """Registry factory (sim.planners): options may hold time_limit, seed, conflicts, memory_mb,
-    anytime and rules (None = default). Under "pico" (the default) plans are "id_order"; under
-    "simultaneous", "primal"."""
+    anytime and rules (None = default). Under "pico" (the default) plans are "no_rotation",
+    sequentialized; under "simultaneous", "primal"."""
     opts = {k: v for k, v in (options or {}).items() if v is not None}
     d = LaCAMConfig()
     pico = opts.get("rules", "pico") == "pico"
     cfg = LaCAMConfig(
         time_limit=float(opts.get("time_limit", d.time_limit)),
-        seed=int(opts.get("lacam_seed", d.seed)),
-        conflicts=str(opts.get("conflicts", "id_order" if pico else "primal")),
+        seed=int(opts.get("seed", d.seed)),
+        conflicts=str(opts.get("conflicts", "no_rotation" if pico else "primal")),
         memory_mb=float(opts.get("memory_mb", d.memory_mb)),
         anytime=bool(opts.get("anytime", d.anytime)),
     )

@@ -40,6 +40,7 @@ _REGISTRY: dict[str, Callable | str] = {
     "greedy": "sim.planners:GreedyPolicy",
     "pibt": "sim.pibt:PibtPolicy",
     "odrmstar": "sim.odrmstar:make_planner",
+    "lacam": "sim.lacam:make_planner",
     "pico": "models.policy:make_planner",
     "pico-heuristic": "models.policy:make_heuristic_planner",
 }

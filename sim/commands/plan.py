@@ -4,14 +4,17 @@ from __future__ import annotations
 import json
 import sys
 
-HELP = "plan one map+scen with ODrM* (status, time, makespan, sum of costs, lower bound, paths JSON)"
+HELP = "plan one map+scen with ODrM* or LaCAM* (status, time, makespan, sum of costs, lower bound, paths JSON)"
 
 
 def add_arguments(p):
     p.add_argument("--map", required=True)
     p.add_argument("--scen", required=True)
     p.add_argument("--agents", type=int, default=None, help="use the first N agents of the scen")
-    p.add_argument("--eps", type=float, default=2.0, help="heuristic inflation (1 = optimal)")
+    p.add_argument("--planner", default="odrmstar", choices=["odrmstar", "lacam"],
+                   help="odrmstar: bounded-suboptimal expert; lacam: LaCAM*, complete and fast (sim.lacam)")
+    p.add_argument("--seed", type=int, default=0, help="lacam: seed of PIBT's tie-breaks")
+    p.add_argument("--eps", type=float, default=2.0, help="odrmstar: heuristic inflation (1 = optimal)")
     p.add_argument("--time-limit", type=float, default=12.0, help="seconds")
     p.add_argument("--memory-mb", type=float, default=2048.0, help="search memory cap")
     p.add_argument("--conflicts", default="primal", choices=["primal", "no_rotation", "id_order"],
@@ -41,8 +44,14 @@ def run(args) -> int:
 
     inst = load_instance(args.map, args.scen, args.agents)
     try:
-        res = odrmstar(inst, eps=args.eps, time_limit=args.time_limit, memory_mb=args.memory_mb,
-                       conflicts=args.conflicts)
+        if args.planner == "lacam":
+            from sim.lacam import lacam
+
+            res = lacam(inst, time_limit=args.time_limit, seed=args.seed, conflicts=args.conflicts,
+                        memory_mb=args.memory_mb)
+        else:
+            res = odrmstar(inst, eps=args.eps, time_limit=args.time_limit, memory_mb=args.memory_mb,
+                           conflicts=args.conflicts)
     except ValueError as e:
         print(f"pico plan: {e}", file=sys.stderr)
         return 2
@@ -55,8 +64,9 @@ def run(args) -> int:
                   "use --conflicts no_rotation", file=sys.stderr)
             return 1
         set_paths(inst, res, seq)
+    what = "configurations" if args.planner == "lacam" else "expanded"
     print(f"status {res.status}  time {res.time_s:.3f} s  makespan {res.makespan}  "
-          f"sum of costs {res.sum_of_costs}  lower bound {res.lower_bound}  expanded {res.expanded}")
+          f"sum of costs {res.sum_of_costs}  lower bound {res.lower_bound}  {what} {res.expanded}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(result_dict(inst, res), f)
