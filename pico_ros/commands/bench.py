@@ -3,10 +3,11 @@ from __future__ import annotations
 
 import importlib
 
-HELP = "benchmarks: sim | odrmstar | model | ros"
+HELP = "benchmarks: sim | odrmstar | lacam | model | ros"
 TARGETS = {
     "sim": "sim.benchmarks.sim",
     "odrmstar": "sim.benchmarks.odrmstar",
+    "lacam": "sim.benchmarks.lacam",
     "model": "models.benchmark",
     "ros": "pico_ros.benchmark",
 }
