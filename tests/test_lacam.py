@@ -185,7 +185,7 @@ def test_dense_cell_solved_fast_and_valid():
 # ------------------------------------------------------------------ eval planner and CLI
 
 def test_registered_eval_planner():
-    from sim.planners import make_planner as registry_make
+    from sim.registry import make_planner as registry_make
 
     p = registry_make("lacam", {"time_limit": 3.0, "model": None, "eps": 2.0, "rules": "simultaneous"})
     assert p.cfg == LaCAMConfig(time_limit=3.0, conflicts="primal") and not p.sequential
