@@ -191,7 +191,11 @@ impl<'a> Generator<'a> {
         let nb = self.grid.neighbors(here);
         let mut cand = [(0f32, 0 as Cell); 5];
         for (k, &u) in nb.iter().enumerate() {
-            cand[k] = (self.dist[i][u as usize] as f32 + rng.unit(), u);
+            // among moves of equal distance, prefer those that do not follow a higher id, which
+            // the "pico" rules delay by a step once the plan is sequentialized
+            let o = self.occ_now[u as usize];
+            let late = self.conflicts == Conflicts::NoRotation && o != NONE && o as usize > i;
+            cand[k] = (self.dist[i][u as usize] as f32 + 0.5 * rng.unit() + if late { 0.5 } else { 0.0 }, u);
         }
         let cand = &mut cand[..nb.len()];
         cand.sort_by(|a, b| a.0.total_cmp(&b.0));
