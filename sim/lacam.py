@@ -3,10 +3,11 @@
 LaCAM (Okumura, AAAI 2023) searches over configurations depth first; PIBT proposes each next
 configuration and a lazily grown tree of constraints per configuration makes the search
 complete: it finds a plan whenever one exists and answers "no_solution" only after trying
-every reachable configuration. Re-met configurations are rewired (LaCAM*, IJCAI 2023), which
-shortens the first plan; `anytime=True` also refines it until the time limit. The first plan
-comes fast (64 agents on a 20x20 map at obstacle density 0.3: milliseconds), but it is not
-optimal: expect sums of costs well above ODrM*'s.
+every reachable configuration. The plan returned is the cheapest over every transition
+between configurations that the search met; `anytime=True` refines it further until the time
+limit (LaCAM*, IJCAI 2023). The first plan comes fast (64 agents on a 20x20 map at obstacle
+density 0.3: median 3 ms, 98 of the benchmark's 100 within 10 s), but it is far from optimal:
+expect sums of costs 2-4x the lower bound on dense maps, well above ODrM*'s (docs/lacam.md).
 
 API (the expert labeller's entry points; every plan is checked by sim.validate's rules):
 

@@ -9,10 +9,15 @@
 //! open stack once its tree is exhausted, so every successor of every reached configuration is
 //! tried in the end: the search is complete (it finds a plan whenever one exists, and says
 //! "no solution" when none does). A configuration met again is pushed back on the stack and
-//! its cost is relaxed through the known edges (LaCAM*'s rewiring, Dijkstra style), which
-//! shortens the plan found; with `anytime` the search goes on after the first plan and prunes
-//! nodes whose cost-to-come plus heuristic is not below the best plan's cost, until the
-//! deadline or until the open stack empties (then the plan is optimal for the cost below).
+//! the edge is recorded; when the goal is reached, the plan returned is the cheapest path over
+//! every recorded edge (one Dijkstra pass; relaxing on every re-meeting, as LaCAM* does, cost
+//! most of the time on dense maps before a plan exists). With `anytime` the search goes on
+//! after the first plan, relaxes costs on every re-meeting and prunes nodes whose
+//! cost-to-come plus heuristic is not below the best plan's cost, until the deadline or until
+//! the open stack empties (then the plan is optimal for the cost below).
+//!
+//! PIBT uses LaCAM*'s swap rule: two agents that must pass each other where neither can step
+//! aside (a corridor, a dead end) back off together to a place where they can.
 //!
 //! Cost (PRIMAL's, as in ODrM*): every agent pays 1 per step except staying on its own goal.
 //! Which joint moves are allowed follows mstar::Conflicts: vertex and swap conflicts are never
