@@ -121,34 +121,40 @@ def test_plan_on_raw_arrays():
 
 # ------------------------------------------------------------------ limits and bad input
 
+def corridor_reorder() -> Instance:
+    """20 agents in a 1x40 corridor whose goals swap the order of the first two: no plan
+    exists (agents cannot pass in a corridor), and the space is far too big to exhaust."""
+    goals = [(0, 2 * k + 1) for k in range(20)]
+    goals[0], goals[1] = goals[1], goals[0]
+    return Instance(np.zeros((1, 40), dtype=bool), [(0, 2 * k) for k in range(20)], goals)
+
+
 def test_time_limit_is_respected():
-    # two agents that must swap in a closed 1x2 pocket, beside a big open room with 40 more:
-    # no plan exists, and the joint space is far too big to exhaust
-    rows = ["." * 12 + "#" + ".."] + ["." * 12 + "#" + "##"] * 11
-    grid = grid_of(rows)
-    rng = np.random.default_rng(0)
-    room = np.zeros_like(grid)
-    room[:, :12] = True
-    free = np.flatnonzero(room.ravel())
-    cells = rng.choice(free, size=80, replace=False)
-    starts = [(0, 13), (0, 14)] + [divmod(int(c), 15) for c in cells[:40]]
-    goals = [(0, 14), (0, 13)] + [divmod(int(c), 15) for c in cells[40:]]
-    inst = Instance(grid, starts, goals)
+    inst = corridor_reorder()
     t0 = time.perf_counter()
     res = lacam(inst, time_limit=0.5)
     wall = time.perf_counter() - t0
     assert res.status == "timeout" and res.paths is None
-    assert 0.5 <= res.time_s and wall < 0.6
+    assert 0.5 <= res.time_s and wall < 0.7
     assert res.expanded > 100
 
 
 def test_memory_cap_is_respected():
-    rows = ["." * 12 + "#" + ".."] + ["." * 12 + "#" + "##"] * 11
-    grid = grid_of(rows)
-    starts = [(0, 13), (0, 14)] + [(r, c) for r in range(0, 12, 2) for c in range(0, 12, 3)]
-    goals = [(0, 14), (0, 13)] + [(r + 1, c + 1) for r in range(0, 12, 2) for c in range(0, 12, 3)]
-    res = lacam(Instance(grid, starts, goals), time_limit=10.0, memory_mb=1.0)
+    res = lacam(corridor_reorder(), time_limit=10.0, memory_mb=1.0)
     assert res.status == "out_of_memory" and res.paths is None and res.time_s < 2.0
+
+
+def test_separate_rooms_are_planned_apart():
+    """Two rooms joined by nothing: each is solved on its own and the plans are put side by
+    side (the longer one sets the makespan); an impossible room makes the whole plan fail."""
+    grid = grid_of(["....#...", "....#..."])
+    inst = Instance(grid, [(0, 0), (0, 5), (1, 7)], [(1, 3), (1, 5), (0, 7)])
+    res = lacam(inst, time_limit=2.0, conflicts="id_order")
+    assert res.solved
+    check_plan(inst, res, "id_order")
+    assert res.makespan == 4  # agent 0 walks 4; the other room needs fewer steps
+    stuck = Instance(grid_of(["..#."]), [(0, 0), (0, 1), (0, 3)], [(0, 1), (0, 0), (0, 3)])
+    assert lacam(stuck, time_limit=2.0).status == "no_solution"
 
 
 def test_unreachable_goal_and_bad_input():

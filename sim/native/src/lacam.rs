@@ -35,6 +35,10 @@ use crate::mstar::{Conflicts, Fail};
 
 const NONE: u32 = u32::MAX;
 
+/// Chance that a re-met configuration sends the search back to the start instead (a random
+/// restart, as in LaCAM*'s code): it gets the search out of a region it keeps circling in.
+const RESTART_RATE: f32 = 0.001;
+
 /// splitmix64: small, fast and seedable; the only source of randomness (tie-breaks, the order
 /// in which a constraint tree lists an agent's moves).
 struct Rng(u64);
@@ -83,6 +87,7 @@ pub struct Outcome {
     pub peak_bytes: usize,
 }
 
+#[derive(Clone, Copy)]
 pub struct Options {
     pub conflicts: Conflicts,
     pub seed: u64,
@@ -534,19 +539,65 @@ impl Search<'_> {
 }
 
 /// Plans every agent from `starts` to `goals` (`dist[a]` the BFS distance map of agent a's goal).
+///
+/// Agents in different connected components of the map never meet, so each component's agents
+/// are planned on their own (ids keep their order) and the plans are put side by side: a small
+/// closed pocket with a puzzle inside is then solved on its own instead of inside the joint
+/// space of every agent.
 pub fn plan(grid: &Grid, starts: &[Cell], goals: &[Cell], dist: &[Vec<i32>], opt: &Options) -> Outcome {
     let n = starts.len();
-    let mut s = Search { dist, goals, nodes: Vec::new(), table: HashMap::new(), mem: 0, peak: 0, mem_cap: opt.mem_cap };
     if (0..n).any(|a| dist[a][starts[a] as usize] < 0) {
         return Outcome { result: Err(Fail::NoSolution), nodes: 0, peak_bytes: 0 };
     }
-    let result = search(&mut s, grid, starts, opt);
-    let out = Outcome { result, nodes: s.nodes.len() as u64, peak_bytes: s.peak };
-    if s.peak > 1 << 20 {
-        let (nodes, table) = (std::mem::take(&mut s.nodes), std::mem::take(&mut s.table));
-        std::thread::spawn(move || drop((nodes, table))); // freeing millions of nodes: off the caller's clock
+    // group agents by the component of their start (the goal is in the same one)
+    let mut label = vec![NONE; grid.cells()];
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    for a in 0..n {
+        let c = starts[a] as usize;
+        if label[c] == NONE {
+            let g = groups.len() as u32;
+            for (x, &d) in grid.bfs(c).iter().enumerate() {
+                if d >= 0 {
+                    label[x] = g;
+                }
+            }
+            groups.push(Vec::new());
+        }
+        groups[label[c] as usize].push(a);
     }
-    out
+    let (mut nodes, mut peak, mut used) = (0u64, 0usize, 0usize);
+    let mut parts: Vec<(Vec<usize>, Vec<Vec<Cell>>)> = Vec::new();
+    for (k, ids) in groups.into_iter().enumerate() {
+        let st: Vec<Cell> = ids.iter().map(|&a| starts[a]).collect();
+        let gl: Vec<Cell> = ids.iter().map(|&a| goals[a]).collect();
+        let ds: Vec<Vec<i32>> = ids.iter().map(|&a| dist[a].clone()).collect();
+        let sub = Options { seed: opt.seed.wrapping_add(k as u64), mem_cap: opt.mem_cap.saturating_sub(used), ..*opt };
+        let mut s = Search { dist: &ds, goals: &gl, nodes: Vec::new(), table: HashMap::new(), mem: 0, peak: 0, mem_cap: sub.mem_cap };
+        let result = search(&mut s, grid, &st, &sub);
+        nodes += s.nodes.len() as u64;
+        peak = peak.max(used + s.peak);
+        used += s.mem;
+        if s.peak > 1 << 20 {
+            let (v, t) = (std::mem::take(&mut s.nodes), std::mem::take(&mut s.table));
+            std::thread::spawn(move || drop((v, t))); // freeing millions of nodes: off the caller's clock
+        }
+        match result {
+            Ok(path) => parts.push((ids, path)),
+            Err(f) => return Outcome { result: Err(f), nodes, peak_bytes: peak },
+        }
+    }
+    // side by side: each part waits on its goals once done
+    let t = parts.iter().map(|(_, p)| p.len()).max().unwrap_or(1);
+    let mut joint = vec![starts.to_vec(); t];
+    for (ids, path) in &parts {
+        for (step, q) in joint.iter_mut().enumerate() {
+            let c = &path[step.min(path.len() - 1)];
+            for (k, &a) in ids.iter().enumerate() {
+                q[a] = c[k];
+            }
+        }
+    }
+    Outcome { result: Ok(joint), nodes, peak_bytes: peak }
 }
 
 fn search(s: &mut Search, grid: &Grid, starts: &[Cell], opt: &Options) -> Result<Vec<Vec<Cell>>, Fail> {
@@ -613,7 +664,8 @@ fn search(s: &mut Search, grid: &Grid, starts: &[Cell], opt: &Options) -> Result
                     let g = s.nodes[top as usize].g;
                     s.relax(BinaryHeap::from(vec![Reverse((g, top))]), &mut open, best);
                 }
-                open.push(known); // LaCAM*: go on from the known configuration
+                // LaCAM*: go on from the known configuration, now and then from the start
+                open.push(if rng.unit() < RESTART_RATE { start } else { known });
             }
             None => {
                 let c = step_cost(&s.nodes[top as usize].q, &q2, s.goals);
