@@ -36,8 +36,10 @@ use crate::mstar::{Conflicts, Fail};
 const NONE: u32 = u32::MAX;
 
 /// Chance that a re-met configuration sends the search back to the start instead (a random
-/// restart, as in LaCAM*'s code): it gets the search out of a region it keeps circling in.
-const RESTART_RATE: f32 = 0.001;
+/// restart, as LaCAM*'s code does at 0.001): it gets the search out of a region it keeps
+/// circling in. At 0.01 the slowest 64-agent density-0.3 benchmark instance (id66) takes
+/// 0.1-1.5 s over seeds 0-5, against 0.2 s to over 10 s at 0.001.
+const RESTART_RATE: f32 = 0.01;
 
 /// splitmix64: small, fast and seedable; the only source of randomness (tie-breaks, the order
 /// in which a constraint tree lists an agent's moves).
@@ -633,10 +635,17 @@ fn search(s: &mut Search, grid: &Grid, starts: &[Cell], opt: &Options) -> Result
             // the next agent in the order gets each of its moves as a constraint, in random order
             let node = &s.nodes[top as usize];
             let i = node.order[depth];
-            let mut moves: Vec<Cell> = grid.neighbors(node.q[i as usize]).to_vec();
+            let q = &node.q;
+            let here = q[i as usize];
+            let mut moves: Vec<Cell> = grid.neighbors(here).to_vec();
             for k in (1..moves.len()).rev() {
                 moves.swap(k, rng.below(k + 1));
             }
+            // a move onto a constrained agent's cell, or swapping with one, can never give a
+            // valid configuration, nor can any deeper constraint set below it: not listed
+            moves.retain(|&v| {
+                !low.who.iter().zip(&low.to).any(|(&w, &t)| t == v || (q[w as usize] == v && t == here))
+            });
             s.charge(moves.len() * low_bytes(depth + 1))?;
             for v in moves {
                 let mut who = Vec::with_capacity(depth + 1);
