@@ -3,37 +3,40 @@
 LaCAM (Okumura, AAAI 2023) searches over configurations depth first; PIBT proposes each next
 configuration and a lazily grown tree of constraints per configuration makes the search
 complete: it finds a plan whenever one exists and answers "no_solution" only after trying
-every reachable configuration. The plan returned is the cheapest over every transition
-between configurations that the search met; `anytime=True` refines it further until the time
-limit (LaCAM*, IJCAI 2023). The first plan comes fast (64 agents on a 20x20 map at obstacle
-density 0.3: median 3 ms, 98 of the benchmark's 100 within 10 s), but it is far from optimal:
-expect sums of costs 2-4x the lower bound on dense maps, well above ODrM*'s (docs/lacam.md).
+every reachable configuration. Agents in different connected components of the map are
+planned apart. The plan returned is the cheapest over every transition between configurations
+that the search met; `anytime=True` refines it further until the time limit (LaCAM*, IJCAI
+2023). The first plan comes fast (64 agents on a 20x20 map at obstacle density 0.3: median
+about 1 ms, all 100 benchmark instances within 0.5 s), but it is far from optimal: expect sums
+of costs 2-4x the lower bound on dense maps, well above ODrM*'s (docs/lacam.md). Under the
+"pico" rules prefer conflicts="no_rotation" plus `sequentialize`: "id_order" solves few dense
+instances (PIBT may not push a higher id out of the cell it wants).
 
 API (the expert labeller's entry points; every plan is checked by sim.validate's rules):
 
     from sim.lacam import plan, lacam
-    res = plan(grid, starts, goals, time_limit_s=10.0, seed=0)   # -> PlanResult
-    res = lacam(instance, time_limit=10.0, seed=0)               # the same for an Instance
+    res = plan(grid, starts, goals, time_limit_s=10.0, seed=0)   # -> PlanResult, rules "pico"
     if res.solved:
-        res.paths  # (N, T+1, 2) int64 (row, col), every agent padded to the common makespan
+        res.paths  # (N, T+1, 2) int64 (row, col), every agent padded to the common makespan;
+                   # each step is one joint action that runs exactly as planned under `rules`
     else:
         res.status  # "timeout", "out_of_memory" or "no_solution" (proved), res.paths is None
+    res = lacam(instance, time_limit=10.0, seed=0, conflicts="no_rotation")  # the raw search
 
 grid (H, W) bool (True = obstacle), starts / goals (N, 2) int64 (row, col) free cells, none
 shared. The result is a sim.planners.PlanResult as ODrM*'s `odrmstar` returns (status, paths,
 time_s, makespan, sum_of_costs, lower_bound; `expanded` = configurations reached). Same seed,
-same input: same plan (unless the time limit cut the search).
+same input: same plan (unless the time limit cut the search). `plan(..., rules=...)` plans as
+`pico eval --planner lacam` does: under "pico" (the project's id-order step rules) a
+"no_rotation" plan, sequentialized; under "simultaneous" a "primal" one.
 
-`conflicts` picks the joint moves allowed, as for ODrM* (sim.odrmstar):
-- "id_order" (default): no vertex or swap conflict, and no agent enters the cell of a
-  higher-id agent in the same step, so every step runs exactly as planned under the id-order
-  "pico" step rules (sim.rules): each step of the plan is one joint action to execute;
-- "no_rotation": follows of any agent allowed but no rotation of three or more; `sequentialize`
-  (sim.odrmstar) turns such a plan into one that runs under "pico";
+`conflicts` of `lacam` picks the joint moves allowed, as for ODrM* (sim.odrmstar):
+- "no_rotation" (default): no vertex or swap conflict, follows of any agent allowed but no
+  rotation of three or more; `sequentialize` (sim.odrmstar) turns such a plan into one that
+  runs under "pico" (a follow of a higher id then goes one step later);
+- "id_order": also no agent enters the cell of a higher-id agent in the same step, so every
+  step runs as planned under "pico" without sequentializing (but few dense instances solve);
 - "primal": vertex and swap conflicts only (runs under the "simultaneous" rules).
-`make_planner` is the `lacam` plan-then-execute planner of `pico eval`: under the "pico" rules
-it plans "no_rotation" and sequentializes (PIBT pushes freely, so it solves far more dense
-instances than with "id_order"); under "simultaneous", "primal".
 """
 from __future__ import annotations
 
@@ -57,7 +60,7 @@ except ImportError:  # pragma: no cover - only on a machine where the core is no
 class LaCAMConfig:
     time_limit: float = 10.0  # seconds, wall clock
     seed: int = 0  # PIBT tie-breaks and the order of constraint trees
-    conflicts: str = "id_order"  # see the module docstring
+    conflicts: str = "no_rotation"  # see the module docstring
     memory_mb: float = 2048.0  # search memory cap
     anytime: bool = False  # refine the first plan until time_limit (LaCAM*)
 
@@ -78,7 +81,7 @@ def _core():
     return _native
 
 
-def lacam(instance: Instance, time_limit: float = 10.0, seed: int = 0, conflicts: str = "id_order",
+def lacam(instance: Instance, time_limit: float = 10.0, seed: int = 0, conflicts: str = "no_rotation",
           memory_mb: float = 2048.0, anytime: bool = False) -> PlanResult:
     """Plan `instance`; see the module docstring."""
     cfg = LaCAMConfig(time_limit, seed, conflicts, memory_mb, anytime)
@@ -94,12 +97,16 @@ def lacam(instance: Instance, time_limit: float = 10.0, seed: int = 0, conflicts
     return res
 
 
-def plan(grid, starts, goals, time_limit_s: float = 10.0, seed: int = 0, conflicts: str = "id_order",
-         memory_mb: float = 2048.0, anytime: bool = False) -> PlanResult:
-    """`lacam` on raw arrays: grid (H, W) bool, starts / goals (N, 2) (row, col)."""
+def plan(grid, starts, goals, time_limit_s: float = 10.0, seed: int = 0, rules: str = "pico",
+         memory_mb: float = 2048.0) -> PlanResult:
+    """Plan raw arrays (grid (H, W) bool, starts / goals (N, 2) (row, col)) for the step `rules`:
+    the returned paths run step for step under them (see the module docstring)."""
+    if rules not in ("pico", "simultaneous"):
+        raise ValueError(f"rules must be 'pico' or 'simultaneous', got {rules!r}")
     inst = Instance(np.asarray(grid, dtype=bool), np.asarray(starts, dtype=np.int64).reshape(-1, 2),
                     np.asarray(goals, dtype=np.int64).reshape(-1, 2))
-    return lacam(inst, time_limit_s, seed, conflicts, memory_mb, anytime)
+    planner = make_planner({"rules": rules, "time_limit": time_limit_s, "seed": seed, "memory_mb": memory_mb})
+    return planner.plan(inst)
 
 
 def plan_many(instances: list[Instance], cfg: LaCAMConfig = LaCAMConfig(), workers: int = 2) -> list[PlanResult]:

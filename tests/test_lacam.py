@@ -112,11 +112,21 @@ def test_deterministic_by_seed_and_plan_many_matches_serial():
                for o, a in zip(other, serial))
 
 
-def test_plan_on_raw_arrays():
+def test_plan_on_raw_arrays_runs_under_the_rules():
     grid = grid_of(["##.##", "....."])
-    res = plan(grid, [(1, 0), (1, 4)], [(1, 4), (1, 0)], time_limit_s=2.0, seed=0)
+    inst = Instance(grid, [(1, 0), (1, 4)], [(1, 4), (1, 0)])
+    res = plan(grid, inst.starts, inst.goals, time_limit_s=2.0, seed=0)
     assert res.solved and res.paths.shape[0] == 2
-    validate_paths(Instance(grid, [(1, 0), (1, 4)], [(1, 4), (1, 0)]), res.paths)
+    validate_paths(inst, res.paths)
+    assert_runs_under_pico(inst, res.paths)
+    # a follow chain: sequentialized for pico, as planned for simultaneous
+    inst = Instance(grid_of(["....."]), [(0, 0), (0, 1), (0, 2)], [(0, 2), (0, 3), (0, 4)])
+    res = plan(inst.grid, inst.starts, inst.goals)
+    assert_runs_under_pico(inst, res.paths)
+    sim = plan(inst.grid, inst.starts, inst.goals, rules="simultaneous")
+    assert sim.makespan == 2 < res.makespan
+    with pytest.raises(ValueError, match="rules"):
+        plan(inst.grid, inst.starts, inst.goals, rules="nope")
 
 
 # ------------------------------------------------------------------ limits and bad input
