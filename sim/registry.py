@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Callable
 
-from . import odrmstar, pibt
+from . import lacam, odrmstar, pibt
 from .planners import GreedyPolicy, RandomPolicy
 
 _REGISTRY: dict[str, Callable] = {
@@ -15,6 +15,7 @@ _REGISTRY: dict[str, Callable] = {
     "greedy": GreedyPolicy,
     "pibt": pibt.PibtPolicy,
     "odrmstar": odrmstar.make_planner,
+    "lacam": lacam.make_planner,
 }
 
 

@@ -3,15 +3,17 @@ from __future__ import annotations
 
 import models.benchmark
 import pico_ros.benchmark
+import sim.benchmarks.lacam
 import sim.benchmarks.odrmstar
 import sim.benchmarks.sim
 
-HELP = "benchmarks: sim | odrmstar | model | ros"
+HELP = "benchmarks: sim | odrmstar | lacam | model | ros"
 # target -> its module: `add_arguments(parser)`, `run_benchmark(args)` (light to import: heavy
 # imports wait for the run)
 TARGETS = {
     "sim": sim.benchmarks.sim,
     "odrmstar": sim.benchmarks.odrmstar,
+    "lacam": sim.benchmarks.lacam,
     "model": models.benchmark,
     "ros": pico_ros.benchmark,
 }

@@ -32,7 +32,7 @@ def add_arguments(p):
                    help="agents enter only cells they hold: won the claim and the previous occupant has left "
                         "(sim/safety.py; default: on with --delay-prob, off without)")
     p.add_argument("--eps", type=float, default=2.0, help="ODrM* inflation")
-    p.add_argument("--time-limit", type=float, default=12.0, help="ODrM* time limit per instance (s)")
+    p.add_argument("--time-limit", type=float, default=12.0, help="ODrM* / LaCAM* time limit per instance (s)")
     p.add_argument("--json", default=None, help="write results here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
