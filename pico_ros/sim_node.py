@@ -422,8 +422,9 @@ class SimNode:
         }
         message = f"episode {self.episode} step {env.t}"
         if final is not None:
-            # every field of the episode's record (sim.metrics.FIELDS): `pico replay --bag` reads them
-            values.update({k: final[k] for k in ("SR", "MS", "CR", "SOC", "OOB", "moves") if k in final})
+            # every field of the episode's record (sim.metrics.FIELDS, SAFETY_FIELDS): `pico replay --bag` reads them
+            values.update({k: final[k] for k in ("SR", "MS", "CR", "SOC", "OOB", "moves", "VC", "SW", "NM")
+                           if k in final})
             values["done"] = 1
             message = f"episode {self.episode} finished: SR={final['SR']:.0f} MS={final['MS']}"
         m = Metrics("pico_sim", self.episode, self.tick, values, 0, message)

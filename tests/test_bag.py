@@ -159,12 +159,12 @@ def test_the_mcap_reader_parses_the_bag_back(recorded):
 def test_replay_prints_the_runs_table_from_the_bag(recorded):
     from pico_ros.bag import run_results
     from sim.evaluate import format_table
-    from sim.metrics import FIELDS
+    from sim.metrics import FIELDS, SAFETY_FIELDS
 
     res = recorded["res"]
     got = run_results(recorded["bag"])
     cell = res["cells"][0]
-    assert got["cells"][0] == {k: cell[k] for k in ("size", "agents", "density", "episodes", *FIELDS)}
+    assert got["cells"][0] == {k: cell[k] for k in ("size", "agents", "density", "episodes", *FIELDS, *SAFETY_FIELDS)}
     p = subprocess.run([sys.executable, "-m", "pico_ros.cli", "replay", "--bag", str(recorded["bag"])],
                        capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert p.returncode == 0, p.stderr
