@@ -216,10 +216,31 @@ class PicoPolicy:
         if self.cfg.shield is not None:
             self.shield = Shield(self.cfg.shield)
             self.shield.reset(env.grid, env.goals)
+        self.goals = np.array(env.goals, dtype=np.int64)
+
+    def follow_goals(self, grid, pos, goals) -> None:
+        """Lifelong runs (sim.lifelong): the agents whose goal differs from the one this policy
+        knows got a new one. Their distance map (goal_bias, learnt distances dropped) and the
+        heuristic's mh_0 (from where the agent stands now) start again for it; the LSTM memory,
+        CBRP role and waiting counts carry on, as AgentPolicy.set_goal does."""
+        goals = np.asarray(goals, dtype=np.int64)
+        changed = (goals != self.goals).any(-1)
+        if not changed.any():
+            return
+        bs, ids = np.nonzero(changed)
+        self.goals[bs, ids] = goals[bs, ids]
+        self.mh0[bs, ids] = manhattan(np.asarray(pos)[bs, ids], goals[bs, ids])
+        if self.dist is not None:
+            for b in np.unique(bs):
+                a = ids[bs == b]
+                self.dist[b, a] = distance_maps(grid[b], goals[b, a])
+        if self.shield is not None:
+            self.shield.follow_goals(goals)
 
     def act(self, env, rng: np.random.Generator) -> np.ndarray:
         """(B, N) actions for the env's state. Finished episodes are not computed (the env
         ignores their actions; they get 0); every episode's own pipeline is independent of the others."""
+        self.follow_goals(env.grid, env.pos, env.goals)
         live = np.flatnonzero(~env.done)
         if len(live) == env.batch:
             obs, goal_vec = env.observe()

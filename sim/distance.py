@@ -85,3 +85,29 @@ def learn_distance(dist: np.ndarray, pos: np.ndarray, free: np.ndarray, on_goal:
         flat[k, p[k, 0], p[k, 1]] = np.maximum(cur, (best[k] + 1).astype(flat.dtype))
         nd[k, 0] = flat[k, p[k, 0], p[k, 1]]  # staying leads to the agent's own, raised cell
     return nd.reshape(dist.shape[:-2] + (len(DELTAS),))
+
+
+class DistanceCache:
+    """BFS distance maps to goal cells of one grid, each computed once (many at a time in the
+    compiled core); lifelong runs ask for the same errand cells again and again. Holds at most
+    `max_bytes` of maps (then it starts afresh)."""
+
+    def __init__(self, grid: np.ndarray, max_bytes: int = 256 << 20):
+        self.grid = np.ascontiguousarray(grid, dtype=bool)
+        h, w = self.grid.shape
+        self.maps: dict[tuple[int, int], np.ndarray] = {}
+        self.limit = max(1, max_bytes // (4 * h * w))
+
+    def get(self, cells: np.ndarray) -> np.ndarray:
+        """cells (K, 2) (row, col) -> (K, H, W) int32 distances to each (-1 unreachable), a new array."""
+        cells = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+        keys = [(int(r), int(c)) for r, c in cells]
+        missing = list(dict.fromkeys(k for k in keys if k not in self.maps))
+        if len(self.maps) + len(missing) > self.limit:
+            self.maps = {}
+            missing = list(dict.fromkeys(keys))
+        if missing:
+            for k, m in zip(missing, distance_maps(self.grid, np.array(missing, dtype=np.int64))):
+                self.maps[k] = m
+        h, w = self.grid.shape
+        return np.stack([self.maps[k] for k in keys]) if keys else np.zeros((0, h, w), np.int32)

@@ -73,6 +73,12 @@ class UnreachableGoalError(InstanceError):
 
 def parse_map(text: str, path="<map>") -> np.ndarray:
     """(H, W) bool grid, True = obstacle, from the text of a .map file."""
+    return np.isin(parse_map_cells(text, path, FREE_CHARS | OBSTACLE_CHARS), sorted(OBSTACLE_CHARS))
+
+
+def parse_map_cells(text: str, path, allowed) -> np.ndarray:
+    """(H, W) array of the cell characters of a .map text; a character not in `allowed` is an error
+    (the LoRR maps, sim/lorr.py, allow other letters than MovingAI's)."""
     lines = text.splitlines()
 
     def header(i: int, key: str) -> str:
@@ -101,16 +107,14 @@ def parse_map(text: str, path="<map>") -> np.ndarray:
         # the first missing row, or the first row past the height
         raise DimensionError(path, 5 + min(len(rows), height),
                              f"header says height {height}, found {len(rows)} map rows")
-    grid = np.zeros((height, width), dtype=bool)
     for r, row in enumerate(rows):
         if len(row) != width:
             raise DimensionError(path, 5 + r, f"row {r} has {len(row)} cells, header says width {width}")
-        for c, ch in enumerate(row):
-            if ch in OBSTACLE_CHARS:
-                grid[r, c] = True
-            elif ch not in FREE_CHARS:
-                raise CellCharError(path, 5 + r, f"unknown cell character {ch!r} at column {c}")
-    return grid
+        bad = set(row) - set(allowed)
+        if bad:
+            c = min(row.index(ch) for ch in bad)
+            raise CellCharError(path, 5 + r, f"unknown cell character {row[c]!r} at column {c}")
+    return np.array([list(row) for row in rows], dtype="<U1").reshape(height, width)
 
 
 def read_map(path) -> np.ndarray:

@@ -134,9 +134,22 @@ class Shield:
 
     def reset(self, grids: np.ndarray, goals: np.ndarray) -> None:
         self.grids = np.asarray(grids, dtype=bool)
-        self.goals = np.asarray(goals, dtype=np.int64)
+        self.goals = np.array(goals, dtype=np.int64)  # (a copy: follow_goals compares with it)
         self.dist = [distance_maps(g, gl) for g, gl in zip(self.grids, self.goals)]
         self.age = np.zeros(self.goals.shape[:2], dtype=np.int64)
+
+    def follow_goals(self, goals: np.ndarray) -> None:
+        """Lifelong runs: agents whose goal changed get the new goal's distance map and start
+        again at age 0 (lifelong PIBT: a new goal resets the priority)."""
+        goals = np.asarray(goals, dtype=np.int64)
+        changed = (goals != self.goals).any(-1)
+        if not changed.any():
+            return
+        self.goals = goals.copy()
+        for b in np.flatnonzero(changed.any(-1)):
+            a = np.flatnonzero(changed[b])
+            self.dist[b][a] = distance_maps(self.grids[b], goals[b, a])
+        self.age[changed] = 0
 
     def scores(self, row: int, pos, logits, stuck=None) -> np.ndarray:
         s = np.asarray(logits, np.float64) - self.cfg.beta * next_cell_distance(self.dist[row], pos)
@@ -171,6 +184,7 @@ class PibtPolicy:
         self.shield.reset(env.grid, env.goals)
 
     def act(self, env, rng):
+        self.shield.follow_goals(env.goals)
         live = np.flatnonzero(~env.done)
         out = np.zeros((env.batch, env.n_agents), dtype=np.int64)
         if len(live):

@@ -93,8 +93,13 @@ class GreedyPolicy:
 
     def reset(self, env, rng):
         self.dist = np.stack([distance_maps(g, gl) for g, gl in zip(env.grid, env.goals)])
+        self.goals = np.array(env.goals, dtype=np.int64)
 
     def act(self, env, rng):
+        changed = (env.goals != self.goals).any(-1)  # lifelong runs (sim.lifelong): new goals
+        for bb, a in zip(*np.nonzero(changed)):
+            self.dist[bb, a] = distance_maps(env.grid[bb], env.goals[bb, a][None])[0]
+        self.goals[changed] = env.goals[changed]
         b = env.batch
         h, w = env.grid.shape[1:]
         tgt = env.pos[:, :, None, :] + DELTAS[None, None]  # (B, N, 5, 2)

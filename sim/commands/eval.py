@@ -14,8 +14,8 @@ def add_arguments(p):
 
     p.add_argument("--planner", action="append", required=True, choices=planner_names(),
                    help="planner to run (repeat for several rows)")
-    p.add_argument("--suite", required=True, nargs="+",
-                   help="folder(s) of .map/.scen pairs (any depth) or .map files")
+    p.add_argument("--suite", nargs="+",
+                   help="folder(s) of .map/.scen pairs (any depth) or .map files (one-shot episodes)")
     p.add_argument("--rules", default="pico", choices=["pico", "simultaneous"])
     p.add_argument("--max-steps", type=int, default=256)
     p.add_argument("--per-cell", type=int, default=None, help="only the first K instances per cell")
@@ -50,15 +50,35 @@ def add_arguments(p):
     p.add_argument("--time-limit", type=float, default=12.0, help="ODrM* time limit per instance (s)")
     p.add_argument("--json", default=None, help="write results here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_lifelong_arguments(p)
+
+
+def add_lifelong_arguments(p):
+    g = p.add_argument_group("lifelong operation (sim/lifelong.py): agents get their next errand on arrival")
+    g.add_argument("--lifelong", action="store_true", help="run a task stream for --steps steps instead of a suite")
+    g.add_argument("--steps", type=int, default=1000, help="steps of a lifelong run")
+    g.add_argument("--lorr", nargs="+", metavar="INSTANCE.json",
+                   help="LoRR 2024 instance(s): map, starts and task file (one result cell each)")
+    g.add_argument("--map", dest="lifelong_map", metavar="M.map", help="a MovingAI map, goals generated (seeded)")
+    g.add_argument("--scen", metavar="S.scen", help="with --map: the agents' starts (its first --agents lines)")
+    g.add_argument("--agents", type=int, nargs="+", metavar="N",
+                   help="agent counts (one result cell each); with --lorr: the first N starts, pool "
+                        "numTasksReveal x N (default: the instance's teamSize)")
+    g.add_argument("--assigner", choices=["greedy", "fifo"], default=None,
+                   help="task assigner (sim/tasks.py; default: greedy, the LoRR start kit's, for --lorr; "
+                        "fifo, the next generated goal, for --map)")
 
 
 def run(args) -> int:
     from sim.evaluate import EvalConfig, evaluate, format_table, load_suite
 
-    opts = {"model": args.model, "mask": args.mask, "unstick": args.unstick, "shield": args.shield,
-            "coordinate": args.coordinate, "yield_after": args.yield_after, "goal_bias": args.goal_bias, "make_way": args.make_way,
-            "learn_distance": args.learn_distance,
-            "eps": args.eps, "time_limit": args.time_limit, "rules": args.rules}
+    if args.lifelong:
+        return run_lifelong(args, _options(args))
+    if not args.suite:
+        print("pico eval: give --suite (one-shot episodes) or --lifelong with --lorr or --map/--scen/--agents",
+              file=sys.stderr)
+        return 1
+    opts = _options(args)
     try:  # a missing model or suite, a malformed map: one clear line, no traceback
         suite = load_suite(args.suite, args.per_cell)
         cfg = EvalConfig(rules=args.rules, max_steps=args.max_steps, seed=args.seed, batch=args.batch,
@@ -68,9 +88,47 @@ def run(args) -> int:
         print(f"pico eval: {e}", file=sys.stderr)
         return 1
     print(format_table(results))
+    _write_json(args, results)
+    return 0
+
+
+def _write_json(args, results) -> None:
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         out = results[0] if len(results) == 1 else {"results": results}
         Path(args.json).write_text(json.dumps(out, indent=1))
         print(f"results written to {args.json}")
+
+
+def _options(args) -> dict:
+    return {"model": args.model, "mask": args.mask, "unstick": args.unstick, "shield": args.shield,
+            "coordinate": args.coordinate, "yield_after": args.yield_after, "goal_bias": args.goal_bias, "make_way": args.make_way,
+            "learn_distance": args.learn_distance,
+            "eps": args.eps, "time_limit": args.time_limit, "rules": args.rules}
+
+
+def run_lifelong(args, opts: dict) -> int:
+    """`pico eval --lifelong`: one result cell per (instance, agent count), one block per planner."""
+    from sim.lifelong import format_lifelong_table, run_lifelong_cells
+
+    if bool(args.lorr) == bool(args.lifelong_map):
+        print("pico eval: --lifelong needs either --lorr INSTANCE.json or --map M.map --scen S.scen --agents N",
+              file=sys.stderr)
+        return 1
+    if args.lifelong_map and not (args.scen and args.agents):
+        print("pico eval: --lifelong --map needs --scen S.scen and --agents N", file=sys.stderr)
+        return 1
+    if args.steps < 1:
+        print(f"pico eval: --steps must be >= 1, got {args.steps}", file=sys.stderr)
+        return 1
+    try:
+        results = [run_lifelong_cells(name, opts, steps=args.steps, seed=args.seed, rules=args.rules,
+                                      lorr=args.lorr, map_path=args.lifelong_map, scen=args.scen,
+                                      agents=args.agents, assigner=args.assigner, progress=not args.quiet)
+                   for name in args.planner]
+    except (FileNotFoundError, ValueError) as e:
+        print(f"pico eval: {e}", file=sys.stderr)
+        return 1
+    print(format_lifelong_table(results))
+    _write_json(args, results)
     return 0

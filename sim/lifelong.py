@@ -1,0 +1,214 @@
+"""Lifelong operation: agents get their next errand on arrival, for a fixed number of steps.
+
+`LifelongEnv` is a one-episode BatchEnv (B = 1, the same step rules and collision counts) whose
+goals change: after every step, each agent standing on its current errand has finished it (at
+most one errand per agent per step; a task is finished at its last errand and the agent is free);
+then the pool of revealed, unassigned tasks is refilled to the stream's pool size in reveal order,
+and the assigner (sim.tasks) gives pool tasks to the free agents. An agent's goal is its current
+errand, or the cell it stands on while it has no task. Planners see the new goals in env.goals
+at their next act (models.policy.PicoPolicy and sim.pibt.PibtPolicy follow them).
+
+Metrics of a run (`record()`): tasks_finished, errands_finished, throughput (tasks finished per
+step), mean_task_latency (steps from assignment to the last errand, finished tasks),
+longest_wait (the most consecutive steps any agent with a task stood still off its errand),
+longest_errand (the most steps any errand was an agent's goal before it was reached, the open
+ones at the end included: a livelock shows here), and the usual CA, CO, OOB, CR, TM, moves.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .distance import DistanceCache
+from .env import BatchEnv
+from .instance import Instance
+
+
+class LifelongEnv(BatchEnv):
+    def __init__(self, grid: np.ndarray, starts: np.ndarray, stream, assigner, steps: int,
+                 rules: str = "pico", fov: int = 11, name: str = ""):
+        self.stream, self.assigner = stream, assigner
+        self.dist = DistanceCache(grid)
+        starts = np.asarray(starts, dtype=np.int64).reshape(-1, 2)
+        if len({(int(r), int(c)) for r, c in starts}) != len(starts):
+            raise ValueError(f"{name}: two agents share a start cell")
+        super().__init__([Instance(grid, starts, starts, name=name)], rules=rules, max_steps=steps, fov=fov)
+
+    def reset(self):
+        n = self.n_agents
+        self.goals = np.stack([i.starts for i in self.instances]).astype(np.int64)
+        super().reset()
+        self.task = np.full(n, -1, dtype=np.int64)  # the task each agent holds (-1: free)
+        self.errand = np.zeros(n, dtype=np.int64)  # index of its current errand in that task
+        self.assigned_at = np.zeros(n, dtype=np.int64)
+        self.goal_since = np.zeros(n, dtype=np.int64)  # step its current errand became its goal
+        self.wait = np.zeros(n, dtype=np.int64)
+        self.errands: dict[int, np.ndarray] = {}  # task id -> errands, for held tasks
+        self.pool: dict[int, np.ndarray] = {}
+        self.tasks_finished = self.errands_finished = 0
+        self.latencies: list[int] = []
+        self.longest_wait = self.longest_errand = 0
+        self.log: list[tuple] = []  # (step, agent, task, errand index) of every errand reached
+        self._refill_and_assign()
+
+    def _check_success(self):
+        pass  # lifelong: the episode runs to max_steps
+
+    def step(self, actions) -> np.ndarray:
+        before = self.pos[0].copy()
+        ev = super().step(actions)
+        pos = self.pos[0]
+        has = self.task >= 0
+        on = has & (pos == self.goals[0]).all(-1)
+        still = has & ~on & (pos == before).all(-1)
+        self.wait = np.where(still, self.wait + 1, 0)
+        self.longest_wait = max(self.longest_wait, int(self.wait.max(initial=0)))
+        for a in np.flatnonzero(on):
+            t = int(self.task[a])
+            self.errands_finished += 1
+            self.log.append((self.t, int(a), t, int(self.errand[a])))
+            self.longest_errand = max(self.longest_errand, self.t - int(self.goal_since[a]))
+            self.errand[a] += 1
+            self.goal_since[a] = self.t
+            if self.errand[a] == len(self.errands[t]):
+                self.tasks_finished += 1
+                self.latencies.append(self.t - int(self.assigned_at[a]))
+                del self.errands[t]
+                self.task[a] = -1
+                self.goals[0, a] = pos[a]
+            else:
+                self.goals[0, a] = self.errands[t][self.errand[a]]
+        self._refill_and_assign()
+        return ev
+
+    def _refill_and_assign(self):
+        while len(self.pool) < self.stream.pool_size:
+            nxt = self.stream.next()
+            if nxt is None:
+                break
+            self.pool[nxt[0]] = nxt[1]
+        free = np.flatnonzero(self.task < 0)
+        if not len(free) or not self.pool:
+            return
+        got = self.assigner.assign(free, self.pos[0], self.pool, self.dist)
+        for a, t in sorted(got.items()):
+            if self.task[a] >= 0 or t not in self.pool:
+                raise ValueError(f"assigner {type(self.assigner).__name__}: task {t} for agent {a} is not "
+                                 "a pool task for a free agent")
+            self.errands[t] = self.pool.pop(t)
+            self.task[a], self.errand[a], self.assigned_at[a], self.goal_since[a] = t, 0, self.t, self.t
+            self.goals[0, a] = self.errands[t][0]
+
+    def record(self) -> dict:
+        steps = max(self.t, 1)
+        open_ages = self.t - self.goal_since[self.task >= 0]
+        longest_errand = max(self.longest_errand, int(open_ages.max(initial=0)))
+        c = {k: int(v[0]) for k, v in self.counts.items()}
+        return {"steps": int(self.t), "tasks_finished": int(self.tasks_finished),
+                "errands_finished": int(self.errands_finished),
+                "throughput": self.tasks_finished / steps,
+                "mean_task_latency": float(np.mean(self.latencies)) if self.latencies else float("nan"),
+                "longest_wait": int(self.longest_wait), "longest_errand": longest_errand,
+                "CA": c["CA"], "CO": c["CO"], "OOB": c["OOB"], "CR": c["CA"] / steps, "TM": c["TM"],
+                "moves": c["moves"]}
+
+
+def run_lifelong(planner, env: LifelongEnv, rng: np.random.Generator, progress=None) -> dict:
+    """Run `planner` (a policy: reset/act) on `env` for its max_steps; returns env.record() with
+    the wall time and agent-steps per second."""
+    from .planners import is_policy
+
+    if not is_policy(planner):
+        raise ValueError(f"{type(planner).__name__} plans whole paths once; lifelong runs need a planner "
+                         "that acts every step (pico, pico-heuristic, pibt, greedy, random)")
+    t0 = time.perf_counter()
+    planner.reset(env, rng)
+    while not env.done.all():
+        env.step(planner.act(env, rng))
+        if progress is not None:
+            progress.update(1)
+    wall = time.perf_counter() - t0
+    rec = env.record()
+    rec["wall_s"] = round(wall, 2)
+    rec["agent_steps_per_s"] = round(env.n_agents * env.t / max(wall, 1e-9), 1)
+    return rec
+
+
+LIFELONG_METRICS = ("tasks_finished", "errands_finished", "throughput", "mean_task_latency", "longest_wait",
+                    "longest_errand", "CA", "CO")
+
+
+def format_lifelong_table(results: list[dict]) -> str:
+    """One row per (planner, instance, agents)."""
+    heads = ("tasks", "errands", "thru/step", "latency", "long.wait", "long.errand", "CA", "CO", "wall_s")
+    keys = LIFELONG_METRICS + ("wall_s",)
+    lines = [f"{'planner':<12}{'instance':<34}{'agents':>7}" + "".join(f"{h:>12}" for h in heads)]
+    lines.append("-" * len(lines[0]))
+    for res in results:
+        for c in res["cells"]:
+            row = f"{res['planner']:<12}{c['instance'][-33:]:<34}{c['agents']:>7}"
+            for k in keys:
+                v = c[k]
+                row += f"{v:>12.3f}" if k == "throughput" else f"{v:>12.1f}" if isinstance(v, float) else f"{v:>12}"
+            lines.append(row)
+    return "\n".join(lines)
+
+
+def lorr_env(json_path, steps: int, n_agents: int | None = None, rules: str = "pico",
+             assigner: str = "greedy") -> LifelongEnv:
+    """A LoRR 2024 instance (sim.lorr): its starts, its task file in order, pool numTasksReveal x
+    teamSize (teamSize: n_agents if given), the start kit's greedy assigner by default."""
+    from .lorr import load_lorr
+    from .tasks import ListStream, make_assigner
+
+    inst = load_lorr(json_path, n_agents)
+    return LifelongEnv(inst.grid, inst.starts, ListStream(inst.tasks, inst.pool_size), make_assigner(assigner),
+                       steps, rules, name=inst.name)
+
+
+def generated_env(map_path, scen_path, n_agents: int, seed: int, steps: int, rules: str = "pico",
+                  assigner: str = "fifo") -> LifelongEnv:
+    """A MovingAI map with the first `n_agents` starts of a .scen and seeded goals (sim.tasks.GoalStream,
+    pool = n_agents tasks); each free agent takes the next goal of the stream by default."""
+    from .movingai import load_instance
+    from .tasks import GoalStream, make_assigner
+
+    inst = load_instance(map_path, scen_path, n_agents)
+    stream = GoalStream(inst.grid, inst.starts, n_agents, np.random.default_rng([seed, 0x7a5c]))
+    return LifelongEnv(inst.grid, inst.starts, stream, make_assigner(assigner), steps, rules,
+                       name=f"{scen_path}")
+
+
+def run_lifelong_cells(planner_name: str, options: dict, steps: int, seed: int = 0, rules: str = "pico",
+                       lorr=None, map_path=None, scen=None, agents=None, assigner=None,
+                       progress: bool = False) -> dict:
+    """`pico eval --lifelong` for one planner: a cell per LoRR instance x agent count (agents None:
+    the instance's team), or per agent count on a MovingAI map with generated goals. Seeded by
+    (seed, agents): the planner's generator; generated goals by the seed alone."""
+    from tqdm import tqdm
+
+    from .planners import make_planner
+
+    planner = make_planner(planner_name, options)
+    if lorr:
+        jobs = [(j, n) for j in lorr for n in (agents or [None])]
+    else:
+        jobs = [(None, n) for n in agents]
+    cells, t0 = [], time.perf_counter()
+    for json_path, n in jobs:
+        if json_path is not None:
+            env = lorr_env(json_path, steps, n, rules, assigner or "greedy")
+        else:
+            env = generated_env(map_path, scen, n, seed, steps, rules, assigner or "fifo")
+        rng = np.random.default_rng([seed, env.n_agents])
+        bar = tqdm(total=steps, desc=f"{planner_name} {env.n_agents} agents", unit="step", disable=not progress)
+        rec = run_lifelong(planner, env, rng, bar)
+        bar.close()
+        h, w = env.grid.shape[1:]
+        cells.append({"size": max(h, w), "agents": env.n_agents, "density": round(float(env.grid.mean()), 2),
+                      "episodes": 1, "instance": env.instances[0].name, "height": h, "width": w,
+                      "assigner": type(env.assigner).name, "pool": env.stream.pool_size, **rec})
+    return {"planner": planner_name, "rules": rules, "lifelong": True, "steps": steps, "seed": seed,
+            "options": {k: v for k, v in options.items() if isinstance(v, (str, int, float, bool))},
+            "wall_s": round(time.perf_counter() - t0, 2), "cells": cells}

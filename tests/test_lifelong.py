@@ -1,0 +1,239 @@
+"""Lifelong operation: the LoRR 2024 parser, task streams and assigners, the lifelong loop, the CLI."""
+import json
+
+import numpy as np
+import pytest
+
+from pico_ros.cli import main
+from sim.distance import DistanceCache
+from sim.generate import GenConfig, generate
+from sim.lifelong import LifelongEnv, generated_env, lorr_env, run_lifelong
+from sim.lorr import LorrError, load_lorr
+from sim.movingai import save_instance
+from sim.paths import shared_dir
+from sim.planners import GreedyPolicy, make_planner
+from sim.tasks import FifoAssigner, GoalStream, GreedyAssigner, ListStream
+
+MAP = "type octile\nheight 3\nwidth 4\nmap\n.E..\n.@S.\n...T\n"
+
+
+def write_instance(d, map_text=MAP, agents="# version for LoRR 2024\n2\n0\n3\n",
+                   tasks="# version for LoRR 2024\n3\n1,6\n10\n8,9,4\n", **spec):
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "m.map").write_text(map_text)
+    (d / "a.agents").write_text(agents)
+    (d / "t.tasks").write_text(tasks)
+    js = {"mapFile": "m.map", "agentFile": "a.agents", "teamSize": 2, "taskFile": "t.tasks",
+          "numTasksReveal": 1, "version": "2024 LoRR", **spec}
+    (d / "i.json").write_text(json.dumps(js))
+    return d / "i.json"
+
+
+def test_parser_exact_values(tmp_path):
+    inst = load_lorr(write_instance(tmp_path))
+    assert inst.grid.tolist() == [[False, False, False, False], [False, True, False, False],
+                                  [False, False, False, True]]
+    assert inst.endpoints.sum() == 1 and inst.endpoints[0, 1] and inst.cells[1, 2] == "S"
+    assert inst.starts.tolist() == [[0, 0], [0, 3]]
+    assert [t.tolist() for t in inst.tasks] == [[[0, 1], [1, 2]], [[2, 2]], [[2, 0], [2, 1], [1, 0]]]
+    assert (inst.team_size, inst.num_tasks_reveal, inst.pool_size) == (2, 1.0, 2)
+    assert load_lorr(tmp_path / "i.json", n_agents=1).starts.tolist() == [[0, 0]]
+
+
+@pytest.mark.parametrize("kw, where, text", [
+    ({"map_text": MAP.replace(".E..", ".X..")}, "m.map:5:", "unknown cell character 'X' at column 1"),
+    ({"map_text": MAP.replace("width 4", "width 5")}, "m.map:5:", "row 0 has 4 cells, header says width 5"),
+    ({"agents": "2\n0\n"}, "a.agents:3:", "header says 2 agents, found 1 lines"),
+    ({"agents": "2\n0\n5\n"}, "a.agents:3:", "agent 1: cell 5 (row 1, col 1) is an obstacle"),
+    ({"agents": "2\n0\n0\n"}, "a.agents:3:", "agent 1 starts on cell 0, as agent 0 does"),
+    ({"agents": "two\n0\n"}, "a.agents:1:", "expected the agent count"),
+    ({"tasks": "1\n1,12\n"}, "t.tasks:2:", "task 0: cell 12 outside the 4x3 map"),
+    ({"tasks": "1\n1,,2\n"}, "t.tasks:2:", "task 0: expected a cell index"),
+    ({"tasks": "1\n11\n"}, "t.tasks:2:", "task 0: cell 11 (row 2, col 3) is an obstacle"),
+    ({"tasks": "0\n"}, "t.tasks:1:", "no tasks"),
+    ({"teamSize": "2"}, "i.json:1:", "teamSize must be an integer, got '2'"),
+    ({"numTasksReveal": 0}, "i.json:1:", "numTasksReveal > 0"),
+])
+def test_parser_errors_are_one_clear_line(tmp_path, kw, where, text):
+    spec = {k: v for k, v in kw.items() if k in ("teamSize", "numTasksReveal")}
+    files = {k: v for k, v in kw.items() if k not in spec}
+    with pytest.raises(LorrError) as e:
+        load_lorr(write_instance(tmp_path, **files, **spec))
+    msg = str(e.value)
+    assert where in msg and text in msg and "\n" not in msg
+
+
+def test_parser_missing_key_file_and_bad_json(tmp_path):
+    p = write_instance(tmp_path)
+    spec = json.loads(p.read_text())
+    del spec["taskFile"]
+    p.write_text(json.dumps(spec))
+    with pytest.raises(LorrError, match="missing key 'taskFile'"):
+        load_lorr(p)
+    p.write_text("{")
+    with pytest.raises(LorrError, match=r"i.json:1: not JSON"):
+        load_lorr(p)
+    p = write_instance(tmp_path / "b", mapFile="nope.map")
+    with pytest.raises(FileNotFoundError, match="mapFile .*nope.map not found"):
+        load_lorr(p)
+    with pytest.raises(ValueError, match="asked for 3 agents"):
+        load_lorr(write_instance(tmp_path / "c"), n_agents=3)
+
+
+def test_parser_reads_the_shipped_instances():
+    try:
+        root = shared_dir() / "benchmarks" / "lorr2024" / "warehouse.domain"
+    except FileNotFoundError:
+        pytest.skip("no shared benchmarks")
+    inst = load_lorr(root / "warehouse_small_r2_100.json")
+    assert inst.grid.shape == (33, 57) and len(inst.starts) == 100 and len(inst.tasks) == 100_000
+    assert inst.pool_size == 200 and inst.starts[0].tolist() == list(divmod(1395, 57))
+    assert inst.tasks[0].tolist() == [list(divmod(1271, 57)), list(divmod(886, 57))]
+
+
+def test_greedy_assigner_exact():
+    """3x3 open grid. Agent 0 at (0,0), agent 2 at (2,2); agent 1 is busy. Pool in reveal order:
+    task 5 [(2,1)], task 7 [(0,1), (0,2)], task 9 [(1,0)]. Agent 0: costs 3, 1+1=2, 1 -> task 9;
+    agent 2: 1, 2+2=4, (9 taken) -> task 5."""
+    grid = np.zeros((3, 3), dtype=bool)
+    pos = np.array([[0, 0], [1, 1], [2, 2]])
+    pool = {5: np.array([[2, 1]]), 7: np.array([[0, 1], [0, 2]]), 9: np.array([[1, 0]])}
+    dist = DistanceCache(grid)
+    assert GreedyAssigner().assign(np.array([0, 2]), pos, pool, dist) == {0: 9, 2: 5}
+    # equal costs go to the task revealed first; agents beyond the pool stay free
+    pool = {3: np.array([[0, 1]]), 4: np.array([[1, 0]])}
+    assert GreedyAssigner().assign(np.array([0, 1, 2]), pos, pool, dist) == {0: 3, 1: 4}
+    assert FifoAssigner().assign(np.array([0, 2]), pos, pool, dist) == {0: 3, 2: 4}
+
+
+class Scripted:
+    """A policy that plays fixed (B, N) actions, then stays."""
+
+    def __init__(self, actions):
+        self.actions, self.k = list(actions), 0
+
+    def reset(self, env, rng):
+        self.k = 0
+
+    def act(self, env, rng):
+        a = self.actions[self.k] if self.k < len(self.actions) else [0] * env.n_agents
+        self.k += 1
+        return np.array([a])
+
+
+def test_lifelong_loop_exact_counts():
+    """One agent in a 1x5 corridor, tasks [(0,2),(0,4)], [(0,0)] (then the file again), pool 1,
+    greedy moves: errands reached at steps 2, 4 (task 0 done, latency 4), 8 (task 1), 10 (task 2's
+    first errand)."""
+    grid = np.zeros((1, 5), dtype=bool)
+    stream = ListStream([np.array([[0, 2], [0, 4]]), np.array([[0, 0]])], pool_size=1)
+    env = LifelongEnv(grid, np.array([[0, 0]]), stream, GreedyAssigner(), steps=10)
+    assert env.goals.tolist() == [[[0, 2]]] and env.task.tolist() == [0]
+    rec = run_lifelong(GreedyPolicy(), env, np.random.default_rng(0))
+    assert env.log == [(2, 0, 0, 0), (4, 0, 0, 1), (8, 0, 1, 0), (10, 0, 2, 0)]
+    want = {"steps": 10, "tasks_finished": 2, "errands_finished": 4, "throughput": 0.2, "mean_task_latency": 4.0,
+            "longest_wait": 0, "longest_errand": 4, "CA": 0, "CO": 0}
+    assert {k: rec[k] for k in want} == want
+    assert env.task.tolist() == [2] and env.goals.tolist() == [[[0, 4]]]
+
+
+def test_lifelong_waits_and_blocked_errands():
+    """Agent 1 sits on agent 0's only way; agent 0's wait and open errand grow to the end; an agent
+    that finishes with an empty pool keeps its cell as its goal."""
+    grid = np.zeros((1, 4), dtype=bool)
+    stream = ListStream([np.array([[0, 3]]), np.array([[0, 1]])], pool_size=2, wrap=False)
+    env = LifelongEnv(grid, np.array([[0, 0], [0, 2]]), stream, FifoAssigner(), steps=6)
+    # agent 0 (task 0, to (0,3)) steps onto (0,1), agent 1's errand (task 1), then both stay
+    rec = run_lifelong(Scripted([[1, 0]] + [[0, 0]] * 5), env, np.random.default_rng(0))
+    assert env.log == []
+    assert rec["longest_wait"] == 6 and rec["longest_errand"] == 6 and rec["tasks_finished"] == 0
+    assert np.isnan(rec["mean_task_latency"])
+    env = LifelongEnv(grid, np.array([[0, 2], [0, 0]]), ListStream([np.array([[0, 3]])], 1, wrap=False),
+                      FifoAssigner(), steps=3)
+    rec = run_lifelong(Scripted([[1, 0]]), env, np.random.default_rng(0))
+    assert rec["tasks_finished"] == 1 and env.task.tolist() == [-1, -1]
+    assert env.goals.tolist() == [[[0, 3], [0, 0]]]
+    assert rec["longest_wait"] == 0
+
+
+def test_goal_stream_seeded_on_the_largest_region():
+    grid = np.zeros((4, 4), dtype=bool)
+    grid[:, 1] = True  # column 0 (4 cells) | columns 2..3 (8 cells)
+    s1, s2 = (GoalStream(grid, np.array([[0, 3]]), 1, np.random.default_rng(5)) for _ in range(2))
+    a = [s1.next()[1][0].tolist() for _ in range(50)]
+    assert a == [s2.next()[1][0].tolist() for _ in range(50)]
+    assert all(c >= 2 for _, c in a) and len({tuple(x) for x in a}) == 8
+    with pytest.raises(ValueError, match="agent 0 starts at .* outside the map's largest connected region"):
+        GoalStream(grid, np.array([[0, 0]]), 1, np.random.default_rng(5))
+
+
+@pytest.fixture(scope="module")
+def small_map(tmp_path_factory):
+    inst = generate(GenConfig(12, 0.1, 10), np.random.default_rng(4))
+    return save_instance(inst, tmp_path_factory.mktemp("ll"), "m12")
+
+
+@pytest.mark.parametrize("planner", ["pibt", "greedy"])
+def test_generated_goals_deterministic_by_seed(small_map, planner):
+    m, s = small_map
+    recs = []
+    for seed in (1, 1, 2):
+        env = generated_env(m, s, 10, seed, steps=40)
+        recs.append((run_lifelong(make_planner(planner, {}), env, np.random.default_rng([seed, 10])), env.log))
+    strip = [({k: v for k, v in r.items() if k not in ("wall_s", "agent_steps_per_s")}, log) for r, log in recs]
+    assert strip[0] == strip[1] and strip[0] != strip[2]
+    assert strip[0][0]["errands_finished"] == len(strip[0][1]) > 0
+
+
+FLEET = {"coordinate": True, "unstick": 10, "yield_after": 5, "goal_bias": 3.0, "make_way": True,
+         "learn_distance": True}
+
+
+def test_pico_follows_new_goals(small_map):
+    """The learned pipeline in a lifelong run: after a goal change its distance map is the new
+    goal's (fresh: the learnt raises are dropped) and mh_0 counts from where the agent stands."""
+    from sim.distance import distance_maps
+
+    m, s = small_map
+    env = generated_env(m, s, 10, 0, steps=30)
+    pol = make_planner("pico", FLEET)
+    rng = np.random.default_rng(0)
+    pol.reset(env, rng)
+    changes = 0
+    while not env.done.all():
+        before = env.goals.copy()
+        env.step(pol.act(env, rng))
+        changed = np.flatnonzero((env.goals[0] != before[0]).any(-1))
+        if len(changed):
+            changes += 1
+            pos = env.pos.copy()
+            pol.follow_goals(env.grid, env.pos, env.goals)
+            fresh = distance_maps(env.grid[0], env.goals[0, changed])
+            assert np.array_equal(pol.dist[0, changed], fresh)
+            assert (pol.mh0[0, changed] == np.abs(pos[0, changed] - env.goals[0, changed]).sum(-1)).all()
+    assert changes > 0 and env.tasks_finished > 0 and env.counts["CA"][0] == 0
+
+
+def test_cli_lifelong_lorr_and_generated(tmp_path, small_map, capsys):
+    p = write_instance(tmp_path / "inst")
+    out = tmp_path / "r.json"
+    assert main(["eval", "--lifelong", "--steps", "12", "--lorr", str(p), "--planner", "pibt", "--quiet",
+                 "--json", str(out)]) == 0
+    table = capsys.readouterr().out
+    assert "pibt" in table and "thru/step" in table
+    cell = json.loads(out.read_text())["cells"][0]
+    for k in ("tasks_finished", "errands_finished", "throughput", "mean_task_latency", "longest_wait", "CA", "CO"):
+        assert k in cell
+    assert cell["agents"] == 2 and cell["pool"] == 2 and cell["assigner"] == "greedy"
+    m, s = small_map
+    assert main(["eval", "--lifelong", "--steps", "10", "--map", str(m), "--scen", str(s), "--agents", "4", "8",
+                 "--planner", "greedy", "--quiet", "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert [c["agents"] for c in res["cells"]] == [4, 8] and res["lifelong"]
+    capsys.readouterr()
+    assert main(["eval", "--lifelong", "--lorr", str(p), "--planner", "odrmstar", "--quiet"]) == 1
+    assert "lifelong runs need a planner that acts every step" in capsys.readouterr().err
+    assert main(["eval", "--lifelong", "--map", str(m), "--planner", "pibt", "--quiet"]) == 1
+    assert "needs --scen" in capsys.readouterr().err
+    assert main(["eval", "--planner", "pibt", "--quiet"]) == 1
+    assert "give --suite" in capsys.readouterr().err
