@@ -53,6 +53,8 @@ from typing import Iterable, NamedTuple, Sequence
 
 import numpy as np
 
+from sim.neighbours import pairs_within
+
 HEAD, MEMBER, UNDEFINED = 1, 0, -1
 ROLE_NAMES = {HEAD: "head", MEMBER: "member", UNDEFINED: "undefined"}
 TIE_BREAKS = ("lower_id", "none")
@@ -140,18 +142,20 @@ def _check(priorities, positions, state: CBRPState | None = None):
 
 
 def elect_round(state: CBRPState, priorities, positions, cfg: CBRPConfig = CBRPConfig()) -> CBRPState:
-    """One synchronous election round (rules in the module docstring); returns a new state."""
+    """One synchronous election round (rules in the module docstring); returns a new state.
+    The view pairs come from a cell lookup (sim.neighbours), not an N x N matrix."""
     p, pos = _check(priorities, positions, state)
-    n = p.shape[1]
-    view = in_view(pos, cfg)
+    b, n = p.shape
     rank = _ranks(p)
+    gi, gj = pairs_within(pos, cfg.radius)
+    rf, pf = rank.ravel(), p.ravel()
     if cfg.tie_break == "lower_id":
-        outranks = rank[:, None, :] < rank[:, :, None]  # [b,i,j] = j outranks i
+        outranks = rf[gj] < rf[gi]  # j outranks i (never itself)
     else:
-        outranks = p[:, None, :] > p[:, :, None]
-    outranked = (view & outranks).any(-1)
-    heads_seen = view & (state.role == HEAD)[:, None, :] & ~np.eye(n, dtype=bool)[None]
-    head_in_view = heads_seen.any(-1)
+        outranks = pf[gj] > pf[gi]
+    outranked = (np.bincount(gi[outranks], minlength=b * n) > 0).reshape(b, n)
+    sees_head = (state.role.ravel()[gj] == HEAD) & (gi != gj)
+    head_in_view = (np.bincount(gi[sees_head], minlength=b * n) > 0).reshape(b, n)
 
     role = state.role.copy()
     wait = state.wait.copy()
@@ -166,7 +170,11 @@ def elect_round(state: CBRPState, priorities, positions, cfg: CBRPConfig = CBRPC
     role[lead] = HEAD
     wait = np.where(lone & ~lead, wait + 1, 0)
 
-    best = np.where(heads_seen, rank[:, None, :], n).argmin(-1)  # highest-ranked head in view
+    best_rank = np.full(b * n, n, dtype=np.int64)  # the highest-ranked head in view
+    np.minimum.at(best_rank, gi[sees_head], rf[gj[sees_head]])
+    best_rank = best_rank.reshape(b, n)
+    by_rank = np.argsort(rank, axis=-1)
+    best = np.where(best_rank < n, np.take_along_axis(by_rank, np.minimum(best_rank, n - 1), 1), 0)
     head = np.where(role == HEAD, np.arange(n)[None], np.where(role == MEMBER, best, -1))
     return CBRPState(role, wait, head.astype(np.int64))
 
@@ -196,12 +204,22 @@ def routing_weights(state: CBRPState, positions, cfg: CBRPConfig = CBRPConfig())
 
 
 def route(state: CBRPState, messages, positions, cfg: CBRPConfig = CBRPConfig()) -> np.ndarray:
-    """messages (B,N,M) -> received (B,N,M) float32, per the routing rule in the module docstring."""
+    """messages (B,N,M) -> received (B,N,M) float32, per the routing rule in the module docstring:
+    routing_weights(...) @ messages, summed over the view pairs of a cell lookup instead."""
     m = np.asarray(messages)
     if m.ndim != 3 or m.shape[:2] != state.role.shape:
         raise ValueError(f"CBRP route: messages must be {state.role.shape + ('M',)}, got {m.shape}")
-    w = routing_weights(state, positions, cfg)
-    return np.matmul(w, m.astype(np.float64)).astype(np.float32)
+    b, n, k = m.shape
+    flat = m.reshape(b * n, k).astype(np.float64)
+    gi, gj = pairs_within(positions, cfg.radius)  # sorted by gi; every agent sees itself
+    count = np.bincount(gi, minlength=b * n)
+    gather = np.add.reduceat(flat[gj], np.cumsum(count) - count) / count[:, None]  # a head's mean
+    heard = state.role.ravel()[gj] == HEAD  # head j in i's view (i itself if a head)
+    n_heads = np.bincount(gi[heard], minlength=b * n)
+    total = np.zeros_like(flat)
+    np.add.at(total, gi[heard], gather[gj[heard]])
+    out = np.where(n_heads[:, None] > 0, total / np.maximum(n_heads, 1)[:, None], flat)
+    return out.astype(np.float32).reshape(b, n, k)
 
 
 # ----------------------------------------------------------------------------------------------

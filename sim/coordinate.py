@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from sim.actions import DELTAS
+from sim.neighbours import occupant_lookup
 
 MAX_DEPTH = 3  # chains beyond this would need claims from outside the field of view
 
@@ -109,17 +110,21 @@ def resolve_one(me: int, claims, depth: int = MAX_DEPTH) -> int:
 
 
 def asked(pos: np.ndarray, claimed: np.ndarray, settled: np.ndarray, precedence: np.ndarray) -> np.ndarray:
-    """Batched: pos (B,N,2), the claimed and settled actions (B,N), precedence (B,N) -> (B,N) bool:
-    the agents that stay this tick while an agent of higher precedence claimed their cell (the
-    make-way rule: they step aside at the next tick)."""
+    """Batched: pos (B,N,2) (distinct cells), the claimed and settled actions (B,N), precedence
+    (B,N) -> (B,N) bool: the agents that stay this tick while an agent of higher precedence claimed
+    their cell (the make-way rule: they step aside at the next tick)."""
     pos = np.asarray(pos, dtype=np.int64)
-    b, n = settled.shape
+    claimed = np.asarray(claimed, np.int64)
+    b, n = claimed.shape
     ids = np.broadcast_to(np.arange(n), (b, n))
     rank = _rank(ids, np.asarray(precedence, np.float64))
-    tgt = pos + DELTAS[np.asarray(claimed, np.int64)]
-    wants = (np.asarray(claimed) != 0)[:, :, None] & (tgt[:, :, None, :] == pos[:, None, :, :]).all(-1)  # [b, j, i]
-    higher = rank[:, :, None] > rank[:, None, :]
-    return (np.asarray(settled) == 0) & (wants & higher).any(1)
+    holder = np.where(claimed != 0, occupant_lookup(pos, pos + DELTAS[claimed]), -1)  # whose cell j claims
+    eb, j = np.nonzero(holder >= 0)
+    i = holder[eb, j]
+    higher = rank[eb, j] > rank[eb, i]
+    out = np.zeros((b, n), dtype=bool)
+    out[eb[higher], i[higher]] = True
+    return (np.asarray(settled) == 0) & out
 
 
 def asked_one(me: int, claims, settled: int) -> bool:
@@ -139,11 +144,15 @@ def waiting(still: np.ndarray, on_goal: np.ndarray) -> np.ndarray:
 
 
 def yielders(pos: np.ndarray, on_goal: np.ndarray, wait: np.ndarray, after: int) -> np.ndarray:
-    """Batched: pos (B,N,2), on_goal (B,N), wait (B,N) from `waiting` -> (B,N) bool: the agents
-    on their goal with a 4-neighbour that has waited `after` ticks or more."""
-    d = np.abs(pos[:, :, None, :] - pos[:, None, :, :]).sum(-1)
-    blocked = (np.asarray(wait) >= after)[:, None, :]
-    return np.asarray(on_goal) & ((d == 1) & blocked).any(-1)
+    """Batched: pos (B,N,2) (distinct cells), on_goal (B,N), wait (B,N) from `waiting` -> (B,N)
+    bool: the agents on their goal with a 4-neighbour that has waited `after` ticks or more."""
+    pos = np.asarray(pos, dtype=np.int64)
+    blocked = np.asarray(wait) >= after
+    near = np.zeros(blocked.shape, dtype=bool)
+    for d in DELTAS[1:]:
+        j = occupant_lookup(pos, pos + d)
+        near |= (j >= 0) & np.take_along_axis(blocked, np.maximum(j, 0), 1)
+    return np.asarray(on_goal) & near
 
 
 def yields_one(pos, on_goal: bool, neighbours, after: int) -> bool:

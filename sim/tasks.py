@@ -80,13 +80,18 @@ class GreedyAssigner:
 
     name = "greedy"
 
+    def __init__(self):
+        self.rest: dict[int, int] = {}  # task id -> length from its first errand through the rest
+
     def assign(self, free, pos, pool: dict, dist: DistanceCache) -> dict:
         if not len(free) or not pool:
             return {}
         ids = list(pool)
         firsts = np.stack([pool[t][0] for t in ids])
-        # distance from the first errand through the rest (fixed per task), and to the first one
-        rest = np.array([_through(pool[t], dist) for t in ids], dtype=np.int64)
+        for t in ids:
+            if t not in self.rest:
+                self.rest[t] = _through(pool[t], dist)
+        rest = np.array([self.rest[t] for t in ids], dtype=np.int64)
         to_first = dist.get(firsts)  # (T, H, W): distance from any cell to the task's first errand
         open_ = np.ones(len(ids), dtype=bool)
         out = {}
@@ -99,6 +104,7 @@ class GreedyAssigner:
             k = int(np.argmin(cost))  # (argmin: the first of equal costs, i.e. revealed first)
             out[int(a)] = ids[k]
             open_[k] = False
+            del self.rest[ids[k]]
         return out
 
 
