@@ -74,6 +74,41 @@ def plot_eval(series: list[tuple[str, list[dict]]], out, metric: str = "SR", pap
     return _save(plt, fig, out)
 
 
+LIFELONG_METRICS = ("throughput", "tasks_finished", "errands_finished", "mean_task_latency", "longest_wait",
+                    "longest_errand", "agent_steps_per_s")
+
+
+def load_lifelong(path) -> list[tuple[str, list[dict]]]:
+    """(planner, cells) of each planner's block of a `pico eval --lifelong --json` file."""
+    data = json.loads(Path(path).read_text())
+    blocks = data["results"] if "results" in data else [data]
+    if not all(b.get("lifelong") for b in blocks):
+        raise ValueError(f"{path}: not the results of `pico eval --lifelong`")
+    return [(b["planner"], b["cells"]) for b in blocks]
+
+
+def plot_curve(series: list[tuple[str, list[dict]]], out, metric: str = "throughput") -> Path:
+    """Lifelong results: the metric over the agent count, one line per input (and planner), one
+    panel per map (e.g. the throughput curve over 100..1000 agents)."""
+    plt = _pyplot()
+    maps = sorted({(c["height"], c["width"]) for _, cells in series for c in cells})
+    if not maps:
+        raise ValueError("nothing to plot: no cells")
+    fig, axes = plt.subplots(1, len(maps), figsize=(4.2 * len(maps), 3.2), squeeze=False)
+    for ax, (h, w) in zip(axes.flat, maps):
+        for label, cells in series:
+            pts = sorted((c["agents"], c[metric]) for c in cells if (c["height"], c["width"]) == (h, w))
+            if pts:
+                ax.plot(*zip(*pts), marker="o", label=label)
+        ax.set_title(f"{w}x{h} map, lifelong")
+        ax.set_xlabel("agents")
+        ax.set_ylabel(metric.replace("_", " ") + (" (tasks per step)" if metric == "throughput" else ""))
+        ax.set_ylim(bottom=0)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    return _save(plt, fig, out)
+
+
 def plot_log(path, out, keys: list[str]) -> Path:
     """Training curves: `keys` of a JSON-lines log over elapsed minutes, one panel per key."""
     plt = _pyplot()

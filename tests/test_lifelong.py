@@ -237,3 +237,16 @@ def test_cli_lifelong_lorr_and_generated(tmp_path, small_map, capsys):
     assert "needs --scen" in capsys.readouterr().err
     assert main(["eval", "--planner", "pibt", "--quiet"]) == 1
     assert "give --suite" in capsys.readouterr().err
+
+
+def test_plot_throughput_curve(tmp_path, small_map):
+    from PIL import Image
+
+    m, s = small_map
+    out = tmp_path / "r.json"
+    assert main(["eval", "--lifelong", "--steps", "8", "--map", str(m), "--scen", str(s), "--agents", "2", "6",
+                 "--planner", "greedy", "--planner", "pibt", "--quiet", "--json", str(out)]) == 0
+    png = tmp_path / "curve.png"
+    assert main(["plot", str(out), "--out", str(png)]) == 0
+    assert Image.open(png).size[0] > 300
+    assert main(["plot", str(out), "--metric", "SR", "--out", str(png)]) == 1
