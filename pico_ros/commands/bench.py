@@ -3,11 +3,12 @@ from __future__ import annotations
 
 import importlib
 
-HELP = "benchmarks: sim | odrmstar | model | ros"
+HELP = "benchmarks: sim | odrmstar | model | lifelong | ros"
 TARGETS = {
     "sim": "sim.benchmarks.sim",
     "odrmstar": "sim.benchmarks.odrmstar",
     "model": "models.benchmark",
+    "lifelong": "models.lifelong_bench",
     "ros": "pico_ros.benchmark",
 }
 
