@@ -116,13 +116,13 @@ class LifelongEnv(BatchEnv):
 
 def run_lifelong(planner, env: LifelongEnv, rng: np.random.Generator, progress=None) -> dict:
     """Run `planner` (a policy: reset/act) on `env` for its max_steps; returns env.record() with
-    the wall time and agent-steps per second."""
+    the wall and CPU time of this process and agent-steps per (wall) second."""
     from .planners import is_policy
 
     if not is_policy(planner):
         raise ValueError(f"{type(planner).__name__} plans whole paths once; lifelong runs need a planner "
                          "that acts every step (pico, pico-heuristic, pibt, greedy, random)")
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     planner.reset(env, rng)
     while not env.done.all():
         env.step(planner.act(env, rng))
@@ -131,6 +131,7 @@ def run_lifelong(planner, env: LifelongEnv, rng: np.random.Generator, progress=N
     wall = time.perf_counter() - t0
     rec = env.record()
     rec["wall_s"] = round(wall, 2)
+    rec["cpu_s"] = round(time.process_time() - c0, 2)  # (on a loaded machine wall_s is longer)
     rec["agent_steps_per_s"] = round(env.n_agents * env.t / max(wall, 1e-9), 1)
     return rec
 
@@ -141,8 +142,8 @@ LIFELONG_METRICS = ("tasks_finished", "errands_finished", "throughput", "mean_ta
 
 def format_lifelong_table(results: list[dict]) -> str:
     """One row per (planner, instance, agents)."""
-    heads = ("tasks", "errands", "thru/step", "latency", "long.wait", "long.errand", "CA", "CO", "wall_s")
-    keys = LIFELONG_METRICS + ("wall_s",)
+    heads = ("tasks", "errands", "thru/step", "latency", "long.wait", "long.errand", "CA", "CO", "wall_s", "cpu_s")
+    keys = LIFELONG_METRICS + ("wall_s", "cpu_s")
     lines = [f"{'planner':<12}{'instance':<34}{'agents':>7}" + "".join(f"{h:>12}" for h in heads)]
     lines.append("-" * len(lines[0]))
     for res in results:

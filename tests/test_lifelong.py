@@ -180,7 +180,7 @@ def test_generated_goals_deterministic_by_seed(small_map, planner):
     for seed in (1, 1, 2):
         env = generated_env(m, s, 10, seed, steps=40)
         recs.append((run_lifelong(make_planner(planner, {}), env, np.random.default_rng([seed, 10])), env.log))
-    strip = [({k: v for k, v in r.items() if k not in ("wall_s", "agent_steps_per_s")}, log) for r, log in recs]
+    strip = [({k: v for k, v in r.items() if k not in ("wall_s", "cpu_s", "agent_steps_per_s")}, log) for r, log in recs]
     assert strip[0] == strip[1] and strip[0] != strip[2]
     assert strip[0][0]["errands_finished"] == len(strip[0][1]) > 0
 
