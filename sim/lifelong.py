@@ -3,8 +3,10 @@
 `LifelongEnv` is a one-episode BatchEnv (B = 1, the same step rules and collision counts) whose
 goals change: after every step, each agent standing on its current errand has finished it (at
 most one errand per agent per step; a task is finished at its last errand and the agent is free);
-then the pool of revealed, unassigned tasks is refilled to the stream's pool size in reveal order,
-and the assigner (sim.tasks) gives pool tasks to the free agents. An agent's goal is its current
+then tasks are revealed in stream order until the revealed, unfinished tasks number the stream's
+pool size (reveal="ongoing", the LoRR 2024 start kit's rule: held tasks count; "unassigned":
+until the pool of unassigned ones does), and the assigner (sim.tasks) gives pool tasks to the
+free agents. An agent's goal is its current
 errand, or the cell it stands on while it has no task. Planners see the new goals in env.goals
 at their next act (models.policy.PicoPolicy and sim.pibt.PibtPolicy follow them).
 
@@ -25,10 +27,17 @@ from .env import BatchEnv
 from .instance import Instance
 
 
+# What the stream's pool size counts: "ongoing", the revealed tasks not finished yet, held ones
+# included (the LoRR 2024 start kit's TaskManager::reveal_tasks), or "unassigned", the pool alone.
+REVEAL = ("ongoing", "unassigned")
+
+
 class LifelongEnv(BatchEnv):
     def __init__(self, grid: np.ndarray, starts: np.ndarray, stream, assigner, steps: int,
-                 rules: str = "pico", fov: int = 11, name: str = ""):
-        self.stream, self.assigner = stream, assigner
+                 rules: str = "pico", fov: int = 11, name: str = "", reveal: str = "ongoing"):
+        if reveal not in REVEAL:
+            raise ValueError(f"unknown reveal rule {reveal!r}; choose from {REVEAL}")
+        self.stream, self.assigner, self.reveal = stream, assigner, reveal
         self.dist = DistanceCache(grid)
         starts = np.asarray(starts, dtype=np.int64).reshape(-1, 2)
         if len({(int(r), int(c)) for r, c in starts}) != len(starts):
@@ -83,7 +92,8 @@ class LifelongEnv(BatchEnv):
         return ev
 
     def _refill_and_assign(self):
-        while len(self.pool) < self.stream.pool_size:
+        held = len(self.errands) if self.reveal == "ongoing" else 0
+        while len(self.pool) + held < self.stream.pool_size:
             nxt = self.stream.next()
             if nxt is None:
                 break
@@ -157,32 +167,32 @@ def format_lifelong_table(results: list[dict]) -> str:
 
 
 def lorr_env(json_path, steps: int, n_agents: int | None = None, rules: str = "pico",
-             assigner: str = "greedy") -> LifelongEnv:
-    """A LoRR 2024 instance (sim.lorr): its starts, its task file in order, pool numTasksReveal x
-    teamSize (teamSize: n_agents if given), the start kit's greedy assigner by default."""
+             assigner: str = "greedy", reveal: str = "ongoing") -> LifelongEnv:
+    """A LoRR 2024 instance (sim.lorr): its starts, its task file in order, numTasksReveal x
+    teamSize tasks revealed (teamSize: n_agents if given), the start kit's greedy assigner by default."""
     from .lorr import load_lorr
     from .tasks import ListStream, make_assigner
 
     inst = load_lorr(json_path, n_agents)
     return LifelongEnv(inst.grid, inst.starts, ListStream(inst.tasks, inst.pool_size), make_assigner(assigner),
-                       steps, rules, name=inst.name)
+                       steps, rules, name=inst.name, reveal=reveal)
 
 
 def generated_env(map_path, scen_path, n_agents: int, seed: int, steps: int, rules: str = "pico",
-                  assigner: str = "fifo") -> LifelongEnv:
+                  assigner: str = "fifo", reveal: str = "unassigned") -> LifelongEnv:
     """A MovingAI map with the first `n_agents` starts of a .scen and seeded goals (sim.tasks.GoalStream,
-    pool = n_agents tasks); each free agent takes the next goal of the stream by default."""
+    a pool of n_agents unassigned goals); each free agent takes the next goal of the stream by default."""
     from .movingai import load_instance
     from .tasks import GoalStream, make_assigner
 
     inst = load_instance(map_path, scen_path, n_agents)
     stream = GoalStream(inst.grid, inst.starts, n_agents, np.random.default_rng([seed, 0x7a5c]))
     return LifelongEnv(inst.grid, inst.starts, stream, make_assigner(assigner), steps, rules,
-                       name=f"{scen_path}")
+                       name=f"{scen_path}", reveal=reveal)
 
 
 def run_lifelong_cells(planner_name: str, options: dict, steps: int, seed: int = 0, rules: str = "pico",
-                       lorr=None, map_path=None, scen=None, agents=None, assigner=None,
+                       lorr=None, map_path=None, scen=None, agents=None, assigner=None, reveal=None,
                        progress: bool = False) -> dict:
     """`pico eval --lifelong` for one planner: a cell per LoRR instance x agent count (agents None:
     the instance's team), or per agent count on a MovingAI map with generated goals. Seeded by
@@ -199,9 +209,9 @@ def run_lifelong_cells(planner_name: str, options: dict, steps: int, seed: int =
     cells, t0 = [], time.perf_counter()
     for json_path, n in jobs:
         if json_path is not None:
-            env = lorr_env(json_path, steps, n, rules, assigner or "greedy")
+            env = lorr_env(json_path, steps, n, rules, assigner or "greedy", reveal or "ongoing")
         else:
-            env = generated_env(map_path, scen, n, seed, steps, rules, assigner or "fifo")
+            env = generated_env(map_path, scen, n, seed, steps, rules, assigner or "fifo", reveal or "unassigned")
         rng = np.random.default_rng([seed, env.n_agents])
         bar = tqdm(total=steps, desc=f"{planner_name} {env.n_agents} agents", unit="step", disable=not progress)
         rec = run_lifelong(planner, env, rng, bar)
@@ -209,7 +219,7 @@ def run_lifelong_cells(planner_name: str, options: dict, steps: int, seed: int =
         h, w = env.grid.shape[1:]
         cells.append({"size": max(h, w), "agents": env.n_agents, "density": round(float(env.grid.mean()), 2),
                       "episodes": 1, "instance": env.instances[0].name, "height": h, "width": w,
-                      "assigner": type(env.assigner).name, "pool": env.stream.pool_size, **rec})
+                      "assigner": type(env.assigner).name, "pool": env.stream.pool_size, "reveal": env.reveal, **rec})
     return {"planner": planner_name, "rules": rules, "lifelong": True, "steps": steps, "seed": seed,
             "options": {k: v for k, v in options.items() if isinstance(v, (str, int, float, bool))},
             "wall_s": round(time.perf_counter() - t0, 2), "cells": cells}

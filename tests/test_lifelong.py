@@ -250,3 +250,22 @@ def test_plot_throughput_curve(tmp_path, small_map):
     assert main(["plot", str(out), "--out", str(png)]) == 0
     assert Image.open(png).size[0] > 300
     assert main(["plot", str(out), "--metric", "SR", "--out", str(png)]) == 1
+
+
+def test_reveal_counts_held_tasks_as_the_start_kit():
+    """numTasksReveal x teamSize = 2 with 2 agents: the kit reveals until 2 tasks are unfinished
+    (both held after the first assignment, the pool is empty); "unassigned" keeps 2 in the pool."""
+    grid = np.zeros((1, 6), dtype=bool)
+    tasks = [np.array([[0, k]]) for k in range(6)]
+    kit = LifelongEnv(grid, np.array([[0, 0], [0, 5]]), ListStream(tasks, 2), GreedyAssigner(), steps=5)
+    assert kit.task.tolist() == [0, 1] and list(kit.pool) == []
+    other = LifelongEnv(grid, np.array([[0, 0], [0, 5]]), ListStream(tasks, 2), GreedyAssigner(), steps=5,
+                        reveal="unassigned")
+    other.step(np.array([[1, 3]]))  # (refilled before each assignment)
+    assert other.task.tolist() == [0, 1] and list(other.pool) == [2, 3]
+    kit.step(np.array([[0, 0]]))  # agent 0 stands on task 0's cell: done; one task revealed, taken
+    assert kit.tasks_finished == 1 and kit.task.tolist() == [2, 1] and list(kit.pool) == []
+    kit.step(np.array([[1, 3]]))
+    assert kit.task.tolist() == [2, 1] and list(kit.pool) == []
+    with pytest.raises(ValueError, match="unknown reveal rule"):
+        LifelongEnv(grid, np.array([[0, 0]]), ListStream(tasks, 2), GreedyAssigner(), steps=5, reveal="x")

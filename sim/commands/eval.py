@@ -67,6 +67,10 @@ def add_lifelong_arguments(p):
     g.add_argument("--assigner", choices=["greedy", "fifo"], default=None,
                    help="task assigner (sim/tasks.py; default: greedy, the LoRR start kit's, for --lorr; "
                         "fifo, the next generated goal, for --map)")
+    g.add_argument("--reveal", choices=["ongoing", "unassigned"], default=None,
+                   help="what the pool size (numTasksReveal x teamSize; --map: N) counts: the revealed tasks "
+                        "not finished yet (ongoing, the LoRR 2024 start kit's rule, default for --lorr) or only "
+                        "the unassigned ones (default for --map)")
 
 
 def run(args) -> int:
@@ -124,7 +128,8 @@ def run_lifelong(args, opts: dict) -> int:
     try:
         results = [run_lifelong_cells(name, opts, steps=args.steps, seed=args.seed, rules=args.rules,
                                       lorr=args.lorr, map_path=args.lifelong_map, scen=args.scen,
-                                      agents=args.agents, assigner=args.assigner, progress=not args.quiet)
+                                      agents=args.agents, assigner=args.assigner, reveal=args.reveal,
+                                      progress=not args.quiet)
                    for name in args.planner]
     except (FileNotFoundError, ValueError) as e:
         print(f"pico eval: {e}", file=sys.stderr)
