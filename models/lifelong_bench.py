@@ -2,7 +2,7 @@
 
 The LoRR 2024 warehouse_small instance (33x57, its r2_1000 starts: the first N, its task file and
 the start kit's greedy assigner), one thread, for each planner: the learned one with the fleet
-decision settings and lifelong PIBT, and for the learned one a split of the wall time over the
+preset and lifelong PIBT, and for the learned one a split of the wall time over the
 pipeline's parts with --parts (cProfile's cumulative times: observation, the policy step (the
 network, CBRP and coordination inside it), CBRP, coordination, the step rules, task assignment). The issue's target: 400 agents for 1000 steps in <= 10 minutes.
 """
@@ -14,8 +14,6 @@ import time
 
 import numpy as np
 
-FLEET = {"coordinate": True, "unstick": 10, "yield_after": 5, "goal_bias": 3.0, "make_way": True,
-         "learn_distance": True}
 PARTS = {  # label -> (file suffix, function) whose cumulative time is reported
     "observe": ("sim/observe.py", "observe"),
     "policy step": ("models/policy.py", "step"),
@@ -51,7 +49,7 @@ def run_benchmark(args) -> int:
 
     from sim.lifelong import lorr_env
     from sim.paths import shared_dir
-    from sim.planners import make_planner
+    from sim.registry import make_planner
 
     torch.set_num_threads(1)
     inst = args.instance or str(shared_dir() / "benchmarks" / "lorr2024" / "warehouse.domain" /
@@ -59,7 +57,7 @@ def run_benchmark(args) -> int:
     print(f"lifelong, {inst}, {args.steps} steps, 1 thread")
     print(f"{'planner':<8}{'agents':>7}{'ms/step':>10}{'agent-steps/s':>15}  parts (s)")
     for name in args.planner:
-        opts = dict(FLEET, model=args.model) if name == "pico" else {}
+        opts = {"preset": "fleet", "model": args.model} if name == "pico" else {}
         planner = make_planner(name, opts)
         for n in args.agents:
             env = lorr_env(inst, args.steps, n)

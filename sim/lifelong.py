@@ -199,7 +199,7 @@ def run_lifelong_cells(planner_name: str, options: dict, steps: int, seed: int =
     (seed, agents): the planner's generator; generated goals by the seed alone."""
     from tqdm import tqdm
 
-    from .planners import make_planner
+    from .registry import make_planner
 
     planner = make_planner(planner_name, options)
     if lorr:

@@ -4,6 +4,7 @@ import json
 import numpy as np
 import pytest
 
+from models.planners import register
 from pico_ros.cli import main
 from sim.distance import DistanceCache
 from sim.generate import GenConfig, generate
@@ -11,8 +12,11 @@ from sim.lifelong import LifelongEnv, generated_env, lorr_env, run_lifelong
 from sim.lorr import LorrError, load_lorr
 from sim.movingai import save_instance
 from sim.paths import shared_dir
-from sim.planners import GreedyPolicy, make_planner
+from sim.planners import GreedyPolicy
+from sim.registry import make_planner
 from sim.tasks import FifoAssigner, GoalStream, GreedyAssigner, ListStream
+
+register()  # the learned planners (the pico CLI does this)
 
 MAP = "type octile\nheight 3\nwidth 4\nmap\n.E..\n.@S.\n...T\n"
 
@@ -185,8 +189,7 @@ def test_generated_goals_deterministic_by_seed(small_map, planner):
     assert strip[0][0]["errands_finished"] == len(strip[0][1]) > 0
 
 
-FLEET = {"coordinate": True, "unstick": 10, "yield_after": 5, "goal_bias": 3.0, "make_way": True,
-         "learn_distance": True}
+FLEET = {"preset": "fleet"}
 
 
 def test_pico_follows_new_goals(small_map):
