@@ -272,3 +272,18 @@ def test_reveal_counts_held_tasks_as_the_start_kit():
     assert kit.task.tolist() == [2, 1] and list(kit.pool) == []
     with pytest.raises(ValueError, match="unknown reveal rule"):
         LifelongEnv(grid, np.array([[0, 0]]), ListStream(tasks, 2), GreedyAssigner(), steps=5, reveal="x")
+
+
+@pytest.mark.parametrize("opts", [{"preset": "paper", "shield": True}, {"preset": "paper"}])
+def test_learned_shield_and_paper_settings_in_lifelong_runs(small_map, opts):
+    """The shield's distance maps and ages follow the new goals too (no collision, tasks done)."""
+    m, s = small_map
+    env = generated_env(m, s, 6, 0, steps=40)
+    pol = make_planner("pico", opts)
+    rec = run_lifelong(pol, env, np.random.default_rng(0))
+    if opts.get("shield"):
+        pol.follow_goals(env.grid, env.pos, env.goals)  # (the goals given after the last step)
+        assert rec["CA"] == 0 and np.array_equal(pol.shield.goals, env.goals)
+        from sim.distance import distance_maps
+        assert np.array_equal(pol.shield.dist[0], distance_maps(env.grid[0], env.goals[0]))
+    assert rec["errands_finished"] > 0
