@@ -287,3 +287,12 @@ def test_learned_shield_and_paper_settings_in_lifelong_runs(small_map, opts):
         from sim.distance import distance_maps
         assert np.array_equal(pol.shield.dist[0], distance_maps(env.grid[0], env.goals[0]))
     assert rec["errands_finished"] > 0
+
+
+def test_bench_lifelong_smoke(tmp_path, capsys):
+    p = write_instance(tmp_path)
+    assert main(["bench", "lifelong", "--instance", str(p), "--agents", "1", "2", "--steps", "3", "--parts"]) == 0
+    out = capsys.readouterr().out
+    rows = [ln.split() for ln in out.splitlines() if ln.startswith(("pico ", "pibt "))]
+    assert [(r[0], r[1]) for r in rows] == [("pico", "1"), ("pico", "2"), ("pibt", "1"), ("pibt", "2")]
+    assert "policy step" in out and all(float(r[3]) > 0 for r in rows)
