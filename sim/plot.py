@@ -87,9 +87,17 @@ def load_lifelong(path) -> list[tuple[str, list[dict]]]:
     return [(b["planner"], b["cells"]) for b in blocks]
 
 
-def plot_curve(series: list[tuple[str, list[dict]]], out, metric: str = "throughput") -> Path:
+# Tasks finished in 1000 steps by the LoRR 2024 start kit's default scheduler and planner on
+# warehouse_small (../shared/benchmarks/README.md: measured on this machine, 100 ms per step; its
+# robots also pay for turning).
+LORR_DEFAULT_TASKS = {100: 1487, 200: 2419, 400: 2507, 600: 1731}
+
+
+def plot_curve(series: list[tuple[str, list[dict]]], out, metric: str = "throughput", reference: bool = True) -> Path:
     """Lifelong results: the metric over the agent count, one line per input (and planner), one
-    panel per map (e.g. the throughput curve over 100..1000 agents)."""
+    panel per map (e.g. the throughput curve over 100..1000 agents). `reference`: the LoRR default
+    planner's figures dashed on the warehouse_small panel (tasks finished or throughput of
+    1000-step runs)."""
     plt = _pyplot()
     maps = sorted({(c["height"], c["width"]) for _, cells in series for c in cells})
     if not maps:
@@ -100,6 +108,11 @@ def plot_curve(series: list[tuple[str, list[dict]]], out, metric: str = "through
             pts = sorted((c["agents"], c[metric]) for c in cells if (c["height"], c["width"]) == (h, w))
             if pts:
                 ax.plot(*zip(*pts), marker="o", label=label)
+        steps = {c.get("steps") for _, cells in series for c in cells if (c["height"], c["width"]) == (h, w)}
+        if reference and (h, w) == (33, 57) and steps == {1000} and metric in ("throughput", "tasks_finished"):
+            scale = 1000 if metric == "throughput" else 1
+            ax.plot(list(LORR_DEFAULT_TASKS), [v / scale for v in LORR_DEFAULT_TASKS.values()], "k--", marker="x",
+                    label="LoRR 2024 default")
         ax.set_title(f"{w}x{h} map, lifelong")
         ax.set_xlabel("agents")
         ax.set_ylabel(metric.replace("_", " ") + (" (tasks per step)" if metric == "throughput" else ""))

@@ -15,7 +15,8 @@ def add_arguments(p):
                                                       "longest_wait", "longest_errand", "agent_steps_per_s"],
                    help="default SR; lifelong results (`pico eval --lifelong`): the metric over the agent "
                         "count, default throughput")
-    p.add_argument("--no-paper", action="store_true", help="without the paper's PICO line")
+    p.add_argument("--no-paper", action="store_true", help="without the paper's PICO line (lifelong: without "
+                   "the LoRR default planner's)")
     p.add_argument("--log", action="store_true", help="inputs is a training log (JSON lines)")
     p.add_argument("--keys", nargs="+", default=["loss", "acc_action", "acc_action_stuck"],
                    help="--log: the columns to plot")
@@ -44,11 +45,12 @@ def run(args) -> int:
             metric = args.metric or "throughput"
             if metric not in LIFELONG_METRICS + ("CA", "CO"):
                 raise ValueError(f"--metric {metric} is not a lifelong metric ({', '.join(LIFELONG_METRICS)}, CA, CO)")
-            series = []
+            merged: dict[str, list] = {}  # one line per label: the cells of several files join
             for item in args.inputs:
                 label, _, path = item.partition("=") if "=" in item else ("", "", item)
-                series += [(f"{label} {planner}".strip(), cells) for planner, cells in load_lifelong(path)]
-            out = plot_curve(series, args.out, metric)
+                for planner, cells in load_lifelong(path):
+                    merged.setdefault(f"{label} {planner}".strip(), []).extend(cells)
+            out = plot_curve(list(merged.items()), args.out, metric, reference=not args.no_paper)
         else:
             args.metric = args.metric or "SR"
             series = []
