@@ -4,7 +4,8 @@ The LoRR 2024 warehouse_small instance (33x57, its r2_1000 starts: the first N, 
 the start kit's greedy assigner), one thread, for each planner: the learned one with the fleet
 preset and lifelong PIBT, and for the learned one a split of the wall time over the
 pipeline's parts with --parts (cProfile's cumulative times: observation, the policy step (the
-network, CBRP and coordination inside it), CBRP, coordination, the step rules, task assignment). The issue's target: 400 agents for 1000 steps in <= 10 minutes.
+network, CBRP and coordination inside it), CBRP, coordination, the step rules, task assignment). The issue's target: 400 agents for 1000 steps in <= 10 minutes. The headline is CPU time of this
+process (time.process_time), which a machine shared with other jobs does not inflate; wall beside it.
 """
 from __future__ import annotations
 
@@ -16,7 +17,6 @@ import numpy as np
 
 PARTS = {  # label -> (file suffix, function) whose cumulative time is reported
     "observe": ("sim/observe.py", "observe"),
-    "policy step": ("models/policy.py", "step"),
     "cbrp elect": ("models/cbrp.py", "elect"),
     "cbrp route": ("models/cbrp.py", "route"),
     "coordinate": ("sim/coordinate.py", "resolve"),
@@ -35,12 +35,13 @@ def add_arguments(p):
                    help="pico: run again under cProfile and print where the time goes (cumulative s)")
 
 
-def _parts(prof: cProfile.Profile) -> dict[str, float]:
+def _parts(prof: cProfile.Profile, total: float) -> dict[str, float]:
+    """Cumulative seconds of each part, and the rest (the network and the numpy glue: cProfile's
+    cumulative times of callers of torch's inference_mode are unreliable, so it is not asked)."""
     stats = pstats.Stats(prof).stats
-    out = {}
-    for label, (suffix, fn) in PARTS.items():
-        t = [v[3] for (f, _, name), v in stats.items() if f.endswith(suffix) and (fn is None or name == fn)]
-        out[label] = sum(t)
+    out = {label: sum(v[3] for (f, _, name), v in stats.items() if f.endswith(suffix) and name == fn)
+           for label, (suffix, fn) in PARTS.items()}
+    out["rest (network, glue)"] = total - sum(out.values())
     return out
 
 
@@ -55,7 +56,7 @@ def run_benchmark(args) -> int:
     inst = args.instance or str(shared_dir() / "benchmarks" / "lorr2024" / "warehouse.domain" /
                                 "warehouse_small_r2_1000.json")
     print(f"lifelong, {inst}, {args.steps} steps, 1 thread")
-    print(f"{'planner':<8}{'agents':>7}{'ms/step':>10}{'agent-steps/s':>15}  parts (s)")
+    print(f"{'planner':<8}{'agents':>7}{'cpu ms/step':>12}{'agent-steps/cpu-s':>19}{'wall ms/step':>14}  parts (s)")
     for name in args.planner:
         opts = {"preset": "fleet", "model": args.model} if name == "pico" else {}
         planner = make_planner(name, opts)
@@ -63,19 +64,21 @@ def run_benchmark(args) -> int:
             env = lorr_env(inst, args.steps, n)
             rng = np.random.default_rng(0)
             planner.reset(env, rng)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             while not env.done.all():
                 env.step(planner.act(env, rng))
-            wall = time.perf_counter() - t0
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
             parts = ""
             if args.parts and name == "pico":
                 env = lorr_env(inst, args.steps, n)
                 planner.reset(env, rng)
                 prof = cProfile.Profile()
+                p0 = time.process_time()
                 prof.enable()
                 while not env.done.all():
                     env.step(planner.act(env, rng))
                 prof.disable()
-                parts = "  ".join(f"{k} {v:.3f}" for k, v in _parts(prof).items())
-            print(f"{name:<8}{n:>7}{1000 * wall / env.t:>10.1f}{n * env.t / wall:>15.0f}  {parts}", flush=True)
+                parts = "  ".join(f"{k} {v:.2f}" for k, v in _parts(prof, time.process_time() - p0).items())
+            print(f"{name:<8}{n:>7}{1000 * cpu / env.t:>12.1f}{n * env.t / cpu:>19.0f}{1000 * wall / env.t:>14.1f}  "
+                  f"{parts}", flush=True)
     return 0

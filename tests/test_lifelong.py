@@ -295,4 +295,4 @@ def test_bench_lifelong_smoke(tmp_path, capsys):
     out = capsys.readouterr().out
     rows = [ln.split() for ln in out.splitlines() if ln.startswith(("pico ", "pibt "))]
     assert [(r[0], r[1]) for r in rows] == [("pico", "1"), ("pico", "2"), ("pibt", "1"), ("pibt", "2")]
-    assert "policy step" in out and all(float(r[3]) > 0 for r in rows)
+    assert "rest (network, glue)" in out and all(float(r[3]) > 0 for r in rows)
