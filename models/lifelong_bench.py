@@ -72,7 +72,7 @@ def run_benchmark(args) -> int:
             if args.parts and name == "pico":
                 env = lorr_env(inst, args.steps, n)
                 planner.reset(env, rng)
-                prof = cProfile.Profile()
+                prof = cProfile.Profile(time.process_time)  # (CPU seconds, as the headline)
                 p0 = time.process_time()
                 prof.enable()
                 while not env.done.all():
