@@ -2,12 +2,13 @@
 from __future__ import annotations
 
 import models.benchmark
+import models.lifelong_bench
 import pico_ros.benchmark
 import sim.benchmarks.lacam
 import sim.benchmarks.odrmstar
 import sim.benchmarks.sim
 
-HELP = "benchmarks: sim | odrmstar | lacam | model | ros"
+HELP = "benchmarks: sim | odrmstar | lacam | model | lifelong | ros"
 # target -> its module: `add_arguments(parser)`, `run_benchmark(args)` (light to import: heavy
 # imports wait for the run)
 TARGETS = {
@@ -15,6 +16,7 @@ TARGETS = {
     "odrmstar": sim.benchmarks.odrmstar,
     "lacam": sim.benchmarks.lacam,
     "model": models.benchmark,
+    "lifelong": models.lifelong_bench,
     "ros": pico_ros.benchmark,
 }
 
