@@ -1,7 +1,10 @@
 """`pico bench model`: inference time of the TorchScript model on one CPU thread.
 
-Targets (issue 4): encode + act for one agent p50 <= 1 ms (what a ROS agent node runs each
-tick); 64 agents batched p50 <= 5 ms (what the batched evaluator runs per episode and tick).
+Targets (issues 4 and 16): encode + act for one agent p50 <= 1 ms (what a ROS agent node runs
+each tick); 64 agents batched p50 <= 5 ms (what the batched evaluator runs per episode and tick),
+on every machine of our kind: the figures come with the CPU model, torch's kernels and threads,
+and the page faults per batched call (models/cpu.py: without the malloc setting they cost a third
+of the batched time on a 2-core AMD EPYC VM).
 Also printed: the whole batched tick for 64 agents (encode, CBRP election and routing, act), and
 the collision shield's joint action for them (sim/pibt.py, on a 20x20 map with 10 % obstacles,
 larger for more than 90 agents), and local coordination (sim/coordinate.py): one agent settling its
@@ -13,6 +16,7 @@ obstacle-free 20x20 benchmark cells, stepping the finished episodes through the 
 """
 from __future__ import annotations
 
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -42,6 +46,14 @@ def _time(fn, calls: int, warmup: int = 20) -> np.ndarray:
         fn()
         out[i] = time.perf_counter() - t0
     return out * 1e3
+
+
+def _load() -> tuple[float, ...]:
+    """The 1, 5 and 15 minute load averages (other work on the machine skews the figures)."""
+    try:
+        return tuple(float(v) for v in open("/proc/loadavg").read().split()[:3])
+    except (OSError, ValueError):
+        return ()
 
 
 def _model(path, tmp: str):
@@ -96,13 +108,19 @@ def run_benchmark(args) -> int:
 
         with torch.inference_mode():
             t1 = _time(lambda: step(*one), args.calls)
-            tb = _time(lambda: step(*batch), args.calls)
+            _time(lambda: step(*batch), 0)  # (the warm-up: the first calls of a new shape optimise)
+            faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+            tb = _time(lambda: step(*batch), args.calls, warmup=0)
+            faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults) / args.calls
             tt = _time(tick, args.calls)
         ts = _time(_shield_tick(n, rng), args.calls)
         one_claim, all_claims = _coordinate_calls(n, rng)
         tc1, tcb = _time(one_claim, args.calls), _time(all_claims, args.calls)
         tl1 = _time(_learn_call(rng), args.calls)
-    print(f"model: {label}; {args.threads} thread(s); {args.calls} calls each")
+    from models.cpu import cpu_model, torch_cpu
+
+    print(f"model: {label}; {args.calls} calls each")
+    print(f"CPU: {cpu_model()}; {torch_cpu()}; load average {' '.join(f'{v:.2f}' for v in _load())}")
     rows = [(f"encode+act, 1 agent", t1, TARGET_ONE_MS), (f"encode+act, {n} agents batched", tb, TARGET_BATCH_MS),
             (f"full tick (+CBRP), {n} agents", tt, None), (f"collision shield, {n} agents", ts, None),
             ("settle from the claims in view, 1 agent", tc1, None), (f"coordination batched, {n} agents", tcb, None),
@@ -111,6 +129,7 @@ def run_benchmark(args) -> int:
         p50, p99 = np.percentile(t, 50), np.percentile(t, 99)
         verdict = "" if target is None else f"  target p50 <= {target:g} ms: {'met' if p50 <= target else 'MISSED'}"
         print(f"  {name:<40} p50 {p50:7.3f} ms  p99 {p99:7.3f} ms{verdict}")
+    print(f"  page faults per batched encode+act call: {faults:.1f}")
     if args.eval:
         with tempfile.TemporaryDirectory() as tmp:
             eval_skip(_model(args.model, tmp)[0], args.eval)

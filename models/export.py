@@ -19,6 +19,7 @@ import torch
 from torch import Tensor, nn
 
 from .config import NetConfig
+from .cpu import keep_freed_memory
 from .network import PicoNet
 
 FORMAT = "pico-torchscript-1"
@@ -149,4 +150,5 @@ def load_model(path) -> LoadedModel:
         except json.JSONDecodeError as e:
             raise ValueError(f"{cp}: malformed model card: {e}") from e
     mod.eval()
+    keep_freed_memory()
     return LoadedModel(mod, NetConfig.from_dict(embedded["config"]), card, str(path))

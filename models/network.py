@@ -69,11 +69,20 @@ class PicoNet(nn.Module):
                ) -> Tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
         """One tick for K agents: obs (K,4,f,f), goal_vec (K,3), h/c (K,hidden) ->
         features (K,hidden), priority_logit (K,), message (K,M), h, c."""
-        z = self._embed(obs, goal_vec)
-        out, (h1, c1) = self.lstm(z.unsqueeze(0), (h.unsqueeze(0), c.unsqueeze(0)))
-        h1, c1 = h1.squeeze(0), c1.squeeze(0)
+        h1, c1 = self._lstm_step(self._embed(obs, goal_vec), h, c)
         prio, msg = self._outputs(h1, c1)
         return h1, prio, msg, h1, c1
+
+    def _lstm_step(self, z: Tensor, h: Tensor, c: Tensor) -> Tuple[Tensor, Tensor]:
+        """One step of self.lstm as two matmuls (the same to float rounding; forward() runs the
+        module over sequences). nn.LSTM on CPU goes through oneDNN's RNN primitive, whose set-up
+        cost ~0.15 ms per call dominated one agent's tick (`pico bench model`)."""
+        lstm = self.lstm
+        g = (torch.nn.functional.linear(z, lstm.weight_ih_l0, lstm.bias_ih_l0)
+             + torch.nn.functional.linear(h, lstm.weight_hh_l0, lstm.bias_hh_l0))
+        i, f, u, o = g.chunk(4, -1)  # nn.LSTM's gate order: input, forget, cell, output
+        c1 = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(u)
+        return torch.sigmoid(o) * torch.tanh(c1), c1
 
     def aggregate(self, messages: Tensor) -> Tensor:
         """messages (..., K, M) -> (..., M): the mean a cluster head broadcasts."""

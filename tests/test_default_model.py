@@ -12,7 +12,11 @@ from models.export import load_model
 from models.policy import DEFAULT_MODEL
 
 ROOT = Path(__file__).resolve().parents[1]
-SUITE = ROOT.parent / "shared" / "benchmarks" / "pico-saved" / "20x20"
+try:  # (sim.paths: beside the checkout, PICO_SHARED_DIR, or /work/shared)
+    from sim.paths import benchmarks_dir
+    SUITE = benchmarks_dir() / "20x20"
+except FileNotFoundError:
+    SUITE = ROOT.parent / "shared" / "benchmarks" / "pico-saved" / "20x20"
 GOLDEN = json.loads((ROOT / "tests" / "data" / "default_model_records.json").read_text())
 
 

@@ -1,0 +1,60 @@
+"""CPU settings for inference, and a description of the CPU for the benchmarks' figures.
+
+`keep_freed_memory()`: glibc's malloc serves each buffer above its mmap threshold (128 KiB at
+first) with a fresh mmap and unmaps it on free, and trims the heap top above its trim threshold;
+the 64-agent batch allocates ~1 MB activations, so every call faulted ~300-500 fresh pages in
+again (measured: 1.0 of 3.2 ms per call in the kernel on a 2-core AMD EPYC VM, more on hosts
+where a page fault costs more). Fixed thresholds keep the freed buffers in the heap for reuse.
+"""
+from __future__ import annotations
+
+import ctypes
+import platform
+from pathlib import Path
+
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's malloc.h
+_MMAP_THRESHOLD = 32 << 20  # glibc's largest allowed value on 64-bit
+_TRIM_THRESHOLD = 128 << 20
+_done: bool | None = None
+
+
+def keep_freed_memory() -> bool:
+    """Set glibc's malloc thresholds once per process (see the module doc); False where the C
+    library is not glibc (nothing changed)."""
+    global _done
+    if _done is None:
+        try:
+            libc = ctypes.CDLL(None)
+            _done = bool(libc.mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD)) and bool(
+                libc.mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD))
+        except (OSError, AttributeError):
+            _done = False
+    return _done
+
+
+def cpu_model() -> str:
+    """'AMD EPYC (family 25 model 1), 2 CPUs' or similar: the model name the kernel reports (a
+    hypervisor may shorten it), its family and model numbers, and the CPU count."""
+    import os
+
+    info: dict[str, str] = {}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            info.setdefault(key.strip(), value.strip())
+    except OSError:
+        pass
+    name = info.get("model name") or platform.processor() or platform.machine()
+    fam = f" (family {info['cpu family']} model {info['model']})" if "cpu family" in info and "model" in info else ""
+    return f"{name}{fam}, {os.cpu_count()} CPUs"
+
+
+def torch_cpu() -> str:
+    """Which kernels torch uses here: its vector ISA, its BLAS, and the threads it runs."""
+    import torch
+
+    cfg = torch.__config__.show()
+    blas = next((p.split("=", 1)[1] for p in cfg.replace(",", " ").split() if p.startswith("BLAS_INFO=")), "?")
+    return (f"torch {torch.__version__.split('+')[0]} {torch.backends.cpu.get_cpu_capability()}, BLAS {blas}, "
+            f"oneDNN {'on' if torch.backends.mkldnn.is_available() else 'off'}, {torch.get_num_threads()} "
+            f"intra-op / {torch.get_num_interop_threads()} inter-op threads")

@@ -1,0 +1,30 @@
+"""models.cpu: the malloc setting that keeps the batched model from faulting pages in each call."""
+import platform
+import resource
+
+import pytest
+import torch
+
+from models.cpu import cpu_model, keep_freed_memory, torch_cpu
+from models.network import PicoNet
+
+
+def test_cpu_description():
+    assert cpu_model().endswith(" CPUs") and "threads" in torch_cpu()
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="glibc's mallopt")
+def test_batched_calls_stop_faulting_pages_in():
+    """Without the setting every 64-agent call faulted ~300-500 pages in (its ~1 MB activations
+    were mmapped and unmapped each call); with it, after the first calls, almost none."""
+    assert keep_freed_memory() and keep_freed_memory()  # (idempotent)
+    net = PicoNet().eval()
+    obs, goal, h = torch.zeros(64, 4, 11, 11), torch.zeros(64, 3), torch.zeros(64, net.hidden_size)
+    with torch.inference_mode():
+        for _ in range(5):
+            net.encode(obs, goal, h, h)
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        for _ in range(20):
+            net.encode(obs, goal, h, h)
+        faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / 20
+    assert faults < 20
