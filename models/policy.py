@@ -43,6 +43,7 @@ from sim.observe import AGENTS, OBSTACLES, observe
 from sim.pibt import Shield, ShieldConfig
 
 from . import cbrp
+from .ablation import DRAWS, Ablation, agent_generators, distance_scores, draw
 from .cbrp import Beacon, CBRPConfig
 from .export import LoadedModel, load_model
 
@@ -173,6 +174,13 @@ def drop_blocked(actions: np.ndarray, obs: np.ndarray) -> np.ndarray:
     return np.where(blocked, 0, act)
 
 
+def _ablation(ablation, cfg: PolicyConfig) -> Ablation:
+    ab = ablation if isinstance(ablation, Ablation) else Ablation(ablation or "full")
+    if ab.mode != "full" and cfg.shield is not None:
+        raise ValueError("the ablations are for the decentralised policy, not the collision shield")
+    return ab
+
+
 def _resolve(model) -> LoadedModel:
     if isinstance(model, LoadedModel):
         return model
@@ -186,13 +194,15 @@ def _resolve(model) -> LoadedModel:
 class PicoPolicy:
     """The pipeline for a BatchEnv: `reset(env, rng)`, then `act(env, rng) -> (B, N)` per tick.
 
-    `model` is a LoadedModel or a path (None: models/pico_default.pt). After each act, `state`
-    holds the CBRP state and `last` the tick's priorities, messages, received messages and logits
-    (of the episodes in `last["rows"]`, None: all)."""
+    `model` is a LoadedModel or a path (None: models/pico_default.pt); `ablation` what decides
+    (models.ablation). After each act, `state` holds the CBRP state and `last` the tick's
+    priorities, messages, received messages and logits (of the episodes in `last["rows"]`, None:
+    all; the network's outputs are zeros where the ablation does not call it)."""
 
-    def __init__(self, model=None, cfg: PolicyConfig = PolicyConfig()):
+    def __init__(self, model=None, cfg: PolicyConfig = PolicyConfig(), ablation: Ablation | str = "full"):
         self.model = _resolve(model)
         self.cfg = cfg
+        self.ablation = _ablation(ablation, cfg)
         self.state: cbrp.CBRPState | None = None
         self.last: dict = {}
 
@@ -209,9 +219,10 @@ class PicoPolicy:
         self.prev_pos = np.array(env.pos, dtype=np.int64)
         self.grid = np.asarray(env.grid, dtype=bool)
         self.asked = np.zeros((b, n), dtype=bool)  # PolicyConfig.make_way, from the last tick's claims
-        # PolicyConfig.goal_bias: each agent's own distance map (B, N, H, W)
+        # PolicyConfig.goal_bias and the distance-ranked ablations: each agent's own distance map (B, N, H, W)
         self.dist = (np.stack([distance_maps(g, gl) for g, gl in zip(env.grid, env.goals)])
-                     if self.cfg.goal_bias else None)
+                     if self.cfg.goal_bias or not self.ablation.network_moves else None)
+        self.gens = agent_generators(rng, (b, n)) if self.ablation.random else None
         self.shield = None
         if self.cfg.shield is not None:
             self.shield = Shield(self.cfg.shield)
@@ -252,20 +263,32 @@ class PicoPolicy:
         state = self.state if full else cbrp.CBRPState(self.state.role[rows], self.state.wait[rows],
                                                        self.state.head[rows])
         stuck, wait = self._stuck(pos, goals, slice(None) if full else rows) if self.cfg.tracks_still else (None, None)
+        ab = self.ablation
+        draws = draw(self.gens if full else self.gens[rows]) if ab.random else None
         m = self.model.module
         with torch.inference_mode():
-            feats, prio, msg, h, c = m.encode(
-                torch.from_numpy(obs.reshape((b * n,) + obs.shape[2:])),
-                torch.from_numpy(goal_vec.reshape(b * n, 3)), h, c)
-            if self.cfg.priority == "learned":
+            if ab.uses_network:
+                feats, prio, msg, h, c = m.encode(
+                    torch.from_numpy(obs.reshape((b * n,) + obs.shape[2:])),
+                    torch.from_numpy(goal_vec.reshape(b * n, 3)), h, c)
+                messages = msg.numpy().reshape(b, n, -1)
+            else:
+                messages = np.zeros((b, n, self.model.message_size), np.float32)
+            if not ab.learned_priority:
+                p = draws[..., 0]
+            elif self.cfg.priority == "learned":
                 p = prio.numpy().astype(np.float64).reshape(b, n)
             else:
                 mh0, key = (self.mh0, self.tie_key) if full else (self.mh0[rows], self.tie_key[rows])
                 p = heuristic_priority(manhattan(pos, goals), mh0, key)
             state = cbrp.elect(state, p, pos, self.cfg.cbrp)
-            messages = msg.numpy().reshape(b, n, -1)
             received = cbrp.route(state, messages, pos, self.cfg.cbrp)
-            logits = m.act(feats, torch.from_numpy(received.reshape(b * n, -1)))
+            if not ab.messages:
+                received = np.zeros_like(received)
+            if ab.network_moves:
+                logits = m.act(feats, torch.from_numpy(received.reshape(b * n, -1)))
+            else:
+                logits = torch.zeros(b * n, len(DELTAS))
             if full:
                 self.h, self.c, self.state = h, c, state
             else:  # (inside inference mode: self.h may be an inference tensor)
@@ -276,7 +299,7 @@ class PicoPolicy:
         self.last = {"rows": rows, "stuck": stuck, "priority": p, "message": messages, "received": received,
                      "logits": logits.numpy().reshape(b, n, -1)}
         scores = logits
-        if self.cfg.goal_bias:
+        if self.dist is not None:
             dist = self.dist if full else self.dist[rows]
             if self.cfg.learn_distance:
                 nd = learn_distance(dist, pos, valid_actions(obs), (pos == goals).all(-1))
@@ -284,7 +307,10 @@ class PicoPolicy:
                     self.dist[rows] = dist
             else:
                 nd = next_cell_distance(dist, pos)
-            scores = logits - torch.from_numpy(self.cfg.goal_bias * nd.reshape(b * n, -1))
+            if not ab.network_moves:
+                scores = torch.from_numpy(distance_scores(nd, draws[..., 1:]).reshape(b * n, -1))
+            elif self.cfg.goal_bias:
+                scores = logits - torch.from_numpy(self.cfg.goal_bias * nd.reshape(b * n, -1))
         forced = stuck
         if self.cfg.yield_after:
             forced = stuck | coordinate.yielders(pos, (pos == goals).all(-1), wait, self.cfg.yield_after)
@@ -318,16 +344,21 @@ class AgentPolicy:
         if agent.is_head: send agent.broadcast(inbox)        # inbox: (id, pos, message) heard
         action = agent.decide(broadcasts)                    # broadcasts: (head id, pos, vector)
 
-    `beacon()` must be announced at the start of each round (it carries the role before it)."""
+    `beacon()` must be announced at the start of each round (it carries the role before it).
+    With an ablation (models.ablation) that does not use the network, encode() and choose() leave
+    out the network's outputs (given or not), so a host that batches the network still runs it."""
 
-    def __init__(self, model, agent_id: int, cfg: PolicyConfig = PolicyConfig()):
+    def __init__(self, model, agent_id: int, cfg: PolicyConfig = PolicyConfig(), ablation: Ablation | str = "full"):
         self.model = _resolve(model)
         self.cfg = cfg
+        self.ablation = _ablation(ablation, cfg)
         self.agent_id = int(agent_id)
         self.grid = None  # the static map (set_map), for goal_bias
 
-    def reset(self, start, goal, tie_key: float = 0.0):
-        """start/goal (row, col); tie_key: the agent's random key for heuristic-priority ties."""
+    def reset(self, start, goal, tie_key: float = 0.0, rng: np.random.Generator | None = None):
+        """start/goal (row, col); tie_key: the agent's random key for heuristic-priority ties;
+        rng: this agent's Generator for the ablations' draws (None: seeded by the agent id)."""
+        self.rng = rng if rng is not None else np.random.default_rng(self.agent_id)
         hs = self.model.hidden_size
         self.h, self.c = torch.zeros(1, hs), torch.zeros(1, hs)
         self.state = cbrp.AgentState(self.agent_id, role=self.cfg.cbrp.initial_role)
@@ -361,23 +392,31 @@ class AgentPolicy:
         """obs (4,f,f), goal_vec (3,) of this agent at `pos` -> (priority, message (M,)).
         encoded: the module's encode outputs for exactly these inputs and memory(), computed in a
         batch with other agents (pico_ros.agent_node.BatchingModule); None computes them here."""
-        if encoded is None:
-            with torch.inference_mode():
-                encoded = self.model.module.encode(torch.from_numpy(np.array(obs, np.float32)[None]),
-                                                   torch.from_numpy(np.array(goal_vec, np.float32)[None]),
-                                                   self.h, self.c)
-        feats, prio, msg, self.h, self.c = encoded
+        ab = self.ablation
+        draws = self.rng.random(DRAWS) if ab.random else None
+        if not ab.uses_network:
+            # (zeros where a batching host reads features: it may run the action head anyway)
+            feats, prio, msg = torch.zeros(1, self.model.hidden_size), None, torch.zeros(1, self.model.message_size)
+        else:
+            if encoded is None:
+                with torch.inference_mode():
+                    encoded = self.model.module.encode(torch.from_numpy(np.array(obs, np.float32)[None]),
+                                                       torch.from_numpy(np.array(goal_vec, np.float32)[None]),
+                                                       self.h, self.c)
+            feats, prio, msg, self.h, self.c = encoded
         self.pos = tuple(int(v) for v in pos)
         stuck, wait = False, 0
         if self.cfg.tracks_still:
             stuck, self.still, wait = stuck_agents(self.still, self.prev_pos, self.pos, goal, self.cfg.unstick)
             self.prev_pos = np.array(self.pos)
-        if self.cfg.priority == "learned":
+        if not ab.learned_priority:
+            p = float(draws[0])
+        elif self.cfg.priority == "learned":
             p = float(prio[0])
         else:
             p = float(heuristic_priority(manhattan(pos, goal), self.mh0, self.tie_key))
         self._tick = {"obs": obs, "features": feats, "priority": p, "message": msg[0].numpy(),
-                      "stuck": bool(stuck), "waiting": int(wait)}
+                      "stuck": bool(stuck), "waiting": int(wait), "draws": draws}
         return p, self._tick["message"]
 
     @property
@@ -400,8 +439,8 @@ class AgentPolicy:
 
     def receive(self, broadcasts: Iterable[tuple[int, Sequence[int], np.ndarray]]) -> np.ndarray:
         """The message the policy head gets from the broadcasts heard (a head includes its own)."""
-        self._tick["received"] = cbrp.receive_one(self.agent_id, self.pos, self._tick["message"], broadcasts,
-                                                  self.cfg.cbrp)
+        received = cbrp.receive_one(self.agent_id, self.pos, self._tick["message"], broadcasts, self.cfg.cbrp)
+        self._tick["received"] = received if self.ablation.messages else np.zeros_like(received)
         return self._tick["received"]
 
     def act_inputs(self) -> tuple[torch.Tensor, np.ndarray]:
@@ -429,10 +468,14 @@ class AgentPolicy:
         to go), masked if configured, a forced move if the agent is stuck (unstick) or yields to a
         neighbour (yield_after; neighbours: (row, col, waiting) of the agents heard). With
         `coordinate` this is the claim; settle() gives the action taken."""
+        ab = self.ablation
+        if not ab.network_moves:  # (a batching host may have run the action head anyway)
+            logits = torch.zeros(1, len(DELTAS))
         self._tick["logits"] = logits[0].numpy()
         scores = logits
-        self._tick["no_map"] = bool(self.cfg.goal_bias) and self.grid is None
-        if self.cfg.goal_bias and self.grid is not None:  # (without a map yet: no bias, flagged)
+        needs_map = bool(self.cfg.goal_bias) or not ab.network_moves
+        self._tick["no_map"] = needs_map and self.grid is None
+        if needs_map and self.grid is not None:  # (without a map yet: no distances, flagged)
             if self.dist is None:
                 self.dist = distance_maps(self.grid, np.array([self.goal]))[0]
             pos = np.array([self.pos])
@@ -441,7 +484,10 @@ class AgentPolicy:
                                     np.array([self.pos == self.goal]))
             else:
                 nd = next_cell_distance(self.dist[None], pos)
-            scores = logits - torch.from_numpy(self.cfg.goal_bias * nd)
+            if not ab.network_moves:
+                scores = torch.from_numpy(distance_scores(nd, self._tick["draws"][None, 1:]))
+            else:
+                scores = logits - torch.from_numpy(self.cfg.goal_bias * nd)
         forced = self._tick["stuck"]
         if self.cfg.yield_after:
             forced = forced or coordinate.yields_one(self.pos, self.pos == self.goal, neighbours, self.cfg.yield_after)
@@ -475,6 +521,8 @@ class AgentPolicy:
         heard (a head includes its own) and the neighbours' (row, col, waiting) for yield_after.
         A host running many agents can instead batch act() over them (pico_ros.agent_node)."""
         received = self.receive(broadcasts)
+        if not self.ablation.network_moves:
+            return self.choose(torch.zeros(1, len(DELTAS)), neighbours)
         with torch.inference_mode():
             logits = self.model.module.act(self._tick["features"], torch.from_numpy(received[None]))
         return self.choose(logits, neighbours)
@@ -496,13 +544,13 @@ def make_planner(options: dict | None = None) -> PicoPolicy:
     """`pico eval --planner pico [--model FILE] [--mask] [--unstick K] [--shield BETA]
     [--coordinate] [--yield K] [--goal-bias BETA]`."""
     o = dict(options or {})
-    return PicoPolicy(o.get("model"), _config(o, "learned"))
+    return PicoPolicy(o.get("model"), _config(o, "learned"), o.get("ablation") or "full")
 
 
 def make_heuristic_planner(options: dict | None = None) -> PicoPolicy:
     """`pico eval --planner pico-heuristic`: the paper's ablation, p = -mh_t / mh_0."""
     o = dict(options or {})
-    return PicoPolicy(o.get("model"), _config(o, "heuristic"))
+    return PicoPolicy(o.get("model"), _config(o, "heuristic"), o.get("ablation") or "full")
 
 
 def register() -> None:

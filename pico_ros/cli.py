@@ -17,6 +17,7 @@ COMMANDS = {
     "demo": "pico_ros.commands.demo",
     "gen": "sim.commands.gen",
     "eval": "sim.commands.eval",
+    "ablate": "models.commands.ablate",
     "replay": "sim.commands.replay",
     "plot": "sim.commands.plot",
     "plan": "sim.commands.plan",

@@ -46,6 +46,9 @@ def add_arguments(p):
     p.add_argument("--learn-distance", action="store_true",
                    help="learned planners, with --goal-bias: each agent raises the distance of its cell to 1 + "
                         "the least distance among its free neighbours (LRTA*), so loops around blocked cells unwind")
+    p.add_argument("--ablation", default="full", metavar="MODE",
+                   help="learned planners: what decides (models/ablation.py): full, no_messages, random_priority, "
+                        "no_network, distance_moves (`pico ablate` runs them all)")
     p.add_argument("--eps", type=float, default=2.0, help="ODrM* inflation")
     p.add_argument("--time-limit", type=float, default=12.0, help="ODrM* time limit per instance (s)")
     p.add_argument("--json", default=None, help="write results here")
@@ -57,7 +60,7 @@ def run(args) -> int:
 
     opts = {"model": args.model, "mask": args.mask, "unstick": args.unstick, "shield": args.shield,
             "coordinate": args.coordinate, "yield_after": args.yield_after, "goal_bias": args.goal_bias, "make_way": args.make_way,
-            "learn_distance": args.learn_distance,
+            "learn_distance": args.learn_distance, "ablation": args.ablation,
             "eps": args.eps, "time_limit": args.time_limit, "rules": args.rules}
     try:  # a missing model or suite, a malformed map: one clear line, no traceback
         suite = load_suite(args.suite, args.per_cell)

@@ -1,0 +1,106 @@
+"""`pico ablate`: the fleet setting with each of the five deciders of models.ablation, one table.
+
+The judge of issue 16: does the network earn its place? Every setting runs `pico eval --planner
+pico` with the fleet's rules (FLEET) and `--ablation MODE`, on the same instances and seeds; the
+table shows SR / CA / MS per cell and summed, then the full model against the no-network baseline.
+`--json OUT` writes {mode: the JSON `pico eval --json` writes for it}.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+HELP = "ablation table: the fleet setting with the network, without messages, priority, network or moves"
+
+# The recommended decentralised setting (README): --coordinate --unstick 10 --yield 5 --goal-bias 3
+# --make-way --learn-distance.
+FLEET = {"coordinate": True, "unstick": 10, "yield_after": 5, "goal_bias": 3.0, "make_way": True,
+         "learn_distance": True}
+# Issue 16's targets for full against no_network.
+TARGET_SUM, TARGET_CELL = 80, 12
+DENSE_CELLS = ((32, 0.3), (64, 0.1), (64, 0.2), (64, 0.3))
+
+
+def add_arguments(p):
+    from models.ablation import ABLATIONS
+
+    p.add_argument("--suite", required=True, nargs="+", help="folder(s) of .map/.scen pairs (any depth)")
+    p.add_argument("--per-cell", type=int, default=None, help="only the first K instances per cell")
+    p.add_argument("--json", default=None, metavar="OUT", help="write {mode: pico eval's JSON} here")
+    p.add_argument("--model", default=None, help="model file (default: the shipped one)")
+    p.add_argument("--modes", nargs="+", default=list(ABLATIONS), choices=ABLATIONS, help="a subset, in this order")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-steps", type=int, default=256)
+    p.add_argument("--batch", type=int, default=100, help="episodes stepped together")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def run(args) -> int:
+    from sim.evaluate import EvalConfig, evaluate, load_suite
+
+    try:
+        suite = load_suite(args.suite, args.per_cell)
+        results = {}
+        for mode in args.modes:
+            cfg = EvalConfig(rules="pico", max_steps=args.max_steps, seed=args.seed, batch=args.batch,
+                             options={**FLEET, "model": args.model, "ablation": mode})
+            results[mode] = evaluate("pico", suite, cfg, progress=not args.quiet)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"pico ablate: {e}", file=sys.stderr)
+        return 1
+    print(format_ablation(results))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(results, indent=1))
+        print(f"results written to {args.json}")
+    return 0
+
+
+def _key(c: dict) -> tuple:
+    return c["size"], c["agents"], c["density"]
+
+
+def format_ablation(results: dict[str, dict]) -> str:
+    """One row per cell, SR / CA / MS for each mode; the sums (SR, CA) and mean MS; then full
+    against no_network where both ran."""
+    modes = list(results)
+    by_mode = {m: {_key(c): c for c in r["cells"]} for m, r in results.items()}
+    cells = sorted({k for cs in by_mode.values() for k in cs})
+    w = 20
+    lines = [f"{'cell':<16}" + "".join(f"| {m:<{w - 2}}" for m in modes),
+             f"{'':<16}" + "".join(f"|{'SR':>6}{'CA':>6}{'MS':>7} " for _ in modes)]
+    lines.append("-" * len(lines[0]))
+    for k in cells:
+        row = f"{f'{k[0]}x{k[0]} {k[1]:>3} d{k[2]:g}':<16}"
+        for m in modes:
+            c = by_mode[m].get(k)
+            row += f"|{c['SR']:6.0f}{c['CA']:6.2f}{c['MS']:7.1f} " if c else f"|{'-':>19} "
+        lines.append(row)
+    lines.append("-" * len(lines[0]))
+    row = f"{'sum (MS mean)':<16}"
+    for m in modes:
+        cs = list(by_mode[m].values())
+        row += f"|{sum(c['SR'] for c in cs):6.0f}{sum(c['CA'] for c in cs):6.2f}{_mean([c['MS'] for c in cs]):7.1f} "
+    lines.append(row)
+    if "full" in by_mode and "no_network" in by_mode:
+        lines += ["", verdict(by_mode["full"], by_mode["no_network"])]
+    return "\n".join(lines)
+
+
+def verdict(full: dict, base: dict) -> str:
+    """Issue 16's targets, full against no_network: +80 summed SR, +12 in each dense cell, CA 0."""
+    shared = sorted(set(full) & set(base))
+    gain = sum(full[k]["SR"] - base[k]["SR"] for k in shared)
+    parts = [f"full - no_network: {gain:+.0f} summed SR over {len(shared)} cells (target >= +{TARGET_SUM})"]
+    dense = [(k, full[k]["SR"] - base[k]["SR"]) for k in shared if (k[1], k[2]) in DENSE_CELLS]
+    if dense:
+        parts.append("dense cells " + ", ".join(f"{k[1]}/{k[2]:g} {d:+.0f}" for k, d in dense)
+                     + f" (target >= +{TARGET_CELL} each)")
+    ca = [k for k in shared if full[k]["CA"] > 0]
+    parts.append("CA 0 in every cell" if not ca else f"CA > 0 in {len(ca)} cells")
+    return "; ".join(parts)
+
+
+def _mean(v: list[float]) -> float:
+    return sum(v) / len(v) if v else float("nan")
