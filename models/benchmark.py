@@ -38,13 +38,16 @@ def add_arguments(p):
 
 
 def _time(fn, calls: int, warmup: int = 20) -> np.ndarray:
+    """(2, calls) ms: each call's wall time, then this thread's CPU time (which other processes on
+    the machine inflate far less: on a busy 2-core machine the wall p50 of a 2 ms call is many
+    times its CPU time)."""
     for _ in range(warmup):
         fn()
-    out = np.empty(calls)
+    out = np.empty((2, calls))
     for i in range(calls):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         fn()
-        out[i] = time.perf_counter() - t0
+        out[:, i] = time.perf_counter() - t0, time.thread_time() - c0
     return out * 1e3
 
 
@@ -126,9 +129,9 @@ def run_benchmark(args) -> int:
             ("settle from the claims in view, 1 agent", tc1, None), (f"coordination batched, {n} agents", tcb, None),
             ("learn_distance (LRTA* update), 1 agent", tl1, None)]
     for name, t, target in rows:
-        p50, p99 = np.percentile(t, 50), np.percentile(t, 99)
+        p50, p99, cpu = np.percentile(t[0], 50), np.percentile(t[0], 99), np.percentile(t[1], 50)
         verdict = "" if target is None else f"  target p50 <= {target:g} ms: {'met' if p50 <= target else 'MISSED'}"
-        print(f"  {name:<40} p50 {p50:7.3f} ms  p99 {p99:7.3f} ms{verdict}")
+        print(f"  {name:<40} p50 {p50:7.3f} ms  p99 {p99:7.3f} ms  CPU p50 {cpu:7.3f} ms{verdict}")
     print(f"  page faults per batched encode+act call: {faults:.1f}")
     if args.eval:
         with tempfile.TemporaryDirectory() as tmp:
