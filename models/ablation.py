@@ -1,7 +1,8 @@
 """What decides in the policy pipeline: the network or a stand-in (`pico ablate`, issue 16).
 
-The five settings run through the same code (models.policy: PicoPolicy and AgentPolicy), with
-every other setting (coordination, unstick, yield, make-way, goal bias, learn_distance) as given:
+Settings.ablation (sim.settings: --ablation MODE, the ROS parameter `ablation`) picks one; the five
+run through the same code (models.policy: PicoPolicy and AgentPolicy), with every other setting
+(coordination, unstick, yield, make-way, goal bias, learn_distance) as given:
 
   full             the network's priority, messages and moves;
   no_messages      as full, but every agent receives the zero vector instead of its cluster's
@@ -23,7 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-ABLATIONS = ("full", "no_messages", "random_priority", "no_network", "distance_moves")
+from sim.settings import ABLATIONS  # (the names live with the settings; Settings.ablation picks one)
+
 DRAWS = 6  # per agent and tick: the priority, then one tie-break key per action
 TIE_SCALE = 0.5  # tie-break keys in [0, 0.5): distances to go differ by whole steps
 

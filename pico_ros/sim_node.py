@@ -20,14 +20,11 @@ first tick follows episode k-1's last.
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
 import signal
 import sys
 import time
 from collections import Counter
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -35,13 +32,16 @@ from pico_msgs_py import CellPose, ClusterMessage, Command, Expect, GridMap, Int
 from pico_msgs_py.agent import observation_bytes
 from pico_msgs_py.markers import scene_markers
 from pico_ros.env import init_ros
+from pico_ros.files import write_json
+from pico_ros.params import ParamError, coerce
 from sim.env import BatchEnv
 from sim.pibt import Shield, ShieldConfig
+from sim.settings import Settings
 
 EXECUTORS = ("events", "single")
 
 
-class ConfigError(ValueError):
+class ConfigError(ParamError):
     """A parameter value the sim node cannot run with."""
 
 
@@ -65,8 +65,10 @@ class SimConfig:
     record_paths: bool = True    # include each agent's path in the records
     markers: bool = True
     executor: str = "events"     # "events" (EventsExecutor) or "single"
-    shield: bool = False         # choose the joint action from the agents' intents (sim/pibt.py)
-    shield_beta: float = ShieldConfig().beta  # the shield's distance weight
+    # The agents' setting of the same name (sim.settings.Settings, the same default): choose the
+    # joint action from the agents' intents (sim/pibt.py), moves ranked with the distance weight.
+    shield: bool = Settings().shield
+    shield_beta: float = Settings().shield_beta
 
     def __post_init__(self):
         if bool(self.map) != bool(self.scen):
@@ -97,30 +99,6 @@ class SimConfig:
         return ShieldConfig(beta=self.shield_beta)
 
 
-def coerce(cls, values: dict):
-    """A `cls` dataclass from loosely typed values (YAML may give 0 for a float); clear errors."""
-    out = {}
-    for f in dataclasses.fields(cls):
-        if f.name not in values:
-            continue
-        v, t = values[f.name], type(f.default)
-        if t is bool:
-            if not isinstance(v, bool):
-                raise ConfigError(f"parameter {f.name} must be true or false, got {v!r}")
-        elif t is int:
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or int(v) != v:
-                raise ConfigError(f"parameter {f.name} must be an integer, got {v!r}")
-            v = int(v)
-        elif t is float:
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise ConfigError(f"parameter {f.name} must be a number, got {v!r}")
-            v = float(v)
-        elif not isinstance(v, str):
-            raise ConfigError(f"parameter {f.name} must be a string, got {v!r}")
-        out[f.name] = v
-    return cls(**out)
-
-
 def load_instances(cfg: SimConfig):
     """One Instance per episode."""
     if cfg.map:
@@ -133,15 +111,6 @@ def load_instances(cfg: SimConfig):
     gen = GenConfig(size=cfg.size, density=cfg.density, n_agents=cfg.agents or 8)
     rng = np.random.default_rng(cfg.seed)
     return [generate(gen, rng) for _ in range(cfg.episodes)]
-
-
-def write_json(path: str, obj) -> None:
-    """Write-then-rename, so a reader (or a crash) never sees half a file."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1))
-    os.replace(tmp, p)
 
 
 def _percentile_ms(xs, q) -> float:
@@ -164,7 +133,7 @@ class SimNode:
         for f in dataclasses.fields(SimConfig):
             default = (overrides or {}).get(f.name, f.default)
             values[f.name] = self.node.declare_parameter(f.name, default, desc).value
-        self.cfg = coerce(SimConfig, values)
+        self.cfg = coerce(SimConfig, values, ConfigError)
         self.log = self.node.get_logger()
         self.instances = load_instances(self.cfg)
         self.n = self.instances[0].n_agents

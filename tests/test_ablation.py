@@ -1,4 +1,5 @@
 """models.ablation through the policy pipeline, and `pico ablate` on a tiny budget."""
+import dataclasses
 import json
 
 import numpy as np
@@ -13,10 +14,14 @@ from models.policy import AgentPolicy, PicoPolicy, PolicyConfig
 from sim.distance import next_cell_distance
 from sim.env import BatchEnv
 from sim.instance import Instance
-from sim.pibt import ShieldConfig
+from sim.settings import Settings, SettingsError
 
 CFG = NetConfig(conv_channels=(8, 16), hidden=32, message=8, received_hidden=16)
-FLEET = PolicyConfig(unstick=3, yield_after=1, coordinate=True, goal_bias=1.0, make_way=True, learn_distance=True)
+FLEET = Settings(unstick=3, yield_after=1, coordinate=True, goal_bias=1.0, make_way=True, learn_distance=True)
+
+
+def config(mode: str, settings: Settings = FLEET) -> PolicyConfig:
+    return PolicyConfig(settings=dataclasses.replace(settings, ablation=mode))
 
 
 @pytest.fixture(scope="module")
@@ -45,12 +50,14 @@ def test_what_each_mode_uses():
                      "distance_moves": (True, False, False, True, True)}
     with pytest.raises(ValueError, match="ablation must be one of"):
         Ablation("no_rules")
+    with pytest.raises(SettingsError, match="ablation must be one of"):
+        Settings(ablation="no_rules")
 
 
-def test_shield_takes_no_ablation(model):
-    with pytest.raises(ValueError, match="not the collision shield"):
-        PicoPolicy(model, PolicyConfig(shield=ShieldConfig()), "no_network")
-    PicoPolicy(model, PolicyConfig(shield=ShieldConfig()), "full")
+def test_shield_takes_no_ablation():
+    with pytest.raises(SettingsError, match="not the collision shield"):
+        Settings(shield=True, ablation="no_network")
+    assert Settings(shield=True).ablation == "full"
 
 
 def test_distance_scores_rank_distance_first_then_the_key():
@@ -74,13 +81,13 @@ def test_no_network_never_calls_the_network(model):
     blind = type(model)(Forbidden(), model.config, model.card, model.path)
     inst = random_instance(2)
     env = BatchEnv([inst, random_instance(3)], max_steps=30)
-    pol = PicoPolicy(blind, FLEET, "no_network")
+    pol = PicoPolicy(blind, config("no_network"))
     rng = np.random.default_rng(0)
     pol.reset(env, rng)
     while not env.done.all():
         env.step(pol.act(env, rng))
     assert env.records()[0]["CA"] == 0 and (pol.last["logits"] == 0).all() and (pol.last["message"] == 0).all()
-    agent = AgentPolicy(blind, 0, FLEET, "no_network")
+    agent = AgentPolicy(blind, 0, config("no_network"))
     agent.reset(inst.starts[0], inst.goals[0], rng=np.random.default_rng(1))
     agent.set_map(inst.grid)
     obs, goal = BatchEnv([inst]).observe()
@@ -93,7 +100,7 @@ def test_no_messages_zeroes_what_the_agents_receive(model):
     env = BatchEnv([random_instance(4)], max_steps=8)
     got = {}
     for mode in ("full", "no_messages"):
-        pol = PicoPolicy(model, PolicyConfig(), mode)
+        pol = PicoPolicy(model, config(mode, Settings()))
         rng = np.random.default_rng(0)
         pol.reset(env, rng)
         obs, goal = env.observe()
@@ -111,7 +118,7 @@ def test_no_messages_zeroes_what_the_agents_receive(model):
 
 def test_random_priority_is_each_agents_first_draw_every_tick(model):
     env = BatchEnv([random_instance(5), random_instance(6)], max_steps=5)
-    pol = PicoPolicy(model, FLEET, "random_priority")
+    pol = PicoPolicy(model, config("random_priority"))
     rng = np.random.default_rng(7)
     pol.reset(env, rng)
     mirror = agent_generators(np.random.default_rng(7), (2, 6))
@@ -130,8 +137,8 @@ def test_distance_ranked_moves_take_a_shortest_step(model, mode):
     the tie broken by its draw; distance_moves keeps the network's priority."""
     inst = random_instance(8, side=12, n=5, density=0.1)
     env = BatchEnv([inst], max_steps=6)
-    pol = PicoPolicy(model, PolicyConfig(), mode)
-    ref = PicoPolicy(model, PolicyConfig(), "full")
+    pol = PicoPolicy(model, config(mode, Settings()))
+    ref = PicoPolicy(model, config("full", Settings()))
     rng = np.random.default_rng(1)
     pol.reset(env, rng)
     ref.reset(env, np.random.default_rng(1))
@@ -159,11 +166,11 @@ def test_per_agent_equals_batched(model, mode):
     n = 6
     inst = random_instance(11, n=n)
     env, env2 = BatchEnv([inst], max_steps=12), BatchEnv([inst], max_steps=12)
-    batched = PicoPolicy(model, FLEET, mode)
+    batched = PicoPolicy(model, config(mode))
     rng = np.random.default_rng(0)
     batched.reset(env, rng)
     gens = agent_generators(np.random.default_rng(0), (1, n))
-    agents = [AgentPolicy(model, i, FLEET, mode) for i in range(n)]
+    agents = [AgentPolicy(model, i, config(mode)) for i in range(n)]
     for i, a in enumerate(agents):
         a.reset(inst.starts[i], inst.goals[i], rng=gens[0, i])
         a.set_map(inst.grid)
@@ -201,7 +208,7 @@ def test_pico_ablate_smoke(model, tmp_path, capsys):
     data = json.loads(out.read_text())
     assert list(data) == list(ABLATIONS)
     for mode, res in data.items():
-        assert res["planner"] == "pico" and res["options"]["ablation"] == mode and res["options"]["coordinate"]
+        assert res["planner"] == "pico" and res["options"]["ablation"] == mode and res["options"]["preset"] == "fleet"
         assert [(c["agents"], c["density"], c["episodes"]) for c in res["cells"]] == [(3, 0.0, 2), (3, 0.1, 2)]
     assert "sum (MS mean)" in text and "full - no_network:" in text
     # the same JSON as `pico eval --json` with the fleet flags and --ablation
@@ -214,3 +221,5 @@ def test_pico_ablate_smoke(model, tmp_path, capsys):
     assert main(["eval", "--planner", "pico", "--suite", str(suite), "--model", model.path, "--quiet",
                  "--ablation", "nothing"]) == 1
     assert "ablation must be one of" in capsys.readouterr().err
+    assert main(["ablate", "--suite", str(suite), "--ablation", "full"]) == 1
+    assert "--modes" in capsys.readouterr().err

@@ -1,9 +1,10 @@
 """`pico ablate`: the fleet setting with each of the five deciders of models.ablation, one table.
 
-The judge of issue 16: does the network earn its place? Every setting runs `pico eval --planner
-pico` with the fleet's rules (FLEET) and `--ablation MODE`, on the same instances and seeds; the
-table shows SR / CA / MS per cell and summed, then the full model against the no-network baseline.
-`--json OUT` writes {mode: the JSON `pico eval --json` writes for it}.
+The judge of issue 16: does the network earn its place? Each mode runs `pico eval --planner pico
+--preset fleet --ablation MODE` (the default preset of pico eval and pico run; another preset or
+single settings may be given), on the same instances and seeds; the table shows SR / CA / MS per
+cell and summed, then the full model against the no-network baseline. `--json OUT` writes
+{mode: the JSON `pico eval --json` writes for it}.
 """
 from __future__ import annotations
 
@@ -13,17 +14,14 @@ from pathlib import Path
 
 HELP = "ablation table: the fleet setting with the network, without messages, priority, network or moves"
 
-# The recommended decentralised setting (README): --coordinate --unstick 10 --yield 5 --goal-bias 3
-# --make-way --learn-distance.
-FLEET = {"coordinate": True, "unstick": 10, "yield_after": 5, "goal_bias": 3.0, "make_way": True,
-         "learn_distance": True}
 # Issue 16's targets for full against no_network.
 TARGET_SUM, TARGET_CELL = 80, 12
 DENSE_CELLS = ((32, 0.3), (64, 0.1), (64, 0.2), (64, 0.3))
 
 
 def add_arguments(p):
-    from models.ablation import ABLATIONS
+    from sim import settings
+    from sim.settings import ABLATIONS
 
     p.add_argument("--suite", required=True, nargs="+", help="folder(s) of .map/.scen pairs (any depth)")
     p.add_argument("--per-cell", type=int, default=None, help="only the first K instances per cell")
@@ -34,17 +32,23 @@ def add_arguments(p):
     p.add_argument("--max-steps", type=int, default=256)
     p.add_argument("--batch", type=int, default=100, help="episodes stepped together")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    settings.add_arguments(p)  # --preset NAME (default fleet) and single settings; --modes picks the ablation
 
 
 def run(args) -> int:
+    from sim import settings
     from sim.evaluate import EvalConfig, evaluate, load_suite
 
     try:
+        _, preset, overrides = settings.from_args(args)
+        if "ablation" in overrides:
+            raise ValueError("give the ablations with --modes, not --ablation")
+        print(settings.describe(preset, overrides) + f"; modes {', '.join(args.modes)}")
         suite = load_suite(args.suite, args.per_cell)
         results = {}
         for mode in args.modes:
             cfg = EvalConfig(rules="pico", max_steps=args.max_steps, seed=args.seed, batch=args.batch,
-                             options={**FLEET, "model": args.model, "ablation": mode})
+                             options={"model": args.model, "preset": preset, **overrides, "ablation": mode})
             results[mode] = evaluate("pico", suite, cfg, progress=not args.quiet)
     except (FileNotFoundError, ValueError) as e:
         print(f"pico ablate: {e}", file=sys.stderr)
