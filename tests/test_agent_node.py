@@ -504,3 +504,25 @@ def test_bench_ros_protocol_smoke(tmp_path):
     assert 0 < r["cpu_ms_per_tick"]["p50"] <= r["cpu_ms_per_tick"]["p99"]
     # every tick: 8 beacons, 8 cluster messages, one broadcast per head (>= 1), 8 commands
     assert r["messages_per_tick"] >= 25
+
+
+@pytest.mark.parametrize("ablation", ["no_messages", "random_priority", "no_network", "distance_moves"])
+def test_the_ablations_run_in_the_protocol_as_batched(model, ablation):
+    """Settings.ablation (models.ablation) through the agents' protocol, network batched by the
+    hosts, == the batched policy, each agent drawing from its default Generator (seeded by its id)."""
+    inst = random_instance(8, side=7, n=6, density=0.1)
+    cfg = AgentConfig(n_agents=6, settings=Settings(coordinate=True, unstick=3, yield_after=1, goal_bias=1.0,
+                                                    make_way=True, learn_distance=True, ablation=ablation))
+    env = BatchEnv([inst], max_steps=16)
+    pol = PicoPolicy(model, cfg.policy_config())
+    rng = np.random.default_rng(0)
+    pol.reset(env, rng)
+    if pol.gens is not None:  # the agents' own defaults (AgentPolicy.reset without rng)
+        pol.gens = np.array([[np.random.default_rng(i) for i in range(6)]], dtype=object)
+    want = []
+    for _ in range(16):
+        want.append(pol.act(env, rng)[0])
+        env.step(want[-1][None])
+    got, cores, _ = run_ros_like(model, inst, cfg, [[0, 2, 4], [1, 3, 5]], 16, batch=True, goals_at=0)
+    assert np.array_equal(got, np.stack(want))
+    assert sum(c.counters["ticks"] for c in cores.values()) == 6 * 16
