@@ -203,8 +203,12 @@ def test_pico_ablate_smoke(model, tmp_path, capsys):
                  "--count", "2", "--seed", "1"]) == 0
     out = tmp_path / "ablate.json"
     assert main(["ablate", "--suite", str(suite), "--model", model.path, "--max-steps", "20", "--quiet",
-                 "--json", str(out)]) == 0
+                 "--json", str(out), "--card"]) == 0
     text = capsys.readouterr().out
+    card = load_model(model.path).card["ablation"]
+    assert card["command"] == (f"pico ablate --suite {suite} --model {model.path} --max-steps 20 --preset fleet")
+    assert card["model_sha256"] == __import__("hashlib").sha256(open(model.path, "rb").read()).hexdigest()
+    assert list(card["modes"]) == list(ABLATIONS) and card["verdict"].startswith("full - no_network:")
     data = json.loads(out.read_text())
     assert list(data) == list(ABLATIONS)
     for mode, res in data.items():

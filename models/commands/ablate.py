@@ -4,7 +4,8 @@ The judge of issue 16: does the network earn its place? Each mode runs `pico eva
 --preset fleet --ablation MODE` (the default preset of pico eval and pico run; another preset or
 single settings may be given), on the same instances and seeds; the table shows SR / CA / MS per
 cell and summed, then the full model against the no-network baseline. `--json OUT` writes
-{mode: the JSON `pico eval --json` writes for it}.
+{mode: the JSON `pico eval --json` writes for it}; `--card` writes the table's figures, the
+command and the model file's sha256 into the model's card (beside the file) under "ablation".
 """
 from __future__ import annotations
 
@@ -32,6 +33,7 @@ def add_arguments(p):
     p.add_argument("--max-steps", type=int, default=256)
     p.add_argument("--batch", type=int, default=100, help="episodes stepped together")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--card", action="store_true", help="write the table into the model's card (key 'ablation')")
     settings.add_arguments(p)  # --preset NAME (default fleet) and single settings; --modes picks the ablation
 
 
@@ -54,11 +56,62 @@ def run(args) -> int:
         print(f"pico ablate: {e}", file=sys.stderr)
         return 1
     print(format_ablation(results))
+    if args.card:
+        print(f"card updated: {write_card(args.model, results, command(args, preset, overrides))}")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(results, indent=1))
         print(f"results written to {args.json}")
     return 0
+
+
+def command(args, preset: str, overrides: dict) -> str:
+    """The command line that reproduces these results (for the card)."""
+    import shlex
+
+    from sim import settings
+    from sim.settings import ABLATIONS
+
+    argv = ["pico", "ablate", "--suite", *args.suite]
+    if args.per_cell is not None:
+        argv += ["--per-cell", str(args.per_cell)]
+    if args.model:
+        argv += ["--model", args.model]
+    if list(args.modes) != list(ABLATIONS):
+        argv += ["--modes", *args.modes]
+    for name, default in (("seed", 0), ("max_steps", 256)):
+        if getattr(args, name) != default:
+            argv += ["--" + name.replace("_", "-"), str(getattr(args, name))]
+    argv += ["--preset", preset]
+    for k, v in overrides.items():
+        flag = settings.flag_of(k)
+        argv += [flag if v is True else "--no-" + flag[2:]] if isinstance(v, bool) else [flag, str(v)]
+    return shlex.join(argv)
+
+
+def write_card(model, results: dict[str, dict], cmd: str) -> Path:
+    """Put the per-cell SR / CA / MS of each mode, the sums, the verdict, the command and the
+    model file's sha256 into the card beside the model file; returns the card's path."""
+    import hashlib
+
+    from models.export import card_path
+    from models.policy import DEFAULT_MODEL
+
+    path = Path(model) if model else DEFAULT_MODEL
+    cp = card_path(path)
+    card = json.loads(cp.read_text()) if cp.is_file() else {}
+    modes = {m: {"SR_sum": sum(c["SR"] for c in r["cells"]),
+                 "cells": [{k: c[k] for k in ("size", "agents", "density", "episodes", "SR", "CA", "MS")}
+                           for c in r["cells"]]} for m, r in results.items()}
+    by_mode = {m: {_key(c): c for c in r["cells"]} for m, r in results.items()}
+    first = next(iter(results.values()))
+    card["ablation"] = {"command": cmd, "model_sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+                        "options": {k: v for k, v in first["options"].items() if k != "ablation"},
+                        "seed": first["seed"], "max_steps": first["max_steps"], "modes": modes,
+                        "verdict": verdict(by_mode["full"], by_mode["no_network"])
+                        if {"full", "no_network"} <= set(by_mode) else None}
+    cp.write_text(json.dumps(card, indent=1) + "\n")
+    return cp
 
 
 def _key(c: dict) -> tuple:
