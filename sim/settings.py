@@ -77,10 +77,8 @@ class Settings:
     learn_distance: bool = setting(False, "with goal_bias: each agent raises the distance of its cell to 1 + the "
                                           "least among its free neighbours, so loops around blocked cells unwind")
     # The judge of whether the network earns its place (models/ablation.py; `pico ablate` runs all).
-    ablation: str = setting("full", "what decides: full (the network), no_messages (received messages zeroed), "
-                                    "random_priority, no_network (random priority, moves by the distance to go, "
-                                    "random tie-breaks, every other rule kept), distance_moves (learned priority, "
-                                    "moves by the distance to go)", metavar="MODE")
+    ablation: str = setting("full", "what decides (docs/ablation.md): full (the network), no_messages, "
+                                    "random_priority, no_network, distance_moves", metavar="MODE")
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
