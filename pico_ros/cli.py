@@ -11,6 +11,7 @@ import argparse
 import os
 import sys
 
+import models.commands.ablate
 import models.commands.datagen
 import models.commands.export
 import models.commands.train
@@ -29,6 +30,7 @@ COMMANDS = {
     "demo": pico_ros.commands.demo,
     "gen": sim.commands.gen,
     "eval": sim.commands.eval,
+    "ablate": models.commands.ablate,
     "replay": pico_ros.commands.replay,
     "plot": sim.commands.plot,
     "plan": sim.commands.plan,

@@ -30,7 +30,9 @@ def setting(default, help: str, flag: str | None = None, metavar: str | None = N
     return field(default=default, metadata={"help": help, "flag": flag, "metavar": metavar})
 
 
-_KIND_NAMES = {bool: "true or false", int: "an integer", float: "a number"}
+_KIND_NAMES = {bool: "true or false", int: "an integer", float: "a number", str: "a name"}
+# What decides (models.ablation, `pico ablate`): the network, or stand-ins for its parts.
+ABLATIONS = ("full", "no_messages", "random_priority", "no_network", "distance_moves")
 
 
 def _is(v, kind) -> bool:
@@ -38,6 +40,8 @@ def _is(v, kind) -> bool:
         return isinstance(v, (bool, np.bool_))
     if kind is int:
         return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+    if kind is str:
+        return isinstance(v, str)
     return isinstance(v, (float, np.floating))
 
 
@@ -72,6 +76,9 @@ class Settings:
     # LRTA*'s update (sim.distance.learn_distance).
     learn_distance: bool = setting(False, "with goal_bias: each agent raises the distance of its cell to 1 + the "
                                           "least among its free neighbours, so loops around blocked cells unwind")
+    # The judge of whether the network earns its place (models/ablation.py; `pico ablate` runs all).
+    ablation: str = setting("full", "what decides (docs/ablation.md): full (the network), no_messages, "
+                                    "random_priority, no_network, distance_moves", metavar="MODE")
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -93,6 +100,10 @@ class Settings:
             raise SettingsError("make_way needs coordinate (it reads the claims)")
         if self.learn_distance and not self.goal_bias:
             raise SettingsError("learn_distance needs goal_bias (it learns the distances the bias reads)")
+        if self.ablation not in ABLATIONS:
+            raise SettingsError(f"ablation must be one of {', '.join(ABLATIONS)}, got {self.ablation!r}")
+        if self.shield and self.ablation != "full":
+            raise SettingsError("the ablations are for the decentralised policy, not the collision shield")
         if self.shield and (self.coordinate or self.goal_bias or self.yield_after):
             raise SettingsError("the shield chooses the joint action itself; coordinate, yield_after and "
                                 "goal_bias are for the decentralised policy (use --preset paper --shield)")
