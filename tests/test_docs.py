@@ -16,7 +16,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 # Linked from the README, written by other work in progress: the lead removes an entry when it lands.
-PENDING = {"docs/real-fleet.md"}
+PENDING = {"docs/hostile-input.md"}
 
 
 def _load(path: Path):
