@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
 
+from sim.observe import CHANNEL_COUNTS
+
 
 @dataclass(frozen=True)
 class NetConfig:
@@ -16,6 +18,8 @@ class NetConfig:
       instead (then message == hidden), as the official code does.
     received_hidden: width of FC(sigmoid(received message)) feeding the policy head.
     goal_dist_scale: multiplies the goal distance |d| (<= 75) before the goal FC.
+    in_channels: FOV channels (sim.observe): 4 the paper's, 8 with the per-move heuristic
+      channels of the agent's BFS distance map, 9 with the normalised distance as well.
     """
 
     fov: int = 11
@@ -40,6 +44,8 @@ class NetConfig:
             raise ValueError("NetConfig: need hidden > goal_hidden >= 1, convs_per_block >= 1, received_hidden >= 1")
         if self.message_from_cell and self.message != self.hidden:
             raise ValueError(f"NetConfig: message_from_cell needs message == hidden ({self.hidden}), got {self.message}")
+        if self.in_channels not in CHANNEL_COUNTS:
+            raise ValueError(f"NetConfig.in_channels must be one of {CHANNEL_COUNTS}, got {self.in_channels}")
         if self.message < 1:
             raise ValueError(f"NetConfig.message must be >= 1, got {self.message}")
 

@@ -8,6 +8,15 @@ moves, or their effects with SampleConfig.labels "effect"). Then the expert take
 finishes the episode. The stored episode is the policy's prefix followed by the expert's
 continuation, so training unrolls the LSTM through the policy's own history (stuck agents, bumps,
 long episodes) and learns the expert's way out. Episode i uses default_rng([seed, i]) alone.
+
+`fleet_episode` is DAgger in the protocol the product runs (`pico datagen --policy M
+--policy-fleet`): the policy runs a whole episode in the fleet setting (local coordination with
+the claims round, unstick, yield, make-way, goal bias, LRTA*: a models.policy.PolicyConfig), and
+every state it reaches is labelled with the expert's next joint move from there. ODrM* is the
+expert where it plans in time; in the crowded states where it does not (most of the 64-agent
+ones at density >= 0.2, exactly where the fleet setting fails) the label is centralised PIBT's
+joint move (sim.pibt with no learned scores: BFS distances, ages as priorities, kept over the
+episode), so those episodes are kept instead of biasing the data toward easy ones.
 """
 from __future__ import annotations
 
@@ -17,6 +26,7 @@ from sim.actions import DELTAS
 from sim.env import BatchEnv
 from sim.instance import Instance
 from sim.odrmstar import odrmstar
+from sim.pibt import Shield, ShieldConfig
 from sim.rules import Event, step
 
 from .dataset import Episode, SampleConfig, expert_rollout, label_episode, sample_instance
@@ -81,3 +91,28 @@ def shielded_episode(policy, cfg: SampleConfig, rng: np.random.Generator) -> Epi
         env.step(acts[-1][None])
         pos.append(env.pos[0].copy())
     return label_episode(inst.grid, inst.goals, np.stack(pos), np.stack(acts), bool(env.success[0]), 0)
+
+
+def fleet_episode(policy, cfg: SampleConfig, rng: np.random.Generator, max_policy_steps: int | None = None
+                  ) -> Episode:
+    """One fleet-setting DAgger episode (module docstring); `policy` is a models.policy.PicoPolicy
+    whose PolicyConfig is the fleet setting. The policy runs to the end (or `max_policy_steps`)."""
+    inst = sample_instance(cfg, rng)
+    env = BatchEnv([inst], rules="pico", max_steps=cfg.max_steps)
+    policy.reset(env, rng)
+    pibt = Shield(ShieldConfig(beta=1.0))
+    pibt.reset(env.grid, env.goals)
+    none = np.zeros((1, inst.n_agents, len(DELTAS)))
+    pos, acts, fallbacks = [env.pos[0].copy()], [], 0
+    limit = cfg.max_steps if max_policy_steps is None else min(cfg.max_steps, max_policy_steps)
+    for _ in range(limit):
+        if env.done[0]:
+            break
+        fallback = pibt.actions(env.pos, none, none[..., 0])[0]  # every tick: PIBT's ages count
+        a = expert_action(inst.grid, env.pos[0], inst.goals, cfg)
+        if a is None:
+            a, fallbacks = fallback, fallbacks + 1
+        acts.append(a)
+        env.step(policy.act(env, rng))
+        pos.append(env.pos[0].copy())
+    return label_episode(inst.grid, inst.goals, np.stack(pos), np.stack(acts), bool(env.success[0]), fallbacks)

@@ -223,13 +223,26 @@ class DataGenConfig:
     max_policy_steps: int = 128
     policy_unstick: int = 0  # DAgger: the policy runs with PolicyConfig.unstick = this
     policy_shield: float | None = None  # with `policy`: shielded self-play episodes (models.dagger.shielded_episode)
+    # with `policy`: fleet-setting DAgger (models.dagger.fleet_episode); the policy runs with
+    # pico_ros's COORDINATED flags, goal_bias drawn per episode from `fleet_goal_bias`
+    policy_fleet: bool = False
+    fleet_goal_bias: tuple = (3.0,)
 
 
-OPTIONAL_META = {"policy_unstick": 0, "policy_shield": None}  # DataGenConfig fields and their defaults
+OPTIONAL_META = {"policy_unstick": 0, "policy_shield": None, "policy_fleet": False, "fleet_goal_bias": [3.0]}  # DataGenConfig fields and their defaults
+
+
+def fleet_config(goal_bias: float = 3.0):
+    """The fleet setting DAgger runs the policy in: the recommended decentralised flags
+    (coordinate, unstick 10, yield 5, make-way, and with a goal bias LRTA*'s learn_distance)."""
+    from .policy import PolicyConfig
+
+    return PolicyConfig(coordinate=True, unstick=10, yield_after=5, goal_bias=float(goal_bias), make_way=True,
+                        learn_distance=bool(goal_bias))
 
 
 def _make_shard(args) -> tuple[int, int, float]:
-    path, first, count, seed, sample, policy, max_policy_steps, unstick, shield = args
+    path, first, count, seed, sample, policy, max_policy_steps, unstick, shield, fleet = args
     t0 = time.perf_counter()
     if policy is None:
         eps = [expert_episode(sample, np.random.default_rng([seed, i])) for i in range(first, first + count)]
@@ -242,7 +255,15 @@ def _make_shard(args) -> tuple[int, int, float]:
         from .policy import PicoPolicy, PolicyConfig
 
         torch.set_num_threads(1)  # one per worker process
-        if shield is None:
+        if fleet is not None:
+            from .dagger import fleet_episode
+            pols = {b: PicoPolicy(policy, fleet_config(b)) for b in fleet}
+            eps = []
+            for i in range(first, first + count):
+                rng = np.random.default_rng([seed, i])
+                beta = fleet[int(rng.integers(len(fleet)))]
+                eps.append(fleet_episode(pols[beta], sample, rng, max_policy_steps))
+        elif shield is None:
             pol = PicoPolicy(policy, PolicyConfig(unstick=unstick))
             eps = [dagger_episode(pol, sample, np.random.default_rng([seed, i]), max_policy_steps)
                    for i in range(first, first + count)]
@@ -264,7 +285,8 @@ def generate_dataset(out, cfg: DataGenConfig, progress: bool = True) -> dict:
     meta = {"seed": cfg.seed, "shard_size": cfg.shard_size, "sample": asdict(cfg.sample),
             "policy": cfg.policy, "max_policy_steps": cfg.max_policy_steps}
     # written only when set, so that folders from before these options existed still resume
-    meta |= {k: getattr(cfg, k) for k, default in OPTIONAL_META.items() if getattr(cfg, k) != default}
+    meta |= {k: getattr(cfg, k) for k, default in OPTIONAL_META.items()
+             if json.loads(json.dumps(getattr(cfg, k))) != default}
     if meta_path.is_file():
         old, new = json.loads(meta_path.read_text()), json.loads(json.dumps(meta))
         if any(old.get(k, OPTIONAL_META.get(k)) != new.get(k, OPTIONAL_META.get(k)) for k in set(new) | set(OPTIONAL_META)):
@@ -274,7 +296,8 @@ def generate_dataset(out, cfg: DataGenConfig, progress: bool = True) -> dict:
         path = out / f"shard_{k:05d}.npz"
         if not path.is_file():
             jobs.append((path, first, min(cfg.shard_size, cfg.episodes - first), cfg.seed, cfg.sample,
-                         cfg.policy, cfg.max_policy_steps, cfg.policy_unstick, cfg.policy_shield))
+                         cfg.policy, cfg.max_policy_steps, cfg.policy_unstick, cfg.policy_shield,
+                         tuple(cfg.fleet_goal_bias) if cfg.policy_fleet else None))
     done_eps = cfg.episodes - sum(j[2] for j in jobs)
     bar = tqdm(total=cfg.episodes, initial=done_eps, unit="ep", desc="datagen", disable=not progress)
     samples, t0 = 0, time.perf_counter()

@@ -28,12 +28,13 @@ def priority_labels(dist: np.ndarray, pos: np.ndarray, actions: np.ndarray, goal
     h, w = dist.shape[1:]
     ids = np.broadcast_to(np.arange(n), (t, n))
     here = dist[ids, pos[..., 0], pos[..., 1]]
-    nxt = pos + DELTAS[actions]
+    nxt = pos + DELTAS[np.maximum(actions, 0)]
     inside = (nxt[..., 0] >= 0) & (nxt[..., 0] < h) & (nxt[..., 1] >= 0) & (nxt[..., 1] < w)
     there = dist[ids, np.clip(nxt[..., 0], 0, h - 1), np.clip(nxt[..., 1], 0, w - 1)]
     closer = inside & (there >= 0) & (there == here - 1)
     on_goal = (pos == goals[None]).all(-1)
-    return np.where(actions == 0, on_goal, closer).astype(np.uint8)
+    # (an unlabelled step, action < 0, gets the label of staying: the training masks it out)
+    return np.where(actions <= 0, on_goal, closer).astype(np.uint8)
 
 
 def blocking_labels(grid: np.ndarray, pos: np.ndarray, goals: np.ndarray, fov: int = 11,

@@ -1,7 +1,8 @@
 """The one PICO policy pipeline, batched (`pico eval`) and per agent (the ROS agent nodes).
 
 Each tick, for every agent:
-  1. observe (sim.observe: 4 FOV channels + goal vector);
+  1. observe (sim.observe: 4 FOV channels + goal vector; for a model with NetConfig.in_channels
+     8 or 9 also the heuristic channels of the agent's BFS distance map of the known map);
   2. encode -> features, priority, message (the LSTM state carries over between ticks);
   3. CBRP election on the priorities (models.cbrp; the role state carries over);
   4. CBRP routing: heads broadcast the mean message of their view, every agent averages what it
@@ -39,7 +40,8 @@ import torch
 from sim import coordinate
 from sim.actions import DELTAS
 from sim.distance import distance_maps, learn_distance, next_cell_distance
-from sim.observe import AGENTS, OBSTACLES, observe
+from sim.observe import N_CHANNELS as N_BASE
+from sim.observe import AGENTS, OBSTACLES, heuristic_channels, heuristic_maps, observe, with_heuristic
 from sim.pibt import Shield, ShieldConfig
 
 from . import cbrp
@@ -209,9 +211,14 @@ class PicoPolicy:
         self.prev_pos = np.array(env.pos, dtype=np.int64)
         self.grid = np.asarray(env.grid, dtype=bool)
         self.asked = np.zeros((b, n), dtype=bool)  # PolicyConfig.make_way, from the last tick's claims
-        # PolicyConfig.goal_bias: each agent's own distance map (B, N, H, W)
-        self.dist = (np.stack([distance_maps(g, gl) for g, gl in zip(env.grid, env.goals)])
-                     if self.cfg.goal_bias else None)
+        # PolicyConfig.goal_bias: each agent's own distance map (B, N, H, W); the heuristic
+        # channels (models taking them) come from the same static maps, before any learning
+        hc = heuristic_channels(self.model.config.in_channels)
+        static = ([distance_maps(g, gl) for g, gl in zip(env.grid, env.goals)]
+                  if self.cfg.goal_bias or hc else None)
+        self.dist = np.stack(static) if self.cfg.goal_bias else None
+        self.heur = (np.stack([heuristic_maps(g, d, env.fov, hc) for g, d in zip(env.grid, static)])
+                     if hc else None)
         self.shield = None
         if self.cfg.shield is not None:
             self.shield = Shield(self.cfg.shield)
@@ -251,6 +258,8 @@ class PicoPolicy:
         c = self.c if full else self.c.view(-1, n, hs)[rows].reshape(b * n, hs)
         state = self.state if full else cbrp.CBRPState(self.state.role[rows], self.state.wait[rows],
                                                        self.state.head[rows])
+        if self.heur is not None and obs.shape[2] == N_BASE:
+            obs = with_heuristic(obs, self.heur if full else self.heur[rows], pos, obs.shape[-1])
         stuck, wait = self._stuck(pos, goals, slice(None) if full else rows) if self.cfg.tracks_still else (None, None)
         m = self.model.module
         with torch.inference_mode():
@@ -324,7 +333,9 @@ class AgentPolicy:
         self.model = _resolve(model)
         self.cfg = cfg
         self.agent_id = int(agent_id)
-        self.grid = None  # the static map (set_map), for goal_bias
+        self.grid = None  # the static map (set_map), for goal_bias and the heuristic channels
+        self.heur = None  # the heuristic channels of the map (models taking them), made when first needed
+        self.heur_channels = heuristic_channels(self.model.config.in_channels)
 
     def reset(self, start, goal, tie_key: float = 0.0):
         """start/goal (row, col); tie_key: the agent's random key for heuristic-priority ties."""
@@ -344,14 +355,30 @@ class AgentPolicy:
     def set_map(self, grid) -> None:
         """The static map (H, W) bool or None, for PolicyConfig.goal_bias (kept over episodes)."""
         self.grid = None if grid is None else np.asarray(grid, dtype=bool)
-        self.dist = None
+        self.dist = self.heur = None
 
     def set_goal(self, goal) -> None:
         """The episode's goal, when it was not known at reset (the heuristic priority's mh_0 and
         goal_bias's distance map depend on it; encode takes the goal every tick)."""
         self.mh0 = int(manhattan(self.start, goal))
         self.goal = tuple(int(v) for v in goal)
-        self.dist = None
+        self.dist = self.heur = None
+
+    def observation(self, obs: np.ndarray, pos) -> np.ndarray:
+        """obs (4,f,f) as the sim sends it -> what this agent's model takes: for a model with the
+        heuristic channels (NetConfig.in_channels 8 or 9) they are appended, from the agent's own
+        map and goal (sim.observe.heuristic_maps, as PicoPolicy does); all zero while the map is
+        unknown (flagged: no_map)."""
+        obs = np.asarray(obs, np.float32)
+        if not self.heur_channels or obs.shape[0] != N_BASE:
+            return obs
+        f = obs.shape[-1]
+        if self.grid is None:
+            return np.concatenate([obs, np.zeros((self.heur_channels, f, f), np.float32)])
+        if self.heur is None or self.heur.shape[-1] != self.grid.shape[1] + 2 * (f // 2):
+            static = distance_maps(self.grid, np.array([self.goal]))
+            self.heur = heuristic_maps(self.grid, static, f, self.heur_channels)[0]
+        return with_heuristic(obs, self.heur, np.asarray(pos), f)
 
     def memory(self) -> tuple[torch.Tensor, torch.Tensor]:
         """The LSTM state (h, c) the next encode starts from."""
@@ -361,6 +388,7 @@ class AgentPolicy:
         """obs (4,f,f), goal_vec (3,) of this agent at `pos` -> (priority, message (M,)).
         encoded: the module's encode outputs for exactly these inputs and memory(), computed in a
         batch with other agents (pico_ros.agent_node.BatchingModule); None computes them here."""
+        obs = self.observation(obs, pos)
         if encoded is None:
             with torch.inference_mode():
                 encoded = self.model.module.encode(torch.from_numpy(np.array(obs, np.float32)[None]),

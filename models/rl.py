@@ -282,6 +282,9 @@ def train_rl(out, cfg: RLConfig, init=None, data_dirs=(), resume: bool = False, 
         ck = torch.load(source, map_location="cpu", weights_only=False)
         net_cfg = NetConfig.from_dict(ck["config"])
     net = PicoNet(net_cfg or NetConfig())
+    if net.cfg.in_channels != 4:
+        raise ValueError("pico train rl: the RL stage takes the paper's 4 observation channels only "
+                         f"(this network takes {net.cfg.in_channels})")
     target = copy.deepcopy(net).requires_grad_(False)
     if ck is not None:
         net.load_state_dict(ck["model"])

@@ -33,13 +33,16 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from sim.observe import observe
+from sim.distance import distance_maps
+from sim.observe import heuristic_channels, heuristic_maps, observe, with_heuristic
 
 from . import cbrp
 from .cbrp import CBRPConfig
 from .config import NetConfig
 from .dataset import Episode, load_dir
 from .network import PicoNet
+from sim.actions import DELTAS
+
 from .policy import still_update, valid_actions
 
 NETS = {
@@ -63,6 +66,9 @@ class TrainConfig:
     # for good while the expert's label there says move (models/README.md); 1 = plain cloning.
     stuck_weight: float = 1.0
     stuck_after: int = 10
+    # Weight of the priority's ranking loss on contested cells (contested_pairs): the claim rule
+    # of the fleet setting lets the higher priority go, so the order should be the expert's.
+    rank_coef: float = 0.0
     lr: float = 1e-3
     lr_final: float = 0.05  # final lr as a fraction of lr (cosine decay over the budget)
     chunk: int = 16  # truncated-BPTT length
@@ -122,6 +128,8 @@ class Batch:
     on_goal: torch.Tensor
     mask: torch.Tensor
     stuck: torch.Tensor
+    labelled: torch.Tensor | None = None  # (T,G,N) 1 where the step has an expert label (mask included)
+    rank: torch.Tensor | None = None  # (T,G,N,N) 1 where agent i should go before agent j (contested_pairs)
 
     @property
     def steps(self) -> int:
@@ -136,29 +144,64 @@ def still_steps(pos: np.ndarray) -> np.ndarray:
     return out
 
 
-def make_batch(episodes: list[Episode], fov: int = 11, stuck_after: int = 10) -> Batch:
+def contested_pairs(dist: np.ndarray, pos: np.ndarray, action: np.ndarray) -> np.ndarray:
+    """Who the expert lets go first, for the priority's ranking loss. dist (N,H,W) BFS maps,
+    pos (T,N,2), action (T,N) expert labels (-1: none) -> (T,N,N) bool, [t,i,j] where the expert
+    moves i into a cell next to j that j's own shortest path also leads into (so both would
+    claim it in the fleet setting) and keeps j out of it: i should outrank j (sim.coordinate
+    lets the higher priority go)."""
+    t, n = action.shape
+    h, w = dist.shape[1:]
+    a = np.maximum(action, 0)
+    tgt = pos + DELTAS[a]
+    inside = (tgt[..., 0] >= 0) & (tgt[..., 0] < h) & (tgt[..., 1] >= 0) & (tgt[..., 1] < w)
+    mover = (action > 0) & inside  # (T, N): i moves into tgt[t, i]
+    tr, tc = np.clip(tgt[..., 0], 0, h - 1), np.clip(tgt[..., 1], 0, w - 1)
+    # d_j(tgt_i) and d_j(pos_j): (T, i, j)
+    d_there = dist[np.arange(n)[None, None, :], tr[:, :, None], tc[:, :, None]]
+    d_here = dist[np.arange(n)[None, :], pos[..., 0], pos[..., 1]][:, None, :]
+    near = np.abs(pos[:, None, :, :] - tgt[:, :, None, :]).sum(-1) == 1
+    j_out = (action >= 0)[:, None, :] & ~(tgt[:, None, :, :] == tgt[:, :, None, :]).all(-1)  # j labelled, not into tgt_i
+    j_wants = (d_there >= 0) & (d_there == d_here - 1)
+    pairs = mover[:, :, None] & near & j_wants & j_out
+    pairs[:, np.arange(n), np.arange(n)] = False
+    return pairs
+
+
+def make_batch(episodes: list[Episode], fov: int = 11, stuck_after: int = 10, in_channels: int = 4) -> Batch:
+    hc = heuristic_channels(in_channels)
     t = max(e.length for e in episodes)
     n = episodes[0].n_agents
     if any(e.n_agents != n for e in episodes):
         raise ValueError("make_batch: episodes of one batch must have the same agent count")
-    cols = {k: [] for k in ("obs", "gv", "pos", "action", "priority", "blocking", "on_goal", "mask", "stuck")}
+    cols = {k: [] for k in ("obs", "gv", "pos", "action", "priority", "blocking", "on_goal", "mask", "stuck",
+                            "labelled", "rank")}
     for e in episodes:
         L = e.length
         pad = np.minimum(np.arange(t), L - 1)  # padded steps repeat the last real one (masked out)
         pos = e.pos[:-1].astype(np.int64)[pad]
         goals = np.broadcast_to(e.goals.astype(np.int64), (t, n, 2))
         o, gv = observe(np.broadcast_to(e.grid, (t,) + e.grid.shape), pos, goals, fov)
+        dist = distance_maps(e.grid, e.goals.astype(np.int64))
+        if hc:  # the episode's maps (N, C, ...), cropped at every step
+            o = with_heuristic(o, heuristic_maps(e.grid, dist, fov, hc), pos, fov)
+        act = e.action.astype(np.int64)
+        cols["labelled"].append(((act >= 0)[pad]) & (np.arange(t) < L)[:, None])
+        cols["rank"].append(contested_pairs(dist, e.pos[:-1].astype(np.int64), act)[pad]
+                            & (np.arange(t) < L)[:, None, None])
         cols["obs"].append(o)
         cols["gv"].append(gv)
         cols["pos"].append(pos)
         for k in ("action", "priority", "blocking", "on_goal"):
             cols[k].append(getattr(e, k)[pad])
+        cols["action"][-1] = np.maximum(cols["action"][-1], 0)  # (unlabelled steps: masked out below)
         cols["mask"].append(np.broadcast_to((np.arange(t) < L)[:, None], (t, n)))
         cols["stuck"].append(((still_steps(e.pos[:-1]) >= stuck_after) & ~e.on_goal.astype(bool))[pad])
     st = lambda k, dt: torch.from_numpy(np.ascontiguousarray(np.stack(cols[k], 1), dtype=dt))
     return Batch(st("obs", np.float32), st("gv", np.float32), np.stack(cols["pos"], 1),
                  st("action", np.int64), st("priority", np.float32), st("blocking", np.float32),
-                 st("on_goal", np.float32), st("mask", np.float32), st("stuck", np.float32))
+                 st("on_goal", np.float32), st("mask", np.float32), st("stuck", np.float32),
+                 st("labelled", np.float32), st("rank", np.float32))
 
 
 class Batcher:
@@ -201,8 +244,8 @@ def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 
 
 def chunk_losses(out: dict, b: Batch, sl: slice, alpha: float, valid_coef: float = 0.0,
-                 stuck_weight: float = 1.0) -> tuple[torch.Tensor, dict]:
-    m = b.mask[sl]
+                 stuck_weight: float = 1.0, rank_coef: float = 0.0) -> tuple[torch.Tensor, dict]:
+    m = b.mask[sl] if b.labelled is None else b.labelled[sl]  # the expert-labelled steps
     stuck = b.stuck[sl] * m
     ce = F.cross_entropy(out["policy"].flatten(0, 2), b.action[sl].flatten(), reduction="none").view_as(m)
     bce = lambda key: F.binary_cross_entropy_with_logits(out[key], getattr(b, key)[sl], reduction="none")
@@ -210,6 +253,16 @@ def chunk_losses(out: dict, b: Batch, sl: slice, alpha: float, valid_coef: float
     terms = {"ce": (ce * ce_w).sum() / ce_w.sum().clamp_min(1e-9), "priority_bce": _masked_mean(bce("priority"), m),
              "blocking_bce": _masked_mean(bce("blocking"), m), "on_goal_bce": _masked_mean(bce("on_goal"), m)}
     loss = terms["ce"] + alpha * terms["priority_bce"] + terms["blocking_bce"] + terms["on_goal_bce"]
+    if rank_coef and b.rank is not None:
+        # contested cells: the agent the expert moves in should outrank the one it keeps out
+        p = out["priority"]
+        pairs = b.rank[sl]
+        diff = p.unsqueeze(-1) - p.unsqueeze(-2)  # [.., i, j] = p_i - p_j
+        terms["rank"] = (F.softplus(-diff) * pairs).sum() / pairs.sum().clamp_min(1.0)
+        loss = loss + rank_coef * terms["rank"]
+        with torch.no_grad():
+            terms["rank_acc"] = ((diff > 0).float() * pairs).sum() / pairs.sum().clamp_min(1.0)
+            terms["rank_pairs"] = pairs.sum() / m.sum().clamp_min(1.0)
     if valid_coef:
         valid = torch.from_numpy(valid_actions(b.obs[sl].numpy())).float()  # (T, G, N, 5)
         vb = F.binary_cross_entropy_with_logits(out["policy"], valid, reduction="none").mean(-1)
@@ -248,7 +301,7 @@ def run_batch(net: PicoNet, target: PicoNet, b: Batch, cfg: TrainConfig, optim=N
         routing = torch.from_numpy(routing).float()
         with torch.set_grad_enabled(optim is not None):
             out = net(b.obs[sl], b.goal_vec[sl], routing, h, c)
-            loss, metrics = chunk_losses(out, b, sl, cfg.alpha, cfg.valid_coef, cfg.stuck_weight)
+            loss, metrics = chunk_losses(out, b, sl, cfg.alpha, cfg.valid_coef, cfg.stuck_weight, cfg.rank_coef)
         if optim is not None:
             optim.zero_grad(set_to_none=True)
             loss.backward()
@@ -290,7 +343,7 @@ def validate(net: PicoNet, target: PicoNet, val: list[Episode], cfg: TrainConfig
     for n, eps in sorted(groups.items()):
         g = max(1, cfg.agents_per_batch // n)
         for k in range(0, len(eps), g):
-            m = run_batch(net, target, make_batch(eps[k:k + g], cfg.net.fov, cfg.stuck_after), cfg)
+            m = run_batch(net, target, make_batch(eps[k:k + g], cfg.net.fov, cfg.stuck_after, cfg.net.in_channels), cfg)
             w = m.pop("agent_steps")
             weight += w
             for key, v in m.items():
@@ -339,6 +392,42 @@ def _json_default(o):
     raise TypeError(type(o))
 
 
+def init_weights(path, net_cfg: NetConfig) -> tuple[dict, dict]:
+    """(online, target) state dicts for `--init`: a training checkpoint, or an exported model
+    file (models.export; its target is itself). A network that takes more observation channels
+    than the one saved (the heuristic channels, sim.observe) starts with zero weights on the new
+    ones, so it begins as exactly the saved network and learns to use them."""
+    from .export import load_model
+
+    path = Path(path)
+    try:
+        lm = load_model(path)
+    except ValueError:  # not a model file: a training checkpoint
+        ck = torch.load(path, map_location="cpu", weights_only=False)
+        saved, model, tgt = NetConfig.from_dict(ck["config"]), ck["model"], ck.get("target", ck["model"])
+    else:
+        saved = lm.config
+        keys = set(PicoNet(saved).state_dict())  # (the scripted module also holds non-persistent buffers)
+        model = {k.removeprefix("net."): v for k, v in lm.module.state_dict().items() if k.removeprefix("net.") in keys}
+        tgt = model
+    if saved == net_cfg:
+        return model, tgt
+    if {**saved.to_dict(), "in_channels": 0} != {**net_cfg.to_dict(), "in_channels": 0} \
+            or saved.in_channels > net_cfg.in_channels:
+        raise ValueError(f"--init {path} was trained with another network config")
+    key = "trunk.0.weight"
+
+    def widen(sd):
+        sd = dict(sd)
+        w = sd[key]
+        wide = w.new_zeros((w.shape[0], net_cfg.in_channels) + tuple(w.shape[2:]))
+        wide[:, :w.shape[1]] = w
+        sd[key] = wide
+        return sd
+
+    return widen(model), widen(tgt)
+
+
 def train(data_dir, out, cfg: TrainConfig, resume: bool = False, progress: bool = True,
           episodes: list[Episode] | None = None, init=None) -> dict:
     """Train into `out` (checkpoint.pt, log.jsonl); returns the final summary (also in the
@@ -361,11 +450,9 @@ def train(data_dir, out, cfg: TrainConfig, resume: bool = False, progress: bool 
     optim = torch.optim.NAdam(net.parameters(), lr=cfg.lr)
     step, elapsed, samples = 0, 0.0, 0.0
     if init is not None and not resume:
-        ck = torch.load(init, map_location="cpu", weights_only=False)
-        if NetConfig.from_dict(ck["config"]) != cfg.net:
-            raise ValueError(f"--init {init} was trained with another network config")
-        net.load_state_dict(ck["model"])
-        target.load_state_dict(ck.get("target", ck["model"]))
+        model, tgt = init_weights(init, cfg.net)
+        net.load_state_dict(model)
+        target.load_state_dict(tgt)
     if resume:
         if not ckpt_path.is_file():
             raise FileNotFoundError(f"--resume: no checkpoint at {ckpt_path}")
@@ -425,7 +512,7 @@ def train(data_dir, out, cfg: TrainConfig, resume: bool = False, progress: bool 
     last_log = -cfg.log_every
     with _Stop() as stop:
         while progress_frac() < 1.0 and not stop.flag:
-            b = make_batch(batcher.sample(), cfg.net.fov, cfg.stuck_after)
+            b = make_batch(batcher.sample(), cfg.net.fov, cfg.stuck_after, cfg.net.in_channels)
             m = run_batch(net, target, b, cfg, optim, on_step)
             elapsed = time.perf_counter() - t_start
             samples += m["agent_steps"]

@@ -255,6 +255,8 @@ class AgentCore:
         if self.begin_episode(obs):
             encoded = None  # computed from the old episode's memory
         self.tick, self.obs, self.pos = obs.tick, obs, pos
+        if encoded is None:  # (a batched encode synced it already)
+            self.sync_map(obs.tick)
         _, self.message = self.policy.encode(obs.fov, obs.goal_vec, pos, self.goal or pos, encoded)
         r = obs.fov.shape[-1] // 2
         self.window = (pos[0] - r, pos[1] - r, pos[0] + r, pos[1] + r)
@@ -430,6 +432,17 @@ class AgentCore:
             self.deadline = self.clock() + self.cfg.phase_deadline_s
             return
         self._choose(logits)
+
+    def sync_map(self, tick: int) -> None:
+        """A model with the heuristic observation channels reads the episode's map when it
+        encodes (AgentPolicy.observation); without the map yet they are zero (counted)."""
+        if not getattr(self.policy, "heur_channels", 0):
+            return
+        grid = self.bus.map_at(tick, self.episode_floor)
+        if grid is None:
+            self.counters["no_map_obs"] += 1
+        elif grid is not self.policy.grid:
+            self.policy.set_map(grid)
 
     def _map(self):
         """The map of this tick's episode (maps are stamped with its first tick), None if not in."""
@@ -739,9 +752,12 @@ class PeerBus:
             batch = [i for i, (obs, _) in pending.items()
                      if obs.episode == self.agents[i].episode and obs.tick > self.agents[i].tick
                      and obs.fov.shape[-1] == self.agents[i].cfg.fov]
+            for i in batch:
+                self.agents[i].sync_map(pending[i][0].tick)
             if batch:
-                out = self.batcher.encode_many([(pending[i][0].fov, pending[i][0].goal_vec) + self.agents[i].policy.memory()
-                                                for i in batch])
+                out = self.batcher.encode_many([
+                    (self.agents[i].policy.observation(pending[i][0].fov, (pending[i][0].row, pending[i][0].col)),
+                     pending[i][0].goal_vec) + self.agents[i].policy.memory() for i in batch])
                 rows = dict(zip(batch, out))
         for i in sorted(pending):
             self.agents[i].on_obs(*pending[i], encoded=rows.get(i))

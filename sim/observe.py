@@ -6,6 +6,16 @@ Channels of the (fov x fov) window centred on the agent:
   2 AGENT_GOALS goals of the other agents *visible* in the window, clamped onto the window border
                 when outside it (PRIMAL's projection)
   3 OBSTACLES   obstacles; cells outside the map count as obstacles
+Optional heuristic channels (DHC / DCC / SCRIMP style), computed from the agent's BFS distance
+map of the known static map (sim.distance, other agents ignored):
+  4..7 HEURISTIC  one per move (east, south, west, north: actions 1..4): the cells of the window
+                  from which that move shortens the agent's BFS distance to its own goal by one
+  8    DISTANCE   (optional) the BFS distance of each cell, min(d, cap) / cap; 1 where no path
+                  leads to the goal or off the map
+Models say which they take by NetConfig.in_channels (4: the paper's observation, 8 or 9).
+The maps are made once per episode (`heuristic_maps`, padded for cropping) and cropped each tick
+(`crop_heuristic`), so the batched policy, training and the ROS agents share the same two functions.
+
 Goal vector: [dx/|d|, dy/|d|, min(|d|, cap)] with dx the column offset and dy the row offset to
 the goal ([0, 0, 0] on the goal). The crops are slices of a padded global map, so the observation
 is by construction a crop of the global state.
@@ -26,6 +36,9 @@ except ImportError:  # pragma: no cover - exercised only on a machine without th
 
 AGENTS, OWN_GOAL, AGENT_GOALS, OBSTACLES = range(4)
 N_CHANNELS = 4
+HEURISTIC = 4  # first of the 4 per-move channels
+DISTANCE = 8
+CHANNEL_COUNTS = (4, 8, 9)  # the paper's 4; + the per-move channels; + the distance
 GOAL_DIST_CAP = 75.0
 
 
@@ -99,3 +112,57 @@ def observe_numpy(grid, pos, goals, fov: int = 11, cap: float = GOAL_DIST_CAP):
     buf[me * (N_CHANNELS * cells) + (AGENT_GOALS * cells) + gr * fov + gc] = 1.0
 
     return obs, goal_vector(pos, goals, cap)
+
+
+def heuristic_channels(in_channels: int) -> int:
+    """How many heuristic channels a model with `in_channels` inputs takes (0, 4 or 5)."""
+    if in_channels not in CHANNEL_COUNTS:
+        raise ValueError(f"observation channels must be one of {CHANNEL_COUNTS}, got {in_channels}")
+    return in_channels - N_CHANNELS
+
+
+def heuristic_maps(grid, dist, fov: int = 11, channels: int = 4, cap: float = GOAL_DIST_CAP) -> np.ndarray:
+    """grid (H,W) bool, dist (N,H,W) BFS distances to each agent's goal (-1 unreachable, as
+    sim.distance.distance_maps) -> (N, channels, H+2r, W+2r) float32, r = fov // 2: the heuristic
+    channels of the whole map (module docstring), padded by r (0 outside for the per-move channels,
+    1 for the distance) so that `crop_heuristic` is a plain slice."""
+    if channels not in (4, 5):
+        raise ValueError(f"heuristic channels must be 4 or 5, got {channels}")
+    grid = np.asarray(grid, dtype=bool)
+    dist = np.asarray(dist, dtype=np.int64).reshape((-1,) + grid.shape)
+    n, (h, w), r = len(dist), grid.shape, fov // 2
+    # distances padded by one cell of "no path" so that every neighbour lookup is a slice
+    d = np.full((n, h + 2, w + 2), -1, dtype=np.int64)
+    d[:, 1:-1, 1:-1] = dist
+    here = d[:, 1:-1, 1:-1]
+    out = np.zeros((n, channels, h + 2 * r, w + 2 * r), dtype=np.float32)
+    for k, (dr, dc) in enumerate(((0, 1), (1, 0), (0, -1), (-1, 0))):  # actions 1..4 (sim.actions)
+        there = d[:, 1 + dr:1 + dr + h, 1 + dc:1 + dc + w]
+        out[:, k, r:r + h, r:r + w] = (here > 0) & (there >= 0) & (there == here - 1)
+    if channels == 5:
+        out[:, 4] = 1.0
+        out[:, 4, r:r + h, r:r + w] = np.where(here >= 0, np.minimum(here, cap) / cap, 1.0)
+    return out
+
+
+def crop_heuristic(padded: np.ndarray, pos: np.ndarray, fov: int = 11) -> np.ndarray:
+    """padded (..., N, C, H+2r, W+2r) from heuristic_maps, pos (..., N, 2) -> (..., N, C, fov, fov):
+    the window of each agent's own maps centred on it. The leading dims of `padded` may be fewer
+    than those of pos (e.g. one episode's maps and pos (T, N, 2)): they are broadcast."""
+    pos = np.asarray(pos, dtype=np.int64)
+    maps = padded.shape[:-3]
+    k = np.arange(int(np.prod(maps))).reshape(maps)
+    k = np.broadcast_to(k, pos.shape[:-1]).ravel()
+    flat = padded.reshape((-1,) + padded.shape[-3:])
+    p = pos.reshape(-1, 2)
+    win = sliding_window_view(flat, (fov, fov), axis=(2, 3))  # (K, C, H, W, fov, fov), a view
+    out = win[k, :, p[:, 0], p[:, 1]]  # (len(p), C, fov, fov)
+    return out.reshape(pos.shape[:-1] + padded.shape[-3:-2] + (fov, fov))
+
+
+def with_heuristic(obs: np.ndarray, padded: np.ndarray | None, pos: np.ndarray, fov: int = 11) -> np.ndarray:
+    """obs (..., 4, f, f) -> (..., 4 + C, f, f): the heuristic channels of `padded` (heuristic_maps
+    of each agent, as crop_heuristic takes them) appended; obs itself if padded is None."""
+    if padded is None:
+        return obs
+    return np.concatenate([obs, crop_heuristic(padded, pos, fov)], axis=-3)

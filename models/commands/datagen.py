@@ -28,6 +28,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy-shield", type=float, default=None, metavar="BETA",
                    help="with --policy: no expert; the policy runs whole episodes with the collision shield "
                         "(--shield BETA) and each state is labelled with the shield's action (self-distillation)")
+    p.add_argument("--policy-fleet", action="store_true",
+                   help="with --policy: DAgger in the fleet setting (coordinate, unstick 10, yield 5, make-way, "
+                        "goal bias, learn-distance; models.dagger.fleet_episode), the expert labelling every state")
+    p.add_argument("--fleet-goal-bias", type=float, nargs="+", default=[3.0], metavar="BETA",
+                   help="with --policy-fleet: goal biases, one drawn per episode (0: no bias, no learn-distance)")
     p.add_argument("--labels", choices=["effect", "intent"], default="effect",
                    help="effect: a move the pico rules block this step is labelled stay (what it did); "
                         "intent: the expert's planned move (models.dataset.SampleConfig)")
@@ -59,9 +64,12 @@ def run(args) -> int:
         cfg = DataGenConfig(episodes=args.episodes, seed=args.seed, shard_size=args.shard_size,
                             workers=args.workers, sample=sample, policy=args.policy,
                             max_policy_steps=args.max_policy_steps, policy_unstick=args.policy_unstick,
-                            policy_shield=args.policy_shield)
+                            policy_shield=args.policy_shield, policy_fleet=args.policy_fleet,
+                            fleet_goal_bias=tuple(args.fleet_goal_bias))
         if cfg.episodes < 1 or cfg.shard_size < 1:
             raise ValueError("--episodes and --shard-size must be >= 1")
+        if cfg.policy_fleet and (not cfg.policy or cfg.policy_shield is not None):
+            raise ValueError("--policy-fleet needs --policy MODEL and no --policy-shield")
         if cfg.policy_shield is not None and not cfg.policy:
             raise ValueError("--policy-shield needs --policy MODEL")
         meta = generate_dataset(args.out, cfg, progress=not args.quiet)

@@ -17,12 +17,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "rl: actor-critic on PRIMAL's rewards (models.rl), with imitation batches from --data")
     p.add_argument("--data", nargs="+", default=[], help="folder(s) of shards (`pico datagen`, with or without "
                    "--policy); required for il, optional for rl")
-    p.add_argument("--init", default=None, help="start from this checkpoint's weights (new optimizer and schedule)")
+    p.add_argument("--init", default=None, help="start from this checkpoint's or model file's weights (new optimizer "
+                   "and schedule; a model with fewer --channels gets zero weights on the new ones)")
     p.add_argument("--out", required=True, help="run folder: checkpoint.pt, log.jsonl, model.pt + card")
     p.add_argument("--minutes", type=float, default=None, help="wall-clock budget (whole run, resumes included)")
     p.add_argument("--iterations", type=int, default=None, help="optimizer steps budget")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     p.add_argument("--net", choices=["default", "tiny", "paper"], default="default", help="network sizes")
+    p.add_argument("--channels", type=int, choices=[4, 8, 9], default=4,
+                   help="observation channels: 4 the paper's, 8 with the per-move heuristic channels of the "
+                        "agent's BFS distance map, 9 with the normalised distance too (sim.observe)")
+    p.add_argument("--rank-coef", type=float, default=0.0,
+                   help="il: weight of the priority's ranking loss on contested cells (models.train.contested_pairs)")
     p.add_argument("--lr", type=float, default=None, help="learning rate (default il 1e-3, rl 3e-5)")
     p.add_argument("--chunk", type=int, default=16, help="truncated-BPTT length (steps)")
     p.add_argument("--valid-coef", type=float, default=None,
@@ -50,6 +56,8 @@ def run(args) -> int:
     # Before torch loads OpenMP: spinning worker threads collapse throughput ~5x on a shared
     # 2-core machine (measured 345 vs 1681 agent-steps/s with 2 threads under load 6).
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    import dataclasses
+
     from models.train import NETS, TrainConfig, export_checkpoint, train
 
     if args.minutes is None and args.iterations is None:
@@ -61,7 +69,8 @@ def run(args) -> int:
         return 2
     args.lr = 1e-3 if args.lr is None else args.lr
     try:
-        cfg = TrainConfig(net=NETS[args.net], lr=args.lr, chunk=args.chunk, valid_coef=args.valid_coef or 0.0,
+        cfg = TrainConfig(net=dataclasses.replace(NETS[args.net], in_channels=args.channels), lr=args.lr,
+                          rank_coef=args.rank_coef, chunk=args.chunk, valid_coef=args.valid_coef or 0.0,
                           stuck_weight=args.stuck_weight, stuck_after=args.stuck_after,
                           agents_per_batch=args.agents_per_batch, minutes=args.minutes,
                           iterations=args.iterations, seed=args.seed, threads=args.threads,
