@@ -176,6 +176,24 @@ def test_local_coordination_equals_batched_policy(model, split):
     assert not any(k.startswith("timeout") or k in ("spoofed", "no_map", "abandoned") for k in total)
 
 
+@pytest.mark.parametrize("split", [[[0, 1, 2, 3, 4, 5]], [[0, 2, 4], [1, 3, 5]]])
+def test_a_model_with_the_heuristic_channels_equals_the_batched_policy(tmp_path, split):
+    """A 9-channel model (sim.observe's heuristic channels): each agent appends them from its own
+    /map and goal, batched or not, and the fleet acts as the batched policy does."""
+    torch.manual_seed(8)
+    path = tmp_path / "h.pt"
+    export(PicoNet(dataclasses.replace(TINY, in_channels=9)).eval(), path, {})
+    hmodel = load_model(path)
+    inst = random_instance(9, side=8, n=6, density=0.15)
+    cfg = AgentConfig(n_agents=6, coordinate=True, unstick=3, yield_after=1, goal_bias=1.0, make_way=True,
+                      learn_distance=True)
+    want, _ = batched(hmodel, inst, cfg.policy_config(), 14)
+    got, cores, _ = run_ros_like(hmodel, inst, cfg, split, 14, batch=len(split) > 1, goals_at=0)
+    assert np.array_equal(got, want)
+    total = sum((c.counters for c in cores.values()), start=__import__("collections").Counter())
+    assert total["ticks"] == 6 * 14 and not total["no_map_obs"]
+
+
 @pytest.mark.parametrize("late", ["map", "goal", "never"])
 def test_with_goal_bias_the_choice_waits_for_the_episodes_map_and_goal(model, late):
     """/map and the goals travel on their own topics and may come after the first observations (a
