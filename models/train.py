@@ -260,8 +260,8 @@ def chunk_losses(out: dict, b: Batch, sl: slice, alpha: float, valid_coef: float
         diff = p.unsqueeze(-1) - p.unsqueeze(-2)  # [.., i, j] = p_i - p_j
         terms["rank"] = (F.softplus(-diff) * pairs).sum() / pairs.sum().clamp_min(1.0)
         loss = loss + rank_coef * terms["rank"]
-        with torch.no_grad():
-            terms["rank_acc"] = ((diff > 0).float() * pairs).sum() / pairs.sum().clamp_min(1.0)
+        with torch.no_grad():  # per labelled step, so they add up like the rest (_with_stuck_accuracy divides)
+            terms["rank_hits"] = ((diff > 0).float() * pairs).sum() / m.sum().clamp_min(1.0)
             terms["rank_pairs"] = pairs.sum() / m.sum().clamp_min(1.0)
     if valid_coef:
         valid = torch.from_numpy(valid_actions(b.obs[sl].numpy())).float()  # (T, G, N, 5)
@@ -322,6 +322,8 @@ def _with_stuck_accuracy(m: dict) -> dict:
     m = dict(m)
     f = m.get("stuck_fraction", 0.0)
     m["acc_action_stuck"] = m.get("stuck_hits", 0.0) / f if f > 0 else float("nan")
+    if m.get("rank_pairs", 0.0) > 0:  # the share of contested pairs the priority orders as the expert did
+        m["acc_rank"] = m["rank_hits"] / m["rank_pairs"]
     return m
 
 
@@ -347,7 +349,7 @@ def validate(net: PicoNet, target: PicoNet, val: list[Episode], cfg: TrainConfig
             w = m.pop("agent_steps")
             weight += w
             for key, v in m.items():
-                if key != "acc_action_stuck":
+                if key not in ("acc_action_stuck", "acc_rank"):
                     totals[key] = totals.get(key, 0.0) + v * w
     net.train()
     return _with_stuck_accuracy({k: v / weight for k, v in totals.items()})

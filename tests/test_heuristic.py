@@ -14,6 +14,7 @@ from sim.actions import DELTAS
 from sim.distance import distance_maps
 from sim.env import BatchEnv
 from sim.instance import Instance
+from sim.settings import Settings
 from sim.observe import crop_heuristic, heuristic_channels, heuristic_maps, observe, with_heuristic
 
 
@@ -72,7 +73,8 @@ def _random_model(tmp_path, channels):
     return path
 
 
-FLEET = PolicyConfig(coordinate=True, unstick=3, yield_after=2, goal_bias=0.5, make_way=True, learn_distance=True)
+FLEET = PolicyConfig(settings=Settings(coordinate=True, unstick=3, yield_after=2, goal_bias=0.5, make_way=True,
+                                       learn_distance=True))
 
 
 def test_agent_policy_observes_what_the_batched_policy_observes(tmp_path):
@@ -166,7 +168,8 @@ def test_make_batch_with_heuristic_channels_and_rank_pairs():
 
 def test_fleet_episode_labels_every_state_the_fleet_reaches(tmp_path):
     from models.dagger import fleet_episode
-    from models.dataset import SampleConfig, fleet_config
+    from models.datagen import fleet_config
+    from models.dataset import SampleConfig
 
     small = SampleConfig(sides=((8, 1.0),), agents=((6, 1.0),), max_density=0.2, conflicts="id_order")
     pol = PicoPolicy(str(_random_model(tmp_path, 9)), fleet_config(1.0))
