@@ -1,6 +1,6 @@
 """A collision shield for learned policies: PIBT over each agent's ranked moves (CS-PIBT).
 
-The greedy PICO policy fails in two ways (models/README.md): agents bump into each other (the
+The greedy PICO policy fails in two ways (docs/training.md): agents bump into each other (the
 paper's CA) and agents stop short of their goals for good, each waiting for another to move. A
 shield keeps the policy's preferences but chooses the joint action with Priority Inheritance with
 Backtracking (Okumura et al. 2019), as Veerapaneni et al. (ICAPS 2024, "Improving learnt local
@@ -44,7 +44,7 @@ KEPT_EMPTY = -1  # in `taken`: a cell left empty this step (its holder leaves, i
 @dataclass(frozen=True)
 class ShieldConfig:
     # weight of the BFS distance against the policy's logits; 3 was best on the validation suite
-    # (models/README.md: 0.5 / 1 / 2 / 3 / 4 / 8 gave 912 / 1056 / 1180 / 1216 / 1204 / 1200)
+    # (docs/training.md: 0.5 / 1 / 2 / 3 / 4 / 8 gave 912 / 1056 / 1180 / 1216 / 1204 / 1200)
     beta: float = 3.0
     max_depth: int = 512    # longest push chain (deeper asks fail, so the recursion stays bounded)
 
@@ -134,9 +134,22 @@ class Shield:
 
     def reset(self, grids: np.ndarray, goals: np.ndarray) -> None:
         self.grids = np.asarray(grids, dtype=bool)
-        self.goals = np.asarray(goals, dtype=np.int64)
+        self.goals = np.array(goals, dtype=np.int64)  # (a copy: follow_goals compares with it)
         self.dist = [distance_maps(g, gl) for g, gl in zip(self.grids, self.goals)]
         self.age = np.zeros(self.goals.shape[:2], dtype=np.int64)
+
+    def follow_goals(self, goals: np.ndarray) -> None:
+        """Lifelong runs: agents whose goal changed get the new goal's distance map and start
+        again at age 0 (lifelong PIBT: a new goal resets the priority)."""
+        goals = np.asarray(goals, dtype=np.int64)
+        changed = (goals != self.goals).any(-1)
+        if not changed.any():
+            return
+        self.goals = goals.copy()
+        for b in np.flatnonzero(changed.any(-1)):
+            a = np.flatnonzero(changed[b])
+            self.dist[b][a] = distance_maps(self.grids[b], goals[b, a])
+        self.age[changed] = 0
 
     def scores(self, row: int, pos, logits, stuck=None) -> np.ndarray:
         s = np.asarray(logits, np.float64) - self.cfg.beta * next_cell_distance(self.dist[row], pos)
@@ -171,6 +184,7 @@ class PibtPolicy:
         self.shield.reset(env.grid, env.goals)
 
     def act(self, env, rng):
+        self.shield.follow_goals(env.goals)
         live = np.flatnonzero(~env.done)
         out = np.zeros((env.batch, env.n_agents), dtype=np.int64)
         if len(live):

@@ -14,8 +14,8 @@ def add_arguments(p):
 
     p.add_argument("--planner", action="append", required=True, choices=planner_names(),
                    help="planner to run (repeat for several rows)")
-    p.add_argument("--suite", required=True, nargs="+",
-                   help="folder(s) of .map/.scen pairs (any depth) or .map files")
+    p.add_argument("--suite", nargs="+",
+                   help="folder(s) of .map/.scen pairs (any depth) or .map files (one-shot episodes)")
     p.add_argument("--rules", default="pico", choices=["pico", "simultaneous"])
     p.add_argument("--max-steps", type=int, default=256)
     p.add_argument("--per-cell", type=int, default=None, help="only the first K instances per cell")
@@ -24,20 +24,47 @@ def add_arguments(p):
     p.add_argument("--model", default=None, help="model file for --planner pico (default: shipped)")
     settings.add_arguments(p)  # --preset NAME and the single settings (learned planners)
     p.add_argument("--eps", type=float, default=2.0, help="ODrM* inflation")
-    p.add_argument("--time-limit", type=float, default=12.0, help="ODrM* time limit per instance (s)")
+    p.add_argument("--time-limit", type=float, default=12.0, help="ODrM* / LaCAM* time limit per instance (s)")
     p.add_argument("--json", default=None, help="write results here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_lifelong_arguments(p)
+
+
+def add_lifelong_arguments(p):
+    g = p.add_argument_group("lifelong operation (sim/lifelong.py): agents get their next errand on arrival")
+    g.add_argument("--lifelong", action="store_true", help="run a task stream for --steps steps instead of a suite")
+    g.add_argument("--steps", type=int, default=1000, help="steps of a lifelong run")
+    g.add_argument("--lorr", nargs="+", metavar="INSTANCE.json",
+                   help="LoRR 2024 instance(s): map, starts and task file (one result cell each)")
+    g.add_argument("--map", dest="lifelong_map", metavar="M.map", help="a MovingAI map, goals generated (seeded)")
+    g.add_argument("--scen", metavar="S.scen", help="with --map: the agents' starts (its first --agents lines)")
+    g.add_argument("--agents", type=int, nargs="+", metavar="N",
+                   help="agent counts (one result cell each); with --lorr: the first N starts, pool "
+                        "numTasksReveal x N (default: the instance's teamSize)")
+    g.add_argument("--assigner", choices=["greedy", "fifo"], default=None,
+                   help="task assigner (sim/tasks.py; default: greedy, the LoRR start kit's, for --lorr; "
+                        "fifo, the next generated goal, for --map)")
+    g.add_argument("--reveal", choices=["ongoing", "unassigned"], default=None,
+                   help="what the pool size (numTasksReveal x teamSize; --map: N) counts: the revealed tasks "
+                        "not finished yet (ongoing, the LoRR 2024 start kit's rule, default for --lorr) or only "
+                        "the unassigned ones (default for --map)")
 
 
 def run(args) -> int:
     from sim import settings
     from sim.evaluate import EvalConfig, evaluate, format_table, load_suite
 
+    if not args.lifelong and not args.suite:
+        print("pico eval: give --suite (one-shot episodes) or --lifelong with --lorr or --map/--scen/--agents",
+              file=sys.stderr)
+        return 1
     try:  # a bad setting, a missing model or suite, a malformed map: one clear line, no traceback
         _, preset, overrides = settings.from_args(args)
         print(settings.describe(preset, overrides) + " (learned planners)")
         opts = {"model": args.model, "preset": preset, **overrides,
                 "eps": args.eps, "time_limit": args.time_limit, "rules": args.rules}
+        if args.lifelong:
+            return run_lifelong(args, opts, preset, overrides)
         suite = load_suite(args.suite, args.per_cell)
         cfg = EvalConfig(rules=args.rules, max_steps=args.max_steps, seed=args.seed, batch=args.batch,
                          options=opts)
@@ -47,9 +74,41 @@ def run(args) -> int:
         print(f"pico eval: {e}", file=sys.stderr)
         return 1
     print(format_table(results))
+    _write_json(args, results)
+    return 0
+
+
+def _write_json(args, results) -> None:
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         out = results[0] if len(results) == 1 else {"results": results}
         Path(args.json).write_text(json.dumps(out, indent=1))
         print(f"results written to {args.json}")
+
+
+def run_lifelong(args, opts: dict, preset: str, overrides: dict) -> int:
+    """`pico eval --lifelong`: one result cell per (instance, agent count), one block per planner."""
+    from sim.lifelong import format_lifelong_table, run_lifelong_cells
+
+    if bool(args.lorr) == bool(args.lifelong_map):
+        print("pico eval: --lifelong needs either --lorr INSTANCE.json or --map M.map --scen S.scen --agents N",
+              file=sys.stderr)
+        return 1
+    if args.lifelong_map and not (args.scen and args.agents):
+        print("pico eval: --lifelong --map needs --scen S.scen and --agents N", file=sys.stderr)
+        return 1
+    if args.steps < 1:
+        print(f"pico eval: --steps must be >= 1, got {args.steps}", file=sys.stderr)
+        return 1
+    try:
+        results = [{**run_lifelong_cells(name, opts, steps=args.steps, seed=args.seed, rules=args.rules,
+                                         lorr=args.lorr, map_path=args.lifelong_map, scen=args.scen,
+                                         agents=args.agents, assigner=args.assigner, reveal=args.reveal,
+                                         progress=not args.quiet), "preset": preset, "overrides": overrides}
+                   for name in args.planner]
+    except (FileNotFoundError, ValueError) as e:
+        print(f"pico eval: {e}", file=sys.stderr)
+        return 1
+    print(format_lifelong_table(results))
+    _write_json(args, results)
     return 0
