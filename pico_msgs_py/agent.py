@@ -34,8 +34,8 @@ import numpy as np
 from std_msgs.msg import Float32MultiArray, UInt8MultiArray
 
 from . import cdr
-from .base import (ANY, Expect, Schema, check_agent, check_cell, check_int, check_sender,
-                   check_tick, float_array, layout, read_layout)
+from .base import (ANY, MAX_AGENTS, MAX_FOV, MAX_INT, Expect, Schema, check_agent, check_cell, check_int,
+                   check_sender, check_tick, float_array, layout, read_layout)
 from .envelope import format_label, parse_label, to_int, to_ints
 from .errors import MalformedError, NonFiniteError, RangeError, ShapeError
 
@@ -64,6 +64,11 @@ def observation_bytes(agent: int, episode: int, tick: int, row: int, col: int, f
                                   np.asarray(values, "<f4").tobytes())
 
 
+def _high(key: str) -> int:
+    """The largest value an integer envelope field may take."""
+    return MAX_AGENTS - 1 if key in ("agent", "head", "to") else MAX_INT
+
+
 def _ints(schema: str, fields: dict, keys: tuple[str, ...]) -> dict[str, int]:
     return {k: to_int(schema, k, fields[k]) for k in keys}
 
@@ -88,10 +93,10 @@ class Observation(Schema):
     def __post_init__(self):
         n = self.NAME
         for k in self.KEYS:
-            object.__setattr__(self, k, check_int(n, k, getattr(self, k)))
+            object.__setattr__(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
         fov = float_array(n, "fov", self.fov, (N_CHANNELS, None, None))
-        if fov.shape[1] != fov.shape[2] or fov.shape[1] % 2 != 1:
-            raise ShapeError(n, f"fov must be (4, F, F) with F odd, got {fov.shape}")
+        if fov.shape[1] != fov.shape[2] or fov.shape[1] % 2 != 1 or fov.shape[1] > MAX_FOV:
+            raise ShapeError(n, f"fov must be (4, F, F) with F odd and at most {MAX_FOV}, got {fov.shape}")
         if not ((fov == 0.0) | (fov == 1.0)).all():
             raise RangeError(n, "fov channels must be binary (0 or 1)")
         g = float_array(n, "goal_vec", self.goal_vec, (3,))
@@ -149,7 +154,7 @@ class Beacon(Schema):
     def __post_init__(self):
         n = self.NAME
         for k in ("agent", "tick", "row", "col", "waiting"):
-            object.__setattr__(self, k, check_int(n, k, getattr(self, k)))
+            object.__setattr__(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
         if self.waiting < 0:
             raise RangeError(n, f"waiting must be >= 0, got {self.waiting}")
         if self.role not in ROLES:
@@ -210,7 +215,7 @@ class ClusterMessage(Schema):
     def __post_init__(self):
         for k in self.KEYS:
             low = -1 if k == "head" else 0  # head -1: undefined
-            object.__setattr__(self, k, check_int(self.NAME, k, getattr(self, k), low))
+            object.__setattr__(self, k, check_int(self.NAME, k, getattr(self, k), low, _high(k)))
         object.__setattr__(self, "vector", float_array(self.NAME, "vector", self.vector, (None,)))
 
     @property
@@ -259,8 +264,10 @@ class Broadcast(Schema):
     def __post_init__(self):
         n = self.NAME
         for k in ("agent", "tick"):
-            object.__setattr__(self, k, check_int(n, k, getattr(self, k)))
-        to = tuple(check_int(n, "to", a) for a in self.to)
+            object.__setattr__(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
+        if len(self.to) > MAX_AGENTS:
+            raise RangeError(n, f"{len(self.to)} recipients, at most {MAX_AGENTS}")
+        to = tuple(check_int(n, "to", a, high=_high("to")) for a in self.to)
         if len(set(to)) != len(to):
             raise MalformedError(n, f"repeated recipient in to={list(to)}")
         object.__setattr__(self, "to", to)
@@ -306,7 +313,7 @@ class Command(Schema):
 
     def __post_init__(self):
         for k in self.KEYS:
-            object.__setattr__(self, k, check_int(self.NAME, k, getattr(self, k)))
+            object.__setattr__(self, k, check_int(self.NAME, k, getattr(self, k), high=_high(k)))
         object.__setattr__(self, "action", check_int(self.NAME, "action", self.action, 0, N_ACTIONS - 1))
 
     def check(self, expect: Expect = ANY) -> "Command":
@@ -350,7 +357,7 @@ class Intent(Schema):
 
     def __post_init__(self):
         for k in self.KEYS:
-            object.__setattr__(self, k, check_int(self.NAME, k, getattr(self, k)))
+            object.__setattr__(self, k, check_int(self.NAME, k, getattr(self, k), high=_high(k)))
         object.__setattr__(self, "logits", float_array(self.NAME, "logits", self.logits, (N_ACTIONS,)))
         p = float_array(self.NAME, "priority", self.priority, ())
         object.__setattr__(self, "priority", float(p))
@@ -406,7 +413,7 @@ class Claim(Schema):
     def __post_init__(self):
         n = self.NAME
         for k in self.KEYS:
-            object.__setattr__(self, k, check_int(n, k, getattr(self, k)))
+            object.__setattr__(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
         if not 0 <= self.action < N_ACTIONS:
             raise RangeError(n, f"action {self.action} is not in 0..{N_ACTIONS - 1}")
         object.__setattr__(self, "priority", float(float_array(n, "priority", self.priority, ())))

@@ -10,6 +10,16 @@ from std_msgs.msg import MultiArrayDimension, MultiArrayLayout
 from .errors import (MalformedError, NonFiniteError, RangeError, ShapeError, SpoofError,
                      StaleTickError, UnknownAgentError)
 
+# Bounds on what a message may carry, whatever the receiver's context: every integer field fits
+# an int32 (numpy index arithmetic on int64 never overflows), and sizes stay small enough that a
+# forged message cannot make a receiver allocate much.
+MAX_INT = 2**31 - 1
+MAX_AGENTS = 4096          # ids 0..MAX_AGENTS-1; a broadcast's recipient list at most this long
+MAX_VECTOR = 4096          # message vector length
+MAX_FOV = 101              # observation window side
+MAX_MAP_SIDE = 8192        # map height and width
+MAX_MAP_CELLS = 2**24
+
 
 @dataclass(frozen=True)
 class Expect:
@@ -59,12 +69,12 @@ class Schema:
         return self
 
 
-def check_int(schema: str, key: str, v, low: int = 0, high: int | None = None) -> int:
+def check_int(schema: str, key: str, v, low: int = 0, high: int = MAX_INT) -> int:
     if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
         raise MalformedError(schema, f"{key} must be an int, got {type(v).__name__}")
     v = int(v)
-    if v < low or (high is not None and v > high):
-        raise RangeError(schema, f"{key}={v} outside {low}..{'' if high is None else high}")
+    if not low <= v <= high:
+        raise RangeError(schema, f"{key}={v} outside {low}..{high}")
     return v
 
 
@@ -100,6 +110,8 @@ def float_array(schema: str, key: str, v, shape: tuple | None = None) -> np.ndar
     if shape is not None and (a.ndim != len(shape) or any(
             s is not None and s != n for s, n in zip(shape, a.shape))):
         raise ShapeError(schema, f"{key} has shape {a.shape}, expected {shape}")
+    if a.ndim == 1 and a.shape[0] > MAX_VECTOR:
+        raise ShapeError(schema, f"{key} has {a.shape[0]} values, at most {MAX_VECTOR}")
     if not np.isfinite(a).all():
         raise NonFiniteError(schema, f"{key} holds NaN or infinity")
     a.flags.writeable = False

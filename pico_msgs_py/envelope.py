@@ -9,7 +9,14 @@ Values are ints, comma-separated int lists (may be empty) or words (e.g. role=he
 """
 from __future__ import annotations
 
-from .errors import MalformedError, VersionError
+import re
+
+from .errors import MalformedError, RangeError, VersionError
+
+MAX_LABEL = 32768  # characters: a longer label is not one of ours (a broadcast to 4096 agents fits)
+# ASCII digits only, at most 12 of them: Python's int() would also take "1_000", " 7", "\u0663"
+# and million-digit strings (seconds to parse).
+_INT = re.compile(r"-?[0-9]{1,12}\Z")
 
 
 def format_label(name: str, version: int, fields: dict) -> str:
@@ -25,6 +32,8 @@ def parse_label(label: str, name: str, version: int, keys: tuple[str, ...]) -> d
     """Check name and version; return the raw field strings, exactly `keys`."""
     if not isinstance(label, str) or not label:
         raise MalformedError(name, "no envelope label in layout.dim[0]")
+    if len(label) > MAX_LABEL:
+        raise MalformedError(name, f"envelope label of {len(label)} characters, at most {MAX_LABEL}")
     head, *rest = label.split(" ")
     got_name, sep, got_ver = head.partition("/")
     if got_name != name or not sep:
@@ -44,13 +53,15 @@ def parse_label(label: str, name: str, version: int, keys: tuple[str, ...]) -> d
 
 
 def to_int(name: str, key: str, raw: str) -> int:
-    try:
-        return int(raw)
-    except ValueError:
-        raise MalformedError(name, f"{key}={raw!r} is not an integer") from None
+    if not _INT.match(raw):
+        raise MalformedError(name, f"{key}={raw[:40]!r} is not a decimal integer of at most 12 digits")
+    return int(raw)
 
 
-def to_ints(name: str, key: str, raw: str) -> tuple[int, ...]:
+def to_ints(name: str, key: str, raw: str, limit: int = 4096) -> tuple[int, ...]:
     if raw == "":
         return ()
-    return tuple(to_int(name, key, x) for x in raw.split(","))
+    parts = raw.split(",")
+    if len(parts) > limit:
+        raise RangeError(name, f"{key} lists {len(parts)} values, at most {limit}")
+    return tuple(to_int(name, key, x) for x in parts)

@@ -55,4 +55,5 @@ class SpoofError(SchemaError):
     reason = "spoofed"
 
 
-REASONS = ("malformed", "version", "shape", "range", "nonfinite", "unknown_agent", "stale", "spoofed")
+REASONS = ("malformed", "version", "shape", "range", "nonfinite", "unknown_agent", "stale", "spoofed",
+           "no_tag", "foreign_sender", "bad_tag", "replay")  # the last four: pico_msgs_py.auth

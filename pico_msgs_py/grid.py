@@ -23,7 +23,7 @@ from nav_msgs.msg import MapMetaData, OccupancyGrid
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Header
 
-from .base import ANY, Expect, Schema, check_cell, check_int, check_tick
+from .base import ANY, MAX_MAP_CELLS, MAX_MAP_SIDE, Expect, Schema, check_cell, check_int, check_tick
 from .errors import MalformedError, NonFiniteError, RangeError, ShapeError
 
 FRAME = "map"
@@ -51,6 +51,11 @@ def _header(tick: int) -> Header:
 def _check_frame(schema: str, header) -> None:
     if header.frame_id != FRAME:
         raise MalformedError(schema, f"frame_id {header.frame_id!r}, expected {FRAME!r}")
+
+
+def _check_size(schema: str, h: int, w: int) -> None:
+    if not (1 <= h <= MAX_MAP_SIDE and 1 <= w <= MAX_MAP_SIDE and h * w <= MAX_MAP_CELLS):
+        raise ShapeError(schema, f"a {h}x{w} map: sides 1..{MAX_MAP_SIDE}, at most {MAX_MAP_CELLS} cells")
 
 
 @dataclass(frozen=True)
@@ -100,6 +105,7 @@ class GridMap(Schema):
         g = np.array(self.grid)
         if g.ndim != 2 or 0 in g.shape:
             raise ShapeError(self.NAME, f"grid must be a non-empty 2-D array, got shape {g.shape}")
+        _check_size(self.NAME, *g.shape)
         if g.dtype != bool:
             raise MalformedError(self.NAME, f"grid must be bool, got {g.dtype}")
         g.flags.writeable = False
@@ -135,6 +141,7 @@ class GridMap(Schema):
         _check_frame(cls.NAME, msg.header)
         info = msg.info
         h, w = int(info.height), int(info.width)
+        _check_size(cls.NAME, h, w)
         if h * w != len(msg.data) or h * w == 0:
             raise ShapeError(cls.NAME, f"{len(msg.data)} cells for a {h}x{w} map")
         o = info.origin

@@ -209,7 +209,32 @@ CASES = [
     (pm.Claim, lambda: pm.Claim(2, 12, 4, 5, 1, 0.0).to_msg(), E, pm.SpoofError),
     (pm.Claim, lambda: pm.Claim(3, 11, 4, 5, 1, 0.0).to_msg(), E, pm.StaleTickError),
     (pm.Claim, lambda: pm.Claim(3, 12, 10, 0, 1, 0.0).to_msg(), E, pm.RangeError),
+    # integers every receiver refuses, whatever it knows (issue 14: a cell >= 2**63 killed an agent)
+    (pm.Observation, lambda: relabel(obs().to_msg(), f"pico.obs/1 agent=3 episode=1 tick=12 row={2**63} col=5"), pm.ANY, pm.MalformedError),
+    (pm.Observation, lambda: relabel(obs().to_msg(), f"pico.obs/1 agent=3 episode=1 tick=12 row={2**31} col=5"), pm.ANY, pm.RangeError),
+    (pm.Observation, lambda: relabel(obs().to_msg(), "pico.obs/1 agent=3 episode=1 tick=12 row=-1 col=5"), pm.ANY, pm.RangeError),
+    (pm.Observation, lambda: relabel(obs().to_msg(), "pico.obs/1 agent=3 episode=1 tick=1_2 row=4 col=5"), pm.ANY, pm.MalformedError),
+    (pm.Observation, lambda: relabel(obs().to_msg(), "pico.obs/1 agent=3 episode=1 tick=\u0661\u0662 row=4 col=5"), pm.ANY, pm.MalformedError),
+    (pm.Beacon, lambda: relabel(SAMPLES[1].to_msg(), "pico.beacon/2 agent=4096 tick=12 row=4 col=5 role=head waiting=0"), pm.ANY, pm.RangeError),
+    (pm.Command, lambda: relabel(SAMPLES[4].to_msg(), "pico.cmd/1 agent=3 tick=12" + " " * 40000), pm.ANY, pm.MalformedError),
+    (pm.Broadcast, lambda: relabel(SAMPLES[3].to_msg(), "pico.broadcast/1 agent=7 tick=12 to=" + ",".join(["1"] * 5000)), pm.ANY, pm.RangeError),
+    (pm.ClusterMessage, lambda: pm.ClusterMessage(3, 7, 12, np.zeros(32)).to_msg().__class__(
+        layout=pm.ClusterMessage(3, 7, 12, np.zeros(4097)).to_msg().layout, data=[0.0] * 4097), pm.ANY, pm.ShapeError),
+    (pm.Observation, lambda: pm.Observation(3, 1, 12, 4, 5, np.zeros((4, 11, 11)), [0, 0, 0]).to_msg().__class__(
+        layout=big_obs_layout(), data=[0.0] * (3 + 4 * 103 * 103)), pm.ANY, pm.ShapeError),
+    (pm.GridMap, lambda: with_size(SAMPLES[5].to_msg(), 9000, 1), pm.ANY, pm.ShapeError),
+    (pm.GridMap, lambda: with_size(SAMPLES[5].to_msg(), 4096, 4097), pm.ANY, pm.ShapeError),
 ]
+
+
+def big_obs_layout():
+    from pico_msgs_py.base import layout
+    return layout("pico.obs/1 agent=3 episode=1 tick=12 row=4 col=5", (("channel", 4), ("row", 103), ("col", 103)), 3)
+
+
+def with_size(msg, h, w):
+    msg.info.height, msg.info.width = h, w
+    return msg
 
 
 def with_data(msg, data):
