@@ -47,6 +47,12 @@ def test_seal_msg_equals_seal_bytes():
     assert pm.Observation.from_msg(m) == o
 
 
+def retagged(raw, change):
+    msg = deserialize_message(raw, UInt8MultiArray)
+    msg.layout.dim[0].label = change(msg.layout.dim[0].label)
+    return serialize_message(msg)
+
+
 @pytest.mark.parametrize("make,reason", [
     (lambda s: pm.Command(3, 12, 2).to_bytes(), "no_tag"),                                  # unsealed
     (lambda s: auth.Signer(KEY, "5").seal_bytes(pm.Command(3, 12, 2).to_bytes(), CMD3, "u1"), "foreign_sender"),
@@ -59,12 +65,6 @@ def test_seal_msg_equals_seal_bytes():
     (lambda s: retagged(sealed_cmd(s), lambda lab: lab.replace(" seq=", " seq=x")), "no_tag"),
     (lambda s: retagged(sealed_cmd(s), lambda lab: lab[:-1] + "0" if lab[-1] != "0" else lab[:-1] + "1"), "bad_tag"),
 ])
-def retagged(raw, change):
-    msg = deserialize_message(raw, UInt8MultiArray)
-    msg.layout.dim[0].label = change(msg.layout.dim[0].label)
-    return serialize_message(msg)
-
-
 def test_verifier_drops_by_reason(make, reason):
     s, v = auth.Signer(KEY, "3"), auth.Verifier(KEY)
     raw = make(s)
