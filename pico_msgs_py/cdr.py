@@ -112,7 +112,11 @@ def read_multiarray(raw: bytes, dtype: str = "<f4") -> MultiArray:
         offset, count = struct.unpack_from("<II", raw, at)
         at += 8
         item = np.dtype(dtype).itemsize
-        if len(raw) != at + count * item:
+        end = at + count * item
+        # Between processes the payload arrives padded with zeros to a multiple of 4 bytes (a
+        # UInt8MultiArray's 1-byte action gets 3): that padding, and nothing else, may follow.
+        pad = raw[end:]
+        if len(raw) < end or len(pad) > 3 or len(raw) % 4 and pad or pad.strip(b"\x00"):
             raise CDRError(f"{len(raw) - at} payload bytes for {count} values")
         data = np.frombuffer(raw, dtype=dtype, count=count, offset=at)
     except (struct.error, UnicodeDecodeError, IndexError, TypeError) as e:

@@ -7,9 +7,15 @@ passed (a missing command means stay, and is counted), and steps the env, so the
 are sim's. With `shield` on, the agents send their intents (logits, priority, stuck) instead of
 commands and the sim chooses the joint action with the collision shield (sim/pibt.py, the same
 code as `pico eval --shield`); a missing intent means stay, as a missing command does.
-Malformed, spoofed and stale commands (and intents) are dropped and counted. After each episode
-the results file (if any) is rewritten with every finished episode's record: the fields of
-`pico eval`'s per-episode record, plus "episode", "paths" and a "ros" block of counters.
+Every message received is counted once per topic by its outcome (pico_msgs_py.counts: accepted,
+or the reason it was dropped), every observation sent is counted too; no message, however
+malformed, raises out of a callback. With a fleet key (`fleet_key_file`, else the file
+$PICO_FLEET_KEY_FILE names; pico_msgs_py.auth) the sim seals its observations and accepts a
+command (or intent) for an AGV only sealed by that AGV's agent; unsealed, forged, replayed and
+foreign ones are dropped and counted, as are malformed, spoofed, stale and duplicate ones. After
+each episode the results file (if any) is rewritten with every finished episode's record: the
+fields of `pico eval`'s per-episode record, plus "episode", "paths" and a "ros" block of
+counters; the file's "topics" holds the run's message counts so far.
 
 Parameters (ROS parameters, so `--ros-args -p name:=value` or `--params-file file.yaml`):
 see SimConfig. Instances come from `map` + `scen` (MovingAI, the same instance every episode)
@@ -32,7 +38,10 @@ from pathlib import Path
 import numpy as np
 
 from pico_msgs_py import CellPose, ClusterMessage, Command, Expect, GridMap, Intent, Metrics, SchemaError, clock_msg
+from pico_msgs_py import auth
 from pico_msgs_py.agent import observation_bytes
+from pico_msgs_py.cdr import read_multiarray
+from pico_msgs_py.counts import TopicCounts, receive
 from pico_msgs_py.markers import scene_markers
 from pico_ros.env import init_ros
 from sim.env import BatchEnv
@@ -67,6 +76,7 @@ class SimConfig:
     executor: str = "events"     # "events" (EventsExecutor) or "single"
     shield: bool = False         # choose the joint action from the agents' intents (sim/pibt.py)
     shield_beta: float = ShieldConfig().beta  # the shield's distance weight
+    fleet_key_file: str = ""     # fleet key (pico_msgs_py.auth); empty: $PICO_FLEET_KEY_FILE, else no authentication
 
     def __post_init__(self):
         if bool(self.map) != bool(self.scen):
@@ -166,6 +176,12 @@ class SimNode:
             values[f.name] = self.node.declare_parameter(f.name, default, desc).value
         self.cfg = coerce(SimConfig, values)
         self.log = self.node.get_logger()
+        key = auth.key_from(self.cfg.fleet_key_file)  # FleetKeyError: one clear line
+        self.signer = auth.Signer(key, auth.SIM) if key is not None else None
+        self.verifier = auth.Verifier(key)
+        if key is None:
+            self.log.warning("no fleet key: commands are not authenticated (pico_msgs_py.auth)")
+        self.counts = TopicCounts()
         self.instances = load_instances(self.cfg)
         self.n = self.instances[0].n_agents
         self.stop_requested = False
@@ -204,16 +220,19 @@ class SimNode:
         self.pub_pose = [node.create_publisher(PoseStamped, t.pose_topic(i), t.SENSOR_QOS) for i in range(self.n)]
         self.pub_goal = [node.create_publisher(PoseStamped, t.goal_topic(i), t.LATCHED_QOS) for i in range(self.n)]
         # The agents' answers: commands, or with the shield on their intents (the sim then chooses)
+        # raw: the bytes as sent, read by pico_msgs_py.cdr, so even undeserializable ones are counted
         if self.cfg.shield:
             self.sub_cmd = [node.create_subscription(Float32MultiArray, t.intent_topic(i), self._command_cb(i, Intent),
-                                                     t.COMMAND_QOS) for i in range(self.n)]
+                                                     t.COMMAND_QOS, raw=True) for i in range(self.n)]
         else:
             self.sub_cmd = [node.create_subscription(UInt8MultiArray, t.cmd_topic(i), self._command_cb(i, Command),
-                                                     t.COMMAND_QOS) for i in range(self.n)]
+                                                     t.COMMAND_QOS, raw=True) for i in range(self.n)]
         # The agents' roles only colour the markers: they come from the cluster messages (each
         # agent's role after the election), parsed only when markers are on (one per agent per tick).
-        self.sub_cluster = (node.create_subscription(Float32MultiArray, t.CLUSTER, self._on_cluster, t.SHARED_QOS)
+        self.sub_cluster = (node.create_subscription(Float32MultiArray, t.CLUSTER, self._on_cluster, t.SHARED_QOS,
+                                                     raw=True)
                             if self.cfg.markers else None)
+        self.fleet = frozenset(str(i) for i in range(self.n))
         self.pending = np.full(self.n, -1, dtype=np.int64)
         self.intents: list[Intent | None] = [None] * self.n
         self.collecting = False
@@ -223,41 +242,46 @@ class SimNode:
 
     # --- callbacks (never raise: a bad message is counted, not fatal) -------------------------
 
+    def _open(self, msg, topic: str, senders, dtype: str = "<f4"):
+        """A received message (serialized bytes, or a message object in tests) checked for its
+        seal and returned with the trailer removed; raises SchemaError / CDRError."""
+        if isinstance(msg, bytes):
+            msg = read_multiarray(msg, dtype)
+        return self.verifier.open(msg, topic, senders)[1]
+
     def _command_cb(self, agent: int, schema=Command):
         topic = (self.topics.intent_topic if schema is Intent else self.topics.cmd_topic)(agent)
+        own, dtype = frozenset((str(agent),)), ("u1" if schema is Command else "<f4")
 
-        def cb(msg):
-            try:
-                cmd = schema.from_msg(msg, Expect(n_agents=self.n, tick=self.tick, agent=agent))
-            except SchemaError as e:
-                self.dropped[e.reason] += 1
-                self.log.debug(f"dropped message on {topic}: {e}")
-                return
-            except Exception as e:  # noqa: BLE001 - whatever arrives, the sim keeps running
-                self.dropped["error"] += 1
-                self.log.warning(f"unreadable message on {topic}: {e!r}")
-                return
+        def handle(msg):
+            cmd = schema.from_msg(self._open(msg, topic, own, dtype),
+                                  Expect(n_agents=self.n, tick=self.tick, agent=agent))
             if not self.collecting:
-                self.dropped["stale"] += 1
-            elif self.pending[agent] >= 0:
-                self.dropped["duplicate"] += 1
-            elif schema is Intent:
+                return "stale"
+            if self.pending[agent] >= 0:
+                return "duplicate"
+            if schema is Intent:
                 self.intents[agent] = cmd
                 self.pending[agent] = 0  # (in; the shield chooses the action)
             else:
                 self.pending[agent] = cmd.action
+            return None
+
+        def cb(msg):
+            outcome = receive(self.counts, topic, handle, msg, self.log.warning)
+            if outcome != "accepted":
+                self.dropped[outcome] += 1
+                self.log.debug(f"dropped a message on {topic}: {outcome}")
         return cb
 
     def _on_cluster(self, msg):
-        try:
-            c = ClusterMessage.from_msg(msg, Expect(n_agents=self.n))
-        except SchemaError as e:
-            self.cluster_dropped[e.reason] += 1
-            return
-        except Exception:  # noqa: BLE001
-            self.cluster_dropped["error"] += 1
-            return
-        self.roles[c.agent] = c.role
+        def handle(m):
+            c = ClusterMessage.from_msg(self._open(m, self.topics.CLUSTER, self.fleet), Expect(n_agents=self.n))
+            self.roles[c.agent] = c.role
+
+        outcome = receive(self.counts, self.topics.CLUSTER, handle, msg, self.log.warning)
+        if outcome != "accepted":
+            self.cluster_dropped[outcome] += 1
 
     # --- the loop ------------------------------------------------------------------------------
 
@@ -296,6 +320,7 @@ class SimNode:
                           f"missing={r['ros']['missing_commands']} dropped={sum(r['ros']['dropped_commands'].values())}")
             self.tick += 1  # the next episode starts on a fresh tick
         self._drain()
+        self._write_results()  # the message counts up to the end
         return 130 if self.stop_requested else 0
 
     def _drain(self, timeout_s: float = 0.5) -> None:
@@ -372,8 +397,11 @@ class SimNode:
             # observation's arrival, and its process starts the tick once all of them are in
             msgs = [observation_bytes(i, self.episode, self.tick, r, c, self.cfg.fov, values[i])
                     for i, (r, c) in enumerate(pos.tolist())]
-            for pub, msg in zip(self.pub_obs, msgs):
+            if self.signer is not None:
+                msgs = [self.signer.seal_bytes(m, self.topics.obs_topic(i)) for i, m in enumerate(msgs)]
+            for i, (pub, msg) in enumerate(zip(self.pub_obs, msgs)):
                 pub.publish(msg)
+                self.counts.add_sent(self.topics.obs_topic(i))
         for i, (r, c) in enumerate(pos.tolist()):
             self.pub_pose[i].publish(CellPose(r, c, self.tick).to_msg(self.frame))
         if self.cfg.markers:
@@ -408,6 +436,7 @@ class SimNode:
         if final is not None:
             values.update({k: final[k] for k in ("SR", "MS", "CR", "SOC") if k in final})
             values["done"] = 1
+            values.update(self.counts.metric_values())  # every topic's counts so far
             message = f"episode {self.episode} finished: SR={final['SR']:.0f} MS={final['MS']}"
         m = Metrics("pico_sim", self.episode, self.tick, values, 0, message)
         self.pub_diag.publish(m.to_msg())
@@ -416,7 +445,7 @@ class SimNode:
         if self.cfg.results:
             write_json(self.cfg.results, {"node": self.topics.SIM_NODE,
                                           "config": dataclasses.asdict(self.cfg),
-                                          "episodes": self.records})
+                                          "episodes": self.records, "topics": self.counts.as_dict()})
 
     def destroy(self) -> None:
         self.executor.remove_node(self.node)
@@ -448,7 +477,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         try:
             sim = SimNode()
-        except (ConfigError, ValueError, OSError) as e:
+        except (ConfigError, ValueError, OSError) as e:  # (auth.FleetKeyError, InstanceError: ValueErrors)
             print(f"pico-sim: {e}", file=sys.stderr)
             return 2
 

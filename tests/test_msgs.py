@@ -330,3 +330,16 @@ def test_readme_topic_table_is_the_code_s():
 
     readme = (Path(pm.__file__).parent / "README.md").read_text()
     assert topics.topic_table() in readme
+
+
+def test_read_multiarray_takes_the_wire_padding_of_a_command():
+    """Between processes DDS pads the payload with zeros to a multiple of 4 bytes (measured:
+    a pico.cmd/1 of 77 bytes arrives as 80); that padding is read, nothing else is."""
+    from pico_msgs_py.cdr import CDRError, read_multiarray
+
+    raw = pm.Command(3, 12, 4).to_bytes()
+    assert len(raw) % 4 == 1
+    assert pm.Command.from_msg(read_multiarray(raw + b"\0\0\0", "u1")) == pm.Command(3, 12, 4)
+    for bad in (raw + b"\0", raw + b"\0\0\0\0\0\0\0", raw + b"\0\1\0"):
+        with pytest.raises(CDRError):
+            read_multiarray(bad, "u1")

@@ -95,6 +95,53 @@ def test_bad_commands_are_dropped_and_counted(ros_context):
         sim.destroy()
 
 
+def test_commands_are_authenticated_and_every_message_counted(ros_context, tmp_path):
+    """With a fleet key, a command for an AGV is accepted only sealed by that AGV's agent; every
+    message received is counted once under its topic (issue 14), raw bytes included."""
+    from pico_msgs_py import Command, auth
+    from pico_msgs_py.cdr import read_multiarray
+    from pico_ros.sim_node import SimNode
+
+    key_file = auth.new_key_file(tmp_path / "fleet.key")
+    key = auth.load_key(key_file)
+    sim = SimNode(context=ros_context, overrides={"agents": 2, "size": 5, "start_timeout_s": 0.0,
+                                                  "fleet_key_file": str(key_file)})
+    try:
+        sim.tick, sim.collecting = 3, True
+        cb0 = sim._command_cb(0)
+        a0, a1 = auth.Signer(key, "0", start=10), auth.Signer(key, "1")
+        seal = lambda s, cmd, topic="/agv_0/cmd": s.seal_bytes(cmd.to_bytes(), topic, "u1")
+        good = seal(a0, Command(0, 3, 2))
+        cb0(Command(0, 3, 1).to_bytes())                         # unsealed
+        cb0(seal(a1, Command(0, 3, 1)))                          # agent 1 commanding agent 0
+        cb0(seal(auth.Signer(bytes(32), "0"), Command(0, 3, 1)))  # another key
+        cb0(b"\x00\x01\x00\x00\xff\xff")                          # not a MultiArray at all
+        cb0(good)                                                # accepted
+        cb0(good)                                                # replayed
+        cb0(seal(a0, Command(0, 3, 4)))                          # a second one for the tick
+        assert sim.pending.tolist() == [2, -1]
+        assert sim.counts.as_dict()["received"] == {"/agv_0/cmd": {"accepted": 1, "own": 0, "dropped": {
+            "bad_tag": 1, "duplicate": 1, "foreign_sender": 1, "malformed": 1, "no_tag": 1, "replay": 1}}}
+        assert sum(sim.dropped.values()) == 6
+        # the sim's observations go out sealed by "sim"
+        from pico_msgs_py import GridFrame
+        from sim.env import BatchEnv
+
+        sim.frame = GridFrame(5, 5)
+        sent = []
+        sim.pub_obs = [type("P", (), {"publish": lambda self, m: sent.append(m)})() for _ in range(2)]
+        sim._publish_state(BatchEnv([sim.instances[0]], max_steps=4))
+        ver = auth.Verifier(key)
+        assert [ver.open(read_multiarray(m), f"/agv_{i}/obs", {"sim"})[0] for i, m in enumerate(sent)] == ["sim", "sim"]
+        assert sim.counts.sent == {"/agv_0/obs": 1, "/agv_1/obs": 1}
+    finally:
+        sim.destroy()
+
+    with pytest.raises(ValueError, match="hex digits"):
+        (tmp_path / "bad.key").write_text("nope")
+        SimNode(context=ros_context, overrides={"agents": 2, "size": 5, "fleet_key_file": str(tmp_path / "bad.key")})
+
+
 def test_shield_mode_takes_intents_and_chooses_the_joint_action(ros_context):
     from pico_msgs_py import Command, Intent
     from pico_ros.sim_node import SimNode
