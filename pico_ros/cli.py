@@ -2,7 +2,8 @@
 
 A command module exposes `HELP` (one line), `add_arguments(parser)` and `run(args) -> int`.
 Modules are imported only when their command runs, so `pico eval` never loads rclpy and
-`pico gen` never loads torch.
+`pico gen` never loads torch. Bad input (sim.errors.InputError: a missing or malformed file, a
+flag out of range) ends any command with one line on stderr and exit status 2, never a traceback.
 """
 from __future__ import annotations
 
@@ -55,7 +56,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog=f"pico {argv[0]}", description=mod.HELP)
     mod.add_arguments(parser)
     args = parser.parse_args(argv[1:])
-    return int(mod.run(args) or 0)
+    from sim.errors import InputError
+
+    try:
+        return int(mod.run(args) or 0)
+    except InputError as e:
+        print(f"pico {argv[0]}: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

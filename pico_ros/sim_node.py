@@ -45,12 +45,13 @@ from pico_msgs_py.counts import TopicCounts, receive
 from pico_msgs_py.markers import scene_markers
 from pico_ros.env import init_ros
 from sim.env import BatchEnv
+from sim.errors import InputError
 from sim.pibt import Shield, ShieldConfig
 
 EXECUTORS = ("events", "single")
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError):
     """A parameter value the sim node cannot run with."""
 
 

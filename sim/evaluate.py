@@ -46,10 +46,15 @@ def load_suite(roots, limit_per_cell: int | None = None) -> list[tuple[Cell, Ins
     files, sorted by cell then name."""
     from .movingai import load_instance
 
+    from .errors import InputError
+
     roots = [Path(roots)] if isinstance(roots, (str, Path)) else [Path(r) for r in roots]
+    for r in roots:
+        if not r.exists():
+            raise InputError(f"suite {r} not found")
     maps = sorted(m for r in roots for m in (r.rglob("*.map") if r.is_dir() else [r]))
     if not maps:
-        raise FileNotFoundError(f"no .map files under {', '.join(map(str, roots))}")
+        raise InputError(f"no .map files under {', '.join(map(str, roots))}")
     out, seen = [], {}
     for m in maps:
         scen = m.with_suffix(".scen")
@@ -61,6 +66,8 @@ def load_suite(roots, limit_per_cell: int | None = None) -> list[tuple[Cell, Ins
         seen[key] = seen.get(key, 0) + 1
         inst = load_instance(m, scen)
         out.append((cell_of(inst, m), inst))
+    if not out:
+        raise InputError(f"no .map under {', '.join(map(str, roots))} has a .scen of the same name")
     out.sort(key=lambda ci: (ci[0], ci[1].name))
     return out
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from sim.distance import distance_maps
+from sim.errors import InputError
 from sim.generate import connected_regions
 from sim.instance import Instance
 
@@ -24,7 +25,7 @@ FREE_CHARS = frozenset(".GS")
 OBSTACLE_CHARS = frozenset("@OTW")
 
 
-class InstanceError(ValueError):
+class InstanceError(InputError):
     """A bad .map/.scen file; `path` and `line` (1-based) locate the problem."""
 
     def __init__(self, path, line: int, detail: str):
@@ -113,9 +114,17 @@ def parse_map(text: str, path="<map>") -> np.ndarray:
     return grid
 
 
+def _read_text(path) -> str:
+    """A file's text; a missing or unreadable file is an InstanceError (line 0)."""
+    try:
+        return Path(path).read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise InstanceError(path, 0, f"cannot read: {getattr(e, 'strerror', None) or e}") from None
+
+
 def read_map(path) -> np.ndarray:
     """(H, W) bool grid, True = obstacle, from a MovingAI .map file."""
-    return parse_map(Path(path).read_text(), path)
+    return parse_map(_read_text(path), path)
 
 
 def format_map(grid: np.ndarray) -> str:
@@ -189,7 +198,7 @@ def parse_scen(text: str, path="<scen>") -> Scen:
 
 def read_scen(path) -> tuple[np.ndarray, np.ndarray, str, np.ndarray]:
     """(starts, goals, map_name, optimal_lengths); starts/goals (N, 2) int64 (row, col)."""
-    s = parse_scen(Path(path).read_text(), path)
+    s = parse_scen(_read_text(path), path)
     return s.starts, s.goals, s.map_name, s.optimal_lengths
 
 
@@ -220,7 +229,7 @@ def check_agents(grid: np.ndarray, starts: np.ndarray, goals: np.ndarray, path, 
 def load_instance(map_path, scen_path, n_agents: int | None = None) -> Instance:
     """The Instance of a .map and its .scen, using the scen's first `n_agents` agents (all if None)."""
     grid = read_map(map_path)
-    s = parse_scen(Path(scen_path).read_text(), scen_path)
+    s = parse_scen(_read_text(scen_path), scen_path)
     if Path(s.map_name).name != Path(map_path).name:
         raise ScenLineError(scen_path, s.lines[0],
                             f"scen is for map {s.map_name!r}, not {Path(map_path).name!r}")
@@ -229,7 +238,7 @@ def load_instance(map_path, scen_path, n_agents: int | None = None) -> Instance:
                                                     f"map {map_path} is {grid.shape[1]}x{grid.shape[0]}")
     n = len(s.starts) if n_agents is None else n_agents
     if not 1 <= n <= len(s.starts):
-        raise ValueError(f"{scen_path}: asked for {n_agents} agents, the scen has {len(s.starts)}")
+        raise InputError(f"{scen_path}: asked for {n_agents} agents, the scen has {len(s.starts)}")
     check_agents(grid, s.starts[:n], s.goals[:n], scen_path, s.lines)
     return Instance(grid, s.starts[:n], s.goals[:n], name=str(scen_path),
                     meta={"map": str(map_path), "scen": str(scen_path),

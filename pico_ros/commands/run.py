@@ -7,10 +7,18 @@ own (pico_ros.env; PICO_ROS_FLEET=1 keeps the ROS defaults). Children get their 
 terminal's Ctrl-C reaches only this process, which then stops them in order by pid: SIGINT to the
 sim (it writes the episodes so far), then to the agents, then SIGKILL to any still alive after
 the grace period.
+
+Results never overstate: an episode cut off (Ctrl-C, --timeout, every agent gone) is kept in the
+JSON with "complete": false but left out of the table's averages (counted beside them), and the
+run exits non-zero with one line saying why when a child crashed or an episode did not complete.
+Input is checked before any process starts (map, scen, agent count, the model file loaded, the
+sim's and agents' settings): a problem is one line (sim.errors.InputError) and exit status 2.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 import os
 import signal
 import subprocess
@@ -154,6 +162,7 @@ def results_json(sim_out: dict, inst, map_path: Path, agent_stats: list[dict], w
     from sim.metrics import aggregate
 
     cfg, records = sim_out["config"], sim_out["episodes"]
+    complete = [r for r in records if r.get("complete", True)]
     cell = cell_of(inst, map_path)
     drops, agents = {}, {}
     for s in agent_stats:
@@ -168,14 +177,18 @@ def results_json(sim_out: dict, inst, map_path: Path, agent_stats: list[dict], w
     return {
         "planner": "pico-ros", "rules": cfg["rules"], "max_steps": cfg["max_steps"], "seed": cfg["seed"],
         "wall_s": round(wall_s, 2),
-        "cells": [{"size": cell.size, "agents": cell.agents, "density": cell.density, **aggregate(records),
-                   "records": records}],
+        # the averages are over complete episodes only; "records" holds every episode
+        "cells": [{"size": cell.size, "agents": cell.agents, "density": cell.density, **aggregate(complete),
+                   "incomplete": len(records) - len(complete), "records": records}],
         "ros": {"agent_processes": len(agent_stats), "dropped_peer_messages": dict(sorted(drops.items())),
                 "agent_fallbacks": dict(sorted(fallbacks.items())),
                 "unstick_moves": sum(rep.get("unstick_moves", 0) for rep in agents.values()),
                 "shield_beta": cfg.get("shield_beta") if cfg.get("shield") else None,  # None: no shield
                 "claims_dropped": sum(rep.get("claims_dropped", 0) for rep in agents.values()),
-                "agents": dict(sorted(agents.items(), key=lambda kv: int(kv[0])))},
+                "agents": dict(sorted(agents.items(), key=lambda kv: int(kv[0]))),
+                # every topic's received (accepted / own / dropped by reason) and sent counts, per process
+                "topics": {"sim": sim_out.get("topics", {}),
+                           **{s.get("node", f"agents{k}"): s.get("topics", {}) for k, s in enumerate(agent_stats)}}},
     }
 
 
@@ -213,6 +226,21 @@ class JobResult:
     wall_s: float
     signal: int | None    # the signal that stopped the run, if any
     sim_rc: int | None
+    crashed: list = dataclasses.field(default_factory=list)  # "name (exit code)" of each child that died
+    timed_out: bool = False
+
+    def failure(self, episodes: int) -> str:
+        """One line saying why the run's results are not the whole run ("" when they are)."""
+        why = []
+        if self.crashed:
+            why.append(f"{', '.join(self.crashed)} crashed")
+        if self.timed_out:
+            why.append("the --timeout stopped it")
+        recs = (self.sim_out or {}).get("episodes", [])
+        done = sum(1 for r in recs if r.get("complete", True))
+        if done < episodes:
+            why.append(f"{done} of {episodes} episode(s) completed")
+        return "; ".join(why)
 
 
 def agent_params(job: Job) -> dict:
@@ -264,7 +292,7 @@ def run_job(job: Job, env: dict, say=print, on_poll=None) -> JobResult:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     sim_json = job.log_dir / "sim.json"
     t0 = time.perf_counter()
-    sim = None
+    sim, crashed, timed_out = None, [], False
     try:
         names = []
         for k, ids in enumerate(job.groups):
@@ -275,10 +303,11 @@ def run_job(job: Job, env: dict, say=print, on_poll=None) -> JobResult:
         while sim.poll() is None and stop["sig"] is None:
             if job.timeout and time.perf_counter() - t0 > job.timeout:
                 say(f"pico run: timeout of {job.timeout} s reached, stopping")
-                stop["sig"] = signal.SIGTERM
+                timed_out = True
                 break
             for n in [n for n in names if kids.procs[n].poll() is not None]:
                 say(f"pico run: agent process {n} exited ({kids.procs[n].returncode}):\n{kids.log_tail(n)}")
+                crashed.append(f"agent process {n} (exit {kids.procs[n].returncode})")  # before the sim finished
                 names.remove(n)
             if not names:  # no agent left to command anyone: stop (the sim writes what it has)
                 say("pico run: every agent process exited, stopping")
@@ -294,6 +323,11 @@ def run_job(job: Job, env: dict, say=print, on_poll=None) -> JobResult:
         kids.stop()         # then the agents: they write their stats on SIGINT
         for s, h in old.items():
             signal.signal(s, h)
+    if sim is not None and sim.returncode not in (0, 130):  # 130: stopped by our SIGINT, episodes written
+        crashed.append(f"the sim (exit {sim.returncode})")
+    for n, p in kids.procs.items():  # an agent that fails on its way out (its stats may be missing)
+        if n != "sim" and p.returncode not in (0, -signal.SIGKILL) and not any(c.startswith(f"agent process {n} ") for c in crashed):
+            crashed.append(f"agent process {n} (exit {p.returncode} on stopping)")
     wall = time.perf_counter() - t0
     sim_out = json.loads(sim_json.read_text()) if sim_json.exists() else None
     stats = [json.loads(f.read_text()) for f in (job.log_dir / f"agents{k}.json" for k in range(len(job.groups)))
@@ -301,7 +335,7 @@ def run_job(job: Job, env: dict, say=print, on_poll=None) -> JobResult:
     if sim_out is None:
         say(f"pico run: the sim wrote no results (exit {sim.returncode if sim else None}); its log:\n"
             f"{kids.log_tail('sim', 30)}")
-    return JobResult(sim_out, stats, wall, stop["sig"], sim.returncode if sim else None)
+    return JobResult(sim_out, stats, wall, stop["sig"], sim.returncode if sim else None, crashed, timed_out)
 
 
 def _report_progress(sim_json: Path, done: int, total: int, say) -> int:
@@ -320,23 +354,54 @@ def default_model() -> str:
     return str(Path(__file__).resolve().parents[2] / "models" / "pico_default.pt")
 
 
-def run(args) -> int:
+def check_model(path: str) -> None:
+    """Load the model file as the agents will, before any process starts (a truncated or foreign
+    file is one clear line, not agents dying at start-up)."""
+    from models.export import load_model
+    from sim.errors import InputError
+
+    try:
+        load_model(path)
+    except FileNotFoundError:
+        raise InputError(f"model {path} not found (train one, or `pico export --random-init`)") from None
+    except (ValueError, RuntimeError, OSError, KeyError, EOFError) as e:
+        raise InputError(f"model {path} cannot be loaded: {str(e).splitlines()[0] if str(e) else type(e).__name__}") \
+            from None
+
+
+def check_sim_params(job: Job) -> None:
+    """The sim's settings, checked as its node will (ConfigError is an InputError)."""
+    from pico_ros.sim_node import SimConfig, coerce
+
+    coerce(SimConfig, {"map": str(job.map_path), "scen": str(job.scen_path), "agents": job.n_agents,
+                       "episodes": job.episodes, "max_steps": job.max_steps, "cmd_deadline_s": job.cmd_deadline,
+                       "start_timeout_s": job.start_timeout, "shield": job.shield is not None,
+                       **({} if job.shield is None else {"shield_beta": job.shield})})
+
+
+def prepare(args):
+    """(instance, Job) from the command line; every input problem raises InputError (one line)."""
     from pico_ros.agent_node import AgentConfigError
-    from pico_ros.env import child_env
-    from sim.evaluate import format_table
+    from sim.errors import InputError
     from sim.movingai import load_instance
 
     map_path, scen_path = _default_paths(args)
     for p in (map_path, scen_path):
         if not p.is_file():
-            raise SystemExit(f"pico run: {p} not found")
-    inst = load_instance(map_path, scen_path, args.agents or None)
+            raise InputError(f"{p} not found")
+    if args.agents < 0:
+        raise InputError(f"--agents must be >= 0, got {args.agents}")
+    inst = load_instance(map_path, scen_path, args.agents or None)  # InstanceError: an InputError
     if args.episodes < 1:
-        raise SystemExit("pico run: --episodes must be >= 1")
+        raise InputError("--episodes must be >= 1")
+    if not (math.isfinite(args.timeout) and args.timeout >= 0):
+        raise InputError(f"--timeout must be finite and >= 0, got {args.timeout}")
+    try:
+        groups = split_ids(inst.n_agents, args.procs, args.agents_per_proc)
+    except ValueError as e:
+        raise InputError(str(e)) from None
     model = args.model or default_model()
-    if not Path(model).is_file():
-        raise SystemExit(f"pico run: model {model} not found (train one, or `pico export --random-init`)")
-    job = Job(map_path, scen_path, inst.n_agents, split_ids(inst.n_agents, args.procs, args.agents_per_proc),
+    job = Job(map_path, scen_path, inst.n_agents, groups,
               model, Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-run-")),
               episodes=args.episodes, max_steps=args.max_steps, rounds_per_step=args.rounds_per_step,
               mask=args.mask, unstick=args.unstick, shield=args.shield, coordinate=args.coordinate,
@@ -346,20 +411,34 @@ def run(args) -> int:
     try:
         check_agent_params(job)
     except AgentConfigError as e:
-        raise SystemExit(f"pico run: {e}") from None
+        raise InputError(str(e)) from None
+    check_sim_params(job)
+    check_model(model)
+    return inst, job
+
+
+def run(args) -> int:
+    from sim.evaluate import format_table
+
+    from pico_ros.env import child_env
+
+    inst, job = prepare(args)
+    map_path = job.map_path
     env = child_env()
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
     say(f"pico run: {inst.n_agents} agents in {len(job.groups)} process(es) on {map_path.name}, "
         f"{args.episodes} episode(s), ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', 'default')}, logs in {job.log_dir}")
     r = run_job(job, env, say)
     interrupted = 130 if r.signal is not None else 0
-    if r.sim_out is None:
-        return interrupted or 1
-    if not r.sim_out["episodes"]:
-        print("pico run: no episode finished", file=sys.stderr)
+    failure = r.failure(job.episodes)
+    if r.sim_out is None or not r.sim_out["episodes"]:
+        print(f"pico run: no episode finished{'; ' + failure if failure else ''}", file=sys.stderr)
         return interrupted or 1
     res = results_json(r.sim_out, inst, map_path, r.stats, r.wall_s)
     print(format_table([res]))
+    cell = res["cells"][0]
+    if cell["incomplete"]:
+        print(f"incomplete episodes: {cell['incomplete']} (in the JSON, not in the averages above)")
     ros = res["ros"]
     print(f"ROS: missing commands {sum(e['ros']['missing_commands'] for e in r.sim_out['episodes'])}, "
           f"dropped peer messages {sum(ros['dropped_peer_messages'].values())}, "
@@ -379,4 +458,7 @@ def run(args) -> int:
         g = render_episode(inst.grid, last["paths"], inst.goals, args.gif,
                            title=f"{map_path.stem} ep{last['episode']}")
         print(f"animation written to {g}")
+    if failure:
+        print(f"pico run: {failure}", file=sys.stderr)
+        return interrupted or 1
     return interrupted

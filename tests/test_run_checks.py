@@ -1,0 +1,82 @@
+"""`pico run` tells the truth (issue 14): input checked before anything starts, one line and exit
+2 for bad input in every subcommand, incomplete episodes out of the averages, and a non-zero exit
+when a child crashed or an episode did not complete. No ROS processes start here."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pico_ros.cli import main
+from pico_ros.commands.run import JobResult, results_json
+from sim.instance import Instance
+from sim.movingai import save_instance
+
+MAP_OK = "type octile\nheight 3\nwidth 3\nmap\n...\n...\n...\n"
+
+
+@pytest.fixture
+def files(tmp_path):
+    inst = Instance(np.zeros((5, 5), bool), np.array([[0, 0], [4, 4]]), np.array([[4, 0], [0, 4]]), name="two")
+    m, scen = save_instance(inst, tmp_path, "two")
+    (tmp_path / "short.map").write_text("type octile\nheight 3\nwidth 3\nmap\n...\n..\n")
+    (tmp_path / "short.scen").write_text("version 1\n")
+    (tmp_path / "trunc.pt").write_bytes((Path(__file__).parents[1] / "models" / "pico_default.pt").read_bytes()[:4000])
+    return tmp_path, m, scen
+
+
+@pytest.mark.parametrize("argv,line", [
+    (["run", "--map", "{d}/short.map", "--scen", "{d}/short.scen"], "pico run: {d}/short.map:7: header says height 3, found 2 map rows"),
+    (["run", "--map", "{d}/missing.map"], "pico run: {d}/missing.map not found"),
+    (["run", "--map", "{m}", "--agents", "3"], "pico run: {s}: asked for 3 agents, the scen has 2"),
+    (["run", "--map", "{m}", "--episodes", "0"], "pico run: --episodes must be >= 1"),
+    (["run", "--map", "{m}", "--max-steps", "0"], "pico run: max_steps must be >= 1, got 0"),
+    (["run", "--map", "{m}", "--cmd-deadline", "nan"], "pico run: cmd_deadline_s must be finite and >= 0, got nan"),
+    (["run", "--map", "{m}", "--procs", "-1"], "pico run: --procs and --agents-per-proc must be >= 0"),
+    (["run", "--map", "{m}", "--model", "{d}/nope.pt"], "pico run: model {d}/nope.pt not found (train one, or `pico export --random-init`)"),
+    (["run", "--map", "{m}", "--make-way"], None),  # an agent setting: one line whatever it says
+    (["run", "--map", "{m}", "--model", "{d}/trunc.pt"], None),
+    (["plan", "--map", "{d}/missing.map", "--scen", "{s}"], "pico plan: {d}/missing.map:0: cannot read: No such file or directory"),
+    (["replay", "--map", "{d}/short.map", "--scen", "{s}", "--paths", "{d}/x.json"], "pico replay: {d}/short.map:7: header says height 3, found 2 map rows"),
+])
+def test_bad_input_is_one_line_and_exit_2(files, capsys, argv, line):
+    d, m, s = files
+    fill = lambda a: a.format(d=d, m=m, s=s)
+    rc = main([fill(a) for a in argv])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1 and "Traceback" not in err, err
+    if line is not None:
+        assert err == fill(line)
+    else:
+        assert err.startswith("pico run: ")
+
+
+def _record(ep, sr, complete=True):
+    return {"episode": ep, "SR": sr, "CR": 0.0, "CA": 0, "CO": 0, "MS": 10 * (ep + 1), "SOC": 1, "TM": 0,
+            "complete": complete, "ros": {"missing_commands": 0}}
+
+
+def test_incomplete_episodes_are_kept_but_not_averaged(files):
+    from sim.metrics import FIELDS
+
+    d, m, scen = files
+    inst = Instance(np.zeros((5, 5), bool), np.array([[0, 0], [4, 4]]), np.array([[4, 0], [0, 4]]), name=str(scen))
+    recs = [_record(0, 100.0), _record(1, 50.0), _record(2, 0.0, complete=False)]
+    recs = [{**r, **{f: r.get(f, 0) for f in FIELDS}} for r in recs]
+    sim_out = {"config": {"rules": "pico", "max_steps": 64, "seed": 0}, "episodes": recs,
+               "topics": {"received": {}, "sent": {"/agv_0/obs": 3}}}
+    cell = results_json(sim_out, inst, m, [], 1.0)["cells"][0]
+    assert (cell["episodes"], cell["incomplete"], cell["SR"], cell["MS"]) == (2, 1, 75.0, 15.0)
+    assert [r["episode"] for r in cell["records"]] == [0, 1, 2]
+    res = results_json(sim_out, inst, m, [], 1.0)
+    assert res["ros"]["topics"]["sim"]["sent"] == {"/agv_0/obs": 3}
+
+
+def test_job_result_failure_line():
+    ok = JobResult({"episodes": [_record(0, 100.0)]}, [], 1.0, None, 0)
+    assert ok.failure(1) == ""
+    cut = JobResult({"episodes": [_record(0, 100.0), _record(1, 0.0, False)]}, [], 1.0, 2, 130)
+    assert cut.failure(2) == "1 of 2 episode(s) completed"
+    crash = JobResult(None, [], 1.0, None, -11, ["the sim (exit -11)"], timed_out=True)
+    assert crash.failure(1) == "the sim (exit -11) crashed; the --timeout stopped it; 0 of 1 episode(s) completed"
