@@ -49,6 +49,7 @@ from sim.errors import InputError
 from sim.pibt import Shield, ShieldConfig
 
 EXECUTORS = ("events", "single")
+DRAIN_S = 0.2  # after the last episode: messages still on their way are received and counted
 
 
 class ConfigError(InputError):
@@ -320,6 +321,8 @@ class SimNode:
             self.log.info(f"episode {k}: SR={r['SR']:.0f} MS={r['MS']} CA={r['CA']} CO={r['CO']} "
                           f"missing={r['ros']['missing_commands']} dropped={sum(r['ros']['dropped_commands'].values())}")
             self.tick += 1  # the next episode starts on a fresh tick
+        if not self.stop_requested:
+            self._spin(DRAIN_S)  # what is already on its way is counted too
         self._drain()
         self._write_results()  # the message counts up to the end
         return 130 if self.stop_requested else 0

@@ -1,0 +1,97 @@
+"""Fuzzing a real run: `pico run` (the sim and the agent processes) with a Rogue (pico_ros.rogue)
+in its ROS domain, and the exact accounting of every message.
+
+`pico bench fuzz` runs it and prints the figures; tests/test_fuzz.py runs a short one and checks
+that the run's trajectory equals the batched policy's (the clean run), that nothing died and that
+every message was counted: for every receiving process and topic,
+
+    accepted = what the senders sent     (nothing real is lost or dropped)
+    own      = what that process sent    (its messages on shared topics come back)
+    dropped  = what the rogue sent, by reason, exactly
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+from pico_msgs_py import topics as t
+
+
+def run_argv(map_path, model, logs: Path, procs: int, episodes: int, max_steps: int, extra=()) -> list[str]:
+    return [sys.executable, "-m", "pico_ros.cli", "run", "--map", str(map_path), "--model", str(model),
+            "--procs", str(procs), "--episodes", str(episodes), "--max-steps", str(max_steps),
+            "--json", str(logs / "run.json"), "--gif", "", "--logs", str(logs),
+            "--phase-deadline", "3", "--cmd-deadline", "10", "--timeout", "300", *extra]
+
+
+def fuzz_run(launch, context, map_path, model, logs: Path, n_agents: int, procs: int = 2, episodes: int = 2,
+             max_steps: int = 48, budget: int = 3000, seed: int = 0, timeout_s: float = 300.0, extra=()) -> dict:
+    """Start `pico run` with launch(argv) (-> an object with poll()), run a Rogue in `context`
+    beside it until the run ends; the run's results, its exit code and the rogue's report."""
+    from rclpy.experimental.events_executor import EventsExecutor
+    from rclpy.node import Node
+
+    from pico_ros.rogue import Rogue
+
+    logs.mkdir(parents=True, exist_ok=True)
+    node = Node("pico_rogue", context=context)
+    ex = EventsExecutor(context=context)
+    ex.add_node(node)
+    try:
+        rogue = Rogue(node, n_agents, procs, episodes=episodes, coordinate="--coordinate" in extra,
+                      shield="--shield" in extra, seed=seed, budget=budget)
+        run = launch(run_argv(map_path, model, logs, procs, episodes, max_steps, extra))
+        t0, end = time.monotonic(), time.monotonic() + timeout_s
+        while run.poll() is None and time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.002)
+            rogue.step()
+        wall = time.monotonic() - t0
+        rc = run.poll()
+    finally:
+        ex.remove_node(node)
+        ex.shutdown()
+        node.destroy_node()
+    out = logs / "run.json"
+    return {"rc": rc, "wall_s": round(wall, 2), "rogue": rogue.report(),
+            "results": json.loads(out.read_text()) if out.exists() else None}
+
+
+def _legit_sent(topic_counts: dict) -> Counter:
+    """Every topic's messages sent by the sim and the agent processes together."""
+    out = Counter()
+    for c in topic_counts.values():
+        out.update(c.get("sent", {}))
+    return out
+
+
+def check_counts(results: dict, rogue_report: dict) -> list[str]:
+    """The accounting above, per process and topic; the mismatches (none when it is exact)."""
+    procs = results["ros"]["topics"]
+    sent = _legit_sent(procs)
+    rogue = rogue_report["sent"]
+    bad = []
+    for proc, counts in sorted(procs.items()):
+        for topic, c in sorted(counts.get("received", {}).items()):
+            own = counts.get("sent", {}).get(topic, 0) if topic in (t.BEACONS, t.CLUSTER, t.BROADCAST, t.CLAIMS) else 0
+            want = {"accepted": sent.get(topic, 0) - own, "own": own, "dropped": rogue.get(topic, {})}
+            if topic in (t.MAP,) or topic.endswith("/goal"):
+                want["accepted"] = c["accepted"]  # latched: what the sim published, as many times as it reached us
+            got = {"accepted": c["accepted"], "own": c["own"], "dropped": c["dropped"]}
+            if got != want:
+                bad.append(f"{proc} {topic}: got {got}, want {want}")
+        for topic in rogue:  # every topic the rogue sent on reached this process if it subscribes to it
+            if topic not in counts.get("received", {}) and _subscribes(proc, topic, counts):
+                bad.append(f"{proc} {topic}: nothing counted, the rogue sent {rogue[topic]}")
+    return bad
+
+
+def _subscribes(proc: str, topic: str, counts: dict) -> bool:
+    if proc == "sim":
+        return topic.endswith("/cmd") or topic.endswith("/intent") or topic == t.CLUSTER
+    hosted = {k.split("/")[1] for k in counts.get("received", {}) if k.endswith("/obs")}
+    if topic.endswith(("/obs", "/goal")):
+        return topic.split("/")[1] in hosted
+    return topic in (t.BEACONS, t.CLUSTER, t.BROADCAST, t.CLAIMS, t.MAP)
