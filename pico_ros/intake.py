@@ -2,9 +2,9 @@
 the rules that keep one forged or stray message from poisoning it, without rclpy.
 
   ticks  an observation moves the agent's tick forward by at most TICK_WINDOW (a later one is
-         "future"; an older or equal one "stale"); one forged future tick cannot silence the agent:
-         RESYNC_AFTER observations in a row below its tick, each newer than the one before, bring
-         it back to them (the real sim's clock).
+         "future"; an older or equal one "stale"); one forged tick cannot silence the agent:
+         RESYNC_AFTER dropped observations in a row of consecutive ticks (t, t+1, t+2: the real
+         sim's clock, one observation per tick) bring it to them, behind or ahead.
   maps   a run's maps all have one size: once one is held, another size is "shape" and the held
          map stays; a map older than the newest held is "stale", one of a tick already held is a
          "duplicate" (the first one stays), one far ahead of the process's tick "future".
@@ -16,7 +16,7 @@ forged well-formed before the real ones: see README "Authentication".
 from __future__ import annotations
 
 TICK_WINDOW = 64   # ticks an input may be ahead of the receiver's (an agent frozen for a while catches up)
-RESYNC_AFTER = 3   # observations in a row behind the agent's tick that bring it back to them
+RESYNC_AFTER = 3   # dropped observations of consecutive ticks in a row that the agent then follows
 
 
 class TickGate:
@@ -24,22 +24,18 @@ class TickGate:
 
     def __init__(self):
         self.tick = -1
-        self.behind: list[int] = []  # the run of observations below our tick, increasing
+        self.run: list[int] = []  # the dropped observations' ticks, while each is the previous + 1
         self.resyncs = 0
 
     def check(self, tick: int) -> str | None:
         if self.tick < 0 or self.tick < tick <= self.tick + TICK_WINDOW:
-            self.behind = []
+            self.run = []
             return None
-        if tick > self.tick:
-            return "future"
-        if self.behind and tick <= self.behind[-1]:
-            self.behind = []
-        self.behind.append(tick)
-        if len(self.behind) < RESYNC_AFTER:
-            return "stale"
-        self.behind, self.resyncs = [], self.resyncs + 1  # our tick came from a forgery: follow the sim
-        return None
+        self.run = self.run + [tick] if self.run and tick == self.run[-1] + 1 else [tick]
+        if len(self.run) >= RESYNC_AFTER:  # our tick came from a forgery: follow the sim's clock
+            self.run, self.resyncs = [], self.resyncs + 1
+            return None
+        return "future" if tick > self.tick else "stale"
 
     def take(self, tick: int) -> None:
         self.tick = tick

@@ -26,14 +26,20 @@ def test_a_future_tick_is_dropped_and_a_far_one_cannot_hold_the_agent():
     assert feed(g, [0, 1, 60, 2, 3, 4, 5]) == [None, None, None, "stale", "stale", None, None]
     assert g.tick == 5 and g.resyncs == 1  # ... but the real ticks win it back after RESYNC_AFTER
     assert RESYNC_AFTER == 3
+    # a forged far-behind tick that got in first (a restarted agent takes any): the real ones win too
+    g = TickGate()
+    assert feed(g, [0, 1000, 1001, 1002, 1003]) == [None, "future", "future", None, None]
+    # repeated or scattered stale ticks never resynchronise
+    g = TickGate()
+    assert feed(g, [500, 3, 3, 3, 4, 6, 7, 9, 501]) == [None] + ["stale"] * 7 + [None] and g.resyncs == 0
 
 
 @settings(max_examples=80, deadline=None)
 @given(st.integers(0, 10**6), st.lists(st.integers(0, 2**31 - 1), max_size=5))
 def test_the_real_clock_always_wins(start, forged):
-    """Whatever forged ticks come first, the real, increasing ticks are followed within RESYNC_AFTER + 1."""
+    """Whatever forged ticks come first, the real ticks (consecutive) are followed after at most RESYNC_AFTER."""
     g = TickGate()
-    feed(g, [start] + forged)
+    feed(g, forged + [start])
     real = list(range(start + 1, start + 12))
     out = feed(g, real)
     assert all(r is None for r in out[RESYNC_AFTER:]) and g.tick == real[-1]
