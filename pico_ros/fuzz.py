@@ -95,3 +95,88 @@ def _subscribes(proc: str, topic: str, counts: dict) -> bool:
     if topic.endswith(("/obs", "/goal")):
         return topic.split("/")[1] in hosted
     return topic in (t.BEACONS, t.CLUSTER, t.BROADCAST, t.CLAIMS, t.MAP)
+
+
+# --- pico bench fuzz ---------------------------------------------------------------------------
+
+
+def add_arguments(p):
+    p.add_argument("--map", default=None, help="MovingAI map (default: pico-saved 20x20/8agents_density0.2/id00.map)")
+    p.add_argument("--model", default=None, help="model file (default: the shipped one)")
+    p.add_argument("--procs", type=int, default=2)
+    p.add_argument("--episodes", type=int, default=3)
+    p.add_argument("--max-steps", type=int, default=64)
+    p.add_argument("--budget", type=int, default=20000, help="messages the rogue sends at most")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--logs", default="", help="folder for the run's logs (default: a temp folder)")
+
+
+def run_benchmark(args) -> int:
+    """A run under attack: the rogue's messages by reason and kind, the run's outcome against the
+    batched policy's (the clean run), and the accounting check."""
+    import subprocess
+    import tempfile
+
+    import numpy as np
+    from rclpy.context import Context
+
+    import rclpy
+    from pico_ros.commands.run import default_model
+    from pico_ros.env import child_env, init_ros
+    from sim.evaluate import EvalConfig, run_batch
+    from sim.movingai import load_instance
+    from sim.paths import benchmarks_dir
+    from sim.planners import make_planner
+
+    m = Path(args.map) if args.map else benchmarks_dir() / "20x20/8agents_density0.2/id00.map"
+    inst = load_instance(m, m.with_suffix(".scen"))
+    model = args.model or default_model()
+    logs = Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-fuzz-"))
+    ctx = Context()
+    init_ros(context=ctx)
+    procs = []
+
+    def launch(argv):
+        log = open(logs / "pico_run.log", "wb")
+        p = subprocess.Popen(argv, env=child_env(), stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        procs.append(p)
+        return p
+
+    try:
+        logs.mkdir(parents=True, exist_ok=True)
+        out = fuzz_run(launch, ctx, m, model, logs, inst.n_agents, args.procs, args.episodes, args.max_steps,
+                       args.budget, args.seed)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.terminate()
+                p.wait(30)
+        rclpy.try_shutdown(context=ctx)
+    rogue, res = out["rogue"], out["results"]
+    reasons = Counter()
+    for c in rogue["sent"].values():
+        reasons.update(c)
+    print(f"pico bench fuzz: {m.name}, {inst.n_agents} agents in {args.procs} processes, {args.episodes} episode(s) "
+          f"of at most {args.max_steps} steps; logs in {logs}")
+    print(f"rogue: {rogue['total']} messages on {len(rogue['sent'])} topics; by the reason receivers must drop them: "
+          + ", ".join(f"{k} {v}" for k, v in sorted(reasons.items())))
+    print("by attack: " + ", ".join(f"{k} {v}" for k, v in sorted(rogue["kinds"].items())))
+    print(f"pico run exit {out['rc']}, wall {out['wall_s']} s")
+    if res is None:
+        print("no results")
+        return 1
+    ev = run_batch(make_planner("pico", {"model": model}), [inst], EvalConfig(max_steps=args.max_steps),
+                   np.random.default_rng(0))[0]
+    same = True
+    for rec in res["cells"][0]["records"]:
+        got = {k: rec[k] for k in ("SR", "CA", "MS")}
+        want = {k: ev[k] for k in ("SR", "CA", "MS")}
+        same &= got == want and rec.get("complete", False)
+        print(f"episode {rec['episode']}: {got} (clean run {want}), complete {rec.get('complete')}, "
+              f"missing commands {rec['ros']['missing_commands']}")
+    bad = check_counts(res, rogue)
+    print(f"accounting: {'exact' if not bad else f'{len(bad)} mismatches'} over "
+          f"{sum(len(c.get('received', {})) for c in res['ros']['topics'].values())} (process, topic) pairs")
+    for line in bad[:20]:
+        print("  " + line)
+    return 0 if (out["rc"] == 0 and same and not bad) else 1

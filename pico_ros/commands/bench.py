@@ -3,12 +3,13 @@ from __future__ import annotations
 
 import importlib
 
-HELP = "benchmarks: sim | odrmstar | model | ros"
+HELP = "benchmarks: sim | odrmstar | model | ros | fuzz"
 TARGETS = {
     "sim": "sim.benchmarks.sim",
     "odrmstar": "sim.benchmarks.odrmstar",
     "model": "models.benchmark",
     "ros": "pico_ros.benchmark",
+    "fuzz": "pico_ros.fuzz",
 }
 
 
