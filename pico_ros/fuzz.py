@@ -28,7 +28,8 @@ def run_argv(map_path, model, logs: Path, procs: int, episodes: int, max_steps: 
 
 
 def fuzz_run(launch, context, map_path, model, logs: Path, n_agents: int, procs: int = 2, episodes: int = 2,
-             max_steps: int = 48, budget: int = 3000, seed: int = 0, timeout_s: float = 300.0, extra=()) -> dict:
+             max_steps: int = 48, budget: int = 3000, seed: int = 0, timeout_s: float = 300.0, extra=(),
+             rate: float = 150.0) -> dict:
     """Start `pico run` with launch(argv) (-> an object with poll()), run a Rogue in `context`
     beside it until the run ends; the run's results, its exit code and the rogue's report."""
     from rclpy.experimental.events_executor import EventsExecutor
@@ -42,7 +43,7 @@ def fuzz_run(launch, context, map_path, model, logs: Path, n_agents: int, procs:
     ex.add_node(node)
     try:
         rogue = Rogue(node, n_agents, procs, episodes=episodes, coordinate="--coordinate" in extra,
-                      shield="--shield" in extra, seed=seed, budget=budget)
+                      shield="--shield" in extra, seed=seed, budget=budget, rate=rate)
         run = launch(run_argv(map_path, model, logs, procs, episodes, max_steps, extra))
         t0, end = time.monotonic(), time.monotonic() + timeout_s
         while run.poll() is None and time.monotonic() < end:
@@ -108,12 +109,14 @@ def add_arguments(p):
     p.add_argument("--max-steps", type=int, default=64)
     p.add_argument("--budget", type=int, default=20000, help="messages the rogue sends at most")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--rate", type=float, default=300.0, help="the rogue's messages per second, over all topics")
     p.add_argument("--logs", default="", help="folder for the run's logs (default: a temp folder)")
 
 
 def run_benchmark(args) -> int:
     """A run under attack: the rogue's messages by reason and kind, the run's outcome against the
     batched policy's (the clean run), and the accounting check."""
+    import signal
     import subprocess
     import tempfile
 
@@ -145,12 +148,12 @@ def run_benchmark(args) -> int:
     try:
         logs.mkdir(parents=True, exist_ok=True)
         out = fuzz_run(launch, ctx, m, model, logs, inst.n_agents, args.procs, args.episodes, args.max_steps,
-                       args.budget, args.seed)
+                       args.budget, args.seed, rate=args.rate)
     finally:
-        for p in procs:
+        for p in procs:  # (pico run stops its children when it gets SIGINT)
             if p.poll() is None:
-                p.terminate()
-                p.wait(30)
+                p.send_signal(signal.SIGINT)
+                p.wait(60)
         rclpy.try_shutdown(context=ctx)
     rogue, res = out["rogue"], out["results"]
     reasons = Counter()

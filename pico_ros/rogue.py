@@ -20,8 +20,8 @@ receiver may use, each counted under the drop reason every receiver must give it
 
 What it does not send: a well-formed map or goal of the current episode (those standard types
 carry no seal, see README "Authentication"). A message is sent only while every receiver of its
-topic is matched, at most one per topic every `pace_s`, so none is lost on the way and a test can
-compare counts exactly: for every receiver and topic, received = the senders' sent + the rogue's.
+topic is matched, spread over the topics at `rate` messages per second in all, so none is lost on
+the way and a test can compare counts exactly: for every receiver and topic, received = the senders' sent + the rogue's.
 It stops once the sim reports its last episode done, or after `budget` messages.
 """
 from __future__ import annotations
@@ -50,7 +50,7 @@ class Rogue:
 
     def __init__(self, node, n_agents: int, procs: int, episodes: int = 1, shield: bool = False,
                  coordinate: bool = False, markers: bool = True, seed: int = 0, budget: int = 3000,
-                 pace_s: float = 0.01):
+                 rate: float = 150.0):
         from diagnostic_msgs.msg import DiagnosticArray
         from nav_msgs.msg import OccupancyGrid
         from std_msgs.msg import Float32MultiArray, UInt8MultiArray
@@ -58,7 +58,7 @@ class Rogue:
         self.node, self.n, self.episodes = node, n_agents, episodes
         self.rng = np.random.default_rng(seed)
         self.key = secrets.token_bytes(32)  # not the fleet's
-        self.budget, self.pace_s = budget, pace_s
+        self.budget, self.rate = budget, rate
         self.cmd_type = Float32MultiArray if shield else UInt8MultiArray
         self.cmd_topic = t.intent_topic if shield else t.cmd_topic
         # topic -> (type, qos, dtype, receivers other than this node)
@@ -159,7 +159,7 @@ class Rogue:
 
     def _pace(self, name: str) -> float:
         # latched topics keep one sample per reader: space them so a reader takes each one
-        return self.pace_s * (10 if name == t.MAP or name.endswith("/goal") else 1)
+        return len(self.pubs) / self.rate * (3 if name == t.MAP or name.endswith("/goal") else 1)
 
     def _matched(self, name: str) -> bool:
         if name in self.topics:
