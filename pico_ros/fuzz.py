@@ -17,7 +17,8 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from pico_msgs_py import topics as t
+SHARED = ("/pico/beacons", "/pico/cluster", "/pico/broadcast", "/pico/claims")  # pico_msgs_py.topics' (no rclpy here)
+MAP = "/map"
 
 
 def run_argv(map_path, model, logs: Path, procs: int, episodes: int, max_steps: int, extra=()) -> list[str]:
@@ -76,9 +77,9 @@ def check_counts(results: dict, rogue_report: dict) -> list[str]:
     bad = []
     for proc, counts in sorted(procs.items()):
         for topic, c in sorted(counts.get("received", {}).items()):
-            own = counts.get("sent", {}).get(topic, 0) if topic in (t.BEACONS, t.CLUSTER, t.BROADCAST, t.CLAIMS) else 0
+            own = counts.get("sent", {}).get(topic, 0) if topic in SHARED else 0
             want = {"accepted": sent.get(topic, 0) - own, "own": own, "dropped": rogue.get(topic, {})}
-            if topic in (t.MAP,) or topic.endswith("/goal"):
+            if topic == MAP or topic.endswith("/goal"):
                 want["accepted"] = c["accepted"]  # latched: what the sim published, as many times as it reached us
             got = {"accepted": c["accepted"], "own": c["own"], "dropped": c["dropped"]}
             if got != want:
@@ -91,11 +92,11 @@ def check_counts(results: dict, rogue_report: dict) -> list[str]:
 
 def _subscribes(proc: str, topic: str, counts: dict) -> bool:
     if proc == "sim":
-        return topic.endswith("/cmd") or topic.endswith("/intent") or topic == t.CLUSTER
+        return topic.endswith("/cmd") or topic.endswith("/intent") or topic == SHARED[1]
     hosted = {k.split("/")[1] for k in counts.get("received", {}) if k.endswith("/obs")}
     if topic.endswith(("/obs", "/goal")):
         return topic.split("/")[1] in hosted
-    return topic in (t.BEACONS, t.CLUSTER, t.BROADCAST, t.CLAIMS, t.MAP)
+    return topic in SHARED or topic == MAP
 
 
 # --- pico bench fuzz ---------------------------------------------------------------------------
