@@ -35,7 +35,8 @@ def files(tmp_path):
     (["run", "--map", "{m}", "--cmd-deadline", "nan"], "pico run: cmd_deadline_s must be finite and >= 0, got nan"),
     (["run", "--map", "{m}", "--procs", "-1"], "pico run: --procs and --agents-per-proc must be >= 0"),
     (["run", "--map", "{m}", "--model", "{d}/nope.pt"], "pico run: model {d}/nope.pt not found (train one, or `pico export --random-init`)"),
-    (["run", "--map", "{m}", "--make-way"], None),  # an agent setting: one line whatever it says
+    (["run", "--map", "{m}", "--preset", "paper", "--make-way"], "pico run: make_way needs coordinate (it reads the claims)"),
+    (["run", "--map", "{m}", "--goal-bias", "nan"], "pico run: goal_bias must be a finite float >= 0, got nan"),
     (["run", "--map", "{m}", "--model", "{d}/trunc.pt"], None),
     (["plan", "--map", "{d}/missing.map", "--scen", "{s}"], "pico plan: {d}/missing.map:0: cannot read: No such file or directory"),
     (["replay", "--map", "{d}/short.map", "--scen", "{s}", "--paths", "{d}/x.json"], "pico replay: {d}/short.map:7: header says height 3, found 2 map rows"),
