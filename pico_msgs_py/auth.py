@@ -232,3 +232,14 @@ def _relabel(msg, label: str):
         return dataclasses.replace(msg, layout=cdr.Layout(dims, msg.layout.data_offset))
     msg.layout.dim[0].label = label
     return msg
+
+
+class Fleet:
+    """The agent senders "0".."n-1" (any agent id when n is 0, unknown), for Verifier.open."""
+
+    def __init__(self, n: int, exclude=()):
+        self.n, self.exclude = int(n), frozenset(str(i) for i in exclude)
+
+    def __contains__(self, sender) -> bool:
+        return (isinstance(sender, str) and sender.isdigit() and sender not in self.exclude
+                and (self.n == 0 or int(sender) < self.n))

@@ -43,40 +43,8 @@ CLOCK_QOS = _qos(1)                            # /clock (rclpy's time source rea
 DIAGNOSTICS_QOS = _qos(10)                     # /diagnostics
 MARKERS_QOS = _qos(10)                         # /pico/markers (RViz subscribes reliable)
 
-MAP = "/map"
-CLOCK = "/clock"
-DIAGNOSTICS = "/diagnostics"
-MARKERS = "/pico/markers"
-BEACONS = "/pico/beacons"
-CLUSTER = "/pico/cluster"
-BROADCAST = "/pico/broadcast"
-CLAIMS = "/pico/claims"
-
-SIM_NODE = "pico_sim"
-
-
-def agent_namespace(agent: int) -> str:
-    return f"/agv_{int(agent)}"
-
-
-def obs_topic(agent: int) -> str:
-    return f"{agent_namespace(agent)}/obs"
-
-
-def pose_topic(agent: int) -> str:
-    return f"{agent_namespace(agent)}/pose"
-
-
-def goal_topic(agent: int) -> str:
-    return f"{agent_namespace(agent)}/goal"
-
-
-def cmd_topic(agent: int) -> str:
-    return f"{agent_namespace(agent)}/cmd"
-
-
-def intent_topic(agent: int) -> str:
-    return f"{agent_namespace(agent)}/intent"
+from .names import (BEACONS, BROADCAST, CLAIMS, CLOCK, CLUSTER, DIAGNOSTICS, MAP, MARKERS, SIM_NODE,  # noqa: F401
+                    agent_namespace, cmd_topic, goal_topic, intent_topic, obs_topic, pose_topic)
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,8 @@ SingleThreadedExecutor delivers only a fraction of 64 agents' traffic (FACTS sec
     pico-agent-host --ros-args -p ids:=[0,1,2,3] -p n_agents:=8 [-p model:=FILE] [--params-file f.yaml]
     pico-agent      --ros-args -p id:=3 [...]       (python -m pico_ros.agent_host -p id:=3 alike)
 
-Host-only parameters: `ids` (or `id` for one agent), `stats_file` (a JSON of every agent's
+Host-only parameters: `fleet_key_file` (pico_msgs_py.auth; empty: the file $PICO_FLEET_KEY_FILE
+names, else no authentication), `ids` (or `id` for one agent), `stats_file` (a JSON of every agent's
 counters and latencies, written at exit). All others are AgentConfig's (pico_ros.params), the
 same for every agent of the process; each agent node declares them too, so they can be
 inspected per AGV.
@@ -72,10 +73,15 @@ class AgentHost:
         from models.policy import DEFAULT_MODEL, AgentPolicy
 
         self.node = Node(f"pico_agent_host_{os.getpid()}", context=context)
-        names = list(AGENT_PARAMETERS) + ["ids", "stats_file"]
+        names = list(AGENT_PARAMETERS) + ["ids", "stats_file", "fleet_key_file"]
         values = _param_values(self.node, names)
         self.ids = _ids(values, single)
         self.stats_file = str(values.pop("stats_file", ""))
+        from pico_msgs_py import auth
+
+        key = auth.key_from(str(values.pop("fleet_key_file", "")))  # else $PICO_FLEET_KEY_FILE; FleetKeyError
+        if key is None:
+            self.node.get_logger().warning("no fleet key: peer messages are not authenticated (pico_msgs_py.auth)")
         values.pop("ids", None)
         base = agent_config({**values, "id": self.ids[0]})
         torch.set_num_threads(1)  # many agent processes share few cores
@@ -85,7 +91,7 @@ class AgentHost:
         loaded = load_model(path)  # loaded once, shared by every agent here
         warm_up(loaded, base.fov)
         self.model = dataclasses.replace(loaded, module=BatchingModule(loaded.module))
-        self.router = PeerRouter(self.node, base, self.model.message_size, self.model.module)
+        self.router = PeerRouter(self.node, base, self.model.message_size, self.model.module, key)
         self.agents = []
         for i in self.ids:
             cfg = dataclasses.replace(base, id=i)

@@ -9,6 +9,9 @@ from __future__ import annotations
 from pico_ros.agent_protocol import AgentCore
 from pico_ros.params import AgentConfig, agent_parameters
 
+SIM = frozenset(("sim",))  # the only sender of observations (pico_msgs_py.auth)
+MAX_PENDING_GOALS = 8
+
 
 class AgentNode:
     """The rclpy side of one AGV: namespace /agv_<id>, its topics, its AgentCore."""
@@ -39,10 +42,12 @@ class AgentNode:
         if cfg.settings.coordinate:
             self.pub["claim"] = self.node.create_publisher(Float32MultiArray, t.CLAIMS, t.SHARED_QOS)
         self.pub_cmd = None  # created once the peers are discovered (the sim waits for it)
-        self.goal_msg, self.goal_fresh = None, False
-        # raw: read with pico_msgs_py.cdr, ~30 us faster than a rosidl message (64 a tick)
-        self.node.create_subscription(Float32MultiArray, t.obs_topic(cfg.id), self._on_obs, t.OBS_QOS, raw=True)
-        self.node.create_subscription(PoseStamped, t.goal_topic(cfg.id), self._on_goal, t.LATCHED_QOS)
+        self.goals: list = []  # goals received before the map's frame, read once it is known
+        self.obs_topic, self.goal_topic = t.obs_topic(cfg.id), t.goal_topic(cfg.id)
+        # raw: read with pico_msgs_py.cdr, ~30 us faster than a rosidl message (64 a tick); and bytes
+        # that are no message are counted too
+        self.node.create_subscription(Float32MultiArray, self.obs_topic, self._on_obs, t.OBS_QOS, raw=True)
+        self.node.create_subscription(PoseStamped, self.goal_topic, self._on_goal, t.LATCHED_QOS, raw=True)
 
     def make_ready(self) -> None:
         from std_msgs.msg import Float32MultiArray, UInt8MultiArray
@@ -55,42 +60,77 @@ class AgentNode:
             else:
                 self.pub_cmd = self.node.create_publisher(UInt8MultiArray, t.cmd_topic(self.cfg.id), t.COMMAND_QOS)
 
-    def _on_goal(self, msg) -> None:
-        self.goal_msg, self.goal_fresh = msg, True
-        self._read_goal()  # now, if the map's frame is known (else when the map or next observation comes)
+    def _on_goal(self, raw: bytes) -> None:
+        from geometry_msgs.msg import PoseStamped
+        from rclpy.serialization import deserialize_message
 
-    def _on_obs(self, raw: bytes) -> None:
-        from pico_msgs_py import Expect, Observation, SchemaError
-        from pico_msgs_py.cdr import CDRError, read_multiarray
+        try:
+            msg = deserialize_message(raw, PoseStamped)
+        except Exception:  # noqa: BLE001 - bytes that are no PoseStamped
+            self._count_goal("malformed")
+            return
+        self.goals.append(msg)
+        del self.goals[:-MAX_PENDING_GOALS]  # (a flood before the map: the newest few are kept)
+        self.read_pending_goals()  # now, if the map's frame is known (else when the map comes)
+
+    def read_pending_goals(self) -> None:
+        if self.router.frame is None:
+            return
+        goals, self.goals = self.goals, []
+        for msg in goals:
+            self._read_goal(msg)
+
+    def _read_goal(self, msg) -> None:
+        from pico_msgs_py import CellPose, SchemaError
+        from pico_ros.intake import goal_outcome
 
         core = self.core
         try:
-            obs = Observation.from_msg(read_multiarray(raw), Expect(agent=self.cfg.id, n_agents=self.cfg.n_agents or None))
+            g = CellPose.from_msg(msg, self.router.frame)
+            held = core.held_goal_stamp()
+            why = goal_outcome(g.tick, held, core.tick)
         except SchemaError as e:
-            core.counters[f"obs_{e.reason}"] += 1
-            return
-        except CDRError:
-            core.counters["obs_malformed"] += 1
-            return
-        except Exception:  # noqa: BLE001 - a bad message never stops the agent
-            core.counters["obs_error"] += 1
-            return
-        if self.goal_fresh or obs.episode != core.episode:
-            self._read_goal()
-        self.router.observation(core, obs)
+            why = e.reason
+        except Exception as e:  # noqa: BLE001 - a bad message never stops the agent
+            self.router.log(f"error reading {self.goal_topic}: {e!r}")
+            why = "error"
+        self._count_goal(why)
+        if why is None:
+            core.on_goal(g.row, g.col, g.tick)
 
-    def _read_goal(self) -> None:
-        from pico_msgs_py import CellPose, SchemaError
+    def _count_goal(self, why) -> None:
+        self.router.counts.count(self.goal_topic, why or "accepted")
+        if why is not None:
+            self.core.counters[f"goal_{why}"] += 1
 
-        if self.goal_msg is None or self.router.frame is None:
-            return  # (still fresh: read again with the next observation)
-        self.goal_fresh = False
+    def _on_obs(self, raw: bytes) -> None:
+        """The sim's observation: sealed by the sim (with a fleet key), well-formed, its cell on the
+        map, its tick inside the window around ours (pico_ros.intake.TickGate); else dropped and
+        counted."""
+        from pico_msgs_py import Expect, Observation, SchemaError
+        from pico_msgs_py.cdr import CDRError, read_multiarray
+
+        core, router = self.core, self.router
         try:
-            g = CellPose.from_msg(self.goal_msg, self.router.frame)
+            _, m = router.verifier.open(read_multiarray(raw), self.obs_topic, SIM)
+            obs = Observation.from_msg(m, Expect(agent=self.cfg.id, n_agents=self.cfg.n_agents or None,
+                                                 shape=router.map_book.shape))
+            why = "shape" if obs.fov.shape[-1] != self.cfg.fov else core.gate.check(obs.tick)
         except SchemaError as e:
-            self.core.counters[f"goal_{e.reason}"] += 1
+            why = e.reason
+        except CDRError:
+            why = "malformed"
+        except Exception as e:  # noqa: BLE001 - a bad message never stops the agent
+            router.log(f"error reading {self.obs_topic}: {e!r}")
+            why = "error"
+        router.counts.count(self.obs_topic, why or "accepted")
+        if why is not None:
+            core.counters[f"obs_{why}"] += 1
             return
-        self.core.on_goal(g.row, g.col, g.tick)
+        core.gate.take(obs.tick)
+        if obs.tick <= core.tick:  # the gate followed the sim's clock back from a forged tick
+            core.tick = obs.tick - 1
+        router.observation(core, obs)
 
     def publish(self, kind: str, msg) -> bool:
         """msg: a message, or its serialized bytes."""

@@ -83,7 +83,11 @@ import numpy as np
 from models.cbrp import ROLE_NAMES
 from models.cbrp import Beacon as CBRPBeacon
 from pico_msgs_py import Beacon, Broadcast, Claim, ClusterMessage, Command, Expect, Intent, Observation, SchemaError
+from pico_msgs_py import auth, names
 from pico_msgs_py.cdr import CDRError, read_multiarray
+from pico_msgs_py.counts import ACCEPTED, OWN, TopicCounts
+from pico_msgs_py.errors import SpoofError
+from pico_ros.intake import TICK_WINDOW, MapBook, TickGate, goal_outcome
 from pico_ros.params import AgentConfig
 from sim.observe import AGENTS
 
@@ -136,6 +140,7 @@ class AgentCore:
         self._goal: tuple[tuple[int, int], int | None] | None = None  # (cell, tick stamped)
         self.episode_floor = -1  # the last tick seen before the current episode
         self.silent: set = set()
+        self.gate = TickGate()  # the observations' ticks (pico_ros.intake)
         self.counters: Counter = Counter()
         self.latency = {k: deque(maxlen=LATENCY_WINDOW) for k in PHASES}
         self.last_action: int | None = None
@@ -152,6 +157,9 @@ class AgentCore:
             self.policy.set_goal(self.goal)  # late for the running episode (not the next one's)
         if self.phase == INPUTS:
             self.bus.wake_waiting()
+
+    def held_goal_stamp(self) -> int | None:
+        return None if self._goal is None else self._goal[1]
 
     @property
     def goal(self) -> tuple[int, int] | None:
@@ -474,13 +482,19 @@ class PeerBus:
     SCHEMAS = {"beacon": Beacon, "cluster": ClusterMessage, "cast": Broadcast, "claim": Claim}
     KINDS = {Beacon: "beacon", ClusterMessage: "cluster", Broadcast: "cast", Claim: "claim", Command: "cmd",
              Intent: "cmd"}
+    TOPICS = {"beacon": names.BEACONS, "cluster": names.CLUSTER, "cast": names.BROADCAST, "claim": names.CLAIMS}
 
-    def __init__(self, cfg: AgentConfig, message_size: int, publish, batcher=None):
+    def __init__(self, cfg: AgentConfig, message_size: int, publish, batcher=None, key: bytes | None = None):
+        """key: the fleet key (pico_msgs_py.auth): our messages go out sealed, and only sealed ones
+        from a fleet member are taken (None: no authentication)."""
         self.n, self.rounds, self.publish = cfg.n_agents, cfg.rounds_per_step, publish
+        self.counts = TopicCounts()  # every message received, by topic and outcome; every one sent
+        self.key, self.verifier, self.signers = key, auth.Verifier(key), {}
+        self.fleet = auth.Fleet(self.n)
+        self.map_book = MapBook()
         self.radius = cfg.fov // 2
         self.agents: dict[int, AgentCore] = {}
         self.buffers: dict[int, TickBuffer] = {}
-        self.maps: dict[int, np.ndarray] = {}  # tick published -> obstacle grid (goal_bias)
         self.echo: dict[int, Counter] = {}  # tick -> fingerprints of our publications, awaiting their echo
         self.dropped: Counter = Counter()
         self.expect = {k: Expect(n_agents=self.n or None, dim=None if k == "beacon" else message_size)
@@ -495,12 +509,17 @@ class PeerBus:
         self.pending_act: list[AgentCore] = []    # agents whose act() runs once the bus is quiet
         self.t_first_obs = 0.0
 
-    def add_map(self, tick: int, grid) -> None:
-        """A map (H, W) bool published at `tick` (an episode's first); the newest few are kept."""
-        self.maps[int(tick)] = grid
-        for old in sorted(self.maps)[:-MAX_BUFFERED_TICKS]:
-            del self.maps[old]
-        self.wake_waiting()
+    def now(self) -> int:
+        """The process's tick: the newest of its agents' (-1 before the first observation)."""
+        return max((a.tick for a in self.agents.values()), default=-1)
+
+    def add_map(self, tick: int, grid) -> str | None:
+        """A map (H, W) bool published at `tick` (an episode's first), or the reason it is not
+        taken (pico_ros.intake.MapBook: another size than the run's, stale, duplicate, future)."""
+        why = self.map_book.offer(int(tick), grid, self.now())
+        if why is None:
+            self.wake_waiting()
+        return why
 
     def wake_waiting(self) -> None:
         """An episode input (map, goal) came: advance the agents waiting for theirs."""
@@ -510,8 +529,24 @@ class PeerBus:
     def map_at(self, tick: int, floor: int = -1):
         """The map in force at `tick` of an episode that began after tick `floor`: the newest
         published in (floor, tick] (None: this episode's map has not come yet)."""
-        got = [t for t in self.maps if floor < t <= tick]
-        return self.maps[max(got)] if got else None
+        return self.map_book.at(tick, floor)
+
+    def topic(self, agent: int, kind: str) -> str:
+        if kind == "cmd":
+            return (names.intent_topic if self.agents[agent].cfg.settings.shield else names.cmd_topic)(agent)
+        return self.TOPICS[kind]
+
+    def seal(self, agent: int, topic: str, raw: bytes, dtype: str = "<f4") -> bytes:
+        """`raw` sealed by `agent` (as is without a key); its sequence number is marked seen, so a
+        replay of our own message is one."""
+        if self.key is None:
+            return raw
+        s = self.signers.get(agent)
+        if s is None:
+            s = self.signers[agent] = auth.Signer(self.key, str(agent))
+        out = s.seal_bytes(raw, topic, dtype)
+        self.verifier.note(str(agent), topic, s.seq[topic] - 1)
+        return out
 
     def buffer(self, tick: int) -> TickBuffer:
         buf = self.buffers.get(tick)
@@ -524,14 +559,17 @@ class PeerBus:
 
     def send(self, core: AgentCore, msg) -> None:
         kind = self.KINDS[type(msg)]
-        raw = msg.to_bytes()
+        topic = self.topic(core.id, kind)
+        raw = self.seal(core.id, topic, msg.to_bytes(), "u1" if type(msg) is Command else "<f4")
         if kind == "cmd":
-            self.publish(core.id, kind, raw)
+            if self.publish(core.id, kind, raw) is not False:
+                self.counts.add_sent(topic)
             if self.on_command:
                 self.on_command(core)
             return
         self.echo.setdefault(msg.tick, Counter())[raw] += 1
-        self.publish(core.id, kind, raw)
+        if self.publish(core.id, kind, raw) is not False:
+            self.counts.add_sent(topic)
         self._queue.append(lambda: self._store(kind, msg))
 
     def run(self, work) -> None:
@@ -544,14 +582,25 @@ class PeerBus:
         try:
             while self._queue or self.dirty or self.pending_act:
                 while self._queue:
-                    self._queue.popleft()()
+                    self._guarded(self._queue.popleft())
                 for i in sorted(self.dirty):
                     self.dirty.discard(i)
-                    self.agents[i].advance()
+                    self._guarded(self.agents[i].advance)
                 if not (self._queue or self.dirty):
-                    self._act()
+                    self._guarded(self._act)
         finally:
             self._busy = False
+
+    def _guarded(self, work) -> None:
+        """Whatever goes wrong in one step of the protocol is counted and logged, never fatal."""
+        try:
+            work()
+        except Exception as e:  # noqa: BLE001 - the agents keep running
+            self.dropped["protocol_error"] += 1
+            self.log(f"error in the agent protocol: {e!r}")
+
+    def log(self, line: str) -> None:
+        """A warning line (the rclpy side logs it; here: nothing)."""
 
     def request_act(self, core: AgentCore) -> None:
         self.pending_act.append(core)
@@ -576,62 +625,81 @@ class PeerBus:
                 a.finish(logits)
 
     def receive(self, kind: str, raw: bytes) -> None:
-        """A message from the wire (its serialized bytes): our own echo is skipped, bad ones are
-        dropped and counted."""
+        """A message from the wire (its serialized bytes): our own echo is counted as such, a bad
+        one is dropped and counted (its seal, its schema, a tick outside the window), a good one
+        is stored (_store counts it then)."""
+        topic = self.TOPICS[kind]
         for box in self.echo.values():
             if box.get(raw):
                 box[raw] -= 1  # our own message coming back; already delivered locally
+                self.counts.count(topic, OWN)
                 return
         try:
-            msg = self.SCHEMAS[kind].from_msg(read_multiarray(raw), self.expect[kind])
+            sender, m = self.verifier.open(read_multiarray(raw), topic, self.fleet)
+            msg = self.SCHEMAS[kind].from_msg(m, self._expect(kind))
+            if sender is not None and sender != str(msg.agent):
+                raise SpoofError(msg.NAME, f"agent={msg.agent} sealed by {sender}")
+            if msg.agent in self.agents:  # claims an id this process hosts, but we did not send it
+                raise SpoofError(msg.NAME, f"agent={msg.agent} is ours")
         except SchemaError as e:
-            self.dropped[e.reason] += 1
-            return
+            return self._drop(topic, e.reason)
         except CDRError:
-            self.dropped["malformed"] += 1
-            return
-        except Exception:  # noqa: BLE001 - whatever arrives, the agents keep running
-            self.dropped["malformed"] += 1
-            return
-        if msg.agent in self.agents:
-            self.dropped["spoofed"] += 1  # claims an id this process hosts, but we did not send it
-            return
-        self.run(lambda: self._store(kind, msg))
+            return self._drop(topic, "malformed")
+        except Exception as e:  # noqa: BLE001 - whatever arrives, the agents keep running
+            self.log(f"error reading a message on {topic}: {e!r}")
+            return self._drop(topic, "error")
+        self.run(lambda: self._store(kind, msg, topic))
 
-    def _store(self, kind: str, msg) -> None:
+    def _expect(self, kind: str) -> Expect:
+        shape = self.map_book.shape
+        return self.expect[kind] if shape is None else self.expect[kind].replace(shape=shape)
+
+    def _drop(self, topic: str, reason: str) -> None:
+        self.counts.count(topic, reason)
+        self.dropped[reason] += 1
+
+    def _store(self, kind: str, msg, topic: str | None = None) -> None:
+        """Buffer a peer message of a tick (`topic`: it came from the wire, and is counted here;
+        None: one of ours, delivered locally)."""
+        why = self._store_one(kind, msg)
+        if topic is not None:
+            if why is None:
+                self.counts.count(topic, ACCEPTED)
+            else:
+                self._drop(topic, why)
+
+    def _store_one(self, kind: str, msg) -> str | None:
         ticks = [a.tick for a in self.agents.values() if a.tick >= 0]
-        if ticks and not min(ticks) <= msg.tick < max(ticks) + MAX_BUFFERED_TICKS:
-            self.dropped["stale"] += 1  # older than every local agent's tick, or far ahead
-            return
+        if ticks and msg.tick < min(ticks):
+            return "stale"  # older than every local agent's tick
+        if ticks and msg.tick >= max(ticks) + MAX_BUFFERED_TICKS:
+            return "future"  # further ahead than any peer can be
         buf, j = self.buffer(msg.tick), msg.agent
         if kind == "beacon":
             got = buf.beacons.get(j, [])
             cell = (msg.row, msg.col)
             if got and cell != (got[0].row, got[0].col):
-                self.dropped["spoofed"] += 1  # an agent does not move within a tick
-                return
+                return "spoofed"  # an agent does not move within a tick
             if not got and buf.cells.get(cell, j) != j:
-                self.dropped["spoofed"] += 1  # another agent already claimed that cell
-                return
+                return "spoofed"  # another agent already claimed that cell
             if len(got) >= self.rounds:
-                self.dropped["duplicate"] += 1
-                return
+                return "duplicate"
             buf.beacons.setdefault(j, got).append(msg)
             buf.heard.setdefault(j, []).append(CBRPBeacon(j, msg.priority, cell, _ROLE_CODES[msg.role]))
             buf.cells[cell] = j
         else:
             box = {"cluster": buf.cluster, "cast": buf.casts, "claim": buf.claims}[kind]
             if j in box:
-                self.dropped["duplicate"] += 1
-                return
+                return "duplicate"
             box[j] = msg
             first = buf.beacons.get(j)
             if not first:
-                return  # nobody here knows j yet: its beacon brings it into view, and the buffer has this
+                return None  # nobody here knows j yet: its beacon brings it into view, and the buffer has this
             cell = (first[0].row, first[0].col)
         for a in buf.seeing(cell, self.radius):  # only the local agents of that tick that see the sender
             if a.id != j and a.tick == msg.tick:
                 a.on_peer(kind, j, msg)
+        return None
 
     def observation(self, core: AgentCore, obs) -> None:
         """Observations of one tick come in a burst: gather the local agents' ones and encode them
@@ -672,4 +740,5 @@ class PeerBus:
 
     def stats(self) -> dict:
         return {"dropped": dict(sorted(self.dropped.items())),
-                "agents": {str(i): a.report() for i, a in sorted(self.agents.items())}}
+                "agents": {str(i): a.report() for i, a in sorted(self.agents.items())},
+                "topics": self.counts.as_dict()}

@@ -18,14 +18,14 @@ class PeerRouter(PeerBus):
     """The process's PeerBus on the wire: one subscription per shared topic, the deadline timer,
     /map (the goals' frame), the start-up readiness check and /diagnostics."""
 
-    def __init__(self, node, cfg: AgentConfig, message_size: int, batcher=None):
+    def __init__(self, node, cfg: AgentConfig, message_size: int, batcher=None, key: bytes | None = None):
         from diagnostic_msgs.msg import DiagnosticArray
         from nav_msgs.msg import OccupancyGrid
         from std_msgs.msg import Float32MultiArray
 
         from pico_msgs_py import topics as t
 
-        super().__init__(cfg, message_size, self._publish, batcher)
+        super().__init__(cfg, message_size, self._publish, batcher, key)
         self.node, self.cfg = node, cfg
         self.nodes: dict[int, AgentNode] = {}
         self.frame = None
@@ -43,7 +43,8 @@ class PeerRouter(PeerBus):
         self.subs = [node.create_subscription(Float32MultiArray, topic, lambda m, k=kind: self.receive(k, m),
                                               t.SHARED_QOS, raw=True)
                      for kind, topic in shared]
-        node.create_subscription(OccupancyGrid, t.MAP, self._on_map, t.LATCHED_QOS)
+        # raw: bytes that are no OccupancyGrid are counted too (rclpy would drop them unseen)
+        node.create_subscription(OccupancyGrid, t.MAP, self._on_map, t.LATCHED_QOS, raw=True)
         self.pub_diag = node.create_publisher(DiagnosticArray, t.DIAGNOSTICS, t.DIAGNOSTICS_QOS)
         self.timer = node.create_timer(POLL_PERIOD_S, self._on_timer)
 
@@ -52,22 +53,40 @@ class PeerRouter(PeerBus):
         self.agents[agent.cfg.id] = agent.core
 
 
-    def _publish(self, agent_id: int, kind: str, ros_msg) -> None:
-        self.nodes[agent_id].publish(kind, ros_msg)
+    def _publish(self, agent_id: int, kind: str, ros_msg) -> bool:
+        return self.nodes[agent_id].publish(kind, ros_msg)
 
-    def _on_map(self, msg) -> None:
+    def log(self, line: str) -> None:
+        self.node.get_logger().warning(line)
+
+    def _on_map(self, raw: bytes) -> None:
+        from nav_msgs.msg import OccupancyGrid
+        from rclpy.serialization import deserialize_message
+
         from pico_msgs_py import GridMap, SchemaError
+        from pico_msgs_py import topics as t
 
         try:
-            gm = GridMap.from_msg(msg)
+            try:
+                msg = deserialize_message(raw, OccupancyGrid)
+            except Exception:  # noqa: BLE001 - bytes that are no OccupancyGrid
+                why = "malformed"
+            else:
+                gm = GridMap.from_msg(msg)
+                why = self.add_map(gm.tick, gm.grid)  # another size than the run's, stale, ...: ours stays
         except SchemaError as e:
-            self.dropped[f"map_{e.reason}"] += 1
+            why = e.reason
+        except Exception as e:  # noqa: BLE001
+            why = "error"
+            self.log(f"error reading /map: {e!r}")
+        if why is not None:
+            self.counts.count(t.MAP, why)
+            self.dropped[f"map_{why}"] += 1
             return
+        self.counts.count(t.MAP)
         self.frame = gm.frame
-        self.add_map(gm.tick, gm.grid)
         for a in self.nodes.values():  # goals that came before the map's frame: read them now
-            if a.goal_fresh:
-                a._read_goal()
+            a.read_pending_goals()
 
     def _on_timer(self) -> None:
         if not self.ready:
@@ -114,7 +133,8 @@ class PeerRouter(PeerBus):
 
         statuses = [Metrics(f"agv_{i}", max(a.episode, 0), tick, a.report()).to_status()
                     for i, a in sorted(self.agents.items())]
-        host = {"agents": len(self.agents), **{f"dropped_{k}": v for k, v in sorted(self.dropped.items())}}
+        host = {"agents": len(self.agents), **{f"dropped_{k}": v for k, v in sorted(self.dropped.items())},
+                **self.counts.metric_values()}
         statuses.append(Metrics(self.node.get_name(), 0, tick, host).to_status())
         self.pub_diag.publish(DiagnosticArray(header=Header(stamp=tick_time(tick)), status=statuses))
 

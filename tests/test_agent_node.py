@@ -468,11 +468,11 @@ def test_pico_run_gives_the_agents_every_setting_once_and_checks_them_first(tmp_
         Settings(learn_distance=True)
 
 
-def test_pico_run_refuses_a_bad_agent_setting_before_starting_anything():
+def test_pico_run_refuses_a_bad_agent_setting_before_starting_anything(capsys):
     from pico_ros.cli import main
 
-    with pytest.raises(SystemExit, match="pico run: make_way needs coordinate"):
-        main(["run", "--no-coordinate", "--quiet"])  # the default preset, fleet, with one setting off
+    assert main(["run", "--no-coordinate", "--quiet"]) == 2  # the default preset, fleet, with one setting off
+    assert capsys.readouterr().err == "pico run: make_way needs coordinate (it reads the claims)\n"
 
 
 def test_broadcast_from_a_non_head_is_spoofed(model):

@@ -3,7 +3,9 @@ episodes, prints the metrics table, writes the results JSON (the fields of `pico
 animated GIF, and shuts everything down, Ctrl-C included.
 
 Every child runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and one ROS_DOMAIN_ID of the run's
-own (pico_ros.env; PICO_ROS_FLEET=1 keeps the ROS defaults). Children get their own session, so a
+own (pico_ros.env; PICO_ROS_FLEET=1 keeps the ROS defaults), and gets the path of a fleet key made
+fresh for the run (PICO_FLEET_KEY_FILE, pico_msgs_py.auth): its messages are sealed, and a
+participant without the key can only have its messages dropped and counted. Children get their own session, so a
 terminal's Ctrl-C reaches only this process, which then stops them in order by pid: SIGINT to the
 sim (it writes the episodes so far), then to the agents, then SIGKILL to any still alive after
 the grace period.
@@ -181,6 +183,7 @@ class Job:
     phase_deadline: float = 0.3
     timeout: float = 0.0  # stop after this many seconds (0: none)
     start_timeout: float = 120.0
+    authenticate: bool = True  # a fresh fleet key for the run, handed to the children (pico_msgs_py.auth)
 
 
 @dataclass
@@ -248,6 +251,10 @@ def run_job(job: Job, env: dict, say=print, on_poll=None) -> JobResult:
     stop everything by pid. on_poll(children) runs every POLL_S meanwhile (the benchmark samples
     CPU and memory there)."""
     job.log_dir.mkdir(parents=True, exist_ok=True)
+    if job.authenticate:  # a fresh key per run, in a file only we can read: the children get its path
+        from pico_msgs_py.auth import KEY_ENV, new_key_file
+
+        env = {**env, KEY_ENV: str(new_key_file(job.log_dir / "fleet.key"))}
     kids = Children(env, job.log_dir)
     stop = {"sig": None}
 

@@ -1,0 +1,37 @@
+"""The topic names of the system, without rclpy (pico_msgs_py.topics adds their types and QoS)."""
+from __future__ import annotations
+
+MAP = "/map"
+CLOCK = "/clock"
+DIAGNOSTICS = "/diagnostics"
+MARKERS = "/pico/markers"
+BEACONS = "/pico/beacons"
+CLUSTER = "/pico/cluster"
+BROADCAST = "/pico/broadcast"
+CLAIMS = "/pico/claims"
+
+SIM_NODE = "pico_sim"
+
+
+def agent_namespace(agent: int) -> str:
+    return f"/agv_{int(agent)}"
+
+
+def obs_topic(agent: int) -> str:
+    return f"{agent_namespace(agent)}/obs"
+
+
+def pose_topic(agent: int) -> str:
+    return f"{agent_namespace(agent)}/pose"
+
+
+def goal_topic(agent: int) -> str:
+    return f"{agent_namespace(agent)}/goal"
+
+
+def cmd_topic(agent: int) -> str:
+    return f"{agent_namespace(agent)}/cmd"
+
+
+def intent_topic(agent: int) -> str:
+    return f"{agent_namespace(agent)}/intent"
