@@ -30,7 +30,7 @@ def run_argv(map_path, model, logs: Path, procs: int, episodes: int, max_steps: 
 
 def fuzz_run(launch, context, map_path, model, logs: Path, n_agents: int, procs: int = 2, episodes: int = 2,
              max_steps: int = 48, budget: int = 3000, seed: int = 0, timeout_s: float = 300.0, extra=(),
-             rate: float = 150.0) -> dict:
+             slow: float = 1.0) -> dict:
     """Start `pico run` with launch(argv) (-> an object with poll()), run a Rogue in `context`
     beside it until the run ends; the run's results, its exit code and the rogue's report."""
     from rclpy.experimental.events_executor import EventsExecutor
@@ -44,7 +44,7 @@ def fuzz_run(launch, context, map_path, model, logs: Path, n_agents: int, procs:
     ex.add_node(node)
     try:
         rogue = Rogue(node, n_agents, procs, episodes=episodes, coordinate="--coordinate" in extra,
-                      shield="--shield" in extra, seed=seed, budget=budget, rate=rate)
+                      shield="--shield" in extra, seed=seed, budget=budget, slow=slow)
         run = launch(run_argv(map_path, model, logs, procs, episodes, max_steps, extra))
         t0, end = time.monotonic(), time.monotonic() + timeout_s
         while run.poll() is None and time.monotonic() < end:
@@ -110,7 +110,8 @@ def add_arguments(p):
     p.add_argument("--max-steps", type=int, default=64)
     p.add_argument("--budget", type=int, default=20000, help="messages the rogue sends at most")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--rate", type=float, default=300.0, help="the rogue's messages per second, over all topics")
+    p.add_argument("--slow", type=float, default=1.0, help="the rogue's pace between messages on a topic, x this "
+                                                           "(pico_ros.rogue.PACE_S)")
     p.add_argument("--logs", default="", help="folder for the run's logs (default: a temp folder)")
 
 
@@ -149,7 +150,7 @@ def run_benchmark(args) -> int:
     try:
         logs.mkdir(parents=True, exist_ok=True)
         out = fuzz_run(launch, ctx, m, model, logs, inst.n_agents, args.procs, args.episodes, args.max_steps,
-                       args.budget, args.seed, rate=args.rate)
+                       args.budget, args.seed, slow=args.slow)
     finally:
         for p in procs:  # (pico run stops its children when it gets SIGINT)
             if p.poll() is None:

@@ -20,8 +20,9 @@ receiver may use, each counted under the drop reason every receiver must give it
 
 What it does not send: a well-formed map or goal of the current episode (those standard types
 carry no seal, see README "Authentication"). A message is sent only while every receiver of its
-topic is matched, spread over the topics at `rate` messages per second in all, so none is lost on
-the way and a test can compare counts exactly: for every receiver and topic, received = the senders' sent + the rogue's.
+topic is matched, and paced below what the receivers' queues hold (PACE_S: a reader keeps the
+last 10 of a per-agent topic, 128 of a shared one, 1 of a latched one), so none is lost on the way
+and a test can compare counts exactly: for every receiver and topic, received = the senders' sent + the rogue's.
 It stops once the sim reports its last episode done, or after `budget` messages.
 """
 from __future__ import annotations
@@ -41,6 +42,9 @@ MAP_ATTACKS = {"map_size": "shape", "map_value": "range", "map_frame": "malforme
                "map_future": "future", "map_garbage": "malformed"}
 GOAL_ATTACKS = {"goal_offcentre": "range", "goal_offmap": "range", "goal_nan": "nonfinite", "goal_frame": "malformed",
                 "goal_future": "future", "goal_garbage": "malformed"}
+SETTLE_S = 1.0  # a topic's receivers are matched this long before the first message
+# seconds between two messages on one topic, by its kind (x `slow`)
+PACE_S = {"shared": 0.01, "agent": 0.1, "latched": 1.0}
 GARBAGE = b"\x00\x01\x00\x00\xff\xff\xff\xff" + bytes(range(40))  # 2**32-1 dims: no MultiArray
 
 
@@ -50,7 +54,7 @@ class Rogue:
 
     def __init__(self, node, n_agents: int, procs: int, episodes: int = 1, shield: bool = False,
                  coordinate: bool = False, markers: bool = True, seed: int = 0, budget: int = 3000,
-                 rate: float = 150.0):
+                 slow: float = 1.0):
         from diagnostic_msgs.msg import DiagnosticArray
         from nav_msgs.msg import OccupancyGrid
         from std_msgs.msg import Float32MultiArray, UInt8MultiArray
@@ -58,7 +62,7 @@ class Rogue:
         self.node, self.n, self.episodes = node, n_agents, episodes
         self.rng = np.random.default_rng(seed)
         self.key = secrets.token_bytes(32)  # not the fleet's
-        self.budget, self.rate = budget, rate
+        self.budget, self.slow = budget, slow
         self.cmd_type = Float32MultiArray if shield else UInt8MultiArray
         self.cmd_topic = t.intent_topic if shield else t.cmd_topic
         # topic -> (type, qos, dtype, receivers other than this node)
@@ -85,6 +89,8 @@ class Rogue:
         self.last_sent: dict[str, float] = {}
         self.sent: dict[str, Counter] = {}
         self.kinds: Counter = Counter()
+        self.turn: dict[str, int] = {}
+        self.matched_since: dict[str, float] = {}
         self.procs = procs
 
     # --- listening -----------------------------------------------------------------------------
@@ -158,17 +164,25 @@ class Rogue:
                 return
 
     def _pace(self, name: str) -> float:
-        # latched topics keep one sample per reader: space them so a reader takes each one
-        return len(self.pubs) / self.rate * (3 if name == t.MAP or name.endswith("/goal") else 1)
+        kind = ("latched" if name == t.MAP or name.endswith("/goal") else
+                "agent" if name.startswith("/agv_") else "shared")
+        return PACE_S[kind] * self.slow
 
     def _matched(self, name: str) -> bool:
+        """Every receiver matched for SETTLE_S: our writer sees a reader before that reader has
+        matched our writer, and what is sent in between never reaches it (measured: the first
+        message on a topic was lost for some readers)."""
         if name in self.topics:
             want = self.topics[name][3] + 1  # + our own subscription
         elif name == t.MAP:
             want = self.procs + 1
         else:
             want = 1  # a goal: its agent
-        return self.pubs[name].get_subscription_count() >= want
+        if self.pubs[name].get_subscription_count() < want:
+            self.matched_since.pop(name, None)
+            return False
+        since = self.matched_since.setdefault(name, time.monotonic())
+        return time.monotonic() - since >= SETTLE_S
 
     def _attack(self, name: str):
         if name == t.MAP:
@@ -220,13 +234,18 @@ class Rogue:
             who = "0" if name.endswith("/obs") else ("sim" if name.startswith("/agv_") else "9999")
         return auth.Signer(self.key, who).seal_bytes(out, name, dtype)
 
+    def _next(self, name: str, kinds: list) -> str:
+        """The attacks of a rarely sent topic in turn, so that each goes out."""
+        k = self.turn[name] = self.turn.get(name, -1) + 1
+        return kinds[k % len(kinds)]
+
     def _map_attack(self):
         from rclpy.serialization import serialize_message
 
         m = self.map_msg
         if m is None or self.tick < m.header.stamp.sec + 2:
             return None  # the agents have had the real map for a while
-        kind = list(MAP_ATTACKS)[int(self.rng.integers(len(MAP_ATTACKS)))]
+        kind = self._next(t.MAP, list(MAP_ATTACKS))
         if kind == "map_stale" and m.header.stamp.sec < 1:
             kind = "map_size"
         if kind == "map_garbage":
@@ -255,7 +274,7 @@ class Rogue:
         m = self.map_msg
         if m is None or self.tick < m.header.stamp.sec + 2:
             return None
-        kind = list(GOAL_ATTACKS)[int(self.rng.integers(len(GOAL_ATTACKS)))]
+        kind = self._next(name, list(GOAL_ATTACKS))
         if kind == "goal_garbage":
             return kind, GOAL_ATTACKS[kind], GARBAGE
         res, h = m.info.resolution, m.info.height

@@ -10,17 +10,31 @@ import numpy as np
 import pytest
 
 from conftest_ros import ros_context, ros_domain, ros_environ, ros_launch  # noqa: F401
-from sim.evaluate import EvalConfig, run_batch
+from sim.env import BatchEnv
 from sim.movingai import load_instance
 from sim.paths import benchmarks_dir
-from sim.planners import make_planner
 
 CELL = "20x20/8agents_density0.2"
+MAX_STEPS = 40
+
+
+def clean_run(model, inst, max_steps):
+    """The batched policy under `pico run`'s default settings (preset fleet): the paths (MovingAI
+    [x, y]) and the record a clean ROS run has (tests/test_ros_equivalence.py)."""
+    from models.policy import make_planner
+
+    env = BatchEnv([inst], max_steps=max_steps)
+    pol, rng = make_planner({"model": model, "preset": "fleet"}), np.random.default_rng(0)
+    pol.reset(env, rng)
+    paths = [[p] for p in env.pos[0].tolist()]
+    while not env.done.all():
+        env.step(pol.act(env, rng))
+        for p, q in zip(paths, env.pos[0].tolist()):
+            p.append(q)
+    return [[[c, r] for r, c in p] for p in paths], env.records()[0]
 
 
 def test_a_rogue_changes_nothing_and_every_message_is_counted(tmp_path, ros_context, ros_launch):
-    from test_ros_equivalence import batched_paths
-
     from pico_ros.commands.run import default_model
     from pico_ros.fuzz import check_counts, fuzz_run
 
@@ -30,23 +44,22 @@ def test_a_rogue_changes_nothing_and_every_message_is_counted(tmp_path, ros_cont
     inst = load_instance(m, m.with_suffix(".scen"))
     model = default_model()
     out = fuzz_run(lambda argv: ros_launch(argv, "pico_run"), ros_context, m, model, tmp_path / "logs",
-                   inst.n_agents, procs=2, episodes=2, max_steps=40, budget=2500)
+                   inst.n_agents, procs=2, episodes=6, max_steps=MAX_STEPS, budget=6000)
     assert out["rc"] == 0, out  # every process lived, every episode completed (pico run says so otherwise)
     res, rogue = out["results"], out["rogue"]
-    assert rogue["total"] >= 1000, rogue  # thousands of messages... at least one
+    # every message counted: accepted = sent, dropped = the rogue's, by reason
+    bad = check_counts(res, rogue)
+    assert bad == [], "\n".join(bad)
+    assert rogue["total"] >= 2000, rogue  # thousands of messages
     # every kind of attack went out
     kinds = {k.split("/")[0] for k in rogue["kinds"]}
     assert {"garbage", "truncated", "replay", "copy", "stale", "future", "range", "nonfinite", "unknown",
             "spoof", "map_size", "map_value", "map_frame", "map_stale", "map_future", "map_garbage",
             "goal_offcentre", "goal_offmap", "goal_nan", "goal_frame", "goal_future", "goal_garbage"} <= kinds, kinds
     # the outcome is the clean run's, step for step
-    want_paths, want_rec, _, _ = batched_paths(model, inst, mask=False)
-    ev = run_batch(make_planner("pico", {"model": model}), [inst], EvalConfig(max_steps=40), np.random.default_rng(0))[0]
-    steps = min(41, len(want_paths[0]))
+    want_paths, want = clean_run(model, inst, MAX_STEPS)
     for rec in res["cells"][0]["records"]:
         assert rec["complete"] and rec["ros"]["missing_commands"] == 0
-        assert rec["paths"] == [p[:steps] for p in want_paths]
-        assert {k: rec[k] for k in ("SR", "CA", "MS", "CO")} == {k: ev[k] for k in ("SR", "CA", "MS", "CO")}
-    # every message counted: accepted = sent, dropped = the rogue's, by reason
-    assert check_counts(res, rogue) == []
+        assert rec["paths"] == want_paths
+        assert {k: rec[k] for k in ("SR", "CA", "MS", "CO")} == {k: want[k] for k in ("SR", "CA", "MS", "CO")}
     assert res["ros"]["agent_fallbacks"] == {}
