@@ -1,0 +1,121 @@
+"""The agent protocol with a fleet key, without ROS (issue 14): sealed messages between two
+processes give the batched policy's actions; forged, replayed, foreign, out-of-window and broken
+messages are dropped and counted exactly, by topic and reason; a map of another size is refused
+and the held one stays."""
+from __future__ import annotations
+
+import numpy as np
+from rclpy.serialization import deserialize_message, serialize_message
+from std_msgs.msg import Float32MultiArray
+
+from pico_msgs_py import Beacon, Command, Observation, auth, cdr
+from pico_ros.agent_protocol import AgentCore, PeerBus
+from pico_ros.params import AgentConfig
+from sim.env import BatchEnv
+from test_agent_node import Clock, batched, model, random_instance  # noqa: F401
+
+KEY = bytes(range(32))
+
+
+def sealed_fleet(model, cfg, split, clock):
+    """Processes (PeerBus) with the fleet key over an in-memory wire; commands checked as the sim does."""
+    from models.policy import AgentPolicy
+
+    sim = auth.Verifier(KEY)
+    wire = {"queue": [], "commands": {}, "buses": []}
+
+    def publish(agent_id, kind, raw):
+        if kind == "cmd":
+            topic = f"/agv_{agent_id}/cmd"
+            _, m = sim.open(cdr.read_multiarray(raw, "u1"), topic, {str(agent_id)})
+            wire["commands"][agent_id] = Command.from_msg(m)
+        else:
+            wire["queue"].append((kind, raw))
+
+    cores = {}
+    for ids in split:
+        bus = PeerBus(cfg, model.message_size, publish, key=KEY)
+        bus.clock = clock
+        wire["buses"].append(bus)
+        for i in ids:
+            c = AgentConfig(n_agents=cfg.n_agents, id=i)
+            cores[i] = bus.agents[i] = AgentCore(c, AgentPolicy(model, i, c.policy_config()), bus, clock)
+    return wire, cores
+
+
+def deliver(wire):
+    while wire["queue"]:
+        kind, raw = wire["queue"].pop(0)
+        for bus in wire["buses"]:
+            bus.receive(kind, raw)
+
+
+def test_sealed_protocol_equals_batched_and_forgeries_are_counted(model):
+    inst = random_instance(3, side=9, n=6, density=0.1)
+    cfg = AgentConfig(n_agents=6)
+    steps = 6
+    want, _ = batched(model, inst, cfg.policy_config(), steps)
+    wire, cores = sealed_fleet(model, cfg, [[0, 2, 4], [1, 3, 5]], Clock())
+    env = BatchEnv([inst], max_steps=steps)
+    seen = []
+    for t in range(steps):
+        wire["commands"].clear()
+        obs, gv = env.observe()
+        for i, core in sorted(cores.items()):
+            r, c = env.pos[0, i].tolist()
+            core.bus.observation(core, Observation(i, 0, t, r, c, obs[0, i], gv[0, i]))
+        seen += [raw for kind, raw in wire["queue"] if kind == "beacon"]
+        deliver(wire)
+        a = np.array([wire["commands"][i].action for i in range(6)])
+        assert np.array_equal(a, want[t]), t
+        env.step(a[None])
+    bus0, bus1 = wire["buses"]
+    sent = {k: bus0.counts.sent[k] + bus1.counts.sent[k] for k in ("/pico/beacons", "/pico/cluster")}
+    assert bus0.counts.as_dict()["received"]["/pico/beacons"] == {
+        "accepted": bus1.counts.sent["/pico/beacons"], "own": bus0.counts.sent["/pico/beacons"], "dropped": {}}
+    assert sent["/pico/beacons"] == 6 * steps
+
+    # Forgeries at process 0 (agents 0, 2, 4) during tick `steps - 1`.
+    real = next(r for r in reversed(seen) if b"agent=1 " in r)  # agent 1's last beacon (process 1's)
+    m = cdr.read_multiarray(real)
+    env_label, sender, seq, _ = auth.split_trailer(m.layout.dim[0].label)
+    b = Beacon.from_msg(cdr.MultiArray(cdr.Layout((cdr.Dim(env_label, 1, 1), *m.layout.dim[1:]), 0), m.data))
+
+    def beacon(**kw):
+        return Beacon(**{**dict(agent=b.agent, tick=b.tick, row=b.row, col=b.col, role=b.role,
+                                priority=b.priority, waiting=b.waiting), **kw}).to_bytes()
+
+    topic = "/pico/beacons"
+    insider = auth.Signer(KEY, "1", start=seq + 10**6)  # with the key: checks below the seal
+    forged = [
+        (beacon(), "no_tag"),
+        (auth.Signer(bytes(32), "1").seal_bytes(beacon(), topic), "bad_tag"),
+        (auth.Signer(KEY, "9").seal_bytes(beacon(agent=9), topic), "foreign_sender"),  # not in a fleet of 6
+        (real, "replay"),
+        (real[:-6], "malformed"),
+        (auth.Signer(KEY, "2").seal_bytes(beacon(agent=2), topic), "spoofed"),        # one of process 0's own ids
+        (auth.Signer(KEY, "3").seal_bytes(beacon(), topic), "spoofed"),               # sealed by 3, says agent 1
+        (insider.seal_bytes(beacon(tick=b.tick + 100), topic), "future"),
+        (insider.seal_bytes(beacon(tick=b.tick - 3), topic), "stale"),
+        (insider.seal_bytes(beacon(row=40), topic), "range"),                         # off the 9x9 map
+        (insider.seal_bytes(beacon(), topic), "duplicate"),                           # its real one is in
+    ]
+    before = bus0.counts.as_dict()["received"][topic]
+    bus0.map_book.shape = (9, 9)
+    for raw, _ in forged:
+        bus0.receive("beacon", raw)
+    after = bus0.counts.as_dict()["received"][topic]
+    want_drops = {}
+    for _, why in forged:
+        want_drops[why] = want_drops.get(why, 0) + 1
+    assert after["accepted"] == before["accepted"] and after["own"] == before["own"]
+    assert after["dropped"] == want_drops
+
+
+def test_a_map_of_another_size_is_refused_and_the_held_one_stays(model):
+    bus = PeerBus(AgentConfig(n_agents=2), 8, lambda *a: None)
+    grid = np.zeros((9, 9), bool)
+    assert bus.add_map(0, grid) is None
+    assert bus.add_map(0, np.zeros((5, 5), bool)) == "shape"
+    assert bus.add_map(3, np.ones((9, 9), bool)) is None and bus.map_at(3) is not grid
+    assert bus.add_map(2, grid) == "stale" and bus.map_at(2) is grid
