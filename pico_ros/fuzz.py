@@ -61,6 +61,25 @@ def fuzz_run(launch, context, map_path, model, logs: Path, n_agents: int, procs:
             "results": json.loads(out.read_text()) if out.exists() else None}
 
 
+def clean_run(model, inst, max_steps: int, preset: str = "fleet"):
+    """The batched policy under `pico run`'s settings (default preset fleet): the paths (MovingAI
+    [x, y]) and the record a clean ROS run has (tests/test_ros_equivalence.py shows they are equal)."""
+    import numpy as np
+
+    from models.policy import make_planner
+    from sim.env import BatchEnv
+
+    env = BatchEnv([inst], max_steps=max_steps)
+    pol, rng = make_planner({"model": str(model), "preset": preset}), np.random.default_rng(0)
+    pol.reset(env, rng)
+    paths = [[p] for p in env.pos[0].tolist()]
+    while not env.done.all():
+        env.step(pol.act(env, rng))
+        for p, q in zip(paths, env.pos[0].tolist()):
+            p.append(q)
+    return [[[c, r] for r, c in p] for p in paths], env.records()[0]
+
+
 def _legit_sent(topic_counts: dict) -> Counter:
     """Every topic's messages sent by the sim and the agent processes together."""
     out = Counter()
@@ -122,16 +141,13 @@ def run_benchmark(args) -> int:
     import subprocess
     import tempfile
 
-    import numpy as np
     from rclpy.context import Context
 
     import rclpy
     from pico_ros.commands.run import default_model
     from pico_ros.env import child_env, init_ros
-    from sim.evaluate import EvalConfig, run_batch
     from sim.movingai import load_instance
     from sim.paths import benchmarks_dir
-    from sim.planners import make_planner
 
     m = Path(args.map) if args.map else benchmarks_dir() / "20x20/8agents_density0.2/id00.map"
     inst = load_instance(m, m.with_suffix(".scen"))
@@ -170,13 +186,12 @@ def run_benchmark(args) -> int:
     if res is None:
         print("no results")
         return 1
-    ev = run_batch(make_planner("pico", {"model": model}), [inst], EvalConfig(max_steps=args.max_steps),
-                   np.random.default_rng(0))[0]
+    want_paths, ev = clean_run(model, inst, args.max_steps)
     same = True
     for rec in res["cells"][0]["records"]:
         got = {k: rec[k] for k in ("SR", "CA", "MS")}
         want = {k: ev[k] for k in ("SR", "CA", "MS")}
-        same &= got == want and rec.get("complete", False)
+        same &= got == want and rec.get("complete", False) and rec["paths"] == want_paths
         print(f"episode {rec['episode']}: {got} (clean run {want}), complete {rec.get('complete')}, "
               f"missing commands {rec['ros']['missing_commands']}")
     bad = check_counts(res, rogue)

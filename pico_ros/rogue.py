@@ -190,12 +190,10 @@ class Rogue:
         if name.endswith("/goal"):
             return self._goal_attack(name)
         raw = self.latest.get(name)
-        if raw is None:
-            return None
-        dtype = self.topics[name][2]
         r = self.rng.random()
-        if r < 0.08:
+        if r < 0.08 or raw is None:  # (nothing heard on it yet, e.g. no head broadcast: garbage only)
             return "garbage", "malformed", GARBAGE[: 8 + int(self.rng.integers(0, 40))]
+        dtype = self.topics[name][2]
         if r < 0.16:
             return "truncated", "malformed", raw[: max(0, len(raw) - 4 - int(self.rng.integers(0, 16)))]
         if r < 0.30:

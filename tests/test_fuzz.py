@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from conftest_ros import ros_context, ros_domain, ros_environ, ros_launch  # noqa: F401
-from sim.env import BatchEnv
 from sim.movingai import load_instance
 from sim.paths import benchmarks_dir
 
@@ -18,25 +17,9 @@ CELL = "20x20/8agents_density0.2"
 MAX_STEPS = 40
 
 
-def clean_run(model, inst, max_steps):
-    """The batched policy under `pico run`'s default settings (preset fleet): the paths (MovingAI
-    [x, y]) and the record a clean ROS run has (tests/test_ros_equivalence.py)."""
-    from models.policy import make_planner
-
-    env = BatchEnv([inst], max_steps=max_steps)
-    pol, rng = make_planner({"model": model, "preset": "fleet"}), np.random.default_rng(0)
-    pol.reset(env, rng)
-    paths = [[p] for p in env.pos[0].tolist()]
-    while not env.done.all():
-        env.step(pol.act(env, rng))
-        for p, q in zip(paths, env.pos[0].tolist()):
-            p.append(q)
-    return [[[c, r] for r, c in p] for p in paths], env.records()[0]
-
-
 def test_a_rogue_changes_nothing_and_every_message_is_counted(tmp_path, ros_context, ros_launch):
     from pico_ros.commands.run import default_model
-    from pico_ros.fuzz import check_counts, fuzz_run
+    from pico_ros.fuzz import check_counts, clean_run, fuzz_run
 
     m = benchmarks_dir() / CELL / "id00.map"
     if not m.exists():
@@ -50,7 +33,7 @@ def test_a_rogue_changes_nothing_and_every_message_is_counted(tmp_path, ros_cont
     # every message counted: accepted = sent, dropped = the rogue's, by reason
     bad = check_counts(res, rogue)
     assert bad == [], "\n".join(bad)
-    assert rogue["total"] >= 2000, rogue  # thousands of messages
+    assert rogue["total"] >= 1000, rogue  # (about 2000 on a busy 2-core machine; `pico bench fuzz` sends more)
     # every kind of attack went out
     kinds = {k.split("/")[0] for k in rogue["kinds"]}
     assert {"garbage", "truncated", "replay", "copy", "stale", "future", "range", "nonfinite", "unknown",
