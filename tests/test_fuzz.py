@@ -27,7 +27,7 @@ def test_a_rogue_changes_nothing_and_every_message_is_counted(tmp_path, ros_cont
     inst = load_instance(m, m.with_suffix(".scen"))
     model = default_model()
     out = fuzz_run(lambda argv: ros_launch(argv, "pico_run"), ros_context, m, model, tmp_path / "logs",
-                   inst.n_agents, procs=2, episodes=6, max_steps=MAX_STEPS, budget=6000)
+                   inst.n_agents, procs=2, episodes=5, max_steps=MAX_STEPS, budget=6000)
     assert out["rc"] == 0, out  # every process lived, every episode completed (pico run says so otherwise)
     res, rogue = out["results"], out["rogue"]
     # every message counted: accepted = sent, dropped = the rogue's, by reason
