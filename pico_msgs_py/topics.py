@@ -35,6 +35,9 @@ def _qos(depth: int, reliable: bool = True, latched: bool = False) -> QoSProfile
 SHARED_DEPTH = 128
 
 LATCHED_QOS = _qos(1, latched=True)            # /map, /agv_<id>/goal
+# The agents read them with a deeper queue: a burst (another participant's messages on the same
+# topic) then does not push the episode's real map or goal out before it is read.
+LATCHED_READER_QOS = _qos(8, latched=True)
 SENSOR_QOS = _qos(5, reliable=False)           # /agv_<id>/pose
 OBS_QOS = _qos(10)                             # /agv_<id>/obs
 COMMAND_QOS = _qos(10)                         # /agv_<id>/cmd, /agv_<id>/intent

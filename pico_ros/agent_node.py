@@ -47,7 +47,7 @@ class AgentNode:
         # raw: read with pico_msgs_py.cdr, ~30 us faster than a rosidl message (64 a tick); and bytes
         # that are no message are counted too
         self.node.create_subscription(Float32MultiArray, self.obs_topic, self._on_obs, t.OBS_QOS, raw=True)
-        self.node.create_subscription(PoseStamped, self.goal_topic, self._on_goal, t.LATCHED_QOS, raw=True)
+        self.node.create_subscription(PoseStamped, self.goal_topic, self._on_goal, t.LATCHED_READER_QOS, raw=True)
 
     def make_ready(self) -> None:
         from std_msgs.msg import Float32MultiArray, UInt8MultiArray

@@ -21,31 +21,33 @@ SHARED = ("/pico/beacons", "/pico/cluster", "/pico/broadcast", "/pico/claims")  
 MAP = "/map"
 
 
-def run_argv(map_path, model, logs: Path, procs: int, episodes: int, max_steps: int, extra=()) -> list[str]:
-    return [sys.executable, "-m", "pico_ros.cli", "run", "--map", str(map_path), "--model", str(model),
+def run_argv(map_path, model, logs: Path, procs: int, episodes: int, max_steps: int, preset: str) -> list[str]:
+    return [sys.executable, "-m", "pico_ros.cli", "run", "--preset", preset, "--map", str(map_path), "--model", str(model),
             "--procs", str(procs), "--episodes", str(episodes), "--max-steps", str(max_steps),
             "--json", str(logs / "run.json"), "--gif", "", "--logs", str(logs),
-            "--phase-deadline", "3", "--cmd-deadline", "10", "--timeout", "300", *extra]
+            "--phase-deadline", "3", "--cmd-deadline", "10", "--timeout", "300"]
 
 
 def fuzz_run(launch, context, map_path, model, logs: Path, n_agents: int, procs: int = 2, episodes: int = 2,
-             max_steps: int = 48, budget: int = 3000, seed: int = 0, timeout_s: float = 300.0, extra=(),
-             slow: float = 1.0) -> dict:
-    """Start `pico run` with launch(argv) (-> an object with poll()), run a Rogue in `context`
-    beside it until the run ends; the run's results, its exit code and the rogue's report."""
+             max_steps: int = 48, budget: int = 3000, seed: int = 0, timeout_s: float = 300.0,
+             preset: str = "fleet", slow: float = 1.0) -> dict:
+    """Start `pico run --preset PRESET` with launch(argv) (-> an object with poll()), run a Rogue in
+    `context` beside it until the run ends; the run's results, its exit code and the rogue's report."""
     from rclpy.experimental.events_executor import EventsExecutor
     from rclpy.node import Node
 
     from pico_ros.rogue import Rogue
+    from sim import settings
 
     logs.mkdir(parents=True, exist_ok=True)
     node = Node("pico_rogue", context=context)
     ex = EventsExecutor(context=context)
     ex.add_node(node)
     try:
-        rogue = Rogue(node, n_agents, procs, episodes=episodes, coordinate="--coordinate" in extra,
-                      shield="--shield" in extra, seed=seed, budget=budget, slow=slow)
-        run = launch(run_argv(map_path, model, logs, procs, episodes, max_steps, extra))
+        chosen = settings.preset(preset)
+        rogue = Rogue(node, n_agents, procs, episodes=episodes, intents=chosen.shield, claims=chosen.coordinate,
+                      seed=seed, budget=budget, slow=slow)
+        run = launch(run_argv(map_path, model, logs, procs, episodes, max_steps, preset))
         t0, end = time.monotonic(), time.monotonic() + timeout_s
         while run.poll() is None and time.monotonic() < end:
             ex.spin_once(timeout_sec=0.002)

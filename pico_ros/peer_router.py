@@ -44,7 +44,7 @@ class PeerRouter(PeerBus):
                                               t.SHARED_QOS, raw=True)
                      for kind, topic in shared]
         # raw: bytes that are no OccupancyGrid are counted too (rclpy would drop them unseen)
-        node.create_subscription(OccupancyGrid, t.MAP, self._on_map, t.LATCHED_QOS, raw=True)
+        node.create_subscription(OccupancyGrid, t.MAP, self._on_map, t.LATCHED_READER_QOS, raw=True)
         self.pub_diag = node.create_publisher(DiagnosticArray, t.DIAGNOSTICS, t.DIAGNOSTICS_QOS)
         self.timer = node.create_timer(POLL_PERIOD_S, self._on_timer)
 

@@ -21,7 +21,7 @@ receiver may use, each counted under the drop reason every receiver must give it
 What it does not send: a well-formed map or goal of the current episode (those standard types
 carry no seal, see README "Authentication"). A message is sent only while every receiver of its
 topic is matched, and paced below what the receivers' queues hold (PACE_S: a reader keeps the
-last 10 of a per-agent topic, 128 of a shared one, 1 of a latched one), so none is lost on the way
+last 10 of a per-agent topic, 128 of a shared one, 8 of a latched one), so none is lost on the way
 and a test can compare counts exactly: for every receiver and topic, received = the senders' sent + the rogue's.
 It stops once the sim reports its last episode done, or after `budget` messages.
 """
@@ -44,7 +44,7 @@ GOAL_ATTACKS = {"goal_offcentre": "range", "goal_offmap": "range", "goal_nan": "
                 "goal_future": "future", "goal_garbage": "malformed"}
 SETTLE_S = 1.0  # a topic's receivers are matched this long before the first message
 # seconds between two messages on one topic, by its kind (x `slow`)
-PACE_S = {"shared": 0.01, "agent": 0.1, "latched": 1.0}
+PACE_S = {"shared": 0.01, "agent": 0.1, "latched": 0.4}
 GARBAGE = b"\x00\x01\x00\x00\xff\xff\xff\xff" + bytes(range(40))  # 2**32-1 dims: no MultiArray
 
 
@@ -52,9 +52,11 @@ class Rogue:
     """`step()` from the owner's spin loop sends what is due. `sent[topic][reason]` counts what
     every receiver of `topic` must drop under `reason`; `kinds` counts by attack."""
 
-    def __init__(self, node, n_agents: int, procs: int, episodes: int = 1, shield: bool = False,
-                 coordinate: bool = False, markers: bool = True, seed: int = 0, budget: int = 3000,
+    def __init__(self, node, n_agents: int, procs: int, episodes: int = 1, intents: bool = False,
+                 claims: bool = False, markers: bool = True, seed: int = 0, budget: int = 3000,
                  slow: float = 1.0):
+        """intents: the agents send intents, not commands (the shield); claims: they exchange claims
+        (local coordination); markers: the sim reads the cluster messages."""
         from diagnostic_msgs.msg import DiagnosticArray
         from nav_msgs.msg import OccupancyGrid
         from std_msgs.msg import Float32MultiArray, UInt8MultiArray
@@ -63,17 +65,17 @@ class Rogue:
         self.rng = np.random.default_rng(seed)
         self.key = secrets.token_bytes(32)  # not the fleet's
         self.budget, self.slow = budget, slow
-        self.cmd_type = Float32MultiArray if shield else UInt8MultiArray
-        self.cmd_topic = t.intent_topic if shield else t.cmd_topic
+        self.cmd_type = Float32MultiArray if intents else UInt8MultiArray
+        self.cmd_topic = t.intent_topic if intents else t.cmd_topic
         # topic -> (type, qos, dtype, receivers other than this node)
         self.topics: dict[str, tuple] = {}
         for i in range(n_agents):
             self.topics[t.obs_topic(i)] = (Float32MultiArray, t.OBS_QOS, "<f4", 1)
-            self.topics[self.cmd_topic(i)] = (self.cmd_type, t.COMMAND_QOS, "u1" if not shield else "<f4", 1)
+            self.topics[self.cmd_topic(i)] = (self.cmd_type, t.COMMAND_QOS, "<f4" if intents else "u1", 1)
         self.topics[t.BEACONS] = (Float32MultiArray, t.SHARED_QOS, "<f4", procs)
         self.topics[t.CLUSTER] = (Float32MultiArray, t.SHARED_QOS, "<f4", procs + int(markers))
         self.topics[t.BROADCAST] = (Float32MultiArray, t.SHARED_QOS, "<f4", procs)
-        if coordinate:
+        if claims:
             self.topics[t.CLAIMS] = (Float32MultiArray, t.SHARED_QOS, "<f4", procs)
         self.latest: dict[str, bytes] = {}
         self.replayable: dict[str, list] = {k: [] for k in self.topics}

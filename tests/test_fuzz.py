@@ -35,6 +35,7 @@ def test_a_rogue_changes_nothing_and_every_message_is_counted(tmp_path, ros_cont
     assert bad == [], "\n".join(bad)
     assert rogue["total"] >= 1000, rogue  # (about 2000 on a busy 2-core machine; `pico bench fuzz` sends more)
     # every kind of attack went out
+    assert len(rogue["sent"]) == 3 * inst.n_agents + 5  # obs, cmd, goal of each agent; beacons, cluster, broadcast, claims, map
     kinds = {k.split("/")[0] for k in rogue["kinds"]}
     assert {"garbage", "truncated", "replay", "copy", "stale", "future", "range", "nonfinite", "unknown",
             "spoof", "map_size", "map_value", "map_frame", "map_stale", "map_future", "map_garbage",
