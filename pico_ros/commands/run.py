@@ -15,6 +15,10 @@ JSON with "complete": false but left out of the table's averages (counted beside
 run exits non-zero with one line saying why when a child crashed or an episode did not complete.
 Input is checked before any process starts (map, scen, agent count, the model file loaded, the
 sim's and agents' settings): a problem is one line (sim.errors.InputError) and exit status 2.
+
+With `--bag DIR` a recorder node (pico_ros.recorder) starts first and stops last: it subscribes
+to every topic of the run, the sim waits for it before tick 0, and DIR becomes a rosbag2 bag in
+MCAP of the whole run (`pico replay --bag DIR` prints the run's table from it).
 """
 from __future__ import annotations
 
@@ -57,6 +61,8 @@ def add_arguments(p):
     p.add_argument("--cmd-deadline", type=float, default=1.0, help="sim: seconds to wait for the commands of a tick")
     p.add_argument("--phase-deadline", type=float, default=0.3, help="agents: seconds a protocol phase waits for peers")
     p.add_argument("--timeout", type=float, default=0.0, help="stop the run after this many seconds (0: none)")
+    p.add_argument("--bag", default="", help="record every topic of the run into this new folder: a rosbag2 "
+                                            "bag in MCAP (ros2 bag info/play, Foxglove; pico replay --bag)")
     p.add_argument("--logs", default="", help="folder for the children's logs and stats (default: a temp folder)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
 
@@ -184,6 +190,8 @@ class Job:
     timeout: float = 0.0  # stop after this many seconds (0: none)
     start_timeout: float = 120.0
     authenticate: bool = True  # a fresh fleet key for the run, handed to the children (pico_msgs_py.auth)
+    bag: str = ""          # record the run into this rosbag2 folder (pico_ros.recorder); "": none
+    bag_data: dict = field(default_factory=dict)  # the bag's custom_data
 
 
 @dataclass
@@ -242,12 +250,43 @@ def sim_argv(job: Job) -> list[str]:
             "-p", f"map:={job.map_path}", "-p", f"scen:={job.scen_path}", "-p", f"agents:={job.n_agents}",
             "-p", f"episodes:={job.episodes}", "-p", f"max_steps:={job.max_steps}",
             "-p", f"results:={job.log_dir / 'sim.json'}", "-p", f"cmd_deadline_s:={float(job.cmd_deadline)}",
-            "-p", f"start_timeout_s:={float(job.start_timeout)}"] + (
+            "-p", f"start_timeout_s:={float(job.start_timeout)}", "-p", f"recorders:={1 if job.bag else 0}"] + (
         ["-p", "shield:=true", "-p", f"shield_beta:={float(job.settings.shield_beta)}"] if job.settings.shield else [])
 
 
+def recorder_argv(job: Job) -> list[str]:
+    from pico_msgs_py.topics import run_topics
+
+    run = run_topics(job.n_agents, shield=job.settings.shield, coordinate=job.settings.coordinate)
+    names = [n for n, _ in run]
+    # the agents' publishers it must have matched before the sim starts: one per own topic, all on a shared one
+    pubs = [f"{n}={1 if '<id>' in spec.name else job.n_agents}" for n, spec in run if spec.publisher.startswith("agent")]
+    custom = [f"{k}={v}" for k, v in job.bag_data.items()]
+    return [sys.executable, "-m", "pico_ros.recorder", "--ros-args", "-p", f"bag:={job.bag}",
+            "-p", f"ready_file:={job.log_dir / 'recorder.ready'}", "-p", f"topics:={_str_list(names)}",
+            "-p", f"publishers:={_str_list(pubs)}"] + (
+        ["-p", f"custom_data:={_str_list(custom)}"] if custom else [])
+
+
+def _str_list(xs) -> str:
+    return "[" + ",".join("'" + str(x).replace("'", "''") + "'" for x in xs) + "]"  # a YAML list of strings
+
+
+def _recorder_ready(job: Job, kids: "Children", stop: dict, say) -> bool:
+    """Wait until the bag recorder has matched the agents' publishers (then nothing of tick 0 is lost)."""
+    ready, rec = job.log_dir / "recorder.ready", kids.procs["recorder"]
+    end = time.monotonic() + job.start_timeout
+    while not ready.exists():
+        agents_gone = all(p.poll() is not None for n, p in kids.procs.items() if n.startswith("agents"))
+        if rec.poll() is not None or agents_gone or time.monotonic() > end or stop["sig"] is not None:
+            say(f"pico run: the bag recorder is not ready (exit {rec.poll()}); its log:\n{kids.log_tail('recorder')}")
+            return False
+        time.sleep(0.05)
+    return True
+
+
 def run_job(job: Job, env: dict, say=print, on_poll=None) -> JobResult:
-    """Start the agents, then the sim; wait for the sim to finish (or a signal, or the timeout);
+    """Start the recorder (with a bag), the agents, then the sim; wait for the sim to finish (or a signal, or the timeout);
     stop everything by pid. on_poll(children) runs every POLL_S meanwhile (the benchmark samples
     CPU and memory there)."""
     job.log_dir.mkdir(parents=True, exist_ok=True)
@@ -266,10 +305,14 @@ def run_job(job: Job, env: dict, say=print, on_poll=None) -> JobResult:
     t0 = time.perf_counter()
     sim, crashed, timed_out = None, [], False
     try:
+        if job.bag:  # first, so that it has subscribed before anyone publishes
+            kids.start("recorder", recorder_argv(job))
         names = []
         for k, ids in enumerate(job.groups):
             names.append(f"agents{k}")
             kids.start(names[-1], agent_argv(job, k, ids))
+        if job.bag and not _recorder_ready(job, kids, stop, say):
+            raise _NoRecorder
         sim = kids.start("sim", sim_argv(job))
         done = 0
         while sim.poll() is None and stop["sig"] is None:
@@ -290,16 +333,24 @@ def run_job(job: Job, env: dict, say=print, on_poll=None) -> JobResult:
             time.sleep(POLL_S)
         if stop["sig"] is not None:
             say("pico run: stopping (signal)")
+    except _NoRecorder:
+        pass
     finally:
-        kids.stop(["sim"])  # the sim first: it writes the episodes finished so far
-        kids.stop()         # then the agents: they write their stats on SIGINT
+        agents = [n for n in kids.procs if n.startswith("agents")]
+        if "sim" in kids.procs:
+            kids.stop(["sim"])  # the sim first: it writes the episodes finished so far
+        if agents:
+            kids.stop(agents)   # then the agents: they write their stats on SIGINT
+        if "recorder" in kids.procs:
+            kids.stop(["recorder"])  # last: it has had every message; it writes the bag's metadata
         for s, h in old.items():
             signal.signal(s, h)
     if sim is not None and sim.returncode not in (0, 130):  # 130: stopped by our SIGINT, episodes written
         crashed.append(f"the sim (exit {sim.returncode})")
-    for n, p in kids.procs.items():  # an agent that fails on its way out (its stats may be missing)
-        if n != "sim" and p.returncode not in (0, -signal.SIGKILL) and not any(c.startswith(f"agent process {n} ") for c in crashed):
-            crashed.append(f"agent process {n} (exit {p.returncode} on stopping)")
+    for n, p in kids.procs.items():  # a child that fails on its way out (stats or bag may be missing)
+        if n != "sim" and p.returncode not in (0, -signal.SIGKILL) and not any(f" {n} " in c for c in crashed):
+            what = f"agent process {n}" if n.startswith("agents") else f"the {n}"
+            crashed.append(f"{what} (exit {p.returncode} on stopping)")
     wall = time.perf_counter() - t0
     sim_out = json.loads(sim_json.read_text()) if sim_json.exists() else None
     stats = [json.loads(f.read_text()) for f in (job.log_dir / f"agents{k}.json" for k in range(len(job.groups)))
@@ -308,6 +359,10 @@ def run_job(job: Job, env: dict, say=print, on_poll=None) -> JobResult:
         say(f"pico run: the sim wrote no results (exit {sim.returncode if sim else None}); its log:\n"
             f"{kids.log_tail('sim', 30)}")
     return JobResult(sim_out, stats, wall, stop["sig"], sim.returncode if sim else None, crashed, timed_out)
+
+
+class _NoRecorder(Exception):
+    """--bag was asked for and the recorder never got ready: the sim is not started."""
 
 
 def _report_progress(sim_json: Path, done: int, total: int, say) -> int:
@@ -370,6 +425,8 @@ def prepare(args):
         raise InputError("--episodes must be >= 1")
     if not (math.isfinite(args.timeout) and args.timeout >= 0):
         raise InputError(f"--timeout must be finite and >= 0, got {args.timeout}")
+    if args.bag and Path(args.bag).exists():
+        raise InputError(f"--bag {args.bag} exists; give a new folder")
     model = args.model or default_model()
     try:  # the agents' settings, checked before anything starts (AgentConfigError: an InputError)
         chosen, preset, overrides = settings.from_args(args)
@@ -377,7 +434,7 @@ def prepare(args):
                   model, Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-run-")),
                   episodes=args.episodes, max_steps=args.max_steps, rounds_per_step=args.rounds_per_step,
                   settings=chosen, preset=preset, cmd_deadline=args.cmd_deadline,
-                  phase_deadline=args.phase_deadline, timeout=args.timeout)
+                  phase_deadline=args.phase_deadline, timeout=args.timeout, bag=args.bag)
         agent_config(job)
     except InputError:
         raise
@@ -385,6 +442,13 @@ def prepare(args):
         raise InputError(str(e)) from None
     check_sim_params(job)
     check_model(model)
+    if job.bag:
+        from sim.evaluate import cell_of
+
+        cell = cell_of(inst, map_path)
+        job.bag_data = {"pico.size": cell.size, "pico.agents": cell.agents, "pico.density": cell.density,
+                        "pico.instance": f"{map_path.parent.name}/{map_path.name}", "pico.preset": preset,
+                        "pico.overrides": json.dumps(overrides, sort_keys=True)}
     return inst, job, preset, overrides
 
 
@@ -423,6 +487,12 @@ def run(args) -> int:
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(res, indent=1))
         print(f"results written to {out}")
+    if args.bag:
+        if (Path(args.bag) / "metadata.yaml").is_file():
+            print(f"bag written to {args.bag} (pico replay --bag {args.bag}; ros2 bag info {args.bag})")
+        else:
+            log = Children(env, job.log_dir).log_tail("recorder")
+            print(f"pico run: the bag recorder wrote no metadata.yaml; its log:\n{log}", file=sys.stderr)
     if args.gif:
         from pico_ros.gif import render_episode
 
