@@ -65,11 +65,11 @@ def test_replay_of_a_folder_that_is_no_bag_is_one_line(tmp_path, capsys):
     assert err.startswith(f"pico replay: {tmp_path}") and "\n" not in err
 
 
-def test_run_refuses_a_bag_folder_that_exists(tmp_path):
+def test_run_refuses_a_bag_folder_that_exists(tmp_path, capsys):
     from pico_ros.cli import main
 
-    with pytest.raises(SystemExit, match="exists; give a new folder"):
-        main(["run", "--bag", str(tmp_path), "--quiet"])
+    assert main(["run", "--bag", str(tmp_path), "--quiet"]) == 2  # bad input: one line, exit 2
+    assert capsys.readouterr().err == f"pico run: --bag {tmp_path} exists; give a new folder\n"
 
 
 @pytest.fixture(scope="module")
