@@ -457,20 +457,24 @@ def main(argv: list[str] | None = None) -> int:
     if any(a in ("-h", "--help") for a in remove_ros_args(args)[1:]):
         print(usage())
         return 0
+    sim, stopped = None, []
+
+    def stop(signum, frame):  # installed first: a stop while the node starts is a clean stop too
+        stopped.append(signum)
+        if sim is not None:
+            sim.stop_requested = True
+
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
     init_ros(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    sim = None
     try:
         try:
             sim = SimNode()
         except (ConfigError, ValueError, OSError) as e:  # (auth.FleetKeyError, InstanceError: ValueErrors)
             print(f"pico-sim: {e}", file=sys.stderr)
             return 2
-
-        def stop(signum, frame):
-            sim.stop_requested = True
-
-        signal.signal(signal.SIGINT, stop)
-        signal.signal(signal.SIGTERM, stop)
+        if stopped:
+            return 130
         return sim.run()
     finally:
         if sim is not None:

@@ -345,10 +345,13 @@ def run_job(job: Job, env: dict, say=print, on_poll=None) -> JobResult:
             kids.stop(["recorder"])  # last: it has had every message; it writes the bag's metadata
         for s, h in old.items():
             signal.signal(s, h)
-    if sim is not None and sim.returncode not in (0, 130):  # 130: stopped by our SIGINT, episodes written
+    # What our stop leaves: 0 or 130 (stopped cleanly), -SIGINT (stopped while Python was still
+    # starting up), -SIGKILL (did not stop within the grace period); anything else is a crash.
+    stopped = (0, 130, -signal.SIGINT, -signal.SIGKILL)
+    if sim is not None and sim.returncode not in stopped:
         crashed.append(f"the sim (exit {sim.returncode})")
     for n, p in kids.procs.items():  # a child that fails on its way out (stats or bag may be missing)
-        if n != "sim" and p.returncode not in (0, -signal.SIGKILL) and not any(f" {n} " in c for c in crashed):
+        if n != "sim" and p.returncode not in stopped and not any(f" {n} " in c for c in crashed):
             what = f"agent process {n}" if n.startswith("agents") else f"the {n}"
             crashed.append(f"{what} (exit {p.returncode} on stopping)")
     wall = time.perf_counter() - t0
