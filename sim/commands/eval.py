@@ -24,7 +24,7 @@ def add_arguments(p):
     p.add_argument("--model", default=None, help="model file for --planner pico (default: shipped)")
     settings.add_arguments(p)  # --preset NAME and the single settings (learned planners)
     p.add_argument("--eps", type=float, default=2.0, help="ODrM* inflation")
-    p.add_argument("--time-limit", type=float, default=12.0, help="ODrM* time limit per instance (s)")
+    p.add_argument("--time-limit", type=float, default=12.0, help="ODrM* / LaCAM* time limit per instance (s)")
     p.add_argument("--json", default=None, help="write results here")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
