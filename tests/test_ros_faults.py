@@ -217,6 +217,6 @@ def test_pico_run_stops_when_every_agent_process_exits(tmp_path, ros_environ):
     assert "pico run: every agent process exited, stopping" in said, said
     assert r.signal is None and not any("timeout" in s for s in said)
     # ... and says so: both agent processes crashed, the episode did not complete
-    assert sorted(r.crashed) == ["agent process agents0 (exit 2)", "agent process agents1 (exit 2)"]
+    assert sorted(r.crashed) == ["agent process agents0 (exit 2)", "agent process agents1 (exit 2)"], (r.crashed, said)
     assert r.failure(1) == ("agent process agents0 (exit 2), agent process agents1 (exit 2) crashed; "
                             "0 of 1 episode(s) completed")

@@ -208,7 +208,7 @@ class JobResult:
         """One line saying why the run's results are not the whole run ("" when they are)."""
         why = []
         if self.crashed:
-            why.append(f"{', '.join(self.crashed)} crashed")
+            why.append(f"{', '.join(sorted(self.crashed))} crashed")
         if self.timed_out:
             why.append("the --timeout stopped it")
         recs = (self.sim_out or {}).get("episodes", [])
