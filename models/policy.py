@@ -174,18 +174,41 @@ class PicoPolicy:
         if self.cfg.settings.shield:
             self.shield = Shield(self.cfg.settings.shield_config())
             self.shield.reset(env.grid, env.goals)
+        self.goals = np.array(env.goals, dtype=np.int64)
+
+    def follow_goals(self, grid, pos, goals) -> None:
+        """Lifelong runs (sim.lifelong): the agents whose goal differs from the one this policy
+        knows got a new one. Their distance map (goal_bias, learnt distances dropped) and the
+        heuristic's mh_0 (from where the agent stands now) start again for it; the LSTM memory,
+        CBRP role and waiting counts carry on, as AgentPolicy.set_goal does."""
+        goals = np.asarray(goals, dtype=np.int64)
+        changed = (goals != self.goals).any(-1)
+        if not changed.any():
+            return
+        bs, ids = np.nonzero(changed)
+        self.goals[bs, ids] = goals[bs, ids]
+        self.mh0[bs, ids] = manhattan(np.asarray(pos)[bs, ids], goals[bs, ids])
+        if self.dist is not None:
+            for b in np.unique(bs):
+                a = ids[bs == b]
+                self.dist[b, a] = distance_maps(grid[b], goals[b, a])
+        if self.shield is not None:
+            self.shield.follow_goals(goals)
 
     def act(self, env, rng: np.random.Generator) -> np.ndarray:
         """(B, N) actions for the env's state. Finished episodes are not computed (the env
         ignores their actions; they get 0); every episode's own pipeline is independent of the others."""
+        self.follow_goals(env.grid, env.pos, env.goals)
         live = np.flatnonzero(~env.done)
+        busy = getattr(env, "busy", None)  # agents in a late move (sim.delays) claim to stay
         if len(live) == env.batch:
             obs, goal_vec = env.observe()
-            return self._shielded(self.step(obs, goal_vec, env.pos, env.goals), env.pos, None)
+            return self._shielded(self.step(obs, goal_vec, env.pos, env.goals, busy=busy), env.pos, None)
         actions = np.zeros((env.batch, env.n_agents), dtype=np.int64)
         if len(live):
             obs, goal_vec = observe(env.grid[live], env.pos[live], env.goals[live], env.fov)
-            greedy = self.step(obs, goal_vec, env.pos[live], env.goals[live], rows=live)
+            greedy = self.step(obs, goal_vec, env.pos[live], env.goals[live], rows=live,
+                               busy=None if busy is None else busy[live])
             actions[live] = self._shielded(greedy, env.pos[live], live)
         return actions
 
@@ -197,9 +220,10 @@ class PicoPolicy:
         return self.shield.actions(pos, last["logits"], last["priority"], last["stuck"], rows)
 
     def step(self, obs: np.ndarray, goal_vec: np.ndarray, pos: np.ndarray, goals: np.ndarray,
-             rows: np.ndarray | None = None) -> np.ndarray:
+             rows: np.ndarray | None = None, busy: np.ndarray | None = None) -> np.ndarray:
         """The tick from observations: obs (B,N,4,f,f), goal_vec (B,N,3), pos/goals (B,N,2).
-        rows: which episodes of the batch these are (None: all of them, in order)."""
+        rows: which episodes of the batch these are (None: all of them, in order). busy (B,N):
+        agents in a late move (sim.delays), which claim to stay (with `coordinate`)."""
         if self.state is None:
             raise RuntimeError("PicoPolicy.step before reset")
         b, n = pos.shape[:2]
@@ -254,6 +278,8 @@ class PicoPolicy:
         if not self.cfg.settings.coordinate:
             return act.reshape(b, n)
         claims = drop_blocked(act, flat_obs).reshape(b, n)
+        if busy is not None:
+            claims = np.where(busy, 0, claims)
         settled = coordinate.resolve(self.grid if full else self.grid[rows], pos, claims, p)
         if self.cfg.settings.make_way:
             self.asked[slice(None) if full else rows] = coordinate.asked(pos, claims, settled, p)

@@ -6,6 +6,7 @@ CLOCK = "/clock"
 DIAGNOSTICS = "/diagnostics"
 MARKERS = "/pico/markers"
 BEACONS = "/pico/beacons"
+STATES = "/pico/states"
 CLUSTER = "/pico/cluster"
 BROADCAST = "/pico/broadcast"
 CLAIMS = "/pico/claims"
@@ -19,6 +20,10 @@ def agent_namespace(agent: int) -> str:
 
 def obs_topic(agent: int) -> str:
     return f"{agent_namespace(agent)}/obs"
+
+
+def tick_topic(agent: int) -> str:
+    return f"{agent_namespace(agent)}/tick"
 
 
 def pose_topic(agent: int) -> str:

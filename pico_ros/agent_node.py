@@ -1,5 +1,5 @@
-"""One AGV's PICO agent as an rclpy node (`/agv_<id>/pico_agent`): its own topics (observation
-and goal in, beacons, cluster messages, broadcasts, claims and its command out) around the
+"""One AGV's PICO agent as an rclpy node (`/agv_<id>/pico_agent`): its own topics (the tick's
+cell and its goal in, its state, beacons, cluster messages, broadcasts, claims and its command out) around the
 agent's protocol (pico_ros.agent_protocol.AgentCore). The process's shared subscriptions are
 pico_ros.peer_router's; the process (one or many agents, `pico-agent` / `pico-agent-host`) is
 pico_ros.agent_host.
@@ -9,7 +9,6 @@ from __future__ import annotations
 from pico_ros.agent_protocol import AgentCore
 from pico_ros.params import AgentConfig, agent_parameters
 
-SIM = frozenset(("sim",))  # the only sender of observations (pico_msgs_py.auth)
 MAX_PENDING_GOALS = 8
 
 
@@ -35,6 +34,7 @@ class AgentNode:
             self.node.declare_parameter(k, v, desc)
         self.core = AgentCore(cfg, policy, router)
         self.pub = {
+            "state": self.node.create_publisher(Float32MultiArray, t.STATES, t.SHARED_QOS),
             "beacon": self.node.create_publisher(Float32MultiArray, t.BEACONS, t.SHARED_QOS),
             "cluster": self.node.create_publisher(Float32MultiArray, t.CLUSTER, t.SHARED_QOS),
             "cast": self.node.create_publisher(Float32MultiArray, t.BROADCAST, t.SHARED_QOS),
@@ -43,10 +43,11 @@ class AgentNode:
             self.pub["claim"] = self.node.create_publisher(Float32MultiArray, t.CLAIMS, t.SHARED_QOS)
         self.pub_cmd = None  # created once the peers are discovered (the sim waits for it)
         self.goals: list = []  # goals received before the map's frame, read once it is known
-        self.obs_topic, self.goal_topic = t.obs_topic(cfg.id), t.goal_topic(cfg.id)
+        self.tick_topic, self.goal_topic = t.tick_topic(cfg.id), t.goal_topic(cfg.id)
         # raw: read with pico_msgs_py.cdr, ~30 us faster than a rosidl message (64 a tick); and bytes
-        # that are no message are counted too
-        self.node.create_subscription(Float32MultiArray, self.obs_topic, self._on_obs, t.OBS_QOS, raw=True)
+        # that are no message are counted too. The tick's cell (pico.tick/1): the agent observes
+        # itself, from /map, its goal and the neighbours' states (AgentCore.on_tick).
+        self.node.create_subscription(Float32MultiArray, self.tick_topic, self._on_tick, t.OBS_QOS, raw=True)
         self.node.create_subscription(PoseStamped, self.goal_topic, self._on_goal, t.LATCHED_READER_QOS, raw=True)
 
     def make_ready(self) -> None:
@@ -103,34 +104,43 @@ class AgentNode:
         if why is not None:
             self.core.counters[f"goal_{why}"] += 1
 
-    def _on_obs(self, raw: bytes) -> None:
-        """The sim's observation: sealed by the sim (with a fleet key), well-formed, its cell on the
-        map, its tick inside the window around ours (pico_ros.intake.TickGate); else dropped and
-        counted."""
-        from pico_msgs_py import Expect, Observation, SchemaError
+    def _on_tick(self, raw: bytes) -> None:
+        """The sim's tick (pico.tick/1): checked, counted and started by PeerBus.receive_tick."""
+        self.router.receive_tick(self.core, raw, self.tick_topic)
+
+    def _count_goal(self, why) -> None:
+        self.router.counts.count(self.goal_topic, why or "accepted")
+        if why is not None:
+            self.core.counters[f"goal_{why}"] += 1
+
+    def _on_tick(self, raw: bytes) -> None:
+        """The sim's tick (pico.tick/1): sealed by the sim (with a fleet key), well-formed, its cells
+        on the map, its tick inside the window around ours (pico_ros.intake.TickGate); else dropped
+        and counted."""
+        from pico_msgs_py import Expect, SchemaError, TickPose
         from pico_msgs_py.cdr import CDRError, read_multiarray
 
         core, router = self.core, self.router
         try:
-            _, m = router.verifier.open(read_multiarray(raw), self.obs_topic, SIM)
-            obs = Observation.from_msg(m, Expect(agent=self.cfg.id, n_agents=self.cfg.n_agents or None,
-                                                 shape=router.map_book.shape))
-            why = "shape" if obs.fov.shape[-1] != self.cfg.fov else core.gate.check(obs.tick)
+            _, m = router.verifier.open(read_multiarray(raw), self.tick_topic, SIM)
+            tp = TickPose.from_msg(m, Expect(agent=self.cfg.id, n_agents=self.cfg.n_agents or None,
+                                             shape=router.map_book.shape))
+            why = core.gate.check(tp.tick)
         except SchemaError as e:
             why = e.reason
         except CDRError:
             why = "malformed"
         except Exception as e:  # noqa: BLE001 - a bad message never stops the agent
-            router.log(f"error reading {self.obs_topic}: {e!r}")
+            router.log(f"error reading {self.tick_topic}: {e!r}")
             why = "error"
-        router.counts.count(self.obs_topic, why or "accepted")
+        router.counts.count(self.tick_topic, why or "accepted")
         if why is not None:
-            core.counters[f"obs_{why}"] += 1
+            core.counters[f"tick_{why}"] += 1
             return
-        core.gate.take(obs.tick)
-        if obs.tick <= core.tick:  # the gate followed the sim's clock back from a forged tick
-            core.tick = obs.tick - 1
-        router.observation(core, obs)
+        core.gate.take(tp.tick)
+        if tp.tick <= max(core.tick, core.state_tick):  # the gate followed the sim's clock back from a forged tick
+            core.tick, core.state_tick = min(core.tick, tp.tick - 1), min(core.state_tick, tp.tick - 1)
+        router.tick(core, tp)
 
     def publish(self, kind: str, msg) -> bool:
         """msg: a message, or its serialized bytes."""

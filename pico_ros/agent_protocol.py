@@ -14,7 +14,13 @@ local agents.
 Protocol of tick t (deterministic: with every message on time, the result equals the batched
 PicoPolicy of `pico eval`, which tests/test_ros_equivalence.py checks end to end)
 -------------------------------------------------------------------------------------------
-0. obs(t) arrives -> AgentPolicy.encode. The observation's agent channel tells which cells of the
+0. Perception (the default; docs/perception.md): the sim's TickPose(t) (pico.tick/1: the AGV's
+   cell, and whether it is in a late move) arrives -> the agent sends its State (cell, goal,
+   busy) on /pico/states, waits for the states of the agents that can be in its view (those heard
+   at t-1 within one move of its window; everyone at an episode's first tick) and the episode's
+   map and goal, and builds its observation with sim.observe.observe_one. (An observation made
+   elsewhere, on_obs, enters here directly: the in-memory tests and the sim's debug topic.)
+   obs(t) -> AgentPolicy.encode. The observation's agent channel tells which cells of the
    window hold another agent: exactly those agents are "in view" (the CBRP view is the FOV window),
    so the agent knows how many beacons to wait for.
 1. Beacon rounds r = 0 .. R-1 (R = rounds_per_step): publish Beacon(tick t, role at the start of
@@ -35,13 +41,18 @@ PicoPolicy of `pico eval`, which tests/test_ros_equivalence.py checks end to end
    (tick t, cell, action, priority) on /pico/claims instead of a command; the agent waits for the
    claim of every agent in view, settles its move (AgentPolicy.settle: a move that would not surely
    go under the pico rules becomes stay) and sends that as its Command. The yield rule
-   (`yield_after`) reads the neighbours' waiting ticks from their round-0 beacons.
+   (`yield_after`) reads the neighbours' waiting ticks from their round-0 beacons. With `safe`
+   (AgentConfig; on with the sim's delays) the settled move goes only into a cell the agent holds
+   (sim.safety.hold_one: no following, not a busy neighbour's destination, not where a silent one
+   could be); an agent in a late move claims to stay.
 Beacons of one sender reach a receiver in publication order (reliable QoS, one writer), so the
 n-th beacon of agent j for tick t is its round n. Inboxes are sorted by id, so the float sums are
 the same whatever order messages arrive in.
 
 Late and missing messages (each phase waits at most `phase_deadline_s`, then falls back; every
 fallback is counted and reported on /diagnostics):
+  state missing            observe with the states that came (timeout_state); an agent not heard
+                           this tick is shown at its last known cell (stale_state)
   round-r beacon missing   elect with the beacons that came (timeout_beacon); a cell whose agent
                            stays silent in round 0 is marked silent and not waited for in later
                            ticks while an agent stands there (a dead AGV stays put), until a beacon
@@ -50,8 +61,10 @@ fallback is counted and reported on /diagnostics):
                            that came (timeout_role)
   broadcast missing        the mean of the broadcasts that came, or the own message if none
                            (timeout_broadcast, own_message): as models.cbrp.receive_one does
-  claim missing            that agent is taken to stay where its beacon put it (timeout_claim); an
-                           agent in view that sent no beacon stands where it stands
+  claim missing            that agent is taken to stand where its beacon put it (timeout_claim), and
+                           an agent in view that sent no beacon where it stands; and since a
+                           missing message is never permission, a move into a cell next to such
+                           a silent agent becomes stay too (held_for_silent, sim.safety)
   map or goal missing      with goal_bias, the choice waits for the episode's map and goal (they
                            travel on their own topics and may come after the first observation),
                            then is made with what is there (timeout_inputs; no_map without a map)
@@ -82,17 +95,21 @@ import numpy as np
 
 from models.cbrp import ROLE_NAMES
 from models.cbrp import Beacon as CBRPBeacon
-from pico_msgs_py import Beacon, Broadcast, Claim, ClusterMessage, Command, Expect, Intent, Observation, SchemaError
+from pico_msgs_py import (Beacon, Broadcast, Claim, ClusterMessage, Command, Expect, Intent, Observation, SchemaError,
+                          State)
 from pico_msgs_py import auth, names
 from pico_msgs_py.cdr import CDRError, read_multiarray
 from pico_msgs_py.counts import ACCEPTED, OWN, TopicCounts
 from pico_msgs_py.errors import SpoofError
 from pico_ros.intake import TICK_WINDOW, MapBook, TickGate, goal_outcome
 from pico_ros.params import AgentConfig
-from sim.observe import AGENTS
+from sim.actions import DELTAS
+from sim.observe import AGENTS, observe_one
+from sim.safety import hold_one, silent_could_enter
 
 IDLE, BEACON, ROLE, CAST, DECIDE, INPUTS, CLAIM = "idle", "beacon", "role", "cast", "decide", "inputs", "claim"
-PHASES = ("encode", "beacon", "role", "cast", "decide", "claim", "tick")  # latency report keys
+STATE = "state"  # perception: waiting for the neighbours' states (and the map and goal) of the tick
+PHASES = ("state", "encode", "beacon", "role", "cast", "decide", "claim", "tick")  # latency report keys
 LATENCY_WINDOW = 512  # ticks of latencies kept per agent
 _ROLE_CODES = {name: code for code, name in ROLE_NAMES.items()}  # "head" -> cbrp.HEAD, ...
 
@@ -107,6 +124,7 @@ class TickBuffer:
     cluster: dict = field(default_factory=dict)   # sender -> ClusterMessage
     casts: dict = field(default_factory=dict)     # sender -> Broadcast
     claims: dict = field(default_factory=dict)    # sender -> Claim
+    states: dict = field(default_factory=dict)    # sender -> State (its cell and goal)
     local: list = field(default_factory=list)     # the local agents that have started this tick
     _seeing: dict = field(default_factory=dict)   # cell -> seeing(cell), while `local` is unchanged
 
@@ -145,6 +163,10 @@ class AgentCore:
         self.latency = {k: deque(maxlen=LATENCY_WINDOW) for k in PHASES}
         self.last_action: int | None = None
         self.role_name = "member"
+        self.state_tick = -1  # perception (on_tick): the tick whose states are being gathered
+        self.busy_dest = None  # the destination of this AGV's late move (TickPose.busy)
+        self.known: dict = {}  # agent -> (cell, goal, tick heard), this episode's states
+        self.late = False
 
     # --- inputs -------------------------------------------------------------------------------
 
@@ -153,9 +175,9 @@ class AgentCore:
         A goal may come after the episode's first observations (separate topics): it then
         applies from the next tick on."""
         self._goal = ((int(row), int(col)), None if tick is None else int(tick))
-        if self.goal is not None and self.episode >= 0 and (tick is None or tick <= self.tick):
+        if self.goal is not None and self.episode >= 0 and (tick is None or tick <= max(self.tick, self.state_tick)):
             self.policy.set_goal(self.goal)  # late for the running episode (not the next one's)
-        if self.phase == INPUTS:
+        if self.phase in (INPUTS, STATE):
             self.bus.wake_waiting()
 
     def held_goal_stamp(self) -> int | None:
@@ -197,6 +219,7 @@ class AgentCore:
         self.occupied = cells
         self.silent &= cells
         self.peers: dict[int, tuple[int, int]] = {}
+        self.unseen: set = set()  # cells of beacons from agents our observation does not show
         self.heads: list[int] = []
         self.buf = self.bus.buffer(self.tick)
         self.buf.join(self)
@@ -204,6 +227,81 @@ class AgentCore:
         self._mark("encode", t0)
         self._start_round(0)
         self.advance()
+
+    # --- perception: the default tick start (the sim sends only the AGV's cell) ---------------
+
+    def on_tick(self, tp, t_received: float | None = None) -> None:
+        """A new tick from the sim's TickPose (agent, episode, tick, row, col): announce this
+        agent's State (cell and goal), wait for the states of the neighbours that can be in view
+        (those within one move of the window at the last tick; everyone at an episode's first
+        tick) and for the episode's map and goal, then build the observation
+        (sim.observe.observe_one) and go on as on_obs does."""
+        if tp.tick <= max(self.tick, self.state_tick):
+            self.counters["stale"] += 1
+            return
+        if self.phase != IDLE:
+            self.counters["abandoned"] += 1
+        self.t_start = self.clock() if t_received is None else t_received
+        if self.begin_episode(tp):
+            self.known = {}
+        self.state_tick, self.pos = tp.tick, (tp.row, tp.col)
+        self.busy_dest = (tp.dest_row, tp.dest_col) if tp.busy else None  # in a late move: no command taken
+        self.phase, self.round_t0 = STATE, self.clock()
+        self.deadline, self.late = self.round_t0 + self.cfg.phase_deadline_s, False
+        self.state_sent = False
+        self.buf = self.bus.buffer(tp.tick)
+        reach = self.cfg.fov // 2 + 1
+        if self.known:
+            self.waiting = {j for j, (cell, _, t) in self.known.items() if t == tp.tick - 1
+                            and max(abs(cell[0] - self.pos[0]), abs(cell[1] - self.pos[1])) <= reach}
+        else:
+            self.waiting = set(range(self.bus.n)) - {self.id}
+        self.waiting -= set(self.buf.states)
+        self.advance()
+
+    def heard_state(self, st) -> None:
+        """A neighbour's State: its newest cell and goal of this episode."""
+        if st.agent != self.id and st.episode == self.episode and st.tick > self.known.get(st.agent, (0, 0, -1))[2]:
+            self.known[st.agent] = ((st.row, st.col), (st.goal_row, st.goal_col), st.tick)
+
+    def _send_state(self) -> None:
+        goal = self.goal if self.goal is not None else self.pos  # (late without a goal: its cell)
+        dest = self.busy_dest or self.pos
+        self._send(State(self.id, self.episode, self.state_tick, self.pos[0], self.pos[1], goal[0], goal[1],
+                         int(self.busy_dest is not None), dest[0], dest[1]))
+        self.state_sent = True
+
+    def _perceived(self) -> bool:
+        """STATE: send the state once the goal is in; ready once the neighbours' states, the map
+        and the goal are in (or the deadline has passed)."""
+        if not self.state_sent and (self.goal is not None or self.late):
+            self._send_state()
+        inputs = self.goal is not None and self.bus.map_at(self.state_tick, self.episode_floor) is not None
+        return self.late or (not self.waiting and inputs)
+
+    def _perceive(self) -> None:
+        """Observe from the map, this agent's cell and goal and what the neighbours told it."""
+        tick, buf = self.state_tick, self.buf
+        grid = self.bus.map_at(tick, self.episode_floor)
+        if grid is None:  # no map yet, even after the deadline: nothing to observe, no command
+            self.counters["no_map_obs"] += 1
+            self.phase = IDLE
+            return
+        for st in buf.states.values():  # (those that came before this episode began here)
+            self.heard_state(st)
+        r = self.cfg.fov // 2
+        near = []
+        for j, (cell, goal, t) in sorted(self.known.items()):
+            if max(abs(cell[0] - self.pos[0]), abs(cell[1] - self.pos[1])) <= r:
+                if t != tick:
+                    self.counters["stale_state"] += 1  # not heard this tick: shown where it was last
+                near.append((cell, goal))
+        goal = self.goal if self.goal is not None else self.pos
+        fov, vec = observe_one(grid, self.pos, goal, near, self.cfg.fov)
+        self._mark("state", self.round_t0)
+        self.phase = IDLE
+        # encoded in one batch with the process's other agents (PeerBus.observation), as the sim's were
+        self.bus.observation(self, Observation(self.id, self.episode, tick, self.pos[0], self.pos[1], fov, vec))
 
     def begin_episode(self, obs: Observation) -> bool:
         """Reset the memory if `obs` starts a new episode (True then)."""
@@ -252,6 +350,7 @@ class AgentCore:
             return  # out of view: not ours to hear
         if cell not in self.occupied:
             self.counters["spoofed"] += 1  # no agent stands there in our observation
+            self.unseen.add(cell)  # not a peer; but a missing state is never permission (safe)
             return
         self.peers[sender] = cell
         self.silent.discard(cell)  # a silent agent speaks again (rejoined)
@@ -282,7 +381,11 @@ class AgentCore:
     def advance(self) -> None:
         """Move through every phase whose messages are all in."""
         while self.phase != IDLE:
-            if self.phase == BEACON:
+            if self.phase == STATE:
+                if not self._perceived():
+                    return
+                self._perceive()
+            elif self.phase == BEACON:
                 if self.waiting or (self.round == 0 and self.waiting_cells):
                     return
                 self._elect()
@@ -387,6 +490,8 @@ class AgentCore:
         elif self.cfg.settings.coordinate:
             self._mark("decide", self.t_decide)
             me, row, col, action, priority = self.policy.claim()
+            if self.busy_dest is not None:
+                action = 0  # in a late move (sim.delays): it claims to stay, as in pico eval
             self.own_claim = Claim(me, self.tick, row, col, action, priority)
             self._send(self.own_claim)
             self.phase, self.round_t0 = CLAIM, self.clock()
@@ -400,13 +505,22 @@ class AgentCore:
         self._mark("decide", self.t_decide)
         self._mark("tick", self.t_start)
 
+    def _busy_in_view(self) -> list:
+        """(id, cell, destination) of the agents in view that are in a late move, from their states."""
+        out = []
+        for j in sorted(self.peers):
+            st = self.buf.states.get(j)
+            if st is not None and st.busy:
+                out.append((j, (st.row, st.col), (st.dest_row, st.dest_col)))
+        return out
+
     def _neighbours(self) -> list[tuple[int, int, int]]:
         """(row, col, waiting) of the agents in view, from their round-0 beacons (yield_after)."""
         return [(b.row, b.col, b.waiting) for b in (self.buf.beacons[j][0] for j in sorted(self.peers))]
 
     def _settle(self) -> None:
         """All claims in view are in (or the deadline passed): settle the move, send the command."""
-        claims = [self.own_claim.as_tuple()]
+        claims, silent = [self.own_claim.as_tuple()], []
         for j in sorted(self.peers):
             c = self.buf.claims.get(j)
             if c is not None and (c.row, c.col) == self.peers[j]:
@@ -414,11 +528,36 @@ class AgentCore:
                 continue
             if c is not None:
                 self.counters["spoofed"] += 1  # a claim from another cell than the sender's beacon
-            claims.append((j, *self.peers[j], 0, self.buf.beacons[j][0].priority))  # it stays put
+            claims.append((j, *self.peers[j], 0, self.buf.beacons[j][0].priority))  # it stands there...
+            silent.append((j, self.peers[j], 1))  # ... or is on its way to any cell next to it
+        if self.state_tick == self.tick:  # this tick was perceived here (on_tick), from the states
+            for j in sorted(self.peers):  # a state that did not come: it may be in a late move next to it
+                if j not in self.buf.states and self.buf.claims.get(j) is not None:
+                    silent.append((j, self.peers[j], 1))
+            for k, cell in enumerate(sorted(self.unseen)):  # a beacon from a cell our observation shows empty
+                silent.append((-1000 - k, cell, 1))
+            for j, (cell, _, t) in sorted(self.known.items()):  # heard of but not a peer this tick (its
+                if j not in self.peers:                         # state came late or is old): anywhere it
+                    silent.append((j, cell, self.tick - t + 1))  # could have gone since, one move more
         taken = {self.pos} | set(self.peers.values())
-        for k, cell in enumerate(sorted(self.occupied - taken)):  # in view but silent: it stands there
+        for k, cell in enumerate(sorted(self.occupied - taken)):  # in view but silent: the same
             claims.append((-1 - k, *cell, 0, 0.0))
+            silent.append((-1 - k, cell, 1))
         self.last_action = self.policy.settle(claims)
+        if self.cfg.safe and self.last_action and self._map() is not None:
+            mine = (self.id, *self.pos, self.last_action, self.own_claim.priority)
+            others = [c for c in claims if c[0] != self.id]
+            busy = [(j, st_cell, dest) for j, st_cell, dest in self._busy_in_view()]
+            held = hold_one(self.id, self._map(), [mine] + others, busy, silent)
+            if held != self.last_action:
+                self.last_action = held
+                self.counters["held"] += 1  # AgentConfig.safe: the cell was not held
+        if silent and self.last_action and self._map() is not None:
+            me = self.own_claim
+            target = (me.row + int(DELTAS[self.last_action][0]), me.col + int(DELTAS[self.last_action][1]))
+            if silent_could_enter(self._map(), target, silent):  # a missing claim is never permission
+                self.last_action = 0
+                self.counters["held_for_silent"] += 1
         if self.last_action != self.own_claim.action:
             self.counters["claims_dropped"] += 1  # the move would not surely go: stayed
         self._send(Command(self.id, self.tick, self.last_action))
@@ -427,7 +566,10 @@ class AgentCore:
         self._mark("tick", self.t_start)
 
     def _timeout(self) -> None:
-        if self.phase == BEACON:
+        if self.phase == STATE:
+            self.counters["timeout_state"] += 1  # observe with the states that came
+            self.waiting, self.late = set(), True
+        elif self.phase == BEACON:
             self.counters["timeout_beacon"] += 1
             if self.round == 0:
                 self.silent |= self.waiting_cells
@@ -466,6 +608,7 @@ class AgentCore:
         return out
 
 
+SIM = frozenset((auth.SIM,))  # the only sender of ticks and observations (pico_msgs_py.auth)
 MAX_BUFFERED_TICKS = 4   # ticks a process keeps (the current ones and a little ahead)
 OBS_GATHER_S = 0.005     # wait at most this long for the rest of a tick's observations
 
@@ -479,10 +622,11 @@ class PeerBus:
     re-entered, so a poke never lands inside another agent's step. `batcher`: a
     pico_ros.batching.BatchingModule, to encode and act for the process's agents in one pass."""
 
-    SCHEMAS = {"beacon": Beacon, "cluster": ClusterMessage, "cast": Broadcast, "claim": Claim}
-    KINDS = {Beacon: "beacon", ClusterMessage: "cluster", Broadcast: "cast", Claim: "claim", Command: "cmd",
-             Intent: "cmd"}
-    TOPICS = {"beacon": names.BEACONS, "cluster": names.CLUSTER, "cast": names.BROADCAST, "claim": names.CLAIMS}
+    SCHEMAS = {"state": State, "beacon": Beacon, "cluster": ClusterMessage, "cast": Broadcast, "claim": Claim}
+    KINDS = {State: "state", Beacon: "beacon", ClusterMessage: "cluster", Broadcast: "cast", Claim: "claim",
+             Command: "cmd", Intent: "cmd"}
+    TOPICS = {"state": names.STATES, "beacon": names.BEACONS, "cluster": names.CLUSTER, "cast": names.BROADCAST,
+              "claim": names.CLAIMS}
 
     def __init__(self, cfg: AgentConfig, message_size: int, publish, batcher=None, key: bytes | None = None):
         """key: the fleet key (pico_msgs_py.auth): our messages go out sealed, and only sealed ones
@@ -508,6 +652,13 @@ class PeerBus:
         self.pending_obs: dict[int, tuple] = {}  # agent id -> (observation, arrival), waiting for the batch
         self.pending_act: list[AgentCore] = []    # agents whose act() runs once the bus is quiet
         self.t_first_obs = 0.0
+        self.loss, self.loss_seed, self._loss_rngs = cfg.loss, cfg.loss_seed, {}
+
+    def _loss_rng(self, core: AgentCore) -> np.random.Generator:
+        """Each agent's own stream of losses (AgentConfig.loss), seeded by loss_seed and its id."""
+        if core.id not in self._loss_rngs:
+            self._loss_rngs[core.id] = np.random.default_rng([self.loss_seed, core.id])
+        return self._loss_rngs[core.id]
 
     def now(self) -> int:
         """The process's tick: the newest of its agents' (-1 before the first observation)."""
@@ -523,7 +674,7 @@ class PeerBus:
 
     def wake_waiting(self) -> None:
         """An episode input (map, goal) came: advance the agents waiting for theirs."""
-        self.dirty.update(i for i, a in self.agents.items() if a.phase == INPUTS)
+        self.dirty.update(i for i, a in self.agents.items() if a.phase in (INPUTS, STATE))
         self.run(lambda: None)
 
     def map_at(self, tick: int, floor: int = -1):
@@ -566,6 +717,9 @@ class PeerBus:
                 self.counts.add_sent(topic)
             if self.on_command:
                 self.on_command(core)
+            return
+        if self.loss and self._loss_rng(core).random() < self.loss:
+            core.counters["lost"] += 1  # AgentConfig.loss: this peer message never reaches anyone
             return
         self.echo.setdefault(msg.tick, Counter())[raw] += 1
         if self.publish(core.id, kind, raw) is not False:
@@ -675,6 +829,16 @@ class PeerBus:
         if ticks and msg.tick >= max(ticks) + MAX_BUFFERED_TICKS:
             return "future"  # further ahead than any peer can be
         buf, j = self.buffer(msg.tick), msg.agent
+        if kind == "state":
+            if j in buf.states:
+                return "duplicate"
+            buf.states[j] = msg
+            for a in self.agents.values():
+                a.heard_state(msg)  # where j is: whom to wait for next tick
+                if a.phase == STATE and a.state_tick == msg.tick and j in a.waiting:
+                    a.waiting.discard(j)  # an agent gathering this tick's states
+                    self.dirty.add(a.id)
+            return None
         if kind == "beacon":
             got = buf.beacons.get(j, [])
             cell = (msg.row, msg.col)
@@ -700,6 +864,39 @@ class PeerBus:
             if a.id != j and a.tick == msg.tick:
                 a.on_peer(kind, j, msg)
         return None
+
+    def receive_tick(self, core: AgentCore, raw: bytes, topic: str) -> str | None:
+        """The sim's tick for `core` from the wire (its serialized bytes on `topic`): sealed by the
+        sim (with a fleet key), well-formed, its cells on the map, its tick inside the window
+        around the agent's (pico_ros.intake.TickGate); else dropped and counted (the reason is
+        returned; None: it started the tick)."""
+        from pico_msgs_py import TickPose
+
+        try:
+            _, m = self.verifier.open(read_multiarray(raw), topic, SIM)
+            tp = TickPose.from_msg(m, Expect(agent=core.id, n_agents=self.n or None, shape=self.map_book.shape))
+            why = core.gate.check(tp.tick)
+        except SchemaError as e:
+            why = e.reason
+        except CDRError:
+            why = "malformed"
+        except Exception as e:  # noqa: BLE001 - a bad message never stops the agent
+            self.log(f"error reading {topic}: {e!r}")
+            why = "error"
+        self.counts.count(topic, why or ACCEPTED)
+        if why is not None:
+            core.counters[f"tick_{why}"] += 1
+            return why
+        core.gate.take(tp.tick)
+        if tp.tick <= max(core.tick, core.state_tick):  # the gate followed the sim's clock back from a forged tick
+            core.tick, core.state_tick = min(core.tick, tp.tick - 1), min(core.state_tick, tp.tick - 1)
+        self.tick(core, tp)
+        return None
+
+    def tick(self, core: AgentCore, tp) -> None:
+        """The sim's TickPose for one local agent: its tick starts (perception, AgentCore.on_tick)."""
+        now = self.clock()
+        self.run(lambda: core.on_tick(tp, now))
 
     def observation(self, core: AgentCore, obs) -> None:
         """Observations of one tick come in a burst: gather the local agents' ones and encode them

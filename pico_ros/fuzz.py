@@ -17,7 +17,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-SHARED = ("/pico/beacons", "/pico/cluster", "/pico/broadcast", "/pico/claims")  # pico_msgs_py.topics' (no rclpy here)
+SHARED = ("/pico/states", "/pico/beacons", "/pico/cluster", "/pico/broadcast", "/pico/claims")  # pico_msgs_py.topics' (no rclpy here)
 MAP = "/map"
 
 
@@ -113,9 +113,9 @@ def check_counts(results: dict, rogue_report: dict) -> list[str]:
 
 def _subscribes(proc: str, topic: str, counts: dict) -> bool:
     if proc == "sim":
-        return topic.endswith("/cmd") or topic.endswith("/intent") or topic == SHARED[1]
-    hosted = {k.split("/")[1] for k in counts.get("received", {}) if k.endswith("/obs")}
-    if topic.endswith(("/obs", "/goal")):
+        return topic.endswith("/cmd") or topic.endswith("/intent") or topic == "/pico/cluster"
+    hosted = {k.split("/")[1] for k in counts.get("received", {}) if k.endswith("/tick")}
+    if topic.endswith(("/tick", "/goal")):
         return topic.split("/")[1] in hosted
     return topic in SHARED or topic == MAP
 

@@ -63,6 +63,12 @@ class AgentConfig:
     (creating the command publisher, which the sim waits for); settle_s: extra wait after that,
     so that the peers' side of the discovery has caught up too.
     diagnostics_every: publish /diagnostics every that many ticks (0: never).
+    loss / loss_seed: each peer message the agent sends (beacon, cluster message, broadcast,
+    claim) is lost with probability `loss`, drawn from default_rng([loss_seed, id]): a lossy
+    network for robustness tests (0: none).
+    safe: enter a cell only when holding it (sim.safety.hold_one on the settled move: no
+    following, not into a late neighbour's destination nor where a silent one could be); what
+    `pico eval` does with delays; needs coordinate (the claims). `pico run` turns it on with delays.
     preset / settings: the decision settings (sim.settings): with `shield` the agent sends the
     tick's Intent (logits, priority, stuck) instead of a Command, for a sim with `shield` on;
     `coordinate` and its rules exchange claims on /pico/claims (decentralised, any sim).
@@ -80,6 +86,9 @@ class AgentConfig:
     ready_timeout_s: float = 30.0
     settle_s: float = 0.5
     diagnostics_every: int = 16
+    loss: float = 0.0
+    loss_seed: int = 0
+    safe: bool = False
     preset: str = "paper"  # the name the settings started from (reported; `settings` is what runs)
     settings: Settings = field(default_factory=Settings)
 
@@ -88,10 +97,14 @@ class AgentConfig:
             raise AgentConfigError(f"id {self.id} is not one of the {self.n_agents or '?'} agents")
         if self.n_agents < 0 or self.diagnostics_every < 0:
             raise AgentConfigError("n_agents and diagnostics_every must be >= 0")
+        if not (np.isfinite(self.loss) and 0.0 <= self.loss <= 1.0):
+            raise AgentConfigError(f"loss must be in [0, 1], got {self.loss}")
         for name in ("phase_deadline_s", "ready_timeout_s", "settle_s"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise AgentConfigError(f"{name} must be finite and >= 0, got {v}")
+        if self.safe and not self.settings.coordinate:
+            raise AgentConfigError("safe needs coordinate (it reads the claims)")
         if self.preset not in st.PRESETS:
             raise AgentConfigError(f"unknown preset {self.preset!r}; choose from {', '.join(st.PRESETS)}")
         try:
@@ -117,7 +130,11 @@ def agent_config(values: dict) -> AgentConfig:
     any single settings, which override the preset's."""
     try:
         s, name, _ = st.from_mapping(values)
-        return dataclasses.replace(coerce(AgentConfig, values, AgentConfigError), preset=name, settings=s)
+        safe = values.get("safe", False)  # checked with the settings it goes with (it needs coordinate)
+        if not isinstance(safe, bool):
+            raise AgentConfigError(f"parameter safe must be true or false, got {safe!r}")
+        cfg = coerce(AgentConfig, {k: v for k, v in values.items() if k != "safe"}, AgentConfigError)
+        return dataclasses.replace(cfg, preset=name, settings=s, safe=safe)
     except AgentConfigError:
         raise
     except ValueError as e:

@@ -5,8 +5,8 @@ It listens to the run (raw subscriptions: it keeps the latest message of each to
 tick 0 has begun, sends on every topic the sim or the agents subscribe to messages that no
 receiver may use, each counted under the drop reason every receiver must give it (`expected`):
 
-  /agv_<i>/obs, /agv_<i>/cmd (or /intent), /pico/beacons, /pico/cluster, /pico/broadcast,
-  /pico/claims: bytes that are no MultiArray and truncated messages (malformed), and the latest
+  /agv_<i>/tick, /agv_<i>/cmd (or /intent), /pico/states, /pico/beacons, /pico/cluster,
+  /pico/broadcast, /pico/claims: bytes that are no MultiArray and truncated messages (malformed), and the latest
   real message with its content made stale (tick - 1000), future (tick + 1000), out of range
   (a cell or tick of 2**40), non-finite (NaN values, action 200), from an unknown agent (n + 3),
   spoofed (another agent's id) or unchanged, each sent unsealed (no_tag), sealed with another
@@ -70,8 +70,9 @@ class Rogue:
         # topic -> (type, qos, dtype, receivers other than this node)
         self.topics: dict[str, tuple] = {}
         for i in range(n_agents):
-            self.topics[t.obs_topic(i)] = (Float32MultiArray, t.OBS_QOS, "<f4", 1)
+            self.topics[t.tick_topic(i)] = (Float32MultiArray, t.OBS_QOS, "<f4", 1)
             self.topics[self.cmd_topic(i)] = (self.cmd_type, t.COMMAND_QOS, "<f4" if intents else "u1", 1)
+        self.topics[t.STATES] = (Float32MultiArray, t.SHARED_QOS, "<f4", procs)
         self.topics[t.BEACONS] = (Float32MultiArray, t.SHARED_QOS, "<f4", procs)
         self.topics[t.CLUSTER] = (Float32MultiArray, t.SHARED_QOS, "<f4", procs + int(markers))
         self.topics[t.BROADCAST] = (Float32MultiArray, t.SHARED_QOS, "<f4", procs)
@@ -104,7 +105,7 @@ class Rogue:
         box = self.replayable[topic]
         box.append(raw)
         del box[:-8]
-        if topic.endswith("/obs"):
+        if topic.endswith("/tick"):
             try:
                 label = cdr.read_multiarray(raw).layout.dim[0].label
                 self.tick = max(self.tick, int(label.split(" tick=")[1].split(" ")[0]))
@@ -230,8 +231,8 @@ class Rogue:
         if seal == "unsealed":
             return out
         who = sender or fields.get("agent", "0")
-        if seal == "foreign":  # a sender that may not publish here: the sim on agent topics, an agent on obs
-            who = "0" if name.endswith("/obs") else ("sim" if name.startswith("/agv_") else "9999")
+        if seal == "foreign":  # a sender that may not publish here: the sim on agent topics, an agent on ticks
+            who = "0" if name.endswith("/tick") else ("sim" if name.startswith("/agv_") else "9999")
         return auth.Signer(self.key, who).seal_bytes(out, name, dtype)
 
     def _next(self, name: str, kinds: list) -> str:

@@ -1,21 +1,27 @@
 """`pico-sim`: the simulator as a ROS 2 node, a thin adapter around sim.env.BatchEnv (B = 1).
 
 Per episode it publishes the map and each agent's goal (latched); then per tick: /clock
-(tick t = t seconds of sim time), each agent's observation and pose, markers and /diagnostics;
+(tick t = t seconds of sim time), each agent's tick (pico.tick/1: its cell; the agents build
+their observations themselves, sim.observe.observe_one; the sim's own only with `publish_obs`, a
+debug topic) and pose, markers and /diagnostics;
 it collects each agent's command for that tick until all have come or `cmd_deadline_s` has
 passed (a missing command means stay, and is counted), and steps the env, so the step rules
 are sim's. With `shield` on, the agents send their intents (logits, priority, stuck) instead of
 commands and the sim chooses the joint action with the collision shield (sim/pibt.py, the same
 code as `pico eval --shield`); a missing intent means stay, as a missing command does.
 Every message received is counted once per topic by its outcome (pico_msgs_py.counts: accepted,
-or the reason it was dropped), every observation sent is counted too; no message, however
-malformed, raises out of a callback. With a fleet key (`fleet_key_file`, else the file
-$PICO_FLEET_KEY_FILE names; pico_msgs_py.auth) the sim seals its observations and accepts a
-command (or intent) for an AGV only sealed by that AGV's agent; unsealed, forged, replayed and
-foreign ones are dropped and counted, as are malformed, spoofed, stale and duplicate ones. After
-each episode the results file (if any) is rewritten with every finished episode's record: the
-fields of `pico eval`'s per-episode record, plus "episode", "paths" and a "ros" block of
-counters; the file's "topics" holds the run's message counts so far.
+or the reason it was dropped), every tick (and debug observation) sent is counted too; no
+message, however malformed, raises out of a callback. With a fleet key (`fleet_key_file`, else
+the file $PICO_FLEET_KEY_FILE names; pico_msgs_py.auth) the sim seals its ticks (and debug
+observations) and accepts a command (or intent) for an AGV only sealed by that AGV's agent;
+unsealed, forged, replayed and foreign ones are dropped and counted, as are malformed, spoofed,
+stale and duplicate ones. After each episode the results file (if any) is rewritten with every
+finished episode's record: the fields of `pico eval`'s per-episode record, plus "episode",
+"paths" and a "ros" block of counters; the file's "topics" holds the run's message counts so far.
+The records hold the physical safety metrics (VC, SW, NM) and each agent's cell `occupancy`
+(sim/occupancy.py), its times in seconds of sim time. `delay_prob` / `delay_max` make moves start
+late as `pico eval --delay-prob` does (sim/delays.py; a late agent's commands are ignored until it
+has arrived; episode k's stalls are drawn from default_rng([seed, DELAY_STREAM, k])).
 
 Parameters (ROS parameters, so `--ros-args -p name:=value` or `--params-file file.yaml`):
 see SimConfig. Instances come from `map` + `scen` (MovingAI, the same instance every episode)
@@ -34,7 +40,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pico_msgs_py import CellPose, ClusterMessage, Command, Expect, GridMap, Intent, Metrics, SchemaError, clock_msg
+from pico_msgs_py import (CellPose, ClusterMessage, Command, Expect, GridMap, Intent, Metrics, SchemaError, TickPose,
+                          clock_msg)
 from pico_msgs_py import auth
 from pico_msgs_py.agent import observation_bytes
 from pico_msgs_py.cdr import read_multiarray
@@ -43,6 +50,7 @@ from pico_msgs_py.markers import scene_markers
 from pico_ros.env import init_ros
 from pico_ros.files import write_json
 from pico_ros.params import ParamError, coerce
+from sim.delays import DelayConfig
 from sim.env import BatchEnv
 from sim.errors import InputError
 from sim.pibt import Shield, ShieldConfig
@@ -50,6 +58,7 @@ from sim.settings import Settings
 
 EXECUTORS = ("events", "single")
 DRAIN_S = 0.2  # after the last episode: messages still on their way are received and counted
+DELAY_STREAM = 7  # seeds episode k's stall schedule as default_rng([seed, DELAY_STREAM, k])
 
 
 class ConfigError(ParamError):
@@ -81,6 +90,9 @@ class SimConfig:
     shield: bool = Settings().shield
     shield_beta: float = Settings().shield_beta
     fleet_key_file: str = ""     # fleet key (pico_msgs_py.auth); empty: $PICO_FLEET_KEY_FILE, else no authentication
+    publish_obs: bool = False    # also send each agent the observation made here (/agv_<id>/obs, debug)
+    delay_prob: float = 0.0      # a move starts late with this probability per agent and tick (sim/delays.py)
+    delay_max: int = 5           # by 1..delay_max ticks
     # Bag recorders in the run (pico run --bag): before tick 0 the sim also waits until each has
     # subscribed to every topic it publishes, so a bag holds the whole run from tick 0.
     recorders: int = 0
@@ -111,6 +123,13 @@ class SimConfig:
             self.shield_config()
         except ValueError as e:
             raise ConfigError(f"shield_beta: {e}") from None
+        try:
+            self.delay_config()
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
+
+    def delay_config(self) -> DelayConfig:
+        return DelayConfig(self.delay_prob, self.delay_max)
 
     def shield_config(self) -> ShieldConfig:
         return ShieldConfig(beta=self.shield_beta)
@@ -192,7 +211,11 @@ class SimNode:
         self.pub_clock = node.create_publisher(Clock, t.CLOCK, t.CLOCK_QOS)
         self.pub_diag = node.create_publisher(DiagnosticArray, t.DIAGNOSTICS, t.DIAGNOSTICS_QOS)
         self.pub_markers = node.create_publisher(MarkerArray, t.MARKERS, t.MARKERS_QOS)
-        self.pub_obs = [node.create_publisher(Float32MultiArray, t.obs_topic(i), t.OBS_QOS) for i in range(self.n)]
+        # each agent's tick (its cell: the agents observe for themselves); the sim's own
+        # observations only on request (publish_obs, a debug topic)
+        self.pub_tick = [node.create_publisher(Float32MultiArray, t.tick_topic(i), t.OBS_QOS) for i in range(self.n)]
+        self.pub_obs = ([node.create_publisher(Float32MultiArray, t.obs_topic(i), t.OBS_QOS) for i in range(self.n)]
+                        if self.cfg.publish_obs else [])
         self.pub_pose = [node.create_publisher(PoseStamped, t.pose_topic(i), t.SENSOR_QOS) for i in range(self.n)]
         self.pub_goal = [node.create_publisher(PoseStamped, t.goal_topic(i), t.LATCHED_QOS) for i in range(self.n)]
         # The agents' answers: commands, or with the shield on their intents (the sim then chooses)
@@ -271,14 +294,16 @@ class SimNode:
             self.executor.spin_once(timeout_sec=min(left, 0.05))
 
     def wait_for_agents(self) -> list[int]:
-        """Wait until every agent's obs and cmd topics are matched (and the recorders, if any, have
+        """Wait until every agent's tick and cmd topics are matched (and the recorders, if any, have
         subscribed to all the sim's topics); return the ids still missing."""
         end = time.monotonic() + self.cfg.start_timeout_s
         rec = self.cfg.recorders
         others = [self.pub_clock, self.pub_diag, self.pub_markers, *self.pub_pose, *self.pub_goal]
         while True:
-            missing = [i for i in range(self.n) if self.pub_obs[i].get_subscription_count() < 1 + rec
-                       or self.sub_cmd[i].get_publisher_count() == 0]
+            # (an agent fed with the sim's own observations, publish_obs, counts as connected too)
+            missing = [i for i in range(self.n) if self.sub_cmd[i].get_publisher_count() == 0
+                       or (self.pub_tick[i].get_subscription_count() < 1 + rec
+                           and not (self.pub_obs and self.pub_obs[i].get_subscription_count() >= 1 + rec))]
             recorded = all(p.get_subscription_count() >= rec for p in others)
             if (not missing and recorded) or time.monotonic() >= end or self.stop_requested:
                 if not recorded:
@@ -316,7 +341,9 @@ class SimNode:
 
     def _run_episode(self, inst) -> dict:
         cfg = self.cfg
-        env = BatchEnv([inst], rules=cfg.rules, max_steps=cfg.max_steps, fov=cfg.fov)
+        # The episode's own stall stream (sim.delays), and the trajectory for the safety metrics.
+        env = BatchEnv([inst], rules=cfg.rules, max_steps=cfg.max_steps, fov=cfg.fov, delays=cfg.delay_config(),
+                       delay_rngs=[np.random.default_rng([cfg.seed, DELAY_STREAM, self.episode])], trace=True)
         gmap = GridMap(inst.grid, cfg.resolution, self.tick)
         self.frame = gmap.frame
         self.pub_map.publish(gmap.to_msg())
@@ -350,6 +377,9 @@ class SimNode:
             if rest > 0:
                 self._spin(rest)
         rec = env.records()[0]
+        # occupancy in seconds of sim time (/clock: tick t = t s), not ticks of the episode
+        rec["occupancy"] = [[[x, y, t0 + start_tick, t1 + start_tick] for x, y, t0, t1 in held]
+                            for held in rec["occupancy"]]
         rec.update(episode=self.episode, rules=cfg.rules, max_steps=cfg.max_steps, n_agents=self.n,
                    complete=bool(env.done[0]))
         if cfg.record_paths:
@@ -366,14 +396,23 @@ class SimNode:
         return rec
 
     def _publish_state(self, env) -> None:
-        """/clock, then the observations (so the agents start at once: the poses and markers are
+        """/clock, then each agent's tick (so the agents start at once: the poses and markers are
         built while they work), then poses and markers."""
         self.pub_clock.publish(clock_msg(self.tick))
         pos = env.pos[0]
         if not env.done[0]:  # the final state is shown, not acted on
-            obs, goal_vec = env.observe()
             self.pending[:] = -1
             self.collecting = True
+            busy, dest = env.busy[0].tolist(), env.dest[0].tolist()  # late moves (sim.delays)
+            ticks = [TickPose(i, self.episode, self.tick, r, c, int(busy[i]), *dest[i]).to_bytes()
+                     for i, (r, c) in enumerate(pos.tolist())]
+            if self.signer is not None:
+                ticks = [self.signer.seal_bytes(m, self.topics.tick_topic(i)) for i, m in enumerate(ticks)]
+            for i, (pub, msg) in enumerate(zip(self.pub_tick, ticks)):
+                pub.publish(msg)
+                self.counts.add_sent(self.topics.tick_topic(i))
+        if not env.done[0] and self.pub_obs:
+            obs, goal_vec = env.observe()
             # Serialized in one go from the env's arrays (valid by construction, so not re-checked
             # field by field as Observation() would): the sim sends n x 487 floats every tick.
             values = np.concatenate([goal_vec[0], obs[0].reshape(self.n, -1)], axis=1).astype("<f4")
@@ -418,8 +457,9 @@ class SimNode:
         }
         message = f"episode {self.episode} step {env.t}"
         if final is not None:
-            # every field of the episode's record (sim.metrics.FIELDS): `pico replay --bag` reads them
-            values.update({k: final[k] for k in ("SR", "MS", "CR", "SOC", "OOB", "moves") if k in final})
+            # every field of the episode's record (sim.metrics.FIELDS, SAFETY_FIELDS): `pico replay --bag` reads them
+            values.update({k: final[k] for k in ("SR", "MS", "CR", "SOC", "OOB", "moves", "VC", "SW", "NM")
+                           if k in final})
             values["done"] = 1
             values.update(self.counts.metric_values())  # every topic's counts so far
             message = f"episode {self.episode} finished: SR={final['SR']:.0f} MS={final['MS']}"

@@ -2,13 +2,14 @@
 from __future__ import annotations
 
 import models.benchmark
+import models.lifelong_bench
 import pico_ros.benchmark
 import pico_ros.fuzz
 import sim.benchmarks.lacam
 import sim.benchmarks.odrmstar
 import sim.benchmarks.sim
 
-HELP = "benchmarks: sim | odrmstar | lacam | model | ros | fuzz"
+HELP = "benchmarks: sim | odrmstar | lacam | model | lifelong | ros | fuzz"
 # target -> its module: `add_arguments(parser)`, `run_benchmark(args)` (light to import: heavy
 # imports wait for the run)
 TARGETS = {
@@ -16,6 +17,7 @@ TARGETS = {
     "odrmstar": sim.benchmarks.odrmstar,
     "lacam": sim.benchmarks.lacam,
     "model": models.benchmark,
+    "lifelong": models.lifelong_bench,
     "ros": pico_ros.benchmark,
     "fuzz": pico_ros.fuzz,
 }

@@ -22,6 +22,7 @@ MCAP of the whole run (`pico replay --bag DIR` prints the run's table from it).
 """
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import math
@@ -60,6 +61,15 @@ def add_arguments(p):
     settings.add_arguments(p)  # --preset NAME (default fleet) and the single settings that override it
     p.add_argument("--cmd-deadline", type=float, default=1.0, help="sim: seconds to wait for the commands of a tick")
     p.add_argument("--phase-deadline", type=float, default=0.3, help="agents: seconds a protocol phase waits for peers")
+    p.add_argument("--delay-prob", type=float, default=0.0, metavar="P",
+                   help="sim: a move starts late with probability P per agent and tick, as in pico eval (sim/delays.py)")
+    p.add_argument("--delay-max", type=int, default=5, metavar="K", help="sim: a late move waits 1..K ticks (default 5)")
+    p.add_argument("--safe", action=argparse.BooleanOptionalAction, default=None,
+                   help="agents: enter a cell only when holding it, as pico eval --safe (sim/safety.py; needs "
+                        "--coordinate, as the default preset has; default: on with --delay-prob, off without)")
+    p.add_argument("--loss", type=float, default=0.0, metavar="P",
+                   help="agents: each peer message (beacon, cluster message, broadcast, claim) is lost with "
+                        "probability P, seeded per agent (0: none)")
     p.add_argument("--timeout", type=float, default=0.0, help="stop the run after this many seconds (0: none)")
     p.add_argument("--bag", default="", help="record every topic of the run into this new folder: a rosbag2 "
                                             "bag in MCAP (ros2 bag info/play, Foxglove; pico replay --bag)")
@@ -163,6 +173,9 @@ def results_json(sim_out: dict, inst, map_path: Path, agent_stats: list[dict], w
                 "unstick_moves": sum(rep.get("unstick_moves", 0) for rep in agents.values()),
                 "shield_beta": cfg.get("shield_beta") if cfg.get("shield") else None,  # None: no shield
                 "claims_dropped": sum(rep.get("claims_dropped", 0) for rep in agents.values()),
+                "lost_peer_messages": sum(rep.get("lost", 0) for rep in agents.values()),  # --loss
+                "held_moves": sum(rep.get("held", 0) + rep.get("held_for_silent", 0) for rep in agents.values()),
+                "delay_prob": cfg.get("delay_prob", 0.0), "delay_max": cfg.get("delay_max", 5),
                 "agents": dict(sorted(agents.items(), key=lambda kv: int(kv[0]))),
                 # every topic's received (accepted / own / dropped by reason) and sent counts, per process
                 "topics": {"sim": sim_out.get("topics", {}),
@@ -190,6 +203,10 @@ class Job:
     timeout: float = 0.0  # stop after this many seconds (0: none)
     start_timeout: float = 120.0
     authenticate: bool = True  # a fresh fleet key for the run, handed to the children (pico_msgs_py.auth)
+    delay_prob: float = 0.0  # the sim's late moves (sim/delays.py)
+    delay_max: int = 5
+    loss: float = 0.0  # each peer message lost with this probability (AgentConfig.loss)
+    safe: bool = False  # the agents enter only cells they hold (AgentConfig.safe)
     bag: str = ""          # record the run into this rosbag2 folder (pico_ros.recorder); "": none
     bag_data: dict = field(default_factory=dict)  # the bag's custom_data
 
@@ -223,7 +240,8 @@ def agent_config(job: Job):
     from pico_ros.params import AgentConfig
 
     return AgentConfig(n_agents=job.n_agents, model=str(job.model), rounds_per_step=int(job.rounds_per_step),
-                       phase_deadline_s=float(job.phase_deadline), preset=job.preset, settings=job.settings)
+                       phase_deadline_s=float(job.phase_deadline), preset=job.preset, settings=job.settings,
+                       loss=float(job.loss), safe=bool(job.safe))
 
 
 def agent_params(job: Job) -> dict:
@@ -250,7 +268,8 @@ def sim_argv(job: Job) -> list[str]:
             "-p", f"map:={job.map_path}", "-p", f"scen:={job.scen_path}", "-p", f"agents:={job.n_agents}",
             "-p", f"episodes:={job.episodes}", "-p", f"max_steps:={job.max_steps}",
             "-p", f"results:={job.log_dir / 'sim.json'}", "-p", f"cmd_deadline_s:={float(job.cmd_deadline)}",
-            "-p", f"start_timeout_s:={float(job.start_timeout)}", "-p", f"recorders:={1 if job.bag else 0}"] + (
+            "-p", f"start_timeout_s:={float(job.start_timeout)}", "-p", f"recorders:={1 if job.bag else 0}",
+            "-p", f"delay_prob:={float(job.delay_prob)}", "-p", f"delay_max:={int(job.delay_max)}"] + (
         ["-p", "shield:=true", "-p", f"shield_beta:={float(job.settings.shield_beta)}"] if job.settings.shield else [])
 
 
@@ -407,13 +426,15 @@ def check_sim_params(job: Job) -> None:
     coerce(SimConfig, {"map": str(job.map_path), "scen": str(job.scen_path), "agents": job.n_agents,
                        "episodes": job.episodes, "max_steps": job.max_steps, "cmd_deadline_s": job.cmd_deadline,
                        "start_timeout_s": job.start_timeout, "shield": job.settings.shield,
-                       "shield_beta": job.settings.shield_beta}, ConfigError)
+                       "shield_beta": job.settings.shield_beta, "delay_prob": float(job.delay_prob),
+                       "delay_max": int(job.delay_max)}, ConfigError)
 
 
 def prepare(args):
     """(instance, Job, preset, overrides) from the command line; every input problem raises
     InputError (one line)."""
     from sim import settings
+    from sim.delays import DelayConfig
     from sim.errors import InputError
     from sim.movingai import load_instance
 
@@ -437,8 +458,11 @@ def prepare(args):
                   model, Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-run-")),
                   episodes=args.episodes, max_steps=args.max_steps, rounds_per_step=args.rounds_per_step,
                   settings=chosen, preset=preset, cmd_deadline=args.cmd_deadline,
-                  phase_deadline=args.phase_deadline, timeout=args.timeout, bag=args.bag)
+                  phase_deadline=args.phase_deadline, timeout=args.timeout, bag=args.bag,
+                  delay_prob=args.delay_prob, delay_max=args.delay_max, loss=args.loss,
+                  safe=args.delay_prob > 0 if args.safe is None else args.safe)
         agent_config(job)
+        DelayConfig(args.delay_prob, args.delay_max)
     except InputError:
         raise
     except ValueError as e:

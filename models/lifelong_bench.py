@@ -1,0 +1,84 @@
+"""`pico bench lifelong`: agent-steps per second of `pico eval --lifelong` at 100 to 1000 agents.
+
+The LoRR 2024 warehouse_small instance (33x57, its r2_1000 starts: the first N, its task file and
+the start kit's greedy assigner), one thread, for each planner: the learned one with the fleet
+preset and lifelong PIBT, and for the learned one a split of the wall time over the
+pipeline's parts with --parts (cProfile's cumulative times: observation, the policy step (the
+network, CBRP and coordination inside it), CBRP, coordination, the step rules, task assignment). The issue's target: 400 agents for 1000 steps in <= 10 minutes. The headline is CPU time of this
+process (time.process_time), which a machine shared with other jobs does not inflate; wall beside it.
+"""
+from __future__ import annotations
+
+import cProfile
+import pstats
+import time
+
+import numpy as np
+
+PARTS = {  # label -> (file suffix, function) whose cumulative time is reported
+    "observe": ("sim/observe.py", "observe"),
+    "cbrp elect": ("models/cbrp.py", "elect"),
+    "cbrp route": ("models/cbrp.py", "route"),
+    "coordinate": ("sim/coordinate.py", "resolve"),
+    "rules": ("sim/rules.py", "step"),
+    "tasks": ("sim/lifelong.py", "_refill_and_assign"),
+}
+
+
+def add_arguments(p):
+    p.add_argument("--agents", type=int, nargs="+", default=[100, 400, 1000])
+    p.add_argument("--steps", type=int, default=50, help="steps per run (after the reset)")
+    p.add_argument("--planner", nargs="+", default=["pico", "pibt"], help="pico (fleet settings) and/or pibt")
+    p.add_argument("--model", default=None)
+    p.add_argument("--instance", default=None, help="LoRR .json (default: warehouse_small_r2_1000)")
+    p.add_argument("--parts", action="store_true",
+                   help="pico: run again under cProfile and print where the time goes (cumulative s)")
+
+
+def _parts(prof: cProfile.Profile, total: float) -> dict[str, float]:
+    """Cumulative seconds of each part, and the rest (the network and the numpy glue: cProfile's
+    cumulative times of callers of torch's inference_mode are unreliable, so it is not asked)."""
+    stats = pstats.Stats(prof).stats
+    out = {label: sum(v[3] for (f, _, name), v in stats.items() if f.endswith(suffix) and name == fn)
+           for label, (suffix, fn) in PARTS.items()}
+    out["rest (network, glue)"] = total - sum(out.values())
+    return out
+
+
+def run_benchmark(args) -> int:
+    import torch
+
+    from sim.lifelong import lorr_env
+    from sim.paths import shared_dir
+    from sim.registry import make_planner
+
+    torch.set_num_threads(1)
+    inst = args.instance or str(shared_dir() / "benchmarks" / "lorr2024" / "warehouse.domain" /
+                                "warehouse_small_r2_1000.json")
+    print(f"lifelong, {inst}, {args.steps} steps, 1 thread")
+    print(f"{'planner':<8}{'agents':>7}{'cpu ms/step':>12}{'agent-steps/cpu-s':>19}{'wall ms/step':>14}  parts (s)")
+    for name in args.planner:
+        opts = {"preset": "fleet", "model": args.model} if name == "pico" else {}
+        planner = make_planner(name, opts)
+        for n in args.agents:
+            env = lorr_env(inst, args.steps, n)
+            rng = np.random.default_rng(0)
+            planner.reset(env, rng)
+            t0, c0 = time.perf_counter(), time.process_time()
+            while not env.done.all():
+                env.step(planner.act(env, rng))
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            parts = ""
+            if args.parts and name == "pico":
+                env = lorr_env(inst, args.steps, n)
+                planner.reset(env, rng)
+                prof = cProfile.Profile(time.process_time)  # (CPU seconds, as the headline)
+                p0 = time.process_time()
+                prof.enable()
+                while not env.done.all():
+                    env.step(planner.act(env, rng))
+                prof.disable()
+                parts = "  ".join(f"{k} {v:.2f}" for k, v in _parts(prof, time.process_time() - p0).items())
+            print(f"{name:<8}{n:>7}{1000 * cpu / env.t:>12.1f}{n * env.t / cpu:>19.0f}{1000 * wall / env.t:>14.1f}  "
+                  f"{parts}", flush=True)
+    return 0
