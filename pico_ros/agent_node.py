@@ -108,40 +108,6 @@ class AgentNode:
         """The sim's tick (pico.tick/1): checked, counted and started by PeerBus.receive_tick."""
         self.router.receive_tick(self.core, raw, self.tick_topic)
 
-    def _count_goal(self, why) -> None:
-        self.router.counts.count(self.goal_topic, why or "accepted")
-        if why is not None:
-            self.core.counters[f"goal_{why}"] += 1
-
-    def _on_tick(self, raw: bytes) -> None:
-        """The sim's tick (pico.tick/1): sealed by the sim (with a fleet key), well-formed, its cells
-        on the map, its tick inside the window around ours (pico_ros.intake.TickGate); else dropped
-        and counted."""
-        from pico_msgs_py import Expect, SchemaError, TickPose
-        from pico_msgs_py.cdr import CDRError, read_multiarray
-
-        core, router = self.core, self.router
-        try:
-            _, m = router.verifier.open(read_multiarray(raw), self.tick_topic, SIM)
-            tp = TickPose.from_msg(m, Expect(agent=self.cfg.id, n_agents=self.cfg.n_agents or None,
-                                             shape=router.map_book.shape))
-            why = core.gate.check(tp.tick)
-        except SchemaError as e:
-            why = e.reason
-        except CDRError:
-            why = "malformed"
-        except Exception as e:  # noqa: BLE001 - a bad message never stops the agent
-            router.log(f"error reading {self.tick_topic}: {e!r}")
-            why = "error"
-        router.counts.count(self.tick_topic, why or "accepted")
-        if why is not None:
-            core.counters[f"tick_{why}"] += 1
-            return
-        core.gate.take(tp.tick)
-        if tp.tick <= max(core.tick, core.state_tick):  # the gate followed the sim's clock back from a forged tick
-            core.tick, core.state_tick = min(core.tick, tp.tick - 1), min(core.state_tick, tp.tick - 1)
-        router.tick(core, tp)
-
     def publish(self, kind: str, msg) -> bool:
         """msg: a message, or its serialized bytes."""
         if kind == "cmd":

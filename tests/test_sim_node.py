@@ -124,17 +124,26 @@ def test_commands_are_authenticated_and_every_message_counted(ros_context, tmp_p
         assert sim.counts.as_dict()["received"] == {"/agv_0/cmd": {"accepted": 1, "own": 0, "dropped": {
             "bad_tag": 1, "duplicate": 1, "foreign_sender": 1, "malformed": 1, "no_tag": 1, "replay": 1}}}
         assert sum(sim.dropped.values()) == 6
-        # the sim's observations go out sealed by "sim"
-        from pico_msgs_py import GridFrame
+        # the sim's ticks (and its debug observations) go out sealed by "sim", each counted sent
+        from pico_msgs_py import GridFrame, TickPose
         from sim.env import BatchEnv
 
         sim.frame = GridFrame(5, 5)
-        sent = []
+        sent, ticks = [], []
         sim.pub_obs = [type("P", (), {"publish": lambda self, m: sent.append(m)})() for _ in range(2)]
-        sim._publish_state(BatchEnv([sim.instances[0]], max_steps=4))
+        sim.pub_tick = [type("P", (), {"publish": lambda self, m: ticks.append(m)})() for _ in range(2)]
+        env = BatchEnv([sim.instances[0]], max_steps=4)
+        sim._publish_state(env)
         ver = auth.Verifier(key)
         assert [ver.open(read_multiarray(m), f"/agv_{i}/obs", {"sim"})[0] for i, m in enumerate(sent)] == ["sim", "sim"]
-        assert sim.counts.sent == {"/agv_0/obs": 1, "/agv_1/obs": 1}
+        opened = [ver.open(read_multiarray(m), f"/agv_{i}/tick", {"sim"}) for i, m in enumerate(ticks)]
+        assert [who for who, _ in opened] == ["sim", "sim"]
+        assert [(tp.agent, tp.tick, (tp.row, tp.col)) for tp in (TickPose.from_msg(m) for _, m in opened)] == [
+            (i, 3, tuple(env.pos[0, i].tolist())) for i in range(2)]
+        with pytest.raises(auth.AuthError) as e:  # each tick once
+            ver.open(read_multiarray(ticks[0]), "/agv_0/tick", {"sim"})
+        assert e.value.reason == "replay"
+        assert sim.counts.sent == {"/agv_0/obs": 1, "/agv_1/obs": 1, "/agv_0/tick": 1, "/agv_1/tick": 1}
     finally:
         sim.destroy()
 
