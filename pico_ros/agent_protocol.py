@@ -3,10 +3,10 @@ what the agents of one process share (PeerBus: per-tick buffers of peer messages
 batched act()). The rclpy side is pico_ros.agent_node (one AGV's node), pico_ros.peer_router (the
 process's shared subscriptions) and pico_ros.agent_host (the process).
 
-Each AGV is an rclpy node `pico_agent` in namespace /agv_<id>: it subscribes to its observation
-and goal (/agv_<id>/obs, /agv_<id>/goal) and publishes its command (/agv_<id>/cmd); beacons,
-cluster messages and broadcasts go over the three shared topics (/pico/beacons, /pico/cluster,
-/pico/broadcast; pico_msgs_py.topics says why shared). A process runs one or many agent nodes
+Each AGV is an rclpy node `pico_agent` in namespace /agv_<id>: it subscribes to its tick and
+goal (/agv_<id>/tick, /agv_<id>/goal) and publishes its command (/agv_<id>/cmd); states, beacons,
+cluster messages and broadcasts go over the shared topics (/pico/states, /pico/beacons,
+/pico/cluster, /pico/broadcast; pico_msgs_py.topics says why shared). A process runs one or many agent nodes
 (pico_ros.agent_host); the process's PeerBus (on the wire: pico_ros.peer_router, one subscription
 per shared topic) parses every peer message once, keeps it in a per-tick buffer and pokes the
 local agents.
