@@ -222,3 +222,33 @@ def test_sealed_perception_equals_batched_and_forged_ticks_and_states_are_counte
     assert after["accepted"] == before["accepted"] and after["own"] == before["own"]
     assert after["dropped"] == want_drops
     assert all(c.known.get(1, ((st.row, st.col),))[0] == (st.row, st.col) for c in cores.values() if c.id != 1)
+
+
+def test_a_forged_tick_in_the_window_cannot_silence_the_agent(model):
+    """An insider's tick 50 (sealed by the sim's key, inside the window) is taken; the sim's real
+    ticks after it are stale, until three in a row bring the agent back to the sim's clock
+    (pico_ros.intake.TickGate), where it perceives and commands again."""
+    from pico_msgs_py import TickPose
+
+    inst = random_instance(5, side=9, n=1, density=0.1)
+    cfg = AgentConfig(n_agents=1)
+    wire, cores = sealed_fleet(model, cfg, [[0]], Clock())
+    bus, core = wire["buses"][0], cores[0]
+    bus.add_map(0, inst.grid)
+    core.on_goal(*inst.goals[0], tick=0)
+    sim, topic = auth.Signer(KEY, auth.SIM), "/agv_0/tick"
+    r, c = inst.starts[0].tolist()
+
+    def tick(t):
+        wire["commands"].clear()
+        why = bus.receive_tick(core, sim.seal_bytes(TickPose(0, 0, t, r, c).to_bytes(), topic), topic)
+        deliver(wire)
+        return why, (wire["commands"][0].tick if 0 in wire["commands"] else None)
+
+    assert [tick(t) for t in range(3)] == [(None, 0), (None, 1), (None, 2)]
+    assert tick(50) == (None, 50)                                       # the forgery, inside the window
+    assert [tick(t) for t in (3, 4)] == [("stale", None), ("stale", None)]
+    assert tick(5) == (None, 5)                                         # third in a row: resynchronised
+    assert tick(6) == (None, 6)
+    assert core.gate.resyncs == 1 and core.counters["tick_stale"] == 2
+    assert bus.counts.as_dict()["received"][topic] == {"accepted": 6, "own": 0, "dropped": {"stale": 2}}
