@@ -36,6 +36,9 @@ def _qos(depth: int, reliable: bool = True, latched: bool = False) -> QoSProfile
 SHARED_DEPTH = 128
 
 LATCHED_QOS = _qos(1, latched=True)            # /map, /agv_<id>/goal
+# The agents read them with a deeper queue: a burst (another participant's messages on the same
+# topic) then does not push the episode's real map or goal out before it is read.
+LATCHED_READER_QOS = _qos(8, latched=True)
 SENSOR_QOS = _qos(5, reliable=False)           # /agv_<id>/pose
 OBS_QOS = _qos(10)                             # /agv_<id>/obs (debug), /agv_<id>/tick
 COMMAND_QOS = _qos(10)                         # /agv_<id>/cmd, /agv_<id>/intent
@@ -44,45 +47,9 @@ CLOCK_QOS = _qos(1)                            # /clock (rclpy's time source rea
 DIAGNOSTICS_QOS = _qos(10)                     # /diagnostics
 MARKERS_QOS = _qos(10)                         # /pico/markers (RViz subscribes reliable)
 
-MAP = "/map"
-CLOCK = "/clock"
-DIAGNOSTICS = "/diagnostics"
-MARKERS = "/pico/markers"
-BEACONS = "/pico/beacons"
-STATES = "/pico/states"
-CLUSTER = "/pico/cluster"
-BROADCAST = "/pico/broadcast"
-CLAIMS = "/pico/claims"
-
-SIM_NODE = "pico_sim"
-
-
-def agent_namespace(agent: int) -> str:
-    return f"/agv_{int(agent)}"
-
-
-def obs_topic(agent: int) -> str:
-    return f"{agent_namespace(agent)}/obs"
-
-
-def tick_topic(agent: int) -> str:
-    return f"{agent_namespace(agent)}/tick"
-
-
-def pose_topic(agent: int) -> str:
-    return f"{agent_namespace(agent)}/pose"
-
-
-def goal_topic(agent: int) -> str:
-    return f"{agent_namespace(agent)}/goal"
-
-
-def cmd_topic(agent: int) -> str:
-    return f"{agent_namespace(agent)}/cmd"
-
-
-def intent_topic(agent: int) -> str:
-    return f"{agent_namespace(agent)}/intent"
+from .names import (BEACONS, BROADCAST, CLAIMS, CLOCK, CLUSTER, DIAGNOSTICS, MAP, MARKERS, SIM_NODE,  # noqa: F401
+                    STATES, agent_namespace, cmd_topic, goal_topic, intent_topic, obs_topic, pose_topic,
+                    tick_topic)
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,8 @@ from __future__ import annotations
 from pico_ros.agent_protocol import AgentCore
 from pico_ros.params import AgentConfig, agent_parameters
 
+MAX_PENDING_GOALS = 8
+
 
 class AgentNode:
     """The rclpy side of one AGV: namespace /agv_<id>, its topics, its AgentCore."""
@@ -40,12 +42,13 @@ class AgentNode:
         if cfg.settings.coordinate:
             self.pub["claim"] = self.node.create_publisher(Float32MultiArray, t.CLAIMS, t.SHARED_QOS)
         self.pub_cmd = None  # created once the peers are discovered (the sim waits for it)
-        self.goal_msg, self.goal_fresh = None, False
-        # raw: read with pico_msgs_py.cdr, ~30 us faster than a rosidl message (64 a tick)
-        # The tick's cell (pico.tick/1): the agent observes itself, from /map, its goal and the
-        # neighbours' states (AgentCore.on_tick).
-        self.node.create_subscription(Float32MultiArray, t.tick_topic(cfg.id), self._on_tick, t.OBS_QOS, raw=True)
-        self.node.create_subscription(PoseStamped, t.goal_topic(cfg.id), self._on_goal, t.LATCHED_QOS)
+        self.goals: list = []  # goals received before the map's frame, read once it is known
+        self.tick_topic, self.goal_topic = t.tick_topic(cfg.id), t.goal_topic(cfg.id)
+        # raw: read with pico_msgs_py.cdr, ~30 us faster than a rosidl message (64 a tick); and bytes
+        # that are no message are counted too. The tick's cell (pico.tick/1): the agent observes
+        # itself, from /map, its goal and the neighbours' states (AgentCore.on_tick).
+        self.node.create_subscription(Float32MultiArray, self.tick_topic, self._on_tick, t.OBS_QOS, raw=True)
+        self.node.create_subscription(PoseStamped, self.goal_topic, self._on_goal, t.LATCHED_READER_QOS, raw=True)
 
     def make_ready(self) -> None:
         from std_msgs.msg import Float32MultiArray, UInt8MultiArray
@@ -58,42 +61,52 @@ class AgentNode:
             else:
                 self.pub_cmd = self.node.create_publisher(UInt8MultiArray, t.cmd_topic(self.cfg.id), t.COMMAND_QOS)
 
-    def _on_goal(self, msg) -> None:
-        self.goal_msg, self.goal_fresh = msg, True
-        self._read_goal()  # now, if the map's frame is known (else when the map or next observation comes)
+    def _on_goal(self, raw: bytes) -> None:
+        from geometry_msgs.msg import PoseStamped
+        from rclpy.serialization import deserialize_message
 
-    def _on_tick(self, raw: bytes) -> None:
-        from pico_msgs_py import Expect, SchemaError, TickPose
-        from pico_msgs_py.cdr import CDRError, read_multiarray
+        try:
+            msg = deserialize_message(raw, PoseStamped)
+        except Exception:  # noqa: BLE001 - bytes that are no PoseStamped
+            self._count_goal("malformed")
+            return
+        self.goals.append(msg)
+        del self.goals[:-MAX_PENDING_GOALS]  # (a flood before the map: the newest few are kept)
+        self.read_pending_goals()  # now, if the map's frame is known (else when the map comes)
+
+    def read_pending_goals(self) -> None:
+        if self.router.frame is None:
+            return
+        goals, self.goals = self.goals, []
+        for msg in goals:
+            self._read_goal(msg)
+
+    def _read_goal(self, msg) -> None:
+        from pico_msgs_py import CellPose, SchemaError
+        from pico_ros.intake import goal_outcome
 
         core = self.core
         try:
-            tp = TickPose.from_msg(read_multiarray(raw), Expect(agent=self.cfg.id, n_agents=self.cfg.n_agents or None))
+            g = CellPose.from_msg(msg, self.router.frame)
+            held = core.held_goal_stamp()
+            why = goal_outcome(g.tick, held, core.tick)
         except SchemaError as e:
-            core.counters[f"tick_{e.reason}"] += 1
-            return
-        except CDRError:
-            core.counters["tick_malformed"] += 1
-            return
-        except Exception:  # noqa: BLE001 - a bad message never stops the agent
-            core.counters["tick_error"] += 1
-            return
-        if self.goal_fresh or tp.episode != core.episode:
-            self._read_goal()
-        self.router.tick(core, tp)
+            why = e.reason
+        except Exception as e:  # noqa: BLE001 - a bad message never stops the agent
+            self.router.log(f"error reading {self.goal_topic}: {e!r}")
+            why = "error"
+        self._count_goal(why)
+        if why is None:
+            core.on_goal(g.row, g.col, g.tick)
 
-    def _read_goal(self) -> None:
-        from pico_msgs_py import CellPose, SchemaError
+    def _count_goal(self, why) -> None:
+        self.router.counts.count(self.goal_topic, why or "accepted")
+        if why is not None:
+            self.core.counters[f"goal_{why}"] += 1
 
-        if self.goal_msg is None or self.router.frame is None:
-            return  # (still fresh: read again with the next observation)
-        self.goal_fresh = False
-        try:
-            g = CellPose.from_msg(self.goal_msg, self.router.frame)
-        except SchemaError as e:
-            self.core.counters[f"goal_{e.reason}"] += 1
-            return
-        self.core.on_goal(g.row, g.col, g.tick)
+    def _on_tick(self, raw: bytes) -> None:
+        """The sim's tick (pico.tick/1): checked, counted and started by PeerBus.receive_tick."""
+        self.router.receive_tick(self.core, raw, self.tick_topic)
 
     def publish(self, kind: str, msg) -> bool:
         """msg: a message, or its serialized bytes."""

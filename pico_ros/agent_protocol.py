@@ -3,10 +3,10 @@ what the agents of one process share (PeerBus: per-tick buffers of peer messages
 batched act()). The rclpy side is pico_ros.agent_node (one AGV's node), pico_ros.peer_router (the
 process's shared subscriptions) and pico_ros.agent_host (the process).
 
-Each AGV is an rclpy node `pico_agent` in namespace /agv_<id>: it subscribes to its observation
-and goal (/agv_<id>/obs, /agv_<id>/goal) and publishes its command (/agv_<id>/cmd); beacons,
-cluster messages and broadcasts go over the three shared topics (/pico/beacons, /pico/cluster,
-/pico/broadcast; pico_msgs_py.topics says why shared). A process runs one or many agent nodes
+Each AGV is an rclpy node `pico_agent` in namespace /agv_<id>: it subscribes to its tick and
+goal (/agv_<id>/tick, /agv_<id>/goal) and publishes its command (/agv_<id>/cmd); states, beacons,
+cluster messages and broadcasts go over the shared topics (/pico/states, /pico/beacons,
+/pico/cluster, /pico/broadcast; pico_msgs_py.topics says why shared). A process runs one or many agent nodes
 (pico_ros.agent_host); the process's PeerBus (on the wire: pico_ros.peer_router, one subscription
 per shared topic) parses every peer message once, keeps it in a per-tick buffer and pokes the
 local agents.
@@ -97,7 +97,11 @@ from models.cbrp import ROLE_NAMES
 from models.cbrp import Beacon as CBRPBeacon
 from pico_msgs_py import (Beacon, Broadcast, Claim, ClusterMessage, Command, Expect, Intent, Observation, SchemaError,
                           State)
+from pico_msgs_py import auth, names
 from pico_msgs_py.cdr import CDRError, read_multiarray
+from pico_msgs_py.counts import ACCEPTED, OWN, TopicCounts
+from pico_msgs_py.errors import SpoofError
+from pico_ros.intake import TICK_WINDOW, MapBook, TickGate, goal_outcome
 from pico_ros.params import AgentConfig
 from sim.actions import DELTAS
 from sim.observe import AGENTS, observe_one
@@ -154,6 +158,7 @@ class AgentCore:
         self._goal: tuple[tuple[int, int], int | None] | None = None  # (cell, tick stamped)
         self.episode_floor = -1  # the last tick seen before the current episode
         self.silent: set = set()
+        self.gate = TickGate()  # the observations' ticks (pico_ros.intake)
         self.counters: Counter = Counter()
         self.latency = {k: deque(maxlen=LATENCY_WINDOW) for k in PHASES}
         self.last_action: int | None = None
@@ -174,6 +179,9 @@ class AgentCore:
             self.policy.set_goal(self.goal)  # late for the running episode (not the next one's)
         if self.phase in (INPUTS, STATE):
             self.bus.wake_waiting()
+
+    def held_goal_stamp(self) -> int | None:
+        return None if self._goal is None else self._goal[1]
 
     @property
     def goal(self) -> tuple[int, int] | None:
@@ -613,6 +621,7 @@ class AgentCore:
         return out
 
 
+SIM = frozenset((auth.SIM,))  # the only sender of ticks and observations (pico_msgs_py.auth)
 MAX_BUFFERED_TICKS = 4   # ticks a process keeps (the current ones and a little ahead)
 OBS_GATHER_S = 0.005     # wait at most this long for the rest of a tick's observations
 
@@ -629,13 +638,20 @@ class PeerBus:
     SCHEMAS = {"state": State, "beacon": Beacon, "cluster": ClusterMessage, "cast": Broadcast, "claim": Claim}
     KINDS = {State: "state", Beacon: "beacon", ClusterMessage: "cluster", Broadcast: "cast", Claim: "claim",
              Command: "cmd", Intent: "cmd"}
+    TOPICS = {"state": names.STATES, "beacon": names.BEACONS, "cluster": names.CLUSTER, "cast": names.BROADCAST,
+              "claim": names.CLAIMS}
 
-    def __init__(self, cfg: AgentConfig, message_size: int, publish, batcher=None):
+    def __init__(self, cfg: AgentConfig, message_size: int, publish, batcher=None, key: bytes | None = None):
+        """key: the fleet key (pico_msgs_py.auth): our messages go out sealed, and only sealed ones
+        from a fleet member are taken (None: no authentication)."""
         self.n, self.rounds, self.publish = cfg.n_agents, cfg.rounds_per_step, publish
+        self.counts = TopicCounts()  # every message received, by topic and outcome; every one sent
+        self.key, self.verifier, self.signers = key, auth.Verifier(key), {}
+        self.fleet = auth.Fleet(self.n)
+        self.map_book = MapBook()
         self.radius = cfg.fov // 2
         self.agents: dict[int, AgentCore] = {}
         self.buffers: dict[int, TickBuffer] = {}
-        self.maps: dict[int, np.ndarray] = {}  # tick published -> obstacle grid (goal_bias)
         self.echo: dict[int, Counter] = {}  # tick -> fingerprints of our publications, awaiting their echo
         self.dropped: Counter = Counter()
         self.expect = {k: Expect(n_agents=self.n or None, dim=None if k == "beacon" else message_size)
@@ -657,12 +673,17 @@ class PeerBus:
             self._loss_rngs[core.id] = np.random.default_rng([self.loss_seed, core.id])
         return self._loss_rngs[core.id]
 
-    def add_map(self, tick: int, grid) -> None:
-        """A map (H, W) bool published at `tick` (an episode's first); the newest few are kept."""
-        self.maps[int(tick)] = grid
-        for old in sorted(self.maps)[:-MAX_BUFFERED_TICKS]:
-            del self.maps[old]
-        self.wake_waiting()
+    def now(self) -> int:
+        """The process's tick: the newest of its agents' (-1 before the first observation)."""
+        return max((a.tick for a in self.agents.values()), default=-1)
+
+    def add_map(self, tick: int, grid) -> str | None:
+        """A map (H, W) bool published at `tick` (an episode's first), or the reason it is not
+        taken (pico_ros.intake.MapBook: another size than the run's, stale, duplicate, future)."""
+        why = self.map_book.offer(int(tick), grid, self.now())
+        if why is None:
+            self.wake_waiting()
+        return why
 
     def wake_waiting(self) -> None:
         """An episode input (map, goal) came: advance the agents waiting for theirs."""
@@ -672,8 +693,24 @@ class PeerBus:
     def map_at(self, tick: int, floor: int = -1):
         """The map in force at `tick` of an episode that began after tick `floor`: the newest
         published in (floor, tick] (None: this episode's map has not come yet)."""
-        got = [t for t in self.maps if floor < t <= tick]
-        return self.maps[max(got)] if got else None
+        return self.map_book.at(tick, floor)
+
+    def topic(self, agent: int, kind: str) -> str:
+        if kind == "cmd":
+            return (names.intent_topic if self.agents[agent].cfg.settings.shield else names.cmd_topic)(agent)
+        return self.TOPICS[kind]
+
+    def seal(self, agent: int, topic: str, raw: bytes, dtype: str = "<f4") -> bytes:
+        """`raw` sealed by `agent` (as is without a key); its sequence number is marked seen, so a
+        replay of our own message is one."""
+        if self.key is None:
+            return raw
+        s = self.signers.get(agent)
+        if s is None:
+            s = self.signers[agent] = auth.Signer(self.key, str(agent))
+        out = s.seal_bytes(raw, topic, dtype)
+        self.verifier.note(str(agent), topic, s.seq[topic] - 1)
+        return out
 
     def buffer(self, tick: int) -> TickBuffer:
         buf = self.buffers.get(tick)
@@ -686,9 +723,11 @@ class PeerBus:
 
     def send(self, core: AgentCore, msg) -> None:
         kind = self.KINDS[type(msg)]
-        raw = msg.to_bytes()
+        topic = self.topic(core.id, kind)
+        raw = self.seal(core.id, topic, msg.to_bytes(), "u1" if type(msg) is Command else "<f4")
         if kind == "cmd":
-            self.publish(core.id, kind, raw)
+            if self.publish(core.id, kind, raw) is not False:
+                self.counts.add_sent(topic)
             if self.on_command:
                 self.on_command(core)
             return
@@ -696,7 +735,8 @@ class PeerBus:
             core.counters["lost"] += 1  # AgentConfig.loss: this peer message never reaches anyone
             return
         self.echo.setdefault(msg.tick, Counter())[raw] += 1
-        self.publish(core.id, kind, raw)
+        if self.publish(core.id, kind, raw) is not False:
+            self.counts.add_sent(topic)
         self._queue.append(lambda: self._store(kind, msg))
 
     def run(self, work) -> None:
@@ -709,14 +749,25 @@ class PeerBus:
         try:
             while self._queue or self.dirty or self.pending_act:
                 while self._queue:
-                    self._queue.popleft()()
+                    self._guarded(self._queue.popleft())
                 for i in sorted(self.dirty):
                     self.dirty.discard(i)
-                    self.agents[i].advance()
+                    self._guarded(self.agents[i].advance)
                 if not (self._queue or self.dirty):
-                    self._act()
+                    self._guarded(self._act)
         finally:
             self._busy = False
+
+    def _guarded(self, work) -> None:
+        """Whatever goes wrong in one step of the protocol is counted and logged, never fatal."""
+        try:
+            work()
+        except Exception as e:  # noqa: BLE001 - the agents keep running
+            self.dropped["protocol_error"] += 1
+            self.log(f"error in the agent protocol: {e!r}")
+
+    def log(self, line: str) -> None:
+        """A warning line (the rclpy side logs it; here: nothing)."""
 
     def request_act(self, core: AgentCore) -> None:
         self.pending_act.append(core)
@@ -741,73 +792,119 @@ class PeerBus:
                 a.finish(logits)
 
     def receive(self, kind: str, raw: bytes) -> None:
-        """A message from the wire (its serialized bytes): our own echo is skipped, bad ones are
-        dropped and counted."""
+        """A message from the wire (its serialized bytes): our own echo is counted as such, a bad
+        one is dropped and counted (its seal, its schema, a tick outside the window), a good one
+        is stored (_store counts it then)."""
+        topic = self.TOPICS[kind]
         for box in self.echo.values():
             if box.get(raw):
                 box[raw] -= 1  # our own message coming back; already delivered locally
+                self.counts.count(topic, OWN)
                 return
         try:
-            msg = self.SCHEMAS[kind].from_msg(read_multiarray(raw), self.expect[kind])
+            sender, m = self.verifier.open(read_multiarray(raw), topic, self.fleet)
+            msg = self.SCHEMAS[kind].from_msg(m, self._expect(kind))
+            if sender is not None and sender != str(msg.agent):
+                raise SpoofError(msg.NAME, f"agent={msg.agent} sealed by {sender}")
+            if msg.agent in self.agents:  # claims an id this process hosts, but we did not send it
+                raise SpoofError(msg.NAME, f"agent={msg.agent} is ours")
         except SchemaError as e:
-            self.dropped[e.reason] += 1
-            return
+            return self._drop(topic, e.reason)
         except CDRError:
-            self.dropped["malformed"] += 1
-            return
-        except Exception:  # noqa: BLE001 - whatever arrives, the agents keep running
-            self.dropped["malformed"] += 1
-            return
-        if msg.agent in self.agents:
-            self.dropped["spoofed"] += 1  # claims an id this process hosts, but we did not send it
-            return
-        self.run(lambda: self._store(kind, msg))
+            return self._drop(topic, "malformed")
+        except Exception as e:  # noqa: BLE001 - whatever arrives, the agents keep running
+            self.log(f"error reading a message on {topic}: {e!r}")
+            return self._drop(topic, "error")
+        self.run(lambda: self._store(kind, msg, topic))
 
-    def _store(self, kind: str, msg) -> None:
+    def _expect(self, kind: str) -> Expect:
+        shape = self.map_book.shape
+        return self.expect[kind] if shape is None else self.expect[kind].replace(shape=shape)
+
+    def _drop(self, topic: str, reason: str) -> None:
+        self.counts.count(topic, reason)
+        self.dropped[reason] += 1
+
+    def _store(self, kind: str, msg, topic: str | None = None) -> None:
+        """Buffer a peer message of a tick (`topic`: it came from the wire, and is counted here;
+        None: one of ours, delivered locally)."""
+        why = self._store_one(kind, msg)
+        if topic is not None:
+            if why is None:
+                self.counts.count(topic, ACCEPTED)
+            else:
+                self._drop(topic, why)
+
+    def _store_one(self, kind: str, msg) -> str | None:
         ticks = [a.tick for a in self.agents.values() if a.tick >= 0]
-        if ticks and not min(ticks) <= msg.tick < max(ticks) + MAX_BUFFERED_TICKS:
-            self.dropped["stale"] += 1  # older than every local agent's tick, or far ahead
-            return
+        if ticks and msg.tick < min(ticks):
+            return "stale"  # older than every local agent's tick
+        if ticks and msg.tick >= max(ticks) + MAX_BUFFERED_TICKS:
+            return "future"  # further ahead than any peer can be
         buf, j = self.buffer(msg.tick), msg.agent
         if kind == "state":
             if j in buf.states:
-                self.dropped["duplicate"] += 1
-                return
+                return "duplicate"
             buf.states[j] = msg
             for a in self.agents.values():
                 a.heard_state(msg)  # where j is: whom to wait for next tick
                 if a.phase == STATE and a.state_tick == msg.tick and j in a.waiting:
                     a.waiting.discard(j)  # an agent gathering this tick's states
                     self.dirty.add(a.id)
-            return
+            return None
         if kind == "beacon":
             got = buf.beacons.get(j, [])
             cell = (msg.row, msg.col)
             if got and cell != (got[0].row, got[0].col):
-                self.dropped["spoofed"] += 1  # an agent does not move within a tick
-                return
+                return "spoofed"  # an agent does not move within a tick
             if not got and buf.cells.get(cell, j) != j:
-                self.dropped["spoofed"] += 1  # another agent already claimed that cell
-                return
+                return "spoofed"  # another agent already claimed that cell
             if len(got) >= self.rounds:
-                self.dropped["duplicate"] += 1
-                return
+                return "duplicate"
             buf.beacons.setdefault(j, got).append(msg)
             buf.heard.setdefault(j, []).append(CBRPBeacon(j, msg.priority, cell, _ROLE_CODES[msg.role]))
             buf.cells[cell] = j
         else:
             box = {"cluster": buf.cluster, "cast": buf.casts, "claim": buf.claims}[kind]
             if j in box:
-                self.dropped["duplicate"] += 1
-                return
+                return "duplicate"
             box[j] = msg
             first = buf.beacons.get(j)
             if not first:
-                return  # nobody here knows j yet: its beacon brings it into view, and the buffer has this
+                return None  # nobody here knows j yet: its beacon brings it into view, and the buffer has this
             cell = (first[0].row, first[0].col)
         for a in buf.seeing(cell, self.radius):  # only the local agents of that tick that see the sender
             if a.id != j and a.tick == msg.tick:
                 a.on_peer(kind, j, msg)
+        return None
+
+    def receive_tick(self, core: AgentCore, raw: bytes, topic: str) -> str | None:
+        """The sim's tick for `core` from the wire (its serialized bytes on `topic`): sealed by the
+        sim (with a fleet key), well-formed, its cells on the map, its tick inside the window
+        around the agent's (pico_ros.intake.TickGate); else dropped and counted (the reason is
+        returned; None: it started the tick)."""
+        from pico_msgs_py import TickPose
+
+        try:
+            _, m = self.verifier.open(read_multiarray(raw), topic, SIM)
+            tp = TickPose.from_msg(m, Expect(agent=core.id, n_agents=self.n or None, shape=self.map_book.shape))
+            why = core.gate.check(tp.tick)
+        except SchemaError as e:
+            why = e.reason
+        except CDRError:
+            why = "malformed"
+        except Exception as e:  # noqa: BLE001 - a bad message never stops the agent
+            self.log(f"error reading {topic}: {e!r}")
+            why = "error"
+        self.counts.count(topic, why or ACCEPTED)
+        if why is not None:
+            core.counters[f"tick_{why}"] += 1
+            return why
+        core.gate.take(tp.tick)
+        if tp.tick <= max(core.tick, core.state_tick):  # the gate followed the sim's clock back from a forged tick
+            core.tick, core.state_tick = min(core.tick, tp.tick - 1), min(core.state_tick, tp.tick - 1)
+        self.tick(core, tp)
+        return None
 
     def tick(self, core: AgentCore, tp) -> None:
         """The sim's TickPose for one local agent: its tick starts (perception, AgentCore.on_tick)."""
@@ -856,4 +953,5 @@ class PeerBus:
 
     def stats(self) -> dict:
         return {"dropped": dict(sorted(self.dropped.items())),
-                "agents": {str(i): a.report() for i, a in sorted(self.agents.items())}}
+                "agents": {str(i): a.report() for i, a in sorted(self.agents.items())},
+                "topics": self.counts.as_dict()}

@@ -4,6 +4,8 @@ A command module exposes `HELP` (one line), `add_arguments(parser)` and `run(arg
 Command modules are light to import: their heavy imports wait for their run(), so `pico eval`
 never loads rclpy and `pico gen` never loads torch. The learned planners are registered in sim's
 planner registry here (models.planners.register, no torch), the layer that may import both.
+ Bad input (sim.errors.InputError: a missing or malformed file, a flag out of range) ends any
+command with one line on stderr and exit status 2, never a traceback.
 """
 from __future__ import annotations
 
@@ -62,7 +64,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog=f"pico {argv[0]}", description=mod.HELP)
     mod.add_arguments(parser)
     args = parser.parse_args(argv[1:])
-    return int(mod.run(args) or 0)
+    from sim.errors import InputError
+
+    try:
+        return int(mod.run(args) or 0)
+    except InputError as e:
+        print(f"pico {argv[0]}: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

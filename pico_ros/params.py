@@ -14,10 +14,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sim import settings as st
+from sim.errors import InputError
 from sim.settings import Settings
 
 
-class ParamError(ValueError):
+class ParamError(InputError):
     """A parameter value a node cannot run with."""
 
 

@@ -9,10 +9,16 @@ passed (a missing command means stay, and is counted), and steps the env, so the
 are sim's. With `shield` on, the agents send their intents (logits, priority, stuck) instead of
 commands and the sim chooses the joint action with the collision shield (sim/pibt.py, the same
 code as `pico eval --shield`); a missing intent means stay, as a missing command does.
-Malformed, spoofed and stale commands (and intents) are dropped and counted. After each episode
-the results file (if any) is rewritten with every finished episode's record: the fields of
-`pico eval`'s per-episode record, plus "episode", "paths" and a "ros" block of counters. The
-records hold the physical safety metrics (VC, SW, NM) and each agent's cell `occupancy`
+Every message received is counted once per topic by its outcome (pico_msgs_py.counts: accepted,
+or the reason it was dropped), every tick (and debug observation) sent is counted too; no
+message, however malformed, raises out of a callback. With a fleet key (`fleet_key_file`, else
+the file $PICO_FLEET_KEY_FILE names; pico_msgs_py.auth) the sim seals its ticks (and debug
+observations) and accepts a command (or intent) for an AGV only sealed by that AGV's agent;
+unsealed, forged, replayed and foreign ones are dropped and counted, as are malformed, spoofed,
+stale and duplicate ones. After each episode the results file (if any) is rewritten with every
+finished episode's record: the fields of `pico eval`'s per-episode record, plus "episode",
+"paths" and a "ros" block of counters; the file's "topics" holds the run's message counts so far.
+The records hold the physical safety metrics (VC, SW, NM) and each agent's cell `occupancy`
 (sim/occupancy.py), its times in seconds of sim time. `delay_prob` / `delay_max` make moves start
 late as `pico eval --delay-prob` does (sim/delays.py; a late agent's commands are ignored until it
 has arrived; episode k's stalls are drawn from default_rng([seed, DELAY_STREAM, k])).
@@ -36,17 +42,22 @@ import numpy as np
 
 from pico_msgs_py import (CellPose, ClusterMessage, Command, Expect, GridMap, Intent, Metrics, SchemaError, TickPose,
                           clock_msg)
+from pico_msgs_py import auth
 from pico_msgs_py.agent import observation_bytes
+from pico_msgs_py.cdr import read_multiarray
+from pico_msgs_py.counts import TopicCounts, receive
 from pico_msgs_py.markers import scene_markers
 from pico_ros.env import init_ros
 from pico_ros.files import write_json
 from pico_ros.params import ParamError, coerce
 from sim.delays import DelayConfig
 from sim.env import BatchEnv
+from sim.errors import InputError
 from sim.pibt import Shield, ShieldConfig
 from sim.settings import Settings
 
 EXECUTORS = ("events", "single")
+DRAIN_S = 0.2  # after the last episode: messages still on their way are received and counted
 DELAY_STREAM = 7  # seeds episode k's stall schedule as default_rng([seed, DELAY_STREAM, k])
 
 
@@ -78,6 +89,7 @@ class SimConfig:
     # joint action from the agents' intents (sim/pibt.py), moves ranked with the distance weight.
     shield: bool = Settings().shield
     shield_beta: float = Settings().shield_beta
+    fleet_key_file: str = ""     # fleet key (pico_msgs_py.auth); empty: $PICO_FLEET_KEY_FILE, else no authentication
     publish_obs: bool = False    # also send each agent the observation made here (/agv_<id>/obs, debug)
     delay_prob: float = 0.0      # a move starts late with this probability per agent and tick (sim/delays.py)
     delay_max: int = 5           # by 1..delay_max ticks
@@ -159,6 +171,12 @@ class SimNode:
             values[f.name] = self.node.declare_parameter(f.name, default, desc).value
         self.cfg = coerce(SimConfig, values, ConfigError)
         self.log = self.node.get_logger()
+        key = auth.key_from(self.cfg.fleet_key_file)  # FleetKeyError: one clear line
+        self.signer = auth.Signer(key, auth.SIM) if key is not None else None
+        self.verifier = auth.Verifier(key)
+        if key is None:
+            self.log.warning("no fleet key: commands are not authenticated (pico_msgs_py.auth)")
+        self.counts = TopicCounts()
         self.instances = load_instances(self.cfg)
         self.n = self.instances[0].n_agents
         self.stop_requested = False
@@ -201,16 +219,19 @@ class SimNode:
         self.pub_pose = [node.create_publisher(PoseStamped, t.pose_topic(i), t.SENSOR_QOS) for i in range(self.n)]
         self.pub_goal = [node.create_publisher(PoseStamped, t.goal_topic(i), t.LATCHED_QOS) for i in range(self.n)]
         # The agents' answers: commands, or with the shield on their intents (the sim then chooses)
+        # raw: the bytes as sent, read by pico_msgs_py.cdr, so even undeserializable ones are counted
         if self.cfg.shield:
             self.sub_cmd = [node.create_subscription(Float32MultiArray, t.intent_topic(i), self._command_cb(i, Intent),
-                                                     t.COMMAND_QOS) for i in range(self.n)]
+                                                     t.COMMAND_QOS, raw=True) for i in range(self.n)]
         else:
             self.sub_cmd = [node.create_subscription(UInt8MultiArray, t.cmd_topic(i), self._command_cb(i, Command),
-                                                     t.COMMAND_QOS) for i in range(self.n)]
+                                                     t.COMMAND_QOS, raw=True) for i in range(self.n)]
         # The agents' roles only colour the markers: they come from the cluster messages (each
         # agent's role after the election), parsed only when markers are on (one per agent per tick).
-        self.sub_cluster = (node.create_subscription(Float32MultiArray, t.CLUSTER, self._on_cluster, t.SHARED_QOS)
+        self.sub_cluster = (node.create_subscription(Float32MultiArray, t.CLUSTER, self._on_cluster, t.SHARED_QOS,
+                                                     raw=True)
                             if self.cfg.markers else None)
+        self.fleet = frozenset(str(i) for i in range(self.n))
         self.pending = np.full(self.n, -1, dtype=np.int64)
         self.intents: list[Intent | None] = [None] * self.n
         self.collecting = False
@@ -220,41 +241,46 @@ class SimNode:
 
     # --- callbacks (never raise: a bad message is counted, not fatal) -------------------------
 
+    def _open(self, msg, topic: str, senders, dtype: str = "<f4"):
+        """A received message (serialized bytes, or a message object in tests) checked for its
+        seal and returned with the trailer removed; raises SchemaError / CDRError."""
+        if isinstance(msg, bytes):
+            msg = read_multiarray(msg, dtype)
+        return self.verifier.open(msg, topic, senders)[1]
+
     def _command_cb(self, agent: int, schema=Command):
         topic = (self.topics.intent_topic if schema is Intent else self.topics.cmd_topic)(agent)
+        own, dtype = frozenset((str(agent),)), ("u1" if schema is Command else "<f4")
 
-        def cb(msg):
-            try:
-                cmd = schema.from_msg(msg, Expect(n_agents=self.n, tick=self.tick, agent=agent))
-            except SchemaError as e:
-                self.dropped[e.reason] += 1
-                self.log.debug(f"dropped message on {topic}: {e}")
-                return
-            except Exception as e:  # noqa: BLE001 - whatever arrives, the sim keeps running
-                self.dropped["error"] += 1
-                self.log.warning(f"unreadable message on {topic}: {e!r}")
-                return
+        def handle(msg):
+            cmd = schema.from_msg(self._open(msg, topic, own, dtype),
+                                  Expect(n_agents=self.n, tick=self.tick, agent=agent))
             if not self.collecting:
-                self.dropped["stale"] += 1
-            elif self.pending[agent] >= 0:
-                self.dropped["duplicate"] += 1
-            elif schema is Intent:
+                return "stale"
+            if self.pending[agent] >= 0:
+                return "duplicate"
+            if schema is Intent:
                 self.intents[agent] = cmd
                 self.pending[agent] = 0  # (in; the shield chooses the action)
             else:
                 self.pending[agent] = cmd.action
+            return None
+
+        def cb(msg):
+            outcome = receive(self.counts, topic, handle, msg, self.log.warning)
+            if outcome != "accepted":
+                self.dropped[outcome] += 1
+                self.log.debug(f"dropped a message on {topic}: {outcome}")
         return cb
 
     def _on_cluster(self, msg):
-        try:
-            c = ClusterMessage.from_msg(msg, Expect(n_agents=self.n))
-        except SchemaError as e:
-            self.cluster_dropped[e.reason] += 1
-            return
-        except Exception:  # noqa: BLE001
-            self.cluster_dropped["error"] += 1
-            return
-        self.roles[c.agent] = c.role
+        def handle(m):
+            c = ClusterMessage.from_msg(self._open(m, self.topics.CLUSTER, self.fleet), Expect(n_agents=self.n))
+            self.roles[c.agent] = c.role
+
+        outcome = receive(self.counts, self.topics.CLUSTER, handle, msg, self.log.warning)
+        if outcome != "accepted":
+            self.cluster_dropped[outcome] += 1
 
     # --- the loop ------------------------------------------------------------------------------
 
@@ -300,7 +326,10 @@ class SimNode:
             self.log.info(f"episode {k}: SR={r['SR']:.0f} MS={r['MS']} CA={r['CA']} CO={r['CO']} "
                           f"missing={r['ros']['missing_commands']} dropped={sum(r['ros']['dropped_commands'].values())}")
             self.tick += 1  # the next episode starts on a fresh tick
+        if not self.stop_requested:
+            self._spin(DRAIN_S)  # what is already on its way is counted too
         self._drain()
+        self._write_results()  # the message counts up to the end
         return 130 if self.stop_requested else 0
 
     def _drain(self, timeout_s: float = 0.5) -> None:
@@ -377,8 +406,11 @@ class SimNode:
             busy, dest = env.busy[0].tolist(), env.dest[0].tolist()  # late moves (sim.delays)
             ticks = [TickPose(i, self.episode, self.tick, r, c, int(busy[i]), *dest[i]).to_bytes()
                      for i, (r, c) in enumerate(pos.tolist())]
-            for pub, msg in zip(self.pub_tick, ticks):
+            if self.signer is not None:
+                ticks = [self.signer.seal_bytes(m, self.topics.tick_topic(i)) for i, m in enumerate(ticks)]
+            for i, (pub, msg) in enumerate(zip(self.pub_tick, ticks)):
                 pub.publish(msg)
+                self.counts.add_sent(self.topics.tick_topic(i))
         if not env.done[0] and self.pub_obs:
             obs, goal_vec = env.observe()
             # Serialized in one go from the env's arrays (valid by construction, so not re-checked
@@ -388,8 +420,11 @@ class SimNode:
             # observation's arrival, and its process starts the tick once all of them are in
             msgs = [observation_bytes(i, self.episode, self.tick, r, c, self.cfg.fov, values[i])
                     for i, (r, c) in enumerate(pos.tolist())]
-            for pub, msg in zip(self.pub_obs, msgs):
+            if self.signer is not None:
+                msgs = [self.signer.seal_bytes(m, self.topics.obs_topic(i)) for i, m in enumerate(msgs)]
+            for i, (pub, msg) in enumerate(zip(self.pub_obs, msgs)):
                 pub.publish(msg)
+                self.counts.add_sent(self.topics.obs_topic(i))
         for i, (r, c) in enumerate(pos.tolist()):
             self.pub_pose[i].publish(CellPose(r, c, self.tick).to_msg(self.frame))
         if self.cfg.markers:
@@ -426,6 +461,7 @@ class SimNode:
             values.update({k: final[k] for k in ("SR", "MS", "CR", "SOC", "OOB", "moves", "VC", "SW", "NM")
                            if k in final})
             values["done"] = 1
+            values.update(self.counts.metric_values())  # every topic's counts so far
             message = f"episode {self.episode} finished: SR={final['SR']:.0f} MS={final['MS']}"
         m = Metrics("pico_sim", self.episode, self.tick, values, 0, message)
         self.pub_diag.publish(m.to_msg())
@@ -434,7 +470,7 @@ class SimNode:
         if self.cfg.results:
             write_json(self.cfg.results, {"node": self.topics.SIM_NODE,
                                           "config": dataclasses.asdict(self.cfg),
-                                          "episodes": self.records})
+                                          "episodes": self.records, "topics": self.counts.as_dict()})
 
     def destroy(self) -> None:
         self.executor.remove_node(self.node)
@@ -461,20 +497,24 @@ def main(argv: list[str] | None = None) -> int:
     if any(a in ("-h", "--help") for a in remove_ros_args(args)[1:]):
         print(usage())
         return 0
+    sim, stopped = None, []
+
+    def stop(signum, frame):  # installed first: a stop while the node starts is a clean stop too
+        stopped.append(signum)
+        if sim is not None:
+            sim.stop_requested = True
+
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
     init_ros(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    sim = None
     try:
         try:
             sim = SimNode()
-        except (ConfigError, ValueError, OSError) as e:
+        except (ConfigError, ValueError, OSError) as e:  # (auth.FleetKeyError, InstanceError: ValueErrors)
             print(f"pico-sim: {e}", file=sys.stderr)
             return 2
-
-        def stop(signum, frame):
-            sim.stop_requested = True
-
-        signal.signal(signal.SIGINT, stop)
-        signal.signal(signal.SIGTERM, stop)
+        if stopped:
+            return 130
         return sim.run()
     finally:
         if sim is not None:

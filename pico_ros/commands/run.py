@@ -3,10 +3,18 @@ episodes, prints the metrics table, writes the results JSON (the fields of `pico
 animated GIF, and shuts everything down, Ctrl-C included.
 
 Every child runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and one ROS_DOMAIN_ID of the run's
-own (pico_ros.env; PICO_ROS_FLEET=1 keeps the ROS defaults). Children get their own session, so a
+own (pico_ros.env; PICO_ROS_FLEET=1 keeps the ROS defaults), and gets the path of a fleet key made
+fresh for the run (PICO_FLEET_KEY_FILE, pico_msgs_py.auth): its messages are sealed, and a
+participant without the key can only have its messages dropped and counted. Children get their own session, so a
 terminal's Ctrl-C reaches only this process, which then stops them in order by pid: SIGINT to the
 sim (it writes the episodes so far), then to the agents, then SIGKILL to any still alive after
 the grace period.
+
+Results never overstate: an episode cut off (Ctrl-C, --timeout, every agent gone) is kept in the
+JSON with "complete": false but left out of the table's averages (counted beside them), and the
+run exits non-zero with one line saying why when a child crashed or an episode did not complete.
+Input is checked before any process starts (map, scen, agent count, the model file loaded, the
+sim's and agents' settings): a problem is one line (sim.errors.InputError) and exit status 2.
 
 With `--bag DIR` a recorder node (pico_ros.recorder) starts first and stops last: it subscribes
 to every topic of the run, the sim waits for it before tick 0, and DIR becomes a rosbag2 bag in
@@ -15,7 +23,9 @@ MCAP of the whole run (`pico replay --bag DIR` prints the run's table from it).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import math
 import os
 import signal
 import subprocess
@@ -140,6 +150,7 @@ def results_json(sim_out: dict, inst, map_path: Path, agent_stats: list[dict], w
     from sim.metrics import aggregate
 
     cfg, records = sim_out["config"], sim_out["episodes"]
+    complete = [r for r in records if r.get("complete", True)]
     cell = cell_of(inst, map_path)
     drops, agents = {}, {}
     for s in agent_stats:
@@ -154,8 +165,9 @@ def results_json(sim_out: dict, inst, map_path: Path, agent_stats: list[dict], w
     return {
         "planner": "pico-ros", "rules": cfg["rules"], "max_steps": cfg["max_steps"], "seed": cfg["seed"],
         "wall_s": round(wall_s, 2),
-        "cells": [{"size": cell.size, "agents": cell.agents, "density": cell.density, **aggregate(records),
-                   "records": records}],
+        # the averages are over complete episodes only; "records" holds every episode
+        "cells": [{"size": cell.size, "agents": cell.agents, "density": cell.density, **aggregate(complete),
+                   "incomplete": len(records) - len(complete), "records": records}],
         "ros": {"agent_processes": len(agent_stats), "dropped_peer_messages": dict(sorted(drops.items())),
                 "agent_fallbacks": dict(sorted(fallbacks.items())),
                 "unstick_moves": sum(rep.get("unstick_moves", 0) for rep in agents.values()),
@@ -164,7 +176,10 @@ def results_json(sim_out: dict, inst, map_path: Path, agent_stats: list[dict], w
                 "lost_peer_messages": sum(rep.get("lost", 0) for rep in agents.values()),  # --loss
                 "held_moves": sum(rep.get("held", 0) + rep.get("held_for_silent", 0) for rep in agents.values()),
                 "delay_prob": cfg.get("delay_prob", 0.0), "delay_max": cfg.get("delay_max", 5),
-                "agents": dict(sorted(agents.items(), key=lambda kv: int(kv[0])))},
+                "agents": dict(sorted(agents.items(), key=lambda kv: int(kv[0]))),
+                # every topic's received (accepted / own / dropped by reason) and sent counts, per process
+                "topics": {"sim": sim_out.get("topics", {}),
+                           **{s.get("node", f"agents{k}"): s.get("topics", {}) for k, s in enumerate(agent_stats)}}},
     }
 
 
@@ -187,6 +202,7 @@ class Job:
     phase_deadline: float = 0.3
     timeout: float = 0.0  # stop after this many seconds (0: none)
     start_timeout: float = 120.0
+    authenticate: bool = True  # a fresh fleet key for the run, handed to the children (pico_msgs_py.auth)
     delay_prob: float = 0.0  # the sim's late moves (sim/delays.py)
     delay_max: int = 5
     loss: float = 0.0  # each peer message lost with this probability (AgentConfig.loss)
@@ -202,6 +218,21 @@ class JobResult:
     wall_s: float
     signal: int | None    # the signal that stopped the run, if any
     sim_rc: int | None
+    crashed: list = dataclasses.field(default_factory=list)  # "name (exit code)" of each child that died
+    timed_out: bool = False
+
+    def failure(self, episodes: int) -> str:
+        """One line saying why the run's results are not the whole run ("" when they are)."""
+        why = []
+        if self.crashed:
+            why.append(f"{', '.join(sorted(self.crashed))} crashed")
+        if self.timed_out:
+            why.append("the --timeout stopped it")
+        recs = (self.sim_out or {}).get("episodes", [])
+        done = sum(1 for r in recs if r.get("complete", True))
+        if done < episodes:
+            why.append(f"{done} of {episodes} episode(s) completed")
+        return "; ".join(why)
 
 
 def agent_config(job: Job):
@@ -278,6 +309,10 @@ def run_job(job: Job, env: dict, say=print, on_poll=None) -> JobResult:
     stop everything by pid. on_poll(children) runs every POLL_S meanwhile (the benchmark samples
     CPU and memory there)."""
     job.log_dir.mkdir(parents=True, exist_ok=True)
+    if job.authenticate:  # a fresh key per run, in a file only we can read: the children get its path
+        from pico_msgs_py.auth import KEY_ENV, new_key_file
+
+        env = {**env, KEY_ENV: str(new_key_file(job.log_dir / "fleet.key"))}
     kids = Children(env, job.log_dir)
     stop = {"sig": None}
 
@@ -287,7 +322,7 @@ def run_job(job: Job, env: dict, say=print, on_poll=None) -> JobResult:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     sim_json = job.log_dir / "sim.json"
     t0 = time.perf_counter()
-    sim = None
+    sim, crashed, timed_out = None, [], False
     try:
         if job.bag:  # first, so that it has subscribed before anyone publishes
             kids.start("recorder", recorder_argv(job))
@@ -302,10 +337,11 @@ def run_job(job: Job, env: dict, say=print, on_poll=None) -> JobResult:
         while sim.poll() is None and stop["sig"] is None:
             if job.timeout and time.perf_counter() - t0 > job.timeout:
                 say(f"pico run: timeout of {job.timeout} s reached, stopping")
-                stop["sig"] = signal.SIGTERM
+                timed_out = True
                 break
             for n in [n for n in names if kids.procs[n].poll() is not None]:
                 say(f"pico run: agent process {n} exited ({kids.procs[n].returncode}):\n{kids.log_tail(n)}")
+                crashed.append(f"agent process {n} (exit {kids.procs[n].returncode})")  # before the sim finished
                 names.remove(n)
             if not names:  # no agent left to command anyone: stop (the sim writes what it has)
                 say("pico run: every agent process exited, stopping")
@@ -328,6 +364,15 @@ def run_job(job: Job, env: dict, say=print, on_poll=None) -> JobResult:
             kids.stop(["recorder"])  # last: it has had every message; it writes the bag's metadata
         for s, h in old.items():
             signal.signal(s, h)
+    # What our stop leaves: 0 or 130 (stopped cleanly), -SIGINT (stopped while Python was still
+    # starting up), -SIGKILL (did not stop within the grace period); anything else is a crash.
+    stopped = (0, 130, -signal.SIGINT, -signal.SIGKILL)
+    if sim is not None and sim.returncode not in stopped:
+        crashed.append(f"the sim (exit {sim.returncode})")
+    for n, p in kids.procs.items():  # a child that fails on its way out (stats or bag may be missing)
+        if n != "sim" and p.returncode not in stopped and not any(f" {n} " in c for c in crashed):
+            what = f"agent process {n}" if n.startswith("agents") else f"the {n}"
+            crashed.append(f"{what} (exit {p.returncode} on stopping)")
     wall = time.perf_counter() - t0
     sim_out = json.loads(sim_json.read_text()) if sim_json.exists() else None
     stats = [json.loads(f.read_text()) for f in (job.log_dir / f"agents{k}.json" for k in range(len(job.groups)))
@@ -335,7 +380,7 @@ def run_job(job: Job, env: dict, say=print, on_poll=None) -> JobResult:
     if sim_out is None:
         say(f"pico run: the sim wrote no results (exit {sim.returncode if sim else None}); its log:\n"
             f"{kids.log_tail('sim', 30)}")
-    return JobResult(sim_out, stats, wall, stop["sig"], sim.returncode if sim else None)
+    return JobResult(sim_out, stats, wall, stop["sig"], sim.returncode if sim else None, crashed, timed_out)
 
 
 class _NoRecorder(Exception):
@@ -358,27 +403,56 @@ def default_model() -> str:
     return str(Path(__file__).resolve().parents[2] / "models" / "pico_default.pt")
 
 
-def run(args) -> int:
-    from pico_ros.env import child_env
-    from pico_ros.params import AgentConfigError
+def check_model(path: str) -> None:
+    """Load the model file as the agents will, before any process starts (a truncated or foreign
+    file is one clear line, not agents dying at start-up)."""
+    from models.export import load_model
+    from sim.errors import InputError
+
+    try:
+        load_model(path)
+    except FileNotFoundError:
+        raise InputError(f"model {path} not found (train one, or `pico export --random-init`)") from None
+    except (ValueError, RuntimeError, OSError, KeyError, EOFError) as e:
+        raise InputError(f"model {path} cannot be loaded: {str(e).splitlines()[0] if str(e) else type(e).__name__}") \
+            from None
+
+
+def check_sim_params(job: Job) -> None:
+    """The sim's settings, checked as its node will (ConfigError is an InputError)."""
+    from pico_ros.params import coerce
+    from pico_ros.sim_node import ConfigError, SimConfig
+
+    coerce(SimConfig, {"map": str(job.map_path), "scen": str(job.scen_path), "agents": job.n_agents,
+                       "episodes": job.episodes, "max_steps": job.max_steps, "cmd_deadline_s": job.cmd_deadline,
+                       "start_timeout_s": job.start_timeout, "shield": job.settings.shield,
+                       "shield_beta": job.settings.shield_beta, "delay_prob": float(job.delay_prob),
+                       "delay_max": int(job.delay_max)}, ConfigError)
+
+
+def prepare(args):
+    """(instance, Job, preset, overrides) from the command line; every input problem raises
+    InputError (one line)."""
     from sim import settings
     from sim.delays import DelayConfig
-    from sim.evaluate import format_table
+    from sim.errors import InputError
     from sim.movingai import load_instance
 
     map_path, scen_path = _default_paths(args)
     for p in (map_path, scen_path):
         if not p.is_file():
-            raise SystemExit(f"pico run: {p} not found")
-    inst = load_instance(map_path, scen_path, args.agents or None)
+            raise InputError(f"{p} not found")
+    if args.agents < 0:
+        raise InputError(f"--agents must be >= 0, got {args.agents}")
+    inst = load_instance(map_path, scen_path, args.agents or None)  # InstanceError: an InputError
     if args.episodes < 1:
-        raise SystemExit("pico run: --episodes must be >= 1")
+        raise InputError("--episodes must be >= 1")
+    if not (math.isfinite(args.timeout) and args.timeout >= 0):
+        raise InputError(f"--timeout must be finite and >= 0, got {args.timeout}")
     if args.bag and Path(args.bag).exists():
-        raise SystemExit(f"pico run: --bag {args.bag} exists; give a new folder")
+        raise InputError(f"--bag {args.bag} exists; give a new folder")
     model = args.model or default_model()
-    if not Path(model).is_file():
-        raise SystemExit(f"pico run: model {model} not found (train one, or `pico export --random-init`)")
-    try:  # the agents' settings, checked before anything starts
+    try:  # the agents' settings, checked before anything starts (AgentConfigError: an InputError)
         chosen, preset, overrides = settings.from_args(args)
         job = Job(map_path, scen_path, inst.n_agents, split_ids(inst.n_agents, args.procs, args.agents_per_proc),
                   model, Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-run-")),
@@ -389,8 +463,12 @@ def run(args) -> int:
                   safe=args.delay_prob > 0 if args.safe is None else args.safe)
         agent_config(job)
         DelayConfig(args.delay_prob, args.delay_max)
-    except (AgentConfigError, ValueError) as e:
-        raise SystemExit(f"pico run: {e}") from None
+    except InputError:
+        raise
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    check_sim_params(job)
+    check_model(model)
     if job.bag:
         from sim.evaluate import cell_of
 
@@ -398,6 +476,16 @@ def run(args) -> int:
         job.bag_data = {"pico.size": cell.size, "pico.agents": cell.agents, "pico.density": cell.density,
                         "pico.instance": f"{map_path.parent.name}/{map_path.name}", "pico.preset": preset,
                         "pico.overrides": json.dumps(overrides, sort_keys=True)}
+    return inst, job, preset, overrides
+
+
+def run(args) -> int:
+    from pico_ros.env import child_env
+    from sim import settings
+    from sim.evaluate import format_table
+
+    inst, job, preset, overrides = prepare(args)
+    map_path, chosen = job.map_path, job.settings
     env = child_env()
     say = (lambda *a: None) if args.quiet else (lambda *a: print(*a, flush=True))
     print(f"pico run: {settings.describe(preset, overrides)}", flush=True)
@@ -405,13 +493,15 @@ def run(args) -> int:
         f"{args.episodes} episode(s), ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', 'default')}, logs in {job.log_dir}")
     r = run_job(job, env, say)
     interrupted = 130 if r.signal is not None else 0
-    if r.sim_out is None:
-        return interrupted or 1
-    if not r.sim_out["episodes"]:
-        print("pico run: no episode finished", file=sys.stderr)
+    failure = r.failure(job.episodes)
+    if r.sim_out is None or not r.sim_out["episodes"]:
+        print(f"pico run: no episode finished{'; ' + failure if failure else ''}", file=sys.stderr)
         return interrupted or 1
     res = {**results_json(r.sim_out, inst, map_path, r.stats, r.wall_s), "preset": preset, "overrides": overrides}
     print(format_table([res]))
+    cell = res["cells"][0]
+    if cell["incomplete"]:
+        print(f"incomplete episodes: {cell['incomplete']} (in the JSON, not in the averages above)")
     ros = res["ros"]
     print(f"ROS: missing commands {sum(e['ros']['missing_commands'] for e in r.sim_out['episodes'])}, "
           f"dropped peer messages {sum(ros['dropped_peer_messages'].values())}, "
@@ -437,4 +527,7 @@ def run(args) -> int:
         g = render_episode(inst.grid, last["paths"], inst.goals, args.gif,
                            title=f"{map_path.stem} ep{last['episode']}")
         print(f"animation written to {g}")
+    if failure:
+        print(f"pico run: {failure}", file=sys.stderr)
+        return interrupted or 1
     return interrupted

@@ -1,0 +1,204 @@
+"""Fuzzing a real run: `pico run` (the sim and the agent processes) with a Rogue (pico_ros.rogue)
+in its ROS domain, and the exact accounting of every message.
+
+`pico bench fuzz` runs it and prints the figures; tests/test_fuzz.py runs a short one and checks
+that the run's trajectory equals the batched policy's (the clean run), that nothing died and that
+every message was counted: for every receiving process and topic,
+
+    accepted = what the senders sent     (nothing real is lost or dropped)
+    own      = what that process sent    (its messages on shared topics come back)
+    dropped  = what the rogue sent, by reason, exactly
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+SHARED = ("/pico/states", "/pico/beacons", "/pico/cluster", "/pico/broadcast", "/pico/claims")  # pico_msgs_py.topics' (no rclpy here)
+MAP = "/map"
+
+
+def run_argv(map_path, model, logs: Path, procs: int, episodes: int, max_steps: int, preset: str) -> list[str]:
+    return [sys.executable, "-m", "pico_ros.cli", "run", "--preset", preset, "--map", str(map_path), "--model", str(model),
+            "--procs", str(procs), "--episodes", str(episodes), "--max-steps", str(max_steps),
+            "--json", str(logs / "run.json"), "--gif", "", "--logs", str(logs),
+            "--phase-deadline", "3", "--cmd-deadline", "10", "--timeout", "300"]
+
+
+def fuzz_run(launch, context, map_path, model, logs: Path, n_agents: int, procs: int = 2, episodes: int = 2,
+             max_steps: int = 48, budget: int = 3000, seed: int = 0, timeout_s: float = 300.0,
+             preset: str = "fleet", slow: float = 1.0) -> dict:
+    """Start `pico run --preset PRESET` with launch(argv) (-> an object with poll()), run a Rogue in
+    `context` beside it until the run ends; the run's results, its exit code and the rogue's report."""
+    from rclpy.experimental.events_executor import EventsExecutor
+    from rclpy.node import Node
+
+    from pico_ros.rogue import Rogue
+    from sim import settings
+
+    logs.mkdir(parents=True, exist_ok=True)
+    node = Node("pico_rogue", context=context)
+    ex = EventsExecutor(context=context)
+    ex.add_node(node)
+    try:
+        chosen = settings.preset(preset)
+        rogue = Rogue(node, n_agents, procs, episodes=episodes, intents=chosen.shield, claims=chosen.coordinate,
+                      seed=seed, budget=budget, slow=slow)
+        run = launch(run_argv(map_path, model, logs, procs, episodes, max_steps, preset))
+        t0, end = time.monotonic(), time.monotonic() + timeout_s
+        while run.poll() is None and time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.002)
+            rogue.step()
+        wall = time.monotonic() - t0
+        rc = run.poll()
+    finally:
+        ex.remove_node(node)
+        ex.shutdown()
+        node.destroy_node()
+    out = logs / "run.json"
+    return {"rc": rc, "wall_s": round(wall, 2), "rogue": rogue.report(),
+            "results": json.loads(out.read_text()) if out.exists() else None}
+
+
+def clean_run(model, inst, max_steps: int, preset: str = "fleet"):
+    """The batched policy under `pico run`'s settings (default preset fleet): the paths (MovingAI
+    [x, y]) and the record a clean ROS run has (tests/test_ros_equivalence.py shows they are equal)."""
+    import numpy as np
+
+    from models.policy import make_planner
+    from sim.env import BatchEnv
+
+    env = BatchEnv([inst], max_steps=max_steps)
+    pol, rng = make_planner({"model": str(model), "preset": preset}), np.random.default_rng(0)
+    pol.reset(env, rng)
+    paths = [[p] for p in env.pos[0].tolist()]
+    while not env.done.all():
+        env.step(pol.act(env, rng))
+        for p, q in zip(paths, env.pos[0].tolist()):
+            p.append(q)
+    return [[[c, r] for r, c in p] for p in paths], env.records()[0]
+
+
+def _legit_sent(topic_counts: dict) -> Counter:
+    """Every topic's messages sent by the sim and the agent processes together."""
+    out = Counter()
+    for c in topic_counts.values():
+        out.update(c.get("sent", {}))
+    return out
+
+
+def check_counts(results: dict, rogue_report: dict) -> list[str]:
+    """The accounting above, per process and topic; the mismatches (none when it is exact)."""
+    procs = results["ros"]["topics"]
+    sent = _legit_sent(procs)
+    rogue = rogue_report["sent"]
+    bad = []
+    for proc, counts in sorted(procs.items()):
+        for topic, c in sorted(counts.get("received", {}).items()):
+            own = counts.get("sent", {}).get(topic, 0) if topic in SHARED else 0
+            want = {"accepted": sent.get(topic, 0) - own, "own": own, "dropped": rogue.get(topic, {})}
+            if topic == MAP or topic.endswith("/goal"):
+                want["accepted"] = c["accepted"]  # latched: what the sim published, as many times as it reached us
+            got = {"accepted": c["accepted"], "own": c["own"], "dropped": c["dropped"]}
+            if got != want:
+                bad.append(f"{proc} {topic}: got {got}, want {want}")
+        for topic in rogue:  # every topic the rogue sent on reached this process if it subscribes to it
+            if topic not in counts.get("received", {}) and _subscribes(proc, topic, counts):
+                bad.append(f"{proc} {topic}: nothing counted, the rogue sent {rogue[topic]}")
+    return bad
+
+
+def _subscribes(proc: str, topic: str, counts: dict) -> bool:
+    if proc == "sim":
+        return topic.endswith("/cmd") or topic.endswith("/intent") or topic == "/pico/cluster"
+    hosted = {k.split("/")[1] for k in counts.get("received", {}) if k.endswith("/tick")}
+    if topic.endswith(("/tick", "/goal")):
+        return topic.split("/")[1] in hosted
+    return topic in SHARED or topic == MAP
+
+
+# --- pico bench fuzz ---------------------------------------------------------------------------
+
+
+def add_arguments(p):
+    p.add_argument("--map", default=None, help="MovingAI map (default: pico-saved 20x20/8agents_density0.2/id00.map)")
+    p.add_argument("--model", default=None, help="model file (default: the shipped one)")
+    p.add_argument("--procs", type=int, default=2)
+    p.add_argument("--episodes", type=int, default=3)
+    p.add_argument("--max-steps", type=int, default=64)
+    p.add_argument("--budget", type=int, default=20000, help="messages the rogue sends at most")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--slow", type=float, default=1.0, help="the rogue's pace between messages on a topic, x this "
+                                                           "(pico_ros.rogue.PACE_S)")
+    p.add_argument("--logs", default="", help="folder for the run's logs (default: a temp folder)")
+
+
+def run_benchmark(args) -> int:
+    """A run under attack: the rogue's messages by reason and kind, the run's outcome against the
+    batched policy's (the clean run), and the accounting check."""
+    import signal
+    import subprocess
+    import tempfile
+
+    from rclpy.context import Context
+
+    import rclpy
+    from pico_ros.commands.run import default_model
+    from pico_ros.env import child_env, init_ros
+    from sim.movingai import load_instance
+    from sim.paths import benchmarks_dir
+
+    m = Path(args.map) if args.map else benchmarks_dir() / "20x20/8agents_density0.2/id00.map"
+    inst = load_instance(m, m.with_suffix(".scen"))
+    model = args.model or default_model()
+    logs = Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-fuzz-"))
+    ctx = Context()
+    init_ros(context=ctx)
+    procs = []
+
+    def launch(argv):
+        log = open(logs / "pico_run.log", "wb")
+        p = subprocess.Popen(argv, env=child_env(), stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        procs.append(p)
+        return p
+
+    try:
+        logs.mkdir(parents=True, exist_ok=True)
+        out = fuzz_run(launch, ctx, m, model, logs, inst.n_agents, args.procs, args.episodes, args.max_steps,
+                       args.budget, args.seed, slow=args.slow)
+    finally:
+        for p in procs:  # (pico run stops its children when it gets SIGINT)
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                p.wait(60)
+        rclpy.try_shutdown(context=ctx)
+    rogue, res = out["rogue"], out["results"]
+    reasons = Counter()
+    for c in rogue["sent"].values():
+        reasons.update(c)
+    print(f"pico bench fuzz: {m.name}, {inst.n_agents} agents in {args.procs} processes, {args.episodes} episode(s) "
+          f"of at most {args.max_steps} steps; logs in {logs}")
+    print(f"rogue: {rogue['total']} messages on {len(rogue['sent'])} topics; by the reason receivers must drop them: "
+          + ", ".join(f"{k} {v}" for k, v in sorted(reasons.items())))
+    print("by attack: " + ", ".join(f"{k} {v}" for k, v in sorted(rogue["kinds"].items())))
+    print(f"pico run exit {out['rc']}, wall {out['wall_s']} s")
+    if res is None:
+        print("no results")
+        return 1
+    want_paths, ev = clean_run(model, inst, args.max_steps)
+    same = True
+    for rec in res["cells"][0]["records"]:
+        got = {k: rec[k] for k in ("SR", "CA", "MS")}
+        want = {k: ev[k] for k in ("SR", "CA", "MS")}
+        same &= got == want and rec.get("complete", False) and rec["paths"] == want_paths
+        print(f"episode {rec['episode']}: {got} (clean run {want}), complete {rec.get('complete')}, "
+              f"missing commands {rec['ros']['missing_commands']}")
+    bad = check_counts(res, rogue)
+    print(f"accounting: {'exact' if not bad else f'{len(bad)} mismatches'} over "
+          f"{sum(len(c.get('received', {})) for c in res['ros']['topics'].values())} (process, topic) pairs")
+    for line in bad[:20]:
+        print("  " + line)
+    return 0 if (out["rc"] == 0 and same and not bad) else 1

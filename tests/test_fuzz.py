@@ -1,0 +1,51 @@
+"""Fuzz test (issue 14): a rogue rclpy node (pico_ros.rogue) sends thousands of malformed,
+out-of-range, stale, future, duplicated, replayed and spoofed messages on every topic the sim and
+the agents subscribe to during a real `pico run` (sim + two agent processes, fleet key on). The
+run must follow the clean run's trajectory step for step (the batched policy's: the ROS run equals
+it, tests/test_ros_equivalence.py), no process may die, and every message must be counted exactly
+(pico_ros.fuzz.check_counts)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest_ros import ros_context, ros_domain, ros_environ, ros_launch  # noqa: F401
+from sim.movingai import load_instance
+from sim.paths import benchmarks_dir
+
+CELL = "20x20/8agents_density0.2"
+MAX_STEPS = 40
+
+
+def test_a_rogue_changes_nothing_and_every_message_is_counted(tmp_path, ros_context, ros_launch):
+    from pico_ros.commands.run import default_model
+    from pico_ros.fuzz import check_counts, clean_run, fuzz_run
+
+    m = benchmarks_dir() / CELL / "id00.map"
+    if not m.exists():
+        pytest.skip(f"benchmark instance {m} not available")
+    inst = load_instance(m, m.with_suffix(".scen"))
+    model = default_model()
+    out = fuzz_run(lambda argv: ros_launch(argv, "pico_run"), ros_context, m, model, tmp_path / "logs",
+                   inst.n_agents, procs=2, episodes=5, max_steps=MAX_STEPS, budget=6000)
+    assert out["rc"] == 0, out  # every process lived, every episode completed (pico run says so otherwise)
+    res, rogue = out["results"], out["rogue"]
+    # every message counted: accepted = sent, dropped = the rogue's, by reason
+    bad = check_counts(res, rogue)
+    assert bad == [], "\n".join(bad)
+    assert rogue["total"] >= 1000, rogue  # (about 2000 on a busy 2-core machine; `pico bench fuzz` sends more)
+    # every kind of attack went out
+    # tick, cmd, goal of each agent; states, beacons, cluster, broadcast, claims, map
+    assert set(rogue["sent"]) == {f"/agv_{i}/{k}" for i in range(inst.n_agents) for k in ("tick", "cmd", "goal")} | {
+        "/pico/states", "/pico/beacons", "/pico/cluster", "/pico/broadcast", "/pico/claims", "/map"}
+    kinds = {k.split("/")[0] for k in rogue["kinds"]}
+    assert {"garbage", "truncated", "replay", "copy", "stale", "future", "range", "nonfinite", "unknown",
+            "spoof", "map_size", "map_value", "map_frame", "map_stale", "map_future", "map_garbage",
+            "goal_offcentre", "goal_offmap", "goal_nan", "goal_frame", "goal_future", "goal_garbage"} <= kinds, kinds
+    # the outcome is the clean run's, step for step
+    want_paths, want = clean_run(model, inst, MAX_STEPS)
+    for rec in res["cells"][0]["records"]:
+        assert rec["complete"] and rec["ros"]["missing_commands"] == 0
+        assert rec["paths"] == want_paths
+        assert {k: rec[k] for k in ("SR", "CA", "MS", "CO")} == {k: want[k] for k in ("SR", "CA", "MS", "CO")}
+    assert res["ros"]["agent_fallbacks"] == {}
