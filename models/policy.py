@@ -366,10 +366,12 @@ class AgentPolicy:
         self.grid = None if grid is None else np.asarray(grid, dtype=bool)
         self.dist = self.heur = None
 
-    def set_goal(self, goal) -> None:
+    def set_goal(self, goal, pos=None) -> None:
         """The episode's goal, when it was not known at reset (the heuristic priority's mh_0 and
-        goal_bias's distance map depend on it; encode takes the goal every tick)."""
-        self.mh0 = int(manhattan(self.start, goal))
+        goal_bias's distance map depend on it; encode takes the goal every tick). pos: where the
+        agent stands, for a lifelong run's next errand (mh_0 from there, as PicoPolicy.follow_goals);
+        None: from the episode's start."""
+        self.mh0 = int(manhattan(self.start if pos is None else pos, goal))
         self.goal = tuple(int(v) for v in goal)
         self.dist = self.heur = None
 

@@ -176,12 +176,31 @@ class AgentCore:
         applies from the next tick on."""
         self._goal = ((int(row), int(col)), None if tick is None else int(tick))
         if self.goal is not None and self.episode >= 0 and (tick is None or tick <= max(self.tick, self.state_tick)):
-            self.policy.set_goal(self.goal)  # late for the running episode (not the next one's)
+            # late for the running episode (not the next one's); a lifelong errand's mh_0 counts from here
+            self.policy.set_goal(self.goal, self.pos if self.cfg.lifelong else None)
         if self.phase in (INPUTS, STATE):
             self.bus.wake_waiting()
 
     def held_goal_stamp(self) -> int | None:
         return None if self._goal is None else self._goal[1]
+
+    def _goal_in(self) -> bool:
+        """The goal of the tick being perceived is here. Lifelong (cfg.lifelong): an agent that
+        stands on its goal has reached that errand, so the sim sends it a goal stamped with this
+        tick (its next errand, or the same cell again); it waits for that one, so every agent's
+        goal of tick t is in before tick t's decision, whatever order the topics arrive in."""
+        if self.goal is None:
+            return False
+        if not self.cfg.lifelong or self.goal != tuple(self.pos):
+            return True
+        stamp = self._goal[1]
+        return stamp is None or stamp >= self.state_tick
+
+    def _follow_goal(self) -> None:
+        """Lifelong: a goal that came before its tick reaches the policy now (a fresh distance
+        map and mh_0 from here; the LSTM memory carries on), as PicoPolicy.follow_goals does."""
+        if self.cfg.lifelong and self.goal is not None and tuple(self.policy.goal) != self.goal:
+            self.policy.set_goal(self.goal, self.pos)
 
     @property
     def goal(self) -> tuple[int, int] | None:
@@ -209,6 +228,7 @@ class AgentCore:
         if self.begin_episode(obs):
             encoded = None  # computed from the old episode's memory
         self.tick, self.obs, self.pos = obs.tick, obs, pos
+        self._follow_goal()
         if encoded is None:  # (a batched encode synced it already)
             self.sync_map(obs.tick)
         _, self.message = self.policy.encode(obs.fov, obs.goal_vec, pos, self.goal or pos, encoded)
@@ -276,9 +296,9 @@ class AgentCore:
     def _perceived(self) -> bool:
         """STATE: send the state once the goal is in; ready once the neighbours' states, the map
         and the goal are in (or the deadline has passed)."""
-        if not self.state_sent and (self.goal is not None or self.late):
+        if not self.state_sent and (self._goal_in() or self.late):
             self._send_state()
-        inputs = self.goal is not None and self.bus.map_at(self.state_tick, self.episode_floor) is not None
+        inputs = self._goal_in() and self.bus.map_at(self.state_tick, self.episode_floor) is not None
         return self.late or (not self.waiting and inputs)
 
     def _perceive(self) -> None:
@@ -298,6 +318,7 @@ class AgentCore:
                 if t != tick:
                     self.counters["stale_state"] += 1  # not heard this tick: shown where it was last
                 near.append((cell, goal))
+        self._follow_goal()
         goal = self.goal if self.goal is not None else self.pos
         fov, vec = observe_one(grid, self.pos, goal, near, self.cfg.fov)
         self._mark("state", self.round_t0)

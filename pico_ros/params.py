@@ -76,6 +76,9 @@ class AgentConfig:
 
     id: int = 0
     model: str = ""
+    # lifelong runs (pico run --lifelong): an agent standing on its goal at tick t waits for the
+    # goal stamped t that the sim's task assigner sends it (as it waits for an episode's first goal)
+    lifelong: bool = False
     n_agents: int = 0
     priority: str = "learned"
     fov: int = 11

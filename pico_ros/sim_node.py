@@ -96,8 +96,26 @@ class SimConfig:
     # Bag recorders in the run (pico run --bag): before tick 0 the sim also waits until each has
     # subscribed to every topic it publishes, so a bag holds the whole run from tick 0.
     recorders: int = 0
+    # Lifelong operation (docs/lifelong.md, sim/lifelong.py): one run of max_steps ticks in which
+    # the sim's task assigner gives each agent its next errand on arrival (/agv_<id>/goal, stamped
+    # with the tick it applies from). Tasks from a LoRR instance (`lorr`, its .json) or, with
+    # `map` + `scen`, seeded generated goals (`seed`). assigner/reveal: "" for the defaults of
+    # `pico eval --lifelong` (greedy/ongoing for LoRR, fifo/unassigned for generated goals).
+    lifelong: bool = False
+    lorr: str = ""
+    assigner: str = ""
+    reveal: str = ""
 
     def __post_init__(self):
+        if self.lifelong:
+            if bool(self.lorr) == bool(self.map):
+                raise ConfigError("lifelong needs either lorr (a LoRR .json) or map + scen")
+            if self.map and not self.agents:
+                raise ConfigError("lifelong with map + scen needs agents >= 1")
+            if self.episodes != 1 or self.delay_prob > 0:
+                raise ConfigError("lifelong runs are one episode without delays (episodes 1, delay_prob 0)")
+        elif self.lorr:
+            raise ConfigError("lorr is for lifelong runs (lifelong:=true)")
         if bool(self.map) != bool(self.scen):
             raise ConfigError("map and scen go together: give both or neither")
         if self.recorders < 0:
@@ -135,8 +153,26 @@ class SimConfig:
         return ShieldConfig(beta=self.shield_beta)
 
 
+def lifelong_env(cfg: SimConfig):
+    """The lifelong env of `pico eval --lifelong` (sim.lifelong: the same stream, assigner and
+    bookkeeping), with the trajectory kept for the records."""
+    from sim.lifelong import generated_env, lorr_env
+
+    if cfg.lorr:
+        env = lorr_env(cfg.lorr, cfg.max_steps, cfg.agents or None, cfg.rules, cfg.assigner or "greedy",
+                       cfg.reveal or "ongoing")
+    else:
+        env = generated_env(cfg.map, cfg.scen, cfg.agents, cfg.seed, cfg.max_steps, cfg.rules,
+                            cfg.assigner or "fifo", cfg.reveal or "unassigned")
+    if env.fov != cfg.fov:
+        raise ConfigError(f"lifelong runs use fov {env.fov}, got {cfg.fov}")
+    return env
+
+
 def load_instances(cfg: SimConfig):
     """One Instance per episode."""
+    if cfg.lifelong:
+        return [lifelong_env(cfg).instances[0]]
     if cfg.map:
         from sim.movingai import load_instance
 
@@ -323,7 +359,9 @@ class SimNode:
             self.records.append(self._run_episode(inst))
             self._write_results()
             r = self.records[-1]
-            self.log.info(f"episode {k}: SR={r['SR']:.0f} MS={r['MS']} CA={r['CA']} CO={r['CO']} "
+            head = (f"tasks={r['tasks_finished']} errands={r['errands_finished']}" if self.cfg.lifelong
+                    else f"SR={r['SR']:.0f} MS={r['MS']}")
+            self.log.info(f"episode {k}: {head} CA={r['CA']} CO={r['CO']} "
                           f"missing={r['ros']['missing_commands']} dropped={sum(r['ros']['dropped_commands'].values())}")
             self.tick += 1  # the next episode starts on a fresh tick
         if not self.stop_requested:
@@ -341,20 +379,25 @@ class SimNode:
 
     def _run_episode(self, inst) -> dict:
         cfg = self.cfg
-        # The episode's own stall stream (sim.delays), and the trajectory for the safety metrics.
-        env = BatchEnv([inst], rules=cfg.rules, max_steps=cfg.max_steps, fov=cfg.fov, delays=cfg.delay_config(),
-                       delay_rngs=[np.random.default_rng([cfg.seed, DELAY_STREAM, self.episode])], trace=True)
+        if cfg.lifelong:
+            env = lifelong_env(cfg)  # (its first errands assigned: env.goals)
+        else:
+            # The episode's own stall stream (sim.delays), and the trajectory for the safety metrics.
+            env = BatchEnv([inst], rules=cfg.rules, max_steps=cfg.max_steps, fov=cfg.fov, delays=cfg.delay_config(),
+                           delay_rngs=[np.random.default_rng([cfg.seed, DELAY_STREAM, self.episode])], trace=True)
+        goals = env.goals[0] if cfg.lifelong else inst.goals
         gmap = GridMap(inst.grid, cfg.resolution, self.tick)
         self.frame = gmap.frame
         self.pub_map.publish(gmap.to_msg())
-        for i, g in enumerate(inst.goals.tolist()):
+        for i, g in enumerate(goals.tolist()):
             self.pub_goal[i].publish(CellPose(g[0], g[1], self.tick).to_msg(self.frame))
+        cpu0 = time.process_time()
         self.dropped.clear()
         self.cluster_dropped.clear()
         self.roles.clear()
         if cfg.shield:
             self.shield = Shield(cfg.shield_config())
-            self.shield.reset(inst.grid[None], inst.goals[None])
+            self.shield.reset(inst.grid[None], goals[None])
         start_tick, missing_total, tick_wall = self.tick, 0, []
         paths = [[p] for p in env.pos[0].tolist()]
         t_ep = time.perf_counter()
@@ -367,7 +410,10 @@ class SimNode:
             if self.stop_requested:
                 break  # a half-collected tick is not stepped
             missing_total += missing
+            before = env.goals[0].copy()
             env.step(actions[None])
+            if cfg.lifelong:
+                self._publish_errands(env, before)
             for path, p in zip(paths, env.pos[0].tolist()):
                 path.append(p)
             tick_wall.append(time.monotonic() - t0)
@@ -376,10 +422,16 @@ class SimNode:
             rest = cfg.tick_period_s - (time.monotonic() - t0)
             if rest > 0:
                 self._spin(rest)
-        rec = env.records()[0]
-        # occupancy in seconds of sim time (/clock: tick t = t s), not ticks of the episode
-        rec["occupancy"] = [[[x, y, t0 + start_tick, t1 + start_tick] for x, y, t0, t1 in held]
-                            for held in rec["occupancy"]]
+        if cfg.lifelong:  # the lifelong metrics of `pico eval --lifelong` (LifelongEnv.record)
+            rec = env.record()
+            rec.update(instance=env.instances[0].name, assigner=type(env.assigner).name, pool=env.stream.pool_size,
+                       reveal=env.reveal, cpu_s=round(time.process_time() - cpu0, 2),
+                       errand_log=[list(e) for e in env.log])
+        else:
+            rec = env.records()[0]
+            # occupancy in seconds of sim time (/clock: tick t = t s), not ticks of the episode
+            rec["occupancy"] = [[[x, y, t0 + start_tick, t1 + start_tick] for x, y, t0, t1 in held]
+                                for held in rec["occupancy"]]
         rec.update(episode=self.episode, rules=cfg.rules, max_steps=cfg.max_steps, n_agents=self.n,
                    complete=bool(env.done[0]))
         if cfg.record_paths:
@@ -394,6 +446,17 @@ class SimNode:
         }
         self._publish_metrics(env, missing_total, 0.0, final=rec)
         return rec
+
+    def _publish_errands(self, env, before: np.ndarray) -> None:
+        """Lifelong: after a step, the goal of the next tick (stamped with it) for every agent whose
+        goal changed and every agent standing on its goal (it waits for one: AgentCore._goal_in),
+        sent before that tick."""
+        goals, pos = env.goals[0], env.pos[0]
+        if self.cfg.shield:
+            self.shield.follow_goals(env.goals)
+        send = (goals != before).any(-1) | (pos == goals).all(-1)
+        for i in np.flatnonzero(send).tolist():
+            self.pub_goal[i].publish(CellPose(int(goals[i, 0]), int(goals[i, 1]), self.tick + 1).to_msg(self.frame))
 
     def _publish_state(self, env) -> None:
         """/clock, then each agent's tick (so the agents start at once: the poses and markers are
@@ -462,7 +525,10 @@ class SimNode:
                            if k in final})
             values["done"] = 1
             values.update(self.counts.metric_values())  # every topic's counts so far
-            message = f"episode {self.episode} finished: SR={final['SR']:.0f} MS={final['MS']}"
+            values.update({k: final[k] for k in ("tasks_finished", "errands_finished") if k in final})
+            message = (f"episode {self.episode} finished: " +
+                       (f"tasks={final['tasks_finished']}" if "tasks_finished" in final
+                        else f"SR={final['SR']:.0f} MS={final['MS']}"))
         m = Metrics("pico_sim", self.episode, self.tick, values, 0, message)
         self.pub_diag.publish(m.to_msg())
 

@@ -75,6 +75,17 @@ def add_arguments(p):
                                             "bag in MCAP (ros2 bag info/play, Foxglove; pico replay --bag)")
     p.add_argument("--logs", default="", help="folder for the children's logs and stats (default: a temp folder)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    g = p.add_argument_group("lifelong operation (docs/lifelong.md): the sim's task assigner gives each agent its "
+                             "next errand on arrival, the options of `pico eval --lifelong`")
+    g.add_argument("--lifelong", action="store_true", help="one run of --steps ticks with a task stream")
+    g.add_argument("--steps", type=int, default=1000, help="ticks of a lifelong run")
+    g.add_argument("--lorr", default=None, metavar="INSTANCE.json",
+                   help="a LoRR 2024 instance: map, starts and task file (--agents N: the first N starts)")
+    g.add_argument("--seed", type=int, default=0, help="with --map/--scen: the seed of the generated goals")
+    g.add_argument("--assigner", choices=["greedy", "fifo"], default=None,
+                   help="task assigner (default: greedy for --lorr, fifo for --map)")
+    g.add_argument("--reveal", choices=["ongoing", "unassigned"], default=None,
+                   help="what the pool size counts (default: ongoing for --lorr, unassigned for --map)")
 
 
 def split_ids(n: int, procs: int, per_proc: int = 0) -> list[list[int]]:
@@ -152,6 +163,18 @@ def results_json(sim_out: dict, inst, map_path: Path, agent_stats: list[dict], w
     cfg, records = sim_out["config"], sim_out["episodes"]
     complete = [r for r in records if r.get("complete", True)]
     cell = cell_of(inst, map_path)
+    if cfg.get("lifelong"):
+        # the cell of `pico eval --lifelong` (sim.lifelong.run_lifelong_cells): the run's lifelong metrics
+        rec = records[-1]
+        h, w = inst.grid.shape
+        cells = [{"size": max(h, w), "agents": inst.n_agents, "density": round(float(inst.grid.mean()), 2),
+                  "episodes": 1, "height": h, "width": w, "incomplete": len(records) - len(complete),
+                  "wall_s": rec["ros"]["wall_s"], **{k: v for k, v in rec.items() if k not in ("paths", "ros")},
+                  "records": records}]
+    else:
+        # the averages are over complete episodes only; "records" holds every episode
+        cells = [{"size": cell.size, "agents": cell.agents, "density": cell.density, **aggregate(complete),
+                  "incomplete": len(records) - len(complete), "records": records}]
     drops, agents = {}, {}
     for s in agent_stats:
         for k, v in s.get("dropped", {}).items():
@@ -164,10 +187,8 @@ def results_json(sim_out: dict, inst, map_path: Path, agent_stats: list[dict], w
                 fallbacks[k] = fallbacks.get(k, 0) + v
     return {
         "planner": "pico-ros", "rules": cfg["rules"], "max_steps": cfg["max_steps"], "seed": cfg["seed"],
-        "wall_s": round(wall_s, 2),
-        # the averages are over complete episodes only; "records" holds every episode
-        "cells": [{"size": cell.size, "agents": cell.agents, "density": cell.density, **aggregate(complete),
-                   "incomplete": len(records) - len(complete), "records": records}],
+        "wall_s": round(wall_s, 2), **({"lifelong": True, "steps": cfg["max_steps"]} if cfg.get("lifelong") else {}),
+        "cells": cells,
         "ros": {"agent_processes": len(agent_stats), "dropped_peer_messages": dict(sorted(drops.items())),
                 "agent_fallbacks": dict(sorted(fallbacks.items())),
                 "unstick_moves": sum(rep.get("unstick_moves", 0) for rep in agents.values()),
@@ -209,6 +230,11 @@ class Job:
     safe: bool = False  # the agents enter only cells they hold (AgentConfig.safe)
     bag: str = ""          # record the run into this rosbag2 folder (pico_ros.recorder); "": none
     bag_data: dict = field(default_factory=dict)  # the bag's custom_data
+    lifelong: bool = False  # a task stream (docs/lifelong.md): max_steps ticks, one episode
+    lorr: str = ""          # its LoRR instance (else generated goals on map_path, seeded by seed)
+    seed: int = 0
+    assigner: str = ""      # "": pico eval --lifelong's defaults
+    reveal: str = ""
 
 
 @dataclass
@@ -241,7 +267,7 @@ def agent_config(job: Job):
 
     return AgentConfig(n_agents=job.n_agents, model=str(job.model), rounds_per_step=int(job.rounds_per_step),
                        phase_deadline_s=float(job.phase_deadline), preset=job.preset, settings=job.settings,
-                       loss=float(job.loss), safe=bool(job.safe))
+                       loss=float(job.loss), safe=bool(job.safe), lifelong=bool(job.lifelong))
 
 
 def agent_params(job: Job) -> dict:
@@ -263,9 +289,18 @@ def agent_argv(job: Job, k: int, ids) -> list[str]:
             *[a for name, v in params.items() for a in ("-p", f"{name}:={_ros_value(v)}")]]
 
 
+def _sim_instance(job: Job) -> list[str]:
+    if not job.lifelong:
+        return ["-p", f"map:={job.map_path}", "-p", f"scen:={job.scen_path}"]
+    task = ["-p", f"lorr:={job.lorr}"] if job.lorr else ["-p", f"map:={job.map_path}", "-p", f"scen:={job.scen_path}"]
+    return ["-p", "lifelong:=true", *task, "-p", f"seed:={job.seed}",
+            *(["-p", f"assigner:={job.assigner}"] if job.assigner else []),
+            *(["-p", f"reveal:={job.reveal}"] if job.reveal else [])]
+
+
 def sim_argv(job: Job) -> list[str]:
     return [sys.executable, "-m", "pico_ros.sim_node", "--ros-args",
-            "-p", f"map:={job.map_path}", "-p", f"scen:={job.scen_path}", "-p", f"agents:={job.n_agents}",
+            *_sim_instance(job), "-p", f"agents:={job.n_agents}",
             "-p", f"episodes:={job.episodes}", "-p", f"max_steps:={job.max_steps}",
             "-p", f"results:={job.log_dir / 'sim.json'}", "-p", f"cmd_deadline_s:={float(job.cmd_deadline)}",
             "-p", f"start_timeout_s:={float(job.start_timeout)}", "-p", f"recorders:={1 if job.bag else 0}",
@@ -423,11 +458,48 @@ def check_sim_params(job: Job) -> None:
     from pico_ros.params import coerce
     from pico_ros.sim_node import ConfigError, SimConfig
 
-    coerce(SimConfig, {"map": str(job.map_path), "scen": str(job.scen_path), "agents": job.n_agents,
+    where = ({"lorr": job.lorr} if job.lorr else {"map": str(job.map_path), "scen": str(job.scen_path)})
+    coerce(SimConfig, {**where, "lifelong": job.lifelong, "seed": job.seed, "assigner": job.assigner,
+                       "reveal": job.reveal, "agents": job.n_agents,
                        "episodes": job.episodes, "max_steps": job.max_steps, "cmd_deadline_s": job.cmd_deadline,
                        "start_timeout_s": job.start_timeout, "shield": job.settings.shield,
                        "shield_beta": job.settings.shield_beta, "delay_prob": float(job.delay_prob),
                        "delay_max": int(job.delay_max)}, ConfigError)
+
+
+def _lifelong_instance(args):
+    """(map path, scen path, Instance of the starts) of a lifelong run; InputError on bad input."""
+    from sim.errors import InputError
+
+    if bool(args.lorr) == bool(args.map):
+        raise InputError("--lifelong needs either --lorr INSTANCE.json or --map M.map --scen S.scen --agents N")
+    if args.episodes != 1 or args.delay_prob > 0:
+        raise InputError("--lifelong runs one episode without --delay-prob")
+    if args.steps < 1:
+        raise InputError(f"--steps must be >= 1, got {args.steps}")
+    from pico_ros.sim_node import SimConfig, lifelong_env
+
+    if args.lorr:
+        if not Path(args.lorr).is_file():
+            raise InputError(f"{args.lorr} not found")
+        cfg = SimConfig(lifelong=True, lorr=args.lorr, agents=args.agents, max_steps=1)
+    else:
+        if not (args.scen and args.agents):
+            raise InputError("--lifelong --map needs --scen S.scen and --agents N")
+        for p in (args.map, args.scen):
+            if not Path(p).is_file():
+                raise InputError(f"{p} not found")
+        cfg = SimConfig(lifelong=True, map=args.map, scen=args.scen, agents=args.agents, seed=args.seed, max_steps=1)
+    try:
+        env = lifelong_env(cfg)  # (the parsers' errors are InputErrors)
+    except InputError:
+        raise
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    inst = env.instances[0]
+    if args.lorr:
+        return Path(args.lorr), Path(args.lorr), inst
+    return Path(args.map), Path(args.scen), inst
 
 
 def prepare(args):
@@ -438,13 +510,18 @@ def prepare(args):
     from sim.errors import InputError
     from sim.movingai import load_instance
 
-    map_path, scen_path = _default_paths(args)
-    for p in (map_path, scen_path):
-        if not p.is_file():
-            raise InputError(f"{p} not found")
     if args.agents < 0:
         raise InputError(f"--agents must be >= 0, got {args.agents}")
-    inst = load_instance(map_path, scen_path, args.agents or None)  # InstanceError: an InputError
+    if args.lifelong:
+        map_path, scen_path, inst = _lifelong_instance(args)
+    else:
+        if args.lorr:
+            raise InputError("--lorr is for lifelong runs (--lifelong)")
+        map_path, scen_path = _default_paths(args)
+        for p in (map_path, scen_path):
+            if not p.is_file():
+                raise InputError(f"{p} not found")
+        inst = load_instance(map_path, scen_path, args.agents or None)  # InstanceError: an InputError
     if args.episodes < 1:
         raise InputError("--episodes must be >= 1")
     if not (math.isfinite(args.timeout) and args.timeout >= 0):
@@ -456,7 +533,9 @@ def prepare(args):
         chosen, preset, overrides = settings.from_args(args)
         job = Job(map_path, scen_path, inst.n_agents, split_ids(inst.n_agents, args.procs, args.agents_per_proc),
                   model, Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-run-")),
-                  episodes=args.episodes, max_steps=args.max_steps, rounds_per_step=args.rounds_per_step,
+                  episodes=args.episodes, max_steps=args.steps if args.lifelong else args.max_steps,
+                  rounds_per_step=args.rounds_per_step, lifelong=args.lifelong, lorr=args.lorr or "",
+                  seed=args.seed, assigner=args.assigner or "", reveal=args.reveal or "",
                   settings=chosen, preset=preset, cmd_deadline=args.cmd_deadline,
                   phase_deadline=args.phase_deadline, timeout=args.timeout, bag=args.bag,
                   delay_prob=args.delay_prob, delay_max=args.delay_max, loss=args.loss,
@@ -498,7 +577,12 @@ def run(args) -> int:
         print(f"pico run: no episode finished{'; ' + failure if failure else ''}", file=sys.stderr)
         return interrupted or 1
     res = {**results_json(r.sim_out, inst, map_path, r.stats, r.wall_s), "preset": preset, "overrides": overrides}
-    print(format_table([res]))
+    if job.lifelong:
+        from sim.lifelong import format_lifelong_table
+
+        print(format_lifelong_table([res]))
+    else:
+        print(format_table([res]))
     cell = res["cells"][0]
     if cell["incomplete"]:
         print(f"incomplete episodes: {cell['incomplete']} (in the JSON, not in the averages above)")
@@ -524,7 +608,7 @@ def run(args) -> int:
         from pico_ros.gif import render_episode
 
         last = r.sim_out["episodes"][-1]
-        g = render_episode(inst.grid, last["paths"], inst.goals, args.gif,
+        g = render_episode(inst.grid, last["paths"], inst.goals, args.gif,  # (lifelong: the starts)
                            title=f"{map_path.stem} ep{last['episode']}")
         print(f"animation written to {g}")
     if failure:
