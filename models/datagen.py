@@ -37,9 +37,10 @@ class DataGenConfig:
 OPTIONAL_META = {"policy_unstick": 0, "policy_shield": None, "policy_fleet": False, "fleet_goal_bias": [3.0]}
 
 
-def fleet_config(goal_bias: float = 3.0):
+def fleet_config(goal_bias: float | None = None):
     """The setting fleet-setting DAgger runs the policy in: the preset `fleet` (coordinate, unstick,
-    yield, make-way, learn_distance) with this goal bias (learn_distance only with a bias)."""
+    yield, make-way, learn_distance) with this goal bias (None: the preset's; learn_distance only
+    with a bias)."""
     import dataclasses
 
     from sim.settings import preset
@@ -47,6 +48,7 @@ def fleet_config(goal_bias: float = 3.0):
     from .policy import PolicyConfig
 
     fleet = preset("fleet")
+    goal_bias = fleet.goal_bias if goal_bias is None else goal_bias
     return PolicyConfig(settings=dataclasses.replace(fleet, goal_bias=float(goal_bias),
                                                      learn_distance=fleet.learn_distance and bool(goal_bias)))
 
