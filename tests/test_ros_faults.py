@@ -165,9 +165,10 @@ def test_members_of_a_dead_head_recover_within_a_tick(scenario):
     for i in others:
         rep = scenario["stats"][i]["agents"][str(i)]
         waits = sum(v for key, v in rep.items() if key.startswith("timeout"))
-        # One tick of waiting for the dead head (round 0, and the role round if it died mid-tick),
-        # then never again; one more is allowed for a busy machine.
-        assert 1 <= waits <= 3, rep
+        # One tick of waiting for the dead head (its state, round 0, and the role round if it died
+        # mid-tick), then never again: it is not heard at that tick, so nobody waits for it after;
+        # one more is allowed for a busy machine.
+        assert 1 <= waits <= 4, rep
     roles = scenario["roles"]
     new_heads = [(t, i) for (i, t), r in roles.items() if i in others and r[-1] == "head" and t > k]
     assert new_heads and min(t for t, _ in new_heads) <= k + 4  # a survivor leads (CBRP wait_steps = 2)
