@@ -44,7 +44,9 @@ GOAL_ATTACKS = {"goal_offcentre": "range", "goal_offmap": "range", "goal_nan": "
                 "goal_future": "future", "goal_garbage": "malformed"}
 SETTLE_S = 1.0  # a topic's receivers are matched this long before the first message
 # seconds between two messages on one topic, by its kind (x `slow`)
-PACE_S = {"shared": 0.01, "agent": 0.1, "latched": 0.4}
+# (latched: fast enough that every map and goal attack goes out even when a quiet machine runs the
+# whole fuzz run in a few seconds; a CI run at 0.4 s sent only 4 of the 6 map attacks)
+PACE_S = {"shared": 0.01, "agent": 0.1, "latched": 0.1}
 GARBAGE = b"\x00\x01\x00\x00\xff\xff\xff\xff" + bytes(range(40))  # 2**32-1 dims: no MultiArray
 
 

@@ -151,7 +151,9 @@ def test_the_mcap_reader_parses_the_bag_back(recorded):
             if channel.topic == topics.MAP:
                 assert schema.name == "nav_msgs/msg/OccupancyGrid"
                 assert schema.data.decode().startswith("std_msgs/Header header\nnav_msgs/MapMetaData info\nint8[] data\n")
-    assert counts == listed
+    # (a topic the recorder subscribed to that carried nothing, e.g. /parameter_events, is listed
+    # with count 0 and has no message in the file)
+    assert counts == {topic: n for topic, n in listed.items() if n}
     ticks = sum(r["ros"]["last_tick"] - r["ros"]["first_tick"] for r in recorded["res"]["cells"][0]["records"])
     assert _sim_status_count(diags) == ticks + EPISODES  # one per step, one final per episode
 
