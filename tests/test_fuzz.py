@@ -15,6 +15,9 @@ from sim.paths import benchmarks_dir
 
 CELL = "20x20/8agents_density0.2"
 MAX_STEPS = 40
+# The rogue paces itself in seconds, so a fast, quiet machine runs the episodes in less time and
+# hears fewer attacks: 5 episodes gave 724 messages on one (about 2000 on a busy 2-core machine).
+EPISODES = 10
 
 
 def test_a_rogue_changes_nothing_and_every_message_is_counted(tmp_path, ros_context, ros_launch):
@@ -27,7 +30,7 @@ def test_a_rogue_changes_nothing_and_every_message_is_counted(tmp_path, ros_cont
     inst = load_instance(m, m.with_suffix(".scen"))
     model = default_model()
     out = fuzz_run(lambda argv: ros_launch(argv, "pico_run"), ros_context, m, model, tmp_path / "logs",
-                   inst.n_agents, procs=2, episodes=5, max_steps=MAX_STEPS, budget=6000)
+                   inst.n_agents, procs=2, episodes=EPISODES, max_steps=MAX_STEPS, budget=6000)
     assert out["rc"] == 0, out  # every process lived, every episode completed (pico run says so otherwise)
     res, rogue = out["results"], out["rogue"]
     # every message counted: accepted = sent, dropped = the rogue's, by reason
