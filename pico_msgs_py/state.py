@@ -73,9 +73,7 @@ class TickPose(_LabelOnly):
     dest_col: int = -1
 
     def __post_init__(self):
-        if self.dest_row < 0 or self.dest_col < 0:
-            object.__setattr__(self, "dest_row", self.row)
-            object.__setattr__(self, "dest_col", self.col)
+        _default_dest(self)
         super().__post_init__()
         _check_busy(self)
 
@@ -104,9 +102,7 @@ class State(_LabelOnly):
     dest_col: int = -1
 
     def __post_init__(self):
-        if self.dest_row < 0 or self.dest_col < 0:
-            object.__setattr__(self, "dest_row", self.row)
-            object.__setattr__(self, "dest_col", self.col)
+        _default_dest(self)
         super().__post_init__()
         _check_busy(self)
 
@@ -115,6 +111,13 @@ class State(_LabelOnly):
         check_cell(self.NAME, "goal", self.goal_row, self.goal_col, expect)
         check_cell(self.NAME, "dest", self.dest_row, self.dest_col, expect)
         return self
+
+
+def _default_dest(m) -> None:
+    """dest (-1, -1) means the AGV's own cell."""
+    if m.dest_row < 0 or m.dest_col < 0:
+        object.__setattr__(m, "dest_row", m.row)
+        object.__setattr__(m, "dest_col", m.col)
 
 
 def _check_busy(m) -> None:

@@ -47,7 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .instance import Instance
-from .odrmstar import CONFLICTS, lower_bound, sequentialize, set_paths
+from .odrmstar import CONFLICTS, finish_plan, lower_bound, set_paths
 from .planners import PlanResult
 
 try:  # the core is built by `make`; importing this module without it must still work
@@ -134,13 +134,7 @@ class LaCAMPlanner:
         return [self._finish(i, r) for i, r in zip(instances, plan_many(instances, self.cfg, workers))]
 
     def _finish(self, instance: Instance, res: PlanResult) -> PlanResult:
-        if self.sequential and res.solved and self.cfg.conflicts != "id_order":
-            seq = sequentialize(instance, res.paths)
-            if seq is None:
-                res.status, res.paths = "no_solution", None
-            else:
-                set_paths(instance, res, seq)
-        return res
+        return finish_plan(instance, res, self.sequential, self.cfg.conflicts)
 
 
 def make_planner(options: dict | None = None) -> LaCAMPlanner:

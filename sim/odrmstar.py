@@ -98,6 +98,19 @@ def set_paths(instance: Instance, res: PlanResult, paths: np.ndarray) -> None:
     res.makespan, res.sum_of_costs = costs["makespan"], costs["sum_of_costs"]
 
 
+def finish_plan(instance: Instance, res: PlanResult, sequential: bool, conflicts: str) -> PlanResult:
+    """A solved plan made to run under the "pico" rules when `sequential` (an "id_order" plan
+    already does); a plan that cannot be sequentialized becomes "no_solution". Shared by the
+    ODrM* and LaCAM planners."""
+    if sequential and res.solved and conflicts != "id_order":
+        seq = sequentialize(instance, res.paths)
+        if seq is None:
+            res.status, res.paths = "no_solution", None
+        else:
+            set_paths(instance, res, seq)
+    return res
+
+
 def sequentialize(instance: Instance, paths: np.ndarray) -> np.ndarray | None:
     """The plan as it runs under the id-order "pico" step rules when each agent keeps the plan's
     order of visits to every cell: agents take their moves in id order, and an agent enters a
@@ -169,13 +182,7 @@ class ODrMStarPlanner:
         return [self._finish(i, r) for i, r in zip(instances, res)]
 
     def _finish(self, instance: Instance, res: PlanResult) -> PlanResult:
-        if self.sequential and res.solved and self.cfg.conflicts != "id_order":
-            seq = sequentialize(instance, res.paths)
-            if seq is None:
-                res.status, res.paths = "no_solution", None
-            else:
-                set_paths(instance, res, seq)
-        return res
+        return finish_plan(instance, res, self.sequential, self.cfg.conflicts)
 
 
 def make_planner(options: dict | None = None) -> ODrMStarPlanner:
