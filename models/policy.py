@@ -17,7 +17,8 @@ Each tick, for every agent:
      `yield_after` K an agent on its goal steps aside when a neighbour has waited K ticks off its
      goal, and `goal_bias` ranks the moves by logit minus beta * the distance to go (from the
      agent's own distance map of the known map, which `learn_distance` raises where the agent
-     gets stuck: LRTA*'s update, sim.distance.learn_distance);
+     gets stuck: LRTA*'s update, sim.distance.learn_distance; with `highways` that map is the
+     guided distance, a move against a 1-wide corridor's direction costing more);
   7. or (`shield`) the joint action is chosen from all agents' logits by the collision
      shield (sim.pibt: PIBT, ranking moves by logit minus beta * the distance to go).
 
@@ -172,12 +173,16 @@ class PicoPolicy:
         self.grid = np.asarray(env.grid, dtype=bool)
         self.asked = np.zeros((b, n), dtype=bool)  # Settings.make_way, from the last tick's claims
         # Settings.goal_bias and the distance-ranked ablations: each agent's own distance map
-        # (B, N, H, W); the heuristic channels (models taking them) come from the same static maps
+        # (B, N, H, W); the heuristic channels (models taking them) come from the BFS maps, the
+        # network's input as trained, whatever Settings.highways makes of the agents' own maps
         hc = heuristic_channels(self.model.config.in_channels)
         need_dist = bool(self.cfg.settings.goal_bias) or not self.ablation.network_moves
+        hw = self.cfg.settings.highways
         static = ([distance_maps(g, gl) for g, gl in zip(env.grid, env.goals)]
-                  if need_dist or hc else None)
-        self.dist = np.stack(static) if need_dist else None
+                  if (need_dist and not hw) or hc else None)
+        self.dist = None
+        if need_dist:
+            self.dist = np.stack(static if not hw else [distance_maps(g, gl, hw) for g, gl in zip(env.grid, env.goals)])
         self.heur = (np.stack([heuristic_maps(g, d, env.fov, hc) for g, d in zip(env.grid, static)])
                      if hc else None)
         self.gens = agent_generators(rng, (b, n)) if self.ablation.random else None
@@ -202,7 +207,7 @@ class PicoPolicy:
         if self.dist is not None:
             for b in np.unique(bs):
                 a = ids[bs == b]
-                self.dist[b, a] = distance_maps(grid[b], goals[b, a])
+                self.dist[b, a] = distance_maps(grid[b], goals[b, a], self.cfg.settings.highways)
         if self.shield is not None:
             self.shield.follow_goals(goals)
 
@@ -485,7 +490,7 @@ class AgentPolicy:
         self._tick["no_map"] = needs_map and self.grid is None
         if needs_map and self.grid is not None:  # (without a map yet: no distances, flagged)
             if self.dist is None:
-                self.dist = distance_maps(self.grid, np.array([self.goal]))[0]
+                self.dist = distance_maps(self.grid, np.array([self.goal]), self.cfg.settings.highways)[0]
             pos = np.array([self.pos])
             if self.cfg.settings.learn_distance:
                 nd = learn_distance(self.dist[None], pos, valid_actions(self._tick["obs"])[None],

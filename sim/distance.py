@@ -1,13 +1,29 @@
-"""Single-agent BFS distance maps (4-connected, ignoring other agents).
+"""Single-agent distance maps (4-connected, ignoring other agents): BFS, or guided by highways.
 
-The compiled core (sim/native, module `pico_native`) computes them when it is installed; this
-numpy version is the fallback and the reference the core is tested against.
+The compiled core (sim/native, module `pico_native`) computes the BFS maps when it is installed;
+the numpy version is the fallback and the reference the core is tested against.
+
+Highways (Settings.highways, traffic guidance as in Cohen et al. 2016's highways and the LoRR
+winners' guidance graphs): every 1-wide straight corridor of the map gets a preferred direction,
+and a move into a corridor cell against it costs K instead of 1, so agents whose shortest paths
+would meet head-on in a 1-wide aisle take aisles of opposite directions instead. The rule, from
+the map alone (`corridor_directions`):
+  * a free cell whose north and south neighbours are both blocked (an obstacle or off the map),
+    and not both east and west, lies in a horizontal corridor; east-west the same way, vertical;
+  * the rows that hold horizontal corridor cells, taken top to bottom, alternate east, west, east,
+    ...; the columns that hold vertical ones, left to right, alternate south, north, south, ...
+    (by rank, not row parity: warehouse aisles are often every 4th column);
+  * every other cell, and every move within open space, costs 1.
+The guided distance (`guided_distance_maps`) is the least cost from a cell to the goal under
+these costs: never below the BFS distance, finite exactly where BFS is, 0 at the goal, equal to
+BFS with K = 1 or on a map without corridors. `distance_maps(grid, goals, highways)` is the one
+entry every consumer of the agents' distance maps calls.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .actions import DELTAS
+from .actions import DELTAS, EAST, NORTH, SOUTH, STAY, WEST
 
 UNREACHABLE = 1e6  # next_cell_distance of a cell no path leads from (never chosen over a real one)
 
@@ -40,13 +56,86 @@ def distance_maps_numpy(grid: np.ndarray, goals: np.ndarray) -> np.ndarray:
     return dist
 
 
-def distance_maps(grid: np.ndarray, goals: np.ndarray) -> np.ndarray:
-    """(N, H, W) int32 BFS distances to each goal, -1 = unreachable (compiled core if present)."""
+def distance_maps(grid: np.ndarray, goals: np.ndarray, highways: int = 0) -> np.ndarray:
+    """(N, H, W) int32 distances to each goal, -1 = unreachable: BFS (compiled core if present),
+    or with `highways` K >= 1 the guided distance (a move against a corridor's direction costs K)."""
+    if highways:
+        return guided_distance_maps(grid, goals, highways)
     if _native is not None and hasattr(_native, "distance_maps"):
         grid = np.ascontiguousarray(grid, dtype=bool)
         goals = np.ascontiguousarray(goals, dtype=np.int64).reshape(-1, 2)
         return np.asarray(_native.distance_maps(grid, goals), dtype=np.int32)
     return distance_maps_numpy(grid, goals)
+
+
+def corridor_directions(grid: np.ndarray) -> np.ndarray:
+    """(H, W) int8: the preferred action (sim.actions EAST/SOUTH/WEST/NORTH) of each cell of a
+    1-wide straight corridor, 0 elsewhere (the rule in the module docstring)."""
+    grid = np.asarray(grid, dtype=bool)
+    walled = np.pad(grid, 1, constant_values=True)  # off the map counts as blocked
+    free = ~grid
+    n_s = walled[:-2, 1:-1] & walled[2:, 1:-1]
+    e_w = walled[1:-1, :-2] & walled[1:-1, 2:]
+    horizontal, vertical = free & n_s & ~e_w, free & e_w & ~n_s
+    out = np.zeros(grid.shape, dtype=np.int8)
+    for k, r in enumerate(np.flatnonzero(horizontal.any(1))):
+        out[r, horizontal[r]] = EAST if k % 2 == 0 else WEST
+    for k, c in enumerate(np.flatnonzero(vertical.any(0))):
+        out[vertical[:, c], c] = SOUTH if k % 2 == 0 else NORTH
+    return out
+
+
+_OPPOSITE = np.array([STAY, WEST, NORTH, EAST, SOUTH], dtype=np.int8)
+
+
+def guided_distance_maps(grid: np.ndarray, goals: np.ndarray, against: int) -> np.ndarray:
+    """(N, H, W) int32: the least cost from each cell to goals[i] when a move into a corridor cell
+    against its direction (corridor_directions) costs `against` (>= 1) and every other move 1;
+    -1 where unreachable. Dial's algorithm by cost layers over the free cells, all goals at once."""
+    grid = np.asarray(grid, dtype=bool)
+    goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
+    against = int(against)
+    if against < 1:
+        raise ValueError(f"highways: the cost of a move against a corridor must be >= 1, got {against}")
+    n, (h, w) = len(goals), grid.shape
+    out = np.full((n, h, w), -1, dtype=np.int32)
+    cells = np.flatnonzero(~grid.ravel())
+    if not n or not len(cells):
+        return out
+    f = len(cells)
+    index = np.full(h * w, f, dtype=np.int64)  # free cell -> its compact index; f: none
+    index[cells] = np.arange(f)
+    r, c = np.divmod(cells, w)
+    pref = corridor_directions(grid).ravel()
+    nb = np.empty((f, 4), dtype=np.int64)  # the free cell each move leads to (f: none)
+    cost = np.ones((f, 4), dtype=np.int64)  # what the move costs
+    for k, a in enumerate((EAST, SOUTH, WEST, NORTH)):
+        rr, cc = r + DELTAS[a, 0], c + DELTAS[a, 1]
+        inside = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+        tgt = np.where(inside, rr * w + cc, 0)
+        nb[:, k] = np.where(inside, index[tgt], f)
+        cost[:, k] = np.where(inside & (pref[tgt] == _OPPOSITE[a]), against, 1)
+    unknown = np.iinfo(np.int32).min  # (never equals a layer's wanted value; the "none" column too)
+    dist = np.full((n, f + 1), unknown, dtype=np.int64)
+    g = goals[:, 0] * w + goals[:, 1]
+    ok = (goals[:, 0] >= 0) & (goals[:, 0] < h) & (goals[:, 1] >= 0) & (goals[:, 1] < w)
+    gi = np.where(ok, index[np.where(ok, g, 0)], f)
+    have = gi < f
+    dist[np.flatnonzero(have), gi[have]] = 0
+    level, quiet = 0, 0
+    while quiet < against:  # no cell reached for `against` layers in a row: all are done
+        level += 1
+        reached = np.zeros((n, f), dtype=bool)
+        for k in range(4):
+            reached |= dist[:, nb[:, k]] == (level - cost[:, k])
+        reached &= dist[:, :f] < 0
+        if reached.any():
+            dist[:, :f][reached] = level
+            quiet = 0
+        else:
+            quiet += 1
+    out.reshape(n, h * w)[:, cells] = np.where(dist[:, :f] < 0, -1, dist[:, :f])
+    return out
 
 
 def next_cell_distance(dist: np.ndarray, pos: np.ndarray) -> np.ndarray:

@@ -33,6 +33,7 @@ def setting(default, help: str, flag: str | None = None, metavar: str | None = N
 _KIND_NAMES = {bool: "true or false", int: "an integer", float: "a number", str: "a name"}
 # What decides (models.ablation, `pico ablate`): the network, or stand-ins for its parts.
 ABLATIONS = ("full", "no_messages", "random_priority", "no_network", "distance_moves")
+DISTANCE_MOVES = ("no_network", "distance_moves")  # the ablations whose moves rank by the distance map
 
 
 def _is(v, kind) -> bool:
@@ -76,6 +77,12 @@ class Settings:
     # LRTA*'s update (sim.distance.learn_distance).
     learn_distance: bool = setting(False, "with goal_bias: each agent raises the distance of its cell to 1 + the "
                                           "least among its free neighbours, so loops around blocked cells unwind")
+    # Traffic guidance on the agents' own distance maps (sim.distance.corridor_directions): each
+    # 1-wide corridor of the map gets a direction (parallel ones alternate), so opposite flows
+    # take different aisles instead of meeting head-on where neither can pass.
+    highways: int = setting(0, "with goal_bias (or a distance-ranked ablation): a move against a 1-wide "
+                               "corridor's direction costs K steps in the agent's distance map (sim/distance.py; "
+                               "0: off, plain BFS)", metavar="K")
     # The judge of whether the network earns its place (models/ablation.py; `pico ablate` runs all).
     ablation: str = setting("full", "what decides (docs/ablation.md): full (the network), no_messages, "
                                     "random_priority, no_network, distance_moves", metavar="MODE")
@@ -87,7 +94,7 @@ class Settings:
                 object.__setattr__(self, f.name, float(v))
             elif not _is(v, kind):
                 raise SettingsError(f"{f.name} must be {_KIND_NAMES[kind]}, got {v!r}")
-        for name in ("unstick", "yield_after"):
+        for name in ("unstick", "yield_after", "highways"):
             if getattr(self, name) < 0:
                 raise SettingsError(f"{name} must be an int >= 0, got {getattr(self, name)!r}")
         if not (np.isfinite(self.goal_bias) and self.goal_bias >= 0):
@@ -102,6 +109,9 @@ class Settings:
             raise SettingsError("learn_distance needs goal_bias (it learns the distances the bias reads)")
         if self.ablation not in ABLATIONS:
             raise SettingsError(f"ablation must be one of {', '.join(ABLATIONS)}, got {self.ablation!r}")
+        if self.highways and not self.goal_bias and self.ablation not in DISTANCE_MOVES:
+            raise SettingsError("highways needs goal_bias or a distance-ranked ablation (it shapes the distances "
+                                "the moves are ranked by)")
         if self.shield and self.ablation != "full":
             raise SettingsError("the ablations are for the decentralised policy, not the collision shield")
         if self.shield and (self.coordinate or self.goal_bias or self.yield_after):
