@@ -196,6 +196,34 @@ def test_a_model_with_the_heuristic_channels_equals_the_batched_policy(tmp_path,
     assert total["ticks"] == 6 * 14 and not total["no_map_obs"]
 
 
+def test_highways_equal_the_batched_policy(tmp_path):
+    """Settings.highways on a small shelf map (1-wide aisles, so the guided distances differ
+    from BFS): each agent's own guided map and, for a 9-channel model, the BFS heuristic
+    channels give the batched policy's actions, one process or two."""
+    from sim.distance import distance_maps
+
+    torch.manual_seed(9)
+    path = tmp_path / "h.pt"
+    export(PicoNet(dataclasses.replace(TINY, in_channels=9)).eval(), path, {})
+    hmodel = load_model(path)
+    grid = np.zeros((7, 9), dtype=bool)
+    for r in (1, 4):
+        for c in (1, 5):
+            grid[r:r + 2, c:c + 3] = True  # four 2x3 shelves: aisles at row 3, column 4
+    starts = np.array([[0, 0], [3, 0], [6, 8], [3, 8], [0, 8], [6, 0]])
+    goals = np.array([[3, 8], [6, 8], [0, 0], [3, 0], [6, 4], [0, 4]])
+    inst = Instance(grid, starts, goals, name="shelves")
+    assert (distance_maps(grid, goals, 5) != distance_maps(grid, goals)).any()
+    for split in ([[0, 1, 2, 3, 4, 5]], [[0, 2, 4], [1, 3, 5]]):
+        cfg = AgentConfig(n_agents=6, settings=Settings(coordinate=True, unstick=3, yield_after=1, goal_bias=1.0,
+                                                        make_way=True, learn_distance=True, highways=5))
+        want, _ = batched(hmodel, inst, cfg.policy_config(), 14)
+        got, cores, _ = run_ros_like(hmodel, inst, cfg, split, 14, batch=len(split) > 1, goals_at=0)
+        assert np.array_equal(got, want)
+        plain = AgentConfig(n_agents=6, settings=dataclasses.replace(cfg.settings, highways=0))
+        assert not np.array_equal(batched(hmodel, inst, plain.policy_config(), 14)[0], want)  # (it acts)
+
+
 @pytest.mark.parametrize("late", ["map", "goal", "never"])
 def test_with_goal_bias_the_choice_waits_for_the_episodes_map_and_goal(model, late):
     """/map and the goals travel on their own topics and may come after the first observations (a

@@ -1,0 +1,120 @@
+"""Highways (Settings.highways, sim.distance.corridor_directions / guided_distance_maps): the
+corridor rule, the guided distance (exact values, a Dijkstra reference, invariants against BFS),
+the setting's flag and checks, and the agent protocol still equal to the batched policy."""
+from __future__ import annotations
+
+import argparse
+import heapq
+
+import numpy as np
+import pytest
+from hypothesis import given, settings as hsettings, strategies as st
+
+from sim import settings
+from sim.actions import DELTAS, EAST, NORTH, SOUTH, WEST
+from sim.distance import corridor_directions, distance_maps, distance_maps_numpy, guided_distance_maps
+from sim.settings import PRESETS, Settings, SettingsError
+
+# 3 x 5: two pillars make 1-wide passages: (0,1) (0,3) (2,1) (2,3) horizontal, (1,0) (1,2) (1,4) vertical
+TINY = np.array([[0, 0, 0, 0, 0],
+                 [0, 1, 0, 1, 0],
+                 [0, 0, 0, 0, 0]], dtype=bool)
+
+
+def test_corridor_directions_alternate_by_rank():
+    # rows 0 and 2 hold horizontal corridors: east, then west; columns 0, 2, 4: south, north, south
+    want = np.array([[0, EAST, 0, EAST, 0],
+                     [SOUTH, 0, NORTH, 0, SOUTH],
+                     [0, WEST, 0, WEST, 0]])
+    assert np.array_equal(corridor_directions(TINY), want)
+    # ranks, not parity: vertical aisles at columns 1 and 5 (both odd) still go opposite ways
+    shelves = np.ones((3, 7), dtype=bool)
+    shelves[0, :] = shelves[2, :] = False
+    shelves[1, 1] = shelves[1, 5] = False
+    d = corridor_directions(shelves)
+    assert (d[1, 1], d[1, 5]) == (SOUTH, NORTH)
+    assert not corridor_directions(np.zeros((4, 4), dtype=bool)).any()  # open space: no corridor
+
+
+def test_guided_distance_exact_on_the_tiny_map():
+    """Goal (0,0), a move against a corridor costs 3 (worked by hand: e.g. (0,2) goes west into
+    (0,1), an east corridor: 3 + 1 = 4; (0,4) is 3 + 5 = 8 west, or 1 + d(1,4) south with
+    d(1,4) = 9, the way north into (0,4) being free only from (1,4) itself)."""
+    got = guided_distance_maps(TINY, np.array([[0, 0]]), 3)[0]
+    want = np.array([[0, 1, 4, 5, 8],
+                     [1, -1, 5, -1, 9],
+                     [4, 5, 6, 7, 8]])
+    assert np.array_equal(got, want)
+    bfs = np.array([[0, 1, 2, 3, 4],
+                    [1, -1, 3, -1, 5],
+                    [2, 3, 4, 5, 6]])
+    assert np.array_equal(distance_maps(TINY, np.array([[0, 0]]))[0], bfs)
+    assert np.array_equal(distance_maps(TINY, np.array([[0, 0]]), highways=3)[0], want)  # the one entry
+    assert np.array_equal(guided_distance_maps(TINY, np.array([[0, 0]]), 1)[0], bfs)  # K = 1: plain BFS
+    # a goal on an obstacle or off the map reaches nothing, as in BFS
+    assert (guided_distance_maps(TINY, np.array([[1, 1], [5, 0]]), 3) == -1).all()
+    with pytest.raises(ValueError, match=">= 1"):
+        guided_distance_maps(TINY, np.array([[0, 0]]), 0)
+
+
+def dijkstra(grid, goal, against):
+    """Reference: least cost from every cell to `goal`, the move into a cell whose direction is
+    the opposite of the move's costing `against` (written from the rule, cell by cell)."""
+    h, w = grid.shape
+    pref = corridor_directions(grid)
+    opposite = {EAST: WEST, WEST: EAST, NORTH: SOUTH, SOUTH: NORTH}
+    dist = np.full((h, w), -1, dtype=np.int64)
+    if not (0 <= goal[0] < h and 0 <= goal[1] < w) or grid[goal[0], goal[1]]:
+        return dist
+    best = {tuple(goal): 0}
+    heap = [(0, tuple(goal))]
+    while heap:
+        d, (r, c) = heapq.heappop(heap)
+        if d > best[(r, c)]:
+            continue
+        dist[r, c] = d
+        for a in (EAST, SOUTH, WEST, NORTH):  # a move from (rr, cc) into (r, c) in direction a
+            rr, cc = r - DELTAS[a, 0], c - DELTAS[a, 1]
+            if 0 <= rr < h and 0 <= cc < w and not grid[rr, cc]:
+                nd = d + (against if pref[r, c] == opposite[a] else 1)
+                if nd < best.get((rr, cc), 1 << 60):
+                    best[(rr, cc)] = nd
+                    heapq.heappush(heap, (nd, (rr, cc)))
+    return dist
+
+
+@hsettings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), h=st.integers(1, 10), w=st.integers(1, 10),
+       density=st.floats(0, 0.6), n=st.integers(1, 4), against=st.integers(1, 6))
+def test_guided_distance_is_dijkstra_and_never_below_bfs(seed, h, w, density, n, against):
+    rng = np.random.default_rng(seed)
+    grid = rng.random((h, w)) < density
+    goals = np.stack([rng.integers(0, h, n), rng.integers(0, w, n)], -1)
+    got = guided_distance_maps(grid, goals, against)
+    bfs = distance_maps_numpy(grid, goals)
+    assert got.dtype == np.int32 and got.shape == (n, h, w)
+    for i, g in enumerate(goals):
+        assert np.array_equal(got[i], dijkstra(grid, g, against))
+    assert np.array_equal(got >= 0, bfs >= 0)  # finite exactly where BFS is
+    assert (got >= bfs).all()  # never shorter than BFS
+    assert (got <= against * bfs)[bfs >= 0].all()  # nor dearer than the BFS path at the highest price
+    free_goal = ~grid[goals[:, 0], goals[:, 1]]
+    assert (got[np.arange(n), goals[:, 0], goals[:, 1]][free_goal] == 0).all()  # 0 at the goal
+    if against == 1:
+        assert np.array_equal(got, bfs)
+
+
+def test_the_setting_is_a_flag_a_ros_parameter_and_checked():
+    from pico_ros.params import AGENT_PARAMETERS
+
+    p = argparse.ArgumentParser()
+    settings.add_arguments(p)
+    s, name, over = settings.from_args(p.parse_args(["--highways", "30"]))
+    assert s == Settings(**{**settings.as_mapping(PRESETS["fleet"]), "highways": 30}) and over == {"highways": 30}
+    assert "highways" in AGENT_PARAMETERS
+    assert Settings().highways == 0 and PRESETS["fleet"].highways == 0
+    with pytest.raises(SettingsError, match="highways needs goal_bias"):
+        Settings(highways=3)
+    with pytest.raises(SettingsError, match="highways must be an int >= 0"):
+        Settings(highways=-1, goal_bias=1.0)
+    assert Settings(highways=3, ablation="no_network").highways == 3  # distance-ranked: fine alone
