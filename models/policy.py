@@ -18,7 +18,8 @@ Each tick, for every agent:
      goal, and `goal_bias` ranks the moves by logit minus beta * the distance to go (from the
      agent's own distance map of the known map, which `learn_distance` raises where the agent
      gets stuck: LRTA*'s update, sim.distance.learn_distance; with `highways` that map is the
-     guided distance, a move against a 1-wide corridor's direction costing more);
+     guided distance, with `lanes` also in open space, and a move ranks by its cost plus the
+     distance from where it leads);
   7. or (`shield`) the joint action is chosen from all agents' logits by the collision
      shield (sim.pibt: PIBT, ranking moves by logit minus beta * the distance to go).
 
@@ -40,7 +41,7 @@ import torch
 
 from sim import coordinate
 from sim.actions import DELTAS
-from sim.distance import distance_maps, learn_distance, next_cell_distance
+from sim.distance import against_penalty, distance_maps, learn_distance, move_costs, next_cell_distance
 from sim.observe import N_CHANNELS as N_BASE
 from sim.observe import AGENTS, OBSTACLES, heuristic_channels, heuristic_maps, observe, with_heuristic
 from sim.pibt import Shield
@@ -177,14 +178,15 @@ class PicoPolicy:
         # network's input as trained, whatever Settings.highways makes of the agents' own maps
         hc = heuristic_channels(self.model.config.in_channels)
         need_dist = bool(self.cfg.settings.goal_bias) or not self.ablation.network_moves
-        hw = self.cfg.settings.highways
+        hw, ln = self.cfg.settings.highways, self.cfg.settings.lanes
         static = ([distance_maps(g, gl) for g, gl in zip(env.grid, env.goals)]
                   if (need_dist and not hw) or hc else None)
         self.dist = None
         if need_dist:
-            self.dist = np.stack(static if not hw else [distance_maps(g, gl, hw) for g, gl in zip(env.grid, env.goals)])
+            self.dist = np.stack(static if not hw else [distance_maps(g, gl, hw, ln) for g, gl in zip(env.grid, env.goals)])
         self.heur = (np.stack([heuristic_maps(g, d, env.fov, hc) for g, d in zip(env.grid, static)])
                      if hc else None)
+        self.costs = np.stack([move_costs(g, hw, ln) for g in env.grid]) if need_dist and hw else None
         self.gens = agent_generators(rng, (b, n)) if self.ablation.random else None
         self.shield = None
         if self.cfg.settings.shield:
@@ -207,7 +209,8 @@ class PicoPolicy:
         if self.dist is not None:
             for b in np.unique(bs):
                 a = ids[bs == b]
-                self.dist[b, a] = distance_maps(grid[b], goals[b, a], self.cfg.settings.highways)
+                self.dist[b, a] = distance_maps(grid[b], goals[b, a], self.cfg.settings.highways,
+                                                self.cfg.settings.lanes)
         if self.shield is not None:
             self.shield.follow_goals(goals)
 
@@ -290,12 +293,13 @@ class PicoPolicy:
         scores = logits
         if self.dist is not None:
             dist = self.dist if full else self.dist[rows]
+            pen = None if self.costs is None else against_penalty(self.costs if full else self.costs[rows], pos)
             if self.cfg.settings.learn_distance:
-                nd = learn_distance(dist, pos, valid_actions(obs), (pos == goals).all(-1))
+                nd = learn_distance(dist, pos, valid_actions(obs), (pos == goals).all(-1), pen)
                 if not full:  # (a copy for a subset of rows: written back)
                     self.dist[rows] = dist
             else:
-                nd = next_cell_distance(dist, pos)
+                nd = next_cell_distance(dist, pos, pen)
             if not ab.network_moves:
                 scores = torch.from_numpy(distance_scores(nd, draws[..., 1:]).reshape(b * n, -1))
             elif self.cfg.settings.goal_bias:
@@ -489,14 +493,17 @@ class AgentPolicy:
         needs_map = bool(self.cfg.settings.goal_bias) or not ab.network_moves
         self._tick["no_map"] = needs_map and self.grid is None
         if needs_map and self.grid is not None:  # (without a map yet: no distances, flagged)
+            hw, ln = self.cfg.settings.highways, self.cfg.settings.lanes
             if self.dist is None:
-                self.dist = distance_maps(self.grid, np.array([self.goal]), self.cfg.settings.highways)[0]
+                self.dist = distance_maps(self.grid, np.array([self.goal]), hw, ln)[0]
+                self.costs = move_costs(self.grid, hw, ln) if hw else None
             pos = np.array([self.pos])
+            pen = None if self.costs is None else against_penalty(self.costs, pos)
             if self.cfg.settings.learn_distance:
                 nd = learn_distance(self.dist[None], pos, valid_actions(self._tick["obs"])[None],
-                                    np.array([self.pos == self.goal]))
+                                    np.array([self.pos == self.goal]), pen)
             else:
-                nd = next_cell_distance(self.dist[None], pos)
+                nd = next_cell_distance(self.dist[None], pos, pen)
             if not ab.network_moves:
                 scores = torch.from_numpy(distance_scores(nd, self._tick["draws"][None, 1:]))
             else:

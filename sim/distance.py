@@ -3,21 +3,26 @@
 The compiled core (sim/native, module `pico_native`) computes the BFS maps when it is installed;
 the numpy version is the fallback and the reference the core is tested against.
 
-Highways (Settings.highways, traffic guidance as in Cohen et al. 2016's highways and the LoRR
-winners' guidance graphs): every 1-wide straight corridor of the map gets a preferred direction,
-and a move into a corridor cell against it costs K instead of 1, so agents whose shortest paths
-would meet head-on in a 1-wide aisle take aisles of opposite directions instead. The rule, from
-the map alone (`corridor_directions`):
+Highways (Settings.highways, Settings.lanes; traffic guidance as in Cohen et al. 2016's highways
+and the LoRR winners' guidance graphs): every 1-wide straight corridor of the map gets a direction,
+and a move into a corridor cell against it costs K (`highways`) instead of 1, so agents whose
+shortest paths would meet head-on in a 1-wide aisle take aisles of opposite directions instead;
+with `lanes` L the open cells get lanes too. The rule, from the map alone (`corridor_directions`,
+`move_costs`):
   * a free cell whose north and south neighbours are both blocked (an obstacle or off the map),
     and not both east and west, lies in a horizontal corridor; east-west the same way, vertical;
   * the rows that hold horizontal corridor cells, taken top to bottom, alternate east, west, east,
     ...; the columns that hold vertical ones, left to right, alternate south, north, south, ...
     (by rank, not row parity: warehouse aisles are often every 4th column);
-  * every other cell, and every move within open space, costs 1.
+  * lanes (L > 0): in every other free cell, horizontal moves go east on even rows and west on
+    odd ones, vertical moves south on even columns and north on odd ones (a one-way street grid),
+    a move into an open cell against its lane costing L;
+  * every other move costs 1, staying 0.
 The guided distance (`guided_distance_maps`) is the least cost from a cell to the goal under
 these costs: never below the BFS distance, finite exactly where BFS is, 0 at the goal, equal to
-BFS with K = 1 or on a map without corridors. `distance_maps(grid, goals, highways)` is the one
-entry every consumer of the agents' distance maps calls.
+BFS when every cost is 1. `distance_maps(grid, goals, highways, lanes)` is the one entry every
+consumer of the agents' distance maps calls; `against_penalty` gives the decision the price of
+the move itself (a move is ranked by its cost plus the distance from where it leads).
 """
 from __future__ import annotations
 
@@ -56,11 +61,11 @@ def distance_maps_numpy(grid: np.ndarray, goals: np.ndarray) -> np.ndarray:
     return dist
 
 
-def distance_maps(grid: np.ndarray, goals: np.ndarray, highways: int = 0) -> np.ndarray:
+def distance_maps(grid: np.ndarray, goals: np.ndarray, highways: int = 0, lanes: int = 0) -> np.ndarray:
     """(N, H, W) int32 distances to each goal, -1 = unreachable: BFS (compiled core if present),
-    or with `highways` K >= 1 the guided distance (a move against a corridor's direction costs K)."""
+    or with `highways` K >= 1 the guided distance (guided_distance_maps)."""
     if highways:
-        return guided_distance_maps(grid, goals, highways)
+        return guided_distance_maps(grid, goals, highways, lanes)
     if _native is not None and hasattr(_native, "distance_maps"):
         grid = np.ascontiguousarray(grid, dtype=bool)
         goals = np.ascontiguousarray(goals, dtype=np.int64).reshape(-1, 2)
@@ -88,15 +93,35 @@ def corridor_directions(grid: np.ndarray) -> np.ndarray:
 _OPPOSITE = np.array([STAY, WEST, NORTH, EAST, SOUTH], dtype=np.int8)
 
 
-def guided_distance_maps(grid: np.ndarray, goals: np.ndarray, against: int) -> np.ndarray:
-    """(N, H, W) int32: the least cost from each cell to goals[i] when a move into a corridor cell
-    against its direction (corridor_directions) costs `against` (>= 1) and every other move 1;
-    -1 where unreachable. Dial's algorithm by cost layers over the free cells, all goals at once."""
+def move_costs(grid: np.ndarray, highways: int, lanes: int = 0) -> np.ndarray:
+    """(5, H, W) int32: what the move of each action into each cell costs: 0 for staying; 1, or
+    `highways` (>= 1) against a corridor cell's direction (corridor_directions), or `lanes`
+    (0: no lanes) against an open cell's lane (the module docstring)."""
+    grid = np.asarray(grid, dtype=bool)
+    highways, lanes = int(highways), int(lanes)
+    if highways < 1 or lanes < 0:
+        raise ValueError(f"highways must be >= 1 and lanes >= 0, got {highways} and {lanes}")
+    h, w = grid.shape
+    pref = corridor_directions(grid)
+    rows, cols = np.mgrid[0:h, 0:w]
+    out = np.ones((len(DELTAS), h, w), dtype=np.int32)
+    out[STAY] = 0
+    for a in (EAST, SOUTH, WEST, NORTH):
+        out[a][pref == _OPPOSITE[a]] = highways
+        if lanes:
+            lane = (np.where(rows % 2 == 0, EAST, WEST) if a in (EAST, WEST)
+                    else np.where(cols % 2 == 0, SOUTH, NORTH))
+            out[a][(pref == 0) & (lane == _OPPOSITE[a])] = lanes
+    return out
+
+
+def guided_distance_maps(grid: np.ndarray, goals: np.ndarray, highways: int, lanes: int = 0) -> np.ndarray:
+    """(N, H, W) int32: the least cost from each cell to goals[i] under move_costs(grid, highways,
+    lanes); -1 where unreachable. Dial's algorithm by cost layers over the free cells, all goals
+    at once."""
     grid = np.asarray(grid, dtype=bool)
     goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
-    against = int(against)
-    if against < 1:
-        raise ValueError(f"highways: the cost of a move against a corridor must be >= 1, got {against}")
+    table = move_costs(grid, highways, lanes).reshape(len(DELTAS), -1)
     n, (h, w) = len(goals), grid.shape
     out = np.full((n, h, w), -1, dtype=np.int32)
     cells = np.flatnonzero(~grid.ravel())
@@ -106,7 +131,6 @@ def guided_distance_maps(grid: np.ndarray, goals: np.ndarray, against: int) -> n
     index = np.full(h * w, f, dtype=np.int64)  # free cell -> its compact index; f: none
     index[cells] = np.arange(f)
     r, c = np.divmod(cells, w)
-    pref = corridor_directions(grid).ravel()
     nb = np.empty((f, 4), dtype=np.int64)  # the free cell each move leads to (f: none)
     cost = np.ones((f, 4), dtype=np.int64)  # what the move costs
     for k, a in enumerate((EAST, SOUTH, WEST, NORTH)):
@@ -114,7 +138,8 @@ def guided_distance_maps(grid: np.ndarray, goals: np.ndarray, against: int) -> n
         inside = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
         tgt = np.where(inside, rr * w + cc, 0)
         nb[:, k] = np.where(inside, index[tgt], f)
-        cost[:, k] = np.where(inside & (pref[tgt] == _OPPOSITE[a]), against, 1)
+        cost[:, k] = np.where(inside, table[a][tgt], 1)
+    top = int(cost.max())
     unknown = np.iinfo(np.int32).min  # (never equals a layer's wanted value; the "none" column too)
     dist = np.full((n, f + 1), unknown, dtype=np.int64)
     g = goals[:, 0] * w + goals[:, 1]
@@ -123,7 +148,7 @@ def guided_distance_maps(grid: np.ndarray, goals: np.ndarray, against: int) -> n
     have = gi < f
     dist[np.flatnonzero(have), gi[have]] = 0
     level, quiet = 0, 0
-    while quiet < against:  # no cell reached for `against` layers in a row: all are done
+    while quiet < top:  # no cell reached for `top` layers in a row: all are done
         level += 1
         reached = np.zeros((n, f), dtype=bool)
         for k in range(4):
@@ -138,9 +163,29 @@ def guided_distance_maps(grid: np.ndarray, goals: np.ndarray, against: int) -> n
     return out
 
 
-def next_cell_distance(dist: np.ndarray, pos: np.ndarray) -> np.ndarray:
+def against_penalty(costs: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """costs (..., 5, H, W) move_costs of each map, pos (..., N, 2) -> (..., N, 5) float: what each
+    move costs beyond 1 (staying and moves off the map: 0). Added to next_cell_distance, a move
+    ranks by its cost plus the distance from where it leads (the guided map alone prices the cell
+    the agent would enter, not the wrong-way step into it)."""
+    costs = np.asarray(costs)
+    pos = np.asarray(pos, dtype=np.int64)
+    h, w = costs.shape[-2:]
+    flat = costs.reshape(-1, len(DELTAS), h * w)
+    tgt = pos.reshape(len(flat), -1, 1, 2) + DELTAS
+    inside = (tgt[..., 0] >= 0) & (tgt[..., 0] < h) & (tgt[..., 1] >= 0) & (tgt[..., 1] < w)
+    idx = np.clip(tgt[..., 0], 0, h - 1) * w + np.clip(tgt[..., 1], 0, w - 1)  # (B, N, 5)
+    c = flat[np.arange(len(flat))[:, None, None], np.arange(len(DELTAS)), idx]
+    extra = np.where(inside & (np.arange(len(DELTAS)) > 0), c - 1, 0).astype(np.float64)
+    return extra.reshape(pos.shape[:-1] + (len(DELTAS),))
+
+
+def next_cell_distance(dist: np.ndarray, pos: np.ndarray, penalty: np.ndarray | None = None) -> np.ndarray:
     """dist (..., N, H, W) BFS maps (-1 unreachable), pos (..., N, 2) -> (..., N, 5): the distance
-    from the cell each action leads to (UNREACHABLE off the map, in an obstacle, or with no path)."""
+    from the cell each action leads to (UNREACHABLE off the map, in an obstacle, or with no path),
+    plus `penalty` (..., N, 5) (against_penalty; None: nothing)."""
+    if penalty is not None:
+        return next_cell_distance(dist, pos) + penalty
     h, w = dist.shape[-2:]
     flat = dist.reshape(-1, h, w)
     tgt = np.asarray(pos).reshape(-1, 2)[:, None, :] + DELTAS[None]
@@ -150,20 +195,22 @@ def next_cell_distance(dist: np.ndarray, pos: np.ndarray) -> np.ndarray:
     return np.where(inside & (d >= 0), d, UNREACHABLE).reshape(dist.shape[:-2] + (len(DELTAS),))
 
 
-def learn_distance(dist: np.ndarray, pos: np.ndarray, free: np.ndarray, on_goal: np.ndarray) -> np.ndarray:
+def learn_distance(dist: np.ndarray, pos: np.ndarray, free: np.ndarray, on_goal: np.ndarray,
+                   penalty: np.ndarray | None = None) -> np.ndarray:
     """LRTA*'s update of an agent's own distance map, in place: dist (..., N, H, W), pos (..., N, 2),
     free (..., N, 5) the moves whose target is free now (no obstacle, no agent), on_goal (..., N).
     The distance of the agent's cell is raised to 1 + the least distance among its free
     neighbours, so a cell that agents keep blocking looks farther each time until the agent goes
     round (the classic real-time search fix for loops; distances only rise, the goal stays 0).
-    Agents on their goal are left alone. Returns next_cell_distance(dist, pos) after the update
-    (what the goal bias ranks by, without a second lookup)."""
+    Agents on their goal are left alone. With `penalty` (against_penalty) a move's price is its
+    cost, 1 + penalty, plus the distance from where it leads. Returns next_cell_distance(dist,
+    pos, penalty) after the update (what the goal bias ranks by, without a second lookup)."""
     if not dist.flags.c_contiguous:  # (a reshape would copy, and the update would be lost)
         raise ValueError("learn_distance: dist must be C-contiguous (it is updated in place)")
     h, w = dist.shape[-2:]
     flat = dist.reshape(-1, h, w)
     p = np.asarray(pos, dtype=np.int64).reshape(-1, 2)
-    nd = next_cell_distance(dist, pos).reshape(-1, len(DELTAS))
+    nd = next_cell_distance(dist, pos, penalty).reshape(-1, len(DELTAS))
     ok = np.asarray(free, dtype=bool).reshape(-1, len(DELTAS)).copy()
     ok[:, 0] = False
     ok &= nd < UNREACHABLE

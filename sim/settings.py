@@ -83,6 +83,8 @@ class Settings:
     highways: int = setting(0, "with goal_bias (or a distance-ranked ablation): a move against a 1-wide "
                                "corridor's direction costs K steps in the agent's distance map (sim/distance.py; "
                                "0: off, plain BFS)", metavar="K")
+    lanes: int = setting(0, "with highways: open cells get one-way lanes too (even rows east, odd west; even "
+                            "columns south, odd north), a move against a lane costing L (0: off)", metavar="L")
     # The judge of whether the network earns its place (models/ablation.py; `pico ablate` runs all).
     ablation: str = setting("full", "what decides (docs/ablation.md): full (the network), no_messages, "
                                     "random_priority, no_network, distance_moves", metavar="MODE")
@@ -94,7 +96,7 @@ class Settings:
                 object.__setattr__(self, f.name, float(v))
             elif not _is(v, kind):
                 raise SettingsError(f"{f.name} must be {_KIND_NAMES[kind]}, got {v!r}")
-        for name in ("unstick", "yield_after", "highways"):
+        for name in ("unstick", "yield_after", "highways", "lanes"):
             if getattr(self, name) < 0:
                 raise SettingsError(f"{name} must be an int >= 0, got {getattr(self, name)!r}")
         if not (np.isfinite(self.goal_bias) and self.goal_bias >= 0):
@@ -112,6 +114,8 @@ class Settings:
         if self.highways and not self.goal_bias and self.ablation not in DISTANCE_MOVES:
             raise SettingsError("highways needs goal_bias or a distance-ranked ablation (it shapes the distances "
                                 "the moves are ranked by)")
+        if self.lanes and not self.highways:
+            raise SettingsError("lanes needs highways (they are priced in the same guided distance)")
         if self.shield and self.ablation != "full":
             raise SettingsError("the ablations are for the decentralised policy, not the collision shield")
         if self.shield and (self.coordinate or self.goal_bias or self.yield_after):
