@@ -216,11 +216,11 @@ def test_highways_equal_the_batched_policy(tmp_path):
     assert (distance_maps(grid, goals, 5) != distance_maps(grid, goals)).any()
     for split in ([[0, 1, 2, 3, 4, 5]], [[0, 2, 4], [1, 3, 5]]):
         cfg = AgentConfig(n_agents=6, settings=Settings(coordinate=True, unstick=3, yield_after=1, goal_bias=1.0,
-                                                        make_way=True, learn_distance=True, highways=5))
+                                                        make_way=True, learn_distance=True, highways=5, lanes=2))
         want, _ = batched(hmodel, inst, cfg.policy_config(), 14)
         got, cores, _ = run_ros_like(hmodel, inst, cfg, split, 14, batch=len(split) > 1, goals_at=0)
         assert np.array_equal(got, want)
-        plain = AgentConfig(n_agents=6, settings=dataclasses.replace(cfg.settings, highways=0))
+        plain = AgentConfig(n_agents=6, settings=dataclasses.replace(cfg.settings, highways=0, lanes=0))
         assert not np.array_equal(batched(hmodel, inst, plain.policy_config(), 14)[0], want)  # (it acts)
 
 
