@@ -25,6 +25,7 @@ import numpy as np
 from sim.actions import DELTAS
 from sim.env import BatchEnv
 from sim.instance import Instance
+from sim.lacam import plan as lacam_plan
 from sim.odrmstar import odrmstar
 from sim.pibt import Shield, ShieldConfig
 from sim.rules import Event, step
@@ -34,18 +35,46 @@ from .dataset import Episode, SampleConfig, expert_rollout, label_episode, sampl
 _ACTION_OF = {tuple(d): i for i, d in enumerate(DELTAS.tolist())}
 
 
-def expert_action(grid: np.ndarray, pos: np.ndarray, goals: np.ndarray, cfg: SampleConfig) -> np.ndarray | None:
-    """(N,) the expert's next joint action from `pos` (its planned moves, or with cfg.labels
-    "effect" the moves the pico rules would block set to stay), None if ODrM* fails."""
+def expert_paths(grid: np.ndarray, pos: np.ndarray, goals: np.ndarray, cfg: SampleConfig,
+                 fallback: bool = False) -> tuple[np.ndarray | None, bool]:
+    """The expert's plan from `pos`, (N,T,2) paths or None, and whether a fallback made it:
+    ODrM*'s plan, or where it fails and `fallback` is set LaCAM's (runs under the pico rules)."""
     plan = odrmstar(Instance(grid, pos, goals), cfg.eps, cfg.time_limit, conflicts=cfg.conflicts)
-    if not plan.solved:
-        return None
-    nxt = plan.paths[:, min(1, plan.paths.shape[1] - 1)]
-    act = np.array([_ACTION_OF[tuple(d)] for d in (nxt - pos).tolist()], dtype=np.int64)
-    if cfg.labels == "intent":
-        return act
-    _, ev = step(grid[None], pos[None].astype(np.int64), act[None], "pico")
-    return np.where(ev[0] == Event.AGENT, 0, act)
+    if plan.solved or not fallback:
+        return (plan.paths if plan.solved else None), False
+    plan = lacam_plan(grid, pos, goals, time_limit_s=max(cfg.time_limit, 1.0), seed=0, rules="pico")
+    return (plan.paths if plan.solved else None), True
+
+
+def _moves(pos: np.ndarray, nxt: np.ndarray) -> np.ndarray:
+    return np.array([_ACTION_OF[tuple(d)] for d in (nxt - pos).tolist()], dtype=np.int64)
+
+
+def plan_labels(grid: np.ndarray, pos: np.ndarray, goals: np.ndarray, paths: np.ndarray, labels: str
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The action labels of a plan `paths` (N,T,2) from `pos` and its first joint move, both (N,):
+    "intent" the planned first moves, "effect" those the pico rules would block set to stay,
+    "lookahead" for an agent off its goal its first planned move that is not a wait (an agent on
+    its goal keeps its first move: it should not leave early to make way later)."""
+    first = _moves(pos, paths[:, min(1, paths.shape[1] - 1)])
+    if labels == "intent":
+        return first, first
+    if labels == "effect":
+        _, ev = step(grid[None], pos[None].astype(np.int64), first[None], "pico")
+        return np.where(ev[0] == Event.AGENT, 0, first), first
+    steps = np.diff(paths, axis=1)  # (N,T-1,2)
+    moving = steps.any(-1)
+    k = np.where(moving.any(1), moving.argmax(1), 0)
+    ahead = np.array([_ACTION_OF[tuple(steps[i, k[i]])] if moving[i].any() else 0 for i in range(len(pos))],
+                     dtype=np.int64)
+    on_goal = (pos == goals).all(-1)
+    return np.where(on_goal, first, ahead), first
+
+
+def expert_action(grid: np.ndarray, pos: np.ndarray, goals: np.ndarray, cfg: SampleConfig) -> np.ndarray | None:
+    """(N,) the expert's next joint action from `pos` (labelled as cfg.labels says), None if ODrM* fails."""
+    paths, _ = expert_paths(grid, pos, goals, cfg)
+    return None if paths is None else plan_labels(grid, pos, goals, paths, cfg.labels)[0]
 
 
 def dagger_episode(policy, cfg: SampleConfig, rng: np.random.Generator, max_policy_steps: int = 128,
@@ -103,16 +132,23 @@ def fleet_episode(policy, cfg: SampleConfig, rng: np.random.Generator, max_polic
     pibt = Shield(ShieldConfig(beta=1.0))
     pibt.reset(env.grid, env.goals)
     none = np.zeros((1, inst.n_agents, len(DELTAS)))
-    pos, acts, fallbacks = [env.pos[0].copy()], [], 0
+    pos, acts, firsts, fallbacks = [env.pos[0].copy()], [], [], 0
     limit = cfg.max_steps if max_policy_steps is None else min(cfg.max_steps, max_policy_steps)
+    lacam = cfg.fallback == "lacam"
     for _ in range(limit):
         if env.done[0]:
             break
-        fallback = pibt.actions(env.pos, none, none[..., 0])[0]  # every tick: PIBT's ages count
-        a = expert_action(inst.grid, env.pos[0], inst.goals, cfg)
-        if a is None:
-            a, fallbacks = fallback, fallbacks + 1
+        here = env.pos[0]
+        pibt_move = None if lacam else pibt.actions(env.pos, none, none[..., 0])[0]  # every tick: ages count
+        paths, fell_back = expert_paths(inst.grid, here, inst.goals, cfg, fallback=lacam)
+        if paths is None:
+            a = first = pibt_move if pibt_move is not None else np.zeros(inst.n_agents, np.int64)
+        else:
+            a, first = plan_labels(inst.grid, here, inst.goals, paths, cfg.labels)
+        fallbacks += fell_back or paths is None
         acts.append(a)
+        firsts.append(first)
         env.step(policy.act(env, rng))
         pos.append(env.pos[0].copy())
-    return label_episode(inst.grid, inst.goals, np.stack(pos), np.stack(acts), bool(env.success[0]), fallbacks)
+    return label_episode(inst.grid, inst.goals, np.stack(pos), np.stack(acts), bool(env.success[0]), fallbacks,
+                         priority_actions=np.stack(firsts))

@@ -57,8 +57,14 @@ class SampleConfig:
     # stay, what it did; "intent": the expert's planned move. Agents cannot see ids, so either label
     # is noisy for follows: "effect" makes crowds wait, "intent" makes agents push into occupied
     # cells (tried in this session: worse, see docs/training.md), so "effect" is the default.
+    # "lookahead" (fleet DAgger): the expert's next planned move that is not a wait; the priority
+    # label stays that of its first planned step (who goes now). In the fleet setting the claim
+    # rule, not the network, turns a move that cannot go through into a stay.
     labels: str = "effect"
     conflicts: str = "primal"  # ODrM* conflict rules (sim.odrmstar) for the expert
+    # Fleet DAgger's labeller where ODrM* does not plan in time: "pibt" (centralised PIBT's joint
+    # move) or "lacam" (sim.lacam's plan from that state, complete and fast in crowds).
+    fallback: str = "pibt"
 
     def __post_init__(self):
         if self.preset not in ("mix", *PRESETS):
@@ -67,8 +73,10 @@ class SampleConfig:
             p = np.array([q for _, q in table], float)
             if len(p) == 0 or (p < 0).any() or abs(p.sum() - 1) > 1e-6:
                 raise ValueError(f"SampleConfig.{name}: probabilities must be >= 0 and sum to 1, got {table}")
-        if self.labels not in ("intent", "effect"):
-            raise ValueError(f"SampleConfig.labels must be 'intent' or 'effect', got {self.labels!r}")
+        if self.labels not in ("intent", "effect", "lookahead"):
+            raise ValueError(f"SampleConfig.labels must be 'intent', 'effect' or 'lookahead', got {self.labels!r}")
+        if self.fallback not in ("pibt", "lacam"):
+            raise ValueError(f"SampleConfig.fallback must be 'pibt' or 'lacam', got {self.fallback!r}")
         if not 0 <= self.max_density < 1:
             raise ValueError(f"SampleConfig.max_density must be in [0, 1), got {self.max_density}")
 
@@ -115,14 +123,16 @@ class Episode:
         return (self.pos[:-1] == self.goals[None]).all(-1).astype(np.uint8)
 
 
-def label_episode(grid, goals, pos, actions, success=True, replans=0) -> Episode:
-    """Attach the labels of models.labels to a trajectory pos (T+1,N,2) / actions (T,N)."""
+def label_episode(grid, goals, pos, actions, success=True, replans=0, priority_actions=None) -> Episode:
+    """Attach the labels of models.labels to a trajectory pos (T+1,N,2) / actions (T,N); the
+    priority labels come from `priority_actions` (T,N) where given (lookahead labels), else `actions`."""
     grid = np.asarray(grid, bool)
     goals = np.asarray(goals, np.int64)
     pos = np.asarray(pos, np.int64)
     actions = np.asarray(actions, np.int64)
     dist = distance_maps(grid, goals)
-    prio = priority_labels(dist, pos[:-1], actions, goals)
+    prio = priority_labels(dist, pos[:-1], actions if priority_actions is None else
+                           np.asarray(priority_actions, np.int64), goals)
     block = blocking_labels(grid, pos[:-1], goals, dist=dist)
     return Episode(grid, goals.astype(np.int16), pos.astype(np.int16), actions.astype(np.int8),
                    prio, block, bool(success), int(replans))

@@ -178,3 +178,35 @@ def test_fleet_episode_labels_every_state_the_fleet_reaches(tmp_path):
     again = fleet_episode(pol, small, np.random.default_rng(4), max_policy_steps=20)
     np.testing.assert_array_equal(again.pos, e.pos)
     np.testing.assert_array_equal(again.action, e.action)
+
+
+def test_plan_labels_lookahead_labels_the_next_planned_move_and_keeps_the_first_for_priority():
+    from models.dagger import plan_labels
+
+    grid = np.zeros((3, 4), bool)
+    goals = np.array([[0, 3], [2, 0], [1, 1]])
+    pos = np.array([[0, 0], [2, 1], [1, 1]])
+    # agent 0 waits two steps then goes east; agent 1 goes west now; agent 2 sits on its goal, later steps aside north
+    paths = np.array([[[0, 0], [0, 0], [0, 0], [0, 1]],
+                      [[2, 1], [2, 0], [2, 0], [2, 0]],
+                      [[1, 1], [1, 1], [1, 1], [0, 1]]])
+    ahead, first = plan_labels(grid, pos, goals, paths, "lookahead")
+    assert first.tolist() == [0, 3, 0]
+    assert ahead.tolist() == [1, 3, 0]  # east for the waiting agent; the agent on its goal keeps its stay
+    intent, first2 = plan_labels(grid, pos, goals, paths, "intent")
+    assert intent.tolist() == [0, 3, 0] and first2.tolist() == [0, 3, 0]
+
+
+def test_fleet_episode_with_lacam_fallback_and_lookahead_labels(tmp_path):
+    from models.dagger import fleet_episode
+    from models.datagen import fleet_config
+    from models.dataset import SampleConfig
+
+    # a 0 s ODrM* budget cannot plan 12 agents, so LaCAM labels every state
+    small = SampleConfig(sides=((8, 1.0),), agents=((12, 1.0),), max_density=0.2, conflicts="id_order",
+                         labels="lookahead", fallback="lacam", time_limit=1e-6)
+    pol = PicoPolicy(str(_random_model(tmp_path, 4)), fleet_config(3.0))
+    e = fleet_episode(pol, small, np.random.default_rng(5), max_policy_steps=12)
+    assert e.replans == e.length > 0  # every state labelled by the fallback
+    off_goal = ~(e.pos[:-1] == e.goals[None]).all(-1)
+    assert (e.action[off_goal] > 0).mean() > 0.9  # lookahead: off-goal agents are told where to go, not to wait

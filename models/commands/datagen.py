@@ -33,9 +33,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "goal bias, learn-distance; models.dagger.fleet_episode), the expert labelling every state")
     p.add_argument("--fleet-goal-bias", type=float, nargs="+", default=[3.0], metavar="BETA",
                    help="with --policy-fleet: goal biases, one drawn per episode (0: no bias, no learn-distance)")
-    p.add_argument("--labels", choices=["effect", "intent"], default="effect",
+    p.add_argument("--labels", choices=["effect", "intent", "lookahead"], default="effect",
                    help="effect: a move the pico rules block this step is labelled stay (what it did); "
-                        "intent: the expert's planned move (models.dataset.SampleConfig)")
+                        "intent: the expert's planned move; lookahead (with --policy-fleet): its next planned "
+                        "move that is not a wait (models.dataset.SampleConfig)")
+    p.add_argument("--fallback", choices=["pibt", "lacam"], default="pibt",
+                   help="with --policy-fleet: the labeller where ODrM* does not plan in time")
     p.add_argument("--conflicts", choices=["primal", "no_rotation", "id_order"], default="primal",
                    help="ODrM*'s conflict rules for the expert (sim.odrmstar)")
     p.add_argument("--quiet", action="store_true")
@@ -61,7 +64,7 @@ def run(args) -> int:
         extra = {k: v for k, v in (("sides", _table(args.sides, "sides")),
                                    ("agents", _table(args.agents, "agents"))) if v is not None}
         sample = SampleConfig(preset=args.preset, time_limit=args.time_limit, labels=args.labels,
-                              conflicts=args.conflicts, **extra)
+                              conflicts=args.conflicts, fallback=args.fallback, **extra)
         cfg = DataGenConfig(episodes=args.episodes, seed=args.seed, shard_size=args.shard_size,
                             workers=args.workers, sample=sample, policy=args.policy,
                             max_policy_steps=args.max_policy_steps, policy_unstick=args.policy_unstick,
@@ -71,6 +74,8 @@ def run(args) -> int:
             raise ValueError("--episodes and --shard-size must be >= 1")
         if cfg.policy_fleet and (not cfg.policy or cfg.policy_shield is not None):
             raise ValueError("--policy-fleet needs --policy MODEL and no --policy-shield")
+        if (args.labels == "lookahead" or args.fallback != "pibt") and not cfg.policy_fleet:
+            raise ValueError("--labels lookahead and --fallback lacam are for --policy-fleet")
         if cfg.policy_shield is not None and not cfg.policy:
             raise ValueError("--policy-shield needs --policy MODEL")
         meta = generate_dataset(args.out, cfg, progress=not args.quiet)
