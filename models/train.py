@@ -69,6 +69,8 @@ class TrainConfig:
     # Weight of the priority's ranking loss on contested cells (contested_pairs): the claim rule
     # of the fleet setting lets the higher priority go, so the order should be the expert's.
     rank_coef: float = 0.0
+    # Modules of PicoNet to train (e.g. ("priority_head",)); the others stay frozen. Empty: all.
+    train_only: tuple = ()
     lr: float = 1e-3
     lr_final: float = 0.05  # final lr as a fraction of lr (cosine decay over the budget)
     chunk: int = 16  # truncated-BPTT length
@@ -430,6 +432,19 @@ def init_weights(path, net_cfg: NetConfig) -> tuple[dict, dict]:
     return widen(model), widen(tgt)
 
 
+def trainable(net: PicoNet, only: tuple) -> list:
+    """The parameters to optimise: all, or those of the named modules (the others frozen)."""
+    if not only:
+        return list(net.parameters())
+    names = {n for n, _ in net.named_children()}
+    unknown = sorted(set(only) - names)
+    if unknown:
+        raise ValueError(f"--train-only: no module {unknown} in the network (it has {sorted(names)})")
+    for name, module in net.named_children():
+        module.requires_grad_(name in only)
+    return [p for name in only for p in getattr(net, name).parameters()]
+
+
 def train(data_dir, out, cfg: TrainConfig, resume: bool = False, progress: bool = True,
           episodes: list[Episode] | None = None, init=None) -> dict:
     """Train into `out` (checkpoint.pt, log.jsonl); returns the final summary (also in the
@@ -449,7 +464,7 @@ def train(data_dir, out, cfg: TrainConfig, resume: bool = False, progress: bool 
     torch.manual_seed(cfg.seed)
     net = PicoNet(cfg.net)
     target = copy.deepcopy(net).requires_grad_(False)
-    optim = torch.optim.NAdam(net.parameters(), lr=cfg.lr)
+    optim = torch.optim.NAdam(trainable(net, cfg.train_only), lr=cfg.lr)
     step, elapsed, samples = 0, 0.0, 0.0
     if init is not None and not resume:
         model, tgt = init_weights(init, cfg.net)

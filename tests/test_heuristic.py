@@ -210,3 +210,27 @@ def test_fleet_episode_with_lacam_fallback_and_lookahead_labels(tmp_path):
     assert e.replans == e.length > 0  # every state labelled by the fallback
     off_goal = ~(e.pos[:-1] == e.goals[None]).all(-1)
     assert (e.action[off_goal] > 0).mean() > 0.9  # lookahead: off-goal agents are told where to go, not to wait
+
+
+def test_train_only_the_priority_head_leaves_every_other_weight_unchanged(tmp_path):
+    from models.dagger import fleet_episode
+    from models.datagen import fleet_config
+    from models.dataset import SampleConfig
+    from models.train import TrainConfig, train
+
+    path = _random_model(tmp_path, 4)
+    small = SampleConfig(sides=((8, 1.0),), agents=((6, 1.0),), max_density=0.2, conflicts="id_order")
+    pol = PicoPolicy(str(path), fleet_config(1.0))
+    eps = [fleet_episode(pol, small, np.random.default_rng(k), max_policy_steps=20) for k in range(8)]
+    net_cfg = load_model(path).config
+    cfg = TrainConfig(net=net_cfg, train_only=("priority_head",), iterations=3, agents_per_batch=12,
+                      val_fraction=0.2, lr=1e-2, threads=1)
+    train(None, tmp_path / "run", cfg, progress=False, episodes=eps, init=path)
+    before = PicoNet(net_cfg)
+    before.load_state_dict(init_weights(path, net_cfg)[0])
+    after = torch.load(tmp_path / "run" / "checkpoint.pt", map_location="cpu", weights_only=False)["model"]
+    changed = {k.split(".")[0] for k, v in before.state_dict().items() if not torch.equal(v, after[k])}
+    assert changed == {"priority_head"}
+    with pytest.raises(ValueError, match="no module"):
+        train(None, tmp_path / "run2", TrainConfig(net=net_cfg, train_only=("nope",), iterations=1),
+              progress=False, episodes=eps)
