@@ -1,7 +1,7 @@
-"""The README's two generated tables, so that they cannot drift from the code and the model card:
-the settings and their value in each preset (sim/settings.py), and the default's results on the
+"""The README's generated tables, so that they cannot drift from the code and the model card:
+the settings and their value in each preset (sim/settings.py), the default's results on the
 paper's 20x20 benchmark (models/pico_default.card.json, block `eval_coordinate`: the fleet preset's
-figures). tests/test_docs.py fails when README.md does not hold them as printed here; after
+figures), and the ablation line (the card's block `ablation`, written by `pico ablate --card`). tests/test_docs.py fails when README.md does not hold them as printed here; after
 changing a setting or the card, run `.venv/bin/python docs/readme_tables.py` and paste.
 """
 from __future__ import annotations
@@ -59,9 +59,25 @@ def results_table() -> str:
     return "\n".join(rows)
 
 
+def ablation_line() -> str:
+    """What the network adds over the same rules without it, from the card's `ablation` block."""
+    block = json.loads(CARD.read_text())["ablation"]
+    modes = block["modes"]
+    full, base = modes["full"], modes["no_network"]
+    per_cell = full["cells"][0]["episodes"]
+    dense = [(32, 0.3), (64, 0.1), (64, 0.2), (64, 0.3)]
+    sr = {m: {(c["agents"], c["density"]): c["SR"] for c in modes[m]["cells"]} for m in ("full", "no_network")}
+    gaps = ", ".join(f"{n}/{d:g} {sr['full'][(n, d)] - sr['no_network'][(n, d)]:+g}" for n, d in dense)
+    ms = {m: sum(c["MS"] for c in modes[m]["cells"]) / len(modes[m]["cells"]) for m in ("full", "no_network")}
+    return (f"`{block['command']}`: the network {full['SR_sum']:g} against {base['SR_sum']:g} summed SR without it "
+            f"({per_cell} per cell; dense cells {gaps}), mean makespan {ms['full']:.1f} against {ms['no_network']:.1f}.")
+
+
 if __name__ == "__main__":
     print(settings_table())
     print()
     print(results_table())
     print()
     print(RESULTS_COMMAND)
+    print()
+    print(ablation_line())

@@ -53,6 +53,7 @@ def test_readme_holds_the_generated_tables():
     assert tables.settings_table() in text
     assert tables.results_table() in text
     assert tables.RESULTS_COMMAND in text
+    assert tables.ablation_line() in text
 
 
 def test_every_pico_command_in_the_readme_parses_with_todays_flags():
