@@ -141,8 +141,8 @@ def fleet_episode(policy, cfg: SampleConfig, rng: np.random.Generator, max_polic
         here = env.pos[0]
         pibt_move = None if lacam else pibt.actions(env.pos, none, none[..., 0])[0]  # every tick: ages count
         paths, fell_back = expert_paths(inst.grid, here, inst.goals, cfg, fallback=lacam)
-        if paths is None:
-            a = first = pibt_move if pibt_move is not None else np.zeros(inst.n_agents, np.int64)
+        if paths is None:  # PIBT's move, or with LaCAM (which failed too) unlabelled: masked in training
+            a = first = pibt_move if pibt_move is not None else np.full(inst.n_agents, -1, np.int64)
         else:
             a, first = plan_labels(inst.grid, here, inst.goals, paths, cfg.labels)
         fallbacks += fell_back or paths is None
