@@ -2,11 +2,12 @@
 
 Each schema is a frozen dataclass with `to_msg()` and `from_msg(msg, expect)`; `from_msg`
 validates and raises a `SchemaError` subclass whose `reason` a node counts before dropping the
-message. See pico_msgs_py.agent (protocol messages), .grid (map, poses, clock), .metrics
+message. See pico_msgs_py.agent (protocol messages), .bridge (the AGV bridge contract), .grid (map, poses, clock), .metrics
 (/diagnostics), .markers (RViz) and .topics (names and QoS). No torch here.
 """
 from .agent import ROLES, Beacon, Broadcast, Claim, ClusterMessage, Command, Intent, Observation
 from .base import ANY, Expect
+from .bridge import AgvPose, ExecState
 from .errors import (REASONS, MalformedError, NonFiniteError, RangeError, SchemaError,
                      ShapeError, SpoofError, StaleTickError, UnknownAgentError, VersionError)
 from .grid import CellPose, GridFrame, GridMap, clock_msg, tick_time
@@ -14,10 +15,10 @@ from .metrics import Metrics
 from .state import State, TickPose
 
 SCHEMAS = (Observation, Beacon, ClusterMessage, Broadcast, Command, Intent, Claim, GridMap, CellPose, Metrics,
-           TickPose, State)
+           TickPose, State, ExecState, AgvPose)
 
 __all__ = [
-    "ANY", "Beacon", "Broadcast", "CellPose", "Claim", "ClusterMessage", "Command", "Expect", "GridFrame",
+    "ANY", "AgvPose", "Beacon", "Broadcast", "CellPose", "Claim", "ClusterMessage", "Command", "ExecState", "Expect", "GridFrame",
     "GridMap", "Intent", "MalformedError", "Metrics", "NonFiniteError", "Observation", "REASONS", "ROLES",
     "RangeError", "SCHEMAS", "SchemaError", "ShapeError", "SpoofError", "StaleTickError", "State", "TickPose",
     "UnknownAgentError", "VersionError", "clock_msg", "tick_time",

@@ -11,7 +11,8 @@ exactly.
                                                                                   own id = head, -1 =
                                                                                   undefined, else member
   pico.broadcast/1  std_msgs/Float32MultiArray agent tick to=<ids>                message (D)
-  pico.cmd/1        std_msgs/UInt8MultiArray   agent tick                         action (1)
+  pico.cmd/2        std_msgs/UInt8MultiArray   agent tick row col                 none; (row, col) = the
+                                                                                  next cell (bridge.py)
   pico.intent/1     std_msgs/Float32MultiArray agent tick                         logits (5), priority,
                                                                                   stuck (0/1); sent
                                                                                   instead of pico.cmd
@@ -41,6 +42,8 @@ from .errors import MalformedError, NonFiniteError, RangeError, ShapeError
 
 N_CHANNELS = 4
 N_ACTIONS = 5
+# (d_row, d_col) per action, as sim.actions.DELTAS (pico_msgs_py does not import sim)
+_DELTAS = ((0, 0), (0, 1), (1, 0), (0, -1), (-1, 0))
 ROLES = ("member", "head", "undefined")
 
 
@@ -301,41 +304,59 @@ class Broadcast(Schema):
 
 @dataclass(frozen=True, eq=False)
 class Command(Schema):
-    """Agent -> sim: the action (sim.actions: 0 stay, 1 east, 2 south, 3 west, 4 north) for a tick."""
+    """Agent -> its AGV's bridge (the sim, a pico-fake-agv, a real AGV's driver): the next cell to
+    drive to, (row, col), for the agent's tick `tick` (pico_msgs_py.bridge: the contract). The cell
+    is the AGV's own (stay) or a 4-neighbour of it; the bridge refuses any other (counted)."""
 
-    NAME, VERSION = "pico.cmd", 1
-    KEYS = ("agent", "tick")
-    AXES = ("action",)
+    NAME, VERSION = "pico.cmd", 2
+    KEYS = ("agent", "tick", "row", "col")
+    AXES = ("none",)
 
     agent: int
     tick: int
-    action: int
+    row: int
+    col: int
 
     def __post_init__(self):
         for k in self.KEYS:
-            object.__setattr__(self, k, check_int(self.NAME, k, getattr(self, k), high=_high(k)))
-        object.__setattr__(self, "action", check_int(self.NAME, "action", self.action, 0, N_ACTIONS - 1))
+            # row/col -1: a move off the map's north or west edge, which the bridge refuses (off_map)
+            low = -1 if k in ("row", "col") else 0
+            object.__setattr__(self, k, check_int(self.NAME, k, getattr(self, k), low, _high(k)))
+
+    @classmethod
+    def move(cls, agent: int, tick: int, cell, action: int) -> "Command":
+        """The command for `action` (sim.actions: 0 stay, 1 east, 2 south, 3 west, 4 north) from `cell`."""
+        if not 0 <= int(action) < N_ACTIONS:
+            raise RangeError(cls.NAME, f"action {action} is not in 0..{N_ACTIONS - 1}")
+        dr, dc = _DELTAS[int(action)]
+        return cls(agent, tick, int(cell[0]) + dr, int(cell[1]) + dc)
+
+    def action_from(self, cell) -> int:
+        """The action that drives from `cell` to this command's cell; RangeError when not adjacent."""
+        d = (self.row - int(cell[0]), self.col - int(cell[1]))
+        if d not in _DELTAS:
+            raise RangeError(self.NAME, f"({self.row}, {self.col}) is not (next to) the cell {tuple(cell)}")
+        return _DELTAS.index(d)
 
     def check(self, expect: Expect = ANY) -> "Command":
         check_sender(self.NAME, self.agent, expect)
         check_tick(self.NAME, self.tick, expect)
         return self
 
+    def _label(self) -> str:
+        return format_label(self.NAME, self.VERSION, {k: getattr(self, k) for k in self.KEYS})
+
     def to_msg(self) -> UInt8MultiArray:
-        label = format_label(self.NAME, self.VERSION, {"agent": self.agent, "tick": self.tick})
-        return UInt8MultiArray(layout=layout(label, (("action", 1),)), data=[self.action])
+        return UInt8MultiArray(layout=layout(self._label(), (("none", 0),)), data=[])
 
     def to_bytes(self) -> bytes:
-        label = format_label(self.NAME, self.VERSION, {"agent": self.agent, "tick": self.tick})
-        return cdr.uint8_multiarray(cdr.layout(label, (("action", 1),)), bytes((self.action,)))
+        return cdr.uint8_multiarray(cdr.layout(self._label(), (("none", 0),)), b"")
 
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "Command":
-        label, sizes = read_layout(cls.NAME, msg, cls.AXES, offset=0)
-        if sizes != (1,):
-            raise ShapeError(cls.NAME, f"action has size {sizes[0]}, expected 1")
+        label, _ = read_layout(cls.NAME, msg, cls.AXES, offset=0)
         fields = _ints(cls.NAME, parse_label(label, cls.NAME, cls.VERSION, cls.KEYS), cls.KEYS)
-        return cls(**fields, action=int(msg.data[0])).check(expect)
+        return cls(**fields).check(expect)
 
 
 @dataclass(frozen=True, eq=False)

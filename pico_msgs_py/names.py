@@ -34,6 +34,11 @@ def goal_topic(agent: int) -> str:
     return f"{agent_namespace(agent)}/goal"
 
 
+def exec_topic(agent: int) -> str:
+    """The AGV's execution state (pico_msgs_py.bridge.ExecState), published by its bridge."""
+    return f"{agent_namespace(agent)}/exec"
+
+
 def cmd_topic(agent: int) -> str:
     return f"{agent_namespace(agent)}/cmd"
 

@@ -40,6 +40,9 @@ LATCHED_QOS = _qos(1, latched=True)            # /map, /agv_<id>/goal
 # topic) then does not push the episode's real map or goal out before it is read.
 LATCHED_READER_QOS = _qos(8, latched=True)
 SENSOR_QOS = _qos(5, reliable=False)           # /agv_<id>/pose
+# /agv_<id>/exec (pico_msgs_py.bridge): a late joiner gets the AGV's latest states; deep enough that
+# a short move's "moving" is not overwritten by its "idle" before a reader has it.
+EXEC_QOS = _qos(10, latched=True)
 OBS_QOS = _qos(10)                             # /agv_<id>/obs (debug), /agv_<id>/tick
 COMMAND_QOS = _qos(10)                         # /agv_<id>/cmd, /agv_<id>/intent
 SHARED_QOS = _qos(SHARED_DEPTH)                # /pico/states, /pico/beacons, /pico/cluster, /pico/broadcast, /pico/claims
@@ -48,7 +51,7 @@ DIAGNOSTICS_QOS = _qos(10)                     # /diagnostics
 MARKERS_QOS = _qos(10)                         # /pico/markers (RViz subscribes reliable)
 
 from .names import (BEACONS, BROADCAST, CLAIMS, CLOCK, CLUSTER, DIAGNOSTICS, MAP, MARKERS, SIM_NODE,  # noqa: F401
-                    STATES, agent_namespace, cmd_topic, goal_topic, intent_topic, obs_topic, pose_topic,
+                    STATES, agent_namespace, cmd_topic, exec_topic, goal_topic, intent_topic, obs_topic, pose_topic,
                     tick_topic)
 
 
@@ -82,9 +85,10 @@ TOPICS = (
     TopicSpec(CLOCK, Clock, CLOCK_QOS, "-", "sim", "nodes with use_sim_time"),
     TopicSpec("/agv_<id>/tick", Float32MultiArray, OBS_QOS, "pico.tick/1", "sim", "agent <id>"),
     TopicSpec("/agv_<id>/obs", Float32MultiArray, OBS_QOS, "pico.obs/1", "sim", "tools (debug)", "publish_obs on"),
-    TopicSpec("/agv_<id>/pose", PoseStamped, SENSOR_QOS, "pico.pose/1", "sim", "RViz, tools"),
+    TopicSpec("/agv_<id>/pose", PoseStamped, SENSOR_QOS, "pico.agv_pose/1", "sim or bridge <id>", "RViz, tools"),
+    TopicSpec("/agv_<id>/exec", Float32MultiArray, EXEC_QOS, "pico.exec/1", "sim or bridge <id>", "agent <id>, tools"),
     TopicSpec("/agv_<id>/goal", PoseStamped, LATCHED_QOS, "pico.pose/1", "sim", "RViz, tools"),
-    TopicSpec("/agv_<id>/cmd", UInt8MultiArray, COMMAND_QOS, "pico.cmd/1", "agent <id>", "sim", "shield off"),
+    TopicSpec("/agv_<id>/cmd", UInt8MultiArray, COMMAND_QOS, "pico.cmd/2", "agent <id>", "sim or bridge <id>", "shield off"),
     TopicSpec("/agv_<id>/intent", Float32MultiArray, COMMAND_QOS, "pico.intent/1", "agent <id>", "sim", "shield on"),
     TopicSpec(STATES, Float32MultiArray, SHARED_QOS, "pico.state/1", "agents", "agents"),
     TopicSpec(BEACONS, Float32MultiArray, SHARED_QOS, "pico.beacon/2", "agents", "agents"),

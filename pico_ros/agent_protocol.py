@@ -33,7 +33,7 @@ PicoPolicy of `pico eval`, which tests/test_ros_equivalence.py checks end to end
 3. Broadcast: a head publishes Broadcast(mean message, to = the agents in its view). Every agent
    waits for the broadcast of each head in view, then AgentPolicy.receive(broadcasts, own included
    when a head); the process runs act() for all its agents that are that far in one batch once it
-   has nothing else to do (PeerBus._act), and each agent chooses -> Command(tick t, action) on
+   has nothing else to do (PeerBus._act), and each agent chooses -> Command(tick t, next cell) on
    /agv_<id>/cmd. With `shield` on the agent sends Intent(tick t, logits, priority, stuck) on
    /agv_<id>/intent instead, and the sim chooses the joint action (sim/pibt.py), since the shield
    needs every agent's ranked moves at once.
@@ -534,7 +534,7 @@ class AgentCore:
             self.bus.dirty.add(self.id)
             return
         else:
-            self._send(Command(self.id, self.tick, self.last_action))
+            self._send(Command.move(self.id, self.tick, self.pos, self.last_action))
         self.phase = IDLE
         self._mark("decide", self.t_decide)
         self._mark("tick", self.t_start)
@@ -594,7 +594,7 @@ class AgentCore:
                 self.counters["held_for_silent"] += 1
         if self.last_action != self.own_claim.action:
             self.counters["claims_dropped"] += 1  # the move would not surely go: stayed
-        self._send(Command(self.id, self.tick, self.last_action))
+        self._send(Command.move(self.id, self.tick, self.pos, self.last_action))
         self.phase = IDLE
         self._mark("claim", self.round_t0)
         self._mark("tick", self.t_start)

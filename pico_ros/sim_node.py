@@ -40,8 +40,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pico_msgs_py import (CellPose, ClusterMessage, Command, Expect, GridMap, Intent, Metrics, SchemaError, TickPose,
-                          clock_msg)
+from pico_msgs_py import (CellPose, ClusterMessage, Command, ExecState, Expect, GridMap, Intent, Metrics, SchemaError,
+                          TickPose, clock_msg)
+from pico_msgs_py.bridge import IDLE, MOVING, STALLED, refusal
 from pico_msgs_py import auth
 from pico_msgs_py.agent import observation_bytes
 from pico_msgs_py.cdr import read_multiarray
@@ -50,6 +51,7 @@ from pico_msgs_py.markers import scene_markers
 from pico_ros.env import init_ros
 from pico_ros.files import write_json
 from pico_ros.params import ParamError, coerce
+from sim.actions import action_between
 from sim.delays import DelayConfig
 from sim.env import BatchEnv
 from sim.errors import InputError
@@ -253,6 +255,8 @@ class SimNode:
         self.pub_obs = ([node.create_publisher(Float32MultiArray, t.obs_topic(i), t.OBS_QOS) for i in range(self.n)]
                         if self.cfg.publish_obs else [])
         self.pub_pose = [node.create_publisher(PoseStamped, t.pose_topic(i), t.SENSOR_QOS) for i in range(self.n)]
+        # the bridge contract (pico_msgs_py.bridge): each AGV's execution state
+        self.pub_exec = [node.create_publisher(Float32MultiArray, t.exec_topic(i), t.EXEC_QOS) for i in range(self.n)]
         self.pub_goal = [node.create_publisher(PoseStamped, t.goal_topic(i), t.LATCHED_QOS) for i in range(self.n)]
         # The agents' answers: commands, or with the shield on their intents (the sim then chooses)
         # raw: the bytes as sent, read by pico_msgs_py.cdr, so even undeserializable ones are counted
@@ -269,6 +273,14 @@ class SimNode:
                             if self.cfg.markers else None)
         self.fleet = frozenset(str(i) for i in range(self.n))
         self.pending = np.full(self.n, -1, dtype=np.int64)
+        # the bridge contract's bookkeeping per AGV: the cells at this tick (a command names the next
+        # cell: the action is the move to it), refusals and their last reason, the tick of the
+        # command a late move carries out
+        self.cells = np.zeros((self.n, 2), dtype=np.int64)
+        self.grid = self.instances[0].grid
+        self.refused = np.zeros(self.n, dtype=np.int64)
+        self.why = ["none"] * self.n
+        self.carrying = np.zeros(self.n, dtype=np.int64)
         self.intents: list[Intent | None] = [None] * self.n
         self.collecting = False
         self.dropped = Counter()        # command drops by reason, this episode
@@ -298,8 +310,18 @@ class SimNode:
             if schema is Intent:
                 self.intents[agent] = cmd
                 self.pending[agent] = 0  # (in; the shield chooses the action)
-            else:
-                self.pending[agent] = cmd.action
+                return None
+            cell, target = tuple(self.cells[agent].tolist()), (cmd.row, cmd.col)
+            why = refusal(self.grid, cell, target)
+            if why == "non_adjacent":  # refused: the AGV stays (the exec state says why)
+                self.refused[agent] += 1
+                self.why[agent] = why
+                self.pending[agent] = 0
+                return None
+            if why != "none":  # into an obstacle or off the map: the step rules refuse it (and count
+                self.refused[agent] += 1  # it, as pico eval does); the exec state reports it too
+                self.why[agent] = why
+            self.pending[agent] = action_between(cell, target)
             return None
 
         def cb(msg):
@@ -388,6 +410,8 @@ class SimNode:
         goals = env.goals[0] if cfg.lifelong else inst.goals
         gmap = GridMap(inst.grid, cfg.resolution, self.tick)
         self.frame = gmap.frame
+        self.grid = inst.grid
+        self.carrying[:] = 0
         self.pub_map.publish(gmap.to_msg())
         for i, g in enumerate(goals.tolist()):
             self.pub_goal[i].publish(CellPose(g[0], g[1], self.tick).to_msg(self.frame))
@@ -411,7 +435,9 @@ class SimNode:
                 break  # a half-collected tick is not stepped
             missing_total += missing
             before = env.goals[0].copy()
+            cells, was_busy = env.pos[0].copy(), env.busy[0].copy()
             env.step(actions[None])
+            self._publish_moves(env, cells, was_busy)
             if cfg.lifelong:
                 self._publish_errands(env, before)
             for path, p in zip(paths, env.pos[0].tolist()):
@@ -463,6 +489,8 @@ class SimNode:
         built while they work), then poses and markers."""
         self.pub_clock.publish(clock_msg(self.tick))
         pos = env.pos[0]
+        self.cells[:] = pos
+        self._publish_exec(env)
         if not env.done[0]:  # the final state is shown, not acted on
             self.pending[:] = -1
             self.collecting = True
@@ -492,6 +520,33 @@ class SimNode:
             self.pub_pose[i].publish(CellPose(r, c, self.tick).to_msg(self.frame))
         if self.cfg.markers:
             self.pub_markers.publish(scene_markers(self.frame, self.tick, pos, env.goals[0], self.roles, self.cfg.fov))
+
+    def _send_exec(self, i: int, tick: int, state: str, cell, dest) -> None:
+        st = ExecState(i, tick, state, int(cell[0]), int(cell[1]), int(dest[0]), int(dest[1]), self.tick, 0,
+                       int(self.refused[i]), self.why[i])
+        raw, topic = st.to_bytes(), self.topics.exec_topic(i)
+        self.pub_exec[i].publish(self.signer.seal_bytes(raw, topic) if self.signer is not None else raw)
+        self.counts.add_sent(topic)
+
+    def _publish_exec(self, env) -> None:
+        """Each AGV's execution state (pico_msgs_py.bridge) as tick t begins (stamp t s): idle on its
+        cell, taking the command of tick t, or stalled in a late move (sim.delays)."""
+        pos, busy, dest = env.pos[0].tolist(), env.busy[0].tolist(), env.dest[0].tolist()
+        for i in range(self.n):
+            if busy[i]:
+                self._send_exec(i, int(self.carrying[i]), STALLED, pos[i], dest[i])
+            else:
+                self._send_exec(i, self.tick, IDLE, pos[i], pos[i])
+
+    def _publish_moves(self, env, cells: np.ndarray, was_busy: np.ndarray) -> None:
+        """After the step of tick t (it takes t .. t + 1 s): moving for the AGVs whose cell changed,
+        stalled for those whose move of this tick starts late; the others' state still holds."""
+        pos, busy, dest = env.pos[0], env.busy[0], env.dest[0]
+        for i in np.flatnonzero((pos != cells).any(-1)).tolist():
+            self._send_exec(i, self.tick, MOVING, cells[i], pos[i])
+        for i in np.flatnonzero(busy & ~was_busy).tolist():
+            self.carrying[i] = self.tick
+            self._send_exec(i, self.tick, STALLED, cells[i], dest[i])
 
     def _collect(self, env) -> tuple[np.ndarray, int]:
         """The actions for the current tick: commands received before the deadline, else stay

@@ -66,7 +66,7 @@ def test_sealed_protocol_equals_batched_and_forgeries_are_counted(model):
             core.bus.observation(core, Observation(i, 0, t, r, c, obs[0, i], gv[0, i]))
         seen += [raw for kind, raw in wire["queue"] if kind == "beacon"]
         deliver(wire)
-        a = np.array([wire["commands"][i].action for i in range(6)])
+        a = np.array([wire["commands"][i].action_from(env.pos[0, i]) for i in range(6)])
         assert np.array_equal(a, want[t]), t
         env.step(a[None])
     bus0, bus1 = wire["buses"]
@@ -147,7 +147,7 @@ def test_sealed_perception_equals_batched_and_forged_ticks_and_states_are_counte
             assert core.bus.receive_tick(core, ticks[i], f"/agv_{i}/tick") is None
             states += [raw for kind, raw in wire["queue"] if kind == "state"]
             deliver(wire)
-        a = np.array([wire["commands"][i].action for i in range(8)])
+        a = np.array([wire["commands"][i].action_from(env.pos[0, i]) for i in range(8)])
         assert np.array_equal(a, want[t]), t
         env.step(a[None])
     bus0, bus1 = wire["buses"]

@@ -128,7 +128,7 @@ def run_ros_like(model, inst, cfg, split, steps, order_seed=0, batch=False, goal
         feed(env, cores, t, order=rng.permutation(sorted(cores)).tolist())
         wire.deliver()
         assert sorted(wire.commands) == sorted(cores), f"tick {t}: commands from {sorted(wire.commands)}"
-        a = np.array([wire.commands[i].action for i in range(inst.n_agents)])
+        a = np.array([wire.commands[i].action_from(env.pos[0, i]) for i in range(inst.n_agents)])
         acts.append(a)
         env.step(a[None])
     return np.stack(acts), cores, wire
@@ -228,7 +228,7 @@ def test_with_goal_bias_the_choice_waits_for_the_episodes_map_and_goal(model, la
         (maps if late == "map" else goals)()
         want, _ = batched(model, inst, cfg.policy_config(), 1)
     wire.deliver()
-    assert [wire.commands[i].action for i in range(3)] == want[0].tolist()
+    assert [wire.commands[i].action_from(env.pos[0, i]) for i in range(3)] == want[0].tolist()
     total = sum((c.counters for c in cores.values()), start=__import__("collections").Counter())
     assert (total["timeout_inputs"], total["no_map"]) == ((3, 3) if late == "never" else (0, 0))
 
@@ -358,7 +358,7 @@ def test_head_dies_members_recover_within_the_tick(model):
     feed(env, cores, 0)
     wire.deliver()
     feed_tick = 1
-    env.step(np.array([[wire.commands[i].action for i in range(3)]]))
+    env.step(np.array([[wire.commands[i].action_from(env.pos[0, i]) for i in range(3)]]))
     head = next(i for i, c in cores.items() if c.policy.is_head)
     wire.mute = {head}
     wire.commands.clear()
@@ -497,7 +497,7 @@ def test_broadcast_from_a_non_head_is_spoofed(model):
     inst = line_instance(3)
     cfg = AgentConfig(n_agents=3)
     wire, cores, clock, env = _one_tick(model, inst, cfg, [[0], [1, 2]])
-    env.step(np.array([[wire.commands[i].action for i in range(3)]]))
+    env.step(np.array([[wire.commands[i].action_from(env.pos[0, i]) for i in range(3)]]))
     member = next(i for i in (1, 2) if not cores[i].policy.is_head)
     wire.commands.clear()
     feed(env, cores, 1)

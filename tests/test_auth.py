@@ -17,8 +17,8 @@ OTHER = bytes(range(1, 33))
 CMD3 = "/agv_3/cmd"
 
 
-def sealed_cmd(signer, action=2, tick=12, agent=3, topic=CMD3) -> bytes:
-    return signer.seal_bytes(pm.Command(agent, tick, action).to_bytes(), topic, "u1")
+def sealed_cmd(signer, col=2, tick=12, agent=3, topic=CMD3) -> bytes:
+    return signer.seal_bytes(pm.Command(agent, tick, 1, col).to_bytes(), topic, "u1")
 
 
 def open_cmd(ver, raw, topic=CMD3, senders=("3",)):
@@ -30,12 +30,12 @@ def test_seal_then_open_gives_the_message_back_exactly():
     s, v = auth.Signer(KEY, "3", start=100), auth.Verifier(KEY)
     raw = sealed_cmd(s)
     label = cdr.read_multiarray(raw, "u1").layout.dim[0].label
-    assert label.startswith("pico.cmd/1 agent=3 tick=12 from=3 seq=100 mac=") and len(label.split("mac=")[1]) == 64
-    assert open_cmd(v, raw) == ("3", pm.Command(3, 12, 2))
+    assert label.startswith("pico.cmd/2 agent=3 tick=12 row=1 col=2 from=3 seq=100 mac=") and len(label.split("mac=")[1]) == 64
+    assert open_cmd(v, raw) == ("3", pm.Command(3, 12, 1, 2))
     # the same bytes deserialize as an ordinary UInt8MultiArray, and open the same way
     msg = deserialize_message(raw, UInt8MultiArray)
     sender, m = auth.Verifier(KEY).open(msg, CMD3, {"3"})  # a fresh verifier: seq 100 is new to it
-    assert (sender, pm.Command.from_msg(m)) == ("3", pm.Command(3, 12, 2))
+    assert (sender, pm.Command.from_msg(m)) == ("3", pm.Command(3, 12, 1, 2))
 
 
 def test_seal_msg_equals_seal_bytes():
@@ -54,12 +54,12 @@ def retagged(raw, change):
 
 
 @pytest.mark.parametrize("make,reason", [
-    (lambda s: pm.Command(3, 12, 2).to_bytes(), "no_tag"),                                  # unsealed
-    (lambda s: auth.Signer(KEY, "5").seal_bytes(pm.Command(3, 12, 2).to_bytes(), CMD3, "u1"), "foreign_sender"),
-    (lambda s: auth.Signer(KEY, "sim").seal_bytes(pm.Command(3, 12, 2).to_bytes(), CMD3, "u1"), "foreign_sender"),
-    (lambda s: auth.Signer(OTHER, "3").seal_bytes(pm.Command(3, 12, 2).to_bytes(), CMD3, "u1"), "bad_tag"),
+    (lambda s: pm.Command(3, 12, 1, 2).to_bytes(), "no_tag"),                                  # unsealed
+    (lambda s: auth.Signer(KEY, "5").seal_bytes(pm.Command(3, 12, 1, 2).to_bytes(), CMD3, "u1"), "foreign_sender"),
+    (lambda s: auth.Signer(KEY, "sim").seal_bytes(pm.Command(3, 12, 1, 2).to_bytes(), CMD3, "u1"), "foreign_sender"),
+    (lambda s: auth.Signer(OTHER, "3").seal_bytes(pm.Command(3, 12, 1, 2).to_bytes(), CMD3, "u1"), "bad_tag"),
     (lambda s: sealed_cmd(s, topic="/agv_5/cmd"), "bad_tag"),                                # another topic's
-    (lambda s: sealed_cmd(s)[:-1] + b"\x04", "bad_tag"),                                    # action changed
+    (lambda s: sealed_cmd(s).replace(b"col=2", b"col=3"), "bad_tag"),                       # target changed
     (lambda s: sealed_cmd(s).replace(b"tick=12", b"tick=13"), "bad_tag"),                   # header changed
     (lambda s: retagged(sealed_cmd(s), lambda lab: lab[:-1]), "no_tag"),                    # 63 hex digits
     (lambda s: retagged(sealed_cmd(s), lambda lab: lab.replace(" seq=", " seq=x")), "no_tag"),
@@ -88,7 +88,7 @@ def test_replays_are_dropped_in_and_out_of_order():
     open_cmd(v, msgs[27])  # 63 behind: inside, never seen
     # windows are per sender and topic: agent 4's seq 5 is not agent 3's
     s4 = auth.Signer(KEY, "4", start=5)
-    raw = s4.seal_bytes(pm.Command(4, 1, 0).to_bytes(), "/agv_4/cmd", "u1")
+    raw = s4.seal_bytes(pm.Command(4, 1, 1, 0).to_bytes(), "/agv_4/cmd", "u1")
     assert open_cmd(v, raw, "/agv_4/cmd", {"4"})[0] == "4"
 
 
@@ -111,8 +111,8 @@ def test_each_sequence_number_is_accepted_at_most_once(seqs):
 def test_without_a_key_everything_passes_and_the_trailer_is_removed():
     v = auth.Verifier(None)
     raw = sealed_cmd(auth.Signer(KEY, "3"))
-    assert open_cmd(v, raw) == ("3", pm.Command(3, 12, 2))
-    assert open_cmd(v, pm.Command(3, 12, 2).to_bytes()) == (None, pm.Command(3, 12, 2))
+    assert open_cmd(v, raw) == ("3", pm.Command(3, 12, 1, 2))
+    assert open_cmd(v, pm.Command(3, 12, 1, 2).to_bytes()) == (None, pm.Command(3, 12, 1, 2))
 
 
 def test_key_files(tmp_path):

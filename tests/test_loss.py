@@ -36,7 +36,7 @@ def lossy_run(model, cfg, steps=6):
                 bus.poll(clock.t)
             wire.deliver()
         assert sorted(wire.commands) == [0, 1, 2], f"tick {t}"
-        a = np.array([wire.commands[i].action for i in range(3)])
+        a = np.array([wire.commands[i].action_from(env.pos[0, i]) for i in range(3)])
         acts.append(a.tolist())
         env.step(a[None])
     return acts, {i: dict(c.counters) for i, c in cores.items()}

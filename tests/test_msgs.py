@@ -36,7 +36,7 @@ SAMPLES = [
     pm.Beacon(agent=3, tick=12, row=4, col=5, role="head", priority=0.73, waiting=6),
     pm.ClusterMessage(agent=3, head=7, tick=12, vector=np.linspace(-1, 1, 32)),
     pm.Broadcast(agent=7, tick=12, to=(3, 5, 9), vector=np.arange(32) / 7),
-    pm.Command(agent=3, tick=12, action=4),
+    pm.Command(agent=3, tick=12, row=3, col=5),
     pm.GridMap(np.array([[0, 1, 0, 0, 0], [0, 0, 0, 1, 1], [1, 0, 0, 0, 0], [0, 0, 0, 0, 1]], bool),
                resolution=0.5, tick=40),
     pm.Metrics("pico_sim", episode=2, tick=40, values={"CA": 3, "CR": 0.1, "instance": "a b.map"}),
@@ -79,8 +79,12 @@ def test_map_rows_are_flipped_north_up():
 
 
 def test_command_and_beacon_labels():
-    assert SAMPLES[4].to_msg().layout.dim[0].label == "pico.cmd/1 agent=3 tick=12"
-    assert list(SAMPLES[4].to_msg().data) == [4]
+    assert SAMPLES[4].to_msg().layout.dim[0].label == "pico.cmd/2 agent=3 tick=12 row=3 col=5"
+    assert list(SAMPLES[4].to_msg().data) == []
+    assert pm.Command.move(3, 12, (4, 5), 4) == SAMPLES[4] and SAMPLES[4].action_from((4, 5)) == 4
+    assert pm.Command.move(3, 12, (0, 0), 4) == pm.Command(3, 12, -1, 0)  # off the map: the bridge refuses it
+    with pytest.raises(pm.RangeError):
+        SAMPLES[4].action_from((4, 6))
     assert SAMPLES[1].to_msg().layout.dim[0].label == "pico.beacon/2 agent=3 tick=12 row=4 col=5 role=head waiting=6"
     assert SAMPLES[8].to_msg().layout.dim[0].label == "pico.claim/1 agent=3 tick=12 row=4 col=5 action=2"
     assert SAMPLES[8].as_tuple() == (3, 4, 5, 2, -1.625)
@@ -162,16 +166,16 @@ CASES = [
     (pm.Beacon, lambda: relabel(SAMPLES[1].to_msg(), "pico.beacon/0 agent=3 tick=12 row=4 col=5 role=head"), pm.ANY, pm.VersionError),
     (pm.ClusterMessage, lambda: relabel(SAMPLES[2].to_msg(), "pico.cluster/2 agent=3 head=7 tick=12"), pm.ANY, pm.VersionError),
     (pm.Broadcast, lambda: relabel(SAMPLES[3].to_msg(), "pico.broadcast/9 agent=7 tick=12 to=3"), pm.ANY, pm.VersionError),
-    (pm.Command, lambda: relabel(SAMPLES[4].to_msg(), "pico.cmd/2 agent=3 tick=12"), pm.ANY, pm.VersionError),
+    (pm.Command, lambda: relabel(SAMPLES[4].to_msg(), "pico.cmd/1 agent=3 tick=12 row=3 col=5"), pm.ANY, pm.VersionError),
     # not this schema / malformed envelope or layout
-    (pm.Command, lambda: relabel(SAMPLES[4].to_msg(), "pico.beacon/1 agent=3 tick=12"), pm.ANY, pm.MalformedError),
-    (pm.Command, lambda: relabel(SAMPLES[4].to_msg(), "pico.cmd/1 agent=3"), pm.ANY, pm.MalformedError),
-    (pm.Command, lambda: relabel(SAMPLES[4].to_msg(), "pico.cmd/1 agent=3 tick=12 extra=1"), pm.ANY, pm.MalformedError),
-    (pm.Command, lambda: relabel(SAMPLES[4].to_msg(), "pico.cmd/1 agent=x tick=12"), pm.ANY, pm.MalformedError),
+    (pm.Command, lambda: relabel(SAMPLES[4].to_msg(), "pico.beacon/1 agent=3 tick=12 row=3 col=5"), pm.ANY, pm.MalformedError),
+    (pm.Command, lambda: relabel(SAMPLES[4].to_msg(), "pico.cmd/2 agent=3 tick=12 row=3"), pm.ANY, pm.MalformedError),
+    (pm.Command, lambda: relabel(SAMPLES[4].to_msg(), "pico.cmd/2 agent=3 tick=12 row=3 col=5 extra=1"), pm.ANY, pm.MalformedError),
+    (pm.Command, lambda: relabel(SAMPLES[4].to_msg(), "pico.cmd/2 agent=x tick=12 row=3 col=5"), pm.ANY, pm.MalformedError),
     (pm.Command, lambda: relabel(SAMPLES[4].to_msg(), ""), pm.ANY, pm.MalformedError),
     (pm.Command, lambda: std_msgs.UInt8MultiArray(data=[1]), pm.ANY, pm.MalformedError),
-    (pm.Command, lambda: with_data(SAMPLES[4].to_msg(), [1, 2]), pm.ANY, pm.ShapeError),
-    (pm.Command, lambda: with_data(SAMPLES[4].to_msg(), [5]), pm.ANY, pm.RangeError),
+    (pm.Command, lambda: with_data(SAMPLES[4].to_msg(), [1]), pm.ANY, pm.ShapeError),
+    (pm.Command, lambda: relabel(SAMPLES[4].to_msg(), "pico.cmd/2 agent=3 tick=12 row=-2 col=5"), pm.ANY, pm.RangeError),
     (pm.Beacon, lambda: relabel(SAMPLES[1].to_msg(), "pico.beacon/2 agent=3 tick=12 row=4 col=5 role=king waiting=0"), pm.ANY, pm.RangeError),
     (pm.Beacon, lambda: with_data(SAMPLES[1].to_msg(), [float("inf")]), pm.ANY, pm.NonFiniteError),
     (pm.Beacon, lambda: with_data(SAMPLES[1].to_msg(), [float("nan")]), pm.ANY, pm.NonFiniteError),
@@ -180,9 +184,9 @@ CASES = [
     (pm.Observation, lambda: with_data(obs().to_msg(), [0.0] * 400), pm.ANY, pm.ShapeError),
     (pm.ClusterMessage, lambda: with_data(SAMPLES[2].to_msg(), [float("nan")] * 32), pm.ANY, pm.NonFiniteError),
     # checks against what the receiver knows
-    (pm.Command, lambda: pm.Command(9, 12, 1).to_msg(), E, pm.UnknownAgentError),
-    (pm.Command, lambda: pm.Command(2, 12, 1).to_msg(), E, pm.SpoofError),
-    (pm.Command, lambda: pm.Command(3, 11, 1).to_msg(), E, pm.StaleTickError),
+    (pm.Command, lambda: pm.Command(9, 12, 1, 1).to_msg(), E, pm.UnknownAgentError),
+    (pm.Command, lambda: pm.Command(2, 12, 1, 1).to_msg(), E, pm.SpoofError),
+    (pm.Command, lambda: pm.Command(3, 11, 1, 1).to_msg(), E, pm.StaleTickError),
     (pm.ClusterMessage, lambda: pm.ClusterMessage(3, 8, 12, np.zeros(32)).to_msg(), E, pm.UnknownAgentError),
     (pm.ClusterMessage, lambda: relabel(SAMPLES[2].to_msg(), "pico.cluster/1 agent=3 head=-2 tick=12"), pm.ANY, pm.RangeError),
     (pm.ClusterMessage, lambda: pm.ClusterMessage(3, 7, 12, np.zeros(31)).to_msg(), E, pm.ShapeError),
@@ -218,7 +222,7 @@ CASES = [
     (pm.Observation, lambda: relabel(obs().to_msg(), "pico.obs/1 agent=3 episode=1 tick=1_2 row=4 col=5"), pm.ANY, pm.MalformedError),
     (pm.Observation, lambda: relabel(obs().to_msg(), "pico.obs/1 agent=3 episode=1 tick=\u0661\u0662 row=4 col=5"), pm.ANY, pm.MalformedError),
     (pm.Beacon, lambda: relabel(SAMPLES[1].to_msg(), "pico.beacon/2 agent=4096 tick=12 row=4 col=5 role=head waiting=0"), pm.ANY, pm.RangeError),
-    (pm.Command, lambda: relabel(SAMPLES[4].to_msg(), "pico.cmd/1 agent=3 tick=12" + " " * 40000), pm.ANY, pm.MalformedError),
+    (pm.Command, lambda: relabel(SAMPLES[4].to_msg(), "pico.cmd/2 agent=3 tick=12 row=3 col=5" + " " * 40000), pm.ANY, pm.MalformedError),
     (pm.Broadcast, lambda: relabel(SAMPLES[3].to_msg(), "pico.broadcast/1 agent=7 tick=12 to=" + ",".join(["1"] * 5000)), pm.ANY, pm.RangeError),
     (pm.ClusterMessage, lambda: pm.ClusterMessage(3, 7, 12, np.zeros(32)).to_msg().__class__(
         layout=pm.ClusterMessage(3, 7, 12, np.zeros(4097)).to_msg().layout, data=[0.0] * 4097), pm.ANY, pm.ShapeError),
@@ -283,7 +287,7 @@ def moved(dx, dy):
 
 def test_construction_validates_too():
     with pytest.raises(pm.RangeError):
-        pm.Command(0, 0, 5)
+        pm.Command(0, 0, 5, -2)
     with pytest.raises(pm.ShapeError):
         obs(fov=np.zeros((4, 10, 10)))
     with pytest.raises(pm.NonFiniteError):
@@ -292,10 +296,11 @@ def test_construction_validates_too():
 
 def test_topics_table():
     names = [t.name for t in topics.TOPICS]
-    assert names == ["/map", "/clock", "/agv_<id>/tick", "/agv_<id>/obs", "/agv_<id>/pose", "/agv_<id>/goal",
-                     "/agv_<id>/cmd", "/agv_<id>/intent", "/pico/states", "/pico/beacons", "/pico/cluster",
+    assert names == ["/map", "/clock", "/agv_<id>/tick", "/agv_<id>/obs", "/agv_<id>/pose", "/agv_<id>/exec",
+                     "/agv_<id>/goal", "/agv_<id>/cmd", "/agv_<id>/intent", "/pico/states", "/pico/beacons", "/pico/cluster",
                      "/pico/broadcast", "/pico/claims", "/diagnostics", "/pico/markers"]
     assert topics.TOPIC_BY_NAME["/agv_<id>/cmd"].resolve(7) == topics.cmd_topic(7) == "/agv_7/cmd"
+    assert topics.TOPIC_BY_NAME["/agv_<id>/exec"].resolve(7) == topics.exec_topic(7) == "/agv_7/exec"
     assert topics.TOPIC_BY_NAME["/agv_<id>/intent"].resolve(7) == topics.intent_topic(7) == "/agv_7/intent"
     assert [t.only_when for t in topics.TOPICS if t.only_when] == ["publish_obs on", "shield off", "shield on",
                                                                    "coordinate on"]
@@ -340,9 +345,11 @@ def test_read_multiarray_takes_the_wire_padding_of_a_command():
     a pico.cmd/1 of 77 bytes arrives as 80); that padding is read, nothing else is."""
     from pico_msgs_py.cdr import CDRError, read_multiarray
 
-    raw = pm.Command(3, 12, 4).to_bytes()
+    from pico_msgs_py import cdr
+
+    raw = cdr.uint8_multiarray(cdr.layout("x", (("action", 1),)), bytes((4,)))  # (pico.cmd/1's layout)
     assert len(raw) % 4 == 1
-    assert pm.Command.from_msg(read_multiarray(raw + b"\0\0\0", "u1")) == pm.Command(3, 12, 4)
+    assert list(read_multiarray(raw + b"\0\0\0", "u1").data) == [4]
     for bad in (raw + b"\0", raw + b"\0\0\0\0\0\0\0", raw + b"\0\1\0"):
         with pytest.raises(CDRError):
             read_multiarray(bad, "u1")

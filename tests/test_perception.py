@@ -39,7 +39,7 @@ def run_perceiving(model, inst, cfg, split, steps, order_seed=0, batch=False, go
             wire.deliver()
         wire.deliver()
         assert sorted(wire.commands) == sorted(cores), f"tick {t}: commands from {sorted(wire.commands)}"
-        a = np.array([wire.commands[i].action for i in range(inst.n_agents)])
+        a = np.array([wire.commands[i].action_from(env.pos[0, i]) for i in range(inst.n_agents)])
         acts.append(a)
         env.step(a[None])
     return np.stack(acts), cores, env

@@ -75,23 +75,26 @@ def test_bad_commands_are_dropped_and_counted(ros_context):
     sim = SimNode(context=ros_context, overrides={"agents": 2, "size": 5, "start_timeout_s": 0.0})
     try:
         sim.tick, sim.collecting = 3, True
+        sim.cells[:] = [[2, 2], [2, 2]]  # a command names the next cell: east of (2, 2) is (2, 3)
         cb0, cb1 = sim._command_cb(0), sim._command_cb(1)
-        cb0(Command(1, 3, 2).to_msg())                  # agent 1's id on agent 0's topic
-        cb0(Command(0, 2, 2).to_msg())                  # last tick's
+        cb0(Command(1, 3, 2, 3).to_msg())               # agent 1's id on agent 0's topic
+        cb0(Command(0, 2, 2, 3).to_msg())               # last tick's
         cb0(UInt8MultiArray(data=[1]))                  # no envelope
-        cb0(Command(5, 3, 2).to_msg())                  # no such agent
-        bad_action = Command(0, 3, 2).to_msg()
-        bad_action.data = [9]
-        cb0(bad_action)
+        cb0(Command(5, 3, 2, 3).to_msg())               # no such agent
+        bad_cell = Command(0, 3, 2, 3).to_msg()
+        bad_cell.layout.dim[0].label = "pico.cmd/2 agent=0 tick=3 row=-2 col=3"
+        cb0(bad_cell)
         cb0(None)                                       # not even a message
-        cb0(Command(0, 3, 2).to_msg())                  # good
-        cb0(Command(0, 3, 4).to_msg())                  # second for the same tick
-        assert sim.pending.tolist() == [2, -1]
+        cb0(Command(0, 3, 2, 3).to_msg())               # good: east
+        cb0(Command(0, 3, 1, 2).to_msg())               # second for the same tick
+        cb1(Command(1, 3, 0, 0).to_msg())               # not next to its cell: taken, refused (it stays)
+        assert sim.pending.tolist() == [1, 0]
+        assert sim.refused.tolist() == [0, 1] and sim.why == ["none", "non_adjacent"]
         sim.collecting = False
-        cb1(Command(1, 3, 1).to_msg())                  # after the deadline
+        cb1(Command(1, 3, 2, 1).to_msg())               # after the deadline
         assert dict(sim.dropped) == {"spoofed": 1, "stale": 2, "malformed": 1, "unknown_agent": 1,
                                      "range": 1, "error": 1, "duplicate": 1}
-        assert sim.pending.tolist() == [2, -1]
+        assert sim.pending.tolist() == [1, 0]
     finally:
         sim.destroy()
 
@@ -109,18 +112,19 @@ def test_commands_are_authenticated_and_every_message_counted(ros_context, tmp_p
                                                   "fleet_key_file": str(key_file)})
     try:
         sim.tick, sim.collecting = 3, True
+        sim.cells[:] = [[2, 2], [2, 2]]
         cb0 = sim._command_cb(0)
         a0, a1 = auth.Signer(key, "0", start=10), auth.Signer(key, "1")
         seal = lambda s, cmd, topic="/agv_0/cmd": s.seal_bytes(cmd.to_bytes(), topic, "u1")
-        good = seal(a0, Command(0, 3, 2))
-        cb0(Command(0, 3, 1).to_bytes())                         # unsealed
-        cb0(seal(a1, Command(0, 3, 1)))                          # agent 1 commanding agent 0
-        cb0(seal(auth.Signer(bytes(32), "0"), Command(0, 3, 1)))  # another key
+        good = seal(a0, Command(0, 3, 2, 3))
+        cb0(Command(0, 3, 1, 2).to_bytes())                      # unsealed
+        cb0(seal(a1, Command(0, 3, 1, 2)))                       # agent 1 commanding agent 0
+        cb0(seal(auth.Signer(bytes(32), "0"), Command(0, 3, 1, 2)))  # another key
         cb0(b"\x00\x01\x00\x00\xff\xff")                          # not a MultiArray at all
         cb0(good)                                                # accepted
         cb0(good)                                                # replayed
-        cb0(seal(a0, Command(0, 3, 4)))                          # a second one for the tick
-        assert sim.pending.tolist() == [2, -1]
+        cb0(seal(a0, Command(0, 3, 1, 2)))                       # a second one for the tick
+        assert sim.pending.tolist() == [1, -1]
         assert sim.counts.as_dict()["received"] == {"/agv_0/cmd": {"accepted": 1, "own": 0, "dropped": {
             "bad_tag": 1, "duplicate": 1, "foreign_sender": 1, "malformed": 1, "no_tag": 1, "replay": 1}}}
         assert sum(sim.dropped.values()) == 6
@@ -143,7 +147,8 @@ def test_commands_are_authenticated_and_every_message_counted(ros_context, tmp_p
         with pytest.raises(auth.AuthError) as e:  # each tick once
             ver.open(read_multiarray(ticks[0]), "/agv_0/tick", {"sim"})
         assert e.value.reason == "replay"
-        assert sim.counts.sent == {"/agv_0/obs": 1, "/agv_1/obs": 1, "/agv_0/tick": 1, "/agv_1/tick": 1}
+        assert sim.counts.sent == {"/agv_0/obs": 1, "/agv_1/obs": 1, "/agv_0/tick": 1, "/agv_1/tick": 1,
+                                   "/agv_0/exec": 1, "/agv_1/exec": 1}
     finally:
         sim.destroy()
 
@@ -169,7 +174,7 @@ def test_shield_mode_takes_intents_and_chooses_the_joint_action(ros_context):
         sim.tick, sim.collecting = 3, True
         cb0 = sim._command_cb(0, Intent)
         logits = np.array([0.0, 5.0, 4.0, 3.0, 2.0])
-        cb0(Command(0, 3, 2).to_msg())                          # a command: not an intent
+        cb0(Command(0, 3, 2, 3).to_msg())                       # a command: not an intent
         nan = Intent(0, 3, logits, 0.5, False).to_msg()
         nan.data = [float("nan")] * 7
         cb0(nan)
@@ -257,13 +262,13 @@ def test_sim_node_runs_episodes_with_a_scripted_agent(tmp_path, ros_probe, ros_l
                 return
             if i == 0 and o.episode == 0 and step == 1:
                 # Junk first, on the same topic: each is dropped and counted, none stops the tick.
-                cmd_pubs[0].publish(pm.Command(1, o.tick, W).to_msg())      # spoofed
-                cmd_pubs[0].publish(pm.Command(0, o.tick - 1, W).to_msg())  # stale
+                cmd_pubs[0].publish(pm.Command.move(1, o.tick, (o.row, o.col), W).to_msg())      # spoofed
+                cmd_pubs[0].publish(pm.Command.move(0, o.tick - 1, (o.row, o.col), W).to_msg())  # stale
                 cmd_pubs[0].publish(UInt8MultiArray(data=[3]))              # malformed
             head = 0  # agent 0 leads, agent 1 is its member
             cluster_pub.publish(pm.ClusterMessage(i, head, o.tick, np.zeros(4, np.float32)).to_msg())
             action = SCRIPT[i][step] if step < len(SCRIPT[i]) else STAY
-            cmd_pubs[i].publish(pm.Command(i, o.tick, action).to_msg())
+            cmd_pubs[i].publish(pm.Command.move(i, o.tick, (o.row, o.col), action).to_msg())
         return on_obs
 
     for i in range(2):
