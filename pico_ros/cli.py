@@ -18,7 +18,9 @@ import models.commands.datagen
 import models.commands.export
 import models.commands.train
 import pico_ros.commands.bench
+import pico_ros.commands.bridge_check
 import pico_ros.commands.demo
+import pico_ros.commands.fake_agv
 import pico_ros.commands.replay
 import pico_ros.commands.run
 import sim.commands.eval
@@ -41,6 +43,8 @@ COMMANDS = {
     "train": models.commands.train,
     "export": models.commands.export,
     "run": pico_ros.commands.run,
+    "fake-agv": pico_ros.commands.fake_agv,
+    "bridge-check": pico_ros.commands.bridge_check,
 }
 
 
@@ -53,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help") or argv[0] not in cmds:
         lines = ["usage: pico <command> [options]", "", "commands:"]
         for name, mod in cmds.items():
-            lines.append(f"  {name:<8} {mod.HELP}")
+            lines.append(f"  {name:<12} {mod.HELP}")
         print("\n".join(lines))
         if argv and argv[0] not in ("-h", "--help"):
             print(f"\npico: unknown command {argv[0]!r}", file=sys.stderr)
