@@ -146,9 +146,9 @@ class FakeAgv:
             return why
         cfg = self.cfg
         u = self.rng.random(4)  # jitter, stall?, where, how long: drawn for every move
-        duration = max(cfg.move_s / 10, cfg.move_s + cfg.jitter_s * (2 * u[0] - 1))
+        duration = float(max(cfg.move_s / 10, cfg.move_s + cfg.jitter_s * (2 * u[0] - 1)))
         stalls = u[1] < cfg.stall_prob
-        stall_s = (1.0 - u[3]) * cfg.stall_max_s if stalls else 0.0  # in (0, stall_max_s]
+        stall_s = float((1.0 - u[3]) * cfg.stall_max_s) if stalls else 0.0  # in (0, stall_max_s]
         self.move = Move(self.cell, target, tick, now, duration, float(u[2]) if stalls else 0.0, stall_s)
         self.yaw = math.atan2(self.cell[0] - target[0], target[1] - self.cell[1])  # north (row - 1) is +y
         return why
