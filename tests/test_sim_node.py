@@ -244,6 +244,7 @@ def test_sim_node_runs_episodes_with_a_scripted_agent(tmp_path, ros_probe, ros_l
 
     maps = ros_probe.subscribe(t.MAP, OccupancyGrid, t.LATCHED_QOS)
     poses = ros_probe.subscribe(t.pose_topic(0), PoseStamped, t.SENSOR_QOS)
+    execs = ros_probe.subscribe(t.exec_topic(0), Float32MultiArray, t.EXEC_QOS)
     goals = ros_probe.subscribe(t.goal_topic(1), PoseStamped, t.LATCHED_QOS)
     diags = ros_probe.subscribe(t.DIAGNOSTICS, DiagnosticArray, t.DIAGNOSTICS_QOS)
     markers = ros_probe.subscribe(t.MARKERS, MarkerArray, t.MARKERS_QOS)
@@ -307,6 +308,18 @@ def test_sim_node_runs_episodes_with_a_scripted_agent(tmp_path, ros_probe, ros_l
     assert pm.CellPose.from_msg(goals[-1], frame) == pm.CellPose(2, 3, 8)
     last = pm.CellPose.from_msg(poses[-1], frame)  # best effort: the very last one may be lost
     assert (last.row, last.col) == (0, 3) and last.tick >= 11
+    # The sim as a bridge (pico_msgs_py.bridge): agent 0 idle on its path's cell as each tick begins,
+    # moving from one cell to the next during the tick's step; poses on cell centres.
+    states = [pm.ExecState.from_msg(m, pm.Expect(agent=0, shape=(4, 4))) for m in execs]
+    path0 = [(r, c) for c, r in want_paths[0]]
+    ep0 = [s for s in states if s.sec < len(path0)]
+    assert {s.sec: (s.cell, s.tick) for s in ep0 if s.state == "idle"} == {k: (p, k) for k, p in enumerate(path0)}
+    assert [(s.sec, s.cell, s.dest) for s in ep0 if s.state == "moving"] == [
+        (k, path0[k], path0[k + 1]) for k in range(len(path0) - 1) if path0[k] != path0[k + 1]]
+    assert {s.state for s in states} == {"idle", "moving"} and all(s.refused == 0 for s in states)
+    for p in poses:
+        cell = pm.CellPose.from_msg(p, frame)
+        assert pm.AgvPose.from_msg(p, frame).cell_coords(frame) == (cell.row, cell.col)
     final = [m for d in diags for m in pm.Metrics.from_msg(d) if m.values.get("done") == 1]
     assert [(m.episode, m.values["SR"], m.values["MS"]) for m in final] == [(0, 100.0, 7), (1, 100.0, 7)]
     assert markers and markers[-1].markers[1].ns == "pico.markers/1 agents"
