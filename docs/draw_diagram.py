@@ -30,7 +30,8 @@ EDGES = [
     ("sim", "agents", [t.MAP, t.CLOCK, "/agv_<id>/tick", "/agv_<id>/goal"]),
     ("agents", "sim", ["/agv_<id>/cmd", "/agv_<id>/intent", t.CLUSTER + " (roles, for the markers)"]),
     ("agents", "agents", [t.STATES, t.BEACONS, t.CLUSTER, t.BROADCAST, t.CLAIMS]),
-    ("sim", "tools", ["/agv_<id>/pose", "/agv_<id>/goal", t.MAP, t.MARKERS, t.DIAGNOSTICS, "/agv_<id>/obs"]),
+    ("sim", "tools", ["/agv_<id>/pose", "/agv_<id>/exec", "/agv_<id>/goal", t.MAP, t.MARKERS, t.DIAGNOSTICS,
+                      "/agv_<id>/obs"]),
     ("agents", "tools", [t.DIAGNOSTICS]),
     ("bus", "recorder", ["every topic of the run"]),
 ]
@@ -79,8 +80,8 @@ def draw(out: Path) -> Path:
                                  color="#444444", connectionstyle="arc3,rad=0.75"))
     ax.text(10.65, 6.45, "agent <-> agent\n" + _label(EDGES[2][2]), ha="center", va="center", fontsize=8,
             family="monospace")
-    _arrow(ax, (1.9, 3.2), (1.9, 2.2), _label(EDGES[3][2]), 3.3, 2.65, ha="left")
-    _arrow(ax, (9.2, 3.2), (3.6, 2.0), _label(EDGES[4][2]), 6.8, 2.45)
+    _arrow(ax, (1.9, 3.2), (1.9, 2.2), _label(EDGES[3][2]), 3.3, 2.55, ha="left")
+    _arrow(ax, (9.2, 3.2), (3.6, 2.0), _label(EDGES[4][2]), 7.2, 2.45)
     _arrow(ax, (10.6, 3.2), (10.6, 2.2), _label(EDGES[5][2]), 11.7, 2.7)
     fig.tight_layout()
     fig.savefig(out, dpi=110)
