@@ -43,6 +43,7 @@ class FakeAgvNode:
     def __init__(self, cfg: NodeConfig, context=None):
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped
+        from rcl_interfaces.msg import ParameterDescriptor
         from nav_msgs.msg import OccupancyGrid
         from rclpy.node import Node
         from std_msgs.msg import Float32MultiArray, UInt8MultiArray
@@ -51,6 +52,10 @@ class FakeAgvNode:
 
         self.cfg, self.t = cfg, t
         self.node = Node("pico_fake_agv", namespace=t.agent_namespace(cfg.id), context=context)
+        for f in dataclasses.fields(cfg):  # read-only, for `ros2 param list` and `ros2 param get`
+            if not self.node.has_parameter(f.name):
+                self.node.declare_parameter(f.name, getattr(cfg, f.name),
+                                            ParameterDescriptor(dynamic_typing=True, read_only=True))
         key = auth.key_from(cfg.fleet_key_file)
         self.signer = auth.Signer(key, BRIDGE_SENDER) if key is not None else None
         self.verifier, self.counts = auth.Verifier(key), TopicCounts()
@@ -94,8 +99,13 @@ class FakeAgvNode:
         receive(self.counts, self.cmd_topic, handle, raw, self.node.get_logger().warning)
 
     def _on_timer(self) -> None:
-        if self.robot is not None:
+        if self.robot is None:
+            return
+        try:
             self._publish(self.now())
+        except Exception as e:  # noqa: BLE001 - the robot's node keeps running; logged and counted
+            self.counts.count("timer", "error")
+            self.node.get_logger().warning(f"fake AGV {self.cfg.id}: {e!r}")
 
     def _publish(self, now: float, force: bool = False) -> None:
         st = self.robot.state(now)

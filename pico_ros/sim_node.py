@@ -542,8 +542,8 @@ class SimNode:
         """After the step of tick t (it takes t .. t + 1 s): moving for the AGVs whose cell changed,
         stalled for those whose move of this tick starts late; the others' state still holds."""
         pos, busy, dest = env.pos[0], env.busy[0], env.dest[0]
-        for i in np.flatnonzero((pos != cells).any(-1)).tolist():
-            self._send_exec(i, self.tick, MOVING, cells[i], pos[i])
+        for i in np.flatnonzero((pos != cells).any(-1)).tolist():  # (a late move: its command's tick)
+            self._send_exec(i, int(self.carrying[i]) if was_busy[i] else self.tick, MOVING, cells[i], pos[i])
         for i in np.flatnonzero(busy & ~was_busy).tolist():
             self.carrying[i] = self.tick
             self._send_exec(i, self.tick, STALLED, cells[i], dest[i])

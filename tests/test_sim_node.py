@@ -463,3 +463,42 @@ def test_every_python_process_of_the_venv_starts_local():
         rng, domain = subprocess.run([sys.executable, "-c", code], env=run_env, capture_output=True, text=True,
                                      timeout=60).stdout.split()
         assert rng == want and (fleet or 1 <= int(domain) <= 101)
+
+
+def test_the_sim_reports_late_moves_as_stalled_then_moving(ros_context):
+    """The sim as the bridge of every AGV (pico_msgs_py.bridge): with every move late (delay_prob 1),
+    an AGV that commands east is `stalled` from its cell to the next with that command's tick while
+    it waits, `moving` in the tick it drives, then idle on the new cell."""
+    from pico_msgs_py import ExecState
+    from pico_msgs_py.cdr import read_multiarray
+    from pico_ros.sim_node import DELAY_STREAM, SimNode
+    from sim.env import BatchEnv
+
+    sim = SimNode(context=ros_context, overrides={"agents": 1, "size": 6, "start_timeout_s": 0.0,
+                                                  "delay_prob": 1.0, "delay_max": 2, "markers": False})
+    try:
+        out = []
+        sim.pub_exec = [type("P", (), {"publish": lambda self, m: out.append(ExecState.from_msg(read_multiarray(m)))})()]
+        from pico_msgs_py import GridFrame
+
+        sim.frame = GridFrame(6, 6)
+        inst = sim.instances[0]
+        env = BatchEnv([inst], max_steps=8, delays=sim.cfg.delay_config(),
+                       delay_rngs=[np.random.default_rng([0, DELAY_STREAM, 0])])
+        start = tuple(env.pos[0, 0].tolist())
+        east = 1 if start[1] < 5 and not inst.grid[start[0], start[1] + 1] else 3
+        for tick in range(6):
+            sim.tick = tick
+            sim._publish_state(env)
+            cells, was_busy = env.pos[0].copy(), env.busy[0].copy()
+            env.step(np.array([[east if tick == 0 else 0]]))
+            sim._publish_moves(env, cells, was_busy)
+        seen = [(s.sec, s.state, s.tick, s.cell, s.dest) for s in out]
+        nxt = (start[0], start[1] + (1 if east == 1 else -1))
+        stalled = [x for x in seen if x[1] == "stalled"]
+        moving = [x for x in seen if x[1] == "moving"]
+        assert stalled and all(x[2:] == (0, start, nxt) for x in stalled)  # command 0's move, both cells held
+        assert len(moving) == 1 and moving[0][2:] == (0, start, nxt) and moving[0][0] > stalled[0][0]
+        assert seen[-1][1:] == ("idle", 5, nxt, nxt)
+    finally:
+        sim.destroy()
