@@ -65,6 +65,7 @@ class Checker:
     steps: list = field(default_factory=list)
     step: Step | None = None
     ran: set = field(default_factory=set)           # the steps sent (stay, move, refuse)
+    done_steps: list = field(default_factory=list)
     done: bool = False
 
     # --- what it hears ---------------------------------------------------------------------------
@@ -140,6 +141,7 @@ class Checker:
             if not self._finished(s, now):
                 return None
             self.step = None
+            self.done_steps.append(s)
         if not self.steps and s is None:
             idle = self._idle()
             if idle is None:
@@ -215,8 +217,8 @@ class Checker:
     # --- the verdict -----------------------------------------------------------------------------
 
     def report(self) -> list[tuple[str, bool, str]]:
-        """(clause, passed, reason) for every clause of CLAUSES, in order."""
-        f = dict(self.fails)
+        """(clause, passed, reason or, when passed, what was measured) for every clause of CLAUSES."""
+        f, info = dict(self.fails), {}
         if not self.execs or not (self.poses or self.pose_errors) or self.grid is None:
             f.setdefault("discovery", "heard: " + ", ".join(
                 f"{k} {'yes' if v else 'no'}" for k, v in (("map", self.grid is not None), ("exec", bool(self.execs)),
@@ -237,11 +239,17 @@ class Checker:
             gaps = np.diff(stamps) if len(stamps) > 1 else np.zeros(0)
             if len(gaps) and gaps.max() > HEARTBEAT_S * RATE_SLACK:
                 f.setdefault(f"rate.{clause}", f"a gap of {gaps.max():.2f} s between two {clause} messages")
+            elif len(gaps):
+                info[f"rate.{clause}"] = (f"{len(items)} messages, {len(gaps) / (stamps[-1] - stamps[0] or 1):.1f} "
+                                          f"per s, longest gap {gaps.max():.2f} s")
+        acks = [s.acked - s.sent for s in self.done_steps if s.acked is not None]
+        if acks:
+            info["cmd.ack"] = f"answers after {1000 * min(acks):.1f}..{1000 * max(acks):.1f} ms"
         for clause, name in (("cmd.stay", "stay"), ("cmd.ack", "move"), ("cmd.transitions", "move"),
                              ("cmd.refusal", "refuse")):
             if name not in self.ran:
                 f.setdefault(clause, "not tried (the check ended before)")
-        return [(c, c not in f, f.get(c, "")) for c in CLAUSES]
+        return [(c, c not in f, f.get(c, info.get(c, ""))) for c in CLAUSES]
 
     def _judge_poses(self, f: dict) -> None:
         """Each pose against the exec state in force at its stamp (the last one stamped no later)."""
@@ -267,7 +275,8 @@ class Checker:
 
 
 def format_report(agent: int, rows: list[tuple[str, bool, str]]) -> str:
-    lines = [f"{'PASS' if ok else 'FAIL'} {c}: {CLAUSES[c]}" + ("" if ok else f" -- {why}") for c, ok, why in rows]
+    lines = [f"{'PASS' if ok else 'FAIL'} {c}: {CLAUSES[c]}" + (f" ({why})" if ok and why else "" if ok else f" -- {why}")
+             for c, ok, why in rows]
     failed = sum(not ok for _, ok, _ in rows)
     lines.append(f"bridge-check agent {agent}: " + ("PASS" if not failed else f"FAIL ({failed} of {len(rows)} clauses)"))
     return "\n".join(lines)
