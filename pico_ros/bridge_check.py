@@ -254,6 +254,7 @@ class Checker:
     def _judge_poses(self, f: dict) -> None:
         """Each pose against the exec state in force at its stamp (the last one stamped no later)."""
         if self.frame is None or not self.execs:
+            f.setdefault("pose.idle_centre", "no pose while idle")
             return
         states = [st for _, st in self.execs]
         stamps = np.array([st.stamp_s for st in states])
