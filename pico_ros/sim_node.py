@@ -356,7 +356,7 @@ class SimNode:
         subscribed to all the sim's topics); return the ids still missing."""
         end = time.monotonic() + self.cfg.start_timeout_s
         rec = self.cfg.recorders
-        others = [self.pub_clock, self.pub_diag, self.pub_markers, *self.pub_pose, *self.pub_goal]
+        others = [self.pub_clock, self.pub_diag, self.pub_markers, *self.pub_pose, *self.pub_exec, *self.pub_goal]
         while True:
             # (an agent fed with the sim's own observations, publish_obs, counts as connected too)
             missing = [i for i in range(self.n) if self.sub_cmd[i].get_publisher_count() == 0
