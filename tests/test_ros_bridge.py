@@ -37,9 +37,8 @@ def test_fake_agv_passes_the_bridge_check(tmp_path, ros_probe, ros_launch, ros_e
 @pytest.mark.parametrize("defect,clause", [("off_centre", "pose.idle_centre"), ("frame", "pose.frame")])
 def test_a_broken_bridge_fails_the_check_with_the_clause_named(tmp_path, ros_probe, ros_launch, defect, clause):
     (tmp_path / "t.map").write_text(MAP)
-    ros_launch(python_node_argv("pico_ros.fake_agv_node", params={
-        "id": 1, "row": 0, "col": 0, "move_s": 0.3, "map_file": str(tmp_path / "t.map"), "defect": defect}),
-        "fake_agv")
+    ros_launch([sys.executable, "-m", "pico_ros.cli", "fake-agv", "--id", "1", "--row", "0", "--col", "0",  # `pico fake-agv`
+                "--move-s", "0.3", "--map", str(tmp_path / "t.map"), "--defect", defect], "fake_agv")
     rc, log = _check(ros_launch, ros_probe, ["--id", "1", "--map", str(tmp_path / "t.map"), "--timeout", "5"])
     assert rc == 1 and f"FAIL {clause}:" in log and "bridge-check agent 1: FAIL" in log, log
     if defect == "off_centre":  # the rest of the contract holds: only the poses fail
