@@ -42,6 +42,9 @@ ACK_TIMEOUT_S by a state with that tick (moving or stalled; for a stay, idle wit
 refused one by a state whose `refused` went up, the AGV standing where it was. Malformed,
 spoofed, unsealed or foreign commands are dropped and counted, not refused (no answer).
 
+A late joiner of /agv_<id>/exec receives up to 10 past states (transient_local): the one with the
+latest stamp is the AGV's state.
+
 Rates: an exec state on every change and at least every HEARTBEAT_S; a pose at least every
 HEARTBEAT_S and at every change of state (pico-fake-agv sends poses at 10 Hz while it moves).
 A consumer that hears no exec state from a bridge for TIMEOUT_S treats its AGV as in fault

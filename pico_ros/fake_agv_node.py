@@ -27,6 +27,7 @@ DEFECTS = ("", "off_centre", "frame")
 class NodeConfig(FakeAgvConfig):
     pose_rate_hz: float = 10.0   # poses (and the motion model's clock) per second
     map_file: str = ""           # a MovingAI .map instead of /map
+    scen: str = ""               # a MovingAI .scen: the start cell is agent <id>'s (row, col unused)
     resolution: float = 1.0      # metres per cell, with map_file
     fleet_key_file: str = ""     # pico_msgs_py.auth; empty: $PICO_FLEET_KEY_FILE, else none
     defect: str = ""             # "", "off_centre" (poses 0.3 cells east), "frame" (frame_id "odom")
@@ -50,6 +51,13 @@ class FakeAgvNode:
 
         from pico_msgs_py import topics as t
 
+        if cfg.scen:  # the start cell of agent <id> in the scenario
+            from sim.movingai import read_scen
+
+            starts = read_scen(cfg.scen)[0]
+            if cfg.id >= len(starts):
+                raise FakeAgvError(f"{cfg.scen} has {len(starts)} agents, no agent {cfg.id}")
+            cfg = dataclasses.replace(cfg, row=int(starts[cfg.id, 0]), col=int(starts[cfg.id, 1]))
         self.cfg, self.t = cfg, t
         self.node = Node("pico_fake_agv", namespace=t.agent_namespace(cfg.id), context=context)
         for f in dataclasses.fields(cfg):  # read-only, for `ros2 param list` and `ros2 param get`

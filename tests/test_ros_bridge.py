@@ -26,8 +26,10 @@ def test_fake_agv_passes_the_bridge_check(tmp_path, ros_probe, ros_launch, ros_e
     pub = ros_probe.publisher(t.MAP, OccupancyGrid, t.LATCHED_QOS)  # the map from /map, as a map server gives it
     pub.publish(GridMap(parse_map(MAP), 0.5).to_msg())
     env = dict(ros_environ, PICO_FLEET_KEY_FILE=str(auth.new_key_file(tmp_path / "fleet.key")))
+    scen = tmp_path / "t.scen"  # its start cell: agent 2's, (row 2, col 1)
+    scen.write_text("version 1\n" + "".join(f"0\tt.map\t5\t4\t{x}\t{y}\t0\t0\t4\n" for x, y in ((0, 0), (4, 0), (1, 2))))
     ros_launch(python_node_argv("pico_ros.fake_agv_node", params={
-        "id": 2, "row": 2, "col": 1, "move_s": 0.4, "jitter_s": 0.1, "stall_prob": 0.5, "stall_max_s": 0.4,
+        "id": 2, "scen": str(scen), "move_s": 0.4, "jitter_s": 0.1, "stall_prob": 0.5, "stall_max_s": 0.4,
         "seed": 1}), "fake_agv", env)
     rc, log = _check(ros_launch, ros_probe, ["--id", "2", "--timeout", "10"], env)
     assert rc == 0 and "bridge-check agent 2: PASS" in log, log
