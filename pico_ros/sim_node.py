@@ -485,12 +485,11 @@ class SimNode:
             self.pub_goal[i].publish(CellPose(int(goals[i, 0]), int(goals[i, 1]), self.tick + 1).to_msg(self.frame))
 
     def _publish_state(self, env) -> None:
-        """/clock, then each agent's tick (so the agents start at once: the poses and markers are
-        built while they work), then poses and markers."""
+        """/clock, then each agent's tick (so the agents start at once: the exec states, poses and
+        markers are built while they work), then exec states (pico_msgs_py.bridge), poses, markers."""
         self.pub_clock.publish(clock_msg(self.tick))
         pos = env.pos[0]
         self.cells[:] = pos
-        self._publish_exec(env)
         if not env.done[0]:  # the final state is shown, not acted on
             self.pending[:] = -1
             self.collecting = True
@@ -516,6 +515,7 @@ class SimNode:
             for i, (pub, msg) in enumerate(zip(self.pub_obs, msgs)):
                 pub.publish(msg)
                 self.counts.add_sent(self.topics.obs_topic(i))
+        self._publish_exec(env)  # after the ticks: the agents need not wait for it (64 sealed: ~8 ms)
         for i, (r, c) in enumerate(pos.tolist()):
             self.pub_pose[i].publish(CellPose(r, c, self.tick).to_msg(self.frame))
         if self.cfg.markers:
