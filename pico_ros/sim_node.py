@@ -3,8 +3,9 @@
 Per episode it publishes the map and each agent's goal (latched); then per tick: /clock
 (tick t = t seconds of sim time), each agent's tick (pico.tick/1: its cell; the agents build
 their observations themselves, sim.observe.observe_one; the sim's own only with `publish_obs`, a
-debug topic) and pose, markers and /diagnostics;
-it collects each agent's command for that tick until all have come or `cmd_deadline_s` has
+debug topic), exec state and pose (the bridge contract, pico_msgs_py.bridge: the sim is the bridge
+of every AGV; after the step each moving AGV's `moving` state), markers and /diagnostics;
+it collects each agent's command (pico.cmd/2: the next cell) for that tick until all have come or `cmd_deadline_s` has
 passed (a missing command means stay, and is counted), and steps the env, so the step rules
 are sim's. With `shield` on, the agents send their intents (logits, priority, stuck) instead of
 commands and the sim chooses the joint action with the collision shield (sim/pibt.py, the same
@@ -313,15 +314,13 @@ class SimNode:
                 return None
             cell, target = tuple(self.cells[agent].tolist()), (cmd.row, cmd.col)
             why = refusal(self.grid, cell, target)
-            if why == "non_adjacent":  # refused: the AGV stays (the exec state says why)
+            if why != "none":  # refused, counted, reported in the exec state
                 self.refused[agent] += 1
                 self.why[agent] = why
-                self.pending[agent] = 0
-                return None
-            if why != "none":  # into an obstacle or off the map: the step rules refuse it (and count
-                self.refused[agent] += 1  # it, as pico eval does); the exec state reports it too
-                self.why[agent] = why
-            self.pending[agent] = action_between(cell, target)
+            # Not next to its cell: it stays. Into an obstacle or off the map by one step: the step
+            # rules refuse the move (and count it, as pico eval does).
+            near = abs(target[0] - cell[0]) + abs(target[1] - cell[1]) <= 1
+            self.pending[agent] = action_between(cell, target) if near else 0
             return None
 
         def cb(msg):

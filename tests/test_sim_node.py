@@ -95,6 +95,10 @@ def test_bad_commands_are_dropped_and_counted(ros_context):
         assert dict(sim.dropped) == {"spoofed": 1, "stale": 2, "malformed": 1, "unknown_agent": 1,
                                      "range": 1, "error": 1, "duplicate": 1}
         assert sim.pending.tolist() == [1, 0]
+        sim.tick, sim.collecting, sim.pending[:] = 4, True, -1
+        cb1(Command(1, 4, 1000, 2).to_msg())           # far off the map: refused, it stays
+        cb0(Command(0, 4, 2, 1).to_msg())              # west: taken
+        assert sim.pending.tolist() == [3, 0] and sim.refused.tolist() == [0, 2] and sim.why[1] == "off_map"
     finally:
         sim.destroy()
 
