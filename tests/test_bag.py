@@ -24,8 +24,8 @@ N, EPISODES = 3, 2
 
 def test_run_topics_follow_the_mode():
     names = [n for n, _ in topics.run_topics(2, shield=False, coordinate=False)]
-    assert names == ["/map", "/clock", "/agv_0/tick", "/agv_1/tick", "/agv_0/pose", "/agv_1/pose", "/agv_0/goal",
-                     "/agv_1/goal", "/agv_0/cmd", "/agv_1/cmd", "/pico/states", "/pico/beacons", "/pico/cluster",
+    assert names == ["/map", "/clock", "/agv_0/tick", "/agv_1/tick", "/agv_0/pose", "/agv_1/pose", "/agv_0/exec",
+                     "/agv_1/exec", "/agv_0/goal", "/agv_1/goal", "/agv_0/cmd", "/agv_1/cmd", "/pico/states", "/pico/beacons", "/pico/cluster",
                      "/pico/broadcast", "/diagnostics", "/pico/markers"]
     assert {n for n, _ in topics.run_topics(2, shield=False, coordinate=False, publish_obs=True)} - set(names) == \
         {"/agv_0/obs", "/agv_1/obs"}
