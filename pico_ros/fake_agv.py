@@ -4,7 +4,8 @@ It implements the bridge contract (pico_msgs_py.bridge) for one robot: idle on a
 the next cell to drive to (`command`), refuses a cell that is not its own or a 4-neighbour, an
 obstacle or off the map (`refusal`), a command while busy or with a tick behind its own; it then
 drives there in `move_s` seconds (plus a seeded jitter) and, with probability `stall_prob` per
-move, stops once on the way for up to `stall_max_s` seconds. Time is whatever the caller's clock
+move, stops once on the way for up to `stall_max_s` seconds (with probability `fault_prob` it stops
+there for good instead: fault, holding both cells, refusing every command). Time is the caller's clock
 says (`now`, seconds); the node calls `advance(now)` on a timer and publishes what it reports.
 
 Per move the model draws four numbers from its Generator, whatever happens, so a robot's moves
@@ -18,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pico_msgs_py.bridge import IDLE, MOVING, STALLED, AgvPose, ExecState, refusal
+from pico_msgs_py.bridge import FAULT, IDLE, MOVING, STALLED, AgvPose, ExecState, refusal
 from pico_msgs_py.grid import GridFrame
 
 
@@ -35,6 +36,7 @@ class FakeAgvConfig:
     jitter_s: float = 0.0        # a move takes move_s + jitter_s * U(-1, 1) (at least move_s / 10)
     stall_prob: float = 0.0      # per move: the chance it stops once on the way
     stall_max_s: float = 2.0     # for U(0, 1] * stall_max_s seconds
+    fault_prob: float = 0.0      # per move: the chance it stops on the way for good (state fault)
     seed: int = 0
 
     def __post_init__(self):
@@ -46,14 +48,16 @@ class FakeAgvConfig:
                 raise FakeAgvError(f"{k} must be finite and >= 0, got {v}")
         if self.move_s <= 0:
             raise FakeAgvError(f"move_s must be > 0, got {self.move_s}")
-        if not 0.0 <= self.stall_prob <= 1.0:
-            raise FakeAgvError(f"stall_prob must be in [0, 1], got {self.stall_prob}")
+        if not (0.0 <= self.stall_prob and 0.0 <= self.fault_prob and self.stall_prob + self.fault_prob <= 1.0):
+            raise FakeAgvError(f"stall_prob and fault_prob must be >= 0 with a sum <= 1, got {self.stall_prob}, "
+                               f"{self.fault_prob}")
 
 
 @dataclass(frozen=True)
 class Move:
     """One move from `cell` to `dest`, begun at `start`: it drives `duration` seconds in all and
-    stands still for `stall_s` seconds once it has covered the fraction `stall_at` of the way."""
+    stands still for `stall_s` seconds once it has covered the fraction `stall_at` of the way (for
+    good, in fault, when `fault`)."""
 
     cell: tuple[int, int]
     dest: tuple[int, int]
@@ -62,6 +66,7 @@ class Move:
     duration: float
     stall_at: float
     stall_s: float
+    fault: bool = False
 
     @property
     def end(self) -> float:
@@ -73,6 +78,8 @@ class Move:
         drive_before = self.duration * self.stall_at
         if e < drive_before:
             return MOVING, e / self.duration
+        if self.fault and e >= drive_before:
+            return FAULT, self.stall_at
         if e < drive_before + self.stall_s:
             return STALLED, self.stall_at
         return MOVING, min(1.0, (e - self.stall_s) / self.duration)
@@ -148,8 +155,10 @@ class FakeAgv:
         u = self.rng.random(4)  # jitter, stall?, where, how long: drawn for every move
         duration = float(max(cfg.move_s / 10, cfg.move_s + cfg.jitter_s * (2 * u[0] - 1)))
         stalls = u[1] < cfg.stall_prob
-        stall_s = float((1.0 - u[3]) * cfg.stall_max_s) if stalls else 0.0  # in (0, stall_max_s]
-        self.move = Move(self.cell, target, tick, now, duration, float(u[2]) if stalls else 0.0, stall_s)
+        fault = not stalls and u[1] < cfg.stall_prob + cfg.fault_prob
+        stall_s = float((1.0 - u[3]) * cfg.stall_max_s) if stalls else math.inf if fault else 0.0  # (0, max]
+        self.move = Move(self.cell, target, tick, now, duration, float(u[2]) if stalls or fault else 0.0, stall_s,
+                         fault)
         self.yaw = math.atan2(self.cell[0] - target[0], target[1] - self.cell[1])  # north (row - 1) is +y
         return why
 

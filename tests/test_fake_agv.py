@@ -56,6 +56,22 @@ def test_seeded_jitter_and_stall_have_exact_values():
     assert c.move.duration != m.duration
 
 
+def test_a_fault_stops_the_robot_on_its_way_for_good():
+    """The same draws as above with fault_prob 0.9 (u1 = 0.86 < 0.9): at the fraction u2 of the way it
+    is in fault, holding both cells, and refuses every command (busy)."""
+    cfg = FakeAgvConfig(id=3, row=0, col=0, move_s=1.0, jitter_s=0.2, fault_prob=0.9, seed=0)
+    a = FakeAgv(cfg, GRID)
+    a.command(0, (0, 1), 10.0)
+    t_fault = 10.0 + 1.1579890963159354 * 0.32137482233751336
+    assert a.state(t_fault - 0.01).state == "moving"
+    s = a.state(t_fault + 100.0)
+    assert (s.state, s.held, s.tick) == ("fault", ((0, 0), (0, 1)), 0)
+    assert a.position(t_fault + 100.0) == pytest.approx((0.0, 0.32137482233751336))
+    assert a.command(1, (0, 0), t_fault + 101.0) == "busy" and not a.advance(1e9)
+    with pytest.raises(FakeAgvError):
+        FakeAgvConfig(stall_prob=0.6, fault_prob=0.5)
+
+
 def test_refusals_are_counted_with_their_reason_and_a_stay_is_a_tick():
     a = FakeAgv(FakeAgvConfig(id=0, row=0, col=0, move_s=1.0), GRID)
     assert a.command(0, (0, 0), 1.0) == "none" and a.tick == 1  # stay: done at once
@@ -80,11 +96,12 @@ def test_config_and_start_errors():
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 2**16), cells=st.lists(st.booleans(), min_size=20, max_size=20),
        cmds=st.lists(st.tuples(st.integers(-1, 5), st.integers(-1, 5), st.floats(0.0, 1.5)), min_size=1, max_size=30),
-       jitter=st.floats(0.0, 0.9), stall=st.floats(0.0, 1.0))
-def test_the_robot_is_always_on_the_way_between_two_adjacent_free_cells(seed, cells, cmds, jitter, stall):
+       jitter=st.floats(0.0, 0.9), stall=st.floats(0.0, 0.8), fault=st.sampled_from([0.0, 0.1]))
+def test_the_robot_is_always_on_the_way_between_two_adjacent_free_cells(seed, cells, cmds, jitter, stall, fault):
     grid = np.array(cells).reshape(4, 5)
     grid[0, 0] = False
-    a = FakeAgv(FakeAgvConfig(id=1, move_s=1.0, jitter_s=jitter, stall_prob=stall, stall_max_s=1.0, seed=seed), grid)
+    a = FakeAgv(FakeAgvConfig(id=1, move_s=1.0, jitter_s=jitter, stall_prob=stall, stall_max_s=1.0, fault_prob=fault,
+                              seed=seed), grid)
     frame = pm.GridFrame(4, 5, 1.0)
     t, refused = 0.0, 0
     for r, c, dt in cmds:
