@@ -2,11 +2,11 @@
 
 `pico bridge-check --id N` (pico_ros.commands.bridge_check) feeds a Checker what it hears from
 bridge N (exec states, poses; the map) and sends the commands the Checker asks for: after a quiet
-spell (the heartbeats), a stay, a move to a free neighbour and back, and one command to a cell
-two steps away (non-adjacent: it must be refused). At the end every clause of CLAUSES passes or
-fails with its reason. Times: `now` is the checker's wall clock (acknowledgement and move
-timeouts); rates and the pose checks use the bridge's own stamps (so a bridge on sim time is
-judged in its own seconds).
+spell (the heartbeats), a stay, a command with a tick behind the AGV's (stale: refused), a move to
+a free neighbour and back, and one command to a cell two steps away (non-adjacent: refused). At
+the end every clause of CLAUSES passes or fails with its reason. Times: `now` is the checker's
+wall clock (acknowledgement and move timeouts); rates and the pose checks use the bridge's own
+stamps (so a bridge on sim time is judged in its own seconds).
 """
 from __future__ import annotations
 
@@ -33,7 +33,11 @@ CLAUSES = {
     "cmd.transitions": "idle -> moving (-> stalled -> moving) -> idle on the target with tick + 1, within the timeout",
     "cmd.refusal": f"a non-adjacent cell is refused within {ACK_TIMEOUT_S} s (refused + 1, why non_adjacent), "
                    "the AGV staying idle on its cell",
+    "cmd.stale": f"a command with a tick behind the AGV's is refused within {ACK_TIMEOUT_S} s (why stale), "
+                 "the AGV staying idle on its cell",
 }
+STEP_CLAUSE = {"stay": "cmd.stay", "move": "cmd.ack", "refuse": "cmd.refusal", "stale": "cmd.stale"}
+REFUSED_WHY = {"refuse": "non_adjacent", "stale": "stale"}
 RATE_SLACK = 1.1       # a gap up to 10 % over HEARTBEAT_S passes (timer jitter)
 QUIET_S = 2.5          # listen this long before the first command (heartbeats while idle)
 SETTLE_S = 0.5         # after the refusal: watch this long that the AGV does not move
@@ -41,7 +45,7 @@ SETTLE_S = 0.5         # after the refusal: watch this long that the AGV does no
 
 @dataclass
 class Step:
-    name: str          # stay, move, refuse
+    name: str          # stay, move, refuse (non-adjacent), stale (a tick behind)
     target: tuple[int, int]
     cmd: Command | None = None
     sent: float = 0.0
@@ -82,7 +86,7 @@ class Checker:
         s = self.step
         if s is None or s.cmd is None or s.acked is not None:
             return
-        if s.name == "refuse" and st.refused > s.start.refused:
+        if s.name in REFUSED_WHY and st.refused > s.start.refused:
             s.acked = now
         elif s.name == "stay" and st.state == IDLE and st.tick > s.cmd.tick:
             s.acked = now
@@ -110,7 +114,7 @@ class Checker:
         free = [c for c in free if 0 <= c[0] < h and 0 <= c[1] < w and not self.grid[c]]
         far = [(a[0] + dr, a[1] + dc) for dr, dc in ((0, 2), (2, 0), (0, -2), (-2, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))]
         far = sorted((c for c in far if 0 <= c[0] < h and 0 <= c[1] < w), key=lambda c: bool(self.grid[c]))
-        plan = [Step("stay", a)]
+        plan = [Step("stay", a), Step("stale", a)]  # (a stay with the tick the first stay used)
         if free:
             plan += [Step("move", free[0]), Step("move", a)]
         else:
@@ -157,7 +161,8 @@ class Checker:
                 self.done = True
             return None
         s = self.steps.pop(0)
-        s.cmd, s.sent, s.start = Command(self.agent, idle.tick, *s.target), now, idle
+        tick = max(0, idle.tick - 1) if s.name == "stale" else idle.tick  # (after the stay: tick >= 1)
+        s.cmd, s.sent, s.start = Command(self.agent, tick, *s.target), now, idle
         self.step = s
         self.ran.add(s.name)
         return s.cmd
@@ -168,13 +173,13 @@ class Checker:
         if s.acked is None:
             if age <= ACK_TIMEOUT_S:
                 return False
-            clause = {"stay": "cmd.stay", "move": "cmd.ack", "refuse": "cmd.refusal"}[s.name]
+            clause = STEP_CLAUSE[s.name]
             self._fail(clause, f"no answer to {s.name} to {s.target} (tick {s.cmd.tick}) within {ACK_TIMEOUT_S} s")
             if s.name == "move":
                 self._fail("cmd.transitions", f"the move to {s.target} did not start")
             return True
         if s.acked - s.sent > ACK_TIMEOUT_S:  # (answered, but late)
-            self._fail({"stay": "cmd.stay", "move": "cmd.ack", "refuse": "cmd.refusal"}[s.name],
+            self._fail(STEP_CLAUSE[s.name],
                        f"{s.name} answered after {s.acked - s.sent:.2f} s")
         after = [st for t, st in self.execs if t >= s.sent]
         if s.name == "stay":
@@ -182,15 +187,16 @@ class Checker:
             if bad:
                 self._fail("cmd.stay", f"a stay left the cell: {bad[0].state} at {bad[0].cell}")
             return True
-        if s.name == "refuse":
+        if s.name in REFUSED_WHY:
             if age < SETTLE_S:
                 return False
+            clause, want = STEP_CLAUSE[s.name], REFUSED_WHY[s.name]
             bad = [st for st in after if st.state != IDLE or st.cell != s.start.cell]
             ref = [st for st in after if st.refused > s.start.refused]
             if bad:
-                self._fail("cmd.refusal", f"the AGV moved on a refused command: {bad[0].state} to {bad[0].dest}")
-            elif ref and ref[0].why != "non_adjacent":
-                self._fail("cmd.refusal", f"refused with why={ref[0].why}, expected non_adjacent")
+                self._fail(clause, f"the AGV moved on a refused command: {bad[0].state} to {bad[0].dest}")
+            elif ref and ref[0].why != want:
+                self._fail(clause, f"refused with why={ref[0].why}, expected {want}")
             return True
         return self._judge_move(s, after, age)
 
@@ -246,7 +252,7 @@ class Checker:
         if acks:
             info["cmd.ack"] = f"answers after {1000 * min(acks):.1f}..{1000 * max(acks):.1f} ms"
         for clause, name in (("cmd.stay", "stay"), ("cmd.ack", "move"), ("cmd.transitions", "move"),
-                             ("cmd.refusal", "refuse")):
+                             ("cmd.refusal", "refuse"), ("cmd.stale", "stale")):
             if name not in self.ran:
                 f.setdefault(clause, "not tried (the check ended before)")
         return [(c, c not in f, f.get(c, info.get(c, ""))) for c in CLAUSES]
