@@ -14,6 +14,7 @@ where on the way (a fraction of the move) and for how long.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -21,6 +22,9 @@ import numpy as np
 
 from pico_msgs_py.bridge import FAULT, IDLE, MOVING, STALLED, AgvPose, ExecState, refusal
 from pico_msgs_py.grid import GridFrame
+
+
+DEFECTS = ("", "off_centre", "frame")
 
 
 class FakeAgvError(ValueError):
@@ -51,6 +55,36 @@ class FakeAgvConfig:
         if not (0.0 <= self.stall_prob and 0.0 <= self.fault_prob and self.stall_prob + self.fault_prob <= 1.0):
             raise FakeAgvError(f"stall_prob and fault_prob must be >= 0 with a sum <= 1, got {self.stall_prob}, "
                                f"{self.fault_prob}")
+
+
+@dataclass(frozen=True)
+class NodeConfig(FakeAgvConfig):
+    """The `pico-fake-agv` node's parameters: the robot's, and how it meets ROS."""
+
+    pose_rate_hz: float = 10.0   # poses (and the motion model's clock) per second
+    map_file: str = ""           # a MovingAI .map instead of /map
+    scen: str = ""               # a MovingAI .scen: the start cell is agent <id>'s (row, col unused)
+    resolution: float = 1.0      # metres per cell, with map_file
+    fleet_key_file: str = ""     # pico_msgs_py.auth; empty: $PICO_FLEET_KEY_FILE, else none
+    defect: str = ""             # "", "off_centre" (poses 0.3 cells east), "frame" (frame_id "odom")
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not 0.5 <= self.pose_rate_hz <= 100:
+            raise FakeAgvError(f"pose_rate_hz must be in 0.5..100, got {self.pose_rate_hz}")
+        if self.defect not in DEFECTS:
+            raise FakeAgvError(f"defect must be one of {DEFECTS}, got {self.defect!r}")
+
+    def started(self) -> "NodeConfig":
+        """With `scen`: the start cell of agent <id> in it (InstanceError for a bad file)."""
+        if not self.scen:
+            return self
+        from sim.movingai import read_scen
+
+        starts = read_scen(self.scen)[0]
+        if self.id >= len(starts):
+            raise FakeAgvError(f"{self.scen} has {len(starts)} agents, no agent {self.id}")
+        return dataclasses.replace(self, row=int(starts[self.id, 0]), col=int(starts[self.id, 1]))
 
 
 @dataclass(frozen=True)

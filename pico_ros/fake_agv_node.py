@@ -3,7 +3,7 @@
 The robot is pico_ros.fake_agv (no rclpy); this node wires it to ROS: /map in (or `map_file`),
 /agv_<id>/cmd in, /agv_<id>/exec and /agv_<id>/pose out (poses at `pose_rate_hz`, an exec state
 on every change and every HEARTBEAT_S / 2), its message counts on /diagnostics. Parameters: the
-fields of FakeAgvConfig plus NodeConfig's. `defect` makes it break the contract on purpose (a
+fields of pico_ros.fake_agv.NodeConfig. `defect` makes it break the contract on purpose (a
 pose off its cell centre, or in another frame), for checking a checker: `pico bridge-check`.
 """
 from __future__ import annotations
@@ -11,34 +11,13 @@ from __future__ import annotations
 import dataclasses
 import signal
 import sys
-from dataclasses import dataclass
 
 from pico_msgs_py import Command, Expect, GridMap, Metrics, auth
 from pico_msgs_py.bridge import BRIDGE_SENDER, HEARTBEAT_S
 from pico_msgs_py.cdr import read_multiarray
 from pico_msgs_py.counts import TopicCounts, receive
-from pico_ros.fake_agv import FakeAgv, FakeAgvConfig, FakeAgvError
+from pico_ros.fake_agv import FakeAgv, NodeConfig
 from pico_ros.params import ParamError, coerce
-
-DEFECTS = ("", "off_centre", "frame")
-
-
-@dataclass(frozen=True)
-class NodeConfig(FakeAgvConfig):
-    pose_rate_hz: float = 10.0   # poses (and the motion model's clock) per second
-    map_file: str = ""           # a MovingAI .map instead of /map
-    scen: str = ""               # a MovingAI .scen: the start cell is agent <id>'s (row, col unused)
-    resolution: float = 1.0      # metres per cell, with map_file
-    fleet_key_file: str = ""     # pico_msgs_py.auth; empty: $PICO_FLEET_KEY_FILE, else none
-    defect: str = ""             # "", "off_centre" (poses 0.3 cells east), "frame" (frame_id "odom")
-
-    def __post_init__(self):
-        super().__post_init__()
-        if not 0.5 <= self.pose_rate_hz <= 100:
-            raise FakeAgvError(f"pose_rate_hz must be in 0.5..100, got {self.pose_rate_hz}")
-        if self.defect not in DEFECTS:
-            raise FakeAgvError(f"defect must be one of {DEFECTS}, got {self.defect!r}")
-
 
 class FakeAgvNode:
     def __init__(self, cfg: NodeConfig, context=None):
@@ -51,13 +30,7 @@ class FakeAgvNode:
 
         from pico_msgs_py import topics as t
 
-        if cfg.scen:  # the start cell of agent <id> in the scenario
-            from sim.movingai import read_scen
-
-            starts = read_scen(cfg.scen)[0]
-            if cfg.id >= len(starts):
-                raise FakeAgvError(f"{cfg.scen} has {len(starts)} agents, no agent {cfg.id}")
-            cfg = dataclasses.replace(cfg, row=int(starts[cfg.id, 0]), col=int(starts[cfg.id, 1]))
+        cfg = cfg.started()  # (with a scen: its agent's start cell)
         self.cfg, self.t = cfg, t
         self.node = Node("pico_fake_agv", namespace=t.agent_namespace(cfg.id), context=context)
         for f in dataclasses.fields(cfg):  # read-only, for `ros2 param list` and `ros2 param get`

@@ -1,5 +1,5 @@
 """`pico fake-agv --id N --row R --col C ...`: one simulated AGV bridge (`pico-fake-agv`), its flags
-the node's parameters (pico_ros.fake_agv_node.NodeConfig) spelled --move-s, --stall-prob, ..."""
+the node's parameters (pico_ros.fake_agv.NodeConfig) spelled --move-s, --stall-prob, ..."""
 from __future__ import annotations
 
 import dataclasses
@@ -8,7 +8,7 @@ HELP = "run one simulated AGV as a bridge node (moves on its own clock, random s
 
 
 def _fields():
-    from pico_ros.fake_agv_node import NodeConfig
+    from pico_ros.fake_agv import NodeConfig
 
     return dataclasses.fields(NodeConfig)
 
