@@ -16,7 +16,7 @@ from pico_msgs_py import Command, Expect, GridMap, Metrics, auth
 from pico_msgs_py.bridge import BRIDGE_SENDER, HEARTBEAT_S
 from pico_msgs_py.cdr import read_multiarray
 from pico_msgs_py.counts import TopicCounts, receive
-from pico_ros.fake_agv import FakeAgv, NodeConfig
+from pico_ros.fake_agv import FakeAgv, FakeAgvError, NodeConfig
 from pico_ros.params import ParamError, coerce
 
 class FakeAgvNode:
@@ -65,7 +65,11 @@ class FakeAgvNode:
         def handle(m):
             if self.robot is not None:
                 return "duplicate"  # the first map holds (a robot does not jump to another map)
-            self._start(GridMap.from_msg(m))
+            try:
+                self._start(GridMap.from_msg(m))
+            except FakeAgvError as e:  # its start cell is no free cell of this map: it waits for another
+                self.node.get_logger().error(f"pico-fake-agv: {e}")
+                return "bad_start"
         receive(self.counts, self.t.MAP, handle, msg, self.node.get_logger().warning)
 
     def _on_cmd(self, raw: bytes) -> None:
