@@ -75,23 +75,30 @@ def test_bad_commands_are_dropped_and_counted(ros_context):
     sim = SimNode(context=ros_context, overrides={"agents": 2, "size": 5, "start_timeout_s": 0.0})
     try:
         sim.tick, sim.collecting = 3, True
+        sim.cells[:] = [[2, 2], [2, 2]]  # a command names the next cell: east of (2, 2) is (2, 3)
         cb0, cb1 = sim._command_cb(0), sim._command_cb(1)
-        cb0(Command(1, 3, 2).to_msg())                  # agent 1's id on agent 0's topic
-        cb0(Command(0, 2, 2).to_msg())                  # last tick's
+        cb0(Command(1, 3, 2, 3).to_msg())               # agent 1's id on agent 0's topic
+        cb0(Command(0, 2, 2, 3).to_msg())               # last tick's
         cb0(UInt8MultiArray(data=[1]))                  # no envelope
-        cb0(Command(5, 3, 2).to_msg())                  # no such agent
-        bad_action = Command(0, 3, 2).to_msg()
-        bad_action.data = [9]
-        cb0(bad_action)
+        cb0(Command(5, 3, 2, 3).to_msg())               # no such agent
+        bad_cell = Command(0, 3, 2, 3).to_msg()
+        bad_cell.layout.dim[0].label = "pico.cmd/2 agent=0 tick=3 row=-2 col=3"
+        cb0(bad_cell)
         cb0(None)                                       # not even a message
-        cb0(Command(0, 3, 2).to_msg())                  # good
-        cb0(Command(0, 3, 4).to_msg())                  # second for the same tick
-        assert sim.pending.tolist() == [2, -1]
+        cb0(Command(0, 3, 2, 3).to_msg())               # good: east
+        cb0(Command(0, 3, 1, 2).to_msg())               # second for the same tick
+        cb1(Command(1, 3, 0, 0).to_msg())               # not next to its cell: taken, refused (it stays)
+        assert sim.pending.tolist() == [1, 0]
+        assert sim.refused.tolist() == [0, 1] and sim.why == ["none", "non_adjacent"]
         sim.collecting = False
-        cb1(Command(1, 3, 1).to_msg())                  # after the deadline
+        cb1(Command(1, 3, 2, 1).to_msg())               # after the deadline
         assert dict(sim.dropped) == {"spoofed": 1, "stale": 2, "malformed": 1, "unknown_agent": 1,
                                      "range": 1, "error": 1, "duplicate": 1}
-        assert sim.pending.tolist() == [2, -1]
+        assert sim.pending.tolist() == [1, 0]
+        sim.tick, sim.collecting, sim.pending[:] = 4, True, -1
+        cb1(Command(1, 4, 1000, 2).to_msg())           # far off the map: refused, it stays
+        cb0(Command(0, 4, 2, 1).to_msg())              # west: taken
+        assert sim.pending.tolist() == [3, 0] and sim.refused.tolist() == [0, 2] and sim.why[1] == "off_map"
     finally:
         sim.destroy()
 
@@ -109,18 +116,19 @@ def test_commands_are_authenticated_and_every_message_counted(ros_context, tmp_p
                                                   "fleet_key_file": str(key_file)})
     try:
         sim.tick, sim.collecting = 3, True
+        sim.cells[:] = [[2, 2], [2, 2]]
         cb0 = sim._command_cb(0)
         a0, a1 = auth.Signer(key, "0", start=10), auth.Signer(key, "1")
         seal = lambda s, cmd, topic="/agv_0/cmd": s.seal_bytes(cmd.to_bytes(), topic, "u1")
-        good = seal(a0, Command(0, 3, 2))
-        cb0(Command(0, 3, 1).to_bytes())                         # unsealed
-        cb0(seal(a1, Command(0, 3, 1)))                          # agent 1 commanding agent 0
-        cb0(seal(auth.Signer(bytes(32), "0"), Command(0, 3, 1)))  # another key
+        good = seal(a0, Command(0, 3, 2, 3))
+        cb0(Command(0, 3, 1, 2).to_bytes())                      # unsealed
+        cb0(seal(a1, Command(0, 3, 1, 2)))                       # agent 1 commanding agent 0
+        cb0(seal(auth.Signer(bytes(32), "0"), Command(0, 3, 1, 2)))  # another key
         cb0(b"\x00\x01\x00\x00\xff\xff")                          # not a MultiArray at all
         cb0(good)                                                # accepted
         cb0(good)                                                # replayed
-        cb0(seal(a0, Command(0, 3, 4)))                          # a second one for the tick
-        assert sim.pending.tolist() == [2, -1]
+        cb0(seal(a0, Command(0, 3, 1, 2)))                       # a second one for the tick
+        assert sim.pending.tolist() == [1, -1]
         assert sim.counts.as_dict()["received"] == {"/agv_0/cmd": {"accepted": 1, "own": 0, "dropped": {
             "bad_tag": 1, "duplicate": 1, "foreign_sender": 1, "malformed": 1, "no_tag": 1, "replay": 1}}}
         assert sum(sim.dropped.values()) == 6
@@ -143,7 +151,8 @@ def test_commands_are_authenticated_and_every_message_counted(ros_context, tmp_p
         with pytest.raises(auth.AuthError) as e:  # each tick once
             ver.open(read_multiarray(ticks[0]), "/agv_0/tick", {"sim"})
         assert e.value.reason == "replay"
-        assert sim.counts.sent == {"/agv_0/obs": 1, "/agv_1/obs": 1, "/agv_0/tick": 1, "/agv_1/tick": 1}
+        assert sim.counts.sent == {"/agv_0/obs": 1, "/agv_1/obs": 1, "/agv_0/tick": 1, "/agv_1/tick": 1,
+                                   "/agv_0/exec": 1, "/agv_1/exec": 1}
     finally:
         sim.destroy()
 
@@ -169,7 +178,7 @@ def test_shield_mode_takes_intents_and_chooses_the_joint_action(ros_context):
         sim.tick, sim.collecting = 3, True
         cb0 = sim._command_cb(0, Intent)
         logits = np.array([0.0, 5.0, 4.0, 3.0, 2.0])
-        cb0(Command(0, 3, 2).to_msg())                          # a command: not an intent
+        cb0(Command(0, 3, 2, 3).to_msg())                       # a command: not an intent
         nan = Intent(0, 3, logits, 0.5, False).to_msg()
         nan.data = [float("nan")] * 7
         cb0(nan)
@@ -239,6 +248,7 @@ def test_sim_node_runs_episodes_with_a_scripted_agent(tmp_path, ros_probe, ros_l
 
     maps = ros_probe.subscribe(t.MAP, OccupancyGrid, t.LATCHED_QOS)
     poses = ros_probe.subscribe(t.pose_topic(0), PoseStamped, t.SENSOR_QOS)
+    execs = ros_probe.subscribe(t.exec_topic(0), Float32MultiArray, t.EXEC_QOS)
     goals = ros_probe.subscribe(t.goal_topic(1), PoseStamped, t.LATCHED_QOS)
     diags = ros_probe.subscribe(t.DIAGNOSTICS, DiagnosticArray, t.DIAGNOSTICS_QOS)
     markers = ros_probe.subscribe(t.MARKERS, MarkerArray, t.MARKERS_QOS)
@@ -257,13 +267,13 @@ def test_sim_node_runs_episodes_with_a_scripted_agent(tmp_path, ros_probe, ros_l
                 return
             if i == 0 and o.episode == 0 and step == 1:
                 # Junk first, on the same topic: each is dropped and counted, none stops the tick.
-                cmd_pubs[0].publish(pm.Command(1, o.tick, W).to_msg())      # spoofed
-                cmd_pubs[0].publish(pm.Command(0, o.tick - 1, W).to_msg())  # stale
+                cmd_pubs[0].publish(pm.Command.move(1, o.tick, (o.row, o.col), W).to_msg())      # spoofed
+                cmd_pubs[0].publish(pm.Command.move(0, o.tick - 1, (o.row, o.col), W).to_msg())  # stale
                 cmd_pubs[0].publish(UInt8MultiArray(data=[3]))              # malformed
             head = 0  # agent 0 leads, agent 1 is its member
             cluster_pub.publish(pm.ClusterMessage(i, head, o.tick, np.zeros(4, np.float32)).to_msg())
             action = SCRIPT[i][step] if step < len(SCRIPT[i]) else STAY
-            cmd_pubs[i].publish(pm.Command(i, o.tick, action).to_msg())
+            cmd_pubs[i].publish(pm.Command.move(i, o.tick, (o.row, o.col), action).to_msg())
         return on_obs
 
     for i in range(2):
@@ -302,6 +312,18 @@ def test_sim_node_runs_episodes_with_a_scripted_agent(tmp_path, ros_probe, ros_l
     assert pm.CellPose.from_msg(goals[-1], frame) == pm.CellPose(2, 3, 8)
     last = pm.CellPose.from_msg(poses[-1], frame)  # best effort: the very last one may be lost
     assert (last.row, last.col) == (0, 3) and last.tick >= 11
+    # The sim as a bridge (pico_msgs_py.bridge): agent 0 idle on its path's cell as each tick begins,
+    # moving from one cell to the next during the tick's step; poses on cell centres.
+    states = [pm.ExecState.from_msg(m, pm.Expect(agent=0, shape=(4, 4))) for m in execs]
+    path0 = [(r, c) for c, r in want_paths[0]]
+    ep0 = [s for s in states if s.sec < len(path0)]
+    assert {s.sec: (s.cell, s.tick) for s in ep0 if s.state == "idle"} == {k: (p, k) for k, p in enumerate(path0)}
+    assert [(s.sec, s.cell, s.dest) for s in ep0 if s.state == "moving"] == [
+        (k, path0[k], path0[k + 1]) for k in range(len(path0) - 1) if path0[k] != path0[k + 1]]
+    assert {s.state for s in states} == {"idle", "moving"} and all(s.refused == 0 for s in states)
+    for p in poses:
+        cell = pm.CellPose.from_msg(p, frame)
+        assert pm.AgvPose.from_msg(p, frame).cell_coords(frame) == (cell.row, cell.col)
     final = [m for d in diags for m in pm.Metrics.from_msg(d) if m.values.get("done") == 1]
     assert [(m.episode, m.values["SR"], m.values["MS"]) for m in final] == [(0, 100.0, 7), (1, 100.0, 7)]
     assert markers and markers[-1].markers[1].ns == "pico.markers/1 agents"
@@ -445,3 +467,42 @@ def test_every_python_process_of_the_venv_starts_local():
         rng, domain = subprocess.run([sys.executable, "-c", code], env=run_env, capture_output=True, text=True,
                                      timeout=60).stdout.split()
         assert rng == want and (fleet or 1 <= int(domain) <= 101)
+
+
+def test_the_sim_reports_late_moves_as_stalled_then_moving(ros_context):
+    """The sim as the bridge of every AGV (pico_msgs_py.bridge): with every move late (delay_prob 1),
+    an AGV that commands east is `stalled` from its cell to the next with that command's tick while
+    it waits, `moving` in the tick it drives, then idle on the new cell."""
+    from pico_msgs_py import ExecState
+    from pico_msgs_py.cdr import read_multiarray
+    from pico_ros.sim_node import DELAY_STREAM, SimNode
+    from sim.env import BatchEnv
+
+    sim = SimNode(context=ros_context, overrides={"agents": 1, "size": 6, "start_timeout_s": 0.0,
+                                                  "delay_prob": 1.0, "delay_max": 2, "markers": False})
+    try:
+        out = []
+        sim.pub_exec = [type("P", (), {"publish": lambda self, m: out.append(ExecState.from_msg(read_multiarray(m)))})()]
+        from pico_msgs_py import GridFrame
+
+        sim.frame = GridFrame(6, 6)
+        inst = sim.instances[0]
+        env = BatchEnv([inst], max_steps=8, delays=sim.cfg.delay_config(),
+                       delay_rngs=[np.random.default_rng([0, DELAY_STREAM, 0])])
+        start = tuple(env.pos[0, 0].tolist())
+        east = 1 if start[1] < 5 and not inst.grid[start[0], start[1] + 1] else 3
+        for tick in range(6):
+            sim.tick = tick
+            sim._publish_state(env)
+            cells, was_busy = env.pos[0].copy(), env.busy[0].copy()
+            env.step(np.array([[east if tick == 0 else 0]]))
+            sim._publish_moves(env, cells, was_busy)
+        seen = [(s.sec, s.state, s.tick, s.cell, s.dest) for s in out]
+        nxt = (start[0], start[1] + (1 if east == 1 else -1))
+        stalled = [x for x in seen if x[1] == "stalled"]
+        moving = [x for x in seen if x[1] == "moving"]
+        assert stalled and all(x[2:] == (0, start, nxt) for x in stalled)  # command 0's move, both cells held
+        assert len(moving) == 1 and moving[0][2:] == (0, start, nxt) and moving[0][0] > stalled[0][0]
+        assert seen[-1][1:] == ("idle", 5, nxt, nxt)
+    finally:
+        sim.destroy()
