@@ -24,6 +24,7 @@ class Cell:
     size: int
     agents: int
     density: float
+    map: str = ""  # the map's name for a MovingAI benchmark map (its <map>-*.scen family), else ""
 
 
 @dataclass
@@ -49,9 +50,12 @@ def cell_of(inst: Instance, path: Path | None = None) -> Cell:
     return Cell(max(inst.shape), inst.n_agents, round(inst.density, 2))
 
 
-def load_suite(roots, limit_per_cell: int | None = None) -> list[tuple[Cell, Instance]]:
+def load_suite(roots, limit_per_cell: int | None = None, agents=None) -> list[tuple[Cell, Instance]]:
     """Every .map with a same-named .scen under the root folder(s) (any depth), or the given .map
-    files, sorted by cell then name."""
+    files, sorted by cell then name. A .map without one is a MovingAI benchmark map: its scenario
+    files `<map>-<type>-<k>.scen` beside it (random-1..25, even-1..25) are its instances.
+    `agents` (counts): each scenario's first N agents, one cell per (map, N), as the MovingAI
+    benchmark is run; `limit_per_cell` then counts scenario files per (map, N)."""
     from .movingai import load_instance
 
     from .errors import InputError
@@ -63,21 +67,32 @@ def load_suite(roots, limit_per_cell: int | None = None) -> list[tuple[Cell, Ins
     maps = sorted(m for r in roots for m in (r.rglob("*.map") if r.is_dir() else [r]))
     if not maps:
         raise InputError(f"no .map files under {', '.join(map(str, roots))}")
+    if agents is not None and any(int(n) < 1 for n in agents):
+        raise InputError(f"--agents: counts must be >= 1, got {list(agents)}")
     out, seen = [], {}
     for m in maps:
-        scen = m.with_suffix(".scen")
-        if not scen.exists():
-            continue
-        key = m.parent
-        if limit_per_cell is not None and seen.get(key, 0) >= limit_per_cell:
-            continue
-        seen[key] = seen.get(key, 0) + 1
-        inst = load_instance(m, scen)
-        out.append((cell_of(inst, m), inst))
+        same = m.with_suffix(".scen")
+        family = sorted(m.parent.glob(f"{m.stem}-*.scen"), key=_scen_order) if not same.exists() else []
+        for scen in [same] if same.exists() else family:
+            for n in [None] if agents is None else [int(n) for n in agents]:
+                key = (m.parent, n) if same.exists() else (m, n)
+                if limit_per_cell is not None and seen.get(key, 0) >= limit_per_cell:
+                    continue
+                inst = load_instance(m, scen, n)
+                seen[key] = seen.get(key, 0) + 1
+                cell = cell_of(inst, m)
+                out.append((Cell(cell.size, inst.n_agents, cell.density, m.stem) if family else cell, inst))
     if not out:
-        raise InputError(f"no .map under {', '.join(map(str, roots))} has a .scen of the same name")
+        raise InputError(f"no .map under {', '.join(map(str, roots))} has a .scen of the same name "
+                         "or MovingAI scenarios <map>-*.scen beside it")
     out.sort(key=lambda ci: (ci[0], ci[1].name))
     return out
+
+
+def _scen_order(path: Path):
+    """maze-32-32-4-random-10.scen after -random-9: by type, then number."""
+    stem, _, k = path.stem.rpartition("-")
+    return (stem, int(k) if k.isdigit() else 0, k)
 
 
 def run_batch(planner, instances: list[Instance], cfg: EvalConfig, rng: np.random.Generator,
@@ -132,8 +147,8 @@ def evaluate(planner_name: str, suite: list[tuple[Cell, Instance]], cfg: EvalCon
                 records += run_batch(planner, chunk, cfg, rng, plans)
                 bar.update(len(chunk))
         agg = aggregate(records)
-        cells.append({"size": cell.size, "agents": cell.agents, "density": cell.density, **agg,
-                      "records": records})
+        cells.append({"size": cell.size, "agents": cell.agents, "density": cell.density,
+                      **({"map": cell.map} if cell.map else {}), **agg, "records": records})
     bar.close()
     return {"planner": planner_name, "rules": cfg.rules, "max_steps": cfg.max_steps,
             "seed": cfg.seed, "delay_prob": cfg.delay.prob, "delay_max": cfg.delay.max_extra,
@@ -154,12 +169,13 @@ def format_table(results: list[dict], metrics=None) -> str:
     blocks: dict[tuple, dict[str, dict[float, dict]]] = {}
     for res in results:
         for c in res["cells"]:
-            blocks.setdefault((c["size"], c["agents"]), {}).setdefault(res["planner"], {})[c["density"]] = c
+            blocks.setdefault((c.get("map", ""), c["size"], c["agents"]), {}).setdefault(res["planner"], {})[c["density"]] = c
     lines = []
-    for (size, agents), rows in sorted(blocks.items()):
+    for (name, size, agents), rows in sorted(blocks.items()):
         dens = sorted({d for r in rows.values() for d in r})
         dtxt = ", ".join(f"{d:g}" for d in dens)
-        lines.append(f"{size}x{size}, {agents} agents (densities {dtxt})")
+        lines.append(f"{name}, {agents} agents (density {dtxt})" if name else
+                     f"{size}x{size}, {agents} agents (densities {dtxt})")
         width = 7 * len(dens)
         head = f"{'planner':<16}" + "".join(f"|{m:^{width}}" for m in metrics)
         lines += [head, "-" * len(head)]

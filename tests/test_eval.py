@@ -94,3 +94,26 @@ def test_pico_eval_bad_input_is_one_clear_line(tmp_path, capsys):
                  "--quiet"]) == 1
     err = capsys.readouterr().err
     assert err.startswith("pico eval: ") and "Traceback" not in err
+
+
+def test_a_movingai_map_is_run_over_its_scenario_family_at_each_agent_count(tmp_path):
+    import numpy as np
+
+    from sim.evaluate import Cell, load_suite
+    from sim.instance import Instance
+    from sim.movingai import write_map, write_scen
+
+    grid = np.zeros((4, 5), bool)
+    grid[1, 1] = True
+    write_map(tmp_path / "tiny.map", grid)
+    starts = np.array([[0, 0], [3, 4], [2, 2]])
+    for k in (1, 2, 10):  # -random-10 sorts after -random-2
+        inst = Instance(grid, np.roll(starts, k, 0), np.roll(starts, k + 1, 0))
+        write_scen(tmp_path / f"tiny-random-{k}.scen", inst, "tiny.map")
+    suite = load_suite(tmp_path, limit_per_cell=2, agents=[1, 3])
+    cells = [(c, i.n_agents, i.name.rsplit("/", 1)[-1]) for c, i in suite]
+    assert cells == [(Cell(5, 1, 0.05, "tiny"), 1, "tiny-random-1.scen"), (Cell(5, 1, 0.05, "tiny"), 1, "tiny-random-2.scen"),
+                     (Cell(5, 3, 0.05, "tiny"), 3, "tiny-random-1.scen"), (Cell(5, 3, 0.05, "tiny"), 3, "tiny-random-2.scen")]
+    np.testing.assert_array_equal(suite[2][1].starts, np.roll(starts, 1, 0))
+    with pytest.raises(ValueError, match="asked for 4 agents"):
+        load_suite(tmp_path, agents=[4])

@@ -26,6 +26,8 @@ def add_arguments(p):
 
     p.add_argument("--suite", required=True, nargs="+", help="folder(s) of .map/.scen pairs (any depth)")
     p.add_argument("--per-cell", type=int, default=None, help="only the first K instances per cell")
+    p.add_argument("--agents", type=int, nargs="+", default=None, metavar="N",
+                   help="each scenario's first N agents, one cell per count (MovingAI maps with their <map>-*.scen)")
     p.add_argument("--json", default=None, metavar="OUT", help="write {mode: pico eval's JSON} here")
     p.add_argument("--model", default=None, help="model file (default: the shipped one)")
     p.add_argument("--modes", nargs="+", default=list(ABLATIONS), choices=ABLATIONS, help="a subset, in this order")
@@ -46,7 +48,7 @@ def run(args) -> int:
         if "ablation" in overrides:
             raise ValueError("give the ablations with --modes, not --ablation")
         print(settings.describe(preset, overrides) + f"; modes {', '.join(args.modes)}")
-        suite = load_suite(args.suite, args.per_cell)
+        suite = load_suite(args.suite, args.per_cell, args.agents)
         results = {}
         for mode in args.modes:
             cfg = EvalConfig(rules="pico", max_steps=args.max_steps, seed=args.seed, batch=args.batch,
@@ -75,6 +77,8 @@ def command(args, preset: str, overrides: dict) -> str:
     argv = ["pico", "ablate", "--suite", *args.suite]
     if args.per_cell is not None:
         argv += ["--per-cell", str(args.per_cell)]
+    if args.agents:
+        argv += ["--agents", *map(str, args.agents)]
     if args.model:
         argv += ["--model", args.model]
     if list(args.modes) != list(ABLATIONS):

@@ -47,7 +47,8 @@ def add_lifelong_arguments(p):
     g.add_argument("--map", dest="lifelong_map", metavar="M.map", help="a MovingAI map, goals generated (seeded)")
     g.add_argument("--scen", metavar="S.scen", help="with --map: the agents' starts (its first --agents lines)")
     g.add_argument("--agents", type=int, nargs="+", metavar="N",
-                   help="agent counts (one result cell each); with --lorr: the first N starts, pool "
+                   help="agent counts (one result cell each); with --suite: each scenario's first N agents "
+                        "(MovingAI maps with their <map>-*.scen files); with --lorr: the first N starts, pool "
                         "numTasksReveal x N (default: the instance's teamSize)")
     g.add_argument("--assigner", choices=["greedy", "fifo"], default=None,
                    help="task assigner (sim/tasks.py; default: greedy, the LoRR start kit's, for --lorr; "
@@ -74,7 +75,7 @@ def run(args) -> int:
                 "eps": args.eps, "time_limit": args.time_limit, "rules": args.rules}
         if args.lifelong:
             return run_lifelong(args, opts, preset, overrides)
-        suite = load_suite(args.suite, args.per_cell)
+        suite = load_suite(args.suite, args.per_cell, args.agents)
         cfg = EvalConfig(rules=args.rules, max_steps=args.max_steps, seed=args.seed, batch=args.batch,
                          options=opts, delay=DelayConfig(args.delay_prob, args.delay_max), safe=args.safe)
         results = [{**evaluate(name, suite, cfg, progress=not args.quiet), "preset": preset, "overrides": overrides}
