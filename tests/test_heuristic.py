@@ -178,3 +178,59 @@ def test_fleet_episode_labels_every_state_the_fleet_reaches(tmp_path):
     again = fleet_episode(pol, small, np.random.default_rng(4), max_policy_steps=20)
     np.testing.assert_array_equal(again.pos, e.pos)
     np.testing.assert_array_equal(again.action, e.action)
+
+
+def test_plan_labels_lookahead_labels_the_next_planned_move_and_keeps_the_first_for_priority():
+    from models.dagger import plan_labels
+
+    grid = np.zeros((3, 4), bool)
+    goals = np.array([[0, 3], [2, 0], [1, 1]])
+    pos = np.array([[0, 0], [2, 1], [1, 1]])
+    # agent 0 waits two steps then goes east; agent 1 goes west now; agent 2 sits on its goal, later steps aside north
+    paths = np.array([[[0, 0], [0, 0], [0, 0], [0, 1]],
+                      [[2, 1], [2, 0], [2, 0], [2, 0]],
+                      [[1, 1], [1, 1], [1, 1], [0, 1]]])
+    ahead, first = plan_labels(grid, pos, goals, paths, "lookahead")
+    assert first.tolist() == [0, 3, 0]
+    assert ahead.tolist() == [1, 3, 0]  # east for the waiting agent; the agent on its goal keeps its stay
+    intent, first2 = plan_labels(grid, pos, goals, paths, "intent")
+    assert intent.tolist() == [0, 3, 0] and first2.tolist() == [0, 3, 0]
+
+
+def test_fleet_episode_with_lacam_fallback_and_lookahead_labels(tmp_path):
+    from models.dagger import fleet_episode
+    from models.datagen import fleet_config
+    from models.dataset import SampleConfig
+
+    # a 0 s ODrM* budget cannot plan 12 agents, so LaCAM labels every state
+    small = SampleConfig(sides=((8, 1.0),), agents=((12, 1.0),), max_density=0.2, conflicts="id_order",
+                         labels="lookahead", fallback="lacam", time_limit=1e-6)
+    pol = PicoPolicy(str(_random_model(tmp_path, 4)), fleet_config(3.0))
+    e = fleet_episode(pol, small, np.random.default_rng(5), max_policy_steps=12)
+    assert e.replans == e.length > 0  # every state labelled by the fallback
+    off_goal = ~(e.pos[:-1] == e.goals[None]).all(-1)
+    assert (e.action[off_goal] > 0).mean() > 0.9  # lookahead: off-goal agents are told where to go, not to wait
+
+
+def test_train_only_the_priority_head_leaves_every_other_weight_unchanged(tmp_path):
+    from models.dagger import fleet_episode
+    from models.datagen import fleet_config
+    from models.dataset import SampleConfig
+    from models.train import TrainConfig, train
+
+    path = _random_model(tmp_path, 4)
+    small = SampleConfig(sides=((8, 1.0),), agents=((6, 1.0),), max_density=0.2, conflicts="id_order")
+    pol = PicoPolicy(str(path), fleet_config(1.0))
+    eps = [fleet_episode(pol, small, np.random.default_rng(k), max_policy_steps=20) for k in range(8)]
+    net_cfg = load_model(path).config
+    cfg = TrainConfig(net=net_cfg, train_only=("priority_head",), iterations=3, agents_per_batch=12,
+                      val_fraction=0.2, lr=1e-2, threads=1)
+    train(None, tmp_path / "run", cfg, progress=False, episodes=eps, init=path)
+    before = PicoNet(net_cfg)
+    before.load_state_dict(init_weights(path, net_cfg)[0])
+    after = torch.load(tmp_path / "run" / "checkpoint.pt", map_location="cpu", weights_only=False)["model"]
+    changed = {k.split(".")[0] for k, v in before.state_dict().items() if not torch.equal(v, after[k])}
+    assert changed == {"priority_head"}
+    with pytest.raises(ValueError, match="no module"):
+        train(None, tmp_path / "run2", TrainConfig(net=net_cfg, train_only=("nope",), iterations=1),
+              progress=False, episodes=eps)
