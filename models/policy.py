@@ -368,6 +368,7 @@ class AgentPolicy:
         self._tick = None
         self.goal = tuple(int(v) for v in goal)
         self.dist = None  # Settings.goal_bias: this agent's distance map, made when first needed
+        self.costs = None  # Settings.highways: the map's move costs (sim.distance.move_costs), made with it
         self.asked = False  # Settings.make_way, from the last tick's claims
 
     def set_map(self, grid) -> None:
