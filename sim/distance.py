@@ -20,7 +20,7 @@ with `lanes` L the open cells get lanes too. The rule, from the map alone (`corr
   * every other move costs 1, staying 0.
 The guided distance (`guided_distance_maps`) is the least cost from a cell to the goal under
 these costs: never below the BFS distance, finite exactly where BFS is, 0 at the goal, equal to
-BFS when every cost is 1. `distance_maps(grid, goals, highways, lanes)` is the one entry every
+BFS when every cost is 1. `distance_maps(grid, goals, corridor_cost, lane_cost)` is the one entry every
 consumer of the agents' distance maps calls; `against_penalty` gives the decision the price of
 the move itself (a move is ranked by its cost plus the distance from where it leads).
 """
@@ -61,11 +61,12 @@ def distance_maps_numpy(grid: np.ndarray, goals: np.ndarray) -> np.ndarray:
     return dist
 
 
-def distance_maps(grid: np.ndarray, goals: np.ndarray, highways: int = 0, lanes: int = 0) -> np.ndarray:
+def distance_maps(grid: np.ndarray, goals: np.ndarray, corridor_cost: int = 0, lane_cost: int = 0) -> np.ndarray:
     """(N, H, W) int32 distances to each goal, -1 = unreachable: BFS (compiled core if present),
-    or with `highways` K >= 1 the guided distance (guided_distance_maps)."""
-    if highways:
-        return guided_distance_maps(grid, goals, highways, lanes)
+    or with `corridor_cost` K >= 1 (Settings.highways; lane_cost: Settings.lanes) the guided
+    distance (guided_distance_maps)."""
+    if corridor_cost:
+        return guided_distance_maps(grid, goals, corridor_cost, lane_cost)
     if _native is not None and hasattr(_native, "distance_maps"):
         grid = np.ascontiguousarray(grid, dtype=bool)
         goals = np.ascontiguousarray(goals, dtype=np.int64).reshape(-1, 2)
@@ -93,35 +94,36 @@ def corridor_directions(grid: np.ndarray) -> np.ndarray:
 _OPPOSITE = np.array([STAY, WEST, NORTH, EAST, SOUTH], dtype=np.int8)
 
 
-def move_costs(grid: np.ndarray, highways: int, lanes: int = 0) -> np.ndarray:
+def move_costs(grid: np.ndarray, corridor_cost: int, lane_cost: int = 0) -> np.ndarray:
     """(5, H, W) int32: what the move of each action into each cell costs: 0 for staying; 1, or
-    `highways` (>= 1) against a corridor cell's direction (corridor_directions), or `lanes`
-    (0: no lanes) against an open cell's lane (the module docstring)."""
+    `corridor_cost` (>= 1, Settings.highways) against a corridor cell's direction
+    (corridor_directions), or `lane_cost` (Settings.lanes; 0: no lanes) against an open cell's
+    lane (the module docstring)."""
     grid = np.asarray(grid, dtype=bool)
-    highways, lanes = int(highways), int(lanes)
-    if highways < 1 or lanes < 0:
-        raise ValueError(f"highways must be >= 1 and lanes >= 0, got {highways} and {lanes}")
+    corridor, lane_cost = int(corridor_cost), int(lane_cost)
+    if corridor < 1 or lane_cost < 0:
+        raise ValueError(f"the corridor cost must be >= 1 and the lane cost >= 0, got {corridor} and {lane_cost}")
     h, w = grid.shape
     pref = corridor_directions(grid)
     rows, cols = np.mgrid[0:h, 0:w]
     out = np.ones((len(DELTAS), h, w), dtype=np.int32)
     out[STAY] = 0
     for a in (EAST, SOUTH, WEST, NORTH):
-        out[a][pref == _OPPOSITE[a]] = highways
-        if lanes:
+        out[a][pref == _OPPOSITE[a]] = corridor
+        if lane_cost:
             lane = (np.where(rows % 2 == 0, EAST, WEST) if a in (EAST, WEST)
                     else np.where(cols % 2 == 0, SOUTH, NORTH))
-            out[a][(pref == 0) & (lane == _OPPOSITE[a])] = lanes
+            out[a][(pref == 0) & (lane == _OPPOSITE[a])] = lane_cost
     return out
 
 
-def guided_distance_maps(grid: np.ndarray, goals: np.ndarray, highways: int, lanes: int = 0) -> np.ndarray:
-    """(N, H, W) int32: the least cost from each cell to goals[i] under move_costs(grid, highways,
-    lanes); -1 where unreachable. Dial's algorithm by cost layers over the free cells, all goals
+def guided_distance_maps(grid: np.ndarray, goals: np.ndarray, corridor_cost: int, lane_cost: int = 0) -> np.ndarray:
+    """(N, H, W) int32: the least cost from each cell to goals[i] under move_costs(grid,
+    corridor_cost, lane_cost); -1 where unreachable. Dial's algorithm by cost layers over the free cells, all goals
     at once."""
     grid = np.asarray(grid, dtype=bool)
     goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
-    table = move_costs(grid, highways, lanes).reshape(len(DELTAS), -1)
+    table = move_costs(grid, corridor_cost, lane_cost).reshape(len(DELTAS), -1)
     n, (h, w) = len(goals), grid.shape
     out = np.full((n, h, w), -1, dtype=np.int32)
     cells = np.flatnonzero(~grid.ravel())

@@ -50,11 +50,11 @@ def test_guided_distance_exact_on_the_tiny_map():
                     [1, -1, 3, -1, 5],
                     [2, 3, 4, 5, 6]])
     assert np.array_equal(distance_maps(TINY, np.array([[0, 0]]))[0], bfs)
-    assert np.array_equal(distance_maps(TINY, np.array([[0, 0]]), highways=3)[0], want)  # the one entry
+    assert np.array_equal(distance_maps(TINY, np.array([[0, 0]]), 3)[0], want)  # the one entry
     assert np.array_equal(guided_distance_maps(TINY, np.array([[0, 0]]), 1)[0], bfs)  # K = 1: plain BFS
     # a goal on an obstacle or off the map reaches nothing, as in BFS
     assert (guided_distance_maps(TINY, np.array([[1, 1], [5, 0]]), 3) == -1).all()
-    with pytest.raises(ValueError, match=">= 1"):
+    with pytest.raises(ValueError, match="must be >= 1"):
         guided_distance_maps(TINY, np.array([[0, 0]]), 0)
 
 
