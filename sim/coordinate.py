@@ -28,6 +28,12 @@ from sim.neighbours import occupant_lookup
 MAX_DEPTH = 3  # chains beyond this would need claims from outside the field of view
 
 
+def rank_key(agent: int, precedence: float) -> tuple[float, int]:
+    """The claim order of one agent, larger first: higher precedence, then the lower id (what
+    `_rank` orders a batch by; sim.holding ranks its claims with it)."""
+    return (float(precedence), -int(agent))
+
+
 def _rank(ids: np.ndarray, precedence: np.ndarray) -> np.ndarray:
     """(B,N) -> one rank per agent, larger first: higher precedence, then the lower id."""
     b, n = ids.shape
@@ -131,7 +137,7 @@ def asked_one(me: int, claims, settled: int) -> bool:
     """Per agent, from the claims heard (as resolve_one takes them) and its own settled action."""
     if settled != 0:
         return False
-    ranks = {c[0]: (c[4], -c[0]) for c in claims}
+    ranks = {c[0]: rank_key(c[0], c[4]) for c in claims}
     mine = next(c for c in claims if c[0] == me)
     return any(c[3] != 0 and (c[1] + DELTAS[c[3]][0], c[2] + DELTAS[c[3]][1]) == (mine[1], mine[2])
                and ranks[c[0]] > ranks[me] for c in claims if c[0] != me)

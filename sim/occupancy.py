@@ -22,6 +22,8 @@ it finds an overlap exactly where VC + SW + NM > 0.
 """
 from __future__ import annotations
 
+import bisect
+
 import numpy as np
 
 
@@ -105,3 +107,38 @@ def overlaps(occupancy) -> list[tuple]:
                 if b != a and min(a1, b1) > b0:
                     found.append((x, y, a, b, b0, min(a1, b1)))
     return found
+
+
+def interval_conflicts(occupancy, eps: float = 1e-9) -> dict:
+    """VC / SW / NM from occupancy intervals alone (any source, times int or float; what the
+    asynchronous world, sim.async_exec, reports). An agent's consecutive intervals are its moves:
+    from its k-th cell to its (k+1)-th during [start of the (k+1)-th, end of the k-th].
+
+      SW  pairs of moves along one edge in opposite directions that overlap in time;
+      VC  the other overlaps (`overlaps`; each swap also overlaps on both of its cells);
+      NM  an agent started entering a cell within `eps` of the time another finished leaving it
+          (zero headway, as in `conflicts`)."""
+    found = overlaps(occupancy)
+    edges: dict[tuple, list] = {}
+    for agent, held in enumerate(occupancy):
+        for (x0, y0, _, e), (x1, y1, s, _) in zip(held, held[1:]):
+            edges.setdefault(((x0, y0), (x1, y1)), []).append((s, e, agent))
+    sw = 0
+    for (u, v), moves in edges.items():
+        if u < v:
+            for s1, e1, a in moves:
+                for s2, e2, b in edges.get((v, u), ()):
+                    if a != b and min(e1, e2) > max(s1, s2):
+                        sw += 1
+    by_cell: dict[tuple, list] = {}
+    for agent, held in enumerate(occupancy):
+        for x, y, t0, t1 in held:
+            by_cell.setdefault((x, y), []).append((t0, t1, agent))
+    nm = 0
+    for ivs in by_cell.values():
+        ivs.sort()
+        starts = [b0 for b0, _, _ in ivs]
+        for a0, a1, a in ivs:
+            lo, hi = bisect.bisect_left(starts, a1 - eps), bisect.bisect_right(starts, a1 + eps)
+            nm += sum(1 for b0, b1, b in ivs[lo:hi] if b != a and b1 > b0 and a1 > a0)
+    return {"VC": max(len(found) - 2 * sw, 0), "SW": sw, "NM": nm}

@@ -196,3 +196,62 @@ def describe(preset_name: str, overrides: dict) -> str:
     """One line for a command's output: `settings: preset fleet, overrides goal_bias=2`."""
     more = ", ".join(f"{k}={v}" for k, v in overrides.items())
     return f"settings: preset {preset_name}" + (f", overrides {more}" if more else ", no overrides")
+
+
+# --- asynchronous execution (`pico eval --async`, sim/async_exec.py) ------------------------------
+
+
+@dataclass(frozen=True)
+class AsyncSettings:
+    """The world and protocol of execution without a global tick (sim.holding, sim.async_exec):
+    each AGV moves on its own clock and its agent decides when it is idle at a cell."""
+
+    move_s: float = setting(1.0, "nominal duration of one move in seconds", metavar="S")
+    jitter: float = setting(0.2, "each move (and each stay) lasts move_s * (1 + U(-J, J))", metavar="J")
+    stall_prob: float = setting(0.02, "a move stalls before it drives with probability P (League of Robot "
+                                      "Runners 2026: 0.02)", metavar="P")
+    stall_max: int = setting(5, "a stall lasts 1..K extra move durations (LoRR 2026: 5)", metavar="K")
+    loss: float = setting(0.0, "each report is lost for each receiver with probability P", metavar="P")
+    latency_s: float = setting(0.05, "a report arrives U(0, S] seconds after it is sent", metavar="S")
+    beat_s: float = setting(0.25, "every agent sends its report at least this often (s)", metavar="S")
+    patience_s: float = setting(1.0, "a claim not held within S seconds is withdrawn (the agent stayed) and "
+                                     "it decides again", metavar="S")
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v, kind = getattr(self, f.name), type(f.default)
+            if kind is float and _is(v, int):
+                object.__setattr__(self, f.name, float(v))
+            elif not _is(v, kind):
+                raise SettingsError(f"{f.name} must be {_KIND_NAMES[kind]}, got {v!r}")
+        for name in ("move_s", "beat_s", "patience_s", "latency_s"):
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) > 0):
+                raise SettingsError(f"{name} must be a finite number > 0, got {getattr(self, name)!r}")
+        if not 0 <= self.jitter < 1:
+            raise SettingsError(f"jitter must be in [0, 1), got {self.jitter!r}")
+        for name in ("stall_prob", "loss"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise SettingsError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
+        if self.stall_max < 1:
+            raise SettingsError(f"stall_max must be an int >= 1, got {self.stall_max!r}")
+
+    @property
+    def min_move_s(self) -> float:
+        """The shortest a move can take: what bounds how far a silent agent can have gone."""
+        return self.move_s * (1 - self.jitter)
+
+
+ASYNC_NAMES = tuple(f.name for f in dataclasses.fields(AsyncSettings))
+
+
+def add_async_arguments(p: argparse.ArgumentParser, prefix: str = "--async-") -> None:
+    """One flag per AsyncSettings field, `--async-<name with dashes>` (absent unless given)."""
+    g = p.add_argument_group("asynchronous execution (with --async; sim/async_exec.py)")
+    for f in dataclasses.fields(AsyncSettings):
+        g.add_argument(prefix + f.name.replace("_", "-"), dest="async_" + f.name, type=type(f.default),
+                       default=argparse.SUPPRESS, metavar=f.metadata.get("metavar"),
+                       help=f"{f.metadata['help']} [{f.default}]")
+
+
+def async_from_args(args: argparse.Namespace) -> AsyncSettings:
+    return AsyncSettings(**{k: getattr(args, "async_" + k) for k in ASYNC_NAMES if hasattr(args, "async_" + k)})
