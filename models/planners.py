@@ -5,7 +5,7 @@ no torch: the policy module is imported when a learned planner is made.
 """
 from __future__ import annotations
 
-from sim.registry import register_planner
+from sim.registry import register_decider, register_planner
 
 
 def pico(options: dict | None = None):
@@ -22,6 +22,14 @@ def pico_heuristic(options: dict | None = None):
     return make_heuristic_planner(options)
 
 
+def pico_async(options: dict | None = None):
+    """`--planner pico --async`: one AgentPolicy per agent (models.async_agents)."""
+    from .async_agents import make_agents
+
+    return make_agents(options)
+
+
 def register() -> None:
     register_planner("pico", pico)
     register_planner("pico-heuristic", pico_heuristic)
+    register_decider("pico", pico_async)

@@ -40,6 +40,7 @@ from .holding import Holder, Report, blocker, could_be_on
 from .occupancy import interval_conflicts
 from .settings import AsyncSettings
 
+ACTIONS = {tuple(d): a for a, d in enumerate(DELTAS.tolist())}  # (drow, dcol) -> action
 KEPT_REPORTS = 64  # per sender; a receiver that heard none of them counts as never having heard it
 
 
@@ -137,7 +138,7 @@ class AsyncWorld:
         self.logs = [deque(maxlen=KEPT_REPORTS) for _ in range(self.n)]
         self.payload = [None] * self.n
         self.view = [[] for _ in range(self.n)]  # each agent's view at its last decision
-        self.claiming: dict[int, int] = {}  # agent -> the agent it waits to hear from
+        self.claiming: dict[int, tuple] = {}  # agent -> (the agent it waits to hear from, why)
         self.occupancy = [[[int(s[1]), int(s[0]), 0.0, None]] for s in inst.starts.tolist()]
         self.on_goal_since = [0.0 if tuple(s) == g else None for s, g in zip(inst.starts.tolist(), self.goals)]
         self.counts: Counter = Counter()
@@ -220,13 +221,18 @@ class AsyncWorld:
         h = self.holders[i]
         b = blocker(h.mine(self.now), _Newest(self, i, self.now), range(self.n), self.now, self.cfg.min_move_s)
         if b is not None:
-            self.claiming[i] = b[0]  # woken when that agent's next report reaches us
+            self.claiming[i] = b  # woken when that agent's next report (that may matter) reaches us
             self.counts[f"wait_{b[1].replace(' ', '_')}"] += 1
+            for m in reversed(self.logs[b[0]]):  # and by those on their way already
+                if m.arrive[i] <= self.now:
+                    break
+                if np.isfinite(m.arrive[i]):
+                    self.push(float(m.arrive[i]), "wake", i, h.claims)
             return
         self.claiming.pop(i, None)
         src = h.cell
         dest = h.grant()
-        action = int(np.flatnonzero((DELTAS == (dest[0] - src[0], dest[1] - src[1])).all(1))[0])
+        action = ACTIONS[(dest[0] - src[0], dest[1] - src[1])]
         self.counts["moves"] += 1
         self.occupancy[i].append([dest[1], dest[0], self.now, None])
         if src == self.goals[i]:
@@ -273,9 +279,15 @@ class AsyncWorld:
         arrive[lost] = np.inf
         arrive[i] = self.now
         self.counts["lost"] += int(lost.sum())
-        self.logs[i].append(Heard(report, self.payload[i], arrive))
-        for k, waits_for in self.claiming.items():
-            if waits_for == i and np.isfinite(arrive[k]):
+        log = self.logs[i]
+        before = log[-1].report if log else None
+        moved = before is None or (report.cell, report.dest, report.claim, report.claims) != \
+            (before.cell, before.dest, before.claim, before.claims)
+        log.append(Heard(report, self.payload[i], arrive))
+        for k, (waits_for, why) in self.claiming.items():
+            # "taken" and "outranked" last until the blocker's AGV or claim changes; the others
+            # (never heard, no answer) may end with any report
+            if waits_for == i and np.isfinite(arrive[k]) and (moved or why in ("never heard", "no answer")):
                 self.push(float(arrive[k]), "wake", k, self.holders[k].claims)
 
     def heard(self, i: int, j: int, t: float) -> Heard | None:

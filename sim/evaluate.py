@@ -1,6 +1,7 @@
 """The batched evaluator behind `pico eval`: run a planner over a suite, aggregate per cell."""
 from __future__ import annotations
 
+import dataclasses
 import re
 import time
 from dataclasses import dataclass, field
@@ -141,7 +142,39 @@ def evaluate(planner_name: str, suite: list[tuple[Cell, Instance]], cfg: EvalCon
             "wall_s": round(time.perf_counter() - t0, 2), "cells": cells}
 
 
+def evaluate_async(planner_name: str, suite: list[tuple[Cell, Instance]], cfg: EvalConfig, world,
+                   progress: bool = True) -> dict:
+    """`pico eval --async`: every episode in the asynchronous world (sim.async_exec) with the
+    planner's Decider and AsyncSettings `world`; cells as `evaluate` gives them, plus `secs`, the
+    mean makespan in seconds. Episode k of a cell is seeded by (seed, cell, k) alone."""
+    from .async_exec import run_episode
+    from .registry import make_decider
+
+    decider = make_decider(planner_name, cfg.options)
+    by_cell: dict[Cell, list[Instance]] = {}
+    for cell, inst in suite:
+        by_cell.setdefault(cell, []).append(inst)
+    cells, t0 = [], time.perf_counter()
+    bar = tqdm(total=len(suite), desc=f"eval --async {planner_name}", unit="ep", disable=not progress)
+    for cell, insts in sorted(by_cell.items()):
+        records = []
+        for k, inst in enumerate(insts):
+            rng = np.random.default_rng([cfg.seed, cell.size, cell.agents, int(round(cell.density * 1000)), k])
+            records.append(run_episode(inst, decider, world, cfg.max_steps, rng))
+            bar.update(1)
+        agg = aggregate(records)
+        agg["secs"] = float(np.mean([r["makespan_s"] for r in records]))
+        cells.append({"size": cell.size, "agents": cell.agents, "density": cell.density, **agg,
+                      "records": records})
+    bar.close()
+    return {"planner": planner_name, "mode": "async", "max_steps": cfg.max_steps, "seed": cfg.seed,
+            "async": dataclasses.asdict(world),
+            "options": {k: v for k, v in cfg.options.items() if isinstance(v, (str, int, float, bool))},
+            "wall_s": round(time.perf_counter() - t0, 2), "cells": cells}
+
+
 TABLE_METRICS = ("CA", "CO", "SR", "MS", "CR", "TM")
+ASYNC_METRICS = ("SR", "MS", "secs", "TM", "VC", "SW", "NM")  # secs: the makespan in seconds
 
 
 def format_table(results: list[dict], metrics=None) -> str:

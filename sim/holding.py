@@ -63,8 +63,9 @@ def could_be_on(report: Report | None, cell: Cell, now: float, min_move_s: float
     if report is None:
         return True
     r = reach(report.stamp, now, min_move_s)
-    return any(abs(a[0] - cell[0]) + abs(a[1] - cell[1]) <= r
-               for a in (report.cell, report.dest) if a is not None)
+    a, b = report.cell, report.dest
+    return abs(a[0] - cell[0]) + abs(a[1] - cell[1]) <= r or \
+        (b is not None and abs(b[0] - cell[0]) + abs(b[1] - cell[1]) <= r)
 
 
 def blocker(me: Report, heard: Mapping[int, Report | None], agents: Iterable[int], now: float,
@@ -79,10 +80,10 @@ def blocker(me: Report, heard: Mapping[int, Report | None], agents: Iterable[int
         if j == me.agent:
             continue
         r = heard.get(j)
-        if not could_be_on(r, x, now, min_move_s):
-            continue
         if r is None:
             return j, "never heard"
+        if not could_be_on(r, x, now, min_move_s):
+            continue
         if r.acks.get(me.agent, -1) < me.claims:
             return j, "no answer"
         if x == r.cell or x == r.dest:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -31,6 +32,11 @@ def add_arguments(p):
     p.add_argument("--safe", action=argparse.BooleanOptionalAction, default=None,
                    help="agents enter only cells they hold: won the claim and the previous occupant has left "
                         "(sim/safety.py; default: on with --delay-prob, off without)")
+    p.add_argument("--async", dest="async_exec", action="store_true",
+                   help="no global tick: each AGV moves on its own clock (jitter, stalls) and enters a cell only "
+                        "when its agent holds it, over reports that may be late or lost (sim/async_exec.py, "
+                        "sim/holding.py; docs/delays.md); the --async-* flags set the world")
+    settings.add_async_arguments(p)
     p.add_argument("--eps", type=float, default=2.0, help="ODrM* inflation")
     p.add_argument("--time-limit", type=float, default=12.0, help="ODrM* / LaCAM* time limit per instance (s)")
     p.add_argument("--json", default=None, help="write results here")
@@ -72,8 +78,12 @@ def run(args) -> int:
         print(settings.describe(preset, overrides) + " (learned planners)")
         opts = {"model": args.model, "preset": preset, **overrides,
                 "eps": args.eps, "time_limit": args.time_limit, "rules": args.rules}
+        if args.lifelong and args.async_exec:
+            raise ValueError("--async runs one-shot episodes of a --suite, not --lifelong")
         if args.lifelong:
             return run_lifelong(args, opts, preset, overrides)
+        if args.async_exec:
+            return run_async(args, opts, preset, overrides)
         suite = load_suite(args.suite, args.per_cell)
         cfg = EvalConfig(rules=args.rules, max_steps=args.max_steps, seed=args.seed, batch=args.batch,
                          options=opts, delay=DelayConfig(args.delay_prob, args.delay_max), safe=args.safe)
@@ -93,6 +103,27 @@ def _write_json(args, results) -> None:
         out = results[0] if len(results) == 1 else {"results": results}
         Path(args.json).write_text(json.dumps(out, indent=1))
         print(f"results written to {args.json}")
+
+
+def run_async(args, opts: dict, preset: str, overrides: dict) -> int:
+    """`pico eval --async`: the suite in the asynchronous world; its table has the makespan in
+    move durations (MS) and in seconds (secs)."""
+    from sim import settings
+    from sim.evaluate import ASYNC_METRICS, EvalConfig, evaluate_async, format_table, load_suite
+
+    if args.delay_prob or args.safe is not None or args.rules != "pico":
+        print("pico eval: --async has its own delays and rule (--async-stall-prob, --async-stall-max; the holding "
+              "rule always); leave out --delay-prob, --safe and --rules", file=sys.stderr)
+        return 1
+    world = settings.async_from_args(args)
+    suite = load_suite(args.suite, args.per_cell)
+    cfg = EvalConfig(max_steps=args.max_steps, seed=args.seed, options=opts)
+    print(f"asynchronous execution: {', '.join(f'{k} {v}' for k, v in dataclasses.asdict(world).items())}")
+    results = [{**evaluate_async(name, suite, cfg, world, progress=not args.quiet), "preset": preset,
+                "overrides": overrides} for name in args.planner]
+    print(format_table(results, ASYNC_METRICS))
+    _write_json(args, results)
+    return 0
 
 
 def run_lifelong(args, opts: dict, preset: str, overrides: dict) -> int:
