@@ -1,0 +1,136 @@
+"""The asynchronous world (sim/async_exec.py) and `pico eval --async`: no vertex conflict and no swap
+in the occupancy intervals, whatever the durations, stalls, latencies and losses."""
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import sim.async_exec as async_exec
+from sim.async_exec import Decider, RandomDecider, run_episode
+from sim.instance import Instance
+from sim.occupancy import interval_conflicts, overlaps
+from sim.paths import benchmarks_dir
+from sim.settings import AsyncSettings, SettingsError
+
+BENCH = benchmarks_dir() / "20x20"
+
+
+class East(Decider):
+    """Every agent always wants to go east, with a random precedence per decision: a crowd."""
+
+    def reset(self, grid, starts, goals, rng):
+        self.rng = rng
+
+    def decide(self, agent, cell, goal, view):
+        return 1, float(self.rng.random()), None
+
+
+@st.composite
+def instances(draw_):
+    side = draw_(st.integers(3, 7))
+    rng = np.random.default_rng(draw_(st.integers(0, 10**6)))
+    grid = rng.random((side, side)) < draw_(st.sampled_from([0.0, 0.15, 0.3]))
+    free = np.argwhere(~grid)
+    if len(free) < 2:
+        grid[:] = False
+        free = np.argwhere(~grid)
+    n = draw_(st.integers(1, max(1, min(8, len(free) // 2))))
+    cells = free[rng.permutation(len(free))[: 2 * n]]
+    return Instance(grid, cells[:n], cells[n:])
+
+
+worlds = st.builds(AsyncSettings, jitter=st.sampled_from([0.0, 0.2, 0.5]), stall_prob=st.sampled_from([0.0, 0.02, 0.3]),
+                   stall_max=st.integers(1, 5), loss=st.sampled_from([0.0, 0.05, 0.3, 0.7]),
+                   latency_s=st.sampled_from([0.01, 0.05, 0.6]), beat_s=st.sampled_from([0.1, 0.25, 1.0]),
+                   patience_s=st.sampled_from([0.3, 1.0]))
+
+
+def check_intervals(rec, inst):
+    """Each agent's intervals chain: starts at its start cell at 0, neighbouring cells, ordered."""
+    for i, held in enumerate(rec["occupancy"]):
+        assert held[0][:3] == [int(inst.starts[i][1]), int(inst.starts[i][0]), 0.0]
+        for (x0, y0, a0, a1), (x1, y1, b0, b1) in zip(held, held[1:]):
+            assert abs(x0 - x1) + abs(y0 - y1) == 1 and a0 <= b0 <= a1 <= b1
+
+
+@settings(max_examples=60, deadline=None)
+@given(instances(), worlds, st.sampled_from(["random", "east"]), st.integers(0, 2**32 - 1))
+def test_no_vertex_conflict_and_no_swap_ever(inst, world, name, seed):
+    decider = RandomDecider() if name == "random" else East()
+    rec = run_episode(inst, decider, world, 20, np.random.default_rng(seed))
+    assert overlaps(rec["occupancy"]) == []
+    assert (rec["VC"], rec["SW"], rec["NM"]) == (0, 0, 0)
+    assert rec["CA"] == 0 and rec["moves"] <= rec["TM"]
+    check_intervals(rec, inst)
+
+
+def test_without_the_rule_agents_collide(monkeypatch):
+    """The property above can fail: granting every claim at once gives conflicts."""
+    monkeypatch.setattr(async_exec, "blocker", lambda *a, **k: None)
+    total = {"VC": 0, "SW": 0}
+    for s in range(4):
+        rng = np.random.default_rng(s)
+        free = np.argwhere(np.ones((5, 5), bool))[rng.permutation(25)[:20]]
+        inst = Instance(np.zeros((5, 5), bool), free[:10], free[10:])
+        rec = run_episode(inst, RandomDecider(), AsyncSettings(), 20, np.random.default_rng(s))
+        for k in total:
+            total[k] += rec[k]
+        assert bool(overlaps(rec["occupancy"])) == bool(rec["VC"] + rec["SW"])
+    assert total["VC"] > 0 and total["SW"] > 0
+
+
+def test_interval_conflicts_of_planted_intervals():
+    swap = [[[0, 0, 0, 1.5], [1, 0, 1, 3]], [[1, 0, 0, 1.4], [0, 0, 1.1, 3]]]
+    assert interval_conflicts(swap) == {"VC": 0, "SW": 1, "NM": 0}
+    vertex = [[[0, 0, 0, 3]], [[1, 0, 0, 1.5], [0, 0, 1, 3]]]
+    assert interval_conflicts(vertex) == {"VC": 1, "SW": 0, "NM": 0}
+    handover = [[[0, 0, 0, 2.0], [1, 0, 1, 3]], [[0, 1, 0, 2.0], [0, 0, 2.0, 3]]]
+    assert interval_conflicts(handover) == {"VC": 0, "SW": 0, "NM": 1}
+    gap = [[[0, 0, 0, 2.0], [1, 0, 1, 3]], [[0, 1, 0, 2.05], [0, 0, 2.05, 3]]]
+    assert interval_conflicts(gap) == {"VC": 0, "SW": 0, "NM": 0}
+
+
+def test_deterministic_by_seed_and_all_at_goal_is_success():
+    inst = Instance(np.zeros((6, 6), bool), np.array([[0, 0], [5, 5], [0, 5]]), np.array([[0, 0], [5, 5], [0, 5]]))
+    rec = run_episode(inst, RandomDecider(), AsyncSettings(), 10, np.random.default_rng(0))
+    assert (rec["SR"], rec["MS"], rec["moves"]) == (100.0, 0.0, 0)
+    inst = Instance(np.zeros((6, 6), bool), np.array([[0, 0], [5, 5], [2, 2]]), np.array([[1, 1], [4, 4], [3, 3]]))
+    a = run_episode(inst, RandomDecider(), AsyncSettings(loss=0.2), 30, np.random.default_rng(7))
+    b = run_episode(inst, RandomDecider(), AsyncSettings(loss=0.2), 30, np.random.default_rng(7))
+    assert a == b and a["counts"]["lost"] > 0
+    c = run_episode(inst, RandomDecider(), AsyncSettings(loss=0.2), 30, np.random.default_rng(8))
+    assert c["occupancy"] != a["occupancy"]
+
+
+def test_async_settings_are_checked():
+    assert AsyncSettings().min_move_s == pytest.approx(0.8)
+    for bad in ({"loss": 1.5}, {"jitter": 1.0}, {"move_s": 0}, {"stall_max": 0}, {"beat_s": float("nan")},
+                {"stall_prob": "x"}):
+        with pytest.raises(SettingsError):
+            AsyncSettings(**bad)
+    assert AsyncSettings(move_s=2).move_s == 2.0
+
+
+def test_pico_eval_async_smoke(tmp_path, capsys):
+    """The shipped model in the asynchronous world, 2 episodes of the 8-agent cell, 5 % loss."""
+    from pico_ros.cli import main
+
+    out = tmp_path / "async.json"
+    args = ["eval", "--planner", "pico", "--suite", str(BENCH / "8agents_density0.1"), "--per-cell", "2", "--async",
+            "--async-loss", "0.05", "--max-steps", "64", "--quiet", "--json", str(out)]
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    assert "asynchronous execution: move_s 1.0" in text and "secs" in text
+    res = json.loads(out.read_text())
+    assert res["mode"] == "async" and res["async"]["loss"] == 0.05
+    (cell,) = res["cells"]
+    assert cell["episodes"] == 2 and cell["VC"] == 0 and cell["SW"] == 0
+    for r in cell["records"]:
+        assert overlaps(r["occupancy"]) == [] and r["counts"]["lost"] > 0 and r["moves"] > 0
+    assert cell["SR"] == 100.0  # these two episodes are easy: the shipped model solves them in lock-step too
+    assert main(args[:-2] + ["--delay-prob", "0.02"]) == 1
+    assert "--async has its own delays" in capsys.readouterr().err
+    assert main(["eval", "--planner", "odrmstar", "--suite", str(BENCH / "8agents_density0.1"), "--async"]) == 1
+    assert "no asynchronous form" in capsys.readouterr().err
