@@ -24,6 +24,7 @@ from collections import deque
 import numpy as np
 
 from .actions import DELTAS
+from .coordinate import rank_key
 
 
 def reach(grid: np.ndarray, cell, radius: int) -> set[tuple[int, int]]:
@@ -124,7 +125,7 @@ def hold_one(me: int, grid, claims, busy=(), silent=()) -> int:
         return 0
     for j, r, c, a, p in claims:
         if j != me and a and (r + int(DELTAS[a][0]), c + int(DELTAS[a][1])) == target \
-                and (p, -j) > (prec, -me):
+                and rank_key(j, p) > rank_key(me, prec):
             return 0
     return action
 
