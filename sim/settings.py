@@ -139,6 +139,11 @@ PRESETS = {
     # local coordination with its rules; collision-free without a central node.
     "fleet": Settings(coordinate=True, unstick=10, yield_after=5, goal_bias=3.0, make_way=True,
                       learn_distance=True),
+    # Warehouse layouts (1-wide aisles, lifelong task streams): the fleet setting with traffic
+    # guidance (one-way aisles and lanes) and a quicker unstick; measured on warehouse_small
+    # (docs/lifelong.md). Not for random maps: there the guidance costs SR (docs/lifelong.md).
+    "warehouse": Settings(coordinate=True, unstick=3, yield_after=5, goal_bias=3.0, make_way=True,
+                          learn_distance=True, highways=30, lanes=3),
 }
 DEFAULT_PRESET = "fleet"  # of `pico eval` and `pico run` (`pico bench ros` keeps paper, its figures' baseline)
 NAMES = tuple(f.name for f in dataclasses.fields(Settings))
