@@ -119,7 +119,7 @@ def write_card(model, results: dict[str, dict], cmd: str) -> Path:
 
 
 def _key(c: dict) -> tuple:
-    return c["size"], c["agents"], c["density"]
+    return c["size"], c["agents"], c["density"], c.get("map", "")  # map: a MovingAI map's name
 
 
 def format_ablation(results: dict[str, dict]) -> str:
@@ -128,18 +128,19 @@ def format_ablation(results: dict[str, dict]) -> str:
     modes = list(results)
     by_mode = {m: {_key(c): c for c in r["cells"]} for m, r in results.items()}
     cells = sorted({k for cs in by_mode.values() for k in cs})
-    w = 20
-    lines = [f"{'cell':<16}" + "".join(f"| {m:<{w - 2}}" for m in modes),
-             f"{'':<16}" + "".join(f"|{'SR':>6}{'CA':>6}{'MS':>7} " for _ in modes)]
+    label = {k: f"{k[3] or f'{k[0]}x{k[0]}'} {k[1]:>3} d{k[2]:g}" for k in cells}
+    lw, w = max([16, *(len(v) + 1 for v in label.values())]), 20
+    lines = [f"{'cell':<{lw}}" + "".join(f"| {m:<{w - 2}}" for m in modes),
+             f"{'':<{lw}}" + "".join(f"|{'SR':>6}{'CA':>6}{'MS':>7} " for _ in modes)]
     lines.append("-" * len(lines[0]))
     for k in cells:
-        row = f"{f'{k[0]}x{k[0]} {k[1]:>3} d{k[2]:g}':<16}"
+        row = f"{label[k]:<{lw}}"
         for m in modes:
             c = by_mode[m].get(k)
             row += f"|{c['SR']:6.0f}{c['CA']:6.2f}{c['MS']:7.1f} " if c else f"|{'-':>19} "
         lines.append(row)
     lines.append("-" * len(lines[0]))
-    row = f"{'sum (MS mean)':<16}"
+    row = f"{'sum (MS mean)':<{lw}}"
     for m in modes:
         cs = list(by_mode[m].values())
         row += f"|{sum(c['SR'] for c in cs):6.0f}{sum(c['CA'] for c in cs):6.2f}{_mean([c['MS'] for c in cs]):7.1f} "
@@ -154,7 +155,7 @@ def verdict(full: dict, base: dict) -> str:
     shared = sorted(set(full) & set(base))
     gain = sum(full[k]["SR"] - base[k]["SR"] for k in shared)
     parts = [f"full - no_network: {gain:+.0f} summed SR over {len(shared)} cells (target >= +{TARGET_SUM})"]
-    dense = [(k, full[k]["SR"] - base[k]["SR"]) for k in shared if (k[1], k[2]) in DENSE_CELLS]
+    dense = [(k, full[k]["SR"] - base[k]["SR"]) for k in shared if (k[1], k[2]) in DENSE_CELLS and not k[3]]
     if dense:
         parts.append("dense cells " + ", ".join(f"{k[1]}/{k[2]:g} {d:+.0f}" for k, d in dense)
                      + f" (target >= +{TARGET_CELL} each)")
