@@ -46,8 +46,30 @@ def add_arguments(p):
     settings.add_arguments(p, default_preset="paper")
     p.add_argument("--protocol", action="store_true",
                    help="only the agents' protocol and model, in-process, without DDS: CPU ms per tick of "
-                        "one process hosting all agents (parsing observations, encode, CBRP, messages "
-                        "built and serialized, act; publishing is a no-op)")
+                        "one process hosting all agents (the sim's sealed ticks parsed and verified, states, "
+                        "perception, encode, CBRP, messages built, sealed and serialized, act; publishing "
+                        "is a no-op)")
+    p.add_argument("--profile", type=int, default=0, metavar="N",
+                   help="with --protocol: print the N top functions (own time, then cumulative) of a cProfile of "
+                        "the timed ticks")
+    p.add_argument("--sim-obs", action="store_true",
+                   help="with --protocol: the agents get the sim's observations (the debug topic) instead of "
+                        "perceiving from the states (the default)")
+
+
+def cpu_model() -> str:
+    """The CPU's model name (and whether it has AVX2), printed with the figures: the targets hold
+    "on every machine of our kind", and one kind of EPYC measured half the ticks of another."""
+    import platform
+
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return platform.processor() or platform.machine()
+    name = next((ln.split(":", 1)[1].strip() for ln in info.splitlines() if ln.startswith("model name")),
+                platform.machine())
+    flags = next((ln.split(":", 1)[1].split() for ln in info.splitlines() if ln.startswith("flags")), [])
+    return f"{name}{', AVX2' if 'avx2' in flags else ''}"
 
 
 def _model(path: str | None, tmp: Path) -> tuple[str, str]:
@@ -196,19 +218,25 @@ def format_rows(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, chosen=None) -> dict:
+def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, chosen=None, sim_obs: bool = False,
+                 profile: int = 0) -> dict:
     """CPU time per tick of the agent protocol of one process hosting all agents, without DDS:
-    the same AgentCore / PeerBus / BatchingModule as the agent host, observations parsed from the
-    sim's bytes, peers' messages delivered locally (as they are when all agents share a process),
-    publishing a no-op. The episode is the sim's, driven by the agents' commands. chosen: the agents'
-    sim.settings.Settings (None: the paper's); with coordinate the claims are delivered locally too."""
+    the same AgentCore / PeerBus / BatchingModule as the agent host, with a fleet key as in `pico
+    run`: each tick starts from the sim's sealed TickPose bytes (PeerBus.receive_tick), the agents
+    send their states and perceive (sim.observe.observe_one), their messages are sealed and
+    delivered locally (as they are when all agents share a process), publishing a no-op. sim_obs:
+    the agents get the sim's observations instead (the debug topic; no key, as before perception).
+    The episode is the sim's, driven by the agents' commands. chosen: the agents'
+    sim.settings.Settings (None: the paper's); with coordinate the claims are delivered locally too.
+    profile: print the `profile` top functions (own time) of a cProfile of the timed part."""
     import dataclasses
+    import secrets
 
     import torch
 
     from models.export import load_model
     from models.policy import AgentPolicy
-    from pico_msgs_py import Expect, Observation
+    from pico_msgs_py import Expect, Observation, TickPose, auth, names
     from pico_msgs_py.agent import observation_bytes
     from pico_msgs_py.cdr import read_multiarray
     from pico_ros.agent_protocol import AgentCore, PeerBus
@@ -230,28 +258,55 @@ def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, chosen=N
     def publish(agent_id, kind, raw):
         sent["n"] += 1
 
-    bus = PeerBus(cfg, m.message_size, publish, batcher)
-    bus.add_map(0, np.asarray(inst.grid, dtype=bool))  # /map of the episode (goal_bias)
+    key = None if sim_obs else secrets.token_bytes(32)
+    sim = None if key is None else auth.Signer(key, auth.SIM)
+    bus = PeerBus(cfg, m.message_size, publish, batcher, key)
+    bus.add_map(0, np.asarray(inst.grid, dtype=bool))  # /map of the episode (perception, goal_bias)
     for i in range(inst.n_agents):
         c = dataclasses.replace(cfg, id=i)
         bus.agents[i] = AgentCore(c, AgentPolicy(m, i, c.policy_config()), bus)
         bus.agents[i].on_goal(*inst.goals[i])
     env = BatchEnv([inst], max_steps=steps + 1)
+    topics = [names.tick_topic(i) for i in range(inst.n_agents)]
+    prof = None
+    if profile:
+        import cProfile
+
+        prof = cProfile.Profile()
     cpu = []
     for t in range(steps):
-        obs, gv = env.observe()
-        raw = [observation_bytes(i, 0, t, *env.pos[0, i].tolist(), obs.shape[-1],
-                                 np.concatenate([gv[0, i], obs[0, i].ravel()])) for i in range(inst.n_agents)]
+        if sim_obs:
+            obs, gv = env.observe()
+            raw = [observation_bytes(i, 0, t, *env.pos[0, i].tolist(), obs.shape[-1],
+                                     np.concatenate([gv[0, i], obs[0, i].ravel()])) for i in range(inst.n_agents)]
+        else:  # the sim's work, not timed
+            raw = [sim.seal_bytes(TickPose(i, 0, t, r, c).to_bytes(), topics[i])
+                   for i, (r, c) in enumerate(env.pos[0].tolist())]
+        if prof is not None and t > 0:
+            prof.enable()
         t0 = time.process_time()
         for i in range(inst.n_agents):
-            o = Observation.from_msg(read_multiarray(raw[i]), Expect(agent=i, n_agents=inst.n_agents))
-            bus.observation(bus.agents[i], o)
+            if sim_obs:
+                o = Observation.from_msg(read_multiarray(raw[i]), Expect(agent=i, n_agents=inst.n_agents))
+                bus.observation(bus.agents[i], o)
+            else:
+                bus.receive_tick(bus.agents[i], raw[i], topics[i])
         cpu.append(time.process_time() - t0)
+        if prof is not None:
+            prof.disable()
         env.step(np.array([[bus.agents[i].last_action for i in range(inst.n_agents)]]))
+    if prof is not None:
+        import pstats
+
+        st = pstats.Stats(prof)
+        st.sort_stats("tottime").print_stats(profile)
+        st.sort_stats("cumulative").print_stats(profile)
     xs = np.array(cpu[1:]) * 1000  # the first tick resets every agent's memory (encoded one by one)
-    return {"agents": inst.n_agents, "ticks": len(xs), "cpu_ms_per_tick": {
+    fallbacks = sum(v for a in bus.agents.values() for k, v in a.counters.items() if k.startswith("timeout"))
+    return {"agents": inst.n_agents, "ticks": len(xs), "perception": not sim_obs, "cpu_ms_per_tick": {
         "p50": round(float(np.median(xs)), 2), "mean": round(float(xs.mean()), 2),
-        "p99": round(float(np.percentile(xs, 99)), 2)}, "messages_per_tick": round(sent["n"] / steps, 1)}
+        "p99": round(float(np.percentile(xs, 99)), 2)}, "messages_per_tick": round(sent["n"] / steps, 1),
+        "fallbacks": fallbacks, "dropped": dict(bus.dropped)}
 
 
 def run_benchmark(args) -> int:
@@ -268,12 +323,14 @@ def run_benchmark(args) -> int:
         map_path = Path(args.map) if args.map else benchmarks_dir() / DEFAULT_MAP
         tmp = Path(tempfile.mkdtemp(prefix="pico-bench-ros-"))
         model, model_name = _model(args.model, tmp)
-        r = protocol_cpu(map_path, args.agents, args.steps, model, chosen)
+        r = protocol_cpu(map_path, args.agents, args.steps, model, chosen, args.sim_obs, args.profile)
         c = r["cpu_ms_per_tick"]
         print(f"pico bench ros --protocol: {r['agents']} agents in one process on {map_path.name}, model "
-              f"{model_name}, {r['ticks']} ticks, load average {os.getloadavg()[0]:.2f}\n"
+              f"{model_name}, {r['ticks']} ticks, " + ("the sim's observations" if args.sim_obs else "perception, sealed")
+              + f", CPU {cpu_model()}, load average {os.getloadavg()[0]:.2f}\n"
               f"  protocol CPU per tick: p50 {c['p50']} ms, mean {c['mean']} ms, p99 {c['p99']} ms; "
-              f"{r['messages_per_tick']} messages sent per tick (publishing not timed)")
+              f"{r['messages_per_tick']} messages sent per tick (publishing not timed); fallbacks {r['fallbacks']}, "
+              f"dropped {r['dropped'] or 0}")
         if args.json:
             Path(args.json).write_text(json.dumps({**r, "preset": preset, "overrides": overrides}, indent=1))
         return 0
@@ -289,7 +346,7 @@ def run_benchmark(args) -> int:
     model, model_name = _model(args.model, tmp)
     load0 = os.getloadavg()[0]
     print(f"pico bench ros: {args.agents} agents on {map_path.name}, {args.steps} ticks per layout, model "
-          f"{model_name}, {os.cpu_count()} CPUs, load average {load0:.2f}"
+          f"{model_name}, {os.cpu_count()} CPUs ({cpu_model()}), load average {load0:.2f}"
           + (", local coordination on (claims round)" if chosen.coordinate else ""))
     watch = _clock_watch()
     rows = []
@@ -314,6 +371,7 @@ def run_benchmark(args) -> int:
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps({"model": model_name, "map": str(map_path), "cpus": os.cpu_count(),
+                                               "cpu_model": cpu_model(),
                                                "load_average": load0, "preset": preset,
                                                "overrides": overrides, "layouts": rows}, indent=1))
         print(f"figures written to {args.json}")
