@@ -32,6 +32,7 @@ fleet holds the same key: it keeps out whoever does not have it, not a member th
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import hmac
 import os
@@ -107,12 +108,33 @@ def _data_bytes(data, dtype: str) -> bytes:
 
 
 def _canonical(topic: str, body: str, dims, offset: int, data: bytes) -> bytes:
-    axes = ";".join(f"{d.label}:{int(d.size)}:{int(d.stride)}" for d in dims)
+    return _canonical_axes(topic, body, _axes(tuple((d.label, int(d.size), int(d.stride)) for d in dims)), offset, data)
+
+
+@functools.lru_cache(maxsize=256)
+def _axes(dims: tuple) -> str:
+    """The canonical text of the payload's dims ((label, size, stride) each; one per message shape)."""
+    return ";".join(f"{label}:{int(size)}:{int(stride)}" for label, size, stride in dims)
+
+
+def _canonical_axes(topic: str, body: str, axes: str, offset: int, data: bytes) -> bytes:
     return b"\0".join((_TAG, topic.encode(), body.encode(), axes.encode(), str(int(offset)).encode(), data))
 
 
 def _mac(key: bytes, topic: str, body: str, dims, offset: int, data: bytes) -> str:
-    return hmac.new(key, _canonical(topic, body, dims, offset, data), hashlib.sha256).hexdigest()
+    return _hex_mac(key, _canonical(topic, body, dims, offset, data))
+
+
+@functools.lru_cache(maxsize=8)
+def _keyed(key: bytes):
+    """HMAC-SHA256 with `key` and nothing hashed yet: copied per message (the key's pads once)."""
+    return hmac.new(key, digestmod=hashlib.sha256)
+
+
+def _hex_mac(key: bytes, canonical: bytes) -> str:
+    h = _keyed(key).copy()
+    h.update(canonical)
+    return h.hexdigest()
 
 
 def _dtype(msg) -> str:
@@ -139,13 +161,11 @@ class Signer:
 
     def seal_bytes(self, raw: bytes, topic: str, dtype: str = "<f4") -> bytes:
         """A serialized MultiArray (pico_msgs_py.cdr; dtype "u1" for a UInt8MultiArray), sealed."""
-        m = cdr.read_multiarray(raw, dtype)
-        dims = m.layout.dim
-        body = f"{dims[0].label} from={self.sender} seq={self.next_seq(topic)}"
-        data = m.data.tobytes()
-        label = body + " mac=" + _mac(self.key, topic, body, dims[1:], m.layout.data_offset, data)
-        lay = cdr.layout(label, tuple((d.label, d.size) for d in dims[1:]), m.layout.data_offset)
-        return (cdr.uint8_multiarray if dtype == "u1" else cdr.float32_multiarray)(lay, data)
+        # (read once as parts: the layout after dim[0]'s label and the payload are kept as they are)
+        m = cdr.read_parts(raw, dtype)
+        body = f"{m.label} from={self.sender} seq={self.next_seq(topic)}"
+        canonical = _canonical_axes(topic, body, _axes(m.dims), m.offset, m.data)
+        return m.relabel(body + " mac=" + _hex_mac(self.key, canonical))
 
     def seal_msg(self, msg, topic: str):
         """A rosidl MultiArray (changed in place, and returned) sealed."""

@@ -13,11 +13,13 @@ from __future__ import annotations
 import functools
 import struct
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 HEADER = b"\x00\x01\x00\x00"  # CDR little endian, no options
 _U32 = struct.Struct("<I")
+_II = struct.Struct("<II")
 
 
 def _string(s: str) -> bytes:
@@ -90,6 +92,43 @@ class MultiArray:
 def read_multiarray(raw: bytes, dtype: str = "<f4") -> MultiArray:
     """Parse a serialized Float32MultiArray (dtype "<f4") or UInt8MultiArray ("u1"); raises
     CDRError on anything malformed (truncated, a bad string, trailing bytes)."""
+    dims, offset, at, count, _ = _parse(raw, dtype)
+    try:
+        data = np.frombuffer(raw, dtype=dtype, count=count, offset=at)
+    except (ValueError, TypeError) as e:
+        raise CDRError(str(e)) from None
+    return MultiArray(Layout(tuple(Dim(*d) for d in dims), offset), data)
+
+
+class Parts(NamedTuple):
+    """What sealing needs of a serialized MultiArray, without building one (pico_msgs_py.auth):
+    dim[0]'s label, the other dims as (label, size, stride), data_offset, the payload's bytes, and
+    `after`: the bytes that follow dim[0]'s label up to the payload's end (the rest of the layout,
+    the count and the payload), which a relabelled message keeps as they are."""
+
+    label: str
+    dims: tuple
+    offset: int
+    data: bytes
+    after: bytes
+
+    def relabel(self, label: str) -> bytes:
+        """The same message with dim[0]'s label replaced (serialized as read_multiarray reads it)."""
+        return HEADER + _U32.pack(len(self.dims) + 1) + _string(label) + self.after
+
+
+def read_parts(raw: bytes, dtype: str = "<f4") -> Parts:
+    """read_multiarray's checks, returning Parts (CDRError on anything malformed; no dims: one)."""
+    dims, offset, at, count, label_end = _parse(raw, dtype)
+    if not dims:
+        raise CDRError("no dims")
+    end = at + count * np.dtype(dtype).itemsize
+    return Parts(dims[0][0], tuple(dims[1:]), offset, bytes(raw[at:end]), bytes(raw[label_end:end]))
+
+
+def _parse(raw: bytes, dtype: str) -> tuple[list, int, int, int, int]:
+    """(dims as (label, size, stride), data_offset, where the payload starts, its count, where
+    dim[0]'s label string (with its padding) ends); CDRError on anything malformed."""
     try:
         if raw[:4] != HEADER:
             raise CDRError("not little-endian plain CDR")
@@ -98,7 +137,7 @@ def read_multiarray(raw: bytes, dtype: str = "<f4") -> MultiArray:
         at += 4
         if n_dims > 16:
             raise CDRError(f"{n_dims} dims")
-        dims = []
+        dims, label_end = [], at
         for _ in range(n_dims):
             (n,) = _U32.unpack_from(raw, at)
             at += 4
@@ -106,19 +145,19 @@ def read_multiarray(raw: bytes, dtype: str = "<f4") -> MultiArray:
                 raise CDRError("bad dim label")
             label = raw[at:at + n - 1].decode()
             at += n + (-(at + n - base) % 4)
-            size, stride = struct.unpack_from("<II", raw, at)
+            if not dims:
+                label_end = at
+            size, stride = _II.unpack_from(raw, at)
             at += 8
-            dims.append(Dim(label, size, stride))
-        offset, count = struct.unpack_from("<II", raw, at)
+            dims.append((label, size, stride))
+        offset, count = _II.unpack_from(raw, at)
         at += 8
-        item = np.dtype(dtype).itemsize
-        end = at + count * item
+        end = at + count * np.dtype(dtype).itemsize
         # Between processes the payload arrives padded with zeros to a multiple of 4 bytes (a
         # UInt8MultiArray's 1-byte action gets 3): that padding, and nothing else, may follow.
         pad = raw[end:]
         if len(raw) < end or len(pad) > 3 or len(raw) % 4 and pad or pad.strip(b"\x00"):
             raise CDRError(f"{len(raw) - at} payload bytes for {count} values")
-        data = np.frombuffer(raw, dtype=dtype, count=count, offset=at)
     except (struct.error, UnicodeDecodeError, IndexError, TypeError) as e:
         raise CDRError(str(e)) from None
-    return MultiArray(Layout(tuple(dims), offset), data)
+    return dims, offset, at, count, label_end
