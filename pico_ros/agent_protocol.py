@@ -279,6 +279,9 @@ class AgentCore:
         else:
             self.waiting = set(range(self.bus.n)) - {self.id}
         self.waiting -= set(self.buf.states)
+        if not self.known:  # the states of this tick that came before this agent's episode began
+            for st in self.buf.states.values():  # (later ones reach heard_state as they are stored)
+                self.heard_state(st)
         self.advance()
 
     def heard_state(self, st) -> None:
@@ -309,8 +312,6 @@ class AgentCore:
             self.counters["no_map_obs"] += 1
             self.phase = IDLE
             return
-        for st in buf.states.values():  # (those that came before this episode began here)
-            self.heard_state(st)
         r = self.cfg.fov // 2
         near = []
         for j, (cell, goal, t) in sorted(self.known.items()):

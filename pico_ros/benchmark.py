@@ -230,6 +230,7 @@ def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, chosen=N
     sim.settings.Settings (None: the paper's); with coordinate the claims are delivered locally too.
     profile: print the `profile` top functions (own time) of a cProfile of the timed part."""
     import dataclasses
+    import hashlib
     import secrets
 
     import torch
@@ -274,6 +275,7 @@ def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, chosen=N
 
         prof = cProfile.Profile()
     cpu = []
+    digest = hashlib.sha256()  # of every tick's actions: a change of speed must not change them
     for t in range(steps):
         if sim_obs:
             obs, gv = env.observe()
@@ -294,7 +296,9 @@ def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, chosen=N
         cpu.append(time.process_time() - t0)
         if prof is not None:
             prof.disable()
-        env.step(np.array([[bus.agents[i].last_action for i in range(inst.n_agents)]]))
+        acts = [bus.agents[i].last_action for i in range(inst.n_agents)]
+        digest.update(repr(acts).encode())
+        env.step(np.array([acts]))
     if prof is not None:
         import pstats
 
@@ -306,7 +310,7 @@ def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, chosen=N
     return {"agents": inst.n_agents, "ticks": len(xs), "perception": not sim_obs, "cpu_ms_per_tick": {
         "p50": round(float(np.median(xs)), 2), "mean": round(float(xs.mean()), 2),
         "p99": round(float(np.percentile(xs, 99)), 2)}, "messages_per_tick": round(sent["n"] / steps, 1),
-        "fallbacks": fallbacks, "dropped": dict(bus.dropped)}
+        "fallbacks": fallbacks, "dropped": dict(bus.dropped), "actions_sha256": digest.hexdigest()[:16]}
 
 
 def run_benchmark(args) -> int:
@@ -330,7 +334,7 @@ def run_benchmark(args) -> int:
               + f", CPU {cpu_model()}, load average {os.getloadavg()[0]:.2f}\n"
               f"  protocol CPU per tick: p50 {c['p50']} ms, mean {c['mean']} ms, p99 {c['p99']} ms; "
               f"{r['messages_per_tick']} messages sent per tick (publishing not timed); fallbacks {r['fallbacks']}, "
-              f"dropped {r['dropped'] or 0}")
+              f"dropped {r['dropped'] or 0}; actions sha256 {r['actions_sha256']}")
         if args.json:
             Path(args.json).write_text(json.dumps({**r, "preset": preset, "overrides": overrides}, indent=1))
         return 0
