@@ -125,6 +125,23 @@ class AgentHost:
         self.executor.shutdown()
 
 
+PROFILE_ENV = "PICO_PROFILE_DIR"  # set: the process's loop runs under cProfile, stats written there at exit
+
+
+def _spin_profiled(host: AgentHost) -> None:
+    """host.spin() under cProfile (`pico bench ros --profile N` sets PICO_PROFILE_DIR for the
+    children), timed in CPU time (the process's, all threads): the stats go to $PICO_PROFILE_DIR/agent_host_<pid>.prof."""
+    import cProfile
+
+    prof = cProfile.Profile(time.process_time)  # CPU time: steadier than wall time on a busy machine
+    try:
+        prof.runcall(host.spin)
+    finally:
+        out = os.path.join(os.environ[PROFILE_ENV], f"agent_host_{os.getpid()}.prof")
+        os.makedirs(os.path.dirname(out), exist_ok=True)
+        prof.dump_stats(out)
+
+
 def main(argv: list[str] | None = None, single: bool = False) -> int:
     """Console entry `pico-agent-host --ros-args -p ids:=[...] ...` (single: `pico-agent`)."""
     import rclpy
@@ -150,7 +167,7 @@ def main(argv: list[str] | None = None, single: bool = False) -> int:
             print(f"{prog}: {e}", file=sys.stderr)
             return 2
         host.stop_requested = bool(stopped)
-        host.spin()
+        _spin_profiled(host) if os.environ.get(PROFILE_ENV) else host.spin()
         return 0
     finally:
         if host is not None:

@@ -274,8 +274,9 @@ class AgentCore:
         self.buf = self.bus.buffer(tp.tick)
         reach = self.cfg.fov // 2 + 1
         if self.known:
+            r0, c0 = self.pos  # (chained comparisons: this runs for every pair of agents each tick)
             self.waiting = {j for j, (cell, _, t) in self.known.items() if t == tp.tick - 1
-                            and max(abs(cell[0] - self.pos[0]), abs(cell[1] - self.pos[1])) <= reach}
+                            and -reach <= cell[0] - r0 <= reach and -reach <= cell[1] - c0 <= reach}
         else:
             self.waiting = set(range(self.bus.n)) - {self.id}
         self.waiting -= set(self.buf.states)
@@ -314,8 +315,9 @@ class AgentCore:
             return
         r = self.cfg.fov // 2
         near = []
+        r0, c0 = self.pos
         for j, (cell, goal, t) in sorted(self.known.items()):
-            if max(abs(cell[0] - self.pos[0]), abs(cell[1] - self.pos[1])) <= r:
+            if -r <= cell[0] - r0 <= r and -r <= cell[1] - c0 <= r:
                 if t != tick:
                     self.counters["stale_state"] += 1  # not heard this tick: shown where it was last
                 near.append((cell, goal))

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-PHASES = ("tick", "encode", "beacon", "role", "cast", "decide")
+PHASES = ("tick", "state", "encode", "beacon", "role", "cast", "decide")
 DEFAULT_MAP = "20x20/64agents_density0.1/id00.map"
 TARGET_TICKS_PER_S, TARGET_P99_MS = 10.0, 50.0
 
@@ -50,8 +50,8 @@ def add_arguments(p):
                         "perception, encode, CBRP, messages built, sealed and serialized, act; publishing "
                         "is a no-op)")
     p.add_argument("--profile", type=int, default=0, metavar="N",
-                   help="with --protocol: print the N top functions (own time, then cumulative) of a cProfile of "
-                        "the timed ticks")
+                   help="print the N top functions (own time, then cumulative) of a cProfile of the timed ticks "
+                        "(--protocol), or of the one-agent-process layout's agent process (the whole run)")
     p.add_argument("--sim-obs", action="store_true",
                    help="with --protocol: the agents get the sim's observations (the debug topic) instead of "
                         "perceiving from the states (the default)")
@@ -150,8 +150,9 @@ def _clock_watch():
 
 
 def run_layout(procs: int, per_proc: int, map_path: Path, n_agents: int, steps: int, model: str, tmp: Path,
-               watch, chosen=None, preset: str = "paper") -> dict:
-    """One layout's run; chosen: the agents' sim.settings.Settings (None: the preset's)."""
+               watch, chosen=None, preset: str = "paper", profile_dir: Path | None = None) -> dict:
+    """One layout's run; chosen: the agents' sim.settings.Settings (None: the preset's);
+    profile_dir: the agent processes run under cProfile, their stats written there."""
     from pico_ros.commands.run import Job, run_job, split_ids
     from pico_ros.env import child_env
     from sim import settings
@@ -171,7 +172,12 @@ def run_layout(procs: int, per_proc: int, map_path: Path, n_agents: int, steps: 
         if seen["first"] is not None and not sampler.started:
             sampler.mark()
 
-    res = run_job(job, child_env(), say=lambda *a: None, on_poll=on_poll)
+    env = child_env()
+    if profile_dir:
+        from pico_ros.agent_host import PROFILE_ENV
+
+        env[PROFILE_ENV] = str(profile_dir)
+    res = run_job(job, env, say=lambda *a: None, on_poll=on_poll)
     if res.sim_out is None or not res.sim_out["episodes"]:
         raise RuntimeError(f"layout {procs}x{per_proc}: the run produced no episode (logs in {job.log_dir})")
     rec = res.sim_out["episodes"][0]
@@ -273,7 +279,7 @@ def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, chosen=N
     if profile:
         import cProfile
 
-        prof = cProfile.Profile()
+        prof = cProfile.Profile(time.process_time)  # CPU time, as the figures
     cpu = []
     digest = hashlib.sha256()  # of every tick's actions: a change of speed must not change them
     for t in range(steps):
@@ -356,8 +362,9 @@ def run_benchmark(args) -> int:
     rows = []
     try:
         for procs, per in layouts:
+            prof_dir = tmp / f"profile_{procs}x{per}" if args.profile and procs == 1 else None
             rows.append(run_layout(procs, per, map_path, args.agents, args.steps, model, tmp, watch,
-                                   chosen, preset))
+                                   chosen, preset, prof_dir))
             print(f"  {rows[-1]['layout']}: {rows[-1]['ticks_per_s']} ticks/s", flush=True)
     finally:
         import rclpy
@@ -367,6 +374,13 @@ def run_benchmark(args) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
     print(format_rows(rows))
+    for f in sorted(tmp.glob("profile_*/agent_host_*.prof")) if args.profile else []:
+        import pstats
+
+        print(f"cProfile of the agent process ({f}):")
+        st = pstats.Stats(str(f))
+        st.sort_stats("tottime").print_stats(args.profile)
+        st.sort_stats("cumulative").print_stats(args.profile)
     one = next((r for r in rows if r["procs"] == 1), None)
     if one:
         print(f"targets (1 process, {args.agents} agents): ticks/s {one['ticks_per_s']} (>= {TARGET_TICKS_PER_S}), "
