@@ -260,7 +260,8 @@ def elect_one(me: AgentState, my_priority: float, my_pos, beacons: Iterable[Beac
     lower_id = cfg.tie_break == "lower_id"
     for b in beacons:  # (the ROS agents call this for every agent, every tick: kept lean)
         j = int(b.agent_id)
-        if j == i or max(abs(int(b.position[0]) - r0), abs(int(b.position[1]) - c0)) > radius:
+        dr, dc = int(b.position[0]) - r0, int(b.position[1]) - c0
+        if j == i or not (-radius <= dr <= radius and -radius <= dc <= radius):
             continue
         pj = float(b.priority)
         if not math.isfinite(pj):

@@ -112,6 +112,7 @@ STATE = "state"  # perception: waiting for the neighbours' states (and the map a
 PHASES = ("state", "encode", "beacon", "role", "cast", "decide", "claim", "tick")  # latency report keys
 LATENCY_WINDOW = 512  # ticks of latencies kept per agent
 _ROLE_CODES = {name: code for code, name in ROLE_NAMES.items()}  # "head" -> cbrp.HEAD, ...
+_UNHEARD = (None, None, -1)  # AgentCore.known's entry of an agent not heard yet
 
 
 @dataclass
@@ -139,7 +140,7 @@ class TickBuffer:
         if got is None:
             r, c = cell
             got = self._seeing[cell] = [a for a in self.local
-                                        if abs(a.pos[0] - r) <= radius and abs(a.pos[1] - c) <= radius]
+                                        if -radius <= a.pos[0] - r <= radius and -radius <= a.pos[1] - c <= radius]
         return got
 
 
@@ -285,10 +286,11 @@ class AgentCore:
                 self.heard_state(st)
         self.advance()
 
-    def heard_state(self, st) -> None:
-        """A neighbour's State: its newest cell and goal of this episode."""
-        if st.agent != self.id and st.episode == self.episode and st.tick > self.known.get(st.agent, (0, 0, -1))[2]:
-            self.known[st.agent] = ((st.row, st.col), (st.goal_row, st.goal_col), st.tick)
+    def heard_state(self, st, entry: tuple | None = None) -> None:
+        """A neighbour's State: its newest cell and goal of this episode. entry: the State as
+        known's (cell, goal, tick), made once by the bus for all its agents."""
+        if st.agent != self.id and st.episode == self.episode and st.tick > self.known.get(st.agent, _UNHEARD)[2]:
+            self.known[st.agent] = entry or ((st.row, st.col), (st.goal_row, st.goal_col), st.tick)
 
     def _send_state(self) -> None:
         goal = self.goal if self.goal is not None else self.pos  # (late without a goal: its cell)
@@ -870,8 +872,9 @@ class PeerBus:
             if j in buf.states:
                 return "duplicate"
             buf.states[j] = msg
+            entry = ((msg.row, msg.col), (msg.goal_row, msg.goal_col), msg.tick)
             for a in self.agents.values():
-                a.heard_state(msg)  # where j is: whom to wait for next tick
+                a.heard_state(msg, entry)  # where j is: whom to wait for next tick
                 if a.phase == STATE and a.state_tick == msg.tick and j in a.waiting:
                     a.waiting.discard(j)  # an agent gathering this tick's states
                     self.dirty.add(a.id)
