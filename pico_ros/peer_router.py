@@ -54,7 +54,17 @@ class PeerRouter(PeerBus):
 
 
     def _publish(self, agent_id: int, kind: str, ros_msg) -> bool:
+        if kind != "cmd" and self.ready and self._only_us(agent_id, kind):
+            # PeerBus delivered it to our agents already, and nobody else subscribes (one process
+            # hosting all agents): sending it would only bring its echo back (~20 us of DDS and a
+            # callback per message, 200 a tick at 64 agents). A recorder, a tool or an agent
+            # process that subscribes later is matched, and gets the messages from then on.
+            return True
         return self.nodes[agent_id].publish(kind, ros_msg)
+
+    def _only_us(self, agent_id: int, kind: str) -> bool:
+        """The only subscription matched by this agent's publisher of `kind` is our own."""
+        return self.nodes[agent_id].pub[kind].get_subscription_count() <= 1
 
     def log(self, line: str) -> None:
         self.node.get_logger().warning(line)
