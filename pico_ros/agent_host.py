@@ -130,10 +130,10 @@ PROFILE_ENV = "PICO_PROFILE_DIR"  # set: the process's loop runs under cProfile,
 
 def _spin_profiled(host: AgentHost) -> None:
     """host.spin() under cProfile (`pico bench ros --profile N` sets PICO_PROFILE_DIR for the
-    children), timed in CPU time (the process's, all threads): the stats go to $PICO_PROFILE_DIR/agent_host_<pid>.prof."""
+    children): the stats go to $PICO_PROFILE_DIR/agent_host_<pid>.prof."""
     import cProfile
 
-    prof = cProfile.Profile(time.process_time)  # CPU time: steadier than wall time on a busy machine
+    prof = cProfile.Profile()  # (wall clock: a CPU-time timer made the profile 3x slower still)
     try:
         prof.runcall(host.spin)
     finally:

@@ -279,7 +279,7 @@ def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, chosen=N
     if profile:
         import cProfile
 
-        prof = cProfile.Profile(time.process_time)  # CPU time, as the figures
+        prof = cProfile.Profile()  # (wall clock, one thread: a CPU-time timer costs 3x more per call)
     cpu = []
     digest = hashlib.sha256()  # of every tick's actions: a change of speed must not change them
     for t in range(steps):
