@@ -309,7 +309,7 @@ class AgentCore:
 
     def _perceive(self) -> None:
         """Observe from the map, this agent's cell and goal and what the neighbours told it."""
-        tick, buf = self.state_tick, self.buf
+        tick = self.state_tick
         grid = self.bus.map_at(tick, self.episode_floor)
         if grid is None:  # no map yet, even after the deadline: nothing to observe, no command
             self.counters["no_map_obs"] += 1
