@@ -112,6 +112,7 @@ STATE = "state"  # perception: waiting for the neighbours' states (and the map a
 PHASES = ("state", "encode", "beacon", "role", "cast", "decide", "claim", "tick")  # latency report keys
 LATENCY_WINDOW = 512  # ticks of latencies kept per agent
 _ROLE_CODES = {name: code for code, name in ROLE_NAMES.items()}  # "head" -> cbrp.HEAD, ...
+_UNHEARD = (None, None, -1)  # AgentCore.known's entry of an agent not heard yet
 
 
 @dataclass
@@ -139,7 +140,7 @@ class TickBuffer:
         if got is None:
             r, c = cell
             got = self._seeing[cell] = [a for a in self.local
-                                        if abs(a.pos[0] - r) <= radius and abs(a.pos[1] - c) <= radius]
+                                        if -radius <= a.pos[0] - r <= radius and -radius <= a.pos[1] - c <= radius]
         return got
 
 
@@ -274,17 +275,22 @@ class AgentCore:
         self.buf = self.bus.buffer(tp.tick)
         reach = self.cfg.fov // 2 + 1
         if self.known:
+            r0, c0 = self.pos  # (chained comparisons: this runs for every pair of agents each tick)
             self.waiting = {j for j, (cell, _, t) in self.known.items() if t == tp.tick - 1
-                            and max(abs(cell[0] - self.pos[0]), abs(cell[1] - self.pos[1])) <= reach}
+                            and -reach <= cell[0] - r0 <= reach and -reach <= cell[1] - c0 <= reach}
         else:
             self.waiting = set(range(self.bus.n)) - {self.id}
         self.waiting -= set(self.buf.states)
+        if not self.known:  # the states of this tick that came before this agent's episode began
+            for st in self.buf.states.values():  # (later ones reach heard_state as they are stored)
+                self.heard_state(st)
         self.advance()
 
-    def heard_state(self, st) -> None:
-        """A neighbour's State: its newest cell and goal of this episode."""
-        if st.agent != self.id and st.episode == self.episode and st.tick > self.known.get(st.agent, (0, 0, -1))[2]:
-            self.known[st.agent] = ((st.row, st.col), (st.goal_row, st.goal_col), st.tick)
+    def heard_state(self, st, entry: tuple | None = None) -> None:
+        """A neighbour's State: its newest cell and goal of this episode. entry: the State as
+        known's (cell, goal, tick), made once by the bus for all its agents."""
+        if st.agent != self.id and st.episode == self.episode and st.tick > self.known.get(st.agent, _UNHEARD)[2]:
+            self.known[st.agent] = entry or ((st.row, st.col), (st.goal_row, st.goal_col), st.tick)
 
     def _send_state(self) -> None:
         goal = self.goal if self.goal is not None else self.pos  # (late without a goal: its cell)
@@ -303,18 +309,17 @@ class AgentCore:
 
     def _perceive(self) -> None:
         """Observe from the map, this agent's cell and goal and what the neighbours told it."""
-        tick, buf = self.state_tick, self.buf
+        tick = self.state_tick
         grid = self.bus.map_at(tick, self.episode_floor)
         if grid is None:  # no map yet, even after the deadline: nothing to observe, no command
             self.counters["no_map_obs"] += 1
             self.phase = IDLE
             return
-        for st in buf.states.values():  # (those that came before this episode began here)
-            self.heard_state(st)
         r = self.cfg.fov // 2
         near = []
+        r0, c0 = self.pos
         for j, (cell, goal, t) in sorted(self.known.items()):
-            if max(abs(cell[0] - self.pos[0]), abs(cell[1] - self.pos[1])) <= r:
+            if -r <= cell[0] - r0 <= r and -r <= cell[1] - c0 <= r:
                 if t != tick:
                     self.counters["stale_state"] += 1  # not heard this tick: shown where it was last
                 near.append((cell, goal))
@@ -867,8 +872,9 @@ class PeerBus:
             if j in buf.states:
                 return "duplicate"
             buf.states[j] = msg
+            entry = ((msg.row, msg.col), (msg.goal_row, msg.goal_col), msg.tick)
             for a in self.agents.values():
-                a.heard_state(msg)  # where j is: whom to wait for next tick
+                a.heard_state(msg, entry)  # where j is: whom to wait for next tick
                 if a.phase == STATE and a.state_tick == msg.tick and j in a.waiting:
                     a.waiting.discard(j)  # an agent gathering this tick's states
                     self.dirty.add(a.id)
