@@ -155,7 +155,7 @@ def verdict(full: dict, base: dict) -> str:
     shared = sorted(set(full) & set(base))
     gain = sum(full[k]["SR"] - base[k]["SR"] for k in shared)
     parts = [f"full - no_network: {gain:+.0f} summed SR over {len(shared)} cells (target >= +{TARGET_SUM})"]
-    dense = [(k, full[k]["SR"] - base[k]["SR"]) for k in shared if (k[1], k[2]) in DENSE_CELLS and not k[3]]
+    dense = [(k, full[k]["SR"] - base[k]["SR"]) for k in shared if k[0] == 20 and (k[1], k[2]) in DENSE_CELLS and not k[3]]  # the 20x20 family's
     if dense:
         parts.append("dense cells " + ", ".join(f"{k[1]}/{k[2]:g} {d:+.0f}" for k, d in dense)
                      + f" (target >= +{TARGET_CELL} each)")
