@@ -58,14 +58,13 @@ from dataclasses import dataclass
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
-from std_msgs.msg import Float32MultiArray
 
-from . import cdr
 from .agent import Command
-from .base import ANY, Expect, Schema, check_cell, check_int, check_sender, layout, read_layout
-from .envelope import format_label, parse_label, to_int
+from .base import ANY, Expect, Schema, check_cell, check_int, check_sender, read_layout
+from .envelope import parse_label, to_int
 from .errors import MalformedError, NonFiniteError, RangeError
 from .grid import FRAME, GridFrame
+from .state import LabelOnly
 from .names import cmd_topic, exec_topic, pose_topic  # noqa: F401  (the contract's topics)
 
 IDLE, MOVING, STALLED, FAULT = "idle", "moving", "stalled", "fault"
@@ -88,7 +87,7 @@ def _neighbours(a: tuple[int, int], b: tuple[int, int]) -> bool:
 
 
 @dataclass(frozen=True, eq=False)
-class ExecState(Schema):
+class ExecState(LabelOnly):
     """Bridge -> agent <id> (and tools): what the AGV is doing, on /agv_<id>/exec."""
 
     NAME, VERSION = "pico.exec", 1
@@ -151,15 +150,6 @@ class ExecState(Schema):
         check_cell(self.NAME, "cell", self.row, self.col, expect)
         check_cell(self.NAME, "dest", self.dest_row, self.dest_col, expect)
         return self
-
-    def _label(self) -> str:
-        return format_label(self.NAME, self.VERSION, {k: getattr(self, k) for k in self.KEYS})
-
-    def to_msg(self) -> Float32MultiArray:
-        return Float32MultiArray(layout=layout(self._label(), (("none", 0),)), data=[])
-
-    def to_bytes(self) -> bytes:
-        return cdr.float32_multiarray(cdr.layout(self._label(), (("none", 0),)), b"")
 
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "ExecState":

@@ -24,8 +24,9 @@ from .base import ANY, Expect, Schema, check_cell, check_int, check_sender, chec
 from .envelope import format_label, parse_label, to_int
 
 
-class _LabelOnly(Schema):
-    """A message that is all envelope: integer fields in the label, no payload."""
+class LabelOnly(Schema):
+    """A message that is all envelope: its fields in the label, no payload (integers unless a
+    subclass checks and parses others, as pico_msgs_py.bridge.ExecState does)."""
 
     KEYS: tuple[str, ...] = ()
     AXES = ("none",)
@@ -57,7 +58,7 @@ class _LabelOnly(Schema):
 
 
 @dataclass(frozen=True, eq=False)
-class TickPose(_LabelOnly):
+class TickPose(LabelOnly):
     """Sim -> agent: tick `tick` of episode `episode` has begun, the AGV stands on (row, col)."""
 
     NAME, VERSION = "pico.tick", 1
@@ -84,7 +85,7 @@ class TickPose(_LabelOnly):
 
 
 @dataclass(frozen=True, eq=False)
-class State(_LabelOnly):
+class State(LabelOnly):
     """Agent -> agents: its cell and goal at a tick (what the others' observations show of it)."""
 
     NAME, VERSION = "pico.state", 1
