@@ -8,8 +8,8 @@ multi-host fleet with `PICO_ROS_FLEET=1`, traffic stays on loopback
 
 The project's virtual environment applies the same defaults to *every* Python process it starts,
 whether or not it imports PICO (a plain rclpy script, a tool): `make` writes SITE_HOOK into its
-site-packages (install_site_hook), a .pth line that imports pico_ros, whose import applies
-them. PICO_ROS_FLEET=1 switches all of it off.
+site-packages (install_site_hook), a .pth line whose module imports pico_ros, whose import applies
+them (and, should that import fail, applies them from this file). PICO_ROS_FLEET=1 switches all of it off.
 
 The domain: an explicit `domain_id`, else `ROS_DOMAIN_ID` already in the environment (so a parent
 such as `pico run` or the test harness puts its children in one domain), else one derived from
@@ -81,12 +81,15 @@ def ros_env(domain_id: int | None = None, environ: dict | None = None) -> dict[s
 
 
 def apply_ros_env(domain_id: int | None = None) -> dict[str, str]:
-    """Set `ros_env(domain_id)` in os.environ (call before rclpy.init); returns what was set."""
-    values = ros_env(domain_id)
-    os.environ.update(values)
+    """Set `ros_env(domain_id)` in os.environ (call before rclpy.init); returns what was set.
+    Fails closed: a local process gets the loopback range even when its domain id is bad (the
+    RosEnvError still comes), so no caller that reports the error later can start on the subnet."""
     if not fleet_mode():
+        os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_STATIC_PEERS="")
         for k in DROPPED_LOCAL:
             os.environ.pop(k, None)
+    values = ros_env(domain_id)
+    os.environ.update(values)
     return values
 
 
@@ -109,13 +112,34 @@ def init_ros(args=None, context=None, domain_id: int | None = None, **kwargs):
 
 
 SITE_HOOK = "pico_ros_local.pth"  # processed at interpreter start-up, after the editable install's finder
+HOOK_MODULE = "pico_ros_local_hook"  # what the .pth line imports, beside it
+
+# The hook fails closed: if `import pico_ros` fails (a checkout mid-edit or mid-merge on PYTHONPATH,
+# the editable install being replaced), it loads this file directly and applies the same defaults.
+_HOOK_SOURCE = '''"""Written by pico_ros.env.install_site_hook: keep ROS discovery on this host in every process."""
+try:
+    import pico_ros  # its import applies pico_ros.env's local defaults
+except Exception:
+    import importlib.util as _util
+
+    _spec = _util.spec_from_file_location("_pico_ros_env", {env_file!r})
+    _env = _util.module_from_spec(_spec)
+    _spec.loader.exec_module(_env)
+    try:
+        _env.apply_ros_env()
+    except _env.RosEnvError:  # the range is set already; rclpy reports the bad domain itself
+        pass
+'''
 
 
 def install_site_hook(site_dir: str | None = None) -> str:
-    """Write SITE_HOOK into `site_dir` (default: this interpreter's site-packages); returns its path."""
+    """Write SITE_HOOK (and HOOK_MODULE, which it imports) into `site_dir` (default: this
+    interpreter's site-packages); returns the .pth's path."""
     import sysconfig
     from pathlib import Path
 
-    path = Path(site_dir or sysconfig.get_paths()["purelib"]) / SITE_HOOK
-    path.write_text("# PICO-ROS: keep ROS discovery on this host in every process (pico_ros.env)\nimport pico_ros\n")
+    site = Path(site_dir or sysconfig.get_paths()["purelib"])
+    (site / f"{HOOK_MODULE}.py").write_text(_HOOK_SOURCE.format(env_file=str(Path(__file__).resolve())))
+    path = site / SITE_HOOK
+    path.write_text(f"# PICO-ROS: keep ROS discovery on this host in every process (pico_ros.env)\nimport {HOOK_MODULE}\n")
     return str(path)

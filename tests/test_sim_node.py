@@ -427,6 +427,39 @@ def test_init_ros_applies_the_local_defaults(monkeypatch):
     assert seen["kw"]["args"] == ["a"]
 
 
+def test_a_bad_domain_id_still_leaves_a_local_process_on_loopback(monkeypatch):
+    """apply_ros_env fails closed: the RosEnvError comes, but the range is LOCALHOST already."""
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
+    monkeypatch.setenv("ROS_DOMAIN_ID", "not-a-number")
+    monkeypatch.setenv("ROS_STATIC_PEERS", "10.0.0.9")
+    monkeypatch.setenv("ROS_DISCOVERY_SERVER", "10.0.0.9:11811")
+    with pytest.raises(ros_env_mod.RosEnvError):
+        ros_env_mod.apply_ros_env()
+    assert os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" and os.environ["ROS_STATIC_PEERS"] == ""
+    assert "ROS_DISCOVERY_SERVER" not in os.environ
+
+
+def test_the_venv_hook_keeps_a_process_local_when_pico_ros_cannot_be_imported(tmp_path):
+    """A broken pico_ros first on the path (a checkout mid-merge): the hook applies the defaults
+    from pico_ros/env.py itself instead of letting the process start on the subnet."""
+    import subprocess
+    import sys
+    import sysconfig
+    from pathlib import Path
+
+    site = Path(sysconfig.get_paths()["purelib"])
+    if not (site / ros_env_mod.SITE_HOOK).is_file() or not (site / f"{ros_env_mod.HOOK_MODULE}.py").is_file():
+        pytest.skip("the site hook is not installed (make writes it into the project's venv)")
+    (tmp_path / "pico_ros").mkdir()
+    (tmp_path / "pico_ros" / "__init__.py").write_text("raise ImportError('a broken checkout')\n")
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("ROS_", "PICO_ROS"))}
+    env |= {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "PYTHONPATH": str(tmp_path)}
+    code = "import os; print(os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE'), os.environ.get('ROS_DOMAIN_ID'))"
+    rng, domain = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                                 timeout=60).stdout.split()
+    assert rng == "LOCALHOST" and 1 <= int(domain) <= 101
+
+
 @pytest.mark.parametrize("fleet", [False, True])
 def test_importing_pico_ros_applies_the_local_defaults(fleet):
     """A process that imports PICO's ROS package and then initialises rclpy itself (a tool, a
