@@ -141,15 +141,12 @@ def run_lifelong(args, opts: dict, preset: str, overrides: dict) -> int:
     if args.steps < 1:
         print(f"pico eval: --steps must be >= 1, got {args.steps}", file=sys.stderr)
         return 1
-    try:
-        results = [{**run_lifelong_cells(name, opts, steps=args.steps, seed=args.seed, rules=args.rules,
-                                         lorr=args.lorr, map_path=args.lifelong_map, scen=args.scen,
-                                         agents=args.agents, assigner=args.assigner, reveal=args.reveal,
-                                         progress=not args.quiet), "preset": preset, "overrides": overrides}
-                   for name in args.planner]
-    except (FileNotFoundError, ValueError) as e:
-        print(f"pico eval: {e}", file=sys.stderr)
-        return 1
+    # (called inside run's try: a bad file or setting is reported there, as one line)
+    results = [{**run_lifelong_cells(name, opts, steps=args.steps, seed=args.seed, rules=args.rules,
+                                     lorr=args.lorr, map_path=args.lifelong_map, scen=args.scen,
+                                     agents=args.agents, assigner=args.assigner, reveal=args.reveal,
+                                     progress=not args.quiet), "preset": preset, "overrides": overrides}
+               for name in args.planner]
     print(format_lifelong_table(results))
     _write_json(args, results)
     return 0
