@@ -7,7 +7,11 @@ every message was counted: for every receiving process and topic,
 
     accepted = what the senders sent     (nothing real is lost or dropped)
     own      = what that process sent    (its messages on shared topics come back)
-    dropped  = what the rogue sent, by reason, exactly
+    dropped  = what the rogue sent, by reason (none over; TRANSIT_LOSS: a process stalled on a
+               loaded machine may never hear a few rogue messages, which its queue overwrote)
+
+The rogue is paced to the receivers' queues and holds while one of them lags (pico_ros.rogue), so
+on a quiet machine the accounting is exact; `pico bench fuzz` says whether it was.
 """
 from __future__ import annotations
 
@@ -90,8 +94,9 @@ def _legit_sent(topic_counts: dict) -> Counter:
     return out
 
 
-def check_counts(results: dict, rogue_report: dict) -> list[str]:
-    """The accounting above, per process and topic; the mismatches (none when it is exact)."""
+def check_counts(results: dict, rogue_report: dict, loss: float | None = None) -> list[str]:
+    """The accounting above, per process and topic; the mismatches (none when every count agrees;
+    loss 0: exactly, default TRANSIT_LOSS)."""
     procs = results["ros"]["topics"]
     sent = _legit_sent(procs)
     rogue = rogue_report["sent"]
@@ -103,12 +108,30 @@ def check_counts(results: dict, rogue_report: dict) -> list[str]:
             if topic == MAP or topic.endswith("/goal"):
                 want["accepted"] = c["accepted"]  # latched: what the sim published, as many times as it reached us
             got = {"accepted": c["accepted"], "own": c["own"], "dropped": c["dropped"]}
-            if got != want:
+            if not counts_agree(got, want, TRANSIT_LOSS if loss is None else loss):
                 bad.append(f"{proc} {topic}: got {got}, want {want}")
         for topic in rogue:  # every topic the rogue sent on reached this process if it subscribes to it
             if topic not in counts.get("received", {}) and _subscribes(proc, topic, counts):
                 bad.append(f"{proc} {topic}: nothing counted, the rogue sent {rogue[topic]}")
     return bad
+
+
+# Rogue messages a receiver may never hear, per (process, topic): a reliable keep-last queue still
+# overwrites what a process stalled for a second on a loaded machine has not read (a CI run heard
+# 68 of 69 on two tick topics). A fraction, so that a reason a node fails to count still shows.
+TRANSIT_LOSS = 0.02
+
+
+def counts_agree(got: dict, want: dict, loss: float = TRANSIT_LOSS) -> bool:
+    """Legitimate messages exactly; every drop reason at most what the rogue sent, and all of
+    them together short by at most TRANSIT_LOSS of its messages (at least 1 allowed)."""
+    if (got["accepted"], got["own"]) != (want["accepted"], want["own"]):
+        return False
+    g, w = got["dropped"], want["dropped"]
+    if set(g) - set(w) or any(g[k] > w[k] for k in g):
+        return False
+    short = sum(w.values()) - sum(g.values())
+    return short <= (max(1, int(loss * sum(w.values()))) if loss else 0)
 
 
 def _subscribes(proc: str, topic: str, counts: dict) -> bool:
@@ -196,9 +219,10 @@ def run_benchmark(args) -> int:
         same &= got == want and rec.get("complete", False) and rec["paths"] == want_paths
         print(f"episode {rec['episode']}: {got} (clean run {want}), complete {rec.get('complete')}, "
               f"missing commands {rec['ros']['missing_commands']}")
-    bad = check_counts(res, rogue)
-    print(f"accounting: {'exact' if not bad else f'{len(bad)} mismatches'} over "
+    bad, inexact = check_counts(res, rogue), check_counts(res, rogue, loss=0)
+    verdict = "exact" if not inexact else f"{len(inexact) - len(bad)} within transit loss, {len(bad)} mismatches"
+    print(f"accounting: {verdict} over "
           f"{sum(len(c.get('received', {})) for c in res['ros']['topics'].values())} (process, topic) pairs")
-    for line in bad[:20]:
+    for line in inexact[:20]:
         print("  " + line)
     return 0 if (out["rc"] == 0 and same and not bad) else 1

@@ -20,9 +20,12 @@ receiver may use, each counted under the drop reason every receiver must give it
 
 What it does not send: a well-formed map or goal of the current episode (those standard types
 carry no seal, see README "Authentication"). A message is sent only while every receiver of its
-topic is matched, and paced below what the receivers' queues hold (PACE_S: a reader keeps the
-last 10 of a per-agent topic, 128 of a shared one, 8 of a latched one), so none is lost on the way
-and a test can compare counts exactly: for every receiver and topic, received = the senders' sent + the rogue's.
+topic is matched, paced below what the receivers' queues hold (PACE_S: a reader keeps the
+last 10 of a per-agent topic, 128 of a shared one, 8 of a latched one), and held while one of its
+receivers lags (HOLD_S: an agent that has not answered its tick, or a sim that has every answer
+and has not ticked: a process stalled on a busy machine would otherwise see its queue overflow
+and lose the oldest messages), so none is lost on the way and a test can compare counts exactly:
+for every receiver and topic, received = the senders' sent + the rogue's.
 It stops once the sim reports its last episode done, or after `budget` messages.
 """
 from __future__ import annotations
@@ -47,6 +50,9 @@ SETTLE_S = 1.0  # a topic's receivers are matched this long before the first mes
 # (latched: fast enough that every map and goal attack goes out even when a quiet machine runs the
 # whole fuzz run in a few seconds; a CI run at 0.4 s sent only 4 of the 6 map attacks)
 PACE_S = {"shared": 0.01, "agent": 0.1, "latched": 0.1}
+# a receiver that owes an answer this long is lagging: nothing more goes to it until it answers
+# (a CI run lost one message on each of two agents' tick topics: a process stalled for over 1 s)
+HOLD_S = 0.2
 GARBAGE = b"\x00\x01\x00\x00\xff\xff\xff\xff" + bytes(range(40))  # 2**32-1 dims: no MultiArray
 
 
@@ -94,9 +100,12 @@ class Rogue:
         self.last_sent: dict[str, float] = {}
         self.sent: dict[str, Counter] = {}
         self.kinds: Counter = Counter()
+        self.held = 0  # sends put off because a receiver lagged
         self.turn: dict[str, int] = {}
         self.matched_since: dict[str, float] = {}
         self.procs = procs
+        self.ticked: dict[int, float] = {}    # agent -> when we last heard the sim tick it
+        self.answered: dict[int, float] = {}  # agent -> when we last heard its command
 
     # --- listening -----------------------------------------------------------------------------
 
@@ -104,6 +113,7 @@ class Rogue:
         if raw in self.mine:
             return
         self.latest[topic] = raw
+        self._note_progress(topic)
         box = self.replayable[topic]
         box.append(raw)
         del box[:-8]
@@ -113,6 +123,29 @@ class Rogue:
                 self.tick = max(self.tick, int(label.split(" tick=")[1].split(" ")[0]))
             except (cdr.CDRError, IndexError, ValueError):
                 pass
+
+    def _note_progress(self, topic: str) -> None:
+        if topic.startswith("/agv_"):
+            i = int(topic.split("/")[1][4:])
+            (self.ticked if topic.endswith("/tick") else self.answered)[i] = time.monotonic()
+
+    def _lagging(self, name: str, now: float) -> bool:
+        """Whether a receiver of topic `name` owes an answer for longer than HOLD_S."""
+        def agent_lags(i):
+            return self.ticked.get(i, 0.0) > self.answered.get(i, 0.0) and now - self.ticked[i] > HOLD_S
+
+        def sim_lags():
+            if not self.answered or any(agent_lags(i) or self.ticked.get(i, 0.0) > self.answered.get(i, 0.0)
+                                        for i in range(self.n)):
+                return False  # an agent still owes its answer: the sim is waiting, not lagging
+            return now - max(self.answered.values()) > HOLD_S
+
+        if name.startswith("/agv_"):
+            if name.endswith(("/tick", "/goal")):
+                return agent_lags(int(name.split("/")[1][4:]))
+            return sim_lags()  # a command: the sim reads it
+        agents = any(agent_lags(i) for i in range(self.n))
+        return agents or (name == t.CLUSTER and sim_lags())
 
     def _on_map(self, raw: bytes) -> None:
         from nav_msgs.msg import OccupancyGrid
@@ -154,6 +187,9 @@ class Rogue:
         for k in self.rng.permutation(len(names)):
             name = names[k]
             if now - self.last_sent.get(name, 0.0) < self._pace(name) or not self._matched(name):
+                continue
+            if self._lagging(name, now):
+                self.held += 1
                 continue
             made = self._attack(name)
             if made is None:
@@ -298,7 +334,7 @@ class Rogue:
 
     def report(self) -> dict:
         return {"sent": {k: dict(sorted(v.items())) for k, v in sorted(self.sent.items())},
-                "kinds": dict(sorted(self.kinds.items())), "total": self.total}
+                "kinds": dict(sorted(self.kinds.items())), "total": self.total, "held": self.held}
 
 
 def _copy(msg):

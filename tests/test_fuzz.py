@@ -52,3 +52,25 @@ def test_a_rogue_changes_nothing_and_every_message_is_counted(tmp_path, ros_cont
         assert rec["paths"] == want_paths
         assert {k: rec[k] for k in ("SR", "CA", "MS", "CO")} == {k: want[k] for k in ("SR", "CA", "MS", "CO")}
     assert res["ros"]["agent_fallbacks"] == {}
+
+
+def test_counts_agree_allows_only_a_small_transit_loss_of_rogue_messages():
+    from pico_ros.fuzz import counts_agree
+
+    want = {"accepted": 180, "own": 0, "dropped": {"bad_tag": 15, "malformed": 14, "replay": 11}}
+    same = {"accepted": 180, "own": 0, "dropped": dict(want["dropped"])}
+    one_lost = {**same, "dropped": {**want["dropped"], "replay": 10}}  # what a CI run saw
+    assert counts_agree(same, want) and counts_agree(same, want, loss=0)
+    assert counts_agree(one_lost, want) and not counts_agree(one_lost, want, loss=0)
+    # a legitimate message lost or a forgery accepted: never
+    assert not counts_agree({**same, "accepted": 179}, want)
+    assert not counts_agree({**same, "accepted": 181, "dropped": one_lost["dropped"]}, want)
+    # a reason counted more often than sent, or one the rogue never sent
+    assert not counts_agree({**same, "dropped": {**want["dropped"], "replay": 12, "malformed": 13}}, want)
+    assert not counts_agree({**same, "dropped": {**want["dropped"], "stale": 1, "replay": 10}}, want)
+    # a whole reason not counted: 11 of 40 missing is far over 2 %
+    assert not counts_agree({**same, "dropped": {"bad_tag": 15, "malformed": 14}}, want)
+    # at most 2 % (at least one): 2 of 100 pass, 3 do not
+    big = {"accepted": 0, "own": 0, "dropped": {"replay": 100}}
+    assert counts_agree({**big, "dropped": {"replay": 98}}, big)
+    assert not counts_agree({**big, "dropped": {"replay": 97}}, big)
