@@ -159,6 +159,7 @@ class PicoPolicy:
         self.ablation = Ablation(cfg.settings.ablation)  # what decides (models.ablation)
         self.state: cbrp.CBRPState | None = None
         self.last: dict = {}
+        self.explore = None  # training only (models.fleet_rl.Explorer): sampled moves, noisy priorities
 
     def reset(self, env, rng: np.random.Generator):
         b, n = env.batch, env.n_agents
@@ -273,6 +274,8 @@ class PicoPolicy:
             else:
                 mh0, key = (self.mh0, self.tie_key) if full else (self.mh0[rows], self.tie_key[rows])
                 p = heuristic_priority(manhattan(pos, goals), mh0, key)
+            if self.explore is not None:
+                p = self.explore.priority(p)
             state = cbrp.elect(state, p, pos, self.cfg.cbrp)
             received = cbrp.route(state, messages, pos, self.cfg.cbrp)
             if not ab.messages:
@@ -311,7 +314,12 @@ class PicoPolicy:
             asked = self.asked if full else self.asked[rows]
             forced = asked if forced is None else forced | asked
         flat_obs = obs.reshape((b * n,) + obs.shape[2:])
-        act = choose_actions(scores, flat_obs, self.cfg.settings.mask, None if forced is None else forced.ravel())
+        forced_flat = None if forced is None else forced.ravel()
+        if self.explore is None:
+            act = choose_actions(scores, flat_obs, self.cfg.settings.mask, forced_flat)
+        else:
+            act = self.explore.actions(logits, scores, flat_obs, self.cfg.settings.mask, forced_flat, feats,
+                                       received, rows, n)
         if not self.cfg.settings.coordinate:
             return act.reshape(b, n)
         claims = drop_blocked(act, flat_obs).reshape(b, n)

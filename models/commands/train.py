@@ -13,8 +13,9 @@ HELP = ("train the PICO network: `pico train il --data DIR --out runs/NAME [--mi
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("mode", choices=["il", "rl"], help="il: imitation learning from ODrM* data (pico datagen); "
-                   "rl: actor-critic on PRIMAL's rewards (models.rl), with imitation batches from --data")
+    p.add_argument("mode", choices=["il", "rl", "fleet"], help="il: imitation learning from ODrM* data (pico datagen); "
+                   "rl: actor-critic on PRIMAL's rewards (models.rl), with imitation batches from --data; "
+                   "fleet: PPO on the decision heads in the fleet setting, from --init (models.fleet_rl)")
     p.add_argument("--data", nargs="+", default=[], help="folder(s) of shards (`pico datagen`, with or without "
                    "--policy); required for il, optional for rl")
     p.add_argument("--init", default=None, help="start from this checkpoint's or model file's weights (new optimizer "
@@ -44,6 +45,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rollout", type=int, default=32, help="rl: steps per update (n-step returns)")
     p.add_argument("--sample-all", action="store_true",
                    help="rl: sample from all five actions (bumps cost -2), not only the valid ones")
+    p.add_argument("--rollouts", type=int, default=8, help="fleet: runs of each instance (the group baseline)")
+    p.add_argument("--instances", type=int, default=2, help="fleet: instances per iteration")
+    p.add_argument("--tau", type=float, default=0.5, help="fleet: sampling temperature on the move scores")
+    p.add_argument("--sigma", type=float, default=0.5, help="fleet: sd of the priority noise")
+    p.add_argument("--alpha", type=float, default=0.5, help="fleet: weight of the agent's own cost vs the team's")
+    p.add_argument("--epochs", type=int, default=4, help="fleet: PPO passes over each iteration's decisions")
+    p.add_argument("--snapshot-every", type=int, default=0,
+                   help="fleet: also export OUT/model_itN.pt every N iterations (for choosing on a validation suite)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     p.add_argument("--val-every", type=float, default=300.0, help="seconds between validations")
@@ -66,6 +75,8 @@ def run(args) -> int:
         args.minutes = 60.0
     if args.mode == "rl":
         return _run_rl(args, NETS, export_checkpoint)
+    if args.mode == "fleet":
+        return _run_fleet(args, export_checkpoint)
     if not args.data:
         print("pico train il: --data is required", file=sys.stderr)
         return 2
@@ -108,3 +119,27 @@ def _run_rl(args, nets, export_checkpoint) -> int:
         print(f"pico train rl: {e}", file=sys.stderr)
         return 1
     return _export(args, card, export_checkpoint, rl_batches=card["rl_batches"])
+
+
+def _run_fleet(args, export_checkpoint) -> int:
+    import torch
+
+    from models.fleet_rl import FleetRLConfig, train_fleet
+
+    if not args.init:
+        print("pico train fleet: --init MODEL is required (it fine-tunes a trained network)", file=sys.stderr)
+        return 2
+    torch.set_num_threads(args.threads)
+    try:
+        cfg = FleetRLConfig(instances=args.instances, rollouts=args.rollouts, tau=args.tau, sigma=args.sigma,
+                            alpha=args.alpha, epochs=args.epochs, lr=3e-4 if args.lr is None else args.lr,
+                            iterations=args.iterations or 10**9, minutes=args.minutes, seed=args.seed)
+        train_fleet(args.out, cfg, args.init, resume=args.resume, progress=not args.quiet,
+                    snapshot_every=args.snapshot_every)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"pico train fleet: {e}", file=sys.stderr)
+        return 1
+    model = Path(args.export or Path(args.out) / "model.pt")
+    cp = export_checkpoint(Path(args.out) / "checkpoint.pt", model)
+    print(json.dumps({"model": str(model), "card": str(cp)}))
+    return 0

@@ -1,0 +1,233 @@
+"""Reinforcement learning in the fleet setting: `pico train fleet`.
+
+Imitation has not taught the crowd decisions (docs/training.md, second round: who waits, who
+steps aside, who goes first). This stage learns them from the fleet's own outcomes:
+
+  - rollouts: each instance (random 20x20 maps of the dense cells, drawn from `seed`, never the
+    benchmark or the validation suite) runs K times in one BatchEnv through the very pipeline
+    `pico eval --preset fleet` runs (PicoPolicy: CBRP, claims, unstick, yield, make-way), with two
+    sources of exploration (`Explorer`): each unforced move is sampled from softmax(scores / tau)
+    over the valid moves, scores being what the greedy policy argmaxes (the logits minus goal_bias
+    x the BFS distance), and each priority gets Gaussian noise of sd `sigma` (the claim order);
+  - credit: an agent's cost (its last step off the goal + 1, its sum-of-costs term) against the
+    same agent's mean over the K rollouts of its instance (a group baseline, as in GRPO), mixed
+    with the team's: A = -(alpha (c_i - mean_K c_i) + (1 - alpha) (C - mean_K C) / N), normalised
+    over the iteration;
+  - update: PPO's clipped objective on the recorded decisions, `epochs` passes. Only the decision
+    heads train (priority_head, received_fc, policy_head), on features cached in the rollout, so an
+    update is cheap and the trunk, LSTM and messages stay as imitation left them.
+
+Checkpointed every iteration (heads, optimiser, Generator state) and resumable; a JSON-lines log
+gets one row per iteration. Models are chosen on a validation suite afterwards, not here.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from sim.env import BatchEnv
+from sim.generate import GenConfig, generate
+from sim.settings import preset
+
+from .export import LoadedModel
+from .network import PicoNet
+from .policy import PicoPolicy, PolicyConfig, choose_actions, valid_actions
+
+HEADS = ("priority_head", "received_fc", "policy_head")
+
+
+@dataclass(frozen=True)
+class FleetRLConfig:
+    cells: tuple = ((32, 0.3), (64, 0.1), (64, 0.2), (64, 0.3), (32, 0.2))  # (agents, density), size 20
+    size: int = 20
+    instances: int = 2      # per iteration, all of one cell
+    rollouts: int = 8       # K runs of each instance
+    max_steps: int = 256
+    tau: float = 1.0        # sampling temperature on the scores
+    sigma: float = 0.3      # sd of the priority noise
+    alpha: float = 0.5      # own cost vs team cost in the advantage
+    lr: float = 3e-4
+    epochs: int = 4
+    clip: float = 0.2
+    minibatch: int = 8192
+    iterations: int = 100
+    minutes: float | None = None
+    seed: int = 0
+    settings_preset: str = "fleet"
+
+
+class Explorer:
+    """PicoPolicy's exploration hook: samples moves and perturbs priorities, and records what
+    the update needs (per decision: its features, received message, the score offset that is not
+    the network's, valid moves, the move taken, whether it was the agent's own choice)."""
+
+    def __init__(self, cfg: FleetRLConfig, rng: np.random.Generator):
+        self.cfg, self.rng = cfg, rng
+        self.steps: list[dict] = []
+
+    def priority(self, p: np.ndarray) -> np.ndarray:
+        self._noise = self.rng.normal(0.0, self.cfg.sigma, p.shape)
+        self._prio = p
+        return p + self._noise
+
+    def actions(self, logits, scores, obs, mask, forced, feats, received, rows, n) -> np.ndarray:
+        greedy = choose_actions(scores, obs, mask, forced)
+        valid = torch.from_numpy(valid_actions(obs).reshape(scores.shape))
+        lg = (scores / self.cfg.tau).masked_fill(~valid, float("-inf"))
+        prob = torch.softmax(lg, -1).numpy().astype(np.float64)
+        u = self.rng.random(len(prob))[:, None]
+        sampled = np.minimum((prob.cumsum(-1) < u).sum(-1), prob.shape[-1] - 1)
+        own = np.ones(len(prob), bool) if forced is None else ~forced.ravel()
+        act = np.where(own, sampled, greedy)
+        b = len(prob) // n
+        episodes = np.repeat(np.arange(b) if rows is None else np.asarray(rows), n)
+        self.steps.append({
+            "feats": feats.clone(), "received": torch.as_tensor(received.reshape(len(prob), -1)).clone(),
+            "offset": (scores - logits).clone(), "valid": valid, "act": torch.from_numpy(act),
+            "own": torch.from_numpy(own), "noise": torch.from_numpy(self._noise.ravel()),
+            "prio": torch.from_numpy(self._prio.ravel()), "episode": torch.from_numpy(episodes),
+            "agent": torch.from_numpy(np.tile(np.arange(n), b))})
+        return act
+
+    def batch(self) -> dict:
+        return {k: torch.cat([s[k] for s in self.steps]) for k in self.steps[0]}
+
+
+def draw_instances(cfg: FleetRLConfig, rng: np.random.Generator) -> tuple[tuple, list]:
+    agents, density = cfg.cells[int(rng.integers(len(cfg.cells)))]
+    gen = GenConfig(size=cfg.size, density=density, n_agents=agents)
+    return (agents, density), [generate(gen, rng) for _ in range(cfg.instances)]
+
+
+def rollout(net: PicoNet, model: LoadedModel, insts: list, cfg: FleetRLConfig, rng: np.random.Generator):
+    """K runs of each instance through the fleet pipeline -> (decisions, costs (B, N), success (B,))."""
+    batch = [inst for inst in insts for _ in range(cfg.rollouts)]
+    env = BatchEnv(batch, max_steps=cfg.max_steps)
+    policy = PicoPolicy(model, PolicyConfig(priority="learned", settings=preset(cfg.settings_preset)))
+    policy.explore = Explorer(cfg, rng)
+    policy.reset(env, rng)
+    with torch.no_grad():
+        while not env.done.all():
+            env.step(policy.act(env, rng))
+    cost = (env.last_off + 1).astype(np.float64)
+    return policy.explore.batch(), cost, env.success.copy(), env.makespan.copy()
+
+
+def advantages(cost: np.ndarray, k: int, alpha: float) -> np.ndarray:
+    """cost (G*K, N), K runs per instance in a row -> (G*K, N) advantages, normalised."""
+    g, n = cost.shape[0] // k, cost.shape[1]
+    c = cost.reshape(g, k, n)
+    own = c - c.mean(1, keepdims=True)
+    team = c.sum(-1, keepdims=True)
+    team = (team - team.mean(1, keepdims=True)) / n
+    a = -(alpha * own + (1 - alpha) * team).reshape(g * k, n)
+    return a / (a.std() + 1e-8)
+
+
+def log_probs(net: PicoNet, d: dict, cfg: FleetRLConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """(move log-prob, priority log-prob) of the recorded decisions under the net's heads now."""
+    scores = net.act(d["feats"], d["received"]) + d["offset"]
+    lg = (scores / cfg.tau).masked_fill(~d["valid"], float("-inf"))
+    move = torch.log_softmax(lg, -1).gather(1, d["act"][:, None]).squeeze(1)
+    prio = net.priority_head(d["feats"]).squeeze(-1)
+    taken = d["prio"] + d["noise"]
+    prio_lp = -0.5 * ((taken - prio) / cfg.sigma) ** 2
+    return move, prio_lp
+
+
+def update(net: PicoNet, optim, d: dict, adv: torch.Tensor, cfg: FleetRLConfig, rng: np.random.Generator) -> dict:
+    with torch.no_grad():
+        old_move, old_prio = log_probs(net, d, cfg)
+    own = d["own"].float()
+    total = len(adv)
+    stats = {"loss": 0.0, "clipped": 0.0}
+    for _ in range(cfg.epochs):
+        for idx in np.array_split(rng.permutation(total), max(1, total // cfg.minibatch)):
+            i = torch.from_numpy(idx)
+            sub = {k: v[i] for k, v in d.items()}
+            move, prio = log_probs(net, sub, cfg)
+            a = adv[i]
+            loss = 0.0
+            for lp, old, w in ((move, old_move[i], own[i]), (prio, old_prio[i], torch.ones_like(a))):
+                ratio = torch.exp(lp - old)
+                obj = torch.minimum(ratio * a, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * a)
+                loss = loss - (obj * w).sum() / w.sum().clamp(min=1)
+                stats["clipped"] += float(((ratio - 1).abs() > cfg.clip).float().mean()) / (2 * cfg.epochs)
+            optim.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_([p for p in net.parameters() if p.requires_grad], 1.0)
+            optim.step()
+            stats["loss"] += float(loss.detach()) / cfg.epochs
+    return stats
+
+
+def trainable(net: PicoNet) -> list:
+    params = []
+    for name, mod in net.named_children():
+        on = name in HEADS
+        for p in mod.parameters():
+            p.requires_grad_(on)
+            params += [p] if on else []
+    return params
+
+
+def load_net(path) -> PicoNet:
+    from .export import load_model
+    from .train import init_weights
+
+    cfg = load_model(path).config
+    net = PicoNet(cfg)
+    net.load_state_dict(init_weights(path, cfg)[0])
+    return net.eval()
+
+
+def train_fleet(out, cfg: FleetRLConfig, init, resume: bool = False, progress: bool = True,
+                snapshot_every: int = 0) -> PicoNet:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ck_path = out / "checkpoint.pt"
+    net = load_net(init)
+    optim = torch.optim.Adam(trainable(net), lr=cfg.lr)
+    rng = np.random.default_rng(cfg.seed)
+    it, elapsed = 0, 0.0
+    if resume and ck_path.exists():
+        ck = torch.load(ck_path, map_location="cpu", weights_only=False)
+        net.load_state_dict(ck["model"])
+        optim.load_state_dict(ck["optim"])
+        rng.bit_generator.state = ck["rng"]
+        it, elapsed = ck["iteration"], ck["elapsed_s"]
+    model = LoadedModel(module=net, config=net.cfg, path=str(init))
+    log = (out / "log.jsonl").open("a")
+    t0 = time.monotonic() - elapsed
+    while it < cfg.iterations and (cfg.minutes is None or time.monotonic() - t0 < cfg.minutes * 60):
+        cell, insts = draw_instances(cfg, rng)
+        d, cost, success, makespan = rollout(net, model, insts, cfg, rng)
+        adv_an = advantages(cost, cfg.rollouts, cfg.alpha)
+        adv = torch.from_numpy(adv_an[d["episode"].numpy(), d["agent"].numpy()]).float()
+        stats = update(net, optim, d, adv, cfg, rng)
+        it += 1
+        row = {"iteration": it, "agents": cell[0], "density": cell[1], "decisions": len(adv),
+               "success": float(success.mean()), "makespan": float(makespan.mean()),
+               "soc": float(cost.sum(-1).mean()), "elapsed_s": round(time.monotonic() - t0, 1), **stats}
+        log.write(json.dumps(row) + "\n")
+        log.flush()
+        if progress:
+            print(f"fleet-rl {it}/{cfg.iterations}: {cell[0]} agents d={cell[1]} SR {row['success']:.2f} "
+                  f"MS {row['makespan']:.1f} SoC {row['soc']:.0f} loss {stats['loss']:.3f} "
+                  f"clipped {stats['clipped']:.2f} ({row['elapsed_s']:.0f} s)", flush=True)
+        card = {"trained_by": "pico train fleet (models.fleet_rl)", "init": str(init), "fleet_rl": asdict(cfg),
+                "iteration": it}
+        torch.save({"config": net.cfg.to_dict(), "model": net.state_dict(), "optim": optim.state_dict(),
+                    "rng": rng.bit_generator.state, "iteration": it, "elapsed_s": time.monotonic() - t0,
+                    "card": card}, ck_path.with_suffix(".tmp"))
+        ck_path.with_suffix(".tmp").replace(ck_path)
+        if snapshot_every and it % snapshot_every == 0:
+            from .export import export
+            export(net, out / f"model_it{it}.pt", card)
+    return net
