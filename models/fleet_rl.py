@@ -7,7 +7,7 @@ steps aside, who goes first). This stage learns them from the fleet's own outcom
     benchmark or the validation suite) runs K times in one BatchEnv through the very pipeline
     `pico eval --preset fleet` runs (PicoPolicy: CBRP, claims, unstick, yield, make-way), with two
     sources of exploration (`Explorer`): each unforced move is sampled from softmax(scores / tau)
-    over the valid moves, scores being what the greedy policy argmaxes (the logits minus goal_bias
+    over the moves the greedy policy chooses from, scores being what the greedy policy argmaxes (the logits minus goal_bias
     x the BFS distance), and each priority gets Gaussian noise of sd `sigma` (the claim order);
   - credit: an agent's cost (its last step off the goal + 1, its sum-of-costs term) against the
     same agent's mean over the K rollouts of its instance (a group baseline, as in GRPO), mixed
@@ -78,7 +78,10 @@ class Explorer:
 
     def actions(self, logits, scores, obs, mask, forced, feats, received, rows, n) -> np.ndarray:
         greedy = choose_actions(scores, obs, mask, forced)
-        valid = torch.from_numpy(valid_actions(obs).reshape(scores.shape))
+        # the moves the greedy policy picks from: the valid ones with Settings.mask, else all (a
+        # move into a neighbour's cell is a claim that may follow it; one into a wall, a stay)
+        valid = (torch.from_numpy(valid_actions(obs).reshape(scores.shape)) if mask
+                 else torch.ones(scores.shape, dtype=torch.bool))
         lg = (scores / self.cfg.tau).masked_fill(~valid, float("-inf"))
         prob = torch.softmax(lg, -1).numpy().astype(np.float64)
         u = self.rng.random(len(prob))[:, None]
@@ -110,7 +113,7 @@ def rollout(net: PicoNet, model: LoadedModel, insts: list, cfg: FleetRLConfig, r
     batch = [inst for inst in insts for _ in range(cfg.rollouts)]
     env = BatchEnv(batch, max_steps=cfg.max_steps)
     policy = PicoPolicy(model, PolicyConfig(priority="learned", settings=preset(cfg.settings_preset)))
-    policy.explore = Explorer(cfg, rng)
+    policy.explore = Explorer(cfg, rng.spawn(1)[0])  # its own stream: the policy's draws stay those of eval
     policy.reset(env, rng)
     with torch.no_grad():
         while not env.done.all():
@@ -133,7 +136,9 @@ def advantages(cost: np.ndarray, k: int, alpha: float) -> np.ndarray:
 def log_probs(net: PicoNet, d: dict, cfg: FleetRLConfig) -> tuple[torch.Tensor, torch.Tensor]:
     """(move log-prob, priority log-prob) of the recorded decisions under the net's heads now."""
     scores = net.act(d["feats"], d["received"]) + d["offset"]
-    lg = (scores / cfg.tau).masked_fill(~d["valid"], float("-inf"))
+    # (a forced move, not the agent's own and not trained, may be outside the valid set)
+    allowed = d["valid"] | F.one_hot(d["act"], scores.shape[-1]).bool()
+    lg = (scores / cfg.tau).masked_fill(~allowed, float("-inf"))
     move = torch.log_softmax(lg, -1).gather(1, d["act"][:, None]).squeeze(1)
     prio = net.priority_head(d["feats"]).squeeze(-1)
     taken = d["prio"] + d["noise"]
@@ -157,7 +162,7 @@ def update(net: PicoNet, optim, d: dict, adv: torch.Tensor, cfg: FleetRLConfig, 
             for lp, old, w in ((move, old_move[i], own[i]), (prio, old_prio[i], torch.ones_like(a))):
                 ratio = torch.exp(lp - old)
                 obj = torch.minimum(ratio * a, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * a)
-                loss = loss - (obj * w).sum() / w.sum().clamp(min=1)
+                loss = loss - torch.where(w > 0, obj, 0.0).sum() / w.sum().clamp(min=1)
                 stats["clipped"] += float(((ratio - 1).abs() > cfg.clip).float().mean()) / (2 * cfg.epochs)
             optim.zero_grad()
             loss.backward()
@@ -218,7 +223,8 @@ def train_fleet(out, cfg: FleetRLConfig, init, resume: bool = False, progress: b
         log.write(json.dumps(row) + "\n")
         log.flush()
         if progress:
-            print(f"fleet-rl {it}/{cfg.iterations}: {cell[0]} agents d={cell[1]} SR {row['success']:.2f} "
+            of = f"/{cfg.iterations}" if cfg.iterations < 10**9 else ""
+            print(f"fleet-rl {it}{of}: {cell[0]} agents d={cell[1]} SR {row['success']:.2f} "
                   f"MS {row['makespan']:.1f} SoC {row['soc']:.0f} loss {stats['loss']:.3f} "
                   f"clipped {stats['clipped']:.2f} ({row['elapsed_s']:.0f} s)", flush=True)
         card = {"trained_by": "pico train fleet (models.fleet_rl)", "init": str(init), "fleet_rl": asdict(cfg),

@@ -45,6 +45,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rollout", type=int, default=32, help="rl: steps per update (n-step returns)")
     p.add_argument("--sample-all", action="store_true",
                    help="rl: sample from all five actions (bumps cost -2), not only the valid ones")
+    p.add_argument("--cells", nargs="+", default=None, metavar="AGENTS:DENSITY",
+                   help="fleet: the 20x20 cells to draw training instances from (default the dense ones: "
+                        "32:0.3 64:0.1 64:0.2 64:0.3 32:0.2)")
     p.add_argument("--rollouts", type=int, default=8, help="fleet: runs of each instance (the group baseline)")
     p.add_argument("--instances", type=int, default=2, help="fleet: instances per iteration")
     p.add_argument("--tau", type=float, default=0.5, help="fleet: sampling temperature on the move scores")
@@ -131,7 +134,8 @@ def _run_fleet(args, export_checkpoint) -> int:
         return 2
     torch.set_num_threads(args.threads)
     try:
-        cfg = FleetRLConfig(instances=args.instances, rollouts=args.rollouts, tau=args.tau, sigma=args.sigma,
+        cells = {} if args.cells is None else {"cells": tuple(_cell(c) for c in args.cells)}
+        cfg = FleetRLConfig(**cells, instances=args.instances, rollouts=args.rollouts, tau=args.tau, sigma=args.sigma,
                             alpha=args.alpha, epochs=args.epochs, lr=3e-4 if args.lr is None else args.lr,
                             iterations=args.iterations or 10**9, minutes=args.minutes, seed=args.seed)
         train_fleet(args.out, cfg, args.init, resume=args.resume, progress=not args.quiet,
@@ -143,3 +147,11 @@ def _run_fleet(args, export_checkpoint) -> int:
     cp = export_checkpoint(Path(args.out) / "checkpoint.pt", model)
     print(json.dumps({"model": str(model), "card": str(cp)}))
     return 0
+
+
+def _cell(text: str) -> tuple[int, float]:
+    try:
+        agents, density = text.split(":")
+        return int(agents), float(density)
+    except ValueError:
+        raise ValueError(f"--cells takes AGENTS:DENSITY, e.g. 64:0.2, got {text!r}") from None
