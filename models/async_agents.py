@@ -57,16 +57,22 @@ class PicoAgents(Decider):
         self.view_radius = self.model.config.fov // 2  # the agents in its window
 
     def reset(self, grid, starts, goals, rng):
+        self.set_map(grid)
+        for i, (s, g, gen) in enumerate(zip(starts.tolist(), goals.tolist(), rng.spawn(len(starts)))):
+            self.join(i, s, g, gen)
+
+    def set_map(self, grid) -> None:
+        """A new episode's map; the agents join it with `join` (reset does both)."""
         self.grid = np.asarray(grid, dtype=bool)
         self.fov = 2 * self.view_radius + 1
-        gens = rng.spawn(len(starts))
-        self.agents = []
-        for i, (s, g) in enumerate(zip(starts.tolist(), goals.tolist())):
-            a = AgentPolicy(self.model, i, self.cfg)
-            a.reset(s, g, 0.0, gens[i])
-            a.set_map(self.grid)
-            self.agents.append(a)
-        self.claimed = [0] * len(starts)
+        self.agents, self.claimed = {}, {}
+
+    def join(self, agent: int, start, goal, rng: np.random.Generator) -> None:
+        """Agent `agent` starts on `start` for `goal` (a ROS process hosts some of the agents only)."""
+        a = AgentPolicy(self.model, agent, self.cfg)
+        a.reset(list(start), list(goal), 0.0, rng)
+        a.set_map(self.grid)
+        self.agents[agent], self.claimed[agent] = a, 0
 
     def decide(self, agent, cell, goal, view):
         a = self.agents[agent]

@@ -2,7 +2,7 @@
 
 Layout (64 agents in mind, FACTS section 6): the sim talks to each agent on that agent's own
 topics under /agv_<id>; the agents talk to each other on shared topics (beacons, cluster,
-broadcast, and claims with local coordination on) that each message's envelope addresses, so a process hosting many agents needs one
+broadcast, claims with local coordination on, and the reports of execution without a global tick) that each message's envelope addresses, so a process hosting many agents needs one
 subscription per shared topic instead of one per peer (64 x 63 subscriptions cost 525 MB and
 seconds of discovery). Shared topics have 64 writers, hence depth 128 (depth 10 lost 23 %).
 
@@ -50,8 +50,8 @@ CLOCK_QOS = _qos(1)                            # /clock (rclpy's time source rea
 DIAGNOSTICS_QOS = _qos(10)                     # /diagnostics
 MARKERS_QOS = _qos(10)                         # /pico/markers (RViz subscribes reliable)
 
-from .names import (BEACONS, BROADCAST, CLAIMS, CLOCK, CLUSTER, DIAGNOSTICS, MAP, MARKERS, SIM_NODE,  # noqa: F401
-                    STATES, agent_namespace, cmd_topic, exec_topic, goal_topic, intent_topic, obs_topic, pose_topic,
+from .names import (BEACONS, BROADCAST, CLAIMS, CLOCK, CLUSTER, DIAGNOSTICS, MAP, MARKERS, REPORTS,  # noqa: F401
+                    SIM_NODE, STATES, agent_namespace, cmd_topic, exec_topic, goal_topic, intent_topic, obs_topic, pose_topic,
                     tick_topic)
 
 
@@ -95,6 +95,7 @@ TOPICS = (
     TopicSpec(CLUSTER, Float32MultiArray, SHARED_QOS, "pico.cluster/1", "agents", "agents, sim (markers)"),
     TopicSpec(BROADCAST, Float32MultiArray, SHARED_QOS, "pico.broadcast/1", "agents (heads)", "agents (members)"),
     TopicSpec(CLAIMS, Float32MultiArray, SHARED_QOS, "pico.claim/1", "agents", "agents", "coordinate on"),
+    TopicSpec(REPORTS, Float32MultiArray, SHARED_QOS, "pico.report/1", "agents", "agents, monitor", "async on"),
     TopicSpec(DIAGNOSTICS, DiagnosticArray, DIAGNOSTICS_QOS, "pico.metrics/1", "sim, agents", "tools"),
     TopicSpec(MARKERS, MarkerArray, MARKERS_QOS, "pico.markers/1", "sim", "RViz"),
 )
@@ -117,9 +118,12 @@ def topic_table() -> str:
     return "\n".join(rows)
 
 
-def run_topics(n_agents: int, *, shield: bool, coordinate: bool, publish_obs: bool = False) -> list[tuple[str, TopicSpec]]:
-    """Every topic of a run with `n_agents` agents in that mode, resolved: (name, spec), in TOPICS' order."""
-    mode = {"shield off": not shield, "shield on": shield, "coordinate on": coordinate, "publish_obs on": publish_obs}
+def run_topics(n_agents: int, *, shield: bool, coordinate: bool, publish_obs: bool = False,
+               async_exec: bool = False) -> list[tuple[str, TopicSpec]]:
+    """Every topic of a lock-step run with `n_agents` agents in that mode, resolved: (name, spec), in
+    TOPICS' order (async_exec: /pico/reports too)."""
+    mode = {"shield off": not shield, "shield on": shield, "coordinate on": coordinate, "publish_obs on": publish_obs,
+            "async on": async_exec}
     out = []
     for spec in TOPICS:
         if spec.only_when and not mode[spec.only_when]:

@@ -74,6 +74,12 @@ class Decider:
         pass
 
 
+def view_of(cell, heard, radius: int) -> list:
+    """What a decision at `cell` is given: the (id, Report, payload) of `heard` (the newest report
+    of each other agent, in id order) whose cell is within Chebyshev `radius` of it."""
+    return [(j, r, p) for j, r, p in heard if max(abs(r.cell[0] - cell[0]), abs(r.cell[1] - cell[1])) <= radius]
+
+
 class RandomDecider(Decider):
     """Uniform random actions and precedences: the floor, and the harshest test of the rule."""
 
@@ -187,13 +193,8 @@ class AsyncWorld:
 
     def decide(self, i: int) -> None:
         h = self.holders[i]
-        view = []
-        r = self.decider.view_radius
-        for j in range(self.n):
-            if j != i:
-                m = self.heard(i, j, self.now)
-                if m is not None and max(abs(m.report.cell[0] - h.cell[0]), abs(m.report.cell[1] - h.cell[1])) <= r:
-                    view.append((j, m.report, m.payload))
+        heard = ((j, self.heard(i, j, self.now)) for j in range(self.n) if j != i)
+        view = view_of(h.cell, [(j, m.report, m.payload) for j, m in heard if m is not None], self.decider.view_radius)
         action, precedence, self.payload[i] = self.decider.decide(i, h.cell, self.goals[i], view)
         self.view[i] = view
         self.counts["decisions"] += 1

@@ -100,7 +100,8 @@ def holds(me: Report, heard: Mapping[int, Report | None], agents: Iterable[int],
 
 class Holder:
     """One agent's side of the protocol: idle at `cell` -> claim(target) -> grant() (it holds
-    it: the AGV drives, dest = target) or withdraw() -> arrive() (idle at dest)."""
+    it: the AGV drives, dest = target) or withdraw() -> arrive() (idle at dest), or cancel() (the
+    move never started: idle at cell)."""
 
     def __init__(self, agent: int, cell: Cell):
         self.agent, self.cell = int(agent), (int(cell[0]), int(cell[1]))
@@ -131,6 +132,12 @@ class Holder:
             raise ValueError(f"agent {self.agent}: nothing claimed")
         self.dest, self.claim_cell = self.claim_cell, None
         return self.dest
+
+    def cancel(self) -> None:
+        """The granted move did not start (the bridge refused it): the AGV stands on its cell."""
+        if self.dest is None:
+            raise ValueError(f"agent {self.agent} cancels without a move")
+        self.dest = None
 
     def arrive(self) -> None:
         """The bridge reports the AGV at its destination: the cell it left is free."""
