@@ -18,8 +18,8 @@ host; a receiver bounds how far a silent agent can have gone from this stamp). T
 them: sim.holding; docs/real-fleet.md.
 
 What the neighbours' decisions read of the sender's last decision (models.async_agents.Said), when
-`decided` = 1: its goal, CBRP priority (float32), role (models.cbrp codes: 0 member, 1 head,
-2 undefined), waiting count, message vector (dim) and, when head = 1, its broadcast (dim).
+`decided` = 1: its goal, CBRP priority (float32), role (head, member or undefined; models.cbrp's
+codes 1, 0, -1 in PeerReport.role), waiting count, message vector (dim) and, when head = 1, its broadcast (dim).
 """
 from __future__ import annotations
 
@@ -36,6 +36,8 @@ from .envelope import format_label, parse_label, to_int, to_ints
 from .errors import RangeError, ShapeError
 
 NONE_CELL = (-1, -1)
+ROLE_CODES = {"head": 1, "member": 0, "undefined": -1}  # models.cbrp's codes (HEAD, MEMBER, UNDEFINED)
+ROLE_WORDS = {v: k for k, v in ROLE_CODES.items()}
 
 
 def _cell(name: str, key: str, cell) -> tuple[int, int] | None:
@@ -78,12 +80,13 @@ class PeerReport(Schema):
 
     def __post_init__(self):
         n = self.NAME
-        for k in ("agent", "seq", "sec", "nanosec", "claims", "role", "waiting"):
+        for k in ("agent", "seq", "sec", "nanosec", "claims", "waiting"):
             object.__setattr__(self, k, check_int(n, k, getattr(self, k), high=MAX_AGENTS - 1 if k == "agent" else MAX_INT))
         if self.nanosec >= 10**9:
             raise RangeError(n, f"nanosec={self.nanosec} is not below 10^9")
-        if self.role not in (0, 1, 2):
-            raise RangeError(n, f"role {self.role} is not 0 (member), 1 (head) or 2 (undefined)")
+        if isinstance(self.role, bool) or self.role not in ROLE_WORDS:
+            raise RangeError(n, f"role {self.role!r} is not 1 (head), 0 (member) or -1 (undefined)")
+        object.__setattr__(self, "role", int(self.role))
         cell = _cell(n, "cell", self.cell)
         if cell is None:
             raise RangeError(n, "the AGV's cell is required")
@@ -136,7 +139,7 @@ class PeerReport(Schema):
         return {"agent": self.agent, "seq": self.seq, "sec": self.sec, "nanosec": self.nanosec, "row": self.cell[0],
                 "col": self.cell[1], "dest_row": d[0], "dest_col": d[1], "claim_row": c[0], "claim_col": c[1],
                 "claims": self.claims, "acks": [v for pair in self.acks for v in pair], "decided": int(self.decided),
-                "goal_row": g[0], "goal_col": g[1], "role": self.role, "waiting": self.waiting,
+                "goal_row": g[0], "goal_col": g[1], "role": ROLE_WORDS[self.role], "waiting": self.waiting,
                 "head": int(self.cast is not None), "dim": self.message.shape[0] if self.decided else 0}
 
     def _values(self) -> np.ndarray:
@@ -160,7 +163,10 @@ class PeerReport(Schema):
         n = cls.NAME
         label, sizes = read_layout(n, msg, cls.AXES, offset=0)
         raw = parse_label(label, n, cls.VERSION, cls.KEYS)
-        f = {k: to_int(n, k, raw[k]) for k in cls.KEYS if k != "acks"}
+        f = {k: to_int(n, k, raw[k]) for k in cls.KEYS if k not in ("acks", "role")}
+        if raw["role"] not in ROLE_CODES:
+            raise RangeError(n, f"role {raw['role'][:20]!r} is not one of {tuple(ROLE_CODES)}")
+        f["role"] = ROLE_CODES[raw["role"]]
         flat = to_ints(n, "acks", raw["acks"], limit=2 * MAX_AGENTS)
         if len(flat) % 2:
             raise ShapeError(n, "acks must be id,claims pairs")
