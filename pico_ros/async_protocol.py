@@ -193,8 +193,8 @@ class AsyncAgent:
             self._send(now)
 
     def _ready(self, now: float) -> bool:
-        """The decision's inputs are in: the map, the goal, the AGV's cell."""
-        if self.goal is None or self.bus.grid is None:
+        """The decision's inputs are in (the map, the goal, the AGV's cell) and its bridge listens."""
+        if self.goal is None or self.bus.grid is None or not self.bus.bridge_ready(self.id):
             return False
         if not self.joined:
             self.bus.decider.join(self.id, self.holder.cell, self.goal, np.random.default_rng([self.bus.seed, self.id]))
@@ -283,6 +283,10 @@ class AsyncBus:
         self.expect = Expect(n_agents=cfg.n_agents, dim=message_size)
 
     # --- inputs from the wire -------------------------------------------------------------------
+
+    def bridge_ready(self, agent: int) -> bool:
+        """Whether agent `agent`'s commands reach its bridge (the node: its subscription is matched)."""
+        return True
 
     def set_map(self, grid) -> str | None:
         """The episode's map (the first one holds); the reason it is not taken, else None."""

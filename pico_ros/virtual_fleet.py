@@ -76,6 +76,9 @@ def run_virtual(inst, decider, cfg: AsyncConfig, robot: FakeAgvConfig, groups, t
                 send_exec(i)
         for b in buses:
             b.poll(now)
+    for b in buses:
+        for i, a in b.agents.items():
+            watch.on_claims(i, a.counters["claims"])
     rec = watch.record(t_end=now, complete=True)
     rec["commands"] = counts["commands"]
     return rec, buses

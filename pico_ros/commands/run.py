@@ -75,6 +75,14 @@ def add_arguments(p):
                                             "bag in MCAP (ros2 bag info/play, Foxglove; pico replay --bag)")
     p.add_argument("--logs", default="", help="folder for the children's logs and stats (default: a temp folder)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    g = p.add_argument_group("execution without a global tick (docs/real-fleet.md): no sim steps anyone; a monitor "
+                             "publishes the map and goals and measures what the bridges report")
+    g.add_argument("--async", dest="async_run", action="store_true",
+                   help="the agents decide when their AGV is idle and enter only cells they hold (sim/holding.py); "
+                        "--loss drops each report for each receiving agent (pico_ros/fleet_run.py)")
+    g.add_argument("--bridges", choices=["fake", "external"], default="fake",
+                   help="with --async: one pico-fake-agv process per AGV, or none (your bridges run)")
+    settings.add_async_arguments(p)  # --async-move-s, --async-jitter, --async-stall-prob, ... (the fake AGVs' and the rule's)
     g = p.add_argument_group("lifelong operation (docs/lifelong.md): the sim's task assigner gives each agent its "
                              "next errand on arrival, the options of `pico eval --lifelong`")
     g.add_argument("--lifelong", action="store_true", help="one run of --steps ticks with a task stream")
@@ -563,6 +571,10 @@ def run(args) -> int:
     from sim import settings
     from sim.evaluate import format_table
 
+    if args.async_run:
+        from pico_ros import fleet_run
+
+        return fleet_run.run(args)
     inst, job, preset, overrides = prepare(args)
     map_path, chosen = job.map_path, job.settings
     env = child_env()
