@@ -81,7 +81,7 @@ def monitor_argv(job: FleetJob) -> list[str]:
 def _params(p: dict) -> list[str]:
     out = []
     for k, v in p.items():
-        v = ("true" if v else "false") if isinstance(v, bool) else str(v)
+        v = ("true" if v else "false") if isinstance(v, bool) else str(v) or "''"  # (YAML: '' is the empty string)
         out += ["-p", f"{k}:={v}"]
     return out
 
