@@ -22,8 +22,9 @@ Its loop (poll(now), on a timer and on every message):
   claiming: holds it (sim.holding.blocker is None) -> command the move; not within patience_s ->
       withdraw (it stayed) and decide again
   driving: the bridge reports idle on the destination -> arrived (the cell it left is free); idle
-      on its cell with a refusal counted -> the move did not start (Holder.cancel); in fault ->
-      it keeps holding both cells
+      on its cell, refused for good (non_adjacent, blocked, off_map) -> the move did not start
+      (Holder.cancel); still idle on its cell ACK_TIMEOUT_S after the command -> sent again with
+      the bridge's tick; in fault -> it keeps holding both cells
 
 A missing or late message is never permission: an agent never heard blocks every claim, one heard
 long ago could be on any cell within `1 + (now - stamp) / min_move_s` moves of where it was
@@ -52,6 +53,7 @@ from sim.holding import Holder, Report, blocker
 
 WAITING, IDLE_AT, CLAIMING, DRIVING = "waiting", "idle", "claiming", "driving"
 BRIDGE = frozenset((BRIDGE_SENDER,))
+FOR_GOOD = ("non_adjacent", "blocked", "off_map")  # refusals that a second try would get again
 
 
 @dataclass(frozen=True)
@@ -145,8 +147,12 @@ class AsyncAgent:
             if st.state == IDLE and st.cell == dest:
                 h.arrive()  # the bridge reports it on the destination: the cell it left is free
                 self._after_move(now, "arrivals")
-            elif st.state == IDLE and st.cell == h.cell and st.refused > refused:
-                h.cancel()  # refused: it never left its cell (counted; the agent decides again)
+            elif st.state == IDLE and st.cell == h.cell and st.refused > refused and st.why in FOR_GOOD:
+                # refused for a reason that stays (the bridge's map disagrees): it never left its
+                # cell. (A busy or stale refusal may be of an earlier, resent command: the agent
+                # keeps holding both cells and sends again; a command the bridge took cannot be
+                # cancelled by the refusal of another.)
+                h.cancel()
                 self._after_move(now, f"refused_{st.why}")
             elif st.state == FAULT:
                 self.counters["fault"] += 1  # it holds both cells for as long as it stays so
@@ -242,15 +248,15 @@ class AsyncAgent:
             self._decide(now)  # it has stayed patience_s
 
     def _check_ack(self, now: float) -> None:
-        """A command unanswered for ACK_TIMEOUT_S (the bridge still idle on the cell with the
-        same tick and refusals) is sent again, same tick; the agent holds both cells meanwhile."""
+        """A move not started ACK_TIMEOUT_S after its command (the bridge idle on the cell, its
+        state newer than the command) is commanded again with the bridge's tick; the agent holds
+        both cells meanwhile."""
         tick, dest, sent, refused = self.cmd
         st = self.exec
-        if now - sent >= ACK_TIMEOUT_S and st.state == IDLE and st.cell == self.holder.cell \
-                and st.tick == tick and st.refused == refused:
+        if now - sent >= ACK_TIMEOUT_S and st.state == IDLE and st.cell == self.holder.cell and self.exec_at > sent:
             self.counters["cmd_resent"] += 1
-            self.cmd = (tick, dest, now, refused)
-            self.bus.send_command(self.id, tick, dest)
+            self.cmd = (st.tick, dest, now, st.refused)
+            self.bus.send_command(self.id, st.tick, dest)
 
     def _send(self, now: float) -> None:
         acks = {j: r.claims for j, (r, _) in self.heard.items()}

@@ -227,7 +227,8 @@ def run(args) -> int:
             for k, v in a.items():
                 if isinstance(v, int) and not isinstance(v, bool):
                     counts[k] = counts.get(k, 0) + v
-    res["async"] = {**dataclasses.asdict(w), "loss": job.loss, "bridges": job.bridges, "procs": len(job.groups),
+    world = {k: v for k, v in dataclasses.asdict(w).items() if k not in ("loss", "latency_s")}  # (the transport's own)
+    res["async"] = {**world, "min_move_s": w.min_move_s, "loss": job.loss, "bridges": job.bridges, "procs": len(job.groups),
                     "counts": dict(sorted(counts.items())), "cpu_s": r.cpu_s}
     print(format_table([res], ASYNC_METRICS))
     cores = sum(r.cpu_s.values()) / r.wall_s if r.wall_s else 0.0

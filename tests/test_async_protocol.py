@@ -150,13 +150,20 @@ def test_a_refused_move_is_cancelled_and_a_silent_bridge_gets_no_command():
     assert a.counters["bridge_silent"] == 1 and len(cmds) == 1
 
 
-def test_an_unanswered_command_is_sent_again_with_its_tick():
+def test_an_unanswered_or_stale_command_is_sent_again_with_the_bridge_tick():
     bus, _, cmds = _bus({0: [1]}, 1)
     _start(bus, {0: (0, 0)}, {0: (0, 1)})
     bus.poll(0.0)
     bus.receive_exec(0, _idle(0, (0, 0), 0.5).to_msg(), 0.5)  # a heartbeat, still idle on its cell
+    bus.poll(0.9)
+    assert len(cmds) == 1
     bus.poll(1.0)
     assert _commands(cmds) == [(0, (0, 0, 1)), (0, (0, 0, 1))] and bus.agents[0].counters["cmd_resent"] == 1
+    bus.receive_exec(0, _idle(0, (0, 0), 1.2, tick=4, refused=1, why="stale").to_msg(), 1.2)
+    a = bus.agents[0]
+    assert a.phase == DRIVING and a.holder.dest == (0, 1)  # not for good: it still holds both cells
+    bus.poll(2.0)
+    assert _commands(cmds)[-1] == (0, (4, 0, 1)) and a.counters["cmd_resent"] == 2
 
 
 def test_sealed_reports_and_exec_states_only():

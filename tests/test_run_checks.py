@@ -38,6 +38,13 @@ def files(tmp_path):
     (["run", "--map", "{m}", "--preset", "paper", "--make-way"], "pico run: make_way needs coordinate (it reads the claims)"),
     (["run", "--map", "{m}", "--goal-bias", "nan"], "pico run: goal_bias must be a finite float >= 0, got nan"),
     (["run", "--map", "{m}", "--model", "{d}/trunc.pt"], None),
+    (["run", "--async", "--map", "{m}", "--delay-prob", "0.1", "--episodes", "2"],
+     "pico run: pico run --async runs one episode with the holding rule; leave out --delay-prob, --episodes"),
+    (["run", "--async", "--map", "{m}", "--async-latency-s", "0.1"],
+     "pico run: pico run --async runs one episode with the holding rule; leave out --async-latency-s (the transport's own)"),
+    (["run", "--async", "--map", "{m}", "--async-jitter", "1.5"], "pico run: jitter must be in [0, 1), got 1.5"),
+    (["run", "--async", "--map", "{m}", "--loss", "2"], "pico run: --loss must be in [0, 1], got 2.0"),
+    (["run", "--async", "--map", "{d}/missing.map"], "pico run: {d}/missing.map not found"),
     (["plan", "--map", "{d}/missing.map", "--scen", "{s}"], "pico plan: {d}/missing.map:0: cannot read: No such file or directory"),
     (["replay", "--map", "{d}/short.map", "--scen", "{s}", "--paths", "{d}/x.json"], "pico replay: {d}/short.map:7: header says height 3, found 2 map rows"),
 ])
