@@ -92,6 +92,7 @@ class FleetResult:
     stats: list
     wall_s: float
     cpu_s: dict          # process kind -> CPU seconds (user + system)
+    rss_mb: dict         # process kind -> the sum of its processes' peak RSS (MiB)
     crashed: list
     signal: int | None
     timed_out: bool
@@ -141,15 +142,16 @@ def run_fleet(job: FleetJob, env: dict, say=print) -> FleetResult:
     wall = time.perf_counter() - t0
     if mon.returncode not in (0, 130, -signal.SIGINT):
         crashed.append(f"the monitor (exit {mon.returncode})")
-    cpu = {}
+    cpu, rss = {}, {}
     for name, s in sampler.cpu.items():
         kind = "agents" if name.startswith("agents") else "bridges" if name.startswith("agv") else name
         cpu[kind] = round(cpu.get(kind, 0.0) + s, 2)
+        rss[kind] = rss.get(kind, 0) + sampler.rss.get(name, 0) // 2**20
     path = job.log_dir / "monitor.json"
     monitor = json.loads(path.read_text()) if path.exists() else None
     stats = [json.loads(f.read_text()) for f in (job.log_dir / f"agents{k}.json" for k in range(len(job.groups)))
              if f.exists()]
-    return FleetResult(monitor, stats, wall, cpu, crashed, stop["sig"], timed_out)
+    return FleetResult(monitor, stats, wall, cpu, rss, crashed, stop["sig"], timed_out)
 
 
 def prepare(args) -> tuple:
@@ -229,11 +231,12 @@ def run(args) -> int:
                     counts[k] = counts.get(k, 0) + v
     world = {k: v for k, v in dataclasses.asdict(w).items() if k not in ("loss", "latency_s")}  # (the transport's own)
     res["async"] = {**world, "min_move_s": w.min_move_s, "loss": job.loss, "bridges": job.bridges, "procs": len(job.groups),
-                    "counts": dict(sorted(counts.items())), "cpu_s": r.cpu_s}
+                    "counts": dict(sorted(counts.items())), "cpu_s": r.cpu_s, "rss_mb": r.rss_mb}
     print(format_table([res], ASYNC_METRICS))
     cores = sum(r.cpu_s.values()) / r.wall_s if r.wall_s else 0.0
     print(f"fleet: wall {r.wall_s:.1f} s; CPU s " + ", ".join(f"{k} {v:.1f}" for k, v in sorted(r.cpu_s.items()))
-          + f" ({cores:.2f} cores on average); moves {counts.get('moves', 0)}, withdrawn claims "
+          + f" ({cores:.2f} cores on average); peak RSS MiB " + ", ".join(f"{k} {v}" for k, v in sorted(r.rss_mb.items()))
+          + f"; moves {counts.get('moves', 0)}, withdrawn claims "
           f"{counts.get('withdrawn', 0)}, lost reports {counts.get('lost', 0)}, resent commands "
           f"{counts.get('cmd_resent', 0)}")
     if args.json:
