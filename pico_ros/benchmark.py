@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pico_ros.jobs import Sampler  # noqa: F401  (it samples the children's CPU)
+
 PHASES = ("tick", "state", "encode", "beacon", "role", "cast", "decide")
 DEFAULT_MAP = "20x20/64agents_density0.1/id00.map"
 TARGET_TICKS_PER_S, TARGET_P99_MS = 10.0, 50.0
@@ -89,40 +91,6 @@ def _model(path: str | None, tmp: Path) -> tuple[str, str]:
     out = tmp / "random_default_size.pt"
     export(PicoNet(NetConfig()).eval(), out, {"data": "none (random init, for timing)"})
     return str(out), "random-init NetConfig() (no shipped model yet)"
-
-
-class Sampler:
-    """CPU times and peak RSS of the children, sampled; `mark()` notes the CPU at the episode's
-    start (the first /clock tick) so start-up work is not counted."""
-
-    def __init__(self):
-        import psutil
-
-        self.psutil = psutil
-        self.procs: dict[str, object] = {}
-        self.cpu: dict[str, float] = {}
-        self.cpu_start: dict[str, float] = {}
-        self.rss: dict[str, int] = {}
-        self.started = False
-
-    def __call__(self, kids) -> None:
-        for name, p in kids.procs.items():
-            if p.poll() is not None:
-                continue
-            try:
-                proc = self.procs.setdefault(name, self.psutil.Process(p.pid))
-                t = proc.cpu_times()
-                self.cpu[name] = t.user + t.system
-                self.rss[name] = max(self.rss.get(name, 0), proc.memory_info().rss)
-            except self.psutil.Error:
-                continue
-
-    def mark(self) -> None:
-        self.cpu_start = dict(self.cpu)
-        self.started = True
-
-    def episode_cpu(self, names) -> float:
-        return sum(self.cpu.get(n, 0.0) - self.cpu_start.get(n, 0.0) for n in names)
 
 
 def _clock_watch():

@@ -4,7 +4,7 @@
              [--async-move-s 1 --async-jitter 0.2 --async-stall-prob 0.02 --async-stall-max 5]
              [--async-beat-s 0.25 --async-patience-s 1] [--loss P] [--max-steps 256] [--json F]
 
-Processes, each with the run's ROS domain and fleet key (pico_ros.commands.run.Children):
+Processes, each with the run's ROS domain and fleet key (pico_ros.jobs.Children):
 
   * the monitor (pico_ros.monitor_node): /map, the goals once everyone is up, the metrics;
   * with `--bridges fake` one `pico-fake-agv` per AGV (pico_ros.fake_agv_node: its own clock; a
@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 BRIDGES = ("fake", "external")
+POLL_S = 0.2
 
 
 @dataclass
@@ -102,8 +103,7 @@ def run_fleet(job: FleetJob, env: dict, say=print) -> FleetResult:
     """Start the monitor, the bridges and the agents; wait for the monitor's result (or a signal,
     or the timeout); stop everything by pid, the agents first (they write their stats)."""
     from pico_msgs_py.auth import KEY_ENV, new_key_file
-    from pico_ros.benchmark import Sampler
-    from pico_ros.commands.run import POLL_S, Children
+    from pico_ros.jobs import Children, Sampler
 
     job.log_dir.mkdir(parents=True, exist_ok=True)
     env = {**env, KEY_ENV: str(new_key_file(job.log_dir / "fleet.key"))}
@@ -158,7 +158,7 @@ def prepare(args) -> tuple:
     """(instance, FleetJob) from `pico run --async`'s arguments; InputError on bad input."""
     import dataclasses
 
-    from pico_ros.commands.run import _default_paths, check_model, default_model, split_ids
+    from pico_ros.jobs import _default_paths, check_model, default_model, split_ids
     from sim import settings
     from sim.errors import InputError
     from sim.movingai import load_instance
@@ -199,7 +199,7 @@ def run(args) -> int:
     """`pico run --async ...` (pico_ros.commands.run dispatches here)."""
     import dataclasses
 
-    from pico_ros.commands.run import results_json
+    from pico_ros.jobs import results_json
     from pico_ros.env import child_env
     from sim import settings
     from sim.evaluate import ASYNC_METRICS, format_table

@@ -298,12 +298,12 @@ def test_topics_table():
     names = [t.name for t in topics.TOPICS]
     assert names == ["/map", "/clock", "/agv_<id>/tick", "/agv_<id>/obs", "/agv_<id>/pose", "/agv_<id>/exec",
                      "/agv_<id>/goal", "/agv_<id>/cmd", "/agv_<id>/intent", "/pico/states", "/pico/beacons", "/pico/cluster",
-                     "/pico/broadcast", "/pico/claims", "/diagnostics", "/pico/markers"]
+                     "/pico/broadcast", "/pico/claims", "/pico/reports", "/diagnostics", "/pico/markers"]
     assert topics.TOPIC_BY_NAME["/agv_<id>/cmd"].resolve(7) == topics.cmd_topic(7) == "/agv_7/cmd"
     assert topics.TOPIC_BY_NAME["/agv_<id>/exec"].resolve(7) == topics.exec_topic(7) == "/agv_7/exec"
     assert topics.TOPIC_BY_NAME["/agv_<id>/intent"].resolve(7) == topics.intent_topic(7) == "/agv_7/intent"
     assert [t.only_when for t in topics.TOPICS if t.only_when] == ["publish_obs on", "shield off", "shield on",
-                                                                   "coordinate on"]
+                                                                   "coordinate on", "async on"]
     m = topics.TOPIC_BY_NAME["/map"]
     assert (m.type_name, m.qos.depth, m.qos.durability.name, m.qos.reliability.name) == \
         ("nav_msgs/msg/OccupancyGrid", 1, "TRANSIENT_LOCAL", "RELIABLE")

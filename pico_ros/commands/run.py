@@ -35,12 +35,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from pico_ros.jobs import (DEFAULT_CELL, DEFAULT_INSTANCE, GRACE_S, Children, _default_paths,  # noqa: F401
+                           check_model, default_model, results_json, split_ids)
 from sim.settings import Settings
 
 HELP = "the main job: the sim node and PICO agents as ROS 2 processes (table, JSON, GIF)"
-DEFAULT_CELL = "20x20/16agents_density0.1"
-DEFAULT_INSTANCE = "id00"
-GRACE_S = 10.0
 POLL_S = 0.2
 
 
@@ -96,120 +95,8 @@ def add_arguments(p):
                    help="what the pool size counts (default: ongoing for --lorr, unassigned for --map)")
 
 
-def split_ids(n: int, procs: int, per_proc: int = 0) -> list[list[int]]:
-    """Agent ids 0..n-1 in contiguous groups: `per_proc` each, else `procs` groups as even as possible."""
-    if n < 1:
-        raise ValueError(f"need at least one agent, got {n}")
-    if per_proc < 0 or procs < 0:
-        raise ValueError("--procs and --agents-per-proc must be >= 0")
-    if per_proc:
-        return [list(range(k, min(k + per_proc, n))) for k in range(0, n, per_proc)]
-    procs = max(1, min(procs or 1, n))
-    bounds = [round(k * n / procs) for k in range(procs + 1)]
-    return [list(range(a, b)) for a, b in zip(bounds, bounds[1:])]
-
-
 def _ros_list(ids) -> str:
     return "[" + ",".join(str(i) for i in ids) + "]"
-
-
-def _default_paths(args):
-    from sim.paths import benchmarks_dir
-
-    if args.map is None:
-        m = benchmarks_dir() / DEFAULT_CELL / f"{DEFAULT_INSTANCE}.map"
-        return m, m.with_suffix(".scen")
-    m = Path(args.map)
-    return m, Path(args.scen) if args.scen else m.with_suffix(".scen")
-
-
-class Children:
-    """The run's child processes; stop() ends them by pid (SIGINT, wait, SIGKILL)."""
-
-    def __init__(self, env: dict, log_dir: Path):
-        self.env, self.log_dir = env, log_dir
-        self.procs: dict[str, subprocess.Popen] = {}
-
-    def start(self, name: str, argv: list[str]) -> subprocess.Popen:
-        log = open(self.log_dir / f"{name}.log", "wb")
-        p = subprocess.Popen(argv, env=self.env, stdout=log, stderr=subprocess.STDOUT,
-                             stdin=subprocess.DEVNULL, start_new_session=True)
-        log.close()
-        self.procs[name] = p
-        return p
-
-    def stop(self, names=None, grace_s: float = GRACE_S) -> None:
-        procs = [self.procs[n] for n in (names or list(self.procs))]
-        for p in procs:
-            if p.poll() is None:
-                try:
-                    os.kill(p.pid, signal.SIGINT)
-                except ProcessLookupError:
-                    pass
-        end = time.monotonic() + grace_s
-        for p in procs:
-            try:
-                p.wait(max(0.0, end - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                try:
-                    os.kill(p.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                p.wait()
-
-    def log_tail(self, name: str, lines: int = 15) -> str:
-        path = self.log_dir / f"{name}.log"
-        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:]) if path.exists() else ""
-
-
-def results_json(sim_out: dict, inst, map_path: Path, agent_stats: list[dict], wall_s: float) -> dict:
-    """`pico eval`'s layout: planner, rules, max_steps, seed, wall_s, cells[{size, agents, density,
-    episodes, metrics..., records}], plus the ROS counters."""
-    from sim.evaluate import cell_of
-    from sim.metrics import aggregate
-
-    cfg, records = sim_out["config"], sim_out["episodes"]
-    complete = [r for r in records if r.get("complete", True)]
-    cell = cell_of(inst, map_path)
-    if cfg.get("lifelong"):
-        # the cell of `pico eval --lifelong` (sim.lifelong.run_lifelong_cells): the run's lifelong metrics
-        rec = records[-1]
-        h, w = inst.grid.shape
-        cells = [{"size": max(h, w), "agents": inst.n_agents, "density": round(float(inst.grid.mean()), 2),
-                  "episodes": 1, "height": h, "width": w, "incomplete": len(records) - len(complete),
-                  "wall_s": rec["ros"]["wall_s"], **{k: v for k, v in rec.items() if k not in ("paths", "ros")},
-                  "records": records}]
-    else:
-        # the averages are over complete episodes only; "records" holds every episode
-        cells = [{"size": cell.size, "agents": cell.agents, "density": cell.density, **aggregate(complete),
-                  "incomplete": len(records) - len(complete), "records": records}]
-    drops, agents = {}, {}
-    for s in agent_stats:
-        for k, v in s.get("dropped", {}).items():
-            drops[k] = drops.get(k, 0) + v
-        agents.update(s.get("agents", {}))
-    fallbacks = {}
-    for rep in agents.values():
-        for k, v in rep.items():
-            if (k.startswith("timeout") or k in ("own_message", "abandoned", "spoofed", "stale", "no_map")) and v:
-                fallbacks[k] = fallbacks.get(k, 0) + v
-    return {
-        "planner": "pico-ros", "rules": cfg["rules"], "max_steps": cfg["max_steps"], "seed": cfg["seed"],
-        "wall_s": round(wall_s, 2), **({"lifelong": True, "steps": cfg["max_steps"]} if cfg.get("lifelong") else {}),
-        "cells": cells,
-        "ros": {"agent_processes": len(agent_stats), "dropped_peer_messages": dict(sorted(drops.items())),
-                "agent_fallbacks": dict(sorted(fallbacks.items())),
-                "unstick_moves": sum(rep.get("unstick_moves", 0) for rep in agents.values()),
-                "shield_beta": cfg.get("shield_beta") if cfg.get("shield") else None,  # None: no shield
-                "claims_dropped": sum(rep.get("claims_dropped", 0) for rep in agents.values()),
-                "lost_peer_messages": sum(rep.get("lost", 0) for rep in agents.values()),  # --loss
-                "held_moves": sum(rep.get("held", 0) + rep.get("held_for_silent", 0) for rep in agents.values()),
-                "delay_prob": cfg.get("delay_prob", 0.0), "delay_max": cfg.get("delay_max", 5),
-                "agents": dict(sorted(agents.items(), key=lambda kv: int(kv[0]))),
-                # every topic's received (accepted / own / dropped by reason) and sent counts, per process
-                "topics": {"sim": sim_out.get("topics", {}),
-                           **{s.get("node", f"agents{k}"): s.get("topics", {}) for k, s in enumerate(agent_stats)}}},
-    }
 
 
 @dataclass
@@ -440,25 +327,6 @@ def _report_progress(sim_json: Path, done: int, total: int, say) -> int:
             say(f"pico run: episode {n}/{total} done")
             return n
     return done
-
-
-def default_model() -> str:
-    return str(Path(__file__).resolve().parents[2] / "models" / "pico_default.pt")
-
-
-def check_model(path: str) -> None:
-    """Load the model file as the agents will, before any process starts (a truncated or foreign
-    file is one clear line, not agents dying at start-up)."""
-    from models.export import load_model
-    from sim.errors import InputError
-
-    try:
-        load_model(path)
-    except FileNotFoundError:
-        raise InputError(f"model {path} not found (train one, or `pico export --random-init`)") from None
-    except (ValueError, RuntimeError, OSError, KeyError, EOFError) as e:
-        raise InputError(f"model {path} cannot be loaded: {str(e).splitlines()[0] if str(e) else type(e).__name__}") \
-            from None
 
 
 def check_sim_params(job: Job) -> None:
