@@ -75,6 +75,7 @@ class AsyncAgentsNode:
                             lambda i, raw: self.pub_cmd[i].publish(raw), key, p.seed,
                             decider.model.message_size)
         self.bus.bridge_ready = lambda i: self.pub_cmd[i].get_subscription_count() > 0
+        self.bus.log = self.node.get_logger().warning
         self.frame, self.goals = None, {}
         self.node.create_subscription(OccupancyGrid, t.MAP, self._on_map, t.LATCHED_READER_QOS, raw=True)
         self.node.create_subscription(Float32MultiArray, t.REPORTS, self.bus.receive_report, t.SHARED_QOS, raw=True)

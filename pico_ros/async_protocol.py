@@ -285,6 +285,7 @@ class AsyncBus:
         self.fleet = auth.Fleet(cfg.n_agents)
         self.counts = TopicCounts()
         self.lost: Counter = Counter()
+        self.errors = 0
         self.rngs = {i: np.random.default_rng([cfg.loss_seed, i]) for i in self.agents}
         self.expect = Expect(n_agents=cfg.n_agents, dim=message_size)
 
@@ -316,6 +317,9 @@ class AsyncBus:
             return self._count(REPORTS, e.reason)
         except CDRError:
             return self._count(REPORTS, "malformed")
+        except Exception as e:  # noqa: BLE001 - whatever arrives, the agents keep running
+            self.log(f"error reading a message on {REPORTS}: {e!r}")
+            return self._count(REPORTS, "error")
         if pr.agent in self.agents:
             return self._count(REPORTS, OWN)  # delivered here already
         self._deliver(*from_wire(pr))
@@ -333,7 +337,10 @@ class AsyncBus:
             return self._count(topic, e.reason)
         except CDRError:
             return self._count(topic, "malformed")
-        self.agents[agent].on_exec(st, now)
+        except Exception as e:  # noqa: BLE001
+            self.log(f"error reading a message on {topic}: {e!r}")
+            return self._count(topic, "error")
+        self._guarded(lambda: self.agents[agent].on_exec(st, now))
         return self._count(topic, ACCEPTED)
 
     def _count(self, topic: str, outcome: str) -> str:
@@ -347,7 +354,7 @@ class AsyncBus:
             if self.cfg.loss and self.rngs[i].random() < self.cfg.loss:
                 self.lost[i] += 1  # this report never reaches agent i
                 continue
-            a.on_report(r, said)
+            self._guarded(lambda a=a: a.on_report(r, said))
 
     # --- outputs --------------------------------------------------------------------------------
 
@@ -369,8 +376,19 @@ class AsyncBus:
 
     def poll(self, now: float) -> None:
         for a in self.agents.values():
-            a.poll(now)
+            self._guarded(lambda a=a: a.poll(now))
+
+    def _guarded(self, work) -> None:
+        """Whatever goes wrong in one agent's step is counted and logged, never fatal."""
+        try:
+            work()
+        except Exception as e:  # noqa: BLE001 - the agents keep running
+            self.errors += 1
+            self.log(f"error in the asynchronous agent protocol: {e!r}")
+
+    def log(self, line: str) -> None:
+        """A warning line (the node logs it; here: nothing)."""
 
     def stats(self) -> dict:
         return {"agents": {str(i): {**a.report(), "lost": self.lost[i]} for i, a in sorted(self.agents.items())},
-                "topics": self.counts.as_dict()}
+                "dropped": {"protocol_error": self.errors} if self.errors else {}, "topics": self.counts.as_dict()}

@@ -169,7 +169,8 @@ def prepare(args) -> tuple:
                            ("--async-latency-s (the transport's own)", hasattr(args, "async_latency_s"))) if on]
     if bad:
         raise InputError(f"pico run --async runs one episode with the holding rule; leave out {', '.join(bad)}")
-    if args.bridges not in BRIDGES:
+    bridges = args.bridges or "fake"
+    if bridges not in BRIDGES:
         raise InputError(f"--bridges must be one of {BRIDGES}")
     if not 0.0 <= args.loss <= 1.0:
         raise InputError(f"--loss must be in [0, 1], got {args.loss}")
@@ -190,7 +191,7 @@ def prepare(args) -> tuple:
     check_model(model)
     job = FleetJob(map_path, scen_path, inst.n_agents, groups, model,
                    Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-fleet-")), preset,
-                   dict(overrides), world, float(args.loss), args.bridges, args.max_steps, args.seed, args.timeout)
+                   dict(overrides), world, float(args.loss), bridges, args.max_steps, args.seed, args.timeout)
     job.world = dataclasses.replace(world)
     return inst, job
 

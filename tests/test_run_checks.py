@@ -45,6 +45,8 @@ def files(tmp_path):
     (["run", "--async", "--map", "{m}", "--async-jitter", "1.5"], "pico run: jitter must be in [0, 1), got 1.5"),
     (["run", "--async", "--map", "{m}", "--loss", "2"], "pico run: --loss must be in [0, 1], got 2.0"),
     (["run", "--async", "--map", "{d}/missing.map"], "pico run: {d}/missing.map not found"),
+    (["run", "--map", "{m}", "--bridges", "fake", "--async-stall-prob", "0.1"],
+     "pico run: --async-stall-prob, --bridges: only with --async"),
     (["plan", "--map", "{d}/missing.map", "--scen", "{s}"], "pico plan: {d}/missing.map:0: cannot read: No such file or directory"),
     (["replay", "--map", "{d}/short.map", "--scen", "{s}", "--paths", "{d}/x.json"], "pico replay: {d}/short.map:7: header says height 3, found 2 map rows"),
 ])

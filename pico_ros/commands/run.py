@@ -79,7 +79,7 @@ def add_arguments(p):
     g.add_argument("--async", dest="async_run", action="store_true",
                    help="the agents decide when their AGV is idle and enter only cells they hold (sim/holding.py); "
                         "--loss drops each report for each receiving agent (pico_ros/fleet_run.py)")
-    g.add_argument("--bridges", choices=["fake", "external"], default="fake",
+    g.add_argument("--bridges", choices=["fake", "external"], default=None,
                    help="with --async: one pico-fake-agv process per AGV, or none (your bridges run)")
     settings.add_async_arguments(p)  # --async-move-s, --async-jitter, --async-stall-prob, ... (the fake AGVs' and the rule's)
     g = p.add_argument_group("lifelong operation (docs/lifelong.md): the sim's task assigner gives each agent its "
@@ -443,6 +443,12 @@ def run(args) -> int:
         from pico_ros import fleet_run
 
         return fleet_run.run(args)
+    given = [f"--async-{k.removeprefix('async_').replace('_', '-')}" for k in vars(args)
+             if k.startswith("async_") and k != "async_run"] + (["--bridges"] if args.bridges else [])
+    if given:
+        from sim.errors import InputError
+
+        raise InputError(f"{', '.join(sorted(given))}: only with --async")
     inst, job, preset, overrides = prepare(args)
     map_path, chosen = job.map_path, job.settings
     env = child_env()
