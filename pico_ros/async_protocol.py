@@ -230,6 +230,9 @@ class AsyncAgent:
         h = self.holder
         heard = {j: r for j, (r, _) in self.heard.items()}
         b = blocker(h.mine(now), heard, range(self.cfg.n_agents), now, self.cfg.min_move_s)
+        st = self.exec
+        if b is None and not (st.state == IDLE and st.cell == h.cell and now - self.exec_at <= TIMEOUT_S):
+            b = (self.id, "bridge not idle")  # held, but its own AGV does not take a command now
         if b is None:
             src, dest = h.cell, h.grant()
             self.counters["moves"] += 1
