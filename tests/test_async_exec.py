@@ -134,3 +134,12 @@ def test_pico_eval_async_smoke(tmp_path, capsys):
     assert "--async has its own delays" in capsys.readouterr().err
     assert main(["eval", "--planner", "odrmstar", "--suite", str(BENCH / "8agents_density0.1"), "--async"]) == 1
     assert "no asynchronous form" in capsys.readouterr().err
+
+
+def test_view_of_keeps_the_reports_within_the_radius():
+    from sim.async_exec import view_of
+    from sim.holding import Report
+
+    heard = [(j, Report(j, 0, 0.0, cell), None) for j, cell in ((1, (5, 5)), (2, (7, 6)), (3, (8, 8)), (4, (2, 5)))]
+    assert [j for j, _, _ in view_of((5, 5), heard, 2)] == [1, 2]
+    assert [j for j, _, _ in view_of((5, 5), heard, 3)] == [1, 2, 3, 4]

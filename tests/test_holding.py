@@ -95,3 +95,10 @@ def test_holder_cycle_and_reports():
     assert (r2.cell, r2.dest, r2.claim) == ((1, 3), None, None) and h.idle
     with pytest.raises(ValueError, match="without a move"):
         h.arrive()
+    h.claim((1, 2), 0.3)
+    h.grant()
+    h.cancel()  # the bridge refused the move: it stands where it was
+    r3 = h.report(4.0, {})
+    assert (r3.cell, r3.dest, r3.claim, r3.claims) == ((1, 3), None, None, 3) and h.idle
+    with pytest.raises(ValueError, match="cancels without a move"):
+        h.cancel()
