@@ -43,6 +43,7 @@ class AsyncAgentParams:
     seed: int = 0              # the policies' Generators: default_rng([seed, id])
     stats_file: str = ""
     fleet_key_file: str = ""   # empty: $PICO_FLEET_KEY_FILE, else no authentication
+    ready_file: str = ""       # written once the process's DDS participant exists (pico_ros.fleet_run)
 
     def config(self) -> AsyncConfig:
         return AsyncConfig(self.n_agents, self.move_s, self.min_move_s, self.beat_s, self.patience_s,
@@ -146,6 +147,9 @@ def main(argv: list[str] | None = None) -> int:
         probe = Node("pico_async_agents_params", automatically_declare_parameters_from_overrides=True)
         values = {k: p.value for k, p in probe.get_parameters_by_prefix("").items()}
         probe.destroy_node()
+        from pico_ros.files import mark_ready
+
+        mark_ready(values.get("ready_file", ""))
         try:
             ids = [int(i) for i in values.get("ids", [])]
             if not ids or len(set(ids)) != len(ids):

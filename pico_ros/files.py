@@ -13,3 +13,9 @@ def write_json(path: str, obj) -> None:
     tmp = p.with_name(p.name + ".tmp")
     tmp.write_text(json.dumps(obj, indent=1))
     os.replace(tmp, p)
+
+
+def mark_ready(path) -> None:
+    """Touch `path` (if any): the process's DDS participant exists (rclpy makes it at init)."""
+    if path:
+        Path(str(path)).touch()

@@ -4,7 +4,8 @@
              [--async-move-s 1 --async-jitter 0.2 --async-stall-prob 0.02 --async-stall-max 5]
              [--async-beat-s 0.25 --async-patience-s 1] [--loss P] [--max-steps 256] [--json F]
 
-Processes, each with the run's ROS domain and fleet key (pico_ros.jobs.Children):
+Processes, each with the run's ROS domain and fleet key (pico_ros.jobs.Children), the agents and
+the monitor first, the bridges once those have their DDS participants (ready files):
 
   * the monitor (pico_ros.monitor_node): /map, the goals once everyone is up, the metrics;
   * with `--bridges fake` one `pico-fake-agv` per AGV (pico_ros.fake_agv_node: its own clock; a
@@ -68,14 +69,14 @@ def agents_argv(job: FleetJob, k: int, ids) -> list[str]:
          "preset": job.preset, "settings": "'" + json.dumps(job.overrides, separators=(",", ":")).replace("'", "''") + "'",  # a YAML string
          "move_s": float(w.move_s), "min_move_s": float(w.min_move_s), "beat_s": float(w.beat_s),
          "patience_s": float(w.patience_s), "loss": float(job.loss), "loss_seed": job.seed, "seed": job.seed,
-         "stats_file": job.log_dir / f"agents{k}.json"}
+         "stats_file": job.log_dir / f"agents{k}.json", "ready_file": job.log_dir / f"agents{k}.ready"}
     return [sys.executable, "-m", "pico_ros.async_agent_node", "--ros-args", *_params(p)]
 
 
 def monitor_argv(job: FleetJob) -> list[str]:
     p = {"map": job.map_path, "scen": job.scen_path, "agents": job.n_agents, "move_s": float(job.world.move_s),
          "max_steps": job.max_steps, "results": job.log_dir / "monitor.json", "start_timeout_s": float(job.start_timeout),
-         "seed": job.seed}
+         "seed": job.seed, "ready_file": job.log_dir / "monitor.ready"}
     return [sys.executable, "-m", "pico_ros.monitor_node", "--ros-args", *_params(p)]
 
 
@@ -112,12 +113,20 @@ def run_fleet(job: FleetJob, env: dict, say=print) -> FleetResult:
     old = {s: signal.signal(s, lambda signum, frame: stop.update(sig=signum)) for s in (signal.SIGINT, signal.SIGTERM)}
     t0, crashed, timed_out = time.perf_counter(), [], False
     try:
+        # The agents and the monitor first, the bridges once their DDS participants exist: on
+        # loopback discovery a participant probes the ports of the first participant ids only, so
+        # the many bridges must not take the low ids from the few processes everyone talks to.
+        for k, ids in enumerate(job.groups):
+            kids.start(f"agents{k}", agents_argv(job, k, ids))
         mon = kids.start("monitor", monitor_argv(job))
+        ready = [job.log_dir / f"agents{k}.ready" for k in range(len(job.groups))] + [job.log_dir / "monitor.ready"]
+        end = time.monotonic() + job.start_timeout
+        while not all(f.exists() for f in ready) and time.monotonic() < end and stop["sig"] is None \
+                and all(p.poll() is None for p in kids.procs.values()):
+            time.sleep(0.05)
         if job.bridges == "fake":
             for i in range(job.n_agents):
                 kids.start(f"agv{i}", fake_agv_argv(job, i))
-        for k, ids in enumerate(job.groups):
-            kids.start(f"agents{k}", agents_argv(job, k, ids))
         while mon.poll() is None and stop["sig"] is None:
             if job.timeout and time.perf_counter() - t0 > job.timeout:
                 say(f"pico run: timeout of {job.timeout} s reached, stopping")

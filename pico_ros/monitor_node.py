@@ -40,6 +40,7 @@ class MonitorConfig:
     start_timeout_s: float = 120.0
     fleet_key_file: str = ""
     seed: int = 0                # reported (the run's seed)
+    ready_file: str = ""         # written once the DDS participant exists (pico_ros.fleet_run)
 
     def __post_init__(self):
         if not (self.map and self.scen):
@@ -175,6 +176,9 @@ def main(argv: list[str] | None = None) -> int:
         probe = Node("pico_monitor_params", automatically_declare_parameters_from_overrides=True)
         values = {k: p.value for k, p in probe.get_parameters_by_prefix("").items()}
         probe.destroy_node()
+        from pico_ros.files import mark_ready
+
+        mark_ready(values.get("ready_file", ""))
         try:
             mon = MonitorNode(coerce(MonitorConfig, values, ParamError))
         except (ParamError, ValueError, OSError) as e:
