@@ -114,7 +114,8 @@ class FakeAgvNode:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Console entry `pico-fake-agv --ros-args -p id:=3 -p row:=4 -p col:=5 ...`."""
+    """Console entry `pico-fake-agv --ros-args -p id:=3 -p row:=4 -p col:=5 ...` (or `-p ids:=[0,1,2]`
+    with `scen`: those robots in one process, each its own node, robot and seed)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
@@ -131,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, lambda *_: stopped.append(1))
     signal.signal(signal.SIGTERM, lambda *_: stopped.append(1))
     init_ros(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
+    nodes = []
     try:
         from rclpy.node import Node
 
@@ -139,17 +140,20 @@ def main(argv: list[str] | None = None) -> int:
         values = {k: p.value for k, p in probe.get_parameters_by_prefix("").items()}
         probe.destroy_node()
         try:
-            node = FakeAgvNode(coerce(NodeConfig, values, ParamError))
-        except (ParamError, ValueError, OSError) as e:  # FakeAgvError, a bad key or map file: one line
+            ids = values.pop("ids", None)  # several robots in one process (one DDS participant)
+            ids = [values.get("id", 0)] if ids is None else list(ids)
+            nodes = [FakeAgvNode(coerce(NodeConfig, {**values, "id": i}, ParamError)) for i in ids]
+        except (ParamError, ValueError, OSError, TypeError) as e:  # FakeAgvError, a bad key or map file: one line
             print(f"pico-fake-agv: {e}", file=sys.stderr)
             return 2
         ex = SingleThreadedExecutor()
-        ex.add_node(node.node)
+        for node in nodes:
+            ex.add_node(node.node)
         while not stopped and rclpy.ok():
             ex.spin_once(timeout_sec=0.05)
         return 0
     finally:
-        if node is not None:
+        for node in nodes:
             node.node.destroy_node()
         rclpy.try_shutdown()
 

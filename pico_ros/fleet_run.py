@@ -1,6 +1,6 @@
 """`pico run --async`: a fleet that moves on its own clocks, no one stepping it.
 
-    pico run --async [--bridges fake|external] [--map M --scen S --agents N] [--procs 2]
+    pico run --async [--bridges fake|external] [--map M --scen S --agents N] [--procs 2] [--agvs-per-proc 1]
              [--async-move-s 1 --async-jitter 0.2 --async-stall-prob 0.02 --async-stall-max 5]
              [--async-beat-s 0.25 --async-patience-s 1] [--loss P] [--max-steps 256] [--json F]
 
@@ -8,7 +8,8 @@ Processes, each with the run's ROS domain and fleet key (pico_ros.jobs.Children)
 the monitor first, the bridges once those have their DDS participants (ready files):
 
   * the monitor (pico_ros.monitor_node): /map, the goals once everyone is up, the metrics;
-  * with `--bridges fake` one `pico-fake-agv` per AGV (pico_ros.fake_agv_node: its own clock; a
+  * with `--bridges fake` one `pico-fake-agv` per AGV (`--agvs-per-proc K`: K per process, each its
+    own node and robot, one DDS participant per process) (pico_ros.fake_agv_node: its own clock; a
     move takes move_s * (1 + jitter * U(-1, 1)) s, and with probability stall_prob it stops once on
     the way for U(0, 1] * stall_max move durations); with `--bridges external` none (the user's
     bridges, one per AGV of the scen, are running);
@@ -53,11 +54,15 @@ class FleetJob:
     timeout: float = 0.0
     start_timeout: float = 120.0
     pose_rate_hz: float = 10.0
+    agvs_per_proc: int = 1        # fake AGVs per process (one DDS participant each process)
 
 
-def fake_agv_argv(job: FleetJob, i: int) -> list[str]:
+def fake_agv_argv(job: FleetJob, ids) -> list[str]:
+    """One pico-fake-agv process for the AGVs `ids` (an int: one)."""
     w = job.world
-    p = {"id": i, "scen": job.scen_path, "move_s": float(w.move_s), "jitter_s": float(w.jitter * w.move_s),
+    ids = [ids] if isinstance(ids, int) else list(ids)
+    one = {"id": ids[0]} if len(ids) == 1 else {"ids": "[" + ",".join(str(i) for i in ids) + "]"}
+    p = {**one, "scen": job.scen_path, "move_s": float(w.move_s), "jitter_s": float(w.jitter * w.move_s),
          "stall_prob": float(w.stall_prob), "stall_max_s": float(w.stall_max * w.move_s), "seed": job.seed,
          "pose_rate_hz": float(job.pose_rate_hz)}
     return [sys.executable, "-m", "pico_ros.fake_agv_node", "--ros-args", *_params(p)]
@@ -125,8 +130,8 @@ def run_fleet(job: FleetJob, env: dict, say=print) -> FleetResult:
                 and all(p.poll() is None for p in kids.procs.values()):
             time.sleep(0.05)
         if job.bridges == "fake":
-            for i in range(job.n_agents):
-                kids.start(f"agv{i}", fake_agv_argv(job, i))
+            for k in range(0, job.n_agents, job.agvs_per_proc):
+                kids.start(f"agv{k}", fake_agv_argv(job, range(k, min(k + job.agvs_per_proc, job.n_agents))))
         while mon.poll() is None and stop["sig"] is None:
             if job.timeout and time.perf_counter() - t0 > job.timeout:
                 say(f"pico run: timeout of {job.timeout} s reached, stopping")
@@ -165,8 +170,6 @@ def run_fleet(job: FleetJob, env: dict, say=print) -> FleetResult:
 
 def prepare(args) -> tuple:
     """(instance, FleetJob) from `pico run --async`'s arguments; InputError on bad input."""
-    import dataclasses
-
     from pico_ros.jobs import _default_paths, check_model, default_model, split_ids
     from sim import settings
     from sim.errors import InputError
@@ -183,6 +186,9 @@ def prepare(args) -> tuple:
         raise InputError(f"--bridges must be one of {BRIDGES}")
     if not 0.0 <= args.loss <= 1.0:
         raise InputError(f"--loss must be in [0, 1], got {args.loss}")
+    per_proc = 1 if args.agvs_per_proc is None else args.agvs_per_proc
+    if per_proc < 1 or (bridges == "external" and per_proc != 1):
+        raise InputError(f"--agvs-per-proc must be >= 1 and goes with --bridges fake, got {per_proc}")
     map_path, scen_path = _default_paths(args)
     for p in (map_path, scen_path):
         if not p.is_file():
@@ -201,7 +207,7 @@ def prepare(args) -> tuple:
     job = FleetJob(map_path, scen_path, inst.n_agents, groups, model,
                    Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-fleet-")), preset,
                    dict(overrides), world, float(args.loss), bridges, args.max_steps, args.seed, args.timeout)
-    job.world = dataclasses.replace(world)
+    job.agvs_per_proc = per_proc
     return inst, job
 
 

@@ -81,6 +81,8 @@ def add_arguments(p):
                         "--loss drops each report for each receiving agent (pico_ros/fleet_run.py)")
     g.add_argument("--bridges", choices=["fake", "external"], default=None,
                    help="with --async: one pico-fake-agv process per AGV, or none (your bridges run)")
+    g.add_argument("--agvs-per-proc", type=int, default=None, metavar="K",
+                   help="with --async --bridges fake: K simulated AGVs per pico-fake-agv process (default 1)")
     settings.add_async_arguments(p)  # --async-move-s, --async-jitter, --async-stall-prob, ... (the fake AGVs' and the rule's)
     g = p.add_argument_group("lifelong operation (docs/lifelong.md): the sim's task assigner gives each agent its "
                              "next errand on arrival, the options of `pico eval --lifelong`")
@@ -444,7 +446,8 @@ def run(args) -> int:
 
         return fleet_run.run(args)
     given = [f"--async-{k.removeprefix('async_').replace('_', '-')}" for k in vars(args)
-             if k.startswith("async_") and k != "async_run"] + (["--bridges"] if args.bridges else [])
+             if k.startswith("async_") and k != "async_run"] + (["--bridges"] if args.bridges else []) + (
+        ["--agvs-per-proc"] if args.agvs_per_proc is not None else [])
     if given:
         from sim.errors import InputError
 
