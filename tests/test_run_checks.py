@@ -45,6 +45,8 @@ def files(tmp_path):
     (["run", "--async", "--map", "{m}", "--async-jitter", "1.5"], "pico run: jitter must be in [0, 1), got 1.5"),
     (["run", "--async", "--map", "{m}", "--loss", "2"], "pico run: --loss must be in [0, 1], got 2.0"),
     (["run", "--async", "--map", "{d}/missing.map"], "pico run: {d}/missing.map not found"),
+    (["run", "--async", "--map", "{m}", "--agvs-per-proc", "0"],
+     "pico run: --agvs-per-proc must be >= 1 and goes with --bridges fake, got 0"),
     (["run", "--map", "{m}", "--bridges", "fake", "--async-stall-prob", "0.1"],
      "pico run: --async-stall-prob, --bridges: only with --async"),
     (["plan", "--map", "{d}/missing.map", "--scen", "{s}"], "pico plan: {d}/missing.map:0: cannot read: No such file or directory"),
@@ -90,3 +92,20 @@ def test_job_result_failure_line():
     assert cut.failure(2) == "1 of 2 episode(s) completed"
     crash = JobResult(None, [], 1.0, None, -11, ["the sim (exit -11)"], timed_out=True)
     assert crash.failure(1) == "the sim (exit -11) crashed; the --timeout stopped it; 0 of 1 episode(s) completed"
+
+
+def test_the_fleet_processes_argv(tmp_path):
+    from pico_ros.fleet_run import FleetJob, agents_argv, fake_agv_argv, monitor_argv
+    from sim.settings import AsyncSettings
+
+    job = FleetJob(tmp_path / "m.map", tmp_path / "m.scen", 5, [[0, 1, 2], [3, 4]], "", tmp_path, overrides={"unstick": 3},
+                   world=AsyncSettings(move_s=2.0, jitter=0.25, stall_prob=0.1, stall_max=3), loss=0.05, seed=7)
+    one, three = fake_agv_argv(job, 4), fake_agv_argv(job, range(0, 3))
+    assert one[one.index("--ros-args") + 1:][:2] == ["-p", "id:=4"] and "ids:=[0,1,2]" in three
+    for want in ("move_s:=2.0", "jitter_s:=0.5", "stall_prob:=0.1", "stall_max_s:=6.0", "seed:=7"):
+        assert want in one
+    agents = agents_argv(job, 1, [3, 4])
+    for want in ("ids:=[3,4]", "n_agents:=5", "model:=''", "settings:='{\"unstick\":3}'", "min_move_s:=1.5",
+                 "loss:=0.05", f"ready_file:={tmp_path}/agents1.ready"):
+        assert want in agents, (want, agents)
+    assert f"results:={tmp_path}/monitor.json" in monitor_argv(job)
