@@ -226,7 +226,8 @@ def run(args) -> int:
     w = job.world
     print(f"pico run --async: {settings.describe(job.preset, job.overrides)}", flush=True)
     say(f"pico run --async: {inst.n_agents} agents in {len(job.groups)} process(es), "
-        + (f"{inst.n_agents} pico-fake-agv processes (move {w.move_s:g} s, jitter {w.jitter:g}, stalls "
+        + (f"{inst.n_agents} simulated AGVs in {-(-inst.n_agents // job.agvs_per_proc)} pico-fake-agv process(es) "
+           f"(move {w.move_s:g} s, jitter {w.jitter:g}, stalls "
            f"{w.stall_prob:g} up to {w.stall_max} moves)" if job.bridges == "fake" else "external bridges")
         + f", loss {job.loss:g}, on {job.map_path.name}, ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', 'default')}, "
           f"logs in {job.log_dir}")
