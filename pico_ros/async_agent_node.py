@@ -2,7 +2,7 @@
 contract (the protocol: pico_ros.async_protocol; this is its rclpy adapter).
 
     python -m pico_ros.async_agent_node --ros-args -p ids:=[0,1,2] -p n_agents:=16 [-p model:=FILE]
-        [-p preset:=fleet] [-p settings:='{"unstick": 3}'] [-p move_s:=1.0 -p min_move_s:=0.8]
+        [-p preset:=fleet] [-p settings:=JSON] [-p move_s:=1.0 -p min_move_s:=0.8]
         [-p beat_s:=0.25 -p patience_s:=1.0] [-p loss:=0.05 -p loss_seed:=0] [-p stats_file:=F.json]
         [-p fleet_key_file:=KEY]
 
