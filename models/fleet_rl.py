@@ -60,6 +60,11 @@ class FleetRLConfig:
     minutes: float | None = None
     seed: int = 0
     settings_preset: str = "fleet"
+    heads: tuple = HEADS    # what trains; without policy_head and received_fc the moves stay greedy
+
+    @property
+    def samples_moves(self) -> bool:
+        return bool({"policy_head", "received_fc"} & set(self.heads))
 
 
 class Explorer:
@@ -78,6 +83,8 @@ class Explorer:
 
     def actions(self, logits, scores, obs, mask, forced, feats, received, rows, n) -> np.ndarray:
         greedy = choose_actions(scores, obs, mask, forced)
+        if not self.cfg.samples_moves:
+            forced = np.ones(len(greedy), bool)  # every move greedy, none trained
         # the moves the greedy policy picks from: the valid ones with Settings.mask, else all (a
         # move into a neighbour's cell is a claim that may follow it; one into a wall, a stay)
         valid = (torch.from_numpy(valid_actions(obs).reshape(scores.shape)) if mask
@@ -159,11 +166,14 @@ def update(net: PicoNet, optim, d: dict, adv: torch.Tensor, cfg: FleetRLConfig, 
             move, prio = log_probs(net, sub, cfg)
             a = adv[i]
             loss = 0.0
-            for lp, old, w in ((move, old_move[i], own[i]), (prio, old_prio[i], torch.ones_like(a))):
+            terms = [(prio, old_prio[i], torch.ones_like(a))]
+            if cfg.samples_moves:
+                terms.append((move, old_move[i], own[i]))
+            for lp, old, w in terms:
                 ratio = torch.exp(lp - old)
                 obj = torch.minimum(ratio * a, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * a)
                 loss = loss - torch.where(w > 0, obj, 0.0).sum() / w.sum().clamp(min=1)
-                stats["clipped"] += float(((ratio - 1).abs() > cfg.clip).float().mean()) / (2 * cfg.epochs)
+                stats["clipped"] += float(((ratio - 1).abs() > cfg.clip).float().mean()) / (len(terms) * cfg.epochs)
             optim.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_([p for p in net.parameters() if p.requires_grad], 1.0)
@@ -172,10 +182,10 @@ def update(net: PicoNet, optim, d: dict, adv: torch.Tensor, cfg: FleetRLConfig, 
     return stats
 
 
-def trainable(net: PicoNet) -> list:
+def trainable(net: PicoNet, heads=HEADS) -> list:
     params = []
     for name, mod in net.named_children():
-        on = name in HEADS
+        on = name in heads
         for p in mod.parameters():
             p.requires_grad_(on)
             params += [p] if on else []
@@ -198,7 +208,7 @@ def train_fleet(out, cfg: FleetRLConfig, init, resume: bool = False, progress: b
     out.mkdir(parents=True, exist_ok=True)
     ck_path = out / "checkpoint.pt"
     net = load_net(init)
-    optim = torch.optim.Adam(trainable(net), lr=cfg.lr)
+    optim = torch.optim.Adam(trainable(net, cfg.heads), lr=cfg.lr)
     rng = np.random.default_rng(cfg.seed)
     it, elapsed = 0, 0.0
     if resume and ck_path.exists():

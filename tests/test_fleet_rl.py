@@ -93,3 +93,22 @@ def test_pico_train_fleet_command(tmp_path, capsys):
                  "--cells", "8:0.2", "--rollouts", "2", "--instances", "1", "--epochs", "1", "--quiet",
                  "--threads", "1"]) == 0
     assert load_model(tmp_path / "model.pt").card["iteration"] == 1
+
+
+def test_priority_only_keeps_the_moves_greedy():
+    from dataclasses import replace
+
+    inst = generate(GenConfig(size=12, density=0.2, n_agents=8), np.random.default_rng(3))
+    cfg = FleetRLConfig(rollouts=1, max_steps=48, tau=1.0, sigma=1e-9, heads=("priority_head",))
+    assert not cfg.samples_moves and replace(cfg, heads=("policy_head",)).samples_moves
+    net = load_net(MODEL)
+    d, cost, *_ = rollout(net, LoadedModel(module=net, config=net.cfg), [inst], cfg, np.random.default_rng(0))
+    assert not d["own"].any()  # no move is the sampler's: none trains
+    env = BatchEnv([inst], max_steps=48)
+    pol, rng = make_planner({"model": str(MODEL), "preset": "fleet"}), np.random.default_rng(0)
+    pol.reset(env, rng)
+    while not env.done.all():
+        env.step(pol.act(env, rng))
+    np.testing.assert_array_equal(cost, env.last_off + 1)
+    params = trainable(net, cfg.heads)
+    assert sum(p.numel() for p in params) == net.priority_head.weight.numel() + 1

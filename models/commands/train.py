@@ -48,6 +48,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cells", nargs="+", default=None, metavar="AGENTS:DENSITY",
                    help="fleet: the 20x20 cells to draw training instances from (default the dense ones: "
                         "32:0.3 64:0.1 64:0.2 64:0.3 32:0.2)")
+    p.add_argument("--heads", nargs="+", default=None, choices=["priority_head", "received_fc", "policy_head"],
+                   help="fleet: the decision heads that train (default all three; priority_head alone keeps "
+                        "the moves greedy and learns only the claim order)")
     p.add_argument("--rollouts", type=int, default=8, help="fleet: runs of each instance (the group baseline)")
     p.add_argument("--instances", type=int, default=2, help="fleet: instances per iteration")
     p.add_argument("--tau", type=float, default=0.5, help="fleet: sampling temperature on the move scores")
@@ -135,6 +138,8 @@ def _run_fleet(args, export_checkpoint) -> int:
     torch.set_num_threads(args.threads)
     try:
         cells = {} if args.cells is None else {"cells": tuple(_cell(c) for c in args.cells)}
+        if args.heads:
+            cells["heads"] = tuple(args.heads)
         cfg = FleetRLConfig(**cells, instances=args.instances, rollouts=args.rollouts, tau=args.tau, sigma=args.sigma,
                             alpha=args.alpha, epochs=args.epochs, lr=3e-4 if args.lr is None else args.lr,
                             iterations=args.iterations or 10**9, minutes=args.minutes, seed=args.seed)
