@@ -21,7 +21,7 @@ import sys
 from dataclasses import dataclass
 
 from pico_ros.async_protocol import AsyncBus, AsyncConfig
-from pico_ros.params import ParamError, coerce
+from pico_ros.params import ParamError, coerce, command_line_parameters
 
 POLL_S = 0.02
 
@@ -132,7 +132,6 @@ def main(argv: list[str] | None = None) -> int:
     """Console entry `pico-async-agents --ros-args -p ids:=[0,1] -p n_agents:=N ...`."""
     import rclpy
     from rclpy.experimental.events_executor import EventsExecutor
-    from rclpy.node import Node
     from rclpy.signals import SignalHandlerOptions
 
     from pico_ros.env import init_ros
@@ -144,9 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     init_ros(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
-        probe = Node("pico_async_agents_params", automatically_declare_parameters_from_overrides=True)
-        values = {k: p.value for k, p in probe.get_parameters_by_prefix("").items()}
-        probe.destroy_node()
+        values = command_line_parameters("pico_async_agents_params")
         from pico_ros.files import mark_ready
 
         mark_ready(values.get("ready_file", ""))

@@ -17,7 +17,7 @@ from pico_msgs_py.bridge import BRIDGE_SENDER, HEARTBEAT_S
 from pico_msgs_py.cdr import read_multiarray
 from pico_msgs_py.counts import TopicCounts, receive
 from pico_ros.fake_agv import FakeAgv, FakeAgvError, NodeConfig
-from pico_ros.params import ParamError, coerce
+from pico_ros.params import ParamError, coerce, command_line_parameters
 
 class FakeAgvNode:
     def __init__(self, cfg: NodeConfig, context=None):
@@ -134,11 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     init_ros(args=args, signal_handler_options=SignalHandlerOptions.NO)
     nodes = []
     try:
-        from rclpy.node import Node
-
-        probe = Node("pico_fake_agv_params", automatically_declare_parameters_from_overrides=True)
-        values = {k: p.value for k, p in probe.get_parameters_by_prefix("").items()}
-        probe.destroy_node()
+        values = command_line_parameters("pico_fake_agv_params")
         try:
             ids = values.pop("ids", None)  # several robots in one process (one DDS participant)
             ids = [values.get("id", 0)] if ids is None else list(ids)

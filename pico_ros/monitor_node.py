@@ -25,7 +25,7 @@ from pico_msgs_py.bridge import BRIDGE_SENDER
 from pico_msgs_py.cdr import read_multiarray
 from pico_msgs_py.counts import TopicCounts, receive
 from pico_ros.fleet_watch import FleetWatch
-from pico_ros.params import ParamError, coerce
+from pico_ros.params import ParamError, coerce, command_line_parameters
 
 
 @dataclass(frozen=True)
@@ -156,7 +156,6 @@ class MonitorNode:
 def main(argv: list[str] | None = None) -> int:
     import rclpy
     from rclpy.experimental.events_executor import EventsExecutor
-    from rclpy.node import Node
     from rclpy.signals import SignalHandlerOptions
 
     from pico_ros.env import init_ros
@@ -173,9 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, stop)
     init_ros(args=args, signal_handler_options=SignalHandlerOptions.NO)
     try:
-        probe = Node("pico_monitor_params", automatically_declare_parameters_from_overrides=True)
-        values = {k: p.value for k, p in probe.get_parameters_by_prefix("").items()}
-        probe.destroy_node()
+        values = command_line_parameters("pico_monitor_params")
         from pico_ros.files import mark_ready
 
         mark_ready(values.get("ready_file", ""))

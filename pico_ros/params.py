@@ -147,3 +147,14 @@ def agent_config(values: dict) -> AgentConfig:
 def agent_parameters(cfg: AgentConfig) -> dict:
     """The flat parameter values of `cfg` (what each AGV node declares, what `pico run` passes)."""
     return {**{k: getattr(cfg, k) for k in AGENT_FIELDS}, **st.as_mapping(cfg.settings)}
+
+
+def command_line_parameters(name: str) -> dict:
+    """The parameters given on the command line (`--ros-args -p k:=v`), read by a throwaway node
+    `name` that declares whatever it is given (the real node then checks them against its config)."""
+    from rclpy.node import Node
+
+    probe = Node(name, automatically_declare_parameters_from_overrides=True)
+    values = {k: p.value for k, p in probe.get_parameters_by_prefix("").items()}
+    probe.destroy_node()
+    return values
