@@ -7,8 +7,9 @@ every message was counted: for every receiving process and topic,
 
     accepted = what the senders sent     (nothing real is lost or dropped)
     own      = what that process sent    (its messages on shared topics come back)
-    dropped  = what the rogue sent, by reason (none over; TRANSIT_LOSS: a process stalled on a
-               loaded machine may never hear a few rogue messages, which its queue overwrote)
+    dropped  = what the rogue sent, by reason (none over; what it sent after the last tick may
+               arrive after the receiver stopped counting; TRANSIT_LOSS: a process stalled on
+               a loaded machine may never hear a few, which its queue overwrote)
 
 The rogue is paced to the receivers' queues and holds while one of them lags (pico_ros.rogue), so
 on a quiet machine the accounting is exact; `pico bench fuzz` says whether it was.
@@ -104,7 +105,8 @@ def check_counts(results: dict, rogue_report: dict, loss: float | None = None) -
     for proc, counts in sorted(procs.items()):
         for topic, c in sorted(counts.get("received", {}).items()):
             own = counts.get("sent", {}).get(topic, 0) if topic in SHARED else 0
-            want = {"accepted": sent.get(topic, 0) - own, "own": own, "dropped": rogue.get(topic, {})}
+            want = {"accepted": sent.get(topic, 0) - own, "own": own, "dropped": rogue.get(topic, {}),
+                    "in_flight": rogue_report.get("after_last_tick", {}).get(topic, {})}
             if topic == MAP or topic.endswith("/goal"):
                 want["accepted"] = c["accepted"]  # latched: what the sim published, as many times as it reached us
             got = {"accepted": c["accepted"], "own": c["own"], "dropped": c["dropped"]}
@@ -123,14 +125,16 @@ TRANSIT_LOSS = 0.02
 
 
 def counts_agree(got: dict, want: dict, loss: float = TRANSIT_LOSS) -> bool:
-    """Legitimate messages exactly; every drop reason at most what the rogue sent, and all of
-    them together short by at most TRANSIT_LOSS of its messages (at least 1 allowed)."""
+    """Legitimate messages exactly; every drop reason at most what the rogue sent and at least
+    that less what it sent after the run's last tick (`in_flight`: the receivers may have stopped
+    counting), and all of them together short of that by at most `loss` of its messages (at
+    least 1 allowed; loss 0: exactly)."""
     if (got["accepted"], got["own"]) != (want["accepted"], want["own"]):
         return False
-    g, w = got["dropped"], want["dropped"]
+    g, w, late = got["dropped"], want["dropped"], want.get("in_flight", {})
     if set(g) - set(w) or any(g[k] > w[k] for k in g):
         return False
-    short = sum(w.values()) - sum(g.values())
+    short = sum(max(0, w[k] - late.get(k, 0) - g.get(k, 0)) for k in w)
     return short <= (max(1, int(loss * sum(w.values()))) if loss else 0)
 
 

@@ -20,12 +20,11 @@ receiver may use, each counted under the drop reason every receiver must give it
 
 What it does not send: a well-formed map or goal of the current episode (those standard types
 carry no seal, see README "Authentication"). A message is sent only while every receiver of its
-topic is matched, paced below what the receivers' queues hold (PACE_S: a reader keeps the
-last 10 of a per-agent topic, 128 of a shared one, 8 of a latched one), and held while one of its
-receivers lags (HOLD_S: an agent that has not answered its tick, or a sim that has every answer
-and has not ticked: a process stalled on a busy machine would otherwise see its queue overflow
-and lose the oldest messages), so none is lost on the way and a test can compare counts exactly:
-for every receiver and topic, received = the senders' sent + the rogue's.
+topic is matched, paced (PACE_S) and limited per tick of the sim (PER_TICK) below what the
+receivers' queues hold (a reader keeps the last 10 of a per-agent topic, 128 of a shared one, 8 of
+a latched one): a process that stalls holds up the next tick and so the rogue, before its queue
+overflows and loses the oldest messages. So a test can compare counts: for every receiver and
+topic, received = the senders' sent + the rogue's (pico_ros.fuzz.counts_agree).
 It stops once the sim reports its last episode done, or after `budget` messages.
 """
 from __future__ import annotations
@@ -50,9 +49,10 @@ SETTLE_S = 1.0  # a topic's receivers are matched this long before the first mes
 # (latched: fast enough that every map and goal attack goes out even when a quiet machine runs the
 # whole fuzz run in a few seconds; a CI run at 0.4 s sent only 4 of the 6 map attacks)
 PACE_S = {"shared": 0.01, "agent": 0.1, "latched": 0.1}
-# a receiver that owes an answer this long is lagging: nothing more goes to it until it answers
-# (a CI run lost one message on each of two agents' tick topics: a process stalled for over 1 s)
-HOLD_S = 0.2
+# messages on one topic between two of the sim's ticks, by its kind: a tick needs every process's
+# answer, so a stalled receiver stops the ticks and with them the rogue, long before its queue
+# overflows (a CI run on a loaded machine lost messages when only PACE_S bounded the rate)
+PER_TICK = {"shared": 12, "agent": 2, "latched": 1}
 GARBAGE = b"\x00\x01\x00\x00\xff\xff\xff\xff" + bytes(range(40))  # 2**32-1 dims: no MultiArray
 
 
@@ -100,12 +100,16 @@ class Rogue:
         self.last_sent: dict[str, float] = {}
         self.sent: dict[str, Counter] = {}
         self.kinds: Counter = Counter()
-        self.held = 0  # sends put off because a receiver lagged
+        self.held = 0  # sends put off until the next tick (PER_TICK)
         self.turn: dict[str, int] = {}
         self.matched_since: dict[str, float] = {}
         self.procs = procs
-        self.ticked: dict[int, float] = {}    # agent -> when we last heard the sim tick it
-        self.answered: dict[int, float] = {}  # agent -> when we last heard its command
+        self.clock_topic = t.tick_topic(0)  # each of the sim's ticks, once
+        self.ticks_heard = 0
+        # what went out after the last tick heard: at the run's end still in flight while the
+        # receivers write their counts and stop, so they may or may not have counted it
+        self.since_last_tick: dict[str, Counter] = {}
+        self.since_tick: dict[str, tuple[int, int]] = {}  # topic -> (ticks_heard, sent since)
 
     # --- listening -----------------------------------------------------------------------------
 
@@ -113,7 +117,9 @@ class Rogue:
         if raw in self.mine:
             return
         self.latest[topic] = raw
-        self._note_progress(topic)
+        if topic == self.clock_topic:
+            self.ticks_heard += 1
+            self.since_last_tick = {}
         box = self.replayable[topic]
         box.append(raw)
         del box[:-8]
@@ -123,29 +129,6 @@ class Rogue:
                 self.tick = max(self.tick, int(label.split(" tick=")[1].split(" ")[0]))
             except (cdr.CDRError, IndexError, ValueError):
                 pass
-
-    def _note_progress(self, topic: str) -> None:
-        if topic.startswith("/agv_"):
-            i = int(topic.split("/")[1][4:])
-            (self.ticked if topic.endswith("/tick") else self.answered)[i] = time.monotonic()
-
-    def _lagging(self, name: str, now: float) -> bool:
-        """Whether a receiver of topic `name` owes an answer for longer than HOLD_S."""
-        def agent_lags(i):
-            return self.ticked.get(i, 0.0) > self.answered.get(i, 0.0) and now - self.ticked[i] > HOLD_S
-
-        def sim_lags():
-            if not self.answered or any(agent_lags(i) or self.ticked.get(i, 0.0) > self.answered.get(i, 0.0)
-                                        for i in range(self.n)):
-                return False  # an agent still owes its answer: the sim is waiting, not lagging
-            return now - max(self.answered.values()) > HOLD_S
-
-        if name.startswith("/agv_"):
-            if name.endswith(("/tick", "/goal")):
-                return agent_lags(int(name.split("/")[1][4:]))
-            return sim_lags()  # a command: the sim reads it
-        agents = any(agent_lags(i) for i in range(self.n))
-        return agents or (name == t.CLUSTER and sim_lags())
 
     def _on_map(self, raw: bytes) -> None:
         from nav_msgs.msg import OccupancyGrid
@@ -188,7 +171,7 @@ class Rogue:
             name = names[k]
             if now - self.last_sent.get(name, 0.0) < self._pace(name) or not self._matched(name):
                 continue
-            if self._lagging(name, now):
+            if not self._tick_budget(name):
                 self.held += 1
                 continue
             made = self._attack(name)
@@ -199,15 +182,28 @@ class Rogue:
             if isinstance(msg, bytes):
                 self.mine.add(msg)
             self.sent.setdefault(name, Counter())[reason] += 1
+            self.since_last_tick.setdefault(name, Counter())[reason] += 1
             self.kinds[kind] += 1
             self.last_sent[name] = now
             if self.finished:
                 return
 
-    def _pace(self, name: str) -> float:
-        kind = ("latched" if name == t.MAP or name.endswith("/goal") else
+    def _tick_budget(self, name: str) -> bool:
+        """Whether `name` may get one more message before the sim's next tick (and count it)."""
+        tick, sent = self.since_tick.get(name, (-1, 0))
+        if tick != self.ticks_heard:
+            tick, sent = self.ticks_heard, 0
+        if sent >= PER_TICK[self._kind(name)]:
+            return False
+        self.since_tick[name] = (tick, sent + 1)
+        return True
+
+    def _kind(self, name: str) -> str:
+        return ("latched" if name == t.MAP or name.endswith("/goal") else
                 "agent" if name.startswith("/agv_") else "shared")
-        return PACE_S[kind] * self.slow
+
+    def _pace(self, name: str) -> float:
+        return PACE_S[self._kind(name)] * self.slow
 
     def _matched(self, name: str) -> bool:
         """Every receiver matched for SETTLE_S: our writer sees a reader before that reader has
@@ -334,7 +330,8 @@ class Rogue:
 
     def report(self) -> dict:
         return {"sent": {k: dict(sorted(v.items())) for k, v in sorted(self.sent.items())},
-                "kinds": dict(sorted(self.kinds.items())), "total": self.total, "held": self.held}
+                "kinds": dict(sorted(self.kinds.items())), "total": self.total, "held": self.held,
+                "after_last_tick": {k: dict(sorted(v.items())) for k, v in sorted(self.since_last_tick.items())}}
 
 
 def _copy(msg):

@@ -74,3 +74,14 @@ def test_counts_agree_allows_only_a_small_transit_loss_of_rogue_messages():
     big = {"accepted": 0, "own": 0, "dropped": {"replay": 100}}
     assert counts_agree({**big, "dropped": {"replay": 98}}, big)
     assert not counts_agree({**big, "dropped": {"replay": 97}}, big)
+
+
+def test_counts_agree_messages_sent_after_the_last_tick_may_be_missing():
+    from pico_ros.fuzz import counts_agree
+
+    want = {"accepted": 180, "own": 0, "dropped": {"no_tag": 22, "replay": 9}, "in_flight": {"no_tag": 1}}
+    got = {"accepted": 180, "own": 0, "dropped": {"no_tag": 21, "replay": 9}}
+    assert counts_agree(got, want, loss=0)  # the one after the last tick was not counted: fine
+    assert counts_agree({**got, "dropped": {"no_tag": 22, "replay": 9}}, want, loss=0)  # or it was
+    assert not counts_agree({**got, "dropped": {"no_tag": 20, "replay": 9}}, want, loss=0)
+    assert not counts_agree({**got, "dropped": {"no_tag": 21, "replay": 8}}, want, loss=0)
