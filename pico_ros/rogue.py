@@ -89,8 +89,13 @@ class Rogue:
         self.latest: dict[str, bytes] = {}
         self.replayable: dict[str, list] = {k: [] for k in self.topics}
         self.mine: set[bytes] = set()
-        for name, (typ, qos, _, _) in self.topics.items():
-            node.create_subscription(typ, name, lambda raw, k=name: self._heard(k, raw), qos, raw=True)
+        # The per-agent topics only once the agents talk: the sim counts a subscriber of
+        # /agv_<i>/tick as agent i's connection, so an early one of ours let it start an episode
+        # before agent i had matched (a CI run lost tick 0 for one agent process that way).
+        self.per_agent_heard = False
+        for name in self.topics:
+            if not name.startswith("/agv_"):
+                self._listen(name)
         self.map_msg = None
         node.create_subscription(OccupancyGrid, t.MAP, self._on_map, t.LATCHED_QOS, raw=True)
         node.create_subscription(DiagnosticArray, t.DIAGNOSTICS, self._on_diag, t.DIAGNOSTICS_QOS)
@@ -113,9 +118,18 @@ class Rogue:
 
     # --- listening -----------------------------------------------------------------------------
 
+    def _listen(self, name: str) -> None:
+        typ, qos = self.topics[name][:2]
+        self.node.create_subscription(typ, name, lambda raw, k=name: self._heard(k, raw), qos, raw=True)
+
     def _heard(self, topic: str, raw: bytes) -> None:
         if raw in self.mine:
             return
+        if not self.per_agent_heard and topic == t.STATES:  # the agents are ticking: the sim has started
+            self.per_agent_heard = True
+            for name in self.topics:
+                if name.startswith("/agv_"):
+                    self._listen(name)
         self.latest[topic] = raw
         if topic == self.clock_topic:
             self.ticks_heard += 1
