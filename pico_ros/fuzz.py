@@ -11,8 +11,9 @@ every message was counted: for every receiving process and topic,
                arrive after the receiver stopped counting; TRANSIT_LOSS: a process stalled on
                a loaded machine may never hear a few, which its queue overwrote)
 
-The rogue is paced to the receivers' queues and holds while one of them lags (pico_ros.rogue), so
-on a quiet machine the accounting is exact; `pico bench fuzz` says whether it was.
+The rogue is paced to the receivers' queues and sends only a few messages per topic between two
+ticks (pico_ros.rogue), so on a quiet machine the accounting is exact; `pico bench fuzz` says
+whether it was.
 """
 from __future__ import annotations
 
@@ -119,8 +120,8 @@ def check_counts(results: dict, rogue_report: dict, loss: float | None = None) -
 
 
 # Rogue messages a receiver may never hear, per (process, topic): a reliable keep-last queue still
-# overwrites what a process stalled for a second on a loaded machine has not read (a CI run heard
-# 68 of 69 on two tick topics). A fraction, so that a reason a node fails to count still shows.
+# overwrites what a process stalled on a loaded machine has not read (measured under load 10 before
+# the per-tick limit). A fraction, so that a reason a node fails to count still shows.
 TRANSIT_LOSS = 0.02
 
 

@@ -110,11 +110,9 @@ class Rogue:
         self.matched_since: dict[str, float] = {}
         self.procs = procs
         self.clock_topic = t.tick_topic(0)  # each of the sim's ticks, once
-        self.ticks_heard = 0
         # what went out after the last tick heard: at the run's end still in flight while the
         # receivers write their counts and stop, so they may or may not have counted it
         self.since_last_tick: dict[str, Counter] = {}
-        self.since_tick: dict[str, tuple[int, int]] = {}  # topic -> (ticks_heard, sent since)
 
     # --- listening -----------------------------------------------------------------------------
 
@@ -131,8 +129,7 @@ class Rogue:
                 if name.startswith("/agv_"):
                     self._listen(name)
         self.latest[topic] = raw
-        if topic == self.clock_topic:
-            self.ticks_heard += 1
+        if topic == self.clock_topic:  # a new tick: every topic's PER_TICK budget starts again
             self.since_last_tick = {}
         box = self.replayable[topic]
         box.append(raw)
@@ -203,14 +200,8 @@ class Rogue:
                 return
 
     def _tick_budget(self, name: str) -> bool:
-        """Whether `name` may get one more message before the sim's next tick (and count it)."""
-        tick, sent = self.since_tick.get(name, (-1, 0))
-        if tick != self.ticks_heard:
-            tick, sent = self.ticks_heard, 0
-        if sent >= PER_TICK[self._kind(name)]:
-            return False
-        self.since_tick[name] = (tick, sent + 1)
-        return True
+        """Whether `name` may get one more message before the sim's next tick."""
+        return sum(self.since_last_tick.get(name, {}).values()) < PER_TICK[self._kind(name)]
 
     def _kind(self, name: str) -> str:
         return ("latched" if name == t.MAP or name.endswith("/goal") else

@@ -17,6 +17,16 @@ MODEL = ROOT / "models" / "pico_default.pt"
 TINY = FleetRLConfig(cells=((8, 0.2),), instances=1, rollouts=2, max_steps=32, iterations=2, epochs=1)
 
 
+def greedy_fleet_run(inst, max_steps: int) -> BatchEnv:
+    """The instance run by `pico eval --preset fleet`'s pipeline, seed 0; the finished env."""
+    env = BatchEnv([inst], max_steps=max_steps)
+    pol, rng = make_planner({"model": str(MODEL), "preset": "fleet"}), np.random.default_rng(0)
+    pol.reset(env, rng)
+    while not env.done.all():
+        env.step(pol.act(env, rng))
+    return env
+
+
 def test_advantages_group_baseline_exact():
     # 1 instance, K=2 runs, 2 agents: agent 0 costs 4 then 2, agent 1 costs 6 in both
     cost = np.array([[4.0, 6.0], [2.0, 6.0]])
@@ -35,11 +45,7 @@ def test_exploration_off_is_the_greedy_fleet_policy():
     net = load_net(MODEL)
     d, cost, success, makespan = rollout(net, LoadedModel(module=net, config=net.cfg), [inst], cfg,
                                          np.random.default_rng(0))
-    env = BatchEnv([inst], max_steps=48)
-    pol, rng = make_planner({"model": str(MODEL), "preset": "fleet"}), np.random.default_rng(0)
-    pol.reset(env, rng)
-    while not env.done.all():
-        env.step(pol.act(env, rng))
+    env = greedy_fleet_run(inst, 48)
     np.testing.assert_array_equal(cost, env.last_off + 1)
     assert (success, makespan) == (env.success, env.makespan)
     assert d["act"].shape == d["own"].shape == (d["feats"].shape[0],) and d["feats"].shape[0] == 8 * int(makespan[0])
@@ -104,11 +110,7 @@ def test_priority_only_keeps_the_moves_greedy():
     net = load_net(MODEL)
     d, cost, *_ = rollout(net, LoadedModel(module=net, config=net.cfg), [inst], cfg, np.random.default_rng(0))
     assert not d["own"].any()  # no move is the sampler's: none trains
-    env = BatchEnv([inst], max_steps=48)
-    pol, rng = make_planner({"model": str(MODEL), "preset": "fleet"}), np.random.default_rng(0)
-    pol.reset(env, rng)
-    while not env.done.all():
-        env.step(pol.act(env, rng))
+    env = greedy_fleet_run(inst, 48)
     np.testing.assert_array_equal(cost, env.last_off + 1)
     params = trainable(net, cfg.heads)
     assert sum(p.numel() for p in params) == net.priority_head.weight.numel() + 1

@@ -137,10 +137,10 @@ def _run_fleet(args, export_checkpoint) -> int:
         return 2
     torch.set_num_threads(args.threads)
     try:
-        cells = {} if args.cells is None else {"cells": tuple(_cell(c) for c in args.cells)}
+        chosen = {} if args.cells is None else {"cells": tuple(_cell(c) for c in args.cells)}
         if args.heads:
-            cells["heads"] = tuple(args.heads)
-        cfg = FleetRLConfig(**cells, instances=args.instances, rollouts=args.rollouts, tau=args.tau, sigma=args.sigma,
+            chosen["heads"] = tuple(args.heads)
+        cfg = FleetRLConfig(**chosen, instances=args.instances, rollouts=args.rollouts, tau=args.tau, sigma=args.sigma,
                             alpha=args.alpha, epochs=args.epochs, lr=3e-4 if args.lr is None else args.lr,
                             iterations=args.iterations or 10**9, minutes=args.minutes, seed=args.seed)
         train_fleet(args.out, cfg, args.init, resume=args.resume, progress=not args.quiet,
