@@ -64,10 +64,14 @@ class PolicyConfig:
     # How each agent picks its move (masking, unstick, shield, coordination and its rules): one
     # home for them all, with the named presets and the flags derived from it (sim.settings).
     settings: Settings = field(default_factory=Settings)
+    # the step rules the agents' claims settle their moves for (sim.rules; sim.coordinate): under
+    # `simultaneous` an agent may follow any agent that leaves its cell, under `pico` a lower id
+    rules: str = "pico"
 
     def __post_init__(self):
         if self.priority not in PRIORITIES:
             raise ValueError(f"PolicyConfig.priority must be one of {PRIORITIES}, got {self.priority!r}")
+        coordinate.follows_any(self.rules)  # a clear error for an unknown name
         if not isinstance(self.settings, Settings):
             raise ValueError(f"PolicyConfig.settings must be a sim.settings.Settings, got {self.settings!r}")
 
@@ -162,6 +166,9 @@ class PicoPolicy:
         self.explore = None  # training only (models.fleet_rl.Explorer): sampled moves, noisy priorities
 
     def reset(self, env, rng: np.random.Generator):
+        if env.rules != self.cfg.rules:
+            raise ValueError(f"the policy settles moves for the {self.cfg.rules!r} step rules, the episodes "
+                             f"run under {env.rules!r} (PolicyConfig.rules; pico eval's --rules sets both)")
         b, n = env.batch, env.n_agents
         hs = self.model.hidden_size
         self.h = torch.zeros(b * n, hs)
@@ -192,7 +199,7 @@ class PicoPolicy:
         self.shield = None
         if self.cfg.settings.shield:
             self.shield = Shield(self.cfg.settings.shield_config())
-            self.shield.reset(env.grid, env.goals)
+            self.shield.reset(env.grid, env.goals, env.rules)
         self.goals = np.array(env.goals, dtype=np.int64)
 
     def follow_goals(self, grid, pos, goals) -> None:
@@ -325,7 +332,7 @@ class PicoPolicy:
         claims = drop_blocked(act, flat_obs).reshape(b, n)
         if busy is not None:
             claims = np.where(busy, 0, claims)
-        settled = coordinate.resolve(self.grid if full else self.grid[rows], pos, claims, p)
+        settled = coordinate.resolve(self.grid if full else self.grid[rows], pos, claims, p, rules=self.cfg.rules)
         if self.cfg.settings.make_way:
             self.asked[slice(None) if full else rows] = coordinate.asked(pos, claims, settled, p)
         return settled
@@ -534,7 +541,7 @@ class AgentPolicy:
     def settle(self, claims: Iterable[tuple[int, int, int, int, float]]) -> int:
         """The action taken, from the claims heard (own included; sim.coordinate.resolve_one)."""
         claims = list(claims)
-        action = coordinate.resolve_one(self.agent_id, claims)
+        action = coordinate.resolve_one(self.agent_id, claims, rules=self.cfg.rules)
         if self.cfg.settings.make_way:
             self.asked = coordinate.asked_one(self.agent_id, claims, action)
         return action
@@ -564,10 +571,12 @@ def make_planner(options: dict | None = None) -> PicoPolicy:
     """`pico eval --planner pico [--model FILE] [--preset NAME] [single settings]`: options holds
     `model`, `preset` (default paper) and any sim.settings.Settings field."""
     o = dict(options or {})
-    return PicoPolicy(o.get("model"), PolicyConfig(priority="learned", settings=from_mapping(o)[0]))
+    return PicoPolicy(o.get("model"), PolicyConfig(priority="learned", settings=from_mapping(o)[0],
+                                                   rules=o.get("rules", "pico")))
 
 
 def make_heuristic_planner(options: dict | None = None) -> PicoPolicy:
     """`pico eval --planner pico-heuristic`: the paper's ablation, p = -mh_t / mh_0."""
     o = dict(options or {})
-    return PicoPolicy(o.get("model"), PolicyConfig(priority="heuristic", settings=from_mapping(o)[0]))
+    return PicoPolicy(o.get("model"), PolicyConfig(priority="heuristic", settings=from_mapping(o)[0],
+                                                   rules=o.get("rules", "pico")))

@@ -57,7 +57,7 @@ class AgentConfig:
 
     model: TorchScript file ("" = the shipped models/pico_default.pt).  n_agents: fleet size, for
     id checks and the start-up discovery wait (0 = unknown).  priority/fov/wait_steps/
-    rounds_per_step/tie_break: models.policy.PolicyConfig and models.cbrp.CBRPConfig.
+    rounds_per_step/tie_break/rules: models.policy.PolicyConfig and models.cbrp.CBRPConfig.
     phase_deadline_s: how long a protocol phase waits for peers before its fallback.
     ready_timeout_s: how long to wait for the other agents' discovery before announcing readiness
     (creating the command publisher, which the sim waits for); settle_s: extra wait after that,
@@ -85,6 +85,7 @@ class AgentConfig:
     wait_steps: int = 2
     rounds_per_step: int = 1
     tie_break: str = "lower_id"
+    rules: str = "pico"  # the sim's step rules (sim/rules.py), which the claims settle moves for
     phase_deadline_s: float = 0.3
     ready_timeout_s: float = 30.0
     settle_s: float = 0.5
@@ -121,7 +122,7 @@ class AgentConfig:
 
         cb = CBRPConfig(fov=self.fov, wait_steps=self.wait_steps, rounds_per_step=self.rounds_per_step,
                         tie_break=self.tie_break)
-        return PolicyConfig(cbrp=cb, priority=self.priority, settings=self.settings)
+        return PolicyConfig(cbrp=cb, priority=self.priority, settings=self.settings, rules=self.rules)
 
 
 AGENT_FIELDS = tuple(f.name for f in dataclasses.fields(AgentConfig) if f.name != "settings")

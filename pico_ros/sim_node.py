@@ -420,7 +420,7 @@ class SimNode:
         self.roles.clear()
         if cfg.shield:
             self.shield = Shield(cfg.shield_config())
-            self.shield.reset(inst.grid[None], goals[None])
+            self.shield.reset(inst.grid[None], goals[None], cfg.rules)
         start_tick, missing_total, tick_wall = self.tick, 0, []
         paths = [[p] for p in env.pos[0].tolist()]
         t_ep = time.perf_counter()

@@ -10,6 +10,11 @@ lower id). A move then goes ahead only if it is sure to go through under the `pi
     own move goes ahead, followed down chains of at most `depth` agents;
   * every other move becomes "stay".
 
+Under the `simultaneous` rules (`rules="simultaneous"`: all agents move at once, a cell may be
+entered as its occupant leaves it) the same rule holds without the id condition: an agent may
+follow any agent whose move goes ahead. Warehouse fleets move in files along 1-wide aisles, and
+under `pico` every file breaks wherever an agent follows a higher id.
+
 So no move collides, and no two agents swap. Everything one agent needs lies within Manhattan
 distance depth + 2 of it (its target, that cell's claimants, the agent it follows and so on down
 the chain), so with depth <= 3 the claims of the agents inside its 11x11 field of view are enough
@@ -24,6 +29,7 @@ import numpy as np
 
 from sim.actions import DELTAS
 from sim.neighbours import occupant_lookup
+from sim.rules import RULES
 
 MAX_DEPTH = 3  # chains beyond this would need claims from outside the field of view
 
@@ -43,10 +49,19 @@ def _rank(ids: np.ndarray, precedence: np.ndarray) -> np.ndarray:
     return rank
 
 
+def follows_any(rules: str) -> bool:
+    """Whether an agent may follow any agent that leaves its cell (the step rules' name), or only
+    a lower id (`pico`)."""
+    if rules not in RULES:
+        raise ValueError(f"unknown step rules {rules!r}; choose from {', '.join(RULES)}")
+    return rules == "simultaneous"
+
+
 def _claims(here: np.ndarray, there: np.ndarray, moving: np.ndarray, ids: np.ndarray,
-            precedence: np.ndarray, cells: int, depth: int) -> np.ndarray:
+            precedence: np.ndarray, cells: int, depth: int, follow_any: bool = False) -> np.ndarray:
     """The rule on flat cell indices. here/there (B,N) cells, moving (B,N) bool, ids (B,N) int
-    (the id order of the pico rules), precedence (B,N) float -> (B,N) bool: the moves that go."""
+    (the id order of the pico rules), precedence (B,N) float -> (B,N) bool: the moves that go.
+    follow_any: a winner may follow any agent whose move goes (the simultaneous rules)."""
     b, n = here.shape
     rows = np.arange(b)[:, None]
     rank = _rank(ids, precedence)
@@ -60,16 +75,17 @@ def _claims(here: np.ndarray, there: np.ndarray, moving: np.ndarray, ids: np.nda
     goes = wins & (occ < 0)
     follows = wins & (occ >= 0)
     j = np.where(follows, occ, 0)
-    follows &= np.take_along_axis(ids, j, 1) < ids
+    if not follow_any:
+        follows &= np.take_along_axis(ids, j, 1) < ids
     for _ in range(depth):  # one more link of each chain per pass
         goes = goes | (follows & np.take_along_axis(goes, j, 1))
     return goes
 
 
 def resolve(grid: np.ndarray, pos: np.ndarray, actions: np.ndarray, precedence: np.ndarray,
-            depth: int = MAX_DEPTH) -> np.ndarray:
+            depth: int = MAX_DEPTH, rules: str = "pico") -> np.ndarray:
     """Batched: grid (B,H,W) bool, pos (B,N,2), actions (B,N), precedence (B,N) -> (B,N) actions,
-    the moves that would not surely go replaced by 0 (stay). Agent ids are the indices."""
+    the moves that would not surely go under `rules` replaced by 0 (stay). Agent ids are the indices."""
     if not 0 <= depth <= MAX_DEPTH:
         raise ValueError(f"coordination depth must be in 0..{MAX_DEPTH}, got {depth}")
     grid = np.asarray(grid, dtype=bool)
@@ -83,11 +99,11 @@ def resolve(grid: np.ndarray, pos: np.ndarray, actions: np.ndarray, precedence: 
     moving = (act != 0) & inside & ~grid[np.arange(b)[:, None], r, c]
     ids = np.broadcast_to(np.arange(n), (b, n))
     goes = _claims(pos[..., 0] * w + pos[..., 1], r * w + c, moving, ids,
-                   np.asarray(precedence, np.float64), h * w, depth)
+                   np.asarray(precedence, np.float64), h * w, depth, follows_any(rules))
     return np.where(goes, act, 0)
 
 
-def resolve_one(me: int, claims, depth: int = MAX_DEPTH) -> int:
+def resolve_one(me: int, claims, depth: int = MAX_DEPTH, rules: str = "pico") -> int:
     """Per agent: `claims` = (id, row, col, action, precedence) of every agent heard this tick,
     its own included, actions already free of obstacles (each agent drops its own) -> the action
     agent `me` takes. Equal to `resolve` when the claims of every agent within Manhattan distance
@@ -111,7 +127,7 @@ def resolve_one(me: int, claims, depth: int = MAX_DEPTH) -> int:
     w = int(size[1])
     goes = _claims((here[:, 0] * w + here[:, 1])[None], (there[:, 0] * w + there[:, 1])[None],
                    (act != 0)[None], ids[None], np.array([x[4] for x in claims], np.float64)[None],
-                   int(size[0]) * w, depth)
+                   int(size[0]) * w, depth, follows_any(rules))
     return int(act[k[0]]) if goes[0, k[0]] else 0
 
 

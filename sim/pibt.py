@@ -23,6 +23,9 @@ only if that agent has the lower id (it moves first). Asking a higher-id agent t
 allowed, but the asker then waits this step and the cell is kept empty. Hence every move of the
 shielded joint action goes through under `pico`: no agent collisions, no swaps, no rotations
 (a rotation would need every agent to follow a lower id), and `test_pibt.py` checks it.
+Under the `simultaneous` rules (all move at once) it is vanilla PIBT: an agent may take the cell
+of any agent that leaves it in the same step, so files move as one and rotations of three or more
+happen (swaps never); the rules come from the environment (`env.rules`).
 
 Pure numpy / Python; the one implementation used by batched evaluation and the ROS sim node.
 Cost: one BFS distance map per agent and episode (N x H x W int32: 64 agents on 20x20 is 100 KB,
@@ -36,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .actions import DELTAS
+from .coordinate import follows_any
 from .distance import distance_maps, next_cell_distance
 
 KEPT_EMPTY = -1  # in `taken`: a cell left empty this step (its holder leaves, its asker waits)
@@ -56,9 +60,10 @@ class ShieldConfig:
 
 
 def pibt_one(grid: np.ndarray, pos: np.ndarray, scores: np.ndarray, order: np.ndarray,
-             max_depth: int = 512) -> np.ndarray:
+             max_depth: int = 512, follow_any: bool = False) -> np.ndarray:
     """One episode: grid (H,W) bool, pos (N,2), scores (N,5) (higher = preferred; -inf = never),
-    order (N,) agent ids, highest priority first -> (N,) actions that `pico` runs collision-free."""
+    order (N,) agent ids, highest priority first -> (N,) actions that `pico` runs collision-free
+    (follow_any: that the `simultaneous` rules run collision-free, agents following any agent)."""
     h, w = grid.shape
     pos = [(int(r), int(c)) for r, c in np.asarray(pos)]
     holder = {cell: a for a, cell in enumerate(pos)}
@@ -86,13 +91,13 @@ def pibt_one(grid: np.ndarray, pos: np.ndarray, scores: np.ndarray, order: np.nd
                 continue  # a swap
             b = holder.get(v)
             if b is None or act[b] is not None:  # free, or its holder already decided to leave
-                if b is not None and b > a:
+                if b is not None and b > a and not follow_any:
                     continue  # b moves after a in id order: v is still occupied when a moves
                 taken[v], act[a] = a, int(k)
                 return True
             if depth >= max_depth:
                 continue
-            if b < a:  # b moves first: a follows it into v
+            if b < a or follow_any:  # b moves first (or at once): a follows it into v
                 taken[v], act[a] = a, int(k)
                 if decide(b, a, depth + 1):
                     return True
@@ -132,7 +137,8 @@ class Shield:
     def __init__(self, cfg: ShieldConfig = ShieldConfig()):
         self.cfg = cfg
 
-    def reset(self, grids: np.ndarray, goals: np.ndarray) -> None:
+    def reset(self, grids: np.ndarray, goals: np.ndarray, rules: str = "pico") -> None:
+        self.follow_any = follows_any(rules)
         self.grids = np.asarray(grids, dtype=bool)
         self.goals = np.array(goals, dtype=np.int64)  # (a copy: follow_goals compares with it)
         self.dist = [distance_maps(g, gl) for g, gl in zip(self.grids, self.goals)]
@@ -168,20 +174,20 @@ class Shield:
         for j, e in enumerate(rows):
             s = self.scores(e, pos[j], logits[j], None if stuck is None else stuck[j])
             order = priority_order(self.age[e], learned[j])
-            out[j] = pibt_one(self.grids[e], pos[j], s, order, self.cfg.max_depth)
+            out[j] = pibt_one(self.grids[e], pos[j], s, order, self.cfg.max_depth, self.follow_any)
         return out
 
 
 class PibtPolicy:
     """`pico eval --planner pibt`: the shield with no learned policy (all logits 0, ties to the
-    lower id), i.e. plain PIBT on BFS distances under the `pico` rules. The baseline that says
+    lower id), i.e. plain PIBT on BFS distances under the env's step rules. The baseline that says
     what the learned logits add to `--shield`."""
 
     def __init__(self, options: dict | None = None):
         self.shield = Shield(ShieldConfig())
 
     def reset(self, env, rng):
-        self.shield.reset(env.grid, env.goals)
+        self.shield.reset(env.grid, env.goals, env.rules)
 
     def act(self, env, rng):
         self.shield.follow_goals(env.goals)

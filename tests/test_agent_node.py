@@ -111,13 +111,13 @@ def feed(env, cores, tick, episode=0, order=None):
             bus.flush_obs()
 
 
-def run_ros_like(model, inst, cfg, split, steps, order_seed=0, batch=False, goals_at=None):
+def run_ros_like(model, inst, cfg, split, steps, order_seed=0, batch=False, goals_at=None, rules="pico"):
     """goals_at: the tick before whose observations the goals (stamped 0) arrive (None: never)."""
     clock = Clock()
     wire, cores = make_fleet(model, cfg, split, clock, batch=batch)
     for bus in wire.buses:
         bus.add_map(0, inst.grid)  # as /map, stamped with the episode's first tick
-    env = BatchEnv([inst], max_steps=steps)
+    env = BatchEnv([inst], max_steps=steps, rules=rules)
     rng = np.random.default_rng(order_seed)
     acts = []
     for t in range(steps):
@@ -135,7 +135,7 @@ def run_ros_like(model, inst, cfg, split, steps, order_seed=0, batch=False, goal
 
 
 def batched(model, inst, pcfg, steps):
-    env = BatchEnv([inst], max_steps=steps)
+    env = BatchEnv([inst], max_steps=steps, rules=pcfg.rules)
     pol = PicoPolicy(model, pcfg)
     rng = np.random.default_rng(0)
     pol.reset(env, rng)
@@ -176,6 +176,22 @@ def test_local_coordination_equals_batched_policy(model, split):
     total = sum((c.counters for c in cores.values()), start=__import__("collections").Counter())
     assert total["claims_dropped"] > 0 and total["ticks"] == 6 * 16
     assert not any(k.startswith("timeout") or k in ("spoofed", "no_map", "abandoned") for k in total)
+
+
+def test_claims_for_the_simultaneous_rules_equal_the_batched_policy(model):
+    """AgentConfig.rules = simultaneous: the agents' claims let them follow any id, as the
+    batched policy's do, in an episode stepped by those rules; the pico claims act otherwise."""
+    inst = random_instance(8, side=7, n=6, density=0.1)
+    fleet = Settings(coordinate=True, unstick=3, yield_after=1, goal_bias=1.0, make_way=True, learn_distance=True)
+    cfg = AgentConfig(n_agents=6, settings=fleet, rules="simultaneous")
+    want, _ = batched(model, inst, cfg.policy_config(), 16)
+    for split in ([[0, 1, 2, 3, 4, 5]], [[0, 2, 4], [1, 3, 5]]):
+        got, _, _ = run_ros_like(model, inst, cfg, split, 16, batch=len(split) > 1, goals_at=0, rules="simultaneous")
+        assert np.array_equal(got, want)
+    pico = AgentConfig(n_agents=6, settings=fleet)
+    assert not np.array_equal(batched(model, inst, pico.policy_config(), 16)[0], want)
+    with pytest.raises(ValueError, match="step rules"):
+        PicoPolicy(model, cfg.policy_config()).reset(BatchEnv([inst], max_steps=4), np.random.default_rng(0))
 
 
 @pytest.mark.parametrize("split", [[[0, 1, 2, 3, 4, 5]], [[0, 2, 4], [1, 3, 5]]])

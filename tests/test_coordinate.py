@@ -1,5 +1,5 @@
 """Local coordination (sim/coordinate.py): exact claims, follows and chains; no collision under
-the `pico` rules for any input; the per-agent form equals the batched one on the claims of the
+the `pico` rules (and, following any id, the `simultaneous` ones) for any input; the per-agent form equals the batched one on the claims of the
 agents in view; the yield rule; PicoPolicy with it on is collision-free."""
 import numpy as np
 import pytest
@@ -12,9 +12,9 @@ from sim.settings import Settings
 from tests.test_export import exported, random_instance  # noqa: F401  (the exported-model fixture)
 
 
-def one(grid, pos, actions, prec, depth=MAX_DEPTH):
+def one(grid, pos, actions, prec, depth=MAX_DEPTH, rules="pico"):
     return resolve(np.asarray(grid, bool)[None], np.array(pos)[None], np.array(actions)[None],
-                   np.array(prec, float)[None], depth)[0].tolist()
+                   np.array(prec, float)[None], depth, rules)[0].tolist()
 
 
 OPEN = np.zeros((3, 4), dtype=bool)
@@ -37,6 +37,23 @@ def test_following_goes_only_behind_a_lower_id_that_surely_leaves():
     assert one(OPEN, pos, [EAST, EAST, WEST], [0, 0, 1]) == [STAY, STAY, WEST]
     # the leader stays: no follow
     assert one(OPEN, [(0, 1), (0, 0)], [STAY, EAST], [0, 0]) == [STAY, STAY]
+
+
+def test_under_the_simultaneous_rules_an_agent_follows_any_id():
+    # the train that breaks under pico (1 ahead of 0) moves as one when all move at once
+    assert one(OPEN, [(0, 0), (0, 1)], [EAST, EAST], [0, 0], rules="simultaneous") == [EAST, EAST]
+    pos = [(0, 0), (0, 1), (0, 2)]  # ids rising towards the head: pico moves only the head
+    assert one(OPEN, pos, [EAST] * 3, [0] * 3) == [STAY, STAY, EAST]
+    assert one(OPEN, pos, [EAST] * 3, [0] * 3, rules="simultaneous") == [EAST] * 3
+    # still no swaps, no rotations, no follow behind a leader that stays or loses its cell
+    assert one(OPEN, [(0, 0), (0, 1)], [EAST, WEST], [0, 0], rules="simultaneous") == [STAY, STAY]
+    square = [(0, 0), (0, 1), (1, 1), (1, 0)]
+    assert one(OPEN, square, [EAST, SOUTH, WEST, NORTH], [0] * 4, rules="simultaneous") == [STAY] * 4
+    assert one(OPEN, [(0, 0), (0, 1)], [EAST, STAY], [0, 0], rules="simultaneous") == [STAY, STAY]
+    pos = [(0, 0), (0, 1), (0, 3)]  # 1 loses (0, 2) to 2's higher precedence: 0 stays behind it
+    assert one(OPEN, pos, [EAST, EAST, WEST], [0, 0, 1], rules="simultaneous") == [STAY, STAY, WEST]
+    with pytest.raises(ValueError, match="unknown step rules"):
+        one(OPEN, pos, [EAST, EAST, WEST], [0, 0, 1], rules="diagonal")
 
 
 def test_no_swaps_and_no_rotations():
@@ -87,11 +104,22 @@ def test_every_resolved_move_goes_under_pico_and_only_moves_are_dropped(scene, d
     assert (ev[0][out != STAY] == Event.MOVED).all()
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=300, deadline=None)
 @given(scenes(), st.integers(0, MAX_DEPTH))
-def test_per_agent_form_equals_batched_on_the_claims_in_view(scene, depth):
+def test_every_resolved_move_goes_under_simultaneous_rules_too(scene, depth):
     grid, pos, acts, prec = scene
-    want = one(grid, pos, acts, prec, depth)
+    out = np.array(one(grid, pos, acts, prec, depth, "simultaneous"))
+    assert ((out == acts) | (out == STAY)).all()
+    assert (out != STAY).sum() >= (np.array(one(grid, pos, acts, prec, depth)) != STAY).sum()
+    _, ev = step(grid[None], pos[None], out[None], "simultaneous")
+    assert (ev[0][out != STAY] == Event.MOVED).all()
+
+
+@settings(max_examples=150, deadline=None)
+@given(scenes(), st.integers(0, MAX_DEPTH), st.sampled_from(["pico", "simultaneous"]))
+def test_per_agent_form_equals_batched_on_the_claims_in_view(scene, depth, rules):
+    grid, pos, acts, prec = scene
+    want = one(grid, pos, acts, prec, depth, rules)
     tgt = pos + DELTAS[acts]
     h, w = grid.shape
     inside = (tgt >= 0).all(1) & (tgt[:, 0] < h) & (tgt[:, 1] < w)
@@ -101,7 +129,7 @@ def test_per_agent_form_equals_batched_on_the_claims_in_view(scene, depth):
     claims = [(i, *pos[i], claimed[i], prec[i]) for i in range(len(pos))]
     for i in range(len(pos)):
         view = [c for c in claims if max(abs(c[1] - pos[i][0]), abs(c[2] - pos[i][1])) <= 5]
-        assert resolve_one(i, view, depth) == want[i]
+        assert resolve_one(i, view, depth, rules) == want[i]
 
 
 def test_resolve_one_checks_its_claims():

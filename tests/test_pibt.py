@@ -117,6 +117,30 @@ def test_the_shielded_joint_action_runs_without_any_collision_under_pico(scene):
     assert np.array_equal(acts, pibt_one(grid, pos, scores, order))  # deterministic
 
 
+def test_under_the_simultaneous_rules_pibt_follows_any_id_and_rotates():
+    pos = np.array([(0, 0), (0, 1)])  # the pico case above: 0 waits behind the higher id 1
+    scores = np.stack([prefer(EAST), prefer(STAY, SOUTH)])
+    assert pibt_one(pocket(), pos, scores, np.array([0, 1]), follow_any=True).tolist() == [EAST, SOUTH]
+    square = np.array([(0, 0), (0, 1), (1, 1), (1, 0)])  # each wants the next one's cell
+    scores = np.stack([prefer(EAST), prefer(SOUTH), prefer(WEST), prefer(NORTH)])
+    grid = np.zeros((2, 2), dtype=bool)
+    assert pibt_one(grid, square, scores, np.arange(4)).tolist() == [STAY] * 4
+    assert pibt_one(grid, square, scores, np.arange(4), follow_any=True).tolist() == [EAST, SOUTH, WEST, NORTH]
+    two = np.array([(0, 0), (0, 1)])  # and never a swap
+    assert pibt_one(grid, two, np.stack([prefer(EAST), prefer(WEST)]), np.arange(2), follow_any=True).tolist() \
+        == [STAY, STAY]
+
+
+@settings(max_examples=300, deadline=None)
+@given(scenes())
+def test_vanilla_pibt_runs_without_any_collision_under_simultaneous_rules(scene):
+    grid, pos, scores, order = scene
+    acts = pibt_one(grid, pos, scores, order, follow_any=True)
+    new, ev = step(grid[None], pos[None], acts[None], "simultaneous")
+    assert ((ev[0] == Event.MOVED) == (acts != STAY)).all()
+    assert len({tuple(c) for c in new[0].tolist()}) == len(pos)
+
+
 def test_shield_ages_distance_bias_and_stuck_agents():
     grid = np.zeros((1, 1, 4), dtype=bool)
     goals = np.array([[(0, 3), (0, 0)]])

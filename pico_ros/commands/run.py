@@ -57,6 +57,8 @@ def add_arguments(p):
     p.add_argument("--gif", default="results/run.gif", help="animated GIF of the last episode ('' for none)")
     p.add_argument("--max-steps", type=int, default=256)
     p.add_argument("--rounds-per-step", type=int, default=1, help="CBRP election rounds per tick")
+    p.add_argument("--rules", default="pico", choices=["pico", "simultaneous"],
+                   help="step rules of the sim and the agents' claims, as pico eval --rules (sim/rules.py)")
     settings.add_arguments(p)  # --preset NAME (default fleet) and the single settings that override it
     p.add_argument("--cmd-deadline", type=float, default=1.0, help="sim: seconds to wait for the commands of a tick")
     p.add_argument("--phase-deadline", type=float, default=0.3, help="agents: seconds a protocol phase waits for peers")
@@ -114,6 +116,7 @@ class Job:
     episodes: int = 1
     max_steps: int = 256
     rounds_per_step: int = 1
+    rules: str = "pico"  # the sim's step rules, which the agents' claims settle for (sim/rules.py)
     settings: Settings = field(default_factory=Settings)  # the agents' decision settings
     preset: str = "paper"  # the name they started from (passed on to the agents, reported)
     cmd_deadline: float = 1.0
@@ -164,7 +167,7 @@ def agent_config(job: Job):
 
     return AgentConfig(n_agents=job.n_agents, model=str(job.model), rounds_per_step=int(job.rounds_per_step),
                        phase_deadline_s=float(job.phase_deadline), preset=job.preset, settings=job.settings,
-                       loss=float(job.loss), safe=bool(job.safe), lifelong=bool(job.lifelong))
+                       loss=float(job.loss), safe=bool(job.safe), lifelong=bool(job.lifelong), rules=job.rules)
 
 
 def agent_params(job: Job) -> dict:
@@ -198,7 +201,7 @@ def _sim_instance(job: Job) -> list[str]:
 def sim_argv(job: Job) -> list[str]:
     return [sys.executable, "-m", "pico_ros.sim_node", "--ros-args",
             *_sim_instance(job), "-p", f"agents:={job.n_agents}",
-            "-p", f"episodes:={job.episodes}", "-p", f"max_steps:={job.max_steps}",
+            "-p", f"episodes:={job.episodes}", "-p", f"max_steps:={job.max_steps}", "-p", f"rules:={job.rules}",
             "-p", f"results:={job.log_dir / 'sim.json'}", "-p", f"cmd_deadline_s:={float(job.cmd_deadline)}",
             "-p", f"start_timeout_s:={float(job.start_timeout)}", "-p", f"recorders:={1 if job.bag else 0}",
             "-p", f"delay_prob:={float(job.delay_prob)}", "-p", f"delay_max:={int(job.delay_max)}"] + (
@@ -338,7 +341,7 @@ def check_sim_params(job: Job) -> None:
 
     where = ({"lorr": job.lorr} if job.lorr else {"map": str(job.map_path), "scen": str(job.scen_path)})
     coerce(SimConfig, {**where, "lifelong": job.lifelong, "seed": job.seed, "assigner": job.assigner,
-                       "reveal": job.reveal, "agents": job.n_agents,
+                       "reveal": job.reveal, "agents": job.n_agents, "rules": job.rules,
                        "episodes": job.episodes, "max_steps": job.max_steps, "cmd_deadline_s": job.cmd_deadline,
                        "start_timeout_s": job.start_timeout, "shield": job.settings.shield,
                        "shield_beta": job.settings.shield_beta, "delay_prob": float(job.delay_prob),
@@ -412,7 +415,7 @@ def prepare(args):
         job = Job(map_path, scen_path, inst.n_agents, split_ids(inst.n_agents, args.procs, args.agents_per_proc),
                   model, Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-run-")),
                   episodes=args.episodes, max_steps=args.steps if args.lifelong else args.max_steps,
-                  rounds_per_step=args.rounds_per_step, lifelong=args.lifelong, lorr=args.lorr or "",
+                  rounds_per_step=args.rounds_per_step, rules=args.rules, lifelong=args.lifelong, lorr=args.lorr or "",
                   seed=args.seed, assigner=args.assigner or "", reveal=args.reveal or "",
                   settings=chosen, preset=preset, cmd_deadline=args.cmd_deadline,
                   phase_deadline=args.phase_deadline, timeout=args.timeout, bag=args.bag,
