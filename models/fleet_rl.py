@@ -17,6 +17,14 @@ steps aside, who goes first). This stage learns them from the fleet's own outcom
     heads train (priority_head, received_fc, policy_head), on features cached in the rollout, so an
     update is cheap and the trunk, LSTM and messages stay as imitation left them.
 
+`method="best"` (self-imitation, deterministic): the first run of each instance is the greedy
+policy itself (no sampling, no noise), the others explore as above; where the best run (lowest
+team cost, solved before unsolved) beats the greedy one, the heads are trained to make that
+run's decisions greedily: cross-entropy on its own moves (scores at temperature 1, the ones the
+greedy policy argmaxes) and a squared error pulling the priority to the noisy one it used. What
+runs is the greedy policy, so this improves that policy, not a stochastic one (PPO's problem
+here, docs/training.md).
+
 Checkpointed every iteration (heads, optimiser, Generator state) and resumable; a JSON-lines log
 gets one row per iteration. Models are chosen on a validation suite afterwards, not here.
 """
@@ -40,6 +48,7 @@ from .network import PicoNet
 from .policy import PicoPolicy, PolicyConfig, choose_actions, valid_actions
 
 HEADS = ("priority_head", "received_fc", "policy_head")
+METHODS = ("ppo", "best")
 
 
 @dataclass(frozen=True)
@@ -61,6 +70,13 @@ class FleetRLConfig:
     seed: int = 0
     settings_preset: str = "fleet"
     heads: tuple = HEADS    # what trains; without policy_head and received_fc the moves stay greedy
+    method: str = "ppo"     # or "best": imitate the best of the K runs where it beats the greedy run
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if self.method == "best" and self.rollouts < 2:
+            raise ValueError("method best needs rollouts >= 2 (the greedy run and at least one explorer)")
 
     @property
     def samples_moves(self) -> bool:
@@ -76,8 +92,14 @@ class Explorer:
         self.cfg, self.rng = cfg, rng
         self.steps: list[dict] = []
 
-    def priority(self, p: np.ndarray) -> np.ndarray:
+    def _greedy_rows(self, rows, b: int) -> np.ndarray:
+        """(b,) bool: the episodes of this call that run greedily (method best: each instance's first run)."""
+        episodes = np.arange(b) if rows is None else np.asarray(rows)
+        return (episodes % self.cfg.rollouts == 0) if self.cfg.method == "best" else np.zeros(b, bool)
+
+    def priority(self, p: np.ndarray, rows=None) -> np.ndarray:
         self._noise = self.rng.normal(0.0, self.cfg.sigma, p.shape)
+        self._noise[self._greedy_rows(rows, p.shape[0])] = 0.0
         self._prio = p
         return p + self._noise
 
@@ -85,6 +107,7 @@ class Explorer:
         greedy = choose_actions(scores, obs, mask, forced)
         if not self.cfg.samples_moves:
             forced = np.ones(len(greedy), bool)  # every move greedy, none trained
+        plain = np.repeat(self._greedy_rows(rows, len(greedy) // n), n)
         # the moves the greedy policy picks from: the valid ones with Settings.mask, else all (a
         # move into a neighbour's cell is a claim that may follow it; one into a wall, a stay)
         valid = (torch.from_numpy(valid_actions(obs).reshape(scores.shape)) if mask
@@ -94,7 +117,7 @@ class Explorer:
         u = self.rng.random(len(prob))[:, None]
         sampled = np.minimum((prob.cumsum(-1) < u).sum(-1), prob.shape[-1] - 1)
         own = np.ones(len(prob), bool) if forced is None else ~forced.ravel()
-        act = np.where(own, sampled, greedy)
+        act = np.where(own & ~plain, sampled, greedy)
         b = len(prob) // n
         episodes = np.repeat(np.arange(b) if rows is None else np.asarray(rows), n)
         self.steps.append({
@@ -151,6 +174,48 @@ def log_probs(net: PicoNet, d: dict, cfg: FleetRLConfig) -> tuple[torch.Tensor, 
     taken = d["prio"] + d["noise"]
     prio_lp = -0.5 * ((taken - prio) / cfg.sigma) ** 2
     return move, prio_lp
+
+
+def best_runs(cost: np.ndarray, success: np.ndarray, k: int) -> np.ndarray:
+    """cost (G*K, N), success (G*K,), K runs per instance in a row, the first of each the greedy
+    one -> the episode index of each instance's best run where it beats the greedy run (solved
+    before unsolved, then the lower team cost; ties keep the greedy run), as a sorted array."""
+    g = cost.shape[0] // k
+    key = np.stack([~success.reshape(g, k), cost.sum(-1).reshape(g, k)], -1)  # lexicographic, smaller better
+    out = []
+    for i in range(g):
+        j = min(range(k), key=lambda r: (bool(key[i, r, 0]), float(key[i, r, 1]), r))
+        if j != 0:
+            out.append(i * k + j)
+    return np.asarray(out, dtype=np.int64)
+
+
+def imitate(net: PicoNet, optim, d: dict, runs: np.ndarray, cfg: FleetRLConfig, rng: np.random.Generator) -> dict:
+    """method best: make the given runs' decisions the greedy ones (cross-entropy on their own
+    moves, squared error on the priorities they used), `epochs` passes."""
+    keep = torch.from_numpy(np.isin(d["episode"].numpy(), runs))
+    stats = {"loss": 0.0, "clipped": 0.0, "imitated": int(len(runs))}
+    if not keep.any():
+        return stats
+    d = {k: v[keep] for k, v in d.items()}
+    total = len(d["act"])
+    own = d["own"]
+    for _ in range(cfg.epochs):
+        for idx in np.array_split(rng.permutation(total), max(1, total // cfg.minibatch)):
+            sub = {k: v[torch.from_numpy(idx)] for k, v in d.items()}
+            loss = ((net.priority_head(sub["feats"]).squeeze(-1) - (sub["prio"] + sub["noise"]).float()) ** 2).mean()
+            if cfg.samples_moves and sub["own"].any():
+                scores = net.act(sub["feats"], sub["received"]) + sub["offset"]
+                allowed = sub["valid"] | F.one_hot(sub["act"], scores.shape[-1]).bool()
+                ce = F.cross_entropy(scores.masked_fill(~allowed, float("-inf")), sub["act"], reduction="none")
+                loss = loss + ce[sub["own"]].mean()
+            optim.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_([p for p in net.parameters() if p.requires_grad], 1.0)
+            optim.step()
+            stats["loss"] += float(loss.detach()) / cfg.epochs
+    stats["own_moves"] = int(own.sum())
+    return stats
 
 
 def update(net: PicoNet, optim, d: dict, adv: torch.Tensor, cfg: FleetRLConfig, rng: np.random.Generator) -> dict:
@@ -223,20 +288,27 @@ def train_fleet(out, cfg: FleetRLConfig, init, resume: bool = False, progress: b
     while it < cfg.iterations and (cfg.minutes is None or time.monotonic() - t0 < cfg.minutes * 60):
         cell, insts = draw_instances(cfg, rng)
         d, cost, success, makespan = rollout(net, model, insts, cfg, rng)
-        adv_an = advantages(cost, cfg.rollouts, cfg.alpha)
-        adv = torch.from_numpy(adv_an[d["episode"].numpy(), d["agent"].numpy()]).float()
-        stats = update(net, optim, d, adv, cfg, rng)
+        if cfg.method == "best":
+            stats = imitate(net, optim, d, best_runs(cost, success, cfg.rollouts), cfg, rng)
+            greedy = np.arange(0, len(cost), cfg.rollouts)
+            stats.update(greedy_success=float(success[greedy].mean()), greedy_soc=float(cost[greedy].sum(-1).mean()))
+        else:
+            adv_an = advantages(cost, cfg.rollouts, cfg.alpha)
+            adv = torch.from_numpy(adv_an[d["episode"].numpy(), d["agent"].numpy()]).float()
+            stats = update(net, optim, d, adv, cfg, rng)
         it += 1
-        row = {"iteration": it, "agents": cell[0], "density": cell[1], "decisions": len(adv),
+        row = {"iteration": it, "agents": cell[0], "density": cell[1], "decisions": len(d["act"]),
                "success": float(success.mean()), "makespan": float(makespan.mean()),
                "soc": float(cost.sum(-1).mean()), "elapsed_s": round(time.monotonic() - t0, 1), **stats}
         log.write(json.dumps(row) + "\n")
         log.flush()
         if progress:
             of = f"/{cfg.iterations}" if cfg.iterations < 10**9 else ""
+            extra = (f"greedy SR {stats['greedy_success']:.2f} SoC {stats['greedy_soc']:.0f}, imitated "
+                     f"{stats['imitated']}" if cfg.method == "best" else f"clipped {stats['clipped']:.2f}")
             print(f"fleet-rl {it}{of}: {cell[0]} agents d={cell[1]} SR {row['success']:.2f} "
                   f"MS {row['makespan']:.1f} SoC {row['soc']:.0f} loss {stats['loss']:.3f} "
-                  f"clipped {stats['clipped']:.2f} ({row['elapsed_s']:.0f} s)", flush=True)
+                  f"{extra} ({row['elapsed_s']:.0f} s)", flush=True)
         card = {"trained_by": "pico train fleet (models.fleet_rl)", "init": str(init), "fleet_rl": asdict(cfg),
                 "iteration": it}
         torch.save({"config": net.cfg.to_dict(), "model": net.state_dict(), "optim": optim.state_dict(),

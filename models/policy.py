@@ -282,7 +282,7 @@ class PicoPolicy:
                 mh0, key = (self.mh0, self.tie_key) if full else (self.mh0[rows], self.tie_key[rows])
                 p = heuristic_priority(manhattan(pos, goals), mh0, key)
             if self.explore is not None:
-                p = self.explore.priority(p)
+                p = self.explore.priority(p, rows)
             state = cbrp.elect(state, p, pos, self.cfg.cbrp)
             received = cbrp.route(state, messages, pos, self.cfg.cbrp)
             if not ab.messages:

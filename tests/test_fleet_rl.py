@@ -7,7 +7,8 @@ import numpy as np
 import torch
 
 from models.export import LoadedModel, load_model
-from models.fleet_rl import HEADS, FleetRLConfig, advantages, load_net, log_probs, rollout, train_fleet, trainable
+from models.fleet_rl import (HEADS, FleetRLConfig, advantages, best_runs, imitate, load_net, log_probs, rollout,
+                             train_fleet, trainable)
 from models.policy import make_planner
 from sim.env import BatchEnv
 from sim.generate import GenConfig, generate
@@ -114,3 +115,38 @@ def test_priority_only_keeps_the_moves_greedy():
     np.testing.assert_array_equal(cost, env.last_off + 1)
     params = trainable(net, cfg.heads)
     assert sum(p.numel() for p in params) == net.priority_head.weight.numel() + 1
+
+
+def test_best_runs_exact():
+    # 2 instances, K=3 runs each (the first the greedy one), 2 agents
+    cost = np.array([[5, 5], [4, 5], [3, 3],      # instance 0: run 2 is cheapest but unsolved
+                     [2, 2], [3, 1], [9, 9.0]])   # instance 1: run 1 ties the greedy run's 4
+    success = np.array([True, True, False, True, True, False])
+    np.testing.assert_array_equal(best_runs(cost, success, 3), [1])
+    success[2] = True
+    np.testing.assert_array_equal(best_runs(cost, success, 3), [2])
+    assert len(best_runs(cost[:3], np.array([True, False, False]), 3)) == 0  # greedy best: nothing to learn
+
+
+def test_method_best_runs_the_first_rollout_greedily_and_imitates_the_best():
+    """The first run of each instance is `pico eval --preset fleet`'s; the others explore; an
+    iteration moves the heads only towards a run that beat it."""
+    inst = generate(GenConfig(size=12, density=0.2, n_agents=8), np.random.default_rng(3))
+    cfg = FleetRLConfig(rollouts=3, max_steps=48, tau=1.0, sigma=0.5, method="best", epochs=1)
+    net = load_net(MODEL)
+    d, cost, success, makespan = rollout(net, LoadedModel(module=net, config=net.cfg), [inst], cfg,
+                                         np.random.default_rng(0))
+    env = greedy_fleet_run(inst, 48)
+    np.testing.assert_array_equal(cost[0], (env.last_off + 1)[0])
+    assert makespan[0] == env.makespan[0]
+    first = d["episode"] == 0
+    assert (d["noise"][first] == 0).all() and (d["noise"][~first] != 0).all()
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    optim = torch.optim.Adam(trainable(net), lr=1e-3)
+    stats = imitate(net, optim, d, np.array([1]), cfg, np.random.default_rng(0))
+    assert stats["imitated"] == 1 and stats["own_moves"] > 0
+    assert not torch.equal(net.priority_head.weight, before["priority_head.weight"])
+    assert torch.equal(net.trunk[0].weight, before["trunk.0.weight"])
+    assert imitate(net, optim, d, np.array([], np.int64), cfg, np.random.default_rng(0))["imitated"] == 0
+    with np.testing.assert_raises(ValueError):
+        FleetRLConfig(method="best", rollouts=1)

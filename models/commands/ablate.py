@@ -33,6 +33,8 @@ def add_arguments(p):
     p.add_argument("--modes", nargs="+", default=list(ABLATIONS), choices=ABLATIONS, help="a subset, in this order")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-steps", type=int, default=256)
+    p.add_argument("--rules", default="pico", choices=["pico", "simultaneous"],
+                   help="step rules, as pico eval --rules (the claims settle moves for them)")
     p.add_argument("--batch", type=int, default=100, help="episodes stepped together")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--card", action="store_true", help="write the table into the model's card (key 'ablation')")
@@ -51,8 +53,9 @@ def run(args) -> int:
         suite = load_suite(args.suite, args.per_cell, args.agents)
         results = {}
         for mode in args.modes:
-            cfg = EvalConfig(rules="pico", max_steps=args.max_steps, seed=args.seed, batch=args.batch,
-                             options={"model": args.model, "preset": preset, **overrides, "ablation": mode})
+            cfg = EvalConfig(rules=args.rules, max_steps=args.max_steps, seed=args.seed, batch=args.batch,
+                             options={"model": args.model, "preset": preset, **overrides, "ablation": mode,
+                                      "rules": args.rules})
             results[mode] = evaluate("pico", suite, cfg, progress=not args.quiet)
     except (FileNotFoundError, ValueError) as e:
         print(f"pico ablate: {e}", file=sys.stderr)
@@ -83,7 +86,7 @@ def command(args, preset: str, overrides: dict) -> str:
         argv += ["--model", args.model]
     if list(args.modes) != list(ABLATIONS):
         argv += ["--modes", *args.modes]
-    for name, default in (("seed", 0), ("max_steps", 256)):
+    for name, default in (("seed", 0), ("max_steps", 256), ("rules", "pico")):
         if getattr(args, name) != default:
             argv += ["--" + name.replace("_", "-"), str(getattr(args, name))]
     argv += ["--preset", preset]
