@@ -178,10 +178,15 @@ class Shield:
         return out
 
 
+TIE_NOISE = 1e-3  # PibtPolicy's random tie-breaks: far below the distance term's steps (beta = 3)
+
+
 class PibtPolicy:
-    """`pico eval --planner pibt`: the shield with no learned policy (all logits 0, ties to the
-    lower id), i.e. plain PIBT on BFS distances under the env's step rules. The baseline that says
-    what the learned logits add to `--shield`."""
+    """`pico eval --planner pibt`: the shield with no learned policy, i.e. plain PIBT on BFS
+    distances under the env's step rules, moves of equal distance in random order (from the
+    eval's Generator), as vanilla PIBT shuffles its candidates: with fixed tie-breaks agents next
+    to their goals livelock (64 agents, density 0, simultaneous rules: 60 % solved against 100 %).
+    The baseline that says what the learned logits add to `--shield`."""
 
     def __init__(self, options: dict | None = None):
         self.shield = Shield(ShieldConfig())
@@ -194,6 +199,6 @@ class PibtPolicy:
         live = np.flatnonzero(~env.done)
         out = np.zeros((env.batch, env.n_agents), dtype=np.int64)
         if len(live):
-            flat = np.zeros((len(live), env.n_agents, len(DELTAS)))  # no preference: distance alone
-            out[live] = self.shield.actions(env.pos[live], flat, flat[..., 0], rows=live)
+            ties = TIE_NOISE * rng.random((len(live), env.n_agents, len(DELTAS)))  # distance decides
+            out[live] = self.shield.actions(env.pos[live], ties, np.zeros(ties.shape[:2]), rows=live)
         return out

@@ -190,5 +190,29 @@ def test_pibt_planner_swaps_two_agents_without_collisions():
     while not env.done.all():
         env.step(pol.act(env, rng))
     assert env.success.all() and env.counts["CA"].sum() == 0
-    # 5 steps would be optimal; PIBT waits where the pico order forbids following a higher id
-    assert env.records()[0]["MS"] == env.records()[1]["MS"] == 8
+    # 5 steps is optimal; PIBT waits where the pico order forbids following a higher id, unless
+    # its random tie-breaks (the eval Generator's) take the agents onto different rows at once
+    assert [r["MS"] for r in env.records()] == [8, 5]
+
+
+def test_pibt_planner_breaks_ties_at_random_so_agents_next_to_their_goals_do_not_livelock(monkeypatch):
+    """Vanilla PIBT shuffles its equally good candidates. With fixed tie-breaks (TIE_NOISE 0) the
+    last agents of this 64-agent open-map instance circle their goals for all 256 steps; with the
+    eval Generator's tie-breaks it is solved in 29, the same run for the same seed."""
+    import sim.pibt as pibt
+    from sim.env import BatchEnv
+    from sim.generate import GenConfig, generate
+
+    inst = generate(GenConfig(size=20, density=0.0, n_agents=64), np.random.default_rng(0))
+
+    def run():
+        env = BatchEnv([inst], rules="simultaneous", max_steps=256)
+        pol, rng = pibt.PibtPolicy(), np.random.default_rng(0)
+        pol.reset(env, rng)
+        while not env.done.all():
+            env.step(pol.act(env, rng))
+        return bool(env.success[0]), int(env.makespan[0]), int(env.counts["CA"][0])
+
+    assert run() == run() == (True, 29, 0)
+    monkeypatch.setattr(pibt, "TIE_NOISE", 0.0)
+    assert run()[:2] == (False, 256)
