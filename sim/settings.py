@@ -65,7 +65,8 @@ class Settings:
     # One round of move claims among the agents in view, ranked by the PICO priority; a move that
     # would not surely go becomes "stay". Decentralised: in ROS the agents exchange the claims.
     coordinate: bool = setting(False, "one more exchange among the agents in view: a move that would not surely "
-                                      "go under the pico rules becomes stay (sim/coordinate.py; no move collides)")
+                                      "go under the step rules becomes stay (sim/coordinate.py; no move collides; under "
+                                      "--rules simultaneous an agent may follow any other)")
     # The neighbours' waiting ticks travel in the beacons.
     yield_after: int = setting(0, "an agent on its goal steps aside when a 4-neighbour has waited K ticks off "
                                   "its goal (0: off)", flag="--yield", metavar="K")

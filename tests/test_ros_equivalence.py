@@ -119,11 +119,13 @@ def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path, unstick
         assert im.n_frames == steps and im.size == (320, 320)
 
 
-@pytest.mark.parametrize("cell", ["20x20/16agents_density0.1", "20x20/64agents_density0.1"], ids=["16", "64"])
-def test_default_pico_run_equals_pico_eval_with_the_shipped_model(ros_launch, tmp_path, cell):
+@pytest.mark.parametrize("cell,rules", [("20x20/16agents_density0.1", "pico"), ("20x20/64agents_density0.1", "pico"),
+                                        ("20x20/16agents_density0.1", "simultaneous")],
+                         ids=["16", "64", "16-simultaneous"])
+def test_default_pico_run_equals_pico_eval_with_the_shipped_model(ros_launch, tmp_path, cell, rules):
     """Plain `pico run` (the default preset, fleet, and the shipped model; every agent builds its
     own observation from what it hears) follows `pico eval`'s trajectory step for step, and no
-    observation travels."""
+    observation travels; with `--rules simultaneous` too (the sim's rules and the agents' claims)."""
     m = benchmarks_dir() / cell / "id00.map"
     if not m.exists():
         pytest.skip(f"benchmark instance {m} not available")
@@ -131,13 +133,14 @@ def test_default_pico_run_equals_pico_eval_with_the_shipped_model(ros_launch, tm
     out = tmp_path / "run.json"
     run = ros_launch([sys.executable, "-m", "pico_ros.cli", "run", "--map", str(m), "--procs", "2", "--json", str(out),
                       "--gif", "", "--logs", str(tmp_path / "logs"), "--timeout", "400", "--phase-deadline", "5",
-                      "--cmd-deadline", "20"], "pico_run")
+                      "--cmd-deadline", "20", "--rules", rules], "pico_run")
     assert run.wait(420) == 0, run.log()
     res = json.loads(out.read_text())
     assert res["preset"] == "fleet" and res["overrides"] == {}
     rec = res["cells"][0]["records"][0]
-    env = BatchEnv([inst], max_steps=256, trace=True)
-    pol = make_planner({"preset": "fleet"})
+    assert rec["rules"] == rules
+    env = BatchEnv([inst], max_steps=256, trace=True, rules=rules)
+    pol = make_planner({"preset": "fleet", "rules": rules})
     rng = np.random.default_rng(0)
     pol.reset(env, rng)
     while not env.done.all():

@@ -109,3 +109,14 @@ def test_the_fleet_processes_argv(tmp_path):
                  "loss:=0.05", f"ready_file:={tmp_path}/agents1.ready"):
         assert want in agents, (want, agents)
     assert f"results:={tmp_path}/monitor.json" in monitor_argv(job)
+
+
+def test_the_step_rules_reach_the_sim_and_every_agent(tmp_path):
+    """`pico run --rules simultaneous`: the sim steps by them and the agents' claims settle for
+    them (AgentConfig.rules -> PolicyConfig.rules), one value for both."""
+    from pico_ros.commands.run import Job, agent_argv, agent_config, sim_argv
+
+    job = Job(tmp_path / "m.map", tmp_path / "m.scen", 2, [[0, 1]], "", tmp_path, rules="simultaneous")
+    assert "rules:=simultaneous" in sim_argv(job) and "rules:=simultaneous" in agent_argv(job, 0, [0, 1])
+    assert agent_config(job).policy_config().rules == "simultaneous"
+    assert "rules:=pico" in sim_argv(Job(tmp_path / "m.map", tmp_path / "m.scen", 2, [[0, 1]], "", tmp_path))
