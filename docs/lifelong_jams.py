@@ -29,7 +29,7 @@ from sim.registry import make_planner  # noqa: E402
 def main(instance: str, steps: int, options: dict) -> None:
     torch.set_num_threads(1)
     register()
-    env = lorr_env(instance, steps)
+    env = lorr_env(instance, steps, rules=options.get("rules", "pico"))
     n = env.n_agents
     planner = make_planner("pico", {"preset": "fleet", **options})
     rng = np.random.default_rng([0, n])
