@@ -56,6 +56,7 @@ def _f32_values(msg) -> np.ndarray:
 
 
 _F32 = struct.Struct("<f")
+_PRIORITY = (("priority", 1),)
 
 
 def observation_bytes(agent: int, episode: int, tick: int, row: int, col: int, fov: int, values) -> bytes:
@@ -107,6 +108,18 @@ class Observation(Schema):
             raise RangeError(n, f"goal_vec {g.tolist()} is not [unit dx, unit dy, distance >= 0]")
         object.__setattr__(self, "fov", fov)
         object.__setattr__(self, "goal_vec", g)
+
+    @classmethod
+    def trusted(cls, agent: int, episode: int, tick: int, row: int, col: int, fov: np.ndarray,
+                goal_vec: np.ndarray) -> "Observation":
+        """An observation an agent made itself (sim.observe's float32 arrays, from checked
+        inputs), taken as it is: without __post_init__'s checks and copies, as
+        observation_bytes trusts the sim's."""
+        obs = object.__new__(cls)
+        for k, v in zip(("agent", "episode", "tick", "row", "col", "fov", "goal_vec"),
+                        (agent, episode, tick, row, col, fov, goal_vec)):
+            object.__setattr__(obs, k, v)
+        return obs
 
     def check(self, expect: Expect = ANY) -> "Observation":
         check_sender(self.NAME, self.agent, expect)
@@ -181,9 +194,9 @@ class Beacon(Schema):
         return Float32MultiArray(layout=layout(label, (("priority", 1),)),
                                  data=_f32_data([self.priority]))
 
-    def to_bytes(self) -> bytes:
+    def wire(self) -> tuple:
         label = format_label(self.NAME, self.VERSION, {k: getattr(self, k) for k in self.KEYS})
-        return cdr.float32_multiarray(cdr.layout(label, (("priority", 1),)), _F32.pack(self.priority))
+        return label, _PRIORITY, 0, _F32.pack(self.priority)
 
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "Beacon":
@@ -239,10 +252,9 @@ class ClusterMessage(Schema):
         return Float32MultiArray(layout=layout(label, (("message", self.vector.shape[0]),)),
                                  data=_f32_data(self.vector))
 
-    def to_bytes(self) -> bytes:
+    def wire(self) -> tuple:
         label = format_label(self.NAME, self.VERSION, {k: getattr(self, k) for k in self.KEYS})
-        return cdr.float32_multiarray(cdr.layout(label, (("message", self.vector.shape[0]),)),
-                                      self.vector.astype("<f4").tobytes())
+        return label, (("message", self.vector.shape[0]),), 0, self.vector.astype("<f4").tobytes()
 
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "ClusterMessage":
@@ -289,10 +301,9 @@ class Broadcast(Schema):
         return Float32MultiArray(layout=layout(label, (("message", self.vector.shape[0]),)),
                                  data=_f32_data(self.vector))
 
-    def to_bytes(self) -> bytes:
+    def wire(self) -> tuple:
         label = format_label(self.NAME, self.VERSION, {"agent": self.agent, "tick": self.tick, "to": self.to})
-        return cdr.float32_multiarray(cdr.layout(label, (("message", self.vector.shape[0]),)),
-                                      self.vector.astype("<f4").tobytes())
+        return label, (("message", self.vector.shape[0]),), 0, self.vector.astype("<f4").tobytes()
 
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "Broadcast":
@@ -309,6 +320,7 @@ class Command(Schema):
     is the AGV's own (stay) or a 4-neighbour of it; the bridge refuses any other (counted)."""
 
     NAME, VERSION = "pico.cmd", 2
+    DTYPE = "u1"
     KEYS = ("agent", "tick", "row", "col")
     AXES = ("none",)
 
@@ -349,8 +361,8 @@ class Command(Schema):
     def to_msg(self) -> UInt8MultiArray:
         return UInt8MultiArray(layout=layout(self._label(), (("none", 0),)), data=[])
 
-    def to_bytes(self) -> bytes:
-        return cdr.uint8_multiarray(cdr.layout(self._label(), (("none", 0),)), b"")
+    def wire(self) -> tuple:
+        return self._label(), (("none", 0),), 0, b""
 
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "Command":
@@ -399,9 +411,9 @@ class Intent(Schema):
         label = format_label(self.NAME, self.VERSION, {"agent": self.agent, "tick": self.tick})
         return Float32MultiArray(layout=layout(label, (("intent", self.SIZE),)), data=_f32_data(self._values()))
 
-    def to_bytes(self) -> bytes:
+    def wire(self) -> tuple:
         label = format_label(self.NAME, self.VERSION, {"agent": self.agent, "tick": self.tick})
-        return cdr.float32_multiarray(cdr.layout(label, (("intent", self.SIZE),)), self._values().tobytes())
+        return label, (("intent", self.SIZE),), 0, self._values().tobytes()
 
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "Intent":
@@ -451,8 +463,8 @@ class Claim(Schema):
     def to_msg(self) -> Float32MultiArray:
         return Float32MultiArray(layout=layout(self._label(), (("priority", 1),)), data=_f32_data([self.priority]))
 
-    def to_bytes(self) -> bytes:
-        return cdr.float32_multiarray(cdr.layout(self._label(), (("priority", 1),)), _F32.pack(self.priority))
+    def wire(self) -> tuple:
+        return self._label(), _PRIORITY, 0, _F32.pack(self.priority)
 
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "Claim":

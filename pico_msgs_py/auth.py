@@ -167,6 +167,18 @@ class Signer:
         canonical = _canonical_axes(topic, body, _axes(m.dims), m.offset, m.data)
         return m.relabel(body + " mac=" + _hex_mac(self.key, canonical))
 
+    def seal_wire(self, label: str, axes: tuple, offset: int, data: bytes, topic: str, dtype: str = "<f4") -> bytes:
+        """A message given by its parts (a schema's `wire()`: envelope label, payload axes,
+        data_offset, payload bytes), serialized and sealed: the same bytes as
+        seal_bytes(cdr.multiarray(...)), without building and re-reading them first."""
+        body = f"{label} from={self.sender} seq={self.next_seq(topic)}"
+        canonical = _canonical_axes(topic, body, _axes(cdr.payload_dims(axes)), offset, data)
+        return cdr.multiarray(body + " mac=" + _hex_mac(self.key, canonical), axes, offset, data, dtype)
+
+    def seal_schema(self, msg, topic: str) -> bytes:
+        """A schema object (pico_msgs_py: one with `wire()`) serialized and sealed."""
+        return self.seal_wire(*msg.wire(), topic, msg.DTYPE)
+
     def seal_msg(self, msg, topic: str):
         """A rosidl MultiArray (changed in place, and returned) sealed."""
         dims = msg.layout.dim

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from std_msgs.msg import MultiArrayDimension, MultiArrayLayout
 
+from . import cdr
 from .errors import (MalformedError, NonFiniteError, RangeError, ShapeError, SpoofError,
                      StaleTickError, UnknownAgentError)
 
@@ -50,6 +51,16 @@ class Schema:
 
     NAME = ""
     VERSION = 0
+    DTYPE = "<f4"  # the MultiArray's values: float32 ("u1": a UInt8MultiArray)
+
+    def wire(self) -> tuple:
+        """(envelope label, payload axes ((name, size), ...), data_offset, payload bytes): what
+        to_bytes serializes and auth.Signer.seal_wire seals."""
+        raise NotImplementedError
+
+    def to_bytes(self) -> bytes:
+        """to_msg(), serialized (pico_msgs_py.cdr)."""
+        return cdr.multiarray(*self.wire(), self.DTYPE)
 
     def __eq__(self, other):
         if type(other) is not type(self):
@@ -70,6 +81,8 @@ class Schema:
 
 
 def check_int(schema: str, key: str, v, low: int = 0, high: int = MAX_INT) -> int:
+    if type(v) is int and low <= v <= high:  # (the common case, without the calls below)
+        return v
     if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
         raise MalformedError(schema, f"{key} must be an int, got {type(v).__name__}")
     v = int(v)

@@ -50,6 +50,25 @@ def _layout_parts(axes: tuple[tuple[str, int], ...], offset: int) -> tuple[bytes
     return _U32.pack(len(sizes)), b"".join(rest)
 
 
+@functools.lru_cache(maxsize=256)
+def payload_dims(axes: tuple[tuple[str, int], ...]) -> tuple:
+    """The payload's dims (dim[1:]) as read_parts reads them: (label, size, stride) of each axis."""
+    sizes = [int(n) for _, n in axes]
+    strides, acc = [], 1
+    for n in reversed(sizes):
+        acc *= n
+        strides.append(acc)
+    strides.reverse()
+    return tuple((name, n, s) for (name, _), n, s in zip(axes, sizes, strides))
+
+
+def multiarray(label: str, axes: tuple[tuple[str, int], ...], offset: int, data: bytes, dtype: str = "<f4") -> bytes:
+    """A whole serialized MultiArray from its parts (a schema's `wire()`): Float32MultiArray, or
+    UInt8MultiArray for dtype "u1"."""
+    lay = layout(label, axes, offset)
+    return HEADER + lay + _U32.pack(len(data) if dtype == "u1" else len(data) // 4) + data
+
+
 def float32_multiarray(layout_bytes: bytes, data: bytes) -> bytes:
     """data: the float32 values' bytes (little endian)."""
     return HEADER + layout_bytes + _U32.pack(len(data) // 4) + data

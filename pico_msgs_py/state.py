@@ -24,6 +24,9 @@ from .base import ANY, Expect, Schema, check_cell, check_int, check_sender, chec
 from .envelope import format_label, parse_label, to_int
 
 
+_NONE = (("none", 0),)
+
+
 class LabelOnly(Schema):
     """A message that is all envelope: its fields in the label, no payload (integers unless a
     subclass checks and parses others, as pico_msgs_py.bridge.ExecState does)."""
@@ -41,8 +44,8 @@ class LabelOnly(Schema):
     def to_msg(self) -> Float32MultiArray:
         return Float32MultiArray(layout=layout(self._label(), (("none", 0),)), data=[])
 
-    def to_bytes(self) -> bytes:
-        return cdr.float32_multiarray(cdr.layout(self._label(), (("none", 0),)), b"")
+    def wire(self) -> tuple:
+        return self._label(), _NONE, 0, b""
 
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY):

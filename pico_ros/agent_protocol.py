@@ -104,7 +104,7 @@ from pico_msgs_py.errors import SpoofError
 from pico_ros.intake import TICK_WINDOW, MapBook, TickGate, goal_outcome
 from pico_ros.params import AgentConfig
 from sim.actions import DELTAS
-from sim.observe import AGENTS, observe_one
+from sim.observe import AGENTS, observe_many
 from sim.safety import hold_one, silent_could_enter
 
 IDLE, BEACON, ROLE, CAST, DECIDE, INPUTS, CLAIM = "idle", "beacon", "role", "cast", "decide", "inputs", "claim"
@@ -142,6 +142,20 @@ class TickBuffer:
             got = self._seeing[cell] = [a for a in self.local
                                         if -radius <= a.pos[0] - r <= radius and -radius <= a.pos[1] - c <= radius]
         return got
+
+
+@dataclass(frozen=True)
+class Perceived:
+    """What an agent observes from at a tick (AgentCore._perceive): its episode and tick, cell,
+    goal, the (cell, goal) of the neighbours it heard, the map; t0: when it began gathering."""
+
+    episode: int
+    tick: int
+    pos: tuple
+    goal: tuple
+    near: list
+    grid: np.ndarray
+    t0: float
 
 
 class AgentCore:
@@ -286,11 +300,11 @@ class AgentCore:
                 self.heard_state(st)
         self.advance()
 
-    def heard_state(self, st, entry: tuple | None = None) -> None:
-        """A neighbour's State: its newest cell and goal of this episode. entry: the State as
-        known's (cell, goal, tick), made once by the bus for all its agents."""
+    def heard_state(self, st) -> None:
+        """A neighbour's State: its newest cell and goal of this episode (PeerBus._store_one does
+        the same inline for every state it stores)."""
         if st.agent != self.id and st.episode == self.episode and st.tick > self.known.get(st.agent, _UNHEARD)[2]:
-            self.known[st.agent] = entry or ((st.row, st.col), (st.goal_row, st.goal_col), st.tick)
+            self.known[st.agent] = ((st.row, st.col), (st.goal_row, st.goal_col), st.tick)
 
     def _send_state(self) -> None:
         goal = self.goal if self.goal is not None else self.pos  # (late without a goal: its cell)
@@ -325,11 +339,16 @@ class AgentCore:
                 near.append((cell, goal))
         self._follow_goal()
         goal = self.goal if self.goal is not None else self.pos
-        fov, vec = observe_one(grid, self.pos, goal, near, self.cfg.fov)
-        self._mark("state", self.round_t0)
         self.phase = IDLE
-        # encoded in one batch with the process's other agents (PeerBus.observation), as the sim's were
-        self.bus.observation(self, Observation(self.id, self.episode, tick, self.pos[0], self.pos[1], fov, vec))
+        # observed in one batch with the process's other agents once the bus is quiet
+        # (PeerBus._observe: sim.observe.observe_one's result), then encoded in one batch too
+        self.bus.perceive(self, Perceived(self.episode, tick, self.pos, goal, near, grid, self.round_t0))
+
+    def perceived(self, p: "Perceived", fov, vec) -> None:
+        """The observation of `p` (what _perceive gathered): on to the batched encode."""
+        self._mark("state", p.t0)
+        obs = Observation.trusted(self.id, p.episode, p.tick, p.pos[0], p.pos[1], fov, vec)
+        self.bus.observation(self, obs)  # encoded in one batch with the process's other agents, as the sim's were
 
     def begin_episode(self, obs: Observation) -> bool:
         """Reset the memory if `obs` starts a new episode (True then)."""
@@ -690,6 +709,7 @@ class PeerBus:
         self.batcher = batcher
         self.pending_obs: dict[int, tuple] = {}  # agent id -> (observation, arrival), waiting for the batch
         self.pending_act: list[AgentCore] = []    # agents whose act() runs once the bus is quiet
+        self.pending_perceive: list[tuple] = []   # (agent, Perceived) to observe once the bus is quiet
         self.t_first_obs = 0.0
         self.loss, self.loss_seed, self._loss_rngs = cfg.loss, cfg.loss_seed, {}
 
@@ -726,15 +746,15 @@ class PeerBus:
             return (names.intent_topic if self.agents[agent].cfg.settings.shield else names.cmd_topic)(agent)
         return self.TOPICS[kind]
 
-    def seal(self, agent: int, topic: str, raw: bytes, dtype: str = "<f4") -> bytes:
-        """`raw` sealed by `agent` (as is without a key); its sequence number is marked seen, so a
-        replay of our own message is one."""
+    def seal(self, agent: int, topic: str, msg) -> bytes:
+        """The schema object `msg`, serialized and sealed by `agent` (only serialized without a
+        key); its sequence number is marked seen, so a replay of our own message is one."""
         if self.key is None:
-            return raw
+            return msg.to_bytes()
         s = self.signers.get(agent)
         if s is None:
             s = self.signers[agent] = auth.Signer(self.key, str(agent))
-        out = s.seal_bytes(raw, topic, dtype)
+        out = s.seal_schema(msg, topic)
         self.verifier.note(str(agent), topic, s.seq[topic] - 1)
         return out
 
@@ -750,7 +770,7 @@ class PeerBus:
     def send(self, core: AgentCore, msg) -> None:
         kind = self.KINDS[type(msg)]
         topic = self.topic(core.id, kind)
-        raw = self.seal(core.id, topic, msg.to_bytes(), "u1" if type(msg) is Command else "<f4")
+        raw = self.seal(core.id, topic, msg)
         if kind == "cmd":
             if self.publish(core.id, kind, raw) is not False:
                 self.counts.add_sent(topic)
@@ -773,14 +793,17 @@ class PeerBus:
             return
         self._busy = True
         try:
-            while self._queue or self.dirty or self.pending_act:
+            while self._queue or self.dirty or self.pending_act or self.pending_perceive:
                 while self._queue:
                     self._guarded(self._queue.popleft())
                 for i in sorted(self.dirty):
                     self.dirty.discard(i)
                     self._guarded(self.agents[i].advance)
                 if not (self._queue or self.dirty):
-                    self._guarded(self._act)
+                    if self.pending_perceive:
+                        self._guarded(self._observe)
+                    else:
+                        self._guarded(self._act)
         finally:
             self._busy = False
 
@@ -794,6 +817,30 @@ class PeerBus:
 
     def log(self, line: str) -> None:
         """A warning line (the rclpy side logs it; here: nothing)."""
+
+    def perceive(self, core: AgentCore, p: Perceived) -> None:
+        self.pending_perceive.append((core, p))
+
+    def _observe(self) -> None:
+        """The observations of the agents that have perceived (in the order they did), made by
+        sim.observe.observe_many: a few batched observe calls instead of one per agent."""
+        todo, self.pending_perceive = self.pending_perceive, []
+        by_map: dict[int, list] = {}  # (one map per episode: in practice one group)
+        for core, p in todo:
+            by_map.setdefault(id(p.grid), []).append((core, p))
+        made = {}
+        for items in by_map.values():
+            grid, fov = items[0][1].grid, items[0][0].cfg.fov
+            try:
+                out = observe_many(grid, [(p.pos, p.goal, p.near) for _, p in items], fov)
+            except Exception:  # noqa: BLE001 - then one by one: only the agent it fails for loses its tick
+                out = [None] * len(items)
+                for k, (_, p) in enumerate(items):
+                    self._guarded(lambda: out.__setitem__(k, observe_many(grid, [(p.pos, p.goal, p.near)], fov)[0]))
+            made.update((id(p), o) for (_, p), o in zip(items, out) if o is not None)
+        for core, p in todo:
+            if id(p) in made:
+                self._guarded(lambda: core.perceived(p, *made[id(p)]))
 
     def request_act(self, core: AgentCore) -> None:
         self.pending_act.append(core)
@@ -872,10 +919,12 @@ class PeerBus:
             if j in buf.states:
                 return "duplicate"
             buf.states[j] = msg
-            entry = ((msg.row, msg.col), (msg.goal_row, msg.goal_col), msg.tick)
-            for a in self.agents.values():
-                a.heard_state(msg, entry)  # where j is: whom to wait for next tick
-                if a.phase == STATE and a.state_tick == msg.tick and j in a.waiting:
+            ep, t = msg.episode, msg.tick
+            entry = ((msg.row, msg.col), (msg.goal_row, msg.goal_col), t)
+            for a in self.agents.values():  # (AgentCore.heard_state, inline: this runs for every pair of agents)
+                if a.episode == ep and a.id != j and t > a.known.get(j, _UNHEARD)[2]:
+                    a.known[j] = entry  # where j is: whom to wait for next tick
+                if a.phase == STATE and a.state_tick == t and j in a.waiting:
                     a.waiting.discard(j)  # an agent gathering this tick's states
                     self.dirty.add(a.id)
             return None

@@ -126,6 +126,31 @@ def observe_one(grid, pos, goal, neighbours=(), fov: int = 11, cap: float = GOAL
     return obs[0, 0], vec[0, 0]
 
 
+def observe_many(grid, agents, fov: int = 11, cap: float = GOAL_DIST_CAP) -> list:
+    """observe_one for several agents on one map: agents = [(pos, goal, neighbours), ...] ->
+    [(obs (4,fov,fov), goal_vec (3,)), ...], each equal to observe_one(grid, pos, goal,
+    neighbours). One `observe` call per number of neighbours (its batch rows are independent), not
+    one per agent; the results are read-only views of those batches."""
+    grid = np.asarray(grid, dtype=bool)
+    groups: dict[int, list[int]] = {}
+    for k, (_, _, near) in enumerate(agents):
+        groups.setdefault(len(near), []).append(k)
+    out: list = [None] * len(agents)
+    for n, ks in groups.items():
+        cells = np.empty((len(ks), n + 1, 2), np.int64)
+        goals = np.empty((len(ks), n + 1, 2), np.int64)
+        for b, k in enumerate(ks):
+            pos, goal, near = agents[k]
+            cells[b] = [tuple(pos)] + [tuple(c) for c, _ in near]
+            goals[b] = [tuple(goal)] + [tuple(g) for _, g in near]
+        obs, vec = observe(np.broadcast_to(grid, (len(ks),) + grid.shape), cells, goals, fov, cap)
+        obs, vec = obs[:, 0], vec[:, 0]
+        obs.flags.writeable = vec.flags.writeable = False
+        for b, k in enumerate(ks):
+            out[k] = (obs[b], vec[b])
+    return out
+
+
 def heuristic_channels(in_channels: int) -> int:
     """How many heuristic channels a model with `in_channels` inputs takes (0, 4 or 5)."""
     if in_channels not in CHANNEL_COUNTS:

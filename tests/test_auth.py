@@ -47,6 +47,28 @@ def test_seal_msg_equals_seal_bytes():
     assert pm.Observation.from_msg(m) == o
 
 
+def test_seal_wire_is_seal_bytes_of_to_bytes_for_every_agent_message():
+    """Signer.seal_schema (from the message's parts, no serialize-then-reread) gives the very bytes
+    seal_bytes(to_bytes()) gives; the command's MAC is the documented HMAC of its canonical form."""
+    import hashlib
+    import hmac
+
+    msgs = [pm.Command(3, 12, 1, 2), pm.TickPose(3, 0, 12, 1, 2, 1, 1, 3), pm.State(3, 0, 12, 1, 2, 7, 8),
+            pm.Beacon(3, 12, 1, 2, "head", -0.125, 4), pm.ClusterMessage(3, 3, 12, np.arange(4) / 8),
+            pm.Broadcast(3, 12, (0, 3, 9), np.arange(4) / 8), pm.Intent(3, 12, np.arange(5) / 4, 0.5, True),
+            pm.Claim(3, 12, 1, 2, 4, 0.25)]
+    a, b = auth.Signer(KEY, "3", start=100), auth.Signer(KEY, "3", start=100)
+    for m in msgs:
+        for _ in range(2):  # (seq 100, then 101)
+            assert a.seal_schema(m, CMD3) == b.seal_bytes(m.to_bytes(), CMD3, m.DTYPE), m
+    raw = auth.Signer(KEY, "3", start=100).seal_schema(pm.Command(3, 12, 1, 2), CMD3)
+    body = "pico.cmd/2 agent=3 tick=12 row=1 col=2 from=3 seq=100"
+    mac = hmac.new(KEY, b"\0".join([b"pico.auth/1", CMD3.encode(), body.encode(), b"none:0:0", b"0", b""]),
+                   hashlib.sha256).hexdigest()
+    assert cdr.read_multiarray(raw, "u1").layout.dim[0].label == f"{body} mac={mac}"
+    assert open_cmd(auth.Verifier(KEY), raw) == ("3", pm.Command(3, 12, 1, 2))
+
+
 def retagged(raw, change):
     msg = deserialize_message(raw, UInt8MultiArray)
     msg.layout.dim[0].label = change(msg.layout.dim[0].label)

@@ -124,3 +124,30 @@ def test_one_agent_observes_from_what_its_neighbours_told_it(seed, size, n, fov)
         if len(near) < n - 1:  # everyone, far ones included: the same
             o2, _ = observe_one(grid, pos[i], goals[i], [(pos[j], goals[j]) for j in range(n) if j != i], fov)
             assert np.array_equal(o2, obs[0, i])
+
+
+def test_observe_many_equals_observe_one_of_each_agent():
+    """observe_many (one observe call per number of neighbours) gives every agent exactly what
+    observe_one gives it; an exact small case first."""
+    from sim.observe import observe_many, observe_one
+
+    grid = np.zeros((3, 3), bool)
+    grid[0, 2] = True
+    (o, v), = observe_many(grid, [((1, 1), (2, 2), [((0, 0), (2, 0))])], fov=3)
+    want = np.zeros((4, 3, 3), np.float32)
+    want[AGENTS, 1, 1] = want[AGENTS, 0, 0] = 1  # itself and its neighbour
+    want[OWN_GOAL, 2, 2] = want[AGENT_GOALS, 2, 0] = 1
+    want[OBSTACLES, 0, 2] = 1
+    assert np.array_equal(o, want) and np.allclose(v, [2 ** -0.5, 2 ** -0.5, 2 ** 0.5]) and not o.flags.writeable
+    rng = np.random.default_rng(5)
+    grid = rng.random((12, 12)) < 0.2
+    free = np.argwhere(~grid)
+    pos, goals = free[rng.permutation(len(free))[:20]], free[rng.integers(0, len(free), 20)]
+    agents = []
+    for i in range(20):  # 0 .. several neighbours each, some far ones included
+        near = [(tuple(pos[j]), tuple(goals[j])) for j in range(20) if j != i and rng.random() < 0.3]
+        agents.append((tuple(pos[i]), tuple(goals[i]), near))
+    assert len({len(n) for _, _, n in agents}) > 2
+    for (o, v), (p, g, near) in zip(observe_many(grid, agents, fov=5), agents):
+        o1, v1 = observe_one(grid, p, g, near, fov=5)
+        assert np.array_equal(o, o1) and np.array_equal(v, v1)
