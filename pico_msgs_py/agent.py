@@ -68,6 +68,12 @@ def observation_bytes(agent: int, episode: int, tick: int, row: int, col: int, f
                                   np.asarray(values, "<f4").tobytes())
 
 
+def _set_int(m, key: str, v: int) -> None:
+    """Store check_int's result in the frozen schema `m` (unless it is the value there already)."""
+    if getattr(m, key) is not v:
+        object.__setattr__(m, key, v)
+
+
 def _high(key: str) -> int:
     """The largest value an integer envelope field may take."""
     return MAX_AGENTS - 1 if key in ("agent", "head", "to") else MAX_INT
@@ -170,7 +176,7 @@ class Beacon(Schema):
     def __post_init__(self):
         n = self.NAME
         for k in ("agent", "tick", "row", "col", "waiting"):
-            object.__setattr__(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
+            _set_int(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
         if self.waiting < 0:
             raise RangeError(n, f"waiting must be >= 0, got {self.waiting}")
         if self.role not in ROLES:
@@ -195,8 +201,7 @@ class Beacon(Schema):
                                  data=_f32_data([self.priority]))
 
     def wire(self) -> tuple:
-        label = format_label(self.NAME, self.VERSION, {k: getattr(self, k) for k in self.KEYS})
-        return label, _PRIORITY, 0, _F32.pack(self.priority)
+        return self._key_label(), _PRIORITY, 0, _F32.pack(self.priority)
 
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "Beacon":
@@ -231,7 +236,7 @@ class ClusterMessage(Schema):
     def __post_init__(self):
         for k in self.KEYS:
             low = -1 if k == "head" else 0  # head -1: undefined
-            object.__setattr__(self, k, check_int(self.NAME, k, getattr(self, k), low, _high(k)))
+            _set_int(self, k, check_int(self.NAME, k, getattr(self, k), low, _high(k)))
         object.__setattr__(self, "vector", float_array(self.NAME, "vector", self.vector, (None,)))
 
     @property
@@ -253,8 +258,7 @@ class ClusterMessage(Schema):
                                  data=_f32_data(self.vector))
 
     def wire(self) -> tuple:
-        label = format_label(self.NAME, self.VERSION, {k: getattr(self, k) for k in self.KEYS})
-        return label, (("message", self.vector.shape[0]),), 0, self.vector.astype("<f4").tobytes()
+        return self._key_label(), (("message", self.vector.shape[0]),), 0, self.vector.astype("<f4").tobytes()
 
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "ClusterMessage":
@@ -279,7 +283,7 @@ class Broadcast(Schema):
     def __post_init__(self):
         n = self.NAME
         for k in ("agent", "tick"):
-            object.__setattr__(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
+            _set_int(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
         if len(self.to) > MAX_AGENTS:
             raise RangeError(n, f"{len(self.to)} recipients, at most {MAX_AGENTS}")
         to = tuple(check_int(n, "to", a, high=_high("to")) for a in self.to)
@@ -333,7 +337,7 @@ class Command(Schema):
         for k in self.KEYS:
             # row/col -1: a move off the map's north or west edge, which the bridge refuses (off_map)
             low = -1 if k in ("row", "col") else 0
-            object.__setattr__(self, k, check_int(self.NAME, k, getattr(self, k), low, _high(k)))
+            _set_int(self, k, check_int(self.NAME, k, getattr(self, k), low, _high(k)))
 
     @classmethod
     def move(cls, agent: int, tick: int, cell, action: int) -> "Command":
@@ -356,7 +360,7 @@ class Command(Schema):
         return self
 
     def _label(self) -> str:
-        return format_label(self.NAME, self.VERSION, {k: getattr(self, k) for k in self.KEYS})
+        return self._key_label()
 
     def to_msg(self) -> UInt8MultiArray:
         return UInt8MultiArray(layout=layout(self._label(), (("none", 0),)), data=[])
@@ -446,7 +450,7 @@ class Claim(Schema):
     def __post_init__(self):
         n = self.NAME
         for k in self.KEYS:
-            object.__setattr__(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
+            _set_int(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
         if not 0 <= self.action < N_ACTIONS:
             raise RangeError(n, f"action {self.action} is not in 0..{N_ACTIONS - 1}")
         object.__setattr__(self, "priority", float(float_array(n, "priority", self.priority, ())))
@@ -458,7 +462,7 @@ class Claim(Schema):
         return self
 
     def _label(self) -> str:
-        return format_label(self.NAME, self.VERSION, {k: getattr(self, k) for k in self.KEYS})
+        return self._key_label()
 
     def to_msg(self) -> Float32MultiArray:
         return Float32MultiArray(layout=layout(self._label(), (("priority", 1),)), data=_f32_data([self.priority]))

@@ -117,6 +117,12 @@ def _axes(dims: tuple) -> str:
     return ";".join(f"{label}:{int(size)}:{int(stride)}" for label, size, stride in dims)
 
 
+@functools.lru_cache(maxsize=256)
+def _shape_text(axes: tuple, offset: int) -> tuple[bytes, bytes]:
+    """The canonical text of a message shape's axes and data_offset (Signer.seal_wire's parts)."""
+    return _axes(cdr.payload_dims(axes)).encode(), str(int(offset)).encode()
+
+
 def _canonical_axes(topic: str, body: str, axes: str, offset: int, data: bytes) -> bytes:
     return b"\0".join((_TAG, topic.encode(), body.encode(), axes.encode(), str(int(offset)).encode(), data))
 
@@ -172,8 +178,10 @@ class Signer:
         data_offset, payload bytes), serialized and sealed: the same bytes as
         seal_bytes(cdr.multiarray(...)), without building and re-reading them first."""
         body = f"{label} from={self.sender} seq={self.next_seq(topic)}"
-        canonical = _canonical_axes(topic, body, _axes(cdr.payload_dims(axes)), offset, data)
-        return cdr.multiarray(body + " mac=" + _hex_mac(self.key, canonical), axes, offset, data, dtype)
+        axes_text, offset_text = _shape_text(axes, offset)
+        h = _keyed(self.key).copy()  # (as _hex_mac(key, _canonical_axes(...)), its parts per shape made once)
+        h.update(b"\0".join((_TAG, topic.encode(), body.encode(), axes_text, offset_text, data)))
+        return cdr.multiarray(body + " mac=" + h.hexdigest(), axes, offset, data, dtype)
 
     def seal_schema(self, msg, topic: str) -> bytes:
         """A schema object (pico_msgs_py: one with `wire()`) serialized and sealed."""

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import operator
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,6 +43,7 @@ class Expect:
 
 
 ANY = Expect()
+_LABELS: dict = {}  # schema class -> (label template, getter of its KEYS, more than one key)
 
 
 class Schema:
@@ -52,6 +54,17 @@ class Schema:
     NAME = ""
     VERSION = 0
     DTYPE = "<f4"  # the MultiArray's values: float32 ("u1": a UInt8MultiArray)
+
+    def _key_label(self) -> str:
+        """envelope.format_label(NAME, VERSION, the fields KEYS), for fields that are ints or
+        words: the same text, from a template made once per class."""
+        got = _LABELS.get(type(self))
+        if got is None:
+            keys = self.KEYS
+            got = _LABELS[type(self)] = (" ".join([f"{self.NAME}/{self.VERSION}"] + [f"{k}={{}}" for k in keys]),
+                                         operator.attrgetter(*keys), len(keys) > 1)
+        template, get, many = got
+        return template.format(*get(self)) if many else template.format(get(self))
 
     def wire(self) -> tuple:
         """(envelope label, payload axes ((name, size), ...), data_offset, payload bytes): what

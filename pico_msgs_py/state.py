@@ -19,9 +19,9 @@ from dataclasses import dataclass
 
 from std_msgs.msg import Float32MultiArray
 
-from . import cdr
 from .base import ANY, Expect, Schema, check_cell, check_int, check_sender, check_tick, layout, read_layout
-from .envelope import format_label, parse_label, to_int
+from .envelope import parse_label, to_int
+from .errors import RangeError
 
 
 _NONE = (("none", 0),)
@@ -36,10 +36,12 @@ class LabelOnly(Schema):
 
     def __post_init__(self):
         for k in self.KEYS:
-            object.__setattr__(self, k, check_int(self.NAME, k, getattr(self, k)))
+            v = getattr(self, k)
+            if check_int(self.NAME, k, v) is not v:  # (an int of another type: stored as int)
+                object.__setattr__(self, k, int(v))
 
     def _label(self) -> str:
-        return format_label(self.NAME, self.VERSION, {k: getattr(self, k) for k in self.KEYS})
+        return self._key_label()
 
     def to_msg(self) -> Float32MultiArray:
         return Float32MultiArray(layout=layout(self._label(), (("none", 0),)), data=[])
@@ -126,8 +128,6 @@ def _default_dest(m) -> None:
 
 def _check_busy(m) -> None:
     """busy is 0 or 1; a busy AGV drives to a 4-neighbour of its cell, an idle one's dest is its cell."""
-    from .errors import RangeError
-
     if m.busy not in (0, 1):
         raise RangeError(m.NAME, f"busy must be 0 or 1, got {m.busy}")
     step = abs(m.dest_row - m.row) + abs(m.dest_col - m.col)

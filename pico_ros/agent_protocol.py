@@ -243,6 +243,7 @@ class AgentCore:
         if self.begin_episode(obs):
             encoded = None  # computed from the old episode's memory
         self.tick, self.obs, self.pos = obs.tick, obs, pos
+        self.bus.tick_moved()
         self._follow_goal()
         if encoded is None:  # (a batched encode synced it already)
             self.sync_map(obs.tick)
@@ -379,7 +380,8 @@ class AgentCore:
             self.waiting.discard(sender)
         elif kind == "claim" and self.phase == CLAIM:
             self.waiting.discard(sender)
-        self.bus.dirty.add(self.id)  # advanced once the bus has delivered what it has
+        if not self.waiting:  # advanced once the bus has delivered what it has; while a phase still
+            self.bus.dirty.add(self.id)  # waits for messages, advance() changes nothing (it returns)
 
     def poll(self, now: float) -> None:
         """Apply the deadline of the current phase."""
@@ -710,6 +712,7 @@ class PeerBus:
         self.pending_obs: dict[int, tuple] = {}  # agent id -> (observation, arrival), waiting for the batch
         self.pending_act: list[AgentCore] = []    # agents whose act() runs once the bus is quiet
         self.pending_perceive: list[tuple] = []   # (agent, Perceived) to observe once the bus is quiet
+        self._span = None  # _tick_span's cache (None: to be made)
         self.t_first_obs = 0.0
         self.loss, self.loss_seed, self._loss_rngs = cfg.loss, cfg.loss_seed, {}
 
@@ -780,7 +783,10 @@ class PeerBus:
         if self.loss and self._loss_rng(core).random() < self.loss:
             core.counters["lost"] += 1  # AgentConfig.loss: this peer message never reaches anyone
             return
-        self.echo.setdefault(msg.tick, Counter())[raw] += 1
+        box = self.echo.get(msg.tick)
+        if box is None:
+            box = self.echo[msg.tick] = Counter()
+        box[raw] += 1
         if self.publish(core.id, kind, raw) is not False:
             self.counts.add_sent(topic)
         self._queue.append(lambda: self._store(kind, msg))
@@ -908,11 +914,22 @@ class PeerBus:
             else:
                 self._drop(topic, why)
 
+    def tick_moved(self) -> None:
+        """A local agent's tick changed (AgentCore.tick): the span of their ticks is made anew."""
+        self._span = None
+
+    def _tick_span(self) -> tuple:
+        """(lowest, highest) tick of the local agents that have begun one; () before any has."""
+        if self._span is None:
+            ticks = [a.tick for a in self.agents.values() if a.tick >= 0]
+            self._span = (min(ticks), max(ticks)) if ticks else ()
+        return self._span
+
     def _store_one(self, kind: str, msg) -> str | None:
-        ticks = [a.tick for a in self.agents.values() if a.tick >= 0]
-        if ticks and msg.tick < min(ticks):
+        span = self._tick_span()
+        if span and msg.tick < span[0]:
             return "stale"  # older than every local agent's tick
-        if ticks and msg.tick >= max(ticks) + MAX_BUFFERED_TICKS:
+        if span and msg.tick >= span[1] + MAX_BUFFERED_TICKS:
             return "future"  # further ahead than any peer can be
         buf, j = self.buffer(msg.tick), msg.agent
         if kind == "state":
@@ -926,7 +943,8 @@ class PeerBus:
                     a.known[j] = entry  # where j is: whom to wait for next tick
                 if a.phase == STATE and a.state_tick == t and j in a.waiting:
                     a.waiting.discard(j)  # an agent gathering this tick's states
-                    self.dirty.add(a.id)
+                    if not a.waiting:  # (while it waits for more, advancing it changes nothing)
+                        self.dirty.add(a.id)
             return None
         if kind == "beacon":
             got = buf.beacons.get(j, [])
@@ -979,6 +997,7 @@ class PeerBus:
         core.gate.take(tp.tick)
         if tp.tick <= max(core.tick, core.state_tick):  # the gate followed the sim's clock back from a forged tick
             core.tick, core.state_tick = min(core.tick, tp.tick - 1), min(core.state_tick, tp.tick - 1)
+            self.tick_moved()
         self.tick(core, tp)
         return None
 

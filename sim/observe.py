@@ -26,6 +26,8 @@ core is tested against (tests/test_observe.py).
 """
 from __future__ import annotations
 
+from itertools import chain
+
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
@@ -126,23 +128,34 @@ def observe_one(grid, pos, goal, neighbours=(), fov: int = 11, cap: float = GOAL
     return obs[0, 0], vec[0, 0]
 
 
+PAD = 8  # observe_many: neighbour counts rounded up to a multiple of this
+
+
 def observe_many(grid, agents, fov: int = 11, cap: float = GOAL_DIST_CAP) -> list:
     """observe_one for several agents on one map: agents = [(pos, goal, neighbours), ...] ->
     [(obs (4,fov,fov), goal_vec (3,)), ...], each equal to observe_one(grid, pos, goal,
     neighbours). One `observe` call per number of neighbours (its batch rows are independent), not
-    one per agent; the results are read-only views of those batches."""
+    one per agent; the results are read-only views of those batches. To make the batches fewer,
+    an agent's neighbours are padded up to a multiple of PAD with copies of its first one: a
+    neighbour seen twice leaves the same marks as once (an agent without any is batched apart)."""
     grid = np.asarray(grid, dtype=bool)
     groups: dict[int, list[int]] = {}
     for k, (_, _, near) in enumerate(agents):
-        groups.setdefault(len(near), []).append(k)
+        groups.setdefault(-(-len(near) // PAD) * PAD, []).append(k)
     out: list = [None] * len(agents)
     for n, ks in groups.items():
-        cells = np.empty((len(ks), n + 1, 2), np.int64)
-        goals = np.empty((len(ks), n + 1, 2), np.int64)
-        for b, k in enumerate(ks):
+        cells, goals = [], []
+        for k in ks:
             pos, goal, near = agents[k]
-            cells[b] = [tuple(pos)] + [tuple(c) for c, _ in near]
-            goals[b] = [tuple(goal)] + [tuple(g) for _, g in near]
+            pad = near[:1] * (n - len(near))
+            cells.append(pos)
+            goals.append(goal)
+            for c, g in near + pad:
+                cells.append(c)
+                goals.append(g)
+        shape = (len(ks), n + 1, 2)
+        cells = np.fromiter(chain.from_iterable(cells), np.int64, 2 * len(cells)).reshape(shape)
+        goals = np.fromiter(chain.from_iterable(goals), np.int64, 2 * len(goals)).reshape(shape)
         obs, vec = observe(np.broadcast_to(grid, (len(ks),) + grid.shape), cells, goals, fov, cap)
         obs, vec = obs[:, 0], vec[:, 0]
         obs.flags.writeable = vec.flags.writeable = False

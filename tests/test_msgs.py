@@ -111,6 +111,18 @@ def test_to_bytes_is_the_serialized_message(m):
     assert type(m).from_msg(deserialize_message(m.to_bytes(), type(msg))) == m
 
 
+def test_key_label_is_format_label():
+    """The per-class label template (Schema._key_label) writes what envelope.format_label writes."""
+    from pico_msgs_py.envelope import format_label
+
+    for m in [s for s in SAMPLES if s.NAME in ("pico.beacon", "pico.cluster", "pico.cmd", "pico.claim", "pico.tick",
+                                                "pico.state")]:
+        assert m._key_label() == format_label(m.NAME, m.VERSION, {k: getattr(m, k) for k in m.KEYS})
+    assert SAMPLES[-1]._key_label() == ("pico.state/1 agent=3 episode=1 tick=12 row=4 col=5 goal_row=0 goal_col=9 "
+                                        "busy=0 dest_row=4 dest_col=5")
+    assert pm.Beacon(3, 12, 4, 5, "head", 0.5, np.int64(6))._key_label() == "pico.beacon/2 agent=3 tick=12 row=4 col=5 role=head waiting=6"
+
+
 @pytest.mark.parametrize("m", SAMPLES[:5] + SAMPLES[7:], ids=lambda m: m.NAME)
 def test_read_multiarray_equals_rclpy_deserialization(m):
     from pico_msgs_py.cdr import read_multiarray
