@@ -134,15 +134,37 @@ PAD = 8  # observe_many: neighbour counts rounded up to a multiple of this
 def observe_many(grid, agents, fov: int = 11, cap: float = GOAL_DIST_CAP) -> list:
     """observe_one for several agents on one map: agents = [(pos, goal, neighbours), ...] ->
     [(obs (4,fov,fov), goal_vec (3,)), ...], each equal to observe_one(grid, pos, goal,
-    neighbours). One `observe` call per number of neighbours (its batch rows are independent), not
-    one per agent; the results are read-only views of those batches. To make the batches fewer,
-    an agent's neighbours are padded up to a multiple of PAD with copies of its first one: a
-    neighbour seen twice leaves the same marks as once (an agent without any is batched apart)."""
+    neighbours), in a few `observe` calls instead of one per agent; the results are read-only.
+
+    An agent's observation depends only on its own cell and goal and the set of (cell, goal) of
+    its neighbours inside its window. So an agent whose neighbours are exactly the other listed
+    agents inside its window (the usual case when one process hosts the whole fleet and everyone
+    was heard) gets its row of one `observe` of all listed agents. The others are observed in
+    batches of equal neighbour counts (the rows of a batch are independent), padded up to a
+    multiple of PAD with copies of the agent's first neighbour (seen twice: the same marks as
+    once); an agent without neighbours is batched apart."""
     grid = np.asarray(grid, dtype=bool)
-    groups: dict[int, list[int]] = {}
-    for k, (_, _, near) in enumerate(agents):
-        groups.setdefault(-(-len(near) // PAD) * PAD, []).append(k)
     out: list = [None] * len(agents)
+    if not agents:
+        return out
+    pos = np.array([tuple(p) for p, _, _ in agents], np.int64).reshape(-1, 2)
+    goals = np.array([tuple(g) for _, g, _ in agents], np.int64).reshape(-1, 2)
+    r = fov // 2
+    seen = (np.abs(pos[:, None, 0] - pos[None, :, 0]) <= r) & (np.abs(pos[:, None, 1] - pos[None, :, 1]) <= r)
+    np.fill_diagonal(seen, False)
+    pairs = list(zip(map(tuple, pos.tolist()), map(tuple, goals.tolist())))
+    fleet, rest = [], []
+    for k, (_, _, near) in enumerate(agents):
+        same = {pairs[m] for m in np.flatnonzero(seen[k]).tolist()} == {(tuple(c), tuple(g)) for c, g in near}
+        (fleet if same else rest).append(k)
+    if fleet:
+        obs, vec = observe(grid[None], pos[None], goals[None], fov, cap)
+        obs.flags.writeable = vec.flags.writeable = False
+        for k in fleet:
+            out[k] = (obs[0, k], vec[0, k])
+    groups: dict[int, list[int]] = {}
+    for k in rest:
+        groups.setdefault(-(-len(agents[k][2]) // PAD) * PAD, []).append(k)
     for n, ks in groups.items():
         cells, goals = [], []
         for k in ks:
@@ -150,7 +172,7 @@ def observe_many(grid, agents, fov: int = 11, cap: float = GOAL_DIST_CAP) -> lis
             pad = near[:1] * (n - len(near))
             cells.append(pos)
             goals.append(goal)
-            for c, g in near + pad:
+            for c, g in [*near, *pad]:
                 cells.append(c)
                 goals.append(g)
         shape = (len(ks), n + 1, 2)

@@ -151,3 +151,15 @@ def test_observe_many_equals_observe_one_of_each_agent():
     for (o, v), (p, g, near) in zip(observe_many(grid, agents, fov=5), agents):
         o1, v1 = observe_one(grid, p, g, near, fov=5)
         assert np.array_equal(o, o1) and np.array_equal(v, v1)
+    # everyone heard everyone in view (one fleet-wide observe), but agent 0 with another goal for one
+    # neighbour and agent 1 with a far one too (both observed apart)
+    agents = [(tuple(pos[i]), tuple(goals[i]), [(tuple(pos[j]), tuple(goals[j])) for j in range(20)
+                                                 if j != i and (np.abs(pos[j] - pos[i]) <= 2).all()]) for i in range(20)]
+    assert agents[0][2] and agents[1][2]
+    agents[0][2][0] = ((agents[0][2][0][0][0], agents[0][2][0][0][1]), agents[0][0])  # (its goal: agent 0's cell)
+    agents[1][2].append(((0, 0), (1, 1)))
+    fleet = observe(grid[None], pos[None], goals[None], 5)
+    for k, ((o, v), (p, g, near)) in enumerate(zip(observe_many(grid, agents, fov=5), agents)):
+        o1, v1 = observe_one(grid, p, g, near, fov=5)
+        assert np.array_equal(o, o1) and np.array_equal(v, v1)
+        assert np.array_equal(o, fleet[0][0, k]) == (k != 0)  # (a far neighbour leaves no trace)
