@@ -31,7 +31,6 @@ fleet holds the same key: it keeps out whoever does not have it, not a member th
 """
 from __future__ import annotations
 
-import dataclasses
 import functools
 import hashlib
 import hmac
@@ -268,8 +267,9 @@ class Verifier:
 
 def _relabel(msg, label: str):
     if isinstance(msg, cdr.MultiArray):
-        dims = (dataclasses.replace(msg.layout.dim[0], label=label),) + tuple(msg.layout.dim[1:])
-        return dataclasses.replace(msg, layout=cdr.Layout(dims, msg.layout.data_offset))
+        first, *rest = msg.layout.dim
+        dims = (cdr.Dim(label, first.size, first.stride), *rest)
+        return cdr.MultiArray(cdr.Layout(dims, msg.layout.data_offset), msg.data)
     msg.layout.dim[0].label = label
     return msg
 

@@ -713,6 +713,7 @@ class PeerBus:
         self.pending_act: list[AgentCore] = []    # agents whose act() runs once the bus is quiet
         self.pending_perceive: list[tuple] = []   # (agent, Perceived) to observe once the bus is quiet
         self._span = None  # _tick_span's cache (None: to be made)
+        self._tick_expects: dict = {}  # (agent, map shape) -> Expect of its ticks
         self.t_first_obs = 0.0
         self.loss, self.loss_seed, self._loss_rngs = cfg.loss, cfg.loss_seed, {}
 
@@ -831,14 +832,19 @@ class PeerBus:
         """The observations of the agents that have perceived (in the order they did), made by
         sim.observe.observe_many: a few batched observe calls instead of one per agent."""
         todo, self.pending_perceive = self.pending_perceive, []
-        by_map: dict[int, list] = {}  # (one map per episode: in practice one group)
+        by_map: dict[tuple, list] = {}  # (one map and tick: in practice one group)
         for core, p in todo:
-            by_map.setdefault(id(p.grid), []).append((core, p))
+            by_map.setdefault((id(p.grid), p.tick), []).append((core, p))
         made = {}
-        for items in by_map.values():
+        for (_, tick), items in by_map.items():
             grid, fov = items[0][1].grid, items[0][0].cfg.fov
+            states = self.buffer(tick).states  # the tick's states: what the agents most often observe
+            ids = sorted(states)
+            fleet = [((states[j].row, states[j].col), (states[j].goal_row, states[j].goal_col)) for j in ids]
+            where = {j: k for k, j in enumerate(ids)}
             try:
-                out = observe_many(grid, [(p.pos, p.goal, p.near) for _, p in items], fov)
+                out = observe_many(grid, [(p.pos, p.goal, p.near) for _, p in items], fov,
+                                   fleet=fleet, rows=[where.get(core.id) for core, _ in items])
             except Exception:  # noqa: BLE001 - then one by one: only the agent it fails for loses its tick
                 out = [None] * len(items)
                 for k, (_, p) in enumerate(items):
@@ -981,7 +987,7 @@ class PeerBus:
 
         try:
             _, m = self.verifier.open(read_multiarray(raw), topic, SIM)
-            tp = TickPose.from_msg(m, Expect(agent=core.id, n_agents=self.n or None, shape=self.map_book.shape))
+            tp = TickPose.from_msg(m, self._tick_expect(core.id))
             why = core.gate.check(tp.tick)
         except SchemaError as e:
             why = e.reason
@@ -1000,6 +1006,14 @@ class PeerBus:
             self.tick_moved()
         self.tick(core, tp)
         return None
+
+    def _tick_expect(self, agent: int) -> Expect:
+        """What a tick for `agent` must be: its own, of a fleet member, on the map (made once per map size)."""
+        key = (agent, self.map_book.shape)
+        got = self._tick_expects.get(key)
+        if got is None:
+            got = self._tick_expects[key] = Expect(agent=agent, n_agents=self.n or None, shape=self.map_book.shape)
+        return got
 
     def tick(self, core: AgentCore, tp) -> None:
         """The sim's TickPose for one local agent: its tick starts (perception, AgentCore.on_tick)."""

@@ -131,37 +131,48 @@ def observe_one(grid, pos, goal, neighbours=(), fov: int = 11, cap: float = GOAL
 PAD = 8  # observe_many: neighbour counts rounded up to a multiple of this
 
 
-def observe_many(grid, agents, fov: int = 11, cap: float = GOAL_DIST_CAP) -> list:
+def observe_many(grid, agents, fov: int = 11, cap: float = GOAL_DIST_CAP, fleet=None, rows=None) -> list:
     """observe_one for several agents on one map: agents = [(pos, goal, neighbours), ...] ->
     [(obs (4,fov,fov), goal_vec (3,)), ...], each equal to observe_one(grid, pos, goal,
     neighbours), in a few `observe` calls instead of one per agent; the results are read-only.
 
     An agent's observation depends only on its own cell and goal and the set of (cell, goal) of
-    its neighbours inside its window. So an agent whose neighbours are exactly the other listed
-    agents inside its window (the usual case when one process hosts the whole fleet and everyone
-    was heard) gets its row of one `observe` of all listed agents. The others are observed in
-    batches of equal neighbour counts (the rows of a batch are independent), padded up to a
-    multiple of PAD with copies of the agent's first neighbour (seen twice: the same marks as
-    once); an agent without neighbours is batched apart."""
+    its neighbours inside its window. `fleet`: the (cell, goal) of every agent (default: the
+    listed ones), rows[k]: which of them agent k is (None: none). An agent that is its row of the
+    fleet and whose neighbours are exactly the fleet's others inside its window (the usual case
+    when everyone was heard) gets its row of one `observe` of the whole fleet. The others are
+    observed in batches of equal neighbour counts (the rows of a batch are independent), padded
+    up to a multiple of PAD with copies of the agent's first neighbour (seen twice: the same
+    marks as once); an agent without neighbours is batched apart."""
     grid = np.asarray(grid, dtype=bool)
     out: list = [None] * len(agents)
     if not agents:
         return out
-    pos = np.array([tuple(p) for p, _, _ in agents], np.int64).reshape(-1, 2)
-    goals = np.array([tuple(g) for _, g, _ in agents], np.int64).reshape(-1, 2)
-    r = fov // 2
-    seen = (np.abs(pos[:, None, 0] - pos[None, :, 0]) <= r) & (np.abs(pos[:, None, 1] - pos[None, :, 1]) <= r)
-    np.fill_diagonal(seen, False)
-    pairs = list(zip(map(tuple, pos.tolist()), map(tuple, goals.tolist())))
-    fleet, rest = [], []
-    for k, (_, _, near) in enumerate(agents):
-        same = {pairs[m] for m in np.flatnonzero(seen[k]).tolist()} == {(tuple(c), tuple(g)) for c, g in near}
-        (fleet if same else rest).append(k)
-    if fleet:
-        obs, vec = observe(grid[None], pos[None], goals[None], fov, cap)
-        obs.flags.writeable = vec.flags.writeable = False
-        for k in fleet:
-            out[k] = (obs[0, k], vec[0, k])
+    if fleet is None:
+        fleet, rows = [(p, g) for p, g, _ in agents], range(len(agents))
+    rest = list(range(len(agents)))
+    if len(fleet):
+        pos = np.array([tuple(c) for c, _ in fleet], np.int64).reshape(-1, 2)
+        goals = np.array([tuple(g) for _, g in fleet], np.int64).reshape(-1, 2)
+        r = fov // 2
+        seen = (np.abs(pos[:, None, 0] - pos[None, :, 0]) <= r) & (np.abs(pos[:, None, 1] - pos[None, :, 1]) <= r)
+        np.fill_diagonal(seen, False)
+        pairs = list(zip(map(tuple, pos.tolist()), map(tuple, goals.tolist())))
+        same, rest = [], []
+        for k, ((p, g, near), i) in enumerate(zip(agents, rows)):
+            ok = i is not None and pairs[i] == (tuple(p), tuple(g))
+            if ok:
+                try:
+                    heard = set(near)  # ((row, col), (goal_row, goal_col)) tuples
+                except TypeError:  # (arrays)
+                    heard = {(tuple(c), tuple(q)) for c, q in near}
+                ok = {pairs[m] for m in np.flatnonzero(seen[i]).tolist()} == heard
+            (same if ok else rest).append(k)
+        if same:
+            obs, vec = observe(grid[None], pos[None], goals[None], fov, cap)
+            obs.flags.writeable = vec.flags.writeable = False
+            for k in same:
+                out[k] = (obs[0, rows[k]], vec[0, rows[k]])
     groups: dict[int, list[int]] = {}
     for k in rest:
         groups.setdefault(-(-len(agents[k][2]) // PAD) * PAD, []).append(k)

@@ -163,3 +163,9 @@ def test_observe_many_equals_observe_one_of_each_agent():
         o1, v1 = observe_one(grid, p, g, near, fov=5)
         assert np.array_equal(o, o1) and np.array_equal(v, v1)
         assert np.array_equal(o, fleet[0][0, k]) == (k != 0)  # (a far neighbour leaves no trace)
+    # three of them listed, the fleet given (all 20; agent 5 is none of its rows): the same again
+    book = [(tuple(pos[j]), tuple(goals[j])) for j in range(20)]
+    some = [agents[3], agents[0], agents[5]]
+    for (o, v), (p, g, near) in zip(observe_many(grid, some, fov=5, fleet=book, rows=[3, 0, None]), some):
+        o1, v1 = observe_one(grid, p, g, near, fov=5)
+        assert np.array_equal(o, o1) and np.array_equal(v, v1)
