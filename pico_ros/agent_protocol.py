@@ -380,8 +380,9 @@ class AgentCore:
             self.waiting.discard(sender)
         elif kind == "claim" and self.phase == CLAIM:
             self.waiting.discard(sender)
-        if not self.waiting:  # advanced once the bus has delivered what it has; while a phase still
-            self.bus.dirty.add(self.id)  # waits for messages, advance() changes nothing (it returns)
+        if not (self.waiting or self.phase == BEACON and self.round == 0 and self.waiting_cells):
+            self.bus.dirty.add(self.id)  # advanced once the bus has delivered what it has; while a phase
+            # still waits for messages (or round 0 for the beacons of cells in view), advance() returns
 
     def poll(self, now: float) -> None:
         """Apply the deadline of the current phase."""

@@ -25,7 +25,7 @@ class BatchingModule:
             out = self.module.encode(obs, gv, torch.cat([h for _, _, h, _ in items]),
                                      torch.cat([c for _, _, _, c in items]))
         self.batched += len(items)
-        return [tuple(t[k:k + 1] for t in out) for k in range(len(items))]
+        return list(zip(*(t.split(1) for t in out)))  # (row k of each output: t[k:k + 1])
 
     def act_many(self, items) -> list:
         """act() of several agents in one forward pass: items (features (1, H), received (M,))
@@ -35,7 +35,7 @@ class BatchingModule:
         with torch.inference_mode():
             out = self.module.act(torch.cat([f for f, _ in items]),
                                   torch.from_numpy(np.stack([r for _, r in items]).astype(np.float32)))
-        return [out[k:k + 1] for k in range(len(items))]
+        return list(out.split(1))  # (out[k:k + 1] of each agent k)
 
     def encode(self, obs, goal_vec, h, c):
         return self.module.encode(obs, goal_vec, h, c)
