@@ -18,7 +18,8 @@ PicoPolicy of `pico eval`, which tests/test_ros_equivalence.py checks end to end
    cell, and whether it is in a late move) arrives -> the agent sends its State (cell, goal,
    busy) on /pico/states, waits for the states of the agents that can be in its view (those heard
    at t-1 within one move of its window; everyone at an episode's first tick) and the episode's
-   map and goal, and builds its observation with sim.observe.observe_one. (An observation made
+   map and goal, and builds its observation as sim.observe.observe_one does (the process's agents
+   in batches once the bus is quiet: PeerBus._observe, sim.observe.observe_many). (An observation made
    elsewhere, on_obs, enters here directly: the in-memory tests and the sim's debug topic.)
    obs(t) -> AgentPolicy.encode. The observation's agent channel tells which cells of the
    window hold another agent: exactly those agents are "in view" (the CBRP view is the FOV window),
