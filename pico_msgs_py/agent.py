@@ -37,7 +37,7 @@ from std_msgs.msg import Float32MultiArray, UInt8MultiArray
 from . import cdr
 from .base import (ANY, MAX_AGENTS, MAX_FOV, MAX_INT, Expect, Schema, check_agent, check_cell, check_int,
                    check_sender, check_tick, float_array, layout, read_layout)
-from .envelope import format_label, parse_label, to_int, to_ints
+from .envelope import format_label, parse_ints, parse_label, to_int, to_ints
 from .errors import MalformedError, NonFiniteError, RangeError, ShapeError
 
 N_CHANNELS = 4
@@ -148,7 +148,7 @@ class Observation(Schema):
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "Observation":
         label, sizes = read_layout(cls.NAME, msg, cls.AXES, offset=3)
-        fields = _ints(cls.NAME, parse_label(label, cls.NAME, cls.VERSION, cls.KEYS), cls.KEYS)
+        fields = parse_ints(label, cls.NAME, cls.VERSION, cls.KEYS)
         v = _f32_values(msg)
         return cls(**fields, fov=v[3:].reshape(sizes), goal_vec=v[:3]).check(expect)
 
@@ -263,7 +263,7 @@ class ClusterMessage(Schema):
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "ClusterMessage":
         label, _ = read_layout(cls.NAME, msg, cls.AXES, offset=0)
-        fields = _ints(cls.NAME, parse_label(label, cls.NAME, cls.VERSION, cls.KEYS), cls.KEYS)
+        fields = parse_ints(label, cls.NAME, cls.VERSION, cls.KEYS)
         return cls(**fields, vector=_f32_values(msg)).check(expect)
 
 
@@ -371,7 +371,7 @@ class Command(Schema):
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "Command":
         label, _ = read_layout(cls.NAME, msg, cls.AXES, offset=0)
-        fields = _ints(cls.NAME, parse_label(label, cls.NAME, cls.VERSION, cls.KEYS), cls.KEYS)
+        fields = parse_ints(label, cls.NAME, cls.VERSION, cls.KEYS)
         return cls(**fields).check(expect)
 
 
@@ -425,7 +425,7 @@ class Intent(Schema):
         v = _f32_values(msg)
         if sizes != (cls.SIZE,) or len(v) != cls.SIZE:
             raise ShapeError(cls.NAME, f"intent has {len(v)} values, expected {cls.SIZE}")
-        fields = _ints(cls.NAME, parse_label(label, cls.NAME, cls.VERSION, cls.KEYS), cls.KEYS)
+        fields = parse_ints(label, cls.NAME, cls.VERSION, cls.KEYS)
         return cls(**fields, logits=v[:N_ACTIONS], priority=v[N_ACTIONS], stuck=float(v[N_ACTIONS + 1])).check(expect)
 
 
@@ -476,7 +476,7 @@ class Claim(Schema):
         v = _f32_values(msg)
         if sizes != (1,) or len(v) != 1:
             raise ShapeError(cls.NAME, f"priority has {len(v)} values, expected 1")
-        fields = _ints(cls.NAME, parse_label(label, cls.NAME, cls.VERSION, cls.KEYS), cls.KEYS)
+        fields = parse_ints(label, cls.NAME, cls.VERSION, cls.KEYS)
         return cls(**fields, priority=v[0]).check(expect)
 
     def as_tuple(self) -> tuple[int, int, int, int, float]:

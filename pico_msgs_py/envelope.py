@@ -9,6 +9,7 @@ Values are ints, comma-separated int lists (may be empty) or words (e.g. role=he
 """
 from __future__ import annotations
 
+import functools
 import re
 
 from .errors import MalformedError, RangeError, VersionError
@@ -65,3 +66,22 @@ def to_ints(name: str, key: str, raw: str, limit: int = 4096) -> tuple[int, ...]
     if len(parts) > limit:
         raise RangeError(name, f"{key} lists {len(parts)} values, at most {limit}")
     return tuple(to_int(name, key, x) for x in parts)
+
+
+@functools.lru_cache(maxsize=64)
+def _in_order(name: str, version: int, keys: tuple[str, ...]) -> re.Pattern:
+    """A label of exactly `keys` in this order, each a decimal integer as to_int takes it."""
+    return re.compile(re.escape(f"{name}/{version}") + "".join(f" {re.escape(k)}=(-?[0-9]{{1,12}})" for k in keys)
+                      + r"\Z")
+
+
+def parse_ints(label: str, name: str, version: int, keys: tuple[str, ...]) -> dict[str, int]:
+    """parse_label, then to_int of every field, for a label of integer fields only: the form the
+    schemas write (the keys in order) in one match; anything else through parse_label and to_int
+    (the same checks, the same errors)."""
+    if isinstance(label, str):
+        m = _in_order(name, version, keys).match(label)
+        if m is not None:
+            return dict(zip(keys, map(int, m.groups())))
+    raw = parse_label(label, name, version, keys)
+    return {k: to_int(name, k, raw[k]) for k in keys}

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from std_msgs.msg import Float32MultiArray
 
 from .base import ANY, Expect, Schema, check_cell, check_int, check_sender, check_tick, layout, read_layout
-from .envelope import parse_label, to_int
+from .envelope import parse_ints
 from .errors import RangeError
 
 
@@ -52,8 +52,7 @@ class LabelOnly(Schema):
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY):
         label, _ = read_layout(cls.NAME, msg, cls.AXES, offset=0)
-        raw = parse_label(label, cls.NAME, cls.VERSION, cls.KEYS)
-        return cls(**{k: to_int(cls.NAME, k, raw[k]) for k in cls.KEYS}).check(expect)
+        return cls(**parse_ints(label, cls.NAME, cls.VERSION, cls.KEYS)).check(expect)
 
     def check(self, expect: Expect = ANY):
         check_sender(self.NAME, self.agent, expect)

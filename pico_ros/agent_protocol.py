@@ -840,7 +840,8 @@ class PeerBus:
         made = {}
         for (_, tick), items in by_map.items():
             grid, fov = items[0][1].grid, items[0][0].cfg.fov
-            states = self.buffer(tick).states  # the tick's states: what the agents most often observe
+            buf = self.buffers.get(tick)  # the tick's states: what the agents most often observe
+            states = buf.states if buf is not None else {}
             ids = sorted(states)
             fleet = [((states[j].row, states[j].col), (states[j].goal_row, states[j].goal_col)) for j in ids]
             where = {j: k for k, j in enumerate(ids)}

@@ -123,6 +123,33 @@ def test_key_label_is_format_label():
     assert pm.Beacon(3, 12, 4, 5, "head", 0.5, np.int64(6))._key_label() == "pico.beacon/2 agent=3 tick=12 row=4 col=5 role=head waiting=6"
 
 
+def test_parse_ints_is_parse_label_then_to_int():
+    """envelope.parse_ints (one match for the labels the schemas write) gives what parse_label and
+    to_int give, and for any other label the same error."""
+    from pico_msgs_py.envelope import parse_ints, parse_label, to_int
+    from pico_msgs_py.errors import SchemaError
+
+    keys = ("agent", "head", "tick")
+
+    def slow(label):
+        raw = parse_label(label, "pico.cluster", 1, keys)
+        return {k: to_int("pico.cluster", k, raw[k]) for k in keys}
+
+    good = ["pico.cluster/1 agent=3 head=-1 tick=12", "pico.cluster/1 tick=12 agent=3 head=3"]
+    bad = ["pico.cluster/1 agent=3 head=-1", "pico.cluster/2 agent=3 head=-1 tick=12", "pico.cluster/1 agent=3 head=x tick=1",
+           "pico.cluster/1 agent=3 head=1 tick=1 tick=1", "pico.cluster/1 agent=3 head=1 tick=1\n", "pico.cluster/1 agent=٣ head=1 tick=1",
+           "pico.cluster/1 agent=1234567890123 head=1 tick=1", "", None]
+    assert parse_ints(good[0], "pico.cluster", 1, keys) == {"agent": 3, "head": -1, "tick": 12}
+    for label in good:
+        assert parse_ints(label, "pico.cluster", 1, keys) == slow(label)
+    for label in bad:
+        with pytest.raises(SchemaError) as fast:
+            parse_ints(label, "pico.cluster", 1, keys)
+        with pytest.raises(SchemaError) as ref:
+            slow(label)
+        assert (type(fast.value), str(fast.value)) == (type(ref.value), str(ref.value))
+
+
 @pytest.mark.parametrize("m", SAMPLES[:5] + SAMPLES[7:], ids=lambda m: m.NAME)
 def test_read_multiarray_equals_rclpy_deserialization(m):
     from pico_msgs_py.cdr import read_multiarray
