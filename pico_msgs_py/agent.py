@@ -37,7 +37,7 @@ from std_msgs.msg import Float32MultiArray, UInt8MultiArray
 from . import cdr
 from .base import (ANY, MAX_AGENTS, MAX_FOV, MAX_INT, Expect, Schema, check_agent, check_cell, check_int,
                    check_sender, check_tick, float_array, layout, read_layout)
-from .envelope import format_label, parse_label, to_int, to_ints
+from .envelope import format_label, parse_ints, parse_label, to_int, to_ints
 from .errors import MalformedError, NonFiniteError, RangeError, ShapeError
 
 N_CHANNELS = 4
@@ -56,6 +56,7 @@ def _f32_values(msg) -> np.ndarray:
 
 
 _F32 = struct.Struct("<f")
+_PRIORITY = (("priority", 1),)
 
 
 def observation_bytes(agent: int, episode: int, tick: int, row: int, col: int, fov: int, values) -> bytes:
@@ -65,6 +66,12 @@ def observation_bytes(agent: int, episode: int, tick: int, row: int, col: int, f
                          {"agent": agent, "episode": episode, "tick": tick, "row": row, "col": col})
     return cdr.float32_multiarray(cdr.layout(label, tuple(zip(Observation.AXES, (N_CHANNELS, fov, fov))), offset=3),
                                   np.asarray(values, "<f4").tobytes())
+
+
+def _set_int(m, key: str, v: int) -> None:
+    """Store check_int's result in the frozen schema `m` (unless it is the value there already)."""
+    if getattr(m, key) is not v:
+        object.__setattr__(m, key, v)
 
 
 def _high(key: str) -> int:
@@ -108,6 +115,18 @@ class Observation(Schema):
         object.__setattr__(self, "fov", fov)
         object.__setattr__(self, "goal_vec", g)
 
+    @classmethod
+    def trusted(cls, agent: int, episode: int, tick: int, row: int, col: int, fov: np.ndarray,
+                goal_vec: np.ndarray) -> "Observation":
+        """An observation an agent made itself (sim.observe's float32 arrays, from checked
+        inputs), taken as it is: without __post_init__'s checks and copies, as
+        observation_bytes trusts the sim's."""
+        obs = object.__new__(cls)
+        for k, v in zip(("agent", "episode", "tick", "row", "col", "fov", "goal_vec"),
+                        (agent, episode, tick, row, col, fov, goal_vec)):
+            object.__setattr__(obs, k, v)
+        return obs
+
     def check(self, expect: Expect = ANY) -> "Observation":
         check_sender(self.NAME, self.agent, expect)
         check_tick(self.NAME, self.tick, expect)
@@ -129,7 +148,7 @@ class Observation(Schema):
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "Observation":
         label, sizes = read_layout(cls.NAME, msg, cls.AXES, offset=3)
-        fields = _ints(cls.NAME, parse_label(label, cls.NAME, cls.VERSION, cls.KEYS), cls.KEYS)
+        fields = parse_ints(label, cls.NAME, cls.VERSION, cls.KEYS)
         v = _f32_values(msg)
         return cls(**fields, fov=v[3:].reshape(sizes), goal_vec=v[:3]).check(expect)
 
@@ -157,7 +176,7 @@ class Beacon(Schema):
     def __post_init__(self):
         n = self.NAME
         for k in ("agent", "tick", "row", "col", "waiting"):
-            object.__setattr__(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
+            _set_int(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
         if self.waiting < 0:
             raise RangeError(n, f"waiting must be >= 0, got {self.waiting}")
         if self.role not in ROLES:
@@ -181,9 +200,8 @@ class Beacon(Schema):
         return Float32MultiArray(layout=layout(label, (("priority", 1),)),
                                  data=_f32_data([self.priority]))
 
-    def to_bytes(self) -> bytes:
-        label = format_label(self.NAME, self.VERSION, {k: getattr(self, k) for k in self.KEYS})
-        return cdr.float32_multiarray(cdr.layout(label, (("priority", 1),)), _F32.pack(self.priority))
+    def wire(self) -> tuple:
+        return self._key_label(), _PRIORITY, 0, _F32.pack(self.priority)
 
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "Beacon":
@@ -218,7 +236,7 @@ class ClusterMessage(Schema):
     def __post_init__(self):
         for k in self.KEYS:
             low = -1 if k == "head" else 0  # head -1: undefined
-            object.__setattr__(self, k, check_int(self.NAME, k, getattr(self, k), low, _high(k)))
+            _set_int(self, k, check_int(self.NAME, k, getattr(self, k), low, _high(k)))
         object.__setattr__(self, "vector", float_array(self.NAME, "vector", self.vector, (None,)))
 
     @property
@@ -239,15 +257,13 @@ class ClusterMessage(Schema):
         return Float32MultiArray(layout=layout(label, (("message", self.vector.shape[0]),)),
                                  data=_f32_data(self.vector))
 
-    def to_bytes(self) -> bytes:
-        label = format_label(self.NAME, self.VERSION, {k: getattr(self, k) for k in self.KEYS})
-        return cdr.float32_multiarray(cdr.layout(label, (("message", self.vector.shape[0]),)),
-                                      self.vector.astype("<f4").tobytes())
+    def wire(self) -> tuple:
+        return self._key_label(), (("message", self.vector.shape[0]),), 0, self.vector.astype("<f4").tobytes()
 
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "ClusterMessage":
         label, _ = read_layout(cls.NAME, msg, cls.AXES, offset=0)
-        fields = _ints(cls.NAME, parse_label(label, cls.NAME, cls.VERSION, cls.KEYS), cls.KEYS)
+        fields = parse_ints(label, cls.NAME, cls.VERSION, cls.KEYS)
         return cls(**fields, vector=_f32_values(msg)).check(expect)
 
 
@@ -267,7 +283,7 @@ class Broadcast(Schema):
     def __post_init__(self):
         n = self.NAME
         for k in ("agent", "tick"):
-            object.__setattr__(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
+            _set_int(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
         if len(self.to) > MAX_AGENTS:
             raise RangeError(n, f"{len(self.to)} recipients, at most {MAX_AGENTS}")
         to = tuple(check_int(n, "to", a, high=_high("to")) for a in self.to)
@@ -289,10 +305,9 @@ class Broadcast(Schema):
         return Float32MultiArray(layout=layout(label, (("message", self.vector.shape[0]),)),
                                  data=_f32_data(self.vector))
 
-    def to_bytes(self) -> bytes:
+    def wire(self) -> tuple:
         label = format_label(self.NAME, self.VERSION, {"agent": self.agent, "tick": self.tick, "to": self.to})
-        return cdr.float32_multiarray(cdr.layout(label, (("message", self.vector.shape[0]),)),
-                                      self.vector.astype("<f4").tobytes())
+        return label, (("message", self.vector.shape[0]),), 0, self.vector.astype("<f4").tobytes()
 
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "Broadcast":
@@ -309,6 +324,7 @@ class Command(Schema):
     is the AGV's own (stay) or a 4-neighbour of it; the bridge refuses any other (counted)."""
 
     NAME, VERSION = "pico.cmd", 2
+    DTYPE = "u1"
     KEYS = ("agent", "tick", "row", "col")
     AXES = ("none",)
 
@@ -321,7 +337,7 @@ class Command(Schema):
         for k in self.KEYS:
             # row/col -1: a move off the map's north or west edge, which the bridge refuses (off_map)
             low = -1 if k in ("row", "col") else 0
-            object.__setattr__(self, k, check_int(self.NAME, k, getattr(self, k), low, _high(k)))
+            _set_int(self, k, check_int(self.NAME, k, getattr(self, k), low, _high(k)))
 
     @classmethod
     def move(cls, agent: int, tick: int, cell, action: int) -> "Command":
@@ -344,18 +360,18 @@ class Command(Schema):
         return self
 
     def _label(self) -> str:
-        return format_label(self.NAME, self.VERSION, {k: getattr(self, k) for k in self.KEYS})
+        return self._key_label()
 
     def to_msg(self) -> UInt8MultiArray:
         return UInt8MultiArray(layout=layout(self._label(), (("none", 0),)), data=[])
 
-    def to_bytes(self) -> bytes:
-        return cdr.uint8_multiarray(cdr.layout(self._label(), (("none", 0),)), b"")
+    def wire(self) -> tuple:
+        return self._label(), (("none", 0),), 0, b""
 
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "Command":
         label, _ = read_layout(cls.NAME, msg, cls.AXES, offset=0)
-        fields = _ints(cls.NAME, parse_label(label, cls.NAME, cls.VERSION, cls.KEYS), cls.KEYS)
+        fields = parse_ints(label, cls.NAME, cls.VERSION, cls.KEYS)
         return cls(**fields).check(expect)
 
 
@@ -399,9 +415,9 @@ class Intent(Schema):
         label = format_label(self.NAME, self.VERSION, {"agent": self.agent, "tick": self.tick})
         return Float32MultiArray(layout=layout(label, (("intent", self.SIZE),)), data=_f32_data(self._values()))
 
-    def to_bytes(self) -> bytes:
+    def wire(self) -> tuple:
         label = format_label(self.NAME, self.VERSION, {"agent": self.agent, "tick": self.tick})
-        return cdr.float32_multiarray(cdr.layout(label, (("intent", self.SIZE),)), self._values().tobytes())
+        return label, (("intent", self.SIZE),), 0, self._values().tobytes()
 
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "Intent":
@@ -409,7 +425,7 @@ class Intent(Schema):
         v = _f32_values(msg)
         if sizes != (cls.SIZE,) or len(v) != cls.SIZE:
             raise ShapeError(cls.NAME, f"intent has {len(v)} values, expected {cls.SIZE}")
-        fields = _ints(cls.NAME, parse_label(label, cls.NAME, cls.VERSION, cls.KEYS), cls.KEYS)
+        fields = parse_ints(label, cls.NAME, cls.VERSION, cls.KEYS)
         return cls(**fields, logits=v[:N_ACTIONS], priority=v[N_ACTIONS], stuck=float(v[N_ACTIONS + 1])).check(expect)
 
 
@@ -434,7 +450,7 @@ class Claim(Schema):
     def __post_init__(self):
         n = self.NAME
         for k in self.KEYS:
-            object.__setattr__(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
+            _set_int(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
         if not 0 <= self.action < N_ACTIONS:
             raise RangeError(n, f"action {self.action} is not in 0..{N_ACTIONS - 1}")
         object.__setattr__(self, "priority", float(float_array(n, "priority", self.priority, ())))
@@ -446,13 +462,13 @@ class Claim(Schema):
         return self
 
     def _label(self) -> str:
-        return format_label(self.NAME, self.VERSION, {k: getattr(self, k) for k in self.KEYS})
+        return self._key_label()
 
     def to_msg(self) -> Float32MultiArray:
         return Float32MultiArray(layout=layout(self._label(), (("priority", 1),)), data=_f32_data([self.priority]))
 
-    def to_bytes(self) -> bytes:
-        return cdr.float32_multiarray(cdr.layout(self._label(), (("priority", 1),)), _F32.pack(self.priority))
+    def wire(self) -> tuple:
+        return self._label(), _PRIORITY, 0, _F32.pack(self.priority)
 
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "Claim":
@@ -460,7 +476,7 @@ class Claim(Schema):
         v = _f32_values(msg)
         if sizes != (1,) or len(v) != 1:
             raise ShapeError(cls.NAME, f"priority has {len(v)} values, expected 1")
-        fields = _ints(cls.NAME, parse_label(label, cls.NAME, cls.VERSION, cls.KEYS), cls.KEYS)
+        fields = parse_ints(label, cls.NAME, cls.VERSION, cls.KEYS)
         return cls(**fields, priority=v[0]).check(expect)
 
     def as_tuple(self) -> tuple[int, int, int, int, float]:

@@ -31,7 +31,6 @@ fleet holds the same key: it keeps out whoever does not have it, not a member th
 """
 from __future__ import annotations
 
-import dataclasses
 import functools
 import hashlib
 import hmac
@@ -117,6 +116,12 @@ def _axes(dims: tuple) -> str:
     return ";".join(f"{label}:{int(size)}:{int(stride)}" for label, size, stride in dims)
 
 
+@functools.lru_cache(maxsize=256)
+def _shape_text(axes: tuple, offset: int) -> tuple[bytes, bytes]:
+    """The canonical text of a message shape's axes and data_offset (Signer.seal_wire's parts)."""
+    return _axes(cdr.payload_dims(axes)).encode(), str(int(offset)).encode()
+
+
 def _canonical_axes(topic: str, body: str, axes: str, offset: int, data: bytes) -> bytes:
     return b"\0".join((_TAG, topic.encode(), body.encode(), axes.encode(), str(int(offset)).encode(), data))
 
@@ -166,6 +171,20 @@ class Signer:
         body = f"{m.label} from={self.sender} seq={self.next_seq(topic)}"
         canonical = _canonical_axes(topic, body, _axes(m.dims), m.offset, m.data)
         return m.relabel(body + " mac=" + _hex_mac(self.key, canonical))
+
+    def seal_wire(self, label: str, axes: tuple, offset: int, data: bytes, topic: str, dtype: str = "<f4") -> bytes:
+        """A message given by its parts (a schema's `wire()`: envelope label, payload axes,
+        data_offset, payload bytes), serialized and sealed: the same bytes as
+        seal_bytes(cdr.multiarray(...)), without building and re-reading them first."""
+        body = f"{label} from={self.sender} seq={self.next_seq(topic)}"
+        axes_text, offset_text = _shape_text(axes, offset)
+        h = _keyed(self.key).copy()  # (as _hex_mac(key, _canonical_axes(...)), its parts per shape made once)
+        h.update(b"\0".join((_TAG, topic.encode(), body.encode(), axes_text, offset_text, data)))
+        return cdr.multiarray(body + " mac=" + h.hexdigest(), axes, offset, data, dtype)
+
+    def seal_schema(self, msg, topic: str) -> bytes:
+        """A schema object (pico_msgs_py: one with `wire()`) serialized and sealed."""
+        return self.seal_wire(*msg.wire(), topic, msg.DTYPE)
 
     def seal_msg(self, msg, topic: str):
         """A rosidl MultiArray (changed in place, and returned) sealed."""
@@ -248,8 +267,9 @@ class Verifier:
 
 def _relabel(msg, label: str):
     if isinstance(msg, cdr.MultiArray):
-        dims = (dataclasses.replace(msg.layout.dim[0], label=label),) + tuple(msg.layout.dim[1:])
-        return dataclasses.replace(msg, layout=cdr.Layout(dims, msg.layout.data_offset))
+        first, *rest = msg.layout.dim
+        dims = (cdr.Dim(label, first.size, first.stride), *rest)
+        return cdr.MultiArray(cdr.Layout(dims, msg.layout.data_offset), msg.data)
     msg.layout.dim[0].label = label
     return msg
 

@@ -2,11 +2,13 @@
 from __future__ import annotations
 
 import dataclasses
+import operator
 from dataclasses import dataclass
 
 import numpy as np
 from std_msgs.msg import MultiArrayDimension, MultiArrayLayout
 
+from . import cdr
 from .errors import (MalformedError, NonFiniteError, RangeError, ShapeError, SpoofError,
                      StaleTickError, UnknownAgentError)
 
@@ -41,6 +43,7 @@ class Expect:
 
 
 ANY = Expect()
+_LABELS: dict = {}  # schema class -> (label template, getter of its KEYS, more than one key)
 
 
 class Schema:
@@ -50,6 +53,27 @@ class Schema:
 
     NAME = ""
     VERSION = 0
+    DTYPE = "<f4"  # the MultiArray's values: float32 ("u1": a UInt8MultiArray)
+
+    def _key_label(self) -> str:
+        """envelope.format_label(NAME, VERSION, the fields KEYS), for fields that are ints or
+        words: the same text, from a template made once per class."""
+        got = _LABELS.get(type(self))
+        if got is None:
+            keys = self.KEYS
+            got = _LABELS[type(self)] = (" ".join([f"{self.NAME}/{self.VERSION}"] + [f"{k}={{}}" for k in keys]),
+                                         operator.attrgetter(*keys), len(keys) > 1)
+        template, get, many = got
+        return template.format(*get(self)) if many else template.format(get(self))
+
+    def wire(self) -> tuple:
+        """(envelope label, payload axes ((name, size), ...), data_offset, payload bytes): what
+        to_bytes serializes and auth.Signer.seal_wire seals."""
+        raise NotImplementedError
+
+    def to_bytes(self) -> bytes:
+        """to_msg(), serialized (pico_msgs_py.cdr)."""
+        return cdr.multiarray(*self.wire(), self.DTYPE)
 
     def __eq__(self, other):
         if type(other) is not type(self):
@@ -70,6 +94,8 @@ class Schema:
 
 
 def check_int(schema: str, key: str, v, low: int = 0, high: int = MAX_INT) -> int:
+    if type(v) is int and low <= v <= high:  # (the common case, without the calls below)
+        return v
     if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
         raise MalformedError(schema, f"{key} must be an int, got {type(v).__name__}")
     v = int(v)

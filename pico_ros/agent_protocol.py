@@ -18,7 +18,8 @@ PicoPolicy of `pico eval`, which tests/test_ros_equivalence.py checks end to end
    cell, and whether it is in a late move) arrives -> the agent sends its State (cell, goal,
    busy) on /pico/states, waits for the states of the agents that can be in its view (those heard
    at t-1 within one move of its window; everyone at an episode's first tick) and the episode's
-   map and goal, and builds its observation with sim.observe.observe_one. (An observation made
+   map and goal, and builds its observation as sim.observe.observe_one does (the process's agents
+   in batches once the bus is quiet: PeerBus._observe, sim.observe.observe_many). (An observation made
    elsewhere, on_obs, enters here directly: the in-memory tests and the sim's debug topic.)
    obs(t) -> AgentPolicy.encode. The observation's agent channel tells which cells of the
    window hold another agent: exactly those agents are "in view" (the CBRP view is the FOV window),
@@ -104,7 +105,7 @@ from pico_msgs_py.errors import SpoofError
 from pico_ros.intake import TICK_WINDOW, MapBook, TickGate, goal_outcome
 from pico_ros.params import AgentConfig
 from sim.actions import DELTAS
-from sim.observe import AGENTS, observe_one
+from sim.observe import AGENTS, observe_many
 from sim.safety import hold_one, silent_could_enter
 
 IDLE, BEACON, ROLE, CAST, DECIDE, INPUTS, CLAIM = "idle", "beacon", "role", "cast", "decide", "inputs", "claim"
@@ -142,6 +143,20 @@ class TickBuffer:
             got = self._seeing[cell] = [a for a in self.local
                                         if -radius <= a.pos[0] - r <= radius and -radius <= a.pos[1] - c <= radius]
         return got
+
+
+@dataclass(frozen=True)
+class Perceived:
+    """What an agent observes from at a tick (AgentCore._perceive): its episode and tick, cell,
+    goal, the (cell, goal) of the neighbours it heard, the map; t0: when it began gathering."""
+
+    episode: int
+    tick: int
+    pos: tuple
+    goal: tuple
+    near: list
+    grid: np.ndarray
+    t0: float
 
 
 class AgentCore:
@@ -229,6 +244,7 @@ class AgentCore:
         if self.begin_episode(obs):
             encoded = None  # computed from the old episode's memory
         self.tick, self.obs, self.pos = obs.tick, obs, pos
+        self.bus.tick_moved()
         self._follow_goal()
         if encoded is None:  # (a batched encode synced it already)
             self.sync_map(obs.tick)
@@ -286,11 +302,11 @@ class AgentCore:
                 self.heard_state(st)
         self.advance()
 
-    def heard_state(self, st, entry: tuple | None = None) -> None:
-        """A neighbour's State: its newest cell and goal of this episode. entry: the State as
-        known's (cell, goal, tick), made once by the bus for all its agents."""
+    def heard_state(self, st) -> None:
+        """A neighbour's State: its newest cell and goal of this episode (PeerBus._store_one does
+        the same inline for every state it stores)."""
         if st.agent != self.id and st.episode == self.episode and st.tick > self.known.get(st.agent, _UNHEARD)[2]:
-            self.known[st.agent] = entry or ((st.row, st.col), (st.goal_row, st.goal_col), st.tick)
+            self.known[st.agent] = ((st.row, st.col), (st.goal_row, st.goal_col), st.tick)
 
     def _send_state(self) -> None:
         goal = self.goal if self.goal is not None else self.pos  # (late without a goal: its cell)
@@ -325,11 +341,16 @@ class AgentCore:
                 near.append((cell, goal))
         self._follow_goal()
         goal = self.goal if self.goal is not None else self.pos
-        fov, vec = observe_one(grid, self.pos, goal, near, self.cfg.fov)
-        self._mark("state", self.round_t0)
         self.phase = IDLE
-        # encoded in one batch with the process's other agents (PeerBus.observation), as the sim's were
-        self.bus.observation(self, Observation(self.id, self.episode, tick, self.pos[0], self.pos[1], fov, vec))
+        # observed in one batch with the process's other agents once the bus is quiet
+        # (PeerBus._observe: sim.observe.observe_one's result), then encoded in one batch too
+        self.bus.perceive(self, Perceived(self.episode, tick, self.pos, goal, near, grid, self.round_t0))
+
+    def perceived(self, p: "Perceived", fov, vec) -> None:
+        """The observation of `p` (what _perceive gathered): on to the batched encode."""
+        self._mark("state", p.t0)
+        obs = Observation.trusted(self.id, p.episode, p.tick, p.pos[0], p.pos[1], fov, vec)
+        self.bus.observation(self, obs)  # encoded in one batch with the process's other agents, as the sim's were
 
     def begin_episode(self, obs: Observation) -> bool:
         """Reset the memory if `obs` starts a new episode (True then)."""
@@ -360,7 +381,9 @@ class AgentCore:
             self.waiting.discard(sender)
         elif kind == "claim" and self.phase == CLAIM:
             self.waiting.discard(sender)
-        self.bus.dirty.add(self.id)  # advanced once the bus has delivered what it has
+        if not (self.waiting or self.phase == BEACON and self.round == 0 and self.waiting_cells):
+            self.bus.dirty.add(self.id)  # advanced once the bus has delivered what it has; while a phase
+            # still waits for messages (or round 0 for the beacons of cells in view), advance() returns
 
     def poll(self, now: float) -> None:
         """Apply the deadline of the current phase."""
@@ -690,6 +713,9 @@ class PeerBus:
         self.batcher = batcher
         self.pending_obs: dict[int, tuple] = {}  # agent id -> (observation, arrival), waiting for the batch
         self.pending_act: list[AgentCore] = []    # agents whose act() runs once the bus is quiet
+        self.pending_perceive: list[tuple] = []   # (agent, Perceived) to observe once the bus is quiet
+        self._span = None  # _tick_span's cache (None: to be made)
+        self._tick_expects: dict = {}  # (agent, map shape) -> Expect of its ticks
         self.t_first_obs = 0.0
         self.loss, self.loss_seed, self._loss_rngs = cfg.loss, cfg.loss_seed, {}
 
@@ -726,15 +752,15 @@ class PeerBus:
             return (names.intent_topic if self.agents[agent].cfg.settings.shield else names.cmd_topic)(agent)
         return self.TOPICS[kind]
 
-    def seal(self, agent: int, topic: str, raw: bytes, dtype: str = "<f4") -> bytes:
-        """`raw` sealed by `agent` (as is without a key); its sequence number is marked seen, so a
-        replay of our own message is one."""
+    def seal(self, agent: int, topic: str, msg) -> bytes:
+        """The schema object `msg`, serialized and sealed by `agent` (only serialized without a
+        key); its sequence number is marked seen, so a replay of our own message is one."""
         if self.key is None:
-            return raw
+            return msg.to_bytes()
         s = self.signers.get(agent)
         if s is None:
             s = self.signers[agent] = auth.Signer(self.key, str(agent))
-        out = s.seal_bytes(raw, topic, dtype)
+        out = s.seal_schema(msg, topic)
         self.verifier.note(str(agent), topic, s.seq[topic] - 1)
         return out
 
@@ -750,7 +776,7 @@ class PeerBus:
     def send(self, core: AgentCore, msg) -> None:
         kind = self.KINDS[type(msg)]
         topic = self.topic(core.id, kind)
-        raw = self.seal(core.id, topic, msg.to_bytes(), "u1" if type(msg) is Command else "<f4")
+        raw = self.seal(core.id, topic, msg)
         if kind == "cmd":
             if self.publish(core.id, kind, raw) is not False:
                 self.counts.add_sent(topic)
@@ -760,7 +786,10 @@ class PeerBus:
         if self.loss and self._loss_rng(core).random() < self.loss:
             core.counters["lost"] += 1  # AgentConfig.loss: this peer message never reaches anyone
             return
-        self.echo.setdefault(msg.tick, Counter())[raw] += 1
+        box = self.echo.get(msg.tick)
+        if box is None:
+            box = self.echo[msg.tick] = Counter()
+        box[raw] += 1
         if self.publish(core.id, kind, raw) is not False:
             self.counts.add_sent(topic)
         self._queue.append(lambda: self._store(kind, msg))
@@ -773,14 +802,17 @@ class PeerBus:
             return
         self._busy = True
         try:
-            while self._queue or self.dirty or self.pending_act:
+            while self._queue or self.dirty or self.pending_act or self.pending_perceive:
                 while self._queue:
                     self._guarded(self._queue.popleft())
                 for i in sorted(self.dirty):
                     self.dirty.discard(i)
                     self._guarded(self.agents[i].advance)
                 if not (self._queue or self.dirty):
-                    self._guarded(self._act)
+                    if self.pending_perceive:
+                        self._guarded(self._observe)
+                    else:
+                        self._guarded(self._act)
         finally:
             self._busy = False
 
@@ -794,6 +826,36 @@ class PeerBus:
 
     def log(self, line: str) -> None:
         """A warning line (the rclpy side logs it; here: nothing)."""
+
+    def perceive(self, core: AgentCore, p: Perceived) -> None:
+        self.pending_perceive.append((core, p))
+
+    def _observe(self) -> None:
+        """The observations of the agents that have perceived (in the order they did), made by
+        sim.observe.observe_many: a few batched observe calls instead of one per agent."""
+        todo, self.pending_perceive = self.pending_perceive, []
+        by_map: dict[tuple, list] = {}  # (one map and tick: in practice one group)
+        for core, p in todo:
+            by_map.setdefault((id(p.grid), p.tick), []).append((core, p))
+        made = {}
+        for (_, tick), items in by_map.items():
+            grid, fov = items[0][1].grid, items[0][0].cfg.fov
+            buf = self.buffers.get(tick)  # the tick's states: what the agents most often observe
+            states = buf.states if buf is not None else {}
+            ids = sorted(states)
+            fleet = [((states[j].row, states[j].col), (states[j].goal_row, states[j].goal_col)) for j in ids]
+            where = {j: k for k, j in enumerate(ids)}
+            try:
+                out = observe_many(grid, [(p.pos, p.goal, p.near) for _, p in items], fov,
+                                   fleet=fleet, rows=[where.get(core.id) for core, _ in items])
+            except Exception:  # noqa: BLE001 - then one by one: only the agent it fails for loses its tick
+                out = [None] * len(items)
+                for k, (_, p) in enumerate(items):
+                    self._guarded(lambda: out.__setitem__(k, observe_many(grid, [(p.pos, p.goal, p.near)], fov)[0]))
+            made.update((id(p), o) for (_, p), o in zip(items, out) if o is not None)
+        for core, p in todo:
+            if id(p) in made:
+                self._guarded(lambda: core.perceived(p, *made[id(p)]))
 
     def request_act(self, core: AgentCore) -> None:
         self.pending_act.append(core)
@@ -861,23 +923,37 @@ class PeerBus:
             else:
                 self._drop(topic, why)
 
+    def tick_moved(self) -> None:
+        """A local agent's tick changed (AgentCore.tick): the span of their ticks is made anew."""
+        self._span = None
+
+    def _tick_span(self) -> tuple:
+        """(lowest, highest) tick of the local agents that have begun one; () before any has."""
+        if self._span is None:
+            ticks = [a.tick for a in self.agents.values() if a.tick >= 0]
+            self._span = (min(ticks), max(ticks)) if ticks else ()
+        return self._span
+
     def _store_one(self, kind: str, msg) -> str | None:
-        ticks = [a.tick for a in self.agents.values() if a.tick >= 0]
-        if ticks and msg.tick < min(ticks):
+        span = self._tick_span()
+        if span and msg.tick < span[0]:
             return "stale"  # older than every local agent's tick
-        if ticks and msg.tick >= max(ticks) + MAX_BUFFERED_TICKS:
+        if span and msg.tick >= span[1] + MAX_BUFFERED_TICKS:
             return "future"  # further ahead than any peer can be
         buf, j = self.buffer(msg.tick), msg.agent
         if kind == "state":
             if j in buf.states:
                 return "duplicate"
             buf.states[j] = msg
-            entry = ((msg.row, msg.col), (msg.goal_row, msg.goal_col), msg.tick)
-            for a in self.agents.values():
-                a.heard_state(msg, entry)  # where j is: whom to wait for next tick
-                if a.phase == STATE and a.state_tick == msg.tick and j in a.waiting:
+            ep, t = msg.episode, msg.tick
+            entry = ((msg.row, msg.col), (msg.goal_row, msg.goal_col), t)
+            for a in self.agents.values():  # (AgentCore.heard_state, inline: this runs for every pair of agents)
+                if a.episode == ep and a.id != j and t > a.known.get(j, _UNHEARD)[2]:
+                    a.known[j] = entry  # where j is: whom to wait for next tick
+                if a.phase == STATE and a.state_tick == t and j in a.waiting:
                     a.waiting.discard(j)  # an agent gathering this tick's states
-                    self.dirty.add(a.id)
+                    if not a.waiting:  # (while it waits for more, advancing it changes nothing)
+                        self.dirty.add(a.id)
             return None
         if kind == "beacon":
             got = buf.beacons.get(j, [])
@@ -914,7 +990,7 @@ class PeerBus:
 
         try:
             _, m = self.verifier.open(read_multiarray(raw), topic, SIM)
-            tp = TickPose.from_msg(m, Expect(agent=core.id, n_agents=self.n or None, shape=self.map_book.shape))
+            tp = TickPose.from_msg(m, self._tick_expect(core.id))
             why = core.gate.check(tp.tick)
         except SchemaError as e:
             why = e.reason
@@ -930,8 +1006,17 @@ class PeerBus:
         core.gate.take(tp.tick)
         if tp.tick <= max(core.tick, core.state_tick):  # the gate followed the sim's clock back from a forged tick
             core.tick, core.state_tick = min(core.tick, tp.tick - 1), min(core.state_tick, tp.tick - 1)
+            self.tick_moved()
         self.tick(core, tp)
         return None
+
+    def _tick_expect(self, agent: int) -> Expect:
+        """What a tick for `agent` must be: its own, of a fleet member, on the map (made once per map size)."""
+        key = (agent, self.map_book.shape)
+        got = self._tick_expects.get(key)
+        if got is None:
+            got = self._tick_expects[key] = Expect(agent=agent, n_agents=self.n or None, shape=self.map_book.shape)
+        return got
 
     def tick(self, core: AgentCore, tp) -> None:
         """The sim's TickPose for one local agent: its tick starts (perception, AgentCore.on_tick)."""

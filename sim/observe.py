@@ -26,6 +26,8 @@ core is tested against (tests/test_observe.py).
 """
 from __future__ import annotations
 
+from itertools import chain
+
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
@@ -124,6 +126,75 @@ def observe_one(grid, pos, goal, neighbours=(), fov: int = 11, cap: float = GOAL
     obs, vec = observe(np.asarray(grid, dtype=bool)[None], np.array(cells, np.int64).reshape(1, -1, 2),
                        np.array(goals, np.int64).reshape(1, -1, 2), fov, cap)
     return obs[0, 0], vec[0, 0]
+
+
+PAD = 8  # observe_many: neighbour counts rounded up to a multiple of this
+
+
+def observe_many(grid, agents, fov: int = 11, cap: float = GOAL_DIST_CAP, fleet=None, rows=None) -> list:
+    """observe_one for several agents on one map: agents = [(pos, goal, neighbours), ...] ->
+    [(obs (4,fov,fov), goal_vec (3,)), ...], each equal to observe_one(grid, pos, goal,
+    neighbours), in a few `observe` calls instead of one per agent; the results are read-only.
+
+    An agent's observation depends only on its own cell and goal and the set of (cell, goal) of
+    its neighbours inside its window. `fleet`: the (cell, goal) of every agent (default: the
+    listed ones), rows[k]: which of them agent k is (None: none). An agent that is its row of the
+    fleet and whose neighbours are exactly the fleet's others inside its window (the usual case
+    when everyone was heard) gets its row of one `observe` of the whole fleet. The others are
+    observed in batches of equal neighbour counts (the rows of a batch are independent), padded
+    up to a multiple of PAD with copies of the agent's first neighbour (seen twice: the same
+    marks as once); an agent without neighbours is batched apart."""
+    grid = np.asarray(grid, dtype=bool)
+    out: list = [None] * len(agents)
+    if not agents:
+        return out
+    if fleet is None:
+        fleet, rows = [(p, g) for p, g, _ in agents], range(len(agents))
+    rest = list(range(len(agents)))
+    if len(fleet):
+        pos = np.array([tuple(c) for c, _ in fleet], np.int64).reshape(-1, 2)
+        goals = np.array([tuple(g) for _, g in fleet], np.int64).reshape(-1, 2)
+        r = fov // 2
+        seen = (np.abs(pos[:, None, 0] - pos[None, :, 0]) <= r) & (np.abs(pos[:, None, 1] - pos[None, :, 1]) <= r)
+        np.fill_diagonal(seen, False)
+        pairs = list(zip(map(tuple, pos.tolist()), map(tuple, goals.tolist())))
+        same, rest = [], []
+        for k, ((p, g, near), i) in enumerate(zip(agents, rows)):
+            ok = i is not None and pairs[i] == (tuple(p), tuple(g))
+            if ok:
+                try:
+                    heard = set(near)  # ((row, col), (goal_row, goal_col)) tuples
+                except TypeError:  # (arrays)
+                    heard = {(tuple(c), tuple(q)) for c, q in near}
+                ok = {pairs[m] for m in np.flatnonzero(seen[i]).tolist()} == heard
+            (same if ok else rest).append(k)
+        if same:
+            obs, vec = observe(grid[None], pos[None], goals[None], fov, cap)
+            obs.flags.writeable = vec.flags.writeable = False
+            for k in same:
+                out[k] = (obs[0, rows[k]], vec[0, rows[k]])
+    groups: dict[int, list[int]] = {}
+    for k in rest:
+        groups.setdefault(-(-len(agents[k][2]) // PAD) * PAD, []).append(k)
+    for n, ks in groups.items():
+        cells, goals = [], []
+        for k in ks:
+            pos, goal, near = agents[k]
+            pad = near[:1] * (n - len(near))
+            cells.append(pos)
+            goals.append(goal)
+            for c, g in [*near, *pad]:
+                cells.append(c)
+                goals.append(g)
+        shape = (len(ks), n + 1, 2)
+        cells = np.fromiter(chain.from_iterable(cells), np.int64, 2 * len(cells)).reshape(shape)
+        goals = np.fromiter(chain.from_iterable(goals), np.int64, 2 * len(goals)).reshape(shape)
+        obs, vec = observe(np.broadcast_to(grid, (len(ks),) + grid.shape), cells, goals, fov, cap)
+        obs, vec = obs[:, 0], vec[:, 0]
+        obs.flags.writeable = vec.flags.writeable = False
+        for b, k in enumerate(ks):
+            out[k] = (obs[b], vec[b])
+    return out
 
 
 def heuristic_channels(in_channels: int) -> int:
