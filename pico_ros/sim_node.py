@@ -57,6 +57,7 @@ from sim.delays import DelayConfig
 from sim.env import BatchEnv
 from sim.errors import InputError
 from sim.pibt import Shield, ShieldConfig
+from sim.rules import RULES
 from sim.settings import Settings
 
 EXECUTORS = ("events", "single")
@@ -130,6 +131,8 @@ class SimConfig:
             raise ConfigError(f"agents must be >= 0, got {self.agents}")
         if self.fov % 2 != 1:
             raise ConfigError(f"fov must be odd, got {self.fov}")
+        if self.rules not in RULES:
+            raise ConfigError(f"rules must be one of {', '.join(RULES)}, got {self.rules!r}")
         for name in ("cmd_deadline_s", "start_timeout_s", "tick_period_s"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):

@@ -479,6 +479,11 @@ def test_config_errors():
         AgentConfig(priority="loud")
     with pytest.raises(AgentConfigError, match="fov"):
         AgentConfig(fov=4)
+    with pytest.raises(AgentConfigError, match="unknown step rules 'diagonal'"):
+        AgentConfig(rules="diagonal")
+    from pico_ros.sim_node import ConfigError, SimConfig
+    with pytest.raises(ConfigError, match="rules must be one of pico, simultaneous, got 'diagonal'"):
+        SimConfig(rules="diagonal")
     assert agent_config({"phase_deadline_s": 1, "rounds_per_step": 2}).phase_deadline_s == 1.0
     with pytest.raises(AgentConfigError, match="integer"):
         agent_config({"rounds_per_step": 1.5})
