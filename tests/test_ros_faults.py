@@ -166,9 +166,11 @@ def test_members_of_a_dead_head_recover_within_a_tick(scenario):
         rep = scenario["stats"][i]["agents"][str(i)]
         waits = sum(v for key, v in rep.items() if key.startswith("timeout"))
         # One tick of waiting for the dead head (its state, round 0, and the role round if it died
-        # mid-tick), then never again: it is not heard at that tick, so nobody waits for it after;
-        # one more is allowed for a busy machine.
-        assert 1 <= waits <= 4, rep
+        # mid-tick), then never again: it is not heard at that tick, so nobody waits for it after.
+        # The restarted process's first ticks (loading the model) may cost a wait or two more, and
+        # a busy machine one more (a clean-clone CI run counted 5: state 3, beacon 2). Waiting for
+        # the dead head at every tick of the >= 6 dead ticks would count 12 or more.
+        assert 1 <= waits <= 6, rep
     roles = scenario["roles"]
     new_heads = [(t, i) for (i, t), r in roles.items() if i in others and r[-1] == "head" and t > k]
     assert new_heads and min(t for t, _ in new_heads) <= k + 4  # a survivor leads (CBRP wait_steps = 2)
