@@ -181,20 +181,17 @@ def best_runs(cost: np.ndarray, success: np.ndarray, k: int) -> np.ndarray:
     one -> the episode index of each instance's best run where it beats the greedy run (solved
     before unsolved, then the lower team cost; ties keep the greedy run), as a sorted array."""
     g = cost.shape[0] // k
-    key = np.stack([~success.reshape(g, k), cost.sum(-1).reshape(g, k)], -1)  # lexicographic, smaller better
-    out = []
-    for i in range(g):
-        j = min(range(k), key=lambda r: (bool(key[i, r, 0]), float(key[i, r, 1]), r))
-        if j != 0:
-            out.append(i * k + j)
-    return np.asarray(out, dtype=np.int64)
+    # each instance's runs ordered by (unsolved, team cost); lexsort is stable, so ties keep the greedy run
+    best = np.lexsort((cost.sum(-1).reshape(g, k), ~success.reshape(g, k)), axis=-1)[:, 0]
+    better = np.flatnonzero(best != 0)
+    return better * k + best[better]
 
 
 def imitate(net: PicoNet, optim, d: dict, runs: np.ndarray, cfg: FleetRLConfig, rng: np.random.Generator) -> dict:
     """method best: make the given runs' decisions the greedy ones (cross-entropy on their own
     moves, squared error on the priorities they used), `epochs` passes."""
     keep = torch.from_numpy(np.isin(d["episode"].numpy(), runs))
-    stats = {"loss": 0.0, "clipped": 0.0, "imitated": int(len(runs))}
+    stats = {"loss": 0.0, "imitated": int(len(runs))}
     if not keep.any():
         return stats
     d = {k: v[keep] for k, v in d.items()}

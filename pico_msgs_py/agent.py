@@ -36,7 +36,7 @@ from std_msgs.msg import Float32MultiArray, UInt8MultiArray
 
 from . import cdr
 from .base import (ANY, MAX_AGENTS, MAX_FOV, MAX_INT, Expect, Schema, check_agent, check_cell, check_int,
-                   check_sender, check_tick, float_array, layout, read_layout)
+                   check_sender, check_tick, float_array, layout, read_layout, store_int)
 from .envelope import format_label, parse_ints, parse_label, to_int, to_ints
 from .errors import MalformedError, NonFiniteError, RangeError, ShapeError
 
@@ -66,12 +66,6 @@ def observation_bytes(agent: int, episode: int, tick: int, row: int, col: int, f
                          {"agent": agent, "episode": episode, "tick": tick, "row": row, "col": col})
     return cdr.float32_multiarray(cdr.layout(label, tuple(zip(Observation.AXES, (N_CHANNELS, fov, fov))), offset=3),
                                   np.asarray(values, "<f4").tobytes())
-
-
-def _set_int(m, key: str, v: int) -> None:
-    """Store check_int's result in the frozen schema `m` (unless it is the value there already)."""
-    if getattr(m, key) is not v:
-        object.__setattr__(m, key, v)
 
 
 def _high(key: str) -> int:
@@ -176,7 +170,7 @@ class Beacon(Schema):
     def __post_init__(self):
         n = self.NAME
         for k in ("agent", "tick", "row", "col", "waiting"):
-            _set_int(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
+            store_int(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
         if self.waiting < 0:
             raise RangeError(n, f"waiting must be >= 0, got {self.waiting}")
         if self.role not in ROLES:
@@ -236,7 +230,7 @@ class ClusterMessage(Schema):
     def __post_init__(self):
         for k in self.KEYS:
             low = -1 if k == "head" else 0  # head -1: undefined
-            _set_int(self, k, check_int(self.NAME, k, getattr(self, k), low, _high(k)))
+            store_int(self, k, check_int(self.NAME, k, getattr(self, k), low, _high(k)))
         object.__setattr__(self, "vector", float_array(self.NAME, "vector", self.vector, (None,)))
 
     @property
@@ -283,7 +277,7 @@ class Broadcast(Schema):
     def __post_init__(self):
         n = self.NAME
         for k in ("agent", "tick"):
-            _set_int(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
+            store_int(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
         if len(self.to) > MAX_AGENTS:
             raise RangeError(n, f"{len(self.to)} recipients, at most {MAX_AGENTS}")
         to = tuple(check_int(n, "to", a, high=_high("to")) for a in self.to)
@@ -337,7 +331,7 @@ class Command(Schema):
         for k in self.KEYS:
             # row/col -1: a move off the map's north or west edge, which the bridge refuses (off_map)
             low = -1 if k in ("row", "col") else 0
-            _set_int(self, k, check_int(self.NAME, k, getattr(self, k), low, _high(k)))
+            store_int(self, k, check_int(self.NAME, k, getattr(self, k), low, _high(k)))
 
     @classmethod
     def move(cls, agent: int, tick: int, cell, action: int) -> "Command":
@@ -359,14 +353,11 @@ class Command(Schema):
         check_tick(self.NAME, self.tick, expect)
         return self
 
-    def _label(self) -> str:
-        return self._key_label()
-
     def to_msg(self) -> UInt8MultiArray:
-        return UInt8MultiArray(layout=layout(self._label(), (("none", 0),)), data=[])
+        return UInt8MultiArray(layout=layout(self._key_label(), (("none", 0),)), data=[])
 
     def wire(self) -> tuple:
-        return self._label(), (("none", 0),), 0, b""
+        return self._key_label(), (("none", 0),), 0, b""
 
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "Command":
@@ -450,7 +441,7 @@ class Claim(Schema):
     def __post_init__(self):
         n = self.NAME
         for k in self.KEYS:
-            _set_int(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
+            store_int(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
         if not 0 <= self.action < N_ACTIONS:
             raise RangeError(n, f"action {self.action} is not in 0..{N_ACTIONS - 1}")
         object.__setattr__(self, "priority", float(float_array(n, "priority", self.priority, ())))
@@ -461,14 +452,11 @@ class Claim(Schema):
         check_cell(self.NAME, "cell", self.row, self.col, expect)
         return self
 
-    def _label(self) -> str:
-        return self._key_label()
-
     def to_msg(self) -> Float32MultiArray:
-        return Float32MultiArray(layout=layout(self._label(), (("priority", 1),)), data=_f32_data([self.priority]))
+        return Float32MultiArray(layout=layout(self._key_label(), (("priority", 1),)), data=_f32_data([self.priority]))
 
     def wire(self) -> tuple:
-        return self._label(), _PRIORITY, 0, _F32.pack(self.priority)
+        return self._key_label(), _PRIORITY, 0, _F32.pack(self.priority)
 
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY) -> "Claim":

@@ -93,6 +93,12 @@ class Schema:
         return self
 
 
+def store_int(m, key: str, v: int) -> None:
+    """Store check_int's result `v` in the frozen schema `m` (unless it is the value there already)."""
+    if getattr(m, key) is not v:
+        object.__setattr__(m, key, v)
+
+
 def check_int(schema: str, key: str, v, low: int = 0, high: int = MAX_INT) -> int:
     if type(v) is int and low <= v <= high:  # (the common case, without the calls below)
         return v

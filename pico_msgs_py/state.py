@@ -19,7 +19,8 @@ from dataclasses import dataclass
 
 from std_msgs.msg import Float32MultiArray
 
-from .base import ANY, Expect, Schema, check_cell, check_int, check_sender, check_tick, layout, read_layout
+from .base import (ANY, Expect, Schema, check_cell, check_int, check_sender, check_tick, layout, read_layout,
+                   store_int)
 from .envelope import parse_ints
 from .errors import RangeError
 
@@ -36,18 +37,13 @@ class LabelOnly(Schema):
 
     def __post_init__(self):
         for k in self.KEYS:
-            v = getattr(self, k)
-            if check_int(self.NAME, k, v) is not v:  # (an int of another type: stored as int)
-                object.__setattr__(self, k, int(v))
-
-    def _label(self) -> str:
-        return self._key_label()
+            store_int(self, k, check_int(self.NAME, k, getattr(self, k)))
 
     def to_msg(self) -> Float32MultiArray:
-        return Float32MultiArray(layout=layout(self._label(), (("none", 0),)), data=[])
+        return Float32MultiArray(layout=layout(self._key_label(), (("none", 0),)), data=[])
 
     def wire(self) -> tuple:
-        return self._label(), _NONE, 0, b""
+        return self._key_label(), _NONE, 0, b""
 
     @classmethod
     def from_msg(cls, msg, expect: Expect = ANY):

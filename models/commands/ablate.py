@@ -22,6 +22,7 @@ DENSE_CELLS = ((32, 0.3), (64, 0.1), (64, 0.2), (64, 0.3))
 
 def add_arguments(p):
     from sim import settings
+    from sim.rules import RULES
     from sim.settings import ABLATIONS
 
     p.add_argument("--suite", required=True, nargs="+", help="folder(s) of .map/.scen pairs (any depth)")
@@ -33,7 +34,7 @@ def add_arguments(p):
     p.add_argument("--modes", nargs="+", default=list(ABLATIONS), choices=ABLATIONS, help="a subset, in this order")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-steps", type=int, default=256)
-    p.add_argument("--rules", default="pico", choices=["pico", "simultaneous"],
+    p.add_argument("--rules", default="pico", choices=list(RULES),
                    help="step rules, as pico eval --rules (the claims settle moves for them)")
     p.add_argument("--batch", type=int, default=100, help="episodes stepped together")
     p.add_argument("--quiet", action="store_true", help="no progress bars")

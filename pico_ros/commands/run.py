@@ -37,6 +37,7 @@ from pathlib import Path
 
 from pico_ros.jobs import (DEFAULT_CELL, DEFAULT_INSTANCE, GRACE_S, Children, _default_paths,  # noqa: F401
                            check_model, default_model, results_json, split_ids)
+from sim.rules import RULES
 from sim.settings import Settings
 
 HELP = "the main job: the sim node and PICO agents as ROS 2 processes (table, JSON, GIF)"
@@ -57,7 +58,7 @@ def add_arguments(p):
     p.add_argument("--gif", default="results/run.gif", help="animated GIF of the last episode ('' for none)")
     p.add_argument("--max-steps", type=int, default=256)
     p.add_argument("--rounds-per-step", type=int, default=1, help="CBRP election rounds per tick")
-    p.add_argument("--rules", default="pico", choices=["pico", "simultaneous"],
+    p.add_argument("--rules", default="pico", choices=list(RULES),
                    help="step rules of the sim and the agents' claims, as pico eval --rules (sim/rules.py)")
     settings.add_arguments(p)  # --preset NAME (default fleet) and the single settings that override it
     p.add_argument("--cmd-deadline", type=float, default=1.0, help="sim: seconds to wait for the commands of a tick")

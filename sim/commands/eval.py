@@ -13,12 +13,13 @@ HELP = "evaluate a planner on a MovingAI suite (paper table, JSON per cell and e
 def add_arguments(p):
     from sim import settings
     from sim.registry import planner_names
+    from sim.rules import RULES
 
     p.add_argument("--planner", action="append", required=True, choices=planner_names(),
                    help="planner to run (repeat for several rows)")
     p.add_argument("--suite", nargs="+",
                    help="folder(s) of .map/.scen pairs (any depth) or .map files (one-shot episodes)")
-    p.add_argument("--rules", default="pico", choices=["pico", "simultaneous"])
+    p.add_argument("--rules", default="pico", choices=list(RULES))
     p.add_argument("--max-steps", type=int, default=256)
     p.add_argument("--per-cell", type=int, default=None, help="only the first K instances per cell")
     p.add_argument("--seed", type=int, default=0)

@@ -8,11 +8,13 @@ HELP = "validate a solution (paths JSON) against a map+scen and print its metric
 
 
 def add_arguments(p, required: bool = True):
+    from sim.rules import RULES
+
     p.add_argument("--map", required=required)
     p.add_argument("--scen", required=required)
     p.add_argument("--paths", required=required, help="JSON with `paths`: per agent a list of [x, y]")
     p.add_argument("--agents", type=int, default=None, help="use the first N agents of the scen")
-    p.add_argument("--rules", default="pico", choices=["pico", "simultaneous"])
+    p.add_argument("--rules", default="pico", choices=list(RULES))
     p.add_argument("--max-steps", type=int, default=256)
 
 
