@@ -39,7 +39,7 @@ from typing import Iterable, Sequence
 import numpy as np
 import torch
 
-from sim import coordinate
+from sim import coordinate, push
 from sim.actions import DELTAS
 from sim.distance import against_penalty, distance_maps, learn_distance, move_costs, next_cell_distance
 from sim.observe import N_CHANNELS as N_BASE
@@ -131,6 +131,19 @@ def stuck_agents(still, prev_pos, pos, goals, after: int) -> tuple[np.ndarray, n
     return stuck, np.where(stuck, 0, still), coordinate.waiting(still, on_goal)
 
 
+def push_scores(scores: np.ndarray, forced, busy=None) -> np.ndarray:
+    """(..., 5) move scores -> what an agent announces for sim.push: float32 (as its message
+    carries them), staying never (-inf) for a forced agent, nothing but staying for one in a late
+    move (sim.delays; it claims to stay)."""
+    s = np.asarray(scores, np.float32).astype(np.float64)
+    if forced is not None:
+        s[..., 0] = np.where(forced, -np.inf, s[..., 0])
+    if busy is not None:
+        s[..., 1:] = np.where(np.asarray(busy)[..., None], -np.inf, s[..., 1:])
+        s[..., 0] = np.where(busy, 0.0, s[..., 0])
+    return s
+
+
 def drop_blocked(actions: np.ndarray, obs: np.ndarray) -> np.ndarray:
     """(K,) actions -> the moves into an obstacle or off the map (read from the observations
     (K, 4, f, f)) replaced by staying: what an agent claims (sim.coordinate)."""
@@ -181,6 +194,8 @@ class PicoPolicy:
         self.prev_pos = np.array(env.pos, dtype=np.int64)
         self.grid = np.asarray(env.grid, dtype=bool)
         self.asked = np.zeros((b, n), dtype=bool)  # Settings.make_way, from the last tick's claims
+        self.age = np.zeros((b, n), np.int64)  # Settings.push: PIBT's age (sim.push.age_update)
+        self.age_goal = np.array(env.goals, dtype=np.int64)
         # Settings.goal_bias and the distance-ranked ablations: each agent's own distance map
         # (B, N, H, W); the heuristic channels (models taking them) come from the BFS maps, the
         # network's input as trained, whatever Settings.highways makes of the agents' own maps
@@ -322,7 +337,9 @@ class PicoPolicy:
             forced = asked if forced is None else forced | asked
         flat_obs = obs.reshape((b * n,) + obs.shape[2:])
         forced_flat = None if forced is None else forced.ravel()
-        if self.explore is None:
+        if self.cfg.settings.push and self.explore is None:
+            act = self._pushed(scores, forced, busy, pos, goals, p, rows)
+        elif self.explore is None:
             act = choose_actions(scores, flat_obs, self.cfg.settings.mask, forced_flat)
         else:
             act = self.explore.actions(logits, scores, flat_obs, self.cfg.settings.mask, forced_flat, feats,
@@ -336,6 +353,14 @@ class PicoPolicy:
         if self.cfg.settings.make_way:
             self.asked[slice(None) if full else rows] = coordinate.asked(pos, claims, settled, p)
         return settled
+
+    def _pushed(self, scores, forced, busy, pos, goals, p, rows) -> np.ndarray:
+        """Settings.push: each agent's move of PIBT over the agents in its view (sim.push), the
+        forced ones (stuck, yielding, asked) ranking staying last, those in a late move staying."""
+        r = slice(None) if rows is None else rows
+        self.age[r], self.age_goal[r] = push.age_update(self.age[r], self.age_goal[r], pos, goals)
+        s = push_scores(scores.numpy().reshape(pos.shape[:2] + (-1,)), forced, busy)
+        return push.plan(self.grid[r], pos, s, p, self.age[r], self.cfg.rules).ravel()
 
     def _stuck(self, pos, goals, rows) -> tuple[np.ndarray, np.ndarray]:
         """Settings.unstick / yield_after: which agents of these episodes take a forced move
@@ -385,6 +410,7 @@ class AgentPolicy:
         self.dist = None  # Settings.goal_bias: this agent's distance map, made when first needed
         self.costs = None  # Settings.highways: the map's move costs (sim.distance.move_costs), made with it
         self.asked = False  # Settings.make_way, from the last tick's claims
+        self.age, self.age_goal = 0, self.goal  # Settings.push: PIBT's age (sim.push.age_update)
 
     def set_map(self, grid) -> None:
         """The static map (H, W) bool or None, for Settings.goal_bias (kept over episodes)."""
@@ -531,7 +557,29 @@ class AgentPolicy:
             forced = forced or self.asked
         act = choose_actions(scores, self._tick["obs"][None], self.cfg.settings.mask, np.array([forced]))
         self._tick["claim"] = int(drop_blocked(act, self._tick["obs"][None])[0])
+        if self.cfg.settings.push:
+            age, goal = push.age_update(np.array([self.age]), np.array([self.age_goal]), np.array([self.pos]),
+                                        np.array([self.goal]))
+            self.age, self.age_goal = int(age[0]), tuple(int(v) for v in goal[0])
+            self._tick["push_scores"] = push_scores(scores.numpy()[0], np.array(forced))
         return int(act[0])
+
+    def push_claim(self, busy: bool = False) -> tuple[int, int, int, tuple, float, int]:
+        """After choose(), with Settings.push: what this agent announces for sim.push, (id, row,
+        col, scores of the 5 moves (staying -inf when forced; only staying when busy, in a late
+        move), priority, age)."""
+        s = push_scores(self._tick["push_scores"], None, np.array(busy))
+        return (self.agent_id, self.pos[0], self.pos[1], tuple(s.tolist()), self._tick["priority"], self.age)
+
+    def plan(self, pushes: Iterable[tuple]) -> int:
+        """With Settings.push, between choose() and claim(): the move to claim, this agent's own
+        of PIBT over the push claims heard (own included; sim.push.plan_one). Without the map yet
+        (set_map) the greedy claim stays (flagged no_map)."""
+        if self.grid is None:
+            self._tick["no_map"] = True
+            return self._tick["claim"]
+        self._tick["claim"] = push.plan_one(self.agent_id, self.grid, list(pushes), self.cfg.rules)
+        return self._tick["claim"]
 
     def claim(self) -> tuple[int, int, int, int, float]:
         """After choose(), with `coordinate`: what this agent announces, (id, row, col, action,

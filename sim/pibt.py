@@ -43,6 +43,7 @@ from .coordinate import follows_any
 from .distance import distance_maps, next_cell_distance
 
 KEPT_EMPTY = -1  # in `taken`: a cell left empty this step (its holder leaves, its asker waits)
+_DR, _DC = DELTAS[:, 0].tolist(), DELTAS[:, 1].tolist()
 
 
 @dataclass(frozen=True)
@@ -64,51 +65,71 @@ def pibt_one(grid: np.ndarray, pos: np.ndarray, scores: np.ndarray, order: np.nd
     """One episode: grid (H,W) bool, pos (N,2), scores (N,5) (higher = preferred; -inf = never),
     order (N,) agent ids, highest priority first -> (N,) actions that `pico` runs collision-free
     (follow_any: that the `simultaneous` rules run collision-free, agents following any agent)."""
-    h, w = grid.shape
-    pos = [(int(r), int(c)) for r, c in np.asarray(pos)]
-    holder = {cell: a for a, cell in enumerate(pos)}
-    ranked = np.argsort(-np.asarray(scores, np.float64), axis=1, kind="stable")
-    allowed = np.asarray(scores) > -np.inf  # -inf: never (staying stays the last resort)
-    act: list = [None] * len(pos)
+    cells, ranked = prepare(pos, scores)
+    holder = {cell: a for a, cell in enumerate(cells)}
+    act = pibt_core(np.asarray(grid, bool).tolist(), cells, ranked, holder, order, max_depth, follow_any)
+    return np.asarray([act.get(a, 0) for a in range(len(cells))], dtype=np.int64)
+
+
+def prepare(pos: np.ndarray, scores: np.ndarray) -> tuple[list, list]:
+    """pos (N,2), scores (N,5) -> (the cells as tuples, each agent's allowed moves best first):
+    what pibt_core takes, made once per tick."""
+    cells = [tuple(p) for p in np.asarray(pos, dtype=np.int64).tolist()]
+    s = np.asarray(scores, np.float64)
+    ranked = np.argsort(-s, axis=1, kind="stable")
+    allowed = np.take_along_axis(s, ranked, 1) > -np.inf  # -inf: never (staying stays the last resort)
+    return cells, [[k for k, ok in zip(r, a) if ok] for r, a in zip(ranked.tolist(), allowed.tolist())]
+
+
+def pibt_core(free_not: list, cells: list, ranked: list, holder: dict, order, max_depth: int = 512,
+              follow_any: bool = False, until: int | None = None) -> dict:
+    """PIBT itself. free_not: grid.tolist() (True = obstacle); cells[a], ranked[a] from `prepare`;
+    holder: cell -> agent, the agents that take part (others are not there); order: those
+    agents, highest priority first -> {agent: action} (agents not in it: 0). Agent numbers are
+    the id order of the `pico` rules. until: stop once that agent's move is final (sim.push
+    needs only its own)."""
+    h, w = len(free_not), len(free_not[0])
+    act: dict = {}
     taken: dict = {}  # cell -> the agent that will stand there next step (KEPT_EMPTY: nobody)
 
     def stay(a):
         act[a] = 0
-        taken[pos[a]] = a
+        taken[cells[a]] = a
 
     def decide(a, asker, depth) -> bool:
         """a picks a cell; with `asker` set, a must leave its cell. False: a could not move."""
+        here = cells[a]
         for k in ranked[a]:
-            if not allowed[a, k]:
-                continue
-            v = (pos[a][0] + int(DELTAS[k][0]), pos[a][1] + int(DELTAS[k][1]))
-            if not (0 <= v[0] < h and 0 <= v[1] < w) or grid[v] or v in taken:
+            v = (here[0] + _DR[k], here[1] + _DC[k])
+            if not (0 <= v[0] < h and 0 <= v[1] < w) or free_not[v[0]][v[1]] or v in taken:
                 continue
             if k == 0:  # staying: only when nobody asked a to leave (then its cell is taken)
                 stay(a)
                 return True
-            if asker is not None and v == pos[asker]:
+            if asker is not None and v == cells[asker]:
                 continue  # a swap
             b = holder.get(v)
-            if b is None or act[b] is not None:  # free, or its holder already decided to leave
+            if b is None or b in act:  # free, or its holder already decided to leave
                 if b is not None and b > a and not follow_any:
                     continue  # b moves after a in id order: v is still occupied when a moves
-                taken[v], act[a] = a, int(k)
+                taken[v], act[a] = a, k
                 return True
             if depth >= max_depth:
                 continue
             if b < a or follow_any:  # b moves first (or at once): a follows it into v
-                taken[v], act[a] = a, int(k)
+                taken[v], act[a] = a, k
                 if decide(b, a, depth + 1):
                     return True
-                taken[v], act[a] = b, None  # b stays in v after all
+                taken[v] = b  # b stays in v after all
+                del act[a]
             elif asker is None:  # b moves after a: b leaves v, a waits a step, v stays empty
                 taken[v] = KEPT_EMPTY
                 stay(a)
                 if decide(b, a, depth + 1):
                     return True
-                del taken[pos[a]]
-                taken[v], act[a] = b, None
+                del taken[here]
+                taken[v] = b
+                del act[a]
         if asker is None:
             stay(a)
         else:
@@ -117,9 +138,11 @@ def pibt_one(grid: np.ndarray, pos: np.ndarray, scores: np.ndarray, order: np.nd
 
     for a in order:
         a = int(a)
-        if act[a] is None:
+        if a not in act:
             decide(a, None, 0)
-    return np.asarray([0 if x is None else x for x in act], dtype=np.int64)
+        if until is not None and until in act:
+            break
+    return act
 
 
 def priority_order(age: np.ndarray, learned: np.ndarray) -> np.ndarray:

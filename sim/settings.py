@@ -75,6 +75,9 @@ class Settings:
                                     "map of the known map (0: off)", metavar="BETA")
     make_way: bool = setting(False, "with coordinate: an agent that stayed while a higher-priority agent claimed "
                                     "its cell takes its best other valid move at the next tick")
+    # PIBT run by each agent over the agents it hears (sim.push): chains settle within the tick.
+    push: bool = setting(False, "with coordinate: each agent claims its own move of PIBT over the agents in its "
+                                "view, their ranked moves and priorities heard (sim/push.py; the claims stay the safety net)")
     # LRTA*'s update (sim.distance.learn_distance).
     learn_distance: bool = setting(False, "with goal_bias: each agent raises the distance of its cell to 1 + the "
                                           "least among its free neighbours, so loops around blocked cells unwind")
@@ -108,6 +111,8 @@ class Settings:
             raise SettingsError(f"shield_beta: {e}") from None
         if self.make_way and not self.coordinate:
             raise SettingsError("make_way needs coordinate (it reads the claims)")
+        if self.push and not self.coordinate:
+            raise SettingsError("push needs coordinate (its moves are claimed)")
         if self.learn_distance and not self.goal_bias:
             raise SettingsError("learn_distance needs goal_bias (it learns the distances the bias reads)")
         if self.ablation not in ABLATIONS:

@@ -1,0 +1,155 @@
+"""Local priority inheritance (sim/push.py): exact pushes under both step rules, the age before
+the precedence, the per-agent form equal to the batched one for any input, the settled moves
+collision-free, and the policy with Settings.push the same one agent at a time as batched."""
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from models.policy import AgentPolicy, PicoPolicy, PolicyConfig
+from sim.actions import EAST, STAY, WEST
+from sim.coordinate import resolve
+from sim.env import BatchEnv
+from sim.pibt import pibt_one
+from sim.push import age_update, plan, plan_one
+from sim.rules import Event, step
+from sim.settings import Settings, SettingsError
+from tests.test_ablation import FLEET, model, random_instance  # noqa: F401  (the tiny-model fixture)
+
+NEG = -np.inf
+CORRIDOR = np.zeros((1, 4), dtype=bool)
+
+
+def scores(prefer: dict) -> list:
+    """A score row from {action: score}, the rest never."""
+    row = [NEG] * 5
+    for k, v in prefer.items():
+        row[k] = v
+    return row
+
+
+def one(grid, pos, rows, prec, age, rules="simultaneous"):
+    return plan(np.asarray(grid, bool)[None], np.array(pos)[None], np.array(rows, float)[None],
+                np.array(prec, float)[None], np.array(age)[None], rules)[0].tolist()
+
+
+def test_an_agent_in_the_way_is_pushed_on_within_the_tick():
+    # 0 wants east into 1's cell; 1 would rather stay (on its goal) but can go east
+    rows = [scores({STAY: 0.0, EAST: 1.0}), scores({STAY: 1.0, EAST: 0.0, WEST: 0.5})]
+    pos = [(0, 1), (0, 2)]
+    assert one(CORRIDOR, pos, rows, [0, 0], [5, 0]) == [EAST, EAST]  # 1 inherits, leaves east, 0 follows
+    # under pico (one at a time in id order) 0 cannot follow the higher id 1: it waits, 1 still leaves
+    assert one(CORRIDOR, pos, rows, [0, 0], [5, 0], rules="pico") == [STAY, EAST]
+    # 1 ranks first (older): it stays, 0 finds its cell taken
+    assert one(CORRIDOR, pos, rows, [0, 0], [0, 5]) == [STAY, STAY]
+    # with nowhere to go (1 at the corridor's end) the push fails and 0 stays
+    assert one(CORRIDOR, [(0, 2), (0, 3)], rows, [0, 0], [5, 0]) == [STAY, STAY]
+
+
+def test_the_age_ranks_before_the_precedence_then_the_lower_id():
+    rows = [scores({STAY: 0.0, EAST: 1.0}), scores({STAY: 0.0, WEST: 1.0})]  # both want (0, 1)
+    pos = [(0, 0), (0, 2)]
+    assert one(CORRIDOR, pos, rows, [0.9, 0.1], [0, 0]) == [EAST, STAY]
+    assert one(CORRIDOR, pos, rows, [0.9, 0.1], [0, 1]) == [STAY, WEST]  # older beats higher precedence
+    assert one(CORRIDOR, pos, rows, [0.5, 0.5], [2, 2]) == [EAST, STAY]  # full tie: the lower id
+
+
+def test_only_agents_within_the_view_take_part():
+    grid = np.zeros((1, 9), dtype=bool)
+    # 0 at col 0 wants east; 1 at col 1 is in its way; 2 at col 7 is outside 0's view (radius 5)
+    rows = [scores({STAY: 0.0, EAST: 1.0}), scores({STAY: 1.0, EAST: 0.5}), scores({STAY: 1.0})]
+    claims = [(i, 0, c, rows[i], 0.0, a) for i, (c, a) in enumerate([(0, 3), (1, 0), (7, 9)])]
+    assert plan_one(0, grid, claims, "simultaneous") == EAST
+    assert plan_one(0, grid, claims, "simultaneous", radius=0) == EAST  # alone: 1 unseen, east is free
+    with pytest.raises(ValueError, match="claims of agent 5"):
+        plan_one(5, grid, claims)
+    with pytest.raises(ValueError, match="more than one claim"):
+        plan_one(0, grid, claims + [claims[1]])
+
+
+def test_age_counts_ticks_off_the_goal_and_restarts_on_a_new_goal():
+    age, counted = np.array([3, 3, 3]), np.array([[0, 0], [1, 1], [2, 2]])
+    pos = np.array([[5, 5], [1, 1], [4, 4]])
+    goals = np.array([[0, 0], [1, 1], [9, 9]])  # off its goal; on it; a new goal
+    new, counted = age_update(age, counted, pos, goals)
+    assert new.tolist() == [4, 0, 0] and counted.tolist() == goals.tolist()
+
+
+@st.composite
+def crowds(draw):
+    h, w = draw(st.integers(2, 9)), draw(st.integers(2, 9))
+    seed = draw(st.integers(0, 2**31))
+    rng = np.random.default_rng(seed)
+    grid = rng.random((h, w)) < draw(st.floats(0, 0.4))
+    free = np.argwhere(~grid)
+    n = draw(st.integers(1, max(1, min(len(free), 14)))) if len(free) else 0
+    if n == 0:
+        grid[0, 0], free, n = False, np.array([[0, 0]]), 1
+    pos = free[rng.permutation(len(free))[:n]]
+    s = rng.normal(size=(n, 5)).round(1)  # (rounded: ties happen)
+    s[rng.random((n, 5)) < 0.2] = NEG
+    return grid, pos, s, rng.integers(0, 3, n).astype(float), rng.integers(0, 4, n), draw(st.sampled_from(["pico", "simultaneous"]))
+
+
+@settings(max_examples=150, deadline=None)
+@given(crowds(), st.integers(0, 9))
+def test_per_agent_equals_batched_and_the_settled_moves_never_collide(case, radius):
+    grid, pos, s, prec, age, rules = case
+    n = len(pos)
+    want = plan(grid[None], pos[None], s[None], prec[None], age[None], rules, radius)[0]
+    claims = [(i, int(pos[i, 0]), int(pos[i, 1]), s[i], prec[i], int(age[i])) for i in range(n)]
+    got = [plan_one(i, grid, claims, rules, radius) for i in range(n)]
+    assert want.tolist() == got
+    settled = resolve(grid[None], pos[None], want[None], prec[None], rules=rules)
+    _, ev = step(grid[None], pos[None], settled, rules)
+    assert (ev[0][settled[0] != STAY] == Event.MOVED).all()  # every settled move goes through
+    if radius >= max(grid.shape):  # every agent sees all: the same as one PIBT over all
+        order = sorted(range(n), key=lambda k: (age[k], prec[k], -k), reverse=True)
+        assert want.tolist() == pibt_one(grid, pos, s, np.array(order), follow_any=rules == "simultaneous").tolist()
+
+
+def fleet_push(mode="full", rules="simultaneous") -> PolicyConfig:
+    return PolicyConfig(settings=dataclasses.replace(FLEET, push=True, ablation=mode), rules=rules)
+
+
+@pytest.mark.parametrize("mode", ["full", "no_network"])
+def test_the_policy_one_agent_at_a_time_equals_batched(model, mode):  # noqa: F811
+    n = 8
+    inst = random_instance(5, side=7, n=n, density=0.1)
+    env, env2 = BatchEnv([inst], max_steps=14, rules="simultaneous"), BatchEnv([inst], max_steps=14, rules="simultaneous")
+    batched = PicoPolicy(model, fleet_push(mode))
+    rng = np.random.default_rng(0)
+    batched.reset(env, rng)
+    from models.ablation import agent_generators
+    gens = agent_generators(np.random.default_rng(0), (1, n))
+    agents = [AgentPolicy(model, i, fleet_push(mode)) for i in range(n)]
+    for i, a in enumerate(agents):
+        a.reset(inst.starts[i], inst.goals[i], rng=gens[0, i])
+        a.set_map(inst.grid)
+    pushed = 0
+    for _ in range(14):
+        want = batched.act(env, rng)[0]
+        obs, goal = env2.observe()
+        msgs = [a.encode(obs[0, i], goal[0, i], env2.pos[0, i], env2.goals[0, i])[1] for i, a in enumerate(agents)]
+        beacons = [a.beacon() for a in agents]
+        for a in agents:
+            a.elect(beacons)
+        inbox = [(i, tuple(env2.pos[0, i]), m) for i, m in enumerate(msgs)]
+        casts = [(a.agent_id, a.pos, a.broadcast(inbox)) for a in agents if a.is_head]
+        neighbours = [(a.pos[0], a.pos[1], a.waiting) for a in agents]
+        greedy = [a.decide(casts, neighbours) for a in agents]
+        pushes = [a.push_claim() for a in agents]
+        pushed += sum(a.plan(pushes) != g for a, g in zip(agents, greedy))
+        claims = [a.claim() for a in agents]
+        got = np.array([a.settle([c for c in claims if max(abs(c[1] - a.pos[0]), abs(c[2] - a.pos[1])) <= 5])
+                        for a in agents])
+        assert np.array_equal(got, want)
+        env.step(want[None])
+        env2.step(got[None])
+    assert pushed > 0  # PIBT changed some agent's claim
+
+
+def test_push_needs_coordinate():
+    with pytest.raises(SettingsError, match="push needs coordinate"):
+        Settings(push=True)
