@@ -20,6 +20,9 @@ exactly.
   pico.claim/1      std_msgs/Float32MultiArray agent tick row col action          priority (1); the move
                                                                                   chosen, before local
                                                                                   coordination settles it
+  pico.push/1       std_msgs/Float32MultiArray agent tick row col age             scores (5; -inf: never),
+                                                                                  priority (1); with push
+                                                                                  on, before the claim
 
 `agent` is always the sender. `tick` is the global sim tick (= /clock seconds), monotonic over
 episodes; `episode` counts episodes from 0 so an agent knows when to reset its memory.
@@ -470,3 +473,68 @@ class Claim(Schema):
     def as_tuple(self) -> tuple[int, int, int, int, float]:
         """The form sim.coordinate.resolve_one takes: (id, row, col, action, priority)."""
         return (self.agent, self.row, self.col, self.action, self.priority)
+
+
+@dataclass(frozen=True, eq=False)
+class Push(Schema):
+    """Agent -> the agents in view, with Settings.push on (sim/push.py): its cell, the scores of
+    its 5 moves (float32, in action order; -inf: never, as staying for a forced agent and every
+    move but staying for one in a late move), its priority and PIBT's age (ticks since it was last
+    on its goal). Every agent runs PIBT over the pushes in its view and claims its own move."""
+
+    NAME, VERSION = "pico.push", 1
+    KEYS = ("agent", "tick", "row", "col", "age")
+    AXES = ("push",)
+    SIZE = N_ACTIONS + 1
+
+    agent: int
+    tick: int
+    row: int
+    col: int
+    age: int
+    scores: np.ndarray
+    priority: float
+
+    def __post_init__(self):
+        n = self.NAME
+        for k in self.KEYS:
+            store_int(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
+        try:
+            s = np.array(self.scores, dtype=np.float32)
+        except (TypeError, ValueError):
+            raise MalformedError(n, "scores is not numeric") from None
+        if s.shape != (N_ACTIONS,):
+            raise ShapeError(n, f"scores has shape {s.shape}, expected ({N_ACTIONS},)")
+        if np.isnan(s).any() or (s == np.inf).any():
+            raise NonFiniteError(n, "scores hold NaN or +infinity (only -infinity, never, is a score)")
+        s.flags.writeable = False
+        object.__setattr__(self, "scores", s)
+        object.__setattr__(self, "priority", float(float_array(n, "priority", self.priority, ())))
+
+    def check(self, expect: Expect = ANY) -> "Push":
+        check_sender(self.NAME, self.agent, expect)
+        check_tick(self.NAME, self.tick, expect)
+        check_cell(self.NAME, "cell", self.row, self.col, expect)
+        return self
+
+    def _values(self) -> np.ndarray:
+        return np.concatenate([self.scores, [self.priority]]).astype("<f4")
+
+    def to_msg(self) -> Float32MultiArray:
+        return Float32MultiArray(layout=layout(self._key_label(), (("push", self.SIZE),)), data=_f32_data(self._values()))
+
+    def wire(self) -> tuple:
+        return self._key_label(), (("push", self.SIZE),), 0, self._values().tobytes()
+
+    @classmethod
+    def from_msg(cls, msg, expect: Expect = ANY) -> "Push":
+        label, sizes = read_layout(cls.NAME, msg, cls.AXES, offset=0)
+        v = _f32_values(msg)
+        if sizes != (cls.SIZE,) or len(v) != cls.SIZE:
+            raise ShapeError(cls.NAME, f"push has {len(v)} values, expected {cls.SIZE}")
+        fields = parse_ints(label, cls.NAME, cls.VERSION, cls.KEYS)
+        return cls(**fields, scores=v[:N_ACTIONS], priority=v[N_ACTIONS]).check(expect)
+
+    def as_tuple(self) -> tuple:
+        """The form sim.push.plan_one takes: (id, row, col, scores (5,), priority, age)."""
+        return (self.agent, self.row, self.col, tuple(self.scores.astype(np.float64).tolist()), self.priority, self.age)

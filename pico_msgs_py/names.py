@@ -10,6 +10,7 @@ STATES = "/pico/states"
 CLUSTER = "/pico/cluster"
 BROADCAST = "/pico/broadcast"
 CLAIMS = "/pico/claims"
+PUSHES = "/pico/pushes"  # with Settings.push (sim/push.py)
 REPORTS = "/pico/reports"  # execution without a global tick (pico_msgs_py.report)
 
 SIM_NODE = "pico_sim"

@@ -2,7 +2,7 @@
 
 Layout (64 agents in mind, FACTS section 6): the sim talks to each agent on that agent's own
 topics under /agv_<id>; the agents talk to each other on shared topics (beacons, cluster,
-broadcast, claims with local coordination on, and the reports of execution without a global tick) that each message's envelope addresses, so a process hosting many agents needs one
+broadcast, claims with local coordination on, pushes with push on, and the reports of execution without a global tick) that each message's envelope addresses, so a process hosting many agents needs one
 subscription per shared topic instead of one per peer (64 x 63 subscriptions cost 525 MB and
 seconds of discovery). Shared topics have 64 writers, hence depth 128 (depth 10 lost 23 %).
 
@@ -45,13 +45,13 @@ SENSOR_QOS = _qos(5, reliable=False)           # /agv_<id>/pose
 EXEC_QOS = _qos(10, latched=True)
 OBS_QOS = _qos(10)                             # /agv_<id>/obs (debug), /agv_<id>/tick
 COMMAND_QOS = _qos(10)                         # /agv_<id>/cmd, /agv_<id>/intent
-SHARED_QOS = _qos(SHARED_DEPTH)                # /pico/states, /pico/beacons, /pico/cluster, /pico/broadcast, /pico/claims
+SHARED_QOS = _qos(SHARED_DEPTH)                # /pico/states, /pico/beacons, /pico/cluster, /pico/broadcast, /pico/claims, /pico/pushes
 CLOCK_QOS = _qos(1)                            # /clock (rclpy's time source reads it best effort)
 DIAGNOSTICS_QOS = _qos(10)                     # /diagnostics
 MARKERS_QOS = _qos(10)                         # /pico/markers (RViz subscribes reliable)
 
-from .names import (BEACONS, BROADCAST, CLAIMS, CLOCK, CLUSTER, DIAGNOSTICS, MAP, MARKERS, REPORTS,  # noqa: F401
-                    SIM_NODE, STATES, agent_namespace, cmd_topic, exec_topic, goal_topic, intent_topic, obs_topic, pose_topic,
+from .names import (BEACONS, BROADCAST, CLAIMS, CLOCK, CLUSTER, DIAGNOSTICS, MAP, MARKERS, PUSHES,  # noqa: F401
+                    REPORTS, SIM_NODE, STATES, agent_namespace, cmd_topic, exec_topic, goal_topic, intent_topic, obs_topic, pose_topic,
                     tick_topic)
 
 
@@ -95,6 +95,7 @@ TOPICS = (
     TopicSpec(CLUSTER, Float32MultiArray, SHARED_QOS, "pico.cluster/1", "agents", "agents, sim (markers)"),
     TopicSpec(BROADCAST, Float32MultiArray, SHARED_QOS, "pico.broadcast/1", "agents (heads)", "agents (members)"),
     TopicSpec(CLAIMS, Float32MultiArray, SHARED_QOS, "pico.claim/1", "agents", "agents", "coordinate on"),
+    TopicSpec(PUSHES, Float32MultiArray, SHARED_QOS, "pico.push/1", "agents", "agents", "push on"),
     TopicSpec(REPORTS, Float32MultiArray, SHARED_QOS, "pico.report/1", "agents", "agents, monitor", "async on"),
     TopicSpec(DIAGNOSTICS, DiagnosticArray, DIAGNOSTICS_QOS, "pico.metrics/1", "sim, agents", "tools"),
     TopicSpec(MARKERS, MarkerArray, MARKERS_QOS, "pico.markers/1", "sim", "RViz"),
@@ -119,11 +120,11 @@ def topic_table() -> str:
 
 
 def run_topics(n_agents: int, *, shield: bool, coordinate: bool, publish_obs: bool = False,
-               async_exec: bool = False) -> list[tuple[str, TopicSpec]]:
+               async_exec: bool = False, push: bool = False) -> list[tuple[str, TopicSpec]]:
     """Every topic of a lock-step run with `n_agents` agents in that mode, resolved: (name, spec), in
     TOPICS' order (async_exec: /pico/reports too)."""
     mode = {"shield off": not shield, "shield on": shield, "coordinate on": coordinate, "publish_obs on": publish_obs,
-            "async on": async_exec}
+            "push on": push, "async on": async_exec}
     out = []
     for spec in TOPICS:
         if spec.only_when and not mode[spec.only_when]:

@@ -1,5 +1,5 @@
 """One AGV's PICO agent as an rclpy node (`/agv_<id>/pico_agent`): its own topics (the tick's
-cell and its goal in, its state, beacons, cluster messages, broadcasts, claims and its command out) around the
+cell and its goal in, its state, beacons, cluster messages, broadcasts, claims, pushes and its command out) around the
 agent's protocol (pico_ros.agent_protocol.AgentCore). The process's shared subscriptions are
 pico_ros.peer_router's; the process (one or many agents, `pico-agent` / `pico-agent-host`) is
 pico_ros.agent_host.
@@ -41,6 +41,8 @@ class AgentNode:
         }
         if cfg.settings.coordinate:
             self.pub["claim"] = self.node.create_publisher(Float32MultiArray, t.CLAIMS, t.SHARED_QOS)
+        if cfg.settings.push:
+            self.pub["push"] = self.node.create_publisher(Float32MultiArray, t.PUSHES, t.SHARED_QOS)
         self.pub_cmd = None  # created once the peers are discovered (the sim waits for it)
         self.goals: list = []  # goals received before the map's frame, read once it is known
         self.tick_topic, self.goal_topic = t.tick_topic(cfg.id), t.goal_topic(cfg.id)

@@ -96,8 +96,8 @@ import numpy as np
 
 from models.cbrp import ROLE_NAMES
 from models.cbrp import Beacon as CBRPBeacon
-from pico_msgs_py import (Beacon, Broadcast, Claim, ClusterMessage, Command, Expect, Intent, Observation, SchemaError,
-                          State)
+from pico_msgs_py import (Beacon, Broadcast, Claim, ClusterMessage, Command, Expect, Intent, Observation, Push,
+                          SchemaError, State)
 from pico_msgs_py import auth, names
 from pico_msgs_py.cdr import CDRError, read_multiarray
 from pico_msgs_py.counts import ACCEPTED, OWN, TopicCounts
@@ -108,12 +108,13 @@ from sim.actions import DELTAS
 from sim.observe import AGENTS, observe_many
 from sim.safety import hold_one, silent_could_enter
 
-IDLE, BEACON, ROLE, CAST, DECIDE, INPUTS, CLAIM = "idle", "beacon", "role", "cast", "decide", "inputs", "claim"
+IDLE, BEACON, ROLE, CAST, DECIDE, INPUTS, PUSH, CLAIM = "idle", "beacon", "role", "cast", "decide", "inputs", "push", "claim"
 STATE = "state"  # perception: waiting for the neighbours' states (and the map and goal) of the tick
-PHASES = ("state", "encode", "beacon", "role", "cast", "decide", "claim", "tick")  # latency report keys
+PHASES = ("state", "encode", "beacon", "role", "cast", "decide", "push", "claim", "tick")  # latency report keys
 LATENCY_WINDOW = 512  # ticks of latencies kept per agent
 _ROLE_CODES = {name: code for code, name in ROLE_NAMES.items()}  # "head" -> cbrp.HEAD, ...
 _UNHEARD = (None, None, -1)  # AgentCore.known's entry of an agent not heard yet
+STAYS = (0.0, -np.inf, -np.inf, -np.inf, -np.inf)  # the push scores taken for an agent whose Push is missing
 
 
 @dataclass
@@ -126,6 +127,7 @@ class TickBuffer:
     cluster: dict = field(default_factory=dict)   # sender -> ClusterMessage
     casts: dict = field(default_factory=dict)     # sender -> Broadcast
     claims: dict = field(default_factory=dict)    # sender -> Claim
+    pushes: dict = field(default_factory=dict)    # sender -> Push (Settings.push)
     states: dict = field(default_factory=dict)    # sender -> State (its cell and goal)
     local: list = field(default_factory=list)     # the local agents that have started this tick
     _seeing: dict = field(default_factory=dict)   # cell -> seeing(cell), while `local` is unchanged
@@ -379,7 +381,7 @@ class AgentCore:
             self.waiting.discard(sender)
         elif kind == "cast" and self.phase == CAST:
             self.waiting.discard(sender)
-        elif kind == "claim" and self.phase == CLAIM:
+        elif (kind == "claim" and self.phase == CLAIM) or (kind == "push" and self.phase == PUSH):
             self.waiting.discard(sender)
         if not (self.waiting or self.phase == BEACON and self.round == 0 and self.waiting_cells):
             self.bus.dirty.add(self.id)  # advanced once the bus has delivered what it has; while a phase
@@ -452,6 +454,10 @@ class AgentCore:
                 if not self._inputs_in():
                     return
                 self._choose(self.held_logits)
+            elif self.phase == PUSH:
+                if self.waiting:
+                    return
+                self._plan()
             elif self.phase == CLAIM:
                 if self.waiting:
                     return
@@ -511,7 +517,7 @@ class AgentCore:
         """act()'s logits (1, A) for this tick: choose the action and send the command (with
         `coordinate`: the claim, and the command once the claims in view are in). With
         goal_bias the choice waits for this episode's map and goal first (phase INPUTS)."""
-        if self.cfg.settings.goal_bias and not self._inputs_in():
+        if (self.cfg.settings.goal_bias or self.cfg.settings.push) and not self._inputs_in():
             self.phase, self.held_logits = INPUTS, logits
             self.deadline = self.clock() + self.cfg.phase_deadline_s
             return
@@ -537,7 +543,7 @@ class AgentCore:
         return self._map() is not None and self.goal is not None
 
     def _choose(self, logits) -> None:
-        if self.cfg.settings.goal_bias:
+        if self.cfg.settings.goal_bias or self.cfg.settings.push:  # (push: PIBT reads the map)
             grid = self._map()
             if grid is not self.policy.grid:
                 self.policy.set_map(grid)
@@ -551,21 +557,56 @@ class AgentCore:
             self._send(Intent(self.id, self.tick, logits, priority, stuck))
         elif self.cfg.settings.coordinate:
             self._mark("decide", self.t_decide)
-            me, row, col, action, priority = self.policy.claim()
-            if self.busy_dest is not None:
-                action = 0  # in a late move (sim.delays): it claims to stay, as in pico eval
-            self.own_claim = Claim(me, self.tick, row, col, action, priority)
-            self._send(self.own_claim)
-            self.phase, self.round_t0 = CLAIM, self.clock()
-            self.deadline = self.round_t0 + self.cfg.phase_deadline_s
-            self.waiting = {j for j in self.peers if j not in self.buf.claims}
-            self.bus.dirty.add(self.id)
+            if self.cfg.settings.push:  # in a late move it announces staying only, as in pico eval
+                me, row, col, scores, priority, age = self.policy.push_claim(self.busy_dest is not None)
+                self.own_push = Push(me, self.tick, row, col, age, scores, priority)
+                self._send(self.own_push)
+                self._wait_for(PUSH, self.buf.pushes)
+            else:
+                self._send_claim()
             return
         else:
             self._send(Command.move(self.id, self.tick, self.pos, self.last_action))
         self.phase = IDLE
         self._mark("decide", self.t_decide)
         self._mark("tick", self.t_start)
+
+    def _wait_for(self, phase: str, box: dict) -> None:
+        """Wait (phase PUSH or CLAIM) for the message of every agent in view not in `box` yet."""
+        self.phase, self.round_t0 = phase, self.clock()
+        self.deadline = self.round_t0 + self.cfg.phase_deadline_s
+        self.waiting = {j for j in self.peers if j not in box}
+        self.bus.dirty.add(self.id)
+
+    def _send_claim(self) -> None:
+        me, row, col, action, priority = self.policy.claim()
+        if self.busy_dest is not None:
+            action = 0  # in a late move (sim.delays): it claims to stay, as in pico eval
+        self.own_claim = Claim(me, self.tick, row, col, action, priority)
+        self._send(self.own_claim)
+        self._wait_for(CLAIM, self.buf.claims)
+
+    def _plan(self) -> None:
+        """All pushes in view are in (or the deadline passed): the move to claim, PIBT over them
+        (AgentPolicy.plan). A peer without its Push (or with one from another cell than its
+        beacon's), or a silent agent in view, stays in the plan: nobody plans into its cell."""
+        pushes = [self.own_push.as_tuple()]
+        for j in sorted(self.peers):
+            p = self.buf.pushes.get(j)
+            if p is not None and (p.row, p.col) == self.peers[j]:
+                pushes.append(p.as_tuple())
+                continue
+            if p is not None:
+                self.counters["spoofed"] += 1  # a push from another cell than the sender's beacon
+            pushes.append((j, *self.peers[j], STAYS, self.buf.beacons[j][0].priority, 0))
+        taken = {self.pos} | set(self.peers.values())
+        for k, cell in enumerate(sorted(self.occupied - taken)):
+            pushes.append((-1 - k, *cell, STAYS, 0.0, 0))
+        self.policy.plan(pushes)
+        if self.policy.grid is None:
+            self.counters["no_map_push"] += 1  # without /map: the greedy claim
+        self._mark("push", self.round_t0)
+        self._send_claim()
 
     def _busy_in_view(self) -> list:
         """(id, cell, destination) of the agents in view that are in a late move, from their states."""
@@ -646,6 +687,9 @@ class AgentCore:
         elif self.phase == INPUTS:
             self.counters["timeout_inputs"] += 1
             self._choose(self.held_logits)  # with what is there (no map: no bias, counted no_map)
+        elif self.phase == PUSH:
+            self.counters["timeout_push"] += 1  # the missing ones stay (_plan)
+            self.waiting = set()
         elif self.phase == CLAIM:
             self.counters["timeout_claim"] += 1
             self.waiting = set()
@@ -684,11 +728,12 @@ class PeerBus:
     re-entered, so a poke never lands inside another agent's step. `batcher`: a
     pico_ros.batching.BatchingModule, to encode and act for the process's agents in one pass."""
 
-    SCHEMAS = {"state": State, "beacon": Beacon, "cluster": ClusterMessage, "cast": Broadcast, "claim": Claim}
+    SCHEMAS = {"state": State, "beacon": Beacon, "cluster": ClusterMessage, "cast": Broadcast, "claim": Claim,
+               "push": Push}
     KINDS = {State: "state", Beacon: "beacon", ClusterMessage: "cluster", Broadcast: "cast", Claim: "claim",
-             Command: "cmd", Intent: "cmd"}
+             Push: "push", Command: "cmd", Intent: "cmd"}
     TOPICS = {"state": names.STATES, "beacon": names.BEACONS, "cluster": names.CLUSTER, "cast": names.BROADCAST,
-              "claim": names.CLAIMS}
+              "claim": names.CLAIMS, "push": names.PUSHES}
 
     def __init__(self, cfg: AgentConfig, message_size: int, publish, batcher=None, key: bytes | None = None):
         """key: the fleet key (pico_msgs_py.auth): our messages go out sealed, and only sealed ones
@@ -968,7 +1013,7 @@ class PeerBus:
             buf.heard.setdefault(j, []).append(CBRPBeacon(j, msg.priority, cell, _ROLE_CODES[msg.role]))
             buf.cells[cell] = j
         else:
-            box = {"cluster": buf.cluster, "cast": buf.casts, "claim": buf.claims}[kind]
+            box = {"cluster": buf.cluster, "cast": buf.casts, "claim": buf.claims, "push": buf.pushes}[kind]
             if j in box:
                 return "duplicate"
             box[j] = msg

@@ -40,6 +40,8 @@ class PeerRouter(PeerBus):
         shared = [("state", t.STATES), ("beacon", t.BEACONS), ("cluster", t.CLUSTER), ("cast", t.BROADCAST)]
         if cfg.settings.coordinate:
             shared.append(("claim", t.CLAIMS))
+        if cfg.settings.push:
+            shared.append(("push", t.PUSHES))
         self.subs = [node.create_subscription(Float32MultiArray, topic, lambda m, k=kind: self.receive(k, m),
                                               t.SHARED_QOS, raw=True)
                      for kind, topic in shared]

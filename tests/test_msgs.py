@@ -46,6 +46,10 @@ SAMPLES = [
     pm.State(agent=3, episode=1, tick=12, row=4, col=5, goal_row=0, goal_col=9),
 ]
 
+# (not in SAMPLES, whose indices the tests use): staying never, as for a forced agent
+PUSH = pm.Push(agent=3, tick=12, row=4, col=5, age=7, scores=[float("-inf"), 1.5, -0.25, float("-inf"), 2.0],
+               priority=-1.625)
+
 
 @pytest.mark.parametrize("sample", SAMPLES, ids=lambda s: s.NAME)
 def test_round_trip_through_the_wire(sample):
@@ -88,6 +92,17 @@ def test_command_and_beacon_labels():
     assert SAMPLES[1].to_msg().layout.dim[0].label == "pico.beacon/2 agent=3 tick=12 row=4 col=5 role=head waiting=6"
     assert SAMPLES[8].to_msg().layout.dim[0].label == "pico.claim/1 agent=3 tick=12 row=4 col=5 action=2"
     assert SAMPLES[8].as_tuple() == (3, 4, 5, 2, -1.625)
+    assert PUSH.to_msg().layout.dim[0].label == "pico.push/1 agent=3 tick=12 row=4 col=5 age=7"
+    assert PUSH.as_tuple() == (3, 4, 5, (-np.inf, 1.5, -0.25, -np.inf, 2.0), -1.625, 7)
+
+
+def test_push_round_trips_with_never_moves():
+    """-inf (never) travels; the bytes are the serialized message."""
+    back = pm.Push.from_msg(wire(PUSH.to_msg()))
+    assert back == PUSH and back.as_tuple() == PUSH.as_tuple()
+    assert pm.Push.from_msg(deserialize_message(PUSH.to_bytes(), std_msgs.Float32MultiArray)) == PUSH
+    with pytest.raises(pm.NonFiniteError, match="NaN or \\+infinity"):
+        pm.Push(3, 12, 4, 5, 0, [0.0, np.nan, 0.0, 0.0, 0.0], 0.0)
 
 
 @settings(max_examples=40, deadline=None)
@@ -254,6 +269,15 @@ CASES = [
     (pm.Claim, lambda: pm.Claim(2, 12, 4, 5, 1, 0.0).to_msg(), E, pm.SpoofError),
     (pm.Claim, lambda: pm.Claim(3, 11, 4, 5, 1, 0.0).to_msg(), E, pm.StaleTickError),
     (pm.Claim, lambda: pm.Claim(3, 12, 10, 0, 1, 0.0).to_msg(), E, pm.RangeError),
+    (pm.Push, lambda: with_data(PUSH.to_msg(), [0.0, float("nan"), 0.0, 0.0, 0.0, 0.5]), pm.ANY, pm.NonFiniteError),
+    (pm.Push, lambda: with_data(PUSH.to_msg(), [float("inf"), 0.0, 0.0, 0.0, 0.0, 0.5]), pm.ANY, pm.NonFiniteError),
+    (pm.Push, lambda: with_data(PUSH.to_msg(), [0.0] * 5 + [float("-inf")]), pm.ANY, pm.NonFiniteError),
+    (pm.Push, lambda: with_data(PUSH.to_msg(), [0.0] * 5), pm.ANY, pm.ShapeError),
+    (pm.Push, lambda: relabel(PUSH.to_msg(), "pico.push/1 agent=3 tick=12 row=4 col=5 age=-1"), pm.ANY, pm.RangeError),
+    (pm.Push, lambda: relabel(PUSH.to_msg(), "pico.push/2 agent=3 tick=12 row=4 col=5 age=0"), pm.ANY, pm.VersionError),
+    (pm.Push, lambda: PUSH.to_msg(), pm.Expect(n_agents=8, agent=2), pm.SpoofError),
+    (pm.Push, lambda: PUSH.to_msg(), pm.Expect(tick=11), pm.StaleTickError),
+    (pm.Push, lambda: PUSH.to_msg(), pm.Expect(shape=(4, 4)), pm.RangeError),
     # integers every receiver refuses, whatever it knows (issue 14: a cell >= 2**63 killed an agent)
     (pm.Observation, lambda: relabel(obs().to_msg(), f"pico.obs/1 agent=3 episode=1 tick=12 row={2**63} col=5"), pm.ANY, pm.MalformedError),
     (pm.Observation, lambda: relabel(obs().to_msg(), f"pico.obs/1 agent=3 episode=1 tick=12 row={2**31} col=5"), pm.ANY, pm.RangeError),
@@ -337,12 +361,12 @@ def test_topics_table():
     names = [t.name for t in topics.TOPICS]
     assert names == ["/map", "/clock", "/agv_<id>/tick", "/agv_<id>/obs", "/agv_<id>/pose", "/agv_<id>/exec",
                      "/agv_<id>/goal", "/agv_<id>/cmd", "/agv_<id>/intent", "/pico/states", "/pico/beacons", "/pico/cluster",
-                     "/pico/broadcast", "/pico/claims", "/pico/reports", "/diagnostics", "/pico/markers"]
+                     "/pico/broadcast", "/pico/claims", "/pico/pushes", "/pico/reports", "/diagnostics", "/pico/markers"]
     assert topics.TOPIC_BY_NAME["/agv_<id>/cmd"].resolve(7) == topics.cmd_topic(7) == "/agv_7/cmd"
     assert topics.TOPIC_BY_NAME["/agv_<id>/exec"].resolve(7) == topics.exec_topic(7) == "/agv_7/exec"
     assert topics.TOPIC_BY_NAME["/agv_<id>/intent"].resolve(7) == topics.intent_topic(7) == "/agv_7/intent"
     assert [t.only_when for t in topics.TOPICS if t.only_when] == ["publish_obs on", "shield off", "shield on",
-                                                                   "coordinate on", "async on"]
+                                                                   "coordinate on", "push on", "async on"]
     m = topics.TOPIC_BY_NAME["/map"]
     assert (m.type_name, m.qos.depth, m.qos.durability.name, m.qos.reliability.name) == \
         ("nav_msgs/msg/OccupancyGrid", 1, "TRANSIENT_LOCAL", "RELIABLE")
