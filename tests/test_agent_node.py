@@ -593,3 +593,92 @@ def test_the_ablations_run_in_the_protocol_as_batched(model, ablation):
     got, cores, _ = run_ros_like(model, inst, cfg, [[0, 2, 4], [1, 3, 5]], 16, batch=True, goals_at=0)
     assert np.array_equal(got, np.stack(want))
     assert sum(c.counters["ticks"] for c in cores.values()) == 6 * 16
+
+
+PUSHED = Settings(coordinate=True, unstick=3, yield_after=1, goal_bias=1.0, make_way=True, learn_distance=True, push=True)
+
+
+@pytest.mark.parametrize("rules,split", [("simultaneous", [[0, 1, 2, 3, 4, 5]]), ("simultaneous", [[0, 2, 4], [1, 3, 5]]),
+                                         ("pico", [[0], [1, 2], [3, 4, 5]])])
+def test_push_equals_batched_policy(model, rules, split):
+    """Settings.push through the protocol (decide -> Push -> PIBT over the pushes in view -> claim ->
+    settle) == the batched policy's sim.push.plan, and PIBT did change claims."""
+    inst = random_instance(8, side=7, n=6, density=0.1)
+    cfg = AgentConfig(n_agents=6, settings=PUSHED, rules=rules)
+    want, _ = batched(model, inst, cfg.policy_config(), 16)
+    unpushed = AgentConfig(n_agents=6, settings=dataclasses.replace(PUSHED, push=False), rules=rules)
+    assert not np.array_equal(batched(model, inst, unpushed.policy_config(), 16)[0], want)  # push acts here
+    got, cores, _ = run_ros_like(model, inst, cfg, split, 16, batch=len(split) > 1, goals_at=0, rules=rules)
+    assert np.array_equal(got, want)
+    total = sum((c.counters for c in cores.values()), start=__import__("collections").Counter())
+    assert total["ticks"] == 6 * 16 and all(len(c.latency["push"]) == 16 for c in cores.values())
+    assert not any(k.startswith("timeout") or k in ("spoofed", "no_map", "no_map_push", "abandoned") for k in total)
+    for bus in {id(c.bus): c.bus for c in cores.values()}.values():
+        assert not bus.dropped
+
+
+def _pushing_fleet(model, inst, clock, block=()):
+    cfg = AgentConfig(n_agents=inst.n_agents, phase_deadline_s=0.2, settings=PUSHED)
+    wire, cores = make_fleet(model, cfg, [[0, 1], [2]], clock)
+    wire.block = set(block)
+    for bus in wire.buses:
+        bus.add_map(0, inst.grid)
+    for i, core in cores.items():
+        core.on_goal(*inst.goals[i], tick=0)
+    return wire, cores
+
+
+def test_a_missing_push_is_a_staying_agent_and_counted(model):
+    inst = line_instance(3)
+    clock = Clock()
+    wire, cores = _pushing_fleet(model, inst, clock, block={(2, "push")})
+    planned = {}
+    for i in (0, 1):
+        plan = cores[i].policy.plan
+        cores[i].policy.plan = lambda pushes, i=i, plan=plan: planned.setdefault(i, list(pushes)) and plan(pushes)
+    env = BatchEnv([inst], max_steps=5)
+    feed(env, cores, 0)
+    wire.deliver()
+    assert wire.commands == {} and cores[0].phase == cores[1].phase == "push" and cores[2].phase == "claim"
+    clock.t = 0.25
+    cores[0].bus.poll(clock.t)
+    wire.deliver()
+    assert sorted(wire.commands) == [0, 1, 2]
+    assert [cores[i].counters["timeout_push"] for i in range(3)] == [1, 1, 0]
+    beacon = cores[0].bus.buffers[0].beacons[2][0]
+    for i in (0, 1):  # agent 2: its beacon's cell and priority, staying only, age 0
+        assert [p for p in planned[i] if p[0] == 2] == [(2, 0, 2, (0.0, -np.inf, -np.inf, -np.inf, -np.inf),
+                                                         beacon.priority, 0)]
+        assert sorted(p[0] for p in planned[i]) == [0, 1, 2]
+
+
+def test_a_malformed_or_spoofed_push_is_dropped_and_counted(model):
+    from pico_msgs_py import Push
+
+    inst = line_instance(3)
+    clock = Clock()
+    wire, cores = _pushing_fleet(model, inst, clock)
+    env = BatchEnv([inst], max_steps=5)
+    feed(env, cores, 0)
+    wire.deliver()
+    assert sorted(wire.commands) == [0, 1, 2]
+    bus0 = cores[0].bus
+    assert not bus0.dropped and bus0.counts.as_dict()["received"]["/pico/pushes"] == \
+        {"accepted": 1, "own": 2, "dropped": {}}
+    env.step(np.array([[0, 0, 0]]))
+    wire.commands.clear()
+    wire.block = {(2, "push")}  # its real one never comes: the forged ones below are all there is
+    feed(env, cores, 1)
+    wire.deliver()
+    assert cores[0].phase == cores[1].phase == "push"
+    for bad in (1, 0):  # a NaN, a +inf score
+        msg = Push(2, 1, 0, 2, 0, np.zeros(5), 0.5).to_msg()
+        msg.data[bad] = float("nan") if bad else float("inf")
+        bus0.receive("push", serialize_message(msg))
+    assert bus0.dropped == {"nonfinite": 2} and cores[0].phase == "push"
+    bus0.receive("push", Push(2, 1, 3, 3, 0, np.zeros(5), 0.5).to_bytes())  # agent 2 stands on (0, 2)
+    wire.deliver()
+    assert sorted(wire.commands) == [0, 1, 2]
+    assert bus0.counts.as_dict()["received"]["/pico/pushes"] == {"accepted": 2, "own": 4, "dropped": {"nonfinite": 2}}
+    for i in (0, 1):  # taken as staying, not waited for longer
+        assert (cores[i].counters["spoofed"], cores[i].counters["timeout_push"]) == (1, 0)
