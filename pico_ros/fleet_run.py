@@ -202,6 +202,8 @@ def prepare(args) -> tuple:
         raise InputError(str(e)) from None
     if chosen.shield:
         raise InputError("the collision shield needs a global tick; pico run --async runs without one")
+    if chosen.push:
+        raise InputError("push (PIBT over one tick's moves) needs a global tick; pico run --async runs without one")
     model = args.model or default_model()
     check_model(model)
     job = FleetJob(map_path, scen_path, inst.n_agents, groups, model,

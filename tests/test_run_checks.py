@@ -44,6 +44,8 @@ def files(tmp_path):
      "pico run: pico run --async runs one episode with the holding rule; leave out --async-latency-s (the transport's own)"),
     (["run", "--async", "--map", "{m}", "--async-jitter", "1.5"], "pico run: jitter must be in [0, 1), got 1.5"),
     (["run", "--async", "--map", "{m}", "--loss", "2"], "pico run: --loss must be in [0, 1], got 2.0"),
+    (["run", "--async", "--map", "{m}", "--push"],
+     "pico run: push (PIBT over one tick's moves) needs a global tick; pico run --async runs without one"),
     (["run", "--async", "--map", "{d}/missing.map"], "pico run: {d}/missing.map not found"),
     (["run", "--async", "--map", "{m}", "--agvs-per-proc", "0"],
      "pico run: --agvs-per-proc must be >= 1 and goes with --bridges fake, got 0"),
@@ -120,3 +122,27 @@ def test_the_step_rules_reach_the_sim_and_every_agent(tmp_path):
     assert "rules:=simultaneous" in sim_argv(job) and "rules:=simultaneous" in agent_argv(job, 0, [0, 1])
     assert agent_config(job).policy_config().rules == "simultaneous"
     assert "rules:=pico" in sim_argv(Job(tmp_path / "m.map", tmp_path / "m.scen", 2, [[0, 1]], "", tmp_path))
+
+
+def test_push_reaches_every_agents_policy(files, tmp_path):
+    """`pico run --push` (over the default preset, fleet): the setting goes to every agent process
+    as a ROS parameter, which gives their PolicyConfig push; and a bag records /pico/pushes."""
+    import argparse
+
+    from pico_ros.commands.run import add_arguments, agent_argv, prepare, recorder_argv
+    from pico_ros.params import agent_config
+
+    d, m, _ = files
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    _, job, preset, overrides = prepare(p.parse_args(["--map", str(m), "--push", "--logs", str(tmp_path / "logs"),
+                                                      "--bag", str(tmp_path / "bag")]))
+    assert (preset, overrides, job.settings.push) == ("fleet", {"push": True}, True)
+    argv = agent_argv(job, 0, [0, 1])
+    params = dict(a.split(":=", 1) for a in argv[argv.index("--ros-args") + 1:] if a != "-p")
+    assert params["push"] == "true" and params["coordinate"] == "true"
+    typed = {k: {"true": True, "false": False}.get(v, v) for k, v in params.items() if k in ("push", "coordinate", "preset")}
+    assert agent_config(typed).policy_config().settings.push is True
+    assert "/pico/pushes" in next(a for a in recorder_argv(job) if a.startswith("topics:="))
+    plain = prepare(p.parse_args(["--map", str(m), "--logs", str(tmp_path / "logs2")]))[1]
+    assert "push:=false" in agent_argv(plain, 0, [0, 1]) and "/pico/pushes" not in " ".join(recorder_argv(plain))
