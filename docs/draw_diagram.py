@@ -29,7 +29,7 @@ def _when(name: str) -> str:
 EDGES = [
     ("sim", "agents", [t.MAP, t.CLOCK, "/agv_<id>/tick", "/agv_<id>/goal"]),
     ("agents", "sim", ["/agv_<id>/cmd", "/agv_<id>/intent", t.CLUSTER + " (roles, for the markers)"]),
-    ("agents", "agents", [t.STATES, t.BEACONS, t.CLUSTER, t.BROADCAST, t.CLAIMS, t.REPORTS]),
+    ("agents", "agents", [t.STATES, t.BEACONS, t.CLUSTER, t.BROADCAST, t.CLAIMS, t.PUSHES, t.REPORTS]),
     ("sim", "tools", ["/agv_<id>/pose", "/agv_<id>/exec", "/agv_<id>/goal", t.MAP, t.MARKERS, t.DIAGNOSTICS,
                       "/agv_<id>/obs"]),
     ("agents", "tools", [t.DIAGNOSTICS]),

@@ -5,11 +5,11 @@ process's shared subscriptions) and pico_ros.agent_host (the process).
 
 Each AGV is an rclpy node `pico_agent` in namespace /agv_<id>: it subscribes to its tick and
 goal (/agv_<id>/tick, /agv_<id>/goal) and publishes its command (/agv_<id>/cmd); states, beacons,
-cluster messages and broadcasts go over the shared topics (/pico/states, /pico/beacons,
-/pico/cluster, /pico/broadcast; pico_msgs_py.topics says why shared). A process runs one or many agent nodes
-(pico_ros.agent_host); the process's PeerBus (on the wire: pico_ros.peer_router, one subscription
-per shared topic) parses every peer message once, keeps it in a per-tick buffer and pokes the
-local agents.
+cluster messages, broadcasts, claims and pushes go over the shared topics (/pico/states,
+/pico/beacons, /pico/cluster, /pico/broadcast, /pico/claims, /pico/pushes; pico_msgs_py.topics
+says why shared). A process runs one or many agent nodes (pico_ros.agent_host); the process's
+PeerBus (on the wire: pico_ros.peer_router, one subscription per shared topic) parses every peer
+message once, keeps it in a per-tick buffer and pokes the local agents.
 
 Protocol of tick t (deterministic: with every message on time, the result equals the batched
 PicoPolicy of `pico eval`, which tests/test_ros_equivalence.py checks end to end)
@@ -38,7 +38,12 @@ PicoPolicy of `pico eval`, which tests/test_ros_equivalence.py checks end to end
    /agv_<id>/cmd. With `shield` on the agent sends Intent(tick t, logits, priority, stuck) on
    /agv_<id>/intent instead, and the sim chooses the joint action (sim/pibt.py), since the shield
    needs every agent's ranked moves at once.
-4. Claims (only with `coordinate` on, sim/coordinate.py): the chosen move goes out as a Claim
+4. Pushes (only with `coordinate` and `push` on, sim/push.py): after its choice the agent sends its
+   Push (tick t, cell, the scores of its 5 moves as AgentPolicy.push_claim gives them: staying
+   -inf when forced, only staying in a late move; priority; PIBT's age) on /pico/pushes, waits
+   for the push of every agent in view and claims AgentPolicy.plan(the pushes, own included): its
+   own move of PIBT over them. The map is waited for as with goal_bias (PIBT reads it).
+5. Claims (only with `coordinate` on, sim/coordinate.py): the chosen move goes out as a Claim
    (tick t, cell, action, priority) on /pico/claims instead of a command; the agent waits for the
    claim of every agent in view, settles its move (AgentPolicy.settle: a move that would not surely
    go under the pico rules becomes stay) and sends that as its Command. The yield rule
@@ -62,6 +67,9 @@ fallback is counted and reported on /diagnostics):
                            that came (timeout_role)
   broadcast missing        the mean of the broadcasts that came, or the own message if none
                            (timeout_broadcast, own_message): as models.cbrp.receive_one does
+  push missing             that agent (or one whose push names another cell than its beacon,
+                           counted spoofed) is planned staying at its beacon's cell, with its
+                           beacon's priority and age 0 (timeout_push); silent agents in view too
   claim missing            that agent is taken to stand where its beacon put it (timeout_claim), and
                            an agent in view that sent no beacon where it stands; and since a
                            missing message is never permission, a move into a cell next to such

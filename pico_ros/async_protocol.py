@@ -32,6 +32,8 @@ long ago could be on any cell within `1 + (now - stamp) / min_move_s` moves of w
 holds only with every such agent's answer. A lost report (`loss`: each is dropped for each
 receiving agent with that probability, seeded per receiver) only delays. Stamps are the senders'
 clocks (ROS time): the hosts' clocks must agree (one host, or NTP/PTP) to well under min_move_s.
+Settings.push (PIBT over one tick's moves, sim/push.py) needs a global tick: `pico run --async`
+and `pico-async-agents` refuse it at start-up with one line.
 """
 from __future__ import annotations
 

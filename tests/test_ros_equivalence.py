@@ -119,13 +119,27 @@ def test_ros_run_equals_batched_policy(model_file, ros_launch, tmp_path, unstick
         assert im.n_frames == steps and im.size == (320, 320)
 
 
-@pytest.mark.parametrize("cell,rules", [("20x20/16agents_density0.1", "pico"), ("20x20/64agents_density0.1", "pico"),
-                                        ("20x20/16agents_density0.1", "simultaneous")],
-                         ids=["16", "64", "16-simultaneous"])
-def test_default_pico_run_equals_pico_eval_with_the_shipped_model(ros_launch, tmp_path, cell, rules):
+def fleet_paths(inst, rules, push=False):
+    """`pico eval`'s trajectory with the fleet preset (and push): env, paths [[col, row], ...] per agent."""
+    env = BatchEnv([inst], max_steps=256, trace=True, rules=rules)
+    pol = make_planner({"preset": "fleet", "rules": rules, **({"push": True} if push else {})})
+    rng = np.random.default_rng(0)
+    pol.reset(env, rng)
+    while not env.done.all():
+        env.step(pol.act(env, rng))
+    return env, [[[c, r] for r, c in (p[0, i].tolist() for p in env.trace)] for i in range(inst.n_agents)]
+
+
+@pytest.mark.parametrize("cell,rules,push", [("20x20/16agents_density0.1", "pico", False),
+                                             ("20x20/64agents_density0.1", "pico", False),
+                                             ("20x20/16agents_density0.1", "simultaneous", False),
+                                             ("20x20/16agents_density0.1", "simultaneous", True)],
+                         ids=["16", "64", "16-simultaneous", "16-simultaneous-push"])
+def test_default_pico_run_equals_pico_eval_with_the_shipped_model(ros_launch, tmp_path, cell, rules, push):
     """Plain `pico run` (the default preset, fleet, and the shipped model; every agent builds its
     own observation from what it hears) follows `pico eval`'s trajectory step for step, and no
-    observation travels; with `--rules simultaneous` too (the sim's rules and the agents' claims)."""
+    observation travels; with `--rules simultaneous` too (the sim's rules and the agents' claims),
+    and with `--push` (each agent's PIBT over the pushes in its view, sim/push.py)."""
     m = benchmarks_dir() / cell / "id00.map"
     if not m.exists():
         pytest.skip(f"benchmark instance {m} not available")
@@ -133,19 +147,15 @@ def test_default_pico_run_equals_pico_eval_with_the_shipped_model(ros_launch, tm
     out = tmp_path / "run.json"
     run = ros_launch([sys.executable, "-m", "pico_ros.cli", "run", "--map", str(m), "--procs", "2", "--json", str(out),
                       "--gif", "", "--logs", str(tmp_path / "logs"), "--timeout", "400", "--phase-deadline", "5",
-                      "--cmd-deadline", "20", "--rules", rules], "pico_run")
+                      "--cmd-deadline", "20", "--rules", rules] + (["--push"] if push else []), "pico_run")
     assert run.wait(420) == 0, run.log()
     res = json.loads(out.read_text())
-    assert res["preset"] == "fleet" and res["overrides"] == {}
+    assert res["preset"] == "fleet" and res["overrides"] == ({"push": True} if push else {})
     rec = res["cells"][0]["records"][0]
     assert rec["rules"] == rules
-    env = BatchEnv([inst], max_steps=256, trace=True, rules=rules)
-    pol = make_planner({"preset": "fleet", "rules": rules})
-    rng = np.random.default_rng(0)
-    pol.reset(env, rng)
-    while not env.done.all():
-        env.step(pol.act(env, rng))
-    want = [[[c, r] for r, c in (p[0, i].tolist() for p in env.trace)] for i in range(inst.n_agents)]
+    env, want = fleet_paths(inst, rules, push)
+    if push:  # PIBT changes this trajectory: an agent without push would show
+        assert want != fleet_paths(inst, rules)[1]
     for t in range(len(want[0])):
         got_t, want_t = [p[t] for p in rec["paths"]], [p[t] for p in want]
         assert got_t == want_t, f"step {t}: ROS {got_t} != batched {want_t}"
