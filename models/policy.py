@@ -194,8 +194,6 @@ class PicoPolicy:
         self.prev_pos = np.array(env.pos, dtype=np.int64)
         self.grid = np.asarray(env.grid, dtype=bool)
         self.asked = np.zeros((b, n), dtype=bool)  # Settings.make_way, from the last tick's claims
-        self.age = np.zeros((b, n), np.int64)  # Settings.push: PIBT's age (sim.push.age_update)
-        self.age_goal = np.array(env.goals, dtype=np.int64)
         # Settings.goal_bias and the distance-ranked ablations: each agent's own distance map
         # (B, N, H, W); the heuristic channels (models taking them) come from the BFS maps, the
         # network's input as trained, whatever Settings.highways makes of the agents' own maps
@@ -357,10 +355,9 @@ class PicoPolicy:
     def _pushed(self, scores, forced, busy, pos, goals, p, rows) -> np.ndarray:
         """Settings.push: each agent's move of PIBT over the agents in its view (sim.push), the
         forced ones (stuck, yielding, asked) ranking staying last, those in a late move staying."""
-        r = slice(None) if rows is None else rows
-        self.age[r], self.age_goal[r] = push.age_update(self.age[r], self.age_goal[r], pos, goals)
         s = push_scores(scores.numpy().reshape(pos.shape[:2] + (-1,)), forced, busy)
-        return push.plan(self.grid[r], pos, s, p, self.age[r], self.cfg.rules).ravel()
+        grid = self.grid if rows is None else self.grid[rows]
+        return push.plan(grid, pos, s, p, push.off_goal(pos, goals), self.cfg.rules).ravel()
 
     def _stuck(self, pos, goals, rows) -> tuple[np.ndarray, np.ndarray]:
         """Settings.unstick / yield_after: which agents of these episodes take a forced move
@@ -410,7 +407,6 @@ class AgentPolicy:
         self.dist = None  # Settings.goal_bias: this agent's distance map, made when first needed
         self.costs = None  # Settings.highways: the map's move costs (sim.distance.move_costs), made with it
         self.asked = False  # Settings.make_way, from the last tick's claims
-        self.age, self.age_goal = 0, self.goal  # Settings.push: PIBT's age (sim.push.age_update)
 
     def set_map(self, grid) -> None:
         """The static map (H, W) bool or None, for Settings.goal_bias (kept over episodes)."""
@@ -558,18 +554,16 @@ class AgentPolicy:
         act = choose_actions(scores, self._tick["obs"][None], self.cfg.settings.mask, np.array([forced]))
         self._tick["claim"] = int(drop_blocked(act, self._tick["obs"][None])[0])
         if self.cfg.settings.push:
-            age, goal = push.age_update(np.array([self.age]), np.array([self.age_goal]), np.array([self.pos]),
-                                        np.array([self.goal]))
-            self.age, self.age_goal = int(age[0]), tuple(int(v) for v in goal[0])
             self._tick["push_scores"] = push_scores(scores.numpy()[0], np.array(forced))
         return int(act[0])
 
     def push_claim(self, busy: bool = False) -> tuple[int, int, int, tuple, float, int]:
         """After choose(), with Settings.push: what this agent announces for sim.push, (id, row,
         col, scores of the 5 moves (staying -inf when forced; only staying when busy, in a late
-        move), priority, age)."""
+        move), priority, 1 off its goal / 0 on it)."""
         s = push_scores(self._tick["push_scores"], None, np.array(busy))
-        return (self.agent_id, self.pos[0], self.pos[1], tuple(s.tolist()), self._tick["priority"], self.age)
+        return (self.agent_id, self.pos[0], self.pos[1], tuple(s.tolist()), self._tick["priority"],
+                int(push.off_goal(self.pos, self.goal)))
 
     def plan(self, pushes: Iterable[tuple]) -> int:
         """With Settings.push, between choose() and claim(): the move to claim, this agent's own

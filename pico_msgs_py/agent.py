@@ -20,7 +20,7 @@ exactly.
   pico.claim/1      std_msgs/Float32MultiArray agent tick row col action          priority (1); the move
                                                                                   chosen, before local
                                                                                   coordination settles it
-  pico.push/1       std_msgs/Float32MultiArray agent tick row col age             scores (5; -inf: never),
+  pico.push/1       std_msgs/Float32MultiArray agent tick row col off_goal             scores (5; -inf: never),
                                                                                   priority (1); with push
                                                                                   on, before the claim
 
@@ -479,11 +479,11 @@ class Claim(Schema):
 class Push(Schema):
     """Agent -> the agents in view, with Settings.push on (sim/push.py): its cell, the scores of
     its 5 moves (float32, in action order; -inf: never, as staying for a forced agent and every
-    move but staying for one in a late move), its priority and PIBT's age (ticks since it was last
-    on its goal). Every agent runs PIBT over the pushes in its view and claims its own move."""
+    move but staying for one in a late move), its priority and whether it is off its goal (1) or on
+    it (0), PIBT's first key. Every agent runs PIBT over the pushes in its view and claims its own move."""
 
     NAME, VERSION = "pico.push", 1
-    KEYS = ("agent", "tick", "row", "col", "age")
+    KEYS = ("agent", "tick", "row", "col", "off_goal")
     AXES = ("push",)
     SIZE = N_ACTIONS + 1
 
@@ -491,14 +491,14 @@ class Push(Schema):
     tick: int
     row: int
     col: int
-    age: int
+    off_goal: int
     scores: np.ndarray
     priority: float
 
     def __post_init__(self):
         n = self.NAME
         for k in self.KEYS:
-            store_int(self, k, check_int(n, k, getattr(self, k), high=_high(k)))
+            store_int(self, k, check_int(n, k, getattr(self, k), high=1 if k == "off_goal" else _high(k)))
         try:
             s = np.array(self.scores, dtype=np.float32)
         except (TypeError, ValueError):
@@ -536,5 +536,5 @@ class Push(Schema):
         return cls(**fields, scores=v[:N_ACTIONS], priority=v[N_ACTIONS]).check(expect)
 
     def as_tuple(self) -> tuple:
-        """The form sim.push.plan_one takes: (id, row, col, scores (5,), priority, age)."""
-        return (self.agent, self.row, self.col, tuple(self.scores.astype(np.float64).tolist()), self.priority, self.age)
+        """The form sim.push.plan_one takes: (id, row, col, scores (5,), priority, off_goal)."""
+        return (self.agent, self.row, self.col, tuple(self.scores.astype(np.float64).tolist()), self.priority, self.off_goal)

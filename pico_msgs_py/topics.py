@@ -120,11 +120,11 @@ def topic_table() -> str:
 
 
 def run_topics(n_agents: int, *, shield: bool, coordinate: bool, publish_obs: bool = False,
-               async_exec: bool = False, push: bool = False) -> list[tuple[str, TopicSpec]]:
+               async_exec: bool = False, pushes: bool = False) -> list[tuple[str, TopicSpec]]:
     """Every topic of a lock-step run with `n_agents` agents in that mode, resolved: (name, spec), in
-    TOPICS' order (async_exec: /pico/reports too)."""
+    TOPICS' order (async_exec: /pico/reports too; pushes: /pico/pushes)."""
     mode = {"shield off": not shield, "shield on": shield, "coordinate on": coordinate, "publish_obs on": publish_obs,
-            "push on": push, "async on": async_exec}
+            "push on": pushes, "async on": async_exec}
     out = []
     for spec in TOPICS:
         if spec.only_when and not mode[spec.only_when]:

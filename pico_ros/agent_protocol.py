@@ -40,7 +40,7 @@ PicoPolicy of `pico eval`, which tests/test_ros_equivalence.py checks end to end
    needs every agent's ranked moves at once.
 4. Pushes (only with `coordinate` and `push` on, sim/push.py): after its choice the agent sends its
    Push (tick t, cell, the scores of its 5 moves as AgentPolicy.push_claim gives them: staying
-   -inf when forced, only staying in a late move; priority; PIBT's age) on /pico/pushes, waits
+   -inf when forced, only staying in a late move; priority; 1 off its goal, 0 on it) on /pico/pushes, waits
    for the push of every agent in view and claims AgentPolicy.plan(the pushes, own included): its
    own move of PIBT over them. The map is waited for as with goal_bias (PIBT reads it).
 5. Claims (only with `coordinate` on, sim/coordinate.py): the chosen move goes out as a Claim
@@ -69,7 +69,7 @@ fallback is counted and reported on /diagnostics):
                            (timeout_broadcast, own_message): as models.cbrp.receive_one does
   push missing             that agent (or one whose push names another cell than its beacon,
                            counted spoofed) is planned staying at its beacon's cell, with its
-                           beacon's priority and age 0 (timeout_push); silent agents in view too
+                           beacon's priority, on its goal (timeout_push); silent agents in view too
   claim missing            that agent is taken to stand where its beacon put it (timeout_claim), and
                            an agent in view that sent no beacon where it stands; and since a
                            missing message is never permission, a move into a cell next to such
@@ -566,8 +566,8 @@ class AgentCore:
         elif self.cfg.settings.coordinate:
             self._mark("decide", self.t_decide)
             if self.cfg.settings.push:  # in a late move it announces staying only, as in pico eval
-                me, row, col, scores, priority, age = self.policy.push_claim(self.busy_dest is not None)
-                self.own_push = Push(me, self.tick, row, col, age, scores, priority)
+                me, row, col, scores, priority, off_goal = self.policy.push_claim(self.busy_dest is not None)
+                self.own_push = Push(me, self.tick, row, col, off_goal, scores, priority)
                 self._send(self.own_push)
                 self._wait_for(PUSH, self.buf.pushes)
             else:

@@ -6,13 +6,17 @@ stands in the way of a higher-priority one steps aside a tick later at best (mak
 priority and must leave, recursively, or the asker takes its next choice. PIBT needs everyone's
 ranked moves, which a decentralised agent does not have, so here every agent runs it over the
 agents within its field of view (what it hears: their cells, their ranked move scores and their
-precedence and age) and keeps only its own move, which it then claims. Agents whose views differ
-may plan differently; the claim round that follows stays the safety net, so no move collides.
+precedence, whether they stand on their goals) and keeps only its own move, which it then claims.
+Agents whose views differ may plan differently; the claim round that follows stays the safety net,
+so no move collides.
 
-PIBT's order is the age first (ticks since the agent was last on its goal or got a new one, as in
-vanilla PIBT), then the precedence (the learned PICO priority), then the lower id. With the
-precedence first the same agents lose tick after tick: on the dense validation cells that solved
-192 of 400 episodes against 252 with the age first (docs/ablation.md).
+PIBT's order: agents off their goals before those on them, then the precedence (the learned PICO
+priority, the claim round's order too), then the lower id. Agents resting on their goals first
+in line are pushed aside; with the precedence alone they block aisles for good (the dense
+validation cells: 192 of 400 solved against 256). Vanilla PIBT's age (ticks since the goal was
+last reached) ranked first too solved 252 there, but in lifelong runs it ranks the agents
+otherwise than the claims do and collapsed (400 agents on warehouse_small: 804 tasks against
+2,900; docs/ablation.md).
 
 `plan_one` is the per-agent form (the ROS agents), `plan` the batched one (`pico eval`): the same
 function over the same neighbourhoods, so they agree exactly; tests check both.
@@ -28,25 +32,22 @@ from .pibt import pibt_core, prepare
 VIEW = 5  # Chebyshev radius of the agents an agent hears: its 11x11 field of view
 
 
-def age_update(age, counted, pos, goals):
-    """PIBT's age one tick on, any batch shape: age (...,), the goals it counts for (..., 2), the
-    agents' cells and goals now (..., 2) -> (age, goals): 0 on the goal or with a new goal, else +1."""
-    goals = np.asarray(goals, dtype=np.int64)
-    reset = (np.asarray(pos) == goals).all(-1) | (np.asarray(counted) != goals).any(-1)
-    return np.where(reset, 0, np.asarray(age) + 1), goals.copy()
+def off_goal(pos, goals) -> np.ndarray:
+    """(..., 2) cells and goals -> (...,) int: 1 off its goal, 0 on it (PIBT's first key)."""
+    return (np.asarray(pos) != np.asarray(goals)).any(-1).astype(np.int64)
 
 
-def _local(free_not: list, cells: list, ranked: list, near, precedence, age, me: int, follow_any: bool) -> int:
+def _local(free_not: list, cells: list, ranked: list, near, precedence, away, me: int, follow_any: bool) -> int:
     """PIBT over one neighbourhood (`near`: agent numbers in id order, as the `pico` rules need;
-    cells, ranked from sim.pibt.prepare) -> the move of agent `me`."""
-    order = sorted(near, key=lambda k: (age[k], precedence[k], -k), reverse=True)
+    cells, ranked from sim.pibt.prepare; away: off_goal) -> the move of agent `me`."""
+    order = sorted(near, key=lambda k: (away[k], precedence[k], -k), reverse=True)
     act = pibt_core(free_not, cells, ranked, {cells[k]: k for k in near}, order, follow_any=follow_any, until=me)
     return act.get(me, 0)
 
 
 def plan_one(me: int, grid: np.ndarray, claims, rules: str = "pico", radius: int = VIEW) -> int:
-    """Per agent: grid (H,W) bool, claims = (id, row, col, scores (5,), precedence, age) of the
-    agents heard (own included) -> the move PIBT gives agent `me` over those within `radius`."""
+    """Per agent: grid (H,W) bool, claims = (id, row, col, scores (5,), precedence, off_goal) of
+    the agents heard (own included) -> the move PIBT gives agent `me` over those within `radius`."""
     mine = [c for c in claims if c[0] == me]
     if len(mine) != 1:
         raise ValueError(f"push.plan_one: {len(mine)} claims of agent {me} itself")
@@ -60,10 +61,10 @@ def plan_one(me: int, grid: np.ndarray, claims, rules: str = "pico", radius: int
                   [int(c[5]) for c in near], ids.index(me), follows_any(rules))
 
 
-def plan(grid: np.ndarray, pos: np.ndarray, scores: np.ndarray, precedence: np.ndarray, age: np.ndarray,
+def plan(grid: np.ndarray, pos: np.ndarray, scores: np.ndarray, precedence: np.ndarray, away: np.ndarray,
          rules: str = "pico", radius: int = VIEW) -> np.ndarray:
-    """Batched: grid (B,H,W), pos (B,N,2), scores (B,N,5), precedence and age (B,N) -> (B,N)
-    moves, each agent's own move of PIBT over the agents within `radius` of it."""
+    """Batched: grid (B,H,W), pos (B,N,2), scores (B,N,5), precedence and off_goal (B,N) ->
+    (B,N) moves, each agent's own move of PIBT over the agents within `radius` of it."""
     grid = np.asarray(grid, dtype=bool)
     pos = np.asarray(pos, dtype=np.int64)
     b, n = pos.shape[:2]
@@ -76,9 +77,9 @@ def plan(grid: np.ndarray, pos: np.ndarray, scores: np.ndarray, precedence: np.n
         free_not = grid[e].tolist()
         cells, ranked = prepare(pos[e], np.asarray(scores, np.float64)[e])
         prec = np.asarray(precedence, np.float64)[e].tolist()
-        ages = np.asarray(age, np.int64)[e].tolist()
+        aw = np.asarray(away, np.int64)[e].tolist()
         for i in range(n):
             g = e * n + i
             near = sorted(j - e * n for j in gj[starts[g]:starts[g + 1]])
-            out[e, i] = _local(free_not, cells, ranked, near, prec, ages, i, follow_any)
+            out[e, i] = _local(free_not, cells, ranked, near, prec, aw, i, follow_any)
     return out

@@ -646,7 +646,7 @@ def test_a_missing_push_is_a_staying_agent_and_counted(model):
     assert sorted(wire.commands) == [0, 1, 2]
     assert [cores[i].counters["timeout_push"] for i in range(3)] == [1, 1, 0]
     beacon = cores[0].bus.buffers[0].beacons[2][0]
-    for i in (0, 1):  # agent 2: its beacon's cell and priority, staying only, age 0
+    for i in (0, 1):  # agent 2: its beacon's cell and priority, staying only, on its goal (0)
         assert [p for p in planned[i] if p[0] == 2] == [(2, 0, 2, (0.0, -np.inf, -np.inf, -np.inf, -np.inf),
                                                          beacon.priority, 0)]
         assert sorted(p[0] for p in planned[i]) == [0, 1, 2]

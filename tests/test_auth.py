@@ -56,7 +56,7 @@ def test_seal_wire_is_seal_bytes_of_to_bytes_for_every_agent_message():
     msgs = [pm.Command(3, 12, 1, 2), pm.TickPose(3, 0, 12, 1, 2, 1, 1, 3), pm.State(3, 0, 12, 1, 2, 7, 8),
             pm.Beacon(3, 12, 1, 2, "head", -0.125, 4), pm.ClusterMessage(3, 3, 12, np.arange(4) / 8),
             pm.Broadcast(3, 12, (0, 3, 9), np.arange(4) / 8), pm.Intent(3, 12, np.arange(5) / 4, 0.5, True),
-            pm.Claim(3, 12, 1, 2, 4, 0.25), pm.Push(3, 12, 1, 2, 5, [-np.inf, 0.5, -1.25, -np.inf, 2.0], 0.25)]
+            pm.Claim(3, 12, 1, 2, 4, 0.25), pm.Push(3, 12, 1, 2, 1, [-np.inf, 0.5, -1.25, -np.inf, 2.0], 0.25)]
     a, b = auth.Signer(KEY, "3", start=100), auth.Signer(KEY, "3", start=100)
     for m in msgs:
         for _ in range(2):  # (seq 100, then 101)

@@ -47,7 +47,7 @@ SAMPLES = [
 ]
 
 # (not in SAMPLES, whose indices the tests use): staying never, as for a forced agent
-PUSH = pm.Push(agent=3, tick=12, row=4, col=5, age=7, scores=[float("-inf"), 1.5, -0.25, float("-inf"), 2.0],
+PUSH = pm.Push(agent=3, tick=12, row=4, col=5, off_goal=1, scores=[float("-inf"), 1.5, -0.25, float("-inf"), 2.0],
                priority=-1.625)
 
 
@@ -92,8 +92,8 @@ def test_command_and_beacon_labels():
     assert SAMPLES[1].to_msg().layout.dim[0].label == "pico.beacon/2 agent=3 tick=12 row=4 col=5 role=head waiting=6"
     assert SAMPLES[8].to_msg().layout.dim[0].label == "pico.claim/1 agent=3 tick=12 row=4 col=5 action=2"
     assert SAMPLES[8].as_tuple() == (3, 4, 5, 2, -1.625)
-    assert PUSH.to_msg().layout.dim[0].label == "pico.push/1 agent=3 tick=12 row=4 col=5 age=7"
-    assert PUSH.as_tuple() == (3, 4, 5, (-np.inf, 1.5, -0.25, -np.inf, 2.0), -1.625, 7)
+    assert PUSH.to_msg().layout.dim[0].label == "pico.push/1 agent=3 tick=12 row=4 col=5 off_goal=1"
+    assert PUSH.as_tuple() == (3, 4, 5, (-np.inf, 1.5, -0.25, -np.inf, 2.0), -1.625, 1)
 
 
 def test_push_round_trips_with_never_moves():
@@ -273,8 +273,8 @@ CASES = [
     (pm.Push, lambda: with_data(PUSH.to_msg(), [float("inf"), 0.0, 0.0, 0.0, 0.0, 0.5]), pm.ANY, pm.NonFiniteError),
     (pm.Push, lambda: with_data(PUSH.to_msg(), [0.0] * 5 + [float("-inf")]), pm.ANY, pm.NonFiniteError),
     (pm.Push, lambda: with_data(PUSH.to_msg(), [0.0] * 5), pm.ANY, pm.ShapeError),
-    (pm.Push, lambda: relabel(PUSH.to_msg(), "pico.push/1 agent=3 tick=12 row=4 col=5 age=-1"), pm.ANY, pm.RangeError),
-    (pm.Push, lambda: relabel(PUSH.to_msg(), "pico.push/2 agent=3 tick=12 row=4 col=5 age=0"), pm.ANY, pm.VersionError),
+    (pm.Push, lambda: relabel(PUSH.to_msg(), "pico.push/1 agent=3 tick=12 row=4 col=5 off_goal=2"), pm.ANY, pm.RangeError),
+    (pm.Push, lambda: relabel(PUSH.to_msg(), "pico.push/2 agent=3 tick=12 row=4 col=5 off_goal=0"), pm.ANY, pm.VersionError),
     (pm.Push, lambda: PUSH.to_msg(), pm.Expect(n_agents=8, agent=2), pm.SpoofError),
     (pm.Push, lambda: PUSH.to_msg(), pm.Expect(tick=11), pm.StaleTickError),
     (pm.Push, lambda: PUSH.to_msg(), pm.Expect(shape=(4, 4)), pm.RangeError),

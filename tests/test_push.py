@@ -1,5 +1,5 @@
-"""Local priority inheritance (sim/push.py): exact pushes under both step rules, the age before
-the precedence, the per-agent form equal to the batched one for any input, the settled moves
+"""Local priority inheritance (sim/push.py): exact pushes under both step rules, agents off their
+goals before those on them, then the precedence, the per-agent form equal to the batched one for any input, the settled moves
 collision-free, and the policy with Settings.push the same one agent at a time as batched."""
 import dataclasses
 
@@ -12,7 +12,7 @@ from sim.actions import EAST, STAY, WEST
 from sim.coordinate import resolve
 from sim.env import BatchEnv
 from sim.pibt import pibt_one
-from sim.push import age_update, plan, plan_one
+from sim.push import off_goal, plan, plan_one
 from sim.rules import Event, step
 from sim.settings import Settings, SettingsError
 from tests.test_ablation import FLEET, model, random_instance  # noqa: F401  (the tiny-model fixture)
@@ -29,37 +29,37 @@ def scores(prefer: dict) -> list:
     return row
 
 
-def one(grid, pos, rows, prec, age, rules="simultaneous"):
+def one(grid, pos, rows, prec, away, rules="simultaneous"):
     return plan(np.asarray(grid, bool)[None], np.array(pos)[None], np.array(rows, float)[None],
-                np.array(prec, float)[None], np.array(age)[None], rules)[0].tolist()
+                np.array(prec, float)[None], np.array(away)[None], rules)[0].tolist()
 
 
 def test_an_agent_in_the_way_is_pushed_on_within_the_tick():
     # 0 wants east into 1's cell; 1 would rather stay (on its goal) but can go east
     rows = [scores({STAY: 0.0, EAST: 1.0}), scores({STAY: 1.0, EAST: 0.0, WEST: 0.5})]
     pos = [(0, 1), (0, 2)]
-    assert one(CORRIDOR, pos, rows, [0, 0], [5, 0]) == [EAST, EAST]  # 1 inherits, leaves east, 0 follows
+    assert one(CORRIDOR, pos, rows, [0, 0], [1, 0]) == [EAST, EAST]  # 1 inherits, leaves east, 0 follows
     # under pico (one at a time in id order) 0 cannot follow the higher id 1: it waits, 1 still leaves
-    assert one(CORRIDOR, pos, rows, [0, 0], [5, 0], rules="pico") == [STAY, EAST]
-    # 1 ranks first (older): it stays, 0 finds its cell taken
-    assert one(CORRIDOR, pos, rows, [0, 0], [0, 5]) == [STAY, STAY]
+    assert one(CORRIDOR, pos, rows, [0, 0], [1, 0], rules="pico") == [STAY, EAST]
+    # 1 ranks first (off its goal too, higher precedence): it stays, 0 finds its cell taken
+    assert one(CORRIDOR, pos, rows, [0, 1], [1, 1]) == [STAY, STAY]
     # with nowhere to go (1 at the corridor's end) the push fails and 0 stays
-    assert one(CORRIDOR, [(0, 2), (0, 3)], rows, [0, 0], [5, 0]) == [STAY, STAY]
+    assert one(CORRIDOR, [(0, 2), (0, 3)], rows, [0, 0], [1, 0]) == [STAY, STAY]
 
 
-def test_the_age_ranks_before_the_precedence_then_the_lower_id():
+def test_off_the_goal_ranks_before_the_precedence_then_the_lower_id():
     rows = [scores({STAY: 0.0, EAST: 1.0}), scores({STAY: 0.0, WEST: 1.0})]  # both want (0, 1)
     pos = [(0, 0), (0, 2)]
     assert one(CORRIDOR, pos, rows, [0.9, 0.1], [0, 0]) == [EAST, STAY]
-    assert one(CORRIDOR, pos, rows, [0.9, 0.1], [0, 1]) == [STAY, WEST]  # older beats higher precedence
-    assert one(CORRIDOR, pos, rows, [0.5, 0.5], [2, 2]) == [EAST, STAY]  # full tie: the lower id
+    assert one(CORRIDOR, pos, rows, [0.9, 0.1], [0, 1]) == [STAY, WEST]  # off its goal beats precedence
+    assert one(CORRIDOR, pos, rows, [0.5, 0.5], [1, 1]) == [EAST, STAY]  # full tie: the lower id
 
 
 def test_only_agents_within_the_view_take_part():
     grid = np.zeros((1, 9), dtype=bool)
     # 0 at col 0 wants east; 1 at col 1 is in its way; 2 at col 7 is outside 0's view (radius 5)
     rows = [scores({STAY: 0.0, EAST: 1.0}), scores({STAY: 1.0, EAST: 0.5}), scores({STAY: 1.0})]
-    claims = [(i, 0, c, rows[i], 0.0, a) for i, (c, a) in enumerate([(0, 3), (1, 0), (7, 9)])]
+    claims = [(i, 0, c, rows[i], 0.0, a) for i, (c, a) in enumerate([(0, 1), (1, 0), (7, 1)])]
     assert plan_one(0, grid, claims, "simultaneous") == EAST
     assert plan_one(0, grid, claims, "simultaneous", radius=0) == EAST  # alone: 1 unseen, east is free
     with pytest.raises(ValueError, match="claims of agent 5"):
@@ -68,12 +68,10 @@ def test_only_agents_within_the_view_take_part():
         plan_one(0, grid, claims + [claims[1]])
 
 
-def test_age_counts_ticks_off_the_goal_and_restarts_on_a_new_goal():
-    age, counted = np.array([3, 3, 3]), np.array([[0, 0], [1, 1], [2, 2]])
-    pos = np.array([[5, 5], [1, 1], [4, 4]])
-    goals = np.array([[0, 0], [1, 1], [9, 9]])  # off its goal; on it; a new goal
-    new, counted = age_update(age, counted, pos, goals)
-    assert new.tolist() == [4, 0, 0] and counted.tolist() == goals.tolist()
+def test_off_goal():
+    pos = np.array([[[5, 5], [1, 1], [4, 9]]])
+    assert off_goal(pos, np.array([[[0, 0], [1, 1], [4, 4]]])).tolist() == [[1, 0, 1]]
+    assert off_goal((2, 3), (2, 3)) == 0
 
 
 @st.composite
@@ -89,23 +87,23 @@ def crowds(draw):
     pos = free[rng.permutation(len(free))[:n]]
     s = rng.normal(size=(n, 5)).round(1)  # (rounded: ties happen)
     s[rng.random((n, 5)) < 0.2] = NEG
-    return grid, pos, s, rng.integers(0, 3, n).astype(float), rng.integers(0, 4, n), draw(st.sampled_from(["pico", "simultaneous"]))
+    return grid, pos, s, rng.integers(0, 3, n).astype(float), rng.integers(0, 2, n), draw(st.sampled_from(["pico", "simultaneous"]))
 
 
 @settings(max_examples=150, deadline=None)
 @given(crowds(), st.integers(0, 9))
 def test_per_agent_equals_batched_and_the_settled_moves_never_collide(case, radius):
-    grid, pos, s, prec, age, rules = case
+    grid, pos, s, prec, away, rules = case
     n = len(pos)
-    want = plan(grid[None], pos[None], s[None], prec[None], age[None], rules, radius)[0]
-    claims = [(i, int(pos[i, 0]), int(pos[i, 1]), s[i], prec[i], int(age[i])) for i in range(n)]
+    want = plan(grid[None], pos[None], s[None], prec[None], away[None], rules, radius)[0]
+    claims = [(i, int(pos[i, 0]), int(pos[i, 1]), s[i], prec[i], int(away[i])) for i in range(n)]
     got = [plan_one(i, grid, claims, rules, radius) for i in range(n)]
     assert want.tolist() == got
     settled = resolve(grid[None], pos[None], want[None], prec[None], rules=rules)
     _, ev = step(grid[None], pos[None], settled, rules)
     assert (ev[0][settled[0] != STAY] == Event.MOVED).all()  # every settled move goes through
     if radius >= max(grid.shape):  # every agent sees all: the same as one PIBT over all
-        order = sorted(range(n), key=lambda k: (age[k], prec[k], -k), reverse=True)
+        order = sorted(range(n), key=lambda k: (away[k], prec[k], -k), reverse=True)
         assert want.tolist() == pibt_one(grid, pos, s, np.array(order), follow_any=rules == "simultaneous").tolist()
 
 

@@ -212,7 +212,7 @@ def sim_argv(job: Job) -> list[str]:
 def recorder_argv(job: Job) -> list[str]:
     from pico_msgs_py.topics import run_topics
 
-    run = run_topics(job.n_agents, shield=job.settings.shield, coordinate=job.settings.coordinate, push=job.settings.push)
+    run = run_topics(job.n_agents, shield=job.settings.shield, coordinate=job.settings.coordinate, pushes=job.settings.push)
     names = [n for n, _ in run]
     # the agents' publishers it must have matched before the sim starts: one per own topic, all on a shared one
     pubs = [f"{n}={1 if '<id>' in spec.name else job.n_agents}" for n, spec in run if spec.publisher.startswith("agent")]
