@@ -20,7 +20,7 @@ exactly.
   pico.claim/1      std_msgs/Float32MultiArray agent tick row col action          priority (1); the move
                                                                                   chosen, before local
                                                                                   coordination settles it
-  pico.push/1       std_msgs/Float32MultiArray agent tick row col off_goal             scores (5; -inf: never),
+  pico.push/1       std_msgs/Float32MultiArray agent tick row col off_goal    scores (5; -inf: never),
                                                                                   priority (1); with push
                                                                                   on, before the claim
 
