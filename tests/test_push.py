@@ -151,3 +151,12 @@ def test_the_policy_one_agent_at_a_time_equals_batched(model, mode):  # noqa: F8
 def test_push_needs_coordinate():
     with pytest.raises(SettingsError, match="push needs coordinate"):
         Settings(push=True)
+
+
+def test_what_an_agent_announces_for_push():
+    from models.policy import push_scores
+    s = np.array([[0.5, 1.25, -2.0, 0.1, 3.0]] * 3)
+    out = push_scores(s, np.array([False, True, True]), np.array([False, False, True]))
+    assert out[0].tolist() == [0.5, 1.25, -2.0, np.float32(0.1).item(), 3.0]  # float32, as the message carries
+    assert out[1].tolist() == [NEG, 1.25, -2.0, np.float32(0.1).item(), 3.0]  # forced: never stays
+    assert out[2].tolist() == [0.0, NEG, NEG, NEG, NEG]  # in a late move: only stays
