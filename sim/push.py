@@ -16,7 +16,7 @@ in line are pushed aside; with the precedence alone they block aisles for good (
 validation cells: 192 of 400 solved against 256). Vanilla PIBT's age (ticks since the goal was
 last reached) ranked first too solved 252 there, but in lifelong runs it ranks the agents
 otherwise than the claims do and collapsed (400 agents on warehouse_small: 804 tasks against
-2,900; docs/ablation.md).
+2,648; docs/lifelong.md).
 
 `plan_one` is the per-agent form (the ROS agents), `plan` the batched one (`pico eval`): the same
 function over the same neighbourhoods, so they agree exactly; tests check both.
