@@ -11,8 +11,8 @@ Agents whose views differ may plan differently; the claim round that follows sta
 so no move collides.
 
 PIBT's order: agents off their goals before those on them, then the precedence (the learned PICO
-priority, the claim round's order too), then the lower id. Agents resting on their goals first
-in line are pushed aside; with the precedence alone they block aisles for good (the dense
+priority, the claim round's order too), then the lower id. Agents resting on their goals rank
+last, so they are pushed aside; with the precedence alone they block aisles for good (the dense
 validation cells: 192 of 400 solved against 256). Vanilla PIBT's age (ticks since the goal was
 last reached) ranked first too solved 252 there, but in lifelong runs it ranks the agents
 otherwise than the claims do and collapsed (400 agents on warehouse_small: 804 tasks against
