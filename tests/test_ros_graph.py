@@ -58,7 +58,7 @@ def test_topic_names_types_nodes_and_diagnostics(ros_launch, ros_probe, model_fi
         f"the sim never got going: clock {clock[-1].clock.sec if clock else None}, reports {sorted(agent_reports())}"
     want = {}
     for spec in topics.TOPICS:
-        if spec.only_when in ("shield on", "coordinate on", "publish_obs on", "async on"):
+        if spec.only_when in ("shield on", "coordinate on", "push on", "publish_obs on", "async on"):
             continue  # this run has neither the shield nor local coordination, no debug observations, a tick
         for i in (range(N) if "<id>" in spec.name else [None]):
             want[spec.resolve(i)] = [spec.type_name]

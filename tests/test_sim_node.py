@@ -337,7 +337,7 @@ def test_topic_names_and_types_through_the_graph(tmp_path, ros_probe, ros_launch
     sim = ros_launch(python_node_argv("pico_ros.sim_node", params={
         "agents": 2, "size": 6, "start_timeout_s": 30.0}), "sim")
     want = {spec.resolve(i) if "<id>" in spec.name else spec.name: spec.type_name
-            for spec in t.TOPICS for i in range(2) if spec.only_when not in ("shield on", "publish_obs on", "async on")}
+            for spec in t.TOPICS for i in range(2) if spec.only_when not in ("shield on", "push on", "publish_obs on", "async on")}
     # The sim publishes or subscribes every topic except the agents' states, beacons, broadcast and
     # claims (and, by default, no observations: the agents make their own).
     want = {k: v for k, v in want.items() if k not in (t.STATES, t.BEACONS, t.BROADCAST, t.CLAIMS)}
