@@ -16,7 +16,7 @@ last, so they are pushed aside; with the precedence alone they block aisles for 
 validation cells: 192 of 400 solved against 256). Vanilla PIBT's age (ticks since the goal was
 last reached) ranked first too solved 252 there, but in lifelong runs it ranks the agents
 otherwise than the claims do and collapsed (400 agents on warehouse_small: 804 tasks against
-2,648; docs/lifelong.md).
+2,648; docs/lifelong.md; both variants since removed).
 
 `plan_one` is the per-agent form (the ROS agents), `plan` the batched one (`pico eval`): the same
 function over the same neighbourhoods, so they agree exactly; tests check both.
@@ -72,12 +72,14 @@ def plan(grid: np.ndarray, pos: np.ndarray, scores: np.ndarray, precedence: np.n
     gi, gj = pairs_within(pos, radius)
     starts = np.searchsorted(gi, np.arange(b * n + 1)).tolist()
     gj = gj.tolist()
+    scores = np.asarray(scores, np.float64)
+    precedence = np.asarray(precedence, np.float64)
+    away = np.asarray(away, np.int64)
     out = np.zeros((b, n), dtype=np.int64)
     for e in range(b):
         free_not = grid[e].tolist()
-        cells, ranked = prepare(pos[e], np.asarray(scores, np.float64)[e])
-        prec = np.asarray(precedence, np.float64)[e].tolist()
-        aw = np.asarray(away, np.int64)[e].tolist()
+        cells, ranked = prepare(pos[e], scores[e])
+        prec, aw = precedence[e].tolist(), away[e].tolist()
         for i in range(n):
             g = e * n + i
             near = sorted(j - e * n for j in gj[starts[g]:starts[g + 1]])

@@ -159,6 +159,28 @@ def test_distance_ranked_moves_take_a_shortest_step(model, mode):
     assert ties > 0  # some tie was broken by the draw
 
 
+def agents_tick(agents, env, push=False):
+    """One tick of AgentPolicy agents as decentralised agents run it (every message delivered),
+    on the one episode of `env` -> (the actions taken, how many claims push changed)."""
+    obs, goal = env.observe()
+    msgs = [a.encode(obs[0, i], goal[0, i], env.pos[0, i], env.goals[0, i])[1] for i, a in enumerate(agents)]
+    beacons = [a.beacon() for a in agents]
+    for a in agents:
+        a.elect(beacons)
+    inbox = [(i, tuple(env.pos[0, i]), m) for i, m in enumerate(msgs)]
+    casts = [(a.agent_id, a.pos, a.broadcast(inbox)) for a in agents if a.is_head]
+    neighbours = [(a.pos[0], a.pos[1], a.waiting) for a in agents]
+    greedy = [a.decide(casts, neighbours) for a in agents]
+    pushed = 0
+    if push:
+        pushes = [a.push_claim() for a in agents]
+        pushed = sum(a.plan(pushes) != g for a, g in zip(agents, greedy))
+    claims = [a.claim() for a in agents]
+    got = np.array([a.settle([c for c in claims if max(abs(c[1] - a.pos[0]), abs(c[2] - a.pos[1])) <= 5])
+                    for a in agents])
+    return got, pushed
+
+
 @pytest.mark.parametrize("mode", [m for m in ABLATIONS if m != "full"])
 def test_per_agent_equals_batched(model, mode):
     """Each mode, one agent at a time (AgentPolicy, as a ROS agent runs it) == the batched policy,
@@ -176,18 +198,7 @@ def test_per_agent_equals_batched(model, mode):
         a.set_map(inst.grid)
     for _ in range(12):
         want = batched.act(env, rng)[0]
-        obs, goal = env2.observe()
-        msgs = [a.encode(obs[0, i], goal[0, i], env2.pos[0, i], env2.goals[0, i])[1] for i, a in enumerate(agents)]
-        beacons = [a.beacon() for a in agents]
-        for a in agents:
-            a.elect(beacons)
-        inbox = [(i, tuple(env2.pos[0, i]), m) for i, m in enumerate(msgs)]
-        casts = [(a.agent_id, a.pos, a.broadcast(inbox)) for a in agents if a.is_head]
-        neighbours = [(a.pos[0], a.pos[1], a.waiting) for a in agents]
-        [a.decide(casts, neighbours) for a in agents]
-        claims = [a.claim() for a in agents]
-        got = np.array([a.settle([c for c in claims if max(abs(c[1] - a.pos[0]), abs(c[2] - a.pos[1])) <= 5])
-                        for a in agents])
+        got, _ = agents_tick(agents, env2)
         assert [a._tick["priority"] for a in agents] == pytest.approx(batched.last["priority"][0].tolist(), abs=1e-6)
         assert np.allclose([a._tick["received"] for a in agents], batched.last["received"][0], atol=1e-5)
         assert np.array_equal(got, want)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from models.ablation import agent_generators
 from models.policy import AgentPolicy, PicoPolicy, PolicyConfig
 from sim.actions import EAST, STAY, WEST
 from sim.coordinate import resolve
@@ -15,7 +16,7 @@ from sim.pibt import pibt_one
 from sim.push import off_goal, plan, plan_one
 from sim.rules import Event, step
 from sim.settings import Settings, SettingsError
-from tests.test_ablation import FLEET, model, random_instance  # noqa: F401  (the tiny-model fixture)
+from tests.test_ablation import FLEET, agents_tick, model, random_instance  # noqa: F401  (the tiny-model fixture)
 
 NEG = -np.inf
 CORRIDOR = np.zeros((1, 4), dtype=bool)
@@ -60,8 +61,15 @@ def test_only_agents_within_the_view_take_part():
     # 0 at col 0 wants east; 1 at col 1 is in its way; 2 at col 7 is outside 0's view (radius 5)
     rows = [scores({STAY: 0.0, EAST: 1.0}), scores({STAY: 1.0, EAST: 0.5}), scores({STAY: 1.0})]
     claims = [(i, 0, c, rows[i], 0.0, a) for i, (c, a) in enumerate([(0, 1), (1, 0), (7, 1)])]
-    assert plan_one(0, grid, claims, "simultaneous") == EAST
+    assert plan_one(0, grid, claims, "simultaneous") == EAST  # 1 is pushed on east, 0 follows
     assert plan_one(0, grid, claims, "simultaneous", radius=0) == EAST  # alone: 1 unseen, east is free
+    stuck = [claims[0], (1, 0, 1, scores({STAY: 1.0}), 0.0, 0), claims[2]]  # 1 can only stay
+    assert plan_one(0, grid, stuck, "simultaneous") == STAY  # seen: its cell is taken
+    assert plan_one(0, grid, stuck, "simultaneous", radius=0) == EAST  # unseen (the claims catch it)
+    # 2 standing right behind 1 blocks its escape only when 0 sees it
+    far = [claims[0], claims[1], (2, 0, 2, scores({STAY: 1.0}), 9.0, 1)]
+    assert plan_one(0, grid, far, "simultaneous") == STAY  # 2 next to 1, seen: 1 cannot leave
+    assert plan_one(0, grid, far, "simultaneous", radius=1) == EAST  # 2 outside radius 1: 1 leaves
     with pytest.raises(ValueError, match="claims of agent 5"):
         plan_one(5, grid, claims)
     with pytest.raises(ValueError, match="more than one claim"):
@@ -119,7 +127,6 @@ def test_the_policy_one_agent_at_a_time_equals_batched(model, mode):  # noqa: F8
     batched = PicoPolicy(model, fleet_push(mode))
     rng = np.random.default_rng(0)
     batched.reset(env, rng)
-    from models.ablation import agent_generators
     gens = agent_generators(np.random.default_rng(0), (1, n))
     agents = [AgentPolicy(model, i, fleet_push(mode)) for i in range(n)]
     for i, a in enumerate(agents):
@@ -128,20 +135,8 @@ def test_the_policy_one_agent_at_a_time_equals_batched(model, mode):  # noqa: F8
     pushed = 0
     for _ in range(14):
         want = batched.act(env, rng)[0]
-        obs, goal = env2.observe()
-        msgs = [a.encode(obs[0, i], goal[0, i], env2.pos[0, i], env2.goals[0, i])[1] for i, a in enumerate(agents)]
-        beacons = [a.beacon() for a in agents]
-        for a in agents:
-            a.elect(beacons)
-        inbox = [(i, tuple(env2.pos[0, i]), m) for i, m in enumerate(msgs)]
-        casts = [(a.agent_id, a.pos, a.broadcast(inbox)) for a in agents if a.is_head]
-        neighbours = [(a.pos[0], a.pos[1], a.waiting) for a in agents]
-        greedy = [a.decide(casts, neighbours) for a in agents]
-        pushes = [a.push_claim() for a in agents]
-        pushed += sum(a.plan(pushes) != g for a, g in zip(agents, greedy))
-        claims = [a.claim() for a in agents]
-        got = np.array([a.settle([c for c in claims if max(abs(c[1] - a.pos[0]), abs(c[2] - a.pos[1])) <= 5])
-                        for a in agents])
+        got, changed = agents_tick(agents, env2, push=True)
+        pushed += changed
         assert np.array_equal(got, want)
         env.step(want[None])
         env2.step(got[None])
