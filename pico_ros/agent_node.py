@@ -44,6 +44,7 @@ class AgentNode:
         if cfg.settings.push:
             self.pub["push"] = self.node.create_publisher(Float32MultiArray, t.PUSHES, t.SHARED_QOS)
         self.pub_cmd = None  # created once the peers are discovered (the sim waits for it)
+        self.held_cmd = None  # a command sent before our writer matched its reader (flush_cmd)
         self.goals: list = []  # goals received before the map's frame, read once it is known
         self.tick_topic, self.goal_topic = t.tick_topic(cfg.id), t.goal_topic(cfg.id)
         # raw: read with pico_msgs_py.cdr, ~30 us faster than a rosidl message (64 a tick); and bytes
@@ -110,12 +111,26 @@ class AgentNode:
         """The sim's tick (pico.tick/1): checked, counted and started by PeerBus.receive_tick."""
         self.router.receive_tick(self.core, raw, self.tick_topic)
 
+    def flush_cmd(self) -> None:
+        """Send the held command once our writer has matched a reader (the poll timer calls it)."""
+        if self.held_cmd is not None and self.pub_cmd.get_subscription_count() > 0:
+            msg, self.held_cmd = self.held_cmd, None
+            self.pub_cmd.publish(msg)
+
     def publish(self, kind: str, msg) -> bool:
         """msg: a message, or its serialized bytes."""
         if kind == "cmd":
             if self.pub_cmd is None:
                 self.core.counters["cmd_not_ready"] += 1
                 return False
+            if self.pub_cmd.get_subscription_count() == 0:
+                # The sim starts once its reader has matched our writer, but our writer may match
+                # that reader a moment later, and a volatile sample sent in between is lost (a CI
+                # run lost tick 0's commands of one agent process so). Held; sent once matched.
+                self.held_cmd = msg
+                self.core.counters["cmd_held"] += 1
+                return True
+            self.held_cmd = None
             self.pub_cmd.publish(msg)
         else:
             self.pub[kind].publish(msg)

@@ -104,6 +104,8 @@ class PeerRouter(PeerBus):
         if not self.ready:
             self._check_ready()
         now = time.monotonic()
+        for a in self.nodes.values():
+            a.flush_cmd()
         self.poll(now)
         if self._diag_due is not None:
             idle = not self.pending_obs and all(a.phase == IDLE for a in self.agents.values())

@@ -682,3 +682,34 @@ def test_a_malformed_or_spoofed_push_is_dropped_and_counted(model):
     assert bus0.counts.as_dict()["received"]["/pico/pushes"] == {"accepted": 2, "own": 4, "dropped": {"nonfinite": 2}}
     for i in (0, 1):  # taken as staying, not waited for longer
         assert (cores[i].counters["spoofed"], cores[i].counters["timeout_push"]) == (1, 0)
+
+
+def test_a_command_sent_before_its_writer_matched_is_held_and_sent_once_matched():
+    """The sim starts when its reader has matched an agent's cmd writer; the writer may match the
+    reader later, and a volatile sample sent in between is lost. The node holds the newest command
+    until its writer has a reader (the router's poll timer flushes it), then sends it at once."""
+    from collections import Counter
+    from types import SimpleNamespace
+
+    from pico_ros.agent_node import AgentNode
+
+    class Writer:
+        readers, sent = 0, []
+
+        def get_subscription_count(self):
+            return self.readers
+
+        def publish(self, msg):
+            self.sent.append(msg)
+
+    node = object.__new__(AgentNode)
+    node.core, node.held_cmd, node.pub_cmd = SimpleNamespace(counters=Counter()), None, Writer()
+    node.flush_cmd()  # nothing held: nothing sent
+    assert node.publish("cmd", b"tick0") and node.publish("cmd", b"tick1")
+    node.flush_cmd()  # still no reader: held
+    assert node.pub_cmd.sent == [] and node.held_cmd == b"tick1" and node.core.counters["cmd_held"] == 2
+    node.pub_cmd.readers = 1
+    node.flush_cmd()
+    node.flush_cmd()
+    assert node.pub_cmd.sent == [b"tick1"] and node.held_cmd is None
+    assert node.publish("cmd", b"tick2") and node.pub_cmd.sent == [b"tick1", b"tick2"]
