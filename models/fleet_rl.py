@@ -48,7 +48,7 @@ from .network import PicoNet
 from .policy import PicoPolicy, PolicyConfig, choose_actions, valid_actions
 
 HEADS = ("priority_head", "received_fc", "policy_head")
-METHODS = ("ppo", "best")
+METHODS = ("ppo", "best", "branch")
 
 
 @dataclass(frozen=True)
@@ -70,11 +70,19 @@ class FleetRLConfig:
     seed: int = 0
     settings_preset: str = "fleet"
     heads: tuple = HEADS    # what trains; without policy_head and received_fc the moves stay greedy
-    method: str = "ppo"     # or "best": imitate the best of the K runs where it beats the greedy run
+    method: str = "ppo"     # or "best": imitate the best of the K runs where it beats the greedy run;
+    #                         or "branch": counterfactual ranking labels for the priority head (models.fleet_branch)
+    branch_agents: int = 8    # branch: agents raised / lowered per instance (K = 1 + 2 x this runs)
+    horizon: int = 32         # branch: ticks the runs go on after the branching tick
+    branch_t0_max: int = 96   # branch: the branching tick is drawn from 0..this
+    branch_margin: float = 1.0  # branch: least difference of two agents' deltas that makes a label
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if self.method == "branch" and (tuple(self.heads) != ("priority_head",) or self.branch_agents < 2):
+            raise ValueError("method branch trains the priority head alone (heads priority_head) and "
+                             "needs branch_agents >= 2")
         if self.method == "best" and self.rollouts < 2:
             raise ValueError("method best needs rollouts >= 2 (the greedy run and at least one explorer)")
 
@@ -280,10 +288,26 @@ def train_fleet(out, cfg: FleetRLConfig, init, resume: bool = False, progress: b
         rng.bit_generator.state = ck["rng"]
         it, elapsed = ck["iteration"], ck["elapsed_s"]
     model = LoadedModel(module=net, config=net.cfg, path=str(init))
+    buffer = ck.get("buffer") if resume and ck_path.exists() else None
+    if cfg.method == "branch" and buffer is None:
+        buffer = {"win": torch.zeros(0, net.cfg.hidden), "lose": torch.zeros(0, net.cfg.hidden)}
     log = (out / "log.jsonl").open("a")
     t0 = time.monotonic() - elapsed
     while it < cfg.iterations and (cfg.minutes is None or time.monotonic() - t0 < cfg.minutes * 60):
         cell, insts = draw_instances(cfg, rng)
+        if cfg.method == "branch":
+            row, buffer = _branch_iteration(net, optim, model, insts, cfg, rng, buffer)
+            it += 1
+            row = {"iteration": it, "agents": cell[0], "density": cell[1],
+                   "elapsed_s": round(time.monotonic() - t0, 1), **row}
+            log.write(json.dumps(row) + "\n")
+            log.flush()
+            if progress:
+                print(f"fleet-branch {it}: {cell[0]} agents d={cell[1]} t0 {row['t0']} new labels {row['new']} "
+                      f"(the head ranked {row['agreed_before']:.2f} of them right) "
+                      f"buffer {row['labels']} loss {row['loss']:.3f} ({row['elapsed_s']:.0f} s)", flush=True)
+            _save(net, optim, rng, it, t0, cfg, init, ck_path, out, snapshot_every, buffer)
+            continue
         d, cost, success, makespan = rollout(net, model, insts, cfg, rng)
         if cfg.method == "best":
             stats = imitate(net, optim, d, best_runs(cost, success, cfg.rollouts), cfg, rng)
@@ -306,13 +330,32 @@ def train_fleet(out, cfg: FleetRLConfig, init, resume: bool = False, progress: b
             print(f"fleet-rl {it}{of}: {cell[0]} agents d={cell[1]} SR {row['success']:.2f} "
                   f"MS {row['makespan']:.1f} SoC {row['soc']:.0f} loss {stats['loss']:.3f} "
                   f"{extra} ({row['elapsed_s']:.0f} s)", flush=True)
-        card = {"trained_by": "pico train fleet (models.fleet_rl)", "init": str(init), "fleet_rl": asdict(cfg),
-                "iteration": it}
-        torch.save({"config": net.cfg.to_dict(), "model": net.state_dict(), "optim": optim.state_dict(),
-                    "rng": rng.bit_generator.state, "iteration": it, "elapsed_s": time.monotonic() - t0,
-                    "card": card}, ck_path.with_suffix(".tmp"))
-        ck_path.with_suffix(".tmp").replace(ck_path)
-        if snapshot_every and it % snapshot_every == 0:
-            from .export import export
-            export(net, out / f"model_it{it}.pt", card)
+        _save(net, optim, rng, it, t0, cfg, init, ck_path, out, snapshot_every, buffer)
     return net
+
+
+def _save(net, optim, rng, it, t0, cfg, init, ck_path, out, snapshot_every, buffer) -> None:
+    """The checkpoint (atomically: written aside, then renamed) and every snapshot_every-th model."""
+    card = {"trained_by": "pico train fleet (models.fleet_rl)", "init": str(init), "fleet_rl": asdict(cfg),
+            "iteration": it}
+    torch.save({"config": net.cfg.to_dict(), "model": net.state_dict(), "optim": optim.state_dict(),
+                "rng": rng.bit_generator.state, "iteration": it, "elapsed_s": time.monotonic() - t0,
+                "card": card, "buffer": buffer}, ck_path.with_suffix(".tmp"))
+    ck_path.with_suffix(".tmp").replace(ck_path)
+    if snapshot_every and it % snapshot_every == 0:
+        from .export import export
+        export(net, out / f"model_it{it}.pt", card)
+
+
+def _branch_iteration(net, optim, model, insts, cfg, rng, buffer) -> tuple[dict, dict]:
+    """method branch: one branching round, its labels added to the buffer, the head fitted on all."""
+    from .fleet_branch import agreement, branch_rollout, fit_head
+
+    r = branch_rollout(model, insts, cfg, rng)
+    new = len(r["win"])
+    row = {"t0": r["t0"], "branched": r["branched"], "new": new, "same": r["same"],
+           "agreed_before": agreement(net, r["win"], r["lose"]),
+           "mean_abs_delta": r.get("mean_abs_delta", 0.0)}
+    buffer = {k: torch.cat([buffer[k], r[k]]) for k in ("win", "lose")}
+    row.update(fit_head(net, optim, buffer, cfg, rng))
+    return row, buffer

@@ -57,8 +57,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sigma", type=float, default=0.5, help="fleet: sd of the priority noise")
     p.add_argument("--alpha", type=float, default=0.5, help="fleet: weight of the agent's own cost vs the team's")
     p.add_argument("--epochs", type=int, default=4, help="fleet: PPO passes over each iteration's decisions")
-    p.add_argument("--method", choices=["ppo", "best"], default="ppo",
-                   help="fleet: PPO, or best: imitate each instance's best run where it beats the greedy run")
+    p.add_argument("--method", choices=["ppo", "best", "branch"], default="ppo",
+                   help="fleet: PPO, or best: imitate each instance's best run where it beats the greedy run, "
+                        "or branch: counterfactual ranking labels for the priority head (models.fleet_branch; "
+                        "needs --heads priority_head)")
+    p.add_argument("--branch-agents", type=int, default=8, help="fleet branch: agents raised / lowered per instance")
+    p.add_argument("--horizon", type=int, default=32, help="fleet branch: ticks the runs go on after branching")
+    p.add_argument("--branch-t0-max", type=int, default=96, help="fleet branch: the branching tick is drawn from 0..this")
+    p.add_argument("--branch-margin", type=float, default=1.0,
+                   help="fleet branch: least difference of two agents' deltas (team distance) that makes a label")
     p.add_argument("--snapshot-every", type=int, default=0,
                    help="fleet: also export OUT/model_itN.pt every N iterations (for choosing on a validation suite)")
     p.add_argument("--seed", type=int, default=0)
@@ -144,7 +151,8 @@ def _run_fleet(args, export_checkpoint) -> int:
             chosen["heads"] = tuple(args.heads)
         cfg = FleetRLConfig(**chosen, instances=args.instances, rollouts=args.rollouts, tau=args.tau, sigma=args.sigma,
                             alpha=args.alpha, epochs=args.epochs, lr=3e-4 if args.lr is None else args.lr,
-                            method=args.method,
+                            method=args.method, branch_agents=args.branch_agents, horizon=args.horizon,
+                            branch_t0_max=args.branch_t0_max, branch_margin=args.branch_margin,
                             iterations=args.iterations or 10**9, minutes=args.minutes, seed=args.seed)
         train_fleet(args.out, cfg, args.init, resume=args.resume, progress=not args.quiet,
                     snapshot_every=args.snapshot_every)
