@@ -47,3 +47,14 @@ def test_a_fleet_of_fake_agvs_and_async_agents_finishes_without_conflicts(tmp_pa
         assert all(abs(a[0] - b[0]) + abs(a[1] - b[1]) == 1 for a, b in zip(held, held[1:]))
     assert rec["moves"] == sum(len(h) - 1 for h in occ) and rec["TM"] >= rec["moves"]
     assert out["topics"]["received"]["/pico/reports"]["accepted"] > 0
+
+
+def test_pico_async_agents_refuses_push_with_one_line(tmp_path, ros_launch):
+    """Push (PIBT over one tick's moves) needs a global tick: the process says so and exits 2."""
+    m = benchmarks_dir() / "20x20/4agents_density0.1/id00.map"
+    job = FleetJob(m, m.with_suffix(".scen"), 4, [[0, 1]], "", tmp_path, overrides={"push": True, "coordinate": True},
+                   world=AsyncSettings())
+    run = ros_launch(agents_argv(job, 0, [0, 1]), "agents")
+    assert run.wait(60) == 2, run.log()
+    err = [line for line in run.log().splitlines() if line.startswith("pico-async-agents:")]
+    assert len(err) == 1 and "push" in err[0] and "global tick" in err[0], run.log()
