@@ -6,7 +6,7 @@ tick 0 has begun, sends on every topic the sim or the agents subscribe to messag
 receiver may use, each counted under the drop reason every receiver must give it (`expected`):
 
   /agv_<i>/tick, /agv_<i>/cmd (or /intent), /pico/states, /pico/beacons, /pico/cluster,
-  /pico/broadcast, /pico/claims: bytes that are no MultiArray and truncated messages (malformed), and the latest
+  /pico/broadcast, /pico/claims, /pico/pushes: bytes that are no MultiArray and truncated messages (malformed), and the latest
   real message with its content made stale (tick - 1000), future (tick + 1000), out of range
   (a cell or tick of 2**40), non-finite (NaN values, action 200), from an unknown agent (n + 3),
   spoofed (another agent's id) or unchanged, each sent unsealed (no_tag), sealed with another
@@ -62,9 +62,10 @@ class Rogue:
 
     def __init__(self, node, n_agents: int, procs: int, episodes: int = 1, intents: bool = False,
                  claims: bool = False, markers: bool = True, seed: int = 0, budget: int = 3000,
-                 slow: float = 1.0):
+                 slow: float = 1.0, pushes: bool = False):
         """intents: the agents send intents, not commands (the shield); claims: they exchange claims
-        (local coordination); markers: the sim reads the cluster messages."""
+        (local coordination); pushes: push claims too (Settings.push); markers: the sim reads the
+        cluster messages."""
         from diagnostic_msgs.msg import DiagnosticArray
         from nav_msgs.msg import OccupancyGrid
         from std_msgs.msg import Float32MultiArray, UInt8MultiArray
@@ -86,6 +87,8 @@ class Rogue:
         self.topics[t.BROADCAST] = (Float32MultiArray, t.SHARED_QOS, "<f4", procs)
         if claims:
             self.topics[t.CLAIMS] = (Float32MultiArray, t.SHARED_QOS, "<f4", procs)
+        if pushes:
+            self.topics[t.PUSHES] = (Float32MultiArray, t.SHARED_QOS, "<f4", procs)
         self.latest: dict[str, bytes] = {}
         self.replayable: dict[str, list] = {k: [] for k in self.topics}
         self.mine: set[bytes] = set()

@@ -20,7 +20,8 @@ MAX_STEPS = 40
 EPISODES = 10
 
 
-def test_a_rogue_changes_nothing_and_every_message_is_counted(tmp_path, ros_context, ros_launch):
+@pytest.mark.parametrize("push", [False, True], ids=["fleet", "push"])
+def test_a_rogue_changes_nothing_and_every_message_is_counted(tmp_path, ros_context, ros_launch, push):
     from pico_ros.commands.run import default_model
     from pico_ros.fuzz import check_counts, clean_run, fuzz_run
 
@@ -30,23 +31,27 @@ def test_a_rogue_changes_nothing_and_every_message_is_counted(tmp_path, ros_cont
     inst = load_instance(m, m.with_suffix(".scen"))
     model = default_model()
     out = fuzz_run(lambda argv: ros_launch(argv, "pico_run"), ros_context, m, model, tmp_path / "logs",
-                   inst.n_agents, procs=2, episodes=EPISODES, max_steps=MAX_STEPS, budget=6000)
+                   inst.n_agents, procs=2, episodes=EPISODES, max_steps=MAX_STEPS, budget=6000, push=push)
     assert out["rc"] == 0, out  # every process lived, every episode completed (pico run says so otherwise)
     res, rogue = out["results"], out["rogue"]
     # every message counted: accepted = sent, dropped = the rogue's, by reason
     bad = check_counts(res, rogue)
     assert bad == [], "\n".join(bad)
+    if push:  # the agents did exchange push claims, every one of them counted above
+        from pico_ros.fuzz import _legit_sent
+        assert _legit_sent(res["ros"]["topics"])["/pico/pushes"] >= inst.n_agents * MAX_STEPS
     assert rogue["total"] >= 1000, rogue  # (about 2000 on a busy 2-core machine; `pico bench fuzz` sends more)
     # every kind of attack went out
     # tick, cmd, goal of each agent; states, beacons, cluster, broadcast, claims, map
     assert set(rogue["sent"]) == {f"/agv_{i}/{k}" for i in range(inst.n_agents) for k in ("tick", "cmd", "goal")} | {
-        "/pico/states", "/pico/beacons", "/pico/cluster", "/pico/broadcast", "/pico/claims", "/map"}
+        "/pico/states", "/pico/beacons", "/pico/cluster", "/pico/broadcast", "/pico/claims", "/map"} | (
+        {"/pico/pushes"} if push else set())
     kinds = {k.split("/")[0] for k in rogue["kinds"]}
     assert {"garbage", "truncated", "replay", "copy", "stale", "future", "range", "nonfinite", "unknown",
             "spoof", "map_size", "map_value", "map_frame", "map_stale", "map_future", "map_garbage",
             "goal_offcentre", "goal_offmap", "goal_nan", "goal_frame", "goal_future", "goal_garbage"} <= kinds, kinds
     # the outcome is the clean run's, step for step
-    want_paths, want = clean_run(model, inst, MAX_STEPS)
+    want_paths, want = clean_run(model, inst, MAX_STEPS, push=push)
     for rec in res["cells"][0]["records"]:
         assert rec["complete"] and rec["ros"]["missing_commands"] == 0
         assert rec["paths"] == want_paths
