@@ -14,7 +14,10 @@ from sim.paths import benchmarks_dir
 import pytest
 
 
-def test_pico_run_with_delays_and_loss(ros_launch, tmp_path):
+@pytest.mark.parametrize("push", [False, True], ids=["fleet", "push"])
+def test_pico_run_with_delays_and_loss(ros_launch, tmp_path, push):
+    """With push too: an agent in a late move announces only staying, a lost push is planned as
+    its sender staying at its beacon's cell (timeout_push), and nothing collides."""
     m = benchmarks_dir() / "20x20" / "8agents_density0.1" / "id00.map"
     if not m.exists():
         pytest.skip(f"benchmark instance {m} not available")
@@ -22,11 +25,13 @@ def test_pico_run_with_delays_and_loss(ros_launch, tmp_path):
     run = ros_launch([sys.executable, "-m", "pico_ros.cli", "run", "--map", str(m), "--procs", "2",
                       "--max-steps", "40", "--delay-prob", "0.2", "--delay-max", "3", "--loss", "0.05",
                       "--json", str(out), "--gif", "", "--logs", str(tmp_path / "logs"), "--timeout", "150",
-                      "--phase-deadline", "0.3", "--cmd-deadline", "10"], "pico_run")
+                      "--phase-deadline", "0.3", "--cmd-deadline", "10"] + (["--push"] if push else []), "pico_run")
     assert run.wait(180) == 0, run.log()
     res = json.loads(out.read_text())
     assert (res["ros"]["delay_prob"], res["ros"]["delay_max"]) == (0.2, 3)
     assert res["ros"]["lost_peer_messages"] > 0 and res["ros"]["agent_fallbacks"]
+    assert res["overrides"] == ({"push": True} if push else {})
+    assert (res["ros"]["agent_fallbacks"].get("timeout_push", 0) > 0) == push
     cell = res["cells"][0]
     assert {"VC", "SW", "NM"} <= set(cell)
     rec = cell["records"][0]
