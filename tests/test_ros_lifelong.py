@@ -23,10 +23,10 @@ COUNTS = ("tasks_finished", "errands_finished", "throughput", "mean_task_latency
           "longest_errand", "CA", "CO", "OOB", "TM", "moves")
 
 
-def batched(env, seed: int):
+def batched(env, seed: int, push: bool = False):
     """The batched lifelong run of `pico eval --lifelong` (sim.lifelong.run_lifelong's loop, the
     planner's generator seeded as run_lifelong_cells seeds it), with the positions per tick."""
-    pol = make_planner("pico", {"preset": "fleet"})
+    pol = make_planner("pico", {"preset": "fleet", **({"push": True} if push else {})})
     rng = np.random.default_rng([seed, env.n_agents])
     pol.reset(env, rng)
     paths = [[[c, r] for r, c in env.pos[0].tolist()]]
@@ -75,6 +75,20 @@ def test_ros_lifelong_generated_goals_equals_batched(ros_launch, tmp_path):
     # and the metrics are those `pico eval --lifelong` reports
     ev = run_lifelong_cells("pico", {"preset": "fleet"}, STEPS, seed=3, map_path=m, scen=s, agents=[16])["cells"][0]
     assert {k: res["cells"][0][k] for k in COUNTS} == {k: ev[k] for k in COUNTS}
+
+
+def test_ros_lifelong_with_push_equals_batched(ros_launch, tmp_path):
+    """The same with push: the agents' PIBT over the pushes they hear, in a lifelong run."""
+    root = shared_dir() / "benchmarks" / "movingai"
+    m, s = root / "random-32-32-10.map", root / "random-32-32-10-random-1.scen"
+    if not m.exists() or not s.exists():
+        pytest.skip(f"{m} not available")
+    res, log = run_ros(ros_launch, tmp_path, ["--map", str(m), "--scen", str(s), "--agents", "16", "--seed", "3",
+                                               "--push"])
+    assert res["overrides"] == {"push": True}
+    paths, want, errands = batched(generated_env(m, s, 16, 3, STEPS), 3, push=True)
+    assert paths != batched(generated_env(m, s, 16, 3, STEPS), 3)[0]  # push changed this run
+    check_equal(res, log, paths, want, errands)
 
 
 def test_ros_lifelong_lorr_instance_equals_batched(ros_launch, tmp_path):
