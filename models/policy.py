@@ -348,6 +348,7 @@ class PicoPolicy:
         if busy is not None:
             claims = np.where(busy, 0, claims)
         settled = coordinate.resolve(self.grid if full else self.grid[rows], pos, claims, p, rules=self.cfg.rules)
+        self.last["claims"] = claims  # (B, N) the moves claimed, before the claim round
         if self.cfg.settings.make_way:
             self.asked[slice(None) if full else rows] = coordinate.asked(pos, claims, settled, p)
         return settled

@@ -73,6 +73,18 @@ def test_chains_are_followed_down_to_the_depth():
         one(OPEN, pos, acts, [0] * 4, depth=MAX_DEPTH + 1)
 
 
+def test_depth_none_follows_chains_of_any_length():
+    """What one coordinator hearing every claim would settle: a train of 6 in a row moves as one
+    under the simultaneous rules; the agents' own limit (3 links) stops the last two."""
+    grid = np.zeros((1, 8), dtype=bool)
+    pos = [(0, k) for k in range(6)]  # the head (0, 5) moves into the free (0, 6)
+    acts = [EAST] * 6
+    assert one(grid, pos, acts, [0] * 6, depth=None, rules="simultaneous") == acts
+    assert one(grid, pos, acts, [0] * 6, rules="simultaneous") == [STAY, STAY] + [EAST] * 4
+    # and never more than a chain can carry: the head blocked, nobody goes
+    assert one(grid, pos, acts[:5] + [STAY], [0] * 6, depth=None, rules="simultaneous") == [STAY] * 6
+
+
 def test_moves_into_obstacles_and_off_the_map_become_stay():
     grid = OPEN.copy()
     grid[1, 1] = True
