@@ -86,12 +86,13 @@ def resolve(grid: np.ndarray, pos: np.ndarray, actions: np.ndarray, precedence: 
             depth: int | None = MAX_DEPTH, rules: str = "pico") -> np.ndarray:
     """Batched: grid (B,H,W) bool, pos (B,N,2), actions (B,N), precedence (B,N) -> (B,N) actions,
     the moves that would not surely go under `rules` replaced by 0 (stay). Agent ids are the indices.
-    depth None: chains of any length, what one coordinator hearing every claim would settle (no
-    agent can: it measures what the depth limit costs, docs/lifelong_drops.py)."""
+    A depth above MAX_DEPTH, or None (chains of any length), needs claims from outside an agent's
+    view: what one coordinator hearing every claim would settle, which no agent can (it measures
+    what the limit costs, docs/lifelong_drops.py)."""
     if depth is None:
         depth = len(actions[0]) if len(actions) else 0  # a chain has fewer links than agents
-    elif not 0 <= depth <= MAX_DEPTH:
-        raise ValueError(f"coordination depth must be in 0..{MAX_DEPTH}, got {depth}")
+    elif depth < 0:
+        raise ValueError(f"coordination depth must be >= 0 (or None), got {depth}")
     grid = np.asarray(grid, dtype=bool)
     pos = np.asarray(pos, dtype=np.int64)
     act = np.asarray(actions, dtype=np.int64)

@@ -70,7 +70,9 @@ def test_chains_are_followed_down_to_the_depth():
     assert one(OPEN, pos, acts, [0] * 4, depth=2) == [SOUTH, EAST, EAST, STAY]
     assert one(OPEN, pos, acts, [0] * 4, depth=0) == [SOUTH, STAY, STAY, STAY]
     with pytest.raises(ValueError, match="depth"):
-        one(OPEN, pos, acts, [0] * 4, depth=MAX_DEPTH + 1)
+        one(OPEN, pos, acts, [0] * 4, depth=-1)
+    with pytest.raises(ValueError, match="depth"):  # the agents' own form: only what their view holds
+        resolve_one(0, [(k, *pos[k], acts[k], 0.0) for k in range(4)], depth=MAX_DEPTH + 1)
 
 
 def test_depth_none_follows_chains_of_any_length():
