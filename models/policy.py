@@ -522,40 +522,9 @@ class AgentPolicy:
         """The action from this tick's act() logits (1, A): greedy (minus goal_bias * the distance
         to go), masked if configured, a forced move if the agent is stuck (unstick) or yields to a
         neighbour (yield_after; neighbours: (row, col, waiting) of the agents heard). With
-        `coordinate` this is the claim; settle() gives the action taken."""
-        ab = self.ablation
-        if not ab.network_moves:  # (a batching host may have run the action head anyway)
-            logits = torch.zeros(1, len(DELTAS))
-        self._tick["logits"] = logits[0].numpy()
-        scores = logits
-        needs_map = bool(self.cfg.settings.goal_bias) or not ab.network_moves
-        self._tick["no_map"] = needs_map and self.grid is None
-        if needs_map and self.grid is not None:  # (without a map yet: no distances, flagged)
-            hw, ln = self.cfg.settings.highways, self.cfg.settings.lanes
-            if self.dist is None:
-                self.dist = distance_maps(self.grid, np.array([self.goal]), hw, ln)[0]
-                self.costs = move_costs(self.grid, hw, ln) if hw else None
-            pos = np.array([self.pos])
-            pen = None if self.costs is None else against_penalty(self.costs, pos)
-            if self.cfg.settings.learn_distance:
-                nd = learn_distance(self.dist[None], pos, valid_actions(self._tick["obs"])[None],
-                                    np.array([self.pos == self.goal]), pen)
-            else:
-                nd = next_cell_distance(self.dist[None], pos, pen)
-            if not ab.network_moves:
-                scores = torch.from_numpy(distance_scores(nd, self._tick["draws"][None, 1:]))
-            else:
-                scores = logits - torch.from_numpy(self.cfg.settings.goal_bias * nd)
-        forced = self._tick["stuck"]
-        if self.cfg.settings.yield_after:
-            forced = forced or coordinate.yields_one(self.pos, self.pos == self.goal, neighbours, self.cfg.settings.yield_after)
-        if self.cfg.settings.make_way:
-            forced = forced or self.asked
-        act = choose_actions(scores, self._tick["obs"][None], self.cfg.settings.mask, np.array([forced]))
-        self._tick["claim"] = int(drop_blocked(act, self._tick["obs"][None])[0])
-        if self.cfg.settings.push:
-            self._tick["push_scores"] = push_scores(scores.numpy()[0], np.array(forced))
-        return int(act[0])
+        `coordinate` this is the claim; settle() gives the action taken. (choose_many of this
+        agent alone: one code for one agent and for a process's agents at once.)"""
+        return choose_many([self], [logits], [neighbours])[0]
 
     def push_claim(self, busy: bool = False) -> tuple[int, int, int, tuple, float, int]:
         """After choose(), with Settings.push: what this agent announces for sim.push, (id, row,
@@ -581,12 +550,9 @@ class AgentPolicy:
         return (self.agent_id, self.pos[0], self.pos[1], self._tick["claim"], self._tick["priority"])
 
     def settle(self, claims: Iterable[tuple[int, int, int, int, float]]) -> int:
-        """The action taken, from the claims heard (own included; sim.coordinate.resolve_one)."""
-        claims = list(claims)
-        action = coordinate.resolve_one(self.agent_id, claims, rules=self.cfg.rules)
-        if self.cfg.settings.make_way:
-            self.asked = coordinate.asked_one(self.agent_id, claims, action)
-        return action
+        """The action taken, from the claims heard (own included; sim.coordinate.resolve_one).
+        (settle_many of this agent alone.)"""
+        return settle_many([self], [claims])[0]
 
     def shield_inputs(self) -> tuple[np.ndarray, float, bool]:
         """After choose(): what the collision shield takes from this agent for the tick (its row of
@@ -604,6 +570,93 @@ class AgentPolicy:
         with torch.inference_mode():
             logits = self.model.module.act(self._tick["features"], torch.from_numpy(received[None]))
         return self.choose(logits, neighbours)
+
+
+def _same_config(agents: Sequence["AgentPolicy"], what: str) -> None:
+    if any(a.cfg != agents[0].cfg for a in agents):
+        raise ValueError(f"{what}: the agents must share one PolicyConfig")
+
+
+def choose_many(agents: Sequence[AgentPolicy], logits: Sequence[torch.Tensor],
+                neighbours: Sequence[Iterable[tuple[int, int, int]]]) -> list[int]:
+    """AgentPolicy.choose of several agents of one PolicyConfig at once (a process's agents that
+    are that far in the same tick: pico_ros.agent_protocol.PeerBus._act), with each agent's
+    logits (1, A) and neighbours: the same numpy work, batched over the agents (their distance maps
+    stacked for learn_distance's update and written back). Each agent's result and state are
+    those it gets alone (AgentPolicy.choose is this function for one agent)."""
+    if not agents:
+        return []
+    _same_config(agents, "choose_many")
+    a0 = agents[0]
+    s, ab = a0.cfg.settings, a0.ablation
+    k = len(agents)
+    lg = torch.zeros(k, len(DELTAS)) if not ab.network_moves else torch.cat([torch.as_tensor(x) for x in logits])
+    rows = lg.numpy()
+    ticks = [a._tick for a in agents]
+    for t, row in zip(ticks, rows):
+        t["logits"] = row
+    scores = lg
+    needs_map = bool(s.goal_bias) or not ab.network_moves
+    for a, t in zip(agents, ticks):
+        t["no_map"] = needs_map and a.grid is None
+    obs = np.stack([t["obs"] for t in ticks])
+    mapped = [i for i, a in enumerate(agents) if needs_map and a.grid is not None]
+    if mapped:  # (without a map yet: no distances, flagged)
+        hw, ln = s.highways, s.lanes
+        for i in mapped:
+            a = agents[i]
+            if a.dist is None:
+                a.dist = distance_maps(a.grid, np.array([a.goal]), hw, ln)[0]
+                a.costs = move_costs(a.grid, hw, ln) if hw else None
+        by_shape: dict[tuple, list[int]] = {}
+        for i in mapped:
+            by_shape.setdefault(agents[i].dist.shape, []).append(i)
+        scores = lg.to(torch.float64, copy=True)  # (float32 logits exactly; the rows with a map replaced)
+        for group in by_shape.values():
+            g = [agents[i] for i in group]
+            pos = np.array([a.pos for a in g], dtype=np.int64).reshape(-1, 2)
+            pen = None if g[0].costs is None else against_penalty(np.stack([a.costs for a in g]), pos[:, None])[:, 0]
+            if s.learn_distance:
+                dist = np.stack([a.dist for a in g])
+                nd = learn_distance(dist, pos, valid_actions(obs[group]), np.array([a.pos == a.goal for a in g]), pen)
+                for a, d in zip(g, dist):
+                    a.dist[...] = d  # (the update, made on the stacked copy)
+            else:
+                nd = next_cell_distance(np.stack([a.dist for a in g]), pos, pen)
+            if not ab.network_moves:
+                scores[group] = torch.from_numpy(distance_scores(nd, np.stack([ticks[i]["draws"][1:] for i in group])))
+            else:
+                scores[group] = lg[group].to(torch.float64) - torch.from_numpy(s.goal_bias * nd)
+    forced = np.zeros(k, dtype=bool)
+    for i, (a, nb) in enumerate(zip(agents, neighbours)):
+        f = ticks[i]["stuck"]
+        if s.yield_after:
+            f = f or coordinate.yields_one(a.pos, a.pos == a.goal, nb, s.yield_after)
+        if s.make_way:
+            f = f or a.asked
+        forced[i] = f
+    act = choose_actions(scores, obs, s.mask, forced)
+    claims = drop_blocked(act, obs)
+    pushed = push_scores(scores.numpy(), forced) if s.push else None
+    for i, t in enumerate(ticks):
+        t["claim"] = int(claims[i])
+        if pushed is not None:
+            t["push_scores"] = pushed[i]
+    return [int(x) for x in act]
+
+
+def settle_many(agents: Sequence[AgentPolicy], claims: Sequence[Iterable[tuple[int, int, int, int, float]]]) -> list[int]:
+    """AgentPolicy.settle of several agents of one PolicyConfig at once, each from the claims it
+    heard (own included): one sim.coordinate.resolve_many over them."""
+    if not agents:
+        return []
+    _same_config(agents, "settle_many")
+    claims = [list(c) for c in claims]
+    actions = coordinate.resolve_many([a.agent_id for a in agents], claims, rules=agents[0].cfg.rules)
+    if agents[0].cfg.settings.make_way:
+        for a, c, action in zip(agents, claims, actions):
+            a.asked = coordinate.asked_one(a.agent_id, c, action)
+    return actions
 
 
 # ---- planners for `pico eval` (registered in sim.registry by models.planners) -------------------

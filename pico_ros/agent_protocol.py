@@ -104,6 +104,7 @@ import numpy as np
 
 from models.cbrp import ROLE_NAMES
 from models.cbrp import Beacon as CBRPBeacon
+from models.policy import AgentPolicy, choose_many, settle_many
 from pico_msgs_py import (Beacon, Broadcast, Claim, ClusterMessage, Command, Expect, Intent, Observation, Push,
                           SchemaError, State)
 from pico_msgs_py import auth, names
@@ -117,6 +118,7 @@ from sim.observe import AGENTS, observe_many
 from sim.safety import hold_one, silent_could_enter
 
 IDLE, BEACON, ROLE, CAST, DECIDE, INPUTS, PUSH, CLAIM = "idle", "beacon", "role", "cast", "decide", "inputs", "push", "claim"
+SETTLE = "settle"  # the claims are in: the bus settles the move (batched with the other agents ready)
 STATE = "state"  # perception: waiting for the neighbours' states (and the map and goal) of the tick
 PHASES = ("state", "encode", "beacon", "role", "cast", "decide", "push", "claim", "tick")  # latency report keys
 LATENCY_WINDOW = 512  # ticks of latencies kept per agent
@@ -193,6 +195,7 @@ class AgentCore:
         self.busy_dest = None  # the destination of this AGV's late move (TickPose.busy)
         self.known: dict = {}  # agent -> (cell, goal, tick heard), this episode's states
         self.late = False
+        self.settling = None  # (claims, silent) of the tick, while the bus settles the move (SETTLE)
 
     # --- inputs -------------------------------------------------------------------------------
 
@@ -397,7 +400,7 @@ class AgentCore:
 
     def poll(self, now: float) -> None:
         """Apply the deadline of the current phase."""
-        if self.phase not in (IDLE, DECIDE) and now >= self.deadline:  # (CLAIM has one too)
+        if self.phase not in (IDLE, DECIDE, SETTLE) and now >= self.deadline:  # (CLAIM has one too)
             self._timeout()
             self.advance()
 
@@ -470,7 +473,7 @@ class AgentCore:
                 if self.waiting:
                     return
                 self._settle()
-            else:  # DECIDE: the bus calls finish()
+            else:  # DECIDE: the bus calls finish(); SETTLE: settled()
                 return
 
     def _elect(self) -> None:
@@ -521,15 +524,29 @@ class AgentCore:
         self.phase, self.t_decide = DECIDE, t0
         self.bus.request_act(self)  # the bus runs act (batched over the agents ready) -> finish()
 
-    def finish(self, logits) -> None:
+    def finish(self, logits, chosen: int | None = None) -> None:
         """act()'s logits (1, A) for this tick: choose the action and send the command (with
         `coordinate`: the claim, and the command once the claims in view are in). With
-        goal_bias the choice waits for this episode's map and goal first (phase INPUTS)."""
-        if (self.cfg.settings.goal_bias or self.cfg.settings.push) and not self._inputs_in():
+        goal_bias the choice waits for this episode's map and goal first (phase INPUTS).
+        chosen: the policy's choice from these logits, made already (PeerBus._act, batched)."""
+        if not self.can_choose():
             self.phase, self.held_logits = INPUTS, logits
             self.deadline = self.clock() + self.cfg.phase_deadline_s
             return
-        self._choose(logits)
+        self._choose(logits, chosen)
+
+    def can_choose(self) -> bool:
+        """Whether the choice can be made now (goal_bias and push wait for the map and goal)."""
+        return not (self.cfg.settings.goal_bias or self.cfg.settings.push) or self._inputs_in()
+
+    def choice_inputs(self) -> list:
+        """Before the policy chooses: the map it needs given to it; returns the neighbours'
+        (row, col, waiting) it chooses with."""
+        if self.cfg.settings.goal_bias or self.cfg.settings.push:  # (push: PIBT reads the map)
+            grid = self._map()
+            if grid is not self.policy.grid:
+                self.policy.set_map(grid)
+        return self._neighbours()
 
     def sync_map(self, tick: int) -> None:
         """A model with the heuristic observation channels reads the episode's map when it
@@ -550,12 +567,10 @@ class AgentCore:
         """The episode's map and goal are both in (what goal_bias's distance map is made of)."""
         return self._map() is not None and self.goal is not None
 
-    def _choose(self, logits) -> None:
-        if self.cfg.settings.goal_bias or self.cfg.settings.push:  # (push: PIBT reads the map)
-            grid = self._map()
-            if grid is not self.policy.grid:
-                self.policy.set_map(grid)
-        self.last_action = self.policy.choose(logits, self._neighbours())
+    def _choose(self, logits, chosen: int | None = None) -> None:
+        if chosen is None:
+            chosen = self.policy.choose(logits, self.choice_inputs())
+        self.last_action = chosen
         if self.policy.stuck:
             self.counters["unstick_moves"] += 1  # a forced move (AgentConfig.unstick)
         if self.policy.no_map:
@@ -654,7 +669,15 @@ class AgentCore:
         for k, cell in enumerate(sorted(self.occupied - taken)):  # in view but silent: the same
             claims.append((-1 - k, *cell, 0, 0.0))
             silent.append((-1 - k, cell, 1))
-        self.last_action = self.policy.settle(claims)
+        self.phase, self.settling = SETTLE, (claims, silent)
+        self.bus.request_settle(self)  # the bus settles the agents ready (batched) -> settled()
+
+    def settled(self, action: int | None = None) -> None:
+        """The policy's settled move from the claims _settle gathered (None: settled here, alone):
+        the safety rules, then the command."""
+        claims, silent = self.settling
+        self.phase = CLAIM  # (should this raise, the claim phase goes on as before: settled again)
+        self.last_action = self.policy.settle(claims) if action is None else action
         if self.cfg.safe and self.last_action and self._map() is not None:
             mine = (self.id, *self.pos, self.last_action, self.own_claim.priority)
             others = [c for c in claims if c[0] != self.id]
@@ -767,6 +790,7 @@ class PeerBus:
         self.pending_obs: dict[int, tuple] = {}  # agent id -> (observation, arrival), waiting for the batch
         self.pending_act: list[AgentCore] = []    # agents whose act() runs once the bus is quiet
         self.pending_perceive: list[tuple] = []   # (agent, Perceived) to observe once the bus is quiet
+        self.pending_settle: list[AgentCore] = []  # agents whose claims are in, settled once the bus is quiet
         self._span = None  # _tick_span's cache (None: to be made)
         self._tick_expects: dict = {}  # (agent, map shape) -> Expect of its ticks
         self.t_first_obs = 0.0
@@ -855,7 +879,7 @@ class PeerBus:
             return
         self._busy = True
         try:
-            while self._queue or self.dirty or self.pending_act or self.pending_perceive:
+            while self._queue or self.dirty or self.pending_act or self.pending_perceive or self.pending_settle:
                 while self._queue:
                     self._guarded(self._queue.popleft())
                 for i in sorted(self.dirty):
@@ -864,6 +888,8 @@ class PeerBus:
                 if not (self._queue or self.dirty):
                     if self.pending_perceive:
                         self._guarded(self._observe)
+                    elif self.pending_settle:
+                        self._guarded(self._settle)
                     else:
                         self._guarded(self._act)
         finally:
@@ -913,6 +939,31 @@ class PeerBus:
     def request_act(self, core: AgentCore) -> None:
         self.pending_act.append(core)
 
+    def request_settle(self, core: AgentCore) -> None:
+        self.pending_settle.append(core)
+
+    def _settle(self) -> None:
+        """The settled moves of the agents whose claims are in, batched per PolicyConfig
+        (models.policy.settle_many: each the move it settles alone); each then sends its command
+        (in the order they got ready). A batch that fails is left to its agents."""
+        ready, self.pending_settle = [a for a in self.pending_settle if a.phase == SETTLE], []
+        groups: dict = {}
+        for a in ready:
+            if isinstance(a.policy, AgentPolicy):
+                groups.setdefault(a.policy.cfg, []).append(a)
+        out = {}
+        for group in groups.values():
+            if len(group) < 2:
+                continue
+            try:
+                acts = settle_many([a.policy for a in group], [a.settling[0] for a in group])
+            except Exception as e:  # noqa: BLE001 - then one by one, each counted where it fails
+                self.log(f"batched settle failed, settling one by one: {e!r}")
+                continue
+            out.update((a.id, act) for a, act in zip(group, acts))
+        for a in ready:
+            self._guarded(lambda: a.settled(out.get(a.id)))
+
     def _act(self) -> None:
         """act() for every agent that has its received message, in one forward pass when a batcher
         is there; each agent then sends its command (in id order)."""
@@ -928,9 +979,31 @@ class PeerBus:
 
             with torch.inference_mode():
                 rows = [a.policy.model.module.act(f, torch.from_numpy(r[None])) for a, (f, r) in zip(ready, items)]
-        for a, logits in zip(ready, rows):
-            if a.phase == DECIDE:
-                a.finish(logits)
+        go = [(a, lg) for a, lg in zip(ready, rows) if a.phase == DECIDE]
+        chosen = self._choose_many([(a, lg) for a, lg in go if a.can_choose()])
+        for a, logits in go:
+            a.finish(logits, chosen.get(a.id))
+
+    def _choose_many(self, items: list) -> dict:
+        """The policies' choices of the agents that can choose now, batched per PolicyConfig
+        (models.policy.choose_many: what each would choose alone) -> agent id -> action. A batch
+        that fails is left to its agents (each chooses alone, in finish)."""
+        groups: dict = {}
+        for a, lg in items:
+            if isinstance(a.policy, AgentPolicy):
+                groups.setdefault(a.policy.cfg, []).append((a, lg))
+        out = {}
+        for group in groups.values():
+            if len(group) < 2:
+                continue
+            try:
+                acts = choose_many([a.policy for a, _ in group], [lg for _, lg in group],
+                                   [a.choice_inputs() for a, _ in group])
+            except Exception as e:  # noqa: BLE001 - then one by one, each counted where it fails
+                self.log(f"batched choice failed, choosing one by one: {e!r}")
+                continue
+            out.update((a.id, act) for (a, _), act in zip(group, acts))
+        return out
 
     def receive(self, kind: str, raw: bytes) -> None:
         """A message from the wire (its serialized bytes): our own echo is counted as such, a bad

@@ -107,28 +107,54 @@ def resolve_one(me: int, claims, depth: int = MAX_DEPTH, rules: str = "pico") ->
     """Per agent: `claims` = (id, row, col, action, precedence) of every agent heard this tick,
     its own included, actions already free of obstacles (each agent drops its own) -> the action
     agent `me` takes. Equal to `resolve` when the claims of every agent within Manhattan distance
-    depth + 2 of `me` are there."""
+    depth + 2 of `me` are there. (resolve_many of one agent.)"""
+    return resolve_many([me], [claims], depth, rules)[0]
+
+
+def resolve_many(mes, claim_sets, depth: int = MAX_DEPTH, rules: str = "pico") -> list[int]:
+    """resolve_one of several agents at once, each from its own claims (what it heard): mes[k]
+    and claim_sets[k] -> the action agent mes[k] takes, in one `_claims` call over a row per agent
+    (rows padded with claims that stay, in a cell of their own, last in the order)."""
     if not 0 <= depth <= MAX_DEPTH:
         raise ValueError(f"coordination depth must be in 0..{MAX_DEPTH}, got {depth}")
-    claims = sorted(claims, key=lambda x: x[0])
-    ids = np.array([x[0] for x in claims], dtype=np.int64)
-    if len(set(ids.tolist())) != len(ids):
-        raise ValueError("resolve_one: more than one claim for an agent id")
-    k = np.flatnonzero(ids == me)
-    if len(k) != 1:
-        raise ValueError(f"resolve_one: no claim of agent {me} itself")
-    act = np.array([x[3] for x in claims], dtype=np.int64)
-    pos = np.array([(x[1], x[2]) for x in claims], dtype=np.int64).reshape(-1, 2)
+    if not len(mes):
+        return []
+    rows, own = [], []
+    for me, claims in zip(mes, claim_sets):
+        claims = sorted(claims, key=lambda x: x[0])
+        ids = [int(x[0]) for x in claims]
+        if len(set(ids)) != len(ids):
+            raise ValueError("resolve_one: more than one claim for an agent id")
+        if int(me) not in ids:
+            raise ValueError(f"resolve_one: no claim of agent {me} itself")
+        rows.append(claims)
+        own.append(ids.index(int(me)))
+    b, n = len(rows), max(len(c) for c in rows)
+    real = np.zeros((b, n), dtype=bool)
+    flat = np.array([x[:4] for c in rows for x in c], dtype=np.int64).reshape(-1, 4)
+    prec = np.full((b, n), -np.inf)
+    ids = np.full((b, n), np.iinfo(np.int64).max, dtype=np.int64)
+    act = np.zeros((b, n), dtype=np.int64)
+    pos = np.zeros((b, n, 2), dtype=np.int64)
+    for r, c in enumerate(rows):
+        real[r, :len(c)] = True
+    ids[real], pos[real], act[real] = flat[:, 0], flat[:, 1:3], flat[:, 3]
+    prec[real] = np.array([x[4] for c in rows for x in c], np.float64)
     tgt = pos + DELTAS[act]
-    # a local box around all cells involved, one cell of margin
-    lo = np.minimum(pos.min(0), tgt.min(0)) - 1
-    size = np.maximum(pos.max(0), tgt.max(0)) + 2 - lo
-    here, there = pos - lo, tgt - lo
-    w = int(size[1])
-    goes = _claims((here[:, 0] * w + here[:, 1])[None], (there[:, 0] * w + there[:, 1])[None],
-                   (act != 0)[None], ids[None], np.array([x[4] for x in claims], np.float64)[None],
-                   int(size[0]) * w, depth, follows_any(rules))
-    return int(act[k[0]]) if goes[0, k[0]] else 0
+    # a local box per row around all its cells involved, one cell of margin (cell indices of
+    # one width for all rows); the padding's cell lies past every box
+    m = real[..., None]
+    big = np.iinfo(np.int64).max // 4
+    lo = np.minimum(np.where(m, pos, big).min(1), np.where(m, tgt, big).min(1)) - 1  # (B, 2)
+    size = np.maximum(np.where(m, pos, -big).max(1), np.where(m, tgt, -big).max(1)) + 2 - lo
+    w = int(size[:, 1].max())
+    cells = int(size[:, 0].max()) * w
+    here = np.where(real, (pos[..., 0] - lo[:, :1]) * w + pos[..., 1] - lo[:, 1:], cells)
+    there = np.where(real, (tgt[..., 0] - lo[:, :1]) * w + tgt[..., 1] - lo[:, 1:], cells)
+    goes = _claims(here, there, real & (act != 0), ids, prec, cells + 1, depth, follows_any(rules))
+    k = np.array(own)
+    picked = np.arange(b), k
+    return np.where(goes[picked], act[picked], 0).tolist()
 
 
 def asked(pos: np.ndarray, claimed: np.ndarray, settled: np.ndarray, precedence: np.ndarray) -> np.ndarray:

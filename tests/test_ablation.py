@@ -10,7 +10,7 @@ from models.ablation import ABLATIONS, DRAWS, TIE_SCALE, Ablation, agent_generat
 from models.config import NetConfig
 from models.export import export, load_model
 from models.network import PicoNet
-from models.policy import AgentPolicy, PicoPolicy, PolicyConfig
+from models.policy import AgentPolicy, PicoPolicy, PolicyConfig, choose_many, settle_many
 from sim.distance import next_cell_distance
 from sim.env import BatchEnv
 from sim.instance import Instance
@@ -159,9 +159,11 @@ def test_distance_ranked_moves_take_a_shortest_step(model, mode):
     assert ties > 0  # some tie was broken by the draw
 
 
-def agents_tick(agents, env, push=False):
+def agents_tick(agents, env, push=False, together=False):
     """One tick of AgentPolicy agents as decentralised agents run it (every message delivered),
-    on the one episode of `env` -> (the actions taken, how many claims push changed)."""
+    on the one episode of `env` -> (the actions taken, how many claims push changed). together:
+    the choices and the settling made for all agents at once (choose_many, settle_many), as one
+    agent process makes them for its agents."""
     obs, goal = env.observe()
     msgs = [a.encode(obs[0, i], goal[0, i], env.pos[0, i], env.goals[0, i])[1] for i, a in enumerate(agents)]
     beacons = [a.beacon() for a in agents]
@@ -170,21 +172,35 @@ def agents_tick(agents, env, push=False):
     inbox = [(i, tuple(env.pos[0, i]), m) for i, m in enumerate(msgs)]
     casts = [(a.agent_id, a.pos, a.broadcast(inbox)) for a in agents if a.is_head]
     neighbours = [(a.pos[0], a.pos[1], a.waiting) for a in agents]
-    greedy = [a.decide(casts, neighbours) for a in agents]
+    if together:
+        logits = []
+        for a in agents:
+            a.receive(casts)
+            feats, received = a.act_inputs()
+            with torch.inference_mode():
+                logits.append(a.model.module.act(feats, torch.from_numpy(received[None])))
+        greedy = choose_many(agents, logits, [neighbours] * len(agents))
+    else:
+        greedy = [a.decide(casts, neighbours) for a in agents]
     pushed = 0
     if push:
         pushes = [a.push_claim() for a in agents]
         pushed = sum(a.plan(pushes) != g for a, g in zip(agents, greedy))
     claims = [a.claim() for a in agents]
-    got = np.array([a.settle([c for c in claims if max(abs(c[1] - a.pos[0]), abs(c[2] - a.pos[1])) <= 5])
-                    for a in agents])
+    views = [[c for c in claims if max(abs(c[1] - a.pos[0]), abs(c[2] - a.pos[1])) <= 5] for a in agents]
+    if together:
+        got = np.array(settle_many(agents, views))
+    else:
+        got = np.array([a.settle(v) for a, v in zip(agents, views)])
     return got, pushed
 
 
+@pytest.mark.parametrize("together", [False, True])
 @pytest.mark.parametrize("mode", [m for m in ABLATIONS if m != "full"])
-def test_per_agent_equals_batched(model, mode):
+def test_per_agent_equals_batched(model, mode, together):
     """Each mode, one agent at a time (AgentPolicy, as a ROS agent runs it) == the batched policy,
-    under the fleet's rules; each agent with its own Generator from agent_generators."""
+    under the fleet's rules; each agent with its own Generator from agent_generators. together:
+    the agents choose and settle in one choose_many / settle_many (as an agent process does)."""
     n = 6
     inst = random_instance(11, n=n)
     env, env2 = BatchEnv([inst], max_steps=12), BatchEnv([inst], max_steps=12)
@@ -198,7 +214,7 @@ def test_per_agent_equals_batched(model, mode):
         a.set_map(inst.grid)
     for _ in range(12):
         want = batched.act(env, rng)[0]
-        got, _ = agents_tick(agents, env2)
+        got, _ = agents_tick(agents, env2, together=together)
         assert [a._tick["priority"] for a in agents] == pytest.approx(batched.last["priority"][0].tolist(), abs=1e-6)
         assert np.allclose([a._tick["received"] for a in agents], batched.last["received"][0], atol=1e-5)
         assert np.array_equal(got, want)

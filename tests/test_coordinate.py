@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from sim.actions import DELTAS, EAST, NORTH, SOUTH, STAY, WEST
-from sim.coordinate import MAX_DEPTH, resolve, resolve_one, waiting, yielders, yields_one
+from sim.coordinate import MAX_DEPTH, resolve, resolve_many, resolve_one, waiting, yielders, yields_one
 from sim.rules import Event, step
 from sim.settings import Settings
 from tests.test_export import exported, random_instance  # noqa: F401  (the exported-model fixture)
@@ -127,9 +127,22 @@ def test_per_agent_form_equals_batched_on_the_claims_in_view(scene, depth, rules
     free[inside] = ~grid[tgt[inside, 0], tgt[inside, 1]]
     claimed = np.where(free, acts, STAY)  # each agent drops its own blocked move
     claims = [(i, *pos[i], claimed[i], prec[i]) for i in range(len(pos))]
+    views = [[c for c in claims if max(abs(c[1] - pos[i][0]), abs(c[2] - pos[i][1])) <= 5] for i in range(len(pos))]
     for i in range(len(pos)):
-        view = [c for c in claims if max(abs(c[1] - pos[i][0]), abs(c[2] - pos[i][1])) <= 5]
-        assert resolve_one(i, view, depth, rules) == want[i]
+        assert resolve_one(i, views[i], depth, rules) == want[i]
+    # all agents at once, each from its own view (rows of different lengths and boxes), in any order
+    order = np.random.default_rng(len(pos)).permutation(len(pos)).tolist()
+    assert resolve_many(order, [views[i][::-1] for i in order], depth, rules) == [int(want[i]) for i in order]
+
+
+def test_resolve_many_pads_rows_of_other_lengths():
+    """Row 0 alone: 0 wins the cell (1, 2) over 1 (lower id on equal precedence) and 2 follows 0;
+    row 1 hears 1 only, whose move then goes; row 2 is 3 alone far away, its move goes."""
+    claims = [(0, 1, 1, EAST, 0.5), (1, 0, 2, SOUTH, 0.5), (2, 1, 0, EAST, 0.1)]
+    assert [resolve_one(i, claims) for i in range(3)] == [EAST, STAY, EAST]
+    rows = [claims, [claims[1]], [(3, 9, 9, SOUTH, -1.0)], claims]
+    assert resolve_many([0, 1, 3, 2], rows) == [EAST, SOUTH, SOUTH, EAST]
+    assert resolve_many([], []) == []
 
 
 def test_resolve_one_checks_its_claims():

@@ -119,8 +119,9 @@ def fleet_push(mode="full", rules="simultaneous") -> PolicyConfig:
     return PolicyConfig(settings=dataclasses.replace(FLEET, push=True, ablation=mode), rules=rules)
 
 
+@pytest.mark.parametrize("together", [False, True])
 @pytest.mark.parametrize("mode", ["full", "no_network"])
-def test_the_policy_one_agent_at_a_time_equals_batched(model, mode):  # noqa: F811
+def test_the_policy_one_agent_at_a_time_equals_batched(model, mode, together):  # noqa: F811
     n = 8
     inst = random_instance(5, side=7, n=n, density=0.1)
     env, env2 = BatchEnv([inst], max_steps=14, rules="simultaneous"), BatchEnv([inst], max_steps=14, rules="simultaneous")
@@ -135,7 +136,7 @@ def test_the_policy_one_agent_at_a_time_equals_batched(model, mode):  # noqa: F8
     pushed = 0
     for _ in range(14):
         want = batched.act(env, rng)[0]
-        got, changed = agents_tick(agents, env2, push=True)
+        got, changed = agents_tick(agents, env2, push=True, together=together)
         pushed += changed
         assert np.array_equal(got, want)
         env.step(want[None])
