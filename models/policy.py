@@ -445,34 +445,9 @@ class AgentPolicy:
     def encode(self, obs: np.ndarray, goal_vec: np.ndarray, pos, goal, encoded=None) -> tuple[float, np.ndarray]:
         """obs (4,f,f), goal_vec (3,) of this agent at `pos` -> (priority, message (M,)).
         encoded: the module's encode outputs for exactly these inputs and memory(), computed in a
-        batch with other agents (pico_ros.batching.BatchingModule); None computes them here."""
-        ab = self.ablation
-        draws = self.rng.random(DRAWS) if ab.random else None
-        if not ab.uses_network:
-            # (zeros where a batching host reads features: it may run the action head anyway)
-            feats, prio, msg = torch.zeros(1, self.model.hidden_size), None, torch.zeros(1, self.model.message_size)
-        else:
-            obs = self.observation(obs, pos)
-            if encoded is None:
-                with torch.inference_mode():
-                    encoded = self.model.module.encode(torch.from_numpy(np.array(obs, np.float32)[None]),
-                                                       torch.from_numpy(np.array(goal_vec, np.float32)[None]),
-                                                       self.h, self.c)
-            feats, prio, msg, self.h, self.c = encoded
-        self.pos = tuple(int(v) for v in pos)
-        stuck, wait = False, 0
-        if self.cfg.settings.tracks_still:
-            stuck, self.still, wait = stuck_agents(self.still, self.prev_pos, self.pos, goal, self.cfg.settings.unstick)
-            self.prev_pos = np.array(self.pos)
-        if not ab.learned_priority:
-            p = float(draws[0])
-        elif self.cfg.priority == "learned":
-            p = float(prio[0])
-        else:
-            p = float(heuristic_priority(manhattan(pos, goal), self.mh0, self.tie_key))
-        self._tick = {"obs": obs, "features": feats, "priority": p, "message": msg[0].numpy(),
-                      "stuck": bool(stuck), "waiting": int(wait), "draws": draws}
-        return p, self._tick["message"]
+        batch with other agents (pico_ros.batching.BatchingModule); None computes them here.
+        (encode_many of this agent alone.)"""
+        return encode_many([self], [(obs, goal_vec, pos, goal, encoded)])[0]
 
     @property
     def is_head(self) -> bool:
@@ -575,6 +550,53 @@ class AgentPolicy:
 def _same_config(agents: Sequence["AgentPolicy"], what: str) -> None:
     if any(a.cfg != agents[0].cfg for a in agents):
         raise ValueError(f"{what}: the agents must share one PolicyConfig")
+
+
+def encode_many(agents: Sequence[AgentPolicy], inputs: Sequence[tuple]) -> list[tuple[float, np.ndarray]]:
+    """AgentPolicy.encode of several agents of one PolicyConfig at once (a process's agents at
+    the start of the same tick): inputs[k] = (obs, goal_vec, pos, goal, encoded) of agent k ->
+    its (priority, message); the ticks-without-moving counts (Settings.unstick, yield_after) of
+    all of them in one stuck_agents call. Each agent's result and state are those it gets alone
+    (AgentPolicy.encode is this function for one agent)."""
+    if not agents:
+        return []
+    _same_config(agents, "encode_many")
+    a0 = agents[0]
+    ab, s = a0.ablation, a0.cfg.settings
+    ticks = []
+    for a, (obs, goal_vec, pos, goal, encoded) in zip(agents, inputs):
+        draws = a.rng.random(DRAWS) if ab.random else None
+        if not ab.uses_network:
+            # (zeros where a batching host reads features: it may run the action head anyway)
+            feats, prio, msg = torch.zeros(1, a.model.hidden_size), None, torch.zeros(1, a.model.message_size)
+        else:
+            obs = a.observation(obs, pos)
+            if encoded is None:
+                with torch.inference_mode():
+                    encoded = a.model.module.encode(torch.from_numpy(np.array(obs, np.float32)[None]),
+                                                    torch.from_numpy(np.array(goal_vec, np.float32)[None]),
+                                                    a.h, a.c)
+            feats, prio, msg, a.h, a.c = encoded
+        a.pos = tuple(int(v) for v in pos)
+        if not ab.learned_priority:
+            p = float(draws[0])
+        elif a.cfg.priority == "learned":
+            p = float(prio[0])
+        else:
+            p = float(heuristic_priority(manhattan(pos, goal), a.mh0, a.tie_key))
+        ticks.append({"obs": obs, "features": feats, "priority": p, "message": msg[0].numpy(),
+                      "stuck": False, "waiting": 0, "draws": draws})
+    if s.tracks_still:
+        here = np.array([a.pos for a in agents], dtype=np.int64)
+        goals = np.array([tuple(x[3]) for x in inputs], dtype=np.int64).reshape(-1, 2)
+        stuck, still, wait = stuck_agents(np.array([a.still for a in agents]), np.stack([a.prev_pos for a in agents]),
+                                          here, goals, s.unstick)
+        for k, (a, t) in enumerate(zip(agents, ticks)):
+            a.still, a.prev_pos = still[k], here[k].copy()
+            t["stuck"], t["waiting"] = bool(stuck[k]), int(wait[k])
+    for a, t in zip(agents, ticks):
+        a._tick = t
+    return [(t["priority"], t["message"]) for t in ticks]
 
 
 def choose_many(agents: Sequence[AgentPolicy], logits: Sequence[torch.Tensor],

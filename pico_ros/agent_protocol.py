@@ -104,7 +104,7 @@ import numpy as np
 
 from models.cbrp import ROLE_NAMES
 from models.cbrp import Beacon as CBRPBeacon
-from models.policy import AgentPolicy, choose_many, settle_many
+from models.policy import AgentPolicy, choose_many, encode_many, settle_many
 from pico_msgs_py import (Beacon, Broadcast, Claim, ClusterMessage, Command, Expect, Intent, Observation, Push,
                           SchemaError, State)
 from pico_msgs_py import auth, names
@@ -243,14 +243,22 @@ class AgentCore:
         """A new tick. t_received: when the observation arrived (latencies count from there, so a
         batched encode's wait is included). encoded: this agent's row of a batched encode of
         the same inputs (PeerBus._start_tick), used unless the agent starts a new episode."""
+        got = self.enter_tick(obs, t_received, encoded)
+        if got is not None:
+            _, self.message = self.policy.encode(*got)
+            self.start_tick()
+
+    def enter_tick(self, obs: Observation, t_received: float | None = None, encoded=None) -> tuple | None:
+        """on_obs up to the policy's encode: the policy's encode inputs (obs, goal_vec, pos, goal,
+        encoded), None if the observation is not taken."""
         if obs.tick <= self.tick:
             self.counters["stale"] += 1
-            return
+            return None
         if self.phase != IDLE:
             self.counters["abandoned"] += 1
         if obs.fov.shape[-1] != self.cfg.fov:
             self.counters["obs_fov_mismatch"] += 1  # the sim and this agent disagree on the FOV
-            return
+            return None
         t0 = self.clock() if t_received is None else t_received
         self.t_start = t0
         pos = (obs.row, obs.col)
@@ -261,7 +269,12 @@ class AgentCore:
         self._follow_goal()
         if encoded is None:  # (a batched encode synced it already)
             self.sync_map(obs.tick)
-        _, self.message = self.policy.encode(obs.fov, obs.goal_vec, pos, self.goal or pos, encoded)
+        return obs.fov, obs.goal_vec, pos, self.goal or pos, encoded
+
+    def start_tick(self) -> None:
+        """on_obs after the policy's encode (self.message set): the window, the cells in view,
+        the first beacon round."""
+        obs, pos, t0 = self.obs, self.pos, self.t_start
         r = obs.fov.shape[-1] // 2
         self.window = (pos[0] - r, pos[1] - r, pos[0] + r, pos[1] + r)
         rows, cols = np.nonzero(obs.fov[AGENTS])
@@ -1181,8 +1194,25 @@ class PeerBus:
                     (self.agents[i].policy.observation(pending[i][0].fov, (pending[i][0].row, pending[i][0].col)),
                      pending[i][0].goal_vec) + self.agents[i].policy.memory() for i in batch])
                 rows = dict(zip(batch, out))
+        entered = {}
         for i in sorted(pending):
-            self.agents[i].on_obs(*pending[i], encoded=rows.get(i))
+            got = self.agents[i].enter_tick(*pending[i], encoded=rows.get(i))
+            if got is not None:
+                entered[i] = got
+        groups: dict = {}  # the policies' encode, batched per PolicyConfig (models.policy.encode_many)
+        for i in entered:
+            a = self.agents[i]
+            key = a.policy.cfg if isinstance(a.policy, AgentPolicy) else ("alone", i)
+            groups.setdefault(key, []).append(i)
+        for ids in groups.values():
+            if len(ids) > 1:
+                out = encode_many([self.agents[i].policy for i in ids], [entered[i] for i in ids])
+            else:
+                out = [self.agents[ids[0]].policy.encode(*entered[ids[0]])]
+            for i, (_, msg) in zip(ids, out):
+                self.agents[i].message = msg
+        for i in entered:
+            self.agents[i].start_tick()
 
     def poll(self, now: float) -> None:
         if self.pending_obs and now - self.t_first_obs >= OBS_GATHER_S:

@@ -32,6 +32,7 @@ from sim.neighbours import occupant_lookup
 from sim.rules import RULES
 
 MAX_DEPTH = 3  # chains beyond this would need claims from outside the field of view
+_STEPS = [tuple(d) for d in DELTAS.tolist()]  # (drow, dcol) of each action, as Python ints
 
 
 def rank_key(agent: int, precedence: float) -> tuple[float, int]:
@@ -179,10 +180,14 @@ def asked_one(me: int, claims, settled: int) -> bool:
     """Per agent, from the claims heard (as resolve_one takes them) and its own settled action."""
     if settled != 0:
         return False
-    ranks = {c[0]: rank_key(c[0], c[4]) for c in claims}
     mine = next(c for c in claims if c[0] == me)
-    return any(c[3] != 0 and (c[1] + DELTAS[c[3]][0], c[2] + DELTAS[c[3]][1]) == (mine[1], mine[2])
-               and ranks[c[0]] > ranks[me] for c in claims if c[0] != me)
+    cell, rank = (mine[1], mine[2]), rank_key(me, mine[4])
+    for c in claims:
+        if c[0] != me and c[3] != 0:
+            dr, dc = _STEPS[c[3]]
+            if (c[1] + dr, c[2] + dc) == cell and rank_key(c[0], c[4]) > rank:
+                return True
+    return False
 
 
 def waiting(still: np.ndarray, on_goal: np.ndarray) -> np.ndarray:
