@@ -120,27 +120,33 @@ def resolve_many(mes, claim_sets, depth: int = MAX_DEPTH, rules: str = "pico") -
         raise ValueError(f"coordination depth must be in 0..{MAX_DEPTH}, got {depth}")
     if not len(mes):
         return []
-    rows, own = [], []
-    for me, claims in zip(mes, claim_sets):
-        claims = sorted(claims, key=lambda x: x[0])
-        ids = [int(x[0]) for x in claims]
-        if len(set(ids)) != len(ids):
-            raise ValueError("resolve_one: more than one claim for an agent id")
-        if int(me) not in ids:
-            raise ValueError(f"resolve_one: no claim of agent {me} itself")
-        rows.append(claims)
-        own.append(ids.index(int(me)))
-    b, n = len(rows), max(len(c) for c in rows)
+    lens = np.array([len(c) for c in claim_sets], dtype=np.int64)
+    b, n = len(lens), int(lens.max())
+    # (float64 holds the ids, cells and actions exactly, and the precedences as given)
+    flat = np.array([x for c in claim_sets for x in c], dtype=np.float64).reshape(-1, 5)
+    row = np.repeat(np.arange(b), lens)
+    cid = flat[:, 0].astype(np.int64)
+    order = np.lexsort((cid, row))  # each row's claims by id
+    row, cid, flat = row[order], cid[order], flat[order]
+    col = np.arange(len(cid)) - np.repeat(np.cumsum(lens) - lens, lens)
+    if ((row[1:] == row[:-1]) & (cid[1:] == cid[:-1])).any():
+        raise ValueError("resolve_one: more than one claim for an agent id")
+    me = np.asarray(mes, dtype=np.int64)
+    mine = np.flatnonzero(cid == me[row])
+    if len(mine) != b:
+        missing = sorted(set(range(b)) - set(row[mine].tolist()))
+        raise ValueError(f"resolve_one: no claim of agent {mes[missing[0]]} itself")
+    own = col[mine]
     real = np.zeros((b, n), dtype=bool)
-    flat = np.array([x[:4] for c in rows for x in c], dtype=np.int64).reshape(-1, 4)
+    real[row, col] = True
     prec = np.full((b, n), -np.inf)
     ids = np.full((b, n), np.iinfo(np.int64).max, dtype=np.int64)
     act = np.zeros((b, n), dtype=np.int64)
     pos = np.zeros((b, n, 2), dtype=np.int64)
-    for r, c in enumerate(rows):
-        real[r, :len(c)] = True
-    ids[real], pos[real], act[real] = flat[:, 0], flat[:, 1:3], flat[:, 3]
-    prec[real] = np.array([x[4] for c in rows for x in c], np.float64)
+    ids[row, col] = cid
+    pos[row, col] = flat[:, 1:3].astype(np.int64)
+    act[row, col] = flat[:, 3].astype(np.int64)
+    prec[row, col] = flat[:, 4].astype(np.float64)
     tgt = pos + DELTAS[act]
     # a local box per row around all its cells involved, one cell of margin (cell indices of
     # one width for all rows); the padding's cell lies past every box
@@ -153,8 +159,7 @@ def resolve_many(mes, claim_sets, depth: int = MAX_DEPTH, rules: str = "pico") -
     here = np.where(real, (pos[..., 0] - lo[:, :1]) * w + pos[..., 1] - lo[:, 1:], cells)
     there = np.where(real, (tgt[..., 0] - lo[:, :1]) * w + tgt[..., 1] - lo[:, 1:], cells)
     goes = _claims(here, there, real & (act != 0), ids, prec, cells + 1, depth, follows_any(rules))
-    k = np.array(own)
-    picked = np.arange(b), k
+    picked = np.arange(b), own
     return np.where(goes[picked], act[picked], 0).tolist()
 
 
