@@ -360,11 +360,13 @@ class AgentCore:
         r = self.cfg.fov // 2
         near = []
         r0, c0 = self.pos
-        for j, (cell, goal, t) in sorted(self.known.items()):
-            if -r <= cell[0] - r0 <= r and -r <= cell[1] - c0 <= r:
-                if t != tick:
-                    self.counters["stale_state"] += 1  # not heard this tick: shown where it was last
-                near.append((cell, goal))
+        inside = [(j, e) for j, e in self.known.items()  # (only those in the window sorted: few)
+                  if -r <= e[0][0] - r0 <= r and -r <= e[0][1] - c0 <= r]
+        inside.sort(key=lambda x: x[0])
+        for j, (cell, goal, t) in inside:
+            if t != tick:
+                self.counters["stale_state"] += 1  # not heard this tick: shown where it was last
+            near.append((cell, goal))
         self._follow_goal()
         goal = self.goal if self.goal is not None else self.pos
         self.phase = IDLE
@@ -675,9 +677,15 @@ class AgentCore:
                     silent.append((j, self.peers[j], 1))
             for k, cell in enumerate(sorted(self.unseen)):  # a beacon from a cell our observation shows empty
                 silent.append((-1000 - k, cell, 1))
-            for j, (cell, _, t) in sorted(self.known.items()):  # heard of but not a peer this tick (its
-                if j not in self.peers:                         # state came late or is old): anywhere it
-                    silent.append((j, cell, self.tick - t + 1))  # could have gone since, one move more
+            r0, c0 = self.pos  # heard of but not a peer this tick (its state came late or is old):
+            unheard = []       # anywhere it could have gone since, one move more; the silent cells
+            for j, (cell, _, t) in self.known.items():  # are only asked whether they reach a cell next
+                if j not in self.peers:  # to this agent (silent_could_enter), so the farther are left out
+                    radius = self.tick - t + 1
+                    if abs(cell[0] - r0) + abs(cell[1] - c0) <= radius + 1:
+                        unheard.append((j, cell, radius))
+            unheard.sort(key=lambda x: x[0])
+            silent.extend(unheard)
         taken = {self.pos} | set(self.peers.values())
         for k, cell in enumerate(sorted(self.occupied - taken)):  # in view but silent: the same
             claims.append((-1 - k, *cell, 0, 0.0))
