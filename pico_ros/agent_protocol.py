@@ -682,7 +682,8 @@ class AgentCore:
             for j, (cell, _, t) in self.known.items():  # are only asked whether they reach a cell next
                 if j not in self.peers:  # to this agent (silent_could_enter), so the farther are left out
                     radius = self.tick - t + 1
-                    if abs(cell[0] - r0) + abs(cell[1] - c0) <= radius + 1:
+                    dr, dc, reach = cell[0] - r0, cell[1] - c0, radius + 1
+                    if -reach <= dr <= reach and -reach <= dc <= reach and abs(dr) + abs(dc) <= reach:
                         unheard.append((j, cell, radius))
             unheard.sort(key=lambda x: x[0])
             silent.extend(unheard)
