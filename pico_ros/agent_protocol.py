@@ -34,7 +34,8 @@ PicoPolicy of `pico eval`, which tests/test_ros_equivalence.py checks end to end
 3. Broadcast: a head publishes Broadcast(mean message, to = the agents in its view). Every agent
    waits for the broadcast of each head in view, then AgentPolicy.receive(broadcasts, own included
    when a head); the process runs act() for all its agents that are that far in one batch once it
-   has nothing else to do (PeerBus._act), and each agent chooses -> Command(tick t, next cell) on
+   has nothing else to do (PeerBus._act), and each agent chooses (the choices of the agents of that
+   batch made at once: models.policy.choose_many) -> Command(tick t, next cell) on
    /agv_<id>/cmd. With `shield` on the agent sends Intent(tick t, logits, priority, stuck) on
    /agv_<id>/intent instead, and the sim chooses the joint action (sim/pibt.py), since the shield
    needs every agent's ranked moves at once.
@@ -46,8 +47,9 @@ PicoPolicy of `pico eval`, which tests/test_ros_equivalence.py checks end to end
 5. Claims (only with `coordinate` on, sim/coordinate.py): the chosen move goes out as a Claim
    (tick t, cell, action, priority) on /pico/claims instead of a command; the agent waits for the
    claim of every agent in view, settles its move (AgentPolicy.settle: a move that would not surely
-   go under the pico rules becomes stay) and sends that as its Command. The yield rule
-   (`yield_after`) reads the neighbours' waiting ticks from their round-0 beacons. With `safe`
+   go under the pico rules becomes stay; the process settles the agents whose claims are in at once
+   when it is quiet, PeerBus._settle, models.policy.settle_many) and sends that as its Command.
+   The yield rule (`yield_after`) reads the neighbours' waiting ticks from their round-0 beacons. With `safe`
    (AgentConfig; on with the sim's delays) the settled move goes only into a cell the agent holds
    (sim.safety.hold_one: no following, not a busy neighbour's destination, not where a silent one
    could be); an agent in a late move claims to stay.
