@@ -548,7 +548,8 @@ class AgentPolicy:
 
 
 def _same_config(agents: Sequence["AgentPolicy"], what: str) -> None:
-    if any(a.cfg != agents[0].cfg for a in agents):
+    cfg = agents[0].cfg
+    if any(a.cfg is not cfg and a.cfg != cfg for a in agents):
         raise ValueError(f"{what}: the agents must share one PolicyConfig")
 
 
