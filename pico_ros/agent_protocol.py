@@ -34,7 +34,8 @@ PicoPolicy of `pico eval`, which tests/test_ros_equivalence.py checks end to end
 3. Broadcast: a head publishes Broadcast(mean message, to = the agents in its view). Every agent
    waits for the broadcast of each head in view, then AgentPolicy.receive(broadcasts, own included
    when a head); the process runs act() for all its agents that are that far in one batch once it
-   has nothing else to do (PeerBus._act), and each agent chooses -> Command(tick t, next cell) on
+   has nothing else to do (PeerBus._act), and each agent chooses (the choices of the agents of that
+   batch made at once: models.policy.choose_many) -> Command(tick t, next cell) on
    /agv_<id>/cmd. With `shield` on the agent sends Intent(tick t, logits, priority, stuck) on
    /agv_<id>/intent instead, and the sim chooses the joint action (sim/pibt.py), since the shield
    needs every agent's ranked moves at once.
@@ -46,8 +47,9 @@ PicoPolicy of `pico eval`, which tests/test_ros_equivalence.py checks end to end
 5. Claims (only with `coordinate` on, sim/coordinate.py): the chosen move goes out as a Claim
    (tick t, cell, action, priority) on /pico/claims instead of a command; the agent waits for the
    claim of every agent in view, settles its move (AgentPolicy.settle: a move that would not surely
-   go under the pico rules becomes stay) and sends that as its Command. The yield rule
-   (`yield_after`) reads the neighbours' waiting ticks from their round-0 beacons. With `safe`
+   go under the pico rules becomes stay; the process settles the agents whose claims are in at once
+   when it is quiet, PeerBus._settle, models.policy.settle_many) and sends that as its Command.
+   The yield rule (`yield_after`) reads the neighbours' waiting ticks from their round-0 beacons. With `safe`
    (AgentConfig; on with the sim's delays) the settled move goes only into a cell the agent holds
    (sim.safety.hold_one: no following, not a busy neighbour's destination, not where a silent one
    could be); an agent in a late move claims to stay.
@@ -104,6 +106,7 @@ import numpy as np
 
 from models.cbrp import ROLE_NAMES
 from models.cbrp import Beacon as CBRPBeacon
+from models.policy import AgentPolicy, choose_many, encode_many, settle_many
 from pico_msgs_py import (Beacon, Broadcast, Claim, ClusterMessage, Command, Expect, Intent, Observation, Push,
                           SchemaError, State)
 from pico_msgs_py import auth, names
@@ -117,6 +120,7 @@ from sim.observe import AGENTS, observe_many
 from sim.safety import hold_one, silent_could_enter
 
 IDLE, BEACON, ROLE, CAST, DECIDE, INPUTS, PUSH, CLAIM = "idle", "beacon", "role", "cast", "decide", "inputs", "push", "claim"
+SETTLE = "settle"  # the claims are in: the bus settles the move (batched with the other agents ready)
 STATE = "state"  # perception: waiting for the neighbours' states (and the map and goal) of the tick
 PHASES = ("state", "encode", "beacon", "role", "cast", "decide", "push", "claim", "tick")  # latency report keys
 LATENCY_WINDOW = 512  # ticks of latencies kept per agent
@@ -193,6 +197,7 @@ class AgentCore:
         self.busy_dest = None  # the destination of this AGV's late move (TickPose.busy)
         self.known: dict = {}  # agent -> (cell, goal, tick heard), this episode's states
         self.late = False
+        self.settling = None  # (claims, silent) of the tick, while the bus settles the move (SETTLE)
 
     # --- inputs -------------------------------------------------------------------------------
 
@@ -240,14 +245,22 @@ class AgentCore:
         """A new tick. t_received: when the observation arrived (latencies count from there, so a
         batched encode's wait is included). encoded: this agent's row of a batched encode of
         the same inputs (PeerBus._start_tick), used unless the agent starts a new episode."""
+        got = self.enter_tick(obs, t_received, encoded)
+        if got is not None:
+            _, self.message = self.policy.encode(*got)
+            self.start_tick()
+
+    def enter_tick(self, obs: Observation, t_received: float | None = None, encoded=None) -> tuple | None:
+        """on_obs up to the policy's encode: the policy's encode inputs (obs, goal_vec, pos, goal,
+        encoded), None if the observation is not taken."""
         if obs.tick <= self.tick:
             self.counters["stale"] += 1
-            return
+            return None
         if self.phase != IDLE:
             self.counters["abandoned"] += 1
         if obs.fov.shape[-1] != self.cfg.fov:
             self.counters["obs_fov_mismatch"] += 1  # the sim and this agent disagree on the FOV
-            return
+            return None
         t0 = self.clock() if t_received is None else t_received
         self.t_start = t0
         pos = (obs.row, obs.col)
@@ -258,7 +271,12 @@ class AgentCore:
         self._follow_goal()
         if encoded is None:  # (a batched encode synced it already)
             self.sync_map(obs.tick)
-        _, self.message = self.policy.encode(obs.fov, obs.goal_vec, pos, self.goal or pos, encoded)
+        return obs.fov, obs.goal_vec, pos, self.goal or pos, encoded
+
+    def start_tick(self) -> None:
+        """on_obs after the policy's encode (self.message set): the window, the cells in view,
+        the first beacon round."""
+        obs, pos, t0 = self.obs, self.pos, self.t_start
         r = obs.fov.shape[-1] // 2
         self.window = (pos[0] - r, pos[1] - r, pos[0] + r, pos[1] + r)
         rows, cols = np.nonzero(obs.fov[AGENTS])
@@ -344,11 +362,13 @@ class AgentCore:
         r = self.cfg.fov // 2
         near = []
         r0, c0 = self.pos
-        for j, (cell, goal, t) in sorted(self.known.items()):
-            if -r <= cell[0] - r0 <= r and -r <= cell[1] - c0 <= r:
-                if t != tick:
-                    self.counters["stale_state"] += 1  # not heard this tick: shown where it was last
-                near.append((cell, goal))
+        inside = [(j, e) for j, e in self.known.items()  # (only those in the window sorted: few)
+                  if -r <= e[0][0] - r0 <= r and -r <= e[0][1] - c0 <= r]
+        inside.sort(key=lambda x: x[0])
+        for j, (cell, goal, t) in inside:
+            if t != tick:
+                self.counters["stale_state"] += 1  # not heard this tick: shown where it was last
+            near.append((cell, goal))
         self._follow_goal()
         goal = self.goal if self.goal is not None else self.pos
         self.phase = IDLE
@@ -397,7 +417,7 @@ class AgentCore:
 
     def poll(self, now: float) -> None:
         """Apply the deadline of the current phase."""
-        if self.phase not in (IDLE, DECIDE) and now >= self.deadline:  # (CLAIM has one too)
+        if self.phase not in (IDLE, DECIDE, SETTLE) and now >= self.deadline:  # (CLAIM has one too)
             self._timeout()
             self.advance()
 
@@ -470,7 +490,7 @@ class AgentCore:
                 if self.waiting:
                     return
                 self._settle()
-            else:  # DECIDE: the bus calls finish()
+            else:  # DECIDE: the bus calls finish(); SETTLE: settled()
                 return
 
     def _elect(self) -> None:
@@ -521,15 +541,29 @@ class AgentCore:
         self.phase, self.t_decide = DECIDE, t0
         self.bus.request_act(self)  # the bus runs act (batched over the agents ready) -> finish()
 
-    def finish(self, logits) -> None:
+    def finish(self, logits, chosen: int | None = None) -> None:
         """act()'s logits (1, A) for this tick: choose the action and send the command (with
         `coordinate`: the claim, and the command once the claims in view are in). With
-        goal_bias the choice waits for this episode's map and goal first (phase INPUTS)."""
-        if (self.cfg.settings.goal_bias or self.cfg.settings.push) and not self._inputs_in():
+        goal_bias the choice waits for this episode's map and goal first (phase INPUTS).
+        chosen: the policy's choice from these logits, made already (PeerBus._act, batched)."""
+        if not self.can_choose():
             self.phase, self.held_logits = INPUTS, logits
             self.deadline = self.clock() + self.cfg.phase_deadline_s
             return
-        self._choose(logits)
+        self._choose(logits, chosen)
+
+    def can_choose(self) -> bool:
+        """Whether the choice can be made now (goal_bias and push wait for the map and goal)."""
+        return not (self.cfg.settings.goal_bias or self.cfg.settings.push) or self._inputs_in()
+
+    def choice_inputs(self) -> list:
+        """Before the policy chooses: the map it needs given to it; returns the neighbours'
+        (row, col, waiting) it chooses with."""
+        if self.cfg.settings.goal_bias or self.cfg.settings.push:  # (push: PIBT reads the map)
+            grid = self._map()
+            if grid is not self.policy.grid:
+                self.policy.set_map(grid)
+        return self._neighbours()
 
     def sync_map(self, tick: int) -> None:
         """A model with the heuristic observation channels reads the episode's map when it
@@ -550,12 +584,10 @@ class AgentCore:
         """The episode's map and goal are both in (what goal_bias's distance map is made of)."""
         return self._map() is not None and self.goal is not None
 
-    def _choose(self, logits) -> None:
-        if self.cfg.settings.goal_bias or self.cfg.settings.push:  # (push: PIBT reads the map)
-            grid = self._map()
-            if grid is not self.policy.grid:
-                self.policy.set_map(grid)
-        self.last_action = self.policy.choose(logits, self._neighbours())
+    def _choose(self, logits, chosen: int | None = None) -> None:
+        if chosen is None:
+            chosen = self.policy.choose(logits, self.choice_inputs())
+        self.last_action = chosen
         if self.policy.stuck:
             self.counters["unstick_moves"] += 1  # a forced move (AgentConfig.unstick)
         if self.policy.no_map:
@@ -647,14 +679,29 @@ class AgentCore:
                     silent.append((j, self.peers[j], 1))
             for k, cell in enumerate(sorted(self.unseen)):  # a beacon from a cell our observation shows empty
                 silent.append((-1000 - k, cell, 1))
-            for j, (cell, _, t) in sorted(self.known.items()):  # heard of but not a peer this tick (its
-                if j not in self.peers:                         # state came late or is old): anywhere it
-                    silent.append((j, cell, self.tick - t + 1))  # could have gone since, one move more
+            r0, c0 = self.pos  # heard of but not a peer this tick (its state came late or is old):
+            unheard = []       # anywhere it could have gone since, one move more; the silent cells
+            for j, (cell, _, t) in self.known.items():  # are only asked whether they reach a cell next
+                if j not in self.peers:  # to this agent (silent_could_enter), so the farther are left out
+                    radius = self.tick - t + 1
+                    dr, dc, reach = cell[0] - r0, cell[1] - c0, radius + 1
+                    if -reach <= dr <= reach and -reach <= dc <= reach and abs(dr) + abs(dc) <= reach:
+                        unheard.append((j, cell, radius))
+            unheard.sort(key=lambda x: x[0])
+            silent.extend(unheard)
         taken = {self.pos} | set(self.peers.values())
         for k, cell in enumerate(sorted(self.occupied - taken)):  # in view but silent: the same
             claims.append((-1 - k, *cell, 0, 0.0))
             silent.append((-1 - k, cell, 1))
-        self.last_action = self.policy.settle(claims)
+        self.phase, self.settling = SETTLE, (claims, silent)
+        self.bus.request_settle(self)  # the bus settles the agents ready (batched) -> settled()
+
+    def settled(self, action: int | None = None) -> None:
+        """The policy's settled move from the claims _settle gathered (None: settled here, alone):
+        the safety rules, then the command."""
+        claims, silent = self.settling
+        self.phase = CLAIM  # (should this raise, the claim phase goes on as before: settled again)
+        self.last_action = self.policy.settle(claims) if action is None else action
         if self.cfg.safe and self.last_action and self._map() is not None:
             mine = (self.id, *self.pos, self.last_action, self.own_claim.priority)
             others = [c for c in claims if c[0] != self.id]
@@ -767,6 +814,7 @@ class PeerBus:
         self.pending_obs: dict[int, tuple] = {}  # agent id -> (observation, arrival), waiting for the batch
         self.pending_act: list[AgentCore] = []    # agents whose act() runs once the bus is quiet
         self.pending_perceive: list[tuple] = []   # (agent, Perceived) to observe once the bus is quiet
+        self.pending_settle: list[AgentCore] = []  # agents whose claims are in, settled once the bus is quiet
         self._span = None  # _tick_span's cache (None: to be made)
         self._tick_expects: dict = {}  # (agent, map shape) -> Expect of its ticks
         self.t_first_obs = 0.0
@@ -855,7 +903,7 @@ class PeerBus:
             return
         self._busy = True
         try:
-            while self._queue or self.dirty or self.pending_act or self.pending_perceive:
+            while self._queue or self.dirty or self.pending_act or self.pending_perceive or self.pending_settle:
                 while self._queue:
                     self._guarded(self._queue.popleft())
                 for i in sorted(self.dirty):
@@ -864,6 +912,8 @@ class PeerBus:
                 if not (self._queue or self.dirty):
                     if self.pending_perceive:
                         self._guarded(self._observe)
+                    elif self.pending_settle:
+                        self._guarded(self._settle)
                     else:
                         self._guarded(self._act)
         finally:
@@ -913,6 +963,31 @@ class PeerBus:
     def request_act(self, core: AgentCore) -> None:
         self.pending_act.append(core)
 
+    def request_settle(self, core: AgentCore) -> None:
+        self.pending_settle.append(core)
+
+    def _settle(self) -> None:
+        """The settled moves of the agents whose claims are in, batched per PolicyConfig
+        (models.policy.settle_many: each the move it settles alone); each then sends its command
+        (in the order they got ready). A batch that fails is left to its agents."""
+        ready, self.pending_settle = [a for a in self.pending_settle if a.phase == SETTLE], []
+        groups: dict = {}
+        for a in ready:
+            if isinstance(a.policy, AgentPolicy):
+                groups.setdefault(a.policy.cfg, []).append(a)
+        out = {}
+        for group in groups.values():
+            if len(group) < 2:
+                continue
+            try:
+                acts = settle_many([a.policy for a in group], [a.settling[0] for a in group])
+            except Exception as e:  # noqa: BLE001 - then one by one, each counted where it fails
+                self.log(f"batched settle failed, settling one by one: {e!r}")
+                continue
+            out.update((a.id, act) for a, act in zip(group, acts))
+        for a in ready:
+            self._guarded(lambda: a.settled(out.get(a.id)))
+
     def _act(self) -> None:
         """act() for every agent that has its received message, in one forward pass when a batcher
         is there; each agent then sends its command (in id order)."""
@@ -928,9 +1003,31 @@ class PeerBus:
 
             with torch.inference_mode():
                 rows = [a.policy.model.module.act(f, torch.from_numpy(r[None])) for a, (f, r) in zip(ready, items)]
-        for a, logits in zip(ready, rows):
-            if a.phase == DECIDE:
-                a.finish(logits)
+        go = [(a, lg) for a, lg in zip(ready, rows) if a.phase == DECIDE]
+        chosen = self._choose_many([(a, lg) for a, lg in go if a.can_choose()])
+        for a, logits in go:
+            a.finish(logits, chosen.get(a.id))
+
+    def _choose_many(self, items: list) -> dict:
+        """The policies' choices of the agents that can choose now, batched per PolicyConfig
+        (models.policy.choose_many: what each would choose alone) -> agent id -> action. A batch
+        that fails is left to its agents (each chooses alone, in finish)."""
+        groups: dict = {}
+        for a, lg in items:
+            if isinstance(a.policy, AgentPolicy):
+                groups.setdefault(a.policy.cfg, []).append((a, lg))
+        out = {}
+        for group in groups.values():
+            if len(group) < 2:
+                continue
+            try:
+                acts = choose_many([a.policy for a, _ in group], [lg for _, lg in group],
+                                   [a.choice_inputs() for a, _ in group])
+            except Exception as e:  # noqa: BLE001 - then one by one, each counted where it fails
+                self.log(f"batched choice failed, choosing one by one: {e!r}")
+                continue
+            out.update((a.id, act) for (a, _), act in zip(group, acts))
+        return out
 
     def receive(self, kind: str, raw: bytes) -> None:
         """A message from the wire (its serialized bytes): our own echo is counted as such, a bad
@@ -1108,8 +1205,25 @@ class PeerBus:
                     (self.agents[i].policy.observation(pending[i][0].fov, (pending[i][0].row, pending[i][0].col)),
                      pending[i][0].goal_vec) + self.agents[i].policy.memory() for i in batch])
                 rows = dict(zip(batch, out))
+        entered = {}
         for i in sorted(pending):
-            self.agents[i].on_obs(*pending[i], encoded=rows.get(i))
+            got = self.agents[i].enter_tick(*pending[i], encoded=rows.get(i))
+            if got is not None:
+                entered[i] = got
+        groups: dict = {}  # the policies' encode, batched per PolicyConfig (models.policy.encode_many)
+        for i in entered:
+            a = self.agents[i]
+            key = a.policy.cfg if isinstance(a.policy, AgentPolicy) else ("alone", i)
+            groups.setdefault(key, []).append(i)
+        for ids in groups.values():
+            if len(ids) > 1:
+                out = encode_many([self.agents[i].policy for i in ids], [entered[i] for i in ids])
+            else:
+                out = [self.agents[ids[0]].policy.encode(*entered[ids[0]])]
+            for i, (_, msg) in zip(ids, out):
+                self.agents[i].message = msg
+        for i in entered:
+            self.agents[i].start_tick()
 
     def poll(self, now: float) -> None:
         if self.pending_obs and now - self.t_first_obs >= OBS_GATHER_S:

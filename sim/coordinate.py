@@ -32,6 +32,7 @@ from sim.neighbours import occupant_lookup
 from sim.rules import RULES
 
 MAX_DEPTH = 3  # chains beyond this would need claims from outside the field of view
+_STEPS = [tuple(d) for d in DELTAS.tolist()]  # (drow, dcol) of each action, as Python ints
 
 
 def rank_key(agent: int, precedence: float) -> tuple[float, int]:
@@ -112,28 +113,59 @@ def resolve_one(me: int, claims, depth: int = MAX_DEPTH, rules: str = "pico") ->
     """Per agent: `claims` = (id, row, col, action, precedence) of every agent heard this tick,
     its own included, actions already free of obstacles (each agent drops its own) -> the action
     agent `me` takes. Equal to `resolve` when the claims of every agent within Manhattan distance
-    depth + 2 of `me` are there."""
+    depth + 2 of `me` are there. (resolve_many of one agent.)"""
+    return resolve_many([me], [claims], depth, rules)[0]
+
+
+def resolve_many(mes, claim_sets, depth: int = MAX_DEPTH, rules: str = "pico") -> list[int]:
+    """resolve_one of several agents at once, each from its own claims (what it heard): mes[k]
+    and claim_sets[k] -> the action agent mes[k] takes, in one `_claims` call over a row per agent
+    (rows padded with claims that stay, in a cell of their own, last in the order)."""
     if not 0 <= depth <= MAX_DEPTH:
         raise ValueError(f"coordination depth must be in 0..{MAX_DEPTH}, got {depth}")
-    claims = sorted(claims, key=lambda x: x[0])
-    ids = np.array([x[0] for x in claims], dtype=np.int64)
-    if len(set(ids.tolist())) != len(ids):
+    if not len(mes):
+        return []
+    lens = np.array([len(c) for c in claim_sets], dtype=np.int64)
+    b, n = len(lens), int(lens.max())
+    # (float64 holds the ids, cells and actions exactly, and the precedences as given)
+    flat = np.array([x for c in claim_sets for x in c], dtype=np.float64).reshape(-1, 5)
+    row = np.repeat(np.arange(b), lens)
+    cid = flat[:, 0].astype(np.int64)
+    order = np.lexsort((cid, row))  # each row's claims by id
+    row, cid, flat = row[order], cid[order], flat[order]
+    col = np.arange(len(cid)) - np.repeat(np.cumsum(lens) - lens, lens)
+    if ((row[1:] == row[:-1]) & (cid[1:] == cid[:-1])).any():
         raise ValueError("resolve_one: more than one claim for an agent id")
-    k = np.flatnonzero(ids == me)
-    if len(k) != 1:
-        raise ValueError(f"resolve_one: no claim of agent {me} itself")
-    act = np.array([x[3] for x in claims], dtype=np.int64)
-    pos = np.array([(x[1], x[2]) for x in claims], dtype=np.int64).reshape(-1, 2)
+    me = np.asarray(mes, dtype=np.int64)
+    mine = np.flatnonzero(cid == me[row])
+    if len(mine) != b:
+        missing = sorted(set(range(b)) - set(row[mine].tolist()))
+        raise ValueError(f"resolve_one: no claim of agent {mes[missing[0]]} itself")
+    own = col[mine]
+    real = np.zeros((b, n), dtype=bool)
+    real[row, col] = True
+    prec = np.full((b, n), -np.inf)
+    ids = np.full((b, n), np.iinfo(np.int64).max, dtype=np.int64)
+    act = np.zeros((b, n), dtype=np.int64)
+    pos = np.zeros((b, n, 2), dtype=np.int64)
+    ids[row, col] = cid
+    pos[row, col] = flat[:, 1:3].astype(np.int64)
+    act[row, col] = flat[:, 3].astype(np.int64)
+    prec[row, col] = flat[:, 4].astype(np.float64)
     tgt = pos + DELTAS[act]
-    # a local box around all cells involved, one cell of margin
-    lo = np.minimum(pos.min(0), tgt.min(0)) - 1
-    size = np.maximum(pos.max(0), tgt.max(0)) + 2 - lo
-    here, there = pos - lo, tgt - lo
-    w = int(size[1])
-    goes = _claims((here[:, 0] * w + here[:, 1])[None], (there[:, 0] * w + there[:, 1])[None],
-                   (act != 0)[None], ids[None], np.array([x[4] for x in claims], np.float64)[None],
-                   int(size[0]) * w, depth, follows_any(rules))
-    return int(act[k[0]]) if goes[0, k[0]] else 0
+    # a local box per row around all its cells involved, one cell of margin (cell indices of
+    # one width for all rows); the padding's cell lies past every box
+    m = real[..., None]
+    big = np.iinfo(np.int64).max // 4
+    lo = np.minimum(np.where(m, pos, big).min(1), np.where(m, tgt, big).min(1)) - 1  # (B, 2)
+    size = np.maximum(np.where(m, pos, -big).max(1), np.where(m, tgt, -big).max(1)) + 2 - lo
+    w = int(size[:, 1].max())
+    cells = int(size[:, 0].max()) * w
+    here = np.where(real, (pos[..., 0] - lo[:, :1]) * w + pos[..., 1] - lo[:, 1:], cells)
+    there = np.where(real, (tgt[..., 0] - lo[:, :1]) * w + tgt[..., 1] - lo[:, 1:], cells)
+    goes = _claims(here, there, real & (act != 0), ids, prec, cells + 1, depth, follows_any(rules))
+    picked = np.arange(b), own
+    return np.where(goes[picked], act[picked], 0).tolist()
 
 
 def asked(pos: np.ndarray, claimed: np.ndarray, settled: np.ndarray, precedence: np.ndarray) -> np.ndarray:
@@ -158,10 +190,14 @@ def asked_one(me: int, claims, settled: int) -> bool:
     """Per agent, from the claims heard (as resolve_one takes them) and its own settled action."""
     if settled != 0:
         return False
-    ranks = {c[0]: rank_key(c[0], c[4]) for c in claims}
     mine = next(c for c in claims if c[0] == me)
-    return any(c[3] != 0 and (c[1] + DELTAS[c[3]][0], c[2] + DELTAS[c[3]][1]) == (mine[1], mine[2])
-               and ranks[c[0]] > ranks[me] for c in claims if c[0] != me)
+    cell, rank = (mine[1], mine[2]), rank_key(me, mine[4])
+    for c in claims:
+        if c[0] != me and c[3] != 0:
+            dr, dc = _STEPS[c[3]]
+            if (c[1] + dr, c[2] + dc) == cell and rank_key(c[0], c[4]) > rank:
+                return True
+    return False
 
 
 def waiting(still: np.ndarray, on_goal: np.ndarray) -> np.ndarray:
