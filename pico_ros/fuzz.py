@@ -28,17 +28,19 @@ MAP = "/map"
 
 
 def run_argv(map_path, model, logs: Path, procs: int, episodes: int, max_steps: int, preset: str,
-             push: bool = False) -> list[str]:
+             overrides: dict | None = None) -> list[str]:
+    from sim.settings import to_flags
+
     return [sys.executable, "-m", "pico_ros.cli", "run", "--preset", preset, "--map", str(map_path), "--model", str(model),
             "--procs", str(procs), "--episodes", str(episodes), "--max-steps", str(max_steps),
             "--json", str(logs / "run.json"), "--gif", "", "--logs", str(logs),
-            "--phase-deadline", "3", "--cmd-deadline", "10", "--timeout", "300"] + (["--push"] if push else [])
+            "--phase-deadline", "3", "--cmd-deadline", "10", "--timeout", "300", *to_flags(overrides or {})]
 
 
 def fuzz_run(launch, context, map_path, model, logs: Path, n_agents: int, procs: int = 2, episodes: int = 2,
              max_steps: int = 48, budget: int = 3000, seed: int = 0, timeout_s: float = 300.0,
-             preset: str = "fleet", slow: float = 1.0, push: bool = False) -> dict:
-    """Start `pico run --preset PRESET [--push]` with launch(argv) (-> an object with poll()), run a Rogue in
+             preset: str = "fleet", slow: float = 1.0, overrides: dict | None = None) -> dict:
+    """Start `pico run --preset PRESET` (and the settings `overrides`) with launch(argv) (-> an object with poll()), run a Rogue in
     `context` beside it until the run ends; the run's results, its exit code and the rogue's report."""
     from rclpy.experimental.events_executor import EventsExecutor
     from rclpy.node import Node
@@ -51,10 +53,10 @@ def fuzz_run(launch, context, map_path, model, logs: Path, n_agents: int, procs:
     ex = EventsExecutor(context=context)
     ex.add_node(node)
     try:
-        chosen = settings.preset(preset)
+        chosen = settings.resolve(preset, overrides or {})
         rogue = Rogue(node, n_agents, procs, episodes=episodes, intents=chosen.shield, claims=chosen.coordinate,
-                      seed=seed, budget=budget, slow=slow, pushes=push)
-        run = launch(run_argv(map_path, model, logs, procs, episodes, max_steps, preset, push))
+                      seed=seed, budget=budget, slow=slow, pushes=chosen.push)
+        run = launch(run_argv(map_path, model, logs, procs, episodes, max_steps, preset, overrides))
         t0, end = time.monotonic(), time.monotonic() + timeout_s
         while run.poll() is None and time.monotonic() < end:
             ex.spin_once(timeout_sec=0.002)
@@ -70,8 +72,8 @@ def fuzz_run(launch, context, map_path, model, logs: Path, n_agents: int, procs:
             "results": json.loads(out.read_text()) if out.exists() else None}
 
 
-def clean_run(model, inst, max_steps: int, preset: str = "fleet", push: bool = False):
-    """The batched policy under `pico run`'s settings (default preset fleet, [--push]): the paths (MovingAI
+def clean_run(model, inst, max_steps: int, preset: str = "fleet", overrides: dict | None = None):
+    """The batched policy under `pico run`'s settings (default preset fleet, and `overrides`): the paths (MovingAI
     [x, y]) and the record a clean ROS run has (tests/test_ros_equivalence.py shows they are equal)."""
     import numpy as np
 
@@ -79,7 +81,7 @@ def clean_run(model, inst, max_steps: int, preset: str = "fleet", push: bool = F
     from sim.env import BatchEnv
 
     env = BatchEnv([inst], max_steps=max_steps)
-    pol, rng = make_planner({"model": str(model), "preset": preset, **({"push": True} if push else {})}), np.random.default_rng(0)
+    pol, rng = make_planner({"model": str(model), "preset": preset, **(overrides or {})}), np.random.default_rng(0)
     pol.reset(env, rng)
     paths = [[p] for p in env.pos[0].tolist()]
     while not env.done.all():
@@ -163,7 +165,9 @@ def add_arguments(p):
     p.add_argument("--slow", type=float, default=1.0, help="the rogue's pace between messages on a topic, x this "
                                                            "(pico_ros.rogue.PACE_S)")
     p.add_argument("--logs", default="", help="folder for the run's logs (default: a temp folder)")
-    p.add_argument("--push", action="store_true", help="the run's agents exchange push claims too (Settings.push)")
+    from sim import settings
+
+    settings.add_arguments(p, default_preset="fleet")
 
 
 def run_benchmark(args) -> int:
@@ -178,9 +182,11 @@ def run_benchmark(args) -> int:
     import rclpy
     from pico_ros.commands.run import default_model
     from pico_ros.env import child_env, init_ros
+    from sim import settings
     from sim.movingai import load_instance
     from sim.paths import benchmarks_dir
 
+    _, preset, overrides = settings.from_args(args)
     m = Path(args.map) if args.map else benchmarks_dir() / "20x20/8agents_density0.2/id00.map"
     inst = load_instance(m, m.with_suffix(".scen"))
     model = args.model or default_model()
@@ -198,7 +204,7 @@ def run_benchmark(args) -> int:
     try:
         logs.mkdir(parents=True, exist_ok=True)
         out = fuzz_run(launch, ctx, m, model, logs, inst.n_agents, args.procs, args.episodes, args.max_steps,
-                       args.budget, args.seed, slow=args.slow, push=args.push)
+                       args.budget, args.seed, preset=preset, slow=args.slow, overrides=overrides)
     finally:
         for p in procs:  # (pico run stops its children when it gets SIGINT)
             if p.poll() is None:
@@ -209,7 +215,7 @@ def run_benchmark(args) -> int:
     reasons = Counter()
     for c in rogue["sent"].values():
         reasons.update(c)
-    print(f"pico bench fuzz: {m.name}{' with push' if args.push else ''}, {inst.n_agents} agents in {args.procs} processes, {args.episodes} episode(s) "
+    print(f"pico bench fuzz: {m.name}, {settings.describe(preset, overrides)}, {inst.n_agents} agents in {args.procs} processes, {args.episodes} episode(s) "
           f"of at most {args.max_steps} steps; logs in {logs}")
     print(f"rogue: {rogue['total']} messages on {len(rogue['sent'])} topics; by the reason receivers must drop them: "
           + ", ".join(f"{k} {v}" for k, v in sorted(reasons.items())))
@@ -218,7 +224,7 @@ def run_benchmark(args) -> int:
     if res is None:
         print("no results")
         return 1
-    want_paths, ev = clean_run(model, inst, args.max_steps, push=args.push)
+    want_paths, ev = clean_run(model, inst, args.max_steps, preset, overrides)
     same = True
     for rec in res["cells"][0]["records"]:
         got = {k: rec[k] for k in ("SR", "CA", "MS")}

@@ -211,6 +211,19 @@ def add_arguments(p: argparse.ArgumentParser, default_preset: str = DEFAULT_PRES
                            metavar=f.metadata.get("metavar"), help=helptext)
 
 
+def to_flags(overrides: dict) -> list[str]:
+    """The flags that give these overrides (what add_arguments parses back): --x / --no-x for a
+    boolean, --x VALUE otherwise."""
+    out = []
+    for name, value in overrides.items():
+        flag = flag_of(name)
+        if isinstance(value, (bool, np.bool_)):
+            out.append(flag if value else "--no-" + flag[2:])
+        else:
+            out += [flag, str(value)]
+    return out
+
+
 def from_args(args: argparse.Namespace) -> tuple[Settings, str, dict]:
     """(settings, preset name, overrides) from parsed add_arguments flags."""
     overrides = {k: getattr(args, k) for k in NAMES if hasattr(args, k)}

@@ -31,7 +31,8 @@ def test_a_rogue_changes_nothing_and_every_message_is_counted(tmp_path, ros_cont
     inst = load_instance(m, m.with_suffix(".scen"))
     model = default_model()
     out = fuzz_run(lambda argv: ros_launch(argv, "pico_run"), ros_context, m, model, tmp_path / "logs",
-                   inst.n_agents, procs=2, episodes=EPISODES, max_steps=MAX_STEPS, budget=6000, push=push)
+                   inst.n_agents, procs=2, episodes=EPISODES, max_steps=MAX_STEPS, budget=6000,
+                   overrides={"push": True} if push else None)
     assert out["rc"] == 0, out  # every process lived, every episode completed (pico run says so otherwise)
     res, rogue = out["results"], out["rogue"]
     # every message counted: accepted = sent, dropped = the rogue's, by reason
@@ -51,7 +52,7 @@ def test_a_rogue_changes_nothing_and_every_message_is_counted(tmp_path, ros_cont
             "spoof", "map_size", "map_value", "map_frame", "map_stale", "map_future", "map_garbage",
             "goal_offcentre", "goal_offmap", "goal_nan", "goal_frame", "goal_future", "goal_garbage"} <= kinds, kinds
     # the outcome is the clean run's, step for step
-    want_paths, want = clean_run(model, inst, MAX_STEPS, push=push)
+    want_paths, want = clean_run(model, inst, MAX_STEPS, overrides={"push": True} if push else None)
     for rec in res["cells"][0]["records"]:
         assert rec["complete"] and rec["ros"]["missing_commands"] == 0
         assert rec["paths"] == want_paths

@@ -137,3 +137,16 @@ def test_eval_records_the_preset_and_overrides(tmp_path, capsys):
     assert (res["preset"], res["overrides"]) == ("fleet", {"goal_bias": 2.0})
     assert main(["eval", "--planner", "greedy", "--suite", str(suite.parent), "--no-coordinate", "--quiet"]) == 1
     assert "pico eval: make_way needs coordinate" in capsys.readouterr().err
+
+
+def test_to_flags_gives_back_the_overrides():
+    import argparse
+
+    from sim.settings import add_arguments, from_args, to_flags
+
+    overrides = {"push": True, "make_way": False, "unstick": 7, "goal_bias": 0.5}
+    assert to_flags(overrides) == ["--push", "--no-make-way", "--unstick", "7", "--goal-bias", "0.5"]
+    p = argparse.ArgumentParser()
+    add_arguments(p, default_preset="fleet")
+    _, preset, back = from_args(p.parse_args(to_flags(overrides)))
+    assert (preset, back) == ("fleet", overrides)
