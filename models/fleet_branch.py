@@ -114,8 +114,8 @@ def pair_labels(agents: np.ndarray, delta: np.ndarray, margin: float) -> list[tu
 
 
 def branch_rollout(model, insts: list, cfg, rng: np.random.Generator) -> dict:
-    """One branching round over `insts` (see the module's docstring) -> winner / loser features,
-    the priorities run 0 had for them, and counts."""
+    """One branching round over `insts` (see the module's docstring) -> winner / loser features
+    and counts."""
     k, m = 1 + 2 * cfg.branch_agents, cfg.branch_agents
     t0 = int(rng.integers(0, cfg.branch_t0_max + 1))
     batch = [inst for inst in insts for _ in range(k)]
@@ -129,7 +129,7 @@ def branch_rollout(model, insts: list, cfg, rng: np.random.Generator) -> dict:
         while not env.done.all():
             env.step(policy.act(env, rng))
     empty = {"win": torch.zeros(0, model.hidden_size), "lose": torch.zeros(0, model.hidden_size),
-             "p_win": np.zeros(0), "p_lose": np.zeros(0), "t0": t0, "branched": 0, "same": hook.same}
+             "t0": t0, "branched": 0, "same": hook.same}
     if hook.feats is None or not hook.same:
         return empty
     delta = deltas(remaining_cost(env, dist), k, m)
@@ -137,8 +137,7 @@ def branch_rollout(model, insts: list, cfg, rng: np.random.Generator) -> dict:
     if not pairs:
         return {**empty, "branched": int((hook.agents >= 0).sum())}
     g, w, lo = (np.array(x) for x in zip(*pairs))
-    return {"win": hook.feats[g, w], "lose": hook.feats[g, lo], "p_win": hook.prio[g, w], "p_lose": hook.prio[g, lo],
-            "t0": t0, "branched": int((hook.agents >= 0).sum()), "same": True,
+    return {"win": hook.feats[g, w], "lose": hook.feats[g, lo], "t0": t0, "branched": int((hook.agents >= 0).sum()), "same": True,
             "mean_abs_delta": float(np.abs(delta[hook.agents >= 0]).mean())}
 
 
@@ -148,8 +147,7 @@ def rank_loss(head, win: torch.Tensor, lose: torch.Tensor) -> torch.Tensor:
 
 
 def fit_head(net, optim, buffer: dict, cfg, rng: np.random.Generator) -> dict:
-    """`epochs` passes over the whole label buffer; the agreement of the head with the labels
-    (before the update, on this iteration's new labels: how often it already ranked them right)."""
+    """`epochs` passes over the whole label buffer -> the mean loss and the buffer's size."""
     total = len(buffer["win"])
     stats = {"loss": 0.0, "labels": total}
     if not total:

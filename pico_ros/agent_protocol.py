@@ -971,20 +971,8 @@ class PeerBus:
         (models.policy.settle_many: each the move it settles alone); each then sends its command
         (in the order they got ready). A batch that fails is left to its agents."""
         ready, self.pending_settle = [a for a in self.pending_settle if a.phase == SETTLE], []
-        groups: dict = {}
-        for a in ready:
-            if isinstance(a.policy, AgentPolicy):
-                groups.setdefault(a.policy.cfg, []).append(a)
-        out = {}
-        for group in groups.values():
-            if len(group) < 2:
-                continue
-            try:
-                acts = settle_many([a.policy for a in group], [a.settling[0] for a in group])
-            except Exception as e:  # noqa: BLE001 - then one by one, each counted where it fails
-                self.log(f"batched settle failed, settling one by one: {e!r}")
-                continue
-            out.update((a.id, act) for a, act in zip(group, acts))
+        out = self._per_config(ready, lambda g: settle_many([a.policy for a in g], [a.settling[0] for a in g]),
+                               "settle")
         for a in ready:
             self._guarded(lambda: a.settled(out.get(a.id)))
 
@@ -1004,29 +992,33 @@ class PeerBus:
             with torch.inference_mode():
                 rows = [a.policy.model.module.act(f, torch.from_numpy(r[None])) for a, (f, r) in zip(ready, items)]
         go = [(a, lg) for a, lg in zip(ready, rows) if a.phase == DECIDE]
-        chosen = self._choose_many([(a, lg) for a, lg in go if a.can_choose()])
-        for a, logits in go:
-            a.finish(logits, chosen.get(a.id))
+        logits = {a.id: lg for a, lg in go}
+        # the policies' choices of the agents that can choose now (models.policy.choose_many:
+        # what each would choose alone); the others, and a batch that fails, choose in finish
+        chosen = self._per_config([a for a, _ in go if a.can_choose()],
+                                  lambda g: choose_many([a.policy for a in g], [logits[a.id] for a in g],
+                                                        [a.choice_inputs() for a in g]), "choice")
+        for a, lg in go:
+            a.finish(lg, chosen.get(a.id))
 
-    def _choose_many(self, items: list) -> dict:
-        """The policies' choices of the agents that can choose now, batched per PolicyConfig
-        (models.policy.choose_many: what each would choose alone) -> agent id -> action. A batch
-        that fails is left to its agents (each chooses alone, in finish)."""
+    def _per_config(self, agents: list, run, what: str) -> dict:
+        """run(group) -> one result per agent, for each group of 2+ agents whose AgentPolicy shares
+        a PolicyConfig (a batched models.policy function) -> agent id -> result. A batch that fails
+        is logged and left to its agents (each works alone, counted where it fails)."""
         groups: dict = {}
-        for a, lg in items:
+        for a in agents:
             if isinstance(a.policy, AgentPolicy):
-                groups.setdefault(a.policy.cfg, []).append((a, lg))
+                groups.setdefault(a.policy.cfg, []).append(a)
         out = {}
         for group in groups.values():
             if len(group) < 2:
                 continue
             try:
-                acts = choose_many([a.policy for a, _ in group], [lg for _, lg in group],
-                                   [a.choice_inputs() for a, _ in group])
-            except Exception as e:  # noqa: BLE001 - then one by one, each counted where it fails
-                self.log(f"batched choice failed, choosing one by one: {e!r}")
+                results = run(group)
+            except Exception as e:  # noqa: BLE001 - then one by one
+                self.log(f"batched {what} failed, one agent at a time: {e!r}")
                 continue
-            out.update((a.id, act) for (a, _), act in zip(group, acts))
+            out.update((a.id, r) for a, r in zip(group, results))
         return out
 
     def receive(self, kind: str, raw: bytes) -> None:
