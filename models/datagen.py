@@ -31,30 +31,32 @@ class DataGenConfig:
     # preset `fleet` with goal_bias drawn per episode from `fleet_goal_bias` (0: no bias, no LRTA*)
     policy_fleet: bool = False
     fleet_goal_bias: tuple = (3.0,)
+    fleet_overrides: dict = field(default_factory=dict)  # with policy_fleet: Settings fields over the preset
 
 
 # DataGenConfig fields and their defaults (as JSON)
-OPTIONAL_META = {"policy_unstick": 0, "policy_shield": None, "policy_fleet": False, "fleet_goal_bias": [3.0]}
+OPTIONAL_META = {"policy_unstick": 0, "policy_shield": None, "policy_fleet": False, "fleet_goal_bias": [3.0],
+                 "fleet_overrides": {}}
 
 
-def fleet_config(goal_bias: float | None = None):
+def fleet_config(goal_bias: float | None = None, overrides: dict | None = None):
     """The setting fleet-setting DAgger runs the policy in: the preset `fleet` (coordinate, unstick,
-    yield, make-way, learn_distance) with this goal bias (None: the preset's; learn_distance only
-    with a bias)."""
+    yield, make-way, learn_distance) with `overrides` (Settings fields, e.g. push) and this goal
+    bias (None: the preset's; learn_distance only with a bias)."""
     import dataclasses
 
     from sim.settings import preset
 
     from .policy import PolicyConfig
 
-    fleet = preset("fleet")
+    fleet = dataclasses.replace(preset("fleet"), **(overrides or {}))
     goal_bias = fleet.goal_bias if goal_bias is None else goal_bias
     return PolicyConfig(settings=dataclasses.replace(fleet, goal_bias=float(goal_bias),
                                                      learn_distance=fleet.learn_distance and bool(goal_bias)))
 
 
 def _make_shard(args) -> tuple[int, int, float]:
-    path, first, count, seed, sample, policy, max_policy_steps, unstick, shield, fleet = args
+    path, first, count, seed, sample, policy, max_policy_steps, unstick, shield, fleet, overrides = args
     t0 = time.perf_counter()
     if policy is None:
         eps = [expert_episode(sample, np.random.default_rng([seed, i])) for i in range(first, first + count)]
@@ -67,7 +69,7 @@ def _make_shard(args) -> tuple[int, int, float]:
 
         torch.set_num_threads(1)  # one per worker process
         if fleet is not None:
-            pols = {b: PicoPolicy(policy, fleet_config(b)) for b in fleet}
+            pols = {b: PicoPolicy(policy, fleet_config(b, overrides)) for b in fleet}
             eps = []
             for i in range(first, first + count):
                 rng = np.random.default_rng([seed, i])
@@ -108,7 +110,7 @@ def generate_dataset(out, cfg: DataGenConfig, progress: bool = True) -> dict:
         if not path.is_file():
             jobs.append((path, first, min(cfg.shard_size, cfg.episodes - first), cfg.seed, cfg.sample,
                          cfg.policy, cfg.max_policy_steps, cfg.policy_unstick, cfg.policy_shield,
-                         tuple(cfg.fleet_goal_bias) if cfg.policy_fleet else None))
+                         tuple(cfg.fleet_goal_bias) if cfg.policy_fleet else None, dict(cfg.fleet_overrides)))
     done_eps = cfg.episodes - sum(j[2] for j in jobs)
     bar = tqdm(total=cfg.episodes, initial=done_eps, unit="ep", desc="datagen", disable=not progress)
     samples, t0 = 0, time.perf_counter()

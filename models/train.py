@@ -33,7 +33,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from sim.distance import distance_maps
+from sim.distance import distance_maps, next_cell_distance
 from sim.observe import heuristic_channels, heuristic_maps, observe, with_heuristic
 
 from . import cbrp
@@ -69,6 +69,10 @@ class TrainConfig:
     # Weight of the priority's ranking loss on contested cells (contested_pairs): the claim rule
     # of the fleet setting lets the higher priority go, so the order should be the expert's.
     rank_coef: float = 0.0
+    # Train the scores the goal bias ranks (Settings.goal_bias): the action CE on logit - BETA * the
+    # distance from the cell each move leads to (relative to staying; the static BFS map, without
+    # learn_distance's updates), so the logits learn where to depart from the distance order.
+    score_bias: float = 0.0
     # Modules of PicoNet to train (e.g. ("priority_head",)); the others stay frozen. Empty: all.
     train_only: tuple = ()
     lr: float = 1e-3
@@ -132,6 +136,7 @@ class Batch:
     stuck: torch.Tensor
     labelled: torch.Tensor | None = None  # (T,G,N) 1 where the step has an expert label (mask included)
     rank: torch.Tensor | None = None  # (T,G,N,N) 1 where agent i should go before agent j (contested_pairs)
+    move_dist: torch.Tensor | None = None  # (T,G,N,5) each move's distance to go minus staying's, in [-1, 5]
 
     @property
     def steps(self) -> int:
@@ -177,7 +182,7 @@ def make_batch(episodes: list[Episode], fov: int = 11, stuck_after: int = 10, in
     if any(e.n_agents != n for e in episodes):
         raise ValueError("make_batch: episodes of one batch must have the same agent count")
     cols = {k: [] for k in ("obs", "gv", "pos", "action", "priority", "blocking", "on_goal", "mask", "stuck",
-                            "labelled", "rank")}
+                            "labelled", "rank", "move_dist")}
     for e in episodes:
         L = e.length
         pad = np.minimum(np.arange(t), L - 1)  # padded steps repeat the last real one (masked out)
@@ -191,6 +196,8 @@ def make_batch(episodes: list[Episode], fov: int = 11, stuck_after: int = 10, in
         cols["labelled"].append(((act >= 0)[pad]) & (np.arange(t) < L)[:, None])
         cols["rank"].append(contested_pairs(dist, e.pos[:-1].astype(np.int64), act)[pad]
                             & (np.arange(t) < L)[:, None, None])
+        nd = next_cell_distance(np.broadcast_to(dist, (t,) + dist.shape), pos)  # (T, N, 5)
+        cols["move_dist"].append(np.clip(nd - nd[..., :1], -1, 5))  # (off the map or walled: 5)
         cols["obs"].append(o)
         cols["gv"].append(gv)
         cols["pos"].append(pos)
@@ -203,7 +210,7 @@ def make_batch(episodes: list[Episode], fov: int = 11, stuck_after: int = 10, in
     return Batch(st("obs", np.float32), st("gv", np.float32), np.stack(cols["pos"], 1),
                  st("action", np.int64), st("priority", np.float32), st("blocking", np.float32),
                  st("on_goal", np.float32), st("mask", np.float32), st("stuck", np.float32),
-                 st("labelled", np.float32), st("rank", np.float32))
+                 st("labelled", np.float32), st("rank", np.float32), st("move_dist", np.float32))
 
 
 class Batcher:
@@ -246,10 +253,12 @@ def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 
 
 def chunk_losses(out: dict, b: Batch, sl: slice, alpha: float, valid_coef: float = 0.0,
-                 stuck_weight: float = 1.0, rank_coef: float = 0.0) -> tuple[torch.Tensor, dict]:
+                 stuck_weight: float = 1.0, rank_coef: float = 0.0, score_bias: float = 0.0
+                 ) -> tuple[torch.Tensor, dict]:
     m = b.mask[sl] if b.labelled is None else b.labelled[sl]  # the expert-labelled steps
     stuck = b.stuck[sl] * m
-    ce = F.cross_entropy(out["policy"].flatten(0, 2), b.action[sl].flatten(), reduction="none").view_as(m)
+    scores = out["policy"] - score_bias * b.move_dist[sl] if score_bias else out["policy"]
+    ce = F.cross_entropy(scores.flatten(0, 2), b.action[sl].flatten(), reduction="none").view_as(m)
     bce = lambda key: F.binary_cross_entropy_with_logits(out[key], getattr(b, key)[sl], reduction="none")
     ce_w = m + (stuck_weight - 1.0) * stuck  # a weighted mean: the weight shifts the balance only
     terms = {"ce": (ce * ce_w).sum() / ce_w.sum().clamp_min(1e-9), "priority_bce": _masked_mean(bce("priority"), m),
@@ -271,7 +280,7 @@ def chunk_losses(out: dict, b: Batch, sl: slice, alpha: float, valid_coef: float
         terms["valid_bce"] = _masked_mean(vb, m)
         loss = loss + valid_coef * terms["valid_bce"]
     with torch.no_grad():
-        hit = (out["policy"].argmax(-1) == b.action[sl]).float()
+        hit = (scores.argmax(-1) == b.action[sl]).float()
         # stuck_* are means over all real steps, so they add up over chunks and batches like the
         # rest; _with_stuck_accuracy divides them at the end
         acc = {"acc_action": _masked_mean(hit, m), "stuck_hits": _masked_mean(hit * b.stuck[sl], m),
@@ -303,7 +312,8 @@ def run_batch(net: PicoNet, target: PicoNet, b: Batch, cfg: TrainConfig, optim=N
         routing = torch.from_numpy(routing).float()
         with torch.set_grad_enabled(optim is not None):
             out = net(b.obs[sl], b.goal_vec[sl], routing, h, c)
-            loss, metrics = chunk_losses(out, b, sl, cfg.alpha, cfg.valid_coef, cfg.stuck_weight, cfg.rank_coef)
+            loss, metrics = chunk_losses(out, b, sl, cfg.alpha, cfg.valid_coef, cfg.stuck_weight, cfg.rank_coef,
+                                         cfg.score_bias)
         if optim is not None:
             optim.zero_grad(set_to_none=True)
             loss.backward()

@@ -211,6 +211,24 @@ def add_arguments(p: argparse.ArgumentParser, default_preset: str = DEFAULT_PRES
                            metavar=f.metadata.get("metavar"), help=helptext)
 
 
+def parse_assignment(text: str) -> tuple[str, object]:
+    """`NAME=VALUE` -> (name, value typed as the Settings field: true/false for a boolean), for
+    options that pass settings on to a policy they run (`pico datagen --fleet-set push=true`)."""
+    name, sep, raw = text.partition("=")
+    fields = {f.name: f for f in dataclasses.fields(Settings)}
+    if not sep or name not in fields:
+        raise SettingsError(f"expected NAME=VALUE with NAME one of {', '.join(NAMES)}, got {text!r}")
+    kind = type(fields[name].default)
+    if kind is bool:
+        if raw.lower() not in ("true", "false", "1", "0"):
+            raise SettingsError(f"{name} takes true or false, got {raw!r}")
+        return name, raw.lower() in ("true", "1")
+    try:
+        return name, kind(raw)
+    except ValueError:
+        raise SettingsError(f"{name} takes a {kind.__name__}, got {raw!r}") from None
+
+
 def to_flags(overrides: dict) -> list[str]:
     """The flags that give these overrides (what add_arguments parses back): --x / --no-x for a
     boolean, --x VALUE otherwise."""

@@ -150,3 +150,31 @@ def test_to_flags_gives_back_the_overrides():
     add_arguments(p, default_preset="fleet")
     _, preset, back = from_args(p.parse_args(to_flags(overrides)))
     assert (preset, back) == ("fleet", overrides)
+
+
+def test_parse_assignment_types_the_value_by_its_field():
+    assert settings.parse_assignment("push=true") == ("push", True)
+    assert settings.parse_assignment("push=0") == ("push", False)
+    assert settings.parse_assignment("goal_bias=2") == ("goal_bias", 2.0)
+    assert settings.parse_assignment("unstick=7") == ("unstick", 7)
+    for bad, msg in (("push=maybe", "true or false"), ("unstick=x", "takes a int"), ("nope=1", "NAME=VALUE"),
+                     ("push", "NAME=VALUE")):
+        with pytest.raises(SettingsError, match=msg):
+            settings.parse_assignment(bad)
+
+
+def test_fleet_dagger_runs_the_policy_with_the_settings_given(tmp_path):
+    from models.datagen import DataGenConfig, fleet_config, generate_dataset
+
+    s = fleet_config(2.0, {"push": True}).settings
+    assert s.push and s.coordinate and s.goal_bias == 2.0 and s.learn_distance
+    assert not fleet_config(0.0, {"push": True}).settings.learn_distance
+    with pytest.raises(SettingsError, match="needs coordinate"):
+        fleet_config(None, {"push": True, "coordinate": False})
+    # the overrides are part of the data folder's config: another set cannot resume into it
+    (tmp_path / "d").mkdir()
+    (tmp_path / "d" / "datagen.json").write_text(json.dumps(
+        {"seed": 0, "shard_size": 50, "sample": dataclasses.asdict(DataGenConfig().sample), "policy": "m.pt",
+         "max_policy_steps": 128, "policy_fleet": True, "fleet_overrides": {"push": True}}))
+    with pytest.raises(ValueError, match="another config"):
+        generate_dataset(tmp_path / "d", DataGenConfig(episodes=1, policy="m.pt", policy_fleet=True), progress=False)

@@ -170,3 +170,27 @@ def test_stuck_weight_reweights_the_action_loss_exactly():
     assert torch.isclose(plain["ce"], ce.mean())
     assert torch.isclose(weighted["ce"], (ce * w).sum() / w.sum())
     assert torch.isclose(weighted["stuck_fraction"], torch.tensor(1.0 / (t * g * n)))
+
+
+def test_move_dist_and_the_score_bias_loss_are_exact():
+    from models.dataset import label_episode
+    from models.train import chunk_losses
+
+    # 1x4 corridor, one agent at column 1 with its goal at column 3; a second agent on its goal at column 0
+    grid = np.zeros((1, 4), bool)
+    goals = np.array([[0, 3], [0, 0]])
+    e = label_episode(grid, goals, np.array([[[0, 1], [0, 0]], [[0, 2], [0, 0]]]), np.array([[1, 0]]))
+    b = make_batch([e])
+    # actions stay, east, south, west, north (sim.actions): off the map (or a wall) counts 5, capped
+    assert b.move_dist[0, 0, 0].tolist() == [0.0, -1.0, 5.0, 1.0, 5.0]
+    assert b.move_dist[0, 0, 1].tolist() == [0.0, 1.0, 5.0, 5.0, 5.0]  # (other agents do not count)
+    logits = torch.tensor([[[[0.0, 0.0, 1.0, 2.0, 0.0], [0.0] * 5]]])
+    out = {"policy": logits, **{k: torch.zeros(1, 1, 2) for k in ("priority", "blocking", "on_goal")}}
+    _, plain = chunk_losses(out, b, slice(0, 1), 0.5)
+    _, biased = chunk_losses(out, b, slice(0, 1), 0.5, score_bias=2.0)
+    ce = torch.nn.functional.cross_entropy
+    want0 = ce(logits[0, 0, :1] - 2.0 * b.move_dist[0, 0, :1], torch.tensor([1]))
+    want1 = ce(torch.zeros(1, 5) - 2.0 * b.move_dist[0, 0, 1:], torch.tensor([0]))
+    assert torch.isclose(biased["ce"], (want0 + want1) / 2)
+    assert plain["acc_action"] == 0.0 or plain["acc_action"] < biased["acc_action"]  # the bias makes east the argmax
+    assert biased["acc_action"] == 1.0

@@ -33,6 +33,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "goal bias, learn-distance; models.dagger.fleet_episode), the expert labelling every state")
     p.add_argument("--fleet-goal-bias", type=float, nargs="+", default=[3.0], metavar="BETA",
                    help="with --policy-fleet: goal biases, one drawn per episode (0: no bias, no learn-distance)")
+    p.add_argument("--fleet-set", action="append", default=[], metavar="NAME=VALUE",
+                   help="with --policy-fleet: a setting of the policy over the preset fleet's, e.g. push=true "
+                        "(any field of sim.settings.Settings; repeatable)")
     p.add_argument("--labels", choices=["effect", "intent", "lookahead"], default="effect",
                    help="effect: a move the pico rules block this step is labelled stay (what it did); "
                         "intent: the expert's planned move; lookahead (with --policy-fleet): its next planned "
@@ -59,6 +62,7 @@ def run(args) -> int:
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # see models.commands.train
     from models.datagen import DataGenConfig, generate_dataset
     from models.dataset import SampleConfig
+    from sim.settings import parse_assignment
 
     try:
         extra = {k: v for k, v in (("sides", _table(args.sides, "sides")),
@@ -69,17 +73,21 @@ def run(args) -> int:
                             workers=args.workers, sample=sample, policy=args.policy,
                             max_policy_steps=args.max_policy_steps, policy_unstick=args.policy_unstick,
                             policy_shield=args.policy_shield, policy_fleet=args.policy_fleet,
-                            fleet_goal_bias=tuple(args.fleet_goal_bias))
+                            fleet_goal_bias=tuple(args.fleet_goal_bias),
+                            fleet_overrides=dict(parse_assignment(a) for a in args.fleet_set))
         if cfg.episodes < 1 or cfg.shard_size < 1:
             raise ValueError("--episodes and --shard-size must be >= 1")
         if cfg.policy_fleet and (not cfg.policy or cfg.policy_shield is not None):
             raise ValueError("--policy-fleet needs --policy MODEL and no --policy-shield")
-        if (args.labels == "lookahead" or args.fallback != "pibt") and not cfg.policy_fleet:
-            raise ValueError("--labels lookahead and --fallback lacam are for --policy-fleet")
+        if (args.labels == "lookahead" or args.fallback != "pibt" or args.fleet_set) and not cfg.policy_fleet:
+            raise ValueError("--labels lookahead, --fallback lacam and --fleet-set are for --policy-fleet")
+        if cfg.fleet_overrides:
+            from models.datagen import fleet_config
+            fleet_config(None, cfg.fleet_overrides)  # a setting that cannot be used fails here
         if cfg.policy_shield is not None and not cfg.policy:
             raise ValueError("--policy-shield needs --policy MODEL")
         meta = generate_dataset(args.out, cfg, progress=not args.quiet)
-    except ValueError as e:
+    except ValueError as e:  # SettingsError too
         print(f"pico datagen: {e}", file=sys.stderr)
         return 1
     print(json.dumps({k: meta[k] for k in ("episodes", "new_samples", "wall_s")}))

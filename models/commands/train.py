@@ -30,6 +30,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "agent's BFS distance map, 9 with the normalised distance too (sim.observe)")
     p.add_argument("--rank-coef", type=float, default=0.0,
                    help="il: weight of the priority's ranking loss on contested cells (models.train.contested_pairs)")
+    p.add_argument("--score-bias", type=float, default=0.0, metavar="BETA",
+                   help="il: the action loss on logit - BETA * each move's distance to go, the scores the goal "
+                        "bias ranks (models.train.TrainConfig.score_bias; 0: on the logits)")
     p.add_argument("--train-only", nargs="+", default=(), metavar="MODULE",
                    help="il: train only these modules of the network (e.g. priority_head), the rest frozen")
     p.add_argument("--lr", type=float, default=None, help="learning rate (default il 1e-3, rl 3e-5)")
@@ -98,7 +101,7 @@ def run(args) -> int:
     args.lr = 1e-3 if args.lr is None else args.lr
     try:
         cfg = TrainConfig(net=dataclasses.replace(NETS[args.net], in_channels=args.channels), lr=args.lr,
-                          rank_coef=args.rank_coef, train_only=tuple(args.train_only), chunk=args.chunk, valid_coef=args.valid_coef or 0.0,
+                          rank_coef=args.rank_coef, score_bias=args.score_bias, train_only=tuple(args.train_only), chunk=args.chunk, valid_coef=args.valid_coef or 0.0,
                           stuck_weight=args.stuck_weight, stuck_after=args.stuck_after,
                           agents_per_batch=args.agents_per_batch, minutes=args.minutes,
                           iterations=args.iterations, seed=args.seed, threads=args.threads,
