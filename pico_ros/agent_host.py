@@ -26,7 +26,7 @@ import time
 
 from pico_ros.agent_node import AgentNode
 from pico_ros.batching import BatchingModule, warm_up
-from pico_ros.env import init_ros
+from pico_ros.env import init_ros, run_profiled
 from pico_ros.params import AGENT_PARAMETERS, AgentConfigError, agent_config
 from pico_ros.peer_router import PeerRouter
 
@@ -125,23 +125,6 @@ class AgentHost:
         self.executor.shutdown()
 
 
-PROFILE_ENV = "PICO_PROFILE_DIR"  # set: the process's loop runs under cProfile, stats written there at exit
-
-
-def _spin_profiled(host: AgentHost) -> None:
-    """host.spin() under cProfile (`pico bench ros --profile N` sets PICO_PROFILE_DIR for the
-    children): the stats go to $PICO_PROFILE_DIR/agent_host_<pid>.prof."""
-    import cProfile
-
-    prof = cProfile.Profile()  # (wall clock: a CPU-time timer made the profile 3x slower still)
-    try:
-        prof.runcall(host.spin)
-    finally:
-        out = os.path.join(os.environ[PROFILE_ENV], f"agent_host_{os.getpid()}.prof")
-        os.makedirs(os.path.dirname(out), exist_ok=True)
-        prof.dump_stats(out)
-
-
 def main(argv: list[str] | None = None, single: bool = False) -> int:
     """Console entry `pico-agent-host --ros-args -p ids:=[...] ...` (single: `pico-agent`)."""
     import rclpy
@@ -167,7 +150,7 @@ def main(argv: list[str] | None = None, single: bool = False) -> int:
             print(f"{prog}: {e}", file=sys.stderr)
             return 2
         host.stop_requested = bool(stopped)
-        _spin_profiled(host) if os.environ.get(PROFILE_ENV) else host.spin()
+        run_profiled(host.spin, "agent_host")
         return 0
     finally:
         if host is not None:

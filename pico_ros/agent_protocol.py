@@ -810,6 +810,9 @@ class PeerBus:
         self._busy = False
         self.clock = time.monotonic
         self.on_command = None  # hook: called with (core) after each command
+        # hook: (agent id, kind) -> True when no one outside this process hears that agent's `kind`
+        # messages (the wire's PeerRouter asks DDS); such a message is only stored here, unsealed
+        self.local_only = lambda agent_id, kind: False
         self.batcher = batcher
         self.pending_obs: dict[int, tuple] = {}  # agent id -> (observation, arrival), waiting for the batch
         self.pending_act: list[AgentCore] = []    # agents whose act() runs once the bus is quiet
@@ -877,9 +880,8 @@ class PeerBus:
     def send(self, core: AgentCore, msg) -> None:
         kind = self.KINDS[type(msg)]
         topic = self.topic(core.id, kind)
-        raw = self.seal(core.id, topic, msg)
         if kind == "cmd":
-            if self.publish(core.id, kind, raw) is not False:
+            if self.publish(core.id, kind, self.seal(core.id, topic, msg)) is not False:
                 self.counts.add_sent(topic)
             if self.on_command:
                 self.on_command(core)
@@ -887,6 +889,13 @@ class PeerBus:
         if self.loss and self._loss_rng(core).random() < self.loss:
             core.counters["lost"] += 1  # AgentConfig.loss: this peer message never reaches anyone
             return
+        if self.local_only(core.id, kind):
+            # one process hosting every listener: its agents get the message below, and sealing and
+            # sending it would only bring its echo back (~514 seals a tick at 100 agents)
+            self.counts.add_sent(topic)
+            self._queue.append(lambda: self._store(kind, msg))
+            return
+        raw = self.seal(core.id, topic, msg)
         box = self.echo.get(msg.tick)
         if box is None:
             box = self.echo[msg.tick] = Counter()

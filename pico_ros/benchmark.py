@@ -142,7 +142,7 @@ def run_layout(procs: int, per_proc: int, map_path: Path, n_agents: int, steps: 
 
     env = child_env()
     if profile_dir:
-        from pico_ros.agent_host import PROFILE_ENV
+        from pico_ros.env import PROFILE_ENV
 
         env[PROFILE_ENV] = str(profile_dir)
     res = run_job(job, env, say=lambda *a: None, on_poll=on_poll)

@@ -143,3 +143,22 @@ def install_site_hook(site_dir: str | None = None) -> str:
     path = site / SITE_HOOK
     path.write_text(f"# PICO-ROS: keep ROS discovery on this host in every process (pico_ros.env)\nimport {HOOK_MODULE}\n")
     return str(path)
+
+
+PROFILE_ENV = "PICO_PROFILE_DIR"  # set: the process's loop runs under cProfile, stats written there at exit
+
+
+def run_profiled(fn, name: str):
+    """fn(), under cProfile when PICO_PROFILE_DIR is set (`pico bench ros --profile N` sets it for
+    the children; set it by hand for `pico run`): the stats go to $PICO_PROFILE_DIR/<name>_<pid>.prof."""
+    if not os.environ.get(PROFILE_ENV):
+        return fn()
+    import cProfile
+
+    prof = cProfile.Profile()  # (wall clock: a CPU-time timer made the profile 3x slower still)
+    try:
+        return prof.runcall(fn)
+    finally:
+        out = os.path.join(os.environ[PROFILE_ENV], f"{name}_{os.getpid()}.prof")
+        os.makedirs(os.path.dirname(out), exist_ok=True)
+        prof.dump_stats(out)

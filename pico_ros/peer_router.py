@@ -35,6 +35,7 @@ class PeerRouter(PeerBus):
         self._last_diag_tick = -1
         self._diag_due: tuple[int, float] | None = None  # (tick, since): a report to publish between ticks
         self.on_command = self._maybe_report
+        self.local_only = self._local_only
 
         # raw: the bytes as sent, so our own echo is told apart without deserializing it
         shared = [("state", t.STATES), ("beacon", t.BEACONS), ("cluster", t.CLUSTER), ("cast", t.BROADCAST)]
@@ -56,17 +57,15 @@ class PeerRouter(PeerBus):
 
 
     def _publish(self, agent_id: int, kind: str, ros_msg) -> bool:
-        if kind != "cmd" and self.ready and self._only_us(agent_id, kind):
-            # PeerBus delivered it to our agents already, and nobody else subscribes (one process
-            # hosting all agents): sending it would only bring its echo back (~20 us of DDS and a
-            # callback per message, 200 a tick at 64 agents). A recorder, a tool or an agent
-            # process that subscribes later is matched, and gets the messages from then on.
-            return True
         return self.nodes[agent_id].publish(kind, ros_msg)
 
-    def _only_us(self, agent_id: int, kind: str) -> bool:
-        """The only subscription matched by this agent's publisher of `kind` is our own."""
-        return self.nodes[agent_id].pub[kind].get_subscription_count() <= 1
+    def _local_only(self, agent_id: int, kind: str) -> bool:
+        """PeerBus.local_only: once ready, the only subscription matched by this agent's publisher
+        of `kind` is our own (one process hosting all agents). PeerBus then delivers the message
+        to our agents without sealing or sending it (its echo would be all that came back: a seal,
+        ~20 us of DDS and a callback per message). A recorder, a tool or an agent process that
+        subscribes later is matched, and gets the messages, sealed, from then on."""
+        return self.ready and self.nodes[agent_id].pub[kind].get_subscription_count() <= 1
 
     def log(self, line: str) -> None:
         self.node.get_logger().warning(line)

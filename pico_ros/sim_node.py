@@ -638,7 +638,9 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         if stopped:
             return 130
-        return sim.run()
+        from pico_ros.env import run_profiled
+
+        return run_profiled(sim.run, "sim")
     finally:
         if sim is not None:
             sim.destroy()
