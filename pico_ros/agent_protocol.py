@@ -889,18 +889,17 @@ class PeerBus:
         if self.loss and self._loss_rng(core).random() < self.loss:
             core.counters["lost"] += 1  # AgentConfig.loss: this peer message never reaches anyone
             return
-        if self.local_only(core.id, kind):
-            # one process hosting every listener: its agents get the message below, and sealing and
-            # sending it would only bring its echo back (~514 seals a tick at 100 agents)
-            self.counts.add_sent(topic)
-            self._queue.append(lambda: self._store(kind, msg))
-            return
-        raw = self.seal(core.id, topic, msg)
-        box = self.echo.get(msg.tick)
-        if box is None:
-            box = self.echo[msg.tick] = Counter()
-        box[raw] += 1
-        if self.publish(core.id, kind, raw) is not False:
+        # With one process hosting every listener its agents get the message below; sealing and
+        # sending it would only bring its echo back (~514 seals a tick at 100 agents).
+        sent = self.local_only(core.id, kind)
+        if not sent:
+            raw = self.seal(core.id, topic, msg)
+            box = self.echo.get(msg.tick)
+            if box is None:
+                box = self.echo[msg.tick] = Counter()
+            box[raw] += 1
+            sent = self.publish(core.id, kind, raw) is not False
+        if sent:
             self.counts.add_sent(topic)
         self._queue.append(lambda: self._store(kind, msg))
 

@@ -192,5 +192,5 @@ def test_move_dist_and_the_score_bias_loss_are_exact():
     want0 = ce(logits[0, 0, :1] - 2.0 * b.move_dist[0, 0, :1], torch.tensor([1]))
     want1 = ce(torch.zeros(1, 5) - 2.0 * b.move_dist[0, 0, 1:], torch.tensor([0]))
     assert torch.isclose(biased["ce"], (want0 + want1) / 2)
-    assert plain["acc_action"] == 0.0 or plain["acc_action"] < biased["acc_action"]  # the bias makes east the argmax
-    assert biased["acc_action"] == 1.0
+    assert plain["acc_action"] == 0.5  # agent 0's logits alone pick west, agent 1's stay
+    assert biased["acc_action"] == 1.0  # the bias makes east agent 0's argmax

@@ -101,7 +101,8 @@ def run(args) -> int:
     args.lr = 1e-3 if args.lr is None else args.lr
     try:
         cfg = TrainConfig(net=dataclasses.replace(NETS[args.net], in_channels=args.channels), lr=args.lr,
-                          rank_coef=args.rank_coef, score_bias=args.score_bias, train_only=tuple(args.train_only), chunk=args.chunk, valid_coef=args.valid_coef or 0.0,
+                          rank_coef=args.rank_coef, score_bias=args.score_bias, train_only=tuple(args.train_only),
+                          chunk=args.chunk, valid_coef=args.valid_coef or 0.0,
                           stuck_weight=args.stuck_weight, stuck_after=args.stuck_after,
                           agents_per_batch=args.agents_per_batch, minutes=args.minutes,
                           iterations=args.iterations, seed=args.seed, threads=args.threads,
