@@ -20,6 +20,7 @@
     results: ""               # results JSON path ("" = none)
     record_paths: true
     markers: true
+    role_markers: false       # colour the markers by CBRP role (the sim then hears every agent's cluster message)
     executor: events          # events (EventsExecutor) | single
     shield: false             # choose the joint action from the agents' intents (sim/pibt.py); agents need shield: true
     shield_beta: 3.0          # the shield's weight of the distance to go against the policy's logits

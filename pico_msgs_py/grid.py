@@ -14,6 +14,7 @@ structurally on receipt: frame, stamp, cell centres, sizes, cell values.
 from __future__ import annotations
 
 import array
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,6 +29,14 @@ from .errors import MalformedError, NonFiniteError, RangeError, ShapeError
 
 FRAME = "map"
 OBSTACLE, FREE = 100, 0
+
+# A PoseStamped in the frame FRAME, serialized (CDR, little endian; alignment counts from after
+# the 4-byte encapsulation header): stamp, frame_id (length with its NUL, then the text), padding
+# to 8, position, orientation.
+_FRAME_CDR = struct.pack("<I", len(FRAME) + 1) + FRAME.encode() + b"\0"
+_POSE_HEAD = b"\x00\x01\x00\x00"
+_POSE_PAD = b"\0" * (-(8 + len(_FRAME_CDR)) % 8)
+_POSE_TAIL = struct.pack("<5d", 0.0, 0.0, 0.0, 0.0, 1.0)  # z, then the identity quaternion (x, y, z, w)
 
 
 def tick_time(tick: int) -> Time:
@@ -184,6 +193,16 @@ class CellPose(Schema):
         msg = PoseStamped(header=_header(self.tick))
         msg.pose.position.x, msg.pose.position.y = frame.cell_to_xy(self.row, self.col)
         return msg
+
+    def pose_bytes(self, frame: GridFrame) -> bytes:
+        """to_msg(frame) serialized, built directly (a publisher sends bytes as they are): the sim
+        sends a pose per AGV and tick, and rclpy's conversion of a Python message costs ~100 us."""
+        if not (self.row < frame.height and self.col < frame.width):
+            raise RangeError(self.NAME, f"cell ({self.row}, {self.col}) outside the "
+                                        f"{frame.height}x{frame.width} map")
+        x, y = frame.cell_to_xy(self.row, self.col)
+        return b"".join((_POSE_HEAD, struct.pack("<iI", self.tick, 0), _FRAME_CDR, _POSE_PAD,
+                         struct.pack("<2d", x, y), _POSE_TAIL))
 
     @classmethod
     def from_msg(cls, msg, frame: GridFrame, expect: Expect = ANY) -> "CellPose":

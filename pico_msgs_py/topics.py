@@ -92,7 +92,7 @@ TOPICS = (
     TopicSpec("/agv_<id>/intent", Float32MultiArray, COMMAND_QOS, "pico.intent/1", "agent <id>", "sim", "shield on"),
     TopicSpec(STATES, Float32MultiArray, SHARED_QOS, "pico.state/1", "agents", "agents"),
     TopicSpec(BEACONS, Float32MultiArray, SHARED_QOS, "pico.beacon/2", "agents", "agents"),
-    TopicSpec(CLUSTER, Float32MultiArray, SHARED_QOS, "pico.cluster/1", "agents", "agents, sim (markers)"),
+    TopicSpec(CLUSTER, Float32MultiArray, SHARED_QOS, "pico.cluster/1", "agents", "agents, sim (role_markers on)"),
     TopicSpec(BROADCAST, Float32MultiArray, SHARED_QOS, "pico.broadcast/1", "agents (heads)", "agents (members)"),
     TopicSpec(CLAIMS, Float32MultiArray, SHARED_QOS, "pico.claim/1", "agents", "agents", "coordinate on"),
     TopicSpec(PUSHES, Float32MultiArray, SHARED_QOS, "pico.push/1", "agents", "agents", "push on"),

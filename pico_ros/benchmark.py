@@ -53,7 +53,8 @@ def add_arguments(p):
                         "is a no-op)")
     p.add_argument("--profile", type=int, default=0, metavar="N",
                    help="print the N top functions (own time, then cumulative) of a cProfile of the timed ticks "
-                        "(--protocol), or of the one-agent-process layout's agent process (the whole run)")
+                        "(--protocol), or of the one-agent-process layout's agent process and sim node "
+                        "(the whole run)")
     p.add_argument("--sim-obs", action="store_true",
                    help="with --protocol: the agents get the sim's observations (the debug topic) instead of "
                         "perceiving from the states (the default)")
@@ -342,10 +343,12 @@ def run_benchmark(args) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
     print(format_rows(rows))
-    for f in sorted(tmp.glob("profile_*/agent_host_*.prof")) if args.profile else []:
+    profiles = sorted(tmp.glob("profile_*/*.prof")) if args.profile else []
+    for f in sorted(profiles, key=lambda f: not f.name.startswith("agent_host")):  # the agents', then the sim's
         import pstats
 
-        print(f"cProfile of the agent process ({f}):")
+        who = "the agent process" if f.name.startswith("agent_host") else "the sim node"
+        print(f"cProfile of {who} ({f}):")
         st = pstats.Stats(str(f))
         st.sort_stats("tottime").print_stats(args.profile)
         st.sort_stats("cumulative").print_stats(args.profile)

@@ -34,7 +34,9 @@ def run_argv(map_path, model, logs: Path, procs: int, episodes: int, max_steps: 
     return [sys.executable, "-m", "pico_ros.cli", "run", "--preset", preset, "--map", str(map_path), "--model", str(model),
             "--procs", str(procs), "--episodes", str(episodes), "--max-steps", str(max_steps),
             "--json", str(logs / "run.json"), "--gif", "", "--logs", str(logs),
-            "--phase-deadline", "3", "--cmd-deadline", "10", "--timeout", "300", *to_flags(overrides or {})]
+            "--phase-deadline", "3", "--cmd-deadline", "10", "--timeout", "300",
+            "--role-markers",  # the sim hears the cluster messages too: its parsing is attacked as well
+            *to_flags(overrides or {})]
 
 
 def fuzz_run(launch, context, map_path, model, logs: Path, n_agents: int, procs: int = 2, episodes: int = 2,

@@ -65,7 +65,7 @@ class Rogue:
                  slow: float = 1.0, pushes: bool = False):
         """intents: the agents send intents, not commands (the shield); claims: they exchange claims
         (local coordination); pushes: push claims too (Settings.push); markers: the sim reads the
-        cluster messages."""
+        cluster messages (its role_markers)."""
         from diagnostic_msgs.msg import DiagnosticArray
         from nav_msgs.msg import OccupancyGrid
         from std_msgs.msg import Float32MultiArray, UInt8MultiArray

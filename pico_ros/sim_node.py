@@ -88,6 +88,10 @@ class SimConfig:
     results: str = ""            # results JSON path (empty: none)
     record_paths: bool = True    # include each agent's path in the records
     markers: bool = True
+    # Colour the markers by CBRP role (heads and their fields of view): the sim then subscribes to
+    # /pico/cluster, so each agent's cluster message of every tick is sealed and sent to the sim and
+    # verified there (at 64 agents, a quarter of the sim's CPU), instead of staying in its process.
+    role_markers: bool = False
     executor: str = "events"     # "events" (EventsExecutor) or "single"
     # The agents' setting of the same name (sim.settings.Settings, the same default): choose the
     # joint action from the agents' intents (sim/pibt.py), moves ranked with the distance weight.
@@ -271,10 +275,10 @@ class SimNode:
             self.sub_cmd = [node.create_subscription(UInt8MultiArray, t.cmd_topic(i), self._command_cb(i, Command),
                                                      t.COMMAND_QOS, raw=True) for i in range(self.n)]
         # The agents' roles only colour the markers: they come from the cluster messages (each
-        # agent's role after the election), parsed only when markers are on (one per agent per tick).
+        # agent's role after the election), heard only with role_markers (one per agent per tick).
         self.sub_cluster = (node.create_subscription(Float32MultiArray, t.CLUSTER, self._on_cluster, t.SHARED_QOS,
                                                      raw=True)
-                            if self.cfg.markers else None)
+                            if self.cfg.markers and self.cfg.role_markers else None)
         self.fleet = frozenset(str(i) for i in range(self.n))
         self.pending = np.full(self.n, -1, dtype=np.int64)
         # the bridge contract's bookkeeping per AGV: the cells at this tick (a command names the next
@@ -416,7 +420,7 @@ class SimNode:
         self.carrying[:] = 0
         self.pub_map.publish(gmap.to_msg())
         for i, g in enumerate(goals.tolist()):
-            self.pub_goal[i].publish(CellPose(g[0], g[1], self.tick).to_msg(self.frame))
+            self.pub_goal[i].publish(CellPose(g[0], g[1], self.tick).pose_bytes(self.frame))
         cpu0 = time.process_time()
         self.dropped.clear()
         self.cluster_dropped.clear()
@@ -484,7 +488,7 @@ class SimNode:
             self.shield.follow_goals(env.goals)
         send = (goals != before).any(-1) | (pos == goals).all(-1)
         for i in np.flatnonzero(send).tolist():
-            self.pub_goal[i].publish(CellPose(int(goals[i, 0]), int(goals[i, 1]), self.tick + 1).to_msg(self.frame))
+            self.pub_goal[i].publish(CellPose(int(goals[i, 0]), int(goals[i, 1]), self.tick + 1).pose_bytes(self.frame))
 
     def _publish_state(self, env) -> None:
         """/clock, then each agent's tick (so the agents start at once: the exec states, poses and
@@ -496,10 +500,8 @@ class SimNode:
             self.pending[:] = -1
             self.collecting = True
             busy, dest = env.busy[0].tolist(), env.dest[0].tolist()  # late moves (sim.delays)
-            ticks = [TickPose(i, self.episode, self.tick, r, c, int(busy[i]), *dest[i]).to_bytes()
-                     for i, (r, c) in enumerate(pos.tolist())]
-            if self.signer is not None:
-                ticks = [self.signer.seal_bytes(m, self.topics.tick_topic(i)) for i, m in enumerate(ticks)]
+            ticks = [self._sealed(TickPose(i, self.episode, self.tick, r, c, int(busy[i]), *dest[i]),
+                                  self.topics.tick_topic(i)) for i, (r, c) in enumerate(pos.tolist())]
             for i, (pub, msg) in enumerate(zip(self.pub_tick, ticks)):
                 pub.publish(msg)
                 self.counts.add_sent(self.topics.tick_topic(i))
@@ -519,15 +521,19 @@ class SimNode:
                 self.counts.add_sent(self.topics.obs_topic(i))
         self._publish_exec(env)  # after the ticks: the agents need not wait for it (64 sealed: ~8 ms)
         for i, (r, c) in enumerate(pos.tolist()):
-            self.pub_pose[i].publish(CellPose(r, c, self.tick).to_msg(self.frame))
+            self.pub_pose[i].publish(CellPose(r, c, self.tick).pose_bytes(self.frame))
         if self.cfg.markers:
             self.pub_markers.publish(scene_markers(self.frame, self.tick, pos, env.goals[0], self.roles, self.cfg.fov))
+
+    def _sealed(self, msg, topic: str) -> bytes:
+        """A schema object serialized, and sealed when the run has a fleet key."""
+        return self.signer.seal_schema(msg, topic) if self.signer is not None else msg.to_bytes()
 
     def _send_exec(self, i: int, tick: int, state: str, cell, dest) -> None:
         st = ExecState(i, tick, state, int(cell[0]), int(cell[1]), int(dest[0]), int(dest[1]), self.tick, 0,
                        int(self.refused[i]), self.why[i])
-        raw, topic = st.to_bytes(), self.topics.exec_topic(i)
-        self.pub_exec[i].publish(self.signer.seal_bytes(raw, topic) if self.signer is not None else raw)
+        topic = self.topics.exec_topic(i)
+        self.pub_exec[i].publish(self._sealed(st, topic))
         self.counts.add_sent(topic)
 
     def _publish_exec(self, env) -> None:

@@ -65,6 +65,17 @@ def test_cell_pose_round_trip_and_metres():
     assert pm.CellPose.from_msg(wire(msg), FRAME) == pm.CellPose(0, 4, 9)
 
 
+@pytest.mark.parametrize("row,col,tick,res", [(0, 4, 9, 0.5), (3, 0, 0, 1.0), (3, 4, 2**31 - 1, 0.05)])
+def test_cell_pose_bytes_are_rclpys_serialization(row, col, tick, res):
+    from rclpy.serialization import serialize_message
+
+    frame = pm.GridFrame(4, 5, res)
+    pose = pm.CellPose(row=row, col=col, tick=tick)
+    assert pose.pose_bytes(frame) == bytes(serialize_message(pose.to_msg(frame)))
+    with pytest.raises(pm.RangeError):
+        pm.CellPose(row=4, col=0, tick=1).pose_bytes(frame)
+
+
 def test_observation_wire_layout_is_readable():
     msg = obs().to_msg()
     d = msg.layout.dim

@@ -243,7 +243,8 @@ def test_sim_node_runs_episodes_with_a_scripted_agent(tmp_path, ros_probe, ros_l
     (tmp_path / "tiny.scen").write_text(SCEN)
     params = tmp_path / "sim.yaml"
     params.write_text("pico_sim:\n  ros__parameters:\n    episodes: 2\n    cmd_deadline_s: 1\n"
-                      "    max_steps: 16\n    publish_obs: true\n")  # this scripted agent reads the sim's observations
+                      "    max_steps: 16\n    publish_obs: true\n"  # this scripted agent reads the sim's observations
+                      "    role_markers: true\n")  # and the markers show its cluster messages' roles
     results = tmp_path / "out" / "results.json"
 
     maps = ros_probe.subscribe(t.MAP, OccupancyGrid, t.LATCHED_QOS)
@@ -338,9 +339,10 @@ def test_topic_names_and_types_through_the_graph(tmp_path, ros_probe, ros_launch
         "agents": 2, "size": 6, "start_timeout_s": 30.0}), "sim")
     want = {spec.resolve(i) if "<id>" in spec.name else spec.name: spec.type_name
             for spec in t.TOPICS for i in range(2) if spec.only_when not in ("shield on", "push on", "publish_obs on", "async on")}
-    # The sim publishes or subscribes every topic except the agents' states, beacons, broadcast and
-    # claims (and, by default, no observations: the agents make their own).
-    want = {k: v for k, v in want.items() if k not in (t.STATES, t.BEACONS, t.BROADCAST, t.CLAIMS)}
+    # The sim publishes or subscribes every topic except the agents' states, beacons, cluster
+    # messages (only with role_markers), broadcast and claims (and, by default, no observations:
+    # the agents make their own).
+    want = {k: v for k, v in want.items() if k not in (t.STATES, t.BEACONS, t.CLUSTER, t.BROADCAST, t.CLAIMS)}
     ok = ros_probe.spin_until(lambda: all(k in ros_probe.topic_types() for k in want), timeout=20)
     types = ros_probe.topic_types()
     assert ok, sorted(set(want) - set(types))
@@ -352,6 +354,8 @@ def test_topic_names_and_types_through_the_graph(tmp_path, ros_probe, ros_launch
     ros_probe.spin_until(lambda: map_pubs() == [(t.SIM_NODE, "TRANSIENT_LOCAL")], timeout=10)
     assert map_pubs() == [(t.SIM_NODE, "TRANSIENT_LOCAL")]
     assert not any(k.endswith("/obs") for k in ros_probe.topic_types())  # no observation publisher
+    # Nor does it hear the cluster messages (role_markers off): they stay in the agents' processes.
+    assert ros_probe.node.get_subscriptions_info_by_topic(t.CLUSTER) == []
     assert sim.poll() is None  # still waiting for its agents; teardown stops it by pid
 
 

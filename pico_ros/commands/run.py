@@ -77,6 +77,9 @@ def add_arguments(p):
                                             "bag in MCAP (ros2 bag info/play, Foxglove; pico replay --bag)")
     p.add_argument("--logs", default="", help="folder for the children's logs and stats (default: a temp folder)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--role-markers", action="store_true",
+                   help="sim: colour the RViz markers by CBRP role (the sim then hears every agent's cluster "
+                        "message: more messages per tick)")
     g = p.add_argument_group("execution without a global tick (docs/real-fleet.md): no sim steps anyone; a monitor "
                              "publishes the map and goals and measures what the bridges report")
     g.add_argument("--async", dest="async_run", action="store_true",
@@ -136,6 +139,7 @@ class Job:
     seed: int = 0
     assigner: str = ""      # "": pico eval --lifelong's defaults
     reveal: str = ""
+    role_markers: bool = False  # the sim colours its markers by CBRP role (it then hears the cluster messages)
 
 
 @dataclass
@@ -205,7 +209,8 @@ def sim_argv(job: Job) -> list[str]:
             "-p", f"episodes:={job.episodes}", "-p", f"max_steps:={job.max_steps}", "-p", f"rules:={job.rules}",
             "-p", f"results:={job.log_dir / 'sim.json'}", "-p", f"cmd_deadline_s:={float(job.cmd_deadline)}",
             "-p", f"start_timeout_s:={float(job.start_timeout)}", "-p", f"recorders:={1 if job.bag else 0}",
-            "-p", f"delay_prob:={float(job.delay_prob)}", "-p", f"delay_max:={int(job.delay_max)}"] + (
+            "-p", f"delay_prob:={float(job.delay_prob)}", "-p", f"delay_max:={int(job.delay_max)}",
+            "-p", f"role_markers:={'true' if job.role_markers else 'false'}"] + (
         ["-p", "shield:=true", "-p", f"shield_beta:={float(job.settings.shield_beta)}"] if job.settings.shield else [])
 
 
@@ -421,7 +426,7 @@ def prepare(args):
                   settings=chosen, preset=preset, cmd_deadline=args.cmd_deadline,
                   phase_deadline=args.phase_deadline, timeout=args.timeout, bag=args.bag,
                   delay_prob=args.delay_prob, delay_max=args.delay_max, loss=args.loss,
-                  safe=args.delay_prob > 0 if args.safe is None else args.safe)
+                  safe=args.delay_prob > 0 if args.safe is None else args.safe, role_markers=args.role_markers)
         agent_config(job)
         DelayConfig(args.delay_prob, args.delay_max)
     except InputError:
