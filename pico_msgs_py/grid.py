@@ -186,21 +186,22 @@ class CellPose(Schema):
         check_cell(self.NAME, "cell", self.row, self.col, expect)
         return self
 
-    def to_msg(self, frame: GridFrame) -> PoseStamped:
+    def _xy(self, frame: GridFrame) -> tuple[float, float]:
+        """The cell's centre in metres; RangeError off the map."""
         if not (self.row < frame.height and self.col < frame.width):
             raise RangeError(self.NAME, f"cell ({self.row}, {self.col}) outside the "
                                         f"{frame.height}x{frame.width} map")
+        return frame.cell_to_xy(self.row, self.col)
+
+    def to_msg(self, frame: GridFrame) -> PoseStamped:
         msg = PoseStamped(header=_header(self.tick))
-        msg.pose.position.x, msg.pose.position.y = frame.cell_to_xy(self.row, self.col)
+        msg.pose.position.x, msg.pose.position.y = self._xy(frame)
         return msg
 
     def pose_bytes(self, frame: GridFrame) -> bytes:
         """to_msg(frame) serialized, built directly (a publisher sends bytes as they are): the sim
         sends a pose per AGV and tick, and rclpy's conversion of a Python message costs ~100 us."""
-        if not (self.row < frame.height and self.col < frame.width):
-            raise RangeError(self.NAME, f"cell ({self.row}, {self.col}) outside the "
-                                        f"{frame.height}x{frame.width} map")
-        x, y = frame.cell_to_xy(self.row, self.col)
+        x, y = self._xy(frame)
         return b"".join((_POSE_HEAD, struct.pack("<iI", self.tick, 0), _FRAME_CDR, _POSE_PAD,
                          struct.pack("<2d", x, y), _POSE_TAIL))
 
