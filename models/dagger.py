@@ -127,7 +127,7 @@ def fleet_episode(policy, cfg: SampleConfig, rng: np.random.Generator, max_polic
     """One fleet-setting DAgger episode (module docstring); `policy` is a models.policy.PicoPolicy
     whose PolicyConfig is the fleet setting. The policy runs to the end (or `max_policy_steps`)."""
     inst = sample_instance(cfg, rng)
-    env = BatchEnv([inst], rules="pico", max_steps=cfg.max_steps)
+    env = BatchEnv([inst], rules=cfg.rules, max_steps=cfg.max_steps)
     policy.reset(env, rng)
     pibt = Shield(ShieldConfig(beta=1.0))
     pibt.reset(env.grid, env.goals)

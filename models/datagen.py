@@ -39,10 +39,10 @@ OPTIONAL_META = {"policy_unstick": 0, "policy_shield": None, "policy_fleet": Fal
                  "fleet_overrides": {}}
 
 
-def fleet_config(goal_bias: float | None = None, overrides: dict | None = None):
+def fleet_config(goal_bias: float | None = None, overrides: dict | None = None, rules: str = "pico"):
     """The setting fleet-setting DAgger runs the policy in: the preset `fleet` (coordinate, unstick,
     yield, make-way, learn_distance) with `overrides` (Settings fields, e.g. push) and this goal
-    bias (None: the preset's; learn_distance only with a bias)."""
+    bias (None: the preset's; learn_distance only with a bias), settling moves for `rules`."""
     import dataclasses
 
     from sim.settings import preset
@@ -52,7 +52,8 @@ def fleet_config(goal_bias: float | None = None, overrides: dict | None = None):
     fleet = dataclasses.replace(preset("fleet"), **(overrides or {}))
     goal_bias = fleet.goal_bias if goal_bias is None else goal_bias
     return PolicyConfig(settings=dataclasses.replace(fleet, goal_bias=float(goal_bias),
-                                                     learn_distance=fleet.learn_distance and bool(goal_bias)))
+                                                     learn_distance=fleet.learn_distance and bool(goal_bias)),
+                        rules=rules)
 
 
 def _make_shard(args) -> tuple[int, int, float]:
@@ -69,7 +70,7 @@ def _make_shard(args) -> tuple[int, int, float]:
 
         torch.set_num_threads(1)  # one per worker process
         if fleet is not None:
-            pols = {b: PicoPolicy(policy, fleet_config(b, overrides)) for b in fleet}
+            pols = {b: PicoPolicy(policy, fleet_config(b, overrides, sample.rules)) for b in fleet}
             eps = []
             for i in range(first, first + count):
                 rng = np.random.default_rng([seed, i])
@@ -102,6 +103,8 @@ def generate_dataset(out, cfg: DataGenConfig, progress: bool = True) -> dict:
              if json.loads(json.dumps(getattr(cfg, k))) != default}
     if meta_path.is_file():
         old, new = json.loads(meta_path.read_text()), json.loads(json.dumps(meta))
+        # sample fields added since a folder was written read as their defaults
+        old["sample"] = json.loads(json.dumps(asdict(SampleConfig()))) | old.get("sample", {})
         if any(old.get(k, OPTIONAL_META.get(k)) != new.get(k, OPTIONAL_META.get(k)) for k in set(new) | set(OPTIONAL_META)):
             raise ValueError(f"{out} holds data of another config ({meta_path}); use a new --out")
     jobs = []

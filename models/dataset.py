@@ -28,11 +28,11 @@ import numpy as np
 
 from sim.env import BatchEnv
 from sim.distance import distance_maps
-from sim.generate import PRESETS, generate, place_agents
+from sim.generate import PRESETS, draw_warehouse, generate, place_agents
 from sim.instance import Instance
 from sim.odrmstar import odrmstar
 from sim.planners import PathFollower
-from sim.rules import Event
+from sim.rules import RULES, Event
 
 from .labels import blocking_labels, priority_labels
 
@@ -41,7 +41,9 @@ from .labels import blocking_labels, priority_labels
 class SampleConfig:
     """The training-instance mixture. `preset` "mix" (default): square sides, uniform density in
     [0, max_density] and agent counts drawn from the tables below, agents capped at
-    free cells / `min_free_per_agent`; "primal" / "pico": sim.generate's presets (8 agents).
+    free cells / `min_free_per_agent`; "warehouse": sim.generate's warehouse floors (a drawn
+    layout of shelf blocks and aisles), `sides` the height, the width 1-2x it, agents as in mix;
+    "primal" / "pico": sim.generate's presets (8 agents).
     The mix covers the 20x20, 8-64 agent test family without using any test instance."""
 
     preset: str = "mix"
@@ -65,10 +67,16 @@ class SampleConfig:
     # Fleet DAgger's labeller where ODrM* does not plan in time: "pibt" (centralised PIBT's joint
     # move) or "lacam" (sim.lacam's plan from that state, complete and fast in crowds).
     fallback: str = "pibt"
+    rules: str = "pico"  # fleet DAgger: the step rules the policy's episodes run under (sim.rules)
 
     def __post_init__(self):
-        if self.preset not in ("mix", *PRESETS):
-            raise ValueError(f"SampleConfig.preset must be 'mix' or one of {sorted(PRESETS)}, got {self.preset!r}")
+        if self.preset not in ("mix", "warehouse", *PRESETS):
+            raise ValueError(f"SampleConfig.preset must be 'mix', 'warehouse' or one of {sorted(PRESETS)}, "
+                             f"got {self.preset!r}")
+        if self.rules not in RULES:
+            raise ValueError(f"SampleConfig.rules must be one of {', '.join(RULES)}, got {self.rules!r}")
+        if self.min_free_per_agent < 1:
+            raise ValueError(f"SampleConfig.min_free_per_agent must be >= 1, got {self.min_free_per_agent}")
         for name, table in (("sides", self.sides), ("agents", self.agents)):
             p = np.array([q for _, q in table], float)
             if len(p) == 0 or (p < 0).any() or abs(p.sum() - 1) > 1e-6:
@@ -87,6 +95,9 @@ def _pick(table, rng):
 
 
 def sample_instance(cfg: SampleConfig, rng: np.random.Generator) -> Instance:
+    if cfg.preset == "warehouse":
+        height = int(_pick(cfg.sides, rng))
+        return draw_warehouse(height, int(_pick(cfg.agents, rng)), rng, cfg.min_free_per_agent)
     if cfg.preset != "mix":
         return generate(PRESETS[cfg.preset], rng)
     side = int(_pick(cfg.sides, rng))

@@ -146,3 +146,68 @@ def generate(cfg: GenConfig, rng: np.random.Generator) -> Instance:
     inst = place_agents(grid, cfg.n_agents, rng, name=name)
     inst.meta.update(size=side, density=density)
     return inst
+
+
+@dataclass(frozen=True)
+class WarehouseLayout:
+    """A warehouse floor: rectangular shelf blocks in a grid, free aisles between them and a free
+    border, as in the LoRR warehouse_small and MovingAI warehouse-10-20-10-2-1 maps."""
+
+    shelf_len: int = 3  # cells of one block along a row
+    shelf_rows: int = 2  # rows of one block
+    aisle: int = 1  # free columns between blocks of a row
+    gap: int = 1  # free rows between rows of blocks
+    margin: int = 2  # free cells around the block area
+
+    def __post_init__(self):
+        for name in ("shelf_len", "shelf_rows", "aisle", "gap", "margin"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"WarehouseLayout.{name} must be >= 1, got {getattr(self, name)}")
+
+
+def draw_layout(rng: np.random.Generator) -> WarehouseLayout:
+    """A layout drawn for training and validation maps: blocks of 2-8 x 1-2 cells, 1-2 wide aisles."""
+    return WarehouseLayout(shelf_len=int(rng.integers(2, 9)), shelf_rows=int(rng.integers(1, 3)),
+                           aisle=int(rng.integers(1, 3)), gap=int(rng.integers(1, 3)), margin=int(rng.integers(1, 4)))
+
+
+def warehouse_grid(height: int, width: int, layout: WarehouseLayout) -> np.ndarray:
+    """(height, width) bool obstacle grid of `layout`: as many whole blocks as fit inside the margin.
+    Every free cell is connected (the border and the aisles surround each block)."""
+    if height < 1 or width < 1:
+        raise ValueError(f"warehouse_grid: the map must be at least 1x1, got {height}x{width}")
+    grid = np.zeros((height, width), dtype=bool)
+    l, m = layout, layout.margin
+    rows = max(0, (height - 2 * m + l.gap) // (l.shelf_rows + l.gap))
+    cols = max(0, (width - 2 * m + l.aisle) // (l.shelf_len + l.aisle))
+    # the block area centred, so the spare cells split between the two borders
+    r0 = (height - rows * (l.shelf_rows + l.gap) + l.gap) // 2
+    c0 = (width - cols * (l.shelf_len + l.aisle) + l.aisle) // 2
+    for i in range(rows):
+        for j in range(cols):
+            r, c = r0 + i * (l.shelf_rows + l.gap), c0 + j * (l.shelf_len + l.aisle)
+            grid[r:r + l.shelf_rows, c:c + l.shelf_len] = True
+    return grid
+
+
+def generate_warehouse(height: int, width: int, n_agents: int, rng: np.random.Generator,
+                       layout: WarehouseLayout | None = None) -> Instance:
+    """One warehouse instance: `layout` (drawn when None), then starts and goals as place_agents draws them."""
+    layout = draw_layout(rng) if layout is None else layout
+    grid = warehouse_grid(height, width, layout)
+    l = layout
+    name = (f"warehouse-{height}x{width}-shelf{l.shelf_len}x{l.shelf_rows}-aisle{l.aisle}-gap{l.gap}"
+            f"-margin{l.margin}-{n_agents}agents")
+    inst = place_agents(grid, n_agents, rng, name=name)
+    inst.meta.update(size=max(height, width), density=float(grid.mean()), layout="warehouse")
+    return inst
+
+
+def draw_warehouse(height: int, n_agents: int, rng: np.random.Generator, min_free_per_agent: int = 1) -> Instance:
+    """A warehouse floor of `height` rows, 1-2x as wide, with a drawn layout and n_agents agents
+    capped at its free cells / min_free_per_agent (the training mixture and `pico gen --layout
+    warehouse` draw their maps here)."""
+    width = int(round(height * rng.uniform(1.0, 2.0)))
+    layout = draw_layout(rng)
+    free = int((~warehouse_grid(height, width, layout)).sum())
+    return generate_warehouse(height, width, max(1, min(n_agents, free // min_free_per_agent)), rng, layout)

@@ -104,3 +104,41 @@ def test_blocked_follow_is_labelled_by_intent_or_effect(labels, want):
 def test_sample_config_rejects_unknown_labels():
     with pytest.raises(ValueError, match="labels"):
         SampleConfig(labels="guess")
+
+
+def test_sample_instance_warehouse_draws_floors_and_caps_agents():
+    from sim.generate import draw_warehouse
+
+    cfg = SampleConfig(preset="warehouse", sides=((12, 1.0),), agents=((500, 1.0),), min_free_per_agent=2)
+    inst = sample_instance(cfg, np.random.default_rng(3))
+    assert inst.name.startswith("warehouse-12x") and inst.meta["layout"] == "warehouse"
+    assert inst.n_agents == int((~inst.grid).sum()) // 2  # capped at the free cells / 2
+    rng = np.random.default_rng(3)
+    rng.choice(1, p=[1.0]), rng.choice(1, p=[1.0])  # the side's and the count's draws come first
+    same = draw_warehouse(12, 500, rng, 2)
+    assert same.name == inst.name and (same.starts == inst.starts).all()
+
+
+def test_sample_config_rejects_unknown_rules_and_caps():
+    with pytest.raises(ValueError, match="rules must be one of"):
+        SampleConfig(rules="teleport")
+    with pytest.raises(ValueError, match="min_free_per_agent"):
+        SampleConfig(min_free_per_agent=0)
+    with pytest.raises(ValueError, match="'warehouse'"):
+        SampleConfig(preset="hangar")
+
+
+def test_old_data_folders_resume_with_the_new_sample_fields(tmp_path):
+    import dataclasses
+    import json
+
+    cfg = DataGenConfig(episodes=1, seed=5, shard_size=1, workers=1, sample=SMALL)
+    generate_dataset(tmp_path / "a", cfg, progress=False)
+    meta = json.loads((tmp_path / "a" / "datagen.json").read_text())
+    for k in ("rules", "min_free_per_agent"):  # a folder written before these fields existed
+        meta["sample"].pop(k, None)
+    (tmp_path / "a" / "datagen.json").write_text(json.dumps(meta))
+    assert generate_dataset(tmp_path / "a", cfg, progress=False)["new_samples"] == 0
+    with pytest.raises(ValueError, match="another config"):
+        generate_dataset(tmp_path / "a", dataclasses.replace(cfg, sample=dataclasses.replace(SMALL, rules="simultaneous")),
+                         progress=False)

@@ -8,7 +8,9 @@ from hypothesis import given, settings, strategies as st
 from sim import movingai as mai
 from sim.distance import distance_maps
 from sim.generate import (PICO_TRAIN, PRIMAL_TRAIN, GenConfig, _draw_density, _draw_side,
-                          connected_regions, generate, place_agents)
+                          WarehouseLayout, connected_regions, draw_layout, generate, generate_warehouse,
+                          draw_warehouse, place_agents, warehouse_grid)
+from sim.commands.gen import instance_rng
 from sim.instance import Instance
 
 
@@ -173,3 +175,63 @@ def test_pico_gen_rejects_impossible_cells(tmp_path, capsys):
     assert gen("--out", str(tmp_path), "--size", "3", "--agents", "10", "--count", "1") == 2
     assert "10 agents cannot fit on a 3x3 map" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
+
+
+def test_warehouse_grid_exact():
+    g = warehouse_grid(8, 12, WarehouseLayout(shelf_len=3, shelf_rows=2, aisle=1, gap=1, margin=1))
+    rows = ["".join("@" if x else "." for x in r) for r in g]
+    # 2 x 2 blocks fit inside the margin; the spare cells split left 2 / right 3, top 1 / bottom 2
+    assert rows == ["............",
+                    "..@@@.@@@...",
+                    "..@@@.@@@...",
+                    "............",
+                    "..@@@.@@@...",
+                    "..@@@.@@@...",
+                    "............",
+                    "............"]
+
+
+def test_warehouse_grid_centres_the_blocks_and_rejects_bad_layouts():
+    g = warehouse_grid(12, 20, WarehouseLayout(shelf_len=3, shelf_rows=2, aisle=1, gap=1, margin=2))
+    assert int(g.sum()) == 3 * 4 * 6  # 3 rows of 4 blocks of 3x2
+    assert not g[:2].any() and not g[-2:].any() and not g[:, :2].any() and not g[:, -3:].any()
+    assert not warehouse_grid(3, 3, WarehouseLayout(margin=2)).any()  # no block fits
+    with pytest.raises(ValueError, match="aisle must be >= 1"):
+        WarehouseLayout(aisle=0)
+    with pytest.raises(ValueError, match="at least 1x1"):
+        warehouse_grid(0, 5, WarehouseLayout())
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31), h=st.integers(4, 40), w=st.integers(4, 60))
+def test_warehouse_floors_are_connected_and_deterministic(seed, h, w):
+    layout = draw_layout(np.random.default_rng(seed))
+    g = warehouse_grid(h, w, layout)
+    labels = connected_regions(g)
+    assert set(np.unique(labels[~g]).tolist()) == {0}  # one region: every free cell reachable
+    free = int((~g).sum())
+    n = max(1, free // 3)
+    a = generate_warehouse(h, w, n, np.random.default_rng(seed))
+    b = generate_warehouse(h, w, n, np.random.default_rng(seed))
+    assert a.name == b.name and (a.grid == b.grid).all() and (a.starts == b.starts).all() and (a.goals == b.goals).all()
+    assert not a.grid[tuple(a.starts.T)].any() and not a.grid[tuple(a.goals.T)].any()
+    assert len({tuple(s) for s in a.starts}) == n and len({tuple(x) for x in a.goals}) == n
+
+
+def test_pico_gen_writes_warehouse_floors(tmp_path, capsys):
+    args = ["--layout", "warehouse", "--size", "12", "--agents", "10", "--count", "2", "--seed", "3"]
+    assert gen("--out", str(tmp_path / "a"), *args) == 0
+    assert gen("--out", str(tmp_path / "b"), *args) == 0
+    pairs = mai.find_instances(tmp_path / "a")
+    assert [s.relative_to(tmp_path / "a").as_posix() for _, s in pairs] == [
+        "12rows/10agents_warehouse/id00.scen", "12rows/10agents_warehouse/id01.scen"]
+    for m, s in pairs:
+        inst = mai.load_instance(m, s)
+        rng = instance_rng(3, 12, 10, None, int(s.stem[2:]))
+        want = draw_warehouse(12, 10, rng)
+        assert (inst.grid == want.grid).all() and (inst.starts == want.starts).all() and inst.n_agents == 10
+        assert (s.read_bytes() == (tmp_path / "b" / s.relative_to(tmp_path / "a")).read_bytes())
+    capsys.readouterr()
+    assert gen("--out", str(tmp_path / "c"), "--layout", "warehouse", "--size", "6", "--agents", "40",
+               "--count", "1") == 1
+    assert "40 agents cannot fit on the warehouse-6x" in capsys.readouterr().err

@@ -169,6 +169,7 @@ def test_fleet_dagger_runs_the_policy_with_the_settings_given(tmp_path):
     s = fleet_config(2.0, {"push": True}).settings
     assert s.push and s.coordinate and s.goal_bias == 2.0 and s.learn_distance
     assert not fleet_config(0.0, {"push": True}).settings.learn_distance
+    assert fleet_config(None).rules == "pico" and fleet_config(None, None, "simultaneous").rules == "simultaneous"
     with pytest.raises(SettingsError, match="needs coordinate"):
         fleet_config(None, {"push": True, "coordinate": False})
     # the overrides are part of the data folder's config: another set cannot resume into it

@@ -11,15 +11,20 @@ HELP = "generate imitation-learning data from ODrM* (resumable shards)"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output folder (e.g. runs/data/mix); reruns resume")
     p.add_argument("--episodes", type=int, default=1000)
-    p.add_argument("--preset", default="mix", choices=["mix", "primal", "pico"],
-                   help="instance distribution: mix (sides 10-30, 8-64 agents, density 0-0.35), "
+    p.add_argument("--preset", default="mix", choices=["mix", "warehouse", "primal", "pico"],
+                   help="instance distribution: mix (sides 10-30, 8-64 agents, density 0-0.35), warehouse "
+                        "(sim.generate's shelf-and-aisle floors: --sides the height, the width 1-2x it), "
                         "or sim.generate's PRIMAL / PICO training presets (8 agents)")
+    p.add_argument("--min-free-per-agent", type=int, default=4, metavar="K",
+                   help="mix and warehouse: agents capped at the free cells / K (default 4)")
+    p.add_argument("--rules", choices=["pico", "simultaneous"], default="pico",
+                   help="with --policy-fleet: the step rules the policy's episodes run under (default pico)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--shard-size", type=int, default=50, help="episodes per shard")
     p.add_argument("--workers", type=int, default=2, help="worker processes")
     p.add_argument("--time-limit", type=float, default=0.5, help="ODrM* seconds per plan")
-    p.add_argument("--sides", default=None, help="mix only: side:p,... e.g. 10:0.5,20:0.5")
-    p.add_argument("--agents", default=None, help="mix only: n:p,... e.g. 8:0.5,16:0.5")
+    p.add_argument("--sides", default=None, help="mix and warehouse: side:p,... e.g. 10:0.5,20:0.5")
+    p.add_argument("--agents", default=None, help="mix and warehouse: n:p,... e.g. 8:0.5,16:0.5")
     p.add_argument("--policy", default=None, metavar="MODEL",
                    help="DAgger: expert-label the states this model's policy visits (models.dagger)")
     p.add_argument("--max-policy-steps", type=int, default=128, help="DAgger: policy steps before the expert takes over")
@@ -68,7 +73,8 @@ def run(args) -> int:
         extra = {k: v for k, v in (("sides", _table(args.sides, "sides")),
                                    ("agents", _table(args.agents, "agents"))) if v is not None}
         sample = SampleConfig(preset=args.preset, time_limit=args.time_limit, labels=args.labels,
-                              conflicts=args.conflicts, fallback=args.fallback, **extra)
+                              conflicts=args.conflicts, fallback=args.fallback, rules=args.rules,
+                              min_free_per_agent=args.min_free_per_agent, **extra)
         cfg = DataGenConfig(episodes=args.episodes, seed=args.seed, shard_size=args.shard_size,
                             workers=args.workers, sample=sample, policy=args.policy,
                             max_policy_steps=args.max_policy_steps, policy_unstick=args.policy_unstick,
@@ -79,8 +85,9 @@ def run(args) -> int:
             raise ValueError("--episodes and --shard-size must be >= 1")
         if cfg.policy_fleet and (not cfg.policy or cfg.policy_shield is not None):
             raise ValueError("--policy-fleet needs --policy MODEL and no --policy-shield")
-        if (args.labels == "lookahead" or args.fallback != "pibt" or args.fleet_set) and not cfg.policy_fleet:
-            raise ValueError("--labels lookahead, --fallback lacam and --fleet-set are for --policy-fleet")
+        if (args.labels == "lookahead" or args.fallback != "pibt" or args.fleet_set or args.rules != "pico") \
+                and not cfg.policy_fleet:
+            raise ValueError("--labels lookahead, --fallback lacam, --fleet-set and --rules are for --policy-fleet")
         if cfg.fleet_overrides:
             from models.datagen import fleet_config
             fleet_config(None, cfg.fleet_overrides)  # a setting that cannot be used fails here

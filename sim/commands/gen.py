@@ -1,6 +1,8 @@
 """`pico gen`: write a random suite in the pico-saved folder layout.
 
-<OUT>/<S>x<S>/<N>agents_density<D>/idKK.map and idKK.scen, one cell per (size, agents, density).
+<OUT>/<S>x<S>/<N>agents_density<D>/idKK.map and idKK.scen, one cell per (size, agents, density);
+with `--layout warehouse` <OUT>/<S>rows/<N>agents_warehouse/, each map S rows of shelf blocks and
+aisles with a drawn layout, 1-2x as wide (sim.generate.draw_warehouse).
 """
 from __future__ import annotations
 
@@ -20,19 +22,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--agents", type=int, nargs="+", default=[8, 16, 32, 64], help="agents per instance")
     parser.add_argument("--density", type=float, nargs="+", default=[0.0, 0.1, 0.2, 0.3],
                         help="obstacle probability per cell (i.i.d. Bernoulli)")
+    parser.add_argument("--layout", choices=["random", "warehouse"], default="random",
+                        help="random: i.i.d. obstacles (--density); warehouse: shelf blocks and aisles, "
+                             "--size rows, 1-2x as wide, a layout drawn per map (--density not used)")
     parser.add_argument("--count", type=int, default=100, help="instances per cell (default 100)")
     parser.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
     parser.add_argument("--force", action="store_true", help="overwrite existing files")
 
 
-def cell_dir(root: Path, size: int, agents: int, density: float) -> Path:
-    # `:g` gives pico-saved's names: density0, density0.1, ...
+def cell_dir(root: Path, size: int, agents: int, density: float | None) -> Path:
+    # `:g` gives pico-saved's names: density0, density0.1, ...; None: a warehouse cell (S rows, widths vary)
+    if density is None:
+        return Path(root) / f"{size}rows" / f"{agents}agents_warehouse"
     return Path(root) / f"{size}x{size}" / f"{agents}agents_density{density:g}"
 
 
-def instance_rng(seed: int, size: int, agents: int, density: float, index: int) -> np.random.Generator:
+def instance_rng(seed: int, size: int, agents: int, density: float | None, index: int) -> np.random.Generator:
     """Each instance's own stream, so adding cells or instances never changes the others."""
-    return np.random.default_rng([seed, size, agents, round(density * 1_000_000), index])
+    code = 2_000_000 if density is None else round(density * 1_000_000)  # warehouse: outside [0, 1)
+    return np.random.default_rng([seed, size, agents, code, index])
+
+
+def _warehouse(size: int, agents: int, rng: np.random.Generator):
+    from sim.generate import draw_warehouse
+
+    inst = draw_warehouse(size, agents, rng)
+    if inst.n_agents < agents:
+        raise ValueError(f"{agents} agents cannot fit on the {inst.name} floor ({int((~inst.grid).sum())} free cells)")
+    return inst
 
 
 def run(args: argparse.Namespace) -> int:
@@ -45,11 +62,12 @@ def run(args: argparse.Namespace) -> int:
         print("pico gen: --count must be >= 1 and --seed >= 0", file=sys.stderr)
         return 2
     cells = []
+    densities = [None] if args.layout == "warehouse" else args.density
     for size in args.size:
         for agents in args.agents:
-            for density in args.density:
+            for density in densities:
                 try:
-                    cfg = GenConfig(size=size, density=density, n_agents=agents)
+                    cfg = None if density is None else GenConfig(size=size, density=density, n_agents=agents)
                 except ValueError as e:
                     print(f"pico gen: {e}", file=sys.stderr)
                     return 2
@@ -70,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
             for k, stem in enumerate(stems):
                 rng = instance_rng(args.seed, size, agents, density, k)
                 try:
-                    inst = generate(cfg, rng)
+                    inst = _warehouse(size, agents, rng) if cfg is None else generate(cfg, rng)
                 except ValueError as e:  # too many agents for this draw's free cells
                     print(f"\npico gen: {folder / stem}: {e}", file=sys.stderr)
                     return 1
