@@ -337,6 +337,9 @@ class PicoPolicy:
         forced_flat = None if forced is None else forced.ravel()
         if self.cfg.settings.push and self.explore is None:
             act = self._pushed(scores, forced, busy, pos, goals, p, rows)
+            if self.cfg.settings.push_crowd:  # PIBT's move only in a crowd, else the agent's own
+                own = choose_actions(scores, flat_obs, self.cfg.settings.mask, forced_flat)
+                act = np.where(push.crowded(pos, self.cfg.settings.push_crowd).ravel(), act, own)
         elif self.explore is None:
             act = choose_actions(scores, flat_obs, self.cfg.settings.mask, forced_flat)
         else:
@@ -517,7 +520,11 @@ class AgentPolicy:
         if self.grid is None:
             self._tick["no_map"] = True
             return self._tick["claim"]
-        self._tick["claim"] = push.plan_one(self.agent_id, self.grid, list(pushes), self.cfg.rules)
+        pushes = list(pushes)
+        k = self.cfg.settings.push_crowd
+        if k and not push.crowded_one(self.agent_id, pushes, k):
+            return self._tick["claim"]  # no crowd in view: the agent's own best move
+        self._tick["claim"] = push.plan_one(self.agent_id, self.grid, pushes, self.cfg.rules)
         return self._tick["claim"]
 
     def claim(self) -> tuple[int, int, int, int, float]:

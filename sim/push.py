@@ -45,6 +45,19 @@ def _local(free_not: list, cells: list, ranked: list, near, precedence, away, me
     return act.get(me, 0)
 
 
+def crowded(pos: np.ndarray, k: int, radius: int = VIEW) -> np.ndarray:
+    """pos (B, N, 2) -> (B, N) bool: at least k other agents within `radius` (Settings.push_crowd)."""
+    pos = np.asarray(pos, dtype=np.int64)
+    gi, _ = pairs_within(pos, radius)
+    return (np.bincount(gi, minlength=pos.shape[0] * pos.shape[1]) - 1 >= k).reshape(pos.shape[:2])
+
+
+def crowded_one(me: int, claims, k: int, radius: int = VIEW) -> bool:
+    """Per agent: claims as plan_one's -> whether at least k others are within `radius` of agent `me`."""
+    r0, c0 = next((c[1], c[2]) for c in claims if c[0] == me)
+    return sum(c[0] != me and max(abs(c[1] - r0), abs(c[2] - c0)) <= radius for c in claims) >= k
+
+
 def plan_one(me: int, grid: np.ndarray, claims, rules: str = "pico", radius: int = VIEW) -> int:
     """Per agent: grid (H,W) bool, claims = (id, row, col, scores (5,), precedence, off_goal) of
     the agents heard (own included) -> the move PIBT gives agent `me` over those within `radius`."""

@@ -78,6 +78,9 @@ class Settings:
     # PIBT run by each agent over the agents it hears (sim.push): chains settle within the tick.
     push: bool = setting(False, "with coordinate: each agent claims its own move of PIBT over the agents in its "
                                 "view, their ranked moves and priorities heard (sim/push.py; the claims stay the safety net)")
+    # Where the aisles still flow, waiting a tick beats PIBT's second-best move (docs/lifelong.md).
+    push_crowd: int = setting(0, "with push: an agent takes PIBT's move only when at least K other agents are in "
+                                 "its view, else its own best move (0: always)", metavar="K")
     # LRTA*'s update (sim.distance.learn_distance).
     learn_distance: bool = setting(False, "with goal_bias: each agent raises the distance of its cell to 1 + the "
                                           "least among its free neighbours, so loops around blocked cells unwind")
@@ -100,7 +103,7 @@ class Settings:
                 object.__setattr__(self, f.name, float(v))
             elif not _is(v, kind):
                 raise SettingsError(f"{f.name} must be {_KIND_NAMES[kind]}, got {v!r}")
-        for name in ("unstick", "yield_after", "highways", "lanes"):
+        for name in ("unstick", "yield_after", "highways", "lanes", "push_crowd"):
             if getattr(self, name) < 0:
                 raise SettingsError(f"{name} must be an int >= 0, got {getattr(self, name)!r}")
         if not (np.isfinite(self.goal_bias) and self.goal_bias >= 0):
@@ -113,6 +116,8 @@ class Settings:
             raise SettingsError("make_way needs coordinate (it reads the claims)")
         if self.push and not self.coordinate:
             raise SettingsError("push needs coordinate (its moves are claimed)")
+        if self.push_crowd and not self.push:
+            raise SettingsError("push_crowd needs push (it says when PIBT's move is taken)")
         if self.learn_distance and not self.goal_bias:
             raise SettingsError("learn_distance needs goal_bias (it learns the distances the bias reads)")
         if self.ablation not in ABLATIONS:

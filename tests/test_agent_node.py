@@ -598,13 +598,16 @@ def test_the_ablations_run_in_the_protocol_as_batched(model, ablation):
 PUSHED = Settings(coordinate=True, unstick=3, yield_after=1, goal_bias=1.0, make_way=True, learn_distance=True, push=True)
 
 
-@pytest.mark.parametrize("rules,split", [("simultaneous", [[0, 1, 2, 3, 4, 5]]), ("simultaneous", [[0, 2, 4], [1, 3, 5]]),
-                                         ("pico", [[0], [1, 2], [3, 4, 5]])])
-def test_push_equals_batched_policy(model, rules, split):
+@pytest.mark.parametrize("rules,split,crowd", [("simultaneous", [[0, 1, 2, 3, 4, 5]], 0),
+                                               ("simultaneous", [[0, 2, 4], [1, 3, 5]], 0),
+                                               ("pico", [[0], [1, 2], [3, 4, 5]], 0),
+                                               ("simultaneous", [[0, 2, 4], [1, 3, 5]], 4)])
+def test_push_equals_batched_policy(model, rules, split, crowd):
     """Settings.push through the protocol (decide -> Push -> PIBT over the pushes in view -> claim ->
-    settle) == the batched policy's sim.push.plan, and PIBT did change claims."""
+    settle) == the batched policy's sim.push.plan, and PIBT did change claims (with push_crowd,
+    only where the agent sees that many others)."""
     inst = random_instance(8, side=7, n=6, density=0.1)
-    cfg = AgentConfig(n_agents=6, settings=PUSHED, rules=rules)
+    cfg = AgentConfig(n_agents=6, settings=dataclasses.replace(PUSHED, push_crowd=crowd), rules=rules)
     want, _ = batched(model, inst, cfg.policy_config(), 16)
     unpushed = AgentConfig(n_agents=6, settings=dataclasses.replace(PUSHED, push=False), rules=rules)
     assert not np.array_equal(batched(model, inst, unpushed.policy_config(), 16)[0], want)  # push acts here

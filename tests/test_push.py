@@ -115,21 +115,34 @@ def test_per_agent_equals_batched_and_the_settled_moves_never_collide(case, radi
         assert want.tolist() == pibt_one(grid, pos, s, np.array(order), follow_any=rules == "simultaneous").tolist()
 
 
-def fleet_push(mode="full", rules="simultaneous") -> PolicyConfig:
-    return PolicyConfig(settings=dataclasses.replace(FLEET, push=True, ablation=mode), rules=rules)
+def test_crowded_counts_the_others_within_the_view():
+    from sim.push import crowded, crowded_one
+    pos = np.array([[[0, 0], [0, 5], [5, 5], [6, 0], [0, 0]]])  # agent 4 shares agent 0's cell
+    # others within Chebyshev 5: 0 and 4 see 1, 2 and each other; 1 sees 0, 2, 4; 2 sees all; 3 sees 2 only
+    assert crowded(pos, 1)[0].tolist() == [True] * 5
+    assert crowded(pos, 2)[0].tolist() == [True, True, True, False, True]
+    assert crowded(pos, 4)[0].tolist() == [False, False, True, False, False]
+    assert crowded(pos, 5)[0].tolist() == [False] * 5
+    assert crowded(pos, 4, radius=6)[0].tolist() == [True] * 5
+    claims = [(k, int(r), int(c), None, 0.0, 1) for k, (r, c) in enumerate(pos[0])]
+    assert [crowded_one(k, claims, 2) for k in range(5)] == crowded(pos, 2)[0].tolist()
 
 
-@pytest.mark.parametrize("together", [False, True])
+def fleet_push(mode="full", rules="simultaneous", crowd=0) -> PolicyConfig:
+    return PolicyConfig(settings=dataclasses.replace(FLEET, push=True, push_crowd=crowd, ablation=mode), rules=rules)
+
+
+@pytest.mark.parametrize("together,crowd", [(False, 0), (True, 0), (True, 2)])
 @pytest.mark.parametrize("mode", ["full", "no_network"])
-def test_the_policy_one_agent_at_a_time_equals_batched(model, mode, together):  # noqa: F811
+def test_the_policy_one_agent_at_a_time_equals_batched(model, mode, together, crowd):  # noqa: F811
     n = 8
     inst = random_instance(5, side=7, n=n, density=0.1)
     env, env2 = BatchEnv([inst], max_steps=14, rules="simultaneous"), BatchEnv([inst], max_steps=14, rules="simultaneous")
-    batched = PicoPolicy(model, fleet_push(mode))
+    batched = PicoPolicy(model, fleet_push(mode, crowd=crowd))
     rng = np.random.default_rng(0)
     batched.reset(env, rng)
     gens = agent_generators(np.random.default_rng(0), (1, n))
-    agents = [AgentPolicy(model, i, fleet_push(mode)) for i in range(n)]
+    agents = [AgentPolicy(model, i, fleet_push(mode, crowd=crowd)) for i in range(n)]
     for i, a in enumerate(agents):
         a.reset(inst.starts[i], inst.goals[i], rng=gens[0, i])
         a.set_map(inst.grid)
@@ -147,6 +160,10 @@ def test_the_policy_one_agent_at_a_time_equals_batched(model, mode, together):  
 def test_push_needs_coordinate():
     with pytest.raises(SettingsError, match="push needs coordinate"):
         Settings(push=True)
+    with pytest.raises(SettingsError, match="push_crowd needs push"):
+        Settings(coordinate=True, push_crowd=3)
+    with pytest.raises(SettingsError, match="push_crowd must be an int >= 0"):
+        Settings(coordinate=True, push=True, push_crowd=-1)
 
 
 def test_what_an_agent_announces_for_push():
