@@ -16,7 +16,8 @@ run through the same code (models.policy: PicoPolicy and AgentPolicy), with ever
 
 Random draws come from one numpy Generator per agent (`agent_generators`), 6 numbers per agent and
 tick whatever the setting (priority, then a tie-break key per action), so one agent alone
-(AgentPolicy, as in ROS) draws what the batched policy draws for it.
+(AgentPolicy, as in ROS) draws what the batched policy draws for it. Settings.priority_noise
+draws them too, its noise being the first.
 """
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.settings import ABLATIONS  # (the names live with the settings; Settings.ablation picks one)
+from sim.settings import ABLATIONS, LEARNED_PRIORITY  # (the names live with the settings; Settings.ablation picks one)
 
 DRAWS = 6  # per agent and tick: the priority, then one tie-break key per action
 TIE_SCALE = 0.5  # tie-break keys in [0, 0.5): distances to go differ by whole steps
@@ -40,7 +41,7 @@ class Ablation:
 
     @property
     def learned_priority(self) -> bool:
-        return self.mode in ("full", "no_messages", "distance_moves")
+        return self.mode in LEARNED_PRIORITY
 
     @property
     def network_moves(self) -> bool:

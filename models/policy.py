@@ -208,7 +208,7 @@ class PicoPolicy:
         self.heur = (np.stack([heuristic_maps(g, d, env.fov, hc) for g, d in zip(env.grid, static)])
                      if hc else None)
         self.costs = np.stack([move_costs(g, hw, ln) for g in env.grid]) if need_dist and hw else None
-        self.gens = agent_generators(rng, (b, n)) if self.ablation.random else None
+        self.gens = agent_generators(rng, (b, n)) if self.ablation.random or self.cfg.settings.priority_noise else None
         self.shield = None
         if self.cfg.settings.shield:
             self.shield = Shield(self.cfg.settings.shield_config())
@@ -277,7 +277,8 @@ class PicoPolicy:
             obs = with_heuristic(obs, self.heur if full else self.heur[rows], pos, obs.shape[-1])
         stuck, wait = self._stuck(pos, goals, slice(None) if full else rows) if self.cfg.settings.tracks_still else (None, None)
         ab = self.ablation
-        draws = draw(self.gens if full else self.gens[rows]) if ab.random else None
+        noise = self.cfg.settings.priority_noise
+        draws = draw(self.gens if full else self.gens[rows]) if ab.random or noise else None
         m = self.model.module
         with torch.inference_mode():
             if ab.uses_network:
@@ -294,6 +295,8 @@ class PicoPolicy:
             else:
                 mh0, key = (self.mh0, self.tie_key) if full else (self.mh0[rows], self.tie_key[rows])
                 p = heuristic_priority(manhattan(pos, goals), mh0, key)
+            if noise and ab.learned_priority:
+                p = p + noise * draws[..., 0]
             if self.explore is not None:
                 p = self.explore.priority(p, rows)
             state = cbrp.elect(state, p, pos, self.cfg.cbrp)
@@ -574,7 +577,7 @@ def encode_many(agents: Sequence[AgentPolicy], inputs: Sequence[tuple]) -> list[
     ab, s = a0.ablation, a0.cfg.settings
     ticks = []
     for a, (obs, goal_vec, pos, goal, encoded) in zip(agents, inputs):
-        draws = a.rng.random(DRAWS) if ab.random else None
+        draws = a.rng.random(DRAWS) if ab.random or s.priority_noise else None
         if not ab.uses_network:
             # (zeros where a batching host reads features: it may run the action head anyway)
             feats, prio, msg = torch.zeros(1, a.model.hidden_size), None, torch.zeros(1, a.model.message_size)
@@ -593,6 +596,8 @@ def encode_many(agents: Sequence[AgentPolicy], inputs: Sequence[tuple]) -> list[
             p = float(prio[0])
         else:
             p = float(heuristic_priority(manhattan(pos, goal), a.mh0, a.tie_key))
+        if s.priority_noise and ab.learned_priority:
+            p = p + s.priority_noise * float(draws[0])
         ticks.append({"obs": obs, "features": feats, "priority": p, "message": msg[0].numpy(),
                       "stuck": False, "waiting": 0, "draws": draws})
     if s.tracks_still:

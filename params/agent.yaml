@@ -7,7 +7,7 @@
 # The decision settings: a preset (sim/settings.py: paper = the paper's harness, fleet = local
 # coordination and its rules), and any single setting below it overrides the preset's value, with
 # the field names of sim.settings.Settings (mask, unstick, shield, shield_beta, coordinate,
-# yield_after, goal_bias, make_way, push, push_crowd, learn_distance, highways, lanes, ablation), e.g. `goal_bias: 2.0`;
+# yield_after, goal_bias, make_way, push, push_crowd, learn_distance, highways, lanes, priority_noise, ablation), e.g. `goal_bias: 2.0`;
 # `ablation` (full | no_messages | random_priority | no_network | distance_moves, models/ablation.py)
 # picks what decides, for `pico ablate`-style comparisons in ROS; `highways: 30` and `lanes: 3` the
 # traffic guidance of warehouse maps (docs/lifelong.md).

@@ -34,6 +34,7 @@ _KIND_NAMES = {bool: "true or false", int: "an integer", float: "a number", str:
 # What decides (models.ablation, `pico ablate`): the network, or stand-ins for its parts.
 ABLATIONS = ("full", "no_messages", "random_priority", "no_network", "distance_moves")
 DISTANCE_MOVES = ("no_network", "distance_moves")  # the ablations whose moves rank by the distance map
+LEARNED_PRIORITY = ("full", "no_messages", "distance_moves")  # the ablations that keep the network's priority
 
 
 def _is(v, kind) -> bool:
@@ -92,6 +93,11 @@ class Settings:
                                "0: off, plain BFS)", metavar="K")
     lanes: int = setting(0, "with highways: open cells get one-way lanes too (even rows east, odd west; even "
                             "columns south, odd north), a move against a lane costing L (0: off)", metavar="L")
+    # A learned priority is a function of what the agent sees, so in a standing jam the same agents
+    # rank last tick after tick; a fresh draw lets each go first sometimes (docs/lifelong.md).
+    priority_noise: float = setting(0.0, "add SIGMA times a fresh uniform [0, 1) draw per agent and tick to the "
+                                         "learned priority logit (it orders the claims, push and CBRP; 0: off)",
+                                    metavar="SIGMA")
     # The judge of whether the network earns its place (models/ablation.py; `pico ablate` runs all).
     ablation: str = setting("full", "what decides (docs/ablation.md): full (the network), no_messages, "
                                     "random_priority, no_network, distance_moves", metavar="MODE")
@@ -108,6 +114,8 @@ class Settings:
                 raise SettingsError(f"{name} must be an int >= 0, got {getattr(self, name)!r}")
         if not (np.isfinite(self.goal_bias) and self.goal_bias >= 0):
             raise SettingsError(f"goal_bias must be a finite float >= 0, got {self.goal_bias!r}")
+        if not (np.isfinite(self.priority_noise) and self.priority_noise >= 0):
+            raise SettingsError(f"priority_noise must be a finite float >= 0, got {self.priority_noise!r}")
         try:
             ShieldConfig(beta=self.shield_beta)
         except ValueError as e:
@@ -127,6 +135,8 @@ class Settings:
                                 "the moves are ranked by)")
         if self.lanes and not self.highways:
             raise SettingsError("lanes needs highways (they are priced in the same guided distance)")
+        if self.priority_noise and self.ablation not in LEARNED_PRIORITY:
+            raise SettingsError(f"priority_noise is for the learned priority; ablation {self.ablation} draws it at random")
         if self.shield and self.ablation != "full":
             raise SettingsError("the ablations are for the decentralised policy, not the collision shield")
         if self.shield and (self.coordinate or self.goal_bias or self.yield_after):

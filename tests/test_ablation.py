@@ -116,6 +116,25 @@ def test_no_messages_zeroes_what_the_agents_receive(model):
     assert np.allclose(got["no_messages"]["logits"][0], want, atol=1e-6)
 
 
+def test_priority_noise_adds_sigma_times_each_agents_first_draw(model):
+    env = BatchEnv([random_instance(5)], max_steps=4)
+    plain, noisy = PicoPolicy(model, config("full")), PicoPolicy(model, config("full", dataclasses.replace(
+        FLEET, priority_noise=3.0)))
+    plain.reset(env, np.random.default_rng(7))
+    noisy.reset(env, np.random.default_rng(7))
+    mirror = agent_generators(np.random.default_rng(7), (1, 6))
+    for _ in range(3):
+        plain.act(env, np.random.default_rng(0))
+        a = noisy.act(env, np.random.default_rng(0))
+        want = plain.last["priority"] + 3.0 * np.array([[g.random(DRAWS)[0] for g in row] for row in mirror])
+        assert np.allclose(noisy.last["priority"], want, atol=1e-12)
+        env.step(a)
+    with pytest.raises(SettingsError, match="priority_noise is for the learned priority"):
+        dataclasses.replace(FLEET, priority_noise=1.0, ablation="no_network")
+    with pytest.raises(SettingsError, match="priority_noise must be a finite float >= 0"):
+        dataclasses.replace(FLEET, priority_noise=-1.0)
+
+
 def test_random_priority_is_each_agents_first_draw_every_tick(model):
     env = BatchEnv([random_instance(5), random_instance(6)], max_steps=5)
     pol = PicoPolicy(model, config("random_priority"))
@@ -196,19 +215,22 @@ def agents_tick(agents, env, push=False, together=False):
 
 
 @pytest.mark.parametrize("together", [False, True])
-@pytest.mark.parametrize("mode", [m for m in ABLATIONS if m != "full"])
-def test_per_agent_equals_batched(model, mode, together):
+@pytest.mark.parametrize("mode,noise", [(m, 0.0) for m in ABLATIONS if m != "full"] + [("full", 2.0),
+                                                                                       ("distance_moves", 0.5)])
+def test_per_agent_equals_batched(model, mode, noise, together):
     """Each mode, one agent at a time (AgentPolicy, as a ROS agent runs it) == the batched policy,
     under the fleet's rules; each agent with its own Generator from agent_generators. together:
-    the agents choose and settle in one choose_many / settle_many (as an agent process does)."""
+    the agents choose and settle in one choose_many / settle_many (as an agent process does).
+    noise: Settings.priority_noise over the learned priority."""
     n = 6
     inst = random_instance(11, n=n)
     env, env2 = BatchEnv([inst], max_steps=12), BatchEnv([inst], max_steps=12)
-    batched = PicoPolicy(model, config(mode))
+    cfg = config(mode, dataclasses.replace(FLEET, priority_noise=noise))
+    batched = PicoPolicy(model, cfg)
     rng = np.random.default_rng(0)
     batched.reset(env, rng)
     gens = agent_generators(np.random.default_rng(0), (1, n))
-    agents = [AgentPolicy(model, i, config(mode)) for i in range(n)]
+    agents = [AgentPolicy(model, i, cfg) for i in range(n)]
     for i, a in enumerate(agents):
         a.reset(inst.starts[i], inst.goals[i], rng=gens[0, i])
         a.set_map(inst.grid)
