@@ -16,8 +16,9 @@ run through the same code (models.policy: PicoPolicy and AgentPolicy), with ever
 
 Random draws come from one numpy Generator per agent (`agent_generators`), 6 numbers per agent and
 tick whatever the setting (priority, then a tie-break key per action), so one agent alone
-(AgentPolicy, as in ROS) draws what the batched policy draws for it. Settings.priority_noise
-draws them too, its noise being the first.
+(AgentPolicy) given the same Generator draws what the batched policy draws for it (a ROS agent
+seeds its own from its id: docs/ablation.md). Settings.priority_noise draws them too, its noise
+being the first.
 """
 from __future__ import annotations
 

@@ -190,17 +190,19 @@ def warehouse_grid(height: int, width: int, layout: WarehouseLayout) -> np.ndarr
     return grid
 
 
+def _on_floor(grid: np.ndarray, layout: WarehouseLayout, n_agents: int, rng: np.random.Generator) -> Instance:
+    h, w, l = grid.shape[0], grid.shape[1], layout
+    name = f"warehouse-{h}x{w}-shelf{l.shelf_len}x{l.shelf_rows}-aisle{l.aisle}-gap{l.gap}-margin{l.margin}-{n_agents}agents"
+    inst = place_agents(grid, n_agents, rng, name=name)
+    inst.meta.update(size=max(h, w), density=float(grid.mean()), layout="warehouse")
+    return inst
+
+
 def generate_warehouse(height: int, width: int, n_agents: int, rng: np.random.Generator,
                        layout: WarehouseLayout | None = None) -> Instance:
     """One warehouse instance: `layout` (drawn when None), then starts and goals as place_agents draws them."""
     layout = draw_layout(rng) if layout is None else layout
-    grid = warehouse_grid(height, width, layout)
-    l = layout
-    name = (f"warehouse-{height}x{width}-shelf{l.shelf_len}x{l.shelf_rows}-aisle{l.aisle}-gap{l.gap}"
-            f"-margin{l.margin}-{n_agents}agents")
-    inst = place_agents(grid, n_agents, rng, name=name)
-    inst.meta.update(size=max(height, width), density=float(grid.mean()), layout="warehouse")
-    return inst
+    return _on_floor(warehouse_grid(height, width, layout), layout, n_agents, rng)
 
 
 def draw_warehouse(height: int, n_agents: int, rng: np.random.Generator, min_free_per_agent: int = 1) -> Instance:
@@ -209,5 +211,5 @@ def draw_warehouse(height: int, n_agents: int, rng: np.random.Generator, min_fre
     warehouse` draw their maps here)."""
     width = int(round(height * rng.uniform(1.0, 2.0)))
     layout = draw_layout(rng)
-    free = int((~warehouse_grid(height, width, layout)).sum())
-    return generate_warehouse(height, width, max(1, min(n_agents, free // min_free_per_agent)), rng, layout)
+    grid = warehouse_grid(height, width, layout)
+    return _on_floor(grid, layout, max(1, min(n_agents, int((~grid).sum()) // min_free_per_agent)), rng)

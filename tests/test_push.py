@@ -13,7 +13,7 @@ from sim.actions import EAST, STAY, WEST
 from sim.coordinate import resolve
 from sim.env import BatchEnv
 from sim.pibt import pibt_one
-from sim.push import off_goal, plan, plan_one
+from sim.push import crowded, off_goal, plan, plan_one
 from sim.rules import Event, step
 from sim.settings import Settings, SettingsError
 from tests.test_ablation import FLEET, agents_tick, model, random_instance  # noqa: F401  (the tiny-model fixture)
@@ -116,7 +116,7 @@ def test_per_agent_equals_batched_and_the_settled_moves_never_collide(case, radi
 
 
 def test_crowded_counts_the_others_within_the_view():
-    from sim.push import crowded, crowded_one
+    from sim.push import crowded_one
     pos = np.array([[[0, 0], [0, 5], [5, 5], [6, 0], [0, 0]]])  # agent 4 shares agent 0's cell
     # others within Chebyshev 5: 0 and 4 see 1, 2 and each other; 1 sees 0, 2, 4; 2 sees all; 3 sees 2 only
     assert crowded(pos, 1)[0].tolist() == [True] * 5
@@ -132,7 +132,7 @@ def fleet_push(mode="full", rules="simultaneous", crowd=0) -> PolicyConfig:
     return PolicyConfig(settings=dataclasses.replace(FLEET, push=True, push_crowd=crowd, ablation=mode), rules=rules)
 
 
-@pytest.mark.parametrize("together,crowd", [(False, 0), (True, 0), (True, 2)])
+@pytest.mark.parametrize("together,crowd", [(False, 0), (True, 0), (True, 7)])
 @pytest.mark.parametrize("mode", ["full", "no_network"])
 def test_the_policy_one_agent_at_a_time_equals_batched(model, mode, together, crowd):  # noqa: F811
     n = 8
@@ -146,8 +146,9 @@ def test_the_policy_one_agent_at_a_time_equals_batched(model, mode, together, cr
     for i, a in enumerate(agents):
         a.reset(inst.starts[i], inst.goals[i], rng=gens[0, i])
         a.set_map(inst.grid)
-    pushed = 0
+    pushed, alone = 0, 0
     for _ in range(14):
+        alone += int((~crowded(env.pos, crowd)).sum()) if crowd else 0
         want = batched.act(env, rng)[0]
         got, changed = agents_tick(agents, env2, push=True, together=together)
         pushed += changed
@@ -155,6 +156,7 @@ def test_the_policy_one_agent_at_a_time_equals_batched(model, mode, together, cr
         env.step(want[None])
         env2.step(got[None])
     assert pushed > 0  # PIBT changed some agent's claim
+    assert (alone > 0) == bool(crowd)  # with push_crowd, some agents saw too few others for PIBT
 
 
 def test_push_needs_coordinate():
