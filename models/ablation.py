@@ -17,7 +17,8 @@ run through the same code (models.policy: PicoPolicy and AgentPolicy), with ever
 Random draws come from one numpy Generator per agent (`agent_generators`), 6 numbers per agent and
 tick whatever the setting (priority, then a tie-break key per action), so one agent alone
 (AgentPolicy) given the same Generator draws what the batched policy draws for it (a ROS agent
-seeds its own from its id: docs/ablation.md). Settings.priority_noise draws them too, its noise
+seeds its own from AgentConfig.draw_seed, which `pico run --lifelong` sets as `pico eval` seeds
+it, else from its id: docs/ablation.md). Settings.priority_noise draws them too, its noise
 being the first.
 """
 from __future__ import annotations
@@ -63,13 +64,23 @@ class Ablation:
         return not (self.learned_priority and self.network_moves)
 
 
-def agent_generators(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
-    """One Generator per agent, object array of `shape`, seeded from `rng` (shape's size draws)."""
-    seeds = rng.integers(0, 2 ** 63, size=shape, dtype=np.int64)
-    out = np.empty(shape, dtype=object)
+def agent_seeds(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    """Each agent's seed, int64 array of `shape`, drawn from `rng` (what agent_generators seeds with;
+    `pico run` hands them to its ROS agents, AgentConfig.draw_seed)."""
+    return rng.integers(0, 2 ** 63, size=shape, dtype=np.int64)
+
+
+def generators_of(seeds: np.ndarray) -> np.ndarray:
+    """One Generator per seed, an object array of the seeds' shape."""
+    out = np.empty(seeds.shape, dtype=object)
     for idx, s in np.ndenumerate(seeds):
         out[idx] = np.random.default_rng(int(s))
     return out
+
+
+def agent_generators(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    """One Generator per agent, object array of `shape`, seeded from `rng` (shape's size draws)."""
+    return generators_of(agent_seeds(rng, shape))
 
 
 def draw(generators: np.ndarray) -> np.ndarray:

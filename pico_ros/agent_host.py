@@ -11,7 +11,8 @@ SingleThreadedExecutor delivers only a fraction of 64 agents' traffic (FACTS sec
     pico-agent      --ros-args -p id:=3 [...]       (python -m pico_ros.agent_host -p id:=3 alike)
 
 Host-only parameters: `fleet_key_file` (pico_msgs_py.auth; empty: the file $PICO_FLEET_KEY_FILE
-names, else no authentication), `ids` (or `id` for one agent), `stats_file` (a JSON of every agent's
+names, else no authentication), `ids` (or `id` for one agent), `draw_seeds` (each id's
+AgentConfig.draw_seed, in the order of ids), `stats_file` (a JSON of every agent's
 counters and latencies, written at exit). All others are AgentConfig's (pico_ros.params), the
 same for every agent of the process; each agent node declares them too, so they can be
 inspected per AGV.
@@ -62,6 +63,16 @@ def _ids(values: dict, single: bool) -> list[int]:
     return [int(i) for i in ids]
 
 
+def _draw_seeds(values, ids: list[int]) -> dict:
+    """The host's `draw_seeds` (one per id, in the order of ids) as {id: seed}; {} when not given."""
+    if values is None:
+        return {}
+    seeds = list(values)
+    if len(seeds) != len(ids) or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds):
+        raise AgentConfigError(f"draw_seeds must be {len(ids)} integers >= 0, one per id, got {seeds}")
+    return dict(zip(ids, seeds))
+
+
 class AgentHost:
     """The host node, its router and agent nodes, and the loop."""
 
@@ -73,7 +84,7 @@ class AgentHost:
         from models.policy import DEFAULT_MODEL, AgentPolicy
 
         self.node = Node(f"pico_agent_host_{os.getpid()}", context=context)
-        names = list(AGENT_PARAMETERS) + ["ids", "stats_file", "fleet_key_file"]
+        names = list(AGENT_PARAMETERS) + ["ids", "draw_seeds", "stats_file", "fleet_key_file"]
         values = _param_values(self.node, names)
         self.ids = _ids(values, single)
         self.stats_file = str(values.pop("stats_file", ""))
@@ -83,6 +94,7 @@ class AgentHost:
         if key is None:
             self.node.get_logger().warning("no fleet key: peer messages are not authenticated (pico_msgs_py.auth)")
         values.pop("ids", None)
+        seeds = _draw_seeds(values.pop("draw_seeds", None), self.ids)
         base = agent_config({**values, "id": self.ids[0]})
         torch.set_num_threads(1)  # many agent processes share few cores
         path = base.model or str(DEFAULT_MODEL)
@@ -94,7 +106,7 @@ class AgentHost:
         self.router = PeerRouter(self.node, base, self.model.message_size, self.model.module, key)
         self.agents = []
         for i in self.ids:
-            cfg = dataclasses.replace(base, id=i)
+            cfg = dataclasses.replace(base, id=i, draw_seed=seeds.get(i, base.draw_seed))
             if cfg.n_agents and i >= cfg.n_agents:
                 raise AgentConfigError(f"id {i} is not one of the {cfg.n_agents} agents")
             a = AgentNode(cfg, AgentPolicy(self.model, i, cfg.policy_config()), self.router, context)

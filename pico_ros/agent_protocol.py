@@ -389,9 +389,16 @@ class AgentCore:
         pos = (obs.row, obs.col)
         if self.episode >= 0:
             self.episode_floor = self.tick
-        self.policy.reset(pos, self.goal or pos)
+        self.policy.reset(pos, self.goal or pos, rng=self._draw_rng(obs.episode))
         self.episode, self.silent = obs.episode, set()
         return True
+
+    def _draw_rng(self, episode: int) -> np.random.Generator | None:
+        """The Generator of the episode's random draws (AgentConfig.draw_seed); None: the id's."""
+        seed = self.cfg.draw_seed
+        if seed < 0:
+            return None
+        return np.random.default_rng(seed if episode == 0 else [seed, episode])
 
     def on_peer(self, kind: str, sender: int, msg) -> None:
         """A message of the current tick from another agent was added to the buffer."""

@@ -66,6 +66,10 @@ class AgentConfig:
     loss / loss_seed: each peer message the agent sends (beacon, cluster message, broadcast,
     claim) is lost with probability `loss`, drawn from default_rng([loss_seed, id]): a lossy
     network for robustness tests (0: none).
+    draw_seed: the seed of the agent's random draws (a random-priority ablation, priority_noise):
+    episode 0 draws from default_rng(draw_seed), episode e from default_rng([draw_seed, e]); -1:
+    from default_rng(id) in every episode. `pico run --lifelong` gives each agent the seed `pico
+    eval` gives it (models.policy.reset_draws), so that the two runs retrace each other.
     safe: enter a cell only when holding it (sim.safety.hold_one on the settled move: no
     following, not into a late neighbour's destination nor where a silent one could be); what
     `pico eval` does with delays; needs coordinate (the claims). `pico run` turns it on with delays.
@@ -92,6 +96,7 @@ class AgentConfig:
     diagnostics_every: int = 16
     loss: float = 0.0
     loss_seed: int = 0
+    draw_seed: int = -1
     safe: bool = False
     preset: str = "paper"  # the name the settings started from (reported; `settings` is what runs)
     settings: Settings = field(default_factory=Settings)
@@ -99,6 +104,8 @@ class AgentConfig:
     def __post_init__(self):
         if self.id < 0 or (self.n_agents and self.id >= self.n_agents):
             raise AgentConfigError(f"id {self.id} is not one of the {self.n_agents or '?'} agents")
+        if self.draw_seed < -1:
+            raise AgentConfigError(f"draw_seed must be -1 (seeded by the id) or a seed >= 0, got {self.draw_seed}")
         if self.n_agents < 0 or self.diagnostics_every < 0:
             raise AgentConfigError("n_agents and diagnostics_every must be >= 0")
         if not (np.isfinite(self.loss) and 0.0 <= self.loss <= 1.0):

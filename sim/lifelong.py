@@ -191,6 +191,11 @@ def generated_env(map_path, scen_path, n_agents: int, seed: int, steps: int, rul
                        name=f"{scen_path}", reveal=reveal)
 
 
+def lifelong_rng(seed: int, n_agents: int) -> np.random.Generator:
+    """The planner's Generator of a lifelong cell (`pico run --lifelong` seeds its agents from it too)."""
+    return np.random.default_rng([seed, n_agents])
+
+
 def run_lifelong_cells(planner_name: str, options: dict, steps: int, seed: int = 0, rules: str = "pico",
                        lorr=None, map_path=None, scen=None, agents=None, assigner=None, reveal=None,
                        progress: bool = False) -> dict:
@@ -212,7 +217,7 @@ def run_lifelong_cells(planner_name: str, options: dict, steps: int, seed: int =
             env = lorr_env(json_path, steps, n, rules, assigner or "greedy", reveal or "ongoing")
         else:
             env = generated_env(map_path, scen, n, seed, steps, rules, assigner or "fifo", reveal or "unassigned")
-        rng = np.random.default_rng([seed, env.n_agents])
+        rng = lifelong_rng(seed, env.n_agents)
         bar = tqdm(total=steps, desc=f"{planner_name} {env.n_agents} agents", unit="step", disable=not progress)
         rec = run_lifelong(planner, env, rng, bar)
         bar.close()

@@ -12,7 +12,7 @@ import pytest
 
 from conftest_ros import ros_domain, ros_environ, ros_launch  # noqa: F401
 from models.planners import register
-from sim.lifelong import generated_env, lorr_env, run_lifelong_cells
+from sim.lifelong import generated_env, lifelong_rng, lorr_env, run_lifelong_cells
 from sim.paths import shared_dir
 from sim.registry import make_planner
 
@@ -23,11 +23,11 @@ COUNTS = ("tasks_finished", "errands_finished", "throughput", "mean_task_latency
           "longest_errand", "CA", "CO", "OOB", "TM", "moves")
 
 
-def batched(env, seed: int, push: bool = False):
+def batched(env, seed: int, push: bool = False, options: dict | None = None):
     """The batched lifelong run of `pico eval --lifelong` (sim.lifelong.run_lifelong's loop, the
     planner's generator seeded as run_lifelong_cells seeds it), with the positions per tick."""
-    pol = make_planner("pico", {"preset": "fleet", **({"push": True} if push else {})})
-    rng = np.random.default_rng([seed, env.n_agents])
+    pol = make_planner("pico", options or {"preset": "fleet", **({"push": True} if push else {})})
+    rng = lifelong_rng(seed, env.n_agents)
     pol.reset(env, rng)
     paths = [[[c, r] for r, c in env.pos[0].tolist()]]
     while not env.done.all():
@@ -88,6 +88,23 @@ def test_ros_lifelong_with_push_equals_batched(ros_launch, tmp_path):
     assert res["overrides"] == {"push": True}
     paths, want, errands = batched(generated_env(m, s, 16, 3, STEPS), 3, push=True)
     assert paths != batched(generated_env(m, s, 16, 3, STEPS), 3)[0]  # push changed this run
+    check_equal(res, log, paths, want, errands)
+
+
+def test_ros_lifelong_random_priority_equals_batched(ros_launch, tmp_path):
+    """A random mode: `pico run --lifelong` hands each agent the seed of its draws that `pico eval
+    --lifelong` gives it (AgentConfig.draw_seed), so the random priority, the age term and the
+    crowd-gated push retrace the batched run."""
+    root = shared_dir() / "benchmarks" / "movingai"
+    m, s = root / "random-32-32-10.map", root / "random-32-32-10-random-1.scen"
+    if not m.exists() or not s.exists():
+        pytest.skip(f"{m} not available")
+    flags = ["--push", "--push-crowd", "2", "--ablation", "random_priority", "--priority-age", "1"]
+    opts = {"preset": "fleet", "push": True, "push_crowd": 2, "ablation": "random_priority", "priority_age": 1.0}
+    res, log = run_ros(ros_launch, tmp_path, ["--map", str(m), "--scen", str(s), "--agents", "16", "--seed", "4", *flags])
+    paths, want, errands = batched(generated_env(m, s, 16, 4, STEPS), 4, options=opts)
+    other = dict(opts, priority_age=0.0)
+    assert paths != batched(generated_env(m, s, 16, 4, STEPS), 4, options=other)[0]  # the age term acted
     check_equal(res, log, paths, want, errands)
 
 

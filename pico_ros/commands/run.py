@@ -188,8 +188,24 @@ def _ros_value(v) -> str:
     return ("true" if v else "false") if isinstance(v, bool) else str(v)
 
 
+def draw_seeds(job: Job) -> list[int] | None:
+    """Each agent's AgentConfig.draw_seed in a lifelong run: those `pico eval --lifelong` seeds its
+    agents' draws with (models.policy.reset_draws), so a random mode retraces it; None: the
+    settings draw nothing, or a one-shot run (its agents seed their draws by their ids)."""
+    from models.policy import reset_draws
+    from sim.lifelong import lifelong_rng
+
+    if not job.lifelong:
+        return None
+    _, seeds = reset_draws(agent_config(job).policy_config(), lifelong_rng(job.seed, job.n_agents), 1, job.n_agents)
+    return None if seeds is None else [int(s) for s in seeds[0]]
+
+
 def agent_argv(job: Job, k: int, ids) -> list[str]:
     params = {"ids": _ros_list(ids), "stats_file": job.log_dir / f"agents{k}.json", **agent_params(job)}
+    seeds = draw_seeds(job)
+    if seeds is not None:
+        params["draw_seeds"] = _ros_list([seeds[i] for i in ids])
     return [sys.executable, "-m", "pico_ros.agent_host", "--ros-args",
             *[a for name, v in params.items() for a in ("-p", f"{name}:={_ros_value(v)}")]]
 
