@@ -199,7 +199,6 @@ class PicoPolicy:
         self.state = cbrp.initial_state(b, n, self.cfg.cbrp)
         self.mh0 = manhattan(env.pos, env.goals)
         self.tie_key, seeds = reset_draws(self.cfg, rng, b, n)
-        self.age = np.zeros((b, n), dtype=np.int64)  # Settings.priority_age: ticks since the goal came
         # Settings.unstick: ticks without moving; the first tick compares the start with itself
         self.still = np.full((b, n), -1, dtype=np.int64)
         self.prev_pos = np.array(env.pos, dtype=np.int64)
@@ -237,7 +236,6 @@ class PicoPolicy:
             return
         bs, ids = np.nonzero(changed)
         self.goals[bs, ids] = goals[bs, ids]
-        self.age[bs, ids] = 0
         self.mh0[bs, ids] = manhattan(np.asarray(pos)[bs, ids], goals[bs, ids])
         if self.dist is not None:
             for b in np.unique(bs):
@@ -309,8 +307,6 @@ class PicoPolicy:
                 p = heuristic_priority(manhattan(pos, goals), mh0, key)
             if noise and ab.learned_priority:
                 p = p + noise * draws[..., 0]
-            if self.cfg.settings.priority_age:
-                p = p + self.cfg.settings.priority_age * self._aged(pos, goals, slice(None) if full else rows)
             if self.explore is not None:
                 p = self.explore.priority(p, rows)
             state = cbrp.elect(state, p, pos, self.cfg.cbrp)
@@ -380,12 +376,6 @@ class PicoPolicy:
         grid = self.grid if rows is None else self.grid[rows]
         return push.plan(grid, pos, s, p, push.off_goal(pos, goals), self.cfg.rules).ravel()
 
-    def _aged(self, pos, goals, rows) -> np.ndarray:
-        """Settings.priority_age: each agent's ticks since its goal came, this tick counted (0 on its goal)."""
-        age = np.where((pos == goals).all(-1), 0, self.age[rows] + 1)
-        self.age[rows] = age
-        return age
-
     def _stuck(self, pos, goals, rows) -> tuple[np.ndarray, np.ndarray]:
         """Settings.unstick / yield_after: which agents of these episodes take a forced move
         this tick, and the waiting ticks they announce."""
@@ -434,7 +424,6 @@ class AgentPolicy:
         self.dist = None  # Settings.goal_bias: this agent's distance map, made when first needed
         self.costs = None  # Settings.highways: the map's move costs (sim.distance.move_costs), made with it
         self.asked = False  # Settings.make_way, from the last tick's claims
-        self.age = 0  # Settings.priority_age (as PicoPolicy._aged)
 
     def set_map(self, grid) -> None:
         """The static map (H, W) bool or None, for Settings.goal_bias (kept over episodes)."""
@@ -449,7 +438,6 @@ class AgentPolicy:
         self.mh0 = int(manhattan(self.start if pos is None else pos, goal))
         self.goal = tuple(int(v) for v in goal)
         self.dist = self.heur = None
-        self.age = 0
 
     def observation(self, obs: np.ndarray, pos) -> np.ndarray:
         """obs (4,f,f) as the sim sends it -> what this agent's model takes: for a model with the
@@ -620,9 +608,6 @@ def encode_many(agents: Sequence[AgentPolicy], inputs: Sequence[tuple]) -> list[
             p = float(heuristic_priority(manhattan(pos, goal), a.mh0, a.tie_key))
         if s.priority_noise and ab.learned_priority:
             p = p + s.priority_noise * float(draws[0])
-        if s.priority_age:
-            a.age = 0 if tuple(int(v) for v in goal) == a.pos else a.age + 1
-            p = p + s.priority_age * a.age
         ticks.append({"obs": obs, "features": feats, "priority": p, "message": msg[0].numpy(),
                       "stuck": False, "waiting": 0, "draws": draws})
     if s.tracks_still:

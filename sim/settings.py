@@ -98,10 +98,6 @@ class Settings:
     priority_noise: float = setting(0.0, "add SIGMA times a fresh uniform [0, 1) draw per agent and tick to the "
                                          "learned priority logit (it orders the claims, push and CBRP; 0: off)",
                                     metavar="SIGMA")
-    # PIBT's priority rule (Okumura 2022): an agent long on its way goes first, so in a jam the
-    # same agent keeps its rank until it arrives instead of losing it to a fresh draw.
-    priority_age: float = setting(0.0, "add W times the ticks since the agent got its goal to its priority "
-                                       "(0 while it stands on its goal; 0: off)", metavar="W")
     # The judge of whether the network earns its place (models/ablation.py; `pico ablate` runs all).
     ablation: str = setting("full", "what decides (docs/ablation.md): full (the network), no_messages, "
                                     "random_priority, no_network, distance_moves", metavar="MODE")
@@ -118,9 +114,8 @@ class Settings:
                 raise SettingsError(f"{name} must be an int >= 0, got {getattr(self, name)!r}")
         if not (np.isfinite(self.goal_bias) and self.goal_bias >= 0):
             raise SettingsError(f"goal_bias must be a finite float >= 0, got {self.goal_bias!r}")
-        for name in ("priority_noise", "priority_age"):
-            if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
-                raise SettingsError(f"{name} must be a finite float >= 0, got {getattr(self, name)!r}")
+        if not (np.isfinite(self.priority_noise) and self.priority_noise >= 0):
+            raise SettingsError(f"priority_noise must be a finite float >= 0, got {self.priority_noise!r}")
         try:
             ShieldConfig(beta=self.shield_beta)
         except ValueError as e:

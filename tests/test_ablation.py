@@ -215,18 +215,18 @@ def agents_tick(agents, env, push=False, together=False):
 
 
 @pytest.mark.parametrize("together", [False, True])
-@pytest.mark.parametrize("mode,noise,age", [(m, 0.0, 0.0) for m in ABLATIONS if m != "full"] + [
-    ("full", 2.0, 0.0), ("distance_moves", 0.5, 0.0), ("random_priority", 0.0, 1.0), ("full", 0.0, 0.25)])
-def test_per_agent_equals_batched(model, mode, noise, age, together):
+@pytest.mark.parametrize("mode,noise", [(m, 0.0) for m in ABLATIONS if m != "full"] + [("full", 2.0),
+                                                                                       ("distance_moves", 0.5)])
+def test_per_agent_equals_batched(model, mode, noise, together):
     """Each mode, one agent at a time (AgentPolicy, as a ROS agent runs it) == the batched policy,
     under the fleet's rules; each agent with its own Generator, seeded by the seed reset_draws
     gives it (what `pico run --lifelong` hands its agents). together: the agents choose and settle
     in one choose_many / settle_many (as an agent process does). noise: Settings.priority_noise
-    over the learned priority; age: Settings.priority_age."""
+    over the learned priority."""
     n = 6
     inst = random_instance(11, n=n)
     env, env2 = BatchEnv([inst], max_steps=12), BatchEnv([inst], max_steps=12)
-    cfg = config(mode, dataclasses.replace(FLEET, priority_noise=noise, priority_age=age))
+    cfg = config(mode, dataclasses.replace(FLEET, priority_noise=noise))
     batched = PicoPolicy(model, cfg)
     rng = np.random.default_rng(0)
     batched.reset(env, rng)
@@ -245,25 +245,6 @@ def test_per_agent_equals_batched(model, mode, noise, age, together):
         assert np.array_equal(got, want)
         env.step(want[None])
         env2.step(got[None])
-
-
-def test_priority_age_counts_ticks_since_the_goal(model):
-    """Settings.priority_age adds W x (ticks since the agent got its goal, this one counted; 0 on
-    its goal) to the random priority: exact values over three ticks."""
-    inst = random_instance(5, n=3)
-    env = BatchEnv([inst], max_steps=5)
-    pol = PicoPolicy(model, config("random_priority", dataclasses.replace(FLEET, priority_age=10.0)))
-    pol.reset(env, np.random.default_rng(2))
-    mirror = agent_generators(np.random.default_rng(2), (1, 3))
-    for t in range(1, 4):
-        at_goal = (env.pos[0] == env.goals[0]).all(-1)
-        pol.act(env, np.random.default_rng(2))
-        first = np.array([g.random(DRAWS)[0] for g in mirror[0]])
-        want = first + 10.0 * np.where(at_goal, 0, t)
-        assert pol.last["priority"][0].tolist() == pytest.approx(want.tolist())
-        env.step(np.zeros((1, 3), dtype=np.int64))  # everyone stays: the ages go on
-    with pytest.raises(SettingsError, match="priority_age"):
-        dataclasses.replace(FLEET, priority_age=-1.0)
 
 
 def test_pico_ablate_smoke(model, tmp_path, capsys):

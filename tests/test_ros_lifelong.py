@@ -91,20 +91,19 @@ def test_ros_lifelong_with_push_equals_batched(ros_launch, tmp_path):
     check_equal(res, log, paths, want, errands)
 
 
-def test_ros_lifelong_random_priority_equals_batched(ros_launch, tmp_path):
-    """A random mode: `pico run --lifelong` hands each agent the seed of its draws that `pico eval
-    --lifelong` gives it (AgentConfig.draw_seed), so the random priority, the age term and the
-    crowd-gated push retrace the batched run."""
+def test_ros_lifelong_warehouse_preset_equals_batched(ros_launch, tmp_path):
+    """The warehouse preset, a random mode: `pico run --lifelong` hands each agent the seed of its
+    draws that `pico eval --lifelong` gives it (AgentConfig.draw_seed), so the random priority and
+    the crowd-gated push retrace the batched run (crowd 2: 16 agents on a 32x32 map are sparse)."""
     root = shared_dir() / "benchmarks" / "movingai"
     m, s = root / "random-32-32-10.map", root / "random-32-32-10-random-1.scen"
     if not m.exists() or not s.exists():
         pytest.skip(f"{m} not available")
-    flags = ["--push", "--push-crowd", "2", "--ablation", "random_priority", "--priority-age", "1"]
-    opts = {"preset": "fleet", "push": True, "push_crowd": 2, "ablation": "random_priority", "priority_age": 1.0}
-    res, log = run_ros(ros_launch, tmp_path, ["--map", str(m), "--scen", str(s), "--agents", "16", "--seed", "4", *flags])
+    opts = {"preset": "warehouse", "push_crowd": 2}
+    res, log = run_ros(ros_launch, tmp_path, ["--map", str(m), "--scen", str(s), "--agents", "16", "--seed", "4",
+                                               "--preset", "warehouse", "--push-crowd", "2"])
+    assert res["preset"] == "warehouse" and res["overrides"] == {"push_crowd": 2}
     paths, want, errands = batched(generated_env(m, s, 16, 4, STEPS), 4, options=opts)
-    other = dict(opts, priority_age=0.0)
-    assert paths != batched(generated_env(m, s, 16, 4, STEPS), 4, options=other)[0]  # the age term acted
     check_equal(res, log, paths, want, errands)
 
 
