@@ -6,7 +6,7 @@ their observations themselves, sim.observe.observe_one; the sim's own only with 
 debug topic), exec state and pose (the bridge contract, pico_msgs_py.bridge: the sim is the bridge
 of every AGV; after the step each moving AGV's `moving` state), markers and /diagnostics;
 it collects each agent's command (pico.cmd/2: the next cell) for that tick until all have come or `cmd_deadline_s` has
-passed (a missing command means stay, and is counted), and steps the env, so the step rules
+passed (`first_deadline_s` at an episode's first tick; a missing command means stay, and is counted), and steps the env, so the step rules
 are sim's. With `shield` on, the agents send their intents (logits, priority, stuck) instead of
 commands and the sim chooses the joint action with the collision shield (sim/pibt.py, the same
 code as `pico eval --shield`); a missing intent means stay, as a missing command does.
@@ -83,6 +83,10 @@ class SimConfig:
     fov: int = 11
     resolution: float = 1.0      # metres per cell
     cmd_deadline_s: float = 1.0  # per tick, after the observations go out
+    # an episode's first tick: the agents first make their distance maps and the model's first batch
+    # (100 agents with highways in one process take over a second), so a tight per-tick deadline
+    # would make everyone stay at tick 0 and the run no longer retrace `pico eval`
+    first_deadline_s: float = 10.0
     start_timeout_s: float = 30.0  # wait this long for every agent to connect before tick 0
     tick_period_s: float = 0.0   # minimum wall time per tick (0: as fast as the agents answer)
     results: str = ""            # results JSON path (empty: none)
@@ -137,7 +141,7 @@ class SimConfig:
             raise ConfigError(f"fov must be odd, got {self.fov}")
         if self.rules not in RULES:
             raise ConfigError(f"rules must be one of {', '.join(RULES)}, got {self.rules!r}")
-        for name in ("cmd_deadline_s", "start_timeout_s", "tick_period_s"):
+        for name in ("cmd_deadline_s", "first_deadline_s", "start_timeout_s", "tick_period_s"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ConfigError(f"{name} must be finite and >= 0, got {v}")
@@ -436,7 +440,7 @@ class SimNode:
             self._publish_state(env)
             if env.done[0] or self.stop_requested:
                 break
-            actions, missing = self._collect(env)
+            actions, missing = self._collect(env, first=self.tick == start_tick)
             if self.stop_requested:
                 break  # a half-collected tick is not stepped
             missing_total += missing
@@ -556,10 +560,11 @@ class SimNode:
             self.carrying[i] = self.tick
             self._send_exec(i, self.tick, STALLED, cells[i], dest[i])
 
-    def _collect(self, env) -> tuple[np.ndarray, int]:
-        """The actions for the current tick: commands received before the deadline, else stay
-        (with the shield: its joint action from the intents received; a missing one stays put)."""
-        self._spin(self.cfg.cmd_deadline_s)
+    def _collect(self, env, first: bool = False) -> tuple[np.ndarray, int]:
+        """The actions for the current tick: commands received before the deadline (the episode's
+        first tick: first_deadline_s, if longer), else stay (with the shield: its joint action from
+        the intents received; a missing one stays put)."""
+        self._spin(max(self.cfg.cmd_deadline_s, self.cfg.first_deadline_s) if first else self.cfg.cmd_deadline_s)
         self.collecting = False
         got = self.pending >= 0
         if not self.cfg.shield:

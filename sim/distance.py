@@ -119,8 +119,22 @@ def move_costs(grid: np.ndarray, corridor_cost: int, lane_cost: int = 0) -> np.n
 
 def guided_distance_maps(grid: np.ndarray, goals: np.ndarray, corridor_cost: int, lane_cost: int = 0) -> np.ndarray:
     """(N, H, W) int32: the least cost from each cell to goals[i] under move_costs(grid,
-    corridor_cost, lane_cost); -1 where unreachable. Dial's algorithm by cost layers over the free cells, all goals
-    at once."""
+    corridor_cost, lane_cost); -1 where unreachable. The compiled core's Dijkstra when present
+    (20-40x faster: a lifelong agent makes one per errand), else guided_distance_maps_numpy."""
+    grid = np.asarray(grid, dtype=bool)
+    goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
+    h, w = grid.shape
+    inside = ((goals >= 0) & (goals < (h, w))).all()
+    if _native is not None and hasattr(_native, "guided_distance_maps") and inside:
+        costs = move_costs(grid, corridor_cost, lane_cost)
+        return np.asarray(_native.guided_distance_maps(grid, goals, costs), dtype=np.int32)
+    return guided_distance_maps_numpy(grid, goals, corridor_cost, lane_cost)
+
+
+def guided_distance_maps_numpy(grid: np.ndarray, goals: np.ndarray, corridor_cost: int,
+                               lane_cost: int = 0) -> np.ndarray:
+    """guided_distance_maps without the compiled core: Dial's algorithm by cost layers over the
+    free cells, all goals at once (goals off the map: all -1)."""
     grid = np.asarray(grid, dtype=bool)
     goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
     table = move_costs(grid, corridor_cost, lane_cost).reshape(len(DELTAS), -1)

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import pico_native
-from sim.distance import distance_maps_numpy
+from sim.distance import distance_maps_numpy, guided_distance_maps_numpy, move_costs
 from sim.odrmstar import distance_maps
 
 
@@ -87,3 +87,29 @@ def test_raw_odrmstar_rejects_bad_limits():
     for kw in ({"eps": 0.9}, {"eps": float("nan")}, {"time_limit": -1.0}, {"memory_mb": 0.0}):
         with pytest.raises(ValueError):
             pico_native.odrmstar(grid, s, g, **kw)
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), h=st.integers(1, 12), w=st.integers(1, 12),
+       density=st.floats(0.0, 0.6), n=st.integers(1, 5), against=st.integers(1, 40), lanes=st.integers(0, 5))
+def test_guided_distance_maps_equal_the_numpy_layers(seed, h, w, density, n, against, lanes):
+    """The compiled Dijkstra of Settings.highways == the numpy fallback (itself checked against a
+    Python Dijkstra in tests/test_highways.py), goals on obstacles too."""
+    rng = np.random.default_rng(seed)
+    grid = rng.random((h, w)) < density
+    goals = np.stack([rng.integers(0, h, n), rng.integers(0, w, n)], axis=1)
+    got = np.asarray(pico_native.guided_distance_maps(grid, goals, move_costs(grid, against, lanes)))
+    assert got.dtype == np.int32 and got.shape == (n, h, w)
+    np.testing.assert_array_equal(got, guided_distance_maps_numpy(grid, goals, against, lanes))
+
+
+def test_guided_distance_maps_bad_input():
+    grid = np.zeros((3, 3), dtype=bool)
+    costs = move_costs(grid, 3)
+    with pytest.raises(ValueError, match="outside"):
+        pico_native.guided_distance_maps(grid, np.array([[3, 0]]), costs)
+    with pytest.raises(ValueError, match=r"costs must have shape \(5, 3, 3\)"):
+        pico_native.guided_distance_maps(grid, np.array([[0, 0]]), costs[:4])
+    costs[2, 1, 1] = 0
+    with pytest.raises(ValueError, match=">= 1"):
+        pico_native.guided_distance_maps(grid, np.array([[0, 0]]), costs)

@@ -1,6 +1,7 @@
 //! The 4-connected grid and single-agent BFS distances, shared by the planner and Python.
 
-use std::collections::VecDeque;
+use std::cmp::Reverse;
+use std::collections::{BinaryHeap, VecDeque};
 
 /// Cells are numbered row * w + col; u16 keeps joint coordinates small (maps up to 65535 cells).
 pub type Cell = u16;
@@ -78,6 +79,45 @@ impl Grid {
                 if dist[n as usize] < 0 {
                     dist[n as usize] = d;
                     queue.push_back(n);
+                }
+            }
+        }
+        dist
+    }
+
+    /// The least cost from every cell to `goal` when a move with action a (1..=4: east, south,
+    /// west, north) into cell y costs `cost[a * cells + y]` (>= 1; sim.distance.move_costs):
+    /// Dijkstra backwards from the goal. -1 where unreachable (or `goal` is an obstacle).
+    pub fn guided(&self, goal: usize, cost: &[i32]) -> Vec<i32> {
+        const DELTAS: [(i64, i64); 5] = [(0, 0), (0, 1), (1, 0), (0, -1), (-1, 0)];
+        let n = self.cells();
+        let mut dist = vec![-1i32; n];
+        if goal >= n || !self.is_free(goal) {
+            return dist;
+        }
+        let mut best = vec![i32::MAX; n];
+        let mut heap = BinaryHeap::new();
+        best[goal] = 0;
+        heap.push(Reverse((0i32, goal)));
+        while let Some(Reverse((d, y))) = heap.pop() {
+            if dist[y] >= 0 {
+                continue; // settled at a lower cost already
+            }
+            dist[y] = d;
+            let (r, c) = ((y / self.w) as i64, (y % self.w) as i64);
+            for (a, &(dr, dc)) in DELTAS.iter().enumerate().skip(1) {
+                let (xr, xc) = (r - dr, c - dc); // the agent at x moves with `a` into y
+                if xr < 0 || xc < 0 || xr >= self.h as i64 || xc >= self.w as i64 {
+                    continue;
+                }
+                let x = xr as usize * self.w + xc as usize;
+                if !self.is_free(x) || dist[x] >= 0 {
+                    continue;
+                }
+                let nd = d + cost[a * n + y];
+                if nd < best[x] {
+                    best[x] = nd;
+                    heap.push(Reverse((nd, x)));
                 }
             }
         }

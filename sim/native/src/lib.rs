@@ -1,6 +1,6 @@
 //! pico_native: the compiled core of PICO-ROS (Python module built with PyO3 and maturin).
 //!
-//! `distance_maps(grid, goals)`, `odrmstar(grid, starts, goals, eps, time_limit, memory_mb)`,
+//! `distance_maps(grid, goals)`, `guided_distance_maps(grid, goals, costs)`, `odrmstar(grid, starts, goals, eps, time_limit, memory_mb)`,
 //! `lacam(grid, starts, goals, time_limit, seed, conflicts, memory_mb, anytime)` and
 //! `observe_into(grid, pos, goals, fov, out)`; they release the GIL while they compute, so
 //! Python threads run them in parallel.
@@ -86,6 +86,31 @@ fn distance_maps<'py>(
     let goals = to_cells(&g, goals, "goals", false)?;
     let bytes: Vec<u8> = py.detach(|| {
         goals.iter().flat_map(|&c| g.bfs(c as usize)).flat_map(|d| d.to_ne_bytes()).collect()
+    });
+    numpy_array(py, &bytes, "int32", &[goals.len(), g.h, g.w])
+}
+
+/// (N, H, W) int32 least cost from every cell to each goal, a move with action a into a cell y
+/// costing costs[a, y] ((5, H, W) int32, >= 1 for the four moves: sim.distance.move_costs, the
+/// guided distance of Settings.highways); -1 where unreachable.
+#[pyfunction]
+fn guided_distance_maps<'py>(
+    py: Python<'py>,
+    grid: &Bound<'py, PyAny>,
+    goals: &Bound<'py, PyAny>,
+    costs: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let g = to_grid(grid)?;
+    let goals = to_cells(&g, goals, "goals", false)?;
+    let (cost, shape) = array::<i32>(costs, "int32")?;
+    if shape != [5, g.h, g.w] {
+        return Err(PyValueError::new_err(format!("costs must have shape (5, {}, {}), got {shape:?}", g.h, g.w)));
+    }
+    if cost[g.cells()..].iter().any(|&c| c < 1) {
+        return Err(PyValueError::new_err("costs of the four moves must be >= 1"));
+    }
+    let bytes: Vec<u8> = py.detach(|| {
+        goals.iter().flat_map(|&c| g.guided(c as usize, &cost)).flat_map(|d| d.to_ne_bytes()).collect()
     });
     numpy_array(py, &bytes, "int32", &[goals.len(), g.h, g.w])
 }
@@ -290,6 +315,7 @@ fn observe_into<'py>(
 #[pymodule]
 fn pico_native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(distance_maps, m)?)?;
+    m.add_function(wrap_pyfunction!(guided_distance_maps, m)?)?;
     m.add_function(wrap_pyfunction!(odrmstar, m)?)?;
     m.add_function(wrap_pyfunction!(py_lacam, m)?)?;
     m.add_function(wrap_pyfunction!(observe_into, m)?)?;
