@@ -15,6 +15,7 @@
     fov: 11
     resolution: 1.0           # metres per cell (map frame)
     cmd_deadline_s: 1.0       # per tick: wait this long for the agents' commands (missing = stay)
+    first_deadline_s: 10.0    # an episode's first tick: the agents make their distance maps first
     start_timeout_s: 60.0     # wait this long for every agent before tick 0
     tick_period_s: 0.0        # minimum wall time per tick (0: as fast as the agents answer)
     results: ""               # results JSON path ("" = none)
