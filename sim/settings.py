@@ -163,9 +163,9 @@ PRESETS = {
     # Warehouse layouts (1-wide aisles, lifelong task streams, hundreds of robots): the fleet
     # setting with traffic guidance (one-way aisles and lanes), a quicker unstick, the network's
     # moves under a random priority, and PIBT's move where an agent sees 16 others; chosen on
-    # generated warehouse floors (docs/lifelong.md). Not for random maps: there the guidance
-    # costs SR (docs/lifelong.md).
-    "warehouse": Settings(coordinate=True, unstick=3, yield_after=5, goal_bias=3.0, make_way=True,
+    # generated warehouse floors (docs/lifelong.md). No yield: beside unstick 3 it never fired
+    # (sim.settings.inert). Not for random maps: there the guidance costs SR (docs/lifelong.md).
+    "warehouse": Settings(coordinate=True, unstick=3, yield_after=0, goal_bias=3.0, make_way=True,
                           learn_distance=True, highways=30, lanes=3, push=True, push_crowd=16,
                           ablation="random_priority"),
 }
@@ -266,10 +266,26 @@ def from_args(args: argparse.Namespace) -> tuple[Settings, str, dict]:
     return resolve(args.preset, overrides), args.preset, overrides
 
 
+def inert(s: Settings) -> list[str]:
+    """The fields that cannot act beside the others, one line each (describe adds them)."""
+    out = []
+    if s.unstick and s.yield_after > s.unstick:
+        # the waiting count an agent announces restarts when it unsticks (models.policy.stuck_agents)
+        out.append(f"yield_after {s.yield_after} never fires with unstick {s.unstick}: an agent's waiting count "
+                   f"restarts when it unsticks (use yield_after <= unstick)")
+    return out
+
+
 def describe(preset_name: str, overrides: dict) -> str:
-    """One line for a command's output: `settings: preset fleet, overrides goal_bias=2`."""
+    """One line for a command's output: `settings: preset fleet, overrides goal_bias=2`, then a
+    note per inert field (inert)."""
     more = ", ".join(f"{k}={v}" for k, v in overrides.items())
-    return f"settings: preset {preset_name}" + (f", overrides {more}" if more else ", no overrides")
+    line = f"settings: preset {preset_name}" + (f", overrides {more}" if more else ", no overrides")
+    try:
+        notes = inert(resolve(preset_name, overrides))
+    except SettingsError:
+        notes = []  # (the command reports the bad setting itself)
+    return line + "".join(f"; note: {n}" for n in notes)
 
 
 # --- asynchronous execution (`pico eval --async`, sim/async_exec.py) ------------------------------

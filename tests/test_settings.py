@@ -34,6 +34,17 @@ def test_one_flag_per_field_and_the_presets():
     assert settings.DEFAULT_PRESET == "fleet"
 
 
+def test_an_inert_yield_is_noted():
+    """yield_after above unstick never fires (the announced waiting count restarts at unstick):
+    the settings line says so; no preset has such a field."""
+    assert settings.describe("fleet", {"unstick": 3}) == (
+        "settings: preset fleet, overrides unstick=3; note: yield_after 5 never fires with unstick 3: an "
+        "agent's waiting count restarts when it unsticks (use yield_after <= unstick)")
+    assert settings.inert(dataclasses.replace(PRESETS["fleet"], unstick=5)) == []
+    assert settings.inert(dataclasses.replace(PRESETS["fleet"], unstick=0)) == []  # no restart without unstick
+    assert all(settings.inert(p) == [] for p in PRESETS.values())
+
+
 def test_flags_override_the_preset_and_are_reported():
     s, name, over = settings.from_args(parser().parse_args(["--goal-bias", "2", "--no-learn-distance"]))
     assert name == "fleet" and over == {"goal_bias": 2.0, "learn_distance": False}
@@ -179,3 +190,19 @@ def test_fleet_dagger_runs_the_policy_with_the_settings_given(tmp_path):
          "max_policy_steps": 128, "policy_fleet": True, "fleet_overrides": {"push": True}}))
     with pytest.raises(ValueError, match="another config"):
         generate_dataset(tmp_path / "d", DataGenConfig(episodes=1, policy="m.pt", policy_fleet=True), progress=False)
+
+
+def test_the_waiting_count_restarts_at_unstick():
+    """Why inert() notes a yield above unstick: an agent that never moves announces waiting
+    counts that climb to unstick and restart (exact values over 9 ticks)."""
+    import numpy as np
+
+    from models.policy import stuck_agents
+
+    still, prev = np.array([-1]), np.array([[0, 0]])
+    pos, goal = np.array([[0, 0]]), np.array([[1, 1]])
+    seen = []
+    for _ in range(9):
+        stuck, still, wait = stuck_agents(still, prev, pos, goal, 3)
+        seen.append(int(wait[0]))
+    assert seen == [0, 1, 2, 3, 1, 2, 3, 1, 2]
