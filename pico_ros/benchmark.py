@@ -311,7 +311,7 @@ def run_benchmark(args) -> int:
               f"{r['messages_per_tick']} messages sent per tick (publishing not timed); fallbacks {r['fallbacks']}, "
               f"dropped {r['dropped'] or 0}; actions sha256 {r['actions_sha256']}")
         if args.json:
-            Path(args.json).write_text(json.dumps({**r, "preset": preset, "overrides": overrides}, indent=1))
+            Path(args.json).write_text(json.dumps({**r, **settings.record(preset, overrides)}, indent=1))
         return 0
     apply_ros_env()  # the children inherit this domain, and the clock watcher is in it too
     map_path = Path(args.map) if args.map else benchmarks_dir() / DEFAULT_MAP
@@ -361,7 +361,7 @@ def run_benchmark(args) -> int:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps({"model": model_name, "map": str(map_path), "cpus": os.cpu_count(),
                                                "cpu_model": cpu_model(),
-                                               "load_average": load0, "preset": preset,
-                                               "overrides": overrides, "layouts": rows}, indent=1))
+                                               "load_average": load0, **settings.record(preset, overrides),
+                                               "layouts": rows}, indent=1))
         print(f"figures written to {args.json}")
     return 0

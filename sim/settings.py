@@ -202,6 +202,12 @@ def as_mapping(s: Settings) -> dict:
     return {k: getattr(s, k) for k in NAMES}
 
 
+def record(preset_name: str, overrides: dict) -> dict:
+    """What a results JSON says of the settings: the preset's name, the overrides, and every field
+    as it ran (a preset's fields may change between versions; the JSON keeps what was run)."""
+    return {"preset": preset_name, "overrides": overrides, "settings": as_mapping(resolve(preset_name, overrides))}
+
+
 # --- command-line flags ------------------------------------------------------------------------
 
 

@@ -535,6 +535,34 @@ def test_pico_run_gives_the_agents_every_setting_once_and_checks_them_first(tmp_
         Settings(learn_distance=True)
 
 
+def test_pico_run_lifelong_hands_each_agent_the_seed_pico_eval_gives_it(tmp_path):
+    """A lifelong job with a random mode: each agent process gets draw_seeds for its ids, the
+    seeds reset_draws takes from `pico eval --lifelong`'s Generator; the host checks them."""
+    from models.policy import reset_draws
+    from pico_ros.agent_host import _draw_seeds
+    from pico_ros.commands.run import agent_argv
+    from sim.lifelong import lifelong_rng
+    from sim.settings import PRESETS
+
+    job = _job(tmp_path, preset="warehouse", settings=PRESETS["warehouse"], lifelong=True, seed=5)
+    want = reset_draws(PolicyConfig(settings=PRESETS["warehouse"]), lifelong_rng(5, 4), 1, 4)[1][0].tolist()
+    def params_of(argv):
+        return dict(a.split(":=", 1) for a in argv[argv.index("--ros-args") + 1:] if a != "-p")
+
+    params = params_of(agent_argv(job, 1, [2, 3]))
+    assert params["draw_seeds"] == f"[{want[2]},{want[3]}]" and params["draw_seed"] == "-1"
+    fleet = _job(tmp_path, preset="fleet", settings=PRESETS["fleet"], lifelong=True)
+    assert "draw_seeds" not in params_of(agent_argv(fleet, 0, [0, 1]))  # the fleet preset draws nothing
+    one_shot = _job(tmp_path, preset="warehouse", settings=PRESETS["warehouse"])
+    assert "draw_seeds" not in params_of(agent_argv(one_shot, 0, [0, 1]))  # one-shot agents: by their ids
+    assert _draw_seeds([7, 9], [2, 3]) == {2: 7, 3: 9} and _draw_seeds(None, [2]) == {}
+    for bad in ([7], [7, -1], [7, True]):
+        with pytest.raises(AgentConfigError, match="draw_seeds must be 2 integers >= 0"):
+            _draw_seeds(bad, [2, 3])
+    with pytest.raises(AgentConfigError, match="draw_seed must be -1"):
+        AgentConfig(draw_seed=-2)
+
+
 def test_pico_run_refuses_a_bad_agent_setting_before_starting_anything(capsys):
     from pico_ros.cli import main
 

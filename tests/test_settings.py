@@ -132,7 +132,7 @@ def test_the_stray_copy_check_can_fail():
     assert not value_re.search("Settings(unstick=unstick)")
 
 
-def test_eval_records_the_preset_and_overrides(tmp_path, capsys):
+def test_eval_records_the_preset_overrides_and_settings(tmp_path, capsys):
     from pico_ros.cli import main
     from sim.generate import GenConfig, generate
     from sim.movingai import save_instance
@@ -146,6 +146,7 @@ def test_eval_records_the_preset_and_overrides(tmp_path, capsys):
     assert "settings: preset fleet, overrides goal_bias=2.0" in capsys.readouterr().out
     res = json.loads(out.read_text())
     assert (res["preset"], res["overrides"]) == ("fleet", {"goal_bias": 2.0})
+    assert res["settings"] == {**settings.as_mapping(PRESETS["fleet"]), "goal_bias": 2.0}  # every field as run
     assert main(["eval", "--planner", "greedy", "--suite", str(suite.parent), "--no-coordinate", "--quiet"]) == 1
     assert "pico eval: make_way needs coordinate" in capsys.readouterr().err
 

@@ -490,7 +490,7 @@ def run(args) -> int:
     if r.sim_out is None or not r.sim_out["episodes"]:
         print(f"pico run: no episode finished{'; ' + failure if failure else ''}", file=sys.stderr)
         return interrupted or 1
-    res = {**results_json(r.sim_out, inst, map_path, r.stats, r.wall_s), "preset": preset, "overrides": overrides}
+    res = {**results_json(r.sim_out, inst, map_path, r.stats, r.wall_s), **settings.record(preset, overrides)}
     if job.lifelong:
         from sim.lifelong import format_lifelong_table
 

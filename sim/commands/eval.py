@@ -89,7 +89,7 @@ def run(args) -> int:
         suite = load_suite(args.suite, args.per_cell, args.agents)
         cfg = EvalConfig(rules=args.rules, max_steps=args.max_steps, seed=args.seed, batch=args.batch,
                          options=opts, delay=DelayConfig(args.delay_prob, args.delay_max), safe=args.safe)
-        results = [{**evaluate(name, suite, cfg, progress=not args.quiet), "preset": preset, "overrides": overrides}
+        results = [{**evaluate(name, suite, cfg, progress=not args.quiet), **settings.record(preset, overrides)}
                    for name in args.planner]
     except (FileNotFoundError, ValueError) as e:
         print(f"pico eval: {e}", file=sys.stderr)
@@ -121,8 +121,8 @@ def run_async(args, opts: dict, preset: str, overrides: dict) -> int:
     suite = load_suite(args.suite, args.per_cell, args.agents)
     cfg = EvalConfig(max_steps=args.max_steps, seed=args.seed, options=opts)
     print(f"asynchronous execution: {', '.join(f'{k} {v}' for k, v in dataclasses.asdict(world).items())}")
-    results = [{**evaluate_async(name, suite, cfg, world, progress=not args.quiet), "preset": preset,
-                "overrides": overrides} for name in args.planner]
+    results = [{**evaluate_async(name, suite, cfg, world, progress=not args.quiet),
+                **settings.record(preset, overrides)} for name in args.planner]
     print(format_table(results, ASYNC_METRICS))
     _write_json(args, results)
     return 0
@@ -130,6 +130,7 @@ def run_async(args, opts: dict, preset: str, overrides: dict) -> int:
 
 def run_lifelong(args, opts: dict, preset: str, overrides: dict) -> int:
     """`pico eval --lifelong`: one result cell per (instance, agent count), one block per planner."""
+    from sim import settings
     from sim.lifelong import format_lifelong_table, run_lifelong_cells
 
     if bool(args.lorr) == bool(args.lifelong_map):
@@ -146,7 +147,7 @@ def run_lifelong(args, opts: dict, preset: str, overrides: dict) -> int:
     results = [{**run_lifelong_cells(name, opts, steps=args.steps, seed=args.seed, rules=args.rules,
                                      lorr=args.lorr, map_path=args.lifelong_map, scen=args.scen,
                                      agents=args.agents, assigner=args.assigner, reveal=args.reveal,
-                                     progress=not args.quiet), "preset": preset, "overrides": overrides}
+                                     progress=not args.quiet), **settings.record(preset, overrides)}
                for name in args.planner]
     print(format_lifelong_table(results))
     _write_json(args, results)
