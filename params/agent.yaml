@@ -27,4 +27,5 @@
     loss: 0.0                 # each peer message this agent sends is lost with this probability (tests)
     safe: false               # enter a cell only when holding it (sim/safety.py; pico run: on with delays)
     loss_seed: 0              # seeds the losses: default_rng([loss_seed, id])
-    preset: fleet             # named decision settings: paper | fleet
+    draw_seed: -1             # seeds a random mode's draws (episode 0: default_rng(draw_seed)); -1: by the id
+    preset: fleet             # named decision settings: paper | fleet | warehouse
