@@ -212,12 +212,13 @@ class PicoPolicy:
         hw, ln = self.cfg.settings.highways, self.cfg.settings.lanes
         static = ([distance_maps(g, gl) for g, gl in zip(env.grid, env.goals)]
                   if (need_dist and not hw) or hc else None)
+        self.costs = np.stack([move_costs(g, hw, ln) for g in env.grid]) if need_dist and hw else None
         self.dist = None
         if need_dist:
-            self.dist = np.stack(static if not hw else [distance_maps(g, gl, hw, ln) for g, gl in zip(env.grid, env.goals)])
+            self.dist = np.stack(static if not hw else [distance_maps(g, gl, hw, ln, c)
+                                                         for g, gl, c in zip(env.grid, env.goals, self.costs)])
         self.heur = (np.stack([heuristic_maps(g, d, env.fov, hc) for g, d in zip(env.grid, static)])
                      if hc else None)
-        self.costs = np.stack([move_costs(g, hw, ln) for g in env.grid]) if need_dist and hw else None
         self.gens = None if seeds is None else generators_of(seeds)
         self.shield = None
         if self.cfg.settings.shield:
@@ -241,7 +242,7 @@ class PicoPolicy:
             for b in np.unique(bs):
                 a = ids[bs == b]
                 self.dist[b, a] = distance_maps(grid[b], goals[b, a], self.cfg.settings.highways,
-                                                self.cfg.settings.lanes)
+                                                self.cfg.settings.lanes, None if self.costs is None else self.costs[b])
         if self.shield is not None:
             self.shield.follow_goals(goals)
 
@@ -422,13 +423,13 @@ class AgentPolicy:
         self._tick = None
         self.goal = tuple(int(v) for v in goal)
         self.dist = None  # Settings.goal_bias: this agent's distance map, made when first needed
-        self.costs = None  # Settings.highways: the map's move costs (sim.distance.move_costs), made with it
+        self.costs = None  # Settings.highways: the map's move costs (sim.distance.move_costs), made once for its errands
         self.asked = False  # Settings.make_way, from the last tick's claims
 
     def set_map(self, grid) -> None:
         """The static map (H, W) bool or None, for Settings.goal_bias (kept over episodes)."""
         self.grid = None if grid is None else np.asarray(grid, dtype=bool)
-        self.dist = self.heur = None
+        self.dist = self.heur = self.costs = None
 
     def set_goal(self, goal, pos=None) -> None:
         """The episode's goal, when it was not known at reset (the heuristic priority's mh_0 and
@@ -652,8 +653,9 @@ def choose_many(agents: Sequence[AgentPolicy], logits: Sequence[torch.Tensor],
         for i in mapped:
             a = agents[i]
             if a.dist is None:
-                a.dist = distance_maps(a.grid, np.array([a.goal]), hw, ln)[0]
-                a.costs = move_costs(a.grid, hw, ln) if hw else None
+                if hw and a.costs is None:  # (a function of the map alone: made once, not per errand)
+                    a.costs = move_costs(a.grid, hw, ln)
+                a.dist = distance_maps(a.grid, np.array([a.goal]), hw, ln, a.costs)[0]
         by_shape: dict[tuple, list[int]] = {}
         for i in mapped:
             by_shape.setdefault(agents[i].dist.shape, []).append(i)

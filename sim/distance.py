@@ -61,12 +61,13 @@ def distance_maps_numpy(grid: np.ndarray, goals: np.ndarray) -> np.ndarray:
     return dist
 
 
-def distance_maps(grid: np.ndarray, goals: np.ndarray, corridor_cost: int = 0, lane_cost: int = 0) -> np.ndarray:
+def distance_maps(grid: np.ndarray, goals: np.ndarray, corridor_cost: int = 0, lane_cost: int = 0,
+                  costs: np.ndarray | None = None) -> np.ndarray:
     """(N, H, W) int32 distances to each goal, -1 = unreachable: BFS (compiled core if present),
     or with `corridor_cost` K >= 1 (Settings.highways; lane_cost: Settings.lanes) the guided
-    distance (guided_distance_maps)."""
+    distance (guided_distance_maps; `costs`: the map's move_costs, if made already)."""
     if corridor_cost:
-        return guided_distance_maps(grid, goals, corridor_cost, lane_cost)
+        return guided_distance_maps(grid, goals, corridor_cost, lane_cost, costs)
     if _native is not None and hasattr(_native, "distance_maps"):
         grid = np.ascontiguousarray(grid, dtype=bool)
         goals = np.ascontiguousarray(goals, dtype=np.int64).reshape(-1, 2)
@@ -117,16 +118,20 @@ def move_costs(grid: np.ndarray, corridor_cost: int, lane_cost: int = 0) -> np.n
     return out
 
 
-def guided_distance_maps(grid: np.ndarray, goals: np.ndarray, corridor_cost: int, lane_cost: int = 0) -> np.ndarray:
+def guided_distance_maps(grid: np.ndarray, goals: np.ndarray, corridor_cost: int, lane_cost: int = 0,
+                         costs: np.ndarray | None = None) -> np.ndarray:
     """(N, H, W) int32: the least cost from each cell to goals[i] under move_costs(grid,
-    corridor_cost, lane_cost); -1 where unreachable. The compiled core's Dijkstra when present
-    (20-40x faster: a lifelong agent makes one per errand), else guided_distance_maps_numpy."""
+    corridor_cost, lane_cost) (`costs`, if the caller made them already: they depend on the map
+    only); -1 where unreachable. The compiled core's Dijkstra when present (a lifelong agent
+    makes one per errand: `pico eval --lifelong` of 100 agents on warehouse_small with the warehouse
+    preset took 7.5 s per 100 steps with the numpy layers, 3.6 s with it), else
+    guided_distance_maps_numpy."""
     grid = np.asarray(grid, dtype=bool)
     goals = np.asarray(goals, dtype=np.int64).reshape(-1, 2)
     h, w = grid.shape
     inside = ((goals >= 0) & (goals < (h, w))).all()
     if _native is not None and hasattr(_native, "guided_distance_maps") and inside:
-        costs = move_costs(grid, corridor_cost, lane_cost)
+        costs = move_costs(grid, corridor_cost, lane_cost) if costs is None else costs
         return np.asarray(_native.guided_distance_maps(grid, goals, costs), dtype=np.int32)
     return guided_distance_maps_numpy(grid, goals, corridor_cost, lane_cost)
 

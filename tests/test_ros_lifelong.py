@@ -104,6 +104,8 @@ def test_ros_lifelong_warehouse_preset_equals_batched(ros_launch, tmp_path):
                                                "--preset", "warehouse", "--push-crowd", "2"])
     assert res["preset"] == "warehouse" and res["overrides"] == {"push_crowd": 2}
     paths, want, errands = batched(generated_env(m, s, 16, 4, STEPS), 4, options=opts)
+    # other draws (the same goals, the planner seeded 5) make another run: wrong seeds would show
+    assert paths != batched(generated_env(m, s, 16, 4, STEPS), 5, options=opts)[0]
     check_equal(res, log, paths, want, errands)
 
 
