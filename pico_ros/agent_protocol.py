@@ -141,6 +141,7 @@ class TickBuffer:
     claims: dict = field(default_factory=dict)    # sender -> Claim
     pushes: dict = field(default_factory=dict)    # sender -> Push (Settings.push)
     states: dict = field(default_factory=dict)    # sender -> State (its cell and goal)
+    state_waiters: dict = field(default_factory=dict)  # sender -> local agents gathering this tick's states
     local: list = field(default_factory=list)     # the local agents that have started this tick
     _seeing: dict = field(default_factory=dict)   # cell -> seeing(cell), while `local` is unchanged
 
@@ -195,7 +196,7 @@ class AgentCore:
         self.role_name = "member"
         self.state_tick = -1  # perception (on_tick): the tick whose states are being gathered
         self.busy_dest = None  # the destination of this AGV's late move (TickPose.busy)
-        self.known: dict = {}  # agent -> (cell, goal, tick heard), this episode's states
+        self.known_from = 0  # the tick this agent began its episode: it knows the states heard since (known)
         self.late = False
         self.settling = None  # (claims, silent) of the tick, while the bus settles the move (SETTLE)
 
@@ -310,31 +311,34 @@ class AgentCore:
             self.counters["abandoned"] += 1
         self.t_start = self.clock() if t_received is None else t_received
         if self.begin_episode(tp):
-            self.known = {}
+            self.known_from = tp.tick
         self.state_tick, self.pos = tp.tick, (tp.row, tp.col)
         self.busy_dest = (tp.dest_row, tp.dest_col) if tp.busy else None  # in a late move: no command taken
         self.phase, self.round_t0 = STATE, self.clock()
         self.deadline, self.late = self.round_t0 + self.cfg.phase_deadline_s, False
         self.state_sent = False
         self.buf = self.bus.buffer(tp.tick)
-        reach = self.cfg.fov // 2 + 1
-        if self.known:
+        reach, prev, me = self.cfg.fov // 2 + 1, tp.tick - 1, self.id
+        heard, self.waiting = self.bus.heard_of(self.episode), set()
+        if prev >= self.known_from:  # whom it heard at the last tick within one move of the window
             r0, c0 = self.pos  # (chained comparisons: this runs for every pair of agents each tick)
-            self.waiting = {j for j, (cell, _, t) in self.known.items() if t == tp.tick - 1
+            self.waiting = {j for j, (cell, _, t) in heard.items() if t == prev
                             and -reach <= cell[0] - r0 <= reach and -reach <= cell[1] - c0 <= reach}
-        else:
-            self.waiting = set(range(self.bus.n)) - {self.id}
+            self.waiting.discard(me)
+        if not self.waiting and (prev < self.known_from or not self.known):
+            # the episode's first tick here, or no one heard yet: anyone's state may bring it into view
+            self.waiting = set(range(self.bus.n)) - {me}
         self.waiting -= set(self.buf.states)
-        if not self.known:  # the states of this tick that came before this agent's episode began
-            for st in self.buf.states.values():  # (later ones reach heard_state as they are stored)
-                self.heard_state(st)
+        for j in self.waiting:  # PeerBus._store_one tells this agent when j's state comes
+            self.buf.state_waiters.setdefault(j, []).append(self)
         self.advance()
 
-    def heard_state(self, st) -> None:
-        """A neighbour's State: its newest cell and goal of this episode (PeerBus._store_one does
-        the same inline for every state it stores)."""
-        if st.agent != self.id and st.episode == self.episode and st.tick > self.known.get(st.agent, _UNHEARD)[2]:
-            self.known[st.agent] = ((st.row, st.col), (st.goal_row, st.goal_col), st.tick)
+    @property
+    def known(self) -> dict:
+        """agent -> (cell, goal, tick heard): each other agent's newest State of this episode
+        heard since this agent began it (PeerBus.heard_of, the process's shared table)."""
+        lo = self.known_from
+        return {j: e for j, e in self.bus.heard_of(self.episode).items() if e[2] >= lo and j != self.id}
 
     def _send_state(self) -> None:
         goal = self.goal if self.goal is not None else self.pos  # (late without a goal: its cell)
@@ -362,8 +366,9 @@ class AgentCore:
         r = self.cfg.fov // 2
         near = []
         r0, c0 = self.pos
-        inside = [(j, e) for j, e in self.known.items()  # (only those in the window sorted: few)
-                  if -r <= e[0][0] - r0 <= r and -r <= e[0][1] - c0 <= r]
+        lo, me = self.known_from, self.id
+        inside = [(j, e) for j, e in self.bus.heard_of(self.episode).items()  # (only those in the window sorted)
+                  if -r <= e[0][0] - r0 <= r and -r <= e[0][1] - c0 <= r and e[2] >= lo and j != me]
         inside.sort(key=lambda x: x[0])
         for j, (cell, goal, t) in inside:
             if t != tick:
@@ -686,10 +691,13 @@ class AgentCore:
                     silent.append((j, self.peers[j], 1))
             for k, cell in enumerate(sorted(self.unseen)):  # a beacon from a cell our observation shows empty
                 silent.append((-1000 - k, cell, 1))
-            r0, c0 = self.pos  # heard of but not a peer this tick (its state came late or is old):
-            unheard = []       # anywhere it could have gone since, one move more; the silent cells
-            for j, (cell, _, t) in self.known.items():  # are only asked whether they reach a cell next
-                if j not in self.peers:  # to this agent (silent_could_enter), so the farther are left out
+            # heard of but not a peer this tick (its state came late or is old): anywhere it could have
+            # gone since, one move more; the silent cells are only asked whether they reach a cell next
+            # to this agent (silent_could_enter), so the farther are left out
+            r0, c0 = self.pos
+            unheard, lo, me = [], self.known_from, self.id
+            for j, (cell, _, t) in self.bus.heard_of(self.episode).items():  # (AgentCore.known, inline)
+                if j not in self.peers and j != me and t >= lo:
                     radius = self.tick - t + 1
                     dr, dc, reach = cell[0] - r0, cell[1] - c0, radius + 1
                     if -reach <= dr <= reach and -reach <= dc <= reach and abs(dr) + abs(dc) <= reach:
@@ -778,6 +786,7 @@ class AgentCore:
 
 SIM = frozenset((auth.SIM,))  # the only sender of ticks and observations (pico_msgs_py.auth)
 MAX_BUFFERED_TICKS = 4   # ticks a process keeps (the current ones and a little ahead)
+EPISODES_HEARD = 2       # episodes whose states a process keeps (PeerBus.heard_of: the current and the last)
 OBS_GATHER_S = 0.005     # wait at most this long for the rest of a tick's observations
 
 
@@ -808,6 +817,7 @@ class PeerBus:
         self.radius = cfg.fov // 2
         self.agents: dict[int, AgentCore] = {}
         self.buffers: dict[int, TickBuffer] = {}
+        self.heard: dict[int, dict] = {}  # episode -> agent -> (cell, goal, tick) of its newest State
         self.echo: dict[int, Counter] = {}  # tick -> fingerprints of our publications, awaiting their echo
         self.dropped: Counter = Counter()
         self.expect = {k: Expect(n_agents=self.n or None, dim=None if k == "beacon" else message_size)
@@ -874,6 +884,16 @@ class PeerBus:
         out = s.seal_schema(msg, topic)
         self.verifier.note(str(agent), topic, s.seq[topic] - 1)
         return out
+
+    def heard_of(self, episode: int) -> dict:
+        """agent -> (cell, goal, tick) of its newest State of `episode` heard here (one table for
+        the process's agents: AgentCore.known reads it); the last EPISODES_HEARD episodes are kept."""
+        got = self.heard.get(episode)
+        if got is None:
+            got = self.heard[episode] = {}
+            for old in sorted(self.heard)[:-EPISODES_HEARD]:
+                del self.heard[old]
+        return got
 
     def buffer(self, tick: int) -> TickBuffer:
         buf = self.buffers.get(tick)
@@ -1102,13 +1122,12 @@ class PeerBus:
             if j in buf.states:
                 return "duplicate"
             buf.states[j] = msg
-            ep, t = msg.episode, msg.tick
-            entry = ((msg.row, msg.col), (msg.goal_row, msg.goal_col), t)
-            for a in self.agents.values():  # (AgentCore.heard_state, inline: this runs for every pair of agents)
-                if a.episode == ep and a.id != j and t > a.known.get(j, _UNHEARD)[2]:
-                    a.known[j] = entry  # where j is: whom to wait for next tick
+            t, heard = msg.tick, self.heard_of(msg.episode)
+            if t > heard.get(j, _UNHEARD)[2]:
+                heard[j] = ((msg.row, msg.col), (msg.goal_row, msg.goal_col), t)  # where j is: whom to wait for next tick
+            for a in buf.state_waiters.pop(j, ()):  # the agents gathering this tick's states that wait for j
                 if a.phase == STATE and a.state_tick == t and j in a.waiting:
-                    a.waiting.discard(j)  # an agent gathering this tick's states
+                    a.waiting.discard(j)
                     if not a.waiting:  # (while it waits for more, advancing it changes nothing)
                         self.dirty.add(a.id)
             return None

@@ -49,8 +49,8 @@ def add_arguments(p):
     p.add_argument("--protocol", action="store_true",
                    help="only the agents' protocol and model, in-process, without DDS: CPU ms per tick of "
                         "one process hosting all agents (the sim's sealed ticks parsed and verified, states, "
-                        "perception, encode, CBRP, messages built, sealed and serialized, act; publishing "
-                        "is a no-op)")
+                        "perception, encode, CBRP, peer messages built and delivered locally, commands "
+                        "sealed, act; publishing is a no-op)")
     p.add_argument("--profile", type=int, default=0, metavar="N",
                    help="print the N top functions (own time, then cumulative) of a cProfile of the timed ticks "
                         "(--protocol), or of the one-agent-process layout's agent process and sim node "
@@ -198,8 +198,9 @@ def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, chosen=N
     """CPU time per tick of the agent protocol of one process hosting all agents, without DDS:
     the same AgentCore / PeerBus / BatchingModule as the agent host, with a fleet key as in `pico
     run`: each tick starts from the sim's sealed TickPose bytes (PeerBus.receive_tick), the agents
-    send their states and perceive (sim.observe.observe_one), their messages are sealed and
-    delivered locally (as they are when all agents share a process), publishing a no-op. sim_obs:
+    send their states and perceive (sim.observe.observe_one), their peer messages are delivered
+    locally and not sealed (PeerBus.local_only: as in a one-process `pico run`, where no one outside
+    hears them), their commands sealed, publishing a no-op. sim_obs:
     the agents get the sim's observations instead (the debug topic; no key, as before perception).
     The episode is the sim's, driven by the agents' commands. chosen: the agents'
     sim.settings.Settings (None: the paper's); with coordinate the claims are delivered locally too.
@@ -224,7 +225,7 @@ def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, chosen=N
 
     torch.set_num_threads(1)  # as the agent host
     inst = load_instance(map_path, map_path.with_suffix(".scen"), n_agents)
-    loaded = load_model(model)
+    loaded = load_model(model, frozen=True)
     warm_up(loaded, 11)
     batcher = BatchingModule(loaded.module)
     m = dataclasses.replace(loaded, module=batcher)
@@ -237,6 +238,7 @@ def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, chosen=N
     key = None if sim_obs else secrets.token_bytes(32)
     sim = None if key is None else auth.Signer(key, auth.SIM)
     bus = PeerBus(cfg, m.message_size, publish, batcher, key)
+    bus.local_only = lambda agent_id, kind: True  # (PeerRouter asks DDS; here no one else listens)
     bus.add_map(0, np.asarray(inst.grid, dtype=bool))  # /map of the episode (perception, goal_bias)
     for i in range(inst.n_agents):
         c = dataclasses.replace(cfg, id=i)
@@ -284,7 +286,9 @@ def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, chosen=N
     fallbacks = sum(v for a in bus.agents.values() for k, v in a.counters.items() if k.startswith("timeout"))
     return {"agents": inst.n_agents, "ticks": len(xs), "perception": not sim_obs, "cpu_ms_per_tick": {
         "p50": round(float(np.median(xs)), 2), "mean": round(float(xs.mean()), 2),
-        "p99": round(float(np.percentile(xs, 99)), 2)}, "messages_per_tick": round(sent["n"] / steps, 1),
+        "p99": round(float(np.percentile(xs, 99)), 2)},
+        "messages_per_tick": round(sum(bus.counts.sent.values()) / steps, 1),  # (delivered locally or published)
+        "published_per_tick": round(sent["n"] / steps, 1),
         "fallbacks": fallbacks, "dropped": dict(bus.dropped), "actions_sha256": digest.hexdigest()[:16]}
 
 
@@ -308,7 +312,8 @@ def run_benchmark(args) -> int:
               f"{model_name}, {r['ticks']} ticks, " + ("the sim's observations" if args.sim_obs else "perception, sealed")
               + f", CPU {cpu_model()}, load average {os.getloadavg()[0]:.2f}\n"
               f"  protocol CPU per tick: p50 {c['p50']} ms, mean {c['mean']} ms, p99 {c['p99']} ms; "
-              f"{r['messages_per_tick']} messages sent per tick (publishing not timed); fallbacks {r['fallbacks']}, "
+              f"{r['messages_per_tick']} messages sent per tick, {r['published_per_tick']} of them published "
+              f"(publishing not timed); fallbacks {r['fallbacks']}, "
               f"dropped {r['dropped'] or 0}; actions sha256 {r['actions_sha256']}")
         if args.json:
             Path(args.json).write_text(json.dumps({**r, **settings.record(preset, overrides)}, indent=1))

@@ -597,8 +597,9 @@ def test_bench_ros_protocol_smoke(tmp_path):
     r = protocol_cpu(map_path, 8, 6, str(path))
     assert r["agents"] == 8 and r["ticks"] == 5
     assert 0 < r["cpu_ms_per_tick"]["p50"] <= r["cpu_ms_per_tick"]["p99"]
-    # every tick: 8 beacons, 8 cluster messages, one broadcast per head (>= 1), 8 commands
-    assert r["messages_per_tick"] >= 25
+    # every tick: 8 states, 8 beacons, 8 cluster messages, one broadcast per head (>= 1), 8 commands;
+    # the peer messages delivered locally (as in a one-process `pico run`), only the commands published
+    assert r["messages_per_tick"] >= 33 and r["published_per_tick"] == 8
 
 
 @pytest.mark.parametrize("ablation", ["no_messages", "random_priority", "no_network", "distance_moves"])
