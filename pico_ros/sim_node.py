@@ -293,6 +293,7 @@ class SimNode:
         self.refused = np.zeros(self.n, dtype=np.int64)
         self.why = ["none"] * self.n
         self.carrying = np.zeros(self.n, dtype=np.int64)
+        self._after_ticks: list = []  # what a tick's step leaves to send once the next tick is out
         self.intents: list[Intent | None] = [None] * self.n
         self.collecting = False
         self.dropped = Counter()        # command drops by reason, this episode
@@ -447,13 +448,14 @@ class SimNode:
             before = env.goals[0].copy()
             cells, was_busy = env.pos[0].copy(), env.busy[0].copy()
             env.step(actions[None])
-            self._publish_moves(env, cells, was_busy)
             if cfg.lifelong:
                 self._publish_errands(env, before)
             for path, p in zip(paths, env.pos[0].tolist()):
                 path.append(p)
             tick_wall.append(time.monotonic() - t0)
-            self._publish_metrics(env, missing_total, tick_wall[-1])
+            # sent once the next tick has gone out (_publish_state): the agents need neither to start it
+            self._after_ticks = [lambda c=cells, b=was_busy, t=self.tick: self._publish_moves(env, c, b, t),
+                                 lambda m=missing_total, w=tick_wall[-1], t=self.tick: self._publish_metrics(env, m, w, t)]
             self.tick += 1
             rest = cfg.tick_period_s - (time.monotonic() - t0)
             if rest > 0:
@@ -495,8 +497,9 @@ class SimNode:
             self.pub_goal[i].publish(CellPose(int(goals[i, 0]), int(goals[i, 1]), self.tick + 1).pose_bytes(self.frame))
 
     def _publish_state(self, env) -> None:
-        """/clock, then each agent's tick (so the agents start at once: the exec states, poses and
-        markers are built while they work), then exec states (pico_msgs_py.bridge), poses, markers."""
+        """/clock, then each agent's tick (so the agents start at once: what follows is built while
+        they work), then what the last tick's step left to send (its moves' exec states and its
+        /diagnostics: _after_ticks), this tick's exec states (pico_msgs_py.bridge), poses, markers."""
         self.pub_clock.publish(clock_msg(self.tick))
         pos = env.pos[0]
         self.cells[:] = pos
@@ -523,6 +526,9 @@ class SimNode:
             for i, (pub, msg) in enumerate(zip(self.pub_obs, msgs)):
                 pub.publish(msg)
                 self.counts.add_sent(self.topics.obs_topic(i))
+        after, self._after_ticks = self._after_ticks, []
+        for send in after:
+            send()
         self._publish_exec(env)  # after the ticks: the agents need not wait for it (64 sealed: ~8 ms)
         for i, (r, c) in enumerate(pos.tolist()):
             self.pub_pose[i].publish(CellPose(r, c, self.tick).pose_bytes(self.frame))
@@ -533,9 +539,10 @@ class SimNode:
         """A schema object serialized, and sealed when the run has a fleet key."""
         return self.signer.seal_schema(msg, topic) if self.signer is not None else msg.to_bytes()
 
-    def _send_exec(self, i: int, tick: int, state: str, cell, dest) -> None:
-        st = ExecState(i, tick, state, int(cell[0]), int(cell[1]), int(dest[0]), int(dest[1]), self.tick, 0,
-                       int(self.refused[i]), self.why[i])
+    def _send_exec(self, i: int, tick: int, state: str, cell, dest, stamp: int | None = None) -> None:
+        """stamp: the tick whose time it reports (default: the current one)."""
+        st = ExecState(i, tick, state, int(cell[0]), int(cell[1]), int(dest[0]), int(dest[1]),
+                       self.tick if stamp is None else stamp, 0, int(self.refused[i]), self.why[i])
         topic = self.topics.exec_topic(i)
         self.pub_exec[i].publish(self._sealed(st, topic))
         self.counts.add_sent(topic)
@@ -550,15 +557,17 @@ class SimNode:
             else:
                 self._send_exec(i, self.tick, IDLE, pos[i], pos[i])
 
-    def _publish_moves(self, env, cells: np.ndarray, was_busy: np.ndarray) -> None:
-        """After the step of tick t (it takes t .. t + 1 s): moving for the AGVs whose cell changed,
-        stalled for those whose move of this tick starts late; the others' state still holds."""
+    def _publish_moves(self, env, cells: np.ndarray, was_busy: np.ndarray, tick: int | None = None) -> None:
+        """After the step of tick t (it takes t .. t + 1 s; default: the current one): moving for the
+        AGVs whose cell changed, stalled for those whose move of this tick starts late; the others'
+        state still holds."""
+        tick = self.tick if tick is None else tick
         pos, busy, dest = env.pos[0], env.busy[0], env.dest[0]
         for i in np.flatnonzero((pos != cells).any(-1)).tolist():  # (a late move: its command's tick)
-            self._send_exec(i, int(self.carrying[i]) if was_busy[i] else self.tick, MOVING, cells[i], pos[i])
+            self._send_exec(i, int(self.carrying[i]) if was_busy[i] else tick, MOVING, cells[i], pos[i], tick)
         for i in np.flatnonzero(busy & ~was_busy).tolist():
-            self.carrying[i] = self.tick
-            self._send_exec(i, self.tick, STALLED, cells[i], dest[i])
+            self.carrying[i] = tick
+            self._send_exec(i, tick, STALLED, cells[i], dest[i], tick)
 
     def _collect(self, env, first: bool = False) -> tuple[np.ndarray, int]:
         """The actions for the current tick: commands received before the deadline (the episode's
@@ -579,7 +588,9 @@ class SimNode:
         actions = self.shield.actions(env.pos, logits[None], priority[None], stuck[None])[0]
         return actions, int((~got).sum())
 
-    def _publish_metrics(self, env, missing: int, tick_s: float, final: dict | None = None):
+    def _publish_metrics(self, env, missing: int, tick_s: float, tick: int | None = None, final: dict | None = None):
+        """/diagnostics of the step of `tick` (default: the current one), or the episode's record (final)."""
+        tick = self.tick if tick is None else tick
         values = {
             "step": int(env.t), "on_goal": int(env.on_goal[0].sum()), "agents": self.n,
             "CA": int(env.counts["CA"][0]), "CO": int(env.counts["CO"][0]), "TM": int(env.counts["TM"][0]),
@@ -597,7 +608,7 @@ class SimNode:
             message = (f"episode {self.episode} finished: " +
                        (f"tasks={final['tasks_finished']}" if "tasks_finished" in final
                         else f"SR={final['SR']:.0f} MS={final['MS']}"))
-        m = Metrics("pico_sim", self.episode, self.tick, values, 0, message)
+        m = Metrics("pico_sim", self.episode, tick, values, 0, message)
         self.pub_diag.publish(m.to_msg())
 
     def _write_results(self) -> None:
