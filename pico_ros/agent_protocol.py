@@ -396,6 +396,7 @@ class AgentCore:
             self.episode_floor = self.tick
         self.policy.reset(pos, self.goal or pos, rng=self._draw_rng(obs.episode))
         self.episode, self.silent = obs.episode, set()
+        self.bus.began_episode(obs.episode)
         return True
 
     def _draw_rng(self, episode: int) -> np.random.Generator | None:
@@ -786,7 +787,7 @@ class AgentCore:
 
 SIM = frozenset((auth.SIM,))  # the only sender of ticks and observations (pico_msgs_py.auth)
 MAX_BUFFERED_TICKS = 4   # ticks a process keeps (the current ones and a little ahead)
-EPISODES_HEARD = 2       # episodes whose states a process keeps (PeerBus.heard_of: the current and the last)
+_NOTHING_HEARD: dict = {}  # PeerBus.heard_of of an episode without a table (never written)
 OBS_GATHER_S = 0.005     # wait at most this long for the rest of a tick's observations
 
 
@@ -818,6 +819,7 @@ class PeerBus:
         self.agents: dict[int, AgentCore] = {}
         self.buffers: dict[int, TickBuffer] = {}
         self.heard: dict[int, dict] = {}  # episode -> agent -> (cell, goal, tick) of its newest State
+        self.top_episode = -1  # the newest episode a local agent has begun
         self.echo: dict[int, Counter] = {}  # tick -> fingerprints of our publications, awaiting their echo
         self.dropped: Counter = Counter()
         self.expect = {k: Expect(n_agents=self.n or None, dim=None if k == "beacon" else message_size)
@@ -886,14 +888,26 @@ class PeerBus:
         return out
 
     def heard_of(self, episode: int) -> dict:
-        """agent -> (cell, goal, tick) of its newest State of `episode` heard here (one table for
-        the process's agents: AgentCore.known reads it); the last EPISODES_HEARD episodes are kept."""
-        got = self.heard.get(episode)
-        if got is None:
-            got = self.heard[episode] = {}
-            for old in sorted(self.heard)[:-EPISODES_HEARD]:
+        """agent -> (cell, goal, tick) of its newest State of `episode` heard here: one table for
+        the process's agents, which AgentCore.known reads (not to be written)."""
+        return self.heard.get(episode, _NOTHING_HEARD)
+
+    def began_episode(self, episode: int) -> None:
+        """A local agent began `episode`: the tables of episodes before the one before it go."""
+        if episode > self.top_episode:
+            self.top_episode = episode
+            for old in [e for e in self.heard if e < episode - 1]:
                 del self.heard[old]
-        return got
+
+    def _hear_state(self, msg) -> None:
+        """Keep a State in its episode's table if it is newer than what that table holds. Only the
+        episodes the local agents are in or begin next have tables: a State of any other episode
+        (a forged one among them) is only buffered, as before the tables."""
+        if not self.top_episode - 1 <= msg.episode <= self.top_episode + 1:
+            return
+        heard = self.heard.setdefault(msg.episode, {})
+        if msg.tick > heard.get(msg.agent, _UNHEARD)[2]:  # where it is: whom to wait for next tick
+            heard[msg.agent] = ((msg.row, msg.col), (msg.goal_row, msg.goal_col), msg.tick)
 
     def buffer(self, tick: int) -> TickBuffer:
         buf = self.buffers.get(tick)
@@ -1122,9 +1136,8 @@ class PeerBus:
             if j in buf.states:
                 return "duplicate"
             buf.states[j] = msg
-            t, heard = msg.tick, self.heard_of(msg.episode)
-            if t > heard.get(j, _UNHEARD)[2]:
-                heard[j] = ((msg.row, msg.col), (msg.goal_row, msg.goal_col), t)  # where j is: whom to wait for next tick
+            self._hear_state(msg)
+            t = msg.tick
             for a in buf.state_waiters.pop(j, ()):  # the agents gathering this tick's states that wait for j
                 if a.phase == STATE and a.state_tick == t and j in a.waiting:
                     a.waiting.discard(j)

@@ -125,3 +125,23 @@ def test_perceiving_agents_under_delays_hold_their_cells_as_pico_eval_does(model
     assert [p.tolist() for p in renv.trace] == [p.tolist() for p in env.trace]  # the same trajectory
     total = sum((c.counters for c in cores.values()), start=Counter())
     assert total["held"] > 0  # the rule did hold moves back
+
+
+def test_the_heard_states_table_keeps_only_the_episodes_in_play():
+    """PeerBus keeps one table of the newest State per agent for the episodes its agents are in or
+    begin next (PeerBus.heard_of); a State of any other episode, a forged one among them, neither
+    enters a table nor evicts one, and the tables of episodes two behind go."""
+    from pico_msgs_py import State
+    from pico_ros.agent_protocol import PeerBus
+
+    bus = PeerBus(AgentConfig(n_agents=4), message_size=8, publish=lambda *a: None)
+    bus.began_episode(3)
+    assert bus._store_one("state", State(1, 3, 10, 2, 2, 5, 5)) is None
+    assert bus._store_one("state", State(1, 3, 9, 1, 1, 5, 5)) is None  # older: the table keeps tick 10
+    assert bus._store_one("state", State(2, 10**6, 10, 3, 3, 5, 5)) is None  # buffered, not in a table
+    assert bus._store_one("state", State(3, 4, 10, 4, 4, 6, 6)) is None  # the next episode: kept
+    assert bus.heard_of(3) == {1: ((2, 2), (5, 5), 10)}
+    assert bus.heard_of(4) == {3: ((4, 4), (6, 6), 10)} and bus.heard_of(10**6) == {}
+    assert sorted(bus.buffers[10].states) == [1, 2, 3]
+    bus.began_episode(5)
+    assert sorted(bus.heard) == [4]
