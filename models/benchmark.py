@@ -65,7 +65,7 @@ def _model(path, tmp: str):
 
     p = Path(path) if path else DEFAULT_MODEL
     if p.is_file():
-        return load_model(p, frozen=True), str(p)
+        return load_model(p), str(p)
     if path:
         raise FileNotFoundError(f"model file not found: {p}")
     import torch
@@ -74,7 +74,7 @@ def _model(path, tmp: str):
     torch.manual_seed(0)
     out = Path(tmp) / "random_init.pt"
     export(PicoNet().eval(), out, {"data": "none (random init)"})
-    return load_model(out, frozen=True), f"random init, default NetConfig ({p.name} not found)"
+    return load_model(out), f"random init, default NetConfig ({p.name} not found)"
 
 
 def run_benchmark(args) -> int:

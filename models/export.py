@@ -4,10 +4,6 @@
 runs each tick (encode / aggregate / act, see models.network), and `<name>.card.json` beside it.
 `load_model(path)` is the only function that reads a model file, so the format can change in one
 place (torch 2.15 still loads TorchScript but warns that torch.jit is deprecated; silenced here).
-`load_model(path, frozen=True)` is what inference loads (the evaluator, the agents, the benchmarks):
-the module frozen (torch.jit.freeze: its weights become constants of the graph), with outputs
-bitwise equal to the loaded module's and less interpreter work per call (tests/test_export.py;
-the figures in docs/speed.md). Training reads the weights of the unfrozen one.
 """
 from __future__ import annotations
 
@@ -130,13 +126,9 @@ class LoadedModel:
         return self.config.message
 
 
-INFERENCE_METHODS = ["encode", "act", "aggregate"]  # what a frozen module keeps (models.network)
-
-
-def load_model(path, frozen: bool = False) -> LoadedModel:
+def load_model(path) -> LoadedModel:
     """Load a model file written by `export`. The card beside it, if present, wins over the copy
-    embedded in the file (evaluators add their figures to it). frozen: for inference only (see
-    the module doc); such a module has no parameters to train or read."""
+    embedded in the file (evaluators add their figures to it)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"model file not found: {path}")
@@ -158,8 +150,5 @@ def load_model(path, frozen: bool = False) -> LoadedModel:
         except json.JSONDecodeError as e:
             raise ValueError(f"{cp}: malformed model card: {e}") from e
     mod.eval()
-    if frozen:
-        with _quiet_jit():
-            mod = torch.jit.freeze(mod, preserved_attrs=INFERENCE_METHODS)
     keep_freed_memory()
     return LoadedModel(mod, NetConfig.from_dict(embedded["config"]), card, str(path))

@@ -170,7 +170,7 @@ def _resolve(model) -> LoadedModel:
     if not path.is_file():
         raise FileNotFoundError(f"PICO model {path} not found: pass --model FILE, or write one with "
                                 "`pico export --checkpoint CKPT` (or --random-init for an untrained one)")
-    return load_model(path, frozen=True)
+    return load_model(path)
 
 
 class PicoPolicy:

@@ -100,7 +100,7 @@ class AgentHost:
         path = base.model or str(DEFAULT_MODEL)
         if not os.path.isfile(path):
             raise FileNotFoundError(f"PICO model {path} not found: pass -p model:=FILE (`pico export` writes one)")
-        loaded = load_model(path, frozen=True)  # loaded once, shared by every agent here
+        loaded = load_model(path)  # loaded once, shared by every agent here
         warm_up(loaded, base.fov)
         self.model = dataclasses.replace(loaded, module=BatchingModule(loaded.module))
         self.router = PeerRouter(self.node, base, self.model.message_size, self.model.module, key)

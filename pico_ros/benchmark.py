@@ -225,7 +225,7 @@ def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, chosen=N
 
     torch.set_num_threads(1)  # as the agent host
     inst = load_instance(map_path, map_path.with_suffix(".scen"), n_agents)
-    loaded = load_model(model, frozen=True)
+    loaded = load_model(model)
     warm_up(loaded, 11)
     batcher = BatchingModule(loaded.module)
     m = dataclasses.replace(loaded, module=batcher)

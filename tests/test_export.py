@@ -42,26 +42,6 @@ def test_exported_equals_eager(exported):
         assert torch.allclose(one[1], want[1][:1], atol=1e-5)
 
 
-def test_frozen_module_is_bitwise_the_loaded_one(exported):
-    """load_model(frozen=True), what inference loads: the same outputs to the bit, for one agent
-    and a batch, no warnings, and no parameters left (training must read the unfrozen one)."""
-    _, path = exported
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        plain, frozen = load_model(path), load_model(path, frozen=True)
-    assert list(plain.module.parameters()) and not list(frozen.module.parameters())
-    g = torch.Generator().manual_seed(5)
-    with torch.inference_mode():
-        for k in (1, 9):
-            obs = (torch.rand(k, 4, 11, 11, generator=g) < 0.3).float()
-            goal, recv = torch.randn(k, 3, generator=g), torch.randn(k, 8, generator=g)
-            h, c = torch.randn(k, 32, generator=g), torch.randn(k, 32, generator=g)
-            a, b = plain.module.encode(obs, goal, h, c), frozen.module.encode(obs, goal, h, c)
-            assert all(torch.equal(x, y) for x, y in zip(a, b))
-            assert torch.equal(plain.module.act(a[0], recv), frozen.module.act(b[0], recv))
-            assert torch.equal(plain.module.aggregate(recv), frozen.module.aggregate(recv))
-
-
 def test_card_beside_the_file(exported):
     _, path = exported
     cp = card_path(path)
