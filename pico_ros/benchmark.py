@@ -55,6 +55,10 @@ def add_arguments(p):
                    help="print the N top functions (own time, then cumulative) of a cProfile of the timed ticks "
                         "(--protocol), or of the one-agent-process layout's agent process and sim node "
                         "(the whole run)")
+    p.add_argument("--against", default=None, metavar="FILE",
+                   help="with --protocol: time this checkout's pico_ros/agent_protocol.py and FILE (another "
+                        "version of it, e.g. from `git show REV:pico_ros/agent_protocol.py`) in turns, tick by "
+                        "tick in one process, so that a machine whose speed drifts slows both alike")
     p.add_argument("--sim-obs", action="store_true",
                    help="with --protocol: the agents get the sim's observations (the debug topic) instead of "
                         "perceiving from the states (the default)")
@@ -193,6 +197,89 @@ def format_rows(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _protocol_setup(map_path: Path, n_agents: int, model: str, chosen):
+    """(instance, the model batched as the agent host runs it, the agents' AgentConfig)."""
+    import dataclasses
+
+    import torch
+
+    from models.export import load_model
+    from pico_ros.batching import BatchingModule, warm_up
+    from pico_ros.params import AgentConfig
+    from sim.movingai import load_instance
+    from sim.settings import Settings
+
+    torch.set_num_threads(1)  # as the agent host
+    inst = load_instance(map_path, map_path.with_suffix(".scen"), n_agents)
+    loaded = load_model(model)
+    warm_up(loaded, 11)
+    m = dataclasses.replace(loaded, module=BatchingModule(loaded.module))
+    return inst, m, AgentConfig(n_agents=inst.n_agents, settings=chosen or Settings())
+
+
+def _protocol_bus(agent_protocol, inst, m, cfg, key, publish):
+    """One process's PeerBus hosting every agent of `inst` (agent_protocol: the module whose
+    PeerBus and AgentCore run), its peer messages delivered locally as in a one-process run."""
+    import dataclasses
+
+    from models.policy import AgentPolicy
+
+    bus = agent_protocol.PeerBus(cfg, m.message_size, publish, m.module, key)
+    bus.local_only = lambda agent_id, kind: True  # (PeerRouter asks DDS; here no one else listens)
+    bus.add_map(0, np.asarray(inst.grid, dtype=bool))  # /map of the episode (perception, goal_bias)
+    for i in range(inst.n_agents):
+        c = dataclasses.replace(cfg, id=i)
+        bus.agents[i] = agent_protocol.AgentCore(c, AgentPolicy(m, i, c.policy_config()), bus)
+        bus.agents[i].on_goal(*inst.goals[i])
+    return bus
+
+
+def protocol_ab(map_path: Path, n_agents: int, steps: int, model: str, against: Path, chosen=None) -> dict:
+    """protocol_cpu's measurement (perception, sealed ticks) of two agent protocols in one
+    process, tick by tick in turn (which goes first alternates): this checkout's
+    pico_ros/agent_protocol.py and the file `against` (e.g. `git show REV:pico_ros/agent_protocol.py`).
+    Each drives its own copy of the episode. On a machine whose speed drifts, separate runs do not
+    compare; turns within one process do. Returns each side's CPU per tick, the median of the
+    per-tick ratios (this / against) and each side's actions sha256 (equal when only speed changed)."""
+    import hashlib
+    import importlib.util
+    import secrets
+    import sys
+
+    from pico_msgs_py import TickPose, auth, names
+    from pico_ros import agent_protocol
+    from sim.env import BatchEnv
+
+    spec = importlib.util.spec_from_file_location("pico_ros._agent_protocol_against", against)
+    other = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = other  # (its dataclasses look their module up)
+    spec.loader.exec_module(other)
+    inst, m, cfg = _protocol_setup(map_path, n_agents, model, chosen)
+    topics = [names.tick_topic(i) for i in range(inst.n_agents)]
+    sides = []
+    for mod in (agent_protocol, other):
+        key = secrets.token_bytes(32)
+        sides.append({"bus": _protocol_bus(mod, inst, m, cfg, key, lambda *a: None), "sim": auth.Signer(key, auth.SIM),
+                      "env": BatchEnv([inst], max_steps=steps + 1), "cpu": [], "digest": hashlib.sha256()})
+    for t in range(steps):
+        for side in (sides if t % 2 == 0 else sides[::-1]):
+            bus, env = side["bus"], side["env"]
+            raw = [side["sim"].seal_bytes(TickPose(i, 0, t, r, c).to_bytes(), topics[i])
+                   for i, (r, c) in enumerate(env.pos[0].tolist())]
+            t0 = time.process_time()
+            for i in range(inst.n_agents):
+                bus.receive_tick(bus.agents[i], raw[i], topics[i])
+            side["cpu"].append(time.process_time() - t0)
+            acts = [bus.agents[i].last_action for i in range(inst.n_agents)]
+            side["digest"].update(repr(acts).encode())
+            env.step(np.array([acts]))
+    this, that = (np.array(side["cpu"][1:]) * 1000 for side in sides)  # (the first tick resets every memory)
+    return {"agents": inst.n_agents, "ticks": len(this), "against": str(against),
+            "this_ms_p50": round(float(np.median(this)), 2), "against_ms_p50": round(float(np.median(that)), 2),
+            "ratio_median": round(float(np.median(this / that)), 3),
+            "actions_sha256": [side["digest"].hexdigest()[:16] for side in sides]}
+
+
 def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, chosen=None, sim_obs: bool = False,
                  profile: int = 0) -> dict:
     """CPU time per tick of the agent protocol of one process hosting all agents, without DDS:
@@ -205,31 +292,17 @@ def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, chosen=N
     The episode is the sim's, driven by the agents' commands. chosen: the agents'
     sim.settings.Settings (None: the paper's); with coordinate the claims are delivered locally too.
     profile: print the `profile` top functions (own time) of a cProfile of the timed part."""
-    import dataclasses
     import hashlib
     import secrets
 
-    import torch
-
-    from models.export import load_model
-    from models.policy import AgentPolicy
     from pico_msgs_py import Expect, Observation, TickPose, auth, names
     from pico_msgs_py.agent import observation_bytes
     from pico_msgs_py.cdr import read_multiarray
-    from pico_ros.agent_protocol import AgentCore, PeerBus
-    from pico_ros.batching import BatchingModule, warm_up
-    from pico_ros.params import AgentConfig
-    from sim.settings import Settings
+    from pico_ros import agent_protocol
     from sim.env import BatchEnv
-    from sim.movingai import load_instance
 
-    torch.set_num_threads(1)  # as the agent host
-    inst = load_instance(map_path, map_path.with_suffix(".scen"), n_agents)
-    loaded = load_model(model)
-    warm_up(loaded, 11)
-    batcher = BatchingModule(loaded.module)
-    m = dataclasses.replace(loaded, module=batcher)
-    cfg = AgentConfig(n_agents=inst.n_agents, settings=chosen or Settings())
+    inst, m, cfg = _protocol_setup(map_path, n_agents, model, chosen)
+    batcher = m.module
     sent = {"n": 0}
 
     def publish(agent_id, kind, raw):
@@ -237,13 +310,7 @@ def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, chosen=N
 
     key = None if sim_obs else secrets.token_bytes(32)
     sim = None if key is None else auth.Signer(key, auth.SIM)
-    bus = PeerBus(cfg, m.message_size, publish, batcher, key)
-    bus.local_only = lambda agent_id, kind: True  # (PeerRouter asks DDS; here no one else listens)
-    bus.add_map(0, np.asarray(inst.grid, dtype=bool))  # /map of the episode (perception, goal_bias)
-    for i in range(inst.n_agents):
-        c = dataclasses.replace(cfg, id=i)
-        bus.agents[i] = AgentCore(c, AgentPolicy(m, i, c.policy_config()), bus)
-        bus.agents[i].on_goal(*inst.goals[i])
+    bus = _protocol_bus(agent_protocol, inst, m, cfg, key, publish)
     env = BatchEnv([inst], max_steps=steps + 1)
     topics = [names.tick_topic(i) for i in range(inst.n_agents)]
     prof = None
@@ -306,6 +373,17 @@ def run_benchmark(args) -> int:
         map_path = Path(args.map) if args.map else benchmarks_dir() / DEFAULT_MAP
         tmp = Path(tempfile.mkdtemp(prefix="pico-bench-ros-"))
         model, model_name = _model(args.model, tmp)
+        if args.against:
+            r = protocol_ab(map_path, args.agents, args.steps, model, Path(args.against), chosen)
+            print(f"pico bench ros --protocol --against {args.against}: {r['agents']} agents in one process on "
+                  f"{map_path.name}, model {model_name}, {r['ticks']} ticks each, in turns, CPU {cpu_model()}\n"
+                  f"  protocol CPU per tick p50: this checkout {r['this_ms_p50']} ms, against {r['against_ms_p50']} ms; "
+                  f"per-tick ratio (this / against) median {r['ratio_median']}; actions sha256 "
+                  f"{' / '.join(r['actions_sha256'])}"
+                  + ("" if len(set(r["actions_sha256"])) == 1 else " (the two protocols act differently)"))
+            if args.json:
+                Path(args.json).write_text(json.dumps({**r, **settings.record(preset, overrides)}, indent=1))
+            return 0
         r = protocol_cpu(map_path, args.agents, args.steps, model, chosen, args.sim_obs, args.profile)
         c = r["cpu_ms_per_tick"]
         print(f"pico bench ros --protocol: {r['agents']} agents in one process on {map_path.name}, model "

@@ -602,6 +602,32 @@ def test_bench_ros_protocol_smoke(tmp_path):
     assert r["messages_per_tick"] >= 33 and r["published_per_tick"] == 8
 
 
+def test_bench_ros_protocol_against_another_file(tmp_path):
+    """`pico bench ros --protocol --against FILE` times two agent protocols in turns in one
+    process: against a copy of itself both act alike; against a protocol that acts otherwise
+    (here: every agent stays) the digests differ."""
+    import pico_ros.agent_protocol as ap
+    from pico_ros.benchmark import protocol_ab
+    from sim.paths import benchmarks_dir
+
+    torch.manual_seed(3)
+    path = tmp_path / "tiny.pt"
+    export(PicoNet(TINY).eval(), path, {"seed": 3, "data": "none (random init)"})
+    map_path = benchmarks_dir() / "20x20/8agents_density0.1/id00.map"
+    src = open(ap.__file__).read()
+    same = tmp_path / "same.py"
+    same.write_text(src)
+    r = protocol_ab(map_path, 8, 6, str(path), same)
+    assert r["agents"] == 8 and r["ticks"] == 5 and r["this_ms_p50"] > 0 and r["against_ms_p50"] > 0
+    assert r["actions_sha256"][0] == r["actions_sha256"][1]
+    stays = tmp_path / "stays.py"
+    old = "        self.last_action = chosen\n"
+    assert src.count(old) == 1
+    stays.write_text(src.replace(old, "        self.last_action = 0\n"))
+    r = protocol_ab(map_path, 8, 6, str(path), stays)
+    assert r["actions_sha256"][0] != r["actions_sha256"][1]
+
+
 @pytest.mark.parametrize("ablation", ["no_messages", "random_priority", "no_network", "distance_moves"])
 def test_the_ablations_run_in_the_protocol_as_batched(model, ablation):
     """Settings.ablation (models.ablation) through the agents' protocol, network batched by the
