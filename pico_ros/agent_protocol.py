@@ -835,7 +835,8 @@ class PeerBus:
         self.batcher = batcher
         self.pending_obs: dict[int, tuple] = {}  # agent id -> (observation, arrival), waiting for the batch
         self.pending_act: list[AgentCore] = []    # agents whose act() runs once the bus is quiet
-        self.pending_perceive: list[tuple] = []   # (agent, Perceived) to observe once the bus is quiet
+        self.pending_perceive: list[tuple] = []   # (agent, Perceived) to observe in one batch (_perceive_due)
+        self.t_first_perceive = 0.0
         self.pending_settle: list[AgentCore] = []  # agents whose claims are in, settled once the bus is quiet
         self._span = None  # _tick_span's cache (None: to be made)
         self._tick_expects: dict = {}  # (agent, map shape) -> Expect of its ticks
@@ -952,14 +953,14 @@ class PeerBus:
             return
         self._busy = True
         try:
-            while self._queue or self.dirty or self.pending_act or self.pending_perceive or self.pending_settle:
+            while self._queue or self.dirty or self.pending_act or self._perceive_due() or self.pending_settle:
                 while self._queue:
                     self._guarded(self._queue.popleft())
                 for i in sorted(self.dirty):
                     self.dirty.discard(i)
                     self._guarded(self.agents[i].advance)
                 if not (self._queue or self.dirty):
-                    if self.pending_perceive:
+                    if self._perceive_due():
                         self._guarded(self._observe)
                     elif self.pending_settle:
                         self._guarded(self._settle)
@@ -980,7 +981,21 @@ class PeerBus:
         """A warning line (the rclpy side logs it; here: nothing)."""
 
     def perceive(self, core: AgentCore, p: Perceived) -> None:
+        if not self.pending_perceive:
+            self.t_first_perceive = self.clock()
         self.pending_perceive.append((core, p))
+
+    def _perceive_due(self) -> bool:
+        """The pending perceptions are observed in one batch once no local agent is still to
+        perceive their tick, or OBS_GATHER_S after the first (as the observations gather for the
+        encode, which waits for all of them anyway): one observe of the fleet a tick instead of
+        one per wave of agents."""
+        if not self.pending_perceive:
+            return False
+        if self.clock() - self.t_first_perceive >= OBS_GATHER_S:
+            return True
+        t = self.pending_perceive[0][1].tick
+        return all(a.state_tick >= t and a.phase != STATE for a in self.agents.values())
 
     def _observe(self) -> None:
         """The observations of the agents that have perceived (in the order they did), made by

@@ -145,3 +145,21 @@ def test_the_heard_states_table_keeps_only_the_episodes_in_play():
     assert sorted(bus.buffers[10].states) == [1, 2, 3]
     bus.began_episode(5)
     assert sorted(bus.heard) == [4]
+
+
+def test_a_process_observes_its_agents_in_one_batch_a_tick(model, monkeypatch):
+    """PeerBus._perceive_due: the agents of a process that perceive a tick in waves (each once
+    its neighbours' states are in) are observed in one observe_many call, once none is still to
+    perceive; the trajectory stays the batched policy's."""
+    import pico_ros.agent_protocol as ap
+
+    calls = []
+    real = ap.observe_many
+    monkeypatch.setattr(ap, "observe_many", lambda grid, agents, *a, **k: calls.append(len(agents))
+                        or real(grid, agents, *a, **k))
+    inst = random_instance(11, side=14, n=8, density=0.15)
+    cfg = AgentConfig(n_agents=8, settings=Settings())
+    want, _ = batched(model, inst, cfg.policy_config(), 10)
+    got, _, _ = run_perceiving(model, inst, cfg, [list(range(8))], 10, order_seed=3, batch=True)
+    assert np.array_equal(got, want)
+    assert calls == [8] * 10
