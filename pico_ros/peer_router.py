@@ -11,7 +11,6 @@ from pico_ros.agent_protocol import IDLE, AgentCore, PeerBus
 from pico_ros.params import AgentConfig
 
 POLL_PERIOD_S = 0.01     # deadline timer
-MATCH_CHECK_S = 0.05     # how often a kind's publishers are asked who else listens (PeerRouter._local_only)
 DIAG_MAX_DELAY_S = 1.0   # a due /diagnostics report waits at most this long for the agents to be idle
 
 
@@ -37,7 +36,6 @@ class PeerRouter(PeerBus):
         self._diag_due: tuple[int, float] | None = None  # (tick, since): a report to publish between ticks
         self.on_command = self._maybe_report
         self.local_only = self._local_only
-        self._heard_outside: dict[str, tuple[float, bool]] = {}  # kind -> (when asked, only we listen)
 
         # raw: the bytes as sent, so our own echo is told apart without deserializing it
         shared = [("state", t.STATES), ("beacon", t.BEACONS), ("cluster", t.CLUSTER), ("cast", t.BROADCAST)]
@@ -66,16 +64,8 @@ class PeerRouter(PeerBus):
         of `kind` is our own (one process hosting all agents). PeerBus then delivers the message
         to our agents without sealing or sending it (its echo would be all that came back: a seal,
         ~20 us of DDS and a callback per message). A recorder, a tool or an agent process that
-        subscribes later is matched, and gets the messages, sealed, from then on: the count is
-        asked once per kind every MATCH_CHECK_S (every message asked it: 260 calls a tick at 64
-        agents), as late as DDS discovery itself makes such a subscriber."""
-        if not self.ready:
-            return False
-        now = time.monotonic()
-        got = self._heard_outside.get(kind)
-        if got is None or now - got[0] >= MATCH_CHECK_S:
-            got = self._heard_outside[kind] = (now, self.nodes[agent_id].pub[kind].get_subscription_count() <= 1)
-        return got[1]
+        subscribes later is matched, and gets the messages, sealed, from then on."""
+        return self.ready and self.nodes[agent_id].pub[kind].get_subscription_count() <= 1
 
     def log(self, line: str) -> None:
         self.node.get_logger().warning(line)
