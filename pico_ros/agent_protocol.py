@@ -953,7 +953,7 @@ class PeerBus:
             return
         self._busy = True
         try:
-            while self._queue or self.dirty or self.pending_act or self._perceive_due() or self.pending_settle:
+            while self._queue or self.dirty or self.pending_act or self.pending_perceive or self.pending_settle:
                 while self._queue:
                     self._guarded(self._queue.popleft())
                 for i in sorted(self.dirty):
@@ -962,6 +962,8 @@ class PeerBus:
                 if not (self._queue or self.dirty):
                     if self._perceive_due():
                         self._guarded(self._observe)
+                    elif not (self.pending_act or self.pending_settle):
+                        break  # only perceptions waiting for the rest of the tick's (_perceive_due)
                     elif self.pending_settle:
                         self._guarded(self._settle)
                     else:

@@ -234,6 +234,21 @@ def _protocol_bus(agent_protocol, inst, m, cfg, key, publish):
     return bus
 
 
+def _sealed_ticks(signer, env, t: int, topics: list) -> list:
+    """The sim's sealed TickPose bytes of tick t for every agent of `env` (the sim's work, not timed)."""
+    from pico_msgs_py import TickPose
+
+    return [signer.seal_bytes(TickPose(i, 0, t, r, c).to_bytes(), topics[i])
+            for i, (r, c) in enumerate(env.pos[0].tolist())]
+
+
+def _step_env(bus, env, digest) -> None:
+    """The agents' actions of the tick into the digest, and the episode stepped with them."""
+    acts = [bus.agents[i].last_action for i in range(len(bus.agents))]
+    digest.update(repr(acts).encode())
+    env.step(np.array([acts]))
+
+
 def protocol_ab(map_path: Path, n_agents: int, steps: int, model: str, against: Path, chosen=None) -> dict:
     """protocol_cpu's measurement (perception, sealed ticks) of two agent protocols in one
     process, tick by tick in turn (which goes first alternates): this checkout's
@@ -246,7 +261,7 @@ def protocol_ab(map_path: Path, n_agents: int, steps: int, model: str, against: 
     import secrets
     import sys
 
-    from pico_msgs_py import TickPose, auth, names
+    from pico_msgs_py import auth, names
     from pico_ros import agent_protocol
     from sim.env import BatchEnv
 
@@ -264,15 +279,12 @@ def protocol_ab(map_path: Path, n_agents: int, steps: int, model: str, against: 
     for t in range(steps):
         for side in (sides if t % 2 == 0 else sides[::-1]):
             bus, env = side["bus"], side["env"]
-            raw = [side["sim"].seal_bytes(TickPose(i, 0, t, r, c).to_bytes(), topics[i])
-                   for i, (r, c) in enumerate(env.pos[0].tolist())]
+            raw = _sealed_ticks(side["sim"], env, t, topics)
             t0 = time.process_time()
             for i in range(inst.n_agents):
                 bus.receive_tick(bus.agents[i], raw[i], topics[i])
             side["cpu"].append(time.process_time() - t0)
-            acts = [bus.agents[i].last_action for i in range(inst.n_agents)]
-            side["digest"].update(repr(acts).encode())
-            env.step(np.array([acts]))
+            _step_env(bus, env, side["digest"])
     this, that = (np.array(side["cpu"][1:]) * 1000 for side in sides)  # (the first tick resets every memory)
     return {"agents": inst.n_agents, "ticks": len(this), "against": str(against),
             "this_ms_p50": round(float(np.median(this)), 2), "against_ms_p50": round(float(np.median(that)), 2),
@@ -295,7 +307,7 @@ def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, chosen=N
     import hashlib
     import secrets
 
-    from pico_msgs_py import Expect, Observation, TickPose, auth, names
+    from pico_msgs_py import Expect, Observation, auth, names
     from pico_msgs_py.agent import observation_bytes
     from pico_msgs_py.cdr import read_multiarray
     from pico_ros import agent_protocol
@@ -325,9 +337,8 @@ def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, chosen=N
             obs, gv = env.observe()
             raw = [observation_bytes(i, 0, t, *env.pos[0, i].tolist(), obs.shape[-1],
                                      np.concatenate([gv[0, i], obs[0, i].ravel()])) for i in range(inst.n_agents)]
-        else:  # the sim's work, not timed
-            raw = [sim.seal_bytes(TickPose(i, 0, t, r, c).to_bytes(), topics[i])
-                   for i, (r, c) in enumerate(env.pos[0].tolist())]
+        else:
+            raw = _sealed_ticks(sim, env, t, topics)
         if prof is not None and t > 0:
             prof.enable()
         t0 = time.process_time()
@@ -340,9 +351,7 @@ def protocol_cpu(map_path: Path, n_agents: int, steps: int, model: str, chosen=N
         cpu.append(time.process_time() - t0)
         if prof is not None:
             prof.disable()
-        acts = [bus.agents[i].last_action for i in range(inst.n_agents)]
-        digest.update(repr(acts).encode())
-        env.step(np.array([acts]))
+        _step_env(bus, env, digest)
     if prof is not None:
         import pstats
 
