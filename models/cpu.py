@@ -33,20 +33,32 @@ def keep_freed_memory() -> bool:
 
 
 def cpu_model() -> str:
-    """'AMD EPYC (family 25 model 1), 2 CPUs' or similar: the model name the kernel reports (a
-    hypervisor may shorten it), its family and model numbers, and the CPU count."""
+    """This machine's CPU as `describe_cpu` gives it. The speed targets hold "on every machine of
+    our kind", and one EPYC VM measured a third of another's speed, so every benchmark prints
+    this with its figures."""
     import os
 
-    info: dict[str, str] = {}
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            key, _, value = line.partition(":")
-            info.setdefault(key.strip(), value.strip())
+        text = Path("/proc/cpuinfo").read_text()
     except OSError:
-        pass
+        text = ""
+    return describe_cpu(text, os.cpu_count() or 1)
+
+
+def describe_cpu(cpuinfo: str, count: int) -> str:
+    """/proc/cpuinfo's text -> 'AMD EPYC (family 25 model 1, AVX2), 2 CPUs' or similar: the model
+    name the kernel reports (a hypervisor may shorten it), its family and model numbers, its widest
+    vector ISA (AVX-512 or AVX2; torch picks its kernels by it) and the CPU count."""
+    info: dict[str, str] = {}
+    for line in cpuinfo.splitlines():
+        key, _, value = line.partition(":")
+        info.setdefault(key.strip(), value.strip())
     name = info.get("model name") or platform.processor() or platform.machine()
-    fam = f" (family {info['cpu family']} model {info['model']})" if "cpu family" in info and "model" in info else ""
-    return f"{name}{fam}, {os.cpu_count()} CPUs"
+    flags = info.get("flags", "").split()
+    isa = ["AVX-512"] if "avx512f" in flags else ["AVX2"] if "avx2" in flags else []
+    fam = [f"family {info['cpu family']} model {info['model']}"] if "cpu family" in info and "model" in info else []
+    detail = ", ".join(fam + isa)
+    return f"{name}{f' ({detail})' if detail else ''}, {count} CPUs"
 
 
 def torch_cpu() -> str:

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from models.cpu import cpu_model
 from pico_ros.jobs import Sampler  # noqa: F401  (it samples the children's CPU)
 
 PHASES = ("tick", "state", "encode", "beacon", "role", "cast", "decide")
@@ -62,21 +63,6 @@ def add_arguments(p):
     p.add_argument("--sim-obs", action="store_true",
                    help="with --protocol: the agents get the sim's observations (the debug topic) instead of "
                         "perceiving from the states (the default)")
-
-
-def cpu_model() -> str:
-    """The CPU's model name (and whether it has AVX2), printed with the figures: the targets hold
-    "on every machine of our kind", and one kind of EPYC measured half the ticks of another."""
-    import platform
-
-    try:
-        info = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return platform.processor() or platform.machine()
-    name = next((ln.split(":", 1)[1].strip() for ln in info.splitlines() if ln.startswith("model name")),
-                platform.machine())
-    flags = next((ln.split(":", 1)[1].split() for ln in info.splitlines() if ln.startswith("flags")), [])
-    return f"{name}{', AVX2' if 'avx2' in flags else ''}"
 
 
 def _model(path: str | None, tmp: Path) -> tuple[str, str]:
@@ -417,7 +403,7 @@ def run_benchmark(args) -> int:
     model, model_name = _model(args.model, tmp)
     load0 = os.getloadavg()[0]
     print(f"pico bench ros: {args.agents} agents on {map_path.name}, {args.steps} ticks per layout, model "
-          f"{model_name}, {os.cpu_count()} CPUs ({cpu_model()}), load average {load0:.2f}"
+          f"{model_name}, CPU {cpu_model()}, load average {load0:.2f}"
           + (", local coordination on (claims round)" if chosen.coordinate else ""))
     watch = _clock_watch()
     rows = []

@@ -5,12 +5,23 @@ import resource
 import pytest
 import torch
 
-from models.cpu import cpu_model, keep_freed_memory, torch_cpu
+from models.cpu import cpu_model, describe_cpu, keep_freed_memory, torch_cpu
 from models.network import PicoNet
 
 
 def test_cpu_description():
     assert cpu_model().endswith(" CPUs") and "threads" in torch_cpu()
+
+
+def test_the_cpu_kind_printed_with_the_figures():
+    """The two EPYC kinds this project measured on, told apart by family, model and vector ISA
+    (only the first line of each key counts, as /proc/cpuinfo repeats them per CPU)."""
+    zen = ("processor\t: 0\nmodel name\t: AMD EPYC\ncpu family\t: 26\nmodel\t\t: 2\n"
+           "flags\t\t: fpu sse2 avx avx2 avx512f avx512bw\nprocessor\t: 1\nmodel name\t: other\n")
+    assert describe_cpu(zen, 2) == "AMD EPYC (family 26 model 2, AVX-512), 2 CPUs"
+    older = "model name\t: AMD EPYC\ncpu family\t: 23\nmodel\t\t: 49\nflags\t\t: fpu avx avx2\n"
+    assert describe_cpu(older, 2) == "AMD EPYC (family 23 model 49, AVX2), 2 CPUs"
+    assert describe_cpu("model name\t: Some CPU\n", 4) == "Some CPU, 4 CPUs"
 
 
 @pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="glibc's mallopt")
