@@ -1,4 +1,4 @@
-"""CPU settings for inference, and a description of the CPU for the benchmarks' figures.
+"""CPU and memory settings for inference, and a description of the CPU for the benchmarks' figures.
 
 `keep_freed_memory()`: glibc's malloc serves each buffer above its mmap threshold (128 KiB at
 first) with a fresh mmap and unmaps it on free, and trims the heap top above its trim threshold;
@@ -30,6 +30,22 @@ def keep_freed_memory() -> bool:
         except (OSError, AttributeError):
             _done = False
     return _done
+
+
+def freeze_start_up() -> int:
+    """Exempt everything alive now from Python's cyclic GC (gc.freeze), once a tick loop's process
+    has started up: call it after the model, the nodes and the agents are built, before the loop.
+
+    A collection of the oldest generation scans every tracked object; after torch, the model and
+    64 agents that is ~200,000, and one such collection took 64 ms in the middle of a tick (`pico
+    bench ros --protocol`, timed with gc.callbacks on an AVX-512 EPYC): the agents' tick p99 was
+    39-69 ms against a p50 of 11-16 ms, and about 15 ms with the start-up frozen. What later ticks
+    allocate is collected as before. Returns the number of objects frozen."""
+    import gc
+
+    gc.collect()  # (what start-up left as garbage goes now, not into the frozen generation)
+    gc.freeze()
+    return gc.get_freeze_count()
 
 
 def cpu_model() -> str:

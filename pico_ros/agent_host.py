@@ -25,6 +25,7 @@ import signal
 import sys
 import time
 
+from models.cpu import freeze_start_up
 from pico_ros.agent_node import AgentNode
 from pico_ros.batching import BatchingModule, warm_up
 from pico_ros.env import init_ros, run_profiled
@@ -162,6 +163,7 @@ def main(argv: list[str] | None = None, single: bool = False) -> int:
             print(f"{prog}: {e}", file=sys.stderr)
             return 2
         host.stop_requested = bool(stopped)
+        freeze_start_up()  # (the GC's full collections no longer rescan the model and the nodes each tick)
         run_profiled(host.spin, "agent_host")
         return 0
     finally:

@@ -162,6 +162,9 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         ex = EventsExecutor()
         ex.add_node(node.node)
+        from models.cpu import freeze_start_up
+
+        freeze_start_up()  # (as the agent host)
         while not stopped and rclpy.ok():
             ex.spin_once(timeout_sec=0.05)
         return 0

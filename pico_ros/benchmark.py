@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from models.cpu import cpu_model
+from models.cpu import cpu_model, freeze_start_up
 from pico_ros.jobs import Sampler  # noqa: F401  (it samples the children's CPU)
 
 PHASES = ("tick", "state", "encode", "beacon", "role", "cast", "decide")
@@ -217,6 +217,7 @@ def _protocol_bus(agent_protocol, inst, m, cfg, key, publish):
         c = dataclasses.replace(cfg, id=i)
         bus.agents[i] = agent_protocol.AgentCore(c, AgentPolicy(m, i, c.policy_config()), bus)
         bus.agents[i].on_goal(*inst.goals[i])
+    freeze_start_up()  # as the agent host does before it spins
     return bus
 
 

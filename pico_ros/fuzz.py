@@ -27,6 +27,9 @@ SHARED = ("/pico/states", "/pico/beacons", "/pico/cluster", "/pico/broadcast", "
 MAP = "/map"
 
 
+TICK_FLOOR_S = 0.03  # the least wall time of a fuzzed run's tick (pico run --tick-period)
+
+
 def run_argv(map_path, model, logs: Path, procs: int, episodes: int, max_steps: int, preset: str,
              overrides: dict | None = None) -> list[str]:
     from sim.settings import to_flags
@@ -35,6 +38,10 @@ def run_argv(map_path, model, logs: Path, procs: int, episodes: int, max_steps: 
             "--procs", str(procs), "--episodes", str(episodes), "--max-steps", str(max_steps),
             "--json", str(logs / "run.json"), "--gif", "", "--logs", str(logs),
             "--phase-deadline", "3", "--cmd-deadline", "10", "--timeout", "300",
+            # the rogue paces itself in seconds: a floor on the tick keeps the attack's length and
+            # volume from shrinking on a fast machine (an AVX-512 EPYC ran 10 episodes in 9 s, and
+            # the rogue sent 0-1,186 messages against about 2,000 on a busy 2-core machine)
+            "--tick-period", str(TICK_FLOOR_S),
             "--role-markers",  # the sim hears the cluster messages too: its parsing is attacked as well
             *to_flags(overrides or {})]
 

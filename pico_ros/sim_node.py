@@ -660,8 +660,10 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         if stopped:
             return 130
+        from models.cpu import freeze_start_up
         from pico_ros.env import run_profiled
 
+        freeze_start_up()  # (as the agent host: no full collection rescans the start-up each tick)
         return run_profiled(sim.run, "sim")
     finally:
         if sim is not None:

@@ -1,11 +1,13 @@
 """models.cpu: the malloc setting that keeps the batched model from faulting pages in each call."""
+import gc
 import platform
 import resource
+import weakref
 
 import pytest
 import torch
 
-from models.cpu import cpu_model, describe_cpu, keep_freed_memory, torch_cpu
+from models.cpu import cpu_model, describe_cpu, freeze_start_up, keep_freed_memory, torch_cpu
 from models.network import PicoNet
 
 
@@ -39,3 +41,27 @@ def test_batched_calls_stop_faulting_pages_in():
             net.encode(obs, goal, h, h)
         faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / 20
     assert faults < 20
+
+
+def test_start_up_objects_leave_the_collections():
+    """freeze_start_up: what is alive then is no longer scanned by the GC's collections (the
+    agents' tick p99 came from full collections rescanning the start-up, docs/speed.md); garbage
+    of start-up is collected first, and what is made later is collected as before."""
+    class Node:
+        pass
+
+    kept = [Node() for _ in range(500)]
+    looped = Node()
+    looped.me = looped  # start-up garbage: a reference cycle nothing else holds
+    gone = weakref.ref(looped)
+    del looped
+    try:
+        frozen = freeze_start_up()
+        assert frozen >= 500 and gc.get_freeze_count() == frozen
+        assert gone() is None  # collected, not frozen
+        assert not any(o is kept[0] for o in gc.get_objects())  # (in the permanent generation)
+        later = Node()
+        assert any(o is later for o in gc.get_objects())
+    finally:
+        gc.unfreeze()
+    assert any(o is kept[0] for o in gc.get_objects())

@@ -16,7 +16,8 @@ from sim.paths import benchmarks_dir
 CELL = "20x20/8agents_density0.2"
 MAX_STEPS = 40
 # The rogue paces itself in seconds, so a fast, quiet machine runs the episodes in less time and
-# hears fewer attacks: 5 episodes gave 724 messages on one (about 2000 on a busy 2-core machine).
+# hears fewer attacks: 5 episodes gave 724 messages on one (about 2000 on a busy 2-core machine);
+# fuzz_run also puts a floor under the tick (pico_ros.fuzz.TICK_FLOOR_S).
 EPISODES = 10
 
 

@@ -33,6 +33,7 @@ def files(tmp_path):
     (["run", "--map", "{m}", "--episodes", "0"], "pico run: --episodes must be >= 1"),
     (["run", "--map", "{m}", "--max-steps", "0"], "pico run: max_steps must be >= 1, got 0"),
     (["run", "--map", "{m}", "--cmd-deadline", "nan"], "pico run: cmd_deadline_s must be finite and >= 0, got nan"),
+    (["run", "--map", "{m}", "--tick-period", "-0.5"], "pico run: tick_period_s must be finite and >= 0, got -0.5"),
     (["run", "--map", "{m}", "--procs", "-1"], "pico run: --procs and --agents-per-proc must be >= 0"),
     (["run", "--map", "{m}", "--model", "{d}/nope.pt"], "pico run: model {d}/nope.pt not found (train one, or `pico export --random-init`)"),
     (["run", "--map", "{m}", "--preset", "paper", "--make-way"], "pico run: make_way needs coordinate (it reads the claims)"),

@@ -62,6 +62,9 @@ def add_arguments(p):
                    help="step rules of the sim and the agents' claims, as pico eval --rules (sim/rules.py)")
     settings.add_arguments(p)  # --preset NAME (default fleet) and the single settings that override it
     p.add_argument("--cmd-deadline", type=float, default=1.0, help="sim: seconds to wait for the commands of a tick")
+    p.add_argument("--tick-period", type=float, default=0.0, metavar="S",
+                   help="sim: the least wall time of a tick, e.g. 0.5 to watch a run at a robot's pace (0: as fast "
+                        "as the agents answer; the trajectory is the same)")
     p.add_argument("--phase-deadline", type=float, default=0.3, help="agents: seconds a protocol phase waits for peers")
     p.add_argument("--delay-prob", type=float, default=0.0, metavar="P",
                    help="sim: a move starts late with probability P per agent and tick, as in pico eval (sim/delays.py)")
@@ -124,6 +127,7 @@ class Job:
     settings: Settings = field(default_factory=Settings)  # the agents' decision settings
     preset: str = "paper"  # the name they started from (passed on to the agents, reported)
     cmd_deadline: float = 1.0
+    tick_period: float = 0.0  # the sim's least wall time per tick (SimConfig.tick_period_s)
     phase_deadline: float = 0.3
     timeout: float = 0.0  # stop after this many seconds (0: none)
     start_timeout: float = 120.0
@@ -224,7 +228,7 @@ def sim_argv(job: Job) -> list[str]:
             *_sim_instance(job), "-p", f"agents:={job.n_agents}",
             "-p", f"episodes:={job.episodes}", "-p", f"max_steps:={job.max_steps}", "-p", f"rules:={job.rules}",
             "-p", f"results:={job.log_dir / 'sim.json'}", "-p", f"cmd_deadline_s:={float(job.cmd_deadline)}",
-            "-p", f"start_timeout_s:={float(job.start_timeout)}", "-p", f"recorders:={1 if job.bag else 0}",
+            "-p", f"tick_period_s:={float(job.tick_period)}", "-p", f"start_timeout_s:={float(job.start_timeout)}", "-p", f"recorders:={1 if job.bag else 0}",
             "-p", f"delay_prob:={float(job.delay_prob)}", "-p", f"delay_max:={int(job.delay_max)}",
             "-p", f"role_markers:={'true' if job.role_markers else 'false'}"] + (
         ["-p", "shield:=true", "-p", f"shield_beta:={float(job.settings.shield_beta)}"] if job.settings.shield else [])
@@ -365,6 +369,7 @@ def check_sim_params(job: Job) -> None:
     coerce(SimConfig, {**where, "lifelong": job.lifelong, "seed": job.seed, "assigner": job.assigner,
                        "reveal": job.reveal, "agents": job.n_agents, "rules": job.rules,
                        "episodes": job.episodes, "max_steps": job.max_steps, "cmd_deadline_s": job.cmd_deadline,
+                       "tick_period_s": float(job.tick_period),
                        "start_timeout_s": job.start_timeout, "shield": job.settings.shield,
                        "shield_beta": job.settings.shield_beta, "delay_prob": float(job.delay_prob),
                        "delay_max": int(job.delay_max)}, ConfigError)
@@ -439,7 +444,7 @@ def prepare(args):
                   episodes=args.episodes, max_steps=args.steps if args.lifelong else args.max_steps,
                   rounds_per_step=args.rounds_per_step, rules=args.rules, lifelong=args.lifelong, lorr=args.lorr or "",
                   seed=args.seed, assigner=args.assigner or "", reveal=args.reveal or "",
-                  settings=chosen, preset=preset, cmd_deadline=args.cmd_deadline,
+                  settings=chosen, preset=preset, cmd_deadline=args.cmd_deadline, tick_period=args.tick_period,
                   phase_deadline=args.phase_deadline, timeout=args.timeout, bag=args.bag,
                   delay_prob=args.delay_prob, delay_max=args.delay_max, loss=args.loss,
                   safe=args.delay_prob > 0 if args.safe is None else args.safe, role_markers=args.role_markers)
