@@ -4,7 +4,9 @@ Layout (64 agents in mind, FACTS section 6): the sim talks to each agent on that
 topics under /agv_<id>; the agents talk to each other on shared topics (beacons, cluster,
 broadcast, claims with local coordination on, pushes with push on, and the reports of execution without a global tick) that each message's envelope addresses, so a process hosting many agents needs one
 subscription per shared topic instead of one per peer (64 x 63 subscriptions cost 525 MB and
-seconds of discovery). Shared topics have 64 writers, hence depth 128 (depth 10 lost 23 %).
+seconds of discovery). A shared topic has a writer per agent, and a reader takes each burst of a
+phase from all of them: depth 10 lost 23 % at 64 agents, and depth 128 broke 400 agents in 4
+processes (every phase timed out: 21 ticks in 417 s), hence 1024 (the same run then equals `pico eval`).
 
 QoS (REP-2003): the map and goals are latched (reliable + transient_local, depth 1) so late
 joiners get them, and subscribers must ask for transient_local too. Poses are sensor-like (best
@@ -33,7 +35,7 @@ def _qos(depth: int, reliable: bool = True, latched: bool = False) -> QoSProfile
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
-SHARED_DEPTH = 128
+SHARED_DEPTH = 1024
 
 LATCHED_QOS = _qos(1, latched=True)            # /map, /agv_<id>/goal
 # The agents read them with a deeper queue: a burst (another participant's messages on the same

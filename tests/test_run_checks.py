@@ -147,3 +147,16 @@ def test_push_reaches_every_agents_policy(files, tmp_path):
     assert "/pico/pushes" in next(a for a in recorder_argv(job) if a.startswith("topics:="))
     plain = prepare(p.parse_args(["--map", str(m), "--logs", str(tmp_path / "logs2")]))[1]
     assert "push:=false" in agent_argv(plain, 0, [0, 1]) and "/pico/pushes" not in " ".join(recorder_argv(plain))
+
+
+def test_a_fleet_beyond_the_shared_queues_is_told_so():
+    """pico run warns when its processes may lose peer messages: 400 agents in 4 processes with
+    queues of 128 timed out in every phase (pico_msgs_py/topics.py SHARED_DEPTH)."""
+    from pico_msgs_py.topics import SHARED_DEPTH, SHARED_QOS
+    from pico_ros.commands.run import depth_note
+
+    assert SHARED_QOS.depth == SHARED_DEPTH == 1024
+    assert depth_note(512, 4) is None and depth_note(5000, 1) is None  # one process: delivered in-process
+    assert depth_note(513, 2) == ("513 agents in 2 processes: the shared topics hold 1024 messages, so a process "
+                                  "that falls behind loses peer messages and waits out its phase deadlines; run "
+                                  "them in one process (--agents-per-proc 513) or at most 512 agents")

@@ -456,6 +456,9 @@ def prepare(args):
         raise InputError(str(e)) from None
     check_sim_params(job)
     check_model(model)
+    note = depth_note(job.n_agents, len(job.groups))
+    if note:
+        print(f"pico run: note: {note}", file=sys.stderr)
     if job.bag:
         from sim.evaluate import cell_of
 
@@ -464,6 +467,19 @@ def prepare(args):
                         "pico.instance": f"{map_path.parent.name}/{map_path.name}", "pico.preset": preset,
                         "pico.overrides": json.dumps(overrides, sort_keys=True)}
     return inst, job, preset, overrides
+
+
+def depth_note(n_agents: int, procs: int) -> str | None:
+    """A warning for a fleet bigger than the shared topics' queues across processes: a reader
+    takes each phase's burst of one message per agent, plus the next phase's early ones, from a
+    queue of SHARED_DEPTH, and beyond it DDS drops the oldest unread (pico_msgs_py/topics.py)."""
+    from pico_msgs_py.topics import SHARED_DEPTH
+
+    if procs > 1 and 2 * n_agents > SHARED_DEPTH:
+        return (f"{n_agents} agents in {procs} processes: the shared topics hold {SHARED_DEPTH} messages, "
+                f"so a process that falls behind loses peer messages and waits out its phase deadlines; "
+                f"run them in one process (--agents-per-proc {n_agents}) or at most {SHARED_DEPTH // 2} agents")
+    return None
 
 
 def run(args) -> int:
