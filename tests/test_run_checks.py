@@ -125,6 +125,20 @@ def test_the_step_rules_reach_the_sim_and_every_agent(tmp_path):
     assert "rules:=pico" in sim_argv(Job(tmp_path / "m.map", tmp_path / "m.scen", 2, [[0, 1]], "", tmp_path))
 
 
+def test_the_tick_period_reaches_the_sim(files):
+    """`pico run --tick-period S` becomes the sim's tick_period_s (0, as fast as the agents answer, by default)."""
+    import argparse
+
+    from pico_ros.commands.run import add_arguments, prepare, sim_argv
+
+    d, m, _ = files
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    job = prepare(p.parse_args(["--map", str(m), "--logs", str(d / "a"), "--tick-period", "0.25"]))[1]
+    assert "tick_period_s:=0.25" in sim_argv(job)
+    assert "tick_period_s:=0.0" in sim_argv(prepare(p.parse_args(["--map", str(m), "--logs", str(d / "b")]))[1])
+
+
 def test_push_reaches_every_agents_policy(files, tmp_path):
     """`pico run --push` (over the default preset, fleet): the setting goes to every agent process
     as a ROS parameter, which gives their PolicyConfig push; and a bag records /pico/pushes."""

@@ -228,7 +228,8 @@ def sim_argv(job: Job) -> list[str]:
             *_sim_instance(job), "-p", f"agents:={job.n_agents}",
             "-p", f"episodes:={job.episodes}", "-p", f"max_steps:={job.max_steps}", "-p", f"rules:={job.rules}",
             "-p", f"results:={job.log_dir / 'sim.json'}", "-p", f"cmd_deadline_s:={float(job.cmd_deadline)}",
-            "-p", f"tick_period_s:={float(job.tick_period)}", "-p", f"start_timeout_s:={float(job.start_timeout)}", "-p", f"recorders:={1 if job.bag else 0}",
+            "-p", f"tick_period_s:={float(job.tick_period)}",
+            "-p", f"start_timeout_s:={float(job.start_timeout)}", "-p", f"recorders:={1 if job.bag else 0}",
             "-p", f"delay_prob:={float(job.delay_prob)}", "-p", f"delay_max:={int(job.delay_max)}",
             "-p", f"role_markers:={'true' if job.role_markers else 'false'}"] + (
         ["-p", "shield:=true", "-p", f"shield_beta:={float(job.settings.shield_beta)}"] if job.settings.shield else [])
