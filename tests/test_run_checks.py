@@ -174,3 +174,18 @@ def test_a_fleet_beyond_the_shared_queues_is_told_so():
     assert depth_note(513, 2) == ("513 agents in 2 processes: the shared topics hold 1024 messages, so a process "
                                   "that falls behind loses peer messages and waits out its phase deadlines; run "
                                   "them in one process (--agents-per-proc 513) or at most 512 agents")
+
+
+def test_a_run_whose_agents_could_not_keep_up_says_so():
+    """pico run's hint when over 5 % of the commands came too late (the run then measures the host)."""
+    from pico_ros.commands.run import missed_note
+
+    assert missed_note(0, 40000, 1.0, 4) is None and missed_note(2000, 40000, 1.0, 4) is None
+    assert missed_note(5, 0, 1.0, 1) is None
+    assert missed_note(39591, 40000, 1.0, 4) == (
+        "39591 of 40000 commands (99 %) missed the 1 s deadline, so those agents stood still: the agent processes "
+        "could not keep up; 4 processes on one host each take every peer message, one process "
+        "(--agents-per-proc N) costs less; a larger --cmd-deadline (and --phase-deadline) waits for them")
+    assert missed_note(300, 1000, 0.5, 1) == (
+        "300 of 1000 commands (30 %) missed the 0.5 s deadline, so those agents stood still: the agent processes "
+        "could not keep up; a larger --cmd-deadline (and --phase-deadline) waits for them")

@@ -483,6 +483,19 @@ def depth_note(n_agents: int, procs: int) -> str | None:
     return None
 
 
+def missed_note(missing: int, agent_ticks: int, cmd_deadline: float, procs: int) -> str | None:
+    """A hint when more than 5 % of the commands missed the sim's deadline: the agents stood still
+    on those ticks, so the run says more about the host than about the planner (400 agents in 4
+    processes on 2 cores missed 99 % with the default deadline, docs/lifelong.md)."""
+    if not agent_ticks or missing <= 0.05 * agent_ticks:
+        return None
+    return (f"{missing} of {agent_ticks} commands ({100 * missing / agent_ticks:.0f} %) missed the {cmd_deadline:g} s "
+            "deadline, so those agents stood still: the agent processes could not keep up"
+            + (f"; {procs} processes on one host each take every peer message, one process "
+               "(--agents-per-proc N) costs less" if procs > 1 else "")
+            + "; a larger --cmd-deadline (and --phase-deadline) waits for them")
+
+
 def run(args) -> int:
     from pico_ros.env import child_env
     from sim import settings
@@ -523,12 +536,17 @@ def run(args) -> int:
     if cell["incomplete"]:
         print(f"incomplete episodes: {cell['incomplete']} (in the JSON, not in the averages above)")
     ros = res["ros"]
-    print(f"ROS: missing commands {sum(e['ros']['missing_commands'] for e in r.sim_out['episodes'])}, "
+    missing = sum(e["ros"]["missing_commands"] for e in r.sim_out["episodes"])
+    print(f"ROS: missing commands {missing}, "
           f"dropped peer messages {sum(ros['dropped_peer_messages'].values())}, "
           f"agent fallbacks {ros['agent_fallbacks'] or 'none'}, "
           + (f"unstick moves {ros['unstick_moves']}, " if chosen.unstick else "")
           + (f"shield on (beta {chosen.shield_beta:g}), " if chosen.shield else "")
           + (f"claims dropped {ros.get('claims_dropped', 0)}, " if chosen.coordinate else "") + f"wall {r.wall_s:.1f} s")
+    ticks = sum(e.get("steps", 0) * e.get("n_agents", 0) for e in r.sim_out["episodes"])
+    note = missed_note(missing, ticks, job.cmd_deadline, len(job.groups))
+    if note:
+        print(f"pico run: note: {note}", file=sys.stderr)
     if args.json:
         out = Path(args.json)
         out.parent.mkdir(parents=True, exist_ok=True)
