@@ -113,10 +113,12 @@ class SimConfig:
     # with the tick it applies from). Tasks from a LoRR instance (`lorr`, its .json) or, with
     # `map` + `scen`, seeded generated goals (`seed`). assigner/reveal: "" for the defaults of
     # `pico eval --lifelong` (greedy/ongoing for LoRR, fifo/unassigned for generated goals).
+    # max_working: the cap on agents holding tasks, a fraction of the free cells (0: none).
     lifelong: bool = False
     lorr: str = ""
     assigner: str = ""
     reveal: str = ""
+    max_working: float = 0.0
 
     def __post_init__(self):
         if self.lifelong:
@@ -126,8 +128,10 @@ class SimConfig:
                 raise ConfigError("lifelong with map + scen needs agents >= 1")
             if self.episodes != 1 or self.delay_prob > 0:
                 raise ConfigError("lifelong runs are one episode without delays (episodes 1, delay_prob 0)")
-        elif self.lorr:
-            raise ConfigError("lorr is for lifelong runs (lifelong:=true)")
+        elif self.lorr or self.max_working:
+            raise ConfigError(f"{'lorr' if self.lorr else 'max_working'} is for lifelong runs (lifelong:=true)")
+        if not 0 <= self.max_working <= 1:  # (NaN fails too)
+            raise ConfigError(f"max_working must be a fraction from 0 to 1 of the free cells, got {self.max_working}")
         if bool(self.map) != bool(self.scen):
             raise ConfigError("map and scen go together: give both or neither")
         if self.recorders < 0:
@@ -174,10 +178,10 @@ def lifelong_env(cfg: SimConfig):
 
     if cfg.lorr:
         env = lorr_env(cfg.lorr, cfg.max_steps, cfg.agents or None, cfg.rules, cfg.assigner or "greedy",
-                       cfg.reveal or "ongoing")
+                       cfg.reveal or "ongoing", cfg.max_working)
     else:
         env = generated_env(cfg.map, cfg.scen, cfg.agents, cfg.seed, cfg.max_steps, cfg.rules,
-                            cfg.assigner or "fifo", cfg.reveal or "unassigned")
+                            cfg.assigner or "fifo", cfg.reveal or "unassigned", cfg.max_working)
     if env.fov != cfg.fov:
         raise ConfigError(f"lifelong runs use fov {env.fov}, got {cfg.fov}")
     return env
@@ -463,7 +467,7 @@ class SimNode:
         if cfg.lifelong:  # the lifelong metrics of `pico eval --lifelong` (LifelongEnv.record)
             rec = env.record()
             rec.update(instance=env.instances[0].name, assigner=type(env.assigner).name, pool=env.stream.pool_size,
-                       reveal=env.reveal, cpu_s=round(time.process_time() - cpu0, 2),
+                       reveal=env.reveal, max_working=env.max_working, working_cap=env.cap, cpu_s=round(time.process_time() - cpu0, 2),
                        errand_log=[list(e) for e in env.log])
         else:
             rec = env.records()[0]

@@ -6,9 +6,12 @@ most one errand per agent per step; a task is finished at its last errand and th
 then tasks are revealed in stream order until the revealed, unfinished tasks number the stream's
 pool size (reveal="ongoing", the LoRR 2024 start kit's rule: held tasks count; "unassigned":
 until the pool of unassigned ones does), and the assigner (sim.tasks) gives pool tasks to the
-free agents. An agent's goal is its current
-errand, or the cell it stands on while it has no task. Planners see the new goals in env.goals
-at their next act (models.policy.PicoPolicy and sim.pibt.PibtPolicy follow them).
+free agents, at most `max_working` x the map's free cells of them holding tasks at once (0: no
+cap; the free agents in id order are offered tasks while there is room). An agent's goal is its
+current errand, or while it has no task the cell it stands on now: an idle agent pushed aside
+stays where it went instead of coming back (docs/lifelong.md, "Idle agents"). Planners see the
+new goals in env.goals at their next act (models.policy.PicoPolicy and sim.pibt.PibtPolicy
+follow them).
 
 Metrics of a run (`record()`): tasks_finished, errands_finished, throughput (tasks finished per
 step), mean_task_latency (steps from assignment to the last errand, finished tasks),
@@ -30,16 +33,33 @@ from .instance import Instance
 # What the stream's pool size counts: "ongoing", the revealed tasks not finished yet, held ones
 # included (the LoRR 2024 start kit's TaskManager::reveal_tasks), or "unassigned", the pool alone.
 REVEAL = ("ongoing", "unassigned")
+MAX_WORKING_HELP = ("at most F x the map's free cells of agents hold a task at once; the others idle, "
+                    "yielding to the working ones (0: no cap; 0.2 was best on crowded warehouse floors, "
+                    "docs/lifelong.md)")
+
+
+def working_cap(max_working, grid: np.ndarray, n_agents: int) -> int:
+    """How many agents may hold a task at once: max_working x the free cells (at least 1), or
+    every agent when max_working is 0."""
+    f = max_working
+    if isinstance(f, bool) or not isinstance(f, (int, float, np.integer, np.floating)) or not 0 <= f <= 1:
+        raise ValueError(f"max_working must be a number from 0 to 1 (a fraction of the free cells), got {f!r}")
+    if f == 0:
+        return int(n_agents)
+    return max(1, int(round(f * int((~np.asarray(grid, dtype=bool)).sum()))))
 
 
 class LifelongEnv(BatchEnv):
     def __init__(self, grid: np.ndarray, starts: np.ndarray, stream, assigner, steps: int,
-                 rules: str = "pico", fov: int = 11, name: str = "", reveal: str = "ongoing"):
+                 rules: str = "pico", fov: int = 11, name: str = "", reveal: str = "ongoing",
+                 max_working: float = 0.0):
         if reveal not in REVEAL:
             raise ValueError(f"unknown reveal rule {reveal!r}; choose from {REVEAL}")
         self.stream, self.assigner, self.reveal = stream, assigner, reveal
         self.dist = DistanceCache(grid)
         starts = np.asarray(starts, dtype=np.int64).reshape(-1, 2)
+        self.cap = working_cap(max_working, grid, len(starts))
+        self.max_working = float(max_working)
         if len({(int(r), int(c)) for r, c in starts}) != len(starts):
             raise ValueError(f"{name}: two agents share a start cell")
         super().__init__([Instance(grid, starts, starts, name=name)], rules=rules, max_steps=steps, fov=fov)
@@ -85,9 +105,10 @@ class LifelongEnv(BatchEnv):
                 self.latencies.append(self.t - int(self.assigned_at[a]))
                 del self.errands[t]
                 self.task[a] = -1
-                self.goals[0, a] = pos[a]
             else:
                 self.goals[0, a] = self.errands[t][self.errand[a]]
+        idle = self.task < 0  # an idle agent is where it stands: pushed aside, it stays there
+        self.goals[0, idle] = pos[idle]
         self._refill_and_assign()
         return ev
 
@@ -99,6 +120,7 @@ class LifelongEnv(BatchEnv):
                 break
             self.pool[nxt[0]] = nxt[1]
         free = np.flatnonzero(self.task < 0)
+        free = free[:max(0, self.cap - (len(self.task) - len(free)))]  # room under the cap
         if not len(free) or not self.pool:
             return
         got = self.assigner.assign(free, self.pos[0], self.pool, self.dist)
@@ -167,7 +189,7 @@ def format_lifelong_table(results: list[dict]) -> str:
 
 
 def lorr_env(json_path, steps: int, n_agents: int | None = None, rules: str = "pico",
-             assigner: str = "greedy", reveal: str = "ongoing") -> LifelongEnv:
+             assigner: str = "greedy", reveal: str = "ongoing", max_working: float = 0.0) -> LifelongEnv:
     """A LoRR 2024 instance (sim.lorr): its starts, its task file in order, numTasksReveal x
     teamSize tasks revealed (teamSize: n_agents if given), the start kit's greedy assigner by default."""
     from .lorr import load_lorr
@@ -175,11 +197,11 @@ def lorr_env(json_path, steps: int, n_agents: int | None = None, rules: str = "p
 
     inst = load_lorr(json_path, n_agents)
     return LifelongEnv(inst.grid, inst.starts, ListStream(inst.tasks, inst.pool_size), make_assigner(assigner),
-                       steps, rules, name=inst.name, reveal=reveal)
+                       steps, rules, name=inst.name, reveal=reveal, max_working=max_working)
 
 
 def generated_env(map_path, scen_path, n_agents: int, seed: int, steps: int, rules: str = "pico",
-                  assigner: str = "fifo", reveal: str = "unassigned") -> LifelongEnv:
+                  assigner: str = "fifo", reveal: str = "unassigned", max_working: float = 0.0) -> LifelongEnv:
     """A MovingAI map with the first `n_agents` starts of a .scen and seeded goals (sim.tasks.GoalStream,
     a pool of n_agents unassigned goals); each free agent takes the next goal of the stream by default."""
     from .movingai import load_instance
@@ -188,7 +210,7 @@ def generated_env(map_path, scen_path, n_agents: int, seed: int, steps: int, rul
     inst = load_instance(map_path, scen_path, n_agents)
     stream = GoalStream(inst.grid, inst.starts, n_agents, np.random.default_rng([seed, 0x7a5c]))
     return LifelongEnv(inst.grid, inst.starts, stream, make_assigner(assigner), steps, rules,
-                       name=f"{scen_path}", reveal=reveal)
+                       name=f"{scen_path}", reveal=reveal, max_working=max_working)
 
 
 def lifelong_rng(seed: int, n_agents: int) -> np.random.Generator:
@@ -198,7 +220,7 @@ def lifelong_rng(seed: int, n_agents: int) -> np.random.Generator:
 
 def run_lifelong_cells(planner_name: str, options: dict, steps: int, seed: int = 0, rules: str = "pico",
                        lorr=None, map_path=None, scen=None, agents=None, assigner=None, reveal=None,
-                       progress: bool = False) -> dict:
+                       max_working: float = 0.0, progress: bool = False) -> dict:
     """`pico eval --lifelong` for one planner: a cell per LoRR instance x agent count (agents None:
     the instance's team), or per agent count on a MovingAI map with generated goals. Seeded by
     (seed, agents): the planner's generator; generated goals by the seed alone."""
@@ -214,9 +236,10 @@ def run_lifelong_cells(planner_name: str, options: dict, steps: int, seed: int =
     cells, t0 = [], time.perf_counter()
     for json_path, n in jobs:
         if json_path is not None:
-            env = lorr_env(json_path, steps, n, rules, assigner or "greedy", reveal or "ongoing")
+            env = lorr_env(json_path, steps, n, rules, assigner or "greedy", reveal or "ongoing", max_working)
         else:
-            env = generated_env(map_path, scen, n, seed, steps, rules, assigner or "fifo", reveal or "unassigned")
+            env = generated_env(map_path, scen, n, seed, steps, rules, assigner or "fifo", reveal or "unassigned",
+                                max_working)
         rng = lifelong_rng(seed, env.n_agents)
         bar = tqdm(total=steps, desc=f"{planner_name} {env.n_agents} agents", unit="step", disable=not progress)
         rec = run_lifelong(planner, env, rng, bar)
@@ -224,7 +247,8 @@ def run_lifelong_cells(planner_name: str, options: dict, steps: int, seed: int =
         h, w = env.grid.shape[1:]
         cells.append({"size": max(h, w), "agents": env.n_agents, "density": round(float(env.grid.mean()), 2),
                       "episodes": 1, "instance": env.instances[0].name, "height": h, "width": w,
-                      "assigner": type(env.assigner).name, "pool": env.stream.pool_size, "reveal": env.reveal, **rec})
+                      "assigner": type(env.assigner).name, "pool": env.stream.pool_size, "reveal": env.reveal,
+                      "max_working": env.max_working, "working_cap": env.cap, **rec})
     return {"planner": planner_name, "rules": rules, "lifelong": True, "steps": steps, "seed": seed,
             "options": {k: v for k, v in options.items() if isinstance(v, (str, int, float, bool))},
             "wall_s": round(time.perf_counter() - t0, 2), "cells": cells}

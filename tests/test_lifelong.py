@@ -8,9 +8,9 @@ from models.planners import register
 from pico_ros.cli import main
 from sim.distance import DistanceCache
 from sim.generate import GenConfig, generate
-from sim.lifelong import LifelongEnv, generated_env, lorr_env, run_lifelong
+from sim.lifelong import LifelongEnv, generated_env, lorr_env, run_lifelong, working_cap
 from sim.lorr import LorrError, load_lorr
-from sim.movingai import save_instance
+from sim.movingai import load_instance, save_instance
 from sim.paths import shared_dir
 from sim.planners import GreedyPolicy
 from sim.registry import make_planner
@@ -160,6 +160,54 @@ def test_lifelong_waits_and_blocked_errands():
     assert rec["longest_wait"] == 0
 
 
+@pytest.mark.parametrize("f, want", [(0, 7), (0.0, 7), (0.2, 2), (0.34, 3), (0.01, 1), (1, 10), (1.0, 10)])
+def test_working_cap_exact(f, want):
+    """A fraction of the 10 free cells of a 2x6 map with 2 walls, rounded, at least 1; 0: all 7 agents."""
+    grid = np.zeros((2, 6), dtype=bool)
+    grid[0, :2] = True
+    assert working_cap(f, grid, 7) == want
+
+
+@pytest.mark.parametrize("f", [-0.1, 1.5, float("nan"), float("inf"), True, "0.2", None])
+def test_working_cap_refuses_what_is_not_a_fraction(f):
+    with pytest.raises(ValueError, match="max_working must be a number from 0 to 1"):
+        working_cap(f, np.zeros((2, 2), dtype=bool), 2)
+
+
+def test_a_capped_stream_keeps_the_other_agents_idle_where_they_stand():
+    """A 1x6 corridor, 3 agents, a cap of 1 (0.2 x 6 free cells): only agent 0 (the first free one)
+    gets a task; agent 1, idle, is moved right by a step and its goal moves with it (it does not
+    come back); when agent 0 finishes, the free agents are offered tasks in id order again, so
+    agent 0 takes the next one."""
+    grid = np.zeros((1, 6), dtype=bool)
+    stream = ListStream([np.array([[0, 1]]), np.array([[0, 0]])], pool_size=2)
+    env = LifelongEnv(grid, np.array([[0, 0], [0, 3], [0, 5]]), stream, FifoAssigner(), steps=3, max_working=0.2)
+    assert env.cap == 1 and env.task.tolist() == [0, -1, -1]
+    assert env.goals[0].tolist() == [[0, 1], [0, 3], [0, 5]]
+    env.step(np.array([[0, 1, 0]]))  # agent 1 steps east; agent 0 stays
+    assert env.goals[0].tolist() == [[0, 1], [0, 4], [0, 5]] and env.task.tolist() == [0, -1, -1]
+    env.step(np.array([[1, 0, 0]]))  # agent 0 reaches (0, 1): task 0 done, then it takes task 1
+    assert env.tasks_finished == 1 and env.task.tolist() == [1, -1, -1]
+    assert env.goals[0].tolist() == [[0, 0], [0, 4], [0, 5]]
+
+
+def test_the_cap_holds_in_a_long_random_run(small_map):
+    """PIBT's pushes move idle agents about: still never more than the cap hold tasks, and every
+    idle agent's goal is its cell; without a cap every agent works (the pool is as large as the team)."""
+    m, s = small_map
+    env = generated_env(m, s, 10, 3, 200, max_working=0.02)
+    assert 1 <= env.cap < 10
+    rng, held, pol = np.random.default_rng(5), [], make_planner("pibt", {})
+    pol.reset(env, rng)
+    while not env.done.all():
+        env.step(pol.act(env, rng))
+        held.append(int((env.task >= 0).sum()))
+        idle = env.task < 0
+        assert (env.goals[0][idle] == env.pos[0][idle]).all()
+    assert max(held) == env.cap and env.tasks_finished > 0
+    assert generated_env(m, s, 10, 3, 5).cap == 10
+
+
 def test_goal_stream_seeded_on_the_largest_region():
     grid = np.zeros((4, 4), dtype=bool)
     grid[:, 1] = True  # column 0 (4 cells) | columns 2..3 (8 cells)
@@ -233,7 +281,14 @@ def test_cli_lifelong_lorr_and_generated(tmp_path, small_map, capsys):
                  "--planner", "greedy", "--quiet", "--json", str(out)]) == 0
     res = json.loads(out.read_text())
     assert [c["agents"] for c in res["cells"]] == [4, 8] and res["lifelong"]
+    assert [(c["max_working"], c["working_cap"]) for c in res["cells"]] == [(0.0, 4), (0.0, 8)]
+    assert main(["eval", "--lifelong", "--steps", "10", "--map", str(m), "--scen", str(s), "--agents", "8",
+                 "--planner", "greedy", "--quiet", "--max-working", "0.05", "--json", str(out)]) == 0
+    free = int((~load_instance(m, s, 8).grid).sum())
+    assert json.loads(out.read_text())["cells"][0]["working_cap"] == round(0.05 * free) == 7
     capsys.readouterr()
+    assert main(["eval", "--lifelong", "--lorr", str(p), "--planner", "pibt", "--quiet", "--max-working", "1.5"]) == 1
+    assert "max_working must be a number from 0 to 1 (a fraction of the free cells), got 1.5" in capsys.readouterr().err
     assert main(["eval", "--lifelong", "--lorr", str(p), "--planner", "odrmstar", "--quiet"]) == 1
     assert "lifelong runs need a planner that acts every step" in capsys.readouterr().err
     assert main(["eval", "--lifelong", "--map", str(m), "--planner", "pibt", "--quiet"]) == 1

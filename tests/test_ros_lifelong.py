@@ -94,18 +94,23 @@ def test_ros_lifelong_with_push_equals_batched(ros_launch, tmp_path):
 def test_ros_lifelong_warehouse_preset_equals_batched(ros_launch, tmp_path):
     """The warehouse preset, a random mode: `pico run --lifelong` hands each agent the seed of its
     draws that `pico eval --lifelong` gives it (AgentConfig.draw_seed), so the random priority and
-    the crowd-gated push retrace the batched run (crowd 2: 16 agents on a 32x32 map are sparse)."""
+    the crowd-gated push retrace the batched run (crowd 2: 16 agents on a 32x32 map are sparse).
+    With a cap of 9 working agents (0.01 x 922 free cells): the sim node's assigner leaves 7 idle,
+    and their goals follow them when pushes move them, as in the batched env."""
     root = shared_dir() / "benchmarks" / "movingai"
     m, s = root / "random-32-32-10.map", root / "random-32-32-10-random-1.scen"
     if not m.exists() or not s.exists():
         pytest.skip(f"{m} not available")
     opts = {"preset": "warehouse", "push_crowd": 2}
     res, log = run_ros(ros_launch, tmp_path, ["--map", str(m), "--scen", str(s), "--agents", "16", "--seed", "4",
-                                               "--preset", "warehouse", "--push-crowd", "2"])
+                                               "--preset", "warehouse", "--push-crowd", "2", "--max-working", "0.01"])
     assert res["preset"] == "warehouse" and res["overrides"] == {"push_crowd": 2}
-    paths, want, errands = batched(generated_env(m, s, 16, 4, STEPS), 4, options=opts)
+    assert res["cells"][0]["max_working"] == 0.01 and res["cells"][0]["working_cap"] == 9
+    env = generated_env(m, s, 16, 4, STEPS, max_working=0.01)
+    paths, want, errands = batched(env, 4, options=opts)
+    assert env.cap == 9
     # other draws (the same goals, the planner seeded 5) make another run: wrong seeds would show
-    assert paths != batched(generated_env(m, s, 16, 4, STEPS), 5, options=opts)[0]
+    assert paths != batched(generated_env(m, s, 16, 4, STEPS, max_working=0.01), 5, options=opts)[0]
     check_equal(res, log, paths, want, errands)
 
 

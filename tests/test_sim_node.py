@@ -58,7 +58,12 @@ def test_config_coercion_and_errors():
     assert (cfg.density, cfg.episodes, cfg.record_paths) == (0.0, 3, False)
     for bad, match in [({"episodes": 1.5}, "integer"), ({"density": "x"}, "number"),
                        ({"map": "a.map"}, "map and scen"), ({"fov": 10}, "odd"),
-                       ({"executor": "multi"}, "executor"), ({"record_paths": 1}, "true or false")]:
+                       ({"executor": "multi"}, "executor"), ({"record_paths": 1}, "true or false"),
+                       ({"max_working": 0.2}, "max_working is for lifelong runs"),
+                       ({"lifelong": True, "map": "a.map", "scen": "a.scen", "agents": 2, "max_working": 1.5},
+                        "max_working must be a fraction from 0 to 1 of the free cells, got 1.5"),
+                       ({"lifelong": True, "map": "a.map", "scen": "a.scen", "agents": 2, "max_working": float("nan")},
+                        "got nan")]:
         with pytest.raises(ConfigError, match=match):
             coerce(SimConfig, bad, ConfigError)
 

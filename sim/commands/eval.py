@@ -46,6 +46,8 @@ def add_arguments(p):
 
 
 def add_lifelong_arguments(p):
+    from sim.lifelong import MAX_WORKING_HELP
+
     g = p.add_argument_group("lifelong operation (sim/lifelong.py): agents get their next errand on arrival")
     g.add_argument("--lifelong", action="store_true", help="run a task stream for --steps steps instead of a suite")
     g.add_argument("--steps", type=int, default=1000, help="steps of a lifelong run")
@@ -64,6 +66,7 @@ def add_lifelong_arguments(p):
                    help="what the pool size (numTasksReveal x teamSize; --map: N) counts: the revealed tasks "
                         "not finished yet (ongoing, the LoRR 2024 start kit's rule, default for --lorr) or only "
                         "the unassigned ones (default for --map)")
+    g.add_argument("--max-working", type=float, default=0.0, metavar="F", help=MAX_WORKING_HELP)
 
 
 def run(args) -> int:
@@ -147,7 +150,7 @@ def run_lifelong(args, opts: dict, preset: str, overrides: dict) -> int:
     results = [{**run_lifelong_cells(name, opts, steps=args.steps, seed=args.seed, rules=args.rules,
                                      lorr=args.lorr, map_path=args.lifelong_map, scen=args.scen,
                                      agents=args.agents, assigner=args.assigner, reveal=args.reveal,
-                                     progress=not args.quiet), **settings.record(preset, overrides)}
+                                     max_working=args.max_working, progress=not args.quiet), **settings.record(preset, overrides)}
                for name in args.planner]
     print(format_lifelong_table(results))
     _write_json(args, results)
