@@ -7,7 +7,8 @@ then tasks are revealed in stream order until the revealed, unfinished tasks num
 pool size (reveal="ongoing", the LoRR 2024 start kit's rule: held tasks count; "unassigned":
 until the pool of unassigned ones does), and the assigner (sim.tasks) gives pool tasks to the
 free agents, at most `max_working` x the map's free cells of them holding tasks at once (0: no
-cap; the free agents in id order are offered tasks while there is room). An agent's goal is its
+cap; while the room is short, the free agents on the cells with the fewest free neighbours are
+offered tasks first, ties in id order). An agent's goal is its
 current errand, or while it has no task the cell it stands on now: an idle agent pushed aside
 stays where it went instead of coming back (docs/lifelong.md, "Idle agents"). Planners see the
 new goals in env.goals at their next act (models.policy.PicoPolicy and sim.pibt.PibtPolicy
@@ -38,6 +39,15 @@ MAX_WORKING_HELP = ("at most F x the map's free cells of agents hold a task at o
                     "docs/lifelong.md)")
 
 
+def free_neighbours(grid: np.ndarray) -> np.ndarray:
+    """(H, W) int: how many of each cell's 4 neighbours are free cells of the map."""
+    from .actions import DELTAS
+
+    free = np.pad(~np.asarray(grid, dtype=bool), 1)
+    h, w = free.shape[0] - 2, free.shape[1] - 2
+    return sum(free[1 + dr:1 + dr + h, 1 + dc:1 + dc + w].astype(np.int64) for dr, dc in DELTAS[1:].tolist())
+
+
 def working_cap(max_working, grid: np.ndarray, n_agents: int) -> int:
     """How many agents may hold a task at once: max_working x the free cells (at least 1), or
     every agent when max_working is 0."""
@@ -60,6 +70,7 @@ class LifelongEnv(BatchEnv):
         starts = np.asarray(starts, dtype=np.int64).reshape(-1, 2)
         self.cap = working_cap(max_working, grid, len(starts))
         self.max_working = float(max_working)
+        self.exits = free_neighbours(grid)  # who gets the room under the cap: the narrowest cells first
         if len({(int(r), int(c)) for r, c in starts}) != len(starts):
             raise ValueError(f"{name}: two agents share a start cell")
         super().__init__([Instance(grid, starts, starts, name=name)], rules=rules, max_steps=steps, fov=fov)
@@ -120,7 +131,12 @@ class LifelongEnv(BatchEnv):
                 break
             self.pool[nxt[0]] = nxt[1]
         free = np.flatnonzero(self.task < 0)
-        free = free[:max(0, self.cap - (len(self.task) - len(free)))]  # room under the cap
+        room = max(0, self.cap - (len(self.task) - len(free)))
+        if room < len(free):
+            # the idle agents that block the most (on cells with the fewest free neighbours, i.e.
+            # in corridors) are offered tasks first, so they leave; ties in id order
+            pos = self.pos[0][free]
+            free = np.sort(free[np.argsort(self.exits[pos[:, 0], pos[:, 1]], kind="stable")[:room]])
         if not len(free) or not self.pool:
             return
         got = self.assigner.assign(free, self.pos[0], self.pool, self.dist)

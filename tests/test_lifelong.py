@@ -8,7 +8,7 @@ from models.planners import register
 from pico_ros.cli import main
 from sim.distance import DistanceCache
 from sim.generate import GenConfig, generate
-from sim.lifelong import LifelongEnv, generated_env, lorr_env, run_lifelong, working_cap
+from sim.lifelong import LifelongEnv, free_neighbours, generated_env, lorr_env, run_lifelong, working_cap
 from sim.lorr import LorrError, load_lorr
 from sim.movingai import load_instance, save_instance
 from sim.paths import shared_dir
@@ -160,6 +160,11 @@ def test_lifelong_waits_and_blocked_errands():
     assert rec["longest_wait"] == 0
 
 
+def test_free_neighbours_exact():
+    grid = np.array([[0, 0, 1], [0, 0, 0]], dtype=bool)
+    assert free_neighbours(grid).tolist() == [[2, 2, 2], [2, 3, 1]]  # (an obstacle cell counts too)
+
+
 @pytest.mark.parametrize("f, want", [(0, 7), (0.0, 7), (0.2, 2), (0.34, 3), (0.01, 1), (1, 10), (1.0, 10)])
 def test_working_cap_exact(f, want):
     """A fraction of the 10 free cells of a 2x6 map with 2 walls, rounded, at least 1; 0: all 7 agents."""
@@ -175,10 +180,11 @@ def test_working_cap_refuses_what_is_not_a_fraction(f):
 
 
 def test_a_capped_stream_keeps_the_other_agents_idle_where_they_stand():
-    """A 1x6 corridor, 3 agents, a cap of 1 (0.2 x 6 free cells): only agent 0 (the first free one)
-    gets a task; agent 1, idle, is moved right by a step and its goal moves with it (it does not
-    come back); when agent 0 finishes, the free agents are offered tasks in id order again, so
-    agent 0 takes the next one."""
+    """A 1x6 corridor, 3 agents, a cap of 1 (0.2 x 6 free cells). At the start agents 0 and 2 stand
+    on dead ends (1 free neighbour), agent 1 between two free cells: the room goes to the narrowest
+    cell, ties in id order, so agent 0 gets the task. Agent 1, idle, is moved right by a step and
+    its goal moves with it (it does not come back). When agent 0 finishes on (0, 1) (2 free
+    neighbours), agent 2, still on its dead end, takes the next task."""
     grid = np.zeros((1, 6), dtype=bool)
     stream = ListStream([np.array([[0, 1]]), np.array([[0, 0]])], pool_size=2)
     env = LifelongEnv(grid, np.array([[0, 0], [0, 3], [0, 5]]), stream, FifoAssigner(), steps=3, max_working=0.2)
@@ -186,9 +192,9 @@ def test_a_capped_stream_keeps_the_other_agents_idle_where_they_stand():
     assert env.goals[0].tolist() == [[0, 1], [0, 3], [0, 5]]
     env.step(np.array([[0, 1, 0]]))  # agent 1 steps east; agent 0 stays
     assert env.goals[0].tolist() == [[0, 1], [0, 4], [0, 5]] and env.task.tolist() == [0, -1, -1]
-    env.step(np.array([[1, 0, 0]]))  # agent 0 reaches (0, 1): task 0 done, then it takes task 1
-    assert env.tasks_finished == 1 and env.task.tolist() == [1, -1, -1]
-    assert env.goals[0].tolist() == [[0, 0], [0, 4], [0, 5]]
+    env.step(np.array([[1, 0, 0]]))  # agent 0 reaches (0, 1): task 0 done, agent 2 takes task 1
+    assert env.tasks_finished == 1 and env.task.tolist() == [-1, -1, 1]
+    assert env.goals[0].tolist() == [[0, 1], [0, 4], [0, 0]]
 
 
 def test_the_cap_holds_in_a_long_random_run(small_map):
