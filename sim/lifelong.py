@@ -35,8 +35,8 @@ from .instance import Instance
 # included (the LoRR 2024 start kit's TaskManager::reveal_tasks), or "unassigned", the pool alone.
 REVEAL = ("ongoing", "unassigned")
 MAX_WORKING_HELP = ("at most F x the map's free cells of agents hold a task at once; the others idle, "
-                    "yielding to the working ones (0: no cap; 0.2 was best on crowded warehouse floors, "
-                    "docs/lifelong.md)")
+                    "yielding to the working ones (0: no cap; 0.4 was best over two suites of crowded "
+                    "warehouse floors, but its worth depends on the floor: docs/lifelong.md)")
 
 
 def free_neighbours(grid: np.ndarray) -> np.ndarray:
