@@ -467,7 +467,8 @@ class SimNode:
         if cfg.lifelong:  # the lifelong metrics of `pico eval --lifelong` (LifelongEnv.record)
             rec = env.record()
             rec.update(instance=env.instances[0].name, assigner=type(env.assigner).name, pool=env.stream.pool_size,
-                       reveal=env.reveal, max_working=env.max_working, working_cap=env.cap, cpu_s=round(time.process_time() - cpu0, 2),
+                       reveal=env.reveal, max_working=env.max_working, working_cap=env.cap,
+                       cpu_s=round(time.process_time() - cpu0, 2),
                        errand_log=[list(e) for e in env.log])
         else:
             rec = env.records()[0]

@@ -8,11 +8,10 @@ pool size (reveal="ongoing", the LoRR 2024 start kit's rule: held tasks count; "
 until the pool of unassigned ones does), and the assigner (sim.tasks) gives pool tasks to the
 free agents, at most `max_working` x the map's free cells of them holding tasks at once (0: no
 cap; while the room is short, the free agents on the cells with the fewest free neighbours are
-offered tasks first, ties in id order). An agent's goal is its
-current errand, or while it has no task the cell it stands on now: an idle agent pushed aside
-stays where it went instead of coming back (docs/lifelong.md, "Idle agents"). Planners see the
-new goals in env.goals at their next act (models.policy.PicoPolicy and sim.pibt.PibtPolicy
-follow them).
+offered tasks first, ties in id order). An agent's goal is its current errand or, while it has
+no task, the cell it stands on now: an idle agent pushed aside stays where it went instead of
+coming back (docs/lifelong.md, "More robots than the floor carries"). Planners see the new goals
+in env.goals at their next act (models.policy.PicoPolicy and sim.pibt.PibtPolicy follow them).
 
 Metrics of a run (`record()`): tasks_finished, errands_finished, throughput (tasks finished per
 step), mean_task_latency (steps from assignment to the last errand, finished tasks),

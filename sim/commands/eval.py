@@ -150,7 +150,8 @@ def run_lifelong(args, opts: dict, preset: str, overrides: dict) -> int:
     results = [{**run_lifelong_cells(name, opts, steps=args.steps, seed=args.seed, rules=args.rules,
                                      lorr=args.lorr, map_path=args.lifelong_map, scen=args.scen,
                                      agents=args.agents, assigner=args.assigner, reveal=args.reveal,
-                                     max_working=args.max_working, progress=not args.quiet), **settings.record(preset, overrides)}
+                                     max_working=args.max_working, progress=not args.quiet),
+                **settings.record(preset, overrides)}
                for name in args.planner]
     print(format_lifelong_table(results))
     _write_json(args, results)
