@@ -3,8 +3,10 @@ in each other's view, so there is one CBRP head). One scenario, run once for the
   1. a test process injects malformed, spoofed and stale messages;
   2. the head's process is killed (SIGKILL) mid-episode;
   3. after a few ticks it is started again.
-The tests below each check one consequence. Timings: the sim waits 0.8 s for a tick's commands,
-the agents 0.2 s per protocol phase (two phases can time out in the tick a head dies)."""
+The tests below each check one consequence. Timings: the sim waits 1.2 s for a tick's commands,
+the agents 0.2 s per protocol phase (two or three phases can time out in the tick a head dies, so
+the survivors answer after about 0.6 s; the rest is room for a busy machine: with 0.8 s a
+fresh-clone CI run once saw all four miss the kill tick)."""
 from __future__ import annotations
 
 import json
@@ -56,7 +58,7 @@ def scenario(ros_context_module, ros_environ, tmp_path_factory):
     procs = {i: agent(i) for i in range(N)}
     extra = []
     sim = RosProcess(python_node_argv("pico_ros.sim_node", params={
-        "map": str(map_path), "scen": str(scen_path), "max_steps": 400, "cmd_deadline_s": 0.8,
+        "map": str(map_path), "scen": str(scen_path), "max_steps": 400, "cmd_deadline_s": 1.2,
         "tick_period_s": 0.1, "results": str(results)}), "sim", ros_environ, tmp)
     probe = RosProbe(ros_context_module, "pico_faults_probe")
     out = {"tmp": tmp}
@@ -195,6 +197,11 @@ def test_malformed_spoofed_and_stale_messages_are_dropped_and_counted(scenario):
         want["spoofed"] = 1 if i in (a, b) else 0      # the beacon claiming its own id
         want["stale"] = 1 if i in (a, b) else 2        # the other one: an old tick
         got = {k: dropped.get(k, 0) for k in want}
+        # A real peer's message that comes after its tick is stale too: a busy machine adds one or
+        # two (a fresh-clone CI run counted 4 against the 2 injected), never fewer than injected.
+        late = got["stale"] - want["stale"]
+        assert 0 <= late <= 2, (i, dropped)
+        got["stale"] = want["stale"]
         assert got == want, (i, dropped)
     assert scenario["stats"][a]["agents"][str(a)]["tick_malformed"] == 1
     # ... and reported on /diagnostics by each agent process
