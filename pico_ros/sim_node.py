@@ -130,8 +130,12 @@ class SimConfig:
                 raise ConfigError("lifelong runs are one episode without delays (episodes 1, delay_prob 0)")
         elif self.lorr or self.max_working:
             raise ConfigError(f"{'lorr' if self.lorr else 'max_working'} is for lifelong runs (lifelong:=true)")
-        if not 0 <= self.max_working <= 1:  # (NaN fails too)
-            raise ConfigError(f"max_working must be a fraction from 0 to 1 of the free cells, got {self.max_working}")
+        try:
+            from sim.lifelong import check_max_working
+
+            check_max_working(self.max_working)
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
         if bool(self.map) != bool(self.scen):
             raise ConfigError("map and scen go together: give both or neither")
         if self.recorders < 0:

@@ -47,12 +47,17 @@ def free_neighbours(grid: np.ndarray) -> np.ndarray:
     return sum(free[1 + dr:1 + dr + h, 1 + dc:1 + dc + w].astype(np.int64) for dr, dc in DELTAS[1:].tolist())
 
 
+def check_max_working(f) -> float:
+    """max_working as a float; ValueError unless it is a number from 0 to 1 (NaN is not)."""
+    if isinstance(f, bool) or not isinstance(f, (int, float, np.integer, np.floating)) or not 0 <= f <= 1:
+        raise ValueError(f"max_working must be a number from 0 to 1 (a fraction of the free cells), got {f!r}")
+    return float(f)
+
+
 def working_cap(max_working, grid: np.ndarray, n_agents: int) -> int:
     """How many agents may hold a task at once: max_working x the free cells (at least 1), or
     every agent when max_working is 0."""
-    f = max_working
-    if isinstance(f, bool) or not isinstance(f, (int, float, np.integer, np.floating)) or not 0 <= f <= 1:
-        raise ValueError(f"max_working must be a number from 0 to 1 (a fraction of the free cells), got {f!r}")
+    f = check_max_working(max_working)
     if f == 0:
         return int(n_agents)
     return max(1, int(round(f * int((~np.asarray(grid, dtype=bool)).sum()))))

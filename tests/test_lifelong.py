@@ -197,7 +197,7 @@ def test_a_capped_stream_keeps_the_other_agents_idle_where_they_stand():
     assert env.goals[0].tolist() == [[0, 1], [0, 4], [0, 0]]
 
 
-def test_the_cap_holds_in_a_long_random_run(small_map):
+def test_the_cap_holds_in_a_long_pibt_run(small_map):
     """PIBT's pushes move idle agents about: still never more than the cap hold tasks, and every
     idle agent's goal is its cell; without a cap every agent works (the pool is as large as the team)."""
     m, s = small_map
