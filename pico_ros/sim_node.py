@@ -119,6 +119,8 @@ class SimConfig:
     assigner: str = ""
     reveal: str = ""
     max_working: float = 0.0
+    # swap_tasks: blocked agents trade tasks with their neighbours (sim.lifelong.task_swaps).
+    swap_tasks: bool = False
 
     def __post_init__(self):
         if self.lifelong:
@@ -128,8 +130,9 @@ class SimConfig:
                 raise ConfigError("lifelong with map + scen needs agents >= 1")
             if self.episodes != 1 or self.delay_prob > 0:
                 raise ConfigError("lifelong runs are one episode without delays (episodes 1, delay_prob 0)")
-        elif self.lorr or self.max_working:
-            raise ConfigError(f"{'lorr' if self.lorr else 'max_working'} is for lifelong runs (lifelong:=true)")
+        elif self.lorr or self.max_working or self.swap_tasks:
+            name = "lorr" if self.lorr else "max_working" if self.max_working else "swap_tasks"
+            raise ConfigError(f"{name} is for lifelong runs (lifelong:=true)")
         try:
             from sim.lifelong import check_max_working
 
@@ -182,10 +185,10 @@ def lifelong_env(cfg: SimConfig):
 
     if cfg.lorr:
         env = lorr_env(cfg.lorr, cfg.max_steps, cfg.agents or None, cfg.rules, cfg.assigner or "greedy",
-                       cfg.reveal or "ongoing", cfg.max_working)
+                       cfg.reveal or "ongoing", cfg.max_working, cfg.swap_tasks)
     else:
         env = generated_env(cfg.map, cfg.scen, cfg.agents, cfg.seed, cfg.max_steps, cfg.rules,
-                            cfg.assigner or "fifo", cfg.reveal or "unassigned", cfg.max_working)
+                            cfg.assigner or "fifo", cfg.reveal or "unassigned", cfg.max_working, cfg.swap_tasks)
     if env.fov != cfg.fov:
         raise ConfigError(f"lifelong runs use fov {env.fov}, got {cfg.fov}")
     return env
@@ -472,6 +475,7 @@ class SimNode:
             rec = env.record()
             rec.update(instance=env.instances[0].name, assigner=type(env.assigner).name, pool=env.stream.pool_size,
                        reveal=env.reveal, max_working=env.max_working, working_cap=env.cap,
+                       swap_tasks=env.swap_tasks,
                        cpu_s=round(time.process_time() - cpu0, 2),
                        errand_log=[list(e) for e in env.log])
         else:

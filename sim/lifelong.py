@@ -10,8 +10,11 @@ free agents, at most `max_working` x the map's free cells of them holding tasks 
 cap; while the room is short, the free agents on the cells with the fewest free neighbours are
 offered tasks first, ties in id order). An agent's goal is its current errand or, while it has
 no task, the cell it stands on now: an idle agent pushed aside stays where it went instead of
-coming back (docs/lifelong.md, "More robots than the floor carries"). Planners see the new goals
-in env.goals at their next act (models.policy.PicoPolicy and sim.pibt.PibtPolicy follow them).
+coming back (docs/lifelong.md, "More robots than the floor carries"). With `swap_tasks`, a
+blocked agent then trades its task with a 4-neighbour when that brings the pair nearer their errands
+(`task_swaps`, TSWAP's target swaps; a task is traded only before its first errand is reached, the
+LoRR rule for reassignment). Planners see the new goals in env.goals at their next act
+(models.policy.PicoPolicy and sim.pibt.PibtPolicy follow them).
 
 Metrics of a run (`record()`): tasks_finished, errands_finished, throughput (tasks finished per
 step), mean_task_latency (steps from assignment to the last errand, finished tasks),
@@ -47,6 +50,48 @@ def free_neighbours(grid: np.ndarray) -> np.ndarray:
     return sum(free[1 + dr:1 + dr + h, 1 + dc:1 + dc + w].astype(np.int64) for dr, dc in DELTAS[1:].tolist())
 
 
+SWAP_TASKS_HELP = ("a working agent that stood still trades its task with a 4-neighbour, idle or working, when "
+                   "that shortens the pair's summed BFS distance to their errands (only tasks whose first errand "
+                   "is still ahead; TSWAP's target swaps: docs/lifelong.md)")
+
+
+def task_swaps(pos: np.ndarray, goals: np.ndarray, tradable: np.ndarray, idle: np.ndarray, stood: np.ndarray,
+               dist: DistanceCache) -> list[tuple[int, int]]:
+    """The task trades of one step, as (a, b) pairs in the order made: in id order, each agent `a`
+    that is `tradable` (its task's first errand is ahead) and `stood` still this step looks at its
+    4-neighbours `b` not traded yet this step: an `idle` b gains d(a, g_a) - d(b, g_a) by taking
+    a's task (a goes idle); a tradable b gains d(a, g_a) + d(b, g_b) - d(a, g_b) - d(b, g_a) by
+    swapping. The neighbour of the largest positive gain is taken (ties: the action order of
+    sim.actions), so every trade strictly shortens the pair's summed distance.
+    pos, goals (N, 2); tradable, idle, stood (N,) bool; dist: BFS distances on the map."""
+    from .actions import DELTAS
+
+    pos = np.asarray(pos, dtype=np.int64)
+    occupant = {(int(r), int(c)): i for i, (r, c) in enumerate(pos.tolist())}
+    traded = np.zeros(len(pos), dtype=bool)
+    pairs = []
+    for a in np.flatnonzero(tradable & stood).tolist():
+        if traded[a]:
+            continue
+        to_a = dist.get(goals[a][None])[0]
+        here = int(to_a[pos[a, 0], pos[a, 1]])
+        best, best_gain = -1, 0
+        for dr, dc in DELTAS[1:].tolist():
+            b = occupant.get((int(pos[a, 0]) + dr, int(pos[a, 1]) + dc))
+            if b is None or traded[b] or not (idle[b] or tradable[b]):
+                continue
+            gain = here - int(to_a[pos[b, 0], pos[b, 1]])
+            if not idle[b]:
+                to_b = dist.get(goals[b][None])[0]
+                gain += int(to_b[pos[b, 0], pos[b, 1]]) - int(to_b[pos[a, 0], pos[a, 1]])
+            if gain > best_gain:
+                best, best_gain = b, gain
+        if best >= 0:
+            traded[a] = traded[best] = True
+            pairs.append((a, best))
+    return pairs
+
+
 def check_max_working(f) -> float:
     """max_working as a float; ValueError unless it is a number from 0 to 1 (NaN is not)."""
     if isinstance(f, bool) or not isinstance(f, (int, float, np.integer, np.floating)) or not 0 <= f <= 1:
@@ -66,7 +111,7 @@ def working_cap(max_working, grid: np.ndarray, n_agents: int) -> int:
 class LifelongEnv(BatchEnv):
     def __init__(self, grid: np.ndarray, starts: np.ndarray, stream, assigner, steps: int,
                  rules: str = "pico", fov: int = 11, name: str = "", reveal: str = "ongoing",
-                 max_working: float = 0.0):
+                 max_working: float = 0.0, swap_tasks: bool = False):
         if reveal not in REVEAL:
             raise ValueError(f"unknown reveal rule {reveal!r}; choose from {REVEAL}")
         self.stream, self.assigner, self.reveal = stream, assigner, reveal
@@ -74,6 +119,7 @@ class LifelongEnv(BatchEnv):
         starts = np.asarray(starts, dtype=np.int64).reshape(-1, 2)
         self.cap = working_cap(max_working, grid, len(starts))
         self.max_working = float(max_working)
+        self.swap_tasks = bool(swap_tasks)
         self.exits = free_neighbours(grid)  # who gets the room under the cap: the narrowest cells first
         if len({(int(r), int(c)) for r, c in starts}) != len(starts):
             raise ValueError(f"{name}: two agents share a start cell")
@@ -90,7 +136,7 @@ class LifelongEnv(BatchEnv):
         self.wait = np.zeros(n, dtype=np.int64)
         self.errands: dict[int, np.ndarray] = {}  # task id -> errands, for held tasks
         self.pool: dict[int, np.ndarray] = {}
-        self.tasks_finished = self.errands_finished = 0
+        self.tasks_finished = self.errands_finished = self.trades = 0
         self.latencies: list[int] = []
         self.longest_wait = self.longest_errand = 0
         self.log: list[tuple] = []  # (step, agent, task, errand index) of every errand reached
@@ -125,7 +171,26 @@ class LifelongEnv(BatchEnv):
         idle = self.task < 0  # an idle agent is where it stands: pushed aside, it stays there
         self.goals[0, idle] = pos[idle]
         self._refill_and_assign()
+        if self.swap_tasks:
+            self._trade(still)
         return ev
+
+    def _trade(self, stood: np.ndarray):
+        """Make the trades of task_swaps: a task moves with its errand goal, assignment step and
+        errand age (so a task passed round in a livelock still shows in longest_errand); the
+        agent left without one goes idle where it stands; both agents' waits start again."""
+        tradable = (self.task >= 0) & (self.errand == 0)
+        for a, b in task_swaps(self.pos[0], self.goals[0], tradable, self.task < 0, stood, self.dist):
+            pair = [a, b]
+            for arr in (self.task, self.assigned_at, self.goal_since):
+                arr[pair] = arr[[b, a]]
+            self.goals[0, pair] = self.goals[0, [b, a]]
+            self.errand[pair] = 0
+            self.wait[pair] = 0
+            for i in pair:
+                if self.task[i] < 0:
+                    self.goals[0, i] = self.pos[0, i]
+            self.trades += 1
 
     def _refill_and_assign(self):
         held = len(self.errands) if self.reveal == "ongoing" else 0
@@ -161,7 +226,7 @@ class LifelongEnv(BatchEnv):
                 "errands_finished": int(self.errands_finished),
                 "throughput": self.tasks_finished / steps,
                 "mean_task_latency": float(np.mean(self.latencies)) if self.latencies else float("nan"),
-                "longest_wait": int(self.longest_wait), "longest_errand": longest_errand,
+                "longest_wait": int(self.longest_wait), "longest_errand": longest_errand, "task_trades": int(self.trades),
                 "CA": c["CA"], "CO": c["CO"], "OOB": c["OOB"], "CR": c["CA"] / steps, "TM": c["TM"],
                 "moves": c["moves"]}
 
@@ -209,7 +274,8 @@ def format_lifelong_table(results: list[dict]) -> str:
 
 
 def lorr_env(json_path, steps: int, n_agents: int | None = None, rules: str = "pico",
-             assigner: str = "greedy", reveal: str = "ongoing", max_working: float = 0.0) -> LifelongEnv:
+             assigner: str = "greedy", reveal: str = "ongoing", max_working: float = 0.0,
+             swap_tasks: bool = False) -> LifelongEnv:
     """A LoRR 2024 instance (sim.lorr): its starts, its task file in order, numTasksReveal x
     teamSize tasks revealed (teamSize: n_agents if given), the start kit's greedy assigner by default."""
     from .lorr import load_lorr
@@ -217,11 +283,12 @@ def lorr_env(json_path, steps: int, n_agents: int | None = None, rules: str = "p
 
     inst = load_lorr(json_path, n_agents)
     return LifelongEnv(inst.grid, inst.starts, ListStream(inst.tasks, inst.pool_size), make_assigner(assigner),
-                       steps, rules, name=inst.name, reveal=reveal, max_working=max_working)
+                       steps, rules, name=inst.name, reveal=reveal, max_working=max_working, swap_tasks=swap_tasks)
 
 
 def generated_env(map_path, scen_path, n_agents: int, seed: int, steps: int, rules: str = "pico",
-                  assigner: str = "fifo", reveal: str = "unassigned", max_working: float = 0.0) -> LifelongEnv:
+                  assigner: str = "fifo", reveal: str = "unassigned", max_working: float = 0.0,
+                  swap_tasks: bool = False) -> LifelongEnv:
     """A MovingAI map with the first `n_agents` starts of a .scen and seeded goals (sim.tasks.GoalStream,
     a pool of n_agents unassigned goals); each free agent takes the next goal of the stream by default."""
     from .movingai import load_instance
@@ -230,7 +297,7 @@ def generated_env(map_path, scen_path, n_agents: int, seed: int, steps: int, rul
     inst = load_instance(map_path, scen_path, n_agents)
     stream = GoalStream(inst.grid, inst.starts, n_agents, np.random.default_rng([seed, 0x7a5c]))
     return LifelongEnv(inst.grid, inst.starts, stream, make_assigner(assigner), steps, rules,
-                       name=f"{scen_path}", reveal=reveal, max_working=max_working)
+                       name=f"{scen_path}", reveal=reveal, max_working=max_working, swap_tasks=swap_tasks)
 
 
 def lifelong_rng(seed: int, n_agents: int) -> np.random.Generator:
@@ -240,7 +307,7 @@ def lifelong_rng(seed: int, n_agents: int) -> np.random.Generator:
 
 def run_lifelong_cells(planner_name: str, options: dict, steps: int, seed: int = 0, rules: str = "pico",
                        lorr=None, map_path=None, scen=None, agents=None, assigner=None, reveal=None,
-                       max_working: float = 0.0, progress: bool = False) -> dict:
+                       max_working: float = 0.0, swap_tasks: bool = False, progress: bool = False) -> dict:
     """`pico eval --lifelong` for one planner: a cell per LoRR instance x agent count (agents None:
     the instance's team), or per agent count on a MovingAI map with generated goals. Seeded by
     (seed, agents): the planner's generator; generated goals by the seed alone."""
@@ -256,10 +323,11 @@ def run_lifelong_cells(planner_name: str, options: dict, steps: int, seed: int =
     cells, t0 = [], time.perf_counter()
     for json_path, n in jobs:
         if json_path is not None:
-            env = lorr_env(json_path, steps, n, rules, assigner or "greedy", reveal or "ongoing", max_working)
+            env = lorr_env(json_path, steps, n, rules, assigner or "greedy", reveal or "ongoing", max_working,
+                           swap_tasks)
         else:
             env = generated_env(map_path, scen, n, seed, steps, rules, assigner or "fifo", reveal or "unassigned",
-                                max_working)
+                                max_working, swap_tasks)
         rng = lifelong_rng(seed, env.n_agents)
         bar = tqdm(total=steps, desc=f"{planner_name} {env.n_agents} agents", unit="step", disable=not progress)
         rec = run_lifelong(planner, env, rng, bar)
@@ -268,7 +336,7 @@ def run_lifelong_cells(planner_name: str, options: dict, steps: int, seed: int =
         cells.append({"size": max(h, w), "agents": env.n_agents, "density": round(float(env.grid.mean()), 2),
                       "episodes": 1, "instance": env.instances[0].name, "height": h, "width": w,
                       "assigner": type(env.assigner).name, "pool": env.stream.pool_size, "reveal": env.reveal,
-                      "max_working": env.max_working, "working_cap": env.cap, **rec})
+                      "max_working": env.max_working, "working_cap": env.cap, "swap_tasks": env.swap_tasks, **rec})
     return {"planner": planner_name, "rules": rules, "lifelong": True, "steps": steps, "seed": seed,
             "options": {k: v for k, v in options.items() if isinstance(v, (str, int, float, bool))},
             "wall_s": round(time.perf_counter() - t0, 2), "cells": cells}

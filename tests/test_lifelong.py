@@ -8,7 +8,8 @@ from models.planners import register
 from pico_ros.cli import main
 from sim.distance import DistanceCache
 from sim.generate import GenConfig, generate
-from sim.lifelong import LifelongEnv, free_neighbours, generated_env, lorr_env, run_lifelong, working_cap
+from sim.lifelong import (LifelongEnv, free_neighbours, generated_env, lorr_env, run_lifelong, task_swaps,
+                          working_cap)
 from sim.lorr import LorrError, load_lorr
 from sim.movingai import load_instance, save_instance
 from sim.paths import shared_dir
@@ -214,6 +215,90 @@ def test_the_cap_holds_in_a_long_pibt_run(small_map):
     assert generated_env(m, s, 10, 3, 5).cap == 10
 
 
+def _swaps(pos, goals, tradable, idle, stood, grid=np.zeros((1, 6), dtype=bool)):
+    return task_swaps(np.array(pos), np.array(goals), np.array(tradable), np.array(idle), np.array(stood),
+                      DistanceCache(grid))
+
+
+def test_task_swaps_exact():
+    """A 1x6 corridor. Head-on (0 at col 1 for col 4, 1 at col 2 for col 0): the swap takes the
+    pair from 3 + 2 to 1 + 2 steps. Following one another (goals cols 4 and 3) it would not
+    shorten them (3 + 1 against 2 + 2): no trade. An idle neighbour nearer the errand takes the
+    task. A task past its first errand, an agent that moved, an idle agent behind: no trade."""
+    head_on = ([[0, 1], [0, 2]], [[0, 4], [0, 0]])
+    assert _swaps(*head_on, [True, True], [False, False], [True, False]) == [(0, 1)]
+    assert _swaps(*head_on, [True, True], [False, False], [False, True]) == [(1, 0)]
+    assert _swaps(*head_on, [True, True], [False, False], [False, False]) == []
+    assert _swaps(*head_on, [True, False], [False, False], [True, True]) == []  # 1's first errand is behind it
+    assert _swaps([[0, 1], [0, 2]], [[0, 4], [0, 3]], [True, True], [False, False], [True, True]) == []
+    assert _swaps([[0, 1], [0, 2]], [[0, 4], [0, 2]], [True, False], [False, True], [True, False]) == [(0, 1)]
+    assert _swaps([[0, 1], [0, 0]], [[0, 4], [0, 0]], [True, False], [False, True], [True, False]) == []
+
+
+def test_task_swaps_take_the_largest_gain_and_each_agent_once():
+    """A 3x3 room, agent 0 in the middle for (0, 0): its idle neighbour north (gain 1) loses to the
+    head-on agent west, bound for (1, 2) (gain 2 + 2 - 1 - 1 = 2). Agent 2, traded already, is not
+    traded again by agent 3 behind it."""
+    grid = np.zeros((3, 3), dtype=bool)
+    pos = [[1, 1], [0, 1], [1, 0], [2, 0]]
+    goals = [[0, 0], [0, 1], [1, 2], [0, 0]]
+    got = _swaps(pos, goals, [True, False, True, True], [False, True, False, False], [True, False, True, True],
+                 grid)
+    assert got == [(0, 2)]
+
+
+def test_a_traded_task_keeps_its_bookkeeping():
+    """Two agents head-on in a 1x6 corridor, both waiting: after one step of stays they trade.
+    Each task keeps its assignment step and errand age and goes on to be finished by the other
+    agent; the trades count in the record."""
+    grid = np.zeros((1, 6), dtype=bool)
+    stream = ListStream([np.array([[0, 5]]), np.array([[0, 0]])], pool_size=2)
+    env = LifelongEnv(grid, np.array([[0, 2], [0, 3]]), stream, FifoAssigner(), steps=8, swap_tasks=True)
+    assert env.task.tolist() == [0, 1] and env.goals[0].tolist() == [[0, 5], [0, 0]]
+    env.step(np.array([[0, 0]]))
+    assert env.task.tolist() == [1, 0] and env.goals[0].tolist() == [[0, 0], [0, 5]]
+    assert env.assigned_at.tolist() == [0, 0] and env.wait.tolist() == [0, 0] and env.trades == 1
+    for _ in range(2):
+        env.step(np.array([[3, 1]]))  # west, east
+    assert env.tasks_finished == 2 and env.record()["task_trades"] == 1
+    env2 = LifelongEnv(grid, np.array([[0, 2], [0, 3]]), ListStream([np.array([[0, 5]]), np.array([[0, 0]])], 2),
+                       FifoAssigner(), steps=8)
+    env2.step(np.array([[0, 0]]))
+    assert env2.task.tolist() == [0, 1] and env2.record()["task_trades"] == 0
+
+
+def test_trades_keep_every_task_with_one_agent_in_a_long_pibt_run(small_map):
+    """PIBT with a cap and trades: every held task is held once, idle agents stand on their goals,
+    a task past its first errand never changes hands, and trading pays off here."""
+    m, s = small_map
+    runs = {}
+    for swap in (False, True):
+        env = generated_env(m, s, 10, 3, 200, max_working=0.05, swap_tasks=swap)
+        rng, pol = np.random.default_rng(5), make_planner("pibt", {})
+        pol.reset(env, rng)
+        while not env.done.all():
+            env.step(pol.act(env, rng))
+            held = env.task[env.task >= 0]
+            assert len(set(held.tolist())) == len(held) <= env.cap
+            idle = env.task < 0
+            assert (env.goals[0][idle] == env.pos[0][idle]).all()
+        runs[swap] = env.record()
+    assert runs[True]["task_trades"] > 0 and runs[False]["task_trades"] == 0
+
+
+def test_trades_leave_a_task_alone_once_its_first_errand_is_reached():
+    """A 1x6 corridor: agent 0 reaches the first of its task's two errands (col 3, then col 5) and
+    stands head-on with agent 1 (col 4, bound for col 0), who waits. A swap would shorten the pair
+    by 2 steps, but a task whose first errand is done stays with its agent (the LoRR rule)."""
+    grid = np.zeros((1, 6), dtype=bool)
+    stream = ListStream([np.array([[0, 3], [0, 5]]), np.array([[0, 0]])], pool_size=2)
+    env = LifelongEnv(grid, np.array([[0, 2], [0, 4]]), stream, FifoAssigner(), steps=8, swap_tasks=True)
+    env.step(np.array([[1, 0]]))  # agent 0 east onto its first errand, agent 1 waits
+    assert env.errand.tolist() == [1, 0] and env.wait.tolist() == [0, 1]
+    env.step(np.array([[0, 0]]))
+    assert env.task.tolist() == [0, 1] and env.goals[0].tolist() == [[0, 5], [0, 0]] and env.trades == 0
+
+
 def test_goal_stream_seeded_on_the_largest_region():
     grid = np.zeros((4, 4), dtype=bool)
     grid[:, 1] = True  # column 0 (4 cells) | columns 2..3 (8 cells)
@@ -287,11 +372,13 @@ def test_cli_lifelong_lorr_and_generated(tmp_path, small_map, capsys):
                  "--planner", "greedy", "--quiet", "--json", str(out)]) == 0
     res = json.loads(out.read_text())
     assert [c["agents"] for c in res["cells"]] == [4, 8] and res["lifelong"]
-    assert [(c["max_working"], c["working_cap"]) for c in res["cells"]] == [(0.0, 4), (0.0, 8)]
+    assert [(c["max_working"], c["working_cap"], c["swap_tasks"], c["task_trades"]) for c in res["cells"]] == [
+        (0.0, 4, False, 0), (0.0, 8, False, 0)]
     assert main(["eval", "--lifelong", "--steps", "10", "--map", str(m), "--scen", str(s), "--agents", "8",
-                 "--planner", "greedy", "--quiet", "--max-working", "0.05", "--json", str(out)]) == 0
+                 "--planner", "greedy", "--quiet", "--max-working", "0.05", "--swap-tasks", "--json", str(out)]) == 0
     free = int((~load_instance(m, s, 8).grid).sum())
-    assert json.loads(out.read_text())["cells"][0]["working_cap"] == round(0.05 * free) == 7
+    cell = json.loads(out.read_text())["cells"][0]
+    assert cell["working_cap"] == round(0.05 * free) == 7 and cell["swap_tasks"] is True
     capsys.readouterr()
     assert main(["eval", "--lifelong", "--lorr", str(p), "--planner", "pibt", "--quiet", "--max-working", "1.5"]) == 1
     assert "max_working must be a number from 0 to 1 (a fraction of the free cells), got 1.5" in capsys.readouterr().err
@@ -301,6 +388,8 @@ def test_cli_lifelong_lorr_and_generated(tmp_path, small_map, capsys):
     assert "needs --scen" in capsys.readouterr().err
     assert main(["eval", "--planner", "pibt", "--quiet"]) == 1
     assert "give --suite" in capsys.readouterr().err
+    assert main(["eval", "--planner", "pibt", "--suite", str(m.parent), "--quiet", "--swap-tasks"]) == 1
+    assert "--max-working and --swap-tasks are options of --lifelong runs" in capsys.readouterr().err
 
 
 def test_plot_throughput_curve(tmp_path, small_map):

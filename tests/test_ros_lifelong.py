@@ -20,7 +20,7 @@ register()
 
 STEPS = 60
 COUNTS = ("tasks_finished", "errands_finished", "throughput", "mean_task_latency", "longest_wait",
-          "longest_errand", "CA", "CO", "OOB", "TM", "moves")
+          "longest_errand", "task_trades", "CA", "CO", "OOB", "TM", "moves")
 
 
 def batched(env, seed: int, push: bool = False, options: dict | None = None):
@@ -96,22 +96,25 @@ def test_ros_lifelong_warehouse_preset_equals_batched(ros_launch, tmp_path):
     draws that `pico eval --lifelong` gives it (AgentConfig.draw_seed), so the random priority and
     the crowd-gated push retrace the batched run (crowd 2: 16 agents on a 32x32 map are sparse).
     With a cap of 9 working agents (0.01 x 922 free cells): the sim node's assigner leaves 7 idle,
-    and their goals follow them when pushes move them, as in the batched env."""
+    and their goals follow them when pushes move them, as in the batched env; with --swap-tasks
+    its blocked agents trade tasks as the batched env's do."""
     root = shared_dir() / "benchmarks" / "movingai"
     m, s = root / "random-32-32-10.map", root / "random-32-32-10-random-1.scen"
     if not m.exists() or not s.exists():
         pytest.skip(f"{m} not available")
     opts = {"preset": "warehouse", "push_crowd": 2}
     res, log = run_ros(ros_launch, tmp_path, ["--map", str(m), "--scen", str(s), "--agents", "16", "--seed", "4",
-                                               "--preset", "warehouse", "--push-crowd", "2", "--max-working", "0.01"])
+                                               "--preset", "warehouse", "--push-crowd", "2", "--max-working", "0.01",
+                                               "--swap-tasks"])
     assert res["preset"] == "warehouse" and res["overrides"] == {"push_crowd": 2}
-    assert res["cells"][0]["max_working"] == 0.01 and res["cells"][0]["working_cap"] == 9
-    env = generated_env(m, s, 16, 4, STEPS, max_working=0.01)
+    cell = res["cells"][0]
+    assert cell["max_working"] == 0.01 and cell["working_cap"] == 9 and cell["swap_tasks"] is True
+    env = generated_env(m, s, 16, 4, STEPS, max_working=0.01, swap_tasks=True)
     paths, want, errands = batched(env, 4, options=opts)
-    assert env.cap == 9
+    assert env.cap == 9 and want["task_trades"] > 0
     # other draws (the same goals, the planner seeded 6) make another run: wrong seeds would show
     # (seed 5 happens to move these 16 agents as seed 4 does)
-    assert paths != batched(generated_env(m, s, 16, 4, STEPS, max_working=0.01), 6, options=opts)[0]
+    assert paths != batched(generated_env(m, s, 16, 4, STEPS, max_working=0.01, swap_tasks=True), 6, options=opts)[0]
     check_equal(res, log, paths, want, errands)
 
 

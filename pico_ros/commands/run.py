@@ -46,7 +46,7 @@ POLL_S = 0.2
 
 def add_arguments(p):
     from sim import settings
-    from sim.lifelong import MAX_WORKING_HELP
+    from sim.lifelong import MAX_WORKING_HELP, SWAP_TASKS_HELP
 
     p.add_argument("--map", default=None, help="MovingAI .map (default: a 20x20 pico-saved instance, 16 agents)")
     p.add_argument("--scen", default=None, help="MovingAI .scen for --map (default: the .map's name with .scen)")
@@ -106,6 +106,7 @@ def add_arguments(p):
     g.add_argument("--reveal", choices=["ongoing", "unassigned"], default=None,
                    help="what the pool size counts (default: ongoing for --lorr, unassigned for --map)")
     g.add_argument("--max-working", type=float, default=0.0, metavar="F", help=MAX_WORKING_HELP)
+    g.add_argument("--swap-tasks", action="store_true", help=SWAP_TASKS_HELP)
 
 
 def _ros_list(ids) -> str:
@@ -146,6 +147,7 @@ class Job:
     assigner: str = ""      # "": pico eval --lifelong's defaults
     reveal: str = ""
     max_working: float = 0.0  # the sim's cap on agents holding tasks (sim.lifelong.working_cap)
+    swap_tasks: bool = False  # the sim's task trades between neighbours (sim.lifelong.task_swaps)
     role_markers: bool = False  # the sim colours its markers by CBRP role (it then hears the cluster messages)
 
 
@@ -224,7 +226,8 @@ def _sim_instance(job: Job) -> list[str]:
     return ["-p", "lifelong:=true", *task, "-p", f"seed:={job.seed}",
             *(["-p", f"assigner:={job.assigner}"] if job.assigner else []),
             *(["-p", f"reveal:={job.reveal}"] if job.reveal else []),
-            *(["-p", f"max_working:={float(job.max_working)}"] if job.max_working else [])]
+            *(["-p", f"max_working:={float(job.max_working)}"] if job.max_working else []),
+            *(["-p", "swap_tasks:=true"] if job.swap_tasks else [])]
 
 
 def sim_argv(job: Job) -> list[str]:
@@ -372,7 +375,8 @@ def check_sim_params(job: Job) -> None:
 
     where = ({"lorr": job.lorr} if job.lorr else {"map": str(job.map_path), "scen": str(job.scen_path)})
     coerce(SimConfig, {**where, "lifelong": job.lifelong, "seed": job.seed, "assigner": job.assigner,
-                       "reveal": job.reveal, "max_working": float(job.max_working), "agents": job.n_agents,
+                       "reveal": job.reveal, "max_working": float(job.max_working), "swap_tasks": job.swap_tasks,
+                       "agents": job.n_agents,
                        "rules": job.rules,
                        "episodes": job.episodes, "max_steps": job.max_steps, "cmd_deadline_s": job.cmd_deadline,
                        "tick_period_s": float(job.tick_period),
@@ -450,6 +454,7 @@ def prepare(args):
                   episodes=args.episodes, max_steps=args.steps if args.lifelong else args.max_steps,
                   rounds_per_step=args.rounds_per_step, rules=args.rules, lifelong=args.lifelong, lorr=args.lorr or "",
                   seed=args.seed, assigner=args.assigner or "", reveal=args.reveal or "", max_working=args.max_working,
+                  swap_tasks=args.swap_tasks,
                   settings=chosen, preset=preset, cmd_deadline=args.cmd_deadline, tick_period=args.tick_period,
                   phase_deadline=args.phase_deadline, timeout=args.timeout, bag=args.bag,
                   delay_prob=args.delay_prob, delay_max=args.delay_max, loss=args.loss,

@@ -46,7 +46,7 @@ def add_arguments(p):
 
 
 def add_lifelong_arguments(p):
-    from sim.lifelong import MAX_WORKING_HELP
+    from sim.lifelong import MAX_WORKING_HELP, SWAP_TASKS_HELP
 
     g = p.add_argument_group("lifelong operation (sim/lifelong.py): agents get their next errand on arrival")
     g.add_argument("--lifelong", action="store_true", help="run a task stream for --steps steps instead of a suite")
@@ -67,6 +67,7 @@ def add_lifelong_arguments(p):
                         "not finished yet (ongoing, the LoRR 2024 start kit's rule, default for --lorr) or only "
                         "the unassigned ones (default for --map)")
     g.add_argument("--max-working", type=float, default=0.0, metavar="F", help=MAX_WORKING_HELP)
+    g.add_argument("--swap-tasks", action="store_true", help=SWAP_TASKS_HELP)
 
 
 def run(args) -> int:
@@ -85,6 +86,8 @@ def run(args) -> int:
                 "eps": args.eps, "time_limit": args.time_limit, "rules": args.rules}
         if args.lifelong and args.async_exec:
             raise ValueError("--async runs one-shot episodes of a --suite, not --lifelong")
+        if not args.lifelong and (args.max_working or args.swap_tasks):
+            raise ValueError("--max-working and --swap-tasks are options of --lifelong runs")
         if args.lifelong:
             return run_lifelong(args, opts, preset, overrides)
         if args.async_exec:
@@ -150,7 +153,8 @@ def run_lifelong(args, opts: dict, preset: str, overrides: dict) -> int:
     results = [{**run_lifelong_cells(name, opts, steps=args.steps, seed=args.seed, rules=args.rules,
                                      lorr=args.lorr, map_path=args.lifelong_map, scen=args.scen,
                                      agents=args.agents, assigner=args.assigner, reveal=args.reveal,
-                                     max_working=args.max_working, progress=not args.quiet),
+                                     max_working=args.max_working, swap_tasks=args.swap_tasks,
+                                     progress=not args.quiet),
                 **settings.record(preset, overrides)}
                for name in args.planner]
     print(format_lifelong_table(results))
