@@ -38,7 +38,10 @@ from .instance import Instance
 REVEAL = ("ongoing", "unassigned")
 MAX_WORKING_HELP = ("at most F x the map's free cells of agents hold a task at once; the others idle, "
                     "yielding to the working ones (0: no cap; 0.4 was best over two suites of crowded "
-                    "warehouse floors, but its worth depends on the floor: docs/lifelong.md)")
+                    "warehouse floors, no cap with --swap-tasks; its worth depends on the floor: docs/lifelong.md)")
+SWAP_TASKS_HELP = ("a working agent that stood still trades its task with a 4-neighbour, idle or working, when "
+                   "that shortens the pair's summed BFS distance to their errands (only tasks whose first errand "
+                   "is still ahead; TSWAP's target swaps: docs/lifelong.md)")
 
 
 def free_neighbours(grid: np.ndarray) -> np.ndarray:
@@ -48,11 +51,6 @@ def free_neighbours(grid: np.ndarray) -> np.ndarray:
     free = np.pad(~np.asarray(grid, dtype=bool), 1)
     h, w = free.shape[0] - 2, free.shape[1] - 2
     return sum(free[1 + dr:1 + dr + h, 1 + dc:1 + dc + w].astype(np.int64) for dr, dc in DELTAS[1:].tolist())
-
-
-SWAP_TASKS_HELP = ("a working agent that stood still trades its task with a 4-neighbour, idle or working, when "
-                   "that shortens the pair's summed BFS distance to their errands (only tasks whose first errand "
-                   "is still ahead; TSWAP's target swaps: docs/lifelong.md)")
 
 
 def task_swaps(pos: np.ndarray, goals: np.ndarray, tradable: np.ndarray, idle: np.ndarray, stood: np.ndarray,
@@ -226,7 +224,8 @@ class LifelongEnv(BatchEnv):
                 "errands_finished": int(self.errands_finished),
                 "throughput": self.tasks_finished / steps,
                 "mean_task_latency": float(np.mean(self.latencies)) if self.latencies else float("nan"),
-                "longest_wait": int(self.longest_wait), "longest_errand": longest_errand, "task_trades": int(self.trades),
+                "longest_wait": int(self.longest_wait), "longest_errand": longest_errand,
+                "task_trades": int(self.trades),
                 "CA": c["CA"], "CO": c["CO"], "OOB": c["OOB"], "CR": c["CA"] / steps, "TM": c["TM"],
                 "moves": c["moves"]}
 
