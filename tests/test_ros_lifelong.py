@@ -113,7 +113,7 @@ def test_ros_lifelong_warehouse_preset_equals_batched(ros_launch, tmp_path):
     paths, want, errands = batched(env, 4, options=opts)
     assert env.cap == 9 and want["task_trades"] > 0
     # other draws (the same goals, the planner seeded 6) make another run: wrong seeds would show
-    # (seed 5 happens to move these 16 agents as seed 4 does)
+    # (without trades seed 5 moves these 16 agents as seed 4 does; 6 differs either way)
     assert paths != batched(generated_env(m, s, 16, 4, STEPS, max_working=0.01, swap_tasks=True), 6, options=opts)[0]
     check_equal(res, log, paths, want, errands)
 

@@ -376,8 +376,7 @@ def check_sim_params(job: Job) -> None:
     where = ({"lorr": job.lorr} if job.lorr else {"map": str(job.map_path), "scen": str(job.scen_path)})
     coerce(SimConfig, {**where, "lifelong": job.lifelong, "seed": job.seed, "assigner": job.assigner,
                        "reveal": job.reveal, "max_working": float(job.max_working), "swap_tasks": job.swap_tasks,
-                       "agents": job.n_agents,
-                       "rules": job.rules,
+                       "agents": job.n_agents, "rules": job.rules,
                        "episodes": job.episodes, "max_steps": job.max_steps, "cmd_deadline_s": job.cmd_deadline,
                        "tick_period_s": float(job.tick_period),
                        "start_timeout_s": job.start_timeout, "shield": job.settings.shield,
