@@ -113,14 +113,15 @@ class SimConfig:
     # with the tick it applies from). Tasks from a LoRR instance (`lorr`, its .json) or, with
     # `map` + `scen`, seeded generated goals (`seed`). assigner/reveal: "" for the defaults of
     # `pico eval --lifelong` (greedy/ongoing for LoRR, fifo/unassigned for generated goals).
-    # max_working: the cap on agents holding tasks, a fraction of the free cells (0: none).
+    # max_working, swap_tasks, redispatch: sim.lifelong.TaskRules (the cap on agents holding
+    # tasks, a fraction of the free cells, 0: none; trades with neighbours; handovers to idle agents).
     lifelong: bool = False
     lorr: str = ""
     assigner: str = ""
     reveal: str = ""
     max_working: float = 0.0
-    # swap_tasks: blocked agents trade tasks with their neighbours (sim.lifelong.task_swaps).
     swap_tasks: bool = False
+    redispatch: bool = False
 
     def __post_init__(self):
         if self.lifelong:
@@ -130,13 +131,12 @@ class SimConfig:
                 raise ConfigError("lifelong with map + scen needs agents >= 1")
             if self.episodes != 1 or self.delay_prob > 0:
                 raise ConfigError("lifelong runs are one episode without delays (episodes 1, delay_prob 0)")
-        elif self.lorr or self.max_working or self.swap_tasks:
-            name = "lorr" if self.lorr else "max_working" if self.max_working else "swap_tasks"
-            raise ConfigError(f"{name} is for lifelong runs (lifelong:=true)")
+        else:
+            name = next((k for k in ("lorr", "max_working", "swap_tasks", "redispatch") if getattr(self, k)), "")
+            if name:
+                raise ConfigError(f"{name} is for lifelong runs (lifelong:=true)")
         try:
-            from sim.lifelong import check_max_working
-
-            check_max_working(self.max_working)
+            self.task_rules()
         except ValueError as e:
             raise ConfigError(str(e)) from None
         if bool(self.map) != bool(self.scen):
@@ -171,6 +171,11 @@ class SimConfig:
         except ValueError as e:
             raise ConfigError(str(e)) from None
 
+    def task_rules(self):
+        from sim.lifelong import TaskRules
+
+        return TaskRules(self.max_working, self.swap_tasks, self.redispatch)
+
     def delay_config(self) -> DelayConfig:
         return DelayConfig(self.delay_prob, self.delay_max)
 
@@ -185,10 +190,10 @@ def lifelong_env(cfg: SimConfig):
 
     if cfg.lorr:
         env = lorr_env(cfg.lorr, cfg.max_steps, cfg.agents or None, cfg.rules, cfg.assigner or "greedy",
-                       cfg.reveal or "ongoing", cfg.max_working, cfg.swap_tasks)
+                       cfg.reveal or "ongoing", cfg.task_rules())
     else:
         env = generated_env(cfg.map, cfg.scen, cfg.agents, cfg.seed, cfg.max_steps, cfg.rules,
-                            cfg.assigner or "fifo", cfg.reveal or "unassigned", cfg.max_working, cfg.swap_tasks)
+                            cfg.assigner or "fifo", cfg.reveal or "unassigned", cfg.task_rules())
     if env.fov != cfg.fov:
         raise ConfigError(f"lifelong runs use fov {env.fov}, got {cfg.fov}")
     return env
@@ -474,8 +479,7 @@ class SimNode:
         if cfg.lifelong:  # the lifelong metrics of `pico eval --lifelong` (LifelongEnv.record)
             rec = env.record()
             rec.update(instance=env.instances[0].name, assigner=type(env.assigner).name, pool=env.stream.pool_size,
-                       reveal=env.reveal, max_working=env.max_working, working_cap=env.cap,
-                       swap_tasks=env.swap_tasks,
+                       reveal=env.reveal, **env.tasks.record(), working_cap=env.cap,
                        cpu_s=round(time.process_time() - cpu0, 2),
                        errand_log=[list(e) for e in env.log])
         else:

@@ -13,7 +13,9 @@ no task, the cell it stands on now: an idle agent pushed aside stays where it we
 coming back (docs/lifelong.md, "More robots than the floor carries"). With `swap_tasks`, a
 blocked agent then trades its task with a 4-neighbour when that brings the pair nearer their errands
 (`task_swaps`, TSWAP's target swaps; a task is traded only before its first errand is reached, the
-LoRR rule for reassignment). Planners see the new goals in env.goals at their next act
+LoRR rule for reassignment). With `redispatch`, a blocked agent whose task is still unstarted
+hands it to the idle agent nearest its first errand anywhere on the floor, when that one is at
+least REDISPATCH_MARGIN steps nearer (`redispatches`; idle agents exist under the cap). Planners see the new goals in env.goals at their next act
 (models.policy.PicoPolicy and sim.pibt.PibtPolicy follow them).
 
 Metrics of a run (`record()`): tasks_finished, errands_finished, throughput (tasks finished per
@@ -25,6 +27,7 @@ ones at the end included: a livelock shows here), and the usual CA, CO, OOB, CR,
 from __future__ import annotations
 
 import time
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -42,6 +45,12 @@ MAX_WORKING_HELP = ("at most F x the map's free cells of agents hold a task at o
 SWAP_TASKS_HELP = ("a working agent that stood still trades its task with a 4-neighbour, idle or working, when "
                    "that shortens the pair's summed BFS distance to their errands (only tasks whose first errand "
                    "is still ahead; TSWAP's target swaps: docs/lifelong.md)")
+REDISPATCH_HELP = ("a working agent that stood still hands its unstarted task to the idle agent nearest its first "
+                   "errand anywhere, if that one is >= 2 steps nearer (idle agents exist under --max-working; "
+                   "docs/lifelong.md)")
+# How much nearer the idle agent must be: 1 would hand a task to an agent one step nearer that
+# may be as blocked as the first (the margin measured in session 16: docs/lifelong.md).
+REDISPATCH_MARGIN = 2
 
 
 def free_neighbours(grid: np.ndarray) -> np.ndarray:
@@ -90,6 +99,65 @@ def task_swaps(pos: np.ndarray, goals: np.ndarray, tradable: np.ndarray, idle: n
     return pairs
 
 
+def redispatches(pos: np.ndarray, goals: np.ndarray, blocked: np.ndarray, idle: np.ndarray,
+                 dist: DistanceCache, margin: int = REDISPATCH_MARGIN) -> list[tuple[int, int]]:
+    """The task handovers of one step, as (a, b) pairs in the order made: in id order, each
+    `blocked` agent a (it stood still, its task unstarted) hands its task to the idle agent b
+    nearest its goal by BFS (ties: the lowest id) if d(b, g_a) + margin <= d(a, g_a); a is idle
+    from then on and b is not, so later agents in the loop see the updated idle set.
+    pos, goals (N, 2); blocked, idle (N,) bool; dist: BFS distances on the map."""
+    pos = np.asarray(pos, dtype=np.int64)
+    idle = np.asarray(idle, dtype=bool).copy()
+    pairs = []
+    for a in np.flatnonzero(blocked).tolist():
+        free = np.flatnonzero(idle)
+        if not len(free):
+            break
+        to_a = dist.get(goals[a][None])[0]
+        here = int(to_a[pos[a, 0], pos[a, 1]])
+        d = to_a[pos[free, 0], pos[free, 1]].astype(np.int64)
+        d = np.where(d < 0, to_a.size + margin, d)  # an idle agent that cannot reach it: never nearer
+        k = int(np.argmin(d))
+        if here >= 0 and d[k] + margin <= here:
+            b = int(free[k])
+            idle[a], idle[b] = True, False
+            pairs.append((a, b))
+    return pairs
+
+
+@dataclass(frozen=True)
+class TaskRules:
+    """What the floor does beyond its assigner (the `pico eval/run --lifelong` flags and the sim
+    node's ROS parameters of the same names): a cap on the agents holding tasks, trades between
+    neighbours, handovers to idle agents anywhere."""
+    max_working: float = 0.0
+    swap_tasks: bool = False
+    redispatch: bool = False
+
+    def __post_init__(self):
+        object.__setattr__(self, "max_working", check_max_working(self.max_working))
+        object.__setattr__(self, "swap_tasks", bool(self.swap_tasks))
+        object.__setattr__(self, "redispatch", bool(self.redispatch))
+
+    def any(self) -> bool:
+        return bool(self.max_working or self.swap_tasks or self.redispatch)
+
+    def record(self) -> dict:
+        return asdict(self)
+
+
+def add_task_rule_args(g) -> None:
+    """The TaskRules flags of `pico eval --lifelong` and `pico run --lifelong` (an argparse group)."""
+    g.add_argument("--max-working", type=float, default=0.0, metavar="F", help=MAX_WORKING_HELP)
+    g.add_argument("--swap-tasks", action="store_true", help=SWAP_TASKS_HELP)
+    g.add_argument("--redispatch", action="store_true", help=REDISPATCH_HELP)
+
+
+def task_rules_from_args(args) -> TaskRules:
+    """TaskRules of the flags; ValueError for a bad --max-working."""
+    return TaskRules(args.max_working, args.swap_tasks, args.redispatch)
+
+
 def check_max_working(f) -> float:
     """max_working as a float; ValueError unless it is a number from 0 to 1 (NaN is not)."""
     if isinstance(f, bool) or not isinstance(f, (int, float, np.integer, np.floating)) or not 0 <= f <= 1:
@@ -109,15 +177,14 @@ def working_cap(max_working, grid: np.ndarray, n_agents: int) -> int:
 class LifelongEnv(BatchEnv):
     def __init__(self, grid: np.ndarray, starts: np.ndarray, stream, assigner, steps: int,
                  rules: str = "pico", fov: int = 11, name: str = "", reveal: str = "ongoing",
-                 max_working: float = 0.0, swap_tasks: bool = False):
+                 tasks: TaskRules = TaskRules()):
         if reveal not in REVEAL:
             raise ValueError(f"unknown reveal rule {reveal!r}; choose from {REVEAL}")
         self.stream, self.assigner, self.reveal = stream, assigner, reveal
         self.dist = DistanceCache(grid)
         starts = np.asarray(starts, dtype=np.int64).reshape(-1, 2)
-        self.cap = working_cap(max_working, grid, len(starts))
-        self.max_working = float(max_working)
-        self.swap_tasks = bool(swap_tasks)
+        self.tasks = tasks
+        self.cap = working_cap(tasks.max_working, grid, len(starts))
         self.exits = free_neighbours(grid)  # who gets the room under the cap: the narrowest cells first
         if len({(int(r), int(c)) for r, c in starts}) != len(starts):
             raise ValueError(f"{name}: two agents share a start cell")
@@ -134,7 +201,7 @@ class LifelongEnv(BatchEnv):
         self.wait = np.zeros(n, dtype=np.int64)
         self.errands: dict[int, np.ndarray] = {}  # task id -> errands, for held tasks
         self.pool: dict[int, np.ndarray] = {}
-        self.tasks_finished = self.errands_finished = self.trades = 0
+        self.tasks_finished = self.errands_finished = self.trades = self.handovers = 0
         self.latencies: list[int] = []
         self.longest_wait = self.longest_errand = 0
         self.log: list[tuple] = []  # (step, agent, task, errand index) of every errand reached
@@ -169,26 +236,40 @@ class LifelongEnv(BatchEnv):
         idle = self.task < 0  # an idle agent is where it stands: pushed aside, it stays there
         self.goals[0, idle] = pos[idle]
         self._refill_and_assign()
-        if self.swap_tasks:
+        if self.tasks.swap_tasks:
             self._trade(still)
+        if self.tasks.redispatch:
+            self._redispatch(still & (self.wait > 0))  # (an agent that just traded has waited 0)
         return ev
 
+    def _hand_over(self, a: int, b: int):
+        """Agents a and b exchange their tasks (either may have none): each task moves with its
+        errand goal, assignment step and errand age (so a task passed round in a livelock still
+        shows in longest_errand); an agent left without one goes idle where it stands; both
+        agents' waits start again."""
+        pair = [a, b]
+        for arr in (self.task, self.assigned_at, self.goal_since):
+            arr[pair] = arr[[b, a]]
+        self.goals[0, pair] = self.goals[0, [b, a]]
+        self.errand[pair] = 0
+        self.wait[pair] = 0
+        for i in pair:
+            if self.task[i] < 0:
+                self.goals[0, i] = self.pos[0, i]
+
     def _trade(self, stood: np.ndarray):
-        """Make the trades of task_swaps: a task moves with its errand goal, assignment step and
-        errand age (so a task passed round in a livelock still shows in longest_errand); the
-        agent left without one goes idle where it stands; both agents' waits start again."""
+        """Make the trades of task_swaps."""
         tradable = (self.task >= 0) & (self.errand == 0)
         for a, b in task_swaps(self.pos[0], self.goals[0], tradable, self.task < 0, stood, self.dist):
-            pair = [a, b]
-            for arr in (self.task, self.assigned_at, self.goal_since):
-                arr[pair] = arr[[b, a]]
-            self.goals[0, pair] = self.goals[0, [b, a]]
-            self.errand[pair] = 0
-            self.wait[pair] = 0
-            for i in pair:
-                if self.task[i] < 0:
-                    self.goals[0, i] = self.pos[0, i]
+            self._hand_over(a, b)
             self.trades += 1
+
+    def _redispatch(self, stood: np.ndarray):
+        """Make the handovers of redispatches."""
+        blocked = stood & (self.task >= 0) & (self.errand == 0)
+        for a, b in redispatches(self.pos[0], self.goals[0], blocked, self.task < 0, self.dist):
+            self._hand_over(a, b)
+            self.handovers += 1
 
     def _refill_and_assign(self):
         held = len(self.errands) if self.reveal == "ongoing" else 0
@@ -225,7 +306,7 @@ class LifelongEnv(BatchEnv):
                 "throughput": self.tasks_finished / steps,
                 "mean_task_latency": float(np.mean(self.latencies)) if self.latencies else float("nan"),
                 "longest_wait": int(self.longest_wait), "longest_errand": longest_errand,
-                "task_trades": int(self.trades),
+                "task_trades": int(self.trades), "task_handovers": int(self.handovers),
                 "CA": c["CA"], "CO": c["CO"], "OOB": c["OOB"], "CR": c["CA"] / steps, "TM": c["TM"],
                 "moves": c["moves"]}
 
@@ -273,8 +354,7 @@ def format_lifelong_table(results: list[dict]) -> str:
 
 
 def lorr_env(json_path, steps: int, n_agents: int | None = None, rules: str = "pico",
-             assigner: str = "greedy", reveal: str = "ongoing", max_working: float = 0.0,
-             swap_tasks: bool = False) -> LifelongEnv:
+             assigner: str = "greedy", reveal: str = "ongoing", tasks: TaskRules = TaskRules()) -> LifelongEnv:
     """A LoRR 2024 instance (sim.lorr): its starts, its task file in order, numTasksReveal x
     teamSize tasks revealed (teamSize: n_agents if given), the start kit's greedy assigner by default."""
     from .lorr import load_lorr
@@ -282,12 +362,11 @@ def lorr_env(json_path, steps: int, n_agents: int | None = None, rules: str = "p
 
     inst = load_lorr(json_path, n_agents)
     return LifelongEnv(inst.grid, inst.starts, ListStream(inst.tasks, inst.pool_size), make_assigner(assigner),
-                       steps, rules, name=inst.name, reveal=reveal, max_working=max_working, swap_tasks=swap_tasks)
+                       steps, rules, name=inst.name, reveal=reveal, tasks=tasks)
 
 
 def generated_env(map_path, scen_path, n_agents: int, seed: int, steps: int, rules: str = "pico",
-                  assigner: str = "fifo", reveal: str = "unassigned", max_working: float = 0.0,
-                  swap_tasks: bool = False) -> LifelongEnv:
+                  assigner: str = "fifo", reveal: str = "unassigned", tasks: TaskRules = TaskRules()) -> LifelongEnv:
     """A MovingAI map with the first `n_agents` starts of a .scen and seeded goals (sim.tasks.GoalStream,
     a pool of n_agents unassigned goals); each free agent takes the next goal of the stream by default."""
     from .movingai import load_instance
@@ -296,7 +375,7 @@ def generated_env(map_path, scen_path, n_agents: int, seed: int, steps: int, rul
     inst = load_instance(map_path, scen_path, n_agents)
     stream = GoalStream(inst.grid, inst.starts, n_agents, np.random.default_rng([seed, 0x7a5c]))
     return LifelongEnv(inst.grid, inst.starts, stream, make_assigner(assigner), steps, rules,
-                       name=f"{scen_path}", reveal=reveal, max_working=max_working, swap_tasks=swap_tasks)
+                       name=f"{scen_path}", reveal=reveal, tasks=tasks)
 
 
 def lifelong_rng(seed: int, n_agents: int) -> np.random.Generator:
@@ -306,7 +385,7 @@ def lifelong_rng(seed: int, n_agents: int) -> np.random.Generator:
 
 def run_lifelong_cells(planner_name: str, options: dict, steps: int, seed: int = 0, rules: str = "pico",
                        lorr=None, map_path=None, scen=None, agents=None, assigner=None, reveal=None,
-                       max_working: float = 0.0, swap_tasks: bool = False, progress: bool = False) -> dict:
+                       tasks: TaskRules = TaskRules(), progress: bool = False) -> dict:
     """`pico eval --lifelong` for one planner: a cell per LoRR instance x agent count (agents None:
     the instance's team), or per agent count on a MovingAI map with generated goals. Seeded by
     (seed, agents): the planner's generator; generated goals by the seed alone."""
@@ -322,11 +401,10 @@ def run_lifelong_cells(planner_name: str, options: dict, steps: int, seed: int =
     cells, t0 = [], time.perf_counter()
     for json_path, n in jobs:
         if json_path is not None:
-            env = lorr_env(json_path, steps, n, rules, assigner or "greedy", reveal or "ongoing", max_working,
-                           swap_tasks)
+            env = lorr_env(json_path, steps, n, rules, assigner or "greedy", reveal or "ongoing", tasks)
         else:
             env = generated_env(map_path, scen, n, seed, steps, rules, assigner or "fifo", reveal or "unassigned",
-                                max_working, swap_tasks)
+                                tasks)
         rng = lifelong_rng(seed, env.n_agents)
         bar = tqdm(total=steps, desc=f"{planner_name} {env.n_agents} agents", unit="step", disable=not progress)
         rec = run_lifelong(planner, env, rng, bar)
@@ -335,7 +413,7 @@ def run_lifelong_cells(planner_name: str, options: dict, steps: int, seed: int =
         cells.append({"size": max(h, w), "agents": env.n_agents, "density": round(float(env.grid.mean()), 2),
                       "episodes": 1, "instance": env.instances[0].name, "height": h, "width": w,
                       "assigner": type(env.assigner).name, "pool": env.stream.pool_size, "reveal": env.reveal,
-                      "max_working": env.max_working, "working_cap": env.cap, "swap_tasks": env.swap_tasks, **rec})
+                      **env.tasks.record(), "working_cap": env.cap, **rec})
     return {"planner": planner_name, "rules": rules, "lifelong": True, "steps": steps, "seed": seed,
             "options": {k: v for k, v in options.items() if isinstance(v, (str, int, float, bool))},
             "wall_s": round(time.perf_counter() - t0, 2), "cells": cells}

@@ -8,8 +8,8 @@ from models.planners import register
 from pico_ros.cli import main
 from sim.distance import DistanceCache
 from sim.generate import GenConfig, generate
-from sim.lifelong import (LifelongEnv, free_neighbours, generated_env, lorr_env, run_lifelong, task_swaps,
-                          working_cap)
+from sim.lifelong import (LifelongEnv, TaskRules, free_neighbours, generated_env, lorr_env, redispatches, run_lifelong,
+                          task_swaps, working_cap)
 from sim.lorr import LorrError, load_lorr
 from sim.movingai import load_instance, save_instance
 from sim.paths import shared_dir
@@ -188,7 +188,7 @@ def test_a_capped_stream_keeps_the_other_agents_idle_where_they_stand():
     neighbours), agent 2, still on its dead end, takes the next task."""
     grid = np.zeros((1, 6), dtype=bool)
     stream = ListStream([np.array([[0, 1]]), np.array([[0, 0]])], pool_size=2)
-    env = LifelongEnv(grid, np.array([[0, 0], [0, 3], [0, 5]]), stream, FifoAssigner(), steps=3, max_working=0.2)
+    env = LifelongEnv(grid, np.array([[0, 0], [0, 3], [0, 5]]), stream, FifoAssigner(), steps=3, tasks=TaskRules(max_working=0.2))
     assert env.cap == 1 and env.task.tolist() == [0, -1, -1]
     assert env.goals[0].tolist() == [[0, 1], [0, 3], [0, 5]]
     env.step(np.array([[0, 1, 0]]))  # agent 1 steps east; agent 0 stays
@@ -202,7 +202,7 @@ def test_the_cap_holds_in_a_long_pibt_run(small_map):
     """PIBT's pushes move idle agents about: still never more than the cap hold tasks, and every
     idle agent's goal is its cell; without a cap every agent works (the pool is as large as the team)."""
     m, s = small_map
-    env = generated_env(m, s, 10, 3, 200, max_working=0.02)
+    env = generated_env(m, s, 10, 3, 200, tasks=TaskRules(max_working=0.02))
     assert 1 <= env.cap < 10
     rng, held, pol = np.random.default_rng(5), [], make_planner("pibt", {})
     pol.reset(env, rng)
@@ -253,7 +253,7 @@ def test_a_traded_task_keeps_its_bookkeeping():
     agent; the trades count in the record."""
     grid = np.zeros((1, 6), dtype=bool)
     stream = ListStream([np.array([[0, 5]]), np.array([[0, 0]])], pool_size=2)
-    env = LifelongEnv(grid, np.array([[0, 2], [0, 3]]), stream, FifoAssigner(), steps=8, swap_tasks=True)
+    env = LifelongEnv(grid, np.array([[0, 2], [0, 3]]), stream, FifoAssigner(), steps=8, tasks=TaskRules(swap_tasks=True))
     assert env.task.tolist() == [0, 1] and env.goals[0].tolist() == [[0, 5], [0, 0]]
     env.step(np.array([[0, 0]]))
     assert env.task.tolist() == [1, 0] and env.goals[0].tolist() == [[0, 0], [0, 5]]
@@ -267,23 +267,82 @@ def test_a_traded_task_keeps_its_bookkeeping():
     assert env2.task.tolist() == [0, 1] and env2.record()["task_trades"] == 0
 
 
-def test_trades_keep_every_task_with_one_agent_in_a_long_pibt_run(small_map):
-    """PIBT with a cap and trades: every held task is held once, idle agents stand on their goals,
-    a task past its first errand never changes hands, and trading pays off here."""
+def test_redispatches_exact():
+    """A free 3x7 floor. Agent 0 (row 0, col 0, bound for (0, 6): 6 steps) hands its task to idle
+    agent 2 (1 step away) and goes idle; agent 1 (7 steps) then gets idle agent 3 (2 steps), not
+    agent 2, who holds a task now; agent 4 (1 step from its errand) keeps its task: no idle agent
+    is 2 steps nearer; agent 5 ((1, 1) for (0, 0), 2 steps) hands it to agent 0, idle since the
+    first handover and standing on it (0 + 2 <= 2)."""
+    grid = np.zeros((3, 7), dtype=bool)
+    pos = np.array([[0, 0], [1, 0], [0, 5], [2, 6], [2, 2], [1, 1]])
+    goals = np.array([[0, 6], [0, 6], [0, 5], [2, 6], [2, 3], [0, 0]])
+    blocked = np.array([True, True, False, False, True, True])
+    idle = np.array([False, False, True, True, False, False])
+    got = redispatches(pos, goals, blocked, idle, DistanceCache(grid))
+    assert got == [(0, 2), (1, 3), (5, 0)]
+    assert idle.tolist() == [False, False, True, True, False, False]  # (the caller's array is left alone)
+    # equidistant idle agents: the lowest id
+    tie = redispatches(np.array([[0, 0], [0, 4], [1, 3]]), np.array([[0, 3], [0, 0], [0, 0]]),
+                       np.array([True, False, False]), np.array([False, True, True]), DistanceCache(grid))
+    assert tie == [(0, 1)]
+    # an idle agent 1 step nearer (2 steps from the errand, against 3): only margin 1 hands it on
+    near = (np.array([[2, 2], [0, 5]]), np.array([[2, 5], [0, 0]]), np.array([True, False]), np.array([False, True]))
+    assert redispatches(*near, DistanceCache(grid)) == []
+    assert redispatches(*near, DistanceCache(grid), margin=1) == [(0, 1)]
+
+
+def test_redispatches_skip_an_idle_agent_that_cannot_reach_the_errand():
+    """A wall splits a 3x5 floor: the idle agent behind it is nearer as the crow flies, never by BFS."""
+    grid = np.zeros((3, 5), dtype=bool)
+    grid[:, 2] = True
+    pos, goals = np.array([[0, 0], [0, 3]]), np.array([[2, 1], [0, 3]])
+    assert redispatches(pos, goals, np.array([True, False]), np.array([False, True]), DistanceCache(grid)) == []
+    assert redispatches(np.array([[0, 0], [2, 0]]), goals, np.array([True, False]), np.array([False, True]),
+                        DistanceCache(grid)) == [(0, 1)]
+
+
+def test_a_redispatched_task_keeps_its_bookkeeping():
+    """A 1x8 corridor with room for one working agent (0.1 x 8 cells): agent 0 in the dead end is
+    offered the task (col 7) first; waiting one step, it hands the task to idle agent 1 at col 6,
+    who finishes it one step later; the task keeps its assignment step and errand age."""
+    grid = np.zeros((1, 8), dtype=bool)
+    stream = ListStream([np.array([[0, 7]]), np.array([[0, 0]])], pool_size=1)
+    env = LifelongEnv(grid, np.array([[0, 0], [0, 6]]), stream, FifoAssigner(), steps=8,
+                      tasks=TaskRules(max_working=0.1, redispatch=True))
+    assert env.cap == 1 and env.task.tolist() == [0, -1]
+    env.step(np.array([[0, 0]]))
+    assert env.task.tolist() == [-1, 0] and env.goals[0].tolist() == [[0, 0], [0, 7]]
+    assert env.assigned_at.tolist() == [0, 0] and env.goal_since.tolist() == [0, 0] and env.wait.tolist() == [0, 0]
+    env.step(np.array([[0, 1]]))  # agent 1 east onto col 7
+    rec = env.record()
+    assert rec["tasks_finished"] == 1 and rec["task_handovers"] == 1 and rec["task_trades"] == 0
+    assert env.latencies == [2] and env.log == [(2, 1, 0, 0)]
+    plain = LifelongEnv(grid, np.array([[0, 0], [0, 6]]), ListStream([np.array([[0, 7]])], 1), FifoAssigner(),
+                        steps=8, tasks=TaskRules(max_working=0.1))
+    plain.step(np.array([[0, 0]]))
+    assert plain.task.tolist() == [0, -1] and plain.record()["task_handovers"] == 0
+
+
+@pytest.mark.parametrize("tasks", [TaskRules(0.05), TaskRules(0.05, swap_tasks=True), TaskRules(0.05, redispatch=True),
+                                   TaskRules(0.05, swap_tasks=True, redispatch=True)])
+def test_trades_keep_every_task_with_one_agent_in_a_long_pibt_run(small_map, tasks):
+    """PIBT with a cap and trades or handovers: every held task is held once, idle agents stand on
+    their goals, a task past its first errand never changes hands, and each rule acts here."""
     m, s = small_map
-    runs = {}
-    for swap in (False, True):
-        env = generated_env(m, s, 10, 3, 200, max_working=0.05, swap_tasks=swap)
-        rng, pol = np.random.default_rng(5), make_planner("pibt", {})
-        pol.reset(env, rng)
-        while not env.done.all():
-            env.step(pol.act(env, rng))
-            held = env.task[env.task >= 0]
-            assert len(set(held.tolist())) == len(held) <= env.cap
-            idle = env.task < 0
-            assert (env.goals[0][idle] == env.pos[0][idle]).all()
-        runs[swap] = env.record()
-    assert runs[True]["task_trades"] > 0 and runs[False]["task_trades"] == 0
+    env = generated_env(m, s, 10, 3, 200, tasks=tasks)
+    rng, pol = np.random.default_rng(5), make_planner("pibt", {})
+    pol.reset(env, rng)
+    holder = {}  # task -> agent, for tasks past their first errand
+    while not env.done.all():
+        env.step(pol.act(env, rng))
+        held = env.task[env.task >= 0]
+        assert len(set(held.tolist())) == len(held) <= env.cap
+        idle = env.task < 0
+        assert (env.goals[0][idle] == env.pos[0][idle]).all()
+        for a in np.flatnonzero((env.task >= 0) & (env.errand > 0)).tolist():
+            assert holder.setdefault(int(env.task[a]), a) == a
+    rec = env.record()
+    assert (rec["task_trades"] > 0) == tasks.swap_tasks and (rec["task_handovers"] > 0) == tasks.redispatch
 
 
 def test_trades_leave_a_task_alone_once_its_first_errand_is_reached():
@@ -292,7 +351,7 @@ def test_trades_leave_a_task_alone_once_its_first_errand_is_reached():
     by 2 steps, but a task whose first errand is done stays with its agent (the LoRR rule)."""
     grid = np.zeros((1, 6), dtype=bool)
     stream = ListStream([np.array([[0, 3], [0, 5]]), np.array([[0, 0]])], pool_size=2)
-    env = LifelongEnv(grid, np.array([[0, 2], [0, 4]]), stream, FifoAssigner(), steps=8, swap_tasks=True)
+    env = LifelongEnv(grid, np.array([[0, 2], [0, 4]]), stream, FifoAssigner(), steps=8, tasks=TaskRules(swap_tasks=True))
     env.step(np.array([[1, 0]]))  # agent 0 east onto its first errand, agent 1 waits
     assert env.errand.tolist() == [1, 0] and env.wait.tolist() == [0, 1]
     env.step(np.array([[0, 0]]))
@@ -372,13 +431,14 @@ def test_cli_lifelong_lorr_and_generated(tmp_path, small_map, capsys):
                  "--planner", "greedy", "--quiet", "--json", str(out)]) == 0
     res = json.loads(out.read_text())
     assert [c["agents"] for c in res["cells"]] == [4, 8] and res["lifelong"]
-    assert [(c["max_working"], c["working_cap"], c["swap_tasks"], c["task_trades"]) for c in res["cells"]] == [
-        (0.0, 4, False, 0), (0.0, 8, False, 0)]
+    assert [(c["max_working"], c["working_cap"], c["swap_tasks"], c["task_trades"], c["redispatch"],
+             c["task_handovers"]) for c in res["cells"]] == [(0.0, 4, False, 0, False, 0), (0.0, 8, False, 0, False, 0)]
     assert main(["eval", "--lifelong", "--steps", "10", "--map", str(m), "--scen", str(s), "--agents", "8",
-                 "--planner", "greedy", "--quiet", "--max-working", "0.05", "--swap-tasks", "--json", str(out)]) == 0
+                 "--planner", "greedy", "--quiet", "--max-working", "0.05", "--swap-tasks", "--redispatch",
+                 "--json", str(out)]) == 0
     free = int((~load_instance(m, s, 8).grid).sum())
     cell = json.loads(out.read_text())["cells"][0]
-    assert cell["working_cap"] == round(0.05 * free) == 7 and cell["swap_tasks"] is True
+    assert cell["working_cap"] == round(0.05 * free) == 7 and cell["swap_tasks"] is True and cell["redispatch"] is True
     capsys.readouterr()
     assert main(["eval", "--lifelong", "--lorr", str(p), "--planner", "pibt", "--quiet", "--max-working", "1.5"]) == 1
     assert "max_working must be a number from 0 to 1 (a fraction of the free cells), got 1.5" in capsys.readouterr().err
@@ -389,7 +449,7 @@ def test_cli_lifelong_lorr_and_generated(tmp_path, small_map, capsys):
     assert main(["eval", "--planner", "pibt", "--quiet"]) == 1
     assert "give --suite" in capsys.readouterr().err
     assert main(["eval", "--planner", "pibt", "--suite", str(m.parent), "--quiet", "--swap-tasks"]) == 1
-    assert "--max-working and --swap-tasks are options of --lifelong runs" in capsys.readouterr().err
+    assert "--max-working, --swap-tasks and --redispatch are options of --lifelong runs" in capsys.readouterr().err
 
 
 def test_plot_throughput_curve(tmp_path, small_map):

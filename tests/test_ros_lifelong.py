@@ -12,7 +12,7 @@ import pytest
 
 from conftest_ros import ros_domain, ros_environ, ros_launch  # noqa: F401
 from models.planners import register
-from sim.lifelong import generated_env, lifelong_rng, lorr_env, run_lifelong_cells
+from sim.lifelong import TaskRules, generated_env, lifelong_rng, lorr_env, run_lifelong_cells
 from sim.paths import shared_dir
 from sim.registry import make_planner
 
@@ -20,7 +20,7 @@ register()
 
 STEPS = 60
 COUNTS = ("tasks_finished", "errands_finished", "throughput", "mean_task_latency", "longest_wait",
-          "longest_errand", "task_trades", "CA", "CO", "OOB", "TM", "moves")
+          "longest_errand", "task_trades", "task_handovers", "CA", "CO", "OOB", "TM", "moves")
 
 
 def batched(env, seed: int, push: bool = False, options: dict | None = None):
@@ -97,7 +97,8 @@ def test_ros_lifelong_warehouse_preset_equals_batched(ros_launch, tmp_path):
     the crowd-gated push retrace the batched run (crowd 2: 16 agents on a 32x32 map are sparse).
     With a cap of 9 working agents (0.01 x 922 free cells): the sim node's assigner leaves 7 idle,
     and their goals follow them when pushes move them, as in the batched env; with --swap-tasks
-    its blocked agents trade tasks as the batched env's do."""
+    and --redispatch its blocked agents trade tasks and hand them to idle agents as the batched
+    env's do."""
     root = shared_dir() / "benchmarks" / "movingai"
     m, s = root / "random-32-32-10.map", root / "random-32-32-10-random-1.scen"
     if not m.exists() or not s.exists():
@@ -105,16 +106,17 @@ def test_ros_lifelong_warehouse_preset_equals_batched(ros_launch, tmp_path):
     opts = {"preset": "warehouse", "push_crowd": 2}
     res, log = run_ros(ros_launch, tmp_path, ["--map", str(m), "--scen", str(s), "--agents", "16", "--seed", "4",
                                                "--preset", "warehouse", "--push-crowd", "2", "--max-working", "0.01",
-                                               "--swap-tasks"])
+                                               "--swap-tasks", "--redispatch"])
     assert res["preset"] == "warehouse" and res["overrides"] == {"push_crowd": 2}
     cell = res["cells"][0]
-    assert cell["max_working"] == 0.01 and cell["working_cap"] == 9 and cell["swap_tasks"] is True
-    env = generated_env(m, s, 16, 4, STEPS, max_working=0.01, swap_tasks=True)
+    tasks = TaskRules(max_working=0.01, swap_tasks=True, redispatch=True)
+    assert cell["working_cap"] == 9 and all(cell[k] == v for k, v in tasks.record().items())
+    env = generated_env(m, s, 16, 4, STEPS, tasks=tasks)
     paths, want, errands = batched(env, 4, options=opts)
-    assert env.cap == 9 and want["task_trades"] > 0
+    assert env.cap == 9 and want["task_trades"] > 0 and want["task_handovers"] > 0
     # other draws (the same goals, the planner seeded 6) make another run: wrong seeds would show
-    # (without trades seed 5 moves these 16 agents as seed 4 does; 6 differs either way)
-    assert paths != batched(generated_env(m, s, 16, 4, STEPS, max_working=0.01, swap_tasks=True), 6, options=opts)[0]
+    # (without trades or handovers seed 5 moves these 16 agents as seed 4 does; 6 differs either way)
+    assert paths != batched(generated_env(m, s, 16, 4, STEPS, tasks=tasks), 6, options=opts)[0]
     check_equal(res, log, paths, want, errands)
 
 

@@ -61,6 +61,7 @@ def test_config_coercion_and_errors():
                        ({"executor": "multi"}, "executor"), ({"record_paths": 1}, "true or false"),
                        ({"max_working": 0.2}, "max_working is for lifelong runs"),
                        ({"swap_tasks": True}, "swap_tasks is for lifelong runs"),
+                       ({"redispatch": True}, "redispatch is for lifelong runs"),
                        ({"lifelong": True, "map": "a.map", "scen": "a.scen", "agents": 2, "max_working": 1.5},
                         r"max_working must be a number from 0 to 1 \(a fraction of the free cells\), got 1.5"),
                        ({"lifelong": True, "map": "a.map", "scen": "a.scen", "agents": 2, "max_working": float("nan")},

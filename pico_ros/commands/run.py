@@ -37,6 +37,7 @@ from pathlib import Path
 
 from pico_ros.jobs import (DEFAULT_CELL, DEFAULT_INSTANCE, GRACE_S, Children, _default_paths,  # noqa: F401
                            check_model, default_model, results_json, split_ids)
+from sim.lifelong import TaskRules, add_task_rule_args, task_rules_from_args
 from sim.rules import RULES
 from sim.settings import Settings
 
@@ -46,7 +47,6 @@ POLL_S = 0.2
 
 def add_arguments(p):
     from sim import settings
-    from sim.lifelong import MAX_WORKING_HELP, SWAP_TASKS_HELP
 
     p.add_argument("--map", default=None, help="MovingAI .map (default: a 20x20 pico-saved instance, 16 agents)")
     p.add_argument("--scen", default=None, help="MovingAI .scen for --map (default: the .map's name with .scen)")
@@ -105,8 +105,7 @@ def add_arguments(p):
                    help="task assigner (default: greedy for --lorr, fifo for --map)")
     g.add_argument("--reveal", choices=["ongoing", "unassigned"], default=None,
                    help="what the pool size counts (default: ongoing for --lorr, unassigned for --map)")
-    g.add_argument("--max-working", type=float, default=0.0, metavar="F", help=MAX_WORKING_HELP)
-    g.add_argument("--swap-tasks", action="store_true", help=SWAP_TASKS_HELP)
+    add_task_rule_args(g)
 
 
 def _ros_list(ids) -> str:
@@ -146,8 +145,7 @@ class Job:
     seed: int = 0
     assigner: str = ""      # "": pico eval --lifelong's defaults
     reveal: str = ""
-    max_working: float = 0.0  # the sim's cap on agents holding tasks (sim.lifelong.working_cap)
-    swap_tasks: bool = False  # the sim's task trades between neighbours (sim.lifelong.task_swaps)
+    tasks: TaskRules = field(default_factory=TaskRules)  # the sim's cap, trades and handovers (sim.lifelong)
     role_markers: bool = False  # the sim colours its markers by CBRP role (it then hears the cluster messages)
 
 
@@ -226,8 +224,7 @@ def _sim_instance(job: Job) -> list[str]:
     return ["-p", "lifelong:=true", *task, "-p", f"seed:={job.seed}",
             *(["-p", f"assigner:={job.assigner}"] if job.assigner else []),
             *(["-p", f"reveal:={job.reveal}"] if job.reveal else []),
-            *(["-p", f"max_working:={float(job.max_working)}"] if job.max_working else []),
-            *(["-p", "swap_tasks:=true"] if job.swap_tasks else [])]
+            *[arg for k, v in job.tasks.record().items() if v for arg in ("-p", f"{k}:={str(v).lower()}")]]
 
 
 def sim_argv(job: Job) -> list[str]:
@@ -375,7 +372,7 @@ def check_sim_params(job: Job) -> None:
 
     where = ({"lorr": job.lorr} if job.lorr else {"map": str(job.map_path), "scen": str(job.scen_path)})
     coerce(SimConfig, {**where, "lifelong": job.lifelong, "seed": job.seed, "assigner": job.assigner,
-                       "reveal": job.reveal, "max_working": float(job.max_working), "swap_tasks": job.swap_tasks,
+                       "reveal": job.reveal, **job.tasks.record(),
                        "agents": job.n_agents, "rules": job.rules,
                        "episodes": job.episodes, "max_steps": job.max_steps, "cmd_deadline_s": job.cmd_deadline,
                        "tick_period_s": float(job.tick_period),
@@ -452,8 +449,7 @@ def prepare(args):
                   model, Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-run-")),
                   episodes=args.episodes, max_steps=args.steps if args.lifelong else args.max_steps,
                   rounds_per_step=args.rounds_per_step, rules=args.rules, lifelong=args.lifelong, lorr=args.lorr or "",
-                  seed=args.seed, assigner=args.assigner or "", reveal=args.reveal or "", max_working=args.max_working,
-                  swap_tasks=args.swap_tasks,
+                  seed=args.seed, assigner=args.assigner or "", reveal=args.reveal or "", tasks=task_rules_from_args(args),
                   settings=chosen, preset=preset, cmd_deadline=args.cmd_deadline, tick_period=args.tick_period,
                   phase_deadline=args.phase_deadline, timeout=args.timeout, bag=args.bag,
                   delay_prob=args.delay_prob, delay_max=args.delay_max, loss=args.loss,

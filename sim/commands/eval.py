@@ -46,7 +46,7 @@ def add_arguments(p):
 
 
 def add_lifelong_arguments(p):
-    from sim.lifelong import MAX_WORKING_HELP, SWAP_TASKS_HELP
+    from sim.lifelong import add_task_rule_args
 
     g = p.add_argument_group("lifelong operation (sim/lifelong.py): agents get their next errand on arrival")
     g.add_argument("--lifelong", action="store_true", help="run a task stream for --steps steps instead of a suite")
@@ -66,14 +66,14 @@ def add_lifelong_arguments(p):
                    help="what the pool size (numTasksReveal x teamSize; --map: N) counts: the revealed tasks "
                         "not finished yet (ongoing, the LoRR 2024 start kit's rule, default for --lorr) or only "
                         "the unassigned ones (default for --map)")
-    g.add_argument("--max-working", type=float, default=0.0, metavar="F", help=MAX_WORKING_HELP)
-    g.add_argument("--swap-tasks", action="store_true", help=SWAP_TASKS_HELP)
+    add_task_rule_args(g)
 
 
 def run(args) -> int:
     from sim import settings
     from sim.delays import DelayConfig
     from sim.evaluate import EvalConfig, evaluate, format_table, load_suite
+    from sim.lifelong import task_rules_from_args
 
     if not args.lifelong and not args.suite:
         print("pico eval: give --suite (one-shot episodes) or --lifelong with --lorr or --map/--scen/--agents",
@@ -86,8 +86,8 @@ def run(args) -> int:
                 "eps": args.eps, "time_limit": args.time_limit, "rules": args.rules}
         if args.lifelong and args.async_exec:
             raise ValueError("--async runs one-shot episodes of a --suite, not --lifelong")
-        if not args.lifelong and (args.max_working or args.swap_tasks):
-            raise ValueError("--max-working and --swap-tasks are options of --lifelong runs")
+        if not args.lifelong and task_rules_from_args(args).any():
+            raise ValueError("--max-working, --swap-tasks and --redispatch are options of --lifelong runs")
         if args.lifelong:
             return run_lifelong(args, opts, preset, overrides)
         if args.async_exec:
@@ -137,7 +137,7 @@ def run_async(args, opts: dict, preset: str, overrides: dict) -> int:
 def run_lifelong(args, opts: dict, preset: str, overrides: dict) -> int:
     """`pico eval --lifelong`: one result cell per (instance, agent count), one block per planner."""
     from sim import settings
-    from sim.lifelong import format_lifelong_table, run_lifelong_cells
+    from sim.lifelong import format_lifelong_table, run_lifelong_cells, task_rules_from_args
 
     if bool(args.lorr) == bool(args.lifelong_map):
         print("pico eval: --lifelong needs either --lorr INSTANCE.json or --map M.map --scen S.scen --agents N",
@@ -153,7 +153,7 @@ def run_lifelong(args, opts: dict, preset: str, overrides: dict) -> int:
     results = [{**run_lifelong_cells(name, opts, steps=args.steps, seed=args.seed, rules=args.rules,
                                      lorr=args.lorr, map_path=args.lifelong_map, scen=args.scen,
                                      agents=args.agents, assigner=args.assigner, reveal=args.reveal,
-                                     max_working=args.max_working, swap_tasks=args.swap_tasks,
+                                     tasks=task_rules_from_args(args),
                                      progress=not args.quiet),
                 **settings.record(preset, overrides)}
                for name in args.planner]
