@@ -13,9 +13,10 @@ no task, the cell it stands on now: an idle agent pushed aside stays where it we
 coming back (docs/lifelong.md, "More robots than the floor carries"). With `swap_tasks`, a
 blocked agent then trades its task with a 4-neighbour when that brings the pair nearer their errands
 (`task_swaps`, TSWAP's target swaps; a task is traded only before its first errand is reached, the
-LoRR rule for reassignment). With `redispatch`, a blocked agent whose task is still unstarted
-hands it to the idle agent nearest its first errand anywhere on the floor, when that one is at
-least REDISPATCH_MARGIN steps nearer (`redispatches`; idle agents exist under the cap). Planners see the new goals in env.goals at their next act
+LoRR rule for reassignment). With `redispatch`, before any trade, a blocked agent whose task is
+still unstarted hands it to the idle agent nearest its first errand anywhere on the floor, when
+that one is at least REDISPATCH_MARGIN steps nearer (`redispatches`; idle agents exist under the
+cap). Planners see the new goals in env.goals at their next act
 (models.policy.PicoPolicy and sim.pibt.PibtPolicy follow them).
 
 Metrics of a run (`record()`): tasks_finished, errands_finished, throughput (tasks finished per
@@ -236,10 +237,12 @@ class LifelongEnv(BatchEnv):
         idle = self.task < 0  # an idle agent is where it stands: pushed aside, it stays there
         self.goals[0, idle] = pos[idle]
         self._refill_and_assign()
+        # handovers first: with trades first a task would hop one idle neighbour a step instead
+        # of going to the nearest idle agent (session 16: docs/lifelong.md)
+        if self.tasks.redispatch:
+            self._redispatch(still)
         if self.tasks.swap_tasks:
             self._trade(still)
-        if self.tasks.redispatch:
-            self._redispatch(still & (self.wait > 0))  # (an agent that just traded has waited 0)
         return ev
 
     def _hand_over(self, a: int, b: int):

@@ -323,6 +323,21 @@ def test_a_redispatched_task_keeps_its_bookkeeping():
     assert plain.task.tolist() == [0, -1] and plain.record()["task_handovers"] == 0
 
 
+def test_handovers_come_before_trades():
+    """A 1x8 corridor, room for one working agent: agent 0 (col 1, bound for col 7) waits a step.
+    Trades alone pass its task to idle agent 1 beside it (one step nearer); with handovers too, the
+    task goes first to idle agent 2 at col 6, the nearest anywhere, and no trade follows."""
+    grid = np.zeros((1, 8), dtype=bool)
+    got = {}
+    for tasks in (TaskRules(0.1, swap_tasks=True), TaskRules(0.1, swap_tasks=True, redispatch=True)):
+        env = LifelongEnv(grid, np.array([[0, 1], [0, 2], [0, 6]]), ListStream([np.array([[0, 7]])], 1),
+                          FifoAssigner(), steps=4, tasks=tasks)
+        assert env.task.tolist() == [0, -1, -1]
+        env.step(np.array([[0, 0, 0]]))
+        got[tasks.redispatch] = (env.task.tolist(), env.trades, env.handovers)
+    assert got == {False: ([-1, 0, -1], 1, 0), True: ([-1, -1, 0], 0, 1)}
+
+
 @pytest.mark.parametrize("tasks", [TaskRules(0.05), TaskRules(0.05, swap_tasks=True), TaskRules(0.05, redispatch=True),
                                    TaskRules(0.05, swap_tasks=True, redispatch=True)])
 def test_trades_keep_every_task_with_one_agent_in_a_long_pibt_run(small_map, tasks):

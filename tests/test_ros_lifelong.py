@@ -95,27 +95,27 @@ def test_ros_lifelong_warehouse_preset_equals_batched(ros_launch, tmp_path):
     """The warehouse preset, a random mode: `pico run --lifelong` hands each agent the seed of its
     draws that `pico eval --lifelong` gives it (AgentConfig.draw_seed), so the random priority and
     the crowd-gated push retrace the batched run (crowd 2: 16 agents on a 32x32 map are sparse).
-    With a cap of 9 working agents (0.01 x 922 free cells): the sim node's assigner leaves 7 idle,
-    and their goals follow them when pushes move them, as in the batched env; with --swap-tasks
-    and --redispatch its blocked agents trade tasks and hand them to idle agents as the batched
-    env's do."""
+    With a cap of 15 working agents (0.016 x 922 free cells): the sim node's assigner leaves one
+    idle, whose goal follows it when pushes move it, as in the batched env; with --redispatch and
+    --swap-tasks its blocked agents hand tasks to the idle one and trade with neighbours as the
+    batched env's do (4 handovers and 2 trades in 60 ticks)."""
     root = shared_dir() / "benchmarks" / "movingai"
     m, s = root / "random-32-32-10.map", root / "random-32-32-10-random-1.scen"
     if not m.exists() or not s.exists():
         pytest.skip(f"{m} not available")
     opts = {"preset": "warehouse", "push_crowd": 2}
     res, log = run_ros(ros_launch, tmp_path, ["--map", str(m), "--scen", str(s), "--agents", "16", "--seed", "4",
-                                               "--preset", "warehouse", "--push-crowd", "2", "--max-working", "0.01",
+                                               "--preset", "warehouse", "--push-crowd", "2", "--max-working", "0.016",
                                                "--swap-tasks", "--redispatch"])
     assert res["preset"] == "warehouse" and res["overrides"] == {"push_crowd": 2}
     cell = res["cells"][0]
-    tasks = TaskRules(max_working=0.01, swap_tasks=True, redispatch=True)
-    assert cell["working_cap"] == 9 and all(cell[k] == v for k, v in tasks.record().items())
+    tasks = TaskRules(max_working=0.016, swap_tasks=True, redispatch=True)
+    assert cell["working_cap"] == 15 and all(cell[k] == v for k, v in tasks.record().items())
     env = generated_env(m, s, 16, 4, STEPS, tasks=tasks)
     paths, want, errands = batched(env, 4, options=opts)
-    assert env.cap == 9 and want["task_trades"] > 0 and want["task_handovers"] > 0
+    assert env.cap == 15 and want["task_trades"] > 0 and want["task_handovers"] > 0
     # other draws (the same goals, the planner seeded 6) make another run: wrong seeds would show
-    # (without trades or handovers seed 5 moves these 16 agents as seed 4 does; 6 differs either way)
+    # (without trades or handovers, at a cap of 9, seed 5 moves these 16 agents as seed 4 does)
     assert paths != batched(generated_env(m, s, 16, 4, STEPS, tasks=tasks), 6, options=opts)[0]
     check_equal(res, log, paths, want, errands)
 
