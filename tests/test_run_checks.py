@@ -125,6 +125,23 @@ def test_the_step_rules_reach_the_sim_and_every_agent(tmp_path):
     assert "rules:=pico" in sim_argv(Job(tmp_path / "m.map", tmp_path / "m.scen", 2, [[0, 1]], "", tmp_path))
 
 
+def test_the_task_rules_reach_the_sim_as_its_parameters(tmp_path):
+    """`pico run --lifelong --max-working 0.3 --swap-tasks --redispatch`: each task rule is one
+    sim parameter of the same name; rules left at their defaults are not passed."""
+    from pico_ros.commands.run import Job, sim_argv
+    from sim.lifelong import TaskRules
+
+    def params(tasks):
+        job = Job(tmp_path / "m.map", tmp_path / "m.scen", 2, [[0, 1]], "", tmp_path, lifelong=True, tasks=tasks)
+        argv = sim_argv(job)
+        return [a for a in argv if a.split(":=")[0] in ("max_working", "swap_tasks", "redispatch")]
+
+    assert params(TaskRules(0.3, swap_tasks=True, redispatch=True)) == [
+        "max_working:=0.3", "swap_tasks:=true", "redispatch:=true"]
+    assert params(TaskRules(redispatch=True)) == ["redispatch:=true"]
+    assert params(TaskRules()) == []
+
+
 def test_the_tick_period_reaches_the_sim(files):
     """`pico run --tick-period S` becomes the sim's tick_period_s (0, as fast as the agents answer, by default)."""
     import argparse
