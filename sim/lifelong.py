@@ -146,6 +146,13 @@ class TaskRules:
     def record(self) -> dict:
         return asdict(self)
 
+    def note(self) -> str:
+        """A warning for a combination that does less than its flags suggest ("" if none)."""
+        if self.redispatch and not self.max_working:
+            return ("--redispatch without --max-working: no agent is idle while the pool has tasks, so "
+                    "handovers happen only when it runs dry")
+        return ""
+
 
 def add_task_rule_args(g) -> None:
     """The TaskRules flags of `pico eval --lifelong` and `pico run --lifelong` (an argparse group)."""

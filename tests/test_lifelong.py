@@ -454,7 +454,10 @@ def test_cli_lifelong_lorr_and_generated(tmp_path, small_map, capsys):
     free = int((~load_instance(m, s, 8).grid).sum())
     cell = json.loads(out.read_text())["cells"][0]
     assert cell["working_cap"] == round(0.05 * free) == 7 and cell["swap_tasks"] is True and cell["redispatch"] is True
-    capsys.readouterr()
+    assert "note: --redispatch without --max-working" not in capsys.readouterr().err
+    assert main(["eval", "--lifelong", "--steps", "2", "--map", str(m), "--scen", str(s), "--agents", "4",
+                 "--planner", "greedy", "--quiet", "--redispatch"]) == 0
+    assert "pico eval: note: --redispatch without --max-working: no agent is idle" in capsys.readouterr().err
     assert main(["eval", "--lifelong", "--lorr", str(p), "--planner", "pibt", "--quiet", "--max-working", "1.5"]) == 1
     assert "max_working must be a number from 0 to 1 (a fraction of the free cells), got 1.5" in capsys.readouterr().err
     assert main(["eval", "--lifelong", "--lorr", str(p), "--planner", "odrmstar", "--quiet"]) == 1

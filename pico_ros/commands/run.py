@@ -462,9 +462,9 @@ def prepare(args):
         raise InputError(str(e)) from None
     check_sim_params(job)
     check_model(model)
-    note = depth_note(job.n_agents, len(job.groups))
-    if note:
-        print(f"pico run: note: {note}", file=sys.stderr)
+    for note in (depth_note(job.n_agents, len(job.groups)), job.tasks.note()):
+        if note:
+            print(f"pico run: note: {note}", file=sys.stderr)
     if job.bag:
         from sim.evaluate import cell_of
 

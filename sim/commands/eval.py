@@ -149,6 +149,8 @@ def run_lifelong(args, opts: dict, preset: str, overrides: dict) -> int:
     if args.steps < 1:
         print(f"pico eval: --steps must be >= 1, got {args.steps}", file=sys.stderr)
         return 1
+    if task_rules_from_args(args).note():
+        print(f"pico eval: note: {task_rules_from_args(args).note()}", file=sys.stderr)
     # (called inside run's try: a bad file or setting is reported there, as one line)
     results = [{**run_lifelong_cells(name, opts, steps=args.steps, seed=args.seed, rules=args.rules,
                                      lorr=args.lorr, map_path=args.lifelong_map, scen=args.scen,
