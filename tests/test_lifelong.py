@@ -323,6 +323,18 @@ def test_a_redispatched_task_keeps_its_bookkeeping():
     assert plain.task.tolist() == [0, -1] and plain.record()["task_handovers"] == 0
 
 
+def test_task_rules_check_and_record_themselves():
+    """TaskRules is the one setting of the cap, trades and handovers: it refuses a bad cap, records
+    plain values for the JSON, and warns about handovers without a cap (no agent idles then)."""
+    assert TaskRules(0.3, 1, 0).record() == {"max_working": 0.3, "swap_tasks": True, "redispatch": False}
+    assert not TaskRules().any() and TaskRules(redispatch=True).any()
+    for bad in (float("nan"), -0.1, 1.5, True):
+        with pytest.raises(ValueError, match="max_working must be a number from 0 to 1"):
+            TaskRules(bad)
+    assert TaskRules(redispatch=True).note().startswith("--redispatch without --max-working")
+    assert TaskRules(0.3, redispatch=True).note() == TaskRules(swap_tasks=True).note() == ""
+
+
 def test_handovers_come_before_trades():
     """A 1x8 corridor, room for one working agent: agent 0 (col 1, bound for col 7) waits a step.
     Trades alone pass its task to idle agent 1 beside it (one step nearer); with handovers too, the
