@@ -132,7 +132,9 @@ class SimConfig:
             if self.episodes != 1 or self.delay_prob > 0:
                 raise ConfigError("lifelong runs are one episode without delays (episodes 1, delay_prob 0)")
         else:
-            name = next((k for k in ("lorr", "max_working", "swap_tasks", "redispatch") if getattr(self, k)), "")
+            from sim.lifelong import TaskRules
+
+            name = next((k for k in ("lorr", *TaskRules.__dataclass_fields__) if getattr(self, k)), "")
             if name:
                 raise ConfigError(f"{name} is for lifelong runs (lifelong:=true)")
         try:

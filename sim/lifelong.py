@@ -40,18 +40,18 @@ from .instance import Instance
 # What the stream's pool size counts: "ongoing", the revealed tasks not finished yet, held ones
 # included (the LoRR 2024 start kit's TaskManager::reveal_tasks), or "unassigned", the pool alone.
 REVEAL = ("ongoing", "unassigned")
+# How much nearer the idle agent must be. Measured in session 16 (docs/lifelong.md): 1 ties 2,
+# 3 loses 5-9 % on the validation suites.
+REDISPATCH_MARGIN = 2
 MAX_WORKING_HELP = ("at most F x the map's free cells of agents hold a task at once; the others idle, "
-                    "yielding to the working ones (0: no cap; 0.4 was best over two suites of crowded "
-                    "warehouse floors, no cap with --swap-tasks; its worth depends on the floor: docs/lifelong.md)")
+                    "yielding to the working ones (0: no cap; 0.3 with --redispatch --swap-tasks was best over "
+                    "three suites of crowded warehouse floors; its worth depends on the floor: docs/lifelong.md)")
 SWAP_TASKS_HELP = ("a working agent that stood still trades its task with a 4-neighbour, idle or working, when "
                    "that shortens the pair's summed BFS distance to their errands (only tasks whose first errand "
                    "is still ahead; TSWAP's target swaps: docs/lifelong.md)")
 REDISPATCH_HELP = ("a working agent that stood still hands its unstarted task to the idle agent nearest its first "
-                   "errand anywhere, if that one is >= 2 steps nearer (idle agents exist under --max-working; "
-                   "docs/lifelong.md)")
-# How much nearer the idle agent must be: 1 would hand a task to an agent one step nearer that
-# may be as blocked as the first (the margin measured in session 16: docs/lifelong.md).
-REDISPATCH_MARGIN = 2
+                   f"errand anywhere, if that one is >= {REDISPATCH_MARGIN} steps nearer, before any trade (idle "
+                   "agents exist under --max-working; docs/lifelong.md)")
 
 
 def free_neighbours(grid: np.ndarray) -> np.ndarray:

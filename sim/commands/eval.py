@@ -149,13 +149,14 @@ def run_lifelong(args, opts: dict, preset: str, overrides: dict) -> int:
     if args.steps < 1:
         print(f"pico eval: --steps must be >= 1, got {args.steps}", file=sys.stderr)
         return 1
-    if task_rules_from_args(args).note():
-        print(f"pico eval: note: {task_rules_from_args(args).note()}", file=sys.stderr)
+    tasks = task_rules_from_args(args)
+    if tasks.note():
+        print(f"pico eval: note: {tasks.note()}", file=sys.stderr)
     # (called inside run's try: a bad file or setting is reported there, as one line)
     results = [{**run_lifelong_cells(name, opts, steps=args.steps, seed=args.seed, rules=args.rules,
                                      lorr=args.lorr, map_path=args.lifelong_map, scen=args.scen,
                                      agents=args.agents, assigner=args.assigner, reveal=args.reveal,
-                                     tasks=task_rules_from_args(args),
+                                     tasks=tasks,
                                      progress=not args.quiet),
                 **settings.record(preset, overrides)}
                for name in args.planner]
