@@ -60,7 +60,9 @@ the same whatever order messages arrive in.
 Late and missing messages (each phase waits at most `phase_deadline_s`, then falls back; every
 fallback is counted and reported on /diagnostics):
   state missing            observe with the states that came (timeout_state); an agent not heard
-                           this tick is shown at its last known cell (stale_state)
+                           this tick is shown at its last known cell (stale_state); while a member
+                           of the fleet (n_agents) has never been heard this episode, it could be
+                           anywhere: no move (held_for_unheard)
   round-r beacon missing   elect with the beacons that came (timeout_beacon); a cell whose agent
                            stays silent in round 0 is marked silent and not waited for in later
                            ticks while an agent stands there (a dead AGV stays put), until a beacon
@@ -199,6 +201,7 @@ class AgentCore:
         self.known_from = 0  # the tick this agent began its episode: it knows the states heard since (known)
         self.late = False
         self.settling = None  # (claims, silent) of the tick, while the bus settles the move (SETTLE)
+        self.never_heard = False  # some fleet member's state not heard yet this episode (_settle)
 
     # --- inputs -------------------------------------------------------------------------------
 
@@ -705,6 +708,12 @@ class AgentCore:
                         unheard.append((j, cell, radius))
             unheard.sort(key=lambda x: x[0])
             silent.extend(unheard)
+            # a member of the fleet never heard this episode could stand anywhere, next to us too:
+            # until everyone has been heard once, no move is permitted (a lost first state)
+            heard = sum(1 for j, (_, _, t) in self.bus.heard_of(self.episode).items() if t >= lo and j != me)
+            self.never_heard = heard < self.bus.n - 1
+        else:
+            self.never_heard = False
         taken = {self.pos} | set(self.peers.values())
         for k, cell in enumerate(sorted(self.occupied - taken)):  # in view but silent: the same
             claims.append((-1 - k, *cell, 0, 0.0))
@@ -726,6 +735,9 @@ class AgentCore:
             if held != self.last_action:
                 self.last_action = held
                 self.counters["held"] += 1  # AgentConfig.safe: the cell was not held
+        if self.never_heard and self.last_action:
+            self.last_action = 0
+            self.counters["held_for_unheard"] += 1  # an agent never heard could be in the target cell
         if silent and self.last_action and self._map() is not None:
             me = self.own_claim
             target = (me.row + int(DELTAS[self.last_action][0]), me.col + int(DELTAS[self.last_action][1]))

@@ -77,3 +77,95 @@ def test_a_move_next_to_a_silent_neighbour_is_held(model):
     cfg = AgentConfig(n_agents=3, phase_deadline_s=0.2, loss=0.3, preset="fleet", settings=PRESETS["fleet"])
     _, counters = lossy_run(model, cfg, steps=10)
     assert sum(c.get("held_for_silent", 0) for c in counters.values()) > 0
+
+
+def perceiving_run(model, inst, cfg, split, steps, delays=None, seed=0, unheard_at_first=()):
+    """Perceiving agents (TickPose, states) over the in-memory wire, deadlines passing whenever
+    commands are missing; `unheard_at_first`: agents none of whose peer messages go out at the
+    episode's first tick (as if every one was lost). -> the env (trace on), the cores, the actions."""
+    from pico_msgs_py import TickPose
+    from sim.delays import DelayConfig
+
+    clock = Clock()
+    wire, cores = make_fleet(model, cfg, split, clock, batch=True)
+    wire.block = {(j, kind) for j in unheard_at_first for kind in ("state", "beacon", "cluster", "cast", "claim", "push")}
+    for bus in wire.buses:
+        bus.add_map(0, inst.grid)
+    for i, core in cores.items():
+        core.on_goal(*inst.goals[i], tick=0)
+    env = BatchEnv([inst], max_steps=steps, delays=DelayConfig(*delays) if delays else None,
+                   delay_rngs=[np.random.default_rng(seed)], trace=True)
+    order, acts = np.random.default_rng(seed), []
+    for t in range(steps):
+        wire.commands.clear()
+        for i in order.permutation(sorted(cores)).tolist():
+            r, c = env.pos[0, i].tolist()
+            cores[i].bus.tick(cores[i], TickPose(i, 0, t, r, c, int(env.busy[0, i]), *env.dest[0, i].tolist()))
+            wire.deliver()
+        for _ in range(40):  # deadlines pass until every agent has commanded
+            if len(wire.commands) == inst.n_agents:
+                break
+            clock.t += cfg.phase_deadline_s + 0.01
+            for bus in wire.buses:
+                bus.poll(clock.t)
+            wire.deliver()
+        assert sorted(wire.commands) == sorted(cores), f"tick {t}"
+        a = np.array([wire.commands[i].action_from(env.pos[0, i]) for i in range(inst.n_agents)])
+        acts.append(a.tolist())
+        env.step(a[None])
+        wire.block = set()
+        clock.t += 1.0
+    return env, cores, acts
+
+
+def test_no_move_until_every_agent_of_the_fleet_has_been_heard(model):
+    """An agent none of whose messages came at the first tick could stand anywhere, so no one
+    moves that tick (held_for_unheard); once it is heard the fleet moves as if nothing was lost."""
+    inst = line_instance(3)
+    cfg = AgentConfig(n_agents=3, phase_deadline_s=0.2, preset="fleet", settings=PRESETS["fleet"])
+    _, cores, acts = perceiving_run(model, inst, cfg, [[0, 1], [2]], 4, unheard_at_first=[2])
+    _, _, free = perceiving_run(model, inst, cfg, [[0, 1], [2]], 1)
+    assert free[0][:2] != [0, 0]  # heard, agents 0 and 1 move at once
+    assert acts[0][:2] == [0, 0]  # agent 2 unheard: they stay
+    held = [cores[i].counters.get("held_for_unheard", 0) for i in range(3)]
+    assert held[:2] == [int(a != 0) for a in free[0][:2]] and held[2] == 0  # (2 heard 0 and 1)
+    assert any(a != 0 for a in acts[1])  # heard at the second tick: on they go
+    assert [cores[i].counters.get("held_for_unheard", 0) for i in range(3)] == held  # once only
+
+
+def test_an_agent_lost_at_the_first_tick_is_not_driven_into_shipped_model():
+    """The case the fuzzing of the lossy, delayed ROS protocol found (24 agents, 10 % loss, stalls
+    0.02 / 5, shipped model): agent 19's state and beacon were lost at tick 0, agent 4 never heard
+    of it and moved into its cell (the world refused it: CA 1). Now no move is made until all are heard."""
+    from models.export import load_model
+    from models.policy import DEFAULT_MODEL
+    from tests.test_agent_node import random_instance
+
+    shipped = load_model(DEFAULT_MODEL)
+    inst = random_instance(135, side=12, n=24, density=0.1)
+    cfg = AgentConfig(n_agents=24, settings=PRESETS["fleet"], safe=True, loss=0.1, loss_seed=135, phase_deadline_s=0.2)
+    env, cores, _ = perceiving_run(shipped, inst, cfg, [list(range(0, 24, 2)), list(range(1, 24, 2))], 12,
+                                   delays=(0.02, 5), seed=135)
+    rec = env.records()[0]
+    assert (rec["CA"], rec["VC"], rec["SW"], rec["NM"]) == (0, 0, 0, 0)
+    assert sum(c.counters.get("held_for_unheard", 0) for c in cores.values()) > 0
+
+
+@pytest.mark.parametrize("safe", [False, True])
+def test_with_lost_claims_only_held_cells_are_safe(safe):
+    """Lock-step with 15 % of the peer messages lost and no delays (shipped model, 24 agents): two
+    agents that heard different claims settle a file of moves differently, so without `safe` a
+    follower drives into a cell whose occupant stays (the world refuses it: CA). With `safe` (an
+    agent enters only a cell it holds, never following) nothing is refused; `pico run --loss`
+    turns it on (tests/test_run_checks.py)."""
+    from models.export import load_model
+    from models.policy import DEFAULT_MODEL
+    from tests.test_agent_node import random_instance
+
+    inst = random_instance(300, side=12, n=24, density=0.1)
+    cfg = AgentConfig(n_agents=24, settings=PRESETS["fleet"], safe=safe, loss=0.15, loss_seed=300, phase_deadline_s=0.2)
+    env, cores, _ = perceiving_run(load_model(DEFAULT_MODEL), inst, cfg, [list(range(0, 24, 2)), list(range(1, 24, 2))],
+                                   6, seed=300)
+    rec = env.records()[0]
+    assert (rec["VC"], rec["SW"]) == (0, 0)
+    assert (rec["CA"] > 0) == (not safe)

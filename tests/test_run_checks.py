@@ -156,6 +156,26 @@ def test_the_tick_period_reaches_the_sim(files):
     assert "tick_period_s:=0.0" in sim_argv(prepare(p.parse_args(["--map", str(m), "--logs", str(d / "b")]))[1])
 
 
+def test_the_agents_hold_their_cells_whenever_messages_may_be_late_or_lost(files):
+    """`pico run`'s --safe is on by default with --delay-prob or --loss: with a lost claim two
+    agents may settle a file of moves differently, so a follower drives into a cell whose occupant
+    stays (tests/test_loss.py); --no-safe turns it off."""
+    import argparse
+
+    from pico_ros.commands.run import add_arguments, prepare
+
+    d, m, _ = files
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+
+    def safe(*extra):
+        return prepare(p.parse_args(["--map", str(m), "--logs", str(d / f"l{len(extra)}{extra[:1]}"), *extra]))[1].safe
+
+    assert not safe()
+    assert safe("--loss", "0.05") and safe("--delay-prob", "0.02")
+    assert not safe("--loss", "0.05", "--no-safe")
+
+
 def test_push_reaches_every_agents_policy(files, tmp_path):
     """`pico run --push` (over the default preset, fleet): the setting goes to every agent process
     as a ROS parameter, which gives their PolicyConfig push; and a bag records /pico/pushes."""

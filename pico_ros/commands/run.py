@@ -72,7 +72,8 @@ def add_arguments(p):
     p.add_argument("--delay-max", type=int, default=5, metavar="K", help="sim: a late move waits 1..K ticks (default 5)")
     p.add_argument("--safe", action=argparse.BooleanOptionalAction, default=None,
                    help="agents: enter a cell only when holding it, as pico eval --safe (sim/safety.py; needs "
-                        "--coordinate, as the default preset has; default: on with --delay-prob, off without)")
+                        "--coordinate, as the default preset has; default: on with --delay-prob or --loss, off "
+                        "without: an agent may follow a neighbour only when both heard the same claims)")
     p.add_argument("--loss", type=float, default=0.0, metavar="P",
                    help="agents: each peer message (beacon, cluster message, broadcast, claim) is lost with "
                         "probability P, seeded per agent (0: none)")
@@ -453,7 +454,7 @@ def prepare(args):
                   settings=chosen, preset=preset, cmd_deadline=args.cmd_deadline, tick_period=args.tick_period,
                   phase_deadline=args.phase_deadline, timeout=args.timeout, bag=args.bag,
                   delay_prob=args.delay_prob, delay_max=args.delay_max, loss=args.loss,
-                  safe=args.delay_prob > 0 if args.safe is None else args.safe, role_markers=args.role_markers)
+                  safe=(args.delay_prob > 0 or args.loss > 0) if args.safe is None else args.safe, role_markers=args.role_markers)
         agent_config(job)
         DelayConfig(args.delay_prob, args.delay_max)
     except InputError:
