@@ -25,7 +25,7 @@
     settle_s: 0.5             # then this much longer, before announcing readiness
     diagnostics_every: 16     # ticks between /diagnostics reports (0: never)
     loss: 0.0                 # each peer message this agent sends is lost with this probability (tests)
-    safe: false               # enter a cell only when holding it (sim/safety.py; pico run: on with delays)
+    safe: false               # enter a cell only when holding it (sim/safety.py; pico run: on with delays or loss; true on a real fleet)
     loss_seed: 0              # seeds the losses: default_rng([loss_seed, id])
     draw_seed: -1             # seeds a random mode's draws (episode 0: default_rng(draw_seed)); -1: by the id
     preset: fleet             # named decision settings: paper | fleet | warehouse

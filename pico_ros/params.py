@@ -63,8 +63,8 @@ class AgentConfig:
     (creating the command publisher, which the sim waits for); settle_s: extra wait after that,
     so that the peers' side of the discovery has caught up too.
     diagnostics_every: publish /diagnostics every that many ticks (0: never).
-    loss / loss_seed: each peer message the agent sends (beacon, cluster message, broadcast,
-    claim) is lost with probability `loss`, drawn from default_rng([loss_seed, id]): a lossy
+    loss / loss_seed: each peer message the agent sends (state, beacon, cluster message,
+    broadcast, claim, push) is lost with probability `loss`, drawn from default_rng([loss_seed, id]): a lossy
     network for robustness tests (0: none).
     draw_seed: the seed of the agent's random draws (a random-priority ablation, priority_noise):
     episode 0 draws from default_rng(draw_seed), episode e from default_rng([draw_seed, e]); -1:
@@ -72,7 +72,9 @@ class AgentConfig:
     eval` gives it (models.policy.reset_draws), so that the two runs retrace each other.
     safe: enter a cell only when holding it (sim.safety.hold_one on the settled move: no
     following, not into a late neighbour's destination nor where a silent one could be); what
-    `pico eval` does with delays; needs coordinate (the claims). `pico run` turns it on with delays.
+    `pico eval` does with delays; needs coordinate (the claims). `pico run` turns it on with delays
+    or loss: without it a lost claim can let a follower into a cell whose occupant stays
+    (docs/delays.md), so a real fleet runs with safe on.
     preset / settings: the decision settings (sim.settings): with `shield` the agent sends the
     tick's Intent (logits, priority, stuck) instead of a Command, for a sim with `shield` on;
     `coordinate` and its rules exchange claims on /pico/claims (decentralised, any sim).

@@ -75,8 +75,8 @@ def add_arguments(p):
                         "--coordinate, as the default preset has; default: on with --delay-prob or --loss, off "
                         "without: an agent may follow a neighbour only when both heard the same claims)")
     p.add_argument("--loss", type=float, default=0.0, metavar="P",
-                   help="agents: each peer message (beacon, cluster message, broadcast, claim) is lost with "
-                        "probability P, seeded per agent (0: none)")
+                   help="agents: each peer message (state, beacon, cluster message, broadcast, claim, push) is "
+                        "lost with probability P, seeded per agent (0: none); turns --safe on")
     p.add_argument("--timeout", type=float, default=0.0, help="stop the run after this many seconds (0: none)")
     p.add_argument("--bag", default="", help="record every topic of the run into this new folder: a rosbag2 "
                                             "bag in MCAP (ros2 bag info/play, Foxglove; pico replay --bag)")
