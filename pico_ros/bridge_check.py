@@ -3,7 +3,8 @@
 `pico bridge-check --id N` (pico_ros.commands.bridge_check) feeds a Checker what it hears from
 bridge N (exec states, poses; the map) and sends the commands the Checker asks for: after a quiet
 spell (the heartbeats), a stay, a command with a tick behind the AGV's (stale: refused), a move to
-a free neighbour and back, and one command to a cell two steps away (non-adjacent: refused). At
+a free neighbour and back (with one command sent during the first move that reached it: busy,
+refused), and one command to a cell two steps away (non-adjacent: refused). At
 the end every clause of CLAUSES passes or fails with its reason. Times: `now` is the checker's
 wall clock (acknowledgement and move timeouts); rates and the pose checks use the bridge's own
 stamps (so a bridge on sim time is judged in its own seconds).
@@ -35,6 +36,8 @@ CLAUSES = {
                    "the AGV staying idle on its cell",
     "cmd.stale": f"a command with a tick behind the AGV's is refused within {ACK_TIMEOUT_S} s (why stale), "
                  "the AGV staying idle on its cell",
+    "cmd.busy": f"a command while moving is refused within {ACK_TIMEOUT_S} s (refused + 1, why busy), "
+                "the move going on to its target",
 }
 STEP_CLAUSE = {"stay": "cmd.stay", "move": "cmd.ack", "refuse": "cmd.refusal", "stale": "cmd.stale"}
 REFUSED_WHY = {"refuse": "non_adjacent", "stale": "stale"}
@@ -51,6 +54,7 @@ class Step:
     sent: float = 0.0
     acked: float | None = None
     start: ExecState | None = None   # the idle state it was sent from
+    probe_sent: float | None = None  # a move: when the command sent during it went out (cmd.busy)
 
 
 @dataclass
@@ -141,6 +145,10 @@ class Checker:
         if now - self.quiet_from < QUIET_S:
             return None
         s = self.step
+        if s is not None and self._probe_due(s):
+            s.probe_sent = now
+            self.ran.add("busy")
+            return Command(self.agent, s.cmd.tick, *s.start.cell)  # back where it came from: busy
         if s is not None:
             if not self._finished(s, now):
                 return None
@@ -198,7 +206,32 @@ class Checker:
             elif ref and ref[0].why != want:
                 self._fail(clause, f"refused with why={ref[0].why}, expected {want}")
             return True
-        return self._judge_move(s, after, age)
+        return self._judge_move(s, after, age) and self._judge_busy(s, now)
+
+    def _probe_due(self, s: Step) -> bool:
+        """Whether to send the command that must be refused as busy now: once, during the first
+        move heard carrying out its command."""
+        if s.name != "move" or "busy" in self.ran or not self.execs:
+            return False
+        st = self.execs[-1][1]
+        return st.state in (MOVING, STALLED) and st.tick == s.cmd.tick and self.execs[-1][0] >= s.sent
+
+    def _judge_busy(self, s: Step, now: float) -> bool:
+        """The command sent during move `s`, if one was: refused with why busy in time. False while
+        its answer may still come."""
+        if s.probe_sent is None:
+            return True
+        ref = [(t, st) for t, st in self.execs if t >= s.probe_sent and st.refused > s.start.refused]
+        if not ref and now - s.probe_sent <= ACK_TIMEOUT_S:
+            return False
+        if not ref:
+            self._fail("cmd.busy", f"no refusal of a command sent while moving {s.start.cell} -> {s.target} "
+                                   f"within {ACK_TIMEOUT_S} s")
+        elif ref[0][1].why != "busy":
+            self._fail("cmd.busy", f"refused with why={ref[0][1].why}, expected busy")
+        elif ref[0][0] - s.probe_sent > ACK_TIMEOUT_S:
+            self._fail("cmd.busy", f"refused after {ref[0][0] - s.probe_sent:.2f} s")
+        return True
 
     def _judge_move(self, s: Step, after: list, age: float) -> bool:
         a, b, k = s.start.cell, s.target, s.cmd.tick
@@ -252,9 +285,10 @@ class Checker:
         if acks:
             info["cmd.ack"] = f"answers after {1000 * min(acks):.1f}..{1000 * max(acks):.1f} ms"
         for clause, name in (("cmd.stay", "stay"), ("cmd.ack", "move"), ("cmd.transitions", "move"),
-                             ("cmd.refusal", "refuse"), ("cmd.stale", "stale")):
+                             ("cmd.refusal", "refuse"), ("cmd.stale", "stale"), ("cmd.busy", "busy")):
             if name not in self.ran:
-                f.setdefault(clause, "not tried (the check ended before)")
+                f.setdefault(clause, "not tried (the check ended before)" if name != "busy" else
+                             "not tried (no exec state heard during a move)")
         return [(c, c not in f, f.get(c, info.get(c, ""))) for c in CLAUSES]
 
     def _judge_poses(self, f: dict) -> None:

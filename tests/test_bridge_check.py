@@ -14,7 +14,8 @@ GRID[1, 1] = GRID[3, 3] = True
 FRAME = pm.GridFrame(4, 5, 0.5)
 
 
-def drive(robot, *, heartbeat=0.5, pose_shift=0.0, skip_refusals=False, ignore_ticks=False, dt=0.05, limit=60.0):
+def drive(robot, *, heartbeat=0.5, pose_shift=0.0, skip_refusals=False, ignore_ticks=False, silent_busy=False,
+          dt=0.05, limit=60.0):
     """Run the checker against `robot` at 1 / dt steps of simulated time; returns report()."""
     c = Checker(robot.cfg.id, timeout_s=10.0)
     c.on_map(GRID, FRAME)
@@ -25,6 +26,8 @@ def drive(robot, *, heartbeat=0.5, pose_shift=0.0, skip_refusals=False, ignore_t
         if cmd is not None:
             if skip_refusals and pm.bridge.refusal(GRID, robot.cell, (cmd.row, cmd.col)) != "none":
                 pass  # a broken bridge: it neither counts nor answers a command it will not do
+            elif silent_busy and robot.move is not None:
+                pass  # a broken bridge: a command while it moves is neither counted nor answered
             else:
                 robot.command(max(cmd.tick, robot.tick) if ignore_ticks else cmd.tick, (cmd.row, cmd.col), now)
                 force = True
@@ -59,6 +62,7 @@ def test_a_conforming_robot_passes_every_clause_even_with_stalls():
     (dict(heartbeat=5.0), {"rate.exec"}),                              # states only on change
     (dict(skip_refusals=True), {"cmd.refusal"}),                       # silent on a refused command
     (dict(ignore_ticks=True), {"cmd.stale"}),                          # takes a command of an old tick
+    (dict(silent_busy=True), {"cmd.busy"}),                            # silent on a command while moving
 ])
 def test_each_broken_bridge_fails_its_clause(broken, clauses):
     rows = drive(robot(), **broken)
@@ -74,4 +78,4 @@ def test_no_bridge_fails_discovery_and_every_command_clause():
         assert c.poll(now) is None
         now += 0.1
     assert failed(c.report()) == {"discovery", "pose.idle_centre", "cmd.stay", "cmd.ack", "cmd.transitions",
-                                  "cmd.refusal", "cmd.stale"}
+                                  "cmd.refusal", "cmd.stale", "cmd.busy"}

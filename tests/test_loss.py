@@ -7,6 +7,8 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from pico_ros.params import AgentConfig, AgentConfigError, agent_config
 from sim.env import BatchEnv
@@ -169,3 +171,21 @@ def test_with_lost_claims_only_held_cells_are_safe(safe):
     rec = env.records()[0]
     assert (rec["VC"], rec["SW"]) == (0, 0)
     assert (rec["CA"] > 0) == (not safe)
+
+
+@settings(max_examples=60, derandomize=True, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 10_000), loss=st.sampled_from([0.05, 0.2, 0.4]), stall=st.sampled_from([0.0, 0.1]),
+       push=st.booleans())
+def test_safe_agents_never_enter_a_taken_cell_whatever_is_lost(model, seed, loss, stall, push):
+    """The safety property under any pattern of lost messages (and stalled moves): with `safe`,
+    no move the agents command is into a cell taken at that moment (CA 0: the world refuses none)
+    and no two AGVs meet (VC / SW / NM 0). The fuzzing that found the never-heard hole: docs/fuzz_loss.py."""
+    from tests.test_agent_node import random_instance
+
+    inst = random_instance(seed, side=8, n=10, density=0.15)
+    settings_ = dataclasses.replace(PRESETS["fleet"], push=push)
+    cfg = AgentConfig(n_agents=10, settings=settings_, safe=True, loss=loss, loss_seed=seed, phase_deadline_s=0.2)
+    env, _, _ = perceiving_run(model, inst, cfg, [list(range(0, 10, 2)), list(range(1, 10, 2))], 12,
+                               delays=(stall, 3) if stall else None, seed=seed)
+    rec = env.records()[0]
+    assert (rec["CA"], rec["VC"], rec["SW"], rec["NM"]) == (0, 0, 0, 0)

@@ -33,7 +33,7 @@ def test_fake_agv_passes_the_bridge_check(tmp_path, ros_probe, ros_launch, ros_e
         "seed": 1}), "fake_agv", env)
     rc, log = _check(ros_launch, ros_probe, ["--id", "2", "--timeout", "10"], env)
     assert rc == 0 and "bridge-check agent 2: PASS" in log, log
-    assert log.count("PASS ") == 13  # every clause
+    assert log.count("PASS ") == 14  # every clause
 
 
 @pytest.mark.parametrize("defect,clause", [("off_centre", "pose.idle_centre"), ("frame", "pose.frame")])
