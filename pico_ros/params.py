@@ -74,7 +74,8 @@ class AgentConfig:
     following, not into a late neighbour's destination nor where a silent one could be); what
     `pico eval` does with delays; needs coordinate (the claims). `pico run` turns it on with delays
     or loss: without it a lost claim can let a follower into a cell whose occupant stays
-    (docs/delays.md), so a real fleet runs with safe on.
+    (docs/delays.md), so a real fleet runs with safe on. It needs n_agents: until every agent of
+    the fleet has been heard once, none moves (one never heard could stand anywhere).
     preset / settings: the decision settings (sim.settings): with `shield` the agent sends the
     tick's Intent (logits, priority, stuck) instead of a Command, for a sim with `shield` on;
     `coordinate` and its rules exchange claims on /pico/claims (decentralised, any sim).
@@ -118,6 +119,8 @@ class AgentConfig:
                 raise AgentConfigError(f"{name} must be finite and >= 0, got {v}")
         if self.safe and not self.settings.coordinate:
             raise AgentConfigError("safe needs coordinate (it reads the claims)")
+        if self.safe and not self.n_agents:
+            raise AgentConfigError("safe needs n_agents (the fleet size): an agent never heard could stand anywhere")
         if self.preset not in st.PRESETS:
             raise AgentConfigError(f"unknown preset {self.preset!r}; choose from {', '.join(st.PRESETS)}")
         try:

@@ -498,6 +498,9 @@ def test_config_errors():
         agent_config({"shield": 1.0})
     with pytest.raises(AgentConfigError, match="make_way needs coordinate"):
         agent_config({"preset": "fleet", "coordinate": False})
+    with pytest.raises(AgentConfigError, match="safe needs n_agents"):  # (a never-heard agent: tests/test_loss.py)
+        agent_config({"preset": "fleet", "safe": True})
+    assert agent_config({"preset": "fleet", "safe": True, "n_agents": 4}).safe
 
 
 def test_split_ids_for_pico_run():
