@@ -156,7 +156,7 @@ def test_the_tick_period_reaches_the_sim(files):
     assert "tick_period_s:=0.0" in sim_argv(prepare(p.parse_args(["--map", str(m), "--logs", str(d / "b")]))[1])
 
 
-def test_the_agents_hold_their_cells_whenever_messages_may_be_late_or_lost(files):
+def test_the_agents_hold_their_cells_whenever_messages_may_be_late_or_lost(files, capsys):
     """`pico run`'s --safe is on by default with --delay-prob or --loss: with a lost claim two
     agents may settle a file of moves differently, so a follower drives into a cell whose occupant
     stays (tests/test_loss.py); --no-safe turns it off."""
@@ -171,9 +171,10 @@ def test_the_agents_hold_their_cells_whenever_messages_may_be_late_or_lost(files
     def safe(*extra):
         return prepare(p.parse_args(["--map", str(m), "--logs", str(d / f"l{len(extra)}{extra[:1]}"), *extra]))[1].safe
 
-    assert not safe()
-    assert safe("--loss", "0.05") and safe("--delay-prob", "0.02")
-    assert not safe("--loss", "0.05", "--no-safe")
+    assert not safe() and "--safe" not in capsys.readouterr().err
+    assert safe("--loss", "0.05") and "note: --loss turns --safe on" in capsys.readouterr().err
+    assert safe("--delay-prob", "0.02") and "--safe" not in capsys.readouterr().err
+    assert not safe("--loss", "0.05", "--no-safe") and "--safe" not in capsys.readouterr().err
 
 
 def test_push_reaches_every_agents_policy(files, tmp_path):

@@ -463,7 +463,10 @@ def prepare(args):
         raise InputError(str(e)) from None
     check_sim_params(job)
     check_model(model)
-    for note in (depth_note(job.n_agents, len(job.groups)), job.tasks.note()):
+    safe_note = ("--loss turns --safe on: an agent enters only a cell it holds (a lost claim could let a follower "
+                 "into a cell whose occupant stays); --no-safe turns it off"
+                 if args.loss > 0 and args.delay_prob == 0 and args.safe is None else None)
+    for note in (depth_note(job.n_agents, len(job.groups)), job.tasks.note(), safe_note):
         if note:
             print(f"pico run: note: {note}", file=sys.stderr)
     if job.bag:
