@@ -202,6 +202,7 @@ class AgentCore:
         self.late = False
         self.settling = None  # (claims, silent) of the tick, while the bus settles the move (SETTLE)
         self.never_heard = False  # some fleet member's state not heard yet this episode (_settle)
+        self.heard_all = None  # the episode in which every member of the fleet has been heard
 
     # --- inputs -------------------------------------------------------------------------------
 
@@ -710,8 +711,11 @@ class AgentCore:
             silent.extend(unheard)
             # a member of the fleet never heard this episode could stand anywhere, next to us too:
             # until everyone has been heard once, no move is permitted (a lost first state)
-            heard = sum(1 for j, (_, _, t) in self.bus.heard_of(self.episode).items() if t >= lo and j != me)
-            self.never_heard = heard < self.bus.n - 1
+            if self.heard_all != self.episode:  # (once all are heard, they stay heard this episode)
+                heard = sum(1 for j, (_, _, t) in self.bus.heard_of(self.episode).items() if t >= lo and j != me)
+                if heard >= self.bus.n - 1:
+                    self.heard_all = self.episode
+            self.never_heard = self.heard_all != self.episode
         else:
             self.never_heard = False
         taken = {self.pos} | set(self.peers.values())

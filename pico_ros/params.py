@@ -64,8 +64,8 @@ class AgentConfig:
     so that the peers' side of the discovery has caught up too.
     diagnostics_every: publish /diagnostics every that many ticks (0: never).
     loss / loss_seed: each peer message the agent sends (state, beacon, cluster message,
-    broadcast, claim, push) is lost with probability `loss`, drawn from default_rng([loss_seed, id]): a lossy
-    network for robustness tests (0: none).
+    broadcast, claim, push) is lost with probability `loss`, drawn from
+    default_rng([loss_seed, id]): a lossy network for robustness tests (0: none).
     draw_seed: the seed of the agent's random draws (a random-priority ablation, priority_noise):
     episode 0 draws from default_rng(draw_seed), episode e from default_rng([draw_seed, e]); -1:
     from default_rng(id) in every episode. `pico run --lifelong` gives each agent the seed `pico

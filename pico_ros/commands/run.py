@@ -454,7 +454,8 @@ def prepare(args):
                   settings=chosen, preset=preset, cmd_deadline=args.cmd_deadline, tick_period=args.tick_period,
                   phase_deadline=args.phase_deadline, timeout=args.timeout, bag=args.bag,
                   delay_prob=args.delay_prob, delay_max=args.delay_max, loss=args.loss,
-                  safe=(args.delay_prob > 0 or args.loss > 0) if args.safe is None else args.safe, role_markers=args.role_markers)
+                  safe=(args.delay_prob > 0 or args.loss > 0) if args.safe is None else args.safe,
+                  role_markers=args.role_markers)
         agent_config(job)
         DelayConfig(args.delay_prob, args.delay_max)
     except InputError:
