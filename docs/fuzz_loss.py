@@ -5,7 +5,7 @@ phase deadlines passing whenever a message is missing; per seed a random map, th
 the default preset (or --preset NAME). Prints per seed the physical conflicts (VC / SW / NM) and the moves the world
 refused (CA: an agent commanded a move into a cell taken at that moment), then the totals.
 
-    .venv/bin/python docs/fuzz_loss.py AGENTS SIDE DENSITY LOSS P K STEPS FIRST_SEED LAST_SEED [--no-safe] [--preset NAME]
+    .venv/bin/python docs/fuzz_loss.py AGENTS SIDE DENSITY LOSS P K STEPS FIRST_SEED LAST_SEED [--no-safe] [--preset NAME] [--rules simultaneous]
     .venv/bin/python docs/fuzz_loss.py 24 12 0.1 0.1 0.02 5 40 100 139
 """
 from __future__ import annotations
@@ -29,20 +29,22 @@ def main(argv: list[str]) -> None:
     torch.set_num_threads(1)
     safe = "--no-safe" not in argv
     argv = [a for a in argv if a != "--no-safe"]
-    preset = "fleet"
-    if "--preset" in argv:
-        i = argv.index("--preset")
-        preset, argv = argv[i + 1], argv[:i] + argv[i + 2:]
+    opts = {"--preset": "fleet", "--rules": "pico"}
+    for flag in opts:
+        if flag in argv:
+            i = argv.index(flag)
+            opts[flag], argv = argv[i + 1], argv[:i] + argv[i + 2:]
+    preset, rules = opts["--preset"], opts["--rules"]
     n, side, density, loss, p, k, steps, first, last = argv
     n, side, steps, p, k = int(n), int(side), int(steps), float(p), int(k)
     model = load_model(DEFAULT_MODEL)
     total, hit = Counter(), 0
     print(f"{n} agents, {side}x{side} maps at density {density}, loss {loss}, delays {p} / {k}, {steps} ticks, "
-          f"preset {preset}, safe {'on' if safe else 'off'}, seeds {first}..{last}")
+          f"preset {preset}, rules {rules}, safe {'on' if safe else 'off'}, seeds {first}..{last}")
     for seed in range(int(first), int(last) + 1):
         inst = random_instance(seed, side=side, n=n, density=float(density))
-        cfg = AgentConfig(n_agents=n, settings=PRESETS[preset], preset=preset, safe=safe, loss=float(loss), loss_seed=seed,
-                          phase_deadline_s=0.2)
+        cfg = AgentConfig(n_agents=n, settings=PRESETS[preset], preset=preset, rules=rules, safe=safe,
+                          loss=float(loss), loss_seed=seed, phase_deadline_s=0.2)
         env, cores, _ = perceiving_run(model, inst, cfg, [list(range(0, n, 2)), list(range(1, n, 2))], steps,
                                        delays=(p, k) if p > 0 else None, seed=seed)
         rec = env.records()[0]

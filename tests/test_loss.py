@@ -95,7 +95,7 @@ def perceiving_run(model, inst, cfg, split, steps, delays=None, seed=0, unheard_
         bus.add_map(0, inst.grid)
     for i, core in cores.items():
         core.on_goal(*inst.goals[i], tick=0)
-    env = BatchEnv([inst], max_steps=steps, delays=DelayConfig(*delays) if delays else None,
+    env = BatchEnv([inst], max_steps=steps, delays=DelayConfig(*delays) if delays else None, rules=cfg.rules,
                    delay_rngs=[np.random.default_rng(seed)], trace=True)
     order, acts = np.random.default_rng(seed), []
     for t in range(steps):
