@@ -82,42 +82,15 @@ def test_a_move_next_to_a_silent_neighbour_is_held(model):
 
 
 def perceiving_run(model, inst, cfg, split, steps, delays=None, seed=0, unheard_at_first=()):
-    """Perceiving agents (TickPose, states) over the in-memory wire, deadlines passing whenever
-    commands are missing; `unheard_at_first`: agents none of whose peer messages go out at the
-    episode's first tick (as if every one was lost). -> the env (trace on), the cores, the actions."""
-    from pico_msgs_py import TickPose
+    """A lossy perceiving run (tests/test_perception.run_perceiving with the deadlines passing, the
+    process's agents batched, one seed for the order and the stalls) -> the env, the cores, the actions."""
     from sim.delays import DelayConfig
+    from tests.test_perception import run_perceiving
 
-    clock = Clock()
-    wire, cores = make_fleet(model, cfg, split, clock, batch=True)
-    wire.block = {(j, kind) for j in unheard_at_first for kind in ("state", "beacon", "cluster", "cast", "claim", "push")}
-    for bus in wire.buses:
-        bus.add_map(0, inst.grid)
-    for i, core in cores.items():
-        core.on_goal(*inst.goals[i], tick=0)
-    env = BatchEnv([inst], max_steps=steps, delays=DelayConfig(*delays) if delays else None, rules=cfg.rules,
-                   delay_rngs=[np.random.default_rng(seed)], trace=True)
-    order, acts = np.random.default_rng(seed), []
-    for t in range(steps):
-        wire.commands.clear()
-        for i in order.permutation(sorted(cores)).tolist():
-            r, c = env.pos[0, i].tolist()
-            cores[i].bus.tick(cores[i], TickPose(i, 0, t, r, c, int(env.busy[0, i]), *env.dest[0, i].tolist()))
-            wire.deliver()
-        for _ in range(40):  # deadlines pass until every agent has commanded
-            if len(wire.commands) == inst.n_agents:
-                break
-            clock.t += cfg.phase_deadline_s + 0.01
-            for bus in wire.buses:
-                bus.poll(clock.t)
-            wire.deliver()
-        assert sorted(wire.commands) == sorted(cores), f"tick {t}"
-        a = np.array([wire.commands[i].action_from(env.pos[0, i]) for i in range(inst.n_agents)])
-        acts.append(a.tolist())
-        env.step(a[None])
-        wire.block = set()
-        clock.t += 1.0
-    return env, cores, acts
+    acts, cores, env = run_perceiving(model, inst, cfg, split, steps, order_seed=seed, batch=True,
+                                      delays=DelayConfig(*delays) if delays else None, delay_seed=seed,
+                                      deadlines=True, unheard_at_first=unheard_at_first)
+    return env, cores, acts.tolist()
 
 
 def test_no_move_until_every_agent_of_the_fleet_has_been_heard(model):

@@ -16,15 +16,22 @@ from sim.settings import PRESETS, Settings
 from tests.test_agent_node import Clock, batched, make_fleet, model, random_instance  # noqa: F401 (fixture)
 
 
-def run_perceiving(model, inst, cfg, split, steps, order_seed=0, batch=False, goals_late=False, delays=None):
+def run_perceiving(model, inst, cfg, split, steps, order_seed=0, batch=False, goals_late=False, delays=None,
+                   delay_seed=9, deadlines=False, unheard_at_first=()):
+    """The sim's side of a perceiving run over the in-memory wire: each tick a TickPose to every
+    agent (in a seeded order), then the commands step the env (trace on; the step rules of cfg).
+    deadlines: the phase deadlines pass while a command is missing (a lossy run, tests/test_loss.py);
+    unheard_at_first: agents none of whose peer messages go out at the first tick."""
     clock = Clock()
     wire, cores = make_fleet(model, cfg, split, clock, batch=batch)
+    wire.block = {(j, kind) for j in unheard_at_first for kind in ("state", "beacon", "cluster", "cast", "claim", "push")}
     for bus in wire.buses:
         bus.add_map(0, inst.grid)
     if not goals_late:
         for i, core in cores.items():
             core.on_goal(*inst.goals[i], tick=0)
-    env = BatchEnv([inst], max_steps=steps, delays=delays, delay_rngs=[np.random.default_rng(9)], trace=True)
+    env = BatchEnv([inst], max_steps=steps, delays=delays, delay_rngs=[np.random.default_rng(delay_seed)], trace=True,
+                   rules=cfg.rules)
     rng = np.random.default_rng(order_seed)
     acts = []
     for t in range(steps):
@@ -38,10 +45,20 @@ def run_perceiving(model, inst, cfg, split, steps, order_seed=0, batch=False, go
                 core.on_goal(*inst.goals[i], tick=0)
             wire.deliver()
         wire.deliver()
+        for _ in range(40 if deadlines else 0):  # deadlines pass until every agent has commanded
+            if len(wire.commands) == inst.n_agents:
+                break
+            clock.t += cfg.phase_deadline_s + 0.01
+            for bus in wire.buses:
+                bus.poll(clock.t)
+            wire.deliver()
         assert sorted(wire.commands) == sorted(cores), f"tick {t}: commands from {sorted(wire.commands)}"
         a = np.array([wire.commands[i].action_from(env.pos[0, i]) for i in range(inst.n_agents)])
         acts.append(a)
         env.step(a[None])
+        wire.block = set()
+        if deadlines:
+            clock.t += 1.0
     return np.stack(acts), cores, env
 
 
