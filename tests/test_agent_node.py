@@ -54,14 +54,18 @@ class Clock:
 
 class Wire:
     """In-memory stand-in for DDS: every published message reaches every process, in order,
-    when deliver() runs; `hold` keeps one agent's messages back (a late or dead agent)."""
+    when deliver() runs; `mute` / `block` keep an agent's messages (of one kind) back for good (a
+    late or dead agent). late = (probability, Generator, clock): a peer message is held back for
+    U(0.05, 0.5) s of the clock with that probability, delivered by the first deliver() after, each
+    sender's messages of one kind staying in order (as one reliable DDS writer keeps them)."""
 
-    def __init__(self):
+    def __init__(self, late=None):
         self.buses: list[PeerBus] = []
-        self.queue: list[tuple[str, object]] = []
+        self.queue: list[tuple[float, str, object]] = []  # (release time, kind, message)
         self.commands: dict[int, Command] = {}
         self.mute: set[int] = set()
         self.block: set[tuple[int, str]] = set()  # (agent, kind) never sent: one message kind lost
+        self.late, self.last_release = late, {}
 
     def publisher(self):
         def publish(agent_id, kind, ros_msg):
@@ -70,21 +74,31 @@ class Wire:
             if kind == "cmd":
                 c = Command.from_msg(deserialize_message(ros_msg, UInt8MultiArray))
                 self.commands[c.agent] = c
-            else:
-                self.queue.append((kind, ros_msg))
+                return
+            release = 0.0
+            if self.late is not None:
+                p, rng, clock = self.late
+                release = clock() + rng.uniform(0.05, 0.5) if rng.random() < p else 0.0
+                release = max(release, self.last_release.get((agent_id, kind), 0.0))
+                self.last_release[(agent_id, kind)] = release
+            self.queue.append((release, kind, ros_msg))
         return publish
 
     def deliver(self):
-        while self.queue:
-            kind, msg = self.queue.pop(0)
+        now = self.late[2]() if self.late is not None else 0.0
+        while True:
+            due = next((k for k, m in enumerate(self.queue) if m[0] <= now), None)
+            if due is None:
+                return
+            _, kind, msg = self.queue.pop(due)
             for bus in self.buses:
                 bus.receive(kind, msg)
 
 
-def make_fleet(model, cfg: AgentConfig, split, clock, policy_cfg=None, batch=False):
+def make_fleet(model, cfg: AgentConfig, split, clock, policy_cfg=None, batch=False, wire=None):
     """One PeerBus per process; split: list of id lists. batch: encode each process's agents in
     one forward pass, as the agent host does."""
-    wire = Wire()
+    wire = wire or Wire()
     cores = {}
     for ids in split:
         batcher = BatchingModule(model.module) if batch else None

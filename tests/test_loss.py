@@ -81,15 +81,17 @@ def test_a_move_next_to_a_silent_neighbour_is_held(model):
     assert sum(c.get("held_for_silent", 0) for c in counters.values()) > 0
 
 
-def perceiving_run(model, inst, cfg, split, steps, delays=None, seed=0, unheard_at_first=()):
+def perceiving_run(model, inst, cfg, split, steps, delays=None, seed=0, unheard_at_first=(), late=0.0):
     """A lossy perceiving run (tests/test_perception.run_perceiving with the deadlines passing, the
-    process's agents batched, one seed for the order and the stalls) -> the env, the cores, the actions."""
+    process's agents batched, one seed for the order, the stalls and the late messages; `late`: the
+    share of peer messages the wire holds back 0.05-0.5 s) -> the env, the cores, the actions."""
     from sim.delays import DelayConfig
     from tests.test_perception import run_perceiving
 
     acts, cores, env = run_perceiving(model, inst, cfg, split, steps, order_seed=seed, batch=True,
                                       delays=DelayConfig(*delays) if delays else None, delay_seed=seed,
-                                      deadlines=True, unheard_at_first=unheard_at_first)
+                                      deadlines=True, unheard_at_first=unheard_at_first,
+                                      late=(late, seed) if late else None)
     return env, cores, acts.tolist()
 
 
@@ -148,9 +150,9 @@ def test_with_lost_claims_only_held_cells_are_safe(safe):
 
 @settings(max_examples=60, derandomize=True, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(seed=st.integers(0, 10_000), loss=st.sampled_from([0.05, 0.2, 0.4]), stall=st.sampled_from([0.0, 0.1]),
-       push=st.booleans())
-def test_safe_agents_never_enter_a_taken_cell_whatever_is_lost(model, seed, loss, stall, push):
-    """The safety property under any pattern of lost messages (and stalled moves): with `safe`,
+       push=st.booleans(), late=st.sampled_from([0.0, 0.2]))
+def test_safe_agents_never_enter_a_taken_cell_whatever_is_lost(model, seed, loss, stall, push, late):
+    """The safety property under any pattern of lost and late messages (and stalled moves): with `safe`,
     no move the agents command is into a cell taken at that moment (CA 0: the world refuses none)
     and no two AGVs meet (VC / SW / NM 0). The fuzzing that found the never-heard hole: docs/fuzz_loss.py."""
     from tests.test_agent_node import random_instance
@@ -159,6 +161,6 @@ def test_safe_agents_never_enter_a_taken_cell_whatever_is_lost(model, seed, loss
     settings_ = dataclasses.replace(PRESETS["fleet"], push=push)
     cfg = AgentConfig(n_agents=10, settings=settings_, safe=True, loss=loss, loss_seed=seed, phase_deadline_s=0.2)
     env, _, _ = perceiving_run(model, inst, cfg, [list(range(0, 10, 2)), list(range(1, 10, 2))], 12,
-                               delays=(stall, 3) if stall else None, seed=seed)
+                               delays=(stall, 3) if stall else None, seed=seed, late=late)
     rec = env.records()[0]
     assert (rec["CA"], rec["VC"], rec["SW"], rec["NM"]) == (0, 0, 0, 0)

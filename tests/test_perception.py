@@ -13,17 +13,19 @@ from pico_msgs_py import TickPose
 from pico_ros.params import AgentConfig
 from sim.env import BatchEnv
 from sim.settings import PRESETS, Settings
-from tests.test_agent_node import Clock, batched, make_fleet, model, random_instance  # noqa: F401 (fixture)
+from tests.test_agent_node import Clock, Wire, batched, make_fleet, model, random_instance  # noqa: F401 (fixture)
 
 
 def run_perceiving(model, inst, cfg, split, steps, order_seed=0, batch=False, goals_late=False, delays=None,
-                   delay_seed=9, deadlines=False, unheard_at_first=()):
+                   delay_seed=9, deadlines=False, unheard_at_first=(), late=None):
     """The sim's side of a perceiving run over the in-memory wire: each tick a TickPose to every
     agent (in a seeded order), then the commands step the env (trace on; the step rules of cfg).
     deadlines: the phase deadlines pass while a command is missing (a lossy run, tests/test_loss.py);
-    unheard_at_first: agents none of whose peer messages go out at the first tick."""
+    unheard_at_first: agents none of whose peer messages go out at the first tick; late =
+    (probability, seed): peer messages held back on the wire (test_agent_node.Wire)."""
     clock = Clock()
-    wire, cores = make_fleet(model, cfg, split, clock, batch=batch)
+    wire = Wire(late=(late[0], np.random.default_rng(late[1]), clock) if late else None)
+    wire, cores = make_fleet(model, cfg, split, clock, batch=batch, wire=wire)
     wire.block = {(j, kind) for j in unheard_at_first for kind in ("state", "beacon", "cluster", "cast", "claim", "push")}
     for bus in wire.buses:
         bus.add_map(0, inst.grid)
