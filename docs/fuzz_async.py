@@ -26,7 +26,8 @@ from tests.test_agent_node import random_instance  # noqa: E402
 
 def main(argv: list[str]) -> None:
     torch.set_num_threads(1)
-    n, side, density, loss, first, last = int(argv[0]), int(argv[1]), float(argv[2]), float(argv[3]), int(argv[4]), int(argv[5])
+    n, side, first, last = int(argv[0]), int(argv[1]), int(argv[4]), int(argv[5])
+    density, loss = float(argv[2]), float(argv[3])
     print(f"{n} agents, {side}x{side} maps at density {density}, reports lost {loss}, fake AGVs: move 1 s +- 0.3, "
           f"stalls 0.1 up to 2 s; 90 s of virtual time; seeds {first}..{last}")
     bad = solved = 0
