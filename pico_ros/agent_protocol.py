@@ -200,9 +200,7 @@ class AgentCore:
         self.busy_dest = None  # the destination of this AGV's late move (TickPose.busy)
         self.known_from = 0  # the tick this agent began its episode: it knows the states heard since (known)
         self.late = False
-        self.settling = None  # (claims, silent) of the tick, while the bus settles the move (SETTLE)
-        self.never_heard = False  # some fleet member's state not heard yet this episode (_settle)
-        self.heard_all = None  # the episode in which every member of the fleet has been heard
+        self.settling = None  # (claims, silent, unheard) of the tick, while the bus settles the move (SETTLE)
 
     # --- inputs -------------------------------------------------------------------------------
 
@@ -680,7 +678,7 @@ class AgentCore:
 
     def _settle(self) -> None:
         """All claims in view are in (or the deadline passed): settle the move, send the command."""
-        claims, silent = [self.own_claim.as_tuple()], []
+        claims, silent, never_heard = [self.own_claim.as_tuple()], [], False
         for j in sorted(self.peers):
             c = self.buf.claims.get(j)
             if c is not None and (c.row, c.col) == self.peers[j]:
@@ -700,35 +698,31 @@ class AgentCore:
             # gone since, one move more; the silent cells are only asked whether they reach a cell next
             # to this agent (silent_could_enter), so the farther are left out
             r0, c0 = self.pos
-            unheard, lo, me = [], self.known_from, self.id
+            unheard, heard, lo, me = [], 0, self.known_from, self.id
             for j, (cell, _, t) in self.bus.heard_of(self.episode).items():  # (AgentCore.known, inline)
-                if j not in self.peers and j != me and t >= lo:
-                    radius = self.tick - t + 1
-                    dr, dc, reach = cell[0] - r0, cell[1] - c0, radius + 1
-                    if -reach <= dr <= reach and -reach <= dc <= reach and abs(dr) + abs(dc) <= reach:
-                        unheard.append((j, cell, radius))
+                if j != me and t >= lo:
+                    heard += 1
+                    if j not in self.peers:
+                        radius = self.tick - t + 1
+                        dr, dc, reach = cell[0] - r0, cell[1] - c0, radius + 1
+                        if -reach <= dr <= reach and -reach <= dc <= reach and abs(dr) + abs(dc) <= reach:
+                            unheard.append((j, cell, radius))
             unheard.sort(key=lambda x: x[0])
             silent.extend(unheard)
             # a member of the fleet never heard this episode could stand anywhere, next to us too:
             # until everyone has been heard once, no move is permitted (a lost first state)
-            if self.heard_all != self.episode:  # (once all are heard, they stay heard this episode)
-                heard = sum(1 for j, (_, _, t) in self.bus.heard_of(self.episode).items() if t >= lo and j != me)
-                if heard >= self.bus.n - 1:
-                    self.heard_all = self.episode
-            self.never_heard = self.heard_all != self.episode
-        else:
-            self.never_heard = False
+            never_heard = heard < self.bus.n - 1
         taken = {self.pos} | set(self.peers.values())
         for k, cell in enumerate(sorted(self.occupied - taken)):  # in view but silent: the same
             claims.append((-1 - k, *cell, 0, 0.0))
             silent.append((-1 - k, cell, 1))
-        self.phase, self.settling = SETTLE, (claims, silent)
+        self.phase, self.settling = SETTLE, (claims, silent, never_heard)
         self.bus.request_settle(self)  # the bus settles the agents ready (batched) -> settled()
 
     def settled(self, action: int | None = None) -> None:
         """The policy's settled move from the claims _settle gathered (None: settled here, alone):
         the safety rules, then the command."""
-        claims, silent = self.settling
+        claims, silent, never_heard = self.settling
         self.phase = CLAIM  # (should this raise, the claim phase goes on as before: settled again)
         self.last_action = self.policy.settle(claims) if action is None else action
         if self.cfg.safe and self.last_action and self._map() is not None:
@@ -739,7 +733,7 @@ class AgentCore:
             if held != self.last_action:
                 self.last_action = held
                 self.counters["held"] += 1  # AgentConfig.safe: the cell was not held
-        if self.never_heard and self.last_action:
+        if never_heard and self.last_action:
             self.last_action = 0
             self.counters["held_for_unheard"] += 1  # an agent never heard could be in the target cell
         if silent and self.last_action and self._map() is not None:

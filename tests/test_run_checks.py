@@ -167,9 +167,10 @@ def test_the_agents_hold_their_cells_whenever_messages_may_be_late_or_lost(files
     d, m, _ = files
     p = argparse.ArgumentParser()
     add_arguments(p)
+    runs = iter(range(10))
 
     def safe(*extra):
-        return prepare(p.parse_args(["--map", str(m), "--logs", str(d / f"l{len(extra)}{extra[:1]}"), *extra]))[1].safe
+        return prepare(p.parse_args(["--map", str(m), "--logs", str(d / f"logs{next(runs)}"), *extra]))[1].safe
 
     assert not safe() and "--safe" not in capsys.readouterr().err
     assert safe("--loss", "0.05") and "note: --loss turns --safe on" in capsys.readouterr().err

@@ -150,8 +150,9 @@ def run_lifelong(args, opts: dict, preset: str, overrides: dict) -> int:
         print(f"pico eval: --steps must be >= 1, got {args.steps}", file=sys.stderr)
         return 1
     tasks = task_rules_from_args(args)
-    if tasks.note():
-        print(f"pico eval: note: {tasks.note()}", file=sys.stderr)
+    note = tasks.note()
+    if note:
+        print(f"pico eval: note: {note}", file=sys.stderr)
     # (called inside run's try: a bad file or setting is reported there, as one line)
     results = [{**run_lifelong_cells(name, opts, steps=args.steps, seed=args.seed, rules=args.rules,
                                      lorr=args.lorr, map_path=args.lifelong_map, scen=args.scen,
