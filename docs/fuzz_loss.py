@@ -3,7 +3,7 @@ over the in-memory wire of the tests (the protocol of the ROS nodes without DDS)
 lost with probability LOSS (with --late Q, a share Q of the others held back 0.05-0.5 s on the
 wire, past the 0.2 s phase deadline for most), moves stalled with probability P for 1..K ticks
 (P = 0: no delays), the phase deadlines passing whenever a message is missing; per seed a random
-map, the shipped model, the default preset (or --preset NAME, --rules). Prints per seed the
+map, the shipped model, the default preset (or --preset NAME, --rules). Prints per seed SR, MS, the
 physical conflicts (VC / SW / NM) and the moves the world refused (CA: an agent commanded a move
 into a cell taken at that moment), then the totals.
 
@@ -41,7 +41,7 @@ def main(argv: list[str]) -> None:
     n, side, density, loss, p, k, steps, first, last = argv
     n, side, steps, p, k = int(n), int(side), int(steps), float(p), int(k)
     model = load_model(DEFAULT_MODEL)
-    total, hit = Counter(), 0
+    total, hit, solved = Counter(), 0, 0
     print(f"{n} agents, {side}x{side} maps at density {density}, loss {loss}, delays {p} / {k}, {steps} ticks, "
           f"late {late}, preset {preset}, rules {rules}, safe {'on' if safe else 'off'}, seeds {first}..{last}")
     for seed in range(int(first), int(last) + 1):
@@ -56,8 +56,9 @@ def main(argv: list[str]) -> None:
         row.update({c: agents[c] for c in ("lost", "held_for_unheard", "held_for_silent", "held")})
         total.update(row)
         hit += any(row[m] for m in ("CA", "VC", "SW", "NM"))
-        print(seed, " ".join(f"{m} {v}" for m, v in row.items()), flush=True)
-    print(f"total over {int(last) - int(first) + 1} episodes ({hit} with a conflict or a refused move):",
+        solved += rec["SR"] == 100.0
+        print(seed, f"SR {rec['SR']:.0f} MS {rec['MS']}", " ".join(f"{m} {v}" for m, v in row.items()), flush=True)
+    print(f"total over {int(last) - int(first) + 1} episodes ({solved} solved, {hit} with a conflict or a refused move):",
           " ".join(f"{m} {v}" for m, v in total.items()))
 
 

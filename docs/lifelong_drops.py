@@ -65,10 +65,10 @@ def main(instance: str, steps: int, options: dict) -> None:
         env.step(act)
         moved[(env.pos != pos).any(-1)[0]] = env.t
         if env.t % WINDOW == 0 or env.done.all():
-            print(f"{start:>4}-{env.t:<4} {len(env.log) - errands:>8} {count['claimed']:>8} "
+            print(f"{start:>4}-{env.t:<4} {len(env.board.log) - errands:>8} {count['claimed']:>8} "
                   f"{count['dropped']:>8} {count['deeper']:>8} {int((env.t - moved >= 20).sum()):>8} "
                   f"{int((env.t - moved >= 100).sum()):>8}", flush=True)
-            errands, start = len(env.log), env.t
+            errands, start = len(env.board.log), env.t
             count = dict.fromkeys(count, 0)
 
 

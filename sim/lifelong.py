@@ -182,77 +182,85 @@ def working_cap(max_working, grid: np.ndarray, n_agents: int) -> int:
     return max(1, int(round(f * int((~np.asarray(grid, dtype=bool)).sum()))))
 
 
-class LifelongEnv(BatchEnv):
-    def __init__(self, grid: np.ndarray, starts: np.ndarray, stream, assigner, steps: int,
-                 rules: str = "pico", fov: int = 11, name: str = "", reveal: str = "ongoing",
+class TaskBoard:
+    """The task system of a lifelong run, apart from how its agents move (module docstring): the
+    stream, the pool, the assigner, the cap and each agent's task, errand and goal, with the
+    counts of record(). LifelongEnv drives it once per step; the asynchronous world
+    (sim.async_exec) and the ROS monitor drive it at each arrival. Times `t` are steps (move
+    durations in asynchronous runs)."""
+
+    def __init__(self, grid: np.ndarray, n_agents: int, stream, assigner, reveal: str = "ongoing",
                  tasks: TaskRules = TaskRules()):
         if reveal not in REVEAL:
             raise ValueError(f"unknown reveal rule {reveal!r}; choose from {REVEAL}")
-        self.stream, self.assigner, self.reveal = stream, assigner, reveal
+        self.stream, self.assigner, self.reveal, self.tasks = stream, assigner, reveal, tasks
         self.dist = DistanceCache(grid)
-        starts = np.asarray(starts, dtype=np.int64).reshape(-1, 2)
-        self.tasks = tasks
-        self.cap = working_cap(tasks.max_working, grid, len(starts))
+        self.cap = working_cap(tasks.max_working, grid, n_agents)
         self.exits = free_neighbours(grid)  # who gets the room under the cap: the narrowest cells first
-        if len({(int(r), int(c)) for r, c in starts}) != len(starts):
-            raise ValueError(f"{name}: two agents share a start cell")
-        super().__init__([Instance(grid, starts, starts, name=name)], rules=rules, max_steps=steps, fov=fov)
+        self.n = int(n_agents)
 
-    def reset(self):
-        n = self.n_agents
-        self.goals = np.stack([i.starts for i in self.instances]).astype(np.int64)
-        super().reset()
+    def reset(self, pos: np.ndarray, goals: np.ndarray | None = None) -> None:
+        """A new run from `pos` (N, 2); goals: the (N, 2) array the board writes the agents' goals
+        into (LifelongEnv passes its env.goals[0]; None: a new one); then the first assignment."""
+        n = self.n
+        self.goals = np.array(pos, dtype=np.int64) if goals is None else goals
+        self.goals[:] = pos
         self.task = np.full(n, -1, dtype=np.int64)  # the task each agent holds (-1: free)
         self.errand = np.zeros(n, dtype=np.int64)  # index of its current errand in that task
         self.assigned_at = np.zeros(n, dtype=np.int64)
-        self.goal_since = np.zeros(n, dtype=np.int64)  # step its current errand became its goal
+        self.goal_since = np.zeros(n, dtype=np.int64)  # when its current errand became its goal
         self.wait = np.zeros(n, dtype=np.int64)
         self.errands: dict[int, np.ndarray] = {}  # task id -> errands, for held tasks
         self.pool: dict[int, np.ndarray] = {}
         self.tasks_finished = self.errands_finished = self.trades = self.handovers = 0
         self.latencies: list[int] = []
         self.longest_wait = self.longest_errand = 0
-        self.log: list[tuple] = []  # (step, agent, task, errand index) of every errand reached
-        self._refill_and_assign()
+        self.log: list[tuple] = []  # (t, agent, task, errand index) of every errand reached
+        self.refill_and_assign(pos, 0)
 
-    def _check_success(self):
-        pass  # lifelong: the episode runs to max_steps
+    def reached(self, agents, t: int) -> None:
+        """Each of `agents` (holding a task) stands on its errand at time t: on to the next one, or
+        the task is finished and the agent is free."""
+        for a in agents:
+            a = int(a)
+            k = int(self.task[a])
+            self.errands_finished += 1
+            self.log.append((t, a, k, int(self.errand[a])))
+            self.longest_errand = max(self.longest_errand, t - int(self.goal_since[a]))
+            self.errand[a] += 1
+            self.goal_since[a] = t
+            if self.errand[a] == len(self.errands[k]):
+                self.tasks_finished += 1
+                self.latencies.append(t - int(self.assigned_at[a]))
+                del self.errands[k]
+                self.task[a] = -1
+            else:
+                self.goals[a] = self.errands[k][self.errand[a]]
 
-    def step(self, actions) -> np.ndarray:
-        before = self.pos[0].copy()
-        ev = super().step(actions)
-        pos = self.pos[0]
+    def step(self, before: np.ndarray, pos: np.ndarray, t: int) -> None:
+        """After a step from `before` to `pos` (N, 2), at time t: errands reached, waits counted, idle
+        agents' goals where they stand, new tasks, then the handovers and trades of TaskRules."""
         has = self.task >= 0
-        on = has & (pos == self.goals[0]).all(-1)
+        on = has & (pos == self.goals).all(-1)
         still = has & ~on & (pos == before).all(-1)
         self.wait = np.where(still, self.wait + 1, 0)
         self.longest_wait = max(self.longest_wait, int(self.wait.max(initial=0)))
-        for a in np.flatnonzero(on):
-            t = int(self.task[a])
-            self.errands_finished += 1
-            self.log.append((self.t, int(a), t, int(self.errand[a])))
-            self.longest_errand = max(self.longest_errand, self.t - int(self.goal_since[a]))
-            self.errand[a] += 1
-            self.goal_since[a] = self.t
-            if self.errand[a] == len(self.errands[t]):
-                self.tasks_finished += 1
-                self.latencies.append(self.t - int(self.assigned_at[a]))
-                del self.errands[t]
-                self.task[a] = -1
-            else:
-                self.goals[0, a] = self.errands[t][self.errand[a]]
-        idle = self.task < 0  # an idle agent is where it stands: pushed aside, it stays there
-        self.goals[0, idle] = pos[idle]
-        self._refill_and_assign()
+        self.reached(np.flatnonzero(on), t)
+        self.idle_where_they_stand(pos)
+        self.refill_and_assign(pos, t)
         # handovers first: with trades first a task would hop one idle neighbour a step instead
         # of going to the nearest idle agent (session 16: docs/lifelong.md)
         if self.tasks.redispatch:
-            self._redispatch(still)
+            self._redispatch(pos, still)
         if self.tasks.swap_tasks:
-            self._trade(still)
-        return ev
+            self._trade(pos, still)
 
-    def _hand_over(self, a: int, b: int):
+    def idle_where_they_stand(self, pos: np.ndarray) -> None:
+        """An idle agent's goal is where it stands: pushed aside, it stays there."""
+        idle = self.task < 0
+        self.goals[idle] = pos[idle]
+
+    def _hand_over(self, a: int, b: int, pos: np.ndarray):
         """Agents a and b exchange their tasks (either may have none): each task moves with its
         errand goal, assignment step and errand age (so a task passed round in a livelock still
         shows in longest_errand); an agent left without one goes idle where it stands; both
@@ -260,28 +268,30 @@ class LifelongEnv(BatchEnv):
         pair = [a, b]
         for arr in (self.task, self.assigned_at, self.goal_since):
             arr[pair] = arr[[b, a]]
-        self.goals[0, pair] = self.goals[0, [b, a]]
+        self.goals[pair] = self.goals[[b, a]]
         self.errand[pair] = 0
         self.wait[pair] = 0
         for i in pair:
             if self.task[i] < 0:
-                self.goals[0, i] = self.pos[0, i]
+                self.goals[i] = pos[i]
 
-    def _trade(self, stood: np.ndarray):
+    def _trade(self, pos: np.ndarray, stood: np.ndarray):
         """Make the trades of task_swaps."""
         tradable = (self.task >= 0) & (self.errand == 0)
-        for a, b in task_swaps(self.pos[0], self.goals[0], tradable, self.task < 0, stood, self.dist):
-            self._hand_over(a, b)
+        for a, b in task_swaps(pos, self.goals, tradable, self.task < 0, stood, self.dist):
+            self._hand_over(a, b, pos)
             self.trades += 1
 
-    def _redispatch(self, stood: np.ndarray):
+    def _redispatch(self, pos: np.ndarray, stood: np.ndarray):
         """Make the handovers of redispatches."""
         blocked = stood & (self.task >= 0) & (self.errand == 0)
-        for a, b in redispatches(self.pos[0], self.goals[0], blocked, self.task < 0, self.dist):
-            self._hand_over(a, b)
+        for a, b in redispatches(pos, self.goals, blocked, self.task < 0, self.dist):
+            self._hand_over(a, b, pos)
             self.handovers += 1
 
-    def _refill_and_assign(self):
+    def refill_and_assign(self, pos: np.ndarray, t: int) -> np.ndarray:
+        """Reveal tasks up to the pool size, then give pool tasks to free agents under the cap ->
+        the agents that got one."""
         held = len(self.errands) if self.reveal == "ongoing" else 0
         while len(self.pool) + held < self.stream.pool_size:
             nxt = self.stream.next()
@@ -293,32 +303,64 @@ class LifelongEnv(BatchEnv):
         if room < len(free):
             # the idle agents that block the most (on cells with the fewest free neighbours, i.e.
             # in corridors) are offered tasks first, so they leave; ties in id order
-            pos = self.pos[0][free]
-            free = np.sort(free[np.argsort(self.exits[pos[:, 0], pos[:, 1]], kind="stable")[:room]])
+            p = pos[free]
+            free = np.sort(free[np.argsort(self.exits[p[:, 0], p[:, 1]], kind="stable")[:room]])
         if not len(free) or not self.pool:
-            return
-        got = self.assigner.assign(free, self.pos[0], self.pool, self.dist)
-        for a, t in sorted(got.items()):
-            if self.task[a] >= 0 or t not in self.pool:
-                raise ValueError(f"assigner {type(self.assigner).__name__}: task {t} for agent {a} is not "
+            return np.zeros(0, dtype=np.int64)
+        got = self.assigner.assign(free, pos, self.pool, self.dist)
+        for a, k in sorted(got.items()):
+            if self.task[a] >= 0 or k not in self.pool:
+                raise ValueError(f"assigner {type(self.assigner).__name__}: task {k} for agent {a} is not "
                                  "a pool task for a free agent")
-            self.errands[t] = self.pool.pop(t)
-            self.task[a], self.errand[a], self.assigned_at[a], self.goal_since[a] = t, 0, self.t, self.t
-            self.goals[0, a] = self.errands[t][0]
+            self.errands[k] = self.pool.pop(k)
+            self.task[a], self.errand[a], self.assigned_at[a], self.goal_since[a] = k, 0, t, t
+            self.goals[a] = self.errands[k][0]
+        return np.array(sorted(got), dtype=np.int64)
 
-    def record(self) -> dict:
-        steps = max(self.t, 1)
-        open_ages = self.t - self.goal_since[self.task >= 0]
-        longest_errand = max(self.longest_errand, int(open_ages.max(initial=0)))
-        c = {k: int(v[0]) for k, v in self.counts.items()}
-        return {"steps": int(self.t), "tasks_finished": int(self.tasks_finished),
+    def record(self, t: int) -> dict:
+        """The task metrics at time t (module docstring)."""
+        steps = max(t, 1)
+        open_ages = t - self.goal_since[self.task >= 0]
+        return {"steps": int(t), "tasks_finished": int(self.tasks_finished),
                 "errands_finished": int(self.errands_finished),
                 "throughput": self.tasks_finished / steps,
                 "mean_task_latency": float(np.mean(self.latencies)) if self.latencies else float("nan"),
-                "longest_wait": int(self.longest_wait), "longest_errand": longest_errand,
-                "task_trades": int(self.trades), "task_handovers": int(self.handovers),
-                "CA": c["CA"], "CO": c["CO"], "OOB": c["OOB"], "CR": c["CA"] / steps, "TM": c["TM"],
-                "moves": c["moves"]}
+                "longest_wait": int(self.longest_wait),
+                "longest_errand": max(self.longest_errand, int(open_ages.max(initial=0))),
+                "task_trades": int(self.trades), "task_handovers": int(self.handovers)}
+
+
+class LifelongEnv(BatchEnv):
+    """A one-episode BatchEnv whose goals are a TaskBoard's (env.board)."""
+
+    def __init__(self, grid: np.ndarray, starts: np.ndarray, stream, assigner, steps: int,
+                 rules: str = "pico", fov: int = 11, name: str = "", reveal: str = "ongoing",
+                 tasks: TaskRules = TaskRules()):
+        starts = np.asarray(starts, dtype=np.int64).reshape(-1, 2)
+        self.board = TaskBoard(grid, len(starts), stream, assigner, reveal, tasks)
+        if len({(int(r), int(c)) for r, c in starts}) != len(starts):
+            raise ValueError(f"{name}: two agents share a start cell")
+        super().__init__([Instance(grid, starts, starts, name=name)], rules=rules, max_steps=steps, fov=fov)
+
+    def reset(self):
+        self.goals = np.stack([i.starts for i in self.instances]).astype(np.int64)
+        super().reset()
+        self.board.reset(self.pos[0], self.goals[0])
+
+    def _check_success(self):
+        pass  # lifelong: the episode runs to max_steps
+
+    def step(self, actions) -> np.ndarray:
+        before = self.pos[0].copy()
+        ev = super().step(actions)
+        self.board.step(before, self.pos[0], self.t)
+        return ev
+
+    def record(self) -> dict:
+        c = {k: int(v[0]) for k, v in self.counts.items()}
+        steps = max(self.t, 1)
+        return {**self.board.record(self.t), "CA": c["CA"], "CO": c["CO"], "OOB": c["OOB"], "CR": c["CA"] / steps,
+                "TM": c["TM"], "moves": c["moves"]}
 
 
 def run_lifelong(planner, env: LifelongEnv, rng: np.random.Generator, progress=None) -> dict:
@@ -422,8 +464,8 @@ def run_lifelong_cells(planner_name: str, options: dict, steps: int, seed: int =
         h, w = env.grid.shape[1:]
         cells.append({"size": max(h, w), "agents": env.n_agents, "density": round(float(env.grid.mean()), 2),
                       "episodes": 1, "instance": env.instances[0].name, "height": h, "width": w,
-                      "assigner": type(env.assigner).name, "pool": env.stream.pool_size, "reveal": env.reveal,
-                      **env.tasks.record(), "working_cap": env.cap, **rec})
+                      "assigner": type(env.board.assigner).name, "pool": env.board.stream.pool_size, "reveal": env.board.reveal,
+                      **env.board.tasks.record(), "working_cap": env.board.cap, **rec})
     return {"planner": planner_name, "rules": rules, "lifelong": True, "steps": steps, "seed": seed,
             "options": {k: v for k, v in options.items() if isinstance(v, (str, int, float, bool))},
             "wall_s": round(time.perf_counter() - t0, 2), "cells": cells}

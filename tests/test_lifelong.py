@@ -133,13 +133,13 @@ def test_lifelong_loop_exact_counts():
     grid = np.zeros((1, 5), dtype=bool)
     stream = ListStream([np.array([[0, 2], [0, 4]]), np.array([[0, 0]])], pool_size=1)
     env = LifelongEnv(grid, np.array([[0, 0]]), stream, GreedyAssigner(), steps=10)
-    assert env.goals.tolist() == [[[0, 2]]] and env.task.tolist() == [0]
+    assert env.goals.tolist() == [[[0, 2]]] and env.board.task.tolist() == [0]
     rec = run_lifelong(GreedyPolicy(), env, np.random.default_rng(0))
-    assert env.log == [(2, 0, 0, 0), (4, 0, 0, 1), (8, 0, 1, 0), (10, 0, 2, 0)]
+    assert env.board.log == [(2, 0, 0, 0), (4, 0, 0, 1), (8, 0, 1, 0), (10, 0, 2, 0)]
     want = {"steps": 10, "tasks_finished": 2, "errands_finished": 4, "throughput": 0.2, "mean_task_latency": 4.0,
             "longest_wait": 0, "longest_errand": 4, "CA": 0, "CO": 0}
     assert {k: rec[k] for k in want} == want
-    assert env.task.tolist() == [2] and env.goals.tolist() == [[[0, 4]]]
+    assert env.board.task.tolist() == [2] and env.goals.tolist() == [[[0, 4]]]
 
 
 def test_lifelong_waits_and_blocked_errands():
@@ -150,13 +150,13 @@ def test_lifelong_waits_and_blocked_errands():
     env = LifelongEnv(grid, np.array([[0, 0], [0, 2]]), stream, FifoAssigner(), steps=6)
     # agent 0 (task 0, to (0,3)) steps onto (0,1), agent 1's errand (task 1), then both stay
     rec = run_lifelong(Scripted([[1, 0]] + [[0, 0]] * 5), env, np.random.default_rng(0))
-    assert env.log == []
+    assert env.board.log == []
     assert rec["longest_wait"] == 6 and rec["longest_errand"] == 6 and rec["tasks_finished"] == 0
     assert np.isnan(rec["mean_task_latency"])
     env = LifelongEnv(grid, np.array([[0, 2], [0, 0]]), ListStream([np.array([[0, 3]])], 1, wrap=False),
                       FifoAssigner(), steps=3)
     rec = run_lifelong(Scripted([[1, 0]]), env, np.random.default_rng(0))
-    assert rec["tasks_finished"] == 1 and env.task.tolist() == [-1, -1]
+    assert rec["tasks_finished"] == 1 and env.board.task.tolist() == [-1, -1]
     assert env.goals.tolist() == [[[0, 3], [0, 0]]]
     assert rec["longest_wait"] == 0
 
@@ -189,12 +189,12 @@ def test_a_capped_stream_keeps_the_other_agents_idle_where_they_stand():
     grid = np.zeros((1, 6), dtype=bool)
     stream = ListStream([np.array([[0, 1]]), np.array([[0, 0]])], pool_size=2)
     env = LifelongEnv(grid, np.array([[0, 0], [0, 3], [0, 5]]), stream, FifoAssigner(), steps=3, tasks=TaskRules(max_working=0.2))
-    assert env.cap == 1 and env.task.tolist() == [0, -1, -1]
+    assert env.board.cap == 1 and env.board.task.tolist() == [0, -1, -1]
     assert env.goals[0].tolist() == [[0, 1], [0, 3], [0, 5]]
     env.step(np.array([[0, 1, 0]]))  # agent 1 steps east; agent 0 stays
-    assert env.goals[0].tolist() == [[0, 1], [0, 4], [0, 5]] and env.task.tolist() == [0, -1, -1]
+    assert env.goals[0].tolist() == [[0, 1], [0, 4], [0, 5]] and env.board.task.tolist() == [0, -1, -1]
     env.step(np.array([[1, 0, 0]]))  # agent 0 reaches (0, 1): task 0 done, agent 2 takes task 1
-    assert env.tasks_finished == 1 and env.task.tolist() == [-1, -1, 1]
+    assert env.board.tasks_finished == 1 and env.board.task.tolist() == [-1, -1, 1]
     assert env.goals[0].tolist() == [[0, 1], [0, 4], [0, 0]]
 
 
@@ -203,16 +203,16 @@ def test_the_cap_holds_in_a_long_pibt_run(small_map):
     idle agent's goal is its cell; without a cap every agent works (the pool is as large as the team)."""
     m, s = small_map
     env = generated_env(m, s, 10, 3, 200, tasks=TaskRules(max_working=0.02))
-    assert 1 <= env.cap < 10
+    assert 1 <= env.board.cap < 10
     rng, held, pol = np.random.default_rng(5), [], make_planner("pibt", {})
     pol.reset(env, rng)
     while not env.done.all():
         env.step(pol.act(env, rng))
-        held.append(int((env.task >= 0).sum()))
-        idle = env.task < 0
+        held.append(int((env.board.task >= 0).sum()))
+        idle = env.board.task < 0
         assert (env.goals[0][idle] == env.pos[0][idle]).all()
-    assert max(held) == env.cap and env.tasks_finished > 0
-    assert generated_env(m, s, 10, 3, 5).cap == 10
+    assert max(held) == env.board.cap and env.board.tasks_finished > 0
+    assert generated_env(m, s, 10, 3, 5).board.cap == 10
 
 
 def _swaps(pos, goals, tradable, idle, stood, grid=np.zeros((1, 6), dtype=bool)):
@@ -254,17 +254,17 @@ def test_a_traded_task_keeps_its_bookkeeping():
     grid = np.zeros((1, 6), dtype=bool)
     stream = ListStream([np.array([[0, 5]]), np.array([[0, 0]])], pool_size=2)
     env = LifelongEnv(grid, np.array([[0, 2], [0, 3]]), stream, FifoAssigner(), steps=8, tasks=TaskRules(swap_tasks=True))
-    assert env.task.tolist() == [0, 1] and env.goals[0].tolist() == [[0, 5], [0, 0]]
+    assert env.board.task.tolist() == [0, 1] and env.goals[0].tolist() == [[0, 5], [0, 0]]
     env.step(np.array([[0, 0]]))
-    assert env.task.tolist() == [1, 0] and env.goals[0].tolist() == [[0, 0], [0, 5]]
-    assert env.assigned_at.tolist() == [0, 0] and env.wait.tolist() == [0, 0] and env.trades == 1
+    assert env.board.task.tolist() == [1, 0] and env.goals[0].tolist() == [[0, 0], [0, 5]]
+    assert env.board.assigned_at.tolist() == [0, 0] and env.board.wait.tolist() == [0, 0] and env.board.trades == 1
     for _ in range(2):
         env.step(np.array([[3, 1]]))  # west, east
-    assert env.tasks_finished == 2 and env.record()["task_trades"] == 1
+    assert env.board.tasks_finished == 2 and env.record()["task_trades"] == 1
     env2 = LifelongEnv(grid, np.array([[0, 2], [0, 3]]), ListStream([np.array([[0, 5]]), np.array([[0, 0]])], 2),
                        FifoAssigner(), steps=8)
     env2.step(np.array([[0, 0]]))
-    assert env2.task.tolist() == [0, 1] and env2.record()["task_trades"] == 0
+    assert env2.board.task.tolist() == [0, 1] and env2.record()["task_trades"] == 0
 
 
 def test_redispatches_exact():
@@ -309,18 +309,18 @@ def test_a_redispatched_task_keeps_its_bookkeeping():
     stream = ListStream([np.array([[0, 7]]), np.array([[0, 0]])], pool_size=1)
     env = LifelongEnv(grid, np.array([[0, 0], [0, 6]]), stream, FifoAssigner(), steps=8,
                       tasks=TaskRules(max_working=0.1, redispatch=True))
-    assert env.cap == 1 and env.task.tolist() == [0, -1]
+    assert env.board.cap == 1 and env.board.task.tolist() == [0, -1]
     env.step(np.array([[0, 0]]))
-    assert env.task.tolist() == [-1, 0] and env.goals[0].tolist() == [[0, 0], [0, 7]]
-    assert env.assigned_at.tolist() == [0, 0] and env.goal_since.tolist() == [0, 0] and env.wait.tolist() == [0, 0]
+    assert env.board.task.tolist() == [-1, 0] and env.goals[0].tolist() == [[0, 0], [0, 7]]
+    assert env.board.assigned_at.tolist() == [0, 0] and env.board.goal_since.tolist() == [0, 0] and env.board.wait.tolist() == [0, 0]
     env.step(np.array([[0, 1]]))  # agent 1 east onto col 7
     rec = env.record()
     assert rec["tasks_finished"] == 1 and rec["task_handovers"] == 1 and rec["task_trades"] == 0
-    assert env.latencies == [2] and env.log == [(2, 1, 0, 0)]
+    assert env.board.latencies == [2] and env.board.log == [(2, 1, 0, 0)]
     plain = LifelongEnv(grid, np.array([[0, 0], [0, 6]]), ListStream([np.array([[0, 7]])], 1), FifoAssigner(),
                         steps=8, tasks=TaskRules(max_working=0.1))
     plain.step(np.array([[0, 0]]))
-    assert plain.task.tolist() == [0, -1] and plain.record()["task_handovers"] == 0
+    assert plain.board.task.tolist() == [0, -1] and plain.record()["task_handovers"] == 0
 
 
 def test_task_rules_check_and_record_themselves():
@@ -344,9 +344,9 @@ def test_handovers_come_before_trades():
     for tasks in (TaskRules(0.1, swap_tasks=True), TaskRules(0.1, swap_tasks=True, redispatch=True)):
         env = LifelongEnv(grid, np.array([[0, 1], [0, 2], [0, 6]]), ListStream([np.array([[0, 7]])], 1),
                           FifoAssigner(), steps=4, tasks=tasks)
-        assert env.task.tolist() == [0, -1, -1]
+        assert env.board.task.tolist() == [0, -1, -1]
         env.step(np.array([[0, 0, 0]]))
-        got[tasks.redispatch] = (env.task.tolist(), env.trades, env.handovers)
+        got[tasks.redispatch] = (env.board.task.tolist(), env.board.trades, env.board.handovers)
     assert got == {False: ([-1, 0, -1], 1, 0), True: ([-1, -1, 0], 0, 1)}
 
 
@@ -362,12 +362,12 @@ def test_trades_keep_every_task_with_one_agent_in_a_long_pibt_run(small_map, tas
     holder = {}  # task -> agent, for tasks past their first errand
     while not env.done.all():
         env.step(pol.act(env, rng))
-        held = env.task[env.task >= 0]
-        assert len(set(held.tolist())) == len(held) <= env.cap
-        idle = env.task < 0
+        held = env.board.task[env.board.task >= 0]
+        assert len(set(held.tolist())) == len(held) <= env.board.cap
+        idle = env.board.task < 0
         assert (env.goals[0][idle] == env.pos[0][idle]).all()
-        for a in np.flatnonzero((env.task >= 0) & (env.errand > 0)).tolist():
-            assert holder.setdefault(int(env.task[a]), a) == a
+        for a in np.flatnonzero((env.board.task >= 0) & (env.board.errand > 0)).tolist():
+            assert holder.setdefault(int(env.board.task[a]), a) == a
     rec = env.record()
     assert (rec["task_trades"] > 0) == tasks.swap_tasks and (rec["task_handovers"] > 0) == tasks.redispatch
 
@@ -380,9 +380,9 @@ def test_trades_leave_a_task_alone_once_its_first_errand_is_reached():
     stream = ListStream([np.array([[0, 3], [0, 5]]), np.array([[0, 0]])], pool_size=2)
     env = LifelongEnv(grid, np.array([[0, 2], [0, 4]]), stream, FifoAssigner(), steps=8, tasks=TaskRules(swap_tasks=True))
     env.step(np.array([[1, 0]]))  # agent 0 east onto its first errand, agent 1 waits
-    assert env.errand.tolist() == [1, 0] and env.wait.tolist() == [0, 1]
+    assert env.board.errand.tolist() == [1, 0] and env.board.wait.tolist() == [0, 1]
     env.step(np.array([[0, 0]]))
-    assert env.task.tolist() == [0, 1] and env.goals[0].tolist() == [[0, 5], [0, 0]] and env.trades == 0
+    assert env.board.task.tolist() == [0, 1] and env.goals[0].tolist() == [[0, 5], [0, 0]] and env.board.trades == 0
 
 
 def test_goal_stream_seeded_on_the_largest_region():
@@ -408,7 +408,7 @@ def test_generated_goals_deterministic_by_seed(small_map, planner):
     recs = []
     for seed in (1, 1, 2):
         env = generated_env(m, s, 10, seed, steps=40)
-        recs.append((run_lifelong(make_planner(planner, {}), env, np.random.default_rng([seed, 10])), env.log))
+        recs.append((run_lifelong(make_planner(planner, {}), env, np.random.default_rng([seed, 10])), env.board.log))
     strip = [({k: v for k, v in r.items() if k not in ("wall_s", "cpu_s", "agent_steps_per_s")}, log) for r, log in recs]
     assert strip[0] == strip[1] and strip[0] != strip[2]
     assert strip[0][0]["errands_finished"] == len(strip[0][1]) > 0
@@ -439,7 +439,7 @@ def test_pico_follows_new_goals(small_map):
             fresh = distance_maps(env.grid[0], env.goals[0, changed])
             assert np.array_equal(pol.dist[0, changed], fresh)
             assert (pol.mh0[0, changed] == np.abs(pos[0, changed] - env.goals[0, changed]).sum(-1)).all()
-    assert changes > 0 and env.tasks_finished > 0 and env.counts["CA"][0] == 0
+    assert changes > 0 and env.board.tasks_finished > 0 and env.counts["CA"][0] == 0
 
 
 def test_cli_lifelong_lorr_and_generated(tmp_path, small_map, capsys):
@@ -501,15 +501,15 @@ def test_reveal_counts_held_tasks_as_the_start_kit():
     grid = np.zeros((1, 6), dtype=bool)
     tasks = [np.array([[0, k]]) for k in range(6)]
     kit = LifelongEnv(grid, np.array([[0, 0], [0, 5]]), ListStream(tasks, 2), GreedyAssigner(), steps=5)
-    assert kit.task.tolist() == [0, 1] and list(kit.pool) == []
+    assert kit.board.task.tolist() == [0, 1] and list(kit.board.pool) == []
     other = LifelongEnv(grid, np.array([[0, 0], [0, 5]]), ListStream(tasks, 2), GreedyAssigner(), steps=5,
                         reveal="unassigned")
     other.step(np.array([[1, 3]]))  # (refilled before each assignment)
-    assert other.task.tolist() == [0, 1] and list(other.pool) == [2, 3]
+    assert other.board.task.tolist() == [0, 1] and list(other.board.pool) == [2, 3]
     kit.step(np.array([[0, 0]]))  # agent 0 stands on task 0's cell: done; one task revealed, taken
-    assert kit.tasks_finished == 1 and kit.task.tolist() == [2, 1] and list(kit.pool) == []
+    assert kit.board.tasks_finished == 1 and kit.board.task.tolist() == [2, 1] and list(kit.board.pool) == []
     kit.step(np.array([[1, 3]]))
-    assert kit.task.tolist() == [2, 1] and list(kit.pool) == []
+    assert kit.board.task.tolist() == [2, 1] and list(kit.board.pool) == []
     with pytest.raises(ValueError, match="unknown reveal rule"):
         LifelongEnv(grid, np.array([[0, 0]]), ListStream(tasks, 2), GreedyAssigner(), steps=5, reveal="x")
 

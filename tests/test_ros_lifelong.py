@@ -33,7 +33,7 @@ def batched(env, seed: int, push: bool = False, options: dict | None = None):
     while not env.done.all():
         env.step(pol.act(env, rng))
         paths.append([[c, r] for r, c in env.pos[0].tolist()])
-    return paths, env.record(), [list(e) for e in env.log]
+    return paths, env.record(), [list(e) for e in env.board.log]
 
 
 def run_ros(ros_launch, tmp_path, task_args):
@@ -113,7 +113,7 @@ def test_ros_lifelong_warehouse_preset_equals_batched(ros_launch, tmp_path):
     assert cell["working_cap"] == 15 and all(cell[k] == v for k, v in tasks.record().items())
     env = generated_env(m, s, 16, 4, STEPS, tasks=tasks)
     paths, want, errands = batched(env, 4, options=opts)
-    assert env.cap == 15 and want["task_trades"] > 0 and want["task_handovers"] > 0
+    assert env.board.cap == 15 and want["task_trades"] > 0 and want["task_handovers"] > 0
     # other draws (the same goals, the planner seeded 6) make another run: wrong seeds would show
     # (without trades or handovers, at a cap of 9, seed 5 moves these 16 agents as seed 4 does)
     assert paths != batched(generated_env(m, s, 16, 4, STEPS, tasks=tasks), 6, options=opts)[0]
