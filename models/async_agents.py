@@ -76,6 +76,8 @@ class PicoAgents(Decider):
 
     def decide(self, agent, cell, goal, view):
         a = self.agents[agent]
+        if tuple(int(v) for v in goal) != a.goal:  # lifelong: its next errand (the LSTM memory carries on)
+            a.set_goal(goal, cell)
         said = [(j, r, p) for j, r, p in view if p is not None]
         fov, vec = observe_one(self.grid, cell, goal, [(r.cell, p.goal if p else r.cell) for _, r, p in view],
                                self.fov)

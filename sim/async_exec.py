@@ -15,6 +15,10 @@ One episode (`run_episode`):
     from an agent that may need it. Each report reaches each other agent after U(0, latency_s],
     or never, with probability `loss`. A receiver keeps the newest report of each sender.
   * Success: every AGV idle on its goal at one time, within max_steps move durations.
+  * Lifelong (a sim.lifelong.TaskBoard given): goals are the board's. When an AGV arrives on the
+    errand it holds, the board moves it on to the next (or frees it) and hands out pool tasks to
+    free agents; the run lasts max_steps move durations. Times on the board are whole move
+    durations since the start.
 
 All randomness comes from the episode's Generator (split per purpose, so a decider cannot change
 the durations, stalls or losses). The record holds SR, MS (move durations), makespan_s (seconds),
@@ -132,8 +136,16 @@ class AsyncWorld:
     """One episode: instance (grid, starts, goals), a Decider, AsyncSettings, a time limit of
     max_steps move durations, and the episode's Generator."""
 
-    def __init__(self, inst, decider: Decider, cfg: AsyncSettings, max_steps: int, rng: np.random.Generator):
+    def __init__(self, inst, decider: Decider, cfg: AsyncSettings, max_steps: int, rng: np.random.Generator,
+                 board=None):
         self.grid = np.asarray(inst.grid, dtype=bool)
+        self.board = board
+        if board is not None:
+            if board.tasks.swap_tasks or board.tasks.redispatch:
+                raise ValueError("task trades and handovers act on synchronous steps (an agent that stood "
+                                 "still this step); an asynchronous lifelong run takes --max-working only")
+            board.reset(np.asarray(inst.starts, dtype=np.int64))
+            inst = type(inst)(inst.grid, inst.starts, board.goals.copy(), name=inst.name)
         self.goals = [tuple(int(v) for v in g) for g in inst.goals]
         self.n = len(self.goals)
         self.cfg, self.decider = cfg, decider
@@ -147,6 +159,8 @@ class AsyncWorld:
         self.claiming: dict[int, tuple] = {}  # agent -> (the agent it waits to hear from, why)
         self.occupancy = [[[int(s[1]), int(s[0]), 0.0, None]] for s in inst.starts.tolist()]
         self.on_goal_since = [0.0 if tuple(s) == g else None for s, g in zip(inst.starts.tolist(), self.goals)]
+        self.progress = [0.0] * self.n  # lifelong: when each agent last arrived or got its errand
+        self.longest_wait = 0.0
         self.counts: Counter = Counter()
         self.events: list = []
         self._order = 0
@@ -260,13 +274,36 @@ class AsyncWorld:
         h.arrive()
         if h.cell == self.goals[i]:
             self.on_goal_since[i] = self.now
+        if self.board is not None:
+            self.next_errands(i)
         self.send(i)
         if self.success():
             return True
         self.decide(i)
         return False
 
+    def next_errands(self, i: int) -> None:
+        """Lifelong: agent i has arrived; its errand done (if it stands on it), the board hands out
+        what it can, and every agent whose goal changed heads for its new one."""
+        b, t = self.board, int(self.now / self.cfg.move_s)
+        if b.task[i] >= 0:
+            self.longest_wait = max(self.longest_wait, self.now - self.progress[i])
+        self.progress[i] = self.now
+        pos = np.array([h.cell for h in self.holders], dtype=np.int64)
+        if b.task[i] >= 0 and tuple(b.goals[i].tolist()) == self.holders[i].cell:
+            b.reached([i], t)
+        b.idle_where_they_stand(pos)
+        for a in b.refill_and_assign(pos, t).tolist():
+            self.progress[a] = self.now
+        for a, g in enumerate(b.goals.tolist()):
+            g = (int(g[0]), int(g[1]))
+            if g != self.goals[a]:
+                self.goals[a] = g
+                self.on_goal_since[a] = self.now if self.holders[a].idle and self.holders[a].cell == g else None
+
     def success(self) -> bool:
+        if self.board is not None:
+            return False  # lifelong: the run lasts its time
         return all(h.idle and h.cell == g for h, g in zip(self.holders, self.goals))
 
     # --- transport --------------------------------------------------------------------------
@@ -302,6 +339,8 @@ class AsyncWorld:
 
     def record(self, success: bool) -> dict:
         t_end = self.now if success else self.t_max
+        if self.board is not None:
+            return self.lifelong_record()
         occ = [[[x, y, t0, t_end if t1 is None else t1] for x, y, t0, t1 in held] for held in self.occupancy]
         ms = self.cfg.move_s
         soc = sum(t_end if s is None else s for s in self.on_goal_since) / ms
@@ -313,6 +352,22 @@ class AsyncWorld:
         return rec
 
 
-def run_episode(inst, decider: Decider, cfg: AsyncSettings, max_steps: int, rng: np.random.Generator) -> dict:
-    """One episode of asynchronous execution -> its record (module docstring)."""
-    return AsyncWorld(inst, decider, cfg, max_steps, rng).run()
+    def lifelong_record(self) -> dict:
+        """A lifelong run's record: the board's task metrics at the time limit (longest_wait: the
+        most move durations an agent with a task went without arriving anywhere, the open waits at
+        the end included), the physical conflicts and the counts; `occupancy` as one-shot runs."""
+        t_end, ms = self.t_max, self.cfg.move_s
+        occ = [[[x, y, t0, t_end if t1 is None else t1] for x, y, t0, t1 in held] for held in self.occupancy]
+        waits = [t_end - p for p, k in zip(self.progress, self.board.task) if k >= 0]
+        rec = self.board.record(self.max_steps)
+        rec["longest_wait"] = int(max([self.longest_wait, *waits]) // ms)
+        return {**rec, "CA": 0, "CO": 0, "OOB": 0, "CR": 0.0, "TM": self.counts["claims"],
+                "moves": self.counts["moves"], **interval_conflicts(occ),
+                "counts": dict(sorted(self.counts.items())), "occupancy": occ}
+
+
+def run_episode(inst, decider: Decider, cfg: AsyncSettings, max_steps: int, rng: np.random.Generator,
+                board=None) -> dict:
+    """One episode of asynchronous execution -> its record (module docstring); board: a
+    sim.lifelong.TaskBoard for a lifelong run of max_steps move durations."""
+    return AsyncWorld(inst, decider, cfg, max_steps, rng, board).run()

@@ -385,6 +385,20 @@ def run_lifelong(planner, env: LifelongEnv, rng: np.random.Generator, progress=N
     return rec
 
 
+def run_async_lifelong(decider, env: LifelongEnv, world, steps: int, rng: np.random.Generator) -> dict:
+    """env's instance and task board in the asynchronous world (sim.async_exec) for `steps` move
+    durations -> its record, with wall and CPU time and agent decisions per (wall) second."""
+    from .async_exec import run_episode
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    rec = run_episode(env.instances[0], decider, world, steps, rng, env.board)
+    wall = time.perf_counter() - t0
+    rec["wall_s"] = round(wall, 2)
+    rec["cpu_s"] = round(time.process_time() - c0, 2)
+    rec["decisions_per_s"] = round(rec["counts"]["decisions"] / max(wall, 1e-9), 1)
+    return rec
+
+
 LIFELONG_METRICS = ("tasks_finished", "errands_finished", "throughput", "mean_task_latency", "longest_wait",
                     "longest_errand", "CA", "CO")
 
@@ -393,6 +407,8 @@ def format_lifelong_table(results: list[dict]) -> str:
     """One row per (planner, instance, agents)."""
     heads = ("tasks", "errands", "thru/step", "latency", "long.wait", "long.errand", "CA", "CO", "wall_s", "cpu_s")
     keys = LIFELONG_METRICS + ("wall_s", "cpu_s")
+    if any("VC" in c for res in results for c in res["cells"]):  # asynchronous runs: the physical conflicts
+        heads, keys = heads[:-2] + ("VC", "SW") + heads[-2:], keys[:-2] + ("VC", "SW") + keys[-2:]
     lines = [f"{'planner':<12}{'instance':<34}{'agents':>7}" + "".join(f"{h:>12}" for h in heads)]
     lines.append("-" * len(lines[0]))
     for res in results:
@@ -437,15 +453,17 @@ def lifelong_rng(seed: int, n_agents: int) -> np.random.Generator:
 
 def run_lifelong_cells(planner_name: str, options: dict, steps: int, seed: int = 0, rules: str = "pico",
                        lorr=None, map_path=None, scen=None, agents=None, assigner=None, reveal=None,
-                       tasks: TaskRules = TaskRules(), progress: bool = False) -> dict:
+                       tasks: TaskRules = TaskRules(), progress: bool = False, world=None) -> dict:
     """`pico eval --lifelong` for one planner: a cell per LoRR instance x agent count (agents None:
     the instance's team), or per agent count on a MovingAI map with generated goals. Seeded by
-    (seed, agents): the planner's generator; generated goals by the seed alone."""
+    (seed, agents): the planner's generator; generated goals by the seed alone. world: AsyncSettings
+    for `--async` (the same instance and task board in sim.async_exec's world, `steps` move
+    durations long; the planner's asynchronous form decides)."""
     from tqdm import tqdm
 
-    from .registry import make_planner
+    from .registry import make_decider, make_planner
 
-    planner = make_planner(planner_name, options)
+    planner = make_planner(planner_name, options) if world is None else make_decider(planner_name, options)
     if lorr:
         jobs = [(j, n) for j in lorr for n in (agents or [None])]
     else:
@@ -458,14 +476,18 @@ def run_lifelong_cells(planner_name: str, options: dict, steps: int, seed: int =
             env = generated_env(map_path, scen, n, seed, steps, rules, assigner or "fifo", reveal or "unassigned",
                                 tasks)
         rng = lifelong_rng(seed, env.n_agents)
-        bar = tqdm(total=steps, desc=f"{planner_name} {env.n_agents} agents", unit="step", disable=not progress)
-        rec = run_lifelong(planner, env, rng, bar)
-        bar.close()
+        if world is None:
+            bar = tqdm(total=steps, desc=f"{planner_name} {env.n_agents} agents", unit="step", disable=not progress)
+            rec = run_lifelong(planner, env, rng, bar)
+            bar.close()
+        else:
+            rec = run_async_lifelong(planner, env, world, steps, rng)
         h, w = env.grid.shape[1:]
         cells.append({"size": max(h, w), "agents": env.n_agents, "density": round(float(env.grid.mean()), 2),
                       "episodes": 1, "instance": env.instances[0].name, "height": h, "width": w,
                       "assigner": type(env.board.assigner).name, "pool": env.board.stream.pool_size, "reveal": env.board.reveal,
                       **env.board.tasks.record(), "working_cap": env.board.cap, **rec})
-    return {"planner": planner_name, "rules": rules, "lifelong": True, "steps": steps, "seed": seed,
+    mode = {} if world is None else {"mode": "async", "async": asdict(world)}
+    return {"planner": planner_name, "rules": rules, "lifelong": True, **mode, "steps": steps, "seed": seed,
             "options": {k: v for k, v in options.items() if isinstance(v, (str, int, float, bool))},
             "wall_s": round(time.perf_counter() - t0, 2), "cells": cells}

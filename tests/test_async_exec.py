@@ -143,3 +143,102 @@ def test_view_of_keeps_the_reports_within_the_radius():
     heard = [(j, Report(j, 0, 0.0, cell), None) for j, cell in ((1, (5, 5)), (2, (7, 6)), (3, (8, 8)), (4, (2, 5)))]
     assert [j for j, _, _ in view_of((5, 5), heard, 2)] == [1, 2]
     assert [j for j, _, _ in view_of((5, 5), heard, 3)] == [1, 2, 3, 4]
+
+
+# --- lifelong (a TaskBoard drives the goals) ---------------------------------------------------
+
+
+class TowardGoal(Decider):
+    """Along the row toward the goal (one-row maps), else stay."""
+
+    def decide(self, agent, cell, goal, view):
+        return (0 if goal[1] == cell[1] else 1 if goal[1] > cell[1] else 3), 0.0, None
+
+
+def _board(grid, tasks, n, pool=1, rules=None):
+    from sim.lifelong import TaskBoard, TaskRules
+    from sim.tasks import ListStream, make_assigner
+
+    return TaskBoard(grid, n, ListStream(tasks, pool, wrap=False), make_assigner("fifo"), "ongoing",
+                     rules or TaskRules())
+
+
+def test_lifelong_errands_come_on_arrival():
+    """One agent on a 1x6 row, moves of exactly 1 s from t = 0.25 (the first beat): it reaches (0, 2)
+    at 2.25 s (board time 2), then (0, 0) at 4.25 s (time 4); then it idles where it stands."""
+    grid = np.zeros((1, 6), bool)
+    board = _board(grid, [[(0, 2)], [(0, 0)]], 1)
+    inst = Instance(grid, np.array([[0, 0]]), np.array([[0, 0]]))
+    world = AsyncSettings(jitter=0.0, stall_prob=0.0)
+    rec = run_episode(inst, TowardGoal(), world, 10, np.random.default_rng(0), board)
+    assert board.log == [(2, 0, 0, 0), (4, 0, 1, 0)]
+    assert (rec["tasks_finished"], rec["errands_finished"], rec["moves"], rec["steps"]) == (2, 2, 4, 10)
+    assert rec["throughput"] == 0.2 and rec["mean_task_latency"] == 2.0 and rec["longest_wait"] == 1
+    assert board.task.tolist() == [-1] and board.goals.tolist() == [[0, 0]]
+    assert (rec["VC"], rec["SW"]) == (0, 0) and "SR" not in rec
+
+
+def test_lifelong_cap_and_no_conflicts_with_the_shipped_model():
+    """Twelve agents of the shipped model on a 10x10 map with generated goals under a cap of 4
+    working: never more than 4 hold a task, no overlapping intervals, the same run twice."""
+    from models.async_agents import make_agents
+    from sim.lifelong import TaskBoard, TaskRules
+    from sim.tasks import GoalStream, make_assigner
+
+    rng = np.random.default_rng(3)
+    grid = rng.random((10, 10)) < 0.1
+    free = np.argwhere(~grid)
+    starts = free[rng.permutation(len(free))[:12]]
+
+    def run(seed):
+        board = TaskBoard(grid, 12, GoalStream(grid, starts, 12, np.random.default_rng(5)), make_assigner("fifo"),
+                          "unassigned", TaskRules(max_working=4 / len(free)))
+        held = []
+        real = board.refill_and_assign
+
+        def watched(pos, t):
+            got = real(pos, t)
+            held.append(int((board.task >= 0).sum()))
+            return got
+
+        board.refill_and_assign = watched
+        rec = run_episode(Instance(grid, starts, starts), make_agents({"preset": "fleet"}), AsyncSettings(), 40,
+                          np.random.default_rng(seed), board)
+        return rec, held, board
+
+    rec, held, board = run(0)
+    assert board.cap == 4 and max(held) == 4 and rec["tasks_finished"] > 0
+    assert overlaps(rec["occupancy"]) == [] and (rec["VC"], rec["SW"]) == (0, 0)
+    again, _, _ = run(0)
+    assert again == rec
+
+
+def test_lifelong_refuses_rules_of_synchronous_steps():
+    from sim.lifelong import TaskRules
+
+    grid = np.zeros((1, 6), bool)
+    inst = Instance(grid, np.array([[0, 0]]), np.array([[0, 0]]))
+    for rules in (TaskRules(swap_tasks=True), TaskRules(redispatch=True, max_working=0.2)):
+        with pytest.raises(ValueError, match="synchronous steps"):
+            run_episode(inst, TowardGoal(), AsyncSettings(), 5, np.random.default_rng(0),
+                        _board(grid, [[(0, 2)]], 1, rules=rules))
+
+
+def test_pico_eval_async_lifelong_smoke(tmp_path, capsys):
+    """`pico eval --async --lifelong` on a LoRR instance: a JSON cell with the task metrics and the
+    physical conflicts (0), marked async; --swap-tasks is refused with one line."""
+    from pico_ros.cli import main
+
+    lorr = benchmarks_dir().parent / "lorr2024" / "warehouse.domain" / "warehouse_small_r2_100.json"
+    out = tmp_path / "al.json"
+    args = ["eval", "--async", "--lifelong", "--steps", "20", "--lorr", str(lorr), "--agents", "20",
+            "--planner", "pico", "--quiet", "--json", str(out)]
+    assert main(args) == 0
+    assert "VC" in capsys.readouterr().out
+    res = json.loads(out.read_text())
+    (cell,) = res["cells"]
+    assert res["mode"] == "async" and res["lifelong"] and cell["agents"] == 20 and cell["steps"] == 20
+    assert cell["errands_finished"] > 0 and (cell["VC"], cell["SW"]) == (0, 0)
+    assert overlaps(cell["occupancy"]) == []
+    assert main(args[:-2] + ["--swap-tasks"]) == 1
+    assert "act on synchronous steps" in capsys.readouterr().err

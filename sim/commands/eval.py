@@ -36,7 +36,8 @@ def add_arguments(p):
     p.add_argument("--async", dest="async_exec", action="store_true",
                    help="no global tick: each AGV moves on its own clock (jitter, stalls) and enters a cell only "
                         "when its agent holds it, over reports that may be late or lost (sim/async_exec.py, "
-                        "sim/holding.py; docs/delays.md); the --async-* flags set the world")
+                        "sim/holding.py; docs/delays.md); the --async-* flags set the world; with --lifelong, --steps counts "
+                        "move durations and tasks come as on arrival at each errand")
     settings.add_async_arguments(p)
     p.add_argument("--eps", type=float, default=2.0, help="ODrM* inflation")
     p.add_argument("--time-limit", type=float, default=12.0, help="ODrM* / LaCAM* time limit per instance (s)")
@@ -84,8 +85,6 @@ def run(args) -> int:
         print(settings.describe(preset, overrides) + " (learned planners)")
         opts = {"model": args.model, "preset": preset, **overrides,
                 "eps": args.eps, "time_limit": args.time_limit, "rules": args.rules}
-        if args.lifelong and args.async_exec:
-            raise ValueError("--async runs one-shot episodes of a --suite, not --lifelong")
         if not args.lifelong and task_rules_from_args(args).any():
             raise ValueError("--max-working, --swap-tasks and --redispatch are options of --lifelong runs")
         if args.lifelong:
@@ -119,19 +118,26 @@ def run_async(args, opts: dict, preset: str, overrides: dict) -> int:
     from sim import settings
     from sim.evaluate import ASYNC_METRICS, EvalConfig, evaluate_async, format_table, load_suite
 
-    if args.delay_prob or args.safe is not None or args.rules != "pico":
-        print("pico eval: --async has its own delays and rule (--async-stall-prob, --async-stall-max; the holding "
-              "rule always); leave out --delay-prob, --safe and --rules", file=sys.stderr)
-        return 1
-    world = settings.async_from_args(args)
+    world = _async_world(args)
     suite = load_suite(args.suite, args.per_cell, args.agents)
     cfg = EvalConfig(max_steps=args.max_steps, seed=args.seed, options=opts)
-    print(f"asynchronous execution: {', '.join(f'{k} {v}' for k, v in dataclasses.asdict(world).items())}")
     results = [{**evaluate_async(name, suite, cfg, world, progress=not args.quiet),
                 **settings.record(preset, overrides)} for name in args.planner]
     print(format_table(results, ASYNC_METRICS))
     _write_json(args, results)
     return 0
+
+
+def _async_world(args):
+    """The AsyncSettings of the --async-* flags, printed; ValueError for flags of lock-step runs."""
+    from sim import settings
+
+    if args.delay_prob or args.safe is not None or args.rules != "pico":
+        raise ValueError("--async has its own delays and rule (--async-stall-prob, --async-stall-max; the holding "
+                         "rule always); leave out --delay-prob, --safe and --rules")
+    world = settings.async_from_args(args)
+    print(f"asynchronous execution: {', '.join(f'{k} {v}' for k, v in dataclasses.asdict(world).items())}")
+    return world
 
 
 def run_lifelong(args, opts: dict, preset: str, overrides: dict) -> int:
@@ -150,6 +156,12 @@ def run_lifelong(args, opts: dict, preset: str, overrides: dict) -> int:
         print(f"pico eval: --steps must be >= 1, got {args.steps}", file=sys.stderr)
         return 1
     tasks = task_rules_from_args(args)
+    world = None
+    if args.async_exec:
+        if tasks.swap_tasks or tasks.redispatch:
+            raise ValueError("--swap-tasks and --redispatch act on synchronous steps; --async --lifelong takes "
+                             "--max-working only")
+        world = _async_world(args)
     note = tasks.note()
     if note:
         print(f"pico eval: note: {note}", file=sys.stderr)
@@ -157,8 +169,7 @@ def run_lifelong(args, opts: dict, preset: str, overrides: dict) -> int:
     results = [{**run_lifelong_cells(name, opts, steps=args.steps, seed=args.seed, rules=args.rules,
                                      lorr=args.lorr, map_path=args.lifelong_map, scen=args.scen,
                                      agents=args.agents, assigner=args.assigner, reveal=args.reveal,
-                                     tasks=tasks,
-                                     progress=not args.quiet),
+                                     tasks=tasks, progress=not args.quiet, world=world),
                 **settings.record(preset, overrides)}
                for name in args.planner]
     print(format_lifelong_table(results))
