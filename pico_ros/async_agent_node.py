@@ -120,7 +120,7 @@ class AsyncAgentsNode:
 
         def handle(m):
             g = CellPose.from_msg(m, self.frame)
-            self.bus.agents[agent].on_goal((g.row, g.col))
+            self.bus.agents[agent].on_goal((g.row, g.col), g.tick)
         receive(self.bus.counts, self.t.goal_topic(agent), handle, msg, self.node.get_logger().warning)
 
     def write_stats(self) -> None:

@@ -113,6 +113,7 @@ class AsyncAgent:
         self.id, self.bus, self.cfg = int(agent), bus, bus.cfg
         self.holder: Holder | None = None
         self.goal: tuple[int, int] | None = None
+        self.goal_number = -1
         self.exec: ExecState | None = None
         self.exec_at = -math.inf       # when (own clock) the newest exec state came
         self.heard: dict[int, tuple[Report, Said | None]] = {}
@@ -129,9 +130,15 @@ class AsyncAgent:
 
     # --- inputs -------------------------------------------------------------------------------
 
-    def on_goal(self, cell) -> None:
-        if self.goal is None:
-            self.goal = (int(cell[0]), int(cell[1]))
+    def on_goal(self, cell, number: int = 0) -> None:
+        """A goal from the monitor (or a fleet manager); `number`: its goal pose's tick, 0 for the
+        first and higher for each next one (lifelong). The highest heard holds; the decision after
+        it heads there."""
+        if self.goal is not None and number <= self.goal_number:
+            if (int(cell[0]), int(cell[1])) != self.goal or number < self.goal_number:
+                self.counters["goal_old"] += 1
+            return
+        self.goal, self.goal_number = (int(cell[0]), int(cell[1])), int(number)
 
     def on_exec(self, st: ExecState, now: float) -> None:
         """A state of this AGV from its bridge (the newest stamp counts)."""

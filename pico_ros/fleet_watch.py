@@ -10,8 +10,16 @@ stamp of the first state that no longer does. The episode succeeds once every AG
 goal at one time (the stamp of the state that made it so). The record has the fields of `pico eval
 --async`'s (sim.async_exec): SR, MS (in move durations), makespan_s, moves, TM (claims, from the
 agents' reports), SOC, VC / SW / NM (sim.occupancy.interval_conflicts) and `occupancy`.
+
+Lifelong (a sim.lifelong.TaskBoard given, `pico run --async --lifelong`): the goals are the board's.
+Each time an AGV reports itself idle at a cell it was not idle at before (it has arrived), the
+board takes that arrival (TaskBoard.arrived, as in `pico eval --async --lifelong`); the goals it
+changed wait in `new_goals` for the monitor to publish. There is no success; the record holds the
+board's task metrics (times in whole move durations) with the physical conflicts.
 """
 from __future__ import annotations
+
+import numpy as np
 
 from pico_msgs_py.bridge import IDLE, ExecState
 from sim.occupancy import interval_conflicts
@@ -21,7 +29,11 @@ class FleetWatch:
     """goals: (row, col) per agent; t0: the episode's start on the bridges' clock (s); move_s: the
     nominal move duration (MS = makespan_s / move_s)."""
 
-    def __init__(self, goals, t0: float, move_s: float = 1.0):
+    def __init__(self, goals, t0: float, move_s: float = 1.0, board=None, starts=None):
+        self.board, self.new_goals = board, {}
+        if board is not None:
+            self.pos = np.array(starts, dtype=np.int64).reshape(-1, 2)  # where each AGV is (or is leaving)
+            goals = board.goals
         self.goals = [(int(r), int(c)) for r, c in goals]
         self.n, self.t0, self.move_s = len(self.goals), float(t0), float(move_s)
         self.last: list[ExecState | None] = [None] * self.n
@@ -56,15 +68,29 @@ class FleetWatch:
                 iv = [cell[1], cell[0], t if self.occupancy[i] else 0.0, None]
                 self.occupancy[i].append(iv)
                 self.open[i][cell] = iv
+        if self.board is not None and st.state == IDLE and (old is None or old.state != IDLE or old.cell != st.cell):
+            self._arrived(i, st.cell, t)
         at_goal = st.state == IDLE and st.cell == self.goals[i]
         if at_goal and self.on_goal_since[i] is None:
             self.on_goal_since[i] = t
         elif not at_goal:
             self.on_goal_since[i] = None
-        if self.t_done is None and all(s is not None and s.state == IDLE and s.cell == g
+        if self.t_done is None and self.board is None and all(s is not None and s.state == IDLE and s.cell == g
                                        for s, g in zip(self.last, self.goals)):
             self.t_done = t
         return self.t_done is not None
+
+    def _arrived(self, i: int, cell, t: float) -> None:
+        """Lifelong: AGV i is idle at `cell` at t s; the goals the board changes go to new_goals."""
+        self.pos[i] = cell
+        changed, _ = self.board.arrived(i, self.pos, t / self.move_s)
+        for a in changed.tolist():
+            self.goals[a] = self.new_goals[a] = (int(self.board.goals[a, 0]), int(self.board.goals[a, 1]))
+
+    def take_new_goals(self) -> dict:
+        """The goals changed since the last call ({agent: (row, col)}), to publish."""
+        new, self.new_goals = self.new_goals, {}
+        return new
 
     def on_claims(self, agent: int, claims: int) -> None:
         """The claim count of an agent's newest report (TM)."""
@@ -80,6 +106,10 @@ class FleetWatch:
         end = self.t_done if done else (self.t_last if t_end is None else t_end)
         occ = [[[x, y, round(a, 6), round(end if b is None else min(b, end), 6)] for x, y, a, b in held
                 if a <= end] for held in self.occupancy]
+        if self.board is not None:
+            return {**self.board.record(int(end / self.move_s), by_arrivals=True), "CA": 0, "CO": 0, "OOB": 0, "CR": 0.0,
+                    "TM": sum(self.claims), "moves": sum(self.moves), **interval_conflicts(occ),
+                    "complete": bool(complete), "occupancy": occ}
         soc = sum(end if s is None else s for s in self.on_goal_since) / self.move_s
         return {"CA": 0, "CO": 0, "OOB": 0, "SR": 100.0 if done else 0.0,
                 "MS": round(end / self.move_s, 3) if done else float(max_steps), "CR": 0.0,

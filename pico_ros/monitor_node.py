@@ -11,6 +11,12 @@ it publishes the goals (latched, /agv_<id>/goal): the episode begins then (t0, R
 when every AGV is idle on its goal (success) or after max_steps * move_s seconds; the results file
 (the sim node's layout: config, episodes, topics) is written then, or on SIGINT with
 "complete": false, and the node exits.
+
+With `lifelong:=true` the monitor runs the task system of `pico eval --async --lifelong`
+(sim.lifelong.TaskBoard, from `lorr` or generated goals on map + scen seeded by `seed`; `assigner`,
+`reveal`, `max_working` as there): on each AGV's arrival it publishes the goals that changed
+(stamped with the monitor's time: an agent takes the newest), and the run lasts max_steps * move_s
+seconds; the record holds the task metrics.
 """
 from __future__ import annotations
 
@@ -41,10 +47,17 @@ class MonitorConfig:
     fleet_key_file: str = ""
     seed: int = 0                # reported (the run's seed)
     ready_file: str = ""         # written once the DDS participant exists (pico_ros.fleet_run)
+    lifelong: bool = False       # a task stream (module docstring); map + scen give the starts
+    lorr: str = ""               # its LoRR instance (else generated goals on map, seeded by seed)
+    assigner: str = ""           # "": the defaults of pico eval --lifelong
+    reveal: str = ""
+    max_working: float = 0.0     # sim.lifelong.TaskRules' cap (trades and handovers need a global tick)
 
     def __post_init__(self):
         if not (self.map and self.scen):
             raise ParamError("map and scen are required")
+        if not self.lifelong and (self.lorr or self.max_working):
+            raise ParamError("lorr and max_working are for lifelong runs (lifelong:=true)")
         if self.move_s <= 0 or self.max_steps < 1 or self.resolution <= 0 or self.start_timeout_s < 0:
             raise ParamError("move_s, max_steps and resolution must be > 0, start_timeout_s >= 0")
 
@@ -62,6 +75,8 @@ class MonitorNode:
         self.cfg, self.t = cfg, t
         self.inst = load_instance(cfg.map, cfg.scen, cfg.agents or None)
         self.n = self.inst.n_agents
+        self.board = lifelong_board(cfg, self.inst) if cfg.lifelong else None
+        self.goal_serial = [0] * self.n
         self.node = Node("pico_monitor", context=context)
         self.verifier = auth.Verifier(auth.key_from(cfg.fleet_key_file))
         self.fleet = auth.Fleet(self.n)
@@ -96,7 +111,15 @@ class MonitorNode:
                     self.early[agent] = st
             else:
                 self.watch.on_exec(st)
+                self._publish_goals(self.watch.take_new_goals())
         receive(self.counts, topic, handle, raw, self.node.get_logger().warning)
+
+    def _publish_goals(self, goals: dict) -> None:
+        """Each agent's goals are numbered (the pose's tick: 0 first, then 1, 2, ...): an agent
+        takes the highest number it has heard, so a late or repeated one changes nothing."""
+        for i, (r, c) in sorted(goals.items()):
+            self.pub_goal[i].publish(CellPose(r, c, self.goal_serial[i]).to_msg(self.frame))
+            self.goal_serial[i] += 1
 
     def _on_report(self, raw: bytes) -> None:
         def handle(b):
@@ -112,11 +135,11 @@ class MonitorNode:
     def _start(self) -> None:
         """Publish the goals: the episode begins."""
         t0 = self.now()
-        self.watch = FleetWatch(self.inst.goals.tolist(), t0, self.cfg.move_s)
+        self.watch = FleetWatch(self.inst.goals.tolist(), t0, self.cfg.move_s, self.board, self.inst.starts)
         for st in self.early.values():
             self.watch.on_exec(st)
-        for i, g in enumerate(self.inst.goals.tolist()):
-            self.pub_goal[i].publish(CellPose(g[0], g[1], 0).to_msg(self.frame))
+        self.watch.take_new_goals()  # (all of them go out now)
+        self._publish_goals(dict(enumerate(map(tuple, self.watch.goals))))
         self.t0_wall = time.monotonic()
         missing = sorted(set(range(self.n)) - set(self.early)), sorted(set(range(self.n)) - self.reporters)
         if missing[0] or missing[1]:
@@ -130,7 +153,7 @@ class MonitorNode:
                 ready = len(self.early) == self.n and len(self.reporters) == self.n
                 if ready or time.monotonic() - self.t_created > self.cfg.start_timeout_s:
                     self._start()
-            elif self.watch.t_done is not None or self.now() - self.watch.t0 > limit:
+            elif self.watch.t_done is not None or self.now() - self.watch.t0 > limit:  # (lifelong: no t_done)
                 self._write(complete=True)
                 return 0
         self._write(complete=False)
@@ -145,12 +168,26 @@ class MonitorNode:
         if self.watch is not None:
             end = min(self.now() - self.watch.t0, self.cfg.max_steps * self.cfg.move_s)
             rec = self.watch.record(t_end=end, max_steps=self.cfg.max_steps, complete=complete)
-            rec.update(episode=0, rules="async", max_steps=self.cfg.max_steps, n_agents=self.n,
+            rec.update(episode=0, rules="async", max_steps=self.cfg.max_steps, n_agents=self.n, lifelong=self.cfg.lifelong,
                        ros={"wall_s": round(time.monotonic() - self.t0_wall, 3), "missing_commands": 0})
             episodes.append(rec)
         write_json(self.cfg.results, {"node": "pico_monitor",
                                       "config": {**dataclasses.asdict(self.cfg), "rules": "async"},
                                       "episodes": episodes, "topics": self.counts.as_dict()})
+
+
+def lifelong_board(cfg: MonitorConfig, inst):
+    """The TaskBoard of `pico eval --async --lifelong` for this run (its starts must be inst's)."""
+    import numpy as np
+
+    from sim.lifelong import TaskRules, make_lifelong_env
+
+    env = make_lifelong_env(cfg.lorr or None, cfg.map, cfg.scen, cfg.agents or None, cfg.seed, cfg.max_steps,
+                            assigner=cfg.assigner or None, reveal=cfg.reveal or None,
+                            tasks=TaskRules(max_working=cfg.max_working))
+    if not np.array_equal(env.instances[0].starts, inst.starts):
+        raise ParamError(f"the starts of {cfg.lorr} are not those of {cfg.scen}")
+    return env.board
 
 
 def main(argv: list[str] | None = None) -> int:

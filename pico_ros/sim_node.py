@@ -188,14 +188,10 @@ class SimConfig:
 def lifelong_env(cfg: SimConfig):
     """The lifelong env of `pico eval --lifelong` (sim.lifelong: the same stream, assigner and
     bookkeeping), with the trajectory kept for the records."""
-    from sim.lifelong import generated_env, lorr_env
+    from sim.lifelong import make_lifelong_env
 
-    if cfg.lorr:
-        env = lorr_env(cfg.lorr, cfg.max_steps, cfg.agents or None, cfg.rules, cfg.assigner or "greedy",
-                       cfg.reveal or "ongoing", cfg.task_rules())
-    else:
-        env = generated_env(cfg.map, cfg.scen, cfg.agents, cfg.seed, cfg.max_steps, cfg.rules,
-                            cfg.assigner or "fifo", cfg.reveal or "unassigned", cfg.task_rules())
+    env = make_lifelong_env(cfg.lorr, cfg.map, cfg.scen, cfg.agents or None, cfg.seed, cfg.max_steps, cfg.rules,
+                            cfg.assigner, cfg.reveal, cfg.task_rules())
     if env.fov != cfg.fov:
         raise ConfigError(f"lifelong runs use fov {env.fov}, got {cfg.fov}")
     return env

@@ -20,10 +20,11 @@ from pico_ros.fleet_watch import FleetWatch
 
 
 def run_virtual(inst, decider, cfg: AsyncConfig, robot: FakeAgvConfig, groups, t_max_s: float, dt: float = 0.01,
-                key: bytes | None = None) -> tuple[dict, list[AsyncBus]]:
+                key: bytes | None = None, board=None) -> tuple[dict, list[AsyncBus]]:
     """One episode: `groups` the agent ids per process (each its own AsyncBus, decider shared:
     PicoAgents keeps per-agent state), `robot` the fake AGVs' settings (id, row, col replaced),
-    the clock advanced by `dt` up to t_max_s. -> (FleetWatch's record, the buses)."""
+    the clock advanced by `dt` up to t_max_s; board: a sim.lifelong.TaskBoard for a lifelong run
+    (the monitor's goals, numbered as it numbers them). -> (FleetWatch's record, the buses)."""
     import dataclasses
 
     grid = np.asarray(inst.grid, dtype=bool)
@@ -54,17 +55,22 @@ def run_virtual(inst, decider, cfg: AsyncConfig, robot: FakeAgvConfig, groups, t
         watch.on_exec(st)
         raw = st.to_bytes()
         owner[i].receive_exec(i, seal.seal_bytes(raw, exec_topic(i)) if seal else raw, now)
+        send_goals(watch.take_new_goals())
+
+    def send_goals(goals):
+        for a, g in sorted(goals.items()):
+            owner[a].agents[a].on_goal(g, serial[a])
+            serial[a] += 1
 
     for ids in groups:
         b = AsyncBus(cfg, ids, decider, publish_report, publish_command, key)
         b.set_map(grid)
         buses.append(b)
         owner.update({i: b for i in ids})
-    watch = FleetWatch(inst.goals.tolist(), 0.0, robot.move_s)
-    last = [None] * n
-    for b in buses:
-        for i in b.agents:
-            b.agents[i].on_goal(tuple(inst.goals[i]))
+    watch = FleetWatch(inst.goals.tolist(), 0.0, robot.move_s, board, inst.starts)
+    last, serial = [None] * n, [0] * n
+    watch.take_new_goals()
+    send_goals(dict(enumerate(watch.goals)))
     for i in range(n):
         send_exec(i)
     while now < t_max_s and watch.t_done is None:

@@ -15,7 +15,8 @@ One episode (`run_episode`):
     from an agent that may need it. Each report reaches each other agent after U(0, latency_s],
     or never, with probability `loss`. A receiver keeps the newest report of each sender.
   * Success: every AGV idle on its goal at one time, within max_steps move durations.
-  * Lifelong (a sim.lifelong.TaskBoard given): goals are the board's. When an AGV arrives on the
+  * Lifelong (a sim.lifelong.TaskBoard given, reset at the starts: its first tasks handed out, as
+    sim.lifelong.make_lifelong_env builds it): goals are the board's. When an AGV arrives on the
     errand it holds, the board moves it on to the next (or frees it) and hands out pool tasks to
     free agents; the run lasts max_steps move durations. Times on the board are whole move
     durations since the start.
@@ -144,7 +145,6 @@ class AsyncWorld:
             if board.tasks.swap_tasks or board.tasks.redispatch:
                 raise ValueError("task trades and handovers act on synchronous steps (an agent that stood "
                                  "still this step); an asynchronous lifelong run takes --max-working only")
-            board.reset(np.asarray(inst.starts, dtype=np.int64))
             inst = type(inst)(inst.grid, inst.starts, board.goals.copy(), name=inst.name)
         self.goals = [tuple(int(v) for v in g) for g in inst.goals]
         self.n = len(self.goals)
@@ -159,8 +159,6 @@ class AsyncWorld:
         self.claiming: dict[int, tuple] = {}  # agent -> (the agent it waits to hear from, why)
         self.occupancy = [[[int(s[1]), int(s[0]), 0.0, None]] for s in inst.starts.tolist()]
         self.on_goal_since = [0.0 if tuple(s) == g else None for s, g in zip(inst.starts.tolist(), self.goals)]
-        self.progress = [0.0] * self.n  # lifelong: when each agent last arrived or got its errand
-        self.longest_wait = 0.0
         self.counts: Counter = Counter()
         self.events: list = []
         self._order = 0
@@ -285,21 +283,11 @@ class AsyncWorld:
     def next_errands(self, i: int) -> None:
         """Lifelong: agent i has arrived; its errand done (if it stands on it), the board hands out
         what it can, and every agent whose goal changed heads for its new one."""
-        b, t = self.board, int(self.now / self.cfg.move_s)
-        if b.task[i] >= 0:
-            self.longest_wait = max(self.longest_wait, self.now - self.progress[i])
-        self.progress[i] = self.now
-        pos = np.array([h.cell for h in self.holders], dtype=np.int64)
-        if b.task[i] >= 0 and tuple(b.goals[i].tolist()) == self.holders[i].cell:
-            b.reached([i], t)
-        b.idle_where_they_stand(pos)
-        for a in b.refill_and_assign(pos, t).tolist():
-            self.progress[a] = self.now
-        for a, g in enumerate(b.goals.tolist()):
-            g = (int(g[0]), int(g[1]))
-            if g != self.goals[a]:
-                self.goals[a] = g
-                self.on_goal_since[a] = self.now if self.holders[a].idle and self.holders[a].cell == g else None
+        b = self.board
+        changed, _ = b.arrived(i, np.array([h.cell for h in self.holders], dtype=np.int64), self.now / self.cfg.move_s)
+        for a in changed.tolist():
+            self.goals[a] = g = (int(b.goals[a, 0]), int(b.goals[a, 1]))
+            self.on_goal_since[a] = self.now if self.holders[a].idle and self.holders[a].cell == g else None
 
     def success(self) -> bool:
         if self.board is not None:
@@ -356,12 +344,9 @@ class AsyncWorld:
         """A lifelong run's record: the board's task metrics at the time limit (longest_wait: the
         most move durations an agent with a task went without arriving anywhere, the open waits at
         the end included), the physical conflicts and the counts; `occupancy` as one-shot runs."""
-        t_end, ms = self.t_max, self.cfg.move_s
+        t_end = self.t_max
         occ = [[[x, y, t0, t_end if t1 is None else t1] for x, y, t0, t1 in held] for held in self.occupancy]
-        waits = [t_end - p for p, k in zip(self.progress, self.board.task) if k >= 0]
-        rec = self.board.record(self.max_steps)
-        rec["longest_wait"] = int(max([self.longest_wait, *waits]) // ms)
-        return {**rec, "CA": 0, "CO": 0, "OOB": 0, "CR": 0.0, "TM": self.counts["claims"],
+        return {**self.board.record(self.max_steps, by_arrivals=True), "CA": 0, "CO": 0, "OOB": 0, "CR": 0.0, "TM": self.counts["claims"],
                 "moves": self.counts["moves"], **interval_conflicts(occ),
                 "counts": dict(sorted(self.counts.items())), "occupancy": occ}
 
@@ -369,5 +354,5 @@ class AsyncWorld:
 def run_episode(inst, decider: Decider, cfg: AsyncSettings, max_steps: int, rng: np.random.Generator,
                 board=None) -> dict:
     """One episode of asynchronous execution -> its record (module docstring); board: a
-    sim.lifelong.TaskBoard for a lifelong run of max_steps move durations."""
+    sim.lifelong.TaskBoard reset at the starts, for a lifelong run of max_steps move durations."""
     return AsyncWorld(inst, decider, cfg, max_steps, rng, board).run()

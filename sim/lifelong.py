@@ -210,6 +210,7 @@ class TaskBoard:
         self.assigned_at = np.zeros(n, dtype=np.int64)
         self.goal_since = np.zeros(n, dtype=np.int64)  # when its current errand became its goal
         self.wait = np.zeros(n, dtype=np.int64)
+        self.progress = np.zeros(n)  # without a global tick: when each agent last arrived or got a task
         self.errands: dict[int, np.ndarray] = {}  # task id -> errands, for held tasks
         self.pool: dict[int, np.ndarray] = {}
         self.tasks_finished = self.errands_finished = self.trades = self.handovers = 0
@@ -254,6 +255,23 @@ class TaskBoard:
             self._redispatch(pos, still)
         if self.tasks.swap_tasks:
             self._trade(pos, still)
+
+    def arrived(self, agent: int, pos: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Execution without a global tick: `agent` has just arrived at pos[agent] (pos (N, 2): where
+        every agent stands or is leaving) at time t (move durations; the task times are its whole
+        part). Its errand is done if it stands on it; idle agents' goals follow them; free agents
+        get pool tasks. A wait here is the time an agent with a task goes without arriving
+        anywhere. -> (the agents whose goal changed, the agents that got a task)."""
+        if self.task[agent] >= 0:
+            self.longest_wait = max(self.longest_wait, int(t - self.progress[agent]))
+        self.progress[agent] = t
+        before = self.goals.copy()
+        if self.task[agent] >= 0 and (self.goals[agent] == pos[agent]).all():
+            self.reached([agent], int(t))
+        self.idle_where_they_stand(pos)
+        got = self.refill_and_assign(pos, int(t))
+        self.progress[got] = t
+        return np.flatnonzero((self.goals != before).any(-1)), got
 
     def idle_where_they_stand(self, pos: np.ndarray) -> None:
         """An idle agent's goal is where it stands: pushed aside, it stays there."""
@@ -317,15 +335,20 @@ class TaskBoard:
             self.goals[a] = self.errands[k][0]
         return np.array(sorted(got), dtype=np.int64)
 
-    def record(self, t: int) -> dict:
-        """The task metrics at time t (module docstring)."""
+    def record(self, t: int, by_arrivals: bool = False) -> dict:
+        """The task metrics at time t (module docstring); by_arrivals: the waits of `arrived`, the
+        open ones at t included."""
         steps = max(t, 1)
-        open_ages = t - self.goal_since[self.task >= 0]
+        has = self.task >= 0
+        open_ages = t - self.goal_since[has]
+        wait = self.longest_wait
+        if by_arrivals:
+            wait = max(wait, int((t - self.progress[has]).max(initial=0)))
         return {"steps": int(t), "tasks_finished": int(self.tasks_finished),
                 "errands_finished": int(self.errands_finished),
                 "throughput": self.tasks_finished / steps,
                 "mean_task_latency": float(np.mean(self.latencies)) if self.latencies else float("nan"),
-                "longest_wait": int(self.longest_wait),
+                "longest_wait": int(wait),
                 "longest_errand": max(self.longest_errand, int(open_ages.max(initial=0))),
                 "task_trades": int(self.trades), "task_handovers": int(self.handovers)}
 
@@ -446,6 +469,16 @@ def generated_env(map_path, scen_path, n_agents: int, seed: int, steps: int, rul
                        name=f"{scen_path}", reveal=reveal, tasks=tasks)
 
 
+def make_lifelong_env(lorr=None, map_path=None, scen=None, agents: int | None = None, seed: int = 0, steps: int = 1000,
+                      rules: str = "pico", assigner=None, reveal=None, tasks: TaskRules = TaskRules()) -> LifelongEnv:
+    """The env of one lifelong cell: a LoRR instance (`lorr`, its first `agents` starts; greedy
+    assigner, ongoing reveal by default) or generated goals on a MovingAI map (`map_path`, `scen`,
+    `agents`, seeded by `seed`; fifo, unassigned) (`pico eval --lifelong`, the sim node, the monitor)."""
+    if lorr:
+        return lorr_env(lorr, steps, agents, rules, assigner or "greedy", reveal or "ongoing", tasks)
+    return generated_env(map_path, scen, agents, seed, steps, rules, assigner or "fifo", reveal or "unassigned", tasks)
+
+
 def lifelong_rng(seed: int, n_agents: int) -> np.random.Generator:
     """The planner's Generator of a lifelong cell (`pico run --lifelong` seeds its agents from it too)."""
     return np.random.default_rng([seed, n_agents])
@@ -470,11 +503,7 @@ def run_lifelong_cells(planner_name: str, options: dict, steps: int, seed: int =
         jobs = [(None, n) for n in agents]
     cells, t0 = [], time.perf_counter()
     for json_path, n in jobs:
-        if json_path is not None:
-            env = lorr_env(json_path, steps, n, rules, assigner or "greedy", reveal or "ongoing", tasks)
-        else:
-            env = generated_env(map_path, scen, n, seed, steps, rules, assigner or "fifo", reveal or "unassigned",
-                                tasks)
+        env = make_lifelong_env(json_path, map_path, scen, n, seed, steps, rules, assigner, reveal, tasks)
         rng = lifelong_rng(seed, env.n_agents)
         if world is None:
             bar = tqdm(total=steps, desc=f"{planner_name} {env.n_agents} agents", unit="step", disable=not progress)

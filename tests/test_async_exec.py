@@ -155,19 +155,21 @@ class TowardGoal(Decider):
         return (0 if goal[1] == cell[1] else 1 if goal[1] > cell[1] else 3), 0.0, None
 
 
-def _board(grid, tasks, n, pool=1, rules=None):
+def _board(grid, tasks, starts, pool=1, rules=None):
     from sim.lifelong import TaskBoard, TaskRules
     from sim.tasks import ListStream, make_assigner
 
-    return TaskBoard(grid, n, ListStream(tasks, pool, wrap=False), make_assigner("fifo"), "ongoing",
-                     rules or TaskRules())
+    board = TaskBoard(grid, len(starts), ListStream(tasks, pool, wrap=False), make_assigner("fifo"), "ongoing",
+                      rules or TaskRules())
+    board.reset(np.array(starts))
+    return board
 
 
 def test_lifelong_errands_come_on_arrival():
     """One agent on a 1x6 row, moves of exactly 1 s from t = 0.25 (the first beat): it reaches (0, 2)
     at 2.25 s (board time 2), then (0, 0) at 4.25 s (time 4); then it idles where it stands."""
     grid = np.zeros((1, 6), bool)
-    board = _board(grid, [[(0, 2)], [(0, 0)]], 1)
+    board = _board(grid, [[(0, 2)], [(0, 0)]], [(0, 0)])
     inst = Instance(grid, np.array([[0, 0]]), np.array([[0, 0]]))
     world = AsyncSettings(jitter=0.0, stall_prob=0.0)
     rec = run_episode(inst, TowardGoal(), world, 10, np.random.default_rng(0), board)
@@ -193,6 +195,7 @@ def test_lifelong_cap_and_no_conflicts_with_the_shipped_model():
     def run(seed):
         board = TaskBoard(grid, 12, GoalStream(grid, starts, 12, np.random.default_rng(5)), make_assigner("fifo"),
                           "unassigned", TaskRules(max_working=4 / len(free)))
+        board.reset(starts)
         held = []
         real = board.refill_and_assign
 
@@ -221,7 +224,7 @@ def test_lifelong_refuses_rules_of_synchronous_steps():
     for rules in (TaskRules(swap_tasks=True), TaskRules(redispatch=True, max_working=0.2)):
         with pytest.raises(ValueError, match="synchronous steps"):
             run_episode(inst, TowardGoal(), AsyncSettings(), 5, np.random.default_rng(0),
-                        _board(grid, [[(0, 2)]], 1, rules=rules))
+                        _board(grid, [[(0, 2)]], [(0, 0)], rules=rules))
 
 
 def test_pico_eval_async_lifelong_smoke(tmp_path, capsys):

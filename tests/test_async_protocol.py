@@ -226,3 +226,68 @@ def test_a_virtual_fleet_of_fake_agvs_with_the_shipped_model_finishes_without_co
     assert (rec["SR"], rec["VC"], rec["SW"]) == (100.0, 0, 0) and overlaps(rec["occupancy"]) == []
     assert (rec["makespan_s"], rec["moves"], rec["commands"]) == (25.68, 117, 117)
     assert sum(b.lost[i] for b in buses for i in b.agents) > 0
+
+
+def _line_board(tasks, starts):
+    from sim.lifelong import TaskBoard
+    from sim.tasks import ListStream, make_assigner
+
+    board = TaskBoard(np.zeros((1, 6), bool), len(starts), ListStream(tasks, 1, wrap=False), make_assigner("fifo"))
+    board.reset(np.array(starts))
+    return board
+
+
+def test_fleet_watch_lifelong_hands_out_the_next_errand_on_arrival():
+    """The monitor's side: an AGV reported idle on its errand has done it; the next task's errand
+    waits in new_goals to be published; there is no success, the record holds the task metrics."""
+    board = _line_board([[(0, 1)], [(0, 3)]], [(0, 0)])
+    w = FleetWatch([(0, 0)], t0=10.0, move_s=1.0, board=board, starts=[(0, 0)])
+    assert w.goals == [(0, 1)] and w.take_new_goals() == {}
+    w.on_exec(_idle(0, (0, 0), 10.0))
+    assert w.take_new_goals() == {}  # idle where it started: nothing changes
+    w.on_exec(ExecState(0, 0, "moving", 0, 0, 0, 1, 10, 500000000))
+    assert w.on_exec(_idle(0, (0, 1), 11.5, tick=1)) is False  # lifelong: never done
+    assert w.take_new_goals() == {0: (0, 3)} and w.goals == [(0, 3)]
+    rec = w.record(t_end=20.0, complete=True)
+    assert (rec["tasks_finished"], rec["errands_finished"], rec["steps"], rec["longest_wait"]) == (1, 1, 20, 18)
+    assert "SR" not in rec and rec["complete"] is True and rec["VC"] == 0
+
+
+def test_an_agent_takes_the_highest_numbered_goal():
+    bus, _, _ = _bus({}, 1)
+    a = bus.agents[0]
+    a.on_goal((0, 1))
+    a.on_goal((0, 3), 2)
+    a.on_goal((0, 2), 1)  # late: an older goal
+    a.on_goal((0, 3), 2)  # repeated: nothing new
+    assert (a.goal, a.goal_number, a.counters["goal_old"]) == ((0, 3), 2, 1)
+
+
+def test_a_virtual_lifelong_fleet_runs_its_tasks_without_conflicts():
+    """`pico run --async --lifelong`'s pieces on the virtual clock: the monitor's task board hands
+    out LoRR tasks on arrival, 12 fake AGVs and the shipped model; tasks get done, no conflict, and
+    the run repeats exactly."""
+    import torch
+
+    from models.async_agents import make_agents
+    from pico_ros.fake_agv import FakeAgvConfig
+    from pico_ros.virtual_fleet import run_virtual
+    from sim.lifelong import make_lifelong_env
+    from sim.occupancy import overlaps
+    from sim.paths import shared_dir
+
+    torch.set_num_threads(1)
+    lorr = shared_dir() / "benchmarks/lorr2024/warehouse.domain/warehouse_small_r2_100.json"
+
+    def run():
+        env = make_lifelong_env(lorr, agents=12, steps=40)
+        robot = FakeAgvConfig(move_s=1.0, jitter_s=0.2, stall_prob=0.05, stall_max_s=2.0, seed=0)
+        return run_virtual(env.instances[0], make_agents({"preset": "fleet"}), AsyncConfig(12), robot,
+                           [list(range(6)), list(range(6, 12))], 40.0, dt=0.05, board=env.board)
+
+    rec, buses = run()
+    assert rec["errands_finished"] > 0 and rec["steps"] == 40
+    assert (rec["VC"], rec["SW"]) == (0, 0) and overlaps(rec["occupancy"]) == []
+    assert sum(b.agents[i].goal_number for b in buses for i in b.agents) > 0  # goals came after the first
+    again, _ = run()
+    assert again == rec
