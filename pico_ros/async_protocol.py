@@ -277,7 +277,7 @@ class AsyncAgent:
 
     def report(self) -> dict:
         return {"phase": self.phase, "cell": list(self.holder.cell) if self.holder else None,
-                **dict(sorted(self.counters.items()))}
+                "goal_number": self.goal_number, **dict(sorted(self.counters.items()))}
 
 
 class AsyncBus:

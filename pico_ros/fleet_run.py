@@ -17,6 +17,12 @@ the monitor first, the bridges once those have their DDS participants (ready fil
     min_move_s = move_s * (1 - jitter) (the fake AGVs' shortest move) and --loss (each report
     dropped for each receiving agent with probability P).
 
+With `--lifelong` (`--lorr INSTANCE.json`, or `--map M --scen S --agents N` with generated goals;
+`--steps T` move durations; `--max-working F`, `--assigner`, `--reveal`) the monitor runs the task
+system of `pico eval --async --lifelong` and publishes each agent's next errand on arrival; the
+AGVs start on the instance's starts (a LoRR instance's map and starts are written to the logs as
+MovingAI files for the monitor and the fake AGVs). Printed then: the table of `pico eval --lifelong`.
+
 The run ends when the monitor has its result (success, or max_steps * move_s seconds); then
 everything is stopped by pid. Printed: the table of `pico eval --async` (SR, MS, secs, TM, VC,
 SW, NM), the wall time and the CPU seconds of each kind of process; the JSON has the layout of
@@ -55,6 +61,11 @@ class FleetJob:
     start_timeout: float = 120.0
     pose_rate_hz: float = 10.0
     agvs_per_proc: int = 1        # fake AGVs per process (one DDS participant each process)
+    lifelong: bool = False        # a task stream, max_steps move durations (the monitor's TaskBoard)
+    lorr: str = ""                # its LoRR instance (else generated goals on map_path, seeded by seed)
+    assigner: str = ""
+    reveal: str = ""
+    max_working: float = 0.0
 
 
 def fake_agv_argv(job: FleetJob, ids) -> list[str]:
@@ -82,6 +93,9 @@ def monitor_argv(job: FleetJob) -> list[str]:
     p = {"map": job.map_path, "scen": job.scen_path, "agents": job.n_agents, "move_s": float(job.world.move_s),
          "max_steps": job.max_steps, "results": job.log_dir / "monitor.json", "start_timeout_s": float(job.start_timeout),
          "seed": job.seed, "ready_file": job.log_dir / "monitor.ready"}
+    if job.lifelong:
+        p.update(lifelong=True, lorr=job.lorr, assigner=job.assigner, reveal=job.reveal,
+                 max_working=float(job.max_working))
     return [sys.executable, "-m", "pico_ros.monitor_node", "--ros-args", *_params(p)]
 
 
@@ -175,12 +189,15 @@ def prepare(args) -> tuple:
     from sim.errors import InputError
     from sim.movingai import load_instance
 
-    bad = [f for f, on in (("--delay-prob", args.delay_prob > 0), ("--lifelong", args.lifelong), ("--bag", args.bag),
+    bad = [f for f, on in (("--delay-prob", args.delay_prob > 0), ("--bag", args.bag),
+                           ("--swap-tasks and --redispatch (they act on synchronous steps)",
+                            args.swap_tasks or args.redispatch),
                            ("--safe", args.safe is not None), ("--episodes", args.episodes != 1),
                            ("--async-loss (use --loss)", hasattr(args, "async_loss")),
                            ("--async-latency-s (the transport's own)", hasattr(args, "async_latency_s"))) if on]
     if bad:
         raise InputError(f"pico run --async runs one episode with the holding rule; leave out {', '.join(bad)}")
+    log_dir = Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-fleet-"))
     bridges = args.bridges or "fake"
     if bridges not in BRIDGES:
         raise InputError(f"--bridges must be one of {BRIDGES}")
@@ -189,11 +206,16 @@ def prepare(args) -> tuple:
     per_proc = 1 if args.agvs_per_proc is None else args.agvs_per_proc
     if per_proc < 1 or (bridges == "external" and per_proc != 1):
         raise InputError(f"--agvs-per-proc must be >= 1 and goes with --bridges fake, got {per_proc}")
-    map_path, scen_path = _default_paths(args)
-    for p in (map_path, scen_path):
-        if not p.is_file():
-            raise InputError(f"{p} not found")
-    inst = load_instance(map_path, scen_path, args.agents or None)
+    if args.lifelong:
+        map_path, scen_path, inst = lifelong_files(args, log_dir)
+    else:
+        if args.lorr or args.max_working:
+            raise InputError("--lorr and --max-working are for lifelong runs (--lifelong)")
+        map_path, scen_path = _default_paths(args)
+        for p in (map_path, scen_path):
+            if not p.is_file():
+                raise InputError(f"{p} not found")
+        inst = load_instance(map_path, scen_path, args.agents or None)
     try:
         chosen, preset, overrides = settings.from_args(args)
         world = settings.async_from_args(args)
@@ -206,11 +228,25 @@ def prepare(args) -> tuple:
         raise InputError("push (PIBT over one tick's moves) needs a global tick; pico run --async runs without one")
     model = args.model or default_model()
     check_model(model)
-    job = FleetJob(map_path, scen_path, inst.n_agents, groups, model,
-                   Path(args.logs) if args.logs else Path(tempfile.mkdtemp(prefix="pico-fleet-")), preset,
-                   dict(overrides), world, float(args.loss), bridges, args.max_steps, args.seed, args.timeout)
-    job.agvs_per_proc = per_proc
+    job = FleetJob(map_path, scen_path, inst.n_agents, groups, model, log_dir, preset, dict(overrides), world,
+                   float(args.loss), bridges, args.steps if args.lifelong else args.max_steps, args.seed, args.timeout,
+                   agvs_per_proc=per_proc, lifelong=bool(args.lifelong), lorr=args.lorr or "",
+                   assigner=args.assigner or "", reveal=args.reveal or "", max_working=float(args.max_working))
     return inst, job
+
+
+def lifelong_files(args, log_dir: Path) -> tuple:
+    """(map path, scen path, Instance of the starts) of `pico run --async --lifelong`: the
+    arguments' map and scen, or a LoRR instance's map and starts written to log_dir as MovingAI
+    files (what the monitor and the fake AGVs read)."""
+    from pico_ros.jobs import lifelong_instance
+    from sim.movingai import save_instance
+
+    map_path, scen_path, inst = lifelong_instance(args)
+    if args.lorr:
+        log_dir.mkdir(parents=True, exist_ok=True)
+        map_path, scen_path = save_instance(inst, log_dir, "lifelong")
+    return map_path, scen_path, inst
 
 
 def run(args) -> int:
@@ -241,7 +277,11 @@ def run(args) -> int:
     res = {**results_json(r.monitor, inst, job.map_path, r.stats, r.wall_s), "preset": job.preset,
            "overrides": job.overrides}
     cell = res["cells"][0]
-    cell["secs"] = cell["records"][0]["makespan_s"] if cell["incomplete"] == 0 else float("nan")
+    if job.lifelong:
+        cell.update(instance=job.lorr or str(job.scen_path), max_working=job.max_working,
+                    cpu_s=round(sum(r.cpu_s.values()), 2))  # (every process of the fleet)
+    else:
+        cell["secs"] = cell["records"][0]["makespan_s"] if cell["incomplete"] == 0 else float("nan")
     counts: dict = {}
     for s in r.stats:
         for a in s.get("agents", {}).values():
@@ -251,7 +291,12 @@ def run(args) -> int:
     world = {k: v for k, v in dataclasses.asdict(w).items() if k not in ("loss", "latency_s")}  # (the transport's own)
     res["async"] = {**world, "min_move_s": w.min_move_s, "loss": job.loss, "bridges": job.bridges, "procs": len(job.groups),
                     "counts": dict(sorted(counts.items())), "cpu_s": r.cpu_s, "rss_mb": r.rss_mb}
-    print(format_table([res], ASYNC_METRICS))
+    if job.lifelong:
+        from sim.lifelong import format_lifelong_table
+
+        print(format_lifelong_table([res]))
+    else:
+        print(format_table([res], ASYNC_METRICS))
     cores = sum(r.cpu_s.values()) / r.wall_s if r.wall_s else 0.0
     print(f"fleet: wall {r.wall_s:.1f} s; CPU s " + ", ".join(f"{k} {v:.1f}" for k, v in sorted(r.cpu_s.items()))
           + f" ({cores:.2f} cores on average); peak RSS MiB " + ", ".join(f"{k} {v}" for k, v in sorted(r.rss_mb.items()))

@@ -177,3 +177,39 @@ class Sampler:
 
     def episode_cpu(self, names) -> float:
         return sum(self.cpu.get(n, 0.0) - self.cpu_start.get(n, 0.0) for n in names)
+
+
+def lifelong_instance(args):
+    """(map path, scen path, Instance of the starts) of `pico run --lifelong` (lock-step or --async);
+    InputError on bad input."""
+    from sim.errors import InputError
+
+    if bool(args.lorr) == bool(args.map):
+        raise InputError("--lifelong needs either --lorr INSTANCE.json or --map M.map --scen S.scen --agents N")
+    if args.episodes != 1 or args.delay_prob > 0:
+        raise InputError("--lifelong runs one episode without --delay-prob")
+    if args.steps < 1:
+        raise InputError(f"--steps must be >= 1, got {args.steps}")
+    from pico_ros.sim_node import SimConfig, lifelong_env
+
+    if args.lorr:
+        if not Path(args.lorr).is_file():
+            raise InputError(f"{args.lorr} not found")
+        cfg = SimConfig(lifelong=True, lorr=args.lorr, agents=args.agents, max_steps=1)
+    else:
+        if not (args.scen and args.agents):
+            raise InputError("--lifelong --map needs --scen S.scen and --agents N")
+        for p in (args.map, args.scen):
+            if not Path(p).is_file():
+                raise InputError(f"{p} not found")
+        cfg = SimConfig(lifelong=True, map=args.map, scen=args.scen, agents=args.agents, seed=args.seed, max_steps=1)
+    try:
+        env = lifelong_env(cfg)  # (the parsers' errors are InputErrors)
+    except InputError:
+        raise
+    except ValueError as e:
+        raise InputError(str(e)) from None
+    inst = env.instances[0]
+    if args.lorr:
+        return Path(args.lorr), Path(args.lorr), inst
+    return Path(args.map), Path(args.scen), inst

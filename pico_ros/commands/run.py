@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pico_ros.jobs import (DEFAULT_CELL, DEFAULT_INSTANCE, GRACE_S, Children, _default_paths,  # noqa: F401
-                           check_model, default_model, results_json, split_ids)
+                           check_model, default_model, lifelong_instance, results_json, split_ids)
 from sim.lifelong import TaskRules, add_task_rule_args, task_rules_from_args
 from sim.rules import RULES
 from sim.settings import Settings
@@ -382,41 +382,6 @@ def check_sim_params(job: Job) -> None:
                        "delay_max": int(job.delay_max)}, ConfigError)
 
 
-def _lifelong_instance(args):
-    """(map path, scen path, Instance of the starts) of a lifelong run; InputError on bad input."""
-    from sim.errors import InputError
-
-    if bool(args.lorr) == bool(args.map):
-        raise InputError("--lifelong needs either --lorr INSTANCE.json or --map M.map --scen S.scen --agents N")
-    if args.episodes != 1 or args.delay_prob > 0:
-        raise InputError("--lifelong runs one episode without --delay-prob")
-    if args.steps < 1:
-        raise InputError(f"--steps must be >= 1, got {args.steps}")
-    from pico_ros.sim_node import SimConfig, lifelong_env
-
-    if args.lorr:
-        if not Path(args.lorr).is_file():
-            raise InputError(f"{args.lorr} not found")
-        cfg = SimConfig(lifelong=True, lorr=args.lorr, agents=args.agents, max_steps=1)
-    else:
-        if not (args.scen and args.agents):
-            raise InputError("--lifelong --map needs --scen S.scen and --agents N")
-        for p in (args.map, args.scen):
-            if not Path(p).is_file():
-                raise InputError(f"{p} not found")
-        cfg = SimConfig(lifelong=True, map=args.map, scen=args.scen, agents=args.agents, seed=args.seed, max_steps=1)
-    try:
-        env = lifelong_env(cfg)  # (the parsers' errors are InputErrors)
-    except InputError:
-        raise
-    except ValueError as e:
-        raise InputError(str(e)) from None
-    inst = env.instances[0]
-    if args.lorr:
-        return Path(args.lorr), Path(args.lorr), inst
-    return Path(args.map), Path(args.scen), inst
-
-
 def prepare(args):
     """(instance, Job, preset, overrides) from the command line; every input problem raises
     InputError (one line)."""
@@ -428,7 +393,7 @@ def prepare(args):
     if args.agents < 0:
         raise InputError(f"--agents must be >= 0, got {args.agents}")
     if args.lifelong:
-        map_path, scen_path, inst = _lifelong_instance(args)
+        map_path, scen_path, inst = lifelong_instance(args)
     else:
         if args.lorr:
             raise InputError("--lorr is for lifelong runs (--lifelong)")
