@@ -80,12 +80,19 @@ class FleetWatch:
             self.t_done = t
         return self.t_done is not None
 
-    def _arrived(self, i: int, cell, t: float) -> None:
-        """Lifelong: AGV i is idle at `cell` at t s; the goals the board changes go to new_goals."""
-        self.pos[i] = cell
-        changed, _ = self.board.arrived(i, self.pos, t / self.move_s)
-        for a in changed.tolist():
+    def _arrived(self, i: int | None, cell, t: float) -> None:
+        """Lifelong: AGV i is idle at `cell` at t s (None: the start, every AGV resting where it was
+        last heard or at its start); the goals the board changes go to new_goals."""
+        if i is not None:
+            self.pos[i] = cell
+        resting = np.array([s is None or s.state == IDLE for s in self.last])
+        for a in self.board.arrived(i, self.pos, resting, t / self.move_s).tolist():
             self.goals[a] = self.new_goals[a] = (int(self.board.goals[a, 0]), int(self.board.goals[a, 1]))
+
+    def start(self) -> None:
+        """Lifelong: the episode begins; errands handed out on an AGV's own cell are done at once."""
+        if self.board is not None:
+            self._arrived(None, None, 0.0)
 
     def take_new_goals(self) -> dict:
         """The goals changed since the last call ({agent: (row, col)}), to publish."""

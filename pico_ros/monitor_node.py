@@ -138,6 +138,7 @@ class MonitorNode:
         self.watch = FleetWatch(self.inst.goals.tolist(), t0, self.cfg.move_s, self.board, self.inst.starts)
         for st in self.early.values():
             self.watch.on_exec(st)
+        self.watch.start()
         self.watch.take_new_goals()  # (all of them go out now)
         self._publish_goals(dict(enumerate(map(tuple, self.watch.goals))))
         self.t0_wall = time.monotonic()

@@ -69,6 +69,7 @@ def run_virtual(inst, decider, cfg: AsyncConfig, robot: FakeAgvConfig, groups, t
         owner.update({i: b for i in ids})
     watch = FleetWatch(inst.goals.tolist(), 0.0, robot.move_s, board, inst.starts)
     last, serial = [None] * n, [0] * n
+    watch.start()
     watch.take_new_goals()
     send_goals(dict(enumerate(watch.goals)))
     for i in range(n):

@@ -147,12 +147,12 @@ class AsyncWorld:
                                  "still this step); an asynchronous lifelong run takes --max-working only")
             inst = type(inst)(inst.grid, inst.starts, board.goals.copy(), name=inst.name)
         self.goals = [tuple(int(v) for v in g) for g in inst.goals]
+        self.holders = [Holder(i, s) for i, s in enumerate(inst.starts.tolist())]
         self.n = len(self.goals)
         self.cfg, self.decider = cfg, decider
         self.t_max = max_steps * cfg.move_s
         self.max_steps = max_steps
         self.rng_move, self.rng_stall, self.rng_net, rng_decide = rng.spawn(4)
-        self.holders = [Holder(i, s) for i, s in enumerate(inst.starts.tolist())]
         self.logs = [deque(maxlen=KEPT_REPORTS) for _ in range(self.n)]
         self.payload = [None] * self.n
         self.view = [[] for _ in range(self.n)]  # each agent's view at its last decision
@@ -163,7 +163,9 @@ class AsyncWorld:
         self.events: list = []
         self._order = 0
         self.now = 0.0
-        decider.reset(self.grid, np.asarray(inst.starts), np.asarray(inst.goals), rng_decide)
+        if board is not None:
+            self.next_errands(None)  # errands handed out on an agent's start cell are done at once
+        decider.reset(self.grid, np.asarray(inst.starts), np.array(self.goals, dtype=np.int64), rng_decide)
 
     # --- events -----------------------------------------------------------------------------
 
@@ -280,12 +282,13 @@ class AsyncWorld:
         self.decide(i)
         return False
 
-    def next_errands(self, i: int) -> None:
-        """Lifelong: agent i has arrived; its errand done (if it stands on it), the board hands out
-        what it can, and every agent whose goal changed heads for its new one."""
+    def next_errands(self, i: int | None) -> None:
+        """Lifelong: agent i has arrived (None: the start); the errands done where agents rest, the
+        board hands out what it can, and every agent whose goal changed heads for its new one."""
         b = self.board
-        changed, _ = b.arrived(i, np.array([h.cell for h in self.holders], dtype=np.int64), self.now / self.cfg.move_s)
-        for a in changed.tolist():
+        pos = np.array([h.cell for h in self.holders], dtype=np.int64)
+        resting = np.array([h.idle for h in self.holders])
+        for a in b.arrived(i, pos, resting, self.now / self.cfg.move_s).tolist():
             self.goals[a] = g = (int(b.goals[a, 0]), int(b.goals[a, 1]))
             self.on_goal_since[a] = self.now if self.holders[a].idle and self.holders[a].cell == g else None
 

@@ -256,22 +256,28 @@ class TaskBoard:
         if self.tasks.swap_tasks:
             self._trade(pos, still)
 
-    def arrived(self, agent: int, pos: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """Execution without a global tick: `agent` has just arrived at pos[agent] (pos (N, 2): where
-        every agent stands or is leaving) at time t (move durations; the task times are its whole
-        part). Its errand is done if it stands on it; idle agents' goals follow them; free agents
-        get pool tasks. A wait here is the time an agent with a task goes without arriving
-        anywhere. -> (the agents whose goal changed, the agents that got a task)."""
-        if self.task[agent] >= 0:
-            self.longest_wait = max(self.longest_wait, int(t - self.progress[agent]))
-        self.progress[agent] = t
+    def arrived(self, agent: int | None, pos: np.ndarray, resting: np.ndarray, t: float) -> np.ndarray:
+        """Execution without a global tick: `agent` has just arrived at pos[agent] at time t (move
+        durations; the task times are its whole part); None: no one, the board settles only (at
+        the start). pos (N, 2): where every agent stands or is leaving; resting (N,) bool: those
+        standing still. Every resting agent that holds a task and stands on its errand has done it
+        (an errand handed to an agent on its cell is done at once, as the lock-step board finds it
+        at the next step); idle agents' goals follow them; free agents get pool tasks; until no
+        errand is left to do where someone rests. A wait here is the time an agent with a task
+        goes without arriving anywhere. -> the agents whose goal changed."""
+        if agent is not None:
+            if self.task[agent] >= 0:
+                self.longest_wait = max(self.longest_wait, int(t - self.progress[agent]))
+            self.progress[agent] = t
         before = self.goals.copy()
-        if self.task[agent] >= 0 and (self.goals[agent] == pos[agent]).all():
-            self.reached([agent], int(t))
-        self.idle_where_they_stand(pos)
-        got = self.refill_and_assign(pos, int(t))
-        self.progress[got] = t
-        return np.flatnonzero((self.goals != before).any(-1)), got
+        while True:
+            on = np.flatnonzero(resting & (self.task >= 0) & (self.goals == pos).all(-1))
+            self.reached(on, int(t))
+            self.progress[on] = t
+            self.idle_where_they_stand(pos)
+            self.progress[self.refill_and_assign(pos, int(t))] = t
+            if not (resting & (self.task >= 0) & (self.goals == pos).all(-1)).any():
+                return np.flatnonzero((self.goals != before).any(-1))
 
     def idle_where_they_stand(self, pos: np.ndarray) -> None:
         """An idle agent's goal is where it stands: pushed aside, it stays there."""

@@ -180,6 +180,19 @@ def test_lifelong_errands_come_on_arrival():
     assert (rec["VC"], rec["SW"]) == (0, 0) and "SR" not in rec
 
 
+def test_lifelong_an_errand_on_the_agents_own_cell_is_done_at_once():
+    """An errand handed to an agent resting on that cell (at the start, or the next task's first
+    errand where the last one ended) is done then, as the lock-step board finds it at the next
+    step; without that the agent would stand on its goal with the task for ever."""
+    grid = np.zeros((1, 6), bool)
+    inst = Instance(grid, np.array([[0, 0]]), np.array([[0, 0]]))
+    world = AsyncSettings(jitter=0.0, stall_prob=0.0)
+    board = _board(grid, [[(0, 0)], [(0, 2)], [(0, 2)]], [(0, 0)])
+    rec = run_episode(inst, TowardGoal(), world, 10, np.random.default_rng(0), board)
+    assert board.log == [(0, 0, 0, 0), (2, 0, 1, 0), (2, 0, 2, 0)]
+    assert (rec["tasks_finished"], rec["moves"], rec["longest_wait"]) == (3, 2, 1)
+
+
 def test_lifelong_cap_and_no_conflicts_with_the_shipped_model():
     """Twelve agents of the shipped model on a 10x10 map with generated goals under a cap of 4
     working: never more than 4 hold a task, no overlapping intervals, the same run twice."""

@@ -253,6 +253,17 @@ def test_fleet_watch_lifelong_hands_out_the_next_errand_on_arrival():
     assert "SR" not in rec and rec["complete"] is True and rec["VC"] == 0
 
 
+def test_fleet_watch_lifelong_does_an_errand_on_the_agvs_own_cell_at_once():
+    board = _line_board([[(0, 0)], [(0, 1)], [(0, 1)], [(0, 4)]], [(0, 0)])
+    w = FleetWatch([(0, 0)], t0=0.0, move_s=1.0, board=board, starts=[(0, 0)])
+    w.start()  # the first errand is its start cell
+    assert w.take_new_goals() == {0: (0, 1)} and board.log == [(0, 0, 0, 0)]
+    w.on_exec(_idle(0, (0, 0), 0.0))
+    w.on_exec(ExecState(0, 0, "moving", 0, 0, 0, 1, 0, 500000000))
+    w.on_exec(_idle(0, (0, 1), 1.5, tick=1))  # the next task's errand is where it stands: done too
+    assert board.log == [(0, 0, 0, 0), (1, 0, 1, 0), (1, 0, 2, 0)] and w.take_new_goals() == {0: (0, 4)}
+
+
 def test_an_agent_takes_the_highest_numbered_goal():
     bus, _, _ = _bus({}, 1)
     a = bus.agents[0]
