@@ -40,6 +40,11 @@ class Said:
     waiting: int
 
 
+PUSH_NEEDS_A_TICK = ("push (PIBT over one tick's moves) needs a global tick, and asynchronous execution has none; "
+                     "on warehouse floors use the warehouse preset's guidance without it: --preset fleet "
+                     "--highways 30 --lanes 3 --unstick 3")
+
+
 def _action(cell, target) -> int:
     """The action from `cell` to the neighbouring `target` (None: stay)."""
     return 0 if target is None else ACTIONS[(target[0] - cell[0], target[1] - cell[1])]
@@ -52,6 +57,8 @@ class PicoAgents(Decider):
         if cfg.settings.shield:
             raise ValueError("the collision shield chooses a joint action at one tick; asynchronous execution "
                              "has no such tick (use the decentralised settings)")
+        if cfg.settings.push:
+            raise ValueError(PUSH_NEEDS_A_TICK)
         self.cfg = cfg
         self.model = AgentPolicy(model, 0, cfg).model
         self.view_radius = self.model.config.fov // 2  # the agents in its window

@@ -69,9 +69,7 @@ class AsyncAgentsNode:
         if key is None:
             self.node.get_logger().warning("no fleet key: reports and commands are not authenticated")
         options = {**json.loads(p.settings or "{}"), "preset": p.preset, "model": p.model or None}
-        decider = make_agents(options)
-        if decider.cfg.settings.push:
-            raise ParamError("push (PIBT over one tick's moves) needs a global tick; these agents run without one")
+        decider = make_agents(options)  # (ValueError for settings that need a global tick)
         self.pub_reports = self.node.create_publisher(Float32MultiArray, t.REPORTS, t.SHARED_QOS)
         self.pub_cmd = {i: self.node.create_publisher(UInt8MultiArray, t.cmd_topic(i), t.COMMAND_QOS) for i in ids}
         self.bus = AsyncBus(p.config(), ids, decider, self.pub_reports.publish,

@@ -184,6 +184,7 @@ def run_fleet(job: FleetJob, env: dict, say=print) -> FleetResult:
 
 def prepare(args) -> tuple:
     """(instance, FleetJob) from `pico run --async`'s arguments; InputError on bad input."""
+    from models.async_agents import PUSH_NEEDS_A_TICK
     from pico_ros.jobs import _default_paths, check_model, default_model, split_ids
     from sim import settings
     from sim.errors import InputError
@@ -225,7 +226,7 @@ def prepare(args) -> tuple:
     if chosen.shield:
         raise InputError("the collision shield needs a global tick; pico run --async runs without one")
     if chosen.push:
-        raise InputError("push (PIBT over one tick's moves) needs a global tick; pico run --async runs without one")
+        raise InputError(PUSH_NEEDS_A_TICK)
     model = args.model or default_model()
     check_model(model)
     job = FleetJob(map_path, scen_path, inst.n_agents, groups, model, log_dir, preset, dict(overrides), world,

@@ -258,3 +258,5 @@ def test_pico_eval_async_lifelong_smoke(tmp_path, capsys):
     assert overlaps(cell["occupancy"]) == []
     assert main(args[:-2] + ["--swap-tasks"]) == 1
     assert "act on synchronous steps" in capsys.readouterr().err
+    assert main(args[:-2] + ["--preset", "warehouse"]) == 1  # its push needs a tick: refused, not left out
+    assert "needs a global tick" in capsys.readouterr().err

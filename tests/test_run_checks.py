@@ -46,7 +46,9 @@ def files(tmp_path):
     (["run", "--async", "--map", "{m}", "--async-jitter", "1.5"], "pico run: jitter must be in [0, 1), got 1.5"),
     (["run", "--async", "--map", "{m}", "--loss", "2"], "pico run: --loss must be in [0, 1], got 2.0"),
     (["run", "--async", "--map", "{m}", "--push"],
-     "pico run: push (PIBT over one tick's moves) needs a global tick; pico run --async runs without one"),
+     "pico run: push (PIBT over one tick's moves) needs a global tick, and asynchronous execution has none; on "
+     "warehouse floors use the warehouse preset's guidance without it: --preset fleet --highways 30 --lanes 3 "
+     "--unstick 3"),
     (["run", "--async", "--map", "{d}/missing.map"], "pico run: {d}/missing.map not found"),
     (["run", "--async", "--map", "{m}", "--agvs-per-proc", "0"],
      "pico run: --agvs-per-proc must be >= 1 and goes with --bridges fake, got 0"),
