@@ -3,8 +3,9 @@
 `TaskBoard` is the task system, apart from how agents move; `LifelongEnv` is a one-episode
 BatchEnv (B = 1, the same step rules and collision counts) whose goals are its board's, stepped
 once per step (without a global tick, sim.async_exec and the ROS monitor call
-`TaskBoard.arrived` at each arrival instead). After every step, each agent standing on its current errand has finished it (at
-most one errand per agent per step; a task is finished at its last errand and the agent is free);
+`TaskBoard.arrived` at each arrival instead). After every step, each agent standing on its
+current errand has finished it (at most one errand per agent per step; a task is finished at its
+last errand and the agent is free);
 then tasks are revealed in stream order until the revealed, unfinished tasks number the stream's
 pool size (reveal="ongoing", the LoRR 2024 start kit's rule: held tasks count; "unassigned":
 until the pool of unassigned ones does), and the assigner (sim.tasks) gives pool tasks to the
