@@ -14,9 +14,9 @@ when every AGV is idle on its goal (success) or after max_steps * move_s seconds
 
 With `lifelong:=true` the monitor runs the task system of `pico eval --async --lifelong`
 (sim.lifelong.TaskBoard, from `lorr` or generated goals on map + scen seeded by `seed`; `assigner`,
-`reveal`, `max_working` as there): on each AGV's arrival it publishes the goals that changed
-(stamped with the monitor's time: an agent takes the newest), and the run lasts max_steps * move_s
-seconds; the record holds the task metrics.
+`reveal`, `max_working` as there): on each AGV's arrival it publishes the goals that changed, each
+agent's numbered in the pose's tick field (0 first, then 1, 2, ...; an agent takes the highest),
+and the run lasts max_steps * move_s seconds; the record holds the task metrics.
 """
 from __future__ import annotations
 
