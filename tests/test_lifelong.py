@@ -15,7 +15,7 @@ from sim.movingai import load_instance, save_instance
 from sim.paths import shared_dir
 from sim.planners import GreedyPolicy
 from sim.registry import make_planner
-from sim.tasks import FifoAssigner, GoalStream, GreedyAssigner, ListStream
+from sim.tasks import FifoAssigner, GoalStream, GreedyAssigner, ListStream, make_assigner
 
 register()  # the learned planners (the pico CLI does this)
 
@@ -536,3 +536,63 @@ def test_bench_lifelong_smoke(tmp_path, capsys):
     rows = [ln.split() for ln in out.splitlines() if ln.startswith(("pico ", "pibt "))]
     assert [(r[0], r[1]) for r in rows] == [("pico", "1"), ("pico", "2"), ("pibt", "1"), ("pibt", "2")]
     assert "rest (network, glue)" in out and all(float(r[3]) > 0 for r in rows)
+
+
+def _arrival_runs():
+    from hypothesis import strategies as st
+
+    return st.tuples(st.integers(0, 10**6), st.integers(1, 6), st.sampled_from([0.0, 0.1, 0.3]),
+                     st.sampled_from(["greedy", "fifo"]))
+
+
+def test_the_board_driven_by_arrivals_keeps_its_invariants():
+    """TaskBoard.arrived, as the asynchronous world and the monitor drive it, with random moves:
+    no task is held twice, the cap holds, idle agents' goals are where they stand, no resting
+    agent is left standing on an errand it holds, and every errand was reached where its agent
+    stood."""
+    from hypothesis import given, settings
+
+    from sim.lifelong import TaskBoard
+
+    @settings(max_examples=60, deadline=None, derandomize=True)
+    @given(_arrival_runs())
+    def check(run):
+        seed, n, cap, assigner = run
+        rng = np.random.default_rng(seed)
+        events = zip(rng.integers(n, size=40), rng.integers(5, size=40), rng.random(40) < 0.7)
+        grid = np.zeros((4, 5), bool)
+        grid[1, 1:4] = True
+        free = np.argwhere(~grid)
+        pos = free[rng.permutation(len(free))[:n]].copy()
+        spots = free[rng.permutation(len(free))[:3]]  # few errand cells: errands on an agent's own cell are common
+        tasks = [[tuple(spots[k]) for k in rng.integers(3, size=rng.integers(1, 3))] for _ in range(30)]
+        board = TaskBoard(grid, n, ListStream(tasks, max(1, n // 2)), make_assigner(assigner), "ongoing",
+                          TaskRules(max_working=cap))
+        board.reset(pos)
+        resting = np.ones(n, bool)
+        board.arrived(None, pos, resting, 0.0)
+        t = 0.0
+        for who, step, rest in events:
+            a = int(who)
+            d = [(0, 0), (0, 1), (1, 0), (0, -1), (-1, 0)][step]
+            nxt = pos[a] + d
+            if (0 <= nxt).all() and (nxt < grid.shape).all() and not grid[tuple(nxt)] and \
+                    not any((pos[b] == nxt).all() for b in range(n) if b != a):
+                pos[a] = nxt
+            resting[a] = True
+            others = [b for b in range(n) if b != a]
+            if others and not rest:
+                resting[others[0]] = False  # one agent is on its way somewhere
+            t += 0.5
+            logged = len(board.log)
+            board.arrived(a, pos, resting, t)
+            held = board.task[board.task >= 0]
+            assert len(set(held.tolist())) == len(held) <= board.cap
+            idle = board.task < 0
+            assert (board.goals[idle] == pos[idle]).all()
+            assert not (resting & ~idle & (board.goals == pos).all(-1)).any()
+            for when, b, k, e in board.log[logged:]:
+                assert when == int(t) and resting[b] and tasks[k % len(tasks)][e] == tuple(pos[b])
+            assert board.tasks_finished <= board.errands_finished == len(board.log)
+
+    check()
