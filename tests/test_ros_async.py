@@ -61,7 +61,7 @@ def test_pico_async_agents_refuses_push_with_one_line(tmp_path, ros_launch):
 
 
 def test_pico_run_async_lifelong_hands_out_errands_on_arrival(tmp_path, ros_launch):
-    """`pico run --async --lifelong` on a LoRR instance: 6 fake AGVs, the agents, the monitor's task
+    """`pico run --async --lifelong` on a LoRR instance: 8 fake AGVs, the agents, the monitor's task
     board publishing each next errand; errands get done, the table of `pico eval --lifelong`, no
     conflict, no overlapping intervals, and the agents took goals after their first."""
     import sys
@@ -71,18 +71,18 @@ def test_pico_run_async_lifelong_hands_out_errands_on_arrival(tmp_path, ros_laun
     lorr = shared_dir() / "benchmarks/lorr2024/warehouse.domain/warehouse_small_r2_100.json"
     out = tmp_path / "run.json"
     run = ros_launch([sys.executable, "-m", "pico_ros.cli", "run", "--async", "--lifelong", "--lorr", str(lorr),
-                      "--agents", "6", "--steps", "15", "--agvs-per-proc", "6", "--json", str(out),
+                      "--agents", "8", "--steps", "25", "--agvs-per-proc", "8", "--json", str(out),
                       "--logs", str(tmp_path / "logs"), "--timeout", "150"], "pico_run")
     assert run.wait(180) == 0, run.log()
     assert "tasks" in run.log() and "thru/step" in run.log()
     res = json.loads(out.read_text())
     (cell,) = res["cells"]
-    assert res["lifelong"] and cell["agents"] == 6 and cell["steps"] == 15 and cell["errands_finished"] > 0
+    assert res["lifelong"] and cell["agents"] == 8 and cell["steps"] == 25 and cell["errands_finished"] > 0
     rec = cell["records"][0]
     assert (rec["VC"], rec["SW"]) == (0, 0) and overlaps(rec["occupancy"]) == [] and rec["complete"]
     stats = [json.loads(p.read_text()) for p in sorted((tmp_path / "logs").glob("agents*.json"))]
     agents = [a for s in stats for a in s["agents"].values()]
-    assert len(agents) == 6 and sum(a["goal_number"] for a in agents) > 0  # goals after the first came
+    assert len(agents) == 8 and sum(a["goal_number"] for a in agents) > 0  # goals after the first came
     assert all(a.get("goal_old", 0) == 0 for a in agents)
     assert res["async"]["counts"]["moves"] > 0
     bad = ros_launch([sys.executable, "-m", "pico_ros.cli", "run", "--async", "--lifelong", "--lorr", str(lorr),
