@@ -57,8 +57,11 @@ def scenario(ros_context_module, ros_environ, tmp_path_factory):
 
     procs = {i: agent(i) for i in range(N)}
     extra = []
+    # max_steps well past the scenario (the finally below stops the sim, which records the episode
+    # so far): with 400 a slow start on a busy clean-clone CI run let the episode end before the
+    # restarted agent had loaded its model ("the restarted agent never spoke", session 18)
     sim = RosProcess(python_node_argv("pico_ros.sim_node", params={
-        "map": str(map_path), "scen": str(scen_path), "max_steps": 400, "cmd_deadline_s": 1.2,
+        "map": str(map_path), "scen": str(scen_path), "max_steps": 3000, "cmd_deadline_s": 1.2,
         "tick_period_s": 0.1, "results": str(results)}), "sim", ros_environ, tmp)
     probe = RosProbe(ros_context_module, "pico_faults_probe")
     out = {"tmp": tmp}
