@@ -57,11 +57,8 @@ def scenario(ros_context_module, ros_environ, tmp_path_factory):
 
     procs = {i: agent(i) for i in range(N)}
     extra = []
-    # max_steps well past the scenario (the finally below stops the sim, which records the episode
-    # so far): with 400 a slow start on a busy clean-clone CI run let the episode end before the
-    # restarted agent had loaded its model ("the restarted agent never spoke", session 18)
     sim = RosProcess(python_node_argv("pico_ros.sim_node", params={
-        "map": str(map_path), "scen": str(scen_path), "max_steps": 3000, "cmd_deadline_s": 1.2,
+        "map": str(map_path), "scen": str(scen_path), "max_steps": 400, "cmd_deadline_s": 1.2,
         "tick_period_s": 0.1, "results": str(results)}), "sim", ros_environ, tmp)
     probe = RosProbe(ros_context_module, "pico_faults_probe")
     out = {"tmp": tmp}
@@ -128,7 +125,9 @@ def scenario(ros_context_module, ros_environ, tmp_path_factory):
         out["restarted_at"] = tick()
         extra.append(agent(head, "_restarted"))
         back = lambda: any(b_ == head and t_ > out["restarted_at"] for b_, t_ in roles())  # noqa: E731
-        assert probe.spin_until(back, 60), "the restarted agent never spoke"
+        # (once, in a clean-clone CI run of session 18, the restarted process heard nothing at all in
+        # 60 s while the sim ticked on: its DDS participant was not discovered; not reproduced)
+        assert probe.spin_until(back, 120), f"the restarted agent never spoke: {extra[-1].log()[-2000:]}"
         out["rejoined_at"] = min(t_ for b_, t_ in roles() if b_ == head and t_ > out["restarted_at"])
         assert probe.spin_until(lambda: tick() >= out["rejoined_at"] + 6, 60)
         out["roles"] = dict(roles())
