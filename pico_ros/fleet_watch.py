@@ -36,6 +36,7 @@ class FleetWatch:
             goals = board.goals
         self.goals = [(int(r), int(c)) for r, c in goals]
         self.n, self.t0, self.move_s = len(self.goals), float(t0), float(move_s)
+        self.goal_number = [-1] * self.n  # of the last goal sent to each agent (numbered)
         self.last: list[ExecState | None] = [None] * self.n
         self.occupancy: list[list[list]] = [[] for _ in range(self.n)]
         self.open: list[dict] = [{} for _ in range(self.n)]  # cell -> its interval in occupancy
@@ -98,6 +99,16 @@ class FleetWatch:
         """The goals changed since the last call ({agent: (row, col)}), to publish."""
         new, self.new_goals = self.new_goals, {}
         return new
+
+    def numbered(self, goals: dict) -> list[tuple[int, tuple[int, int], int]]:
+        """(agent, goal, number) for each of `goals` ({agent: (row, col)}), in agent order: each
+        agent's goals are numbered 0 for its first, then 1, 2, ... (what an agent keeps the highest
+        of: pico_ros.async_protocol.AsyncAgent.on_goal)."""
+        out = []
+        for a, g in sorted(goals.items()):
+            self.goal_number[a] += 1
+            out.append((a, g, self.goal_number[a]))
+        return out
 
     def on_claims(self, agent: int, claims: int) -> None:
         """The claim count of an agent's newest report (TM)."""

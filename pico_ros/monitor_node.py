@@ -76,7 +76,6 @@ class MonitorNode:
         self.inst = load_instance(cfg.map, cfg.scen, cfg.agents or None)
         self.n = self.inst.n_agents
         self.board = lifelong_board(cfg, self.inst) if cfg.lifelong else None
-        self.goal_serial = [0] * self.n
         self.node = Node("pico_monitor", context=context)
         self.verifier = auth.Verifier(auth.key_from(cfg.fleet_key_file))
         self.fleet = auth.Fleet(self.n)
@@ -115,11 +114,10 @@ class MonitorNode:
         receive(self.counts, topic, handle, raw, self.node.get_logger().warning)
 
     def _publish_goals(self, goals: dict) -> None:
-        """Each agent's goals are numbered (the pose's tick: 0 first, then 1, 2, ...): an agent
-        takes the highest number it has heard, so a late or repeated one changes nothing."""
-        for i, (r, c) in sorted(goals.items()):
-            self.pub_goal[i].publish(CellPose(r, c, self.goal_serial[i]).to_msg(self.frame))
-            self.goal_serial[i] += 1
+        """Each agent's goals are numbered in the pose's tick (FleetWatch.numbered): an agent takes
+        the highest number it has heard, so a late or repeated one changes nothing."""
+        for i, (r, c), number in self.watch.numbered(goals):
+            self.pub_goal[i].publish(CellPose(r, c, number).to_msg(self.frame))
 
     def _on_report(self, raw: bytes) -> None:
         def handle(b):

@@ -476,9 +476,7 @@ class SimNode:
                 self._spin(rest)
         if cfg.lifelong:  # the lifelong metrics of `pico eval --lifelong` (LifelongEnv.record)
             rec = env.record()
-            rec.update(instance=env.instances[0].name, assigner=type(env.board.assigner).name, pool=env.board.stream.pool_size,
-                       reveal=env.board.reveal, **env.board.tasks.record(), working_cap=env.board.cap,
-                       cpu_s=round(time.process_time() - cpu0, 2),
+            rec.update(instance=env.instances[0].name, **env.board.describe(), cpu_s=round(time.process_time() - cpu0, 2),
                        errand_log=[list(e) for e in env.board.log])
         else:
             rec = env.records()[0]

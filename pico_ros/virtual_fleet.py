@@ -58,9 +58,8 @@ def run_virtual(inst, decider, cfg: AsyncConfig, robot: FakeAgvConfig, groups, t
         send_goals(watch.take_new_goals())
 
     def send_goals(goals):
-        for a, g in sorted(goals.items()):
-            owner[a].agents[a].on_goal(g, serial[a])
-            serial[a] += 1
+        for a, g, number in watch.numbered(goals):
+            owner[a].agents[a].on_goal(g, number)
 
     for ids in groups:
         b = AsyncBus(cfg, ids, decider, publish_report, publish_command, key)
@@ -68,7 +67,7 @@ def run_virtual(inst, decider, cfg: AsyncConfig, robot: FakeAgvConfig, groups, t
         buses.append(b)
         owner.update({i: b for i in ids})
     watch = FleetWatch(inst.goals.tolist(), 0.0, robot.move_s, board, inst.starts)
-    last, serial = [None] * n, [0] * n
+    last = [None] * n
     watch.start()
     watch.take_new_goals()
     send_goals(dict(enumerate(watch.goals)))

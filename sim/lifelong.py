@@ -344,6 +344,11 @@ class TaskBoard:
             self.goals[a] = self.errands[k][0]
         return np.array(sorted(got), dtype=np.int64)
 
+    def describe(self) -> dict:
+        """What this board runs, for a results cell: assigner, pool size, reveal rule, TaskRules, cap."""
+        return {"assigner": type(self.assigner).name, "pool": self.stream.pool_size, "reveal": self.reveal,
+                **self.tasks.record(), "working_cap": self.cap}
+
     def record(self, t: int, by_arrivals: bool = False) -> dict:
         """The task metrics at time t (module docstring); by_arrivals: the waits of `arrived`, the
         open ones at t included."""
@@ -523,8 +528,7 @@ def run_lifelong_cells(planner_name: str, options: dict, steps: int, seed: int =
         h, w = env.grid.shape[1:]
         cells.append({"size": max(h, w), "agents": env.n_agents, "density": round(float(env.grid.mean()), 2),
                       "episodes": 1, "instance": env.instances[0].name, "height": h, "width": w,
-                      "assigner": type(env.board.assigner).name, "pool": env.board.stream.pool_size, "reveal": env.board.reveal,
-                      **env.board.tasks.record(), "working_cap": env.board.cap, **rec})
+                      **env.board.describe(), **rec})
     mode = {} if world is None else {"mode": "async", "async": asdict(world)}
     return {"planner": planner_name, "rules": rules, "lifelong": True, **mode, "steps": steps, "seed": seed,
             "options": {k: v for k, v in options.items() if isinstance(v, (str, int, float, bool))},
