@@ -29,7 +29,10 @@ the holding counts, and `occupancy` in the format of sim.occupancy (seconds), wh
 Transport is simulated lazily: each report keeps one arrival time per receiver (inf: lost), and
 "the newest report agent i has heard from j by time t" is looked up when needed; a report's acks
 (sim.holding.Report.acks) are read the same way at its send time. This is the same as delivering
-every report as an event, at a fraction of the cost.
+every report as an event, at a fraction of the cost. What matters of the newest two reports of
+each sender (cell, destination, stamp, arrival at each receiver) is also kept in arrays, so that
+the per-decision questions over the whole fleet (who is in view, who could be on the claimed cell,
+who must answer) are vector operations; older reports are looked up one by one (`_heard_where`).
 """
 from __future__ import annotations
 
@@ -41,7 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .actions import DELTAS
-from .holding import Holder, Report, blocker, could_be_on
+from .holding import NOWHERE, Holder, Report, blocker, could_be_on_many, where
 from .occupancy import interval_conflicts
 from .settings import AsyncSettings
 
@@ -142,9 +145,6 @@ class AsyncWorld:
         self.grid = np.asarray(inst.grid, dtype=bool)
         self.board = board
         if board is not None:
-            if board.tasks.swap_tasks or board.tasks.redispatch:
-                raise ValueError("task trades and handovers act on synchronous steps (an agent that stood "
-                                 "still this step); an asynchronous lifelong run takes --max-working only")
             inst = type(inst)(inst.grid, inst.starts, board.goals.copy(), name=inst.name)
         self.goals = [tuple(int(v) for v in g) for g in inst.goals]
         self.holders = [Holder(i, s) for i, s in enumerate(inst.starts.tolist())]
@@ -154,6 +154,10 @@ class AsyncWorld:
         self.max_steps = max_steps
         self.rng_move, self.rng_stall, self.rng_net, rng_decide = rng.spawn(4)
         self.logs = [deque(maxlen=KEPT_REPORTS) for _ in range(self.n)]
+        # the newest two reports of each sender: arrival [receiver, sender], and (row, col, dest
+        # row, dest col, stamp) per sender (index 0 the newest)
+        self.arrival = np.full((2, self.n, self.n), np.inf)
+        self.rows = np.full((2, self.n, 5), float(NOWHERE))
         self.payload = [None] * self.n
         self.view = [[] for _ in range(self.n)]  # each agent's view at its last decision
         self.claiming: dict[int, tuple] = {}  # agent -> (the agent it waits to hear from, why)
@@ -207,8 +211,9 @@ class AsyncWorld:
 
     def decide(self, i: int) -> None:
         h = self.holders[i]
-        heard = ((j, self.heard(i, j, self.now)) for j in range(self.n) if j != i)
-        view = view_of(h.cell, [(j, m.report, m.payload) for j, m in heard if m is not None], self.decider.view_radius)
+        known, w = self._heard_where(i, self.now)
+        near = known & (np.maximum(np.abs(w[:, 0] - h.cell[0]), np.abs(w[:, 1] - h.cell[1])) <= self.decider.view_radius)
+        view = [(j, m.report, m.payload) for j in np.flatnonzero(near).tolist() if (m := self.heard(i, j, self.now))]
         action, precedence, self.payload[i] = self.decider.decide(i, h.cell, self.goals[i], view)
         self.view[i] = view
         self.counts["decisions"] += 1
@@ -217,6 +222,7 @@ class AsyncWorld:
         hh, ww = self.grid.shape
         if action == 0 or not (0 <= tr < hh and 0 <= tc < ww) or self.grid[tr, tc]:
             self.decider.settled(i, 0, view)
+            self.stood(i)
             self.send(i)
             self.push(self.now + self.duration(), "decide", i)
             return
@@ -224,17 +230,18 @@ class AsyncWorld:
         self.counts["claims"] += 1
         self.send(i)
         sent = self.logs[i][-1]
-        for j in range(self.n):  # those that may have to answer it: answer once they hear it
-            if j != i and np.isfinite(sent.arrive[j]):
-                m = self.heard(i, j, self.now)
-                if m is not None and could_be_on(m.report, (tr, tc), self.now, self.cfg.min_move_s):
-                    self.push(float(sent.arrive[j]), "answer", j)
+        must = known & np.isfinite(sent.arrive) & could_be_on_many(w, (tr, tc), self.now, self.cfg.min_move_s)
+        for j in np.flatnonzero(must).tolist():  # those that may have to answer it: once they hear it
+            self.push(float(sent.arrive[j]), "answer", j)
         self.push(self.now + self.cfg.patience_s, "give_up", i, h.claims)
         self.try_hold(i)
 
     def try_hold(self, i: int) -> None:
         h = self.holders[i]
-        b = blocker(h.mine(self.now), _Newest(self, i, self.now), range(self.n), self.now, self.cfg.min_move_s)
+        known, w = self._heard_where(i, self.now)
+        # only the agents never heard and those that could be on the cell can keep i from it
+        maybe = np.flatnonzero(~known | could_be_on_many(w, h.claim_cell, self.now, self.cfg.min_move_s)).tolist()
+        b = blocker(h.mine(self.now), _Newest(self, i, self.now), maybe, self.now, self.cfg.min_move_s)
         if b is not None:
             self.claiming[i] = b  # woken when that agent's next report (that may matter) reaches us
             self.counts[f"wait_{b[1].replace(' ', '_')}"] += 1
@@ -266,6 +273,7 @@ class AsyncWorld:
         self.counts["withdrawn"] += 1
         self.send(i)
         self.decider.settled(i, 0, self.view[i])
+        self.stood(i)
         self.decide(i)  # it has stayed patience_s
 
     def arrive(self, i: int) -> bool:
@@ -282,15 +290,31 @@ class AsyncWorld:
         self.decide(i)
         return False
 
+    def stood(self, i: int) -> None:
+        """Lifelong: agent i stayed for its last decision; the board's handovers and trades may
+        act for it (sim.lifelong.TaskBoard.stood)."""
+        b = self.board
+        if b is None or not (b.tasks.swap_tasks or b.tasks.redispatch):
+            return
+        pos = np.array([h.cell for h in self.holders], dtype=np.int64)
+        changed = b.stood(i, pos, self.now / self.cfg.move_s)
+        if len(changed):
+            self._new_goals(changed)
+            self.next_errands(None)  # a task handed to an agent resting on its errand is done at once
+
+    def _new_goals(self, agents) -> None:
+        """The board changed these agents' goals: each heads for its new one."""
+        for a in np.asarray(agents).tolist():
+            self.goals[a] = g = (int(self.board.goals[a, 0]), int(self.board.goals[a, 1]))
+            self.on_goal_since[a] = self.now if self.holders[a].idle and self.holders[a].cell == g else None
+
     def next_errands(self, i: int | None) -> None:
         """Lifelong: agent i has arrived (None: the start); the errands done where agents rest, the
         board hands out what it can, and every agent whose goal changed heads for its new one."""
         b = self.board
         pos = np.array([h.cell for h in self.holders], dtype=np.int64)
         resting = np.array([h.idle for h in self.holders])
-        for a in b.arrived(i, pos, resting, self.now / self.cfg.move_s).tolist():
-            self.goals[a] = g = (int(b.goals[a, 0]), int(b.goals[a, 1]))
-            self.on_goal_since[a] = self.now if self.holders[a].idle and self.holders[a].cell == g else None
+        self._new_goals(b.arrived(i, pos, resting, self.now / self.cfg.move_s))
 
     def success(self) -> bool:
         if self.board is not None:
@@ -313,11 +337,28 @@ class AsyncWorld:
         moved = before is None or (report.cell, report.dest, report.claim, report.claims) != \
             (before.cell, before.dest, before.claim, before.claims)
         log.append(Heard(report, self.payload[i], arrive))
+        self.arrival[1, :, i], self.arrival[0, :, i] = self.arrival[0, :, i], arrive
+        self.rows[1, i] = self.rows[0, i]
+        self.rows[0, i] = where(report)
         for k, (waits_for, why) in self.claiming.items():
             # "taken" and "outranked" last until the blocker's AGV or claim changes; the others
             # (never heard, no answer) may end with any report
             if waits_for == i and np.isfinite(arrive[k]) and (moved or why in ("never heard", "no answer")):
                 self.push(float(arrive[k]), "wake", k, self.holders[k].claims)
+
+    def _heard_where(self, i: int, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """What agent i has heard of each agent by t, as arrays: known (n,) (False for i itself and
+        for those it never heard, as `heard` says), and the (row, col, dest row, dest col, stamp)
+        of the newest report of each that reached it (n, 5)."""
+        newest = self.arrival[0, i] <= t
+        w = np.where(newest[:, None], self.rows[0], self.rows[1])
+        known = newest | (self.arrival[1, i] <= t)
+        known[i] = False
+        for j in np.flatnonzero(~known).tolist():  # an older report, or none
+            m = self.heard(i, j, t) if j != i else None
+            if m is not None:
+                known[j], w[j] = True, where(m.report)
+        return known, w
 
     def heard(self, i: int, j: int, t: float) -> Heard | None:
         """The newest report of j that has reached i by t (None: none of those kept)."""

@@ -32,6 +32,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Iterable, Mapping
 
+import numpy as np
+
 from .coordinate import rank_key
 
 Cell = tuple[int, int]
@@ -66,6 +68,22 @@ def could_be_on(report: Report | None, cell: Cell, now: float, min_move_s: float
     a, b = report.cell, report.dest
     return abs(a[0] - cell[0]) + abs(a[1] - cell[1]) <= r or \
         (b is not None and abs(b[0] - cell[0]) + abs(b[1] - cell[1]) <= r)
+
+
+NOWHERE = -(10 ** 6)  # the destination of a report without one, in the rows of `where`
+
+
+def where(report: Report) -> tuple:
+    """A report as a row for could_be_on_many: (row, col, dest row, dest col, stamp)."""
+    d = report.dest if report.dest is not None else (NOWHERE, NOWHERE)
+    return report.cell[0], report.cell[1], d[0], d[1], report.stamp
+
+
+def could_be_on_many(rows: np.ndarray, cell: Cell, now: float, min_move_s: float) -> np.ndarray:
+    """could_be_on for many reports at once: rows (n, 5) of `where`, -> (n,) bool."""
+    r = 1 + np.floor_divide(np.maximum(now - rows[:, 4], 0.0), min_move_s)
+    return (np.abs(rows[:, 0] - cell[0]) + np.abs(rows[:, 1] - cell[1]) <= r) | \
+        (np.abs(rows[:, 2] - cell[0]) + np.abs(rows[:, 3] - cell[1]) <= r)
 
 
 def blocker(me: Report, heard: Mapping[int, Report | None], agents: Iterable[int], now: float,

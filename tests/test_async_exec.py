@@ -229,20 +229,63 @@ def test_lifelong_cap_and_no_conflicts_with_the_shipped_model():
     assert again == rec
 
 
-def test_lifelong_refuses_rules_of_synchronous_steps():
+class FirstStays(TowardGoal):
+    """Agent 0 never moves; the others go along the row toward their goal."""
+
+    def decide(self, agent, cell, goal, view):
+        return (0, 0.0, None) if agent == 0 else super().decide(agent, cell, goal, view)
+
+
+def test_lifelong_a_stuck_agent_hands_its_task_to_the_idle_one_nearer():
+    """Handovers without a global tick: agent 0 holds the one task (the cap is 1) and stays for
+    its first decision at 0.25 s, 6 cells from the errand; idle agent 1 stands 1 cell from it, so
+    the task goes to agent 1 (TaskBoard.stood), which drives there in 1 s (board time 1). Then
+    agent 0 gets the next task, 3 cells away with agent 1 as far: it keeps it."""
     from sim.lifelong import TaskRules
 
-    grid = np.zeros((1, 6), bool)
-    inst = Instance(grid, np.array([[0, 0]]), np.array([[0, 0]]))
-    for rules in (TaskRules(swap_tasks=True), TaskRules(redispatch=True, max_working=0.2)):
-        with pytest.raises(ValueError, match="synchronous steps"):
-            run_episode(inst, TowardGoal(), AsyncSettings(), 5, np.random.default_rng(0),
-                        _board(grid, [[(0, 2)]], [(0, 0)], rules=rules))
+    grid = np.zeros((1, 8), bool)
+    starts = [(0, 0), (0, 5)]
+    board = _board(grid, [[(0, 6)], [(0, 3)]], starts, rules=TaskRules(max_working=1 / 8, redispatch=True))
+    assert board.task.tolist() == [0, -1]
+    inst = Instance(grid, np.array(starts), np.array(starts))
+    rec = run_episode(inst, FirstStays(), AsyncSettings(jitter=0.0, stall_prob=0.0), 6, np.random.default_rng(0), board)
+    assert board.log == [(1, 1, 0, 0)] and board.handovers == 1 and board.trades == 0
+    assert board.task.tolist() == [1, -1] and board.goals.tolist() == [[0, 3], [0, 6]]
+    assert (rec["tasks_finished"], rec["moves"], rec["VC"], rec["SW"]) == (1, 1, 0, 0)
+
+
+def test_lifelong_a_task_handed_to_an_agent_on_its_errand_is_done_at_once():
+    """The idle agent the task goes to stands on the errand: it is done at the handover (board
+    time 0), with no move; without that it would stand there with the task for ever."""
+    from sim.lifelong import TaskRules
+
+    grid = np.zeros((1, 8), bool)
+    starts = [(0, 0), (0, 6)]
+    board = _board(grid, [[(0, 6)]], starts, rules=TaskRules(max_working=1 / 8, redispatch=True))
+    inst = Instance(grid, np.array(starts), np.array(starts))
+    rec = run_episode(inst, FirstStays(), AsyncSettings(jitter=0.0, stall_prob=0.0), 4, np.random.default_rng(0), board)
+    assert board.log == [(0, 1, 0, 0)] and board.handovers == 1
+    assert (rec["tasks_finished"], rec["moves"]) == (1, 0)
+
+
+def test_lifelong_neighbours_trade_without_a_global_tick():
+    """Trades: agent 0 stays 3 cells short of its errand at the row's end, with idle agent 1
+    beside it, 1 cell nearer: agent 1 takes the task (a gain of 1) and goes."""
+    from sim.lifelong import TaskRules
+
+    grid = np.zeros((1, 5), bool)
+    starts = [(0, 1), (0, 2)]
+    board = _board(grid, [[(0, 4)]], starts, rules=TaskRules(max_working=1 / 5, swap_tasks=True))
+    assert board.task.tolist() == [0, -1]
+    inst = Instance(grid, np.array(starts), np.array(starts))
+    rec = run_episode(inst, FirstStays(), AsyncSettings(jitter=0.0, stall_prob=0.0), 5, np.random.default_rng(0), board)
+    assert board.trades == 1 and board.handovers == 0 and board.log == [(2, 1, 0, 0)]
+    assert (rec["tasks_finished"], rec["moves"], rec["VC"], rec["SW"]) == (1, 2, 0, 0)
 
 
 def test_pico_eval_async_lifelong_smoke(tmp_path, capsys):
     """`pico eval --async --lifelong` on a LoRR instance: a JSON cell with the task metrics and the
-    physical conflicts (0), marked async; --swap-tasks is refused with one line."""
+    physical conflicts (0), marked async; trades and handovers run too."""
     from pico_ros.cli import main
 
     lorr = benchmarks_dir().parent / "lorr2024" / "warehouse.domain" / "warehouse_small_r2_100.json"
@@ -256,7 +299,7 @@ def test_pico_eval_async_lifelong_smoke(tmp_path, capsys):
     assert res["mode"] == "async" and res["lifelong"] and cell["agents"] == 20 and cell["steps"] == 20
     assert cell["errands_finished"] > 0 and (cell["VC"], cell["SW"]) == (0, 0)
     assert overlaps(cell["occupancy"]) == []
-    assert main(args[:-2] + ["--swap-tasks"]) == 1
-    assert "act on synchronous steps" in capsys.readouterr().err
+    assert main(args[:-2] + ["--swap-tasks", "--redispatch", "--max-working", "0.01"]) == 0  # (TaskBoard.stood)
+    capsys.readouterr()
     assert main(args[:-2] + ["--preset", "warehouse"]) == 1  # its push needs a tick: refused, not left out
     assert "needs a global tick" in capsys.readouterr().err

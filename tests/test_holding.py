@@ -1,7 +1,10 @@
 """The cell-holding rule of execution without a global tick (sim/holding.py), exactly."""
+import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from sim.holding import Holder, Report, blocker, could_be_on, holds, reach
+from sim.holding import Holder, Report, blocker, could_be_on, could_be_on_many, holds, reach, where
 
 MIN_MOVE = 0.8  # s: the shortest move
 FLEET = range(3)
@@ -102,3 +105,24 @@ def test_holder_cycle_and_reports():
     assert (r3.cell, r3.dest, r3.claim, r3.claims) == ((1, 3), None, None, 3) and h.idle
     with pytest.raises(ValueError, match="cancels without a move"):
         h.cancel()
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 12), st.integers(0, 12), st.booleans(), st.sampled_from([(0, 1), (1, 0), (0, -1), (-1, 0)]),
+                          st.floats(0, 10, allow_nan=False)), min_size=1, max_size=20),
+       st.tuples(st.integers(0, 12), st.integers(0, 12)), st.floats(0, 12, allow_nan=False))
+def test_could_be_on_many_is_could_be_on_for_each(reports, cell, now):
+    """The batched form the asynchronous world asks over the whole fleet says what the per-report
+    one says, float reach included (stamps after now, stamps a shortest move apart)."""
+    rs = [Report(k, 0, stamp, (r, c), dest=(r + d[0], c + d[1]) if moving else None)
+          for k, (r, c, moving, d, stamp) in enumerate(reports)]
+    rows = np.array([where(x) for x in rs], dtype=float)
+    assert could_be_on_many(rows, cell, now, MIN_MOVE).tolist() == [could_be_on(x, cell, now, MIN_MOVE) for x in rs]
+
+
+def test_could_be_on_many_exactly():
+    rows = np.array([where(Report(0, 0, 0.0, (5, 5), dest=(5, 6))), where(Report(1, 0, 0.0, (5, 5))),
+                     where(Report(2, 0, 1.7, (0, 0)))], dtype=float)
+    assert could_be_on_many(rows, (5, 7), 0.1, MIN_MOVE).tolist() == [True, False, False]
+    assert could_be_on_many(rows, (0, 2), 2.5, MIN_MOVE).tolist() == [False, False, True]  # reach 1 + 0.8 // 0.8 = 2
+    assert could_be_on_many(rows, (0, 2), 2.4, MIN_MOVE).tolist() == [False, False, False]

@@ -156,7 +156,7 @@ def run_lifelong(args, opts: dict, preset: str, overrides: dict) -> int:
         print(f"pico eval: --steps must be >= 1, got {args.steps}", file=sys.stderr)
         return 1
     tasks = task_rules_from_args(args)
-    world = _async_world(args) if args.async_exec else None  # (sim.async_exec refuses trades and handovers)
+    world = _async_world(args) if args.async_exec else None
     note = tasks.note()
     if note:
         print(f"pico eval: note: {note}", file=sys.stderr)
