@@ -66,6 +66,8 @@ class FleetJob:
     assigner: str = ""
     reveal: str = ""
     max_working: float = 0.0
+    swap_tasks: bool = False
+    redispatch: bool = False
 
 
 def fake_agv_argv(job: FleetJob, ids) -> list[str]:
@@ -95,7 +97,7 @@ def monitor_argv(job: FleetJob) -> list[str]:
          "seed": job.seed, "ready_file": job.log_dir / "monitor.ready"}
     if job.lifelong:
         p.update(lifelong=True, lorr=job.lorr, assigner=job.assigner, reveal=job.reveal,
-                 max_working=float(job.max_working))
+                 max_working=float(job.max_working), swap_tasks=job.swap_tasks, redispatch=job.redispatch)
     return [sys.executable, "-m", "pico_ros.monitor_node", "--ros-args", *_params(p)]
 
 
@@ -191,8 +193,8 @@ def prepare(args) -> tuple:
     from sim.movingai import load_instance
 
     bad = [f for f, on in (("--delay-prob", args.delay_prob > 0), ("--bag", args.bag),
-                           ("--swap-tasks and --redispatch (they act on synchronous steps)",
-                            args.swap_tasks or args.redispatch),
+                           ("--swap-tasks and --redispatch without --lifelong",
+                            (args.swap_tasks or args.redispatch) and not args.lifelong),
                            ("--safe", args.safe is not None), ("--episodes", args.episodes != 1),
                            ("--async-loss (use --loss)", hasattr(args, "async_loss")),
                            ("--async-latency-s (the transport's own)", hasattr(args, "async_latency_s"))) if on]
@@ -232,7 +234,8 @@ def prepare(args) -> tuple:
     job = FleetJob(map_path, scen_path, inst.n_agents, groups, model, log_dir, preset, dict(overrides), world,
                    float(args.loss), bridges, args.steps if args.lifelong else args.max_steps, args.seed, args.timeout,
                    agvs_per_proc=per_proc, lifelong=bool(args.lifelong), lorr=args.lorr or "",
-                   assigner=args.assigner or "", reveal=args.reveal or "", max_working=float(args.max_working))
+                   assigner=args.assigner or "", reveal=args.reveal or "", max_working=float(args.max_working),
+                   swap_tasks=bool(args.swap_tasks), redispatch=bool(args.redispatch))
     return inst, job
 
 
@@ -279,7 +282,8 @@ def run(args) -> int:
            "overrides": job.overrides}
     cell = res["cells"][0]
     if job.lifelong:
-        cell.update(instance=job.lorr or str(job.scen_path), max_working=job.max_working,
+        cell.update(instance=job.lorr or str(job.scen_path), max_working=job.max_working, swap_tasks=job.swap_tasks,
+                    redispatch=job.redispatch,
                     cpu_s=round(sum(r.cpu_s.values()), 2))  # (every process of the fleet)
     else:
         cell["secs"] = cell["records"][0]["makespan_s"] if cell["incomplete"] == 0 else float("nan")

@@ -14,8 +14,13 @@ agents' reports), SOC, VC / SW / NM (sim.occupancy.interval_conflicts) and `occu
 Lifelong (a sim.lifelong.TaskBoard given, `pico run --async --lifelong`): the goals are the board's.
 Each time an AGV reports itself idle at a cell it was not idle at before (it has arrived), the
 board takes that arrival (TaskBoard.arrived, as in `pico eval --async --lifelong`); the goals it
-changed wait in `new_goals` for the monitor to publish. There is no success; the record holds the
-board's task metrics (times in whole move durations) with the physical conflicts.
+changed wait in `new_goals` for the monitor to publish. With the board's trades or handovers
+(sim.lifelong.TaskRules), `check_stood(t)` (called by the monitor as time passes) hands an AGV
+that has rested a whole move duration at a cell off its errand, since it arrived there or since
+the last check, to TaskBoard.stood: the bridges do not show an agent's decision to stay, so a move
+duration of rest stands for it (the asynchronous world of `pico eval` has one decision per move
+duration of rest). There is no success; the record holds the board's task metrics (times in whole
+move durations) with the physical conflicts.
 """
 from __future__ import annotations
 
@@ -33,6 +38,7 @@ class FleetWatch:
         self.board, self.new_goals = board, {}
         if board is not None:
             self.pos = np.array(starts, dtype=np.int64).reshape(-1, 2)  # where each AGV is (or is leaving)
+            self.rest_since = [0.0] * len(self.pos)  # since when each has rested where it is (or was checked)
             goals = board.goals
         self.goals = [(int(r), int(c)) for r, c in goals]
         self.n, self.t0, self.move_s = len(self.goals), float(t0), float(move_s)
@@ -86,9 +92,27 @@ class FleetWatch:
         last heard or at its start); the goals the board changes go to new_goals."""
         if i is not None:
             self.pos[i] = cell
+            self.rest_since[i] = t
         resting = np.array([s is None or s.state == IDLE for s in self.last])
         for a in self.board.arrived(i, self.pos, resting, t / self.move_s).tolist():
             self.goals[a] = self.new_goals[a] = (int(self.board.goals[a, 0]), int(self.board.goals[a, 1]))
+
+    def check_stood(self, t: float) -> None:
+        """Lifelong with trades or handovers: each AGV idle at a cell for a whole move duration
+        since it arrived (or since it was last checked) by t s has stood: the board's rules may act
+        for it (TaskBoard.stood); the goals changed go to new_goals."""
+        b = self.board
+        if b is None or not (b.tasks.swap_tasks or b.tasks.redispatch):
+            return
+        for i, st in enumerate(self.last):
+            if st is None or st.state != IDLE or t - self.rest_since[i] < self.move_s:
+                continue
+            self.rest_since[i] = t
+            changed = b.stood(i, self.pos, t / self.move_s)
+            if len(changed):
+                for a in changed.tolist():
+                    self.goals[a] = self.new_goals[a] = (int(b.goals[a, 0]), int(b.goals[a, 1]))
+                self._arrived(None, None, t)  # a task handed to an AGV resting on its errand is done at once
 
     def start(self) -> None:
         """Lifelong: the episode begins; errands handed out on an AGV's own cell are done at once."""

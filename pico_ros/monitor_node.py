@@ -14,7 +14,8 @@ when every AGV is idle on its goal (success) or after max_steps * move_s seconds
 
 With `lifelong:=true` the monitor runs the task system of `pico eval --async --lifelong`
 (sim.lifelong.TaskBoard, from `lorr` or generated goals on map + scen seeded by `seed`; `assigner`,
-`reveal`, `max_working` as there): on each AGV's arrival it publishes the goals that changed, each
+`reveal`, `max_working`, `swap_tasks`, `redispatch` as there): on each AGV's arrival, and for an
+AGV that has rested a move duration off its errand (trades and handovers), it publishes the goals that changed, each
 agent's numbered in the pose's tick field (0 first, then 1, 2, ...; an agent takes the highest),
 and the run lasts max_steps * move_s seconds; the record holds the task metrics.
 """
@@ -51,13 +52,15 @@ class MonitorConfig:
     lorr: str = ""               # its LoRR instance (else generated goals on map, seeded by seed)
     assigner: str = ""           # "": the defaults of pico eval --lifelong
     reveal: str = ""
-    max_working: float = 0.0     # sim.lifelong.TaskRules' cap (trades and handovers need a global tick)
+    max_working: float = 0.0     # sim.lifelong.TaskRules: the cap,
+    swap_tasks: bool = False     # trades between neighbours,
+    redispatch: bool = False     # handovers to idle AGVs (pico_ros.fleet_watch.FleetWatch.check_stood)
 
     def __post_init__(self):
         if not (self.map and self.scen):
             raise ParamError("map and scen are required")
-        if not self.lifelong and (self.lorr or self.max_working):
-            raise ParamError("lorr and max_working are for lifelong runs (lifelong:=true)")
+        if not self.lifelong and (self.lorr or self.max_working or self.swap_tasks or self.redispatch):
+            raise ParamError("lorr, max_working, swap_tasks and redispatch are for lifelong runs (lifelong:=true)")
         if self.move_s <= 0 or self.max_steps < 1 or self.resolution <= 0 or self.start_timeout_s < 0:
             raise ParamError("move_s, max_steps and resolution must be > 0, start_timeout_s >= 0")
 
@@ -155,6 +158,9 @@ class MonitorNode:
             elif self.watch.t_done is not None or self.now() - self.watch.t0 > limit:  # (lifelong: no t_done)
                 self._write(complete=True)
                 return 0
+            else:
+                self.watch.check_stood(self.now() - self.watch.t0)
+                self._publish_goals(self.watch.take_new_goals())
         self._write(complete=False)
         return 130
 
@@ -183,7 +189,7 @@ def lifelong_board(cfg: MonitorConfig, inst):
 
     env = make_lifelong_env(cfg.lorr or None, cfg.map, cfg.scen, cfg.agents or None, cfg.seed, cfg.max_steps,
                             assigner=cfg.assigner or None, reveal=cfg.reveal or None,
-                            tasks=TaskRules(max_working=cfg.max_working))
+                            tasks=TaskRules(cfg.max_working, cfg.swap_tasks, cfg.redispatch))
     if not np.array_equal(env.instances[0].starts, inst.starts):
         raise ParamError(f"the starts of {cfg.lorr} are not those of {cfg.scen}")
     return env.board

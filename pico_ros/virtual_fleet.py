@@ -82,6 +82,8 @@ def run_virtual(inst, decider, cfg: AsyncConfig, robot: FakeAgvConfig, groups, t
                 send_exec(i)
         for b in buses:
             b.poll(now)
+        watch.check_stood(now)
+        send_goals(watch.take_new_goals())
     for b in buses:
         for i, a in b.agents.items():
             watch.on_claims(i, a.counters["claims"])

@@ -264,6 +264,29 @@ def test_fleet_watch_lifelong_does_an_errand_on_the_agvs_own_cell_at_once():
     assert board.log == [(0, 0, 0, 0), (1, 0, 1, 0), (1, 0, 2, 0)] and w.take_new_goals() == {0: (0, 4)}
 
 
+def test_fleet_watch_hands_the_task_of_an_agv_resting_a_move_duration_to_a_nearer_idle_one():
+    """Handovers on the monitor's side: AGV 0 holds the task (the cap is 1), 6 cells from its
+    errand; idle AGV 1 stands 1 cell from it. Rest shorter than a move duration is no stand; at
+    1.0 s AGV 0 has rested one, the task goes to AGV 1 and both new goals wait to be published;
+    the rest counts again from that check."""
+    from sim.lifelong import TaskBoard, TaskRules
+    from sim.tasks import ListStream, make_assigner
+
+    starts = [(0, 0), (0, 5)]
+    board = TaskBoard(np.zeros((1, 8), bool), 2, ListStream([[(0, 6)], [(0, 3)]], 1, wrap=False),
+                      make_assigner("fifo"), tasks=TaskRules(max_working=1 / 8, redispatch=True))
+    board.reset(np.array(starts))
+    w = FleetWatch([(0, 0)] * 2, t0=0.0, move_s=1.0, board=board, starts=starts)
+    w.start()
+    for i, c in enumerate(starts):
+        w.on_exec(_idle(i, c, 0.0))
+    w.check_stood(0.9)
+    assert board.handovers == 0 and w.take_new_goals() == {}
+    w.check_stood(1.0)
+    assert board.handovers == 1 and w.take_new_goals() == {0: (0, 0), 1: (0, 6)} and board.task.tolist() == [-1, 0]
+    assert w.rest_since == [1.0, 1.0]
+
+
 def test_an_agent_takes_the_highest_numbered_goal():
     bus, _, _ = _bus({}, 1)
     a = bus.agents[0]
@@ -283,15 +306,15 @@ def test_a_virtual_lifelong_fleet_runs_its_tasks_without_conflicts():
     from models.async_agents import make_agents
     from pico_ros.fake_agv import FakeAgvConfig
     from pico_ros.virtual_fleet import run_virtual
-    from sim.lifelong import make_lifelong_env
+    from sim.lifelong import TaskRules, make_lifelong_env
     from sim.occupancy import overlaps
     from sim.paths import shared_dir
 
     torch.set_num_threads(1)
     lorr = shared_dir() / "benchmarks/lorr2024/warehouse.domain/warehouse_small_r2_100.json"
 
-    def run():
-        env = make_lifelong_env(lorr, agents=12, steps=40)
+    def run(rules=TaskRules()):
+        env = make_lifelong_env(lorr, agents=12, steps=40, tasks=rules)
         robot = FakeAgvConfig(move_s=1.0, jitter_s=0.2, stall_prob=0.05, stall_max_s=2.0, seed=0)
         return run_virtual(env.instances[0], make_agents({"preset": "fleet"}), AsyncConfig(12), robot,
                            [list(range(6)), list(range(6, 12))], 40.0, dt=0.05, board=env.board)
@@ -302,3 +325,8 @@ def test_a_virtual_lifelong_fleet_runs_its_tasks_without_conflicts():
     assert sum(b.agents[i].goal_number for b in buses for i in b.agents) > 0  # goals came after the first
     again, _ = run()
     assert again == rec
+    # with a cap of 4 at work, handovers and trades (FleetWatch.check_stood)
+    rules = TaskRules(max_working=4 / 1277, swap_tasks=True, redispatch=True)
+    rec, _ = run(rules)
+    assert rec["task_handovers"] + rec["task_trades"] > 0 and rec["errands_finished"] > 0
+    assert (rec["VC"], rec["SW"]) == (0, 0) and overlaps(rec["occupancy"]) == []

@@ -62,8 +62,9 @@ def test_pico_async_agents_refuses_push_with_one_line(tmp_path, ros_launch):
 
 def test_pico_run_async_lifelong_hands_out_errands_on_arrival(tmp_path, ros_launch):
     """`pico run --async --lifelong` on a LoRR instance: 8 fake AGVs, the agents, the monitor's task
-    board publishing each next errand; errands get done, the table of `pico eval --lifelong`, no
-    conflict, no overlapping intervals, and the agents took goals after their first."""
+    board publishing each next errand, with a cap of 5 at work, trades and handovers; errands get
+    done, the table of `pico eval --lifelong`, no conflict, no overlapping intervals, and the
+    agents took goals after their first."""
     import sys
 
     from sim.paths import shared_dir
@@ -72,12 +73,17 @@ def test_pico_run_async_lifelong_hands_out_errands_on_arrival(tmp_path, ros_laun
     out = tmp_path / "run.json"
     run = ros_launch([sys.executable, "-m", "pico_ros.cli", "run", "--async", "--lifelong", "--lorr", str(lorr),
                       "--agents", "8", "--steps", "25", "--agvs-per-proc", "8", "--json", str(out),
-                      "--logs", str(tmp_path / "logs"), "--timeout", "150"], "pico_run")
+                      "--logs", str(tmp_path / "logs"), "--timeout", "150",
+                      "--max-working", "0.004", "--swap-tasks", "--redispatch"], "pico_run")
     assert run.wait(180) == 0, run.log()
     assert "tasks" in run.log() and "thru/step" in run.log()
     res = json.loads(out.read_text())
     (cell,) = res["cells"]
     assert res["lifelong"] and cell["agents"] == 8 and cell["steps"] == 25 and cell["errands_finished"] > 0
+    assert (cell["max_working"], cell["swap_tasks"], cell["redispatch"]) == (0.004, True, True)
+    mon = json.loads((tmp_path / "logs" / "monitor.json").read_text())
+    assert (mon["config"]["swap_tasks"], mon["config"]["redispatch"]) == (True, True)  # the monitor ran them
+    assert "task_handovers" in mon["episodes"][0]
     rec = cell["records"][0]
     assert (rec["VC"], rec["SW"]) == (0, 0) and overlaps(rec["occupancy"]) == [] and rec["complete"]
     stats = [json.loads(p.read_text()) for p in sorted((tmp_path / "logs").glob("agents*.json"))]
@@ -85,6 +91,5 @@ def test_pico_run_async_lifelong_hands_out_errands_on_arrival(tmp_path, ros_laun
     assert len(agents) == 8 and sum(a["goal_number"] for a in agents) > 0  # goals after the first came
     assert all(a.get("goal_old", 0) == 0 for a in agents)
     assert res["async"]["counts"]["moves"] > 0
-    bad = ros_launch([sys.executable, "-m", "pico_ros.cli", "run", "--async", "--lifelong", "--lorr", str(lorr),
-                      "--agents", "6", "--swap-tasks"], "bad")
-    assert bad.wait(60) != 0 and "synchronous steps" in bad.log()
+    bad = ros_launch([sys.executable, "-m", "pico_ros.cli", "run", "--async", "--agents", "6", "--swap-tasks"], "bad")
+    assert bad.wait(60) != 0 and "--swap-tasks and --redispatch without --lifelong" in bad.log()
