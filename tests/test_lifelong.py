@@ -542,14 +542,15 @@ def _arrival_runs():
     from hypothesis import strategies as st
 
     return st.tuples(st.integers(0, 10**6), st.integers(1, 6), st.sampled_from([0.0, 0.1, 0.3]),
-                     st.sampled_from(["greedy", "fifo"]))
+                     st.sampled_from(["greedy", "fifo"]), st.booleans(), st.booleans())
 
 
 def test_the_board_driven_by_arrivals_keeps_its_invariants():
     """TaskBoard.arrived, as the asynchronous world and the monitor drive it, with random moves:
     no task is held twice, the cap holds, idle agents' goals are where they stand, no resting
     agent is left standing on an errand it holds, and every errand was reached where its agent
-    stood."""
+    stood. With trades and handovers (TaskBoard.stood, for an agent that did not move, then the
+    settling the world does) a task past its first errand never changes hands."""
     from hypothesis import given, settings
 
     from sim.lifelong import TaskBoard
@@ -557,7 +558,7 @@ def test_the_board_driven_by_arrivals_keeps_its_invariants():
     @settings(max_examples=60, deadline=None, derandomize=True)
     @given(_arrival_runs())
     def check(run):
-        seed, n, cap, assigner = run
+        seed, n, cap, assigner, swap, redispatch = run
         rng = np.random.default_rng(seed)
         events = zip(rng.integers(n, size=40), rng.integers(5, size=40), rng.random(40) < 0.7)
         grid = np.zeros((4, 5), bool)
@@ -567,7 +568,7 @@ def test_the_board_driven_by_arrivals_keeps_its_invariants():
         spots = free[rng.permutation(len(free))[:3]]  # few errand cells: errands on an agent's own cell are common
         tasks = [[tuple(spots[k]) for k in rng.integers(3, size=rng.integers(1, 3))] for _ in range(30)]
         board = TaskBoard(grid, n, ListStream(tasks, max(1, n // 2)), make_assigner(assigner), "ongoing",
-                          TaskRules(max_working=cap))
+                          TaskRules(cap, swap, redispatch))
         board.reset(pos)
         resting = np.ones(n, bool)
         board.arrived(None, pos, resting, 0.0)
@@ -576,8 +577,9 @@ def test_the_board_driven_by_arrivals_keeps_its_invariants():
             a = int(who)
             d = [(0, 0), (0, 1), (1, 0), (0, -1), (-1, 0)][step]
             nxt = pos[a] + d
-            if (0 <= nxt).all() and (nxt < grid.shape).all() and not grid[tuple(nxt)] and \
-                    not any((pos[b] == nxt).all() for b in range(n) if b != a):
+            moved = (0 <= nxt).all() and (nxt < grid.shape).all() and not grid[tuple(nxt)] and \
+                not any((pos[b] == nxt).all() for b in range(n) if b != a)
+            if moved:
                 pos[a] = nxt
             resting[a] = True
             others = [b for b in range(n) if b != a]
@@ -585,7 +587,13 @@ def test_the_board_driven_by_arrivals_keeps_its_invariants():
                 resting[others[0]] = False  # one agent is on its way somewhere
             t += 0.5
             logged = len(board.log)
-            board.arrived(a, pos, resting, t)
+            started = {int(board.task[b]): b for b in range(n) if board.task[b] >= 0 and board.errand[b] > 0}
+            if moved:
+                board.arrived(a, pos, resting, t)
+            elif len(board.stood(a, pos, t)):
+                board.arrived(None, pos, resting, t)
+            for k, b in started.items():
+                assert board.task[b] == k or k not in board.errands  # kept, or finished
             held = board.task[board.task >= 0]
             assert len(set(held.tolist())) == len(held) <= board.cap
             idle = board.task < 0
