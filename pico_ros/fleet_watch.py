@@ -94,7 +94,11 @@ class FleetWatch:
             self.pos[i] = cell
             self.rest_since[i] = t
         resting = np.array([s is None or s.state == IDLE for s in self.last])
-        for a in self.board.arrived(i, self.pos, resting, t / self.move_s).tolist():
+        self._changed(self.board.arrived(i, self.pos, resting, t / self.move_s))
+
+    def _changed(self, agents) -> None:
+        """The board changed these agents' goals: they go to new_goals."""
+        for a in np.asarray(agents).tolist():
             self.goals[a] = self.new_goals[a] = (int(self.board.goals[a, 0]), int(self.board.goals[a, 1]))
 
     def check_stood(self, t: float) -> None:
@@ -110,8 +114,7 @@ class FleetWatch:
             self.rest_since[i] = t
             changed = b.stood(i, self.pos, t / self.move_s)
             if len(changed):
-                for a in changed.tolist():
-                    self.goals[a] = self.new_goals[a] = (int(b.goals[a, 0]), int(b.goals[a, 1]))
+                self._changed(changed)
                 self._arrived(None, None, t)  # a task handed to an AGV resting on its errand is done at once
 
     def start(self) -> None:

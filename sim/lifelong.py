@@ -292,10 +292,10 @@ class TaskBoard:
             return np.zeros(0, dtype=np.int64)
         one = np.zeros(self.n, dtype=bool)
         one[agent] = True
-        before, moved = self.goals.copy(), (self.handovers, self.trades)
-        if self.tasks.redispatch:
+        before = self.goals.copy()
+        if self.tasks.redispatch:  # first, as in step (an agent that handed its task on is idle: no trade)
             self._redispatch(pos, one)
-        if self.tasks.swap_tasks and (self.handovers, self.trades) == moved:
+        if self.tasks.swap_tasks:
             self._trade(pos, one)
         changed = np.flatnonzero((self.goals != before).any(-1))
         self.progress[changed] = t  # the new holder's wait starts now
