@@ -93,8 +93,11 @@ class FleetWatch:
         if i is not None:
             self.pos[i] = cell
             self.rest_since[i] = t
-        resting = np.array([s is None or s.state == IDLE for s in self.last])
-        self._changed(self.board.arrived(i, self.pos, resting, t / self.move_s))
+        self._changed(self.board.arrived(i, self.pos, self._resting(), t / self.move_s))
+
+    def _resting(self) -> np.ndarray:
+        """Which AGVs rest (idle, or not heard yet: where they started)."""
+        return np.array([s is None or s.state == IDLE for s in self.last])
 
     def _changed(self, agents) -> None:
         """The board changed these agents' goals: they go to new_goals."""
@@ -112,10 +115,7 @@ class FleetWatch:
             if st is None or st.state != IDLE or t - self.rest_since[i] < self.move_s:
                 continue
             self.rest_since[i] = t
-            changed = b.stood(i, self.pos, t / self.move_s)
-            if len(changed):
-                self._changed(changed)
-                self._arrived(None, None, t)  # a task handed to an AGV resting on its errand is done at once
+            self._changed(b.stood(i, self.pos, self._resting(), t / self.move_s))
 
     def start(self) -> None:
         """Lifelong: the episode begins; errands handed out on an AGV's own cell are done at once."""

@@ -296,11 +296,7 @@ class AsyncWorld:
         b = self.board
         if b is None or not (b.tasks.swap_tasks or b.tasks.redispatch):
             return
-        pos = np.array([h.cell for h in self.holders], dtype=np.int64)
-        changed = b.stood(i, pos, self.now / self.cfg.move_s)
-        if len(changed):
-            self._new_goals(changed)
-            self.next_errands(None)  # a task handed to an agent resting on its errand is done at once
+        self._new_goals(b.stood(i, *self._floor(), self.now / self.cfg.move_s))
 
     def _new_goals(self, agents) -> None:
         """The board changed these agents' goals: each heads for its new one."""
@@ -311,10 +307,12 @@ class AsyncWorld:
     def next_errands(self, i: int | None) -> None:
         """Lifelong: agent i has arrived (None: the start); the errands done where agents rest, the
         board hands out what it can, and every agent whose goal changed heads for its new one."""
-        b = self.board
-        pos = np.array([h.cell for h in self.holders], dtype=np.int64)
-        resting = np.array([h.idle for h in self.holders])
-        self._new_goals(b.arrived(i, pos, resting, self.now / self.cfg.move_s))
+        self._new_goals(self.board.arrived(i, *self._floor(), self.now / self.cfg.move_s))
+
+    def _floor(self) -> tuple[np.ndarray, np.ndarray]:
+        """What the board is told of the AGVs: where each stands (or is leaving), and which rest."""
+        return (np.array([h.cell for h in self.holders], dtype=np.int64),
+                np.array([h.idle for h in self.holders]))
 
     def success(self) -> bool:
         if self.board is not None:

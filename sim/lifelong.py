@@ -282,12 +282,13 @@ class TaskBoard:
             if not (resting & (self.task >= 0) & (self.goals == pos).all(-1)).any():
                 return np.flatnonzero((self.goals != before).any(-1))
 
-    def stood(self, agent: int, pos: np.ndarray, t: float) -> np.ndarray:
+    def stood(self, agent: int, pos: np.ndarray, resting: np.ndarray, t: float) -> np.ndarray:
         """Execution without a global tick: `agent`, resting at pos[agent], stayed where it was
         for its last decision (it chose to stay, or its claim was withdrawn), at time t. If it
         holds a task off its errand, the TaskRules' handover and trade act for it alone, as they
-        do for an agent that stood still in a lock-step step. pos (N, 2): where every agent
-        stands or is leaving. -> the agents whose goal changed."""
+        do for an agent that stood still in a lock-step step; then the board settles as at an
+        arrival (`arrived`: a task handed to an agent resting on its errand is done at once).
+        pos (N, 2), resting (N,): as for `arrived`. -> the agents whose goal changed."""
         if self.task[agent] < 0 or (pos[agent] == self.goals[agent]).all():
             return np.zeros(0, dtype=np.int64)
         one = np.zeros(self.n, dtype=bool)
@@ -298,8 +299,10 @@ class TaskBoard:
         if self.tasks.swap_tasks:
             self._trade(pos, one)
         changed = np.flatnonzero((self.goals != before).any(-1))
+        if not len(changed):
+            return changed
         self.progress[changed] = t  # the new holder's wait starts now
-        return changed
+        return np.union1d(changed, self.arrived(None, pos, resting, t))
 
     def idle_where_they_stand(self, pos: np.ndarray) -> None:
         """An idle agent's goal is where it stands: pushed aside, it stays there."""

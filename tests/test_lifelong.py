@@ -549,8 +549,8 @@ def test_the_board_driven_by_arrivals_keeps_its_invariants():
     """TaskBoard.arrived, as the asynchronous world and the monitor drive it, with random moves:
     no task is held twice, the cap holds, idle agents' goals are where they stand, no resting
     agent is left standing on an errand it holds, and every errand was reached where its agent
-    stood. With trades and handovers (TaskBoard.stood, for an agent that did not move, then the
-    settling the world does) a task past its first errand never changes hands."""
+    stood. With trades and handovers (TaskBoard.stood, for an agent that did not move, which settles
+    the board as an arrival does) a task past its first errand never changes hands."""
     from hypothesis import given, settings
 
     from sim.lifelong import TaskBoard
@@ -590,8 +590,8 @@ def test_the_board_driven_by_arrivals_keeps_its_invariants():
             started = {int(board.task[b]): b for b in range(n) if board.task[b] >= 0 and board.errand[b] > 0}
             if moved:
                 board.arrived(a, pos, resting, t)
-            elif len(board.stood(a, pos, t)):
-                board.arrived(None, pos, resting, t)
+            else:
+                board.stood(a, pos, resting, t)
             for k, b in started.items():
                 assert board.task[b] == k or k not in board.errands  # kept, or finished
             held = board.task[board.task >= 0]
