@@ -83,7 +83,8 @@ fallback is counted and reported on /diagnostics):
                            then is made with what is there (timeout_inputs; no_map without a map)
   next obs before the end  the unfinished tick is abandoned (abandoned)
 Dropped, never used (counted by reason): malformed / out-of-range / non-finite messages (the
-pico_msgs_py schema errors), stale ticks, duplicates, and spoofed ones: a message that claims an
+pico_msgs_py schema errors), late ticks (up to MAX_BUFFERED_TICKS behind every local agent: a slow
+peer or link) and stale ones (older), duplicates, and spoofed ones: a message that claims an
 id this process hosts but was not sent by it, a beacon whose cell disagrees with the sender's
 round-0 cell of the same tick or claims a cell of the receiver's window where its observation
 shows no agent, or a broadcast from an agent that did not announce itself head. Without DDS
@@ -1154,8 +1155,10 @@ class PeerBus:
 
     def _store_one(self, kind: str, msg) -> str | None:
         span = self._tick_span()
-        if span and msg.tick < span[0]:
-            return "stale"  # older than every local agent's tick
+        if span and msg.tick < span[0]:  # older than every local agent's tick: of no use now
+            # late: a slow peer or a slow link, within the ticks a process keeps; stale: older
+            # than that, a replay or a peer that lost the clock (worth a look when it grows)
+            return "late" if msg.tick >= span[0] - MAX_BUFFERED_TICKS else "stale"
         if span and msg.tick >= span[1] + MAX_BUFFERED_TICKS:
             return "future"  # further ahead than any peer can be
         buf, j = self.buffer(msg.tick), msg.agent

@@ -96,7 +96,8 @@ def test_sealed_protocol_equals_batched_and_forgeries_are_counted(model):
         (auth.Signer(KEY, "2").seal_bytes(beacon(agent=2), topic), "spoofed"),        # one of process 0's own ids
         (auth.Signer(KEY, "3").seal_bytes(beacon(), topic), "spoofed"),               # sealed by 3, says agent 1
         (insider.seal_bytes(beacon(tick=b.tick + 100), topic), "future"),
-        (insider.seal_bytes(beacon(tick=b.tick - 3), topic), "stale"),
+        (insider.seal_bytes(beacon(tick=b.tick - 3), topic), "late"),                  # a slow peer's
+        (insider.seal_bytes(beacon(tick=0), topic), "stale"),                           # a replay's (b.tick is 5)
         (insider.seal_bytes(beacon(row=40), topic), "range"),                         # off the 9x9 map
         (insider.seal_bytes(beacon(), topic), "duplicate"),                           # its real one is in
     ]
@@ -208,7 +209,8 @@ def test_sealed_perception_equals_batched_and_forged_ticks_and_states_are_counte
         (auth.Signer(KEY, "2").seal_bytes(state(agent=2), topic), "spoofed"),         # one of process 0's own ids
         (auth.Signer(KEY, "3").seal_bytes(state(), topic), "spoofed"),                # sealed by 3, says agent 1
         (insider.seal_bytes(state(tick=st.tick + 100), topic), "future"),
-        (insider.seal_bytes(state(tick=st.tick - 3), topic), "stale"),
+        (insider.seal_bytes(state(tick=st.tick - 3), topic), "late"),
+        (insider.seal_bytes(state(tick=0), topic), "stale"),
         (insider.seal_bytes(state(row=40), topic), "range"),                          # off the 14x14 map
         (insider.seal_bytes(state(), topic), "duplicate"),                            # its real one is in
     ]

@@ -456,11 +456,11 @@ def test_bad_messages_are_dropped_and_counted(model):
     # spoofed: an id this process hosts (agent 0) that it did not send
     bus0.receive("beacon", Beacon(0, 1, 0, 0, "head", 0.9).to_bytes())
     assert bus0.dropped["spoofed"] == 1
-    # stale: tick 0 is over for every local agent once they are at tick 1
+    # late: tick 0 is over for every local agent once they are at tick 1
     env.step(np.array([[0, 0, 0]]))
     feed(env, cores, 1)
     bus0.receive("cast", Broadcast(2, 0, (0, 1, 2), np.zeros(model.message_size, np.float32)).to_bytes())
-    assert bus0.dropped["stale"] == 1
+    assert bus0.dropped["late"] == 1
     # a second beacon of agent 1 at another cell in the same tick, and another id on its cell
     wire.deliver()
     bus0.receive("beacon", Beacon(1, 1, 3, 3, "member", 0.5).to_bytes())

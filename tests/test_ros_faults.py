@@ -4,9 +4,11 @@ in each other's view, so there is one CBRP head). One scenario, run once for the
   2. the head's process is killed (SIGKILL) mid-episode;
   3. after a few ticks it is started again.
 The tests below each check one consequence. Timings: the sim waits 1.2 s for a tick's commands,
-the agents 0.2 s per protocol phase (two or three phases can time out in the tick a head dies, so
-the survivors answer after about 0.6 s; the rest is room for a busy machine: with 0.8 s a
-fresh-clone CI run once saw all four miss the kill tick)."""
+the agents 0.2 s per protocol phase (two phases time out in the tick a head dies, so the survivors
+answer after about 0.4 s). On a busy machine the kill tick can cost more: Fast DDS's shared-memory
+transport checks a port whose process died with a 1 s timeout (healthy_check_timeout_ms), and
+with four busy loops beside the test the survivors' phases then took 1.0 and 2.0 s (whole seconds)
+and all of them missed that one tick (docs/ros.md). The tests allow that tick and nothing more."""
 from __future__ import annotations
 
 import json
@@ -97,7 +99,9 @@ def scenario(ros_context_module, ros_environ, tmp_path_factory):
         others = [i for i in range(N) if i != head]
         out.update(head=head, others=others)
 
-        # 1. bad messages: each reaches every agent process
+        # 1. bad messages: each reaches every agent process (from tick 8 on, ticks 0 and 1 are
+        # more than the 4 buffered ticks behind every agent: stale, not late)
+        assert probe.spin_until(lambda: tick() >= 8, 30)
         pub_b = probe.publisher(topics.BEACONS, Float32MultiArray, topics.SHARED_QOS)
         pub_c = probe.publisher(topics.CLUSTER, Float32MultiArray, topics.SHARED_QOS)
         a, b = others[0], others[1]
@@ -109,8 +113,8 @@ def scenario(ros_context_module, ros_environ, tmp_path_factory):
         nan = ClusterMessage(a, a, tick(), np.zeros(8, np.float32)).to_msg()
         nan.data[3] = float("nan")
         pub_c.publish(nan)                                                      # nonfinite
-        pub_b.publish(Beacon(a, 1, 0, 0, "head", 0.5).to_msg())                 # spoofs a, stale tick
-        pub_b.publish(Beacon(b, 2, 0, 0, "head", 0.5).to_msg())                 # spoofs b, stale tick
+        pub_b.publish(Beacon(a, 0, 0, 0, "head", 0.5).to_msg())                 # spoofs a, stale tick
+        pub_b.publish(Beacon(b, 1, 0, 0, "head", 0.5).to_msg())                 # spoofs b, stale tick
         pub_tick.publish(garbage)                                               # malformed tick
         out["bad_at"] = tick()
         assert probe.spin_until(lambda: tick() >= out["bad_at"] + 3, 30)
@@ -165,7 +169,10 @@ def test_sim_keeps_running_when_an_agent_process_is_killed(scenario):
 def test_members_of_a_dead_head_recover_within_a_tick(scenario):
     head, others, k = scenario["head"], scenario["others"], scenario["killed_at"]
     missing = _missing_per_tick(scenario)
-    assert max(missing.values()) == 1  # the survivors answered every tick, the first one included
+    # The survivors answered every tick but, on a busy machine, the one the head died in (see the
+    # module's docstring): nobody else is missing at any other tick.
+    lost = [t for t, v in missing.items() if v > 1]
+    assert len(lost) <= 1 and all(k - 1 <= t <= k + 1 for t in lost), (k, missing)
     for i in others:
         rep = scenario["stats"][i]["agents"][str(i)]
         waits = sum(v for key, v in rep.items() if key.startswith("timeout"))
@@ -199,11 +206,7 @@ def test_malformed_spoofed_and_stale_messages_are_dropped_and_counted(scenario):
         want["spoofed"] = 1 if i in (a, b) else 0      # the beacon claiming its own id
         want["stale"] = 1 if i in (a, b) else 2        # the other one: an old tick
         got = {k: dropped.get(k, 0) for k in want}
-        # A real peer's message that comes after its tick is stale too: a busy machine adds one or
-        # two (a fresh-clone CI run counted 4 against the 2 injected), never fewer than injected.
-        late = got["stale"] - want["stale"]
-        assert 0 <= late <= 2, (i, dropped)
-        got["stale"] = want["stale"]
+        # (a real peer's message that comes after its tick, on a busy machine, is counted late)
         assert got == want, (i, dropped)
     assert scenario["stats"][a]["agents"][str(a)]["tick_malformed"] == 1
     # ... and reported on /diagnostics by each agent process
