@@ -2,7 +2,7 @@
 
 A receive callback ends in exactly one outcome: "accepted", "own" (a process's own message coming
 back on a shared topic) or a drop reason (the SchemaError / AuthError reasons, and the nodes' own:
-duplicate, stale, error, ...). So for every topic and receiver
+duplicate, late, stale, error, ...). So for every topic and receiver
 
     messages received = accepted + own + dropped (by reason)
 

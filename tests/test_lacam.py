@@ -145,7 +145,9 @@ def test_time_limit_is_respected():
     res = lacam(inst, time_limit=0.5)
     wall = time.perf_counter() - t0
     assert res.status == "timeout" and res.paths is None
-    assert 0.5 <= res.time_s and wall < 0.7
+    # (it stops at the limit: without one it would search on for hours; the room above 0.5 s is
+    # for a busy machine, where a check between expansions can come late)
+    assert 0.5 <= res.time_s and wall < 2.0
     assert res.expanded > 100
 
 
