@@ -538,6 +538,17 @@ def test_bench_lifelong_smoke(tmp_path, capsys):
     assert "rest (network, glue)" in out and all(float(r[3]) > 0 for r in rows)
 
 
+def test_bench_lifelong_async_smoke(tmp_path, capsys):
+    """--async: the learned planner in the asynchronous world, decisions counted, the parts split."""
+    p = write_instance(tmp_path)
+    assert main(["bench", "lifelong", "--async", "--instance", str(p), "--agents", "1", "2", "--steps", "3",
+                 "--parts"]) == 0
+    out = capsys.readouterr().out
+    rows = [ln.split() for ln in out.splitlines() if ln.startswith("pico ")]
+    assert [r[1] for r in rows] == ["1", "2"] and all(float(r[2]) > 0 and float(r[3]) > 0 for r in rows)
+    assert "holding rule" in out and "transport" in out and "task board" in out
+
+
 def _arrival_runs():
     from hypothesis import strategies as st
 
