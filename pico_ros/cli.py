@@ -10,7 +10,6 @@ command with one line on stderr and exit status 2, never a traceback.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
 import models.commands.ablate
@@ -49,9 +48,6 @@ COMMANDS = {
 
 
 def main(argv: list[str] | None = None) -> int:
-    # OpenMP threads that spin while waiting make torch ~5x slower on a busy 2-core machine
-    # (measured); must be set before torch loads.
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     argv = list(sys.argv[1:] if argv is None else argv)
     cmds = COMMANDS
     if not argv or argv[0] in ("-h", "--help") or argv[0] not in cmds:

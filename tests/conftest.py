@@ -2,6 +2,7 @@
 in a domain of their own (pico_ros.env), before anything can import rclpy."""
 import os
 
+import models  # noqa: F401,E402  (before any test module loads torch: OMP_WAIT_POLICY, models/__init__.py)
 from pico_ros.env import DROPPED_LOCAL, domain_for_pid
 
 os.environ.pop("PICO_ROS_FLEET", None)

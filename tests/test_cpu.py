@@ -65,3 +65,20 @@ def test_start_up_objects_leave_the_collections():
     finally:
         gc.unfreeze()
     assert any(o is kept[0] for o in gc.get_objects())
+
+
+@pytest.mark.parametrize("given, want", [(None, "PASSIVE"), ("ACTIVE", "ACTIVE")])
+def test_importing_the_model_sets_openmp_waiting_before_torch_loads(given, want):
+    """Any process that gets torch through `models` (the CLI, the agent hosts, scripts) has
+    OpenMP's threads sleep, not spin, while they wait; a user's own setting stays."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    if given:
+        env["OMP_WAIT_POLICY"] = given
+    code = ("import sys, os; import pico_ros.agent_host; "
+            "print(os.environ.get('OMP_WAIT_POLICY'), 'torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout
+    assert out.split() == [want, "True"]

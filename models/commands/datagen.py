@@ -62,9 +62,6 @@ def _table(text: str | None, what: str):
 
 
 def run(args) -> int:
-    import os
-
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # see models.commands.train
     from models.datagen import DataGenConfig, generate_dataset
     from models.dataset import SampleConfig
     from sim.settings import parse_assignment

@@ -80,11 +80,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    import os
-
-    # Before torch loads OpenMP: spinning worker threads collapse throughput ~5x on a shared
-    # 2-core machine (measured 345 vs 1681 agent-steps/s with 2 threads under load 6).
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     import dataclasses
 
     from models.train import NETS, TrainConfig, export_checkpoint, train
