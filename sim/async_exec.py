@@ -50,6 +50,13 @@ from .settings import AsyncSettings
 
 ACTIONS = {tuple(d): a for a, d in enumerate(DELTAS.tolist())}  # (drow, dcol) -> action
 KEPT_REPORTS = 64  # per sender; a receiver that heard none of them counts as never having heard it
+# Of these, the newest few are kept in arrays too (arrival at each receiver, cell, destination,
+# stamp), so that what an agent has heard of the whole fleet is a vector lookup; a sender whose
+# newest NEWEST_KEPT reports are all still on their way to it is looked up in its log. In a jam
+# at 1000 agents a sender often has two or three reports in flight (it answers every claim near
+# it): with 2 kept, 175 of the 1000 senders went to the log per lookup, with 4 20 (session 20;
+# 4 x N x N arrival times are 32 MB at 1000 agents).
+NEWEST_KEPT = 4
 
 
 @dataclass(frozen=True)
@@ -154,10 +161,10 @@ class AsyncWorld:
         self.max_steps = max_steps
         self.rng_move, self.rng_stall, self.rng_net, rng_decide = rng.spawn(4)
         self.logs = [deque(maxlen=KEPT_REPORTS) for _ in range(self.n)]
-        # the newest two reports of each sender: arrival [receiver, sender], and (row, col, dest
-        # row, dest col, stamp) per sender (index 0 the newest)
-        self.arrival = np.full((2, self.n, self.n), np.inf)
-        self.rows = np.full((2, self.n, 5), float(NOWHERE))
+        # the newest NEWEST_KEPT reports of each sender: arrival [receiver, sender], and (row, col,
+        # dest row, dest col, stamp) per sender (index 0 the newest)
+        self.arrival = np.full((NEWEST_KEPT, self.n, self.n), np.inf)
+        self.rows = np.full((NEWEST_KEPT, self.n, 5), float(NOWHERE))
         self.payload = [None] * self.n
         self.view = [[] for _ in range(self.n)]  # each agent's view at its last decision
         self.claiming: dict[int, tuple] = {}  # agent -> (the agent it waits to hear from, why)
@@ -335,8 +342,9 @@ class AsyncWorld:
         moved = before is None or (report.cell, report.dest, report.claim, report.claims) != \
             (before.cell, before.dest, before.claim, before.claims)
         log.append(Heard(report, self.payload[i], arrive))
-        self.arrival[1, :, i], self.arrival[0, :, i] = self.arrival[0, :, i], arrive
-        self.rows[1, i] = self.rows[0, i]
+        self.arrival[1:, :, i] = self.arrival[:-1, :, i]
+        self.arrival[0, :, i] = arrive
+        self.rows[1:, i] = self.rows[:-1, i]
         self.rows[0, i] = where(report)
         for k, (waits_for, why) in self.claiming.items():
             # "taken" and "outranked" last until the blocker's AGV or claim changes; the others
@@ -348,12 +356,15 @@ class AsyncWorld:
         """What agent i has heard of each agent by t, as arrays: known (n,) (False for i itself and
         for those it never heard, as `heard` says), and the (row, col, dest row, dest col, stamp)
         of the newest report of each that reached it (n, 5)."""
-        newest = self.arrival[0, i] <= t
-        w = np.where(newest[:, None], self.rows[0], self.rows[1])
-        known = newest | (self.arrival[1, i] <= t)
+        arrived = self.arrival[:, i] <= t  # (NEWEST_KEPT, n)
+        slot = arrived.argmax(0)  # the newest of them that has reached i
+        w = self.rows[slot, np.arange(self.n)]
+        known = arrived.any(0)
         known[i] = False
         for j in np.flatnonzero(~known).tolist():  # an older report, or none
-            m = self.heard(i, j, t) if j != i else None
+            if j == i or len(self.logs[j]) <= NEWEST_KEPT:
+                continue  # (the arrays hold all it has sent: none has reached i)
+            m = self.heard(i, j, t)
             if m is not None:
                 known[j], w[j] = True, where(m.report)
         return known, w
