@@ -5,7 +5,9 @@ the start kit's greedy assigner), one thread, for each planner: the learned one 
 preset and lifelong PIBT, and for the learned one a split of the wall time over the
 pipeline's parts with --parts (cProfile's cumulative times: observation, the policy step (the
 network, CBRP and coordination inside it), CBRP, coordination, the step rules, task assignment). The issue's target: 400 agents for 1000 steps in <= 10 minutes. The headline is CPU time of this
-process (time.process_time), which a machine shared with other jobs does not inflate; wall beside it.
+process (time.process_time), which a machine shared with other jobs inflates far less than wall
+time (not at all only on a machine to itself: on this 2-vCPU VM a 1000-agent --async run took a
+third more CPU time beside two other jobs); wall beside it.
 
 With --async the learned planner runs in the asynchronous world instead (sim.async_exec, its
 default settings, `--steps` move durations; `pico eval --async --lifelong`): CPU ms per move
@@ -21,18 +23,18 @@ import time
 
 import numpy as np
 
+PARTS = {  # label -> (file suffix, functions) whose cumulative time is reported
+    "observe": ("sim/observe.py", ("observe",)),
+    "cbrp elect": ("models/cbrp.py", ("elect",)),
+    "cbrp route": ("models/cbrp.py", ("route",)),
+    "coordinate": ("sim/coordinate.py", ("resolve",)),
+    "rules": ("sim/rules.py", ("step",)),
+    "tasks": ("sim/lifelong.py", ("_refill_and_assign",)),
+}
 ASYNC_PARTS = {  # the same, for --async (none of them calls another)
     "holding rule": ("sim/holding.py", ("blocker", "could_be_on_many")),
     "transport": ("sim/async_exec.py", ("send",)),
     "task board": ("sim/lifelong.py", ("arrived", "stood")),
-}
-PARTS = {  # label -> (file suffix, function) whose cumulative time is reported
-    "observe": ("sim/observe.py", "observe"),
-    "cbrp elect": ("models/cbrp.py", "elect"),
-    "cbrp route": ("models/cbrp.py", "route"),
-    "coordinate": ("sim/coordinate.py", "resolve"),
-    "rules": ("sim/rules.py", "step"),
-    "tasks": ("sim/lifelong.py", "_refill_and_assign"),
 }
 
 
@@ -45,17 +47,16 @@ def add_arguments(p):
     p.add_argument("--parts", action="store_true",
                    help="pico: run again under cProfile and print where the time goes (cumulative s)")
     p.add_argument("--async", dest="async_exec", action="store_true",
-                   help="pico in the asynchronous world (pico eval --async --lifelong), --steps move durations")
+                   help="the learned planner only (--planner is not read), in the asynchronous world "
+                        "(pico eval --async --lifelong), --steps move durations")
 
 
 def _parts(prof: cProfile.Profile, total: float, parts: dict = PARTS, rest: str = "rest (network, glue)") -> dict:
     """Cumulative seconds of each part, and the rest (lock-step: the network and the numpy glue;
     cProfile's cumulative times of callers of torch's inference_mode are unreliable, so it is not asked)."""
     stats = pstats.Stats(prof).stats
-    out = {}
-    for label, (suffix, fns) in parts.items():
-        fns = (fns,) if isinstance(fns, str) else fns
-        out[label] = sum(v[3] for (f, _, name), v in stats.items() if f.endswith(suffix) and name in fns)
+    out = {label: sum(v[3] for (f, _, name), v in stats.items() if f.endswith(suffix) and name in fns)
+           for label, (suffix, fns) in parts.items()}
     out[rest] = total - sum(out.values())
     return out
 
