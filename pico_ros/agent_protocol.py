@@ -83,7 +83,7 @@ fallback is counted and reported on /diagnostics):
                            then is made with what is there (timeout_inputs; no_map without a map)
   next obs before the end  the unfinished tick is abandoned (abandoned)
 Dropped, never used (counted by reason): malformed / out-of-range / non-finite messages (the
-pico_msgs_py schema errors), late ticks (up to MAX_BUFFERED_TICKS behind every local agent: a slow
+pico_msgs_py schema errors), late ticks (up to LATE_TICKS behind every local agent: a slow
 peer or link) and stale ones (older), duplicates, and spoofed ones: a message that claims an
 id this process hosts but was not sent by it, a beacon whose cell disagrees with the sender's
 round-0 cell of the same tick or claims a cell of the receiver's window where its observation
@@ -116,7 +116,7 @@ from pico_msgs_py import auth, names
 from pico_msgs_py.cdr import CDRError, read_multiarray
 from pico_msgs_py.counts import ACCEPTED, OWN, TopicCounts
 from pico_msgs_py.errors import SpoofError
-from pico_ros.intake import TICK_WINDOW, MapBook, TickGate, goal_outcome
+from pico_ros.intake import TICK_WINDOW, MapBook, TickGate, behind, goal_outcome
 from pico_ros.params import AgentConfig
 from sim.actions import DELTAS
 from sim.observe import AGENTS, observe_many
@@ -1156,9 +1156,7 @@ class PeerBus:
     def _store_one(self, kind: str, msg) -> str | None:
         span = self._tick_span()
         if span and msg.tick < span[0]:  # older than every local agent's tick: of no use now
-            # late: a slow peer or a slow link, within the ticks a process keeps; stale: older
-            # than that, a replay or a peer that lost the clock (worth a look when it grows)
-            return "late" if msg.tick >= span[0] - MAX_BUFFERED_TICKS else "stale"
+            return behind(msg.tick, span[0])  # late (a slow peer or link) or stale (a replay)
         if span and msg.tick >= span[1] + MAX_BUFFERED_TICKS:
             return "future"  # further ahead than any peer can be
         buf, j = self.buffer(msg.tick), msg.agent

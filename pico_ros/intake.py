@@ -10,6 +10,8 @@ the rules that keep one forged or stray message from poisoning it, without rclpy
          "duplicate" (the first one stays), one far ahead of the process's tick "future".
   goals  a goal older than the held one is "stale", one far ahead "future"; the first goal of a
          stamp stays ("duplicate").
+  behind a message of a tick the receiver has passed is "late" up to LATE_TICKS behind (a slow
+         sender, host or link) and "stale" beyond (a replay, or a sender that lost the clock).
 Unauthenticated inputs (the map and goals are standard ROS types without a seal) can still be
 forged well-formed before the real ones: see README "Authentication".
 """
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 TICK_WINDOW = 64   # ticks an input may be ahead of the receiver's (an agent frozen for a while catches up)
 RESYNC_AFTER = 3   # dropped observations of consecutive ticks in a row that the agent then follows
+LATE_TICKS = 4     # ticks behind the receiver's that a dropped message still counts as late
 
 
 class TickGate:
@@ -39,6 +42,11 @@ class TickGate:
 
     def take(self, tick: int) -> None:
         self.tick = tick
+
+
+def behind(tick: int, now: int) -> str:
+    """Why a message of `tick`, older than the receiver's tick `now`, is dropped: late or stale."""
+    return "late" if tick >= now - LATE_TICKS else "stale"
 
 
 def ahead(tick: int, now: int) -> bool:

@@ -16,7 +16,7 @@ message, however malformed, raises out of a callback. With a fleet key (`fleet_k
 the file $PICO_FLEET_KEY_FILE names; pico_msgs_py.auth) the sim seals its ticks (and debug
 observations) and accepts a command (or intent) for an AGV only sealed by that AGV's agent;
 unsealed, forged, replayed and foreign ones are dropped and counted, as are malformed, spoofed,
-stale and duplicate ones. After each episode the results file (if any) is rewritten with every
+late, stale, future and duplicate ones. After each episode the results file (if any) is rewritten with every
 finished episode's record: the fields of `pico eval`'s per-episode record, plus "episode",
 "paths" and a "ros" block of counters; the file's "topics" holds the run's message counts so far.
 The records hold the physical safety metrics (VC, SW, NM) and each agent's cell `occupancy`
@@ -51,6 +51,7 @@ from pico_msgs_py.counts import TopicCounts, receive
 from pico_msgs_py.markers import scene_markers
 from pico_ros.env import init_ros
 from pico_ros.files import write_json
+from pico_ros.intake import behind
 from pico_ros.params import ParamError, coerce
 from sim.actions import action_between
 from sim.delays import DelayConfig
@@ -328,10 +329,13 @@ class SimNode:
         own, dtype = frozenset((str(agent),)), ("u1" if schema is Command else "<f4")
 
         def handle(msg):
-            cmd = schema.from_msg(self._open(msg, topic, own, dtype),
-                                  Expect(n_agents=self.n, tick=self.tick, agent=agent))
+            cmd = schema.from_msg(self._open(msg, topic, own, dtype), Expect(n_agents=self.n, agent=agent))
+            if cmd.tick < self.tick:
+                return behind(cmd.tick, self.tick)  # late (a slow agent or link) or stale (a replay)
+            if cmd.tick > self.tick:
+                return "future"
             if not self.collecting:
-                return "stale"
+                return "late"  # this tick's, after its deadline: the agent stayed (counted missing)
             if self.pending[agent] >= 0:
                 return "duplicate"
             if schema is Intent:

@@ -5,7 +5,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pico_ros.intake import RESYNC_AFTER, TICK_WINDOW, MapBook, TickGate, goal_outcome
+from pico_ros.intake import LATE_TICKS, RESYNC_AFTER, TICK_WINDOW, MapBook, TickGate, behind, goal_outcome
 
 
 def feed(gate, ticks):
@@ -60,3 +60,8 @@ def test_goal_outcome():
     assert goal_outcome(5, None, -1) is None and goal_outcome(5, 3, 7) is None
     assert goal_outcome(2, 3, 7) == "stale" and goal_outcome(3, 3, 7) == "duplicate"
     assert goal_outcome(8 + TICK_WINDOW, 3, 7) == "future"
+
+
+def test_behind_tells_late_from_stale():
+    assert LATE_TICKS == 4
+    assert [behind(t, 10) for t in (9, 6, 5, 0)] == ["late", "late", "stale", "stale"]

@@ -85,7 +85,9 @@ def test_bad_commands_are_dropped_and_counted(ros_context):
         sim.cells[:] = [[2, 2], [2, 2]]  # a command names the next cell: east of (2, 2) is (2, 3)
         cb0, cb1 = sim._command_cb(0), sim._command_cb(1)
         cb0(Command(1, 3, 2, 3).to_msg())               # agent 1's id on agent 0's topic
-        cb0(Command(0, 2, 2, 3).to_msg())               # last tick's
+        cb0(Command(0, 2, 2, 3).to_msg())               # last tick's: late
+        cb0(Command(0, 0, 2, 3).to_msg())               # 3 behind: still late (a slow agent or link)
+        cb1(Command(1, 4, 2, 1).to_msg())               # the next tick's: future
         cb0(UInt8MultiArray(data=[1]))                  # no envelope
         cb0(Command(5, 3, 2, 3).to_msg())               # no such agent
         bad_cell = Command(0, 3, 2, 3).to_msg()
@@ -98,10 +100,13 @@ def test_bad_commands_are_dropped_and_counted(ros_context):
         assert sim.pending.tolist() == [1, 0]
         assert sim.refused.tolist() == [0, 1] and sim.why == ["none", "non_adjacent"]
         sim.collecting = False
-        cb1(Command(1, 3, 2, 1).to_msg())               # after the deadline
-        assert dict(sim.dropped) == {"spoofed": 1, "stale": 2, "malformed": 1, "unknown_agent": 1,
+        cb1(Command(1, 3, 2, 1).to_msg())               # after the deadline: late
+        assert dict(sim.dropped) == {"spoofed": 1, "late": 3, "future": 1, "malformed": 1, "unknown_agent": 1,
                                      "range": 1, "error": 1, "duplicate": 1}
         assert sim.pending.tolist() == [1, 0]
+        sim.tick, sim.collecting, sim.pending[:] = 8, True, -1
+        cb0(Command(0, 3, 2, 3).to_msg())               # 5 ticks behind: stale (a replay, a lost clock)
+        assert sim.dropped["stale"] == 1 and sim.pending.tolist() == [-1, -1]
         sim.tick, sim.collecting, sim.pending[:] = 4, True, -1
         cb1(Command(1, 4, 1000, 2).to_msg())           # far off the map: refused, it stays
         cb0(Command(0, 4, 2, 1).to_msg())              # west: taken
@@ -276,7 +281,7 @@ def test_sim_node_runs_episodes_with_a_scripted_agent(tmp_path, ros_probe, ros_l
             if i == 0 and o.episode == 0 and step == 1:
                 # Junk first, on the same topic: each is dropped and counted, none stops the tick.
                 cmd_pubs[0].publish(pm.Command.move(1, o.tick, (o.row, o.col), W).to_msg())      # spoofed
-                cmd_pubs[0].publish(pm.Command.move(0, o.tick - 1, (o.row, o.col), W).to_msg())  # stale
+                cmd_pubs[0].publish(pm.Command.move(0, o.tick - 1, (o.row, o.col), W).to_msg())  # late
                 cmd_pubs[0].publish(UInt8MultiArray(data=[3]))              # malformed
             head = 0  # agent 0 leads, agent 1 is its member
             cluster_pub.publish(pm.ClusterMessage(i, head, o.tick, np.zeros(4, np.float32)).to_msg())
@@ -305,7 +310,7 @@ def test_sim_node_runs_episodes_with_a_scripted_agent(tmp_path, ros_probe, ros_l
         assert ep["paths"] == want_paths and ep["complete"] is True
     ros0, ros1 = out["episodes"][0]["ros"], out["episodes"][1]["ros"]
     assert ros0["missing_commands"] == 1 and ros1["missing_commands"] == 0
-    assert ros0["dropped_commands"] == {"malformed": 1, "spoofed": 1, "stale": 1}
+    assert ros0["dropped_commands"] == {"malformed": 1, "spoofed": 1, "late": 1}
     assert ros1["dropped_commands"] == {}
     # Episode 1 starts on the tick after episode 0's final state.
     assert (ros0["first_tick"], ros0["last_tick"], ros1["first_tick"]) == (0, 7, 8)
