@@ -168,6 +168,11 @@ class AsyncWorld:
         self.payload = [None] * self.n
         self.view = [[] for _ in range(self.n)]  # each agent's view at its last decision
         self.claiming: dict[int, tuple] = {}  # agent -> (the agent it waits to hear from, why)
+        # who waits on whom (the reverse of claiming), and each claiming agent's place in
+        # claiming's order, so that a sender wakes its waiters in that order without a scan
+        self.waiters: list[set] = [set() for _ in range(self.n)]
+        self.claim_order: dict[int, int] = {}
+        self.claims_begun = 0
         self.occupancy = [[[int(s[1]), int(s[0]), 0.0, None]] for s in inst.starts.tolist()]
         self.on_goal_since = [0.0 if tuple(s) == g else None for s, g in zip(inst.starts.tolist(), self.goals)]
         self.counts: Counter = Counter()
@@ -250,7 +255,7 @@ class AsyncWorld:
         maybe = np.flatnonzero(~known | could_be_on_many(w, h.claim_cell, self.now, self.cfg.min_move_s)).tolist()
         b = blocker(h.mine(self.now), _Newest(self, i, self.now), maybe, self.now, self.cfg.min_move_s)
         if b is not None:
-            self.claiming[i] = b  # woken when that agent's next report (that may matter) reaches us
+            self.wait_on(i, b)  # woken when that agent's next report (that may matter) reaches us
             self.counts[f"wait_{b[1].replace(' ', '_')}"] += 1
             for m in reversed(self.logs[b[0]]):  # and by those on their way already
                 if m.arrive[i] <= self.now:
@@ -258,7 +263,7 @@ class AsyncWorld:
                 if np.isfinite(m.arrive[i]):
                     self.push(float(m.arrive[i]), "wake", i, h.claims)
             return
-        self.claiming.pop(i, None)
+        self.stop_waiting(i)
         src = h.cell
         dest = h.grant()
         action = ACTIONS[(dest[0] - src[0], dest[1] - src[1])]
@@ -275,7 +280,7 @@ class AsyncWorld:
         self.decider.settled(i, action, self.view[i])
 
     def give_up(self, i: int) -> None:
-        self.claiming.pop(i)
+        self.stop_waiting(i)
         self.holders[i].withdraw()
         self.counts["withdrawn"] += 1
         self.send(i)
@@ -346,11 +351,27 @@ class AsyncWorld:
         self.arrival[0, :, i] = arrive
         self.rows[1:, i] = self.rows[:-1, i]
         self.rows[0, i] = where(report)
-        for k, (waits_for, why) in self.claiming.items():
+        for k in sorted(self.waiters[i], key=self.claim_order.__getitem__):
             # "taken" and "outranked" last until the blocker's AGV or claim changes; the others
             # (never heard, no answer) may end with any report
-            if waits_for == i and np.isfinite(arrive[k]) and (moved or why in ("never heard", "no answer")):
+            if np.isfinite(arrive[k]) and (moved or self.claiming[k][1] in ("never heard", "no answer")):
                 self.push(float(arrive[k]), "wake", k, self.holders[k].claims)
+
+    def wait_on(self, i: int, b: tuple) -> None:
+        """Agent i's claim waits to hear from b[0] (for the reason b[1])."""
+        old = self.claiming.get(i)
+        if old is None:
+            self.claims_begun += 1
+            self.claim_order[i] = self.claims_begun
+        else:
+            self.waiters[old[0]].discard(i)
+        self.claiming[i] = b
+        self.waiters[b[0]].add(i)
+
+    def stop_waiting(self, i: int) -> None:
+        old = self.claiming.pop(i, None)
+        if old is not None:
+            self.waiters[old[0]].discard(i)
 
     def _heard_where(self, i: int, t: float) -> tuple[np.ndarray, np.ndarray]:
         """What agent i has heard of each agent by t, as arrays: known (n,) (False for i itself and

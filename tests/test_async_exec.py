@@ -81,6 +81,26 @@ def test_without_the_rule_agents_collide(monkeypatch):
     assert total["VC"] > 0 and total["SW"] > 0
 
 
+def test_the_waiters_index_mirrors_the_claims(monkeypatch):
+    """A sender wakes the claims waiting on it from AsyncWorld.waiters: before every send, each
+    agent's waiters are exactly the claims waiting on it, in the order of `claiming`."""
+    send, seen = async_exec.AsyncWorld.send, []
+
+    def checked(world, i):
+        for j in range(world.n):
+            want = [k for k, (w, _) in world.claiming.items() if w == j]
+            assert sorted(world.waiters[j], key=world.claim_order.__getitem__) == want
+        seen.append(len(world.claiming))
+        send(world, i)
+
+    monkeypatch.setattr(async_exec.AsyncWorld, "send", checked)
+    rng = np.random.default_rng(3)
+    free = np.argwhere(np.ones((5, 5), bool))[rng.permutation(25)[:20]]
+    inst = Instance(np.zeros((5, 5), bool), free[:10], free[10:])
+    run_episode(inst, East(), AsyncSettings(loss=0.2), 15, np.random.default_rng(3))
+    assert max(seen) >= 3 and len(seen) > 100  # a crowd: several claims waited at once
+
+
 def test_interval_conflicts_of_planted_intervals():
     swap = [[[0, 0, 0, 1.5], [1, 0, 1, 3]], [[1, 0, 0, 1.4], [0, 0, 1.1, 3]]]
     assert interval_conflicts(swap) == {"VC": 0, "SW": 1, "NM": 0}
