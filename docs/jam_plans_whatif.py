@@ -174,7 +174,7 @@ def reset(self, env, rng):
     _reset(self, env, rng)
     self.jam_still = np.zeros((env.batch, env.n_agents), np.int64)  # ticks off goal without moving
     self.jam_prev = np.array(env.pos, np.int64)
-    self.jam_plans = [[] for _ in range(env.batch)]  # per episode: {agents, cells, paths, k}
+    self.jam_plans = [[] for _ in range(env.batch)]  # per episode: {agents, cells, paths, k, centre}
     self.jam_goals = np.array(env.goals, np.int64)
     self.jam_to_goal = [distance_maps(g, gl) for g, gl in zip(env.grid, env.goals)]
 
