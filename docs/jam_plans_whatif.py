@@ -20,6 +20,8 @@ participants first) settles the tick. A plan whose move is stopped, or whose age
 says, is dropped; its agents decide for themselves again. The counts (windows tried, planned, with
 their agents and steps, unsolved by LaCAM's status, finished, dropped) are printed at the end.
 
+--open: the others may enter a window, ranked below its participants in the claim round (a plan
+whose move they stop is dropped).
 --horizon H: a plan is followed for at most H steps, then its window is free again.
 --near D: only agents whose goal lies within D cells open windows (the jams of the last steps).
 --local: the choice of openers that agents could make themselves: an agent opens no window while
@@ -49,7 +51,7 @@ from sim.instance import Instance  # noqa: E402
 from sim.lacam import make_planner  # noqa: E402
 
 COUNTS: collections.Counter = collections.Counter()
-OPT = argparse.Namespace(after=8, radius=5, limit=0.05, near=0, local=False, horizon=0)
+OPT = argparse.Namespace(after=8, radius=5, limit=0.05, near=0, local=False, horizon=0, open=False)
 
 
 def window_distances(usable: np.ndarray, start) -> np.ndarray:
@@ -151,7 +153,8 @@ def plan_moves(policy, e: int, grid, pos, own, priority) -> np.ndarray:
         prec[pl["agents"]] += 1e9
         inwin |= pl["cells"]
     tgt = np.clip(pos + DELTAS[act], 0, np.array(grid.shape) - 1)
-    act = np.where(~part & inwin[tgt[:, 0], tgt[:, 1]], 0, act)
+    if not OPT.open:
+        act = np.where(~part & inwin[tgt[:, 0], tgt[:, 1]], 0, act)
     settled = coordinate.resolve(grid[None], pos[None], act[None], prec[None], depth=None, rules=policy.cfg.rules)[0]
     stopped = part & (settled != act)
     kept = []
@@ -210,7 +213,7 @@ def step(self, obs, goal_vec, pos, goals, rows=None, busy=None):
 def main(argv: list[str]) -> int:
     if "--" not in argv:
         raise SystemExit("usage: jam_plans_whatif.py [--after S] [--radius R] [--limit L] [--near D] [--local] "
-                         "[--horizon H] -- PICO_EVAL_ARGS...")
+                         "[--horizon H] [--open] -- PICO_EVAL_ARGS...")
     i = argv.index("--")
     p = argparse.ArgumentParser()
     p.add_argument("--after", type=int, default=8, help="ticks without moving that open a window [8]")
@@ -220,6 +223,8 @@ def main(argv: list[str]) -> int:
                                                        "windows (0: any) [0]")
     p.add_argument("--horizon", type=int, default=0, help="follow at most H steps of a plan, then free the "
                                                            "window (0: the whole plan) [0]")
+    p.add_argument("--open", action="store_true", help="outsiders may enter a window (ranked below its "
+                                                       "participants; a plan they stop is dropped)")
     p.add_argument("--local", action="store_true", help="an agent opens no window while a lower-id candidate or "
                                                         "a running window's opener is within 2R")
     p.parse_args(argv[:i], namespace=OPT)
