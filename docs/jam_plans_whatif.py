@@ -4,8 +4,8 @@ cluster head could do if it planned for the agents around it and broadcast the p
 without --local the choice of windows sees the whole episode); the runs measure what it would be
 worth.
 
-    .venv/bin/python docs/jam_plans_whatif.py [--after S] [--radius R] [--limit L] [--near D] [--local] [--horizon H] \
-        -- PICO_EVAL_ARGS...
+    .venv/bin/python docs/jam_plans_whatif.py [--after S] [--radius R] [--limit L] [--near D] [--local] \
+        [--horizon H] [--open] [--anytime] -- PICO_EVAL_ARGS...
     .venv/bin/python docs/jam_plans_whatif.py --radius 5 -- --planner pico --suite DIR/64agents_density0.2
 
 After each tick's own decision (any preset or ablation), per episode and in id order: an agent off
@@ -20,6 +20,8 @@ participants first) settles the tick. A plan whose move is stopped, or whose age
 says, is dropped; its agents decide for themselves again. The counts (windows tried, planned, with
 their agents and steps, unsolved by LaCAM's status, finished, dropped) are printed at the end.
 
+--anytime: LaCAM* refines each window's plan until the time limit (shorter plans, every call the
+whole limit).
 --open: the others may enter a window, ranked below its participants in the claim round (a plan
 whose move they stop is dropped).
 --horizon H: a plan is followed for at most H steps, then its window is free again.
@@ -51,7 +53,7 @@ from sim.instance import Instance  # noqa: E402
 from sim.lacam import make_planner  # noqa: E402
 
 COUNTS: collections.Counter = collections.Counter()
-OPT = argparse.Namespace(after=8, radius=5, limit=0.05, near=0, local=False, horizon=0, open=False)
+OPT = argparse.Namespace(after=8, radius=5, limit=0.05, near=0, local=False, horizon=0, open=False, anytime=False)
 
 
 def window_distances(usable: np.ndarray, start) -> np.ndarray:
@@ -127,7 +129,8 @@ def open_window(policy, e: int, grid, pos, goals, taken) -> None:
             COUNTS["no_goals"] += 1
             continue
         # no rotations under either rules: the claim round settles follows, not cycles
-        planner = make_planner({"rules": policy.cfg.rules, "time_limit": OPT.limit, "conflicts": "no_rotation"})
+        planner = make_planner({"rules": policy.cfg.rules, "time_limit": OPT.limit, "conflicts": "no_rotation",
+                                "anytime": OPT.anytime})
         res = planner.plan(Instance(~usable, pos[agents], np.array(want, dtype=np.int64)))
         if not res.solved or res.paths.shape[1] <= 1:
             COUNTS[f"unsolved_{res.status}" if not res.solved else "nothing_to_do"] += 1
@@ -213,7 +216,7 @@ def step(self, obs, goal_vec, pos, goals, rows=None, busy=None):
 def main(argv: list[str]) -> int:
     if "--" not in argv:
         raise SystemExit("usage: jam_plans_whatif.py [--after S] [--radius R] [--limit L] [--near D] [--local] "
-                         "[--horizon H] [--open] -- PICO_EVAL_ARGS...")
+                         "[--horizon H] [--open] [--anytime] -- PICO_EVAL_ARGS...")
     i = argv.index("--")
     p = argparse.ArgumentParser()
     p.add_argument("--after", type=int, default=8, help="ticks without moving that open a window [8]")
@@ -223,6 +226,7 @@ def main(argv: list[str]) -> int:
                                                        "windows (0: any) [0]")
     p.add_argument("--horizon", type=int, default=0, help="follow at most H steps of a plan, then free the "
                                                            "window (0: the whole plan) [0]")
+    p.add_argument("--anytime", action="store_true", help="LaCAM* refines each plan until the time limit")
     p.add_argument("--open", action="store_true", help="outsiders may enter a window (ranked below its "
                                                        "participants; a plan they stop is dropped)")
     p.add_argument("--local", action="store_true", help="an agent opens no window while a lower-id candidate or "
