@@ -5,7 +5,7 @@ without --local the choice of windows sees the whole episode); the runs measure 
 worth.
 
     .venv/bin/python docs/jam_plans_whatif.py [--after S] [--radius R] [--limit L] [--near D] [--local] \
-        [--horizon H] [--open] [--anytime] -- PICO_EVAL_ARGS...
+        [--horizon H] [--open] [--anytime] [--forget] -- PICO_EVAL_ARGS...
     .venv/bin/python docs/jam_plans_whatif.py --radius 5 -- --planner pico --suite DIR/64agents_density0.2
 
 After each tick's own decision (any preset or ablation), per episode and in id order: an agent off
@@ -20,6 +20,8 @@ participants first) settles the tick. A plan whose move is stopped, or whose age
 says, is dropped; its agents decide for themselves again. The counts (windows tried, planned, with
 their agents and steps, unsolved by LaCAM's status, finished, dropped) are printed at the end.
 
+--forget: an agent with no other agent in its view takes its BFS distance map again, dropping
+what learn_distance raised during the jam (not with highways, whose maps are not plain BFS).
 --anytime: LaCAM* refines each window's plan until the time limit (shorter plans, every call the
 whole limit).
 --open: the others may enter a window, ranked below its participants in the claim round (a plan
@@ -53,7 +55,8 @@ from sim.instance import Instance  # noqa: E402
 from sim.lacam import make_planner  # noqa: E402
 
 COUNTS: collections.Counter = collections.Counter()
-OPT = argparse.Namespace(after=8, radius=5, limit=0.05, near=0, local=False, horizon=0, open=False, anytime=False)
+OPT = argparse.Namespace(after=8, radius=5, limit=0.05, near=0, local=False, horizon=0, open=False, anytime=False,
+                        forget=False)
 
 
 def window_distances(usable: np.ndarray, start) -> np.ndarray:
@@ -185,7 +188,25 @@ def reset(self, env, rng):
     self.jam_to_goal = [distance_maps(g, gl) for g, gl in zip(env.grid, env.goals)]
 
 
+def forget(self, pos, goals, rows) -> None:
+    """--forget: an agent with no other agent in its view (Chebyshev 5) drops what learn_distance
+    raised and takes its BFS map again (the one jam_to_goal holds for its goal; not with highways,
+    whose maps are not plain BFS)."""
+    if self.dist is None or self.costs is not None:
+        return
+    for k, e in enumerate(range(len(pos)) if rows is None else np.asarray(rows).tolist()):
+        near = np.abs(pos[k][:, None, :] - pos[k][None, :, :]).max(-1)
+        np.fill_diagonal(near, np.iinfo(near.dtype).max)
+        alone = (near.min(-1) > 5) & (goals[k] == self.jam_goals[e]).all(-1)
+        for a in np.flatnonzero(alone).tolist():
+            if (self.dist[e, a] != self.jam_to_goal[e][a]).any():
+                COUNTS["forgot"] += 1
+                self.dist[e, a] = self.jam_to_goal[e][a]
+
+
 def step(self, obs, goal_vec, pos, goals, rows=None, busy=None):
+    if OPT.forget:
+        forget(self, pos, goals, rows)
     own = _step(self, obs, goal_vec, pos, goals, rows=rows, busy=busy)
     out = own.copy()
     for k, e in enumerate(range(len(pos)) if rows is None else np.asarray(rows).tolist()):
@@ -216,7 +237,7 @@ def step(self, obs, goal_vec, pos, goals, rows=None, busy=None):
 def main(argv: list[str]) -> int:
     if "--" not in argv:
         raise SystemExit("usage: jam_plans_whatif.py [--after S] [--radius R] [--limit L] [--near D] [--local] "
-                         "[--horizon H] [--open] [--anytime] -- PICO_EVAL_ARGS...")
+                         "[--horizon H] [--open] [--anytime] [--forget] -- PICO_EVAL_ARGS...")
     i = argv.index("--")
     p = argparse.ArgumentParser()
     p.add_argument("--after", type=int, default=8, help="ticks without moving that open a window [8]")
@@ -226,6 +247,8 @@ def main(argv: list[str]) -> int:
                                                        "windows (0: any) [0]")
     p.add_argument("--horizon", type=int, default=0, help="follow at most H steps of a plan, then free the "
                                                            "window (0: the whole plan) [0]")
+    p.add_argument("--forget", action="store_true", help="an agent alone in its view takes its BFS distance "
+                                                         "map again (one-shot runs)")
     p.add_argument("--anytime", action="store_true", help="LaCAM* refines each plan until the time limit")
     p.add_argument("--open", action="store_true", help="outsiders may enter a window (ranked below its "
                                                        "participants; a plan they stop is dropped)")

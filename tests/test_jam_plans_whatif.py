@@ -77,3 +77,18 @@ def test_local_openers_decide_from_what_they_hear_within_2r():
     assert not jp.suppressed(running, 0, 3, pos, [1, 2, 3])
     assert jp.suppressed(running, 0, 2, pos, [2])  # the running window's opener is 9 away
     assert not jp.suppressed(SimpleNamespace(jam_plans=[[]]), 0, 2, pos, [2, 3])
+
+
+def test_forget_resets_only_an_agent_alone_in_its_view():
+    jp = _load()
+    grid = np.zeros((12, 12), bool)
+    goals = np.array([[0, 11], [11, 0], [11, 1]])
+    pos = np.array([[0, 0], [11, 11], [10, 10]])  # agent 0 alone; 1 and 2 see each other
+    static = distance_maps(grid, goals)
+    raised = static.copy()
+    raised[:, 5, 5] += 7  # what learn_distance left behind
+    pol = SimpleNamespace(dist=raised[None].copy(), costs=None, jam_to_goal=[static], jam_goals=goals[None].copy())
+    jp.forget(pol, pos[None], goals[None], None)
+    assert (pol.dist[0, 0] == static[0]).all()
+    assert (pol.dist[0, 1:] == raised[1:]).all()
+    assert jp.COUNTS["forgot"] == 1
