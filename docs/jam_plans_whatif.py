@@ -22,8 +22,8 @@ their agents and steps, unsolved by LaCAM's status, finished, dropped) are print
 
 --forget: an agent with no other agent in its view takes its BFS distance map again, dropping
 what learn_distance raised during the jam (not with highways, whose maps are not plain BFS).
---anytime: LaCAM* refines each window's plan until the time limit (shorter plans, every call the
-whole limit).
+--anytime: LaCAM* refines each window's plan until the time limit (every call takes the whole
+limit; the plans came out barely shorter).
 --open: the others may enter a window, ranked below its participants in the claim round (a plan
 whose move they stop is dropped).
 --horizon H: a plan is followed for at most H steps, then its window is free again.
@@ -33,8 +33,8 @@ a lower-id candidate, or the opener of a running window, is within 2R (so that i
 what it hears within 2R, and windows opened at once never overlap).
 
 LaCAM's time limit is wall-clock, so a run under load can time out on a window that it solves
-quietly (1-3 % of the windows tried on the 20x20 suites, more in a 1000-agent warehouse), so the
-figures can vary a little from run to run.
+quietly (1-3 % of the windows tried on the 20x20 suites, 4-75 % in the warehouse runs), so the
+figures can vary from run to run.
 """
 from __future__ import annotations
 
