@@ -59,28 +59,12 @@ OPT = argparse.Namespace(after=8, radius=5, limit=0.05, near=0, local=False, hor
                         forget=False)
 
 
-def window_distances(usable: np.ndarray, start) -> np.ndarray:
-    """BFS distances from start over the usable cells (the window's free ones); -1: unreachable."""
-    h, w = usable.shape
-    d = np.full((h, w), -1, np.int64)
-    d[start] = 0
-    queue = collections.deque([start])
-    while queue:
-        r, c = queue.popleft()
-        for dr, dc in DELTAS[1:].tolist():
-            y, x = r + dr, c + dc
-            if 0 <= y < h and 0 <= x < w and usable[y, x] and d[y, x] < 0:
-                d[y, x] = d[r, c] + 1
-                queue.append((y, x))
-    return d
-
-
 def window_goals(usable, win, pos, goals, agents, to_goal) -> list | None:
     """Each participant's goal in the window (see the module docstring), distinct; None if some
     agent has no cell left."""
     want, used = [], set()
     for a in agents.tolist():
-        d = window_distances(usable, tuple(pos[a]))
+        d = distance_maps(~usable, pos[a:a + 1])[0]  # BFS from the agent over the window's free cells
         g = tuple(goals[a])
         if win[g] and d[g] >= 0 and g not in used:
             pick = g
@@ -95,10 +79,9 @@ def window_goals(usable, win, pos, goals, agents, to_goal) -> list | None:
     return want
 
 
-def candidates(policy, e: int, pos, goals) -> list[int]:
+def candidates(policy, e: int, pos, goals, busy: set) -> list[int]:
     """Episode e's agents that may open a window: off the goal, still for OPT.after ticks, in no
-    plan, and (OPT.near) with the goal within OPT.near cells (Chebyshev)."""
-    busy = {a for pl in policy.jam_plans[e] for a in pl["agents"].tolist()}
+    plan (not in `busy`), and (OPT.near) with the goal within OPT.near cells (Chebyshev)."""
     off = ~(pos == goals).all(-1)
     near = np.abs(goals - pos).max(-1) <= OPT.near if OPT.near else True
     return [i for i in np.flatnonzero(off & near & (policy.jam_still[e] >= OPT.after)).tolist() if i not in busy]
@@ -115,7 +98,7 @@ def open_window(policy, e: int, grid, pos, goals, taken) -> None:
     """Episode e: the candidates open windows, by id."""
     h, w = grid.shape
     busy = {a for pl in policy.jam_plans[e] for a in pl["agents"].tolist()}
-    cand = candidates(policy, e, pos, goals)
+    cand = candidates(policy, e, pos, goals, busy)
     for i in cand:
         if OPT.local and suppressed(policy, e, i, pos, cand):
             continue

@@ -16,9 +16,10 @@ message, however malformed, raises out of a callback. With a fleet key (`fleet_k
 the file $PICO_FLEET_KEY_FILE names; pico_msgs_py.auth) the sim seals its ticks (and debug
 observations) and accepts a command (or intent) for an AGV only sealed by that AGV's agent;
 unsealed, forged, replayed and foreign ones are dropped and counted, as are malformed, spoofed,
-late, stale, future and duplicate ones. After each episode the results file (if any) is rewritten with every
-finished episode's record: the fields of `pico eval`'s per-episode record, plus "episode",
-"paths" and a "ros" block of counters; the file's "topics" holds the run's message counts so far.
+late, stale, future and duplicate ones. After each episode the results file (if any) is
+rewritten with every finished episode's record: the fields of `pico eval`'s per-episode record,
+plus "episode", "paths" and a "ros" block of counters; the file's "topics" holds the run's
+message counts so far.
 The records hold the physical safety metrics (VC, SW, NM) and each agent's cell `occupancy`
 (sim/occupancy.py), its times in seconds of sim time. `delay_prob` / `delay_max` make moves start
 late as `pico eval --delay-prob` does (sim/delays.py; a late agent's commands are ignored until it

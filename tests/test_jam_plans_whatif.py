@@ -47,10 +47,10 @@ def test_window_goals_own_when_reachable_else_nearest_cell():
 
 
 def test_window_distances_stay_inside_the_window():
-    jp = _load()
+    """The BFS window_goals reaches cells with: sim.distance's, over the window's free cells only."""
     usable = np.ones((3, 3), bool)
     usable[1, 1] = False
-    d = jp.window_distances(usable, (0, 0))
+    d = distance_maps(~usable, np.array([[0, 0]]))[0]
     assert d.tolist() == [[0, 1, 2], [1, -1, 3], [2, 3, 4]]
 
 
